@@ -1,0 +1,93 @@
+"""The command-line application, and the one place where errors become exit codes."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated, Optional
+
+import typer
+
+from .. import __version__
+from . import chain_coupling, compose, demo, fit_coupling, rollout, simulate, store, train
+
+app = typer.Typer(
+    name="phctl",
+    help="Learn port-Hamiltonian neural network models of subsystems once; compose them into any system.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"phctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = None,
+    debug: Annotated[bool, typer.Option("--debug", help="Show Python tracebacks (may also follow a subcommand).")] = False,
+) -> None:
+    """Exit codes: 0 ok, 1 internal error, 2 usage, 3 invalid input, 4 unknown model,
+    5 store damage, 6 numerical failure, 130 interrupted."""
+
+
+app.command("simulate")(simulate.simulate)
+app.command("train")(train.train)
+app.command("compose")(compose.compose)
+app.command("fit-coupling")(fit_coupling.fit_coupling)
+app.command("rollout")(rollout.rollout)
+app.command("chain-coupling")(chain_coupling.chain_coupling)
+app.command("demo")(demo.demo)
+app.add_typer(store.app, name="store")
+
+
+def _fail(label: str, message: str) -> None:
+    # One line, whatever the message holds.
+    sys.stderr.write(f"phctl: {label}: {' '.join(str(message).split())}\n")
+    sys.stderr.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run phctl with ``argv`` (default sys.argv[1:]) and return the exit code."""
+    from typer._click import exceptions as click_exceptions
+
+    from ..errors import PhctlError, UsageError
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    args = [a for a in args if a != "--debug"]
+    command = typer.main.get_command(app)
+    try:
+        rv = command.main(args=args, prog_name="phctl", standalone_mode=False)
+        return rv if isinstance(rv, int) else 0
+    except click_exceptions.NoArgsIsHelpError as e:
+        typer.echo(e.ctx.get_help() if e.ctx else "", err=True)
+        return UsageError.exit_code
+    except click_exceptions.UsageError as e:
+        where = e.ctx.command_path if e.ctx else "phctl"
+        _fail("usage error", f"{e.format_message()} (see '{where} --help')")
+        return UsageError.exit_code
+    except click_exceptions.ClickException as e:
+        _fail("error", e.format_message())
+        return e.exit_code
+    except PhctlError as e:
+        if debug:
+            raise
+        _fail(e.label, str(e))
+        return e.exit_code
+    except (KeyboardInterrupt, typer.Abort):
+        _fail("interrupted", "stopped before finishing; nothing partial was written")
+        return 130
+    except Exception as e:  # noqa: BLE001 - the boundary: a bug, reported in one line
+        if debug:
+            raise
+        _fail("internal error", f"{type(e).__name__}: {e} (rerun with --debug for the traceback, and report it)")
+        return 1
+
+
+def run() -> None:
+    sys.exit(main())

@@ -1,0 +1,170 @@
+"""What the subcommands share: options, the store, console output, data checks.
+
+Only typer and the standard library are imported at module level, so that
+``phctl --help`` and usage errors answer without importing jax.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import InvalidInputError
+
+StoreOption = Annotated[
+    Optional[Path],
+    typer.Option("--store", help="Store directory [default: $PHCTL_STORE, else ./.phctl].", show_default=False),
+]
+NameOption = Annotated[Optional[str], typer.Option("--name", help="Also name the new object (a ref in the store).")]
+
+
+def stderr_console():
+    from rich.console import Console
+
+    return Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def stdout_console():
+    from rich.console import Console
+
+    return Console(highlight=False, soft_wrap=True)
+
+
+def note(message: str) -> None:
+    stderr_console().print(message)
+
+
+def warn(message: str) -> None:
+    stderr_console().print(f"[yellow]warning:[/yellow] {message}")
+
+
+def emit(line: str) -> None:
+    """A line on stdout (the last one a command prints is its result, e.g. a hash)."""
+    typer.echo(line)
+
+
+def open_store(store: Path | None):
+    from ..io.store import Store, default_store_path
+
+    return Store(default_store_path(store))
+
+
+def check_name_early(name: str | None) -> None:
+    if name is not None:
+        from ..io.store import check_name
+
+        check_name(name)
+
+
+def check_output_path(path: Path | None, suffixes: tuple[str, ...] = ()) -> None:
+    """Refuse an output path that cannot be written, before any work is done."""
+    if path is None:
+        return
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InvalidInputError(f"cannot write {path}: directory {parent} does not exist")
+    if path.is_dir():
+        raise InvalidInputError(f"cannot write {path}: it is a directory")
+    if suffixes and path.suffix not in suffixes:
+        raise InvalidInputError(f"{path}: expected a file ending in {' or '.join(suffixes)}")
+
+
+def load_matrix(path: Path, what: str = "coupling"):
+    """A dense matrix from a .npy file, refusing anything else with a clear message."""
+    import numpy as np
+
+    if not path.exists():
+        raise InvalidInputError(f"{path}: no such file (the {what} matrix, saved with numpy.save)")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise InvalidInputError(f"{path}: not a readable .npy array ({e})") from None
+    if isinstance(arr, np.lib.npyio.NpzFile):
+        arr.close()
+        raise InvalidInputError(f"{path}: expected a .npy array, got an .npz archive")
+    if arr.dtype.kind not in "fiub":
+        raise InvalidInputError(f"{path}: the {what} matrix must hold real numbers, got dtype {arr.dtype}")
+    if arr.ndim != 2:
+        raise InvalidInputError(f"{path}: the {what} matrix must be 2-D, got shape {arr.shape}")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{path}: the {what} matrix contains NaN or inf")
+    return arr
+
+
+def check_data_matches(model, data, path) -> None:
+    """The data's state and control dimensions must be the model's."""
+    if data.state_dim != model.state_dim:
+        raise InvalidInputError(
+            f"{path}: states have dimension {data.state_dim} but the model's state dimension is {model.state_dim}"
+        )
+    if data.controls is not None and data.control_dim != model.control_dim:
+        raise InvalidInputError(
+            f"{path}: controls have dimension {data.control_dim} but the model takes {model.control_dim} input(s)"
+        )
+
+
+def as_float32(*arrays):
+    """Cast data for float32 computation, refusing values float32 cannot hold."""
+    import numpy as np
+
+    out = []
+    for a in arrays:
+        if a is None:
+            out.append(None)
+            continue
+        with np.errstate(over="ignore"):
+            b = np.asarray(a, dtype=np.float32)
+        if not np.all(np.isfinite(b)):
+            raise InvalidInputError(
+                "data values exceed float32's range (about 3.4e38); rescale the data"
+            )
+        out.append(b)
+    return out
+
+
+def resolve_models(store, refs: list[str]):
+    """Resolve refs and load them; returns (hashes, models) with shared objects shared."""
+    from ..io.models import load_model
+
+    cache: dict = {}
+    hashes = [store.resolve(r) for r in refs]
+    return hashes, [load_model(store, h, cache) for h in hashes]
+
+
+def input_warning(store, submodel_hashes: list[str], driven: list[bool] | None) -> str | None:
+    """Name submodels that never saw a non-zero input but sit where an input is driven.
+
+    ``driven[i]`` says whether subsystem i's input is driven (None: unknown, no data).
+    """
+    from ..io.models import read_header
+
+    idle = []
+    for i, h in enumerate(submodel_hashes):
+        prov = read_header(store, h).get("provenance", {})
+        if prov.get("saw_input", True) is False and (driven is None or driven[i]):
+            idle.append(i + 1)
+    if not idle:
+        return None
+    which = ", ".join(map(str, idle))
+    if driven is None:
+        return (
+            f"submodel(s) {which} never saw a non-zero input in training (their learned G is zero): "
+            "an input applied to those subsystems will have no effect"
+        )
+    return (
+        f"the data drive the input of subsystem(s) {which}, whose submodel(s) never saw a non-zero input "
+        "in training (learned G is zero): that input will have no effect on the prediction"
+    )
+
+
+def driven_subsystems(data, control_dims: tuple[int, ...]) -> list[bool]:
+    import numpy as np
+
+    channels = data.driven_inputs()
+    if channels.size == 0:
+        return [False] * len(control_dims)
+    o = np.concatenate([[0], np.cumsum(control_dims)]).astype(int)
+    return [bool(channels[o[i] : o[i + 1]].any()) for i in range(len(control_dims))]

@@ -1,0 +1,54 @@
+"""phctl compose: join stored submodels through a known composition matrix C."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .common import NameOption, StoreOption, check_name_early, emit, note, warn
+
+
+def compose(
+    refs: Annotated[list[str], typer.Argument(help="Submodels, in the order of the composite state.")],
+    coupling: Annotated[Path, typer.Option("--coupling", help="Composition matrix C (.npy): skew-symmetric, zero diagonal blocks.")],
+    data: Annotated[Optional[Path], typer.Option("--data", help="Composite data to check which inputs are driven.")] = None,
+    name: NameOption = None,
+    store: StoreOption = None,
+) -> None:
+    """Compose submodels with a known C; the last stdout line is the composite's hash."""
+    emit(run_compose(refs, coupling, data=data, name=name, store=store))
+
+
+def run_compose(refs, coupling, *, data=None, name=None, store=None) -> str:
+    """Check C against the submodels, store the composite; returns its hash."""
+    check_name_early(name)
+    from ..io.models import encode_composite
+    from ..systems import check_coupling
+    from .common import check_data_matches, driven_subsystems, input_warning, load_matrix, open_store, resolve_models
+
+    st = open_store(store)
+    C = load_matrix(coupling)
+    hashes, models = resolve_models(st, refs)
+    check_coupling(C, tuple(m.state_dim for m in models))
+    driven = None
+    if data is not None:
+        from ..io.hdf5 import read_trajectories
+        from ..systems import Composite
+
+        traj = read_trajectories(data)
+        check_data_matches(Composite(models, C), traj, data)
+        driven = driven_subsystems(traj, tuple(m.control_dim for m in models))
+    message = input_warning(st, hashes, driven)
+    if message:
+        warn(message)
+    import hashlib
+
+    provenance = {"coupling_source": "given", "coupling_sha256": hashlib.sha256(C.tobytes()).hexdigest()}
+    digest = st.put(encode_composite(hashes, C, provenance))
+    if name:
+        st.set_ref(name, digest)
+    note(f"composed {len(hashes)} submodels ({len(set(hashes))} distinct) into a {C.shape[0]}-dimensional model"
+         + (f"; named {name}" if name else ""))
+    return digest

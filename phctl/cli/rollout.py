@@ -1,0 +1,84 @@
+"""phctl rollout: predict whole trajectories and report the metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .common import StoreOption, check_output_path, emit, warn
+
+_ROWS = [
+    ("one_step_error", "one-step error (mean ||x^_{t+1} - x_{t+1}||)"),
+    ("identity_one_step_error", "  same, for the predictor x_{t+1} = x_t"),
+    ("rollout_error", "rollout error (mean ||x^_t - x_t||, t = 1..T)"),
+    ("mean_state_norm", "  mean ||x_t|| of the true states"),
+    ("max_power_violation", "max power violation (dH/dt - y^T u; <= 0 is passive)"),
+]
+
+
+def rollout(
+    ref: Annotated[str, typer.Argument(help="A model: name, hash or hash prefix.")],
+    data: Annotated[Path, typer.Option("--data", help="Trajectories to predict (their initial states and controls).")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write predicted trajectories here (HDF5, same schema).")] = None,
+    json_output: Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of a table.")] = False,
+    store: StoreOption = None,
+) -> None:
+    """Roll a model out from each initial state under the dataset's controls."""
+    import json
+
+    digest, header, metrics = run_rollout(ref, data, out=out, store=store)
+    result = {"model": digest, "data": str(data), **metrics}
+    if json_output:
+        emit(json.dumps(result))
+        return
+    from rich.table import Table
+
+    from .common import stdout_console
+
+    table = Table(title=f"{header['kind']} {digest[:12]} on {data}")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, label in _ROWS:
+        table.add_row(label, f"{metrics[key]:.4g}")
+    ratio = metrics["one_step_error"] / max(metrics["identity_one_step_error"], 1e-300)
+    table.add_row("one-step error / identity predictor's", f"{ratio:.3%}")
+    stdout_console().print(table)
+
+
+def run_rollout(ref, data, *, out=None, store=None):
+    """Predict, check, optionally write; returns (hash, object header, metrics)."""
+    check_output_path(out)
+    import numpy as np
+
+    from ..errors import NumericalError
+    from ..io.hdf5 import read_trajectories
+    from ..io.models import read_header
+    from ..metrics import evaluate
+    from ..systems import Composite
+    from .common import as_float32, check_data_matches, driven_subsystems, input_warning, open_store, resolve_models
+
+    st = open_store(store)
+    (digest,), (model,) = resolve_models(st, [ref])
+    traj = read_trajectories(data)
+    check_data_matches(model, traj, data)
+    header = read_header(st, digest)
+    subs = header["submodels"] if header["kind"] == "composite" else [digest]
+    cdims = tuple(m.control_dim for m in model.subsystems) if isinstance(model, Composite) else (model.control_dim,)
+    message = input_warning(st, subs, driven_subsystems(traj, cdims))
+    if message:
+        warn(message)
+    states, controls = as_float32(traj.states, traj.controls_or_zeros(model.control_dim))
+    metrics, predicted = evaluate(model, states, controls, traj.dt)
+    predicted = np.asarray(predicted, np.float64)
+    if not np.all(np.isfinite(predicted)):
+        raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
+    if out is not None:
+        from ..data import Trajectories
+        from ..io.hdf5 import write_trajectories
+
+        dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
+        write_trajectories(out, Trajectories(predicted, traj.controls, traj.dt),
+                           system={"kind": "phctl-model", "hash": digest}, subsystem_state_dims=list(dims))
+    return digest, header, metrics

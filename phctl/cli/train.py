@@ -1,0 +1,148 @@
+"""phctl train: fit a PHNN submodel to one subsystem's trajectories and store it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .common import NameOption, StoreOption, check_name_early, emit, note
+
+
+def train(
+    data: Annotated[Path, typer.Option("--data", help="Training trajectories (HDF5).")],
+    test: Annotated[Optional[Path], typer.Option("--test", help="Held-out trajectories: evaluated at the end and recorded.")] = None,
+    steps: Annotated[int, typer.Option(help="Optimiser steps.")] = 20_000,
+    batch_size: Annotated[int, typer.Option(help="Transitions per minibatch.")] = 32,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and minibatches.")] = 0,
+    eval_every: Annotated[int, typer.Option(help="Also evaluate --test every N steps (0: only at the end).")] = 0,
+    width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
+    depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
+    activation: Annotated[str, typer.Option(help="tanh, softplus, relu or gelu.")] = "tanh",
+    dissipation: Annotated[str, typer.Option(help="R(x): mlp, constant or none.")] = "mlp",
+    input_matrix: Annotated[str, typer.Option("--input", help="G(x): constant, mlp or none.")] = "constant",
+    structure: Annotated[str, typer.Option(help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)).")] = "canonical",
+    structure_file: Annotated[Optional[Path], typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")] = None,
+    name: NameOption = None,
+    store: StoreOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Train a port-Hamiltonian neural network; the last stdout line is its hash."""
+    digest, _ = run_train(
+        data, test=test, steps=steps, batch_size=batch_size, lr=lr, seed=seed, eval_every=eval_every,
+        width=width, depth=depth, activation=activation, dissipation=dissipation, input_matrix=input_matrix,
+        structure=structure, structure_file=structure_file, name=name, store=store, quiet=quiet,
+    )
+    emit(digest)
+
+
+def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, seed=0, eval_every=0, width=32,
+              depth=2, activation="tanh", dissipation="mlp", input_matrix="constant", structure="canonical",
+              structure_file=None, name=None, store=None, quiet=False) -> tuple[str, dict]:
+    """Train, store and optionally name a submodel; returns (hash, provenance)."""
+    check_name_early(name)
+    from ..io.hdf5 import read_trajectories
+    from ..phnn import PHNNConfig
+    from ..training import TrainOptions
+    from .common import as_float32, check_data_matches, load_matrix, open_store
+
+    options = TrainOptions(steps=steps, batch_size=batch_size, learning_rate=lr, seed=seed)
+    train_data = read_trajectories(data)
+    test_data = read_trajectories(test) if test is not None else None
+    J = load_matrix(structure_file, "structure") if structure_file is not None else None
+    config = PHNNConfig(
+        state_dim=train_data.state_dim, control_dim=train_data.control_dim, width=width, depth=depth,
+        activation=activation, dissipation=dissipation, input=input_matrix,
+        structure="custom" if J is not None else structure,
+    )
+    st = open_store(store)
+
+    import time
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ..io.models import encode_phnn
+    from ..metrics import identity_one_step_error, one_step_error
+    from ..training import init_model
+    from ..training import train as fit
+
+    model = init_model(config, seed, J=J)
+    if test_data is not None:
+        check_data_matches(model, test_data, test)
+    x, u, xn = as_float32(*train_data.transitions())
+    evaluate = None
+    if test_data is not None:
+        ts, tu = as_float32(test_data.states, test_data.controls_or_zeros(config.control_dim))
+        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, jnp.float32)
+        evaluate = lambda m: one_step_error(m, ts, tu, tdt)  # noqa: E731
+
+    start = time.perf_counter()
+    with _progress(options.steps, quiet) as on_block:
+        result = fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, eval_every=eval_every,
+                     on_block=on_block)
+    elapsed = time.perf_counter() - start
+
+    states32, controls32 = as_float32(train_data.states, train_data.controls_or_zeros(config.control_dim))
+    final_train = float(one_step_error(result.model, jnp.asarray(states32), jnp.asarray(controls32),
+                                       jnp.asarray(train_data.dt, jnp.float32)))
+    provenance = {
+        "data_sha256": train_data.content_hash(),
+        "data_shape": list(train_data.states.shape),
+        "dt": train_data.dt,
+        "saw_input": bool(np.any(train_data.driven_inputs())),
+        "training": options.to_json(),
+        "losses": {
+            "train_one_step_error": final_train,
+            "train_identity_one_step_error": float(identity_one_step_error(train_data.states)),
+        },
+        "history": result.history,
+    }
+    if test_data is not None:
+        provenance["test_sha256"] = test_data.content_hash()
+        provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
+        provenance["losses"]["test_identity_one_step_error"] = float(identity_one_step_error(test_data.states))
+    digest = st.put(encode_phnn(result.model, provenance))
+    if name:
+        st.set_ref(name, digest)
+    summary = f"trained {options.steps} steps in {elapsed:.1f} s; train one-step error {final_train:.3g}"
+    if test_data is not None:
+        summary += f", test one-step error {provenance['losses']['test_one_step_error']:.3g}"
+    note(summary + (f"; named {name}" if name else ""))
+    return digest, provenance
+
+
+class _progress:
+    """A rich progress bar on stderr, fed one history entry per compiled block."""
+
+    def __init__(self, total: int, quiet: bool):
+        self.total, self.quiet = total, quiet
+
+    def __enter__(self):
+        if self.quiet:
+            return None
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from .common import stderr_console
+
+        self.progress = Progress(
+            TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(), console=stderr_console(), transient=False,
+        )
+        self.progress.__enter__()
+        self.task = self.progress.add_task("train", total=self.total, info="compiling")
+
+        def on_block(entry):
+            info = f"loss {entry['train_loss']:.3e}"
+            if "test_error" in entry:
+                info += f"  test {entry['test_error']:.3e}"
+            self.progress.update(self.task, completed=entry["step"], info=info)
+
+        return on_block
+
+    def __exit__(self, *exc):
+        if not self.quiet:
+            self.progress.__exit__(*exc)
+        return False

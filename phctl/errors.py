@@ -1,0 +1,62 @@
+"""The errors a user can cause, each with its own exit code.
+
+Every failure that is the user's to fix is raised as a subclass of
+:class:`PhctlError`. The command line turns it into one line on stderr and the
+class's exit code; nothing else in phctl prints or exits.
+"""
+
+from __future__ import annotations
+
+
+class PhctlError(Exception):
+    """Base class: a message saying what is wrong and how to fix it."""
+
+    exit_code: int = 1
+    label: str = "error"
+
+
+class UsageError(PhctlError):
+    """The command line itself is wrong (unknown option, bad value)."""
+
+    exit_code = 2
+    label = "usage error"
+
+
+class InvalidInputError(PhctlError):
+    """An input file, coupling, system description or dimension is invalid."""
+
+    exit_code = 3
+    label = "invalid input"
+
+
+class ReferenceNotFoundError(PhctlError):
+    """A model reference names no object, or more than one."""
+
+    exit_code = 4
+    label = "unknown model"
+
+
+class StoreDamagedError(PhctlError):
+    """A store object no longer matches its hash, or cannot be decoded."""
+
+    exit_code = 5
+    label = "store damaged"
+
+
+class NumericalError(PhctlError):
+    """Training or prediction produced NaN or inf."""
+
+    exit_code = 6
+    label = "numerical failure"
+
+
+EXIT_CODES = {
+    0: "success",
+    1: "internal error (a bug in phctl: rerun with --debug and report the traceback)",
+    UsageError.exit_code: "usage error: the command line is wrong",
+    InvalidInputError.exit_code: "invalid input: a data file, coupling, system or dimension is wrong",
+    ReferenceNotFoundError.exit_code: "unknown or ambiguous model reference",
+    StoreDamagedError.exit_code: "store damage: an object does not match its hash",
+    NumericalError.exit_code: "numerical failure: training or prediction diverged",
+    130: "interrupted",
+}

@@ -1,0 +1,1 @@
+"""The edges: HDF5 trajectory files, model serialisation, the object store."""

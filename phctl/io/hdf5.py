@@ -1,0 +1,128 @@
+"""HDF5 trajectory files: the interchange contract, and the metadata phctl adds.
+
+Contract (all a reader needs): root dataset ``states`` [N, T+1, n]; root dataset
+``controls`` [N, T, m], absent for an unforced system; root attribute ``dt`` > 0.
+phctl also writes root attributes ``schema`` = "phctl.trajectories",
+``schema_version``, ``system`` (JSON), ``subsystem_state_dims``, ``seed`` and
+``phctl_version``, with chunked, gzip-compressed arrays.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .._version import __version__
+from ..data import Trajectories
+from ..errors import InvalidInputError
+from .atomic import atomic_path
+
+SCHEMA = "phctl.trajectories"
+SCHEMA_VERSION = 1
+
+
+def _fail(path, what: str):
+    raise InvalidInputError(f"{path}: {what}")
+
+
+def _numeric(path, name: str, ds) -> np.ndarray:
+    if ds.dtype.kind not in "fiu":
+        _fail(path, f"dataset '{name}' has dtype {ds.dtype}; it must hold real numbers")
+    if ds.ndim != 3:
+        _fail(path, f"dataset '{name}' has rank {ds.ndim} (shape {ds.shape}); expected rank 3")
+    arr = np.asarray(ds[()], dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
+        _fail(path, f"dataset '{name}' contains {bad} NaN or inf value(s); clean the data first")
+    return arr
+
+
+def read_trajectories(path: str | os.PathLike) -> Trajectories:
+    """Read and validate a trajectory file; every problem is an InvalidInputError."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        _fail(path, "no such file")
+    if path.is_dir():
+        _fail(path, "is a directory, not an HDF5 file")
+    if not os.access(path, os.R_OK):
+        _fail(path, "permission denied")
+    try:
+        is_hdf5 = h5py.is_hdf5(path)
+    except OSError as e:
+        _fail(path, f"cannot read: {e}")
+    if not is_hdf5:
+        _fail(path, "not an HDF5 file (expected datasets 'states', optional 'controls', attribute 'dt')")
+    try:
+        with h5py.File(path, "r") as f:
+            if "states" not in f or not isinstance(f["states"], h5py.Dataset):
+                _fail(path, "no root dataset 'states' [N, T+1, n]")
+            states = _numeric(path, "states", f["states"])
+            N, T1, n = states.shape
+            if N < 1 or T1 < 2 or n < 1:
+                _fail(path, f"'states' has shape {states.shape}; need N >= 1 trajectories of T+1 >= 2 states of dimension >= 1")
+            controls = None
+            if "controls" in f:
+                if not isinstance(f["controls"], h5py.Dataset):
+                    _fail(path, "'controls' is not a dataset")
+                controls = _numeric(path, "controls", f["controls"])
+                if controls.shape[:2] != (N, T1 - 1):
+                    _fail(
+                        path,
+                        f"'controls' has shape {controls.shape} but 'states' {states.shape} needs "
+                        f"controls of shape ({N}, {T1 - 1}, m)",
+                    )
+            if "dt" not in f.attrs:
+                _fail(path, "root attribute 'dt' (the time step in seconds) is missing")
+            dt = np.asarray(f.attrs["dt"])
+            if dt.dtype.kind not in "fiu" or dt.size != 1:
+                _fail(path, f"attribute 'dt' must be one number, got {f.attrs['dt']!r}")
+            dt = float(dt.reshape(()))
+            if not (np.isfinite(dt) and dt > 0):
+                _fail(path, f"attribute 'dt' must be a finite number > 0, got {dt}")
+            meta = {}
+            for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims"):
+                if key in f.attrs:
+                    v = f.attrs[key]
+                    meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
+            if "system" in f.attrs:
+                try:
+                    meta["system"] = json.loads(f.attrs["system"])
+                except (TypeError, ValueError):
+                    _fail(path, "attribute 'system' is not valid JSON")
+    except InvalidInputError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        _fail(path, f"cannot read HDF5 contents ({e}); the file may be truncated or damaged")
+    if meta.get("schema") == SCHEMA and int(meta.get("schema_version", 1)) > SCHEMA_VERSION:
+        _fail(path, f"written with schema version {meta['schema_version']} by a newer phctl; upgrade phctl")
+    return Trajectories(states=states, controls=controls, dt=dt, meta=meta)
+
+
+def write_trajectories(path: str | os.PathLike, data: Trajectories, *, system: dict | None = None,
+                       subsystem_state_dims=None, seed: int | None = None) -> None:
+    """Write atomically: a reader never sees a half-written file."""
+    import h5py
+
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            for name, arr in (("states", data.states), ("controls", data.controls)):
+                if arr is None:
+                    continue
+                arr = np.asarray(arr)
+                chunks = (1, min(arr.shape[1], 1024), arr.shape[2]) if arr.size else None
+                f.create_dataset(name, data=arr, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True)
+            f.attrs["dt"] = float(data.dt)
+            f.attrs["schema"] = SCHEMA
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["phctl_version"] = __version__
+            if system is not None:
+                f.attrs["system"] = json.dumps(system, sort_keys=True)
+            dims = subsystem_state_dims or [data.state_dim]
+            f.attrs["subsystem_state_dims"] = np.asarray(dims, dtype=np.int64)
+            if seed is not None:
+                f.attrs["seed"] = int(seed)

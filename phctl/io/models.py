@@ -1,0 +1,161 @@
+"""Models as store objects.
+
+An object is one JSON header line (compact, sorted keys) followed by a payload:
+
+    {"format": "phctl-object", "format_version": 1, "kind": "phnn", "config": {...},
+     "dtype": "float32", "provenance": {...}, "payload_bytes": N}\n<eqx.tree_serialise_leaves bytes>
+
+    {"format": "phctl-object", "format_version": 1, "kind": "composite",
+     "submodels": [hash, ...], "coupling": {"shape": [n, n], "upper": [[i, j, c_ij], ...]},
+     "provenance": {...}}\n
+
+A composite names its submodels by hash, so one submodel used nine times in a
+chain is stored once; C is kept sparse (its non-zero upper-triangle entries).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+
+from .._version import __version__
+from ..errors import StoreDamagedError
+from .store import Store
+
+FORMAT = "phctl-object"
+FORMAT_VERSION = 1
+
+
+def _encode(header: dict, payload: bytes = b"") -> bytes:
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, **header, "payload_bytes": len(payload)}
+    return json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\n" + payload
+
+
+def decode(data: bytes, digest: str = "?") -> tuple[dict, bytes]:
+    head, sep, payload = data.partition(b"\n")
+    try:
+        header = json.loads(head)
+        ok = sep and isinstance(header, dict) and header.get("format") == FORMAT
+    except (ValueError, UnicodeDecodeError):
+        ok = False
+    if not ok:
+        raise StoreDamagedError(f"object {digest[:12]} is not a phctl model object")
+    if int(header.get("format_version", 0)) > FORMAT_VERSION:
+        raise StoreDamagedError(
+            f"object {digest[:12]} has format version {header['format_version']}, newer than this phctl "
+            f"({FORMAT_VERSION}); upgrade phctl"
+        )
+    if header.get("payload_bytes") != len(payload):
+        raise StoreDamagedError(f"object {digest[:12]} is truncated")
+    return header, payload
+
+
+def encode_phnn(model, provenance: dict) -> bytes:
+    import equinox as eqx
+
+    buf = io.BytesIO()
+    eqx.tree_serialise_leaves(buf, model)
+    header = {
+        "kind": "phnn",
+        "config": model.config.to_json(),
+        "dtype": str(model.J.dtype),
+        "provenance": {"phctl_version": __version__, **provenance},
+    }
+    return _encode(header, buf.getvalue())
+
+
+def coupling_to_json(C: np.ndarray) -> dict:
+    C = np.asarray(C, dtype=np.float64)
+    i, j = np.nonzero(np.triu(C, 1))
+    return {"shape": list(C.shape), "upper": [[int(a), int(b), float(C[a, b])] for a, b in zip(i, j)]}
+
+
+def coupling_from_json(obj: dict) -> np.ndarray:
+    C = np.zeros(tuple(obj["shape"]))
+    for a, b, c in obj["upper"]:
+        C[a, b], C[b, a] = c, -c
+    return C
+
+
+def encode_composite(submodel_hashes: list[str], C: np.ndarray, provenance: dict) -> bytes:
+    header = {
+        "kind": "composite",
+        "submodels": list(submodel_hashes),
+        "coupling": coupling_to_json(C),
+        "provenance": {"phctl_version": __version__, **provenance},
+    }
+    return _encode(header)
+
+
+def read_header(store: Store, digest: str) -> dict:
+    return decode(store.get(digest), digest)[0]
+
+
+def load_model(store: Store, digest: str, _cache: dict | None = None):
+    """Rebuild the model an object holds (a PHNN, or a composite of PHNNs)."""
+    cache = {} if _cache is None else _cache
+    if digest in cache:
+        return cache[digest]
+    header, payload = decode(store.get(digest), digest)
+    if header.get("kind") == "phnn":
+        model = _phnn_from(header, payload, digest)
+    elif header.get("kind") == "composite":
+        from ..systems.composite import Composite
+
+        subs = [load_model(store, h, cache) for h in header["submodels"]]
+        model = Composite(subs, coupling_from_json(header["coupling"]).astype(np.float32))
+    else:
+        raise StoreDamagedError(f"object {digest[:12]} has unknown kind {header.get('kind')!r}")
+    cache[digest] = model
+    return model
+
+
+def _phnn_from(header: dict, payload: bytes, digest: str):
+    import equinox as eqx
+    import jax
+
+    from ..phnn import PHNN, PHNNConfig
+
+    try:
+        config = PHNNConfig(**header["config"])
+        J = np.zeros((config.state_dim, config.state_dim)) if config.structure == "custom" else None
+        skeleton = PHNN(config, J=J, key=jax.random.PRNGKey(0))
+        return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton)
+    except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
+        raise StoreDamagedError(f"object {digest[:12]} cannot be decoded as a PHNN ({e})") from None
+
+
+def submodel_hashes(store: Store, digest: str) -> list[str]:
+    """The PHNN objects a model uses: itself, or a composite's distinct submodels."""
+    header = read_header(store, digest)
+    if header["kind"] == "composite":
+        return list(dict.fromkeys(header["submodels"]))
+    return [digest]
+
+
+def reachable(store: Store) -> set[str]:
+    """Every object a name reaches, directly or through composites."""
+    seen: set[str] = set()
+    stack = list(store.refs().values())
+    while stack:
+        d = stack.pop()
+        if d in seen or not store.path_of(d).exists():
+            continue
+        seen.add(d)
+        try:
+            header = read_header(store, d)
+        except StoreDamagedError:
+            continue  # keep a damaged object reachable: verify reports it, gc must not hide it
+        stack.extend(header.get("submodels", []))
+    return seen
+
+
+def gc(store: Store, *, dry_run: bool = False) -> list[str]:
+    keep = reachable(store)
+    doomed = [d for d in store.list_objects() if d not in keep]
+    if not dry_run:
+        for d in doomed:
+            store.remove(d)
+    return doomed

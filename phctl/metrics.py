@@ -1,0 +1,61 @@
+"""Prediction metrics over whole datasets (paper section 6)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .integrate import rk4_step, rollout
+from .systems.base import AbstractPortHamiltonian
+
+
+def one_step_predictions(model: AbstractPortHamiltonian, x: Float[Array, "B n"], u: Float[Array, "B m"], dt):
+    return jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
+
+
+@eqx.filter_jit
+def one_step_error(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"], dt) -> Float[Array, ""]:
+    """Mean over all transitions of ||RK4(x_t, u_t) - x_{t+1}||: the paper's prediction loss."""
+    n, m = states.shape[-1], controls.shape[-1]
+    pred = one_step_predictions(model, states[:, :-1].reshape(-1, n), controls.reshape(-1, m), dt)
+    return jnp.mean(jnp.linalg.norm(pred - states[:, 1:].reshape(-1, n), axis=-1))
+
+
+def identity_one_step_error(states) -> Float[Array, ""]:
+    """The same error for the predictor x[t+1] = x[t]: the scale to judge a model against."""
+    return jnp.mean(jnp.linalg.norm(states[:, 1:] - states[:, :-1], axis=-1))
+
+
+@eqx.filter_jit
+def predict_trajectories(model, x0: Float[Array, "N n"], controls: Float[Array, "N T m"], dt) -> Float[Array, "N T+1 n"]:
+    return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(x0, controls)
+
+
+def rollout_error(predicted, states) -> Float[Array, ""]:
+    """Mean Euclidean error over the predicted states t = 1..T."""
+    return jnp.mean(jnp.linalg.norm(predicted[:, 1:] - states[:, 1:], axis=-1))
+
+
+@eqx.filter_jit
+def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"]) -> Float[Array, ""]:
+    """max over (x_t, u_t), t < T, of dH/dt - y^T u; <= 0 up to rounding for a PH model."""
+    n, m = states.shape[-1], controls.shape[-1]
+    x, u = states[:, :-1].reshape(-1, n), controls.reshape(-1, m)
+    return jnp.max(jax.vmap(model.power_violation)(x, u))
+
+
+def evaluate(model, states, controls, dt) -> tuple[dict[str, float], jnp.ndarray]:
+    """All metrics of a model on a dataset, and its predicted trajectories."""
+    states, controls = jnp.asarray(states), jnp.asarray(controls)
+    dt = jnp.asarray(dt, states.dtype)
+    predicted = predict_trajectories(model, states[:, 0], controls, dt)
+    metrics = {
+        "one_step_error": float(one_step_error(model, states, controls, dt)),
+        "identity_one_step_error": float(identity_one_step_error(states)),
+        "rollout_error": float(rollout_error(predicted, states)),
+        "mean_state_norm": float(jnp.mean(jnp.linalg.norm(states[:, 1:], axis=-1))),
+        "max_power_violation": float(max_power_violation(model, predicted, controls)),
+    }
+    return metrics, predicted

@@ -1,0 +1,68 @@
+"""The port-Hamiltonian form shared by true systems, learned models and composites.
+
+    dx/dt = (J(x) - R(x)) grad H(x) + G(x) u,      y = G(x)^T grad H(x)
+
+A concrete system supplies ``hamiltonian``, ``structure`` (J), ``dissipation`` (R)
+and ``input_matrix`` (G) for one state ``x`` of shape (n,) (callers ``jax.vmap``
+over batches); everything else follows from them.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+class AbstractPortHamiltonian(eqx.Module):
+    """A port-Hamiltonian system in explicit state-input-output form.
+
+    Concrete classes also provide ``state_dim`` (n) and ``control_dim`` (m), as
+    static fields or properties.
+    """
+
+    @abc.abstractmethod
+    def hamiltonian(self, x: Float[Array, " n"]) -> Float[Array, ""]:
+        """The stored energy H(x)."""
+
+    @abc.abstractmethod
+    def structure(self, x: Float[Array, " n"]) -> Float[Array, "n n"]:
+        """The skew-symmetric interconnection J(x)."""
+
+    @abc.abstractmethod
+    def dissipation(self, x: Float[Array, " n"]) -> Float[Array, "n n"]:
+        """The symmetric positive semi-definite dissipation R(x)."""
+
+    @abc.abstractmethod
+    def input_matrix(self, x: Float[Array, " n"]) -> Float[Array, "n m"]:
+        """The input matrix G(x)."""
+
+    def grad_hamiltonian(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
+        return jax.grad(self.hamiltonian)(x)
+
+    def vector_field_from_grad(
+        self, x: Float[Array, " n"], h: Float[Array, " n"], u: Float[Array, " m"]
+    ) -> Float[Array, " n"]:
+        """(J - R) h + G u for a given h = grad H(x); composites reuse h."""
+        return (self.structure(x) - self.dissipation(x)) @ h + self.input_matrix(x) @ u
+
+    def vector_field(self, x: Float[Array, " n"], u: Float[Array, " m"]) -> Float[Array, " n"]:
+        return self.vector_field_from_grad(x, self.grad_hamiltonian(x), u)
+
+    def output(self, x: Float[Array, " n"]) -> Float[Array, " m"]:
+        """The power-conjugate output y = G(x)^T grad H(x)."""
+        return self.input_matrix(x).T @ self.grad_hamiltonian(x)
+
+    def power_violation(self, x: Float[Array, " n"], u: Float[Array, " m"]) -> Float[Array, ""]:
+        """dH/dt - y^T u at (x, u), computed pointwise as grad H . f - y . u.
+
+        Passivity of the port-Hamiltonian form makes this equal to
+        h^T J h - h^T R h <= 0 up to rounding, whatever H is.
+        """
+        h = self.grad_hamiltonian(x)
+        f = self.vector_field_from_grad(x, h, u)
+        y = self.input_matrix(x).T @ h
+        return jnp.dot(h, f) - jnp.dot(y, u)
