@@ -104,3 +104,61 @@ def sample_transitions(states: np.ndarray, controls: np.ndarray, count: int, see
     idx = np.random.default_rng(seed).choice(total, size=count, replace=False)
     i, t = np.divmod(idx, T1 - 1)
     return states[i, t], controls[i, t], states[i, t + 1]
+
+
+def refine_coupling_rk4(subsystems, x, u, xn, dt: float, C0: np.ndarray, block_mask: np.ndarray | None = None,
+                        *, iterations: int = 8) -> np.ndarray:
+    """Gauss-Newton on the RK4 one-step residual, started from ``C0`` (the least-squares fit).
+
+    The forward difference (x' - x) / dt in the least-squares equations carries an
+    O(dt) bias; the residual RK4(x, u; C) - x' has none, and is nearly linear in C,
+    so a few steps converge. Computed in the dtype of ``x``.
+    """
+    subsystems = tuple(subsystems)
+    dims = tuple(s.state_dim for s in subsystems)
+    entries = free_entries(dims, block_mask)
+    if not entries:
+        return np.asarray(C0)
+    a = np.array([e[0] for e in entries])
+    b = np.array([e[1] for e in entries])
+    x, u, xn = jnp.asarray(x), jnp.asarray(u), jnp.asarray(xn)
+    dtype = x.dtype
+    c = jnp.asarray(np.asarray(C0)[a, b], dtype)
+    step = _gauss_newton_step(subsystems, a, b, sum(dims), dtype)
+    for _ in range(iterations):
+        delta = step(c, x, u, xn, jnp.asarray(dt, dtype))
+        c = c + delta
+        if float(jnp.max(jnp.abs(delta))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
+            break
+    C = np.zeros(np.shape(C0))
+    C[a, b], C[b, a] = np.asarray(c, np.float64), -np.asarray(c, np.float64)
+    return C
+
+
+def _gauss_newton_step(subsystems, a, b, nc, dtype):
+    from .integrate import rk4_step
+
+    def residual(c, x, u, xn, dt):
+        C = jnp.zeros((nc, nc), dtype).at[a, b].set(c).at[b, a].set(-c)
+        model = Composite(subsystems, C)
+        pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
+        return ((pred - xn) / dt).reshape(-1)
+
+    @jax.jit
+    def step(c, x, u, xn, dt):
+        r = residual(c, x, u, xn, dt)
+        Jm = jax.jacfwd(residual)(c, x, u, xn, dt)
+        return jnp.linalg.lstsq(Jm, -r)[0]
+
+    return step
+
+
+def fit_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None,
+                 method: str = "rk4") -> np.ndarray:
+    """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default)."""
+    if method not in ("rk4", "euler"):
+        raise InvalidInputError(f"--method must be 'rk4' or 'euler', got {method!r}")
+    C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask)
+    if method == "rk4":
+        C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask)
+    return C

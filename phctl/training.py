@@ -28,6 +28,7 @@ class TrainOptions:
     batch_size: int = 32
     learning_rate: float = 1e-3
     seed: int = 0
+    schedule: str = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
 
     def __post_init__(self):
         if self.steps < 1:
@@ -36,6 +37,14 @@ class TrainOptions:
             raise InvalidInputError(f"--batch-size must be >= 1, got {self.batch_size}")
         if not self.learning_rate > 0:
             raise InvalidInputError(f"--lr must be > 0, got {self.learning_rate}")
+        if self.schedule not in ("constant", "cosine"):
+            raise InvalidInputError(f"--schedule must be 'constant' or 'cosine', got {self.schedule!r}")
+
+    def optimiser(self):
+        lr = self.learning_rate
+        if self.schedule == "cosine":
+            lr = optax.cosine_decay_schedule(self.learning_rate, self.steps)
+        return optax.adam(lr)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -100,7 +109,7 @@ def train(
     if x.shape[0] == 0:
         raise InvalidInputError("training data hold no transitions")
     dt = jnp.asarray(dt, x.dtype)
-    optimiser = optax.adam(options.learning_rate)
+    optimiser = options.optimiser()
     params, static = eqx.partition(model, trainable_filter(model))
     opt_state = optimiser.init(params)
     key = _batch_key(options.seed)

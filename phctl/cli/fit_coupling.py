@@ -18,17 +18,19 @@ def fit_coupling(
     out: Annotated[Optional[Path], typer.Option("--out", help="Write the learned C here (.npy).")] = None,
     mask: Annotated[Optional[Path], typer.Option(help="k x k 0/1 matrix (.npy): which subsystem pairs may couple.")] = None,
     chain: Annotated[bool, typer.Option("--chain", help="Only neighbours i, i+1 may couple.")] = False,
+    method: Annotated[str, typer.Option(help="rk4: least squares refined by Gauss-Newton on the RK4 step; "
+                                        "euler: the paper's least squares alone.")] = "rk4",
     name: NameOption = None,
     store: StoreOption = None,
 ) -> None:
     """Least-squares fit of C (paper 5.2); stores the composite, last stdout line its hash."""
     digest, _ = run_fit_coupling(refs, data, transitions=transitions, seed=seed, out=out, mask=mask, chain=chain,
-                                 name=name, store=store)
+                                 method=method, name=name, store=store)
     emit(digest)
 
 
-def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, chain=False, name=None,
-                     store=None):
+def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, chain=False, method="rk4",
+                     name=None, store=None):
     """Fit C, store the composite (and write --out); returns (hash, C)."""
     check_name_early(name)
     check_output_path(out, (".npy",))
@@ -36,9 +38,11 @@ def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, 
 
     if mask is not None and chain:
         raise InvalidInputError("give --mask or --chain, not both")
+    if method not in ("rk4", "euler"):
+        raise InvalidInputError(f"--method must be 'rk4' or 'euler', got {method!r}")
     import numpy as np
 
-    from ..coupling import chain_mask, fit_coupling_lstsq, sample_transitions
+    from ..coupling import chain_mask, fit_coupling, sample_transitions
     from ..io.hdf5 import read_trajectories
     from ..io.models import encode_composite
     from ..systems import Composite
@@ -61,11 +65,11 @@ def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, 
         warn(message)
     x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(sum(m.control_dim for m in models)),
                                   transitions, seed)
-    x32, u32, _ = as_float32(x, u, xn)
-    C = fit_coupling_lstsq(models, x32, u32, xn, traj.dt, block_mask)
+    x32, u32, xn32 = as_float32(x, u, xn)
+    C = fit_coupling(models, x32, u32, xn32, traj.dt, block_mask, method)
     provenance = {
         "coupling_source": "fit",
-        "method": "lstsq-euler",
+        "method": method,
         "data_sha256": traj.content_hash(),
         "transitions": transitions,
         "seed": seed,

@@ -17,6 +17,7 @@ def train(
     batch_size: Annotated[int, typer.Option(help="Transitions per minibatch.")] = 32,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and minibatches.")] = 0,
+    schedule: Annotated[str, typer.Option(help="Learning rate: cosine (from --lr down to 0) or constant (the paper's).")] = "cosine",
     eval_every: Annotated[int, typer.Option(help="Also evaluate --test every N steps (0: only at the end).")] = 0,
     width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
     depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
@@ -31,14 +32,14 @@ def train(
 ) -> None:
     """Train a port-Hamiltonian neural network; the last stdout line is its hash."""
     digest, _ = run_train(
-        data, test=test, steps=steps, batch_size=batch_size, lr=lr, seed=seed, eval_every=eval_every,
+        data, test=test, steps=steps, batch_size=batch_size, lr=lr, seed=seed, schedule=schedule, eval_every=eval_every,
         width=width, depth=depth, activation=activation, dissipation=dissipation, input_matrix=input_matrix,
         structure=structure, structure_file=structure_file, name=name, store=store, quiet=quiet,
     )
     emit(digest)
 
 
-def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, seed=0, eval_every=0, width=32,
+def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, seed=0, schedule="cosine", eval_every=0, width=32,
               depth=2, activation="tanh", dissipation="mlp", input_matrix="constant", structure="canonical",
               structure_file=None, name=None, store=None, quiet=False) -> tuple[str, dict]:
     """Train, store and optionally name a submodel; returns (hash, provenance)."""
@@ -48,7 +49,7 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
     from ..training import TrainOptions
     from .common import as_float32, check_data_matches, load_matrix, open_store
 
-    options = TrainOptions(steps=steps, batch_size=batch_size, learning_rate=lr, seed=seed)
+    options = TrainOptions(steps=steps, batch_size=batch_size, learning_rate=lr, seed=seed, schedule=schedule)
     train_data = read_trajectories(data)
     test_data = read_trajectories(test) if test is not None else None
     J = load_matrix(structure_file, "structure") if structure_file is not None else None

@@ -1,0 +1,53 @@
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
+S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
+
+
+@pytest.fixture
+def x64():
+    """Exact identities are checked in float64."""
+    with jax.enable_x64(True):
+        yield
+
+
+def run_cli(*args, cwd=None):
+    """phctl as a user runs it: a real process. Returns (exit code, stdout, stderr)."""
+    p = subprocess.run([sys.executable, "-m", "phctl", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    return p.returncode, p.stdout, p.stderr
+
+
+@pytest.fixture
+def cli(capsys):
+    """phctl in-process (fast): returns (exit code, stdout, stderr)."""
+    from phctl.cli import main
+
+    def call(*args):
+        capsys.readouterr()
+        code = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return call
+
+
+@pytest.fixture(scope="session")
+def small_data(tmp_path_factory):
+    """Small datasets and two briefly trained submodels in a store, made through the CLI."""
+    from phctl.cli import main
+
+    d = tmp_path_factory.mktemp("data")
+    store = d / "store"
+    assert main(["simulate", str(d / "s1.h5"), "-s", S1, "--trajectories", "8", "--steps", "60", "--seed", "1"]) == 0
+    assert main(["simulate", str(d / "s2.h5"), "-s", S2, "--trajectories", "8", "--steps", "60", "--control", "sine", "--seed", "2"]) == 0
+    assert main(["chain-coupling", "2", str(d / "C.npy")]) == 0
+    assert main(["simulate", str(d / "c.h5"), "-s", S1, "-s", S2, "--coupling", str(d / "C.npy"), "--trajectories", "4",
+                 "--steps", "60", "--control", "sine", "--control-on", "2", "--seed", "3"]) == 0
+    for i in (1, 2):
+        assert main(["train", "--data", str(d / f"s{i}.h5"), "--steps", "300", "--name", f"m{i}", "--store", str(store), "-q"]) == 0
+    return {"dir": d, "store": store, "C": np.load(d / "C.npy")}
