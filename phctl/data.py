@@ -48,7 +48,7 @@ class Trajectories:
         u = self.controls_or_zeros(m)
         return (
             self.states[:, :-1].reshape(-1, n),
-            u.reshape(-1, u.shape[-1]),
+            u.reshape(self.num_trajectories * self.num_steps, u.shape[-1]),
             self.states[:, 1:].reshape(-1, n),
         )
 

@@ -18,9 +18,16 @@ def one_step_predictions(model: AbstractPortHamiltonian, x: Float[Array, "B n"],
 @eqx.filter_jit
 def one_step_error(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"], dt) -> Float[Array, ""]:
     """Mean over all transitions of ||RK4(x_t, u_t) - x_{t+1}||: the paper's prediction loss."""
-    n, m = states.shape[-1], controls.shape[-1]
-    pred = one_step_predictions(model, states[:, :-1].reshape(-1, n), controls.reshape(-1, m), dt)
-    return jnp.mean(jnp.linalg.norm(pred - states[:, 1:].reshape(-1, n), axis=-1))
+    x, u, xn = _flat_transitions(states, controls)
+    pred = one_step_predictions(model, x, u, dt)
+    return jnp.mean(jnp.linalg.norm(pred - xn, axis=-1))
+
+
+def _flat_transitions(states, controls):
+    # Explicit sizes: reshape(-1, 0) is ambiguous for systems without inputs.
+    N, T1, n = states.shape
+    B = N * (T1 - 1)
+    return states[:, :-1].reshape(B, n), controls.reshape(B, controls.shape[-1]), states[:, 1:].reshape(B, n)
 
 
 def identity_one_step_error(states) -> Float[Array, ""]:
@@ -41,8 +48,7 @@ def rollout_error(predicted, states) -> Float[Array, ""]:
 @eqx.filter_jit
 def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"]) -> Float[Array, ""]:
     """max over (x_t, u_t), t < T, of dH/dt - y^T u; <= 0 up to rounding for a PH model."""
-    n, m = states.shape[-1], controls.shape[-1]
-    x, u = states[:, :-1].reshape(-1, n), controls.reshape(-1, m)
+    x, u, _ = _flat_transitions(states, controls)
     return jnp.max(jax.vmap(model.power_violation)(x, u))
 
 
