@@ -41,10 +41,7 @@ class TrainOptions:
             raise InvalidInputError(f"--schedule must be 'constant' or 'cosine', got {self.schedule!r}")
 
     def optimiser(self):
-        lr = self.learning_rate
-        if self.schedule == "cosine":
-            lr = optax.cosine_decay_schedule(self.learning_rate, self.steps)
-        return optax.adam(lr)
+        return make_optimiser(self.learning_rate, self.schedule, self.steps)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -54,6 +51,11 @@ class TrainOptions:
 class TrainResult:
     model: PHNN
     history: list[dict]  # one entry per block: step, train_loss, and test_error when evaluated
+
+
+def make_optimiser(learning_rate: float, schedule: str, steps: int):
+    lr = optax.cosine_decay_schedule(learning_rate, steps) if schedule == "cosine" else learning_rate
+    return optax.adam(lr)
 
 
 def one_step_loss(model, x, u, xn, dt):
@@ -72,7 +74,10 @@ def _batch_key(seed: int):
 
 
 @eqx.filter_jit
-def _run_block(params, static, opt_state, key, first_step, data, dt, *, optimiser, steps, batch_size):
+def _run_block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size):
+    # The optimiser is rebuilt from hashable settings so that compiled blocks are
+    # reused across calls (an optax object would be a new static argument each time).
+    optimiser = make_optimiser(*optimiser_spec)
     x, u, xn = data
 
     def step(carry, s):
@@ -120,7 +125,8 @@ def train(
         n = min(block, options.steps - done)
         params, opt_state, loss = _run_block(
             params, static, opt_state, key, jnp.asarray(done), (x, u, xn), dt,
-            optimiser=optimiser, steps=n, batch_size=options.batch_size,
+            optimiser_spec=(options.learning_rate, options.schedule, options.steps), steps=n,
+            batch_size=options.batch_size,
         )
         done += n
         loss = float(loss)
