@@ -74,15 +74,17 @@ def demo(
     from .common import stdout_console
 
     t = Table(title="phctl demo: the paper's experiment (Neary & Topcu 2023) on sample_data/")
-    for c in ("model", "one-step error", "/ identity's", "rollout error", "max dH/dt - y.u"):
+    for c in ("model", "one-step", "vs identity", "rollout", "max dH/dt-y.u"):
         t.add_column(c, justify="right" if c != "model" else "left", no_wrap=True)
     for label, data_name, m in rows:
-        t.add_row(f"{label} ({data_name})", f"{m['one_step_error']:.3g}",
+        t.add_row(label, f"{m['one_step_error']:.3g}",
                   f"{m['one_step_error'] / m['identity_one_step_error']:.2%}", f"{m['rollout_error']:.3g}",
                   f"{m['max_power_violation']:.2g}")
     out = stdout_console()
     out.print(t)
-    out.print("'/ identity's': one-step error relative to predicting x[t+1] = x[t]; "
-              "max dH/dt - y.u <= 0 means the model is passive", markup=False)
+    out.print("test data: smd1_test.h5, smd2_test.h5, composite_test.h5 (20 trajectories of 500 steps each)\n"
+              "one-step / rollout: mean Euclidean error of one RK4 step / of the whole predicted trajectory; "
+              "vs identity: one-step error relative to predicting x[t+1] = x[t]; "
+              "max dH/dt-y.u <= 0: the model is passive", markup=False)
     out.print(f"fitted C: largest entry-wise error against the true C {np.max(np.abs(C - C_true)):.2e}")
     out.print("models are named demo-smd1, demo-smd2, demo-known-C, demo-fitted-C (see 'phctl store ls')")
