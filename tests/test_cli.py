@@ -284,3 +284,13 @@ def test_minimal_file_without_controls(cli, tmp_path):
     code, out, err = cli("rollout", digest[:6], "--data", tmp_path / "plain.h5", "--store", store, "--json")
     assert code == 0, err
     assert json.loads(out)["max_power_violation"] <= 1e-6
+
+
+def test_help_does_not_import_jax():
+    import subprocess
+    import sys
+
+    code = ("import sys; from phctl.cli import main; rc = main(['--help']); "
+            "rc2 = main(['train', '--bogus']); print(rc, rc2, 'jax' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.stdout.strip().splitlines()[-1] == "0 2 False"

@@ -1,0 +1,55 @@
+"""The paper's setup end to end, against the acceptance targets (slow: about 2 minutes)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import S1, S2
+
+pytestmark = pytest.mark.slow
+
+
+def test_paper_setup(cli, tmp_path):
+    w, store = tmp_path, ("--store", tmp_path / "store")
+    sims = [
+        ("s1_train", ["-s", S1, "--seed", "11"]), ("s1_test", ["-s", S1, "--trajectories", "20", "--seed", "12"]),
+        ("s2_train", ["-s", S2, "--control", "sine", "--seed", "13"]),
+        ("s2_test", ["-s", S2, "--trajectories", "20", "--control", "sine", "--seed", "14"]),
+    ]
+    for name, args in sims:
+        assert cli("simulate", w / f"{name}.h5", *args)[0] == 0
+    assert cli("chain-coupling", "2", w / "C2.npy")[0] == 0
+    assert cli("chain-coupling", "10", w / "C10.npy")[0] == 0
+    composite = ["-s", S1, "-s", S2, "--coupling", w / "C2.npy", "--control", "sine", "--control-on", "2"]
+    assert cli("simulate", w / "c_test.h5", *composite, "--trajectories", "20", "--seed", "15")[0] == 0
+    assert cli("simulate", w / "c_fit.h5", *composite, "--trajectories", "5", "--seed", "16")[0] == 0
+    assert cli("simulate", w / "chain.h5", "-s", f"9*{S1}", "-s", S2, "--coupling", w / "C10.npy", "--trajectories",
+               "20", "--steps", "2000", "--control", "sine", "--control-on", "10", "--seed", "17")[0] == 0
+    for i in (1, 2):
+        assert cli("train", "--data", w / f"s{i}_train.h5", "--name", f"sub{i}", "-q", *store)[0] == 0
+    assert cli("compose", "sub1", "sub2", "--coupling", w / "C2.npy", "--name", "known", *store)[0] == 0
+    assert cli("compose", *["sub1"] * 9, "sub2", "--coupling", w / "C10.npy", "--name", "chain", *store)[0] == 0
+
+    def metrics(ref, data):
+        code, out, err = cli("rollout", ref, "--data", w / f"{data}.h5", "--json", *store)
+        assert code == 0, err
+        return json.loads(out)
+
+    for ref, data, limit in (("sub1", "s1_test", 0.02), ("sub2", "s2_test", 0.02), ("known", "c_test", 0.05)):
+        m = metrics(ref, data)
+        assert m["one_step_error"] < limit * m["identity_one_step_error"], (ref, m)
+        assert m["max_power_violation"] <= 0
+    m = metrics("chain", "chain")
+    assert m["one_step_error"] < 0.05 * m["identity_one_step_error"]
+    assert m["rollout_error"] < 0.10 * m["mean_state_norm"]
+
+    C = np.load(w / "C2.npy")
+    errors = []
+    for seed in range(5):
+        assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--seed", seed, "--out",
+                   w / f"C_{seed}.npy", *store)[0] == 0
+        errors.append(np.abs(np.load(w / f"C_{seed}.npy") - C))
+    errors = np.stack(errors)
+    assert np.median(errors, axis=0).max() <= 1.2e-2
+    assert errors.max() <= 3e-2
