@@ -1,4 +1,4 @@
-"""The paper's setup end to end, against the acceptance targets (slow: about 2 minutes)."""
+"""The paper's setup end to end, against the acceptance targets of the core issue (about 40 s)."""
 
 import json
 
@@ -7,7 +7,6 @@ import pytest
 
 from conftest import S1, S2
 
-pytestmark = pytest.mark.slow
 
 
 def test_paper_setup(cli, tmp_path):
