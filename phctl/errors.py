@@ -50,6 +50,20 @@ class NumericalError(PhctlError):
     label = "numerical failure"
 
 
+class VersionError(PhctlError):
+    """A file or object was written by a newer phctl, in a format this one cannot read."""
+
+    exit_code = 7
+    label = "newer format"
+
+
+class WriteFailedError(PhctlError):
+    """An output could not be written (disk full, read-only, permissions); nothing was left."""
+
+    exit_code = 8
+    label = "write failed"
+
+
 EXIT_CODES = {
     0: "success",
     1: "internal error (a bug in phctl: rerun with --debug and report the traceback)",
@@ -58,5 +72,7 @@ EXIT_CODES = {
     ReferenceNotFoundError.exit_code: "unknown or ambiguous model reference",
     StoreDamagedError.exit_code: "store damage: an object does not match its hash",
     NumericalError.exit_code: "numerical failure: training or prediction diverged",
+    VersionError.exit_code: "written by a newer phctl: upgrade phctl",
+    WriteFailedError.exit_code: "an output could not be written (disk full, read-only, permissions)",
     130: "interrupted",
 }

@@ -15,6 +15,7 @@ from typing import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from .errors import InvalidInputError, NumericalError
@@ -50,7 +51,21 @@ class TrainOptions:
 @dataclasses.dataclass
 class TrainResult:
     model: PHNN
-    history: list[dict]  # one entry per block: step, train_loss, and test_error when evaluated
+    history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error if evaluated
+
+
+@dataclasses.dataclass
+class TrainState:
+    """Where training stands after ``step`` steps: enough to continue bit-identically."""
+
+    params: PHNN  # the trainable leaves (eqx.partition of the model)
+    opt_state: object
+    step: int
+    history: list[dict]
+    pending_losses: list[float]  # per-step losses since the last history entry
+
+
+LOG_EVERY = 1000
 
 
 def make_optimiser(learning_rate: float, schedule: str, steps: int):
@@ -90,7 +105,12 @@ def _run_block(params, static, opt_state, key, first_step, data, dt, *, optimise
         return (optax.apply_updates(params, updates), opt_state), loss
 
     (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), first_step + jnp.arange(steps))
-    return params, opt_state, jnp.mean(losses)
+    return params, opt_state, losses
+
+
+def initial_state(model: PHNN, options: TrainOptions) -> TrainState:
+    params, _ = eqx.partition(model, trainable_filter(model))
+    return TrainState(params, options.optimiser().init(params), 0, [], [])
 
 
 def train(
@@ -101,46 +121,66 @@ def train(
     *,
     evaluate: Callable[[PHNN], float] | None = None,
     eval_every: int = 0,
-    block_size: int = 1000,
+    block_size: int = LOG_EVERY,
     on_block: Callable[[dict], None] | None = None,
+    resume: TrainState | None = None,
+    checkpoint_every: int = 0,
+    on_checkpoint: Callable[[TrainState], None] | None = None,
 ) -> TrainResult:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
     ``evaluate(model) -> float`` (a held-out error) runs every ``eval_every`` steps
-    when that is > 0, and always at the end. ``on_block`` receives each history
-    entry (for a progress display).
+    when that is > 0, and always at the end. ``on_block`` receives a progress dict
+    after each compiled block. ``on_checkpoint`` receives the state every
+    ``checkpoint_every`` steps; passing such a state as ``resume`` continues to
+    exactly the model an uninterrupted run gives (blocks, checkpoints and logging
+    never change what is computed: the batch of step s depends on s alone).
     """
     x, u, xn = (jnp.asarray(a) for a in transitions)
     if x.shape[0] == 0:
         raise InvalidInputError("training data hold no transitions")
     dt = jnp.asarray(dt, x.dtype)
-    optimiser = options.optimiser()
-    params, static = eqx.partition(model, trainable_filter(model))
-    opt_state = optimiser.init(params)
+    _, static = eqx.partition(model, trainable_filter(model))
+    state = resume if resume is not None else initial_state(model, options)
+    params, opt_state, done = state.params, state.opt_state, state.step
+    history, pending = list(state.history), list(state.pending_losses)
     key = _batch_key(options.seed)
-    block = min(block_size, eval_every) if eval_every > 0 else block_size
-    history: list[dict] = []
-    done = 0
+    spec = (options.learning_rate, options.schedule, options.steps)
+
+    def next_boundary(step: int) -> int:
+        """The nearest step > ``step`` where a block must end (log, eval, checkpoint, or the end)."""
+        ends = [options.steps, (step // block_size + 1) * block_size, (step // LOG_EVERY + 1) * LOG_EVERY]
+        for every in (eval_every, checkpoint_every):
+            if every > 0:
+                ends.append((step // every + 1) * every)
+        return min(ends)
+
     while done < options.steps:
-        n = min(block, options.steps - done)
-        params, opt_state, loss = _run_block(
+        n = next_boundary(done) - done
+        params, opt_state, losses = _run_block(
             params, static, opt_state, key, jnp.asarray(done), (x, u, xn), dt,
-            optimiser_spec=(options.learning_rate, options.schedule, options.steps), steps=n,
-            batch_size=options.batch_size,
+            optimiser_spec=spec, steps=n, batch_size=options.batch_size,
         )
         done += n
-        loss = float(loss)
-        if not jnp.isfinite(loss):
+        losses = np.asarray(losses, np.float64)
+        if not np.all(np.isfinite(losses)):
             raise NumericalError(
-                f"training diverged: the loss became {loss} by step {done}; lower --lr, "
-                "or rescale the data (float32 overflows above about 1e38)"
+                f"training diverged: the loss became {losses[~np.isfinite(losses)][0]} by step {done}; "
+                "lower --lr, or rescale the data (float32 overflows above about 1e38)"
             )
-        entry = {"step": done, "train_loss": loss}
-        if evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps):
-            entry["test_error"] = float(evaluate(eqx.combine(params, static)))
-        history.append(entry)
+        pending.extend(losses.tolist())
+        progress = {"step": done, "train_loss": float(losses.mean())}
+        evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps)
+        if done % LOG_EVERY == 0 or done == options.steps or evaluated:
+            entry = {"step": done, "train_loss": float(np.mean(pending))}
+            pending = []
+            if evaluated:
+                entry["test_error"] = progress["test_error"] = float(evaluate(eqx.combine(params, static)))
+            history.append(entry)
         if on_block is not None:
-            on_block(entry)
+            on_block(progress)
+        if on_checkpoint is not None and checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
+            on_checkpoint(TrainState(params, opt_state, done, list(history), list(pending)))
     model = eqx.combine(params, static)
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
     if not all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in leaves):

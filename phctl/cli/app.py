@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from .. import __version__
-from . import chain_coupling, compose, demo, fit_coupling, rollout, simulate, store, train
+from . import bound, chain_coupling, compose, demo, fit_coupling, rollout, simulate, store, train
 
 app = typer.Typer(
     name="phctl",
@@ -40,6 +40,7 @@ app.command("train")(train.train)
 app.command("compose")(compose.compose)
 app.command("fit-coupling")(fit_coupling.fit_coupling)
 app.command("rollout")(rollout.rollout)
+app.command("bound")(bound.bound)
 app.command("chain-coupling")(chain_coupling.chain_coupling)
 app.command("demo")(demo.demo)
 app.add_typer(store.app, name="store")

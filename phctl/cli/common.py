@@ -168,3 +168,22 @@ def driven_subsystems(data, control_dims: tuple[int, ...]) -> list[bool]:
         return [False] * len(control_dims)
     o = np.concatenate([[0], np.cumsum(control_dims)]).astype(int)
     return [bool(channels[o[i] : o[i + 1]].any()) for i in range(len(control_dims))]
+
+
+def store_composite(store, hashes: list[str], C, provenance: dict, name: str | None) -> str:
+    """Write a composite object (and its name) under the store's writer lock.
+
+    Under the lock gc cannot run, so checking that the submodels are still there
+    makes sure the composite never references a deleted object.
+    """
+    from ..errors import StoreDamagedError
+    from ..io.models import encode_composite
+
+    with store.lock():
+        gone = [h for h in dict.fromkeys(hashes) if not store.path_of(h).exists()]
+        if gone:
+            raise StoreDamagedError(f"submodel {gone[0][:12]} was removed while this command ran (by gc?); rerun it")
+        digest = store.put(encode_composite(hashes, C, provenance))
+        if name:
+            store.set_ref(name, digest)
+    return digest

@@ -24,12 +24,13 @@ def compose(
 def run_compose(refs, coupling, *, data=None, name=None, store=None) -> str:
     """Check C against the submodels, store the composite; returns its hash."""
     check_name_early(name)
-    from ..io.models import encode_composite
-    from ..systems import check_coupling
-    from .common import check_data_matches, driven_subsystems, input_warning, load_matrix, open_store, resolve_models
+    from .common import load_matrix, open_store
 
     st = open_store(store)
     C = load_matrix(coupling)
+    from ..systems import check_coupling
+    from .common import check_data_matches, driven_subsystems, input_warning, resolve_models, store_composite
+
     hashes, models = resolve_models(st, refs)
     check_coupling(C, tuple(m.state_dim for m in models))
     driven = None
@@ -46,9 +47,7 @@ def run_compose(refs, coupling, *, data=None, name=None, store=None) -> str:
     import hashlib
 
     provenance = {"coupling_source": "given", "coupling_sha256": hashlib.sha256(C.tobytes()).hexdigest()}
-    digest = st.put(encode_composite(hashes, C, provenance))
-    if name:
-        st.set_ref(name, digest)
+    digest = store_composite(st, hashes, C, provenance, name)
     note(f"composed {len(hashes)} submodels ({len(set(hashes))} distinct) into a {C.shape[0]}-dimensional model"
          + (f"; named {name}" if name else ""))
     return digest

@@ -44,10 +44,9 @@ def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, 
 
     from ..coupling import chain_mask, fit_coupling, sample_transitions
     from ..io.hdf5 import read_trajectories
-    from ..io.models import encode_composite
     from ..systems import Composite
     from .common import (as_float32, check_data_matches, driven_subsystems, input_warning, load_matrix,
-                         open_store, resolve_models)
+                         open_store, resolve_models, store_composite)
 
     st = open_store(store)
     hashes, models = resolve_models(st, refs)
@@ -75,15 +74,13 @@ def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, 
         "seed": seed,
         "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
     }
-    digest = st.put(encode_composite(hashes, C, provenance))
     if out is not None:
         from ..io.atomic import atomic_path
 
         with atomic_path(out) as tmp:
             with open(tmp, "wb") as f:
                 np.save(f, C)
-    if name:
-        st.set_ref(name, digest)
+    digest = store_composite(st, hashes, C, provenance, name)
     with np.printoptions(precision=4, suppress=True, linewidth=120):
         note(f"fitted C from {transitions} transitions:\n{C}" if nc <= 8 else
              f"fitted C ({nc}x{nc}) from {transitions} transitions; largest entry {np.max(np.abs(C)):.4g}")

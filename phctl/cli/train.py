@@ -26,6 +26,8 @@ def train(
     input_matrix: Annotated[str, typer.Option("--input", help="G(x): constant, mlp or none.")] = "constant",
     structure: Annotated[str, typer.Option(help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)).")] = "canonical",
     structure_file: Annotated[Optional[Path], typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")] = None,
+    checkpoint_every: Annotated[int, typer.Option(help="Save a checkpoint in the store every N steps (0: never).")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from this run's checkpoint, if there is one.")] = False,
     name: NameOption = None,
     store: StoreOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -35,13 +37,15 @@ def train(
         data, test=test, steps=steps, batch_size=batch_size, lr=lr, seed=seed, schedule=schedule, eval_every=eval_every,
         width=width, depth=depth, activation=activation, dissipation=dissipation, input_matrix=input_matrix,
         structure=structure, structure_file=structure_file, name=name, store=store, quiet=quiet,
+        checkpoint_every=checkpoint_every, resume=resume,
     )
     emit(digest)
 
 
 def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, seed=0, schedule="cosine", eval_every=0, width=32,
               depth=2, activation="tanh", dissipation="mlp", input_matrix="constant", structure="canonical",
-              structure_file=None, name=None, store=None, quiet=False) -> tuple[str, dict]:
+              structure_file=None, name=None, store=None, quiet=False, checkpoint_every=0,
+              resume=False) -> tuple[str, dict]:
     """Train, store and optionally name a submodel; returns (hash, provenance)."""
     check_name_early(name)
     from ..io.hdf5 import read_trajectories
@@ -80,10 +84,23 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
         ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, jnp.float32)
         evaluate = lambda m: one_step_error(m, ts, tu, tdt)  # noqa: E731
 
+    from ..errors import InvalidInputError
+    from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
+    from ..training import initial_state
+
+    if checkpoint_every < 0 or eval_every < 0:
+        raise InvalidInputError("--checkpoint-every and --eval-every must be >= 0")
+    key = checkpoint_key(data=train_data.content_hash(), config=config.to_json(), options=options.to_json(),
+                         structure=None if J is None else J.tolist(),
+                         test=None if test_data is None else test_data.content_hash(), eval_every=eval_every)
+    state = load_checkpoint(st, key, initial_state(model, options)) if resume else None
+    if resume:
+        note(f"resuming from step {state.step}" if state else "no checkpoint of this run found: starting at step 0")
     start = time.perf_counter()
-    with _progress(options.steps, quiet) as on_block:
+    with _progress(options.steps, quiet, 0 if state is None else state.step) as on_block:
         result = fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, eval_every=eval_every,
-                     on_block=on_block)
+                     on_block=on_block, resume=state, checkpoint_every=checkpoint_every,
+                     on_checkpoint=lambda s: save_checkpoint(st, key, s))
     elapsed = time.perf_counter() - start
 
     states32, controls32 = as_float32(train_data.states, train_data.controls_or_zeros(config.control_dim))
@@ -105,9 +122,11 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
         provenance["test_sha256"] = test_data.content_hash()
         provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
         provenance["losses"]["test_identity_one_step_error"] = float(identity_one_step_error(test_data.states))
-    digest = st.put(encode_phnn(result.model, provenance))
-    if name:
-        st.set_ref(name, digest)
+    with st.lock():
+        digest = st.put(encode_phnn(result.model, provenance))
+        if name:
+            st.set_ref(name, digest)
+    remove_checkpoint(st, key)
     summary = f"trained {options.steps} steps in {elapsed:.1f} s; train one-step error {final_train:.3g}"
     if test_data is not None:
         summary += f", test one-step error {provenance['losses']['test_one_step_error']:.3g}"
@@ -118,8 +137,8 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
 class _progress:
     """A rich progress bar on stderr, fed one history entry per compiled block."""
 
-    def __init__(self, total: int, quiet: bool):
-        self.total, self.quiet = total, quiet
+    def __init__(self, total: int, quiet: bool, start: int = 0):
+        self.total, self.quiet, self.start = total, quiet, start
 
     def __enter__(self):
         if self.quiet:
@@ -133,7 +152,7 @@ class _progress:
             TimeElapsedColumn(), console=stderr_console(), transient=False,
         )
         self.progress.__enter__()
-        self.task = self.progress.add_task("train", total=self.total, info="compiling")
+        self.task = self.progress.add_task("train", total=self.total, completed=self.start, info="compiling")
 
         def on_block(entry):
             info = f"loss {entry['train_loss']:.3e}"

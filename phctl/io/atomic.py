@@ -7,14 +7,17 @@ import os
 import tempfile
 from pathlib import Path
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, WriteFailedError
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, *, mode: int = 0o644):
     """Yield a temporary path beside ``path``; on success fsync and rename it into place.
 
-    On any exception the temporary file is removed and ``path`` is untouched.
+    On any exception the temporary file is removed and ``path`` is untouched; an
+    OSError (disk full, read-only file system, permissions) becomes WriteFailedError.
+    A process killed mid-write leaves only a hidden ``.NAME.*.tmp`` file, which no
+    reader takes for the output (and ``phctl store gc`` removes inside a store).
     """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
@@ -23,7 +26,7 @@ def atomic_path(path: str | os.PathLike, *, mode: int = 0o644):
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
     except OSError as e:
-        raise InvalidInputError(f"cannot write {path}: {e.strerror}") from None
+        raise WriteFailedError(f"cannot write {path}: {e.strerror or e}") from None
     os.close(fd)
     try:
         yield tmp
@@ -31,9 +34,11 @@ def atomic_path(path: str | os.PathLike, *, mode: int = 0o644):
             os.fsync(f.fileno())
         os.chmod(tmp, mode)
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as e:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError):
+            raise WriteFailedError(f"cannot write {path}: {e.strerror or e}; nothing was written") from None
         raise
 
 

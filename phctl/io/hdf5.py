@@ -17,7 +17,7 @@ import numpy as np
 
 from .._version import __version__
 from ..data import Trajectories
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, VersionError
 from .atomic import atomic_path
 
 SCHEMA = "phctl.trajectories"
@@ -99,7 +99,10 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
     except (OSError, KeyError, ValueError, TypeError) as e:
         _fail(path, f"cannot read HDF5 contents ({e}); the file may be truncated or damaged")
     if meta.get("schema") == SCHEMA and int(meta.get("schema_version", 1)) > SCHEMA_VERSION:
-        _fail(path, f"written with schema version {meta['schema_version']} by a newer phctl; upgrade phctl")
+        raise VersionError(
+            f"{path}: written with schema version {meta['schema_version']} by a newer phctl "
+            f"(this one reads up to {SCHEMA_VERSION}); upgrade phctl"
+        )
     return Trajectories(states=states, controls=controls, dt=dt, meta=meta)
 
 

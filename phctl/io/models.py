@@ -21,7 +21,7 @@ import json
 import numpy as np
 
 from .._version import __version__
-from ..errors import StoreDamagedError
+from ..errors import StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
@@ -43,9 +43,9 @@ def decode(data: bytes, digest: str = "?") -> tuple[dict, bytes]:
     if not ok:
         raise StoreDamagedError(f"object {digest[:12]} is not a phctl model object")
     if int(header.get("format_version", 0)) > FORMAT_VERSION:
-        raise StoreDamagedError(
+        raise VersionError(
             f"object {digest[:12]} has format version {header['format_version']}, newer than this phctl "
-            f"({FORMAT_VERSION}); upgrade phctl"
+            f"reads ({FORMAT_VERSION}); upgrade phctl"
         )
     if header.get("payload_bytes") != len(payload):
         raise StoreDamagedError(f"object {digest[:12]} is truncated")
@@ -153,9 +153,18 @@ def reachable(store: Store) -> set[str]:
 
 
 def gc(store: Store, *, dry_run: bool = False) -> list[str]:
-    keep = reachable(store)
-    doomed = [d for d in store.list_objects() if d not in keep]
-    if not dry_run:
-        for d in doomed:
-            store.remove(d)
+    """Delete unreachable objects and dead writers' temporary files, under the exclusive lock.
+
+    Returns the deleted (or, with ``dry_run``, deletable) object hashes.
+    """
+    if not store.root.is_dir():
+        return []
+    with store.lock(exclusive=True):
+        keep = reachable(store)
+        doomed = [d for d in store.list_objects() if d not in keep]
+        if not dry_run:
+            for d in doomed:
+                store.remove(d)
+            for tmp in store.temporaries():  # no writer holds the lock: these are dead
+                tmp.unlink(missing_ok=True)
     return doomed

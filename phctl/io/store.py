@@ -6,16 +6,24 @@
 Objects are written to a temporary file in their directory and renamed into place,
 made read-only, and verified against their name whenever they are read. Refs are
 replaced atomically the same way, so a reader sees the old or the new hash.
+
+Concurrency: a command that writes holds a shared lock on ``<store>/lock`` from
+the moment it reads what it builds on until its last object and name are written;
+``gc`` holds the exclusive lock, so it never deletes an object that a running
+command has written and is about to name. The locks are ``flock``s, which the
+kernel releases when a process dies, even by ``kill -9``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import os
 import re
 from pathlib import Path
 
-from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
+from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError, WriteFailedError
 from .atomic import write_bytes_atomic
 
 _HEX = re.compile(r"^[0-9a-f]{4,64}$")
@@ -54,10 +62,27 @@ class Store:
             path.parent.mkdir(parents=True, exist_ok=True)
             if path.exists():  # damaged: replace it with the good bytes
                 os.chmod(path, 0o644)
-            write_bytes_atomic(path, data, mode=0o444)
         except OSError as e:
-            raise InvalidInputError(f"cannot write to store {self.root}: {e.strerror or e}") from None
+            raise WriteFailedError(f"cannot write to store {self.root}: {e.strerror or e}") from None
+        write_bytes_atomic(path, data, mode=0o444)
         return digest
+
+    @contextlib.contextmanager
+    def lock(self, *, exclusive: bool = False):
+        """Shared for writers, exclusive for gc (see the module docstring).
+
+        A store that does not exist yet is created, so that its first writer is locked too.
+        """
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.root / "lock", os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise WriteFailedError(f"cannot write to store {self.root}: {e.strerror or e}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+            yield self
+        finally:
+            os.close(fd)
 
     def get(self, digest: str) -> bytes:
         path = self.path_of(digest)
@@ -96,9 +121,9 @@ class Store:
         check_name(name)
         try:
             self.refs_dir.mkdir(parents=True, exist_ok=True)
-            write_bytes_atomic(self.refs_dir / name, (digest + "\n").encode())
         except OSError as e:
-            raise InvalidInputError(f"cannot write to store {self.root}: {e.strerror or e}") from None
+            raise WriteFailedError(f"cannot write to store {self.root}: {e.strerror or e}") from None
+        write_bytes_atomic(self.refs_dir / name, (digest + "\n").encode())
 
     def refs(self) -> dict[str, str]:
         if not self.refs_dir.is_dir():
@@ -149,6 +174,14 @@ class Store:
             elif not self.path_of(digest).exists():
                 problems.append(f"ref {name} points to missing object {digest}")
         return problems
+
+    def temporaries(self) -> list[Path]:
+        """Leftover temporary files of writers that died mid-write."""
+        out = []
+        for d in (self.objects, self.refs_dir, self.root / "checkpoints"):
+            if d.is_dir():
+                out.extend(p for p in d.rglob(".*.tmp") if p.is_file())
+        return out
 
     def remove(self, digest: str) -> None:
         path = self.path_of(digest)

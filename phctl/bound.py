@@ -1,0 +1,192 @@
+"""Theorem 1 of the paper as a diagnostic: the composite's error from its parts' errors.
+
+For a true composite P_c (subsystems P_i, composition matrix C) and a model of it
+P_c,theta (submodels P_i,theta, learned C_phi), at a composite state x_c with
+input u_c the proof of Theorem 1 shows
+
+    ||P_c - P_c,theta|| <= sum_i ||P_i - P_i,theta||
+                           + sum_{i != j} ( ||(C_ij - C_phi,ij) grad H_j||
+                                            + ||C_phi,ij|| ||grad H_j - grad H_j,theta|| )
+
+with everything evaluated at x_c, u_c (P_i at the subsystem's own slice x_i of the
+state and its own inputs u_i). Taking maxima over a set of states gives the
+theorem's constants
+
+    eps_i     = max ||P_i(x_i, u_i) - P_i,theta(x_i, u_i)||
+    eta_i     = max ||grad H_i(x_i) - grad H_i,theta(x_i)||
+    gamma_ij  = max ||(C_ij - C_phi,ij) grad H_j(x_j)||      (i != j; the TRUE gradient)
+    sigma_ij  = max ||C_phi,ij||_2                           (spectral norm)
+
+and ``bound = sum_i eps_i + sum_{i != j} (gamma_ij + sigma_ij eta_j)``, which holds
+at every one of those states.
+
+The paper prints the bound as ``sum_i [eps_i + 2 sum_{j > i} (gamma_ij + sigma_ij
+eta_j)]`` (reported here as ``bound_paper_form``). Its last step replaces each
+term (j, i), j > i, by the term (i, j), which needs them to be equal; they are
+not in general. gamma_ji measures (C_ji - C_phi,ji) grad H_i, a different vector
+from the one gamma_ij measures, and although sigma_ji = sigma_ij for a constant
+skew-symmetric C_phi (||A^T|| = ||A||), the term (j, i) multiplies it by eta_i, not
+eta_j. So when one submodel's gradient is much worse than another's, the printed
+form can fall below the error it claims to bound; when the coupling error sits on
+the other side it is larger than needed. Only ``bound`` is a bound.
+
+Everything here is computed in float64: the models' float32 leaves are cast
+(exactly) to float64, so the terms describe the functions the models represent,
+free of float32 rounding. The maxima are over the states given (a sample of a
+dataset), not over the whole domain the theorem speaks of.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import InvalidInputError
+from .systems.composite import Composite, _offsets
+
+
+def sample_states(states: np.ndarray, controls: np.ndarray, max_points: int = 20_000, seed: int = 0):
+    """The states x_t, t = 0..T-1, with their controls u_t, flattened over trajectories;
+    a uniform sample without replacement (fixed ``seed``) of ``max_points`` if there are more."""
+    N, T1, n = states.shape
+    total = N * (T1 - 1)
+    x = np.asarray(states)[:, :-1].reshape(total, n)
+    u = np.asarray(controls).reshape(total, controls.shape[-1])
+    if max_points < 1:
+        raise InvalidInputError(f"--max-points must be >= 1, got {max_points}")
+    if total > max_points:
+        idx = np.sort(np.random.default_rng(seed).choice(total, size=max_points, replace=False))
+        x, u = x[idx], u[idx]
+    return x, u
+
+
+def check_compatible(true: Composite, learned: Composite) -> None:
+    """Same number of subsystems, each with the same state and control dimensions."""
+    for name, m in (("true system", true), ("model", learned)):
+        if not isinstance(m, Composite):
+            raise InvalidInputError(f"the {name} is not a composite; Theorem 1 bounds compositions of subsystems")
+    if len(true.subsystems) != len(learned.subsystems):
+        raise InvalidInputError(
+            f"the true system has {len(true.subsystems)} subsystems but the model composes "
+            f"{len(learned.subsystems)}"
+        )
+    for i, (s, m) in enumerate(zip(true.subsystems, learned.subsystems), start=1):
+        if (s.state_dim, s.control_dim) != (m.state_dim, m.control_dim):
+            raise InvalidInputError(
+                f"subsystem {i}: the true system has state dimension {s.state_dim} and {s.control_dim} input(s), "
+                f"the submodel {m.state_dim} and {m.control_dim}"
+            )
+
+
+def _to_float64(tree):
+    return jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, jnp.float64)
+        if isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating) else a,
+        tree,
+    )
+
+
+@eqx.filter_jit
+def _pointwise_jit(true: Composite, learned: Composite, x, u):
+    return jax.vmap(lambda xi, ui: _pointwise_one(true, learned, xi, ui))(x, u)
+
+
+def _pointwise_one(true: Composite, learned: Composite, x, u):
+    so, co = _offsets(true.state_dims), _offsets(true.control_dims)
+    k = len(true.subsystems)
+    eps, eta, h_true = [], [], []
+    for i, (s, m) in enumerate(zip(true.subsystems, learned.subsystems)):
+        xi, ui = x[so[i] : so[i + 1]], u[co[i] : co[i + 1]]
+        h, ht = s.grad_hamiltonian(xi), m.grad_hamiltonian(xi)
+        f, ft = s.vector_field_from_grad(xi, h, ui), m.vector_field_from_grad(xi, ht, ui)
+        eps.append(jnp.linalg.norm(f - ft))
+        eta.append(jnp.linalg.norm(h - ht))
+        h_true.append(h)
+    C, Cp = true.coupling, learned.coupling  # constant in phctl: sigma_ij is then its 2-norm
+    zero = jnp.zeros((), x.dtype)
+    gamma = [[zero] * k for _ in range(k)]
+    sigma = [[zero] * k for _ in range(k)]
+    for i in range(k):
+        for j in range(k):
+            if i == j:
+                continue  # diagonal blocks of C are zero by definition
+            rows, cols = slice(so[i], so[i + 1]), slice(so[j], so[j + 1])
+            gamma[i][j] = jnp.linalg.norm((C[rows, cols] - Cp[rows, cols]) @ h_true[j])
+            block = Cp[rows, cols]
+            sigma[i][j] = jnp.linalg.norm(block, 2) if block.size else zero
+    measured = jnp.linalg.norm(true.vector_field(x, u) - learned.vector_field(x, u))
+    return {
+        "eps": jnp.stack(eps), "eta": jnp.stack(eta),
+        "gamma": jnp.stack([jnp.stack(r) for r in gamma]), "sigma": jnp.stack([jnp.stack(r) for r in sigma]),
+        "measured": measured,
+    }
+
+
+def combine_terms(eps, eta, gamma, sigma):
+    """(rigorous bound, paper's printed form) from the constants; works on any leading batch axes."""
+    eps, eta, gamma, sigma = (np.asarray(a, np.float64) for a in (eps, eta, gamma, sigma))
+    k = eps.shape[-1]
+    off = ~np.eye(k, dtype=bool)
+    pair = gamma + sigma * eta[..., None, :]  # (i, j): gamma_ij + sigma_ij eta_j
+    bound = eps.sum(-1) + np.where(off, pair, 0.0).sum((-2, -1))
+    upper = np.triu(np.ones((k, k), bool), 1)
+    paper = eps.sum(-1) + 2.0 * np.where(upper, pair, 0.0).sum((-2, -1))
+    return bound, paper
+
+
+def pointwise_terms(true: Composite, learned: Composite, x, u) -> dict[str, np.ndarray]:
+    """Every term of the proof's inequality at each state (arrays with a leading axis B).
+
+    Returns eps, eta [B, k]; gamma, sigma [B, k, k] (zero diagonal); measured [B]
+    (||P_c - P_c,theta||); bound [B] (the right-hand side at that state, which is
+    >= measured up to float64 rounding); bound_paper_form [B].
+    """
+    check_compatible(true, learned)
+    x, u = np.asarray(x), np.asarray(u)
+    if x.ndim != 2 or x.shape[1] != true.state_dim:
+        raise InvalidInputError(f"states have shape {x.shape}; the composite needs (B, {true.state_dim})")
+    if u.ndim != 2 or u.shape != (x.shape[0], true.control_dim):
+        raise InvalidInputError(f"controls have shape {u.shape}; the composite needs ({x.shape[0]}, {true.control_dim})")
+    with jax.enable_x64(True):
+        out = _pointwise_jit(_to_float64(true), _to_float64(learned), jnp.asarray(x, jnp.float64),
+                             jnp.asarray(u, jnp.float64))
+        out = {key: np.asarray(v, np.float64) for key, v in out.items()}
+    out["bound"], out["bound_paper_form"] = combine_terms(out["eps"], out["eta"], out["gamma"], out["sigma"])
+    return out
+
+
+def composite_error_bound(true: Composite, learned: Composite, x, u) -> dict:
+    """Theorem 1's constants over the states ``x`` [B, n_c] with inputs ``u`` [B, m_c].
+
+    ``true`` and ``learned`` are composites of any port-Hamiltonian subsystems (true
+    systems and PHNNs alike). Returns plain floats and lists: eps, eta (per
+    subsystem), gamma, sigma (k x k, zero diagonal), bound, bound_paper_form,
+    measured_error (max over the states of ||P_c - P_c,theta||), measured_error_mean,
+    pointwise_bound_max (max over the states of the right-hand side at each state:
+    a tighter bound on the same states), the three parts of ``bound``, and
+    num_states.
+    """
+    p = pointwise_terms(true, learned, x, u)
+    eps, eta = p["eps"].max(0), p["eta"].max(0)
+    gamma, sigma = p["gamma"].max(0), p["sigma"].max(0)
+    bound, paper = combine_terms(eps, eta, gamma, sigma)
+    k = eps.shape[0]
+    off = ~np.eye(k, dtype=bool)
+    return {
+        "num_states": int(p["measured"].shape[0]),
+        "num_subsystems": k,
+        "measured_error": float(p["measured"].max()),
+        "measured_error_mean": float(p["measured"].mean()),
+        "bound": float(bound),
+        "bound_paper_form": float(paper),
+        "pointwise_bound_max": float(p["bound"].max()),
+        "subsystem_term": float(eps.sum()),
+        "coupling_term": float(gamma[off].sum()),
+        "gradient_term": float((sigma * eta[None, :])[off].sum()),
+        "eps": eps.tolist(),
+        "eta": eta.tolist(),
+        "gamma": gamma.tolist(),
+        "sigma": sigma.tolist(),
+    }

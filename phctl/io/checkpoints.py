@@ -1,0 +1,67 @@
+"""Training checkpoints in the store: ``<store>/checkpoints/<key>``.
+
+The key is a sha256 of everything that determines the result (the data's content
+hash, the architecture, the training options), so ``--resume`` finds the
+checkpoint of exactly this run and can never continue a different one. A
+checkpoint is a JSON header line (step, history) followed by the serialised
+leaves of (trainable parameters, optimiser state); it is written atomically and
+deleted once the finished model is stored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+
+from .._version import __version__
+from .atomic import write_bytes_atomic
+from .store import Store
+
+FORMAT = "phctl-checkpoint"
+FORMAT_VERSION = 1
+
+
+def checkpoint_key(**determinants) -> str:
+    blob = json.dumps(determinants, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _path(store: Store, key: str):
+    return store.root / "checkpoints" / key
+
+
+def save_checkpoint(store: Store, key: str, state) -> None:
+    import equinox as eqx
+
+    buf = io.BytesIO()
+    eqx.tree_serialise_leaves(buf, (state.params, state.opt_state))
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "key": key, "step": state.step,
+              "history": state.history, "pending_losses": state.pending_losses, "phctl_version": __version__}
+    path = _path(store, key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(path, json.dumps(header, sort_keys=True).encode() + b"\n" + buf.getvalue())
+
+
+def load_checkpoint(store: Store, key: str, like):
+    """The saved TrainState of this run, or None if there is none (or it cannot be used)."""
+    import equinox as eqx
+
+    from ..training import TrainState
+
+    path = _path(store, key)
+    if not path.is_file():
+        return None
+    try:
+        head, _, payload = path.read_bytes().partition(b"\n")
+        header = json.loads(head)
+        if header.get("format") != FORMAT or header.get("key") != key:
+            return None
+        params, opt_state = eqx.tree_deserialise_leaves(io.BytesIO(payload), (like.params, like.opt_state))
+    except Exception:  # noqa: BLE001 - an unusable checkpoint means starting over, not failing
+        return None
+    return TrainState(params, opt_state, int(header["step"]), header["history"], header["pending_losses"])
+
+
+def remove_checkpoint(store: Store, key: str) -> None:
+    _path(store, key).unlink(missing_ok=True)
