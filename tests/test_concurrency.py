@@ -1,0 +1,68 @@
+"""Eight writers and a garbage collector on one store at once."""
+
+import subprocess
+import sys
+import time
+
+from phctl.io.models import load_model
+from phctl.io.store import Store
+
+
+def test_eight_trainers_and_gc_share_a_store(small_data, tmp_path):
+    d = small_data["dir"]
+    store = tmp_path / "store"
+    procs = []
+    for i in range(8):
+        data = d / ("s1.h5" if i % 2 == 0 else "s2.h5")
+        name = "shared" if i < 4 else f"own{i}"
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "phctl", "train", "--data", str(data), "--steps", "50", "--seed", str(i % 3),
+             "--store", str(store), "--name", name, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    gc_runs = 0
+    while any(p.poll() is None for p in procs):
+        r = subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], capture_output=True)
+        assert r.returncode == 0
+        gc_runs += 1
+        time.sleep(0.5)
+    results = [(p.wait(), *p.communicate()) for p in procs]
+    assert all(code == 0 for code, _, _ in results), [err for _, _, err in results]
+    hashes = [out.split()[-1] for _, out, _ in results]
+    st = Store(store)
+    assert st.verify() == []
+    refs = st.refs()
+    assert refs["shared"] in hashes[:4]
+    for i in range(4, 8):
+        assert refs[f"own{i}"] == hashes[i]
+    for name, digest in refs.items():
+        load_model(st, digest)
+    # Same data, seed and options in two processes (i = 0 and i = 6): the same object, stored once.
+    assert hashes[0] == hashes[6]
+    assert gc_runs >= 1
+    # A final gc keeps every named object.
+    subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], check=True, capture_output=True)
+    assert set(refs.values()) <= set(st.list_objects())
+
+
+def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
+    """An object written but not yet named survives a gc that starts in between."""
+    import threading
+
+    from phctl.io.models import encode_phnn, gc
+    from test_store_and_files import make_model
+
+    st = Store(tmp_path)
+    data = encode_phnn(make_model(), {})
+    done = {}
+
+    def collector():
+        done["deleted"] = gc(st)
+
+    with st.lock():
+        digest = st.put(data)
+        t = threading.Thread(target=collector)
+        t.start()
+        time.sleep(0.3)
+        assert t.is_alive()  # gc is blocked on the exclusive lock
+        st.set_ref("kept", digest)
+    t.join(10)
+    assert done["deleted"] == [] and st.path_of(digest).is_file()
