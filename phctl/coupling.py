@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InvalidInputError
-from .systems.composite import Composite, _offsets
+from .systems.composite import Composite, SparseCoupling, _offsets
 
 
 def free_entries(dims: tuple[int, ...], block_mask: np.ndarray | None = None) -> list[tuple[int, int]]:
@@ -72,7 +72,7 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt: float, block_mask: np.ndarray |
             f"{N} transition(s) give {N * nc} equations for {len(entries)} unknown entries of C; "
             f"use --transitions {need} or more, or a --mask / --chain that allows fewer blocks"
         )
-    uncoupled = Composite(subsystems, jnp.zeros((nc, nc)))
+    uncoupled = Composite(subsystems, np.zeros((nc, nc)))
     h, drift = _gradients_and_drift(uncoupled, jnp.asarray(x), jnp.asarray(u))
     h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
     target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift
@@ -139,8 +139,7 @@ def _gauss_newton_step(subsystems, a, b, nc, dtype):
     from .integrate import rk4_step
 
     def residual(c, x, u, xn, dt):
-        C = jnp.zeros((nc, nc), dtype).at[a, b].set(c).at[b, a].set(-c)
-        model = Composite(subsystems, C)
+        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), a, b, c))
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
         return ((pred - xn) / dt).reshape(-1)
 

@@ -94,6 +94,61 @@ def load_matrix(path: Path, what: str = "coupling"):
     return arr
 
 
+def load_coupling(path: Path):
+    """C from a dense .npy, or a sparse .npz (scipy.sparse.save_npz's coo/csr/csc layout)."""
+    if path.suffix != ".npz":
+        return load_matrix(path)
+    import numpy as np
+
+    from ..systems import SparseCoupling
+
+    if not path.exists():
+        raise InvalidInputError(f"{path}: no such file (the coupling matrix)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError, EOFError) as e:
+        raise InvalidInputError(f"{path}: not a readable .npz archive ({e})") from None
+    try:
+        fmt = arrays["format"].item()
+        fmt = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
+        shape = tuple(int(v) for v in arrays["shape"])
+        data = np.asarray(arrays["data"])
+        if fmt == "coo":
+            rows, cols = arrays["row"], arrays["col"]
+        elif fmt in ("csr", "csc"):
+            indptr, indices = arrays["indptr"], arrays["indices"]
+            major = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+            rows, cols = (major, indices) if fmt == "csr" else (indices, major)
+        else:
+            raise InvalidInputError(f"{path}: sparse format {fmt!r} is not supported; save it as coo, csr or csc")
+    except KeyError as e:
+        raise InvalidInputError(f"{path}: not a scipy.sparse .npz (missing {e}); save with scipy.sparse.save_npz") from None
+    if len(shape) != 2 or data.dtype.kind not in "fiub":
+        raise InvalidInputError(f"{path}: expected a 2-D real sparse matrix")
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    if not (rows.shape == cols.shape == data.shape):
+        raise InvalidInputError(f"{path}: row, column and data arrays differ in length")
+    return SparseCoupling(shape, rows, cols, data.astype(np.float64))
+
+
+def save_coupling(path: Path, C) -> None:
+    """Write C atomically: dense .npy, or sparse .npz that scipy.sparse.load_npz reads."""
+    import numpy as np
+
+    from ..io.atomic import atomic_path
+    from ..systems import SparseCoupling
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            if path.suffix == ".npz":
+                sc = C if isinstance(C, SparseCoupling) else SparseCoupling.from_dense(C)
+                np.savez(f, format=np.array(b"coo"), shape=np.array(sc.shape), row=np.asarray(sc.rows, np.int32),
+                         col=np.asarray(sc.cols, np.int32), data=np.asarray(sc.vals, np.float64))
+            else:
+                np.save(f, C.to_dense() if isinstance(C, SparseCoupling) else np.asarray(C))
+
+
 def check_data_matches(model, data, path) -> None:
     """The data's state and control dimensions must be the model's."""
     if data.state_dim != model.state_dim:
@@ -148,7 +203,7 @@ def input_warning(store, submodel_hashes: list[str], driven: list[bool] | None) 
             idle.append(i + 1)
     if not idle:
         return None
-    which = ", ".join(map(str, idle))
+    which = index_ranges(idle)
     if driven is None:
         return (
             f"submodel(s) {which} never saw a non-zero input in training (their learned G is zero): "
@@ -187,3 +242,68 @@ def store_composite(store, hashes: list[str], C, provenance: dict, name: str | N
         if name:
             store.set_ref(name, digest)
     return digest
+
+
+def resolve_spec(spec: Path | None, items: list[str] | None, coupling, key: str):
+    """Subsystems (``key`` = "spec" for simulate, "model" for compose) and C, from a
+    system file or from the command line, not both.
+
+    A system file is TOML::
+
+        coupling = "chain"            # the paper's chain, or a .npy / .npz path (relative to the file)
+        [[subsystem]]
+        spec = "spring-mass-damper:m=1,k=1.2,b=1.7"   # what simulate builds
+        model = "sub1"                                 # what compose uses
+        count = 999
+        [[subsystem]]
+        spec = "spring-mass-damper:m=1,k=1.5,b=1.7"
+        model = "sub2"
+    """
+    if spec is None:
+        if not items:
+            flag = "--subsystem" if key == "spec" else "REF..."
+            raise InvalidInputError(f"give {flag} (and --coupling), or --spec FILE.toml")
+        return items, coupling
+    if items or coupling is not None:
+        raise InvalidInputError("give --spec, or subsystems and --coupling on the command line, not both")
+    import tomllib
+
+    if not spec.is_file():
+        raise InvalidInputError(f"{spec}: no such file (the system description)")
+    try:
+        doc = tomllib.loads(spec.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InvalidInputError(f"{spec}: not valid TOML ({e})") from None
+    entries = doc.get("subsystem")
+    if not isinstance(entries, list) or not entries:
+        raise InvalidInputError(f"{spec}: needs at least one [[subsystem]] table")
+    out = []
+    for n, entry in enumerate(entries, start=1):
+        if not isinstance(entry, dict) or not isinstance(entry.get(key), str):
+            raise InvalidInputError(f"{spec}: [[subsystem]] number {n} needs {key} = \"...\"")
+        count = entry.get("count", 1)
+        if not isinstance(count, int) or count < 1:
+            raise InvalidInputError(f"{spec}: [[subsystem]] number {n} has count {count!r}; need an integer >= 1")
+        out.extend([entry[key]] * count)
+    C = doc.get("coupling")
+    if len(out) == 1 and C is None:
+        return out, None
+    if C == "chain":
+        from ..systems import chain_coupling
+
+        return out, chain_coupling(len(out), sparse=True)
+    if not isinstance(C, str):
+        raise InvalidInputError(f"{spec}: coupling must be \"chain\" or the path of a .npy / .npz file")
+    return out, (spec.parent / C)
+
+
+def index_ranges(indices: list[int]) -> str:
+    """[1, 2, 3, 7, 9, 10] -> '1-3, 7, 9-10'."""
+    parts, start = [], None
+    for i, v in enumerate(indices):
+        if start is None:
+            start = v
+        if i + 1 == len(indices) or indices[i + 1] != v + 1:
+            parts.append(str(start) if start == v else f"{start}-{v}")
+            start = None
+    return ", ".join(parts)

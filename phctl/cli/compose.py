@@ -11,23 +11,27 @@ from .common import NameOption, StoreOption, check_name_early, emit, note, warn
 
 
 def compose(
-    refs: Annotated[list[str], typer.Argument(help="Submodels, in the order of the composite state.")],
-    coupling: Annotated[Path, typer.Option("--coupling", help="Composition matrix C (.npy): skew-symmetric, zero diagonal blocks.")],
+    refs: Annotated[Optional[list[str]], typer.Argument(help="Submodels, in the order of the composite state.")] = None,
+    coupling: Annotated[Optional[Path], typer.Option("--coupling", help="Composition matrix C: dense .npy or sparse .npz; skew-symmetric, zero diagonal blocks.")] = None,
+    spec: Annotated[Optional[Path], typer.Option("--spec", help="A system file (TOML) listing models with counts and the coupling.")] = None,
     data: Annotated[Optional[Path], typer.Option("--data", help="Composite data to check which inputs are driven.")] = None,
     name: NameOption = None,
     store: StoreOption = None,
 ) -> None:
     """Compose submodels with a known C; the last stdout line is the composite's hash."""
+    from .common import resolve_spec
+
+    refs, coupling = resolve_spec(spec, refs, coupling, "model")
     emit(run_compose(refs, coupling, data=data, name=name, store=store))
 
 
 def run_compose(refs, coupling, *, data=None, name=None, store=None) -> str:
     """Check C against the submodels, store the composite; returns its hash."""
     check_name_early(name)
-    from .common import load_matrix, open_store
+    from .common import load_coupling, open_store
 
     st = open_store(store)
-    C = load_matrix(coupling)
+    C = load_coupling(coupling) if isinstance(coupling, Path) else coupling
     from ..systems import check_coupling
     from .common import check_data_matches, driven_subsystems, input_warning, resolve_models, store_composite
 
@@ -45,8 +49,12 @@ def run_compose(refs, coupling, *, data=None, name=None, store=None) -> str:
     if message:
         warn(message)
     import hashlib
+    import json
 
-    provenance = {"coupling_source": "given", "coupling_sha256": hashlib.sha256(C.tobytes()).hexdigest()}
+    from ..systems import coupling_to_json
+
+    upper = json.dumps(coupling_to_json(C)["upper"]).encode()
+    provenance = {"coupling_source": "given", "coupling_sha256": hashlib.sha256(upper).hexdigest()}
     digest = store_composite(st, hashes, C, provenance, name)
     note(f"composed {len(hashes)} submodels ({len(set(hashes))} distinct) into a {C.shape[0]}-dimensional model"
          + (f"; named {name}" if name else ""))

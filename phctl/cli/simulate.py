@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..errors import InvalidInputError
-from .common import check_output_path, load_matrix, note
+from .common import check_output_path, load_coupling, note
 
 
 def _parse_control_on(text: str | None, k: int) -> list[int]:
@@ -41,10 +41,11 @@ def _expand(specs: list[str]) -> list[str]:
 def simulate(
     out: Annotated[Path, typer.Argument(help="Output HDF5 file.")],
     subsystem: Annotated[
-        list[str],
+        Optional[list[str]],
         typer.Option("--subsystem", "-s", help="KIND:param=value,... e.g. 'spring-mass-damper:m=1,k=1.2,b=1.7'; "
                      "prefix 'N*' for N copies. Repeat for a composite."),
-    ],
+    ] = None,
+    spec: Annotated[Optional[Path], typer.Option("--spec", help="A system file (TOML) listing subsystems with counts and the coupling.")] = None,
     coupling: Annotated[Optional[Path], typer.Option(help="Composition matrix C (.npy), needed for several subsystems.")] = None,
     trajectories: Annotated[int, typer.Option(help="Number of trajectories N.")] = 100,
     steps: Annotated[int, typer.Option(help="Steps per trajectory T.")] = 500,
@@ -55,6 +56,9 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Seed of initial states and control parameters.")] = 0,
 ) -> None:
     """Simulate a true system with RK4 (in float64) and write the trajectories."""
+    from .common import resolve_spec
+
+    subsystem, coupling = resolve_spec(spec, subsystem, coupling, "spec")
     specs = _expand(subsystem)
     if trajectories < 1 or steps < 1:
         raise InvalidInputError("--trajectories and --steps must be >= 1")
@@ -77,7 +81,7 @@ def simulate(
     if len(systems) == 1 and coupling is None:
         system = systems[0]
     else:
-        C = load_matrix(coupling)
+        C = load_coupling(coupling) if isinstance(coupling, Path) else coupling
         check_coupling(C, tuple(s.state_dim for s in systems))
         system = Composite(systems, C)
     on = _parse_control_on(control_on, len(systems))

@@ -3,7 +3,8 @@
 Contract (all a reader needs): root dataset ``states`` [N, T+1, n]; root dataset
 ``controls`` [N, T, m], absent for an unforced system; root attribute ``dt`` > 0.
 phctl also writes root attributes ``schema`` = "phctl.trajectories",
-``schema_version``, ``system`` (JSON), ``subsystem_state_dims``, ``seed`` and
+``schema_version``, ``system`` (JSON; a root string dataset of that name when it
+exceeds HDF5's 64 KiB attribute limit), ``subsystem_state_dims``, ``seed`` and
 ``phctl_version``, with chunked, gzip-compressed arrays.
 """
 
@@ -89,11 +90,14 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
                 if key in f.attrs:
                     v = f.attrs[key]
                     meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
-            if "system" in f.attrs:
+            raw = f.attrs.get("system")
+            if raw is None and isinstance(f.get("system"), h5py.Dataset):
+                raw = f["system"][()]
+            if raw is not None:
                 try:
-                    meta["system"] = json.loads(f.attrs["system"])
-                except (TypeError, ValueError):
-                    _fail(path, "attribute 'system' is not valid JSON")
+                    meta["system"] = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
+                except (TypeError, ValueError, UnicodeDecodeError):
+                    _fail(path, "the recorded 'system' is not valid JSON")
     except InvalidInputError:
         raise
     except (OSError, KeyError, ValueError, TypeError) as e:
@@ -124,7 +128,11 @@ def write_trajectories(path: str | os.PathLike, data: Trajectories, *, system: d
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["phctl_version"] = __version__
             if system is not None:
-                f.attrs["system"] = json.dumps(system, sort_keys=True)
+                text = json.dumps(system, sort_keys=True, separators=(",", ":"))
+                if len(text) < 60_000:
+                    f.attrs["system"] = text
+                else:  # HDF5 attributes hold at most 64 KiB: a large composite goes in a dataset
+                    f.create_dataset("system", data=text, dtype=h5py.string_dtype())
             dims = subsystem_state_dims or [data.state_dim]
             f.attrs["subsystem_state_dims"] = np.asarray(dims, dtype=np.int64)
             if seed is not None:

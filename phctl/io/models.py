@@ -66,16 +66,19 @@ def encode_phnn(model, provenance: dict) -> bytes:
     return _encode(header, buf.getvalue())
 
 
-def coupling_to_json(C: np.ndarray) -> dict:
-    C = np.asarray(C, dtype=np.float64)
-    i, j = np.nonzero(np.triu(C, 1))
-    return {"shape": list(C.shape), "upper": [[int(a), int(b), float(C[a, b])] for a, b in zip(i, j)]}
+def coupling_to_json(C) -> dict:
+    from ..systems import coupling_to_json as to_json
+
+    return to_json(C)
 
 
 def coupling_from_json(obj: dict) -> np.ndarray:
-    C = np.zeros(tuple(obj["shape"]))
-    for a, b, c in obj["upper"]:
-        C[a, b], C[b, a] = c, -c
+    """The dense C of a composite object (for inspection and tests)."""
+    from ..systems import coupling_from_json as from_json
+
+    sc = from_json(obj)
+    C = np.zeros(sc.shape)
+    C[sc.rows, sc.cols] = sc.vals
     return C
 
 
@@ -104,8 +107,12 @@ def load_model(store: Store, digest: str, _cache: dict | None = None):
     elif header.get("kind") == "composite":
         from ..systems.composite import Composite
 
+        from ..systems import SparseCoupling
+        from ..systems import coupling_from_json as sparse_from_json
+
         subs = [load_model(store, h, cache) for h in header["submodels"]]
-        model = Composite(subs, coupling_from_json(header["coupling"]).astype(np.float32))
+        sc = sparse_from_json(header["coupling"])
+        model = Composite(subs, SparseCoupling(sc.shape, sc.rows, sc.cols, np.asarray(sc.vals, np.float32)))
     else:
         raise StoreDamagedError(f"object {digest[:12]} has unknown kind {header.get('kind')!r}")
     cache[digest] = model

@@ -10,6 +10,7 @@ from __future__ import annotations
 from ..errors import InvalidInputError
 from .base import AbstractPortHamiltonian as AbstractPortHamiltonian
 from .composite import Composite as Composite
+from .composite import SparseCoupling as SparseCoupling
 from .composite import chain_coupling as chain_coupling
 from .composite import check_coupling as check_coupling
 from .composite import compose as compose
@@ -43,10 +44,17 @@ def parse_subsystem(spec: str):
 def system_from_description(desc: dict):
     """Inverse of ``describe()``: rebuild a true system recorded in a data file."""
     if desc.get("kind") == "composite":
-        subs = [system_from_description(d) for d in desc["subsystems"]]
         import numpy as np
 
-        return Composite(subs, np.asarray(desc["coupling"], dtype=float))
+        if "models" in desc:  # distinct models and which each subsystem is
+            models = [system_from_description(d) for d in desc["models"]]
+            subs = [models[a] for a in desc["assignment"]]
+        else:
+            subs = [system_from_description(d) for d in desc["subsystems"]]
+        C = desc["coupling"]
+        if isinstance(C, dict):
+            return Composite(subs, coupling_from_json(C))
+        return Composite(subs, np.asarray(C, dtype=float))
     cls = KINDS.get(desc.get("kind"))
     if cls is None:
         raise InvalidInputError(f"unknown subsystem kind {desc.get('kind')!r} in system description")
@@ -54,12 +62,40 @@ def system_from_description(desc: dict):
 
 
 def describe_system(system) -> dict:
+    """JSON of a true system; a composite lists its distinct models once and C sparsely."""
     if isinstance(system, Composite):
-        import numpy as np
-
         return {
             "kind": "composite",
-            "subsystems": [describe_system(s) for s in system.subsystems],
-            "coupling": np.asarray(system.coupling).tolist(),
+            "models": [describe_system(m) for m in system.models],
+            "assignment": list(system.assignment),
+            "coupling": coupling_to_json(system),
         }
     return system.describe()
+
+
+def coupling_to_json(C) -> dict:
+    """{"shape": [n, n], "upper": [[i, j, C_ij], ...]}: the non-zero entries above the diagonal."""
+    import numpy as np
+
+    if isinstance(C, Composite):
+        rows, cols, vals, n = (np.asarray(C.coupling_rows), np.asarray(C.coupling_cols),
+                               np.asarray(C.coupling_vals, np.float64), C.state_dim)
+        shape = (n, n)
+    elif isinstance(C, SparseCoupling):
+        rows, cols, vals, shape = np.asarray(C.rows), np.asarray(C.cols), np.asarray(C.vals, np.float64), C.shape
+    else:
+        C = np.asarray(C, np.float64)
+        rows, cols = np.nonzero(C)
+        vals, shape = C[rows, cols], C.shape
+    keep = (rows < cols) & (vals != 0)
+    order = np.lexsort((cols[keep], rows[keep]))
+    r, c, v = rows[keep][order], cols[keep][order], vals[keep][order]
+    return {"shape": [int(shape[0]), int(shape[1])], "upper": [[int(a), int(b), float(x)] for a, b, x in zip(r, c, v)]}
+
+
+def coupling_from_json(obj: dict) -> SparseCoupling:
+    import numpy as np
+
+    upper = np.asarray(obj["upper"], dtype=np.float64).reshape(-1, 3)
+    sc = SparseCoupling.from_upper(tuple(obj["shape"]), upper[:, 0].astype(int), upper[:, 1].astype(int), upper[:, 2])
+    return SparseCoupling(sc.shape, sc.rows, sc.cols, np.asarray(sc.vals))

@@ -2,16 +2,21 @@
 
 H_c = sum_i H_i(x_i); R_c and G_c block-diagonal; J_c = blockdiag(J_i) + C with C
 skew-symmetric and zero on its diagonal blocks. The vector field is evaluated
-block by block plus C grad H_c, so no dense block-diagonal matrix is formed.
+block by block (one vmapped call per distinct submodel) plus C grad H_c as a
+sparse product, so no dense n_c x n_c matrix is formed and the cost is linear in
+the number of subsystems.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from ..errors import InvalidInputError
 from .base import AbstractPortHamiltonian
@@ -21,20 +26,91 @@ def _offsets(dims: tuple[int, ...]) -> list[int]:
     return [int(v) for v in np.concatenate([[0], np.cumsum(dims)])]
 
 
+@dataclasses.dataclass(frozen=True)
+class SparseCoupling:
+    """C in coordinate form: C[rows[k], cols[k]] = vals[k] (both triangles listed).
+
+    ``vals`` may be a traced array (the coupling fits differentiate through it);
+    ``rows`` and ``cols`` are concrete integer arrays.
+    """
+
+    shape: tuple[int, int]
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: object
+
+    @classmethod
+    def from_dense(cls, C) -> "SparseCoupling":
+        C = np.asarray(C)
+        rows, cols = np.nonzero(C)
+        return cls(tuple(C.shape), rows, cols, C[rows, cols])
+
+    @classmethod
+    def from_upper(cls, shape, rows, cols, vals) -> "SparseCoupling":
+        """From the entries above the diagonal; the lower triangle is their negative."""
+        rows, cols = np.asarray(rows, int), np.asarray(cols, int)
+        return cls(tuple(shape), np.concatenate([rows, cols]), np.concatenate([cols, rows]),
+                   jnp.concatenate([jnp.asarray(vals), -jnp.asarray(vals)]))
+
+    def to_dense(self):
+        return jnp.zeros(self.shape, jnp.asarray(self.vals).dtype).at[self.rows, self.cols].add(self.vals)
+
+
+def _same_model(a, b) -> bool:
+    if a is b:
+        return True
+    if type(a) is not type(b):
+        return False
+    try:
+        return bool(eqx.tree_equal(a, b))
+    except Exception:  # noqa: BLE001 - traced or incomparable leaves: treat as distinct
+        return False
+
+
 class Composite(AbstractPortHamiltonian):
     """Subsystems joined by a composition matrix C. Construct through :func:`compose`,
-    which checks C; the constructor does not, so C may be a traced value."""
+    which checks C; the constructor does not, so C may hold traced values.
 
-    subsystems: tuple[AbstractPortHamiltonian, ...]
-    coupling: Float[Array, "nc nc"]
+    Subsystems that share one model are evaluated together with one ``jax.vmap``
+    per distinct model, and C is applied as a sparse operator, so the cost of the
+    vector field grows linearly with the number of subsystems.
+    """
+
+    models: tuple[AbstractPortHamiltonian, ...]  # the distinct subsystem models
+    assignment: tuple[int, ...] = eqx.field(static=True)  # subsystem i is models[assignment[i]]
+    coupling_rows: Int[Array, " nnz"]
+    coupling_cols: Int[Array, " nnz"]
+    coupling_vals: Float[Array, " nnz"]
     state_dim: int = eqx.field(static=True)
     control_dim: int = eqx.field(static=True)
 
     def __init__(self, subsystems, coupling):
-        self.subsystems = tuple(subsystems)
-        self.coupling = jnp.asarray(coupling)
-        self.state_dim = sum(s.state_dim for s in self.subsystems)
-        self.control_dim = sum(s.control_dim for s in self.subsystems)
+        models, assignment = [], []
+        for sub in subsystems:
+            for j, m in enumerate(models):
+                if _same_model(m, sub):
+                    assignment.append(j)
+                    break
+            else:
+                models.append(sub)
+                assignment.append(len(models) - 1)
+        self.models, self.assignment = tuple(models), tuple(assignment)
+        sparse = coupling if isinstance(coupling, SparseCoupling) else SparseCoupling.from_dense(coupling)
+        self.coupling_rows = jnp.asarray(sparse.rows, jnp.int32)
+        self.coupling_cols = jnp.asarray(sparse.cols, jnp.int32)
+        self.coupling_vals = jnp.asarray(sparse.vals)
+        self.state_dim = sum(m.state_dim for m in self.subsystems)
+        self.control_dim = sum(m.control_dim for m in self.subsystems)
+
+    @property
+    def subsystems(self) -> tuple[AbstractPortHamiltonian, ...]:
+        return tuple(self.models[a] for a in self.assignment)
+
+    @property
+    def coupling(self) -> Float[Array, "nc nc"]:
+        """C as a dense matrix (for inspection and small systems; the dynamics never form it)."""
+        return jnp.zeros((self.state_dim, self.state_dim), self.coupling_vals.dtype).at[
+            self.coupling_rows, self.coupling_cols].add(self.coupling_vals)
 
     @property
     def state_dims(self) -> tuple[int, ...]:
@@ -44,21 +120,38 @@ class Composite(AbstractPortHamiltonian):
     def control_dims(self) -> tuple[int, ...]:
         return tuple(s.control_dim for s in self.subsystems)
 
+    def _groups(self):
+        """(model, state index [k_g, n_g], control index [k_g, m_g]) per distinct model (static)."""
+        so, co = _offsets(self.state_dims), _offsets(self.control_dims)
+        out = []
+        for j, model in enumerate(self.models):
+            members = [i for i, a in enumerate(self.assignment) if a == j]
+            sidx = np.array([np.arange(so[i], so[i + 1]) for i in members], dtype=np.int32)
+            cidx = np.array([np.arange(co[i], co[i + 1]) for i in members], dtype=np.int32).reshape(
+                len(members), model.control_dim)
+            out.append((model, sidx, cidx))
+        return out
+
     def _split(self, v, dims):
         o = _offsets(dims)
         return [v[o[i] : o[i + 1]] for i in range(len(dims))]
 
     def hamiltonian(self, x):
-        xs = self._split(x, self.state_dims)
-        return sum(s.hamiltonian(xi) for s, xi in zip(self.subsystems, xs))
+        return sum(jnp.sum(jax.vmap(m.hamiltonian)(x[si])) for m, si, _ in self._groups())
 
     def grad_hamiltonian(self, x):
-        xs = self._split(x, self.state_dims)
-        return jnp.concatenate([s.grad_hamiltonian(xi) for s, xi in zip(self.subsystems, xs)])
+        h = jnp.zeros_like(x)
+        for m, si, _ in self._groups():
+            h = h.at[si].set(jax.vmap(m.grad_hamiltonian)(x[si]))
+        return h
+
+    def apply_coupling(self, h):
+        """C h as a sparse product: linear in the number of non-zeros of C."""
+        return jax.ops.segment_sum(self.coupling_vals * h[self.coupling_cols], self.coupling_rows,
+                                   num_segments=self.state_dim)
 
     def structure(self, x):
-        xs = self._split(x, self.state_dims)
-        return jsl.block_diag(*[s.structure(xi) for s, xi in zip(self.subsystems, xs)]) + self.coupling
+        return self.uncoupled_structure(x) + self.coupling
 
     def uncoupled_structure(self, x):
         """blockdiag(J_i): the structure without the composition term (J~ in the paper)."""
@@ -80,68 +173,100 @@ class Composite(AbstractPortHamiltonian):
 
     def uncoupled_vector_field_from_grad(self, x, h, u):
         """Each subsystem's own (J_i - R_i) h_i + G_i u_i, stacked."""
-        xs = self._split(x, self.state_dims)
-        hs = self._split(h, self.state_dims)
-        us = self._split(u, self.control_dims)
-        return jnp.concatenate(
-            [s.vector_field_from_grad(xi, hi, ui) for s, xi, hi, ui in zip(self.subsystems, xs, hs, us)]
-        )
+        f = jnp.zeros_like(x)
+        for m, si, ci in self._groups():
+            f = f.at[si].set(jax.vmap(m.vector_field_from_grad)(x[si], h[si], u[ci]))
+        return f
 
     def vector_field_from_grad(self, x, h, u):
-        return self.uncoupled_vector_field_from_grad(x, h, u) + self.coupling @ h
+        return self.uncoupled_vector_field_from_grad(x, h, u) + self.apply_coupling(h)
+
+    def output(self, x):
+        h = self.grad_hamiltonian(x)
+        y = jnp.zeros((self.control_dim,), x.dtype)
+        for m, si, ci in self._groups():
+            y = y.at[ci].set(jax.vmap(lambda xi, hi: m.input_matrix(xi).T @ hi)(x[si], h[si]))
+        return y
+
+    def power_violation(self, x, u):
+        h = self.grad_hamiltonian(x)
+        return jnp.dot(h, self.vector_field_from_grad(x, h, u)) - jnp.dot(self.output(x), u)
 
 
-def check_coupling(C: np.ndarray, dims: tuple[int, ...], *, tol: float = 1e-6) -> None:
+def check_coupling(C, dims: tuple[int, ...], *, tol: float = 1e-6) -> None:
     """Refuse a composition matrix that is not n_c x n_c, skew-symmetric, zero on diagonal blocks.
 
-    ``tol`` is relative to the largest entry, so a C written in float32 passes.
+    ``C`` is a dense array or a :class:`SparseCoupling`. ``tol`` is relative to the
+    largest entry, so a C written in float32 passes.
     """
     nc = int(sum(dims))
-    if C.ndim != 2 or C.shape != (nc, nc):
+    sparse = C if isinstance(C, SparseCoupling) else None
+    shape = sparse.shape if sparse else np.shape(C)
+    if len(shape) != 2 or tuple(shape) != (nc, nc):
         raise InvalidInputError(
-            f"coupling has shape {tuple(C.shape)} but the subsystems' states have {nc} "
-            f"dimensions in all ({' + '.join(map(str, dims))}); give a {nc}x{nc} matrix"
+            f"coupling has shape {tuple(shape)} but the subsystems' states have {nc} "
+            f"dimensions in all ({_dims_text(dims)}); give a {nc}x{nc} matrix"
         )
-    if not np.issubdtype(C.dtype, np.number) or np.iscomplexobj(C):
-        raise InvalidInputError(f"coupling must hold real numbers, got dtype {C.dtype}")
-    if not np.all(np.isfinite(C)):
+    vals = np.asarray(sparse.vals if sparse else C)
+    if not np.issubdtype(vals.dtype, np.number) or np.iscomplexobj(vals):
+        raise InvalidInputError(f"coupling must hold real numbers, got dtype {vals.dtype}")
+    if not np.all(np.isfinite(vals)):
         raise InvalidInputError("coupling contains NaN or inf")
-    scale = max(1.0, float(np.max(np.abs(C))))
-    asym = float(np.max(np.abs(C + C.T))) if nc else 0.0
-    if asym > tol * scale:
-        i, j = np.unravel_index(int(np.argmax(np.abs(C + C.T))), C.shape)
+    if sparse is None:
+        sparse = SparseCoupling.from_dense(np.asarray(C, dtype=np.float64))
+    rows, cols, vals = np.asarray(sparse.rows), np.asarray(sparse.cols), np.asarray(sparse.vals, np.float64)
+    if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= nc or cols.max() >= nc):
+        raise InvalidInputError(f"coupling has an entry outside its {nc}x{nc} shape")
+    scale = max(1.0, float(np.max(np.abs(vals), initial=0.0)))
+    # Skew symmetry on the coordinates: C + C^T, summed over duplicate entries.
+    keys = np.concatenate([rows * nc + cols, cols * nc + rows])
+    uniq, inv = np.unique(keys, return_inverse=True)
+    total = np.zeros(uniq.size)
+    np.add.at(total, inv, np.concatenate([vals, vals]))
+    if total.size and np.max(np.abs(total)) > tol * scale:
+        k = int(np.argmax(np.abs(total)))
+        i, j = divmod(int(uniq[k]), nc)
         raise InvalidInputError(
-            f"coupling is not skew-symmetric: C[{i},{j}] + C[{j},{i}] = {C[i, j] + C[j, i]:.3g} "
-            "(need C = -C^T)"
+            f"coupling is not skew-symmetric: C[{i},{j}] + C[{j},{i}] = {total[k]:.3g} (need C = -C^T)"
         )
-    o = _offsets(dims)
-    for b in range(len(dims)):
-        block = C[o[b] : o[b + 1], o[b] : o[b + 1]]
-        if block.size and float(np.max(np.abs(block))) > tol * scale:
-            raise InvalidInputError(
-                f"coupling has non-zero entries in diagonal block {b + 1} (rows/columns "
-                f"{o[b]}..{o[b + 1] - 1}); a composition term must not change a subsystem's own J"
-            )
+    block = np.repeat(np.arange(len(dims)), dims)
+    inside = (block[rows] == block[cols]) & (np.abs(vals) > tol * scale)
+    if np.any(inside):
+        b = int(block[rows[np.argmax(inside)]])
+        o = _offsets(dims)
+        raise InvalidInputError(
+            f"coupling has non-zero entries in diagonal block {b + 1} (rows/columns "
+            f"{o[b]}..{o[b + 1] - 1}); a composition term must not change a subsystem's own J"
+        )
+
+
+def _dims_text(dims) -> str:
+    if len(dims) > 6:
+        return f"{len(dims)} subsystems"
+    return " + ".join(map(str, dims))
 
 
 def compose(subsystems, coupling) -> Composite:
-    """Join subsystems (true systems or PHNNs alike) through a checked composition matrix."""
+    """Join subsystems (true systems or PHNNs alike) through a checked composition matrix
+    (dense, or a :class:`SparseCoupling`)."""
     subsystems = tuple(subsystems)
-    check_coupling(np.asarray(coupling), tuple(s.state_dim for s in subsystems))
+    check_coupling(coupling, tuple(s.state_dim for s in subsystems))
     return Composite(subsystems, coupling)
 
 
-def chain_coupling(k: int, dims: int = 2) -> np.ndarray:
+def chain_coupling(k: int, dims: int = 2, *, sparse: bool = False):
     """The paper's chain: spring i+1 pushes mass i, mass i stretches spring i+1.
 
     For subsystems with states (dq_i, p_i): C[p_i, dq_{i+1}] = 1 and
-    C[dq_{i+1}, p_i] = -1 for i = 1..k-1.
+    C[dq_{i+1}, p_i] = -1 for i = 1..k-1. Dense, or a SparseCoupling.
     """
     if dims != 2:
         raise InvalidInputError("the chain coupling is defined for 2-dimensional (dq, p) subsystems")
     n = 2 * k
+    i = np.arange(k - 1)
+    coupling = SparseCoupling.from_upper((n, n), 2 * i + 1, 2 * (i + 1), np.ones(k - 1))
+    if sparse:
+        return SparseCoupling(coupling.shape, coupling.rows, coupling.cols, np.asarray(coupling.vals))
     C = np.zeros((n, n))
-    for i in range(k - 1):
-        C[2 * i + 1, 2 * (i + 1)] = 1.0
-        C[2 * (i + 1), 2 * i + 1] = -1.0
+    C[coupling.rows, coupling.cols] = np.asarray(coupling.vals)
     return C
