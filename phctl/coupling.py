@@ -161,3 +161,27 @@ def fit_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None 
     if method == "rk4":
         C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask)
     return C
+
+
+def fit_state_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None, *,
+                       options=None, width: int = 32, depth: int = 2, on_block=None):
+    """Learn C_phi(x) (an MLP, skew-symmetric with zero diagonal blocks by construction)
+    by Adam on the composite one-step loss, the submodels frozen. Returns the composite."""
+    from .systems.composite import StateCoupling
+    from .training import TrainOptions, train
+
+    options = options or TrainOptions(steps=5000)
+    subsystems = tuple(subsystems)
+    dims = tuple(s.state_dim for s in subsystems)
+    nc = sum(dims)
+    entries = free_entries(dims, block_mask)
+    key = jax.random.split(jax.random.PRNGKey(options.seed))[0]
+    term = StateCoupling(nc, entries, width=width, depth=depth, key=key)
+    # Start from C_phi = 0: the last layer's weights and bias at zero.
+    term = eqx.tree_at(lambda t: (t.net.layers[-1].weight, t.net.layers[-1].bias), term,
+                       (jnp.zeros_like(term.net.layers[-1].weight), jnp.zeros_like(term.net.layers[-1].bias)))
+    model = Composite(subsystems, np.zeros((nc, nc)), term)
+    spec = jax.tree_util.tree_map(lambda _: False, model)
+    spec = eqx.tree_at(lambda m: m.state_coupling, spec,
+                       replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
+    return train(model, (x, u, xn), dt, options, trainable=spec, on_block=on_block).model

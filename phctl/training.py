@@ -108,8 +108,8 @@ def _run_block(params, static, opt_state, key, first_step, data, dt, *, optimise
     return params, opt_state, losses
 
 
-def initial_state(model: PHNN, options: TrainOptions) -> TrainState:
-    params, _ = eqx.partition(model, trainable_filter(model))
+def initial_state(model: PHNN, options: TrainOptions, trainable=None) -> TrainState:
+    params, _ = eqx.partition(model, trainable_filter(model) if trainable is None else trainable)
     return TrainState(params, options.optimiser().init(params), 0, [], [])
 
 
@@ -126,6 +126,7 @@ def train(
     resume: TrainState | None = None,
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[TrainState], None] | None = None,
+    trainable=None,
 ) -> TrainResult:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
@@ -135,13 +136,16 @@ def train(
     ``checkpoint_every`` steps; passing such a state as ``resume`` continues to
     exactly the model an uninterrupted run gives (blocks, checkpoints and logging
     never change what is computed: the batch of step s depends on s alone).
+    ``trainable`` is a filter spec of the leaves to optimise (default: a PHNN's all
+    but J); the rest stay frozen, e.g. the submodels when fitting a coupling.
     """
     x, u, xn = (jnp.asarray(a) for a in transitions)
     if x.shape[0] == 0:
         raise InvalidInputError("training data hold no transitions")
     dt = jnp.asarray(dt, x.dtype)
-    _, static = eqx.partition(model, trainable_filter(model))
-    state = resume if resume is not None else initial_state(model, options)
+    spec_tree = trainable_filter(model) if trainable is None else trainable
+    _, static = eqx.partition(model, spec_tree)
+    state = resume if resume is not None else initial_state(model, options, spec_tree)
     params, opt_state, done = state.params, state.opt_state, state.step
     history, pending = list(state.history), list(state.pending_losses)
     key = _batch_key(options.seed)

@@ -52,3 +52,13 @@ def test_paper_setup(cli, tmp_path):
     errors = np.stack(errors)
     assert np.median(errors, axis=0).max() <= 1.2e-2
     assert errors.max() <= 3e-2
+
+    # The state-dependent term C_phi(x), learned by gradient descent from all transitions of the
+    # same composite data, reaches a one-step error within 2x of the least-squares fit.
+    code, out, err = cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--state-dependent", "--steps",
+                         "3000", "--name", "state", "-q", *store)
+    assert code == 0, err
+    assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--name", "lstsq", *store)[0] == 0
+    state, lstsq = metrics("state", "c_test"), metrics("lstsq", "c_test")
+    assert state["one_step_error"] <= 2 * lstsq["one_step_error"], (state, lstsq)
+    assert state["max_power_violation"] <= 0

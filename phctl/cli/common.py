@@ -225,7 +225,7 @@ def driven_subsystems(data, control_dims: tuple[int, ...]) -> list[bool]:
     return [bool(channels[o[i] : o[i + 1]].any()) for i in range(len(control_dims))]
 
 
-def store_composite(store, hashes: list[str], C, provenance: dict, name: str | None) -> str:
+def store_composite(store, hashes: list[str], C, provenance: dict, name: str | None, state_coupling=None) -> str:
     """Write a composite object (and its name) under the store's writer lock.
 
     Under the lock gc cannot run, so checking that the submodels are still there
@@ -238,7 +238,7 @@ def store_composite(store, hashes: list[str], C, provenance: dict, name: str | N
         gone = [h for h in dict.fromkeys(hashes) if not store.path_of(h).exists()]
         if gone:
             raise StoreDamagedError(f"submodel {gone[0][:12]} was removed while this command ran (by gc?); rerun it")
-        digest = store.put(encode_composite(hashes, C, provenance))
+        digest = store.put(encode_composite(hashes, C, provenance, state_coupling))
         if name:
             store.set_ref(name, digest)
     return digest

@@ -1,4 +1,4 @@
-"""phctl fit-coupling: learn a constant C from a few composite transitions."""
+"""phctl fit-coupling: learn the composition term from a few composite transitions."""
 
 from __future__ import annotations
 
@@ -13,41 +13,55 @@ from .common import NameOption, StoreOption, check_name_early, check_output_path
 def fit_coupling(
     refs: Annotated[list[str], typer.Argument(help="Submodels, in the order of the composite state.")],
     data: Annotated[Path, typer.Option("--data", help="Composite trajectories to draw transitions from.")],
-    transitions: Annotated[int, typer.Option(help="Transitions drawn uniformly from all trajectories.")] = 4,
-    seed: Annotated[int, typer.Option(help="Seed of the draw.")] = 0,
-    out: Annotated[Optional[Path], typer.Option("--out", help="Write the learned C here (.npy).")] = None,
+    transitions: Annotated[Optional[int], typer.Option(
+        help="Transitions drawn uniformly from all trajectories [default: 4; all with --state-dependent].")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the draw (and of the network with --state-dependent).")] = 0,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write the learned constant C here (.npy or sparse .npz).")] = None,
     mask: Annotated[Optional[Path], typer.Option(help="k x k 0/1 matrix (.npy): which subsystem pairs may couple.")] = None,
     chain: Annotated[bool, typer.Option("--chain", help="Only neighbours i, i+1 may couple.")] = False,
     method: Annotated[str, typer.Option(help="rk4: least squares refined by Gauss-Newton on the RK4 step; "
                                         "euler: the paper's least squares alone.")] = "rk4",
+    state_dependent: Annotated[bool, typer.Option("--state-dependent", help="Learn C_phi(x), an MLP of the composite "
+                                                  "state, by gradient descent with the submodels frozen.")] = False,
+    steps: Annotated[int, typer.Option(help="Adam steps for --state-dependent.")] = 5000,
+    lr: Annotated[float, typer.Option("--lr", help="Peak learning rate for --state-dependent (cosine decay).")] = 1e-3,
+    width: Annotated[int, typer.Option(help="Hidden units of C_phi's MLP.")] = 32,
+    depth: Annotated[int, typer.Option(help="Hidden layers of C_phi's MLP.")] = 2,
     name: NameOption = None,
     store: StoreOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
-    """Least-squares fit of C (paper 5.2); stores the composite, last stdout line its hash."""
+    """Fit the composition term (paper 5.2); stores the composite, last stdout line its hash."""
     digest, _ = run_fit_coupling(refs, data, transitions=transitions, seed=seed, out=out, mask=mask, chain=chain,
-                                 method=method, name=name, store=store)
+                                 method=method, state_dependent=state_dependent, steps=steps, lr=lr, width=width,
+                                 depth=depth, name=name, store=store, quiet=quiet)
     emit(digest)
 
 
-def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, chain=False, method="rk4",
-                     name=None, store=None):
-    """Fit C, store the composite (and write --out); returns (hash, C)."""
+def run_fit_coupling(refs, data, *, transitions=None, seed=0, out=None, mask=None, chain=False, method="rk4",
+                     state_dependent=False, steps=5000, lr=1e-3, width=32, depth=2, name=None, store=None,
+                     quiet=True):
+    """Fit C (or C_phi), store the composite (and write --out); returns (hash, C or None)."""
     check_name_early(name)
-    check_output_path(out, (".npy",))
+    check_output_path(out, (".npy", ".npz"))
     from ..errors import InvalidInputError
 
     if mask is not None and chain:
         raise InvalidInputError("give --mask or --chain, not both")
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"--method must be 'rk4' or 'euler', got {method!r}")
+    if state_dependent and out is not None:
+        raise InvalidInputError("--out writes a constant C; a state-dependent term lives in the store only")
     import numpy as np
 
-    from ..coupling import chain_mask, fit_coupling, sample_transitions
+    from ..coupling import chain_mask, fit_coupling, fit_state_coupling, sample_transitions
     from ..io.hdf5 import read_trajectories
     from ..systems import Composite
+    from ..training import TrainOptions
     from .common import (as_float32, check_data_matches, driven_subsystems, input_warning, load_matrix,
-                         open_store, resolve_models, store_composite)
+                         open_store, resolve_models, save_coupling, store_composite)
 
+    options = TrainOptions(steps=steps, learning_rate=lr, seed=seed) if state_dependent else None
     st = open_store(store)
     hashes, models = resolve_models(st, refs)
     dims = tuple(m.state_dim for m in models)
@@ -62,26 +76,34 @@ def run_fit_coupling(refs, data, *, transitions=4, seed=0, out=None, mask=None, 
     message = input_warning(st, hashes, driven_subsystems(traj, tuple(m.control_dim for m in models)))
     if message:
         warn(message)
-    x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(sum(m.control_dim for m in models)),
-                                  transitions, seed)
+    controls = traj.controls_or_zeros(sum(m.control_dim for m in models))
+    if state_dependent and transitions is None:
+        x, u, xn = traj.transitions(sum(m.control_dim for m in models))
+    else:
+        x, u, xn = sample_transitions(traj.states, controls, 4 if transitions is None else transitions, seed)
     x32, u32, xn32 = as_float32(x, u, xn)
-    C = fit_coupling(models, x32, u32, xn32, traj.dt, block_mask, method)
     provenance = {
-        "coupling_source": "fit",
-        "method": method,
         "data_sha256": traj.content_hash(),
-        "transitions": transitions,
+        "transitions": int(x.shape[0]),
         "seed": seed,
         "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
     }
-    if out is not None:
-        from ..io.atomic import atomic_path
+    if state_dependent:
+        from .train import _progress
 
-        with atomic_path(out) as tmp:
-            with open(tmp, "wb") as f:
-                np.save(f, C)
+        with _progress(steps, quiet) as on_block:
+            composite = fit_state_coupling(models, x32, u32, xn32, traj.dt, block_mask, options=options,
+                                           width=width, depth=depth, on_block=on_block)
+        provenance.update(coupling_source="fit", method="state-dependent", training=options.to_json())
+        digest = store_composite(st, hashes, np.zeros((nc, nc)), provenance, name, composite.state_coupling)
+        note(f"fitted a state-dependent C_phi(x) from {x.shape[0]} transitions" + (f"; named {name}" if name else ""))
+        return digest, None
+    C = fit_coupling(models, x32, u32, xn32, traj.dt, block_mask, method)
+    provenance.update(coupling_source="fit", method=method)
+    if out is not None:
+        save_coupling(out, C)
     digest = store_composite(st, hashes, C, provenance, name)
     with np.printoptions(precision=4, suppress=True, linewidth=120):
-        note(f"fitted C from {transitions} transitions:\n{C}" if nc <= 8 else
-             f"fitted C ({nc}x{nc}) from {transitions} transitions; largest entry {np.max(np.abs(C)):.4g}")
+        note(f"fitted C from {x.shape[0]} transitions:\n{C}" if nc <= 8 else
+             f"fitted C ({nc}x{nc}) from {x.shape[0]} transitions; largest entry {np.max(np.abs(C)):.4g}")
     return digest, C

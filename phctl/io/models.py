@@ -82,14 +82,27 @@ def coupling_from_json(obj: dict) -> np.ndarray:
     return C
 
 
-def encode_composite(submodel_hashes: list[str], C: np.ndarray, provenance: dict) -> bytes:
+def encode_composite(submodel_hashes: list[str], C, provenance: dict, state_coupling=None) -> bytes:
+    """A composite: submodels by hash, the constant C sparsely, and any state-dependent
+    term C_phi(x) (its architecture in the header, its leaves as the payload)."""
     header = {
         "kind": "composite",
         "submodels": list(submodel_hashes),
         "coupling": coupling_to_json(C),
         "provenance": {"phctl_version": __version__, **provenance},
     }
-    return _encode(header)
+    payload = b""
+    if state_coupling is not None:
+        import equinox as eqx
+
+        header["state_coupling"] = {
+            "width": state_coupling.width, "depth": state_coupling.depth,
+            "entries": [[a, b] for a, b in zip(state_coupling.upper_rows, state_coupling.upper_cols)],
+        }
+        buf = io.BytesIO()
+        eqx.tree_serialise_leaves(buf, state_coupling)
+        payload = buf.getvalue()
+    return _encode(header, payload)
 
 
 def read_header(store: Store, digest: str) -> dict:
@@ -112,11 +125,27 @@ def load_model(store: Store, digest: str, _cache: dict | None = None):
 
         subs = [load_model(store, h, cache) for h in header["submodels"]]
         sc = sparse_from_json(header["coupling"])
-        model = Composite(subs, SparseCoupling(sc.shape, sc.rows, sc.cols, np.asarray(sc.vals, np.float32)))
+        term = _state_coupling_from(header, payload, digest) if "state_coupling" in header else None
+        model = Composite(subs, SparseCoupling(sc.shape, sc.rows, sc.cols, np.asarray(sc.vals, np.float32)), term)
     else:
         raise StoreDamagedError(f"object {digest[:12]} has unknown kind {header.get('kind')!r}")
     cache[digest] = model
     return model
+
+
+def _state_coupling_from(header: dict, payload: bytes, digest: str):
+    import equinox as eqx
+    import jax
+
+    from ..systems import StateCoupling
+
+    spec = header["state_coupling"]
+    try:
+        skeleton = StateCoupling(header["coupling"]["shape"][0], spec["entries"], width=spec["width"],
+                                 depth=spec["depth"], key=jax.random.PRNGKey(0))
+        return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton)
+    except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
+        raise StoreDamagedError(f"object {digest[:12]} has an undecodable state-dependent coupling ({e})") from None
 
 
 def _phnn_from(header: dict, payload: bytes, digest: str):

@@ -11,6 +11,7 @@ from ..errors import InvalidInputError
 from .base import AbstractPortHamiltonian as AbstractPortHamiltonian
 from .composite import Composite as Composite
 from .composite import SparseCoupling as SparseCoupling
+from .composite import StateCoupling as StateCoupling
 from .composite import chain_coupling as chain_coupling
 from .composite import check_coupling as check_coupling
 from .composite import compose as compose

@@ -56,6 +56,40 @@ class SparseCoupling:
         return jnp.zeros(self.shape, jnp.asarray(self.vals).dtype).at[self.rows, self.cols].add(self.vals)
 
 
+class StateCoupling(eqx.Module):
+    """A state-dependent composition term C_phi(x_c) (paper 5.2, general case).
+
+    An MLP of the composite state gives the entries above the diagonal in the
+    allowed off-diagonal blocks; the entries below are their negatives. So C_phi(x)
+    is skew-symmetric with zero diagonal blocks for every x, by construction.
+    """
+
+    net: eqx.nn.MLP
+    upper_rows: tuple[int, ...] = eqx.field(static=True)
+    upper_cols: tuple[int, ...] = eqx.field(static=True)
+    width: int = eqx.field(static=True)
+    depth: int = eqx.field(static=True)
+
+    def __init__(self, state_dim: int, entries, *, width: int = 32, depth: int = 2, key):
+        self.upper_rows = tuple(int(a) for a, _ in entries)
+        self.upper_cols = tuple(int(b) for _, b in entries)
+        self.width, self.depth = width, depth
+        self.net = eqx.nn.MLP(state_dim, max(1, len(entries)), width, depth, activation=jnp.tanh, key=key)
+
+    def values(self, x):
+        return self.net(x)[: len(self.upper_rows)]
+
+    def apply(self, x, h):
+        c = self.values(x)
+        a, b = np.asarray(self.upper_rows, int), np.asarray(self.upper_cols, int)
+        return jnp.zeros_like(h).at[a].add(c * h[b]).at[b].add(-c * h[a])
+
+    def dense(self, x):
+        c = self.values(x)
+        a, b = np.asarray(self.upper_rows, int), np.asarray(self.upper_cols, int)
+        return jnp.zeros((x.shape[0], x.shape[0]), x.dtype).at[a, b].set(c).at[b, a].set(-c)
+
+
 def _same_model(a, b) -> bool:
     if a is b:
         return True
@@ -81,10 +115,11 @@ class Composite(AbstractPortHamiltonian):
     coupling_rows: Int[Array, " nnz"]
     coupling_cols: Int[Array, " nnz"]
     coupling_vals: Float[Array, " nnz"]
+    state_coupling: StateCoupling | None  # C(x) = constant part + C_phi(x)
     state_dim: int = eqx.field(static=True)
     control_dim: int = eqx.field(static=True)
 
-    def __init__(self, subsystems, coupling):
+    def __init__(self, subsystems, coupling, state_coupling: StateCoupling | None = None):
         models, assignment = [], []
         for sub in subsystems:
             for j, m in enumerate(models):
@@ -99,6 +134,7 @@ class Composite(AbstractPortHamiltonian):
         self.coupling_rows = jnp.asarray(sparse.rows, jnp.int32)
         self.coupling_cols = jnp.asarray(sparse.cols, jnp.int32)
         self.coupling_vals = jnp.asarray(sparse.vals)
+        self.state_coupling = state_coupling
         self.state_dim = sum(m.state_dim for m in self.subsystems)
         self.control_dim = sum(m.control_dim for m in self.subsystems)
 
@@ -106,9 +142,14 @@ class Composite(AbstractPortHamiltonian):
     def subsystems(self) -> tuple[AbstractPortHamiltonian, ...]:
         return tuple(self.models[a] for a in self.assignment)
 
+    def coupling_at(self, x) -> Float[Array, "nc nc"]:
+        """C(x) as a dense matrix: the constant part plus any state-dependent term."""
+        return self.coupling if self.state_coupling is None else self.coupling + self.state_coupling.dense(x)
+
     @property
     def coupling(self) -> Float[Array, "nc nc"]:
-        """C as a dense matrix (for inspection and small systems; the dynamics never form it)."""
+        """The constant C as a dense matrix (for inspection and small systems; the dynamics
+        never form it). A state-dependent term is in :meth:`coupling_at`."""
         return jnp.zeros((self.state_dim, self.state_dim), self.coupling_vals.dtype).at[
             self.coupling_rows, self.coupling_cols].add(self.coupling_vals)
 
@@ -145,13 +186,16 @@ class Composite(AbstractPortHamiltonian):
             h = h.at[si].set(jax.vmap(m.grad_hamiltonian)(x[si]))
         return h
 
-    def apply_coupling(self, h):
-        """C h as a sparse product: linear in the number of non-zeros of C."""
-        return jax.ops.segment_sum(self.coupling_vals * h[self.coupling_cols], self.coupling_rows,
-                                   num_segments=self.state_dim)
+    def apply_coupling(self, h, x=None):
+        """C(x) h, the constant part as a sparse product (linear in the non-zeros of C)."""
+        out = jax.ops.segment_sum(self.coupling_vals * h[self.coupling_cols], self.coupling_rows,
+                                  num_segments=self.state_dim)
+        if self.state_coupling is not None:
+            out = out + self.state_coupling.apply(x, h)
+        return out
 
     def structure(self, x):
-        return self.uncoupled_structure(x) + self.coupling
+        return self.uncoupled_structure(x) + self.coupling_at(x)
 
     def uncoupled_structure(self, x):
         """blockdiag(J_i): the structure without the composition term (J~ in the paper)."""
@@ -179,7 +223,7 @@ class Composite(AbstractPortHamiltonian):
         return f
 
     def vector_field_from_grad(self, x, h, u):
-        return self.uncoupled_vector_field_from_grad(x, h, u) + self.apply_coupling(h)
+        return self.uncoupled_vector_field_from_grad(x, h, u) + self.apply_coupling(h, x)
 
     def output(self, x):
         h = self.grad_hamiltonian(x)

@@ -1,0 +1,53 @@
+"""The state-dependent composition term: skew-symmetric with zero diagonal blocks for every x."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from phctl.coupling import chain_mask, free_entries
+from phctl.io.models import encode_composite, load_model
+from phctl.io.store import Store
+from phctl.phnn import PHNN, PHNNConfig
+from phctl.systems import Composite, StateCoupling
+
+
+def random_term(dims, seed, mask=None):
+    term = StateCoupling(sum(dims), free_entries(dims, mask), width=8, depth=2, key=jax.random.PRNGKey(seed))
+    return term
+
+
+def test_skew_and_zero_diagonal_blocks_at_random_states(x64):
+    dims = (2, 4, 2)
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        term = random_term(dims, seed)
+        for x in rng.normal(size=(20, 8)) * 3:
+            C = np.asarray(term.dense(jnp.asarray(x)))
+            assert np.array_equal(C, -C.T)
+            assert np.all(C[:2, :2] == 0) and np.all(C[2:6, 2:6] == 0) and np.all(C[6:, 6:] == 0)
+            assert np.any(C != 0)
+    chain = random_term((2, 2, 2), 1, chain_mask(3))
+    C = np.asarray(chain.dense(jnp.ones(6)))
+    assert np.all(C[:2, 4:] == 0) and np.all(C[4:, :2] == 0)  # no coupling between 1 and 3
+
+
+def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
+    subs = [PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(i)) for i in range(2)]
+    term = random_term((2, 2), 5)
+    comp = Composite(subs, np.zeros((4, 4)), term)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        x, u = jnp.asarray(rng.normal(size=4)), jnp.asarray(rng.normal(size=2))
+        assert float(comp.power_violation(x, u)) <= 1e-12
+        h = comp.grad_hamiltonian(x)
+        dense = (comp.structure(x) - comp.dissipation(x)) @ h + comp.input_matrix(x) @ u
+        np.testing.assert_allclose(comp.vector_field(x, u), dense, atol=1e-12)
+    st = Store(tmp_path)
+    from phctl.io.models import encode_phnn
+
+    hashes = [st.put(encode_phnn(s, {})) for s in subs]
+    with jax.enable_x64(False):
+        digest = st.put(encode_composite(hashes, np.zeros((4, 4)), {}, term))
+        back = load_model(st, digest)
+    x = jnp.asarray(rng.normal(size=4), jnp.float32)
+    np.testing.assert_allclose(back.state_coupling.dense(x), term.dense(x.astype(jnp.float64)), atol=1e-6)
