@@ -15,10 +15,14 @@ theorem's constants
     eps_i     = max ||P_i(x_i, u_i) - P_i,theta(x_i, u_i)||
     eta_i     = max ||grad H_i(x_i) - grad H_i,theta(x_i)||
     gamma_ij  = max ||(C_ij - C_phi,ij) grad H_j(x_j)||      (i != j; the TRUE gradient)
-    sigma_ij  = max ||C_phi,ij||_2                           (spectral norm)
+    sigma_ij  = max ||C_phi,ij(x_c)||_2                      (spectral norm; for a constant C_phi
+                                                              simply its 2-norm)
 
 and ``bound = sum_i eps_i + sum_{i != j} (gamma_ij + sigma_ij eta_j)``, which holds
 at every one of those states.
+
+C and C_phi may depend on the state (``Composite.coupling_at``), as the theorem
+allows; gamma_ij and sigma_ij are then maxima over the states like the others.
 
 The paper prints the bound as ``sum_i [eps_i + 2 sum_{j > i} (gamma_ij + sigma_ij
 eta_j)]`` (reported here as ``bound_paper_form``). Its last step replaces each
@@ -44,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InvalidInputError
+from .simulation import eqx_array
 from .systems.composite import Composite, _offsets
 
 
@@ -81,11 +86,8 @@ def check_compatible(true: Composite, learned: Composite) -> None:
 
 
 def _to_float64(tree):
-    return jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, jnp.float64)
-        if isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating) else a,
-        tree,
-    )
+    """Floating leaves to float64 (integer index arrays untouched); call under enable_x64."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if eqx_array(a) else a, tree)
 
 
 @eqx.filter_jit
@@ -104,7 +106,7 @@ def _pointwise_one(true: Composite, learned: Composite, x, u):
         eps.append(jnp.linalg.norm(f - ft))
         eta.append(jnp.linalg.norm(h - ht))
         h_true.append(h)
-    C, Cp = true.coupling, learned.coupling  # constant in phctl: sigma_ij is then its 2-norm
+    C, Cp = true.coupling_at(x), learned.coupling_at(x)  # dense; a state-dependent C_phi(x) included
     zero = jnp.zeros((), x.dtype)
     gamma = [[zero] * k for _ in range(k)]
     sigma = [[zero] * k for _ in range(k)]

@@ -67,6 +67,27 @@ def test_paper_printed_form_is_not_a_bound(x64):
     assert r["measured_error"] == pytest.approx(np.sqrt(2) * r["eps"][0], rel=1e-12)
 
 
+def test_state_dependent_coupling_is_bounded_pointwise():
+    import jax
+
+    from phctl.coupling import free_entries
+    from phctl.systems.composite import StateCoupling
+
+    subs = [SpringMassDamper(1.0, 1.2, 1.7), SpringMassDamper(1.0, 1.5, 1.7)]
+    true = Composite(subs, chain_coupling(2))
+    wrong = [SpringMassDamper(1.3, 1.0, 1.0), SpringMassDamper(0.8, 1.5, 2.0)]
+    cphi = StateCoupling(4, free_entries((2, 2)), width=8, depth=1, key=jax.random.PRNGKey(0))
+    model = Composite(wrong, chain_coupling(2), state_coupling=cphi)
+    rng = np.random.default_rng(2)
+    x, u = rng.uniform(-1, 1, (300, 4)), rng.uniform(-1, 1, (300, 2))
+    p = pointwise_terms(true, model, x, u)
+    assert np.all(p["measured"] <= p["bound"] * (1 + 1e-12))
+    assert np.ptp(p["sigma"][:, 0, 1]) > 0 and np.allclose(p["sigma"][:, 0, 1], p["sigma"][:, 1, 0])
+    assert np.max(p["gamma"]) > 0
+    r = composite_error_bound(true, model, x, u)
+    assert r["measured_error"] <= r["bound"]
+
+
 def test_combine_terms_batches():
     eps, eta = np.ones((3, 2)), np.full((3, 2), 2.0)
     gamma, sigma = np.zeros((3, 2, 2)), np.tile([[0.0, 1.0], [1.0, 0.0]], (3, 1, 1))

@@ -19,11 +19,14 @@ def bound(
     seed: Annotated[int, typer.Option(help="Seed of the sample of states.")] = 0,
     store: StoreOption = None,
 ) -> None:
-    """Evaluate Theorem 1 on the data's states: per-subsystem errors, the bound, the measured error.
+    """Theorem 1 on the data's states: per-subsystem errors, the bound, the measured error.
 
+    Over the states of the data, per subsystem i and pair i != j:
     eps_i = max ||P_i - P_i,theta||, eta_i = max ||grad H_i - grad H_i,theta||,
-    gamma_ij = max ||(C_ij - Cphi_ij) grad H_j||, sigma_ij = ||Cphi_ij||_2; bound =
-    sum eps_i + sum_{i!=j} (gamma_ij + sigma_ij eta_j) >= max ||P_c - P_c,theta||.
+    gamma_ij = max ||(C_ij - Cphi_ij) grad H_j||, sigma_ij = max ||Cphi_ij||_2.
+
+    bound = sum_i eps_i + sum_{i!=j} (gamma_ij + sigma_ij eta_j) is never below
+    the measured max ||P_c - P_c,theta||; the paper's printed form is shown too.
     """
     import json
 

@@ -23,12 +23,16 @@ def rollout(
     data: Annotated[Path, typer.Option("--data", help="Trajectories to predict (their initial states and controls).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Write predicted trajectories here (HDF5, same schema).")] = None,
     json_output: Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of a table.")] = False,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="Draw predicted against true states over time "
+                                                 "(.png, .pdf or .svg; needs matplotlib: phctl[plot]).")] = None,
+    plot_trajectory: Annotated[Optional[int], typer.Option("--plot-trajectory", help="Which trajectory --plot draws "
+                                                           "(0-based index into the file) [default: 0].")] = None,
     store: StoreOption = None,
 ) -> None:
     """Roll a model out from each initial state under the dataset's controls."""
     import json
 
-    digest, header, metrics = run_rollout(ref, data, out=out, store=store)
+    digest, header, metrics = run_rollout(ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store)
     result = {"model": digest, "data": str(data), **metrics}
     if json_output:
         emit(json.dumps(result))
@@ -47,9 +51,18 @@ def rollout(
     stdout_console().print(table)
 
 
-def run_rollout(ref, data, *, out=None, store=None):
-    """Predict, check, optionally write; returns (hash, object header, metrics)."""
+def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=None):
+    """Predict, check, optionally write (and plot); returns (hash, object header, metrics)."""
     check_output_path(out)
+    if plot is None and plot_trajectory is not None:
+        from ..errors import InvalidInputError
+
+        raise InvalidInputError("--plot-trajectory needs --plot FILE")
+    if plot is not None:
+        from ..plot import PLOT_SUFFIXES, pyplot
+
+        check_output_path(plot, PLOT_SUFFIXES)
+        pyplot()  # refuse now, before any work, if matplotlib is missing
     import numpy as np
 
     from ..errors import NumericalError
@@ -59,10 +72,16 @@ def run_rollout(ref, data, *, out=None, store=None):
     from ..systems import Composite
     from .common import as_float32, check_data_matches, driven_subsystems, input_warning, open_store, resolve_models
 
+    traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded
     st = open_store(store)
     (digest,), (model,) = resolve_models(st, [ref])
-    traj = read_trajectories(data)
     check_data_matches(model, traj, data)
+    k_plot = 0 if plot_trajectory is None else plot_trajectory
+    if plot is not None and not 0 <= k_plot < traj.num_trajectories:
+        from ..errors import InvalidInputError
+
+        raise InvalidInputError(f"--plot-trajectory {k_plot} is out of range: {data} holds "
+                                f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})")
     header = read_header(st, digest)
     subs = header["submodels"] if header["kind"] == "composite" else [digest]
     cdims = tuple(m.control_dim for m in model.subsystems) if isinstance(model, Composite) else (model.control_dim,)
@@ -81,4 +100,11 @@ def run_rollout(ref, data, *, out=None, store=None):
         dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
         write_trajectories(out, Trajectories(predicted, traj.controls, traj.dt),
                            system={"kind": "phctl-model", "hash": digest}, subsystem_state_dims=list(dims))
+    if plot is not None:
+        from ..plot import plot_rollout
+
+        groups = list(model.state_dims) if isinstance(model, Composite) else None
+        plot_rollout(plot, traj.states[k_plot], predicted[k_plot], traj.dt, groups=groups,
+                     title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
+                           "true (black) and predicted (dashed)")
     return digest, header, metrics

@@ -1,0 +1,101 @@
+"""Figures of predicted against true trajectories (needs the ``plot`` extra: matplotlib).
+
+matplotlib is imported only inside these functions, with the non-interactive Agg
+backend, so importing this module costs nothing and works without a display.
+Files are written atomically: a reader sees the old file or the whole new one.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+DPI = 110
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend, or a clear error if matplotlib is missing."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise InvalidInputError("plotting needs matplotlib: install phctl[plot] (pip install 'phctl[plot]')") from None
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = DPI) -> None:
+    """Write ``fig`` to ``path`` (format from the suffix) atomically, and close it."""
+    from .io.atomic import atomic_path
+
+    path = Path(path)
+    fmt = path.suffix.lower().lstrip(".")
+    if f".{fmt}" not in PLOT_SUFFIXES:
+        raise InvalidInputError(f"{path}: a figure must end in {', '.join(PLOT_SUFFIXES)}")
+    plt = pyplot()
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=fmt, dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+
+
+def component_labels(n: int, groups: list[int] | None = None) -> list[str]:
+    """'x1[0]', 'x1[1]', 'x2[0]', ... for subsystems of sizes ``groups``; 'x[0]', ... for one system."""
+    groups = list(groups) if groups and sum(groups) == n else [n]
+    if len(groups) == 1:
+        return [f"x[{c}]" for c in range(n)]
+    return [f"x{i + 1}[{c}]" for i, g in enumerate(groups) for c in range(g)]
+
+
+def draw_trajectory(ax, t, true, predicted, labels, *, colors=None) -> None:
+    """True components in black, predicted ones dashed in colour, on one axes."""
+    colors = colors or [f"C{c}" for c in range(len(labels))]
+    for c, label in enumerate(labels):
+        ax.plot(t, true[:, c], color="black", lw=1.6, alpha=0.8, label="true" if c == 0 else None)
+        ax.plot(t, predicted[:, c], color=colors[c % len(colors)], lw=1.4, ls="--", label=f"predicted {label}")
+
+
+def rollout_figure(true: np.ndarray, predicted: np.ndarray, dt: float, *, groups: list[int] | None = None,
+                   title: str | None = None):
+    """One axes per subsystem (one per component for a single system): every state
+    component over time, true (black) and predicted (dashed). Returns the figure."""
+    true, predicted = np.asarray(true), np.asarray(predicted)
+    if true.shape != predicted.shape or true.ndim != 2:
+        raise InvalidInputError(f"true {true.shape} and predicted {predicted.shape} trajectories must be (T+1, n) alike")
+    n = true.shape[1]
+    groups = list(groups) if groups and sum(groups) == n and len(groups) > 1 else None
+    labels = component_labels(n, groups)
+    panels = [list(range(o, o + g)) for o, g in zip(np.cumsum([0, *groups[:-1]]), groups)] if groups else \
+        [[c] for c in range(n)]
+    titles = [f"subsystem {i + 1}" for i in range(len(panels))] if groups else labels
+    cols = 1 if len(panels) <= 4 else 2
+    rows = -(-len(panels) // cols)
+    plt = pyplot()
+    fig, axes = plt.subplots(rows, cols, figsize=(7.5 * cols, 1.9 * rows + 0.9), sharex=True, squeeze=False)
+    t = np.arange(true.shape[0]) * dt
+    for ax, idx, name in zip(axes.flat, panels, titles):
+        draw_trajectory(ax, t, true[:, idx], predicted[:, idx], [labels[c] for c in idx],
+                        colors=[f"C{c % 10}" for c in idx])
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.legend(fontsize=7, loc="best", ncol=len(idx) + 1)
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_rollout(path, true, predicted, dt: float, *, groups=None, title=None, dpi: int = DPI) -> None:
+    """Write the figure of :func:`rollout_figure` to ``path``."""
+    save_figure(rollout_figure(true, predicted, dt, groups=groups, title=title), path, dpi=dpi)
