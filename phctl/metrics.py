@@ -11,8 +11,15 @@ from .integrate import rk4_step, rollout
 from .systems.base import AbstractPortHamiltonian
 
 
+def _chunked(f, *xs):
+    """``jax.vmap(f)`` over the leading axis, in chunks of about 64k state entries: whole
+    datasets of large composites would otherwise build intermediates of (B, k, width)."""
+    n = xs[0].shape[-1]
+    return jax.lax.map(lambda a: f(*a), xs, batch_size=max(1, 65536 // max(n, 1)))
+
+
 def one_step_predictions(model: AbstractPortHamiltonian, x: Float[Array, "B n"], u: Float[Array, "B m"], dt):
-    return jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
+    return _chunked(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt), x, u)
 
 
 @eqx.filter_jit
@@ -49,19 +56,27 @@ def rollout_error(predicted, states) -> Float[Array, ""]:
 def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"]) -> Float[Array, ""]:
     """max over (x_t, u_t), t < T, of dH/dt - y^T u; <= 0 up to rounding for a PH model."""
     x, u, _ = _flat_transitions(states, controls)
-    return jnp.max(jax.vmap(model.power_violation)(x, u))
+    return jnp.max(_chunked(model.power_violation, x, u))
+
+
+@eqx.filter_jit
+def _evaluate(model, states, controls, dt):
+    predicted = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)
+    x, u, xn = _flat_transitions(states, controls)
+    one_step = jnp.mean(jnp.linalg.norm(one_step_predictions(model, x, u, dt) - xn, axis=-1))
+    px, pu, _ = _flat_transitions(predicted, controls)
+    metrics = {
+        "one_step_error": one_step,
+        "identity_one_step_error": identity_one_step_error(states),
+        "rollout_error": rollout_error(predicted, states),
+        "mean_state_norm": jnp.mean(jnp.linalg.norm(states[:, 1:], axis=-1)),
+        "max_power_violation": jnp.max(_chunked(model.power_violation, px, pu)),
+    }
+    return metrics, predicted
 
 
 def evaluate(model, states, controls, dt) -> tuple[dict[str, float], jnp.ndarray]:
-    """All metrics of a model on a dataset, and its predicted trajectories."""
+    """All metrics of a model on a dataset, and its predicted trajectories (one compiled call)."""
     states, controls = jnp.asarray(states), jnp.asarray(controls)
-    dt = jnp.asarray(dt, states.dtype)
-    predicted = predict_trajectories(model, states[:, 0], controls, dt)
-    metrics = {
-        "one_step_error": float(one_step_error(model, states, controls, dt)),
-        "identity_one_step_error": float(identity_one_step_error(states)),
-        "rollout_error": float(rollout_error(predicted, states)),
-        "mean_state_norm": float(jnp.mean(jnp.linalg.norm(states[:, 1:], axis=-1))),
-        "max_power_violation": float(max_power_violation(model, predicted, controls)),
-    }
-    return metrics, predicted
+    metrics, predicted = _evaluate(model, states, controls, jnp.asarray(dt, states.dtype))
+    return {k: float(v) for k, v in metrics.items()}, predicted
