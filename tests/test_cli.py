@@ -254,7 +254,8 @@ def test_gc_and_names_through_cli(cli, small_data, tmp_path):
 
     store = tmp_path / "store"
     shutil.copytree(small_data["store"], store)
-    code, out, _ = cli("compose", "m1", "m2", "--coupling", small_data["dir"] / "C.npy", "--store", store)
+    np.save(tmp_path / "C3.npy", 3 * small_data["C"])  # a composite no other test names
+    code, out, _ = cli("compose", "m1", "m2", "--coupling", tmp_path / "C3.npy", "--store", store)
     orphan = out.strip().splitlines()[-1]
     code, out, _ = cli("store", "gc", "--store", store)
     assert code == 0 and out.strip().splitlines() == [orphan]

@@ -26,8 +26,8 @@ from pathlib import Path
 from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError, WriteFailedError
 from .atomic import write_bytes_atomic
 
-_HEX = re.compile(r"^[0-9a-f]{4,64}$")
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+_HEX = re.compile(r"[0-9a-f]{4,64}")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")  # used with fullmatch only
 
 
 def default_store_path(explicit: str | os.PathLike | None = None) -> Path:
@@ -36,7 +36,7 @@ def default_store_path(explicit: str | os.PathLike | None = None) -> Path:
 
 
 def check_name(name: str) -> str:
-    if not _NAME.match(name) or name.endswith(".tmp"):
+    if not _NAME.fullmatch(name) or name.endswith(".tmp"):
         raise InvalidInputError(
             f"invalid name {name!r}: use letters, digits, '.', '_' or '-', starting with a letter or digit"
         )
@@ -130,19 +130,19 @@ class Store:
             return {}
         out = {}
         for p in sorted(self.refs_dir.iterdir()):
-            if p.is_file() and _NAME.match(p.name) and not p.name.startswith("."):
+            if p.is_file() and _NAME.fullmatch(p.name) and not p.name.startswith("."):
                 out[p.name] = p.read_text().strip()
         return out
 
     def resolve(self, ref: str) -> str:
         """A name, a full hash or an unambiguous hash prefix (>= 4 hex digits) -> full hash."""
-        if _NAME.match(ref) and (self.refs_dir / ref).is_file():
+        if _NAME.fullmatch(ref) and (self.refs_dir / ref).is_file():
             digest = (self.refs_dir / ref).read_text().strip()
             if not re.fullmatch(r"[0-9a-f]{64}", digest):
                 raise StoreDamagedError(f"name {ref!r} in {self.root} holds no valid hash; re-create it with --name")
             return digest
         low = ref.lower()
-        if _HEX.match(low):
+        if _HEX.fullmatch(low):
             matches = [h for h in self._objects_with_prefix(low)]
             if len(matches) == 1:
                 return matches[0]
