@@ -32,15 +32,16 @@ def test_help_version_and_usage_errors():
     assert code == 2 and len(err.strip().splitlines()) == 1
 
 
-def test_pipeline_end_to_end(tmp_path):
-    """simulate -> train -> compose -> fit-coupling -> rollout, as separate processes."""
+def test_pipeline_end_to_end(cli, tmp_path):
+    """simulate -> train -> compose -> fit-coupling -> rollout; the model commands as separate processes."""
     store = tmp_path / "store"
     env_store = ("--store", store)
     assert run_cli("simulate", tmp_path / "a.h5", "-s", S1, "--trajectories", "4", "--steps", "40")[0] == 0
-    assert run_cli("simulate", tmp_path / "b.h5", "-s", S2, "--trajectories", "4", "--steps", "40", "--control", "sine")[0] == 0
-    assert run_cli("chain-coupling", "2", tmp_path / "C.npy")[0] == 0
-    assert run_cli("simulate", tmp_path / "c.h5", "-s", S1, "-s", S2, "--coupling", tmp_path / "C.npy",
-                   "--trajectories", "3", "--steps", "40", "--control", "sine", "--control-on", "2")[0] == 0
+    # The rest of the data in-process (the same code; a process each costs seconds of start-up).
+    assert cli("simulate", tmp_path / "b.h5", "-s", S2, "--trajectories", "4", "--steps", "40", "--control", "sine")[0] == 0
+    assert cli("chain-coupling", "2", tmp_path / "C.npy")[0] == 0
+    assert cli("simulate", tmp_path / "c.h5", "-s", S1, "-s", S2, "--coupling", tmp_path / "C.npy",
+               "--trajectories", "3", "--steps", "40", "--control", "sine", "--control-on", "2")[0] == 0
     code, out, err = run_cli("train", "--data", tmp_path / "a.h5", "--test", tmp_path / "a.h5", "--steps", "200",
                              "--name", "one", *env_store)
     assert code == 0, err
@@ -64,11 +65,11 @@ def test_pipeline_end_to_end(tmp_path):
     assert metrics["max_power_violation"] <= 1e-5
     with h5py.File(tmp_path / "pred.h5") as f:
         assert f["states"].shape == (3, 41, 4) and f["controls"].shape == (3, 40, 2)
-    code, out, _ = run_cli("rollout", "pair", "--data", tmp_path / "c.h5", *env_store)
+    code, out, _ = cli("rollout", "pair", "--data", tmp_path / "c.h5", *env_store)
     assert code == 0 and "one-step error" in out
     code, out, _ = run_cli("store", "ls", *env_store)
     assert code == 0 and "pair" in out and "fitted" in out
-    code, out, _ = run_cli("store", "show", "one", *env_store)
+    code, out, _ = cli("store", "show", "one", *env_store)
     header = json.loads(out)
     assert header["kind"] == "phnn" and header["provenance"]["training"]["steps"] == 200
     assert "test_one_step_error" in header["provenance"]["losses"]

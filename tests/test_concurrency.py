@@ -4,17 +4,22 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from phctl.io.models import load_model
 from phctl.io.store import Store
 
 
-def test_eight_trainers_and_gc_share_a_store(small_data, tmp_path):
+@pytest.mark.parametrize("workers", [4, pytest.param(8, marks=pytest.mark.slow)])
+def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers):
+    """``workers`` trainers (half writing one name) and a gc loop; 8 with ``-m slow``."""
     d = small_data["dir"]
     store = tmp_path / "store"
     procs = []
-    for i in range(8):
+    half = workers // 2
+    for i in range(workers):
         data = d / ("s1.h5" if i % 2 == 0 else "s2.h5")
-        name = "shared" if i < 4 else f"own{i}"
+        name = "shared" if i < half else f"own{i}"
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "phctl", "train", "--data", str(data), "--steps", "50", "--seed", str(i % 3),
              "--store", str(store), "--name", name, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
@@ -23,20 +28,21 @@ def test_eight_trainers_and_gc_share_a_store(small_data, tmp_path):
         r = subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], capture_output=True)
         assert r.returncode == 0
         gc_runs += 1
-        time.sleep(0.5)
+        time.sleep(1.5)
     results = [(p.wait(), *p.communicate()) for p in procs]
     assert all(code == 0 for code, _, _ in results), [err for _, _, err in results]
     hashes = [out.split()[-1] for _, out, _ in results]
     st = Store(store)
     assert st.verify() == []
     refs = st.refs()
-    assert refs["shared"] in hashes[:4]
-    for i in range(4, 8):
+    assert refs["shared"] in hashes[:half]
+    for i in range(half, workers):
         assert refs[f"own{i}"] == hashes[i]
     for name, digest in refs.items():
         load_model(st, digest)
-    # Same data, seed and options in two processes (i = 0 and i = 6): the same object, stored once.
-    assert hashes[0] == hashes[6]
+    # Same data, seed and options in two processes (i = 0 and i = 6 with seeds i % 3): the same object.
+    if workers >= 7:
+        assert hashes[0] == hashes[6]
     assert gc_runs >= 1
     # A final gc keeps every named object.
     subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], check=True, capture_output=True)

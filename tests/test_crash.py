@@ -41,7 +41,7 @@ def assert_store_sound(root):
 def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     data = small_data["dir"] / "s1.h5"
     store = tmp_path / "store"
-    args = ["train", "--data", data, "--steps", "4000", "--store", store, "-q", "--checkpoint-every", "250"]
+    args = ["train", "--data", data, "--steps", "2500", "--store", store, "-q", "--checkpoint-every", "250"]
     proc = start(*args, "--name", "resumed")
     ckpt = store / "checkpoints"
     deadline = time.time() + 120

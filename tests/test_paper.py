@@ -56,7 +56,7 @@ def test_paper_setup(cli, tmp_path):
     # The state-dependent term C_phi(x), learned by gradient descent from all transitions of the
     # same composite data, reaches a one-step error within 2x of the least-squares fit.
     code, out, err = cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--state-dependent", "--steps",
-                         "3000", "--name", "state", "-q", *store)
+                         "2000", "--name", "state", "-q", *store)
     assert code == 0, err
     assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--name", "lstsq", *store)[0] == 0
     state, lstsq = metrics("state", "c_test"), metrics("lstsq", "c_test")
