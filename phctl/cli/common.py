@@ -196,11 +196,8 @@ def input_warning(store, submodel_hashes: list[str], driven: list[bool] | None) 
     """
     from ..io.models import read_header
 
-    idle = []
-    for i, h in enumerate(submodel_hashes):
-        prov = read_header(store, h).get("provenance", {})
-        if prov.get("saw_input", True) is False and (driven is None or driven[i]):
-            idle.append(i + 1)
+    saw = {h: read_header(store, h).get("provenance", {}).get("saw_input", True) for h in set(submodel_hashes)}
+    idle = [i + 1 for i, h in enumerate(submodel_hashes) if saw[h] is False and (driven is None or driven[i])]
     if not idle:
         return None
     which = index_ranges(idle)
