@@ -28,12 +28,12 @@ def sine_controls(rng: np.random.Generator, N: int, T: int, dt: float, m: int, c
 def simulate_system(system, x0: np.ndarray, controls: np.ndarray, dt: float) -> Trajectories:
     """RK4 in float64 from each initial state under its controls."""
     with jax.enable_x64(True):
-        system64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if eqx_array(a) else a, system)
+        system64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if _is_float_array(a) else a, system)
         states = predict_trajectories(system64, jnp.asarray(x0, jnp.float64), jnp.asarray(controls, jnp.float64),
                                       jnp.asarray(dt, jnp.float64))
         states = np.asarray(states)
     return Trajectories(states=states, controls=np.asarray(controls, np.float64), dt=float(dt))
 
 
-def eqx_array(a) -> bool:
+def _is_float_array(a) -> bool:
     return isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
