@@ -46,7 +46,7 @@ from phctl.io.atomic import write_bytes_atomic
 from phctl.metrics import evaluate, identity_one_step_error, one_step_error, predict_trajectories
 from phctl.phnn import PHNNConfig
 from phctl.plot import draw_trajectory, pyplot, save_figure
-from phctl.simulation import eqx_array, simulate_system, sine_controls
+from phctl.simulation import simulate_system, sine_controls, to_float64
 from phctl.systems import Composite, chain_coupling, compose, parse_subsystem
 from phctl.training import TrainOptions, init_model, train
 
@@ -223,7 +223,7 @@ def figure4(out: Path, learned: Composite, true: Composite, x0: np.ndarray, step
     zeros = np.zeros((1, steps, learned.control_dim))
     truth = simulate_system(true, x0[None], zeros, DT).states[0]
     with jax.enable_x64(True):
-        t64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if eqx_array(a) else a, true)
+        t64 = to_float64(true)
         true_power = np.asarray(jax.vmap(t64.power_violation)(jnp.asarray(truth), jnp.zeros((steps + 1, true.control_dim))))
     pred = predict_trajectories(learned, jnp.asarray(x0[None], jnp.float32), jnp.asarray(zeros, jnp.float32),
                                 jnp.asarray(DT, jnp.float32))[0]

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InvalidInputError
-from .simulation import eqx_array
+from .simulation import to_float64
 from .systems.composite import Composite, _offsets
 
 
@@ -83,11 +83,6 @@ def check_compatible(true: Composite, learned: Composite) -> None:
                 f"subsystem {i}: the true system has state dimension {s.state_dim} and {s.control_dim} input(s), "
                 f"the submodel {m.state_dim} and {m.control_dim}"
             )
-
-
-def _to_float64(tree):
-    """Floating leaves to float64 (integer index arrays untouched); call under enable_x64."""
-    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if eqx_array(a) else a, tree)
 
 
 @eqx.filter_jit
@@ -152,7 +147,7 @@ def pointwise_terms(true: Composite, learned: Composite, x, u) -> dict[str, np.n
     if u.ndim != 2 or u.shape != (x.shape[0], true.control_dim):
         raise InvalidInputError(f"controls have shape {u.shape}; the composite needs ({x.shape[0]}, {true.control_dim})")
     with jax.enable_x64(True):
-        out = _pointwise_jit(_to_float64(true), _to_float64(learned), jnp.asarray(x, jnp.float64),
+        out = _pointwise_jit(to_float64(true), to_float64(learned), jnp.asarray(x, jnp.float64),
                              jnp.asarray(u, jnp.float64))
         out = {key: np.asarray(v, np.float64) for key, v in out.items()}
     out["bound"], out["bound_paper_form"] = combine_terms(out["eps"], out["eta"], out["gamma"], out["sigma"])

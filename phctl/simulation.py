@@ -28,12 +28,17 @@ def sine_controls(rng: np.random.Generator, N: int, T: int, dt: float, m: int, c
 def simulate_system(system, x0: np.ndarray, controls: np.ndarray, dt: float) -> Trajectories:
     """RK4 in float64 from each initial state under its controls."""
     with jax.enable_x64(True):
-        system64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if _is_float_array(a) else a, system)
+        system64 = to_float64(system)
         states = predict_trajectories(system64, jnp.asarray(x0, jnp.float64), jnp.asarray(controls, jnp.float64),
                                       jnp.asarray(dt, jnp.float64))
         states = np.asarray(states)
     return Trajectories(states=states, controls=np.asarray(controls, np.float64), dt=float(dt))
 
 
-def _is_float_array(a) -> bool:
-    return isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
+def to_float64(tree):
+    """Cast a module's floating-point arrays to float64 (integer index arrays stay); call under x64."""
+    def cast(a):
+        is_float = isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
+        return jnp.asarray(a, jnp.float64) if is_float else a
+
+    return jax.tree_util.tree_map(cast, tree)
