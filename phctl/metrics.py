@@ -60,8 +60,10 @@ def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[
 
 
 @eqx.filter_jit
-def _evaluate(model, states, controls, dt):
-    predicted = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)
+def _evaluate(model, states, controls, dt, count):
+    # Trajectories past ``count`` only pad the batch to a multiple of the devices.
+    predicted = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)[:count]
+    states, controls = states[:count], controls[:count]
     x, u, xn = _flat_transitions(states, controls)
     one_step = jnp.mean(jnp.linalg.norm(one_step_predictions(model, x, u, dt) - xn, axis=-1))
     px, pu, _ = _flat_transitions(predicted, controls)
@@ -75,8 +77,21 @@ def _evaluate(model, states, controls, dt):
     return metrics, predicted
 
 
-def evaluate(model, states, controls, dt) -> tuple[dict[str, float], jnp.ndarray]:
-    """All metrics of a model on a dataset, and its predicted trajectories (one compiled call)."""
+def evaluate(model, states, controls, dt, *, mesh=None) -> tuple[dict[str, float], jnp.ndarray]:
+    """All metrics of a model on a dataset, and its predicted trajectories (one compiled call).
+
+    With a ``mesh`` (``phctl.parallel.device_mesh``) the rollouts are split across its
+    devices by trajectory; the set is padded to a multiple of the device count with
+    copies of the last trajectory, which no metric counts.
+    """
+    count = len(states)
     states, controls = jnp.asarray(states), jnp.asarray(controls)
-    metrics, predicted = _evaluate(model, states, controls, jnp.asarray(dt, states.dtype))
+    if mesh is not None:
+        from .parallel import padded_count, replicated, split_leading
+
+        pad = padded_count(count, mesh) - count
+        states, controls = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in (states, controls))
+        states, controls = jax.device_put((states, controls), split_leading(mesh))
+        model = replicated(mesh, model)
+    metrics, predicted = _evaluate(model, states, controls, jnp.asarray(dt, states.dtype), count)
     return {k: float(v) for k, v in metrics.items()}, predicted

@@ -88,8 +88,9 @@ def _batch_key(seed: int):
     return jax.random.split(jax.random.PRNGKey(seed))[1]
 
 
-@eqx.filter_jit
-def _run_block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size):
+def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size,
+           batch_sharding=None):
+    """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with ``fold_in(key, s)``."""
     # The optimiser is rebuilt from hashable settings so that compiled blocks are
     # reused across calls (an optax object would be a new static argument each time).
     optimiser = make_optimiser(*optimiser_spec)
@@ -98,14 +99,51 @@ def _run_block(params, static, opt_state, key, first_step, data, dt, *, optimise
     def step(carry, s):
         params, opt_state = carry
         idx = jax.random.randint(jax.random.fold_in(key, s), (batch_size,), 0, x.shape[0])
-        loss, grads = jax.value_and_grad(
-            lambda p: one_step_loss(eqx.combine(p, static), x[idx], u[idx], xn[idx], dt)
-        )(params)
+        batch = (x[idx], u[idx], xn[idx])
+        if batch_sharding is not None:  # data parallel: each device takes a slice of the minibatch
+            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
+        loss, grads = jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt))(params)
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), loss
 
     (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), first_step + jnp.arange(steps))
     return params, opt_state, losses
+
+
+_run_block = eqx.filter_jit(_block)
+
+
+@eqx.filter_jit
+def _run_members(params, static, opt_state, keys, first_step, data, dt, *, optimiser_spec, steps, batch_size,
+                 vectorize, mesh):
+    """One block for every ensemble member (leading axis of params, opt_state, keys).
+
+    Without ``vectorize`` the members run one after another inside the program
+    (``lax.map``), each computing exactly what ``_run_block`` computes for it; with
+    it they run as one ``vmap``, whose batched matrix products round differently.
+    With a mesh each device takes an equal share of the members (``shard_map``).
+    """
+    static_arrays, static_rest = eqx.partition(static, eqx.is_array)
+
+    def local(params, opt_state, keys, static_arrays, first_step, data, dt):
+        def one(p, o, k):
+            return _block(p, eqx.combine(static_arrays, static_rest), o, k, first_step, data, dt,
+                          optimiser_spec=optimiser_spec, steps=steps, batch_size=batch_size)
+
+        if vectorize:
+            return jax.vmap(one)(params, opt_state, keys)
+        return jax.lax.map(lambda a: one(*a), (params, opt_state, keys))
+
+    args = (params, opt_state, keys, static_arrays, first_step, data, dt)
+    if mesh is None:
+        return local(*args)
+    from jax.sharding import PartitionSpec
+
+    from .parallel import AXIS
+
+    split, same = PartitionSpec(AXIS), PartitionSpec()
+    return jax.shard_map(local, mesh=mesh, in_specs=(split, split, split, same, same, same, same),
+                         out_specs=(split, split, split))(*args)
 
 
 def initial_state(model: PHNN, options: TrainOptions, trainable=None) -> TrainState:
@@ -127,6 +165,7 @@ def train(
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[TrainState], None] | None = None,
     trainable=None,
+    mesh=None,
 ) -> TrainResult:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
@@ -138,19 +177,132 @@ def train(
     never change what is computed: the batch of step s depends on s alone).
     ``trainable`` is a filter spec of the leaves to optimise (default: a PHNN's all
     but J); the rest stay frozen, e.g. the submodels when fitting a coupling.
+    ``mesh`` (see ``phctl.parallel.device_mesh``) splits each minibatch across its
+    devices: the same model up to float32 rounding of the batch mean.
     """
-    x, u, xn = (jnp.asarray(a) for a in transitions)
-    if x.shape[0] == 0:
-        raise InvalidInputError("training data hold no transitions")
-    dt = jnp.asarray(dt, x.dtype)
+    data, dt = _device_data(transitions, dt, mesh)
     spec_tree = trainable_filter(model) if trainable is None else trainable
     _, static = eqx.partition(model, spec_tree)
     state = resume if resume is not None else initial_state(model, options, spec_tree)
-    params, opt_state, done = state.params, state.opt_state, state.step
-    history, pending = list(state.history), list(state.pending_losses)
+    params, opt_state = state.params, state.opt_state
     key = _batch_key(options.seed)
-    spec = (options.learning_rate, options.schedule, options.steps)
+    batch_sharding = None
+    if mesh is not None:
+        from .parallel import replicated, split_leading
 
+        params, opt_state, static = replicated(mesh, (params, opt_state, static))
+        batch_sharding = split_leading(mesh)
+
+    def run(params, opt_state, done, n):
+        params, opt_state, losses = _run_block(
+            params, static, opt_state, key, jnp.asarray(done), data, dt,
+            optimiser_spec=_spec(options), steps=n, batch_size=options.batch_size, batch_sharding=batch_sharding,
+        )
+        return params, opt_state, losses[None]
+
+    def checkpoint(params, opt_state, done, histories, pendings):
+        on_checkpoint(TrainState(params, opt_state, done, list(histories[0]), list(pendings[0])))
+
+    histories, pendings = [list(state.history)], [list(state.pending_losses)]
+    params, opt_state = _loop(
+        run, params, opt_state, state.step, histories, pendings, options,
+        members=lambda p: [eqx.combine(p, static)], evaluate=evaluate, eval_every=eval_every, block_size=block_size,
+        on_block=on_block, checkpoint_every=checkpoint_every if on_checkpoint is not None else 0, on_checkpoint=checkpoint,
+    )
+    model = eqx.combine(params, static)
+    _check_finite(model)
+    return TrainResult(model=model, history=histories[0])
+
+
+def train_ensemble(
+    models: list[PHNN],
+    transitions,
+    dt: float,
+    options: TrainOptions,
+    seeds: list[int],
+    *,
+    evaluate: Callable[[PHNN], float] | None = None,
+    eval_every: int = 0,
+    block_size: int = LOG_EVERY,
+    on_block: Callable[[dict], None] | None = None,
+    mesh=None,
+    vectorize: bool = False,
+) -> list[TrainResult]:
+    """Train ``models[i]`` with minibatches of ``seeds[i]``, all in one compiled program.
+
+    The models share their architecture and J (e.g. ``init_model(config, seed)`` for
+    each seed). Without ``vectorize`` every member is bit-identical to what
+    ``train(models[i], ..., replace(options, seed=seeds[i]))`` returns; with it the
+    members run as one ``vmap`` (faster on a CPU, equal up to float32 rounding). A
+    ``mesh`` gives each device an equal share of the members (padding the last share
+    with copies of member 0, whose results are dropped).
+    """
+    if len(models) != len(seeds) or not models:
+        raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
+    from .parallel import padded_count
+
+    data, dt = _device_data(transitions, dt, None)
+    spec_tree = trainable_filter(models[0])
+    _, static = eqx.partition(models[0], spec_tree)
+    count = len(models)
+    padded = padded_count(count, mesh)
+    members = [eqx.partition(m, spec_tree)[0] for m in models]
+    members += [members[0]] * (padded - count)
+    params = _stack(members)
+    opt_state = jax.vmap(options.optimiser().init)(params)
+    keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * (padded - count)])
+    if mesh is not None:
+        from .parallel import replicated, split_leading
+
+        params, opt_state, keys = jax.device_put((params, opt_state, keys), split_leading(mesh))
+        data, dt, static = replicated(mesh, (data, dt, static))
+
+    def run(params, opt_state, done, n):
+        params, opt_state, losses = _run_members(
+            params, static, opt_state, keys, jnp.asarray(done), data, dt, optimiser_spec=_spec(options), steps=n,
+            batch_size=options.batch_size, vectorize=vectorize, mesh=mesh,
+        )
+        return params, opt_state, losses[:count]
+
+    def unstack(params):
+        return [eqx.combine(jax.tree_util.tree_map(lambda a: a[i], params), static) for i in range(count)]
+
+    histories, pendings = [[] for _ in range(count)], [[] for _ in range(count)]
+    params, _ = _loop(run, params, opt_state, 0, histories, pendings, options, members=unstack, evaluate=evaluate,
+                      eval_every=eval_every, block_size=block_size, on_block=on_block)
+    trained = unstack(params)
+    for model in trained:
+        _check_finite(model)
+    return [TrainResult(model=m, history=h) for m, h in zip(trained, histories)]
+
+
+def _spec(options: TrainOptions) -> tuple:
+    return (options.learning_rate, options.schedule, options.steps)
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
+
+
+def _device_data(transitions, dt, mesh):
+    x, u, xn = (jnp.asarray(a) for a in transitions)
+    if x.shape[0] == 0:
+        raise InvalidInputError("training data hold no transitions")
+    data, dt = (x, u, xn), jnp.asarray(dt, x.dtype)
+    if mesh is not None:
+        from .parallel import replicated
+
+        data, dt = replicated(mesh, (data, dt))
+    return data, dt
+
+
+def _loop(run, params, opt_state, done, histories, pendings, options, *, members, evaluate, eval_every, block_size,
+          on_block, checkpoint_every=0, on_checkpoint=None):
+    """Compiled blocks until ``options.steps``, logging, evaluating and checkpointing between them.
+
+    ``run(params, opt_state, done, n)`` advances every member n steps and returns
+    their losses as a (members, n) array; ``members(params)`` gives the models.
+    """
     def next_boundary(step: int) -> int:
         """The nearest step > ``step`` where a block must end (log, eval, checkpoint, or the end)."""
         ends = [options.steps, (step // block_size + 1) * block_size, (step // LOG_EVERY + 1) * LOG_EVERY]
@@ -161,32 +313,38 @@ def train(
 
     while done < options.steps:
         n = next_boundary(done) - done
-        params, opt_state, losses = _run_block(
-            params, static, opt_state, key, jnp.asarray(done), (x, u, xn), dt,
-            optimiser_spec=spec, steps=n, batch_size=options.batch_size,
-        )
+        params, opt_state, losses = run(params, opt_state, done, n)
         done += n
         losses = np.asarray(losses, np.float64)
         if not np.all(np.isfinite(losses)):
+            member, bad = np.argwhere(~np.isfinite(losses))[0]
+            which = f" of member {member + 1}" if len(histories) > 1 else ""
             raise NumericalError(
-                f"training diverged: the loss became {losses[~np.isfinite(losses)][0]} by step {done}; "
+                f"training diverged: the loss{which} became {losses[member, bad]} by step {done}; "
                 "lower --lr, or rescale the data (float32 overflows above about 1e38)"
             )
-        pending.extend(losses.tolist())
         progress = {"step": done, "train_loss": float(losses.mean())}
         evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps)
-        if done % LOG_EVERY == 0 or done == options.steps or evaluated:
-            entry = {"step": done, "train_loss": float(np.mean(pending))}
-            pending = []
-            if evaluated:
-                entry["test_error"] = progress["test_error"] = float(evaluate(eqx.combine(params, static)))
-            history.append(entry)
+        logged = done % LOG_EVERY == 0 or done == options.steps or evaluated
+        errors = [float(evaluate(m)) for m in members(params)] if evaluated else None
+        for i, (history, pending) in enumerate(zip(histories, pendings)):
+            pending.extend(losses[i].tolist())
+            if logged:
+                entry = {"step": done, "train_loss": float(np.mean(pending))}
+                pending.clear()
+                if evaluated:
+                    entry["test_error"] = errors[i]
+                history.append(entry)
+        if evaluated:
+            progress["test_error"] = float(np.mean(errors))
         if on_block is not None:
             on_block(progress)
-        if on_checkpoint is not None and checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
-            on_checkpoint(TrainState(params, opt_state, done, list(history), list(pending)))
-    model = eqx.combine(params, static)
+        if checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
+            on_checkpoint(params, opt_state, done, histories, pendings)
+    return params, opt_state
+
+
+def _check_finite(model) -> None:
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
     if not all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in leaves):
         raise NumericalError("training diverged: the model's parameters are not finite; lower --lr")
-    return TrainResult(model=model, history=history)
