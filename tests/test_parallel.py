@@ -1,0 +1,118 @@
+"""Fast paths against the simple ones: ensembles against single runs, sharded against unsharded.
+
+Several CPU devices exist only if XLA_FLAGS is set before jax starts, so the
+sharded checks run in a fresh process.
+"""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from phctl.errors import InvalidInputError
+from phctl.parallel import device_mesh, padded_count
+from phctl.phnn import PHNNConfig
+from phctl.training import TrainOptions, init_model, train, train_ensemble
+
+
+def _data(n=400, seed=0):
+    """Transitions of a damped oscillator, enough for a short run."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+    u = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+    f = np.stack([x[:, 1], -x[:, 0] - 0.5 * x[:, 1] + u[:, 0]], axis=1)
+    return x, u, (x + 0.01 * f).astype(np.float32)
+
+
+def _leaves(model):
+    import equinox as eqx
+
+    return [np.asarray(a) for a in jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_array))]
+
+
+def _identical(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(_leaves(a), _leaves(b)))
+
+
+CONFIG = PHNNConfig(2, 1, width=16)
+OPTIONS = TrainOptions(steps=120, batch_size=16)
+
+
+def test_ensemble_members_are_bit_identical_to_single_runs():
+    data = _data()
+    seeds = [3, 0, 7]
+    ensemble = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
+    for seed, member in zip(seeds, ensemble):
+        alone = train(init_model(CONFIG, seed), data, 0.01, dataclasses.replace(OPTIONS, seed=seed), block_size=50)
+        assert _identical(member.model, alone.model)
+        assert member.history == alone.history
+    assert not _identical(ensemble[0].model, ensemble[1].model)  # the seeds really differ
+
+
+def test_vectorized_ensemble_agrees_to_rounding():
+    data = _data()
+    seeds = [0, 1]
+    fast = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, vectorize=True)
+    for seed, member in zip(seeds, fast):
+        alone = train(init_model(CONFIG, seed), data, 0.01, dataclasses.replace(OPTIONS, seed=seed))
+        for a, b in zip(_leaves(member.model), _leaves(alone.model)):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_device_mesh_arguments():
+    assert device_mesh(None) is None and device_mesh(1) is None
+    with pytest.raises(InvalidInputError, match="only 1 device"):
+        device_mesh(len(jax.devices()) + 1)
+    for bad in ("0", "two", "-1"):
+        with pytest.raises(InvalidInputError, match="--devices"):
+            device_mesh(bad)
+    assert padded_count(5, None) == 5
+
+
+SHARDED = textwrap.dedent("""
+    import dataclasses, json, sys
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_parallel import CONFIG, OPTIONS, _data, _identical, _leaves
+    from phctl.metrics import evaluate
+    from phctl.parallel import device_mesh, padded_count
+    from phctl.training import init_model, train, train_ensemble
+
+    mesh = device_mesh("all")
+    data = _data()
+    plain = train(init_model(CONFIG, 0), data, 0.01, OPTIONS)
+    sharded = train(init_model(CONFIG, 0), data, 0.01, OPTIONS, mesh=mesh)
+    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(_leaves(plain.model), _leaves(sharded.model)))
+    seeds = [0, 1, 2]  # three members on two devices: the last share is padded
+    members = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, mesh=mesh)
+    alone = [train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s)) for s in seeds]
+    x = np.asarray(data[0][:15]).reshape(5, 3, 2)  # five short "trajectories"
+    u = np.zeros((5, 2, 1), np.float32)
+    m1, p1 = evaluate(plain.model, x, u, 0.01)
+    m2, p2 = evaluate(plain.model, x, u, 0.01, mesh=mesh)
+    print(json.dumps({{
+        "devices": mesh.size, "padded": padded_count(3, mesh), "max_param_diff": diff,
+        "identical_members": [_identical(m.model, a.model) for m, a in zip(members, alone)],
+        "rollout_diff": float(np.max(np.abs(np.asarray(p1) - np.asarray(p2)))),
+        "metric_diff": max(abs(m1[k] - m2[k]) / max(abs(m1[k]), 1e-12) for k in m1),
+    }}))
+""")
+
+
+def test_sharded_runs_equal_unsharded_on_two_cpu_devices():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    code = SHARDED.format(tests=os.path.dirname(__file__))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stderr
+    result = json.loads(p.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 2 and result["padded"] == 4
+    assert result["max_param_diff"] < 1e-5  # data parallel: equal up to float32 rounding of the batch mean
+    assert result["identical_members"] == [True, True, True]
+    assert result["rollout_diff"] == 0.0
+    assert result["metric_diff"] < 1e-5
