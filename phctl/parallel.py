@@ -9,6 +9,8 @@ README), after which ``jax.devices()`` lists every host's devices.
 
 from __future__ import annotations
 
+import os
+
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -54,3 +56,24 @@ def padded_count(n: int, mesh: Mesh | None) -> int:
     """The smallest multiple of the mesh size that holds ``n`` items."""
     size = 1 if mesh is None else mesh.size
     return -(-n // size) * size
+
+
+def request_devices(count: int | str | None) -> None:
+    """Ask for ``count`` CPU devices ("all": one per core) before JAX starts its backends.
+
+    A CPU is one device unless split; this splits it so that ``--devices`` works on
+    a CPU-only host without XLA_FLAGS. GPUs and TPUs are unaffected. Once any JAX
+    computation has run the split can no longer change (``device_mesh`` then says
+    how many devices there are).
+    """
+    if count is None or count in (1, "1"):
+        return
+    try:
+        n = len(os.sched_getaffinity(0)) if count == "all" else int(count)
+    except (ValueError, AttributeError):
+        return  # device_mesh reports a bad count
+    if n > 1:
+        try:
+            jax.config.update("jax_num_cpu_devices", n)
+        except RuntimeError:
+            pass  # backends already started (an in-process caller)

@@ -116,3 +116,37 @@ def test_sharded_runs_equal_unsharded_on_two_cpu_devices():
     assert result["identical_members"] == [True, True, True]
     assert result["rollout_diff"] == 0.0
     assert result["metric_diff"] < 1e-5
+
+
+def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
+    from conftest import run_cli
+
+    data, store = small_data["dir"] / "s1.h5", tmp_path / "store"
+    common = ("train", "--data", data, "--steps", "60", "--batch-size", "8", "--store", store, "-q")
+    code, out, _ = cli(*common, "--seeds", "2,0", "--name", "ens")
+    assert code == 0
+    ensemble = out.split()
+    singles = []
+    for seed in (2, 0):
+        code, out, _ = cli(*common, "--seed", seed)
+        singles.append(out.split()[-1])
+    assert ensemble == singles  # same bits, same provenance: the same objects
+    code, out, _ = cli("store", "ls", "--store", store)
+    assert "ens-2" in out and "ens-0" in out
+    code, out, err = run_cli(*common, "--seeds", "0,2", "--devices", "2")  # a fresh process: the CPU split in two
+    assert code == 0, err
+    assert out.split() == singles[::-1]
+    code, out, _ = cli(*common, "--seeds", "0-1", "--vectorize")
+    assert code == 0 and out.split()[1] != singles[1]  # rounding differs, so the provenance says how it was made
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--seeds", "3-1"), "--seeds takes"), (("--seeds", "1,1"), "twice"), (("--seeds", ""), "--seeds takes"),
+    (("--vectorize",), "needs --seeds"), (("--seeds", "0-1", "--resume"), "one seed at a time"),
+    (("--devices", "zero"), "--devices takes"),
+])
+def test_cli_bad_ensemble_options(cli, small_data, tmp_path, args, message):
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "10", "--store", store, *args)
+    assert code in (2, 3) and message in err and out == ""
+    assert not (store / "objects").exists() or not any((store / "objects").rglob("*"))
