@@ -37,8 +37,13 @@ def simulate_system(system, x0: np.ndarray, controls: np.ndarray, dt: float) -> 
 
 def to_float64(tree):
     """Cast a module's floating-point arrays to float64 (integer index arrays stay); call under x64."""
+    return cast_floats(tree, jnp.float64)
+
+
+def cast_floats(tree, dtype):
+    """Cast a module's floating-point arrays to ``dtype`` (integer index arrays stay)."""
     def cast(a):
         is_float = isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
-        return jnp.asarray(a, jnp.float64) if is_float else a
+        return jnp.asarray(a, dtype) if is_float else a
 
     return jax.tree_util.tree_map(cast, tree)

@@ -64,16 +64,25 @@ def bound(
 
 def run_bound(ref, data, *, max_points=20_000, seed=0, store=None):
     """Load the composite and the data's true system, evaluate the bound; returns (hash, result dict)."""
-    from ..bound import composite_error_bound, sample_states
     from ..errors import InvalidInputError
-    from ..io.hdf5 import read_trajectories
-    from ..systems import Composite, system_from_description
-    from .common import check_data_matches, open_store, resolve_models
+    from .common import compute_precision, open_store
 
     if max_points < 1:
         raise InvalidInputError(f"--max-points must be >= 1, got {max_points}")
     st = open_store(store)
-    (digest,), (model,) = resolve_models(st, [ref])
+    digest = st.resolve(ref)
+    with compute_precision(False, st, [digest], announce=False):  # float64 models load in float64
+        return _bound(st, digest, ref, data, max_points, seed)
+
+
+def _bound(st, digest, ref, data, max_points, seed):
+    from ..bound import composite_error_bound, sample_states
+    from ..errors import InvalidInputError
+    from ..io.hdf5 import read_trajectories
+    from ..systems import Composite, system_from_description
+    from .common import check_data_matches, resolve_models
+
+    (digest,), (model,) = resolve_models(st, [digest])
     if not isinstance(model, Composite):
         raise InvalidInputError(
             f"{ref} is a submodel, not a composite; Theorem 1 bounds a composition (see 'phctl compose')"

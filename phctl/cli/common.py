@@ -6,6 +6,8 @@ Only typer and the standard library are imported at module level, so that
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -18,6 +20,9 @@ StoreOption = Annotated[
     typer.Option("--store", help="Store directory [default: $PHCTL_STORE, else ./.phctl].", show_default=False),
 ]
 NameOption = Annotated[Optional[str], typer.Option("--name", help="Also name the new object (a ref in the store).")]
+X64Option = Annotated[bool, typer.Option(
+    "--x64", help="Compute in float64 (jax_enable_x64): slower, for precision float32 cannot resolve. "
+    "Float64 models switch it on by themselves.")]
 
 
 def stderr_console():
@@ -161,32 +166,103 @@ def check_data_matches(model, data, path) -> None:
         )
 
 
-def as_float32(*arrays):
-    """Cast data for float32 computation, refusing values float32 cannot hold."""
+def as_compute_dtype(*arrays, x64: bool = False):
+    """Cast data for computation in float64 (``x64``) or float32, refusing values the dtype cannot hold."""
     import numpy as np
 
+    dtype = np.dtype(np.float64 if x64 else np.float32)
     out = []
     for a in arrays:
         if a is None:
             out.append(None)
             continue
         with np.errstate(over="ignore"):
-            b = np.asarray(a, dtype=np.float32)
+            b = np.asarray(a, dtype=dtype)
         if not np.all(np.isfinite(b)):
+            hint = "rescale the data" if x64 else "rescale the data, or pass --x64"
             raise InvalidInputError(
-                "data values exceed float32's range (about 3.4e38); rescale the data"
+                f"data values exceed {dtype.name}'s range (about {np.finfo(dtype).max:.2g}); {hint}"
             )
         out.append(b)
     return out
 
 
+def as_float32(*arrays):
+    """:func:`as_compute_dtype` for float32."""
+    return as_compute_dtype(*arrays, x64=False)
+
+
+def float64_objects(store, hashes) -> list[str]:
+    """The objects among ``hashes`` (a composite's submodels and state term included) stored in float64."""
+    from ..io.models import read_header
+
+    found, seen, todo = [], set(), list(dict.fromkeys(hashes))
+    while todo:
+        h = todo.pop(0)
+        if h in seen:
+            continue
+        seen.add(h)
+        header = read_header(store, h)
+        if header.get("kind") == "composite":
+            if header.get("state_coupling", {}).get("dtype") == "float64":
+                found.append(h)
+            todo.extend(dict.fromkeys(header.get("submodels", [])))
+        elif header.get("dtype") == "float64":
+            found.append(h)
+    return found
+
+
+@contextlib.contextmanager
+def compute_precision(x64: bool, store=None, hashes=(), *, announce: bool = True):
+    """The one switch between float32 and float64 computation; yields whether it is float64.
+
+    The body runs with ``jax_enable_x64`` on when ``x64`` is asked for, when JAX already
+    runs in float64 (JAX_ENABLE_X64=1), or when a model among ``hashes`` is float64 (a
+    one-line note says so, unless ``announce`` is off). The setting is restored after,
+    so it never leaks into whatever runs next in the same process.
+    """
+    import jax
+
+    wide = float64_objects(store, hashes) if store is not None else []
+    if wide and not x64 and announce:
+        note(f"computing in float64: model {wide[0][:12]} is stored in float64 (made with --x64)")
+    if x64 or wide:
+        with jax.enable_x64(True):
+            yield True
+    else:
+        yield bool(jax.config.jax_enable_x64)
+
+
+def with_precision(fn):
+    """Run ``fn`` under :func:`compute_precision` of its ``x64`` keyword (passed on as the effective value)."""
+
+    @functools.wraps(fn)
+    def run(*args, x64: bool = False, **kwargs):
+        with compute_precision(x64) as wide:
+            return fn(*args, x64=wide, **kwargs)
+
+    return run
+
+
 def resolve_models(store, refs: list[str]):
-    """Resolve refs and load them; returns (hashes, models) with shared objects shared."""
+    """Resolve refs and load them; returns (hashes, models) with shared objects shared.
+
+    Under float64 (see :func:`compute_precision`) every model comes back in float64:
+    float32 ones are cast up, exactly, so that mixed submodels compute in one dtype.
+    """
+    import jax
+
     from ..io.models import load_model
 
     cache: dict = {}
     hashes = [store.resolve(r) for r in refs]
-    return hashes, [load_model(store, h, cache) for h in hashes]
+    models = [load_model(store, h, cache) for h in hashes]
+    if jax.config.jax_enable_x64:
+        from ..simulation import to_float64
+
+        wide = {id(m): to_float64(m) for m in models}
+        models = [wide[id(m)] for m in models]
+    return hashes, models
 
 
 def input_warning(store, submodel_hashes: list[str], driven: list[bool] | None) -> str | None:

@@ -17,21 +17,32 @@ def compose(
     data: Annotated[Optional[Path], typer.Option("--data", help="Composite data to check which inputs are driven.")] = None,
     name: NameOption = None,
     store: StoreOption = None,
+    x64: Annotated[bool, typer.Option("--x64", help="Accepted for uniform pipelines: a composite has no dtype of its "
+                                      "own (it computes in float64 when a submodel is float64, or under --x64).")] = False,
 ) -> None:
     """Compose submodels with a known C; the last stdout line is the composite's hash."""
     from .common import resolve_spec
 
     refs, coupling = resolve_spec(spec, refs, coupling, "model")
-    emit(run_compose(refs, coupling, data=data, name=name, store=store))
+    emit(run_compose(refs, coupling, data=data, name=name, store=store, x64=x64))
 
 
-def run_compose(refs, coupling, *, data=None, name=None, store=None) -> str:
-    """Check C against the submodels, store the composite; returns its hash."""
+def run_compose(refs, coupling, *, data=None, name=None, store=None, x64=False) -> str:
+    """Check C against the submodels, store the composite; returns its hash.
+
+    Float32 and float64 submodels mix: the composite stores references, and
+    computes in float64 whenever one of them is float64.
+    """
     check_name_early(name)
-    from .common import load_coupling, open_store
+    from .common import compute_precision, load_coupling, open_store
 
     st = open_store(store)
     C = load_coupling(coupling) if isinstance(coupling, Path) else coupling
+    with compute_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], announce=False):
+        return _compose(st, refs, C, data, name)
+
+
+def _compose(st, refs, C, data, name) -> str:
     from ..systems import check_coupling
     from .common import check_data_matches, driven_subsystems, input_warning, resolve_models, store_composite
 

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import NameOption, StoreOption, check_name_early, check_output_path, emit, note, warn
+from .common import NameOption, StoreOption, X64Option, check_name_early, check_output_path, emit, note, warn
 
 
 def fit_coupling(
@@ -30,17 +30,18 @@ def fit_coupling(
     name: NameOption = None,
     store: StoreOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    x64: X64Option = False,
 ) -> None:
     """Fit the composition term (paper 5.2); stores the composite, last stdout line its hash."""
     digest, _ = run_fit_coupling(refs, data, transitions=transitions, seed=seed, out=out, mask=mask, chain=chain,
                                  method=method, state_dependent=state_dependent, steps=steps, lr=lr, width=width,
-                                 depth=depth, name=name, store=store, quiet=quiet)
+                                 depth=depth, name=name, store=store, quiet=quiet, x64=x64)
     emit(digest)
 
 
 def run_fit_coupling(refs, data, *, transitions=None, seed=0, out=None, mask=None, chain=False, method="rk4",
                      state_dependent=False, steps=5000, lr=1e-3, width=32, depth=2, name=None, store=None,
-                     quiet=True):
+                     quiet=True, x64=False):
     """Fit C (or C_phi), store the composite (and write --out); returns (hash, C or None)."""
     check_name_early(name)
     check_output_path(out, (".npy", ".npz"))
@@ -52,17 +53,26 @@ def run_fit_coupling(refs, data, *, transitions=None, seed=0, out=None, mask=Non
         raise InvalidInputError(f"--method must be 'rk4' or 'euler', got {method!r}")
     if state_dependent and out is not None:
         raise InvalidInputError("--out writes a constant C; a state-dependent term lives in the store only")
+    from ..training import TrainOptions
+    from .common import compute_precision, open_store
+
+    options = TrainOptions(steps=steps, learning_rate=lr, seed=seed) if state_dependent else None
+    st = open_store(store)
+    with compute_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)]) as wide:
+        return _fit(st, refs, data, transitions, seed, out, mask, chain, method, state_dependent, options,
+                    width, depth, name, quiet, wide)
+
+
+def _fit(st, refs, data, transitions, seed, out, mask, chain, method, state_dependent, options, width, depth,
+         name, quiet, x64):
     import numpy as np
 
     from ..coupling import chain_mask, fit_coupling, fit_state_coupling, sample_transitions
     from ..io.hdf5 import read_trajectories
     from ..systems import Composite
-    from ..training import TrainOptions
-    from .common import (as_float32, check_data_matches, driven_subsystems, input_warning, load_matrix,
-                         open_store, resolve_models, save_coupling, store_composite)
+    from .common import (as_compute_dtype, check_data_matches, driven_subsystems, input_warning, load_matrix,
+                         resolve_models, save_coupling, store_composite)
 
-    options = TrainOptions(steps=steps, learning_rate=lr, seed=seed) if state_dependent else None
-    st = open_store(store)
     hashes, models = resolve_models(st, refs)
     dims = tuple(m.state_dim for m in models)
     block_mask = None
@@ -81,24 +91,25 @@ def run_fit_coupling(refs, data, *, transitions=None, seed=0, out=None, mask=Non
         x, u, xn = traj.transitions(sum(m.control_dim for m in models))
     else:
         x, u, xn = sample_transitions(traj.states, controls, 4 if transitions is None else transitions, seed)
-    x32, u32, xn32 = as_float32(x, u, xn)
+    xc, uc, xnc = as_compute_dtype(x, u, xn, x64=x64)
     provenance = {
         "data_sha256": traj.content_hash(),
         "transitions": int(x.shape[0]),
         "seed": seed,
         "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
+        **({"dtype": "float64"} if x64 else {}),  # the precision of the fit (float32 fits keep their hashes)
     }
     if state_dependent:
         from .train import _progress
 
-        with _progress(steps, quiet) as on_block:
-            composite = fit_state_coupling(models, x32, u32, xn32, traj.dt, block_mask, options=options,
+        with _progress(options.steps, quiet) as on_block:
+            composite = fit_state_coupling(models, xc, uc, xnc, traj.dt, block_mask, options=options,
                                            width=width, depth=depth, on_block=on_block)
         provenance.update(coupling_source="fit", method="state-dependent", training=options.to_json())
         digest = store_composite(st, hashes, np.zeros((nc, nc)), provenance, name, composite.state_coupling)
         note(f"fitted a state-dependent C_phi(x) from {x.shape[0]} transitions" + (f"; named {name}" if name else ""))
         return digest, None
-    C = fit_coupling(models, x32, u32, xn32, traj.dt, block_mask, method)
+    C = fit_coupling(models, xc, uc, xnc, traj.dt, block_mask, method)
     provenance.update(coupling_source="fit", method=method)
     if out is not None:
         save_coupling(out, C)

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import StoreOption, check_output_path, emit, warn
+from .common import StoreOption, X64Option, check_output_path, emit, warn
 
 _ROWS = [
     ("one_step_error", "one-step error (mean ||x^_{t+1} - x_{t+1}||)"),
@@ -28,11 +28,13 @@ def rollout(
     plot_trajectory: Annotated[Optional[int], typer.Option("--plot-trajectory", help="Which trajectory --plot draws "
                                                            "(0-based index into the file) [default: 0].")] = None,
     store: StoreOption = None,
+    x64: X64Option = False,
 ) -> None:
     """Roll a model out from each initial state under the dataset's controls."""
     import json
 
-    digest, header, metrics = run_rollout(ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store)
+    digest, header, metrics = run_rollout(ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store,
+                                          x64=x64)
     result = {"model": digest, "data": str(data), **metrics}
     if json_output:
         emit(json.dumps(result))
@@ -51,7 +53,7 @@ def rollout(
     stdout_console().print(table)
 
 
-def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=None):
+def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=None, x64=False):
     """Predict, check, optionally write (and plot); returns (hash, object header, metrics)."""
     check_output_path(out)
     if plot is None and plot_trajectory is not None:
@@ -63,18 +65,26 @@ def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=N
 
         check_output_path(plot, PLOT_SUFFIXES)
         pyplot()  # refuse now, before any work, if matplotlib is missing
-    import numpy as np
-
-    from ..errors import NumericalError
     from ..io.hdf5 import read_trajectories
-    from ..io.models import read_header
-    from ..metrics import evaluate
-    from ..systems import Composite
-    from .common import as_float32, check_data_matches, driven_subsystems, input_warning, open_store, resolve_models
+    from .common import compute_precision, open_store
 
     traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded
     st = open_store(store)
-    (digest,), (model,) = resolve_models(st, [ref])
+    digest = st.resolve(ref)
+    with compute_precision(x64, st, [digest]) as wide:
+        return _rollout(st, digest, traj, data, out, plot, plot_trajectory, wide)
+
+
+def _rollout(st, digest, traj, data, out, plot, plot_trajectory, x64):
+    import numpy as np
+
+    from ..errors import NumericalError
+    from ..io.models import read_header
+    from ..metrics import evaluate
+    from ..systems import Composite
+    from .common import as_compute_dtype, check_data_matches, driven_subsystems, input_warning, resolve_models
+
+    (digest,), (model,) = resolve_models(st, [digest])
     check_data_matches(model, traj, data)
     k_plot = 0 if plot_trajectory is None else plot_trajectory
     if plot is not None and not 0 <= k_plot < traj.num_trajectories:
@@ -88,7 +98,7 @@ def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=N
     message = input_warning(st, subs, driven_subsystems(traj, cdims))
     if message:
         warn(message)
-    states, controls = as_float32(traj.states, traj.controls_or_zeros(model.control_dim))
+    states, controls = as_compute_dtype(traj.states, traj.controls_or_zeros(model.control_dim), x64=x64)
     metrics, predicted = evaluate(model, states, controls, traj.dt)
     predicted = np.asarray(predicted, np.float64)
     if not np.all(np.isfinite(predicted)):

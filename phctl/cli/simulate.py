@@ -54,6 +54,8 @@ def simulate(
     control_on: Annotated[Optional[str], typer.Option(help="1-based subsystems whose inputs are driven, e.g. '2,5' [default: all].")] = None,
     x0_range: Annotated[float, typer.Option(help="Initial states uniform in [-r, r]^n.")] = 1.0,
     seed: Annotated[int, typer.Option(help="Seed of initial states and control parameters.")] = 0,
+    x64: Annotated[bool, typer.Option("--x64", help="Accepted for uniform pipelines: simulate always computes "
+                                      "and writes float64.")] = False,
 ) -> None:
     """Simulate a true system with RK4 (in float64) and write the trajectories."""
     from .common import resolve_spec

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import NameOption, StoreOption, check_name_early, emit, note
+from .common import NameOption, StoreOption, X64Option, check_name_early, emit, note, with_precision
 
 
 def train(
@@ -31,27 +31,29 @@ def train(
     name: NameOption = None,
     store: StoreOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    x64: X64Option = False,
 ) -> None:
     """Train a port-Hamiltonian neural network; the last stdout line is its hash."""
     digest, _ = run_train(
         data, test=test, steps=steps, batch_size=batch_size, lr=lr, seed=seed, schedule=schedule, eval_every=eval_every,
         width=width, depth=depth, activation=activation, dissipation=dissipation, input_matrix=input_matrix,
         structure=structure, structure_file=structure_file, name=name, store=store, quiet=quiet,
-        checkpoint_every=checkpoint_every, resume=resume,
+        checkpoint_every=checkpoint_every, resume=resume, x64=x64,
     )
     emit(digest)
 
 
+@with_precision
 def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, seed=0, schedule="cosine", eval_every=0, width=32,
               depth=2, activation="tanh", dissipation="mlp", input_matrix="constant", structure="canonical",
               structure_file=None, name=None, store=None, quiet=False, checkpoint_every=0,
-              resume=False) -> tuple[str, dict]:
+              resume=False, x64=False) -> tuple[str, dict]:
     """Train, store and optionally name a submodel; returns (hash, provenance)."""
     check_name_early(name)
     from ..io.hdf5 import read_trajectories
     from ..phnn import PHNNConfig
     from ..training import TrainOptions
-    from .common import as_float32, check_data_matches, load_matrix, open_store
+    from .common import as_compute_dtype, check_data_matches, load_matrix, open_store
 
     options = TrainOptions(steps=steps, batch_size=batch_size, learning_rate=lr, seed=seed, schedule=schedule)
     train_data = read_trajectories(data)
@@ -77,11 +79,11 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
     model = init_model(config, seed, J=J)
     if test_data is not None:
         check_data_matches(model, test_data, test)
-    x, u, xn = as_float32(*train_data.transitions())
+    x, u, xn = as_compute_dtype(*train_data.transitions(), x64=x64)
     evaluate = None
     if test_data is not None:
-        ts, tu = as_float32(test_data.states, test_data.controls_or_zeros(config.control_dim))
-        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, jnp.float32)
+        ts, tu = as_compute_dtype(test_data.states, test_data.controls_or_zeros(config.control_dim), x64=x64)
+        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, ts.dtype)
         evaluate = lambda m: one_step_error(m, ts, tu, tdt)  # noqa: E731
 
     from ..errors import InvalidInputError
@@ -92,7 +94,8 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
         raise InvalidInputError("--checkpoint-every and --eval-every must be >= 0")
     key = checkpoint_key(data=train_data.content_hash(), config=config.to_json(), options=options.to_json(),
                          structure=None if J is None else J.tolist(),
-                         test=None if test_data is None else test_data.content_hash(), eval_every=eval_every)
+                         test=None if test_data is None else test_data.content_hash(), eval_every=eval_every,
+                         **({"dtype": "float64"} if x64 else {}))
     state = load_checkpoint(st, key, initial_state(model, options)) if resume else None
     if resume:
         note(f"resuming from step {state.step}" if state else "no checkpoint of this run found: starting at step 0")
@@ -103,9 +106,10 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
                      on_checkpoint=lambda s: save_checkpoint(st, key, s))
     elapsed = time.perf_counter() - start
 
-    states32, controls32 = as_float32(train_data.states, train_data.controls_or_zeros(config.control_dim))
-    final_train = float(one_step_error(result.model, jnp.asarray(states32), jnp.asarray(controls32),
-                                       jnp.asarray(train_data.dt, jnp.float32)))
+    states_c, controls_c = as_compute_dtype(train_data.states, train_data.controls_or_zeros(config.control_dim),
+                                            x64=x64)
+    final_train = float(one_step_error(result.model, jnp.asarray(states_c), jnp.asarray(controls_c),
+                                       jnp.asarray(train_data.dt, states_c.dtype)))
     provenance = {
         "data_sha256": train_data.content_hash(),
         "data_shape": list(train_data.states.shape),

@@ -11,6 +11,10 @@ An object is one JSON header line (compact, sorted keys) followed by a payload:
 
 A composite names its submodels by hash, so one submodel used nine times in a
 chain is stored once; C is kept sparse (its non-zero upper-triangle entries).
+
+"dtype" (a PHNN's, and a composite's "state_coupling" term's) is the dtype of the
+stored leaves: "float32", or "float64" for models trained with --x64. A missing
+state-coupling dtype (objects written before it was recorded) means float32.
 """
 
 from __future__ import annotations
@@ -98,6 +102,7 @@ def encode_composite(submodel_hashes: list[str], C, provenance: dict, state_coup
         header["state_coupling"] = {
             "width": state_coupling.width, "depth": state_coupling.depth,
             "entries": [[a, b] for a, b in zip(state_coupling.upper_rows, state_coupling.upper_cols)],
+            "dtype": str(state_coupling.net.layers[0].weight.dtype),
         }
         buf = io.BytesIO()
         eqx.tree_serialise_leaves(buf, state_coupling)
@@ -110,7 +115,12 @@ def read_header(store: Store, digest: str) -> dict:
 
 
 def load_model(store: Store, digest: str, _cache: dict | None = None):
-    """Rebuild the model an object holds (a PHNN, or a composite of PHNNs)."""
+    """Rebuild the model an object holds (a PHNN, or a composite of PHNNs), in its recorded dtype.
+
+    A float64 object needs JAX in float64 (``with jax.enable_x64(True):``, as the
+    commands arrange); with x64 off, JAX holds float32 only and its leaves are rounded
+    to float32. A composite's constant C comes back in the default float dtype.
+    """
     cache = {} if _cache is None else _cache
     if digest in cache:
         return cache[digest]
@@ -126,15 +136,42 @@ def load_model(store: Store, digest: str, _cache: dict | None = None):
         subs = [load_model(store, h, cache) for h in header["submodels"]]
         sc = sparse_from_json(header["coupling"])
         term = _state_coupling_from(header, payload, digest) if "state_coupling" in header else None
-        model = Composite(subs, SparseCoupling(sc.shape, sc.rows, sc.cols, np.asarray(sc.vals, np.float32)), term)
+        vals = np.asarray(sc.vals, _stored_dtype("float64"))  # JSON numbers: float64, or float32 without x64
+        model = Composite(subs, SparseCoupling(sc.shape, sc.rows, sc.cols, vals), term)
     else:
         raise StoreDamagedError(f"object {digest[:12]} has unknown kind {header.get('kind')!r}")
     cache[digest] = model
     return model
 
 
-def _state_coupling_from(header: dict, payload: bytes, digest: str):
+def _stored_dtype(recorded: str):
+    """The dtype leaves recorded as ``recorded`` load in: float64 needs JAX's x64 mode."""
+    import jax
+
+    if recorded not in ("float32", "float64"):
+        raise ValueError(f"unknown dtype {recorded!r}")
+    return np.dtype(np.float64 if recorded == "float64" and jax.config.jax_enable_x64 else np.float32)
+
+
+def _deserialise(payload: bytes, skeleton, recorded: str):
+    """Leaves from ``payload`` into ``skeleton`` cast to the recorded dtype (equinox checks they match)."""
     import equinox as eqx
+    import jax
+
+    from ..simulation import cast_floats
+
+    dtype = _stored_dtype(recorded)
+
+    def rounded(f, like):  # float64 leaves without x64: round them to float32 explicitly
+        if isinstance(like, jax.Array):
+            return jax.numpy.asarray(np.load(f).astype(dtype))
+        return eqx.default_deserialise_filter_spec(f, like)
+
+    spec = eqx.default_deserialise_filter_spec if dtype.name == recorded else rounded
+    return eqx.tree_deserialise_leaves(io.BytesIO(payload), cast_floats(skeleton, dtype), filter_spec=spec)
+
+
+def _state_coupling_from(header: dict, payload: bytes, digest: str):
     import jax
 
     from ..systems import StateCoupling
@@ -143,13 +180,12 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
     try:
         skeleton = StateCoupling(header["coupling"]["shape"][0], spec["entries"], width=spec["width"],
                                  depth=spec["depth"], key=jax.random.PRNGKey(0))
-        return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton)
+        return _deserialise(payload, skeleton, spec.get("dtype", "float32"))
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
         raise StoreDamagedError(f"object {digest[:12]} has an undecodable state-dependent coupling ({e})") from None
 
 
 def _phnn_from(header: dict, payload: bytes, digest: str):
-    import equinox as eqx
     import jax
 
     from ..phnn import PHNN, PHNNConfig
@@ -158,7 +194,7 @@ def _phnn_from(header: dict, payload: bytes, digest: str):
         config = PHNNConfig(**header["config"])
         J = np.zeros((config.state_dim, config.state_dim)) if config.structure == "custom" else None
         skeleton = PHNN(config, J=J, key=jax.random.PRNGKey(0))
-        return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton)
+        return _deserialise(payload, skeleton, header.get("dtype", "float32"))
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
         raise StoreDamagedError(f"object {digest[:12]} cannot be decoded as a PHNN ({e})") from None
 
