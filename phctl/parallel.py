@@ -47,6 +47,14 @@ def replicated(mesh: Mesh, tree):
     return jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding) if isinstance(a, jax.Array) else a, tree)
 
 
+def gathered(mesh: Mesh | None, tree):
+    """``tree`` with every array whole on every device, so that each process can read it
+    (in a multi-process run a sharded array has parts on other hosts)."""
+    if mesh is None:
+        return tree
+    return jax.jit(lambda t: t, out_shardings=NamedSharding(mesh, PartitionSpec()))(tree)
+
+
 def split_leading(mesh: Mesh) -> NamedSharding:
     """Arrays split along their leading axis across ``mesh``."""
     return NamedSharding(mesh, PartitionSpec(AXIS))
@@ -77,3 +85,31 @@ def request_devices(count: int | str | None) -> None:
             jax.config.update("jax_num_cpu_devices", n)
         except RuntimeError:
             pass  # backends already started (an in-process caller)
+
+
+def start_distributed() -> None:
+    """Join a multi-process run: one phctl process per host, all started alike.
+
+    ``jax.distributed.initialize`` finds the coordinator, the process count and this
+    process's rank itself under SLURM, Open MPI and other launchers it knows; elsewhere
+    set JAX_COORDINATOR_ADDRESS (host:port of process 0), JAX_NUM_PROCESSES and
+    JAX_PROCESS_ID. Afterwards ``jax.devices()`` lists every process's devices.
+    """
+    kwargs = {}
+    if "JAX_NUM_PROCESSES" in os.environ or "JAX_PROCESS_ID" in os.environ:
+        try:
+            kwargs = {"num_processes": int(os.environ["JAX_NUM_PROCESSES"]),
+                      "process_id": int(os.environ["JAX_PROCESS_ID"])}
+        except (KeyError, ValueError):
+            raise InvalidInputError("--distributed: set both JAX_NUM_PROCESSES and JAX_PROCESS_ID to integers") from None
+    try:
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU hosts talk over TCP
+        jax.distributed.initialize(**kwargs)
+    except (RuntimeError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InvalidInputError(f"--distributed could not join a multi-process run: {first}") from None
+
+
+def is_writer() -> bool:
+    """Whether this process writes results: the only one, or process 0 of a multi-process run."""
+    return jax.process_index() == 0

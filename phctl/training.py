@@ -20,6 +20,7 @@ import optax
 
 from .errors import InvalidInputError, NumericalError
 from .integrate import rk4_step
+from .parallel import gathered
 from .phnn import PHNN, PHNNConfig, trainable_filter
 
 
@@ -198,7 +199,7 @@ def train(
             params, static, opt_state, key, jnp.asarray(done), data, dt,
             optimiser_spec=_spec(options), steps=n, batch_size=options.batch_size, batch_sharding=batch_sharding,
         )
-        return params, opt_state, losses[None]
+        return params, opt_state, gathered(mesh, losses)[None]
 
     def checkpoint(params, opt_state, done, histories, pendings):
         on_checkpoint(TrainState(params, opt_state, done, list(histories[0]), list(pendings[0])))
@@ -262,9 +263,10 @@ def train_ensemble(
             params, static, opt_state, keys, jnp.asarray(done), data, dt, optimiser_spec=_spec(options), steps=n,
             batch_size=options.batch_size, vectorize=vectorize, mesh=mesh,
         )
-        return params, opt_state, losses[:count]
+        return params, opt_state, gathered(mesh, losses)[:count]
 
     def unstack(params):
+        params = gathered(mesh, params)
         return [eqx.combine(jax.tree_util.tree_map(lambda a: a[i], params), static) for i in range(count)]
 
     histories, pendings = [[] for _ in range(count)], [[] for _ in range(count)]

@@ -150,3 +150,36 @@ def test_cli_bad_ensemble_options(cli, small_data, tmp_path, args, message):
     code, out, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "10", "--store", store, *args)
     assert code in (2, 3) and message in err and out == ""
     assert not (store / "objects").exists() or not any((store / "objects").rglob("*"))
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
+    """Two processes joined by jax.distributed (as two hosts would be): process 0 stores
+    exactly the models that single runs give; process 1 writes nothing."""
+    data, store = small_data["dir"] / "s1.h5", tmp_path / "store"
+    args = ["-m", "phctl", "train", "--data", str(data), "--steps", "60", "--batch-size", "8", "-q",
+            "--seeds", "0-2", "--distributed"]
+    port = _free_port()
+    procs = []
+    for rank in (0, 1):
+        env = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"localhost:{port}", "JAX_NUM_PROCESSES": "2",
+               "JAX_PROCESS_ID": str(rank), "JAX_PLATFORMS": "cpu"}
+        procs.append(subprocess.Popen([sys.executable, *args, "--store", str(store / str(rank))], env=env,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs[0][1] + outs[1][1]
+    hashes = [line for line in outs[0][0].split() if len(line) == 64]
+    singles = []
+    for seed in range(3):
+        code, out, err = cli("train", "--data", data, "--steps", "60", "--batch-size", "8", "-q", "--seed", seed,
+                                 "--store", tmp_path / "single")
+        singles.append(out.split()[-1])
+    assert hashes == singles
+    assert not (store / "1" / "objects").exists() or not any((store / "1" / "objects").rglob("*"))

@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from ..errors import UsageError
 from .common import NameOption, StoreOption, X64Option, check_name_early, emit, note, with_precision
 
 
@@ -32,24 +33,85 @@ def train(
     store: StoreOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     x64: X64Option = False,
+    seeds: Annotated[Optional[str], typer.Option(help="Train an ensemble in one program, one model per seed: '0-9' or '1,4,7'. "
+                                                 "Each model equals its --seed run bit for bit; --name NAME names them NAME-SEED.")] = None,
+    vectorize: Annotated[bool, typer.Option("--vectorize", help="With --seeds: one vmapped computation for all members "
+                                            "(faster; each differs from its --seed run by float32 rounding).")] = False,
+    devices: Annotated[Optional[str], typer.Option(help="Devices to use, N or 'all': --seeds members are shared out among them, "
+                                                   "a single model's minibatches are split (equal up to float32 rounding). "
+                                                   "On a CPU-only host the cores become devices.")] = None,
+    distributed: Annotated[bool, typer.Option("--distributed", help="Join a multi-host run (one process per host, e.g. "
+                                              "'srun phctl train --distributed ...'); --devices then counts every host's "
+                                              "devices [default: all]. Process 0 writes the store.")] = False,
 ) -> None:
-    """Train a port-Hamiltonian neural network; the last stdout line is its hash."""
-    digest, _ = run_train(
-        data, test=test, steps=steps, batch_size=batch_size, lr=lr, seed=seed, schedule=schedule, eval_every=eval_every,
+    """Train a port-Hamiltonian neural network; the last stdout line is its hash (one line per seed with --seeds)."""
+    from ..parallel import request_devices
+
+    seed_list = parse_seeds(seeds) if seeds is not None else None
+    if seed_list is not None and (checkpoint_every or resume):
+        raise UsageError("--checkpoint-every and --resume train one seed at a time; drop --seeds")
+    if vectorize and seed_list is None:
+        raise UsageError("--vectorize needs --seeds")
+    if distributed:
+        from ..parallel import start_distributed
+
+        start_distributed()
+        devices = devices or "all"
+        quiet = quiet or jax_process_index() != 0
+    request_devices(devices)
+    results = train_models(
+        data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
+        ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule, eval_every=eval_every,
         width=width, depth=depth, activation=activation, dissipation=dissipation, input_matrix=input_matrix,
         structure=structure, structure_file=structure_file, name=name, store=store, quiet=quiet,
         checkpoint_every=checkpoint_every, resume=resume, x64=x64,
     )
-    emit(digest)
+    for digest, _ in results:  # empty on the processes of a multi-host run other than process 0
+        emit(digest)
+
+
+def jax_process_index() -> int:
+    import jax
+
+    return jax.process_index()
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-9' or '1,4,7' or '0-3,8' as a list of distinct seeds, in the order given."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            first, dash, last = part.strip().partition("-")
+            lo = int(first)
+            hi = int(last) if dash else lo
+            if lo < 0 or hi < lo:
+                raise ValueError
+            seeds.extend(range(lo, hi + 1))
+    except ValueError:
+        raise UsageError(f"--seeds takes seeds >= 0 like '0-9' or '1,4,7', got {text!r}") from None
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seeds {text!r} names a seed twice")
+    if len(seeds) > 4096:
+        raise UsageError(f"--seeds {text!r} asks for {len(seeds)} models; at most 4096 at once")
+    return seeds
+
+
+def run_train(data: Path, *, seed=0, **kwargs) -> tuple[str, dict]:
+    """Train, store and optionally name one submodel; returns (hash, provenance)."""
+    return train_models(data, seeds=[seed], **kwargs)[0]
 
 
 @with_precision
-def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, seed=0, schedule="cosine", eval_every=0, width=32,
-              depth=2, activation="tanh", dissipation="mlp", input_matrix="constant", structure="canonical",
-              structure_file=None, name=None, store=None, quiet=False, checkpoint_every=0,
-              resume=False, x64=False) -> tuple[str, dict]:
-    """Train, store and optionally name a submodel; returns (hash, provenance)."""
-    check_name_early(name)
+def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=False, devices=None, test=None, steps=20_000,
+                 batch_size=32, lr=1e-3, schedule="cosine", eval_every=0, width=32, depth=2, activation="tanh",
+                 dissipation="mlp", input_matrix="constant", structure="canonical", structure_file=None, name=None,
+                 store=None, quiet=False, checkpoint_every=0, resume=False, x64=False) -> list[tuple[str, dict]]:
+    """Train one model per seed (as an ensemble in one program if ``ensemble``), store and
+    optionally name them; returns (hash, provenance) per seed."""
+    names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
+    for n in set(names):
+        check_name_early(n)
+    seed = seeds[0]
     from ..io.hdf5 import read_trajectories
     from ..phnn import PHNNConfig
     from ..training import TrainOptions
@@ -66,6 +128,7 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
     )
     st = open_store(store)
 
+    import dataclasses
     import time
 
     import jax.numpy as jnp
@@ -76,6 +139,9 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
     from ..training import init_model
     from ..training import train as fit
 
+    from ..parallel import device_mesh
+
+    mesh = device_mesh(devices)
     model = init_model(config, seed, J=J)
     if test_data is not None:
         check_data_matches(model, test_data, test)
@@ -101,41 +167,75 @@ def run_train(data: Path, *, test=None, steps=20_000, batch_size=32, lr=1e-3, se
         note(f"resuming from step {state.step}" if state else "no checkpoint of this run found: starting at step 0")
     start = time.perf_counter()
     with _progress(options.steps, quiet, 0 if state is None else state.step) as on_block:
-        result = fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, eval_every=eval_every,
-                     on_block=on_block, resume=state, checkpoint_every=checkpoint_every,
-                     on_checkpoint=lambda s: save_checkpoint(st, key, s))
+        if ensemble:
+            from ..training import train_ensemble
+
+            models = [model] + [init_model(config, s, J=J) for s in seeds[1:]]
+            results = train_ensemble(models, (x, u, xn), train_data.dt, options, seeds, evaluate=evaluate,
+                                     eval_every=eval_every, on_block=on_block, mesh=mesh, vectorize=vectorize)
+        else:
+            results = [fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, eval_every=eval_every,
+                           on_block=on_block, resume=state, checkpoint_every=checkpoint_every,
+                           on_checkpoint=lambda s: save_checkpoint(st, key, s), mesh=mesh)]
     elapsed = time.perf_counter() - start
+    # What could make a model differ from its plain --seed run is recorded (and so changes its hash).
+    extra = {}
+    if vectorize:
+        extra["ensemble"] = {"vectorized_with_seeds": list(seeds)}
+    if mesh is not None and not ensemble:
+        extra["minibatch_split_over_devices"] = mesh.size
 
     states_c, controls_c = as_compute_dtype(train_data.states, train_data.controls_or_zeros(config.control_dim),
                                             x64=x64)
-    final_train = float(one_step_error(result.model, jnp.asarray(states_c), jnp.asarray(controls_c),
-                                       jnp.asarray(train_data.dt, states_c.dtype)))
-    provenance = {
+    states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
+    dt_c = jnp.asarray(train_data.dt, states_c.dtype)
+    base = {
         "data_sha256": train_data.content_hash(),
         "data_shape": list(train_data.states.shape),
         "dt": train_data.dt,
         "saw_input": bool(np.any(train_data.driven_inputs())),
-        "training": options.to_json(),
-        "losses": {
-            "train_one_step_error": final_train,
-            "train_identity_one_step_error": float(identity_one_step_error(train_data.states)),
-        },
-        "history": result.history,
     }
-    if test_data is not None:
-        provenance["test_sha256"] = test_data.content_hash()
-        provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
-        provenance["losses"]["test_identity_one_step_error"] = float(identity_one_step_error(test_data.states))
+    identity_train = float(identity_one_step_error(train_data.states))
+    identity_test = None if test_data is None else float(identity_one_step_error(test_data.states))
+    objects = []
+    for s, result in zip(seeds, results):
+        final_train = float(one_step_error(result.model, states_c, controls_c, dt_c))
+        provenance = {
+            **base,
+            "training": dataclasses.replace(options, seed=s).to_json(),
+            "losses": {"train_one_step_error": final_train, "train_identity_one_step_error": identity_train},
+            "history": result.history,
+            **extra,
+        }
+        if test_data is not None:
+            provenance["test_sha256"] = test_data.content_hash()
+            provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
+            provenance["losses"]["test_identity_one_step_error"] = identity_test
+        objects.append((encode_phnn(result.model, provenance), provenance))
+    from ..parallel import is_writer
+
+    if not is_writer():
+        return []
     with st.lock():
-        digest = st.put(encode_phnn(result.model, provenance))
-        if name:
-            st.set_ref(name, digest)
+        out = []
+        for n, (blob, provenance) in zip(names, objects):
+            digest = st.put(blob)
+            if n:
+                st.set_ref(n, digest)
+            out.append((digest, provenance))
     remove_checkpoint(st, key)
-    summary = f"trained {options.steps} steps in {elapsed:.1f} s; train one-step error {final_train:.3g}"
-    if test_data is not None:
-        summary += f", test one-step error {provenance['losses']['test_one_step_error']:.3g}"
-    note(summary + (f"; named {name}" if name else ""))
-    return digest, provenance
+    for s, (digest, provenance) in zip(seeds, out):
+        losses = provenance["losses"]
+        summary = f"seed {s}: {digest[:12]}" if ensemble else f"trained {options.steps} steps in {elapsed:.1f} s"
+        summary += f"; train one-step error {losses['train_one_step_error']:.3g}"
+        if test_data is not None:
+            summary += f", test one-step error {losses['test_one_step_error']:.3g}"
+        note(summary + (f"; named {name}" if name and not ensemble else ""))
+    if ensemble:
+        note(f"trained {len(seeds)} models of {options.steps} steps in {elapsed:.1f} s in one program"
+             + (f" on {mesh.size} devices" if mesh is not None else "")
+             + (f"; named {names[0]} .. {names[-1]}" if name else ""))
+    return out
 
 
 class _progress:
