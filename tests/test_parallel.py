@@ -183,3 +183,22 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
         singles.append(out.split()[-1])
     assert hashes == singles
     assert not (store / "1" / "objects").exists() or not any((store / "1" / "objects").rglob("*"))
+
+
+def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
+    import h5py
+
+    from conftest import run_cli
+
+    common = ("rollout", "m1", "--data", small_data["dir"] / "s1.h5", "--store", small_data["store"], "--json")
+    code, out, _ = cli(*common, "--out", tmp_path / "one.h5")
+    assert code == 0
+    plain = json.loads(out)
+    code, out, err = run_cli(*common, "--out", tmp_path / "two.h5", "--devices", "2")  # 8 trajectories, 2 devices
+    assert code == 0, err
+    sharded = json.loads(out)
+    for key, value in plain.items():
+        if isinstance(value, float):
+            assert abs(sharded[key] - value) <= 1e-6 * max(abs(value), 1e-12), key
+    with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "two.h5") as b:
+        np.testing.assert_array_equal(a["states"][...], b["states"][...])

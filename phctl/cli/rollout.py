@@ -29,12 +29,17 @@ def rollout(
                                                            "(0-based index into the file) [default: 0].")] = None,
     store: StoreOption = None,
     x64: X64Option = False,
+    devices: Annotated[Optional[str], typer.Option(help="Share the trajectories out over N devices (or 'all'); "
+                                                   "on a CPU-only host the cores become devices.")] = None,
 ) -> None:
     """Roll a model out from each initial state under the dataset's controls."""
     import json
 
+    from ..parallel import request_devices
+
+    request_devices(devices)
     digest, header, metrics = run_rollout(ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store,
-                                          x64=x64)
+                                          x64=x64, devices=devices)
     result = {"model": digest, "data": str(data), **metrics}
     if json_output:
         emit(json.dumps(result))
@@ -53,7 +58,7 @@ def rollout(
     stdout_console().print(table)
 
 
-def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=None, x64=False):
+def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=None, x64=False, devices=None):
     """Predict, check, optionally write (and plot); returns (hash, object header, metrics)."""
     check_output_path(out)
     if plot is None and plot_trajectory is not None:
@@ -72,10 +77,10 @@ def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=N
     st = open_store(store)
     digest = st.resolve(ref)
     with compute_precision(x64, st, [digest]) as wide:
-        return _rollout(st, digest, traj, data, out, plot, plot_trajectory, wide)
+        return _rollout(st, digest, traj, data, out, plot, plot_trajectory, wide, devices)
 
 
-def _rollout(st, digest, traj, data, out, plot, plot_trajectory, x64):
+def _rollout(st, digest, traj, data, out, plot, plot_trajectory, x64, devices):
     import numpy as np
 
     from ..errors import NumericalError
@@ -99,7 +104,9 @@ def _rollout(st, digest, traj, data, out, plot, plot_trajectory, x64):
     if message:
         warn(message)
     states, controls = as_compute_dtype(traj.states, traj.controls_or_zeros(model.control_dim), x64=x64)
-    metrics, predicted = evaluate(model, states, controls, traj.dt)
+    from ..parallel import device_mesh
+
+    metrics, predicted = evaluate(model, states, controls, traj.dt, mesh=device_mesh(devices))
     predicted = np.asarray(predicted, np.float64)
     if not np.all(np.isfinite(predicted)):
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
