@@ -89,21 +89,41 @@ def _batch_key(seed: int):
     return jax.random.split(jax.random.PRNGKey(seed))[1]
 
 
-def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size,
-           batch_sharding=None):
-    """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with ``fold_in(key, s)``."""
+def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):
+    """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with ``fold_in(key, s)``.
+
+    With a ``mesh`` each device takes an equal slice of every minibatch and the
+    loss and gradients are averaged across devices (``shard_map`` and ``pmean``).
+    """
     # The optimiser is rebuilt from hashable settings so that compiled blocks are
     # reused across calls (an optax object would be a new static argument each time).
     optimiser = make_optimiser(*optimiser_spec)
     x, u, xn = data
 
+    def loss_and_grads(params, batch, share=1):
+        return jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt) / share)(params)
+
+    if mesh is not None:
+        from jax.sharding import PartitionSpec
+
+        from .parallel import AXIS
+
+        def local(params, batch):
+            # Each device's loss is its slice's mean over the device count. The gradient
+            # with respect to the replicated params is summed across devices by shard_map
+            # itself (the transpose of replicating them), so it is the whole batch's mean.
+            loss, grads = loss_and_grads(params, batch, mesh.size)
+            return jax.lax.psum(loss, AXIS), grads
+
+        sharded = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(AXIS)),
+                                out_specs=PartitionSpec())
+    else:
+        sharded = loss_and_grads
+
     def step(carry, s):
         params, opt_state = carry
         idx = jax.random.randint(jax.random.fold_in(key, s), (batch_size,), 0, x.shape[0])
-        batch = (x[idx], u[idx], xn[idx])
-        if batch_sharding is not None:  # data parallel: each device takes a slice of the minibatch
-            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
-        loss, grads = jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt))(params)
+        loss, grads = sharded(params, (x[idx], u[idx], xn[idx]))
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), loss
 
@@ -187,17 +207,17 @@ def train(
     state = resume if resume is not None else initial_state(model, options, spec_tree)
     params, opt_state = state.params, state.opt_state
     key = _batch_key(options.seed)
-    batch_sharding = None
     if mesh is not None:
-        from .parallel import replicated, split_leading
+        from .parallel import replicated
 
+        if options.batch_size % mesh.size:
+            raise InvalidInputError(f"--batch-size {options.batch_size} does not split evenly over {mesh.size} devices")
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
-        batch_sharding = split_leading(mesh)
 
     def run(params, opt_state, done, n):
         params, opt_state, losses = _run_block(
             params, static, opt_state, key, jnp.asarray(done), data, dt,
-            optimiser_spec=_spec(options), steps=n, batch_size=options.batch_size, batch_sharding=batch_sharding,
+            optimiser_spec=_spec(options), steps=n, batch_size=options.batch_size, mesh=mesh,
         )
         return params, opt_state, gathered(mesh, losses)[None]
 

@@ -21,13 +21,13 @@ from phctl.phnn import PHNNConfig
 from phctl.training import TrainOptions, init_model, train, train_ensemble
 
 
-def _data(n=400, seed=0):
+def _data(n=400, seed=0, noise=0.0):
     """Transitions of a damped oscillator, enough for a short run."""
     rng = np.random.default_rng(seed)
     x = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
     u = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
     f = np.stack([x[:, 1], -x[:, 0] - 0.5 * x[:, 1] + u[:, 0]], axis=1)
-    return x, u, (x + 0.01 * f).astype(np.float32)
+    return x, u, (x + 0.01 * f + noise * rng.normal(size=x.shape)).astype(np.float32)
 
 
 def _leaves(model):
@@ -86,8 +86,11 @@ SHARDED = textwrap.dedent("""
 
     mesh = device_mesh("all")
     data = _data()
-    plain = train(init_model(CONFIG, 0), data, 0.01, OPTIONS)
-    sharded = train(init_model(CONFIG, 0), data, 0.01, OPTIONS, mesh=mesh)
+    # Noisy targets keep the gradients far above Adam's eps: near 1e-8 its normalised step
+    # would turn the rounding of a batch mean into a visible difference in the parameters.
+    noisy = _data(noise=0.1)
+    plain = train(init_model(CONFIG, 0), noisy, 0.01, OPTIONS)
+    sharded = train(init_model(CONFIG, 0), noisy, 0.01, OPTIONS, mesh=mesh)
     diff = max(float(np.max(np.abs(a - b))) for a, b in zip(_leaves(plain.model), _leaves(sharded.model)))
     seeds = [0, 1, 2]  # three members on two devices: the last share is padded
     members = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, mesh=mesh)

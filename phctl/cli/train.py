@@ -142,6 +142,11 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
     from ..parallel import device_mesh
 
     mesh = device_mesh(devices)
+    if mesh is not None and not ensemble and mesh.devices.flat[0].platform == "cpu":
+        from .common import warn
+
+        warn("on a CPU, one model's minibatches split over devices train slower than on one device (every "
+             "step waits for a cross-device sum); there --devices pays off for --seeds ensembles")
     model = init_model(config, seed, J=J)
     if test_data is not None:
         check_data_matches(model, test_data, test)
