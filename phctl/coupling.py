@@ -124,9 +124,9 @@ def refine_coupling_rk4(subsystems, x, u, xn, dt: float, C0: np.ndarray, block_m
     x, u, xn = jnp.asarray(x), jnp.asarray(u), jnp.asarray(xn)
     dtype = x.dtype
     c = jnp.asarray(np.asarray(C0)[a, b], dtype)
-    step = _gauss_newton_step(subsystems, a, b, sum(dims), dtype)
+    entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), sum(dims))
     for _ in range(iterations):
-        delta = step(c, x, u, xn, jnp.asarray(dt, dtype))
+        delta = _gauss_newton_step(subsystems, c, x, u, xn, jnp.asarray(dt, dtype), entries=entries)
         c = c + delta
         if float(jnp.max(jnp.abs(delta))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
             break
@@ -135,21 +135,19 @@ def refine_coupling_rk4(subsystems, x, u, xn, dt: float, C0: np.ndarray, block_m
     return C
 
 
-def _gauss_newton_step(subsystems, a, b, nc, dtype):
+@eqx.filter_jit
+def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
+    """One Gauss-Newton step for the free entries c of C (compiled once per system and shape)."""
     from .integrate import rk4_step
 
-    def residual(c, x, u, xn, dt):
-        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), a, b, c))
+    a, b, nc = entries
+
+    def residual(c):
+        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), c))
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
         return ((pred - xn) / dt).reshape(-1)
 
-    @jax.jit
-    def step(c, x, u, xn, dt):
-        r = residual(c, x, u, xn, dt)
-        Jm = jax.jacfwd(residual)(c, x, u, xn, dt)
-        return jnp.linalg.lstsq(Jm, -r)[0]
-
-    return step
+    return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]
 
 
 def fit_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None,
