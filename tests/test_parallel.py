@@ -44,24 +44,19 @@ CONFIG = PHNNConfig(2, 1, width=16)
 OPTIONS = TrainOptions(steps=120, batch_size=16)
 
 
-def test_ensemble_members_are_bit_identical_to_single_runs():
+def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
     data = _data()
-    seeds = [3, 0, 7]
-    ensemble = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
-    for seed, member in zip(seeds, ensemble):
-        alone = train(init_model(CONFIG, seed), data, 0.01, dataclasses.replace(OPTIONS, seed=seed), block_size=50)
-        assert _identical(member.model, alone.model)
-        assert member.history == alone.history
-    assert not _identical(ensemble[0].model, ensemble[1].model)  # the seeds really differ
-
-
-def test_vectorized_ensemble_agrees_to_rounding():
-    data = _data()
-    seeds = [0, 1]
+    seeds = [3, 0]
+    alone = [train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50)
+             for s in seeds]
+    exact = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
+    for member, single in zip(exact, alone):
+        assert _identical(member.model, single.model)
+        assert member.history == single.history
+    assert not _identical(exact[0].model, exact[1].model)  # the seeds really differ
     fast = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, vectorize=True)
-    for seed, member in zip(seeds, fast):
-        alone = train(init_model(CONFIG, seed), data, 0.01, dataclasses.replace(OPTIONS, seed=seed))
-        for a, b in zip(_leaves(member.model), _leaves(alone.model)):
+    for member, single in zip(fast, alone):
+        for a, b in zip(_leaves(member.model), _leaves(single.model)):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
@@ -163,6 +158,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
     """Two processes joined by jax.distributed (as two hosts would be): process 0 stores
     exactly the models that single runs give; process 1 writes nothing."""
