@@ -153,22 +153,32 @@ def _stored_dtype(recorded: str):
     return np.dtype(np.float64 if recorded == "float64" and jax.config.jax_enable_x64 else np.float32)
 
 
-def _deserialise(payload: bytes, skeleton, recorded: str):
-    """Leaves from ``payload`` into ``skeleton`` cast to the recorded dtype (equinox checks they match)."""
+def _deserialise(payload: bytes, build, recorded: str):
+    """Leaves from ``payload`` into the module ``build()`` makes, in the recorded dtype.
+
+    Only the shapes of ``build()`` are traced (``eqx.filter_eval_shape``): running its
+    random initialisers would compile a kernel per weight shape, seconds per command.
+    Equinox checks that every stored leaf matches its place.
+    """
     import equinox as eqx
     import jax
 
-    from ..simulation import cast_floats
-
     dtype = _stored_dtype(recorded)
 
+    def in_dtype(leaf):
+        if isinstance(leaf, jax.ShapeDtypeStruct) and jax.numpy.issubdtype(leaf.dtype, jax.numpy.floating):
+            return jax.ShapeDtypeStruct(leaf.shape, dtype)
+        return leaf
+
+    skeleton = jax.tree_util.tree_map(in_dtype, eqx.filter_eval_shape(build))
+
     def rounded(f, like):  # float64 leaves without x64: round them to float32 explicitly
-        if isinstance(like, jax.Array):
+        if isinstance(like, (jax.Array, jax.ShapeDtypeStruct)):
             return jax.numpy.asarray(np.load(f).astype(dtype))
         return eqx.default_deserialise_filter_spec(f, like)
 
     spec = eqx.default_deserialise_filter_spec if dtype.name == recorded else rounded
-    return eqx.tree_deserialise_leaves(io.BytesIO(payload), cast_floats(skeleton, dtype), filter_spec=spec)
+    return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton, filter_spec=spec)
 
 
 def _state_coupling_from(header: dict, payload: bytes, digest: str):
@@ -178,9 +188,11 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
 
     spec = header["state_coupling"]
     try:
-        skeleton = StateCoupling(header["coupling"]["shape"][0], spec["entries"], width=spec["width"],
+        def build():
+            return StateCoupling(header["coupling"]["shape"][0], spec["entries"], width=spec["width"],
                                  depth=spec["depth"], key=jax.random.PRNGKey(0))
-        return _deserialise(payload, skeleton, spec.get("dtype", "float32"))
+
+        return _deserialise(payload, build, spec.get("dtype", "float32"))
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
         raise StoreDamagedError(f"object {digest[:12]} has an undecodable state-dependent coupling ({e})") from None
 
@@ -193,8 +205,7 @@ def _phnn_from(header: dict, payload: bytes, digest: str):
     try:
         config = PHNNConfig(**header["config"])
         J = np.zeros((config.state_dim, config.state_dim)) if config.structure == "custom" else None
-        skeleton = PHNN(config, J=J, key=jax.random.PRNGKey(0))
-        return _deserialise(payload, skeleton, header.get("dtype", "float32"))
+        return _deserialise(payload, lambda: PHNN(config, J=J, key=jax.random.PRNGKey(0)), header.get("dtype", "float32"))
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
         raise StoreDamagedError(f"object {digest[:12]} cannot be decoded as a PHNN ({e})") from None
 
