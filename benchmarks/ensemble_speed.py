@@ -36,9 +36,9 @@ def main() -> None:
     cores = len(os.sched_getaffinity(0))
     runs = [
         ("one seed (--seed 0)", ()),
-        ("--seeds 0-9", ("--seeds", "0-9")),
+        ("--seeds 0-9 (default: a device per core)", ("--seeds", "0-9")),
+        ("--seeds 0-9 --devices 1", ("--seeds", "0-9", "--devices", "1")),
         ("--seeds 0-9 --vectorize", ("--seeds", "0-9", "--vectorize")),
-        (f"--seeds 0-9 --devices {cores}", ("--seeds", "0-9", "--devices", str(cores))),
         (f"--seeds 0-9 --vectorize --devices {cores}", ("--seeds", "0-9", "--vectorize", "--devices", str(cores))),
         (f"one seed, --devices {cores} (minibatch split)", ("--devices", str(cores))),
     ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -39,7 +40,8 @@ def train(
                                             "(faster; each differs from its --seed run by float32 rounding).")] = False,
     devices: Annotated[Optional[str], typer.Option(help="Devices to use, N or 'all': --seeds members are shared out among them, "
                                                    "a single model's minibatches are split (equal up to float32 rounding). "
-                                                   "On a CPU-only host the cores become devices.")] = None,
+                                                   "On a CPU-only host the cores become devices. [default: one; for --seeds "
+                                                   "without --vectorize, one per member up to the device or core count]")] = None,
     distributed: Annotated[bool, typer.Option("--distributed", help="Join a multi-host run (one process per host, e.g. "
                                               "'srun phctl train --distributed ...'); --devices then counts every host's "
                                               "devices [default: all]. Process 0 writes the store.")] = False,
@@ -58,7 +60,13 @@ def train(
         start_distributed()
         devices = devices or "all"
         quiet = quiet or jax_process_index() != 0
-    request_devices(devices)
+    if devices is None and seed_list is not None and not vectorize:
+        # Members are bit-identical however they are shared out, so an ensemble uses the
+        # hardware there is: one device per member up to the device (on a CPU: core) count.
+        devices = "auto"
+        request_devices(min(len(os.sched_getaffinity(0)), len(seed_list)))
+    else:
+        request_devices(devices)
     results = train_models(
         data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
         ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule, eval_every=eval_every,
@@ -141,6 +149,10 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
 
     from ..parallel import device_mesh
 
+    if devices == "auto":
+        import jax
+
+        devices = min(len(jax.devices()), len(seeds))
     mesh = device_mesh(devices)
     if mesh is not None and not ensemble and mesh.devices.flat[0].platform == "cpu":
         from .common import warn
