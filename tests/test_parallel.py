@@ -131,9 +131,11 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
     assert ensemble == singles  # same bits, same provenance: the same objects
     code, out, _ = cli("store", "ls", "--store", store)
     assert "ens-2" in out and "ens-0" in out
-    code, out, err = run_cli(*common, "--seeds", "0,2", "--devices", "2")  # a fresh process: the CPU split in two
+    code, out, err = run_cli(*common, "--seeds", "0,2")  # a fresh process: by default a device per core
     assert code == 0, err
     assert out.split() == singles[::-1]
+    if len(os.sched_getaffinity(0)) >= 2:
+        assert "on 2 devices" in err
     code, out, _ = cli(*common, "--seeds", "0-1", "--vectorize")
     assert code == 0 and out.split()[1] != singles[1]  # rounding differs, so the provenance says how it was made
 
