@@ -1,7 +1,9 @@
 """Training a PHNN on the paper's one-step loss.
 
 Steps run as compiled blocks (``lax.scan``) with the data resident on the device;
-evaluation and progress happen only between blocks. Every random choice comes
+evaluation and progress happen only between blocks. ``train_ensemble`` runs one block
+for many seeds in one program, and a device mesh (``phctl.parallel``) shares out a
+model's minibatches or an ensemble's members. Every random choice comes
 from ``seed``: the minibatch of step s is drawn with ``fold_in(key, s)``, so the
 result does not depend on the block size, and the same data, options and seed
 give a bit-identical model.
@@ -17,10 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import PartitionSpec
 
 from .errors import InvalidInputError, NumericalError
 from .integrate import rk4_step
-from .parallel import gathered
+from .parallel import AXIS, gathered, padded_count, replicated, split_leading
 from .phnn import PHNN, PHNNConfig, trainable_filter
 
 
@@ -92,8 +95,8 @@ def _batch_key(seed: int):
 def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):
     """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with ``fold_in(key, s)``.
 
-    With a ``mesh`` each device takes an equal slice of every minibatch and the
-    loss and gradients are averaged across devices (``shard_map`` and ``pmean``).
+    With a ``mesh`` each device takes an equal slice of every minibatch (``shard_map``)
+    and the loss and gradients are those of the whole minibatch's mean.
     """
     # The optimiser is rebuilt from hashable settings so that compiled blocks are
     # reused across calls (an optax object would be a new static argument each time).
@@ -104,10 +107,6 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
         return jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt) / share)(params)
 
     if mesh is not None:
-        from jax.sharding import PartitionSpec
-
-        from .parallel import AXIS
-
         def local(params, batch):
             # Each device's loss is its slice's mean over the device count. The gradient
             # with respect to the replicated params is summed across devices by shard_map
@@ -158,10 +157,6 @@ def _run_members(params, static, opt_state, keys, first_step, data, dt, *, optim
     args = (params, opt_state, keys, static_arrays, first_step, data, dt)
     if mesh is None:
         return local(*args)
-    from jax.sharding import PartitionSpec
-
-    from .parallel import AXIS
-
     split, same = PartitionSpec(AXIS), PartitionSpec()
     return jax.shard_map(local, mesh=mesh, in_specs=(split, split, split, same, same, same, same),
                          out_specs=(split, split, split))(*args)
@@ -208,8 +203,6 @@ def train(
     params, opt_state = state.params, state.opt_state
     key = _batch_key(options.seed)
     if mesh is not None:
-        from .parallel import replicated
-
         if options.batch_size % mesh.size:
             raise InvalidInputError(f"--batch-size {options.batch_size} does not split evenly over {mesh.size} devices")
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
@@ -260,8 +253,6 @@ def train_ensemble(
     """
     if len(models) != len(seeds) or not models:
         raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
-    from .parallel import padded_count
-
     data, dt = _device_data(transitions, dt, None)
     spec_tree = trainable_filter(models[0])
     _, static = eqx.partition(models[0], spec_tree)
@@ -273,8 +264,6 @@ def train_ensemble(
     opt_state = jax.vmap(options.optimiser().init)(params)
     keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * (padded - count)])
     if mesh is not None:
-        from .parallel import replicated, split_leading
-
         params, opt_state, keys = jax.device_put((params, opt_state, keys), split_leading(mesh))
         data, dt, static = replicated(mesh, (data, dt, static))
 
@@ -312,8 +301,6 @@ def _device_data(transitions, dt, mesh):
         raise InvalidInputError("training data hold no transitions")
     data, dt = (x, u, xn), jnp.asarray(dt, x.dtype)
     if mesh is not None:
-        from .parallel import replicated
-
         data, dt = replicated(mesh, (data, dt))
     return data, dt
 

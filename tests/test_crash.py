@@ -1,6 +1,5 @@
 """Real processes, real signals: kill -9 at any moment loses nothing and leaves nothing misleading."""
 
-import os
 import signal
 import subprocess
 import sys

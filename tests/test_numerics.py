@@ -8,7 +8,7 @@ import pytest
 
 from phctl.coupling import chain_mask, fit_coupling, fit_coupling_lstsq, free_entries, min_transitions
 from phctl.errors import InvalidInputError
-from phctl.integrate import rk4_step, rollout
+from phctl.integrate import rollout
 from phctl.metrics import predict_trajectories
 from phctl.phnn import PHNN, PHNNConfig, canonical_structure, trainable_filter
 from phctl.systems import Composite, SpringMassDamper, chain_coupling, check_coupling, compose
