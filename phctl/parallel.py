@@ -66,6 +66,14 @@ def padded_count(n: int, mesh: Mesh | None) -> int:
     return -(-n // size) * size
 
 
+def core_count() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def request_devices(count: int | str | None) -> None:
     """Ask for ``count`` CPU devices ("all": one per core) before JAX starts its backends.
 
@@ -77,8 +85,8 @@ def request_devices(count: int | str | None) -> None:
     if count is None or count in (1, "1"):
         return
     try:
-        n = len(os.sched_getaffinity(0)) if count == "all" else int(count)
-    except (ValueError, AttributeError):
+        n = core_count() if count == "all" else int(count)
+    except ValueError:
         return  # device_mesh reports a bad count
     if n > 1:
         try:

@@ -203,3 +203,11 @@ def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
             assert abs(sharded[key] - value) <= 1e-6 * max(abs(value), 1e-12), key
     with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "two.h5") as b:
         np.testing.assert_array_equal(a["states"][...], b["states"][...])
+
+
+def test_bad_ensemble_options_are_refused_before_jax_is_imported():
+    code = ("import sys; from phctl.cli import main; "
+            "codes = [main(['train', '--data', 'x.h5', '--seeds', '0-x']), main(['train', '--data', 'x.h5', '--vectorize'])]; "
+            "print(codes, 'jax' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.stdout.split("\n")[0] == "[2, 2] False", p.stdout + p.stderr

@@ -35,9 +35,6 @@ def rollout(
     """Roll a model out from each initial state under the dataset's controls."""
     import json
 
-    from ..parallel import request_devices
-
-    request_devices(devices)
     digest, header, metrics = run_rollout(ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store,
                                           x64=x64, devices=devices)
     result = {"model": digest, "data": str(data), **metrics}
@@ -71,8 +68,10 @@ def run_rollout(ref, data, *, out=None, plot=None, plot_trajectory=None, store=N
         check_output_path(plot, PLOT_SUFFIXES)
         pyplot()  # refuse now, before any work, if matplotlib is missing
     from ..io.hdf5 import read_trajectories
+    from ..parallel import request_devices
     from .common import compute_precision, open_store
 
+    request_devices(devices)  # before JAX computes anything
     traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded
     st = open_store(store)
     digest = st.resolve(ref)

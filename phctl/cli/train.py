@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -47,13 +46,12 @@ def train(
                                               "devices [default: all]. Process 0 writes the store.")] = False,
 ) -> None:
     """Train a port-Hamiltonian neural network; the last stdout line is its hash (one line per seed with --seeds)."""
-    from ..parallel import request_devices
-
     seed_list = parse_seeds(seeds) if seeds is not None else None
     if seed_list is not None and (checkpoint_every or resume):
         raise UsageError("--checkpoint-every and --resume train one seed at a time; drop --seeds")
     if vectorize and seed_list is None:
         raise UsageError("--vectorize needs --seeds")
+    from ..parallel import core_count, request_devices  # imports jax: after the checks of the arguments
     if distributed:
         from ..parallel import start_distributed
 
@@ -64,7 +62,7 @@ def train(
         # Members are bit-identical however they are shared out, so an ensemble uses the
         # hardware there is: one device per member up to the device (on a CPU: core) count.
         devices = "auto"
-        request_devices(min(len(os.sched_getaffinity(0)), len(seed_list)))
+        request_devices(min(core_count(), len(seed_list)))
     else:
         request_devices(devices)
     results = train_models(
