@@ -1,9 +1,15 @@
+import os
 import subprocess
 import sys
 
-import jax
-import numpy as np
-import pytest
+# Every test compiles afresh: phctl's persistent compilation cache (see
+# phctl.cli.app.use_compilation_cache) would make timings and stderr depend on earlier
+# runs; tests/test_parallel.py checks the cache itself with a directory of its own.
+os.environ["PHCTL_COMPILATION_CACHE"] = "off"
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
 S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"

@@ -52,11 +52,40 @@ def _fail(label: str, message: str) -> None:
     sys.stderr.flush()
 
 
+def use_compilation_cache() -> None:
+    """Keep XLA's compiled programs between runs in a cache directory (JAX's persistent cache).
+
+    A second ``phctl train`` or ``rollout`` of the same shapes then skips compilation,
+    seconds per command. The directory is ``$PHCTL_COMPILATION_CACHE``, else
+    ``$XDG_CACHE_HOME/phctl/jax`` (``~/.cache/phctl/jax``); ``PHCTL_COMPILATION_CACHE=off``
+    turns it off, and a ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins. Entries are
+    keyed by program, JAX version, backend and flags, and a cached program computes the
+    same bits. Must run before jax is imported (it reads these at import); no jax here.
+    """
+    import os
+
+    chosen = os.environ.get("PHCTL_COMPILATION_CACHE", "")
+    if chosen.lower() in ("off", "0", "no", "false") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    if not chosen:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        chosen = os.path.join(base, "phctl", "jax")
+    try:
+        os.makedirs(chosen, exist_ok=True)
+    except OSError:
+        return  # an unwritable home: run without the cache rather than fail
+    if os.access(chosen, os.W_OK):
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = chosen
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # small programs add up
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run phctl with ``argv`` (default sys.argv[1:]) and return the exit code."""
     from typer._click import exceptions as click_exceptions
 
     from ..errors import PhctlError, UsageError
+
+    use_compilation_cache()
 
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
