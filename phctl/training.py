@@ -228,6 +228,14 @@ def train(
     return TrainResult(model=model, history=histories[0])
 
 
+def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainState:
+    """An ensemble's state before step 0: every leaf stacked along a leading member axis,
+    one history (and pending-loss list) per member."""
+    params = _stack([eqx.partition(m, trainable_filter(m))[0] for m in models])
+    opt_state = jax.vmap(options.optimiser().init)(params)
+    return TrainState(params, opt_state, 0, [[] for _ in models], [[] for _ in models])
+
+
 def train_ensemble(
     models: list[PHNN],
     transitions,
@@ -241,6 +249,9 @@ def train_ensemble(
     on_block: Callable[[dict], None] | None = None,
     mesh=None,
     vectorize: bool = False,
+    resume: TrainState | None = None,
+    checkpoint_every: int = 0,
+    on_checkpoint: Callable[[TrainState], None] | None = None,
 ) -> list[TrainResult]:
     """Train ``models[i]`` with minibatches of ``seeds[i]``, all in one compiled program.
 
@@ -249,20 +260,26 @@ def train_ensemble(
     ``train(models[i], ..., replace(options, seed=seeds[i]))`` returns; with it the
     members run as one ``vmap`` (faster on a CPU, equal up to float32 rounding). A
     ``mesh`` gives each device an equal share of the members (padding the last share
-    with copies of member 0, whose results are dropped).
+    with copies of member 0, whose results are dropped). Checkpoints and ``resume``
+    work as in :func:`train`, with the state of :func:`initial_ensemble_state`; a
+    checkpoint holds no padding, so it resumes on any number of devices.
     """
     if len(models) != len(seeds) or not models:
         raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
     data, dt = _device_data(transitions, dt, None)
-    spec_tree = trainable_filter(models[0])
-    _, static = eqx.partition(models[0], spec_tree)
+    _, static = eqx.partition(models[0], trainable_filter(models[0]))
     count = len(models)
-    padded = padded_count(count, mesh)
-    members = [eqx.partition(m, spec_tree)[0] for m in models]
-    members += [members[0]] * (padded - count)
-    params = _stack(members)
-    opt_state = jax.vmap(options.optimiser().init)(params)
-    keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * (padded - count)])
+    state = resume if resume is not None else initial_ensemble_state(models, options)
+    pad = padded_count(count, mesh) - count
+
+    def padded(tree):  # copies of member 0 fill the last device's share
+        return jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), tree)
+
+    def unpadded(tree):
+        return jax.tree_util.tree_map(lambda a: a[:count], gathered(mesh, tree))
+
+    params, opt_state = padded((state.params, state.opt_state))
+    keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * pad])
     if mesh is not None:
         params, opt_state, keys = jax.device_put((params, opt_state, keys), split_leading(mesh))
         data, dt, static = replicated(mesh, (data, dt, static))
@@ -275,12 +292,18 @@ def train_ensemble(
         return params, opt_state, gathered(mesh, losses)[:count]
 
     def unstack(params):
-        params = gathered(mesh, params)
+        params = unpadded(params)
         return [eqx.combine(jax.tree_util.tree_map(lambda a: a[i], params), static) for i in range(count)]
 
-    histories, pendings = [[] for _ in range(count)], [[] for _ in range(count)]
-    params, _ = _loop(run, params, opt_state, 0, histories, pendings, options, members=unstack, evaluate=evaluate,
-                      eval_every=eval_every, block_size=block_size, on_block=on_block)
+    def checkpoint(params, opt_state, done, histories, pendings):
+        on_checkpoint(TrainState(unpadded(params), unpadded(opt_state), done, [list(h) for h in histories],
+                                 [list(p) for p in pendings]))
+
+    histories = [list(h) for h in state.history]
+    pendings = [list(p) for p in state.pending_losses]
+    params, _ = _loop(run, params, opt_state, state.step, histories, pendings, options, members=unstack,
+                      evaluate=evaluate, eval_every=eval_every, block_size=block_size, on_block=on_block,
+                      checkpoint_every=checkpoint_every if on_checkpoint is not None else 0, on_checkpoint=checkpoint)
     trained = unstack(params)
     for model in trained:
         _check_finite(model)

@@ -129,6 +129,9 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
         code, out, _ = cli(*common, "--seed", seed)
         singles.append(out.split()[-1])
     assert ensemble == singles  # same bits, same provenance: the same objects
+    code, out, err = cli(*common, "--seeds", "2,0", "--checkpoint-every", "20", "--resume")
+    assert code == 0 and "no checkpoint of this run found" in err and out.split() == singles
+    assert not any((store / "checkpoints").iterdir())  # written every 20 steps, removed once stored
     code, out, _ = cli("store", "ls", "--store", store)
     assert "ens-2" in out and "ens-0" in out
     code, out, err = run_cli(*common, "--seeds", "0,2")  # a fresh process: by default a device per core
@@ -142,7 +145,7 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (("--seeds", "3-1"), "--seeds takes"), (("--seeds", "1,1"), "twice"), (("--seeds", ""), "--seeds takes"),
-    (("--vectorize",), "needs --seeds"), (("--seeds", "0-1", "--resume"), "one seed at a time"),
+    (("--vectorize",), "needs --seeds"),
     (("--devices", "zero"), "--devices takes"),
 ])
 def test_cli_bad_ensemble_options(cli, small_data, tmp_path, args, message):
@@ -231,3 +234,26 @@ def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
     assert entries[0]  # the first run filled the cache
     assert entries[1] == entries[0] and hits[0] == 0 and hits[1] > 0  # the second run read them
     np.testing.assert_array_equal(states[0], states[1])  # a cached program computes the same bits
+
+
+def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_path):
+    from phctl.io.checkpoints import load_checkpoint, save_checkpoint
+    from phctl.io.store import Store
+    from phctl.training import initial_ensemble_state
+
+    data, seeds = _data(), [1, 4]
+
+    def models():
+        return [init_model(CONFIG, s) for s in seeds]
+
+    whole = train_ensemble(models(), data, 0.01, OPTIONS, seeds)
+    saved = []
+    train_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoint_every=50, on_checkpoint=saved.append)
+    assert [s.step for s in saved] == [50, 100]
+    store = Store(tmp_path / "store")
+    save_checkpoint(store, "key", saved[0])
+    state = load_checkpoint(store, "key", initial_ensemble_state(models(), OPTIONS))
+    assert state.step == 50 and len(state.history) == 2
+    resumed = train_ensemble(models(), data, 0.01, OPTIONS, seeds, resume=state)
+    for a, b in zip(whole, resumed):
+        assert _identical(a.model, b.model) and a.history == b.history

@@ -47,8 +47,6 @@ def train(
 ) -> None:
     """Train a port-Hamiltonian neural network; the last stdout line is its hash (one line per seed with --seeds)."""
     seed_list = parse_seeds(seeds) if seeds is not None else None
-    if seed_list is not None and (checkpoint_every or resume):
-        raise UsageError("--checkpoint-every and --resume train one seed at a time; drop --seeds")
     if vectorize and seed_list is None:
         raise UsageError("--vectorize needs --seeds")
     from ..parallel import core_count, request_devices  # imports jax: after the checks of the arguments
@@ -169,29 +167,42 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
 
     from ..errors import InvalidInputError
     from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
-    from ..training import initial_state
+    from ..training import initial_ensemble_state, initial_state
 
     if checkpoint_every < 0 or eval_every < 0:
         raise InvalidInputError("--checkpoint-every and --eval-every must be >= 0")
+    determinants = {"dtype": "float64"} if x64 else {}
+    if ensemble:  # exact members do not depend on the devices; vmapped ones depend on their company
+        determinants["seeds"] = list(seeds)
+        if vectorize:
+            determinants["vectorized_on_devices"] = 1 if mesh is None else mesh.size
     key = checkpoint_key(data=train_data.content_hash(), config=config.to_json(), options=options.to_json(),
                          structure=None if J is None else J.tolist(),
                          test=None if test_data is None else test_data.content_hash(), eval_every=eval_every,
-                         **({"dtype": "float64"} if x64 else {}))
-    state = load_checkpoint(st, key, initial_state(model, options)) if resume else None
+                         **determinants)
+    models = [model] + [init_model(config, s, J=J) for s in seeds[1:]] if ensemble else [model]
+    like = initial_ensemble_state(models, options) if ensemble else initial_state(model, options)
+    state = load_checkpoint(st, key, like) if resume else None
     if resume:
         note(f"resuming from step {state.step}" if state else "no checkpoint of this run found: starting at step 0")
+    from ..parallel import is_writer
+
+    def save(state):  # every process takes part in gathering the state; process 0 writes it
+        if is_writer():
+            save_checkpoint(st, key, state)
+
     start = time.perf_counter()
     with _progress(options.steps, quiet, 0 if state is None else state.step) as on_block:
         if ensemble:
             from ..training import train_ensemble
 
-            models = [model] + [init_model(config, s, J=J) for s in seeds[1:]]
             results = train_ensemble(models, (x, u, xn), train_data.dt, options, seeds, evaluate=evaluate,
-                                     eval_every=eval_every, on_block=on_block, mesh=mesh, vectorize=vectorize)
+                                     eval_every=eval_every, on_block=on_block, mesh=mesh, vectorize=vectorize,
+                                     resume=state, checkpoint_every=checkpoint_every, on_checkpoint=save)
         else:
             results = [fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, eval_every=eval_every,
                            on_block=on_block, resume=state, checkpoint_every=checkpoint_every,
-                           on_checkpoint=lambda s: save_checkpoint(st, key, s), mesh=mesh)]
+                           on_checkpoint=save, mesh=mesh)]
     elapsed = time.perf_counter() - start
     # What could make a model differ from its plain --seed run is recorded (and so changes its hash).
     extra = {}
@@ -227,8 +238,6 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
             provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
             provenance["losses"]["test_identity_one_step_error"] = identity_test
         objects.append((encode_phnn(result.model, provenance), provenance))
-    from ..parallel import is_writer
-
     if not is_writer():
         return []
     with st.lock():
