@@ -133,7 +133,7 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
     assert code == 0 and "no checkpoint of this run found" in err and out.split() == singles
     assert not any((store / "checkpoints").iterdir())  # written every 20 steps, removed once stored
     code, out, _ = cli("store", "ls", "--store", store)
-    assert "ens-2" in out and "ens-0" in out
+    assert "ens-2" in out and "ens-0" in out and "seed 2" in out
     code, out, err = run_cli(*common, "--seeds", "0,2")  # a fresh process: by default a device per core
     assert code == 0, err
     assert out.split() == singles[::-1]

@@ -16,7 +16,7 @@ def ls(
     store: StoreOption = None,
     json_output: Annotated[bool, typer.Option("--json", help="JSON lines instead of a table.")] = False,
 ) -> None:
-    """List objects: hash, kind, names, dimensions, and recorded test error."""
+    """List objects: hash, kind, names, dimensions, and a submodel's seed and recorded test error."""
     import json
 
     from ..errors import StoreDamagedError
@@ -37,6 +37,7 @@ def ls(
         if h["kind"] == "phnn":
             row["state_dim"], row["control_dim"] = h["config"]["state_dim"], h["config"]["control_dim"]
             row["test_one_step_error"] = h["provenance"].get("losses", {}).get("test_one_step_error")
+            row["seed"] = h["provenance"].get("training", {}).get("seed")
         else:
             row["state_dim"] = h["coupling"]["shape"][0]
             row["submodels"] = len(h["submodels"])
@@ -57,8 +58,11 @@ def ls(
         t.add_column(c)
     for r in rows:
         detail = ""
-        if r["kind"] == "phnn" and r.get("test_one_step_error") is not None:
-            detail = f"test one-step error {r['test_one_step_error']:.3g}"
+        if r["kind"] == "phnn":
+            parts = [] if r.get("seed") is None else [f"seed {r['seed']}"]
+            if r.get("test_one_step_error") is not None:
+                parts.append(f"test one-step error {r['test_one_step_error']:.3g}")
+            detail = ", ".join(parts)
         elif r["kind"] == "composite":
             detail = f"{r['submodels']} submodels"
         t.add_row(r["hash"][:12], r["kind"], ", ".join(r["names"]), str(r.get("state_dim", "")), detail)
