@@ -2,13 +2,14 @@
 
 One mesh axis, ``"devices"``: training shards the minibatch (one model) or the
 ensemble members (``--seeds``) along it, and rollouts shard their trajectories.
-On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` makes N devices
-of one host; across hosts, call ``jax.distributed.initialize()`` first (see the
+On a CPU, ``request_devices`` (``jax_num_cpu_devices``) or
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` makes N devices of one host; across hosts, call ``jax.distributed.initialize()`` first (see the
 README), after which ``jax.devices()`` lists every host's devices.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 
 import jax
@@ -35,7 +36,8 @@ def device_mesh(count: int | str | None) -> Mesh | None:
         if n < 1:
             raise InvalidInputError(f"--devices must be >= 1, got {n}")
         if n > len(available):
-            hint = (" (on a CPU, set XLA_FLAGS=--xla_force_host_platform_device_count=N to split it into N devices)"
+            hint = (" (phctl splits a CPU into --devices N itself; from Python, call "
+                    "jax.config.update('jax_num_cpu_devices', N) before any JAX computation)"
                     if available[0].platform == "cpu" else "")
             raise InvalidInputError(f"--devices {n}: only {len(available)} device(s) are visible{hint}")
     return None if n == 1 else Mesh(np.array(available[:n]), (AXIS,))
@@ -50,9 +52,14 @@ def replicated(mesh: Mesh, tree):
 def gathered(mesh: Mesh | None, tree):
     """``tree`` with every array whole on every device, so that each process can read it
     (in a multi-process run a sharded array has parts on other hosts)."""
-    if mesh is None:
-        return tree
-    return jax.jit(lambda t: t, out_shardings=NamedSharding(mesh, PartitionSpec()))(tree)
+    return tree if mesh is None else _gather(mesh)(tree)
+
+
+@functools.lru_cache(maxsize=None)
+def _gather(mesh: Mesh):
+    # One jitted identity per mesh: a fresh jax.jit per call would trace and compile
+    # again after every training block.
+    return jax.jit(lambda t: t, out_shardings=NamedSharding(mesh, PartitionSpec()))
 
 
 def split_leading(mesh: Mesh) -> NamedSharding:
