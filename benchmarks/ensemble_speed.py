@@ -3,7 +3,8 @@
 Prints two tables. The first times `phctl train` as a user runs it (a fresh
 process: imports, data loading, compilation, training, evaluation, store writes)
 for one seed and for `--seeds 0-9` in each mode; the second times the compiled
-training blocks alone, in this process, for one model and for ten members.
+training blocks alone, in this process, for one model and for ten members, on
+one XLA CPU thread as phctl trains such small steps on one device.
 
     python benchmarks/ensemble_speed.py [--data sample_data/smd1_train.h5] [--steps 20000] [--block-steps 2000]
 """
@@ -22,7 +23,8 @@ def cli_seconds(data: str, steps: int, *extra: str) -> float:
     with tempfile.TemporaryDirectory() as store:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "phctl", "train", "--data", data, "--steps", str(steps), "--store", store,
-                        "-q", *extra], check=True, capture_output=True)
+                        "-q", *extra], check=True, capture_output=True,
+                       env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # compiles, as a first run does
         return time.perf_counter() - t0
 
 
@@ -51,6 +53,10 @@ def main() -> None:
         print(f"{label:<46} {seconds:>8.1f} {seconds / one:>11.2f} {seconds / models:>12.2f}")
 
     import dataclasses
+
+    from phctl.parallel import request_one_thread_for_small_steps
+
+    request_one_thread_for_small_steps(32 * 10)  # as phctl runs ten vectorized members of batch 32 on one device
 
     import jax
     import numpy as np

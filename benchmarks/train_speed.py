@@ -6,12 +6,19 @@ against a Python loop around a jitted step, measured in the same run, the FLOPs
 of one step from XLA's cost analysis with the achieved FLOP/s against an estimate
 of the CPU's peak, and throughput against the batch size.
 
+The in-process measurements run on XLA's CPU threads as ``phctl train`` does at
+batch 32 (one thread; ``phctl.parallel.request_one_thread_for_small_steps``), the
+Python loops included, so the speed-ups compare like with like; ``--pool`` keeps
+the default pool instead (one thread per core). ``benchmarks/cpu_threads.py``
+compares the two for each batch size.
+
     python benchmarks/train_speed.py [--data sample_data/smd1_train.h5] [--loop-steps 2000] [--batch-sizes 32,256,2048]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -23,7 +30,13 @@ def main() -> None:
     ap.add_argument("--data", default="sample_data/smd1_train.h5")
     ap.add_argument("--loop-steps", type=int, default=2000)
     ap.add_argument("--batch-sizes", default="32,256,2048")
+    ap.add_argument("--pool", action="store_true", help="XLA's default CPU thread pool instead of phctl's choice")
     args = ap.parse_args()
+
+    if not args.pool:
+        from phctl.parallel import request_one_thread_for_small_steps
+
+        request_one_thread_for_small_steps(32)
 
     import equinox as eqx
     import jax
@@ -87,7 +100,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as store:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
-                       check=True, capture_output=True)
+                       check=True, capture_output=True,
+                       env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # compiles, as a first run does
         end_to_end = time.perf_counter() - t0
 
     print(f"{'measure':<52} {'value':>12}")
@@ -101,11 +115,10 @@ def main() -> None:
     print(f"{'FLOPs per step (XLA cost analysis, batch 32)':<52} {flops_per_step:>12.3g}")
     print(f"{'achieved GFLOP/s in compiled blocks':<52} {flops_per_step * scan_rate / 1e9:>12.2f}")
     if mhz:
-        import os
-
         peak = (os.cpu_count() or 1) * mhz * 1e6 * 64 / 1e9  # two AVX-512 FMA units, float32
         print(f"{'CPU peak estimate, GFLOP/s (cores x MHz x 64)':<52} {peak:>12.0f}")
     print()
+    print(f"threads: {'the default pool' if args.pool else 'one (as phctl trains batch 32)'}")
     print(f"{'batch size':>10} {'steps/s':>10} {'transitions/s':>14}")
     for b, rate in sweep:
         print(f"{b:>10} {rate:>10.0f} {b * rate:>14.0f}")

@@ -102,6 +102,30 @@ def request_devices(count: int | str | None) -> None:
             pass  # backends already started (an in-process caller)
 
 
+ONE_THREAD_MAX_ROWS = 1024  # crossover measured by benchmarks/cpu_threads.py
+
+
+def request_one_thread_for_small_steps(rows_per_step: int) -> None:
+    """Run XLA's CPU work on one thread when every training step is small.
+
+    At batch 32 a step is a few hundred kernels of microseconds each, and XLA's CPU
+    thread pool spends more handing them between cores than it gains: one thread
+    trains faster up to about a thousand rows per step, and slower above
+    (benchmarks/cpu_threads.py). The bits are the same either way. Only the CPU
+    client reads the setting (PJRT_NPROC, when JAX starts its backends), so GPUs are
+    unaffected, and a PJRT_NPROC or NPROC of the user's own wins. Call it after
+    ``request_devices`` and only for one-device work; once the backends run (an
+    in-process caller) it changes nothing.
+    """
+    if "PJRT_NPROC" in os.environ or "NPROC" in os.environ or rows_per_step > ONE_THREAD_MAX_ROWS:
+        return
+    os.environ["PJRT_NPROC"] = "1"
+    try:
+        jax.devices()  # the CPU client sizes its thread pool now
+    finally:
+        del os.environ["PJRT_NPROC"]  # not passed on to processes phctl starts
+
+
 def start_distributed() -> None:
     """Join a multi-process run: one phctl process per host, all started alike.
 

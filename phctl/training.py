@@ -378,5 +378,6 @@ def _loop(run, params, opt_state, done, histories, pendings, options, *, members
 
 def _check_finite(model) -> None:
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
-    if not all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in leaves):
+    # On the host: a jnp.isfinite per leaf shape would compile a kernel each (0.5 s a run).
+    if not all(np.isfinite(np.asarray(leaf)).all() for leaf in leaves):
         raise NumericalError("training diverged: the model's parameters are not finite; lower --lr")

@@ -49,7 +49,7 @@ def train(
     seed_list = parse_seeds(seeds) if seeds is not None else None
     if vectorize and seed_list is None:
         raise UsageError("--vectorize needs --seeds")
-    from ..parallel import core_count, request_devices  # imports jax: after the checks of the arguments
+    from ..parallel import core_count, request_devices, request_one_thread_for_small_steps  # imports jax: after the checks
     if distributed:
         from ..parallel import start_distributed
 
@@ -61,8 +61,12 @@ def train(
         # hardware there is: one device per member up to the device (on a CPU: core) count.
         devices = "auto"
         request_devices(min(core_count(), len(seed_list)))
+        one_device = min(core_count(), len(seed_list)) == 1
     else:
         request_devices(devices)
+        one_device = devices in (None, "1") or (devices == "all" and core_count() == 1)
+    if one_device:
+        request_one_thread_for_small_steps(batch_size * (len(seed_list) if vectorize else 1))
     results = train_models(
         data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
         ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule, eval_every=eval_every,
