@@ -6,7 +6,7 @@ for one seed and for `--seeds 0-9` in each mode; the second times the compiled
 training blocks alone, in this process, for one model and for ten members, on
 one XLA CPU thread as phctl trains such small steps on one device.
 
-    python benchmarks/ensemble_speed.py [--data sample_data/smd1_train.h5] [--steps 20000] [--block-steps 2000]
+    python benchmarks/ensemble_speed.py [--data sample_data/smd1_train.h5] [--steps 20000] [--block-steps 2000] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -19,13 +19,16 @@ import tempfile
 import time
 
 
-def cli_seconds(data: str, steps: int, *extra: str) -> float:
-    with tempfile.TemporaryDirectory() as store:
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "phctl", "train", "--data", data, "--steps", str(steps), "--store", store,
-                        "-q", *extra], check=True, capture_output=True,
-                       env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # compiles, as a first run does
-        return time.perf_counter() - t0
+def cli_seconds(data: str, steps: int, repeats: int, *extra: str) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as store:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "phctl", "train", "--data", data, "--steps", str(steps), "--store",
+                            store, "-q", *extra], check=True, capture_output=True,
+                           env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # compiles, as a first run does
+            best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def main() -> None:
@@ -33,6 +36,7 @@ def main() -> None:
     ap.add_argument("--data", default="sample_data/smd1_train.h5")
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--block-steps", type=int, default=2000)
+    ap.add_argument("--repeats", type=int, default=2, help="end-to-end runs of each command; the best is shown")
     args = ap.parse_args()
 
     cores = len(os.sched_getaffinity(0))
@@ -44,9 +48,9 @@ def main() -> None:
         (f"--seeds 0-9 --vectorize --devices {cores}", ("--seeds", "0-9", "--vectorize", "--devices", str(cores))),
         (f"one seed, --devices {cores} (minibatch split)", ("--devices", str(cores))),
     ]
-    timed = [(label, cli_seconds(args.data, args.steps, *extra)) for label, extra in runs]
+    timed = [(label, cli_seconds(args.data, args.steps, args.repeats, *extra)) for label, extra in runs]
     one = timed[0][1]
-    print(f"phctl train, {args.steps} steps, end to end")
+    print(f"phctl train, {args.steps} steps, end to end, best of {args.repeats}")
     print(f"{'run':<46} {'wall s':>8} {'x one seed':>11} {'s per model':>12}")
     for label, seconds in timed:
         models = 10 if "seeds" in label else 1

@@ -2,15 +2,15 @@
 
 Prints a table: the end-to-end `phctl train` wall time (a fresh process: imports,
 data loading, compilation and training), steps/s of phctl's compiled blocks
-against a Python loop around a jitted step, measured in the same run, the FLOPs
-of one step from XLA's cost analysis with the achieved FLOP/s against an estimate
-of the CPU's peak, and throughput against the batch size.
+against a Python loop around a jitted step, the FLOPs of one step from XLA's cost
+analysis with the achieved FLOP/s against an estimate of the CPU's peak, and
+throughput against the batch size.
 
-The in-process measurements run on XLA's CPU threads as ``phctl train`` does at
-batch 32 (one thread; ``phctl.parallel.request_one_thread_for_small_steps``), the
-Python loops included, so the speed-ups compare like with like; ``--pool`` keeps
-the default pool instead (one thread per core). ``benchmarks/cpu_threads.py``
-compares the two for each batch size.
+XLA's CPU thread count is fixed when JAX starts, so every in-process measurement
+runs twice, in two fresh processes: on one thread (what ``phctl train`` uses for
+such small steps, ``phctl.parallel.request_one_thread_for_small_steps``) and on the
+default pool of one thread per core. The headline speed-up is phctl's blocks, as
+phctl runs them, over the faster of the two for each loop.
 
     python benchmarks/train_speed.py [--data sample_data/smd1_train.h5] [--loop-steps 2000] [--batch-sizes 32,256,2048]
 """
@@ -18,6 +18,7 @@ compares the two for each batch size.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -25,23 +26,11 @@ import tempfile
 import time
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data", default="sample_data/smd1_train.h5")
-    ap.add_argument("--loop-steps", type=int, default=2000)
-    ap.add_argument("--batch-sizes", default="32,256,2048")
-    ap.add_argument("--pool", action="store_true", help="XLA's default CPU thread pool instead of phctl's choice")
-    args = ap.parse_args()
-
-    if not args.pool:
-        from phctl.parallel import request_one_thread_for_small_steps
-
-        request_one_thread_for_small_steps(32)
-
+def measure(args) -> dict:
+    """Every in-process measurement, on the thread setting this process started with."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from phctl.io.hdf5 import read_trajectories
     from phctl.phnn import PHNNConfig, trainable_filter
@@ -77,6 +66,7 @@ def main() -> None:
     # XLA's own count of the floating-point work in one compiled step (batch 32).
     cost = step.lower(params, opt_state, jnp.asarray(0)).compile().cost_analysis()
     flops_per_step = float((cost[0] if isinstance(cost, list) else cost).get("flops", float("nan")))
+
     def loop_rate_of(fn):
         p, o, loss = fn(params, opt_state, jnp.asarray(0))
         loss.block_until_ready()
@@ -86,44 +76,77 @@ def main() -> None:
         loss.block_until_ready()
         return args.loop_steps / (time.perf_counter() - t0)
 
-    loop_rate = loop_rate_of(eqx.filter_jit(step.__wrapped__))  # Equinox's own jit wrapper
-    jax_loop_rate = loop_rate_of(step)  # plain jax.jit: less dispatch overhead per call
-
-    sweep = []
+    sweep = {}
     for b in (int(v) for v in args.batch_sizes.split(",")):
         opts = TrainOptions(steps=2000, batch_size=b)
         train(init_model(config, 0), (x, u, xn), data.dt, opts)  # compile
         t0 = time.perf_counter()
         train(init_model(config, 0), (x, u, xn), data.dt, opts)
-        sweep.append((b, opts.steps / (time.perf_counter() - t0)))
+        sweep[b] = opts.steps / (time.perf_counter() - t0)
+    return {
+        "scan": scan_rate,
+        "filter_jit": loop_rate_of(eqx.filter_jit(step.__wrapped__)),  # Equinox's own jit wrapper
+        "jit": loop_rate_of(step),  # plain jax.jit: less dispatch overhead per call
+        "flops": flops_per_step,
+        "sweep": sweep,
+        "machine": f"{jax.devices()[0].device_kind}, jax {jax.__version__}",
+    }
 
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default="sample_data/smd1_train.h5")
+    ap.add_argument("--loop-steps", type=int, default=2000)
+    ap.add_argument("--batch-sizes", default="32,256,2048")
+    ap.add_argument("--worker", choices=("one", "pool"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+
+    if args.worker:
+        if args.worker == "one":
+            from phctl.parallel import request_one_thread_for_small_steps
+
+            request_one_thread_for_small_steps(32)
+        print(json.dumps(measure(args)))
+        return
+
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
+    env["PHCTL_COMPILATION_CACHE"] = "off"  # every process compiles, as a first run does
+    forwarded = ["--data", args.data, "--loop-steps", str(args.loop_steps), "--batch-sizes", args.batch_sizes]
+    runs = {}
+    for worker in ("one", "pool"):
+        out = subprocess.run([sys.executable, __file__, *forwarded, "--worker", worker], env=env, check=True,
+                             capture_output=True, text=True).stdout
+        runs[worker] = json.loads(out.strip().splitlines()[-1])
     with tempfile.TemporaryDirectory() as store:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
-                       check=True, capture_output=True,
-                       env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # compiles, as a first run does
+                       check=True, capture_output=True, env=env)
         end_to_end = time.perf_counter() - t0
 
-    print(f"{'measure':<52} {'value':>12}")
-    print(f"{'phctl train, 20000 steps, end to end (s)':<52} {end_to_end:>12.1f}")
-    print(f"{'compiled lax.scan blocks (steps/s)':<52} {scan_rate:>12.0f}")
-    print(f"{'Python loop of an eqx.filter_jit step (steps/s)':<52} {loop_rate:>12.0f}")
-    print(f"{'Python loop of a jax.jit step (steps/s)':<52} {jax_loop_rate:>12.0f}")
-    print(f"{'speed-up over the eqx.filter_jit loop':<52} {scan_rate / loop_rate:>11.1f}x")
-    print(f"{'speed-up over the jax.jit loop':<52} {scan_rate / jax_loop_rate:>11.1f}x")
+    one, pool = runs["one"], runs["pool"]
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    print(f"{'measure (steps/s unless said)':<52} {'1 thread':>10} {f'{cores} threads':>10}")
+    print(f"{'phctl train, 20000 steps, end to end (s)':<52} {end_to_end:>10.1f} {'':>10}")
+    for key, label in (("scan", "compiled lax.scan blocks"), ("filter_jit", "Python loop of an eqx.filter_jit step"),
+                       ("jit", "Python loop of a jax.jit step")):
+        print(f"{label:<52} {one[key]:>10.0f} {pool[key]:>10.0f}")
+    best_filter_jit, best_jit = max(one["filter_jit"], pool["filter_jit"]), max(one["jit"], pool["jit"])
+    print(f"{'speed-up of phctl (1 thread) over the faster eqx.filter_jit loop':<64} {one['scan'] / best_filter_jit:>8.1f}x")
+    print(f"{'speed-up of phctl (1 thread) over the faster jax.jit loop':<64} {one['scan'] / best_jit:>8.1f}x")
+    flops = one["flops"]
+    print(f"{'FLOPs per step (XLA cost analysis, batch 32)':<52} {flops:>10.3g}")
+    print(f"{'achieved GFLOP/s in compiled blocks':<52} {flops * one['scan'] / 1e9:>10.2f} {flops * pool['scan'] / 1e9:>10.2f}")
     mhz = _cpu_mhz()
-    print(f"{'FLOPs per step (XLA cost analysis, batch 32)':<52} {flops_per_step:>12.3g}")
-    print(f"{'achieved GFLOP/s in compiled blocks':<52} {flops_per_step * scan_rate / 1e9:>12.2f}")
     if mhz:
-        peak = (os.cpu_count() or 1) * mhz * 1e6 * 64 / 1e9  # two AVX-512 FMA units, float32
-        print(f"{'CPU peak estimate, GFLOP/s (cores x MHz x 64)':<52} {peak:>12.0f}")
+        peak = cores * mhz * 1e6 * 64 / 1e9  # two AVX-512 FMA units, float32
+        print(f"{'CPU peak estimate, GFLOP/s (cores x MHz x 64)':<52} {peak:>10.0f}")
     print()
-    print(f"threads: {'the default pool' if args.pool else 'one (as phctl trains batch 32)'}")
-    print(f"{'batch size':>10} {'steps/s':>10} {'transitions/s':>14}")
-    for b, rate in sweep:
-        print(f"{b:>10} {rate:>10.0f} {b * rate:>14.0f}")
-    print(f"machine: {jax.devices()[0].device_kind}, {jax.device_count()} device(s), jax {jax.__version__}, "
-          f"{np.__name__} {np.__version__}")
+    print("phctl's blocks, 2,000 steps per call (phctl uses one thread up to 1,024 rows per step)")
+    print(f"{'batch size':>10} {'steps/s, 1 thread':>18} {f'{cores} threads':>10} {'transitions/s, best':>20}")
+    for b in one["sweep"]:
+        r1, rp = one["sweep"][b], pool["sweep"][b]
+        print(f"{b:>10} {r1:>18.0f} {rp:>10.0f} {int(b) * max(r1, rp):>20.0f}")
+    print(f"machine: {one['machine']}, {cores} cores")
 
 
 def _cpu_mhz() -> float | None:
