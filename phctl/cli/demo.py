@@ -49,6 +49,9 @@ def demo(
     from .train import run_train
 
     d = _find_sample_data(data_dir)
+    from ..parallel import request_one_thread_for_small_steps
+
+    request_one_thread_for_small_steps(32)  # as phctl train does for batch 32 (the same bits, sooner)
     f = {k: d / v for k, v in FILES.items()}
     rows = []
     subs = []
