@@ -296,3 +296,18 @@ def test_help_does_not_import_jax():
             "rc2 = main(['train', '--bogus']); print(rc, rc2, 'jax' in sys.modules)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert p.stdout.strip().splitlines()[-1] == "0 2 False"
+
+
+@pytest.mark.slow  # 15 s: compiles every command's programs for the sample data's shapes
+def test_demo_runs_the_whole_experiment_on_the_sample_data(cli, tmp_path):
+    """The Quick start's main job, briefly: both submodels, both composites, passive, named."""
+    sample = os.path.join(os.path.dirname(__file__), "..", "sample_data")
+    code, out, err = cli("demo", "--data-dir", sample, "--steps", "100", "--store", tmp_path / "store", "-q")
+    assert code == 0, err
+    for label in ("submodel 1", "submodel 2", "composite, known C", "composite, fitted C"):
+        row = next(line for line in out.splitlines() if label in line)
+        violation = float(row.split("│")[-2])  # the last column: max dH/dt - y.u
+        assert violation <= 1e-5
+    assert "fitted C: largest entry-wise error" in out
+    code, out, _ = cli("store", "ls", "--store", tmp_path / "store")
+    assert all(name in out for name in ("demo-smd1", "demo-smd2", "demo-known-C", "demo-fitted-C"))
