@@ -259,41 +259,46 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
         assert _identical(a.model, b.model) and a.history == b.history
 
 
+
+def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch):
+    import phctl.parallel as parallel
+
+    seen = []
+    monkeypatch.setattr(parallel.jax, "devices", lambda: seen.append(os.environ.get("PJRT_NPROC")))
+    monkeypatch.delenv("PJRT_NPROC", raising=False)
+    monkeypatch.delenv("NPROC", raising=False)
+    parallel.request_one_thread_for_small_steps(32)
+    assert seen == ["1"] and "PJRT_NPROC" not in os.environ  # set while the backends start, then removed
+    parallel.request_one_thread_for_small_steps(parallel.ONE_THREAD_MAX_ROWS + 1)  # large steps keep the pool
+    monkeypatch.setenv("NPROC", "4")  # the user's own setting wins
+    parallel.request_one_thread_for_small_steps(32)
+    assert seen == ["1"] and os.environ["NPROC"] == "4"
+
+
 _THREADS = textwrap.dedent("""
-    import glob, os, sys
+    import glob
     from phctl.parallel import request_one_thread_for_small_steps
-    request_one_thread_for_small_steps(int(sys.argv[1]))
+    request_one_thread_for_small_steps(32)
     import jax.numpy as jnp
     (jnp.ones((300, 300)) @ jnp.ones((300, 300))).block_until_ready()
-    names = [open(t + "/comm").read().strip() for t in glob.glob("/proc/self/task/*")]
-    print(sum("XLAEigen" in n for n in names), "PJRT_NPROC" in os.environ)
+    print(sum("XLAEigen" in open(t + "/comm").read() for t in glob.glob("/proc/self/task/*")))
 """)
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
-def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(small_data, tmp_path, monkeypatch):
+def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
     from conftest import run_cli
-
-    from phctl.parallel import ONE_THREAD_MAX_ROWS, core_count
 
     monkeypatch.delenv("PJRT_NPROC", raising=False)
     monkeypatch.delenv("NPROC", raising=False)
-    env = dict(os.environ)
-    counts = {}
-    for rows in (32, ONE_THREAD_MAX_ROWS + 1):
-        p = subprocess.run([sys.executable, "-c", _THREADS, str(rows)], capture_output=True, text=True, env=env)
-        assert p.returncode == 0, p.stderr
-        count, leaked = p.stdout.split()
-        assert leaked == "False"  # the setting is not passed on to child processes
-        counts[rows] = int(count)
-    if counts[32] == 0:
+    p = subprocess.run([sys.executable, "-c", _THREADS], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    if int(p.stdout) == 0:
         pytest.skip("this XLA names its CPU threads differently")
-    assert counts[32] == 1
-    assert counts[ONE_THREAD_MAX_ROWS + 1] == core_count()  # large steps keep the pool
-    # One thread or the pool: the same model, so the same object.
+    assert int(p.stdout) == 1
+    # One thread (a fresh process) or the pool (this one's): the same model, so the same object.
     common = ("train", "--data", small_data["dir"] / "s1.h5", "--steps", "60", "--batch-size", "8", "-q")
     one = run_cli(*common, "--store", tmp_path / "a")
-    monkeypatch.setenv("PJRT_NPROC", str(core_count()))  # the user's own setting wins
-    pool = run_cli(*common, "--store", tmp_path / "b")
+    pool = cli(*common, "--store", tmp_path / "b")
     assert one[0] == pool[0] == 0, one[2] + pool[2]
     assert one[1].split()[-1] == pool[1].split()[-1]

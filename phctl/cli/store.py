@@ -1,7 +1,8 @@
-"""phctl store ls | show | verify | gc."""
+"""phctl store ls | show | verify | gc | name | unname | export | import."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -109,3 +110,88 @@ def gc(
     for d in doomed:
         emit(d)
     note(f"{'would delete' if dry_run else 'deleted'} {len(doomed)} unreachable object(s)")
+
+
+@app.command("name")
+def name(
+    ref: Annotated[str, typer.Argument(help="Name, hash or hash prefix of the object.")],
+    new_name: Annotated[str, typer.Argument(metavar="NAME", help="The name to give it (an existing name moves).")],
+    store: StoreOption = None,
+) -> None:
+    """Give an object a name (or move an existing name to it); prints the object's hash."""
+    from ..io.store import check_name
+
+    check_name(new_name)
+    st = open_store(store)
+    with st.lock():
+        digest = st.resolve(ref)
+        before = st.refs().get(new_name)
+        st.set_ref(new_name, digest)
+    if before and before != digest:
+        note(f"moved name {new_name} from {before[:12]} to {digest[:12]}")
+    emit(digest)
+
+
+@app.command("unname")
+def unname(
+    names: Annotated[list[str], typer.Argument(metavar="NAME...", help="Names to delete.")],
+    store: StoreOption = None,
+) -> None:
+    """Delete names; their objects stay until 'phctl store gc' finds nothing else reaches them."""
+    from ..errors import ReferenceNotFoundError
+
+    st = open_store(store)
+    with st.lock():
+        existing = st.refs()
+        unknown = [n for n in names if n not in existing]
+        if unknown:  # all or nothing
+            raise ReferenceNotFoundError(f"no name {unknown[0]!r} in store {st.root}; see 'phctl store ls'")
+        for n in dict.fromkeys(names):
+            st.remove_ref(n)
+    note(f"deleted {len(set(names))} name(s); 'phctl store gc' deletes objects nothing reaches any more")
+
+
+@app.command("export")
+def export(
+    refs: Annotated[list[str], typer.Argument(metavar="REF...", help="Names, hashes or hash prefixes.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The bundle file to write (a tar archive).")],
+    store: StoreOption = None,
+) -> None:
+    """Write objects, what they use (a composite's submodels) and the names given into one bundle file."""
+    from ..io.atomic import write_bytes_atomic
+    from ..io.bundle import bundle_bytes
+
+    st = open_store(store)
+    with st.lock():  # gc waits, so nothing is deleted between resolving and reading
+        digests = [st.resolve(r) for r in refs]
+        current = st.refs()
+        names = {r: d for r, d in zip(refs, digests) if current.get(r) == d}  # the refs given by name
+        data = bundle_bytes(st, digests, names)
+    write_bytes_atomic(out, data)
+    note(f"wrote {out}: {len(set(digests))} object(s) asked for, with what they use, and {len(names)} name(s)")
+    for d in dict.fromkeys(digests):
+        emit(d)
+
+
+@app.command("import")
+def import_(
+    bundle: Annotated[Path, typer.Argument(help="A bundle written by 'phctl store export'.")],
+    store: StoreOption = None,
+    force: Annotated[bool, typer.Option("--force", help="Move names that already name other objects here.")] = False,
+) -> None:
+    """Add a bundle's objects and names to the store, after checking every object against its hash."""
+    from ..errors import InvalidInputError
+    from ..io.bundle import import_bundle, read_bundle
+
+    try:
+        data = bundle.read_bytes()
+    except OSError as e:
+        raise InvalidInputError(f"cannot read {bundle}: {e.strerror or e}") from None
+    objects, names = read_bundle(data, str(bundle))
+    st = open_store(store)
+    new = import_bundle(st, objects, names, force=force)
+    note(f"imported {len(objects)} object(s) ({new} new) and {len(names)} name(s) into {st.root}")
+    for n, d in names.items():
+        note(f"  {n} -> {d[:12]}")
+    for d in objects:
+        emit(d)

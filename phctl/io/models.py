@@ -218,10 +218,10 @@ def submodel_hashes(store: Store, digest: str) -> list[str]:
     return [digest]
 
 
-def reachable(store: Store) -> set[str]:
-    """Every object a name reaches, directly or through composites."""
+def reachable(store: Store, roots: list[str] | None = None) -> set[str]:
+    """Every object ``roots`` reach (default: every name's object), directly or through composites."""
     seen: set[str] = set()
-    stack = list(store.refs().values())
+    stack = list(store.refs().values() if roots is None else roots)
     while stack:
         d = stack.pop()
         if d in seen or not store.path_of(d).exists():

@@ -125,6 +125,15 @@ class Store:
             raise WriteFailedError(f"cannot write to store {self.root}: {e.strerror or e}") from None
         write_bytes_atomic(self.refs_dir / name, (digest + "\n").encode())
 
+    def remove_ref(self, name: str) -> None:
+        """Delete a name (its object stays until ``gc`` finds nothing else reaches it)."""
+        try:
+            (self.refs_dir / check_name(name)).unlink()
+        except FileNotFoundError:
+            raise ReferenceNotFoundError(f"no name {name!r} in store {self.root}; see 'phctl store ls'") from None
+        except OSError as e:
+            raise WriteFailedError(f"cannot write to store {self.root}: {e.strerror or e}") from None
+
     def refs(self) -> dict[str, str]:
         if not self.refs_dir.is_dir():
             return {}
