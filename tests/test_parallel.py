@@ -289,6 +289,8 @@ _THREADS = textwrap.dedent("""
 def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
     from conftest import run_cli
 
+    from phctl.parallel import core_count
+
     monkeypatch.delenv("PJRT_NPROC", raising=False)
     monkeypatch.delenv("NPROC", raising=False)
     p = subprocess.run([sys.executable, "-c", _THREADS], capture_output=True, text=True)
@@ -296,9 +298,11 @@ def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, 
     if int(p.stdout) == 0:
         pytest.skip("this XLA names its CPU threads differently")
     assert int(p.stdout) == 1
-    # One thread (a fresh process) or the pool (this one's): the same model, so the same object.
+    # One thread (this process, see conftest) or the pool (a fresh process told so): the same
+    # model, so the same object.
     common = ("train", "--data", small_data["dir"] / "s1.h5", "--steps", "60", "--batch-size", "8", "-q")
-    one = run_cli(*common, "--store", tmp_path / "a")
-    pool = cli(*common, "--store", tmp_path / "b")
+    one = cli(*common, "--store", tmp_path / "a")
+    monkeypatch.setenv("PJRT_NPROC", str(core_count()))  # the user's own setting wins
+    pool = run_cli(*common, "--store", tmp_path / "b")
     assert one[0] == pool[0] == 0, one[2] + pool[2]
     assert one[1].split()[-1] == pool[1].split()[-1]
