@@ -179,7 +179,8 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs[0][1] + outs[1][1]
-    hashes = [line for line in outs[0][0].split() if len(line) == 64]
+    hashes = outs[0][0].split()  # stdout holds the hashes alone (gloo's connection lines go to stderr)
+    assert outs[1][0] == ""
     singles = []
     for seed in range(3):
         code, out, err = cli("train", "--data", data, "--steps", "60", "--batch-size", "8", "-q", "--seed", seed,

@@ -50,6 +50,31 @@ def emit(line: str) -> None:
     typer.echo(line)
 
 
+@contextlib.contextmanager
+def native_stdout_to_stderr():
+    """Meanwhile, send what native libraries write to file descriptor 1 to stderr.
+
+    Gloo, the collectives of multi-process CPU runs, announces each connection on
+    stdout; this keeps stdout to phctl's results (``emit``), as scripts expect.
+    """
+    import os
+    import sys
+
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1 to redirect
+        yield
+        return
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def open_store(store: Path | None):
     from ..io.store import Store, default_store_path
 

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from ..errors import UsageError
-from .common import NameOption, StoreOption, X64Option, check_name_early, emit, note, with_precision
+from .common import (NameOption, StoreOption, X64Option, check_name_early, emit, native_stdout_to_stderr, note,
+                     with_precision)
 
 
 def train(
@@ -67,13 +69,14 @@ def train(
         one_device = devices in (None, "1") or (devices == "all" and core_count() == 1)
     if one_device:
         request_one_thread_for_small_steps(batch_size * (len(seed_list) if vectorize else 1))
-    results = train_models(
-        data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
-        ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule, eval_every=eval_every,
-        width=width, depth=depth, activation=activation, dissipation=dissipation, input_matrix=input_matrix,
-        structure=structure, structure_file=structure_file, name=name, store=store, quiet=quiet,
-        checkpoint_every=checkpoint_every, resume=resume, x64=x64,
-    )
+    with native_stdout_to_stderr() if distributed else contextlib.nullcontext():
+        results = train_models(
+            data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
+            ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule,
+            eval_every=eval_every, width=width, depth=depth, activation=activation, dissipation=dissipation,
+            input_matrix=input_matrix, structure=structure, structure_file=structure_file, name=name, store=store,
+            quiet=quiet, checkpoint_every=checkpoint_every, resume=resume, x64=x64,
+        )
     for digest, _ in results:  # empty on the processes of a multi-host run other than process 0
         emit(digest)
 
