@@ -151,3 +151,8 @@ def test_export_of_unknown_ref_writes_nothing(cli, store_with_pair, tmp_path):
     code, _, err = cli("store", "export", "pair", "nosuch", "--out", tmp_path / "x.tar", "--store", store)
     assert code == 4 and not (tmp_path / "x.tar").exists()
     assert not list(tmp_path.glob(".x.tar*"))
+    missing = tmp_path / "no-store"  # commands that need objects or names create no store
+    for args in (("export", "pair", "-o", tmp_path / "y.tar"), ("name", "pair", "other"), ("unname", "pair")):
+        code, _, err = cli("store", *args, "--store", missing)
+        assert code == 4 and len(err.strip().splitlines()) == 1, err
+    assert not missing.exists() and not (tmp_path / "y.tar").exists()

@@ -123,6 +123,7 @@ def name(
 
     check_name(new_name)
     st = open_store(store)
+    st.resolve(ref)  # an unknown ref fails here, before the lock would create a missing store
     with st.lock():
         digest = st.resolve(ref)
         before = st.refs().get(new_name)
@@ -141,11 +142,15 @@ def unname(
     from ..errors import ReferenceNotFoundError
 
     st = open_store(store)
-    with st.lock():
-        existing = st.refs()
-        unknown = [n for n in names if n not in existing]
-        if unknown:  # all or nothing
+
+    def check_all_exist():  # all or nothing
+        unknown = [n for n in names if n not in st.refs()]
+        if unknown:
             raise ReferenceNotFoundError(f"no name {unknown[0]!r} in store {st.root}; see 'phctl store ls'")
+
+    check_all_exist()  # before the lock would create a missing store
+    with st.lock():
+        check_all_exist()
         for n in dict.fromkeys(names):
             st.remove_ref(n)
     note(f"deleted {len(set(names))} name(s); 'phctl store gc' deletes objects nothing reaches any more")
@@ -162,6 +167,8 @@ def export(
     from ..io.bundle import bundle_bytes
 
     st = open_store(store)
+    for r in refs:  # an unknown ref fails here, before the lock would create a missing store
+        st.resolve(r)
     with st.lock():  # gc waits, so nothing is deleted between resolving and reading
         digests = [st.resolve(r) for r in refs]
         current = st.refs()

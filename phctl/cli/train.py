@@ -62,8 +62,9 @@ def train(
         # Members are bit-identical however they are shared out, so an ensemble uses the
         # hardware there is: one device per member up to the device (on a CPU: core) count.
         devices = "auto"
-        request_devices(min(core_count(), len(seed_list)))
-        one_device = min(core_count(), len(seed_list)) == 1
+        count = min(core_count(), len(seed_list))
+        request_devices(count)
+        one_device = count == 1
     else:
         request_devices(devices)
         one_device = devices in (None, "1") or (devices == "all" and core_count() == 1)
