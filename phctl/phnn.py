@@ -1,9 +1,15 @@
 """The port-Hamiltonian neural network (paper section 4).
 
-H_theta is an MLP and grad H comes from autodiff; R_theta = L L^T with L
-lower-triangular with non-negative diagonal (an MLP of x, a constant, or absent);
-G_theta is a constant (initialised to zero, so a model trained on unforced data
-keeps G = 0), an MLP of x, or absent; J is known.
+H_theta is an MLP and grad H comes from autodiff, or, when separable, the sum
+V(q) + T(p) of two MLPs; R_theta = L L^T with L lower-triangular with non-negative
+diagonal (an MLP of x, a constant, or absent), and L's non-zero entries only in the
+rows and columns of the coordinates dissipation acts on (``dissipation_on``), or only
+on its diagonal; G_theta is a constant (initialised to zero, so a model trained on
+unforced data keeps G = 0), an MLP of x, or absent, with rows outside ``input_on``
+zero; J is known.
+
+Restricting R is what makes the learned energy identifiable: with R free on every
+coordinate, many (H, R) give the same vector field (docs/identifiability.md).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from .systems.base import AbstractPortHamiltonian
 DissipationKind = Literal["mlp", "constant", "none"]
 InputKind = Literal["constant", "mlp", "none"]
 StructureKind = Literal["canonical", "interleaved", "custom"]
+HamiltonianKind = Literal["general", "separable"]
 _ACTIVATIONS = {"tanh": jnp.tanh, "softplus": jax.nn.softplus, "relu": jax.nn.relu, "gelu": jax.nn.gelu}
 
 
@@ -38,6 +45,14 @@ class PHNNConfig:
     dissipation: DissipationKind = "mlp"
     input: InputKind = "constant"
     structure: StructureKind = "canonical"
+    hamiltonian: HamiltonianKind = "general"
+    # Coordinates R acts on: "momenta" (the p of each (q, p) pair), "all", or 0-based
+    # indices "1,3". "auto" resolves to momenta for a canonical or interleaved J and to
+    # all for a custom one. Objects stored before these fields existed load as
+    # dissipation_on="all", dissipation_diagonal=False, input_on="all", general H.
+    dissipation_on: str = "auto"
+    dissipation_diagonal: bool = False
+    input_on: str = "all"
 
     def __post_init__(self):
         if self.state_dim < 1:
@@ -60,9 +75,73 @@ class PHNNConfig:
                 f"a {self.structure} J needs an even state dimension (q, p pairs), got {self.state_dim}; "
                 "give J from a file with --structure-file"
             )
+        if self.hamiltonian not in ("general", "separable"):
+            raise InvalidInputError(f"hamiltonian must be general or separable, got {self.hamiltonian!r}")
+        if self.hamiltonian == "separable" and self.state_dim % 2:
+            raise InvalidInputError(f"a separable H = V(q) + T(p) needs an even state dimension, got {self.state_dim}")
+        on = "momenta" if self.dissipation_on == "auto" and self.structure != "custom" else self.dissipation_on
+        on = "all" if on == "auto" else on
+        # Frozen: normalise through object.__setattr__, so one model has one config (and one hash).
+        object.__setattr__(self, "dissipation_on", _normalise_coordinates(on, self, "dissipation_on"))
+        object.__setattr__(self, "input_on", _normalise_coordinates(self.input_on, self, "input_on"))
+        object.__setattr__(self, "dissipation_diagonal", bool(self.dissipation_diagonal))
+
+    @property
+    def positions(self) -> tuple[int, ...]:
+        """The q coordinates of the (q, p) pairs (for a custom J: the first half of the state)."""
+        n, d = self.state_dim, self.state_dim // 2
+        return tuple(range(0, n, 2)) if self.structure == "interleaved" else tuple(range(d))
+
+    @property
+    def momenta(self) -> tuple[int, ...]:
+        """The p coordinates of the (q, p) pairs (for a custom J: the second half of the state)."""
+        return tuple(i for i in range(self.state_dim) if i not in self.positions)
+
+    def coordinates(self, field: str) -> tuple[int, ...]:
+        """The state indices that ``dissipation_on`` or ``input_on`` names."""
+        value = getattr(self, field)
+        if value == "all":
+            return tuple(range(self.state_dim))
+        if value == "momenta":
+            return self.momenta
+        return tuple(int(i) for i in value.split(",")) if value else ()
+
+    def dissipation_entries(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) of L's free entries, in np.tril_indices order."""
+        on = set(self.coordinates("dissipation_on"))
+        rows, cols = np.tril_indices(self.state_dim)
+        keep = np.array([r in on and c in on and (r == c or not self.dissipation_diagonal)
+                         for r, c in zip(rows, cols)], dtype=bool)
+        return rows[keep], cols[keep]
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
+    """'all', 'momenta' or sorted distinct indices '0,3'; a list naming all (or the momenta) becomes that word."""
+    text = str(value).strip()
+    if text == "all":
+        return text
+    n, pairs = config.state_dim, config.structure != "custom"
+    if text == "momenta":
+        if not pairs:
+            raise InvalidInputError(
+                f"{field}='momenta' needs a canonical or interleaved J (which names the momenta); "
+                "with a J from a file give 'all' or state indices like '1,3'"
+            )
+        return text
+    try:
+        indices = sorted({int(i) for i in text.split(",")})
+    except ValueError:
+        raise InvalidInputError(f"{field} must be momenta, all or 0-based state indices like '1,3', got {value!r}") from None
+    if not indices or indices[0] < 0 or indices[-1] >= n:
+        raise InvalidInputError(f"{field} indices must lie in 0..{n - 1} (the state dimension is {n}), got {value!r}")
+    if len(indices) == n:
+        return "all"
+    if pairs and tuple(indices) == config.momenta:
+        return "momenta"
+    return ",".join(map(str, indices))
 
 
 def canonical_structure(n: int, *, interleaved: bool = False) -> np.ndarray:
@@ -84,8 +163,8 @@ def check_structure(J: np.ndarray, n: int) -> None:
         raise InvalidInputError("structure matrix J is not skew-symmetric (need J = -J^T)")
 
 
-def _lower_triangular(entries: Float[Array, " k"], n: int) -> Float[Array, "n n"]:
-    rows, cols = np.tril_indices(n)
+def _lower_triangular(entries: Float[Array, " k"], n: int, rows: np.ndarray, cols: np.ndarray) -> Float[Array, "n n"]:
+    """L with ``entries`` at (rows, cols) and zeros elsewhere, so R = L L^T is zero outside them."""
     L = jnp.zeros((n, n), entries.dtype).at[rows, cols].set(entries)
     # Non-negative diagonal: |.| reaches exactly zero (true R often has zero rows),
     # which a softplus could only approach.
@@ -94,6 +173,7 @@ def _lower_triangular(entries: Float[Array, " k"], n: int) -> Float[Array, "n n"
 
 class PHNN(AbstractPortHamiltonian):
     hamiltonian_net: eqx.nn.MLP
+    kinetic_net: eqx.nn.MLP | None
     dissipation_net: eqx.nn.MLP | None
     dissipation_param: Float[Array, " k"] | None
     input_net: eqx.nn.MLP | None
@@ -108,12 +188,21 @@ class PHNN(AbstractPortHamiltonian):
         self.config, self.state_dim, self.control_dim = config, n, m
         act = _ACTIVATIONS[config.activation]
         kh, kr, kg = jax.random.split(key, 3)
-        mlp = lambda out, k: eqx.nn.MLP(n, out, config.width, config.depth, activation=act, key=k)  # noqa: E731
-        self.hamiltonian_net = mlp("scalar", kh)
-        ntri = n * (n + 1) // 2
-        self.dissipation_net = mlp(ntri, kr) if config.dissipation == "mlp" else None
+
+        def mlp(out, k, inputs=n):
+            return eqx.nn.MLP(inputs, out, config.width, config.depth, activation=act, key=k)
+
+        if config.hamiltonian == "separable":  # V(q) from hamiltonian_net, T(p) from kinetic_net
+            kv, kt = jax.random.split(kh)
+            self.hamiltonian_net = mlp("scalar", kv, len(config.positions))
+            self.kinetic_net = mlp("scalar", kt, len(config.momenta))
+        else:
+            self.hamiltonian_net, self.kinetic_net = mlp("scalar", kh), None
+        entries = len(config.dissipation_entries()[0])
+        self.dissipation_net = mlp(entries, kr) if config.dissipation == "mlp" and entries else None
         # A constant L starts small and random: at L = 0 the gradient of L L^T vanishes.
-        self.dissipation_param = 0.1 * jax.random.normal(kr, (ntri,)) if config.dissipation == "constant" else None
+        self.dissipation_param = (0.1 * jax.random.normal(kr, (entries,))
+                                  if config.dissipation == "constant" and entries else None)
         self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 else None
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" else None
         if config.structure == "custom":
@@ -126,17 +215,21 @@ class PHNN(AbstractPortHamiltonian):
         self.J = jnp.asarray(J, dtype=jnp.zeros(()).dtype)
 
     def hamiltonian(self, x):
-        return self.hamiltonian_net(x)
+        if self.kinetic_net is None:
+            return self.hamiltonian_net(x)
+        q, p = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return self.hamiltonian_net(x[q]) + self.kinetic_net(x[p])
 
     def structure(self, x):
         return jax.lax.stop_gradient(self.J)
 
     def cholesky_factor(self, x) -> Float[Array, "n n"]:
         n = self.state_dim
+        rows, cols = self.config.dissipation_entries()
         if self.dissipation_net is not None:
-            return _lower_triangular(self.dissipation_net(x), n)
+            return _lower_triangular(self.dissipation_net(x), n, rows, cols)
         if self.dissipation_param is not None:
-            return _lower_triangular(self.dissipation_param, n)
+            return _lower_triangular(self.dissipation_param, n, rows, cols)
         return jnp.zeros((n, n), x.dtype)
 
     def dissipation(self, x):
@@ -146,10 +239,16 @@ class PHNN(AbstractPortHamiltonian):
     def input_matrix(self, x):
         n, m = self.state_dim, self.control_dim
         if self.input_net is not None:
-            return self.input_net(x).reshape(n, m)
-        if self.input_param is not None:
-            return self.input_param
-        return jnp.zeros((n, m), x.dtype)
+            G = self.input_net(x).reshape(n, m)
+        elif self.input_param is not None:
+            G = self.input_param
+        else:
+            return jnp.zeros((n, m), x.dtype)
+        if self.config.input_on == "all":
+            return G
+        rows = np.zeros((n, 1), bool)
+        rows[list(self.config.coordinates("input_on"))] = True
+        return jnp.where(rows, G, 0)
 
 
 def trainable_filter(model: PHNN):

@@ -39,6 +39,7 @@ def ls(
             row["state_dim"], row["control_dim"] = h["config"]["state_dim"], h["config"]["control_dim"]
             row["test_one_step_error"] = h["provenance"].get("losses", {}).get("test_one_step_error")
             row["seed"] = h["provenance"].get("training", {}).get("seed")
+            row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
         else:
             row["state_dim"] = h["coupling"]["shape"][0]
             row["submodels"] = len(h["submodels"])
@@ -63,6 +64,8 @@ def ls(
             parts = [] if r.get("seed") is None else [f"seed {r['seed']}"]
             if r.get("test_one_step_error") is not None:
                 parts.append(f"test one-step error {r['test_one_step_error']:.3g}")
+            if r.get("free_directions"):
+                parts.append(f"energy not identifiable ({r['free_directions']} free)")
             detail = ", ".join(parts)
         elif r["kind"] == "composite":
             detail = f"{r['submodels']} submodels"
@@ -79,7 +82,26 @@ def show(ref: Annotated[str, typer.Argument(help="Name, hash or hash prefix.")],
 
     st = open_store(store)
     d = st.resolve(ref)
-    emit(json.dumps({"hash": d, **read_header(st, d)}, indent=2, sort_keys=True))
+    header = read_header(st, d)
+    emit(json.dumps({"hash": d, **header}, indent=2, sort_keys=True))
+    if header.get("kind") == "phnn":
+        note(describe_energy_model(header))
+
+
+def describe_energy_model(header: dict) -> str:
+    """One line on stderr: where R acts, the form of H, and the recorded identifiability check."""
+    from ..io.models import LEGACY_CONFIG
+
+    c = {**LEGACY_CONFIG, **header["config"]}
+    line = (f"R: {c['dissipation']} on {c['dissipation_on']}{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
+            f"H: {c['hamiltonian']}; G on {c['input_on']}")
+    ident = header.get("provenance", {}).get("identifiability")
+    if ident is None:
+        return line + "; identifiability not checked (trained before phctl checked it)"
+    if ident["free_directions"] == 0:
+        return line + "; energy identifiable to first order"
+    return line + (f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order "
+                   "(retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable)")
 
 
 @app.command("verify")

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..errors import UsageError
-from .common import (NameOption, StoreOption, X64Option, check_name_early, emit, native_stdout_to_stderr, note,
+from .common import (NameOption, StoreOption, X64Option, check_name_early, emit, native_stdout_to_stderr, note, warn,
                      with_precision)
 
 
@@ -29,6 +29,17 @@ def train(
     input_matrix: Annotated[str, typer.Option("--input", help="G(x): constant, mlp or none.")] = "constant",
     structure: Annotated[str, typer.Option(help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)).")] = "canonical",
     structure_file: Annotated[Optional[Path], typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")] = None,
+    dissipation_on: Annotated[Optional[str], typer.Option(
+        help="Coordinates R acts on: momenta (the p of each (q, p) pair), all (the paper's choice), or 0-based "
+        "state indices like 1,3; R's other rows and columns are zero. [default: momenta; all with --structure-file]",
+        show_default=False)] = None,
+    dissipation_diagonal: Annotated[bool, typer.Option(
+        "--dissipation-diagonal", help="R diagonal: each coordinate's losses separate (e.g. a DC motor's).")] = False,
+    hamiltonian: Annotated[str, typer.Option(
+        help="H: general (one MLP of x) or separable (V(q) + T(p), two MLPs; with --structure-file: first half "
+        "of the state, second half).")] = "general",
+    input_on: Annotated[str, typer.Option(
+        help="Coordinates G's inputs act on: all, momenta or state indices like 1,3.")] = "all",
     checkpoint_every: Annotated[int, typer.Option(help="Save a checkpoint in the store every N steps (0: never).")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from this run's checkpoint, if there is one.")] = False,
     name: NameOption = None,
@@ -75,7 +86,9 @@ def train(
             data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
             ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule,
             eval_every=eval_every, width=width, depth=depth, activation=activation, dissipation=dissipation,
-            input_matrix=input_matrix, structure=structure, structure_file=structure_file, name=name, store=store,
+            input_matrix=input_matrix, structure=structure, structure_file=structure_file,
+            dissipation_on="auto" if dissipation_on is None else dissipation_on,
+            dissipation_diagonal=dissipation_diagonal, hamiltonian=hamiltonian, input_on=input_on, name=name, store=store,
             quiet=quiet, checkpoint_every=checkpoint_every, resume=resume, x64=x64,
         )
     for digest, _ in results:  # empty on the processes of a multi-host run other than process 0
@@ -116,7 +129,8 @@ def run_train(data: Path, *, seed=0, **kwargs) -> tuple[str, dict]:
 @with_precision
 def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=False, devices=None, test=None, steps=20_000,
                  batch_size=32, lr=1e-3, schedule="cosine", eval_every=0, width=32, depth=2, activation="tanh",
-                 dissipation="mlp", input_matrix="constant", structure="canonical", structure_file=None, name=None,
+                 dissipation="mlp", input_matrix="constant", structure="canonical", structure_file=None,
+                 dissipation_on="auto", dissipation_diagonal=False, hamiltonian="general", input_on="all", name=None,
                  store=None, quiet=False, checkpoint_every=0, resume=False, x64=False) -> list[tuple[str, dict]]:
     """Train one model per seed (as an ensemble in one program if ``ensemble``), store and
     optionally name them; returns (hash, provenance) per seed."""
@@ -136,7 +150,8 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
     config = PHNNConfig(
         state_dim=train_data.state_dim, control_dim=train_data.control_dim, width=width, depth=depth,
         activation=activation, dissipation=dissipation, input=input_matrix,
-        structure="custom" if J is not None else structure,
+        structure="custom" if J is not None else structure, hamiltonian=hamiltonian, dissipation_on=dissipation_on,
+        dissipation_diagonal=dissipation_diagonal, input_on=input_on,
     )
     st = open_store(store)
 
@@ -159,8 +174,6 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
         devices = min(len(jax.devices()), len(seeds))
     mesh = device_mesh(devices)
     if mesh is not None and not ensemble and mesh.devices.flat[0].platform == "cpu":
-        from .common import warn
-
         warn("on a CPU, one model's minibatches split over devices train slower than on one device (every "
              "step waits for a cross-device sum); there --devices pays off for --seeds ensembles")
     model = init_model(config, seed, J=J)
@@ -231,14 +244,19 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
     }
     identity_train = float(identity_one_step_error(train_data.states))
     identity_test = None if test_data is None else float(identity_one_step_error(test_data.states))
-    objects = []
+    from ..identifiability import check_model
+
+    objects, suggestions = [], []
     for s, result in zip(seeds, results):
         final_train = float(one_step_error(result.model, states_c, controls_c, dt_c))
+        identifiability, fix = check_model(result.model, train_data.states)
+        suggestions.append((identifiability, fix))
         provenance = {
             **base,
             "training": dataclasses.replace(options, seed=s).to_json(),
             "losses": {"train_one_step_error": final_train, "train_identity_one_step_error": identity_train},
             "history": result.history,
+            "identifiability": identifiability.to_json(),
             **extra,
         }
         if test_data is not None:
@@ -263,11 +281,24 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
         if test_data is not None:
             summary += f", test one-step error {losses['test_one_step_error']:.3g}"
         note(summary + (f"; named {name}" if name and not ensemble else ""))
+    worst = max(suggestions, key=lambda pair: pair[0].free_directions)  # one line for an ensemble too
+    if not worst[0].identifiable:
+        warn(identifiability_warning(*worst))
     if ensemble:
         note(f"trained {len(seeds)} models of {options.steps} steps in {elapsed:.1f} s in one program"
              + (f" on {mesh.size} devices" if mesh is not None else "")
              + (f"; named {names[0]} .. {names[-1]}" if name else ""))
     return out
+
+
+def identifiability_warning(identifiability, fix: dict | None) -> str:
+    """One line: how many directions the energy is free in, and the flags that would pin it."""
+    line = (f"the learned energy is not identifiable from this part's data: {identifiability.free_directions} "
+            "free direction(s) of (H, R) fit it equally at first order, so composites built on it can be wrong")
+    if fix is None:
+        return line + "; restrict R (--dissipation-on, --dissipation-diagonal) or H (--hamiltonian separable)"
+    flags = " ".join(f"--{k.replace('_', '-')}" if v is True else f"--{k.replace('_', '-')} {v}" for k, v in fix.items())
+    return line + f"; retrain with {flags}"
 
 
 class _progress:

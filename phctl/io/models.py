@@ -197,13 +197,17 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
         raise StoreDamagedError(f"object {digest[:12]} has an undecodable state-dependent coupling ({e})") from None
 
 
+# What a PHNN config without these fields (an object stored before they existed) meant.
+LEGACY_CONFIG = {"hamiltonian": "general", "dissipation_on": "all", "dissipation_diagonal": False, "input_on": "all"}
+
+
 def _phnn_from(header: dict, payload: bytes, digest: str):
     import jax
 
     from ..phnn import PHNN, PHNNConfig
 
     try:
-        config = PHNNConfig(**header["config"])
+        config = PHNNConfig(**{**LEGACY_CONFIG, **header["config"]})
         J = np.zeros((config.state_dim, config.state_dim)) if config.structure == "custom" else None
         return _deserialise(payload, lambda: PHNN(config, J=J, key=jax.random.PRNGKey(0)), header.get("dtype", "float32"))
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object

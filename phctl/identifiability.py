@@ -1,0 +1,165 @@
+"""Is a learned energy identifiable from one part's data? A first-order check.
+
+Subsystem data determine the vector field f(x) = (J - R(x)) grad H(x) + G(x) u, not H
+and R separately. Linearised at a state, f = (J - R) Q x with Q the Hessian of H. A
+second model (R + D_R, Q + D_Q) of the same class gives the same f to first order when
+
+    (J - R) D_Q - D_R Q = 0,
+
+D_R symmetric inside the pattern the model class allows R (``dissipation_on``,
+``dissipation_diagonal``), D_Q symmetric inside the pattern it allows the Hessian (any
+symmetric matrix for a general H; the diagonal blocks of q and p for a separable
+H = V(q) + T(p)). Each solution (D_R, D_Q) is a direction in which the energy can move
+while the part's data stay the same, and every composite, which sees grad H through C,
+moves with it. The number of such directions is the dimension of the null space of
+that linear map; zero means the energy is identifiable to first order.
+
+``free_directions`` counts them for given J, R, Q; ``check_model`` does it for a PHNN
+at its own R and Hessian averaged over states. What this does and does not prove is
+in docs/identifiability.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+# Relative singular values below this count as zero (the structural null directions come
+# out at ~1e-16; float32-trained models' averages are computed in float64).
+TOLERANCE = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class Identifiability:
+    """The answer of ``free_directions``.
+
+    Attributes:
+        free_directions: the null space's dimension; 0 means identifiable to first order.
+        unknowns: the free entries of (D_R, D_Q) the model class allows.
+        margin: the smallest relative singular value counted as non-zero (how far the
+            identified directions are from being free); None when every direction is free.
+    """
+
+    free_directions: int
+    unknowns: int
+    margin: float | None
+
+    @property
+    def identifiable(self) -> bool:
+        return self.free_directions == 0
+
+    def to_json(self) -> dict:
+        return {"first_order": True, "free_directions": self.free_directions, "unknowns": self.unknowns,
+                "margin": self.margin}
+
+
+def symmetric_basis(pattern: np.ndarray) -> list[np.ndarray]:
+    """One symmetric unit matrix E_ij + E_ji (i <= j) per allowed entry of a symmetric 0/1 ``pattern``."""
+    n = pattern.shape[0]
+    basis = []
+    for i in range(n):
+        for j in range(i, n):
+            if pattern[i, j] or pattern[j, i]:
+                E = np.zeros((n, n))
+                E[i, j] = E[j, i] = 1.0
+                basis.append(E)
+    return basis
+
+
+def free_directions(J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE) -> Identifiability:
+    """Dimension of {(D_R, D_Q) : (J - R) D_Q - D_R Q = 0} within the given patterns.
+
+    Arguments:
+        J, R, Q: (n, n) arrays: the structure, the dissipation and the Hessian of H.
+        r_pattern: (n, n) 0/1: where D_R may be non-zero (where the class lets R vary).
+        q_pattern: (n, n) 0/1: where D_Q may be non-zero.
+        tol: relative singular values below it count as zero.
+
+    Returns:
+        An ``Identifiability``.
+    """
+    J, R, Q = (np.asarray(a, np.float64) for a in (J, R, Q))
+    A = J - R
+    columns = [(A @ E).ravel() for E in symmetric_basis(np.asarray(q_pattern))]
+    columns += [(-E @ Q).ravel() for E in symmetric_basis(np.asarray(r_pattern))]
+    if not columns:
+        return Identifiability(0, 0, None)
+    M = np.stack(columns, axis=1)
+    M = M / np.maximum(np.linalg.norm(M, axis=0), np.finfo(np.float64).tiny)  # each unknown on one scale
+    s = np.linalg.svd(M, compute_uv=False)
+    s = np.concatenate([s, np.zeros(M.shape[1] - s.size)])  # more unknowns than equations: zeros
+    rel = s / s[0] if s[0] > 0 else np.zeros_like(s)
+    kept = rel[rel >= tol]
+    return Identifiability(int(np.sum(rel < tol)), M.shape[1], float(kept.min()) if kept.size else None)
+
+
+def patterns(config) -> tuple[np.ndarray, np.ndarray]:
+    """(R's pattern, the Hessian's pattern) a ``PHNNConfig`` allows."""
+    n = config.state_dim
+    r = np.zeros((n, n), bool)
+    if config.dissipation != "none":
+        rows, cols = config.dissipation_entries()
+        # R = L L^T: with L's entries in S x S (lower triangle), R fills S x S, unless L is diagonal.
+        on = np.asarray(sorted(set(rows.tolist())), int)
+        if config.dissipation_diagonal:
+            r[on, on] = True
+        else:
+            r[np.ix_(on, on)] = True
+    if config.hamiltonian == "separable":
+        q = np.zeros((n, n), bool)
+        for group in (config.positions, config.momenta):
+            q[np.ix_(group, group)] = True
+    else:
+        q = np.ones((n, n), bool)
+    return r, q
+
+
+def linearisation(model, states: np.ndarray, max_points: int = 2000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(J, mean R, mean Hessian of H) of ``model`` over up to ``max_points`` of ``states`` (any leading shape)."""
+    import jax
+    import jax.numpy as jnp
+
+    x = np.asarray(states).reshape(-1, model.state_dim)
+    x = x[np.isfinite(x).all(axis=1)]
+    if len(x) > max_points:  # evenly spaced: deterministic, and spread over every trajectory
+        x = x[np.linspace(0, len(x) - 1, max_points).round().astype(int)]
+    xs = jnp.asarray(x, jnp.zeros(()).dtype if model.J.dtype == jnp.float64 else model.J.dtype)
+    R = jax.vmap(model.dissipation)(xs)
+    Q = jax.vmap(jax.hessian(model.hamiltonian))(xs)
+    J = model.structure(xs[0])
+    return (np.asarray(J, np.float64), np.asarray(R, np.float64).mean(0), np.asarray(Q, np.float64).mean(0))
+
+
+def check_model(model, states: np.ndarray) -> tuple[Identifiability, dict[str, object] | None]:
+    """The first-order check for a PHNN at its own R and Hessian averaged over ``states``.
+
+    Returns:
+        (the answer, the simplest change of its config that leaves no free direction at the
+        same R and Hessian, as config field values, or None if none of those helps or
+        none is needed).
+    """
+    config = model.config
+    J, R, Q = linearisation(model, states)
+    result = free_directions(J, R, Q, *patterns(config))
+    if result.identifiable:
+        return result, None
+    for change in _stricter_classes(config):
+        alternative = dataclasses.replace(config, **change)
+        r_pattern, q_pattern = patterns(alternative)
+        if free_directions(J, np.where(r_pattern, R, 0.0), Q, r_pattern, q_pattern).identifiable:
+            return result, change
+    return result, None
+
+
+def _stricter_classes(config) -> list[dict[str, object]]:
+    """Config changes that narrow R or H, the single ones first."""
+    singles: list[dict[str, object]] = []
+    if config.structure != "custom" and config.dissipation_on != "momenta":
+        singles.append({"dissipation_on": "momenta"})
+    if not config.dissipation_diagonal and config.dissipation != "none":
+        singles.append({"dissipation_diagonal": True})
+    if config.hamiltonian == "general" and config.state_dim % 2 == 0:
+        singles.append({"hamiltonian": "separable"})
+    pairs = [{**a, **b} for i, a in enumerate(singles) for b in singles[i + 1:]]
+    return singles + pairs
