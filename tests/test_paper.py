@@ -37,7 +37,9 @@ def test_paper_setup(cli, tmp_path):
     for ref, data, limit in (("sub1", "s1_test", 0.02), ("sub2", "s2_test", 0.02), ("known", "c_test", 0.05)):
         m = metrics(ref, data)
         assert m["one_step_error"] < limit * m["identity_one_step_error"], (ref, m)
-        assert m["max_power_violation"] <= 0
+        # Passive up to float32 rounding: where the learned R is ~0 (R on the momenta only, cubic
+        # damping near p = 0) grad H . f - y . u rounds to +-1 ulp of grad H . f.
+        assert m["max_power_violation"] <= 1e-6
     m = metrics("chain", "chain")
     assert m["one_step_error"] < 0.05 * m["identity_one_step_error"]
     assert m["rollout_error"] < 0.10 * m["mean_state_norm"]
@@ -60,4 +62,4 @@ def test_paper_setup(cli, tmp_path):
     assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--name", "lstsq", *store)[0] == 0
     state, lstsq = metrics("state", "c_test"), metrics("lstsq", "c_test")
     assert state["one_step_error"] <= 2 * lstsq["one_step_error"], (state, lstsq)
-    assert state["max_power_violation"] <= 0
+    assert state["max_power_violation"] <= 1e-6

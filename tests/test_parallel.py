@@ -206,7 +206,8 @@ def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
         if isinstance(value, float):
             assert abs(sharded[key] - value) <= 1e-6 * max(abs(value), 1e-12), key
     with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "two.h5") as b:
-        np.testing.assert_array_equal(a["states"][...], b["states"][...])
+        # Equal up to float32 rounding: XLA may compile a device's share of the batch differently.
+        np.testing.assert_allclose(a["states"][...], b["states"][...], rtol=1e-6, atol=1e-6)
 
 
 def test_bad_ensemble_options_are_refused_before_jax_is_imported():

@@ -14,7 +14,7 @@ _ROWS = [
     ("identity_one_step_error", "  same, for the predictor x_{t+1} = x_t"),
     ("rollout_error", "rollout error (mean ||x^_t - x_t||, t = 1..T)"),
     ("mean_state_norm", "  mean ||x_t|| of the true states"),
-    ("max_power_violation", "max power violation (dH/dt - y^T u; <= 0 is passive)"),
+    ("max_power_violation", "max power violation (dH/dt - y^T u; <= 0 up to rounding is passive)"),
 ]
 
 
