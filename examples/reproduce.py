@@ -409,7 +409,8 @@ def main(argv=None) -> int:
             C = fit_coupling(list(finals[r]), x, u, xn, DT, method="rk4")
             row["composition"].append(float(one_step_error(compose(list(finals[r]), C), cs, cu, cdt)))
             if r < a.baseline_seeds:
-                for key, cfg, J in (("monolithic", PHNNConfig(state_dim=4, control_dim=2), None),
+                # Baselines that know nothing of the parts: R on every coordinate.
+                for key, cfg, J in (("monolithic", PHNNConfig(state_dim=4, control_dim=2, dissipation_on="all"), None),
                                     ("monolithic_true_J", PHNNConfig(state_dim=4, control_dim=2, structure="custom"), Jc)):
                     start = time.perf_counter()
                     res = train(init_model(cfg, r, J=J), (x, u, xn), DT, TrainOptions(steps=a.baseline_steps, seed=r))

@@ -233,3 +233,44 @@ def test_scipy_reference_matches_its_own_energy_balance():
     power = -part.r22(x) * g[:, 1] ** 2
     dH = energy(x[1:]) - energy(x[:-1])
     np.testing.assert_allclose(dH, 0.005 * (power[1:] + power[:-1]), rtol=1e-3, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_heterogeneous_composite_through_the_cli(cli, tmp_path):
+    """A Duffing part (linear damping) and a linear part (quadratic damping), each learned from
+    its own scipy data with the defaults, composed by the known C and by C fitted from 4
+    transitions: accurate, and far better than with the paper's full R (about 60 s)."""
+    from reference_systems import PAIR_COUPLING, pair_field
+
+    parts = (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5), Part("linear", "quadratic", m=0.8, k=1.5, b=0.8))
+    files = {}
+    for i, p in enumerate(parts):
+        files[i] = write_h5(tmp_path / f"part{i}.h5", *dataset(p.field, 2, 1, 100, 500, 0.01, 11 + i, [0]), 0.01)
+    comp = dataset(lambda x, u: pair_field(parts, x, u), 4, 2, 20, 500, 0.01, 13, [1])
+    write_h5(tmp_path / "comp.h5", *comp, 0.01)
+    write_h5(tmp_path / "pool.h5", *dataset(lambda x, u: pair_field(parts, x, u), 4, 2, 20, 500, 0.01, 14, [1]), 0.01)
+    np.save(tmp_path / "C.npy", PAIR_COUPLING)
+    store = ("--store", tmp_path / "store")
+    errors = {}
+    for variant in ("momenta", "all"):
+        subs = []
+        for i in (0, 1):
+            code, out, err = cli("train", "--data", files[i], "--dissipation-on", variant, "--seed", 5, "-q", *store)
+            assert code == 0, err
+            subs.append(out.split()[-1])
+        code, out, err = cli("compose", *subs, "--coupling", tmp_path / "C.npy", *store)
+        assert code == 0, err
+        code, out, err = cli("rollout", out.split()[-1], "--data", tmp_path / "comp.h5", "--json", *store)
+        m = json.loads(out)
+        errors[variant] = m["one_step_error"] / m["identity_one_step_error"]
+        if variant == "momenta":
+            assert errors[variant] < 0.01, m
+            assert m["rollout_error"] < 0.05 * m["mean_state_norm"], m
+            c_errors = []
+            for seed in range(5):
+                code, out, err = cli("fit-coupling", *subs, "--data", tmp_path / "pool.h5", "--transitions", 4,
+                                     "--seed", seed, "--out", tmp_path / f"C{seed}.npy", *store)
+                assert code == 0, err
+                c_errors.append(np.max(np.abs(np.load(tmp_path / f"C{seed}.npy") - PAIR_COUPLING)))
+            assert np.median(c_errors) < 1e-2, c_errors
+    assert errors["all"] > 2 * errors["momenta"], errors
