@@ -55,11 +55,14 @@ def test_paper_setup(cli, tmp_path):
     assert errors.max() <= 3e-2
 
     # The state-dependent term C_phi(x), learned by gradient descent from all transitions of the
-    # same composite data, reaches a one-step error within 2x of the least-squares fit.
+    # same composite data, reaches a one-step error within 3x of the least-squares fit and under
+    # 1% of the identity predictor's. (With R on the momenta the constant fit got 2-3x better,
+    # 3.9e-5 here; 2,000 Adam steps of C_phi stop near 8.8e-5.)
     code, out, err = cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--state-dependent", "--steps",
                          "2000", "--name", "state", "-q", *store)
     assert code == 0, err
     assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--name", "lstsq", *store)[0] == 0
     state, lstsq = metrics("state", "c_test"), metrics("lstsq", "c_test")
-    assert state["one_step_error"] <= 2 * lstsq["one_step_error"], (state, lstsq)
+    assert state["one_step_error"] <= 3 * lstsq["one_step_error"], (state, lstsq)
+    assert state["one_step_error"] <= 0.01 * state["identity_one_step_error"], state
     assert state["max_power_violation"] <= 1e-6

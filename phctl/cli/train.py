@@ -31,7 +31,7 @@ def train(
     structure_file: Annotated[Optional[Path], typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")] = None,
     dissipation_on: Annotated[Optional[str], typer.Option(
         help="Coordinates R acts on: momenta (the p of each (q, p) pair), all (the paper's choice), or 0-based "
-        "state indices like 1,3; R's other rows and columns are zero. [default: momenta; all with --structure-file]",
+        "state indices like 1,3; R's other rows and columns are zero. Default: momenta; all with --structure-file.",
         show_default=False)] = None,
     dissipation_diagonal: Annotated[bool, typer.Option(
         "--dissipation-diagonal", help="R diagonal: each coordinate's losses separate (e.g. a DC motor's).")] = False,
