@@ -88,6 +88,6 @@ def demo(
     out.print("test data: smd1_test.h5, smd2_test.h5, composite_test.h5 (20 trajectories of 500 steps each)\n"
               "one-step / rollout: mean Euclidean error of one RK4 step / of the whole predicted trajectory; "
               "vs identity: one-step error relative to predicting x[t+1] = x[t]; "
-              "max dH/dt-y.u <= 0: the model is passive", markup=False)
+              "max dH/dt-y.u <= 0 (up to float32 rounding, ~1e-9): the model is passive", markup=False)
     out.print(f"fitted C: largest entry-wise error against the true C {np.max(np.abs(C - C_true)):.2e}")
     out.print("models are named demo-smd1, demo-smd2, demo-known-C, demo-fitted-C (see 'phctl store ls')")
