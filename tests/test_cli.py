@@ -50,7 +50,8 @@ def test_pipeline_end_to_end(cli, tmp_path):
     code, out, err = run_cli("train", "--data", tmp_path / "b.h5", "--steps", "200", "--name", "two", *env_store)
     h2 = out.strip().splitlines()[-1]
     code, out, err = run_cli("compose", "one", h2[:8], "--coupling", tmp_path / "C.npy", "--name", "pair", *env_store)
-    assert code == 0, err and "never saw a non-zero input" in err
+    assert code == 0, err
+    assert "never saw a non-zero input" in err
     hc = out.strip().splitlines()[-1]
     code, out, err = run_cli("fit-coupling", "one", "two", "--data", tmp_path / "c.h5", "--out", tmp_path / "Cfit.npy",
                              "--name", "fitted", *env_store)

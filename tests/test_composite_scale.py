@@ -74,7 +74,8 @@ def test_spec_file_and_sparse_npz_through_cli(cli, small_data, tmp_path):
     data = read_trajectories(tmp_path / "chain.h5")
     assert data.states.shape == (2, 31, 60) and data.meta["system"]["assignment"] == [0] * 29 + [1]
     code, out, err = cli("compose", "--spec", spec, "--store", store, "--data", tmp_path / "chain.h5")
-    assert code == 0, err and "1-29" in err
+    assert code == 0, err
+    assert "never saw" not in err  # only subsystem 30 (m2, trained on forced data) is driven here
     via_spec = out.split()[-1]
     assert cli("chain-coupling", "30", tmp_path / "C.npz")[0] == 0
     code, out, _ = cli("compose", *["m1"] * 29, "m2", "--coupling", tmp_path / "C.npz", "--store", store)
