@@ -106,9 +106,8 @@ def f32(*arrays):
 
 
 def transitions(states, controls):
-    x, u, xn = states[:, :-1], controls, states[:, 1:]
-    n, m = states.shape[-1], controls.shape[-1]
-    return [np.asarray(a.reshape(-1, a.shape[-1]), np.float32) for a in (x, u, xn)] if m else None
+    """(x, u, x_next) of every trajectory, flattened, in float32 as training sees them."""
+    return [np.asarray(a.reshape(-1, a.shape[-1]), np.float32) for a in (states[:, :-1], controls, states[:, 1:])]
 
 
 def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, pool, run: int, steps: int, chain):

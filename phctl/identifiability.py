@@ -124,7 +124,7 @@ def linearisation(model, states: np.ndarray, max_points: int = 2000) -> tuple[np
     x = x[np.isfinite(x).all(axis=1)]
     if len(x) > max_points:  # evenly spaced: deterministic, and spread over every trajectory
         x = x[np.linspace(0, len(x) - 1, max_points).round().astype(int)]
-    xs = jnp.asarray(x, jnp.zeros(()).dtype if model.J.dtype == jnp.float64 else model.J.dtype)
+    xs = jnp.asarray(x, model.J.dtype)
     R = jax.vmap(model.dissipation)(xs)
     Q = jax.vmap(jax.hessian(model.hamiltonian))(xs)
     J = model.structure(xs[0])
