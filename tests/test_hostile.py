@@ -5,7 +5,7 @@ import os
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from phctl.errors import InvalidInputError, ReferenceNotFoundError, VersionError
@@ -117,6 +117,7 @@ def couplings(draw):
 
 @settings(max_examples=200, **SETTINGS)
 @given(C=couplings())
+@example(C=np.diag([5e-125, 0.0, 0.0, 0.0]))  # found by hypothesis: tiny, within tolerance
 def test_couplings_are_checked(C):
     dims = (2, 2)
     try:
@@ -124,8 +125,12 @@ def test_couplings_are_checked(C):
     except InvalidInputError as e:
         assert "\n" not in str(e)
         return
-    assert C.shape == (4, 4) and np.array_equal(C, -C.T)
-    assert np.all(C[:2, :2] == 0) and np.all(C[2:, 2:] == 0) and np.all(np.isfinite(C))
+    # check_coupling's tolerance is documented as relative to the largest entry (at least 1), so
+    # a float32-written C passes; an accepted C is skew and block-zero up to exactly that.
+    tol = 1e-6 * max(1.0, float(np.max(np.abs(C))))
+    assert C.shape == (4, 4) and np.all(np.isfinite(C))
+    assert np.max(np.abs(C + C.T)) <= tol
+    assert np.max(np.abs(C[:2, :2])) <= tol and np.max(np.abs(C[2:, 2:])) <= tol
 
 
 @settings(max_examples=20, **SETTINGS)
