@@ -31,8 +31,18 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as work:
         store = os.path.join(work, "store")
-        train = ["train", "--data", "sample_data/smd1_train.h5", "--steps", str(args.steps), "--store", store, "-q",
-                 "--name", "m"]
+        train = [
+            "train",
+            "--data",
+            "sample_data/smd1_train.h5",
+            "--steps",
+            str(args.steps),
+            "--store",
+            store,
+            "-q",
+            "--name",
+            "m",
+        ]
         rollout = ["rollout", "m", "--data", "sample_data/smd1_test.h5", "--store", store, "--json"]
         seconds(train, "off")  # the model rollout needs
         rows = []

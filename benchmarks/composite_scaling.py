@@ -51,8 +51,10 @@ def main() -> None:
     for i, (k, c, t) in enumerate(rows):
         ratio = f"{t / rows[i - 1][2]:.1f}x" if i else ""
         print(f"{k:>10} {c:>15.2f} {t:>12.3f} {ratio:>12}")
-    print(f"{args.trajectories} trajectory(ies) x {args.steps} RK4 steps, float32, best of {args.repeats}; "
-          f"{jax.devices()[0].device_kind}, jax {jax.__version__}")
+    print(
+        f"{args.trajectories} trajectory(ies) x {args.steps} RK4 steps, float32, best of {args.repeats}; "
+        f"{jax.devices()[0].device_kind}, jax {jax.__version__}"
+    )
 
 
 if __name__ == "__main__":

@@ -59,8 +59,13 @@ def main() -> None:
         return e
 
     def rates(threads):
-        out = subprocess.run([sys.executable, "-c", WORKER, args.data, args.batch_sizes, str(args.repeats)],
-                             env=env(threads), check=True, capture_output=True, text=True).stdout
+        out = subprocess.run(
+            [sys.executable, "-c", WORKER, args.data, args.batch_sizes, str(args.repeats)],
+            env=env(threads),
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
         return {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
 
     one, pool = rates(1), rates(cores)
@@ -70,8 +75,12 @@ def main() -> None:
         for _ in range(args.repeats):
             with tempfile.TemporaryDirectory() as store:
                 t0 = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
-                               env=env(threads), check=True, capture_output=True)
+                subprocess.run(
+                    [sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
+                    env=env(threads),
+                    check=True,
+                    capture_output=True,
+                )
                 best = min(best, time.perf_counter() - t0)
         return best
 

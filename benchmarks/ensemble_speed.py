@@ -24,9 +24,25 @@ def cli_seconds(data: str, steps: int, repeats: int, *extra: str) -> float:
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as store:
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "phctl", "train", "--data", data, "--steps", str(steps), "--store",
-                            store, "-q", *extra], check=True, capture_output=True,
-                           env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # compiles, as a first run does
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "phctl",
+                    "train",
+                    "--data",
+                    data,
+                    "--steps",
+                    str(steps),
+                    "--store",
+                    store,
+                    "-q",
+                    *extra,
+                ],
+                check=True,
+                capture_output=True,
+                env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"},
+            )  # compiles, as a first run does
             best = min(best, time.perf_counter() - t0)
     return best
 
@@ -87,8 +103,11 @@ def main() -> None:
     print(f"{'run':<46} {'s':>8} {'x one model':>11} {'steps/s/model':>14}")
     print(f"{'one model':<46} {single:>8.2f} {1.0:>11.2f} {args.block_steps / single:>14.0f}")
     for label, vectorize in (("ten members, one after another (bit-identical)", False), ("ten members, vmapped", True)):
-        t = seconds(lambda: train_ensemble([init_model(config, s) for s in seeds], transitions, data.dt, options, seeds,
-                                           vectorize=vectorize))
+        t = seconds(
+            lambda vectorize=vectorize: train_ensemble(
+                [init_model(config, s) for s in seeds], transitions, data.dt, options, seeds, vectorize=vectorize
+            )
+        )
         print(f"{label:<46} {t:>8.2f} {t / single:>11.2f} {10 * args.block_steps / t:>14.0f}")
     print(f"machine: {cores} cores, {jax.devices()[0].device_kind}, jax {jax.__version__}")
 

@@ -87,18 +87,37 @@ def setups(run: int):
     base = 100 * run
     s1, s2 = PhctlPart("spring-mass-damper:m=1,k=1.2,b=1.7"), PhctlPart("spring-mass-damper:m=1,k=1.5,b=1.7")
     true_c = Composite([s1.system, s2.system], chain_coupling(2))
-    yield "paper", ((s1, s2), [phctl_data(s1.system, N, T, 7001 + base, []), phctl_data(s2.system, N, T, 7002 + base, [0])],
-                    [phctl_data(s1.system, NT, T, 7003, []), phctl_data(s2.system, NT, T, 7004, [0])],
-                    phctl_data(true_c, NT, T, 7005, [1]), phctl_data(true_c, N, T, 7006 + base, [1]))
-    for name, parts in (("duffing", (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5),
-                                     Part("linear", "quadratic", m=0.8, k=1.5, b=0.8))),
-                        ("cosh", (Part("cosh", "cubic", m=1.2, k=0.8, b=1.0),
-                                  Part("linear", "linear", m=1.0, k=2.0, b=0.3)))):
+    yield (
+        "paper",
+        (
+            (s1, s2),
+            [phctl_data(s1.system, N, T, 7001 + base, []), phctl_data(s2.system, N, T, 7002 + base, [0])],
+            [phctl_data(s1.system, NT, T, 7003, []), phctl_data(s2.system, NT, T, 7004, [0])],
+            phctl_data(true_c, NT, T, 7005, [1]),
+            phctl_data(true_c, N, T, 7006 + base, [1]),
+        ),
+    )
+    for name, parts in (
+        (
+            "duffing",
+            (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5), Part("linear", "quadratic", m=0.8, k=1.5, b=0.8)),
+        ),
+        ("cosh", (Part("cosh", "cubic", m=1.2, k=0.8, b=1.0), Part("linear", "linear", m=1.0, k=2.0, b=0.3))),
+    ):
+
         def field(x, u, parts=parts):
             return pair_field(parts, x, u)
-        yield name, (parts, [dataset(p.field, 2, 1, N, T, DT, 8001 + base + i, [0]) for i, p in enumerate(parts)],
-                     [dataset(p.field, 2, 1, NT, T, DT, 8003 + i, [0]) for i, p in enumerate(parts)],
-                     dataset(field, 4, 2, NT, T, DT, 8005, [1]), dataset(field, 4, 2, N, T, DT, 8006 + base, [1]))
+
+        yield (
+            name,
+            (
+                parts,
+                [dataset(p.field, 2, 1, N, T, DT, 8001 + base + i, [0]) for i, p in enumerate(parts)],
+                [dataset(p.field, 2, 1, NT, T, DT, 8003 + i, [0]) for i, p in enumerate(parts)],
+                dataset(field, 4, 2, NT, T, DT, 8005, [1]),
+                dataset(field, 4, 2, N, T, DT, 8006 + base, [1]),
+            ),
+        )
 
 
 def f32(*arrays):
@@ -114,7 +133,9 @@ def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, poo
     models, grad_errors, free = [], [], []
     for i, ((s, u), (ts, _)) in enumerate(zip(train_sets, test_sets)):
         config = PHNNConfig(state_dim=2, control_dim=1, **variant)
-        model = train(init_model(config, 10 * run + i), transitions(s, u), DT, TrainOptions(steps=steps, seed=10 * run + i)).model
+        model = train(
+            init_model(config, 10 * run + i), transitions(s, u), DT, TrainOptions(steps=steps, seed=10 * run + i)
+        ).model
         x = ts[:, :-1].reshape(-1, 2)
         learned = np.asarray(jax.vmap(model.grad_hamiltonian)(jnp.asarray(x, jnp.float32)), np.float64)
         true = parts[i].grad_h(x)
@@ -127,9 +148,12 @@ def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, poo
     identity = float(identity_one_step_error(cs32))
     known = compose(models, PAIR_COUPLING)
     pred = predict_trajectories(known, cs32[:, 0], cu32, dt32)
-    row = {"gradH": 100 * max(grad_errors), "free": max(free),
-           "comp_known": 100 * float(one_step_error(known, cs32, cu32, dt32)) / identity,
-           "rollout": 100 * float(rollout_error(pred, cs32)) / float(jnp.mean(jnp.linalg.norm(cs32, axis=-1)))}
+    row = {
+        "gradH": 100 * max(grad_errors),
+        "free": max(free),
+        "comp_known": 100 * float(one_step_error(known, cs32, cu32, dt32)) / identity,
+        "rollout": 100 * float(rollout_error(pred, cs32)) / float(jnp.mean(jnp.linalg.norm(cs32, axis=-1))),
+    }
     c_errors, fit_errors = [], []
     for draw in range(5):
         x, u, xn = (np.asarray(a, np.float32) for a in sample_transitions(pool[0], pool[1], 4, seed=1000 * run + draw))
@@ -165,11 +189,23 @@ def main(argv=None) -> int:
             if name not in wanted:
                 continue
             for v in variants:
-                r = evaluate_variant(VARIANTS[v], parts, train_sets, test_sets, comp_test, pool, run, a.steps,
-                                     chain if name == "paper" else None)
+                r = evaluate_variant(
+                    VARIANTS[v],
+                    parts,
+                    train_sets,
+                    test_sets,
+                    comp_test,
+                    pool,
+                    run,
+                    a.steps,
+                    chain if name == "paper" else None,
+                )
                 rows.setdefault((name, v), []).append(r)
-                print(f"  run {run} {name:8s} {v:14s} " + " ".join(f"{k} {x:.3g}" for k, x in r.items()),
-                      file=sys.stderr, flush=True)
+                print(
+                    f"  run {run} {name:8s} {v:14s} " + " ".join(f"{k} {x:.3g}" for k, x in r.items()),
+                    file=sys.stderr,
+                    flush=True,
+                )
     cols = ["gradH", "free", "comp_known", "rollout", "C_med", "C_worst", "comp_fit", "chain"]
     heads = ["gradH %", "free", "comp known %", "rollout %", "C med", "C worst", "comp fit %", "chain %"]
     print("| setup | variant | " + " | ".join(heads) + " |")
@@ -187,8 +223,10 @@ def main(argv=None) -> int:
             else:
                 cells.append(f"{np.mean(vals):.3g}")
         print(f"| {name} | {v} | " + " | ".join(cells) + " |")
-    print(f"\n{a.runs} run(s) of {a.steps} steps per part; {time.perf_counter() - start:.0f} s; "
-          f"jax {jax.__version__} on {jax.default_backend()}")
+    print(
+        f"\n{a.runs} run(s) of {a.steps} steps per part; {time.perf_counter() - start:.0f} s; "
+        f"jax {jax.__version__} on {jax.default_backend()}"
+    )
     return 0
 
 

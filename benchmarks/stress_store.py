@@ -67,8 +67,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     rng = random.Random(args.seed)
-    counts = dict(processes=0, killed=0, resumed_ok=0, objects_verified=0, names_checked=0,
-                  bad_inputs=0, bad_inputs_clean=0, lost=0)
+    counts = dict(
+        processes=0,
+        killed=0,
+        resumed_ok=0,
+        objects_verified=0,
+        names_checked=0,
+        bad_inputs=0,
+        bad_inputs_clean=0,
+        lost=0,
+    )
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         data = tmp / "d.h5"
@@ -77,10 +85,30 @@ def main() -> None:
         for rnd in range(args.rounds):
             jobs = []
             for w in range(args.workers):
-                cmd = ["train", "--data", data, "--steps", "3000", "--seed", rng.randrange(4), "--store", store,
-                       "-q", "--checkpoint-every", "500", "--name", "shared" if w % 2 else f"w{rnd}-{w}"]
-                jobs.append((cmd, subprocess.Popen([*PHCTL, *map(str, cmd)], stdout=subprocess.PIPE,
-                                                   stderr=subprocess.DEVNULL, text=True)))
+                cmd = [
+                    "train",
+                    "--data",
+                    data,
+                    "--steps",
+                    "3000",
+                    "--seed",
+                    rng.randrange(4),
+                    "--store",
+                    store,
+                    "-q",
+                    "--checkpoint-every",
+                    "500",
+                    "--name",
+                    "shared" if w % 2 else f"w{rnd}-{w}",
+                ]
+                jobs.append(
+                    (
+                        cmd,
+                        subprocess.Popen(
+                            [*PHCTL, *map(str, cmd)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+                        ),
+                    )
+                )
                 counts["processes"] += 1
             doomed = set(rng.sample(range(args.workers), args.workers // 2))
             kill_at = {i: time.time() + rng.uniform(1, 12) for i in doomed}

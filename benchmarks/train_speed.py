@@ -58,8 +58,9 @@ def measure(args) -> dict:
     @jax.jit
     def step(params, opt_state, s):
         idx = jax.random.randint(jax.random.fold_in(key, s), (32,), 0, x.shape[0])
-        loss, grads = jax.value_and_grad(
-            lambda p: one_step_loss(eqx.combine(p, static), x[idx], u[idx], xn[idx], dt))(params)
+        loss, grads = jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), x[idx], u[idx], xn[idx], dt))(
+            params
+        )
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return eqx.apply_updates(params, updates), opt_state, loss
 
@@ -114,28 +115,44 @@ def main() -> None:
     forwarded = ["--data", args.data, "--loop-steps", str(args.loop_steps), "--batch-sizes", args.batch_sizes]
     runs = {}
     for worker in ("one", "pool"):
-        out = subprocess.run([sys.executable, __file__, *forwarded, "--worker", worker], env=env, check=True,
-                             capture_output=True, text=True).stdout
+        out = subprocess.run(
+            [sys.executable, __file__, *forwarded, "--worker", worker],
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
         runs[worker] = json.loads(out.strip().splitlines()[-1])
     with tempfile.TemporaryDirectory() as store:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
-                       check=True, capture_output=True, env=env)
+        subprocess.run(
+            [sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
+            check=True,
+            capture_output=True,
+            env=env,
+        )
         end_to_end = time.perf_counter() - t0
 
     one, pool = runs["one"], runs["pool"]
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     print(f"{'measure (steps/s unless said)':<52} {'1 thread':>10} {f'{cores} threads':>10}")
     print(f"{'phctl train, 20000 steps, end to end (s)':<52} {end_to_end:>10.1f} {'':>10}")
-    for key, label in (("scan", "compiled lax.scan blocks"), ("filter_jit", "Python loop of an eqx.filter_jit step"),
-                       ("jit", "Python loop of a jax.jit step")):
+    for key, label in (
+        ("scan", "compiled lax.scan blocks"),
+        ("filter_jit", "Python loop of an eqx.filter_jit step"),
+        ("jit", "Python loop of a jax.jit step"),
+    ):
         print(f"{label:<52} {one[key]:>10.0f} {pool[key]:>10.0f}")
     best_filter_jit, best_jit = max(one["filter_jit"], pool["filter_jit"]), max(one["jit"], pool["jit"])
-    print(f"{'speed-up of phctl (1 thread) over the faster eqx.filter_jit loop':<64} {one['scan'] / best_filter_jit:>8.1f}x")
+    print(
+        f"{'speed-up of phctl (1 thread) over the faster eqx.filter_jit loop':<64} {one['scan'] / best_filter_jit:>8.1f}x"
+    )
     print(f"{'speed-up of phctl (1 thread) over the faster jax.jit loop':<64} {one['scan'] / best_jit:>8.1f}x")
     flops = one["flops"]
     print(f"{'FLOPs per step (XLA cost analysis, batch 32)':<52} {flops:>10.3g}")
-    print(f"{'achieved GFLOP/s in compiled blocks':<52} {flops * one['scan'] / 1e9:>10.2f} {flops * pool['scan'] / 1e9:>10.2f}")
+    print(
+        f"{'achieved GFLOP/s in compiled blocks':<52} {flops * one['scan'] / 1e9:>10.2f} {flops * pool['scan'] / 1e9:>10.2f}"
+    )
     mhz = _cpu_mhz()
     if mhz:
         peak = cores * mhz * 1e6 * 64 / 1e9  # two AVX-512 FMA units, float32

@@ -78,12 +78,17 @@ def run(dtype, steps: int, repeats: int) -> dict:
         model = init_model(config, 0)
         options = TrainOptions(steps=steps)
         transitions = cast(*data.transitions())
-        out[f"train{i}"], trained = best_of(repeats, lambda: train(model, transitions, data.dt, options).model)
+        out[f"train{i}"], trained = best_of(
+            repeats, lambda m=model, t=transitions, d=data.dt, o=options: train(m, t, d, o).model
+        )
         subs.append(trained)
         ts, tu = cast(test.states, test.controls_or_zeros(config.control_dim))
         out[f"err{i}"] = float(one_step_error(trained, ts, tu, jnp.asarray(test.dt, dtype)))
     C_true = np.load(DATA / "coupling.npy")
-    comp_train, comp_test = read_trajectories(DATA / "composite_train.h5"), read_trajectories(DATA / "composite_test.h5")
+    comp_train, comp_test = (
+        read_trajectories(DATA / "composite_train.h5"),
+        read_trajectories(DATA / "composite_test.h5"),
+    )
     x, u, xn = sample_transitions(comp_train.states, comp_train.controls_or_zeros(2), 4, 0)
     out["fit"], C = best_of(repeats, lambda: fit_coupling(subs, *cast(x, u, xn), comp_train.dt))
     out["fit_err"] = float(np.max(np.abs(C - C_true)))
@@ -94,9 +99,14 @@ def run(dtype, steps: int, repeats: int) -> dict:
     out["comp_err"], out["comp_rollout_err"] = metrics["one_step_error"], metrics["rollout_error"]
     # Trajectories of the learned composite itself (float64), so the submodels are exact for them.
     with jax.enable_x64(True):
-        own = np.asarray(predict_trajectories(to_float64(composite), jnp.asarray(comp_train.states[:, 0]),
-                                              jnp.asarray(comp_train.controls_or_zeros(2)),
-                                              jnp.asarray(comp_train.dt)))
+        own = np.asarray(
+            predict_trajectories(
+                to_float64(composite),
+                jnp.asarray(comp_train.states[:, 0]),
+                jnp.asarray(comp_train.controls_or_zeros(2)),
+                jnp.asarray(comp_train.dt),
+            )
+        )
     x, u, xn = sample_transitions(own, comp_train.controls_or_zeros(2), 4, 0)
     out["exact_fit_err"] = float(np.max(np.abs(fit_coupling(subs, *cast(x, u, xn), comp_train.dt) - C_true)))
     return out
@@ -105,8 +115,24 @@ def run(dtype, steps: int, repeats: int) -> dict:
 def cli_train(steps: int, *flags) -> float:
     with tempfile.TemporaryDirectory() as store:
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "phctl", "train", "--data", str(DATA / "smd1_train.h5"), "--steps",
-                        str(steps), "--store", store, "-q", *flags], check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "phctl",
+                "train",
+                "--data",
+                str(DATA / "smd1_train.h5"),
+                "--steps",
+                str(steps),
+                "--store",
+                store,
+                "-q",
+                *flags,
+            ],
+            check=True,
+            capture_output=True,
+        )
         return time.perf_counter() - start
 
 
@@ -139,7 +165,11 @@ def main() -> None:
         r32["cli"], r64["cli"] = cli_train(args.cli_steps), cli_train(args.cli_steps, "--x64")
         rows.insert(0, (f"`phctl train --steps {args.cli_steps}`, end to end, fresh process (s)", "cli", ".1f"))
     for label, key, fmt in rows:
-        ratio = f"{r64[key] / r32[key]:.2f}x" if key in ("cli", "train1", "train2", "fit", "fit_compiled", "rollout") else ""
+        ratio = (
+            f"{r64[key] / r32[key]:.2f}x"
+            if key in ("cli", "train1", "train2", "fit", "fit_compiled", "rollout")
+            else ""
+        )
         print(f"| {label} | {r32[key]:{fmt}} | {r64[key]:{fmt}} | {ratio} |")
 
 

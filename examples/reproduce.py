@@ -57,7 +57,9 @@ DPI = 110
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("out_dir", type=Path)
     p.add_argument("--seeds", type=int, default=10, help="independent runs (data and initial weights) [10]")
     p.add_argument("--steps", type=int, default=20_000, help="training steps per submodel [20000]")
@@ -66,9 +68,14 @@ def parse_args(argv):
     p.add_argument("--test-trajectories", type=int, default=20)
     p.add_argument("--trajectory-steps", type=int, default=500)
     p.add_argument("--chain-steps", type=int, default=2000)
-    p.add_argument("--fit-transitions", type=int, default=4, help="composite transitions C is fitted from in fig. 3 [4]")
-    p.add_argument("--transitions", default="4,16,64,256,1024,4096",
-                   help="composite training set sizes of figure e [4,16,64,256,1024,4096]")
+    p.add_argument(
+        "--fit-transitions", type=int, default=4, help="composite transitions C is fitted from in fig. 3 [4]"
+    )
+    p.add_argument(
+        "--transitions",
+        default="4,16,64,256,1024,4096",
+        help="composite training set sizes of figure e [4,16,64,256,1024,4096]",
+    )
     p.add_argument("--baseline-seeds", type=int, default=5, help="runs of the monolithic baselines (figure e) [5]")
     p.add_argument("--baseline-steps", type=int, default=None, help="training steps of a baseline [--steps]")
     a = p.parse_args(argv)
@@ -76,8 +83,10 @@ def parse_args(argv):
     a.baseline_seeds = min(a.baseline_seeds, a.seeds)
     a.baseline_steps = a.baseline_steps or a.steps
     if min(a.seeds, a.steps, a.eval_points, a.baseline_seeds, a.baseline_steps) < 1 or not a.transitions:
-        p.error("--seeds, --steps, --eval-points, --baseline-seeds, --baseline-steps must be >= 1 "
-                "and --transitions non-empty")
+        p.error(
+            "--seeds, --steps, --eval-points, --baseline-seeds, --baseline-steps must be >= 1 "
+            "and --transitions non-empty"
+        )
     return a
 
 
@@ -114,8 +123,9 @@ def train_with_snapshots(config, data, test, seed: int, steps: int, eval_every: 
         return one_step_error(m, ts, tu, tdt)
 
     start = time.perf_counter()
-    result = train(model, transitions32(data), DT, TrainOptions(steps=steps, seed=seed), evaluate=record,
-                   eval_every=eval_every)
+    result = train(
+        model, transitions32(data), DT, TrainOptions(steps=steps, seed=seed), evaluate=record, eval_every=eval_every
+    )
     seconds = time.perf_counter() - start
     evaluated = [e for e in result.history if "test_error" in e]
     snaps += [(e["step"], e["test_error"], m) for e, m in zip(evaluated, pending)]
@@ -148,8 +158,11 @@ def figure2(out: Path, runs, steps_axis):
     plt = pyplot()
     curves = {key: np.array([r[key] for r in runs]) for key in ("sub1", "sub2", "composite")}
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    style = {"composite": ("C0", "composite, known C (no composite data)"), "sub1": ("C1", "submodel 1"),
-             "sub2": ("C2", "submodel 2")}
+    style = {
+        "composite": ("C0", "composite, known C (no composite data)"),
+        "sub1": ("C1", "submodel 1"),
+        "sub2": ("C2", "submodel 2"),
+    }
     stats = {}
     for key, (color, label) in style.items():
         q25, q50, q75 = quartiles(curves[key])
@@ -163,11 +176,18 @@ def figure2(out: Path, runs, steps_axis):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     save_figure(fig, out / "fig2_losses.png", dpi=DPI)
-    rows = [(int(s), r, float(runs[r]["sub1"][i]), float(runs[r]["sub2"][i]), float(runs[r]["composite"][i]))
-            for r in range(len(runs)) for i, s in enumerate(steps_axis)]
-    write_csv(out / "fig2_losses.csv", ["step", "run", "sub1_test_error", "sub2_test_error", "composite_test_error"], rows)
-    final = {key: {"median": stats[key]["median"][-1], "q25": stats[key]["q25"][-1], "q75": stats[key]["q75"][-1]}
-             for key in stats}
+    rows = [
+        (int(s), r, float(runs[r]["sub1"][i]), float(runs[r]["sub2"][i]), float(runs[r]["composite"][i]))
+        for r in range(len(runs))
+        for i, s in enumerate(steps_axis)
+    ]
+    write_csv(
+        out / "fig2_losses.csv", ["step", "run", "sub1_test_error", "sub2_test_error", "composite_test_error"], rows
+    )
+    final = {
+        key: {"median": stats[key]["median"][-1], "q25": stats[key]["q25"][-1], "q75": stats[key]["q75"][-1]}
+        for key in stats
+    }
     write_json(out / "fig2_losses.json", {"steps": [int(s) for s in steps_axis], **stats, "final": final})
     return final
 
@@ -177,10 +197,12 @@ def figure3(out: Path, models, tests, C_fit, C_true, transitions_used):
     plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 5.6), sharex=True)
     summary, columns, header = {}, [], []
-    panels = [(0, 0, "sub1", slice(0, 2), "submodel 1 (unforced)", ["dq1", "p1"]),
-              (1, 0, "sub2", slice(0, 2), "submodel 2 (sine force)", ["dq2", "p2"]),
-              (0, 1, "composite", slice(0, 2), "composite, fitted C: subsystem 1", ["dq1", "p1"]),
-              (1, 1, "composite", slice(2, 4), "composite, fitted C: subsystem 2", ["dq2", "p2"])]
+    panels = [
+        (0, 0, "sub1", slice(0, 2), "submodel 1 (unforced)", ["dq1", "p1"]),
+        (1, 0, "sub2", slice(0, 2), "submodel 2 (sine force)", ["dq2", "p2"]),
+        (0, 1, "composite", slice(0, 2), "composite, fitted C: subsystem 1", ["dq1", "p1"]),
+        (1, 1, "composite", slice(2, 4), "composite, fitted C: subsystem 2", ["dq2", "p2"]),
+    ]
     predicted = {}
     for key in ("sub1", "sub2", "composite"):
         states, controls, dt = f32(tests[key])
@@ -204,15 +226,24 @@ def figure3(out: Path, models, tests, C_fit, C_true, transitions_used):
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     err = float(np.max(np.abs(C_fit - C_true)))
-    fig.suptitle(f"Fig. 3: test trajectory 0, true (black) and predicted (dashed); C fitted from "
-                 f"{transitions_used} transitions (largest entry error {err:.1e})", fontsize=10)
+    fig.suptitle(
+        f"Fig. 3: test trajectory 0, true (black) and predicted (dashed); C fitted from "
+        f"{transitions_used} transitions (largest entry error {err:.1e})",
+        fontsize=10,
+    )
     fig.tight_layout()
     save_figure(fig, out / "fig3_trajectories.png", dpi=DPI)
     write_csv(out / "fig3_trajectories.csv", header, zip(*[c.tolist() for c in columns]))
-    result = {"C_fit": C_fit.tolist(), "C_true": C_true.tolist(), "C_max_abs_error": err,
-              "transitions": transitions_used, "metrics_on_test_sets": summary,
-              "rollout_error_trajectory_0": {k: float(np.mean(np.linalg.norm(predicted[k][1:] - tests[k].states[0][1:],
-                                                                                axis=-1))) for k in predicted}}
+    result = {
+        "C_fit": C_fit.tolist(),
+        "C_true": C_true.tolist(),
+        "C_max_abs_error": err,
+        "transitions": transitions_used,
+        "metrics_on_test_sets": summary,
+        "rollout_error_trajectory_0": {
+            k: float(np.mean(np.linalg.norm(predicted[k][1:] - tests[k].states[0][1:], axis=-1))) for k in predicted
+        },
+    }
     write_json(out / "fig3_trajectories.json", result)
     return result
 
@@ -224,12 +255,16 @@ def figure4(out: Path, learned: Composite, true: Composite, x0: np.ndarray, step
     truth = simulate_system(true, x0[None], zeros, DT).states[0]
     with jax.enable_x64(True):
         t64 = to_float64(true)
-        true_power = np.asarray(jax.vmap(t64.power_violation)(jnp.asarray(truth), jnp.zeros((steps + 1, true.control_dim))))
-    pred = predict_trajectories(learned, jnp.asarray(x0[None], jnp.float32), jnp.asarray(zeros, jnp.float32),
-                                jnp.asarray(DT, jnp.float32))[0]
+        true_power = np.asarray(
+            jax.vmap(t64.power_violation)(jnp.asarray(truth), jnp.zeros((steps + 1, true.control_dim)))
+        )
+    pred = predict_trajectories(
+        learned, jnp.asarray(x0[None], jnp.float32), jnp.asarray(zeros, jnp.float32), jnp.asarray(DT, jnp.float32)
+    )[0]
     # With u = 0 the power violation dH/dt - y^T u is dH/dt itself.
-    pred_power = np.asarray(jax.vmap(learned.power_violation)(pred, jnp.zeros((steps + 1, learned.control_dim),
-                                                                             jnp.float32)), np.float64)
+    pred_power = np.asarray(
+        jax.vmap(learned.power_violation)(pred, jnp.zeros((steps + 1, learned.control_dim), jnp.float32)), np.float64
+    )
     t = np.arange(steps + 1) * DT
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.plot(t, true_power, color="black", lw=2.2, label="true dH_c/dt (true trajectory)")
@@ -241,12 +276,20 @@ def figure4(out: Path, learned: Composite, true: Composite, x0: np.ndarray, step
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     save_figure(fig, out / "fig4_power.png", dpi=DPI)
-    write_csv(out / "fig4_power.csv", ["t", "true_dHdt", "predicted_dHdt"],
-              zip(t.tolist(), true_power.tolist(), pred_power.tolist()))
-    result = {"x0": x0.tolist(), "steps": steps, "max_predicted_dHdt": float(pred_power.max()),
-              "max_true_dHdt": float(true_power.max()),
-              "max_abs_difference": float(np.max(np.abs(pred_power - true_power))),
-              "integral_true": float(np.sum(true_power[:-1]) * DT), "integral_predicted": float(np.sum(pred_power[:-1]) * DT)}
+    write_csv(
+        out / "fig4_power.csv",
+        ["t", "true_dHdt", "predicted_dHdt"],
+        zip(t.tolist(), true_power.tolist(), pred_power.tolist()),
+    )
+    result = {
+        "x0": x0.tolist(),
+        "steps": steps,
+        "max_predicted_dHdt": float(pred_power.max()),
+        "max_true_dHdt": float(true_power.max()),
+        "max_abs_difference": float(np.max(np.abs(pred_power - true_power))),
+        "integral_true": float(np.sum(true_power[:-1]) * DT),
+        "integral_predicted": float(np.sum(pred_power[:-1]) * DT),
+    }
     write_json(out / "fig4_power.json", result)
     return result
 
@@ -273,9 +316,12 @@ def figure5(out: Path, learned: Composite, test):
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="upper right")
     ratio = metrics["one_step_error"] / metrics["identity_one_step_error"]
-    fig.suptitle(f"Fig. 5: ten subsystems, sine force on subsystem 10, test trajectory 0 (true black, predicted "
-                 f"coloured); one-step error {ratio:.2%} of identity's, rollout error "
-                 f"{metrics['rollout_error'] / metrics['mean_state_norm']:.1%} of mean state norm", fontsize=9)
+    fig.suptitle(
+        f"Fig. 5: ten subsystems, sine force on subsystem 10, test trajectory 0 (true black, predicted "
+        f"coloured); one-step error {ratio:.2%} of identity's, rollout error "
+        f"{metrics['rollout_error'] / metrics['mean_state_norm']:.1%} of mean state norm",
+        fontsize=9,
+    )
     fig.tight_layout()
     save_figure(fig, out / "fig5_chain.png", dpi=DPI)
     every = 10
@@ -287,8 +333,12 @@ def figure5(out: Path, learned: Composite, test):
             row += [float(true0[n, c]), float(pred0[n, c])]
         rows.append(row)
     write_csv(out / "fig5_chain.csv", header, rows)
-    result = {"metrics_on_test_set": metrics, "test_trajectories": int(test.states.shape[0]),
-              "steps": int(test.states.shape[1] - 1), "csv_every_nth_step": every}
+    result = {
+        "metrics_on_test_set": metrics,
+        "test_trajectories": int(test.states.shape[0]),
+        "steps": int(test.states.shape[1] - 1),
+        "csv_every_nth_step": every,
+    }
     write_json(out / "fig5_chain.json", result)
     return result
 
@@ -296,9 +346,11 @@ def figure5(out: Path, learned: Composite, test):
 def figure_e(out: Path, table, transitions, known_c, identity):
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    style = {"composition": ("C0", "o", "composition, C fitted from the transitions"),
-             "monolithic": ("C3", "s", "monolithic PHNN (canonical J), from scratch"),
-             "monolithic_true_J": ("C4", "^", "monolithic PHNN given the true J_c, from scratch")}
+    style = {
+        "composition": ("C0", "o", "composition, C fitted from the transitions"),
+        "monolithic": ("C3", "s", "monolithic PHNN (canonical J), from scratch"),
+        "monolithic_true_J": ("C4", "^", "monolithic PHNN given the true J_c, from scratch"),
+    }
     stats = {}
     for key, (color, marker, label) in style.items():
         vals = np.array(table[key])  # [runs, len(transitions)]
@@ -347,8 +399,11 @@ def main(argv=None) -> int:
     C2 = chain_coupling(2)
     true_c = Composite([s1, s2], C2)
     T, N, Nt = a.trajectory_steps, a.train_trajectories, a.test_trajectories
-    tests = {"sub1": make_data(s1, Nt, T, 12, []), "sub2": make_data(s2, Nt, T, 14, [0]),
-             "composite": make_data(true_c, Nt, T, 15, [1])}
+    tests = {
+        "sub1": make_data(s1, Nt, T, 12, []),
+        "sub2": make_data(s2, Nt, T, 14, [0]),
+        "composite": make_data(true_c, Nt, T, 15, [1]),
+    }
     pool = make_data(true_c, N, T, 16, [1])  # composite transitions C is fitted from (and baselines train on)
     lap("test data")
 
@@ -369,16 +424,21 @@ def main(argv=None) -> int:
         comp = [float(one_step_error(compose([p, q], C2), cs, cu, cdt)) for (_, _, p), (_, _, q) in zip(snaps1, snaps2)]
         runs.append({"sub1": [e for _, e, _ in snaps1], "sub2": [e for _, e, _ in snaps2], "composite": comp})
         finals.append((m1, m2))
-        print(f"  run {r}: test errors sub1 {snaps1[-1][1]:.3g}, sub2 {snaps2[-1][1]:.3g}, composite {comp[-1]:.3g}"
-              f" ({t1:.1f} s + {t2:.1f} s)", file=sys.stderr, flush=True)
+        print(
+            f"  run {r}: test errors sub1 {snaps1[-1][1]:.3g}, sub2 {snaps2[-1][1]:.3g}, composite {comp[-1]:.3g}"
+            f" ({t1:.1f} s + {t2:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
     fig2 = figure2(out, runs, steps_axis)
     lap("fig2 (training)")
 
     # Theorem 1 on each run's composite (known C) over the composite test states.
     x, u = sample_states(tests["composite"].states, tests["composite"].controls)
     theorem1 = [composite_error_bound(true_c, compose(list(m), C2), x, u) for m in finals]
-    write_json(out / "theorem1.json", {"composite": "known C", "states": "composite test set, t = 0..T-1",
-                                       "runs": theorem1})
+    write_json(
+        out / "theorem1.json", {"composite": "known C", "states": "composite test set, t = 0..T-1", "runs": theorem1}
+    )
     lap("theorem 1")
 
     # Fig. 3 and 4: the run-0 submodels, C fitted from a few composite transitions.
@@ -410,8 +470,10 @@ def main(argv=None) -> int:
             row["composition"].append(float(one_step_error(compose(list(finals[r]), C), cs, cu, cdt)))
             if r < a.baseline_seeds:
                 # Baselines that know nothing of the parts: R on every coordinate.
-                for key, cfg, J in (("monolithic", PHNNConfig(state_dim=4, control_dim=2, dissipation_on="all"), None),
-                                    ("monolithic_true_J", PHNNConfig(state_dim=4, control_dim=2, structure="custom"), Jc)):
+                for key, cfg, J in (
+                    ("monolithic", PHNNConfig(state_dim=4, control_dim=2, dissipation_on="all"), None),
+                    ("monolithic_true_J", PHNNConfig(state_dim=4, control_dim=2, structure="custom"), Jc),
+                ):
                     start = time.perf_counter()
                     res = train(init_model(cfg, r, J=J), (x, u, xn), DT, TrainOptions(steps=a.baseline_steps, seed=r))
                     mono_seconds.append(time.perf_counter() - start)
@@ -420,31 +482,47 @@ def main(argv=None) -> int:
             if row[key]:
                 table[key].append(row[key])
         if r < a.baseline_seeds:
-            print(f"  run {r}: " + "; ".join(f"{k} " + ", ".join(f"{v:.2g}" for v in row[k]) for k in table),
-                  file=sys.stderr, flush=True)
+            print(
+                f"  run {r}: " + "; ".join(f"{k} " + ", ".join(f"{v:.2g}" for v in row[k]) for k in table),
+                file=sys.stderr,
+                flush=True,
+            )
     fige = figure_e(out, table, a.transitions, known_c, float(identity_one_step_error(tests["composite"].states)))
     lap("fige (baselines)")
 
     summary = {
         "command": "python examples/reproduce.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
-        "setup": {"subsystem_1": S1, "subsystem_2": S2, "dt": DT, "eval_every": eval_every,
-                  "training": TrainOptions(steps=a.steps).to_json() | {"seed": "run index"}},
+        "setup": {
+            "subsystem_1": S1,
+            "subsystem_2": S2,
+            "dt": DT,
+            "eval_every": eval_every,
+            "training": TrainOptions(steps=a.steps).to_json() | {"seed": "run index"},
+        },
         "identity_one_step_error": {k: float(identity_one_step_error(v.states)) for k, v in tests.items()},
         "fig2_final_test_error": fig2,
         "theorem1_known_C": {k: [r[k] for r in theorem1] for k in ("measured_error", "bound", "bound_paper_form")},
-        "fig3": {"C_max_abs_error": fig3["C_max_abs_error"],
-                 "one_step_error": {k: v["one_step_error"] for k, v in fig3["metrics_on_test_sets"].items()}},
+        "fig3": {
+            "C_max_abs_error": fig3["C_max_abs_error"],
+            "one_step_error": {k: v["one_step_error"] for k, v in fig3["metrics_on_test_sets"].items()},
+        },
         "fig4": {k: fig4[k] for k in ("max_predicted_dHdt", "max_true_dHdt", "max_abs_difference")},
         "fig5": fig5["metrics_on_test_set"],
         "fige_median": {k: dict(zip(map(str, a.transitions), fige[k]["median"])) for k in table},
-        "seconds": timings | {"mean_submodel_training": round(float(np.mean(train_seconds)), 2),
-                              "mean_baseline_training": round(float(np.mean(mono_seconds)), 2) if mono_seconds else None},
+        "seconds": timings
+        | {
+            "mean_submodel_training": round(float(np.mean(train_seconds)), 2),
+            "mean_baseline_training": round(float(np.mean(mono_seconds)), 2) if mono_seconds else None,
+        },
         "software": {"jax": jax.__version__, "backend": jax.default_backend()},
     }
     write_json(out / "summary.json", summary)
-    print(f"wrote {out}/: fig2_losses, fig3_trajectories, fig4_power, fig5_chain, fige_data_efficiency "
-          f"(.png, .csv, .json) and summary.json in {sum(timings.values()):.0f} s", file=sys.stderr)
+    print(
+        f"wrote {out}/: fig2_losses, fig3_trajectories, fig4_power, fig5_chain, fige_data_efficiency "
+        f"(.png, .csv, .json) and summary.json in {sum(timings.values()):.0f} s",
+        file=sys.stderr,
+    )
     return 0
 
 

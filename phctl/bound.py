@@ -74,8 +74,7 @@ def check_compatible(true: Composite, learned: Composite) -> None:
             raise InvalidInputError(f"the {name} is not a composite; Theorem 1 bounds compositions of subsystems")
     if len(true.subsystems) != len(learned.subsystems):
         raise InvalidInputError(
-            f"the true system has {len(true.subsystems)} subsystems but the model composes "
-            f"{len(learned.subsystems)}"
+            f"the true system has {len(true.subsystems)} subsystems but the model composes {len(learned.subsystems)}"
         )
     for i, (s, m) in enumerate(zip(true.subsystems, learned.subsystems), start=1):
         if (s.state_dim, s.control_dim) != (m.state_dim, m.control_dim):
@@ -115,8 +114,10 @@ def _pointwise_one(true: Composite, learned: Composite, x, u):
             sigma[i][j] = jnp.linalg.norm(block, 2) if block.size else zero
     measured = jnp.linalg.norm(true.vector_field(x, u) - learned.vector_field(x, u))
     return {
-        "eps": jnp.stack(eps), "eta": jnp.stack(eta),
-        "gamma": jnp.stack([jnp.stack(r) for r in gamma]), "sigma": jnp.stack([jnp.stack(r) for r in sigma]),
+        "eps": jnp.stack(eps),
+        "eta": jnp.stack(eta),
+        "gamma": jnp.stack([jnp.stack(r) for r in gamma]),
+        "sigma": jnp.stack([jnp.stack(r) for r in sigma]),
         "measured": measured,
     }
 
@@ -145,10 +146,13 @@ def pointwise_terms(true: Composite, learned: Composite, x, u) -> dict[str, np.n
     if x.ndim != 2 or x.shape[1] != true.state_dim:
         raise InvalidInputError(f"states have shape {x.shape}; the composite needs (B, {true.state_dim})")
     if u.ndim != 2 or u.shape != (x.shape[0], true.control_dim):
-        raise InvalidInputError(f"controls have shape {u.shape}; the composite needs ({x.shape[0]}, {true.control_dim})")
+        raise InvalidInputError(
+            f"controls have shape {u.shape}; the composite needs ({x.shape[0]}, {true.control_dim})"
+        )
     with jax.enable_x64(True):
-        out = _pointwise_jit(to_float64(true), to_float64(learned), jnp.asarray(x, jnp.float64),
-                             jnp.asarray(u, jnp.float64))
+        out = _pointwise_jit(
+            to_float64(true), to_float64(learned), jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64)
+        )
         out = {key: np.asarray(v, np.float64) for key, v in out.items()}
     out["bound"], out["bound_paper_form"] = combine_terms(out["eps"], out["eta"], out["gamma"], out["sigma"])
     return out

@@ -33,10 +33,10 @@ def free_entries(dims: tuple[int, ...], block_mask: np.ndarray | None = None) ->
         raise InvalidInputError(f"coupling mask has shape {block_mask.shape}; {k} subsystems need ({k}, {k})")
     o = _offsets(dims)
     entries = []
-    for I in range(k):
-        for J in range(I + 1, k):
-            if block_mask[I, J] or block_mask[J, I]:
-                entries.extend((a, b) for a in range(o[I], o[I + 1]) for b in range(o[J], o[J + 1]))
+    for bi in range(k):
+        for bj in range(bi + 1, k):
+            if block_mask[bi, bj] or block_mask[bj, bi]:
+                entries.extend((a, b) for a in range(o[bi], o[bi + 1]) for b in range(o[bj], o[bj + 1]))
     return entries
 
 
@@ -106,8 +106,9 @@ def sample_transitions(states: np.ndarray, controls: np.ndarray, count: int, see
     return states[i, t], controls[i, t], states[i, t + 1]
 
 
-def refine_coupling_rk4(subsystems, x, u, xn, dt: float, C0: np.ndarray, block_mask: np.ndarray | None = None,
-                        *, iterations: int = 8) -> np.ndarray:
+def refine_coupling_rk4(
+    subsystems, x, u, xn, dt: float, C0: np.ndarray, block_mask: np.ndarray | None = None, *, iterations: int = 8
+) -> np.ndarray:
     """Gauss-Newton on the RK4 one-step residual, started from ``C0`` (the least-squares fit).
 
     The forward difference (x' - x) / dt in the least-squares equations carries an
@@ -150,8 +151,9 @@ def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
     return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]
 
 
-def fit_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None,
-                 method: str = "rk4") -> np.ndarray:
+def fit_coupling(
+    subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None, method: str = "rk4"
+) -> np.ndarray:
     """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default)."""
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"--method must be 'rk4' or 'euler', got {method!r}")
@@ -161,8 +163,19 @@ def fit_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None 
     return C
 
 
-def fit_state_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None, *,
-                       options=None, width: int = 32, depth: int = 2, on_block=None):
+def fit_state_coupling(
+    subsystems,
+    x,
+    u,
+    xn,
+    dt: float,
+    block_mask: np.ndarray | None = None,
+    *,
+    options=None,
+    width: int = 32,
+    depth: int = 2,
+    on_block=None,
+):
     """Learn C_phi(x) (an MLP, skew-symmetric with zero diagonal blocks by construction)
     by Adam on the composite one-step loss, the submodels frozen. Returns the composite."""
     from .systems.composite import StateCoupling
@@ -176,10 +189,12 @@ def fit_state_coupling(subsystems, x, u, xn, dt: float, block_mask: np.ndarray |
     key = jax.random.split(jax.random.PRNGKey(options.seed))[0]
     term = StateCoupling(nc, entries, width=width, depth=depth, key=key)
     # Start from C_phi = 0: the last layer's weights and bias at zero.
-    term = eqx.tree_at(lambda t: (t.net.layers[-1].weight, t.net.layers[-1].bias), term,
-                       (jnp.zeros_like(term.net.layers[-1].weight), jnp.zeros_like(term.net.layers[-1].bias)))
+    term = eqx.tree_at(
+        lambda t: (t.net.layers[-1].weight, t.net.layers[-1].bias),
+        term,
+        (jnp.zeros_like(term.net.layers[-1].weight), jnp.zeros_like(term.net.layers[-1].bias)),
+    )
     model = Composite(subsystems, np.zeros((nc, nc)), term)
     spec = jax.tree_util.tree_map(lambda _: False, model)
-    spec = eqx.tree_at(lambda m: m.state_coupling, spec,
-                       replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
+    spec = eqx.tree_at(lambda m: m.state_coupling, spec, replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
     return train(model, (x, u, xn), dt, options, trainable=spec, on_block=on_block).model

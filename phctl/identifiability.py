@@ -50,8 +50,12 @@ class Identifiability:
         return self.free_directions == 0
 
     def to_json(self) -> dict:
-        return {"first_order": True, "free_directions": self.free_directions, "unknowns": self.unknowns,
-                "margin": self.margin}
+        return {
+            "first_order": True,
+            "free_directions": self.free_directions,
+            "unknowns": self.unknowns,
+            "margin": self.margin,
+        }
 
 
 def symmetric_basis(pattern: np.ndarray) -> list[np.ndarray]:
@@ -161,5 +165,5 @@ def _stricter_classes(config) -> list[dict[str, object]]:
         singles.append({"dissipation_diagonal": True})
     if config.hamiltonian == "general" and config.state_dim % 2 == 0:
         singles.append({"hamiltonian": "separable"})
-    pairs = [{**a, **b} for i, a in enumerate(singles) for b in singles[i + 1:]]
+    pairs = [{**a, **b} for i, a in enumerate(singles) for b in singles[i + 1 :]]
     return singles + pairs

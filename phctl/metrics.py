@@ -43,7 +43,9 @@ def identity_one_step_error(states) -> Float[Array, ""]:
 
 
 @eqx.filter_jit
-def predict_trajectories(model, x0: Float[Array, "N n"], controls: Float[Array, "N T m"], dt) -> Float[Array, "N T+1 n"]:
+def predict_trajectories(
+    model, x0: Float[Array, "N n"], controls: Float[Array, "N T m"], dt
+) -> Float[Array, "N T+1 n"]:
     return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(x0, controls)
 
 

@@ -36,9 +36,12 @@ def device_mesh(count: int | str | None) -> Mesh | None:
         if n < 1:
             raise InvalidInputError(f"--devices must be >= 1, got {n}")
         if n > len(available):
-            hint = (" (phctl splits a CPU into --devices N itself; from Python, call "
-                    "jax.config.update('jax_num_cpu_devices', N) before any JAX computation)"
-                    if available[0].platform == "cpu" else "")
+            hint = (
+                " (phctl splits a CPU into --devices N itself; from Python, call "
+                "jax.config.update('jax_num_cpu_devices', N) before any JAX computation)"
+                if available[0].platform == "cpu"
+                else ""
+            )
             raise InvalidInputError(f"--devices {n}: only {len(available)} device(s) are visible{hint}")
     return None if n == 1 else Mesh(np.array(available[:n]), (AXIS,))
 
@@ -55,7 +58,7 @@ def gathered(mesh: Mesh | None, tree):
     return tree if mesh is None else _gather(mesh)(tree)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _gather(mesh: Mesh):
     # One jitted identity per mesh: a fresh jax.jit per call would trace and compile
     # again after every training block.
@@ -137,10 +140,14 @@ def start_distributed() -> None:
     kwargs = {}
     if "JAX_NUM_PROCESSES" in os.environ or "JAX_PROCESS_ID" in os.environ:
         try:
-            kwargs = {"num_processes": int(os.environ["JAX_NUM_PROCESSES"]),
-                      "process_id": int(os.environ["JAX_PROCESS_ID"])}
+            kwargs = {
+                "num_processes": int(os.environ["JAX_NUM_PROCESSES"]),
+                "process_id": int(os.environ["JAX_PROCESS_ID"]),
+            }
         except (KeyError, ValueError):
-            raise InvalidInputError("--distributed: set both JAX_NUM_PROCESSES and JAX_PROCESS_ID to integers") from None
+            raise InvalidInputError(
+                "--distributed: set both JAX_NUM_PROCESSES and JAX_PROCESS_ID to integers"
+            ) from None
     try:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU hosts talk over TCP
         jax.distributed.initialize(**kwargs)

@@ -110,8 +110,9 @@ class PHNNConfig:
         """(rows, cols) of L's free entries, in np.tril_indices order."""
         on = set(self.coordinates("dissipation_on"))
         rows, cols = np.tril_indices(self.state_dim)
-        keep = np.array([r in on and c in on and (r == c or not self.dissipation_diagonal)
-                         for r, c in zip(rows, cols)], dtype=bool)
+        keep = np.array(
+            [r in on and c in on and (r == c or not self.dissipation_diagonal) for r, c in zip(rows, cols)], dtype=bool
+        )
         return rows[keep], cols[keep]
 
     def to_json(self) -> dict:
@@ -134,7 +135,9 @@ def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
     try:
         indices = sorted({int(i) for i in text.split(",")})
     except ValueError:
-        raise InvalidInputError(f"{field} must be momenta, all or 0-based state indices like '1,3', got {value!r}") from None
+        raise InvalidInputError(
+            f"{field} must be momenta, all or 0-based state indices like '1,3', got {value!r}"
+        ) from None
     if not indices or indices[0] < 0 or indices[-1] >= n:
         raise InvalidInputError(f"{field} indices must lie in 0..{n - 1} (the state dimension is {n}), got {value!r}")
     if len(indices) == n:
@@ -201,8 +204,9 @@ class PHNN(AbstractPortHamiltonian):
         entries = len(config.dissipation_entries()[0])
         self.dissipation_net = mlp(entries, kr) if config.dissipation == "mlp" and entries else None
         # A constant L starts small and random: at L = 0 the gradient of L L^T vanishes.
-        self.dissipation_param = (0.1 * jax.random.normal(kr, (entries,))
-                                  if config.dissipation == "constant" and entries else None)
+        self.dissipation_param = (
+            0.1 * jax.random.normal(kr, (entries,)) if config.dissipation == "constant" and entries else None
+        )
         self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 else None
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" else None
         if config.structure == "custom":

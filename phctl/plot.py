@@ -62,18 +62,24 @@ def draw_trajectory(ax, t, true, predicted, labels, *, colors=None) -> None:
         ax.plot(t, predicted[:, c], color=colors[c % len(colors)], lw=1.4, ls="--", label=f"predicted {label}")
 
 
-def rollout_figure(true: np.ndarray, predicted: np.ndarray, dt: float, *, groups: list[int] | None = None,
-                   title: str | None = None):
+def rollout_figure(
+    true: np.ndarray, predicted: np.ndarray, dt: float, *, groups: list[int] | None = None, title: str | None = None
+):
     """One axes per subsystem (one per component for a single system): every state
     component over time, true (black) and predicted (dashed). Returns the figure."""
     true, predicted = np.asarray(true), np.asarray(predicted)
     if true.shape != predicted.shape or true.ndim != 2:
-        raise InvalidInputError(f"true {true.shape} and predicted {predicted.shape} trajectories must be (T+1, n) alike")
+        raise InvalidInputError(
+            f"true {true.shape} and predicted {predicted.shape} trajectories must be (T+1, n) alike"
+        )
     n = true.shape[1]
     groups = list(groups) if groups and sum(groups) == n and len(groups) > 1 else None
     labels = component_labels(n, groups)
-    panels = [list(range(o, o + g)) for o, g in zip(np.cumsum([0, *groups[:-1]]), groups)] if groups else \
-        [[c] for c in range(n)]
+    panels = (
+        [list(range(o, o + g)) for o, g in zip(np.cumsum([0, *groups[:-1]]), groups)]
+        if groups
+        else [[c] for c in range(n)]
+    )
     titles = [f"subsystem {i + 1}" for i in range(len(panels))] if groups else labels
     cols = 1 if len(panels) <= 4 else 2
     rows = -(-len(panels) // cols)
@@ -81,12 +87,13 @@ def rollout_figure(true: np.ndarray, predicted: np.ndarray, dt: float, *, groups
     fig, axes = plt.subplots(rows, cols, figsize=(7.5 * cols, 1.9 * rows + 0.9), sharex=True, squeeze=False)
     t = np.arange(true.shape[0]) * dt
     for ax, idx, name in zip(axes.flat, panels, titles):
-        draw_trajectory(ax, t, true[:, idx], predicted[:, idx], [labels[c] for c in idx],
-                        colors=[f"C{c % 10}" for c in idx])
+        draw_trajectory(
+            ax, t, true[:, idx], predicted[:, idx], [labels[c] for c in idx], colors=[f"C{c % 10}" for c in idx]
+        )
         ax.set_title(name, fontsize=9, loc="left")
         ax.legend(fontsize=7, loc="best", ncol=len(idx) + 1)
         ax.grid(alpha=0.3)
-    for ax in axes.flat[len(panels):]:
+    for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")

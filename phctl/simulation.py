@@ -29,8 +29,9 @@ def simulate_system(system, x0: np.ndarray, controls: np.ndarray, dt: float) -> 
     """RK4 in float64 from each initial state under its controls."""
     with jax.enable_x64(True):
         system64 = to_float64(system)
-        states = predict_trajectories(system64, jnp.asarray(x0, jnp.float64), jnp.asarray(controls, jnp.float64),
-                                      jnp.asarray(dt, jnp.float64))
+        states = predict_trajectories(
+            system64, jnp.asarray(x0, jnp.float64), jnp.asarray(controls, jnp.float64), jnp.asarray(dt, jnp.float64)
+        )
         states = np.asarray(states)
     return Trajectories(states=states, controls=np.asarray(controls, np.float64), dt=float(dt))
 
@@ -42,6 +43,7 @@ def to_float64(tree):
 
 def cast_floats(tree, dtype):
     """Cast a module's floating-point arrays to ``dtype`` (integer index arrays stay)."""
+
     def cast(a):
         is_float = isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
         return jnp.asarray(a, dtype) if is_float else a

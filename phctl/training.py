@@ -12,7 +12,7 @@ give a bit-identical model.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -107,6 +107,7 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
         return jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt) / share)(params)
 
     if mesh is not None:
+
         def local(params, batch):
             # Each device's loss is its slice's mean over the device count. The gradient
             # with respect to the replicated params is summed across devices by shard_map
@@ -114,8 +115,9 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
             loss, grads = loss_and_grads(params, batch, mesh.size)
             return jax.lax.psum(loss, AXIS), grads
 
-        sharded = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(AXIS)),
-                                out_specs=PartitionSpec())
+        sharded = jax.shard_map(
+            local, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(AXIS)), out_specs=PartitionSpec()
+        )
     else:
         sharded = loss_and_grads
 
@@ -134,8 +136,9 @@ _run_block = eqx.filter_jit(_block)
 
 
 @eqx.filter_jit
-def _run_members(params, static, opt_state, keys, first_step, data, dt, *, optimiser_spec, steps, batch_size,
-                 vectorize, mesh):
+def _run_members(
+    params, static, opt_state, keys, first_step, data, dt, *, optimiser_spec, steps, batch_size, vectorize, mesh
+):
     """One block for every ensemble member (leading axis of params, opt_state, keys).
 
     Without ``vectorize`` the members run one after another inside the program
@@ -147,8 +150,18 @@ def _run_members(params, static, opt_state, keys, first_step, data, dt, *, optim
 
     def local(params, opt_state, keys, static_arrays, first_step, data, dt):
         def one(p, o, k):
-            return _block(p, eqx.combine(static_arrays, static_rest), o, k, first_step, data, dt,
-                          optimiser_spec=optimiser_spec, steps=steps, batch_size=batch_size)
+            return _block(
+                p,
+                eqx.combine(static_arrays, static_rest),
+                o,
+                k,
+                first_step,
+                data,
+                dt,
+                optimiser_spec=optimiser_spec,
+                steps=steps,
+                batch_size=batch_size,
+            )
 
         if vectorize:
             return jax.vmap(one)(params, opt_state, keys)
@@ -158,8 +171,9 @@ def _run_members(params, static, opt_state, keys, first_step, data, dt, *, optim
     if mesh is None:
         return local(*args)
     split, same = PartitionSpec(AXIS), PartitionSpec()
-    return jax.shard_map(local, mesh=mesh, in_specs=(split, split, split, same, same, same, same),
-                         out_specs=(split, split, split))(*args)
+    return jax.shard_map(
+        local, mesh=mesh, in_specs=(split, split, split, same, same, same, same), out_specs=(split, split, split)
+    )(*args)
 
 
 def initial_state(model: PHNN, options: TrainOptions, trainable=None) -> TrainState:
@@ -209,8 +223,17 @@ def train(
 
     def run(params, opt_state, done, n):
         params, opt_state, losses = _run_block(
-            params, static, opt_state, key, jnp.asarray(done), data, dt,
-            optimiser_spec=_spec(options), steps=n, batch_size=options.batch_size, mesh=mesh,
+            params,
+            static,
+            opt_state,
+            key,
+            jnp.asarray(done),
+            data,
+            dt,
+            optimiser_spec=_spec(options),
+            steps=n,
+            batch_size=options.batch_size,
+            mesh=mesh,
         )
         return params, opt_state, gathered(mesh, losses)[None]
 
@@ -219,9 +242,20 @@ def train(
 
     histories, pendings = [list(state.history)], [list(state.pending_losses)]
     params, opt_state = _loop(
-        run, params, opt_state, state.step, histories, pendings, options,
-        members=lambda p: [eqx.combine(p, static)], evaluate=evaluate, eval_every=eval_every, block_size=block_size,
-        on_block=on_block, checkpoint_every=checkpoint_every if on_checkpoint is not None else 0, on_checkpoint=checkpoint,
+        run,
+        params,
+        opt_state,
+        state.step,
+        histories,
+        pendings,
+        options,
+        members=lambda p: [eqx.combine(p, static)],
+        evaluate=evaluate,
+        eval_every=eval_every,
+        block_size=block_size,
+        on_block=on_block,
+        checkpoint_every=checkpoint_every if on_checkpoint is not None else 0,
+        on_checkpoint=checkpoint,
     )
     model = eqx.combine(params, static)
     _check_finite(model)
@@ -286,24 +320,50 @@ def train_ensemble(
 
     def run(params, opt_state, done, n):
         params, opt_state, losses = _run_members(
-            params, static, opt_state, keys, jnp.asarray(done), data, dt, optimiser_spec=_spec(options), steps=n,
-            batch_size=options.batch_size, vectorize=vectorize, mesh=mesh,
+            params,
+            static,
+            opt_state,
+            keys,
+            jnp.asarray(done),
+            data,
+            dt,
+            optimiser_spec=_spec(options),
+            steps=n,
+            batch_size=options.batch_size,
+            vectorize=vectorize,
+            mesh=mesh,
         )
         return params, opt_state, gathered(mesh, losses)[:count]
 
     def unstack(params):
         params = unpadded(params)
-        return [eqx.combine(jax.tree_util.tree_map(lambda a: a[i], params), static) for i in range(count)]
+        return [eqx.combine(jax.tree_util.tree_map(lambda a, i=i: a[i], params), static) for i in range(count)]
 
     def checkpoint(params, opt_state, done, histories, pendings):
-        on_checkpoint(TrainState(unpadded(params), unpadded(opt_state), done, [list(h) for h in histories],
-                                 [list(p) for p in pendings]))
+        on_checkpoint(
+            TrainState(
+                unpadded(params), unpadded(opt_state), done, [list(h) for h in histories], [list(p) for p in pendings]
+            )
+        )
 
     histories = [list(h) for h in state.history]
     pendings = [list(p) for p in state.pending_losses]
-    params, _ = _loop(run, params, opt_state, state.step, histories, pendings, options, members=unstack,
-                      evaluate=evaluate, eval_every=eval_every, block_size=block_size, on_block=on_block,
-                      checkpoint_every=checkpoint_every if on_checkpoint is not None else 0, on_checkpoint=checkpoint)
+    params, _ = _loop(
+        run,
+        params,
+        opt_state,
+        state.step,
+        histories,
+        pendings,
+        options,
+        members=unstack,
+        evaluate=evaluate,
+        eval_every=eval_every,
+        block_size=block_size,
+        on_block=on_block,
+        checkpoint_every=checkpoint_every if on_checkpoint is not None else 0,
+        on_checkpoint=checkpoint,
+    )
     trained = unstack(params)
     for model in trained:
         _check_finite(model)
@@ -328,13 +388,29 @@ def _device_data(transitions, dt, mesh):
     return data, dt
 
 
-def _loop(run, params, opt_state, done, histories, pendings, options, *, members, evaluate, eval_every, block_size,
-          on_block, checkpoint_every=0, on_checkpoint=None):
+def _loop(
+    run,
+    params,
+    opt_state,
+    done,
+    histories,
+    pendings,
+    options,
+    *,
+    members,
+    evaluate,
+    eval_every,
+    block_size,
+    on_block,
+    checkpoint_every=0,
+    on_checkpoint=None,
+):
     """Compiled blocks until ``options.steps``, logging, evaluating and checkpointing between them.
 
     ``run(params, opt_state, done, n)`` advances every member n steps and returns
     their losses as a (members, n) array; ``members(params)`` gives the models.
     """
+
     def next_boundary(step: int) -> int:
         """The nearest step > ``step`` where a block must end (log, eval, checkpoint, or the end)."""
         ends = [options.steps, (step // block_size + 1) * block_size, (step // LOG_EVERY + 1) * LOG_EVERY]

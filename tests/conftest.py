@@ -55,10 +55,67 @@ def small_data(tmp_path_factory):
     d = tmp_path_factory.mktemp("data")
     store = d / "store"
     assert main(["simulate", str(d / "s1.h5"), "-s", S1, "--trajectories", "8", "--steps", "60", "--seed", "1"]) == 0
-    assert main(["simulate", str(d / "s2.h5"), "-s", S2, "--trajectories", "8", "--steps", "60", "--control", "sine", "--seed", "2"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(d / "s2.h5"),
+                "-s",
+                S2,
+                "--trajectories",
+                "8",
+                "--steps",
+                "60",
+                "--control",
+                "sine",
+                "--seed",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert main(["chain-coupling", "2", str(d / "C.npy")]) == 0
-    assert main(["simulate", str(d / "c.h5"), "-s", S1, "-s", S2, "--coupling", str(d / "C.npy"), "--trajectories", "4",
-                 "--steps", "60", "--control", "sine", "--control-on", "2", "--seed", "3"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(d / "c.h5"),
+                "-s",
+                S1,
+                "-s",
+                S2,
+                "--coupling",
+                str(d / "C.npy"),
+                "--trajectories",
+                "4",
+                "--steps",
+                "60",
+                "--control",
+                "sine",
+                "--control-on",
+                "2",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
     for i in (1, 2):
-        assert main(["train", "--data", str(d / f"s{i}.h5"), "--steps", "300", "--name", f"m{i}", "--store", str(store), "-q"]) == 0
+        assert (
+            main(
+                [
+                    "train",
+                    "--data",
+                    str(d / f"s{i}.h5"),
+                    "--steps",
+                    "300",
+                    "--name",
+                    f"m{i}",
+                    "--store",
+                    str(store),
+                    "-q",
+                ]
+            )
+            == 0
+        )
     return {"dir": d, "store": store, "C": np.load(d / "C.npy")}

@@ -35,7 +35,8 @@ def test_measured_error_never_exceeds_the_bound(small_data):
     assert r["measured_error"] == pytest.approx(p["measured"].max())
     assert r["eps"] == pytest.approx(p["eps"].max(0).tolist())
     # The known C is used: no coupling error; sigma is the 2-norm of C's blocks (1 for the chain).
-    assert np.allclose(r["gamma"], 0) and np.allclose(r["sigma"], [[0, 1], [1, 0]])
+    assert np.allclose(r["gamma"], 0)
+    assert np.allclose(r["sigma"], [[0, 1], [1, 0]])
     # The two forms, written out for k = 2.
     eps, eta, g, s = r["eps"], r["eta"], np.array(r["gamma"]), np.array(r["sigma"])
     assert r["bound"] == pytest.approx(eps[0] + eps[1] + g[0, 1] + s[0, 1] * eta[1] + g[1, 0] + s[1, 0] * eta[0])
@@ -52,7 +53,9 @@ def test_true_parts_and_true_c_give_zero(x64):
     r = composite_error_bound(true, same, x, u)
     for key in ("measured_error", "bound", "bound_paper_form", "pointwise_bound_max"):
         assert r[key] < 1e-12, key
-    assert np.max(r["eps"]) < 1e-12 and np.max(r["eta"]) < 1e-12 and np.max(r["gamma"]) < 1e-12
+    assert np.max(r["eps"]) < 1e-12
+    assert np.max(r["eta"]) < 1e-12
+    assert np.max(r["gamma"]) < 1e-12
     assert np.array(r["sigma"])[0, 1] == pytest.approx(1.0)
 
 
@@ -82,7 +85,8 @@ def test_state_dependent_coupling_is_bounded_pointwise():
     x, u = rng.uniform(-1, 1, (300, 4)), rng.uniform(-1, 1, (300, 2))
     p = pointwise_terms(true, model, x, u)
     assert np.all(p["measured"] <= p["bound"] * (1 + 1e-12))
-    assert np.ptp(p["sigma"][:, 0, 1]) > 0 and np.allclose(p["sigma"][:, 0, 1], p["sigma"][:, 1, 0])
+    assert np.ptp(p["sigma"][:, 0, 1]) > 0
+    assert np.allclose(p["sigma"][:, 0, 1], p["sigma"][:, 1, 0])
     assert np.max(p["gamma"]) > 0
     r = composite_error_bound(true, model, x, u)
     assert r["measured_error"] <= r["bound"]
@@ -92,17 +96,20 @@ def test_combine_terms_batches():
     eps, eta = np.ones((3, 2)), np.full((3, 2), 2.0)
     gamma, sigma = np.zeros((3, 2, 2)), np.tile([[0.0, 1.0], [1.0, 0.0]], (3, 1, 1))
     bound, paper = combine_terms(eps, eta, gamma, sigma)
-    assert np.allclose(bound, 2 + 4) and np.allclose(paper, 2 + 4)
+    assert np.allclose(bound, 2 + 4)
+    assert np.allclose(paper, 2 + 4)
 
 
 def test_sample_states_is_uniform_and_fixed():
     states, controls = np.arange(3 * 11 * 2.0).reshape(3, 11, 2), np.zeros((3, 10, 1))
     x, u = sample_states(states, controls, max_points=100)
-    assert x.shape == (30, 2) and u.shape == (30, 1)  # t = 0..T-1 only
+    assert x.shape == (30, 2)
+    assert u.shape == (30, 1)
     assert not np.isin(states[:, -1], x).all(axis=1).any()
     a, _ = sample_states(states, controls, max_points=7, seed=3)
     b, _ = sample_states(states, controls, max_points=7, seed=3)
-    assert a.shape == (7, 2) and np.array_equal(a, b)
+    assert a.shape == (7, 2)
+    assert np.array_equal(a, b)
 
 
 def test_mismatched_composites_are_refused():
@@ -125,10 +132,14 @@ def test_cli_bound(cli, small_data, tmp_path):
     r = json.loads(out)
     for key in ("bound", "measured_error", "bound_paper_form", "eps", "eta", "gamma", "sigma"):
         assert key in r
-    assert 0 < r["measured_error"] <= r["bound"] and len(r["eps"]) == 2 and r["num_states"] == 240
+    assert 0 < r["measured_error"] <= r["bound"]
+    assert len(r["eps"]) == 2
+    assert r["num_states"] == 240
     code, out, err = cli("bound", "bound-known", "--data", d / "c.h5", "--max-points", "50", *store)
     assert code == 0, err
-    assert "measured error" in out and "paper's printed form" in out and "50 states" in out
+    assert "measured error" in out
+    assert "paper's printed form" in out
+    assert "50 states" in out
 
     bare = tmp_path / "bare.h5"
     with h5py.File(bare, "w") as f:
@@ -140,9 +151,13 @@ def test_cli_bound(cli, small_data, tmp_path):
         (("bound-known", "--data", d / "c.h5", "--max-points", "0"), "--max-points"),
     ):
         code, out, err = cli("bound", *args, *store)
-        assert code == 3 and out == "" and message in err and err.count("\n") == 1, (args, err)
+        assert code == 3, (args, err)
+        assert out == "", (args, out)
+        assert message in err, (args, err)
+        assert err.count("\n") == 1, (args, err)
     assert cli("compose", "m1", "m1", "m2", "--coupling", tmp_path / "C3.npy", *store)[0] != 0  # no such file
     np.save(tmp_path / "C3.npy", chain_coupling(3))
     assert cli("compose", "m1", "m1", "m2", "--coupling", tmp_path / "C3.npy", "--name", "three", *store)[0] == 0
     code, _, err = cli("bound", "three", "--data", d / "c.h5", *store)
-    assert code == 3 and "dimension" in err
+    assert code == 3
+    assert "dimension" in err

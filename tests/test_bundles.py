@@ -19,32 +19,42 @@ def store_with_pair(cli, small_data, tmp_path):
     store = tmp_path / "store"
     shutil.copytree(small_data["store"], store)
     np.save(tmp_path / "C_half.npy", 0.5 * small_data["C"])
-    code, out, err = cli("compose", "m1", "m2", "--coupling", tmp_path / "C_half.npy", "--name", "pair", "--store", store)
+    code, out, err = cli(
+        "compose", "m1", "m2", "--coupling", tmp_path / "C_half.npy", "--name", "pair", "--store", store
+    )
     assert code == 0, err
     return store, out.strip().splitlines()[-1]
 
 
 def _listing(store):
     """Every file of a store but its lock, with its bytes."""
-    return {p.relative_to(store).as_posix(): p.read_bytes() for p in sorted(store.rglob("*")) if p.is_file()
-            and p.name != "lock"}
+    return {
+        p.relative_to(store).as_posix(): p.read_bytes()
+        for p in sorted(store.rglob("*"))
+        if p.is_file() and p.name != "lock"
+    }
 
 
 def test_name_and_unname(cli, store_with_pair):
     store, pair = store_with_pair
     code, out, err = cli("store", "name", pair[:10], "release", "--store", store)
-    assert code == 0 and out.strip() == pair
+    assert code == 0
+    assert out.strip() == pair
     code, out, err = cli("store", "name", "m1", "release", "--store", store)  # an existing name moves
-    assert code == 0 and "moved name release" in err
+    assert code == 0
+    assert "moved name release" in err
     code, out, _ = cli("store", "show", "release", "--store", store)
     assert json.loads(out)["kind"] == "phnn"
     assert cli("store", "name", "m1", "../x", "--store", store)[0] == 3
     before = _listing(store)
     code, _, err = cli("store", "unname", "release", "nosuch", "--store", store)  # all or nothing
-    assert code == 4 and "nosuch" in err and _listing(store) == before
+    assert code == 4
+    assert "nosuch" in err
+    assert _listing(store) == before
     assert cli("store", "unname", "pair", "release", "--store", store)[0] == 0
     code, out, _ = cli("store", "gc", "--store", store)  # nothing names the composite now
-    assert code == 0 and pair in out.split()
+    assert code == 0
+    assert pair in out.split()
     assert cli("store", "show", "m1", "--store", store)[0] == 0
 
 
@@ -73,7 +83,8 @@ def test_export_import_round_trip(cli, store_with_pair, small_data, tmp_path):
         results.append(json.loads(out.strip().splitlines()[-1]))
     assert results[0] == results[1]
     code, _, err = cli("store", "import", bundle, "--store", fresh)  # importing twice changes nothing
-    assert code == 0 and "(0 new)" in err
+    assert code == 0
+    assert "(0 new)" in err
 
 
 def _rewrite(bundle, out, edit):
@@ -98,6 +109,7 @@ def _manifest_edit(change):
         manifest = json.loads(data)
         change(manifest)
         return json.dumps(manifest).encode()
+
     return edit
 
 
@@ -105,15 +117,33 @@ def _flip_object_byte(name, data):
     return data[:-1] + bytes([data[-1] ^ 1]) if name.startswith("objects/") else data
 
 
-@pytest.mark.parametrize("make, code, message", [
-    (lambda b, out: (out.write_bytes(b"not a tar file at all"), out)[1], 3, "not a readable tar archive"),
-    (lambda b, out: _rewrite(b, out, _flip_object_byte), 3, "does not match its hash"),
-    (lambda b, out: _rewrite(b, out, _manifest_edit(lambda m: m["objects"].pop(0) if m["objects"][0] != m["names"]["pair"]
-                                                    else m["objects"].pop(1))), 3, "which the bundle lacks"),
-    (lambda b, out: _rewrite(b, out, _manifest_edit(lambda m: m.update(format_version=99))), 7, "upgrade phctl"),
-    (lambda b, out: _rewrite(b, out, _manifest_edit(lambda m: m["names"].update({"../evil": m["names"]["pair"]}))), 3,
-     "not a valid name"),
-], ids=["not-a-tar", "flipped-byte", "missing-submodel", "newer-format", "bad-name"])
+@pytest.mark.parametrize(
+    ("make", "code", "message"),
+    [
+        (lambda b, out: (out.write_bytes(b"not a tar file at all"), out)[1], 3, "not a readable tar archive"),
+        (lambda b, out: _rewrite(b, out, _flip_object_byte), 3, "does not match its hash"),
+        (
+            lambda b, out: _rewrite(
+                b,
+                out,
+                _manifest_edit(
+                    lambda m: m["objects"].pop(0) if m["objects"][0] != m["names"]["pair"] else m["objects"].pop(1)
+                ),
+            ),
+            3,
+            "which the bundle lacks",
+        ),
+        (lambda b, out: _rewrite(b, out, _manifest_edit(lambda m: m.update(format_version=99))), 7, "upgrade phctl"),
+        (
+            lambda b, out: _rewrite(
+                b, out, _manifest_edit(lambda m: m["names"].update({"../evil": m["names"]["pair"]}))
+            ),
+            3,
+            "not a valid name",
+        ),
+    ],
+    ids=["not-a-tar", "flipped-byte", "missing-submodel", "newer-format", "bad-name"],
+)
 def test_bad_bundles_leave_the_store_as_it_was(cli, store_with_pair, tmp_path, make, code, message):
     store, _ = store_with_pair
     bundle = tmp_path / "good.tar"
@@ -124,8 +154,10 @@ def test_bad_bundles_leave_the_store_as_it_was(cli, store_with_pair, tmp_path, m
     shutil.rmtree(target / "objects")
     before = _listing(target)
     got, out, err = cli("store", "import", make(bundle, tmp_path / "bad.tar"), "--store", target)
-    assert got == code and message in err, err
-    assert len(err.strip().splitlines()) == 1 and out == ""
+    assert got == code, err
+    assert message in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert out == ""
     assert _listing(target) == before
 
 
@@ -140,7 +172,9 @@ def test_import_refuses_to_move_a_name_unless_forced(cli, store_with_pair, small
     theirs = out.strip().splitlines()[-1]
     before = _listing(other)
     code, _, err = cli("store", "import", bundle, "--store", other)
-    assert code == 3 and "already names another object" in err and _listing(other) == before
+    assert code == 3
+    assert "already names another object" in err
+    assert _listing(other) == before
     assert cli("store", "import", bundle, "--force", "--store", other)[0] == 0
     code, out, _ = cli("store", "show", "pair", "--store", other)
     assert json.loads(out)["hash"] == pair != theirs
@@ -149,10 +183,13 @@ def test_import_refuses_to_move_a_name_unless_forced(cli, store_with_pair, small
 def test_export_of_unknown_ref_writes_nothing(cli, store_with_pair, tmp_path):
     store, _ = store_with_pair
     code, _, err = cli("store", "export", "pair", "nosuch", "--out", tmp_path / "x.tar", "--store", store)
-    assert code == 4 and not (tmp_path / "x.tar").exists()
+    assert code == 4
+    assert not (tmp_path / "x.tar").exists()
     assert not list(tmp_path.glob(".x.tar*"))
     missing = tmp_path / "no-store"  # commands that need objects or names create no store
     for args in (("export", "pair", "-o", tmp_path / "y.tar"), ("name", "pair", "other"), ("unname", "pair")):
         code, _, err = cli("store", *args, "--store", missing)
-        assert code == 4 and len(err.strip().splitlines()) == 1, err
-    assert not missing.exists() and not (tmp_path / "y.tar").exists()
+        assert code == 4, err
+        assert len(err.strip().splitlines()) == 1, err
+    assert not missing.exists()
+    assert not (tmp_path / "y.tar").exists()

@@ -6,7 +6,6 @@ import os
 import h5py
 import numpy as np
 import pytest
-
 from conftest import S1, S2, run_cli
 
 
@@ -25,11 +24,15 @@ def test_help_version_and_usage_errors():
     for cmd in ("simulate", "train", "compose", "fit-coupling", "rollout", "store", "demo"):
         assert cmd in out
     code, out, _ = run_cli("--version")
-    assert code == 0 and out.startswith("phctl ")
+    assert code == 0
+    assert out.startswith("phctl ")
     code, out, err = run_cli("train", "--steps", "abc")
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
     code, _, err = run_cli("rollout")
-    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_pipeline_end_to_end(cli, tmp_path):
@@ -38,26 +41,62 @@ def test_pipeline_end_to_end(cli, tmp_path):
     env_store = ("--store", store)
     assert run_cli("simulate", tmp_path / "a.h5", "-s", S1, "--trajectories", "4", "--steps", "40")[0] == 0
     # The rest of the data in-process (the same code; a process each costs seconds of start-up).
-    assert cli("simulate", tmp_path / "b.h5", "-s", S2, "--trajectories", "4", "--steps", "40", "--control", "sine")[0] == 0
+    assert (
+        cli("simulate", tmp_path / "b.h5", "-s", S2, "--trajectories", "4", "--steps", "40", "--control", "sine")[0]
+        == 0
+    )
     assert cli("chain-coupling", "2", tmp_path / "C.npy")[0] == 0
-    assert cli("simulate", tmp_path / "c.h5", "-s", S1, "-s", S2, "--coupling", tmp_path / "C.npy",
-               "--trajectories", "3", "--steps", "40", "--control", "sine", "--control-on", "2")[0] == 0
-    code, out, err = run_cli("train", "--data", tmp_path / "a.h5", "--test", tmp_path / "a.h5", "--steps", "200",
-                             "--name", "one", *env_store)
+    assert (
+        cli(
+            "simulate",
+            tmp_path / "c.h5",
+            "-s",
+            S1,
+            "-s",
+            S2,
+            "--coupling",
+            tmp_path / "C.npy",
+            "--trajectories",
+            "3",
+            "--steps",
+            "40",
+            "--control",
+            "sine",
+            "--control-on",
+            "2",
+        )[0]
+        == 0
+    )
+    code, out, err = run_cli(
+        "train", "--data", tmp_path / "a.h5", "--test", tmp_path / "a.h5", "--steps", "200", "--name", "one", *env_store
+    )
     assert code == 0, err
     h1 = out.strip().splitlines()[-1]
-    assert len(h1) == 64 and (store / "objects" / h1[:2] / h1[2:]).is_file()
+    assert len(h1) == 64
+    assert (store / "objects" / h1[:2] / h1[2:]).is_file()
     code, out, err = run_cli("train", "--data", tmp_path / "b.h5", "--steps", "200", "--name", "two", *env_store)
     h2 = out.strip().splitlines()[-1]
     code, out, err = run_cli("compose", "one", h2[:8], "--coupling", tmp_path / "C.npy", "--name", "pair", *env_store)
     assert code == 0, err
     assert "never saw a non-zero input" in err
     hc = out.strip().splitlines()[-1]
-    code, out, err = run_cli("fit-coupling", "one", "two", "--data", tmp_path / "c.h5", "--out", tmp_path / "Cfit.npy",
-                             "--name", "fitted", *env_store)
+    code, out, err = run_cli(
+        "fit-coupling",
+        "one",
+        "two",
+        "--data",
+        tmp_path / "c.h5",
+        "--out",
+        tmp_path / "Cfit.npy",
+        "--name",
+        "fitted",
+        *env_store,
+    )
     assert code == 0, err
     assert np.load(tmp_path / "Cfit.npy").shape == (4, 4)
-    code, out, err = run_cli("rollout", "pair", "--data", tmp_path / "c.h5", "--json", "--out", tmp_path / "pred.h5", *env_store)
+    code, out, err = run_cli(
+        "rollout", "pair", "--data", tmp_path / "c.h5", "--json", "--out", tmp_path / "pred.h5", *env_store
+    )
     assert code == 0, err
     metrics = json.loads(out.strip().splitlines()[-1])
     assert metrics["model"] == hc
@@ -65,14 +104,19 @@ def test_pipeline_end_to_end(cli, tmp_path):
         assert np.isfinite(metrics[key])
     assert metrics["max_power_violation"] <= 1e-5
     with h5py.File(tmp_path / "pred.h5") as f:
-        assert f["states"].shape == (3, 41, 4) and f["controls"].shape == (3, 40, 2)
+        assert f["states"].shape == (3, 41, 4)
+        assert f["controls"].shape == (3, 40, 2)
     code, out, _ = cli("rollout", "pair", "--data", tmp_path / "c.h5", *env_store)
-    assert code == 0 and "one-step error" in out
+    assert code == 0
+    assert "one-step error" in out
     code, out, _ = run_cli("store", "ls", *env_store)
-    assert code == 0 and "pair" in out and "fitted" in out
+    assert code == 0
+    assert "pair" in out
+    assert "fitted" in out
     code, out, _ = cli("store", "show", "one", *env_store)
     header = json.loads(out)
-    assert header["kind"] == "phnn" and header["provenance"]["training"]["steps"] == 200
+    assert header["kind"] == "phnn"
+    assert header["provenance"]["training"]["steps"] == 200
     assert "test_one_step_error" in header["provenance"]["losses"]
     assert run_cli("store", "verify", *env_store)[0] == 0
 
@@ -86,21 +130,25 @@ def test_training_is_bit_identical_and_hash_ignores_path(cli, small_data, tmp_pa
     _, out2, _ = cli("train", "--data", copy, *args)
     _, out3, _ = cli("train", "--data", d / "s1.h5", *args, "--seed", "1")
     h1, h2, h3 = (o.strip().splitlines()[-1] for o in (out1, out2, out3))
-    assert h1 == h2 and h1 != h3
+    assert h1 == h2
+    assert h1 != h3
     # The same model from training blocks of a different size.
+    import equinox as eqx
+    import jax
+
+    from phctl.io.hdf5 import read_trajectories
     from phctl.io.models import load_model
     from phctl.io.store import Store
-    from phctl.io.hdf5 import read_trajectories
     from phctl.phnn import PHNNConfig
     from phctl.training import TrainOptions, init_model, train
-    import equinox as eqx, jax
 
     data = read_trajectories(d / "s1.h5")
     x, u, xn = (a.astype(np.float32) for a in data.transitions())
     res = train(init_model(PHNNConfig(2, 1), 0), (x, u, xn), data.dt, TrainOptions(steps=300), block_size=70)
     stored = load_model(Store(store), h1)
-    same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(a, b)),
-                                  eqx.filter(res.model, eqx.is_array), eqx.filter(stored, eqx.is_array))
+    same = jax.tree_util.tree_map(
+        lambda a, b: bool(np.array_equal(a, b)), eqx.filter(res.model, eqx.is_array), eqx.filter(stored, eqx.is_array)
+    )
     assert all(jax.tree_util.tree_leaves(same))
 
 
@@ -135,12 +183,16 @@ def test_bad_data_files(cli, small_data, tmp_path, case):
         bad_h5(p, **spec)
     store = small_data["store"]
     before = snapshot(store, tmp_path)
-    for args in (["train", "--data", p, "--steps", "10", "--store", store, "-q"],
-                 ["rollout", "m1", "--data", p, "--out", tmp_path / "pred.h5", "--store", store],
-                 ["fit-coupling", "m1", "m2", "--data", p, "--out", tmp_path / "C.npy", "--store", store]):
+    for args in (
+        ["train", "--data", p, "--steps", "10", "--store", store, "-q"],
+        ["rollout", "m1", "--data", p, "--out", tmp_path / "pred.h5", "--store", store],
+        ["fit-coupling", "m1", "m2", "--data", p, "--out", tmp_path / "C.npy", "--store", store],
+    ):
         code, out, err = cli(*args)
         assert code == 3, err
-        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and str(p.name) in err
+        assert len(err.strip().splitlines()) == 1
+        assert "Traceback" not in err
+        assert str(p.name) in err
     assert snapshot(store, tmp_path) == before
 
 
@@ -158,8 +210,12 @@ def test_bad_couplings(cli, small_data, tmp_path):
     before = snapshot(store)
     for name, M in cases.items():
         np.save(tmp_path / f"{name}.npy", M)
-        code, _, err = cli("compose", "m1", "m2", "--coupling", tmp_path / f"{name}.npy", "--store", store, "--name", "x")
-        assert code == 3 and messages[name] in err and len(err.strip().splitlines()) == 1, (name, err)
+        code, _, err = cli(
+            "compose", "m1", "m2", "--coupling", tmp_path / f"{name}.npy", "--store", store, "--name", "x"
+        )
+        assert code == 3, (name, err)
+        assert messages[name] in err, (name, err)
+        assert len(err.strip().splitlines()) == 1, (name, err)
     (tmp_path / "junk.npy").write_text("junk")
     assert cli("compose", "m1", "m2", "--coupling", tmp_path / "junk.npy", "--store", store)[0] == 3
     assert cli("compose", "m1", "m2", "--coupling", tmp_path / "none.npy", "--store", store)[0] == 3
@@ -170,13 +226,16 @@ def test_dimension_mismatch_and_unknown_refs(cli, small_data, tmp_path):
     d, store = small_data["dir"], small_data["store"]
     before = snapshot(store, tmp_path)
     code, _, err = cli("rollout", "m1", "--data", d / "c.h5", "--store", store, "--out", tmp_path / "p.h5")
-    assert code == 3 and "dimension 4" in err
+    assert code == 3
+    assert "dimension 4" in err
     bad_h5(tmp_path / "u2.h5", states=np.zeros((2, 5, 2)), controls=np.zeros((2, 4, 2)), dt=0.1)
     before = snapshot(store, tmp_path)
     code, _, err = cli("rollout", "m1", "--data", tmp_path / "u2.h5", "--store", store)
-    assert code == 3 and "controls have dimension 2" in err
+    assert code == 3
+    assert "controls have dimension 2" in err
     code, _, err = cli("rollout", "nonexistent", "--data", d / "s1.h5", "--store", store)
-    assert code == 4 and "no model" in err
+    assert code == 4
+    assert "no model" in err
     code, _, err = cli("compose", "m1", "../../etc/passwd", "--coupling", d / "C.npy", "--store", store)
     assert code == 4
     assert snapshot(store, tmp_path) == before
@@ -194,22 +253,31 @@ def test_ambiguous_prefix(cli, small_data, tmp_path):
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(b"x")
     code, _, err = cli("store", "show", "abcd", "--store", st.root)
-    assert code == 4 and "ambiguous" in err
+    assert code == 4
+    assert "ambiguous" in err
     del objs, seed
 
 
 def test_bad_subsystems(cli, tmp_path):
     out = tmp_path / "o.h5"
-    for spec, msg in (("pendulum:l=1", "unknown subsystem kind"), ("spring-mass-damper:m=0", "m > 0"),
-                      ("spring-mass-damper:m=-1", "m > 0"), ("spring-mass-damper:q=1", "bad parameter"),
-                      ("spring-mass-damper:m=abc", "must be a number")):
+    for spec, msg in (
+        ("pendulum:l=1", "unknown subsystem kind"),
+        ("spring-mass-damper:m=0", "m > 0"),
+        ("spring-mass-damper:m=-1", "m > 0"),
+        ("spring-mass-damper:q=1", "bad parameter"),
+        ("spring-mass-damper:m=abc", "must be a number"),
+    ):
         code, _, err = cli("simulate", out, "-s", spec, "--trajectories", "2", "--steps", "5")
-        assert code == 3 and msg in err and len(err.strip().splitlines()) == 1
+        assert code == 3
+        assert msg in err
+        assert len(err.strip().splitlines()) == 1
     code, _, err = cli("simulate", out, "-s", S1, "-s", S2)
-    assert code == 3 and "--coupling" in err
+    assert code == 3
+    assert "--coupling" in err
     code, _, err = cli("simulate", out, "-s", S1, "--dt", "0")
     assert code == 3
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_damaged_object(cli, small_data, tmp_path):
@@ -224,31 +292,47 @@ def test_damaged_object(cli, small_data, tmp_path):
     raw[len(raw) // 2] ^= 0xFF
     path.write_bytes(bytes(raw))
     before = snapshot(store, tmp_path)
-    code, _, err = cli("rollout", "m1", "--data", small_data["dir"] / "s1.h5", "--store", store, "--out", tmp_path / "p.h5")
-    assert code == 5 and "no longer matches its hash" in err and len(err.strip().splitlines()) == 1
+    code, _, err = cli(
+        "rollout", "m1", "--data", small_data["dir"] / "s1.h5", "--store", store, "--out", tmp_path / "p.h5"
+    )
+    assert code == 5
+    assert "no longer matches its hash" in err
+    assert len(err.strip().splitlines()) == 1
     code, out, err = cli("store", "verify", "--store", store)
-    assert code == 5 and digest in out
+    assert code == 5
+    assert digest in out
     assert snapshot(store, tmp_path) == before
 
 
 def test_diverging_training(cli, small_data, tmp_path):
     store = small_data["store"]
-    bad_h5(tmp_path / "huge.h5", states=np.random.default_rng(0).normal(size=(2, 20, 2)) * 1e20,
-           controls=np.zeros((2, 19, 1)), dt=0.01)
+    bad_h5(
+        tmp_path / "huge.h5",
+        states=np.random.default_rng(0).normal(size=(2, 20, 2)) * 1e20,
+        controls=np.zeros((2, 19, 1)),
+        dt=0.01,
+    )
     before = snapshot(store)
-    code, _, err = cli("train", "--data", tmp_path / "huge.h5", "--steps", "50", "--store", store, "-q", "--name", "boom")
-    assert code == 6 and "diverged" in err and len(err.strip().splitlines()) == 1
+    code, _, err = cli(
+        "train", "--data", tmp_path / "huge.h5", "--steps", "50", "--store", store, "-q", "--name", "boom"
+    )
+    assert code == 6
+    assert "diverged" in err
+    assert len(err.strip().splitlines()) == 1
     bad_h5(tmp_path / "overflow.h5", states=np.full((2, 20, 2), 1e39), dt=0.01)
     code, _, err = cli("train", "--data", tmp_path / "overflow.h5", "--steps", "50", "--store", store, "-q")
-    assert code == 3 and "float32" in err
+    assert code == 3
+    assert "float32" in err
     assert snapshot(store) == before
 
 
 def test_debug_shows_traceback(tmp_path):
     code, _, err = run_cli("--debug", "train", "--data", tmp_path / "missing.h5")
-    assert code != 0 and "Traceback" in err
+    assert code != 0
+    assert "Traceback" in err
     code, _, err = run_cli("train", "--data", tmp_path / "missing.h5")
-    assert code == 3 and "Traceback" not in err
+    assert code == 3
+    assert "Traceback" not in err
 
 
 def test_gc_and_names_through_cli(cli, small_data, tmp_path):
@@ -260,21 +344,41 @@ def test_gc_and_names_through_cli(cli, small_data, tmp_path):
     code, out, _ = cli("compose", "m1", "m2", "--coupling", tmp_path / "C3.npy", "--store", store)
     orphan = out.strip().splitlines()[-1]
     code, out, _ = cli("store", "gc", "--store", store)
-    assert code == 0 and out.strip().splitlines() == [orphan]
+    assert code == 0
+    assert out.strip().splitlines() == [orphan]
     assert cli("store", "show", "m1", "--store", store)[0] == 0
     code, _, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--name", "../x", "--store", store)
-    assert code == 3 and "invalid name" in err
+    assert code == 3
+    assert "invalid name" in err
 
 
 def test_warning_for_input_never_seen(cli, small_data):
     d, store = small_data["dir"], small_data["store"]
     # Subsystem 1's model never saw an input; drive subsystem 1 in the composite data.
-    code, _, err = cli("simulate", d / "drive1.h5", "-s", S1, "-s", S2, "--coupling", d / "C.npy",
-                       "--trajectories", "2", "--steps", "10", "--control", "sine", "--control-on", "1")
+    code, _, err = cli(
+        "simulate",
+        d / "drive1.h5",
+        "-s",
+        S1,
+        "-s",
+        S2,
+        "--coupling",
+        d / "C.npy",
+        "--trajectories",
+        "2",
+        "--steps",
+        "10",
+        "--control",
+        "sine",
+        "--control-on",
+        "1",
+    )
     code, out, err = cli("compose", "m1", "m2", "--coupling", d / "C.npy", "--data", d / "drive1.h5", "--store", store)
-    assert code == 0 and "subsystem(s) 1" in err
+    assert code == 0
+    assert "subsystem(s) 1" in err
     code, out, err = cli("compose", "m1", "m2", "--coupling", d / "C.npy", "--data", d / "c.h5", "--store", store)
-    assert code == 0 and "warning" not in err
+    assert code == 0
+    assert "warning" not in err
 
 
 def test_minimal_file_without_controls(cli, tmp_path):
@@ -293,8 +397,10 @@ def test_help_does_not_import_jax():
     import subprocess
     import sys
 
-    code = ("import sys; from phctl.cli import main; rc = main(['--help']); "
-            "rc2 = main(['train', '--bogus']); print(rc, rc2, 'jax' in sys.modules)")
+    code = (
+        "import sys; from phctl.cli import main; rc = main(['--help']); "
+        "rc2 = main(['train', '--bogus']); print(rc, rc2, 'jax' in sys.modules)"
+    )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert p.stdout.strip().splitlines()[-1] == "0 2 False"
 

@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from phctl.errors import InvalidInputError
 from phctl.io.hdf5 import read_trajectories
 from phctl.phnn import PHNN, PHNNConfig
 from phctl.systems import Composite, SparseCoupling, chain_coupling, check_coupling, compose
-from phctl.errors import InvalidInputError
 
 
 def dense_vector_field(comp, x, u):
@@ -19,8 +19,11 @@ def dense_vector_field(comp, x, u):
 
 def test_grouped_sparse_composite_equals_dense(x64):
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    models = [PHNN(PHNNConfig(2, 1, input="mlp"), key=keys[0]), PHNN(PHNNConfig(2, 1), key=keys[1]),
-              PHNN(PHNNConfig(4, 2, input="mlp"), key=keys[2])]
+    models = [
+        PHNN(PHNNConfig(2, 1, input="mlp"), key=keys[0]),
+        PHNN(PHNNConfig(2, 1), key=keys[1]),
+        PHNN(PHNNConfig(4, 2, input="mlp"), key=keys[2]),
+    ]
     order = [0, 1, 0, 2, 0, 0, 1, 2, 0, 1]
     subs = [models[i] for i in order]
     dims = [s.state_dim for s in subs]
@@ -30,9 +33,10 @@ def test_grouped_sparse_composite_equals_dense(x64):
     C = A - A.T
     o = np.concatenate([[0], np.cumsum(dims)])
     for i in range(len(dims)):
-        C[o[i]:o[i + 1], o[i]:o[i + 1]] = 0
+        C[o[i] : o[i + 1], o[i] : o[i + 1]] = 0
     comp = compose(subs, C)
-    assert len(comp.models) == 3 and comp.assignment == tuple(order)
+    assert len(comp.models) == 3
+    assert comp.assignment == tuple(order)
     assert np.array_equal(np.asarray(comp.coupling), C)
     for _ in range(5):
         x, u = jnp.asarray(rng.normal(size=n)), jnp.asarray(rng.normal(size=comp.control_dim))
@@ -64,35 +68,56 @@ def test_sparse_checks():
 
 def test_spec_file_and_sparse_npz_through_cli(cli, small_data, tmp_path):
     spec = tmp_path / "chain.toml"
-    spec.write_text('coupling = "chain"\n'
-                    '[[subsystem]]\nspec = "spring-mass-damper:m=1,k=1.2,b=1.7"\nmodel = "m1"\ncount = 29\n'
-                    '[[subsystem]]\nspec = "spring-mass-damper:m=1,k=1.5,b=1.7"\nmodel = "m2"\n')
+    spec.write_text(
+        'coupling = "chain"\n'
+        '[[subsystem]]\nspec = "spring-mass-damper:m=1,k=1.2,b=1.7"\nmodel = "m1"\ncount = 29\n'
+        '[[subsystem]]\nspec = "spring-mass-damper:m=1,k=1.5,b=1.7"\nmodel = "m2"\n'
+    )
     store = small_data["store"]
-    code, _, err = cli("simulate", tmp_path / "chain.h5", "--spec", spec, "--trajectories", "2", "--steps", "30",
-                       "--control", "sine", "--control-on", "30")
+    code, _, err = cli(
+        "simulate",
+        tmp_path / "chain.h5",
+        "--spec",
+        spec,
+        "--trajectories",
+        "2",
+        "--steps",
+        "30",
+        "--control",
+        "sine",
+        "--control-on",
+        "30",
+    )
     assert code == 0, err
     data = read_trajectories(tmp_path / "chain.h5")
-    assert data.states.shape == (2, 31, 60) and data.meta["system"]["assignment"] == [0] * 29 + [1]
+    assert data.states.shape == (2, 31, 60)
+    assert data.meta["system"]["assignment"] == [0] * 29 + [1]
     code, out, err = cli("compose", "--spec", spec, "--store", store, "--data", tmp_path / "chain.h5")
     assert code == 0, err
     assert "never saw" not in err  # only subsystem 30 (m2, trained on forced data) is driven here
     via_spec = out.split()[-1]
     assert cli("chain-coupling", "30", tmp_path / "C.npz")[0] == 0
     code, out, _ = cli("compose", *["m1"] * 29, "m2", "--coupling", tmp_path / "C.npz", "--store", store)
-    assert code == 0 and out.split()[-1] == via_spec  # the same object either way
+    assert code == 0
+    assert out.split()[-1] == via_spec
     code, out, err = cli("rollout", via_spec, "--data", tmp_path / "chain.h5", "--json", "--store", store)
     assert code == 0, err
-    for text, message in (('coupling = "chain"\n', "[[subsystem]]"),
-                          ('[[subsystem]]\nmodel = "m1"\ncount = 0\n', "count"),
-                          ("not = [toml", "TOML")):
+    for text, message in (
+        ('coupling = "chain"\n', "[[subsystem]]"),
+        ('[[subsystem]]\nmodel = "m1"\ncount = 0\n', "count"),
+        ("not = [toml", "TOML"),
+    ):
         spec.write_text(text)
         code, _, err = cli("compose", "--spec", spec, "--store", store)
-        assert code == 3 and message in err
+        assert code == 3
+        assert message in err
     code, _, err = cli("compose", "m1", "--spec", spec, "--store", store)
-    assert code == 3 and "not both" in err
+    assert code == 3
+    assert "not both" in err
     scipy = pytest.importorskip("scipy.sparse")  # jax depends on scipy; files it writes must load
     M = scipy.load_npz(tmp_path / "C.npz").toarray()
     assert np.array_equal(M, chain_coupling(30))
     scipy.save_npz(tmp_path / "csr.npz", scipy.csr_matrix(M))
     code, out, _ = cli("compose", *["m1"] * 29, "m2", "--coupling", tmp_path / "csr.npz", "--store", store)
-    assert code == 0 and out.split()[-1] == via_spec
+    assert code == 0
+    assert out.split()[-1] == via_spec

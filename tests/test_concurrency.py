@@ -20,9 +20,30 @@ def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers)
     for i in range(workers):
         data = d / ("s1.h5" if i % 2 == 0 else "s2.h5")
         name = "shared" if i < half else f"own{i}"
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "phctl", "train", "--data", str(data), "--steps", "50", "--seed", str(i % 3),
-             "--store", str(store), "--name", name, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "phctl",
+                    "train",
+                    "--data",
+                    str(data),
+                    "--steps",
+                    "50",
+                    "--seed",
+                    str(i % 3),
+                    "--store",
+                    str(store),
+                    "--name",
+                    name,
+                    "-q",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
     gc_runs = 0
     while any(p.poll() is None for p in procs):
         r = subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], capture_output=True)
@@ -38,14 +59,16 @@ def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers)
     assert refs["shared"] in hashes[:half]
     for i in range(half, workers):
         assert refs[f"own{i}"] == hashes[i]
-    for name, digest in refs.items():
+    for digest in refs.values():
         load_model(st, digest)
     # Same data, seed and options in two processes (i = 0 and i = 6 with seeds i % 3): the same object.
     if workers >= 7:
         assert hashes[0] == hashes[6]
     assert gc_runs >= 1
     # A final gc keeps every named object.
-    subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], check=True, capture_output=True
+    )
     assert set(refs.values()) <= set(st.list_objects())
 
 
@@ -53,8 +76,9 @@ def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
     """An object written but not yet named survives a gc that starts in between."""
     import threading
 
-    from phctl.io.models import encode_phnn, gc
     from test_store_and_files import make_model
+
+    from phctl.io.models import encode_phnn, gc
 
     st = Store(tmp_path)
     data = encode_phnn(make_model(), {})
@@ -71,4 +95,5 @@ def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
         assert t.is_alive()  # gc is blocked on the exclusive lock
         st.set_ref("kept", digest)
     t.join(10)
-    assert done["deleted"] == [] and st.path_of(digest).is_file()
+    assert done["deleted"] == []
+    assert st.path_of(digest).is_file()

@@ -7,16 +7,17 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import S1, S2
+
 from phctl.io.hdf5 import read_trajectories
 from phctl.io.models import load_model
 from phctl.io.store import Store
 
 
 def start(*args):
-    return subprocess.Popen([sys.executable, "-m", "phctl", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "phctl", *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
 
 
 def kill_after(proc, seconds):
@@ -54,12 +55,18 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     assert proc.returncode == -signal.SIGKILL
     assert "resumed" not in Store(store).refs()
     assert_store_sound(store)
-    resumed = subprocess.run([sys.executable, "-m", "phctl", *map(str, args), "--resume", "--name", "resumed"],
-                             capture_output=True, text=True)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "phctl", *map(str, args), "--resume", "--name", "resumed"],
+        capture_output=True,
+        text=True,
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from step" in resumed.stderr
-    straight = subprocess.run([sys.executable, "-m", "phctl", *map(str, args[:-2]), "--store", tmp_path / "other"],
-                              capture_output=True, text=True)
+    straight = subprocess.run(
+        [sys.executable, "-m", "phctl", *map(str, args[:-2]), "--store", tmp_path / "other"],
+        capture_output=True,
+        text=True,
+    )
     assert resumed.stdout.split()[-1] == straight.stdout.split()[-1]
     assert not any(ckpt.iterdir())  # the finished run removed its checkpoint
     assert_store_sound(store)
@@ -75,8 +82,19 @@ def test_kill_train_compose_fit_at_random_moments(small_data, tmp_path, delay):
     procs = [
         start("train", "--data", d / "s2.h5", "--steps", "3000", "--store", store, "-q", "--name", "new"),
         start("compose", "m1", "m2", "--coupling", d / "C.npy", "--store", store, "--name", "comp"),
-        start("fit-coupling", "m1", "m2", "--data", d / "c.h5", "--store", store, "--name", "fit",
-              "--out", tmp_path / "C.npy"),
+        start(
+            "fit-coupling",
+            "m1",
+            "m2",
+            "--data",
+            d / "c.h5",
+            "--store",
+            store,
+            "--name",
+            "fit",
+            "--out",
+            tmp_path / "C.npy",
+        ),
     ]
     rng = np.random.default_rng(int(delay * 10))
     codes = [kill_after(p, delay + rng.uniform(0, 0.5)) for p in procs]
@@ -99,8 +117,20 @@ def test_kill_train_compose_fit_at_random_moments(small_data, tmp_path, delay):
 @pytest.mark.parametrize("delay", [2.5])
 def test_kill_during_simulate_leaves_no_partial_file(tmp_path, delay):
     out = tmp_path / "big.h5"
-    proc = start("simulate", out, "-s", S1, "-s", S2, "--coupling", tmp_path / "C.npy", "--trajectories", "400",
-                 "--steps", "3000")
+    proc = start(
+        "simulate",
+        out,
+        "-s",
+        S1,
+        "-s",
+        S2,
+        "--coupling",
+        tmp_path / "C.npy",
+        "--trajectories",
+        "400",
+        "--steps",
+        "3000",
+    )
     subprocess.run([sys.executable, "-m", "phctl", "chain-coupling", "2", tmp_path / "C.npy"], check=True)
     code = kill_after(proc, delay)
     if out.exists():
@@ -110,6 +140,9 @@ def test_kill_during_simulate_leaves_no_partial_file(tmp_path, delay):
         assert code != 0
     visible = [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")]
     assert set(visible) <= {"big.h5", "C.npy"}
-    again = subprocess.run([sys.executable, "-m", "phctl", "simulate", out, "-s", S1, "--trajectories", "2", "--steps", "5"],
-                           capture_output=True)
-    assert again.returncode == 0 and read_trajectories(out).states.shape == (2, 6, 2)
+    again = subprocess.run(
+        [sys.executable, "-m", "phctl", "simulate", out, "-s", S1, "--trajectories", "2", "--steps", "5"],
+        capture_output=True,
+    )
+    assert again.returncode == 0
+    assert read_trajectories(out).states.shape == (2, 6, 2)

@@ -36,12 +36,22 @@ def arrays(draw):
 def hdf5_files(draw):
     spec = {}
     if draw(st.booleans()):
-        spec["states"] = draw(arrays()) if draw(st.booleans()) else np.zeros(
-            (draw(st.integers(0, 3)), draw(st.integers(0, 4)), draw(st.integers(0, 3))))
+        spec["states"] = (
+            draw(arrays())
+            if draw(st.booleans())
+            else np.zeros((draw(st.integers(0, 3)), draw(st.integers(0, 4)), draw(st.integers(0, 3))))
+        )
     if draw(st.booleans()):
         spec["controls"] = draw(arrays())
-    spec["dt"] = draw(st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True), st.just("0.01"),
-                                st.just([0.01, 0.02]), st.integers(-5, 5)))
+    spec["dt"] = draw(
+        st.one_of(
+            st.none(),
+            st.floats(allow_nan=True, allow_infinity=True),
+            st.just("0.01"),
+            st.just([0.01, 0.02]),
+            st.integers(-5, 5),
+        )
+    )
     spec["group_states"] = draw(st.booleans()) and "states" not in spec
     spec["schema_version"] = draw(st.sampled_from([None, 1, 2]))
     return spec
@@ -70,13 +80,19 @@ def test_reader_accepts_or_refuses_cleanly(tmp_path, spec):
     try:
         data = read_trajectories(p)
     except (InvalidInputError, VersionError) as e:
-        assert "\n" not in str(e) and str(p) in str(e)
+        assert "\n" not in str(e)
+        assert str(p) in str(e)
         return
     N, T1, n = data.states.shape
-    assert N >= 1 and T1 >= 2 and n >= 1 and data.dt > 0 and np.isfinite(data.dt)
+    assert N >= 1
+    assert T1 >= 2
+    assert n >= 1
+    assert data.dt > 0
+    assert np.isfinite(data.dt)
     assert np.all(np.isfinite(data.states))
     if data.controls is not None:
-        assert data.controls.shape[:2] == (N, T1 - 1) and np.all(np.isfinite(data.controls))
+        assert data.controls.shape[:2] == (N, T1 - 1)
+        assert np.all(np.isfinite(data.controls))
 
 
 @settings(max_examples=30, **SETTINGS)
@@ -95,7 +111,9 @@ def test_cli_refuses_bad_and_truncated_files_in_one_line(cli, small_data, tmp_pa
     out = tmp_path / "pred.h5"
     before = sorted(os.listdir(tmp_path)) + sorted(os.listdir(small_data["store"]))
     code, stdout, err = cli("rollout", "m1", "--data", p, "--out", out, "--store", small_data["store"])
-    assert code in (3, 7) and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert code in (3, 7)
+    assert len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
     assert sorted(os.listdir(tmp_path)) + sorted(os.listdir(small_data["store"])) == before
 
 
@@ -128,9 +146,11 @@ def test_couplings_are_checked(C):
     # check_coupling's tolerance is documented as relative to the largest entry (at least 1), so
     # a float32-written C passes; an accepted C is skew and block-zero up to exactly that.
     tol = 1e-6 * max(1.0, float(np.max(np.abs(C))))
-    assert C.shape == (4, 4) and np.all(np.isfinite(C))
+    assert C.shape == (4, 4)
+    assert np.all(np.isfinite(C))
     assert np.max(np.abs(C + C.T)) <= tol
-    assert np.max(np.abs(C[:2, :2])) <= tol and np.max(np.abs(C[2:, 2:])) <= tol
+    assert np.max(np.abs(C[:2, :2])) <= tol
+    assert np.max(np.abs(C[2:, 2:])) <= tol
 
 
 @settings(max_examples=20, **SETTINGS)
@@ -141,7 +161,8 @@ def test_cli_compose_refuses_bad_couplings(cli, small_data, tmp_path, C):
     code, out, err = cli("compose", "m1", "m2", "--coupling", tmp_path / "C.npy", "--store", small_data["store"])
     if code == 0:
         return
-    assert code == 3 and len(err.strip().splitlines()) == 1
+    assert code == 3
+    assert len(err.strip().splitlines()) == 1
     assert sorted(Store(small_data["store"]).list_objects()) == before
 
 

@@ -36,8 +36,9 @@ def null_vectors(J, R, Q, r_pattern, q_pattern):
     M = np.stack([((J - R) @ E).ravel() for E in qb] + [(-E @ Q).ravel() for E in rb], axis=1)
     _, s, vt = np.linalg.svd(M)
     rank = int(np.sum(s > 1e-10 * s[0]))
-    return [(sum(c * E for c, E in zip(v[:len(qb)], qb)), sum(c * E for c, E in zip(v[len(qb):], rb)))
-            for v in vt[rank:]]
+    return [
+        (sum(c * E for c, E in zip(v[: len(qb)], qb)), sum(c * E for c, E in zip(v[len(qb) :], rb))) for v in vt[rank:]
+    ]
 
 
 def test_worked_spring_mass_damper_example():
@@ -66,60 +67,84 @@ def test_linear_dc_motor():
 def test_no_dissipation_and_singular_structure():
     assert free_directions(SMD_J, np.zeros((2, 2)), np.eye(2), np.zeros((2, 2), bool), FULL).free_directions == 0
     # A massless spring alone (J = 0): the data say nothing about H, and the check says so.
-    assert free_directions(np.zeros((1, 1)), np.zeros((1, 1)), np.eye(1), np.zeros((1, 1), bool),
-                           np.ones((1, 1), bool)).free_directions == 1
+    assert (
+        free_directions(
+            np.zeros((1, 1)), np.zeros((1, 1)), np.eye(1), np.zeros((1, 1), bool), np.ones((1, 1), bool)
+        ).free_directions
+        == 1
+    )
 
 
-@pytest.mark.parametrize(("kw", "on", "entries"), [
-    ({}, "momenta", [(1, 1)]),
-    ({"dissipation_on": "1"}, "momenta", [(1, 1)]),
-    ({"dissipation_on": "0,1"}, "all", [(0, 0), (1, 0), (1, 1)]),
-    ({"dissipation_on": "all", "dissipation_diagonal": True}, "all", [(0, 0), (1, 1)]),
-    ({"state_dim": 4}, "momenta", [(2, 2), (3, 2), (3, 3)]),
-    ({"state_dim": 4, "structure": "interleaved"}, "momenta", [(1, 1), (3, 1), (3, 3)]),
-    ({"state_dim": 4, "dissipation_on": "3,0"}, "0,3", [(0, 0), (3, 0), (3, 3)]),
-    ({"structure": "custom"}, "all", [(0, 0), (1, 0), (1, 1)]),
-])
+@pytest.mark.parametrize(
+    ("kw", "on", "entries"),
+    [
+        ({}, "momenta", [(1, 1)]),
+        ({"dissipation_on": "1"}, "momenta", [(1, 1)]),
+        ({"dissipation_on": "0,1"}, "all", [(0, 0), (1, 0), (1, 1)]),
+        ({"dissipation_on": "all", "dissipation_diagonal": True}, "all", [(0, 0), (1, 1)]),
+        ({"state_dim": 4}, "momenta", [(2, 2), (3, 2), (3, 3)]),
+        ({"state_dim": 4, "structure": "interleaved"}, "momenta", [(1, 1), (3, 1), (3, 3)]),
+        ({"state_dim": 4, "dissipation_on": "3,0"}, "0,3", [(0, 0), (3, 0), (3, 3)]),
+        ({"structure": "custom"}, "all", [(0, 0), (1, 0), (1, 1)]),
+    ],
+)
 def test_dissipation_on_is_normalised(kw, on, entries):
     c = PHNNConfig(**{"state_dim": 2, "control_dim": 1, **kw})
     assert c.dissipation_on == on
     assert list(zip(*map(list, c.dissipation_entries()))) == entries
 
 
-@pytest.mark.parametrize("kw", [
-    {"dissipation_on": "momenta", "structure": "custom"}, {"dissipation_on": "2"}, {"dissipation_on": "-1"},
-    {"dissipation_on": "p"}, {"input_on": "0,9"}, {"hamiltonian": "quadratic"},
-    {"hamiltonian": "separable", "state_dim": 3, "structure": "custom"},
-])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"dissipation_on": "momenta", "structure": "custom"},
+        {"dissipation_on": "2"},
+        {"dissipation_on": "-1"},
+        {"dissipation_on": "p"},
+        {"input_on": "0,9"},
+        {"hamiltonian": "quadratic"},
+        {"hamiltonian": "separable", "state_dim": 3, "structure": "custom"},
+    ],
+)
 def test_bad_options_are_refused(kw):
     with pytest.raises(InvalidInputError):
         PHNNConfig(**{"state_dim": 2, "control_dim": 1, **kw})
 
 
-@pytest.mark.parametrize("kw", [
-    {"state_dim": 4, "dissipation_on": "momenta"}, {"state_dim": 4, "structure": "interleaved"},
-    {"state_dim": 4, "dissipation_on": "0,3", "dissipation": "constant"},
-    {"state_dim": 4, "dissipation_on": "all", "dissipation_diagonal": True, "hamiltonian": "separable"},
-    {"state_dim": 4, "structure": "interleaved", "hamiltonian": "separable", "input_on": "momenta", "input": "mlp"},
-])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"state_dim": 4, "dissipation_on": "momenta"},
+        {"state_dim": 4, "structure": "interleaved"},
+        {"state_dim": 4, "dissipation_on": "0,3", "dissipation": "constant"},
+        {"state_dim": 4, "dissipation_on": "all", "dissipation_diagonal": True, "hamiltonian": "separable"},
+        {"state_dim": 4, "structure": "interleaved", "hamiltonian": "separable", "input_on": "momenta", "input": "mlp"},
+    ],
+)
 def test_model_obeys_its_patterns_exactly(x64, kw):
     c = PHNNConfig(**{"control_dim": 2, **kw})
     model = PHNN(c, key=jax.random.PRNGKey(3))
     params, static = eqx.partition(model, trainable_filter(model))
     leaves, tree = jax.tree_util.tree_flatten(params)  # non-zero everywhere, G included
     keys = jax.random.split(jax.random.PRNGKey(4), len(leaves))
-    model = eqx.combine(jax.tree_util.tree_unflatten(
-        tree, [x + 0.5 * jax.random.normal(k, x.shape, x.dtype) for x, k in zip(leaves, keys)]), static)
+    model = eqx.combine(
+        jax.tree_util.tree_unflatten(
+            tree, [x + 0.5 * jax.random.normal(k, x.shape, x.dtype) for x, k in zip(leaves, keys)]
+        ),
+        static,
+    )
     r_pattern, q_pattern = patterns(c)
     g_rows = np.isin(np.arange(c.state_dim), c.coordinates("input_on"))
     for x in jax.random.normal(jax.random.PRNGKey(5), (20, c.state_dim), jnp.float64):
         R = np.asarray(model.dissipation(x))
-        assert np.all(R[~r_pattern] == 0) and np.allclose(R, R.T, atol=0)
+        assert np.all(R[~r_pattern] == 0)
+        assert np.allclose(R, R.T, atol=0)
         assert np.linalg.eigvalsh(R).min() >= -1e-12
         Q = np.asarray(jax.hessian(model.hamiltonian)(x))
         assert np.all(Q[~q_pattern] == 0)
         G = np.asarray(model.input_matrix(x))
-        assert np.all(G[~g_rows] == 0) and np.all(G[g_rows] != 0)
+        assert np.all(G[~g_rows] == 0)
+        assert np.all(G[g_rows] != 0)
         assert float(model.power_violation(x, jnp.ones(2))) <= 1e-12
 
 
@@ -139,9 +164,11 @@ def test_stored_objects_without_the_new_fields_load_as_full_r(tmp_path):
 
 def motor_data(N, T, seed):
     """A linear DC motor (phi, p), voltage input on phi, simulated by scipy."""
+
     def field(x, u):
         h = np.stack([x[..., 0] / L_ARM, x[..., 1] / J_ROT], axis=-1)
         return h @ (MOTOR_J - np.diag([R_ARM, B_SHAFT])).T + u * np.array([1.0, 0.0])
+
     return dataset(field, 2, 1, N, T, 0.01, seed, [0])
 
 
@@ -151,8 +178,12 @@ def part_files(tmp_path_factory):
     s, u = dataset(Part("duffing", "linear", a=2.0).field, 2, 1, 16, 100, 0.01, 1, [0])
     ms, mu = motor_data(16, 100, 2)
     np.save(d / "J_motor.npy", MOTOR_J)
-    return {"duffing": write_h5(d / "duffing.h5", s, u, 0.01), "motor": write_h5(d / "motor.h5", ms, mu, 0.01),
-            "J_motor": d / "J_motor.npy", "dir": d}
+    return {
+        "duffing": write_h5(d / "duffing.h5", s, u, 0.01),
+        "motor": write_h5(d / "motor.h5", ms, mu, 0.01),
+        "J_motor": d / "J_motor.npy",
+        "dir": d,
+    }
 
 
 def train_and_show(cli, data, store, *flags):
@@ -164,45 +195,60 @@ def train_and_show(cli, data, store, *flags):
     return err, json.loads(out), show_err
 
 
-@pytest.mark.parametrize(("flags", "free", "fix"), [
-    ((), 0, None),
-    (("--dissipation-on", "all"), 2, "--dissipation-on momenta"),
-    (("--dissipation-on", "all", "--dissipation-diagonal"), 1, "--dissipation-on momenta"),
-    (("--dissipation-on", "all", "--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
-])
+@pytest.mark.parametrize(
+    ("flags", "free", "fix"),
+    [
+        ((), 0, None),
+        (("--dissipation-on", "all"), 2, "--dissipation-on momenta"),
+        (("--dissipation-on", "all", "--dissipation-diagonal"), 1, "--dissipation-on momenta"),
+        (("--dissipation-on", "all", "--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
+    ],
+)
 def test_train_reports_identifiability_of_a_duffing_part(cli, part_files, tmp_path, flags, free, fix):
     err, header, show_err = train_and_show(cli, part_files["duffing"], tmp_path / "s", *flags)
     assert header["provenance"]["identifiability"]["free_directions"] == free
     if fix:
-        assert "not identifiable" in err and fix in err
+        assert "not identifiable" in err
+        assert fix in err
         assert "NOT identifiable" in show_err
     else:
-        assert "not identifiable" not in err and "identifiable to first order" in show_err
+        assert "not identifiable" not in err
+        assert "identifiable to first order" in show_err
 
 
-@pytest.mark.parametrize(("flags", "free", "fix"), [
-    (("--dissipation-diagonal",), 1, "--hamiltonian separable"),
-    (("--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
-    ((), 2, "--dissipation-diagonal --hamiltonian separable"),  # full R: it takes both
-])
+@pytest.mark.parametrize(
+    ("flags", "free", "fix"),
+    [
+        (("--dissipation-diagonal",), 1, "--hamiltonian separable"),
+        (("--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
+        ((), 2, "--dissipation-diagonal --hamiltonian separable"),  # full R: it takes both
+    ],
+)
 def test_train_reports_identifiability_of_a_dc_motor(cli, part_files, tmp_path, flags, free, fix):
-    err, header, _ = train_and_show(cli, part_files["motor"], tmp_path / "s", "--structure-file",
-                                    part_files["J_motor"], *flags)
+    err, header, _ = train_and_show(
+        cli, part_files["motor"], tmp_path / "s", "--structure-file", part_files["J_motor"], *flags
+    )
     assert header["config"]["dissipation_on"] == "all"  # the default for a J from a file
     assert header["provenance"]["identifiability"]["free_directions"] == free
     if free:
-        assert "not identifiable" in err and fix in err
+        assert "not identifiable" in err
+        assert fix in err
     else:
         assert "not identifiable" not in err
 
 
 def test_bad_dissipation_options_write_nothing(cli, part_files, tmp_path):
     store = tmp_path / "s"
-    for flags in (("--dissipation-on", "7"), ("--dissipation-on", "momenta", "--structure-file", part_files["J_motor"]),
-                  ("--input-on", "x")):
+    for flags in (
+        ("--dissipation-on", "7"),
+        ("--dissipation-on", "momenta", "--structure-file", part_files["J_motor"]),
+        ("--input-on", "x"),
+    ):
         code, out, err = cli("train", "--data", part_files["duffing"], "--store", store, "-q", *flags)
-        assert code == 3 and out == ""
-        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+        assert code == 3
+        assert out == ""
+        assert len(err.strip().splitlines()) == 1
+        assert "Traceback" not in err
     assert not store.exists()
 
 
@@ -211,8 +257,10 @@ def test_check_model_on_trained_models_matches_the_exact_count(part_files):
     from phctl.identifiability import linearisation
 
     states = motor_data(4, 50, 3)[0]
-    for kw, expected in (({"dissipation_diagonal": True}, 1),
-                         ({"dissipation_diagonal": True, "hamiltonian": "separable"}, 0)):
+    for kw, expected in (
+        ({"dissipation_diagonal": True}, 1),
+        ({"dissipation_diagonal": True, "hamiltonian": "separable"}, 0),
+    ):
         model = PHNN(PHNNConfig(2, 1, structure="custom", **kw), J=MOTOR_J, key=jax.random.PRNGKey(0))
         result, fix = check_model(model, states)
         J, R, Q = linearisation(model, states)
@@ -268,8 +316,19 @@ def test_heterogeneous_composite_through_the_cli(cli, tmp_path):
             assert m["rollout_error"] < 0.05 * m["mean_state_norm"], m
             c_errors = []
             for seed in range(5):
-                code, out, err = cli("fit-coupling", *subs, "--data", tmp_path / "pool.h5", "--transitions", 4,
-                                     "--seed", seed, "--out", tmp_path / f"C{seed}.npy", *store)
+                code, out, err = cli(
+                    "fit-coupling",
+                    *subs,
+                    "--data",
+                    tmp_path / "pool.h5",
+                    "--transitions",
+                    4,
+                    "--seed",
+                    seed,
+                    "--out",
+                    tmp_path / f"C{seed}.npy",
+                    *store,
+                )
                 assert code == 0, err
                 c_errors.append(np.max(np.abs(np.load(tmp_path / f"C{seed}.npy") - PAIR_COUPLING)))
             assert np.median(c_errors) < 1e-2, c_errors

@@ -22,7 +22,7 @@ def random_coupling(rng, dims):
     C = A - A.T
     o = np.concatenate([[0], np.cumsum(dims)])
     for i in range(len(dims)):
-        C[o[i]:o[i + 1], o[i]:o[i + 1]] = 0
+        C[o[i] : o[i + 1], o[i] : o[i + 1]] = 0
     return C
 
 
@@ -43,8 +43,10 @@ def perturb(model, seed):
 def test_composite_structure_is_skew_and_dissipation_psd(seed):
     rng = np.random.default_rng(seed)
     dims = (2, 4, 2)
-    subs = [perturb(random_phnn(seed * 10 + i, n, 1, dissipation=d), seed + i)
-            for i, (n, d) in enumerate(zip(dims, ("mlp", "constant", "mlp")))]
+    subs = [
+        perturb(random_phnn(seed * 10 + i, n, 1, dissipation=d), seed + i)
+        for i, (n, d) in enumerate(zip(dims, ("mlp", "constant", "mlp")))
+    ]
     comp = compose(subs, random_coupling(rng, dims))
     for x in rng.normal(size=(10, sum(dims))):
         J = np.asarray(comp.structure(jnp.asarray(x)))
@@ -62,7 +64,8 @@ def test_learned_dissipation_is_psd(kind):
         for x in rng.normal(size=(20, 4)):
             R = np.asarray(model.dissipation(jnp.asarray(x)))
             L = np.asarray(model.cholesky_factor(jnp.asarray(x)))
-            assert np.array_equal(L, np.tril(L)) and np.all(np.diag(L) >= 0)
+            assert np.array_equal(L, np.tril(L))
+            assert np.all(np.diag(L) >= 0)
             assert np.linalg.eigvalsh(R).min() >= -1e-12 * max(1, np.abs(R).max())
 
 
@@ -97,7 +100,7 @@ def test_g_starts_at_zero_and_j_is_canonical():
 
 def test_rk4_is_fourth_order_on_linear_oscillator():
     w = 2.0
-    f = lambda x, u: jnp.array([x[1], -w**2 * x[0]])  # noqa: E731
+    f = lambda x, u: jnp.array([x[1], -(w**2) * x[0]])  # noqa: E731
     x0 = jnp.array([1.0, 0.0])
     t_end = 2.0
     exact = np.array([np.cos(w * t_end), -w * np.sin(w * t_end)])
@@ -133,7 +136,10 @@ def test_true_composition_reproduces_true_composite():
 
 
 def exact_subsystems():
-    return [SpringMassDamper.from_params(dict(m=1, k=1.2, b=1.7)), SpringMassDamper.from_params(dict(m=1, k=1.5, b=1.7))]
+    return [
+        SpringMassDamper.from_params(dict(m=1, k=1.2, b=1.7)),
+        SpringMassDamper.from_params(dict(m=1, k=1.5, b=1.7)),
+    ]
 
 
 def test_lstsq_recovers_c_from_exact_derivatives():
@@ -178,8 +184,10 @@ def test_rk4_fit_recovers_c_where_euler_cannot():
 
 def test_too_few_transitions_is_refused_and_chain_mask_shrinks_unknowns():
     dims = (2,) * 10
-    assert len(free_entries(dims)) == 180 and min_transitions(dims) == 9
-    assert len(free_entries(dims, chain_mask(10))) == 36 and min_transitions(dims, chain_mask(10)) == 2
+    assert len(free_entries(dims)) == 180
+    assert min_transitions(dims) == 9
+    assert len(free_entries(dims, chain_mask(10))) == 36
+    assert min_transitions(dims, chain_mask(10)) == 2
     subs = [exact_subsystems()[0]] * 10
     x = np.zeros((4, 20))
     with pytest.raises(InvalidInputError, match="--transitions 9"):
@@ -198,7 +206,7 @@ def test_chain_of_ten_recovered_with_mask():
 
 
 @pytest.mark.parametrize(
-    "C, message",
+    ("C", "message"),
     [
         (np.zeros((3, 3)), "shape"),
         (np.array([[0, 0, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0.0]]), "skew"),

@@ -3,15 +3,14 @@
 import json
 
 import numpy as np
-
 from conftest import S1, S2
-
 
 
 def test_paper_setup(cli, tmp_path):
     w, store = tmp_path, ("--store", tmp_path / "store")
     sims = [
-        ("s1_train", ["-s", S1, "--seed", "11"]), ("s1_test", ["-s", S1, "--trajectories", "20", "--seed", "12"]),
+        ("s1_train", ["-s", S1, "--seed", "11"]),
+        ("s1_test", ["-s", S1, "--trajectories", "20", "--seed", "12"]),
         ("s2_train", ["-s", S2, "--control", "sine", "--seed", "13"]),
         ("s2_test", ["-s", S2, "--trajectories", "20", "--control", "sine", "--seed", "14"]),
     ]
@@ -22,8 +21,29 @@ def test_paper_setup(cli, tmp_path):
     composite = ["-s", S1, "-s", S2, "--coupling", w / "C2.npy", "--control", "sine", "--control-on", "2"]
     assert cli("simulate", w / "c_test.h5", *composite, "--trajectories", "20", "--seed", "15")[0] == 0
     assert cli("simulate", w / "c_fit.h5", *composite, "--trajectories", "5", "--seed", "16")[0] == 0
-    assert cli("simulate", w / "chain.h5", "-s", f"9*{S1}", "-s", S2, "--coupling", w / "C10.npy", "--trajectories",
-               "20", "--steps", "2000", "--control", "sine", "--control-on", "10", "--seed", "17")[0] == 0
+    assert (
+        cli(
+            "simulate",
+            w / "chain.h5",
+            "-s",
+            f"9*{S1}",
+            "-s",
+            S2,
+            "--coupling",
+            w / "C10.npy",
+            "--trajectories",
+            "20",
+            "--steps",
+            "2000",
+            "--control",
+            "sine",
+            "--control-on",
+            "10",
+            "--seed",
+            "17",
+        )[0]
+        == 0
+    )
     for i in (1, 2):
         assert cli("train", "--data", w / f"s{i}_train.h5", "--name", f"sub{i}", "-q", *store)[0] == 0
     assert cli("compose", "sub1", "sub2", "--coupling", w / "C2.npy", "--name", "known", *store)[0] == 0
@@ -47,8 +67,21 @@ def test_paper_setup(cli, tmp_path):
     C = np.load(w / "C2.npy")
     errors = []
     for seed in range(5):
-        assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--seed", seed, "--out",
-                   w / f"C_{seed}.npy", *store)[0] == 0
+        assert (
+            cli(
+                "fit-coupling",
+                "sub1",
+                "sub2",
+                "--data",
+                w / "c_fit.h5",
+                "--seed",
+                seed,
+                "--out",
+                w / f"C_{seed}.npy",
+                *store,
+            )[0]
+            == 0
+        )
         errors.append(np.abs(np.load(w / f"C_{seed}.npy") - C))
     errors = np.stack(errors)
     assert np.median(errors, axis=0).max() <= 1.2e-2
@@ -58,8 +91,20 @@ def test_paper_setup(cli, tmp_path):
     # same composite data, reaches a one-step error within 3x of the least-squares fit and under
     # 1% of the identity predictor's. (With R on the momenta the constant fit got 2-3x better,
     # 3.9e-5 here; 2,000 Adam steps of C_phi stop near 8.8e-5.)
-    code, out, err = cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--state-dependent", "--steps",
-                         "2000", "--name", "state", "-q", *store)
+    code, out, err = cli(
+        "fit-coupling",
+        "sub1",
+        "sub2",
+        "--data",
+        w / "c_fit.h5",
+        "--state-dependent",
+        "--steps",
+        "2000",
+        "--name",
+        "state",
+        "-q",
+        *store,
+    )
     assert code == 0, err
     assert cli("fit-coupling", "sub1", "sub2", "--data", w / "c_fit.h5", "--name", "lstsq", *store)[0] == 0
     state, lstsq = metrics("state", "c_test"), metrics("lstsq", "c_test")

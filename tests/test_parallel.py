@@ -47,8 +47,9 @@ OPTIONS = TrainOptions(steps=120, batch_size=16)
 def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
     data = _data()
     seeds = [3, 0]
-    alone = [train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50)
-             for s in seeds]
+    alone = [
+        train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50) for s in seeds
+    ]
     exact = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
     for member, single in zip(exact, alone):
         assert _identical(member.model, single.model)
@@ -61,7 +62,8 @@ def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_roundi
 
 
 def test_device_mesh_arguments():
-    assert device_mesh(None) is None and device_mesh(1) is None
+    assert device_mesh(None) is None
+    assert device_mesh(1) is None
     with pytest.raises(InvalidInputError, match="only 1 device"):
         device_mesh(len(jax.devices()) + 1)
     for bad in ("0", "two", "-1"):
@@ -109,7 +111,8 @@ def test_sharded_runs_equal_unsharded_on_two_cpu_devices():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stderr
     result = json.loads(p.stdout.strip().splitlines()[-1])
-    assert result["devices"] == 2 and result["padded"] == 4
+    assert result["devices"] == 2
+    assert result["padded"] == 4
     assert result["max_param_diff"] < 1e-5  # data parallel: equal up to float32 rounding of the batch mean
     assert result["identical_members"] == [True, True, True]
     assert result["rollout_diff"] == 0.0
@@ -130,28 +133,40 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
         singles.append(out.split()[-1])
     assert ensemble == singles  # same bits, same provenance: the same objects
     code, out, err = cli(*common, "--seeds", "2,0", "--checkpoint-every", "20", "--resume")
-    assert code == 0 and "no checkpoint of this run found" in err and out.split() == singles
+    assert code == 0
+    assert "no checkpoint of this run found" in err
+    assert out.split() == singles
     assert not any((store / "checkpoints").iterdir())  # written every 20 steps, removed once stored
     code, out, _ = cli("store", "ls", "--store", store)
-    assert "ens-2" in out and "ens-0" in out and "seed 2" in out
+    assert "ens-2" in out
+    assert "ens-0" in out
+    assert "seed 2" in out
     code, out, err = run_cli(*common, "--seeds", "0,2")  # a fresh process: by default a device per core
     assert code == 0, err
     assert out.split() == singles[::-1]
     if len(os.sched_getaffinity(0)) >= 2:
         assert "on 2 devices" in err
     code, out, _ = cli(*common, "--seeds", "0-1", "--vectorize")
-    assert code == 0 and out.split()[1] != singles[1]  # rounding differs, so the provenance says how it was made
+    assert code == 0
+    assert out.split()[1] != singles[1]
 
 
-@pytest.mark.parametrize("args, message", [
-    (("--seeds", "3-1"), "--seeds takes"), (("--seeds", "1,1"), "twice"), (("--seeds", ""), "--seeds takes"),
-    (("--vectorize",), "needs --seeds"),
-    (("--devices", "zero"), "--devices takes"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--seeds", "3-1"), "--seeds takes"),
+        (("--seeds", "1,1"), "twice"),
+        (("--seeds", ""), "--seeds takes"),
+        (("--vectorize",), "needs --seeds"),
+        (("--devices", "zero"), "--devices takes"),
+    ],
+)
 def test_cli_bad_ensemble_options(cli, small_data, tmp_path, args, message):
     store = tmp_path / "store"
     code, out, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "10", "--store", store, *args)
-    assert code in (2, 3) and message in err and out == ""
+    assert code in (2, 3)
+    assert message in err
+    assert out == ""
     assert not (store / "objects").exists() or not any((store / "objects").rglob("*"))
 
 
@@ -168,23 +183,60 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
     """Two processes joined by jax.distributed (as two hosts would be): process 0 stores
     exactly the models that single runs give; process 1 writes nothing."""
     data, store = small_data["dir"] / "s1.h5", tmp_path / "store"
-    args = ["-m", "phctl", "train", "--data", str(data), "--steps", "60", "--batch-size", "8", "-q",
-            "--seeds", "0-2", "--distributed"]
+    args = [
+        "-m",
+        "phctl",
+        "train",
+        "--data",
+        str(data),
+        "--steps",
+        "60",
+        "--batch-size",
+        "8",
+        "-q",
+        "--seeds",
+        "0-2",
+        "--distributed",
+    ]
     port = _free_port()
     procs = []
     for rank in (0, 1):
-        env = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"localhost:{port}", "JAX_NUM_PROCESSES": "2",
-               "JAX_PROCESS_ID": str(rank), "JAX_PLATFORMS": "cpu"}
-        procs.append(subprocess.Popen([sys.executable, *args, "--store", str(store / str(rank))], env=env,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        env = {
+            **os.environ,
+            "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
+            "JAX_NUM_PROCESSES": "2",
+            "JAX_PROCESS_ID": str(rank),
+            "JAX_PLATFORMS": "cpu",
+        }
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, *args, "--store", str(store / str(rank))],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs[0][1] + outs[1][1]
     hashes = outs[0][0].split()  # stdout holds the hashes alone (gloo's connection lines go to stderr)
     assert outs[1][0] == ""
     singles = []
     for seed in range(3):
-        code, out, err = cli("train", "--data", data, "--steps", "60", "--batch-size", "8", "-q", "--seed", seed,
-                                 "--store", tmp_path / "single")
+        code, out, err = cli(
+            "train",
+            "--data",
+            data,
+            "--steps",
+            "60",
+            "--batch-size",
+            "8",
+            "-q",
+            "--seed",
+            seed,
+            "--store",
+            tmp_path / "single",
+        )
         singles.append(out.split()[-1])
     assert hashes == singles
     assert not (store / "1" / "objects").exists() or not any((store / "1" / "objects").rglob("*"))
@@ -192,7 +244,6 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
 
 def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
     import h5py
-
     from conftest import run_cli
 
     common = ("rollout", "m1", "--data", small_data["dir"] / "s1.h5", "--store", small_data["store"], "--json")
@@ -211,9 +262,11 @@ def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
 
 
 def test_bad_ensemble_options_are_refused_before_jax_is_imported():
-    code = ("import sys; from phctl.cli import main; "
-            "codes = [main(['train', '--data', 'x.h5', '--seeds', '0-x']), main(['train', '--data', 'x.h5', '--vectorize'])]; "
-            "print(codes, 'jax' in sys.modules)")
+    code = (
+        "import sys; from phctl.cli import main; "
+        "codes = [main(['train', '--data', 'x.h5', '--seeds', '0-x']), main(['train', '--data', 'x.h5', '--vectorize'])]; "
+        "print(codes, 'jax' in sys.modules)"
+    )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert p.stdout.split("\n")[0] == "[2, 2] False", p.stdout + p.stderr
 
@@ -226,15 +279,33 @@ def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
     states, entries, hits = [], [], []
     for run in range(2):
         out = tmp_path / f"run{run}.h5"
-        p = subprocess.run([sys.executable, "-m", "phctl", "simulate", str(out), "-s", "spring-mass-damper:m=1,k=1,b=0.5",
-                            "--trajectories", "3", "--steps", "20"], capture_output=True, text=True, env=env)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "phctl",
+                "simulate",
+                str(out),
+                "-s",
+                "spring-mass-damper:m=1,k=1,b=0.5",
+                "--trajectories",
+                "3",
+                "--steps",
+                "20",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+        )
         assert p.returncode == 0, p.stderr
         entries.append(sorted(cache.iterdir()))
         hits.append(p.stderr.count("Persistent compilation cache hit"))
         with h5py.File(out) as f:
             states.append(f["states"][...])
     assert entries[0]  # the first run filled the cache
-    assert entries[1] == entries[0] and hits[0] == 0 and hits[1] > 0  # the second run read them
+    assert entries[1] == entries[0]
+    assert hits[0] == 0
+    assert hits[1] > 0
     np.testing.assert_array_equal(states[0], states[1])  # a cached program computes the same bits
 
 
@@ -255,11 +326,12 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
     store = Store(tmp_path / "store")
     save_checkpoint(store, "key", saved[0])
     state = load_checkpoint(store, "key", initial_ensemble_state(models(), OPTIONS))
-    assert state.step == 50 and len(state.history) == 2
+    assert state.step == 50
+    assert len(state.history) == 2
     resumed = train_ensemble(models(), data, 0.01, OPTIONS, seeds, resume=state)
     for a, b in zip(whole, resumed):
-        assert _identical(a.model, b.model) and a.history == b.history
-
+        assert _identical(a.model, b.model)
+        assert a.history == b.history
 
 
 def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch):
@@ -270,11 +342,13 @@ def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch)
     monkeypatch.delenv("PJRT_NPROC", raising=False)
     monkeypatch.delenv("NPROC", raising=False)
     parallel.request_one_thread_for_small_steps(32)
-    assert seen == ["1"] and "PJRT_NPROC" not in os.environ  # set while the backends start, then removed
+    assert seen == ["1"]
+    assert "PJRT_NPROC" not in os.environ
     parallel.request_one_thread_for_small_steps(parallel.ONE_THREAD_MAX_ROWS + 1)  # large steps keep the pool
     monkeypatch.setenv("NPROC", "4")  # the user's own setting wins
     parallel.request_one_thread_for_small_steps(32)
-    assert seen == ["1"] and os.environ["NPROC"] == "4"
+    assert seen == ["1"]
+    assert os.environ["NPROC"] == "4"
 
 
 _THREADS = textwrap.dedent("""

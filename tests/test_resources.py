@@ -6,8 +6,8 @@ import os
 import subprocess
 
 import pytest
-
 from conftest import S1
+
 from phctl.io.store import Store
 
 
@@ -38,28 +38,51 @@ def listing(root):
 def test_full_disk_during_train_and_simulate(cli, small_data, tmp_path):
     with tmpfs(tmp_path / "disk") as disk:
         store = disk / "store"
-        assert cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "20", "--store", store, "-q",
-                   "--name", "first")[0] == 0
+        assert (
+            cli(
+                "train",
+                "--data",
+                small_data["dir"] / "s1.h5",
+                "--steps",
+                "20",
+                "--store",
+                store,
+                "-q",
+                "--name",
+                "first",
+            )[0]
+            == 0
+        )
         fill(disk)
         before = listing(disk)
-        code, _, err = cli("train", "--data", small_data["dir"] / "s2.h5", "--steps", "20", "--store", store, "-q",
-                           "--name", "second")
-        assert code == 8 and "cannot write" in err and len(err.strip().splitlines()) == 1
-        assert listing(disk) == before and Store(store).verify() == []
+        code, _, err = cli(
+            "train", "--data", small_data["dir"] / "s2.h5", "--steps", "20", "--store", store, "-q", "--name", "second"
+        )
+        assert code == 8
+        assert "cannot write" in err
+        assert len(err.strip().splitlines()) == 1
+        assert listing(disk) == before
+        assert Store(store).verify() == []
         code, _, err = cli("simulate", disk / "out.h5", "-s", S1, "--trajectories", "50", "--steps", "200")
-        assert code == 8 and "nothing was written" in err
+        assert code == 8
+        assert "nothing was written" in err
         assert listing(disk) == before
 
 
 def test_read_only_store(cli, small_data, tmp_path):
     with tmpfs(tmp_path / "ro") as disk:
         store = disk / "store"
-        assert cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "20", "--store", store, "-q",
-                   "--name", "m")[0] == 0
+        assert (
+            cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "20", "--store", store, "-q", "--name", "m")[
+                0
+            ]
+            == 0
+        )
         subprocess.run(["mount", "-o", "remount,ro", str(disk)], check=True)
         before = listing(disk)
         code, _, err = cli("compose", "m", "m", "--coupling", small_data["dir"] / "C.npy", "--store", store)
-        assert code == 8 and "cannot write" in err
+        assert code == 8
+        assert "cannot write" in err
         assert cli("rollout", "m", "--data", small_data["dir"] / "s1.h5", "--store", store, "--json")[0] == 0
         assert listing(disk) == before
 
@@ -74,5 +97,6 @@ def test_write_failure_midway_leaves_nothing(cli, small_data, tmp_path, monkeypa
     store = tmp_path / "store"
     monkeypatch.setattr(atomic.os, "replace", boom)
     code, _, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "20", "--store", store, "-q")
-    assert code == 8 and "No space left" in err
+    assert code == 8
+    assert "No space left" in err
     assert [p for p in listing(tmp_path) if "objects" in p] == []

@@ -24,11 +24,14 @@ def test_skew_and_zero_diagonal_blocks_at_random_states(x64):
         for x in rng.normal(size=(20, 8)) * 3:
             C = np.asarray(term.dense(jnp.asarray(x)))
             assert np.array_equal(C, -C.T)
-            assert np.all(C[:2, :2] == 0) and np.all(C[2:6, 2:6] == 0) and np.all(C[6:, 6:] == 0)
+            assert np.all(C[:2, :2] == 0)
+            assert np.all(C[2:6, 2:6] == 0)
+            assert np.all(C[6:, 6:] == 0)
             assert np.any(C != 0)
     chain = random_term((2, 2, 2), 1, chain_mask(3))
     C = np.asarray(chain.dense(jnp.ones(6)))
-    assert np.all(C[:2, 4:] == 0) and np.all(C[4:, :2] == 0)  # no coupling between 1 and 3
+    assert np.all(C[:2, 4:] == 0)
+    assert np.all(C[4:, :2] == 0)
 
 
 def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):

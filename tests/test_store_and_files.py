@@ -27,7 +27,8 @@ def test_object_layout_and_round_trip(tmp_path):
     data = encode_phnn(model, {"seed": 0})
     d = st.put(data)
     path = tmp_path / "objects" / d[:2] / d[2:]
-    assert path.read_bytes() == data and len(d) == 64
+    assert path.read_bytes() == data
+    assert len(d) == 64
     assert not os.access(path, os.W_OK) or os.geteuid() == 0
     assert oct(path.stat().st_mode & 0o777) == "0o444"
     assert st.put(data) == d  # idempotent
@@ -45,9 +46,11 @@ def test_composite_references_submodels_once(tmp_path):
     c = st.put(encode_composite([a] * 9 + [b], C, {}))
     assert len(st.list_objects()) == 3
     header, payload = decode(st.get(c))
-    assert header["submodels"] == [a] * 9 + [b] and payload == b""
+    assert header["submodels"] == [a] * 9 + [b]
+    assert payload == b""
     model = load_model(st, c)
-    assert isinstance(model, Composite) and model.subsystems[0] is model.subsystems[8]
+    assert isinstance(model, Composite)
+    assert model.subsystems[0] is model.subsystems[8]
     assert np.array_equal(np.asarray(model.coupling), C)
 
 
@@ -71,7 +74,9 @@ def test_references(tmp_path):
     d1 = st.put(encode_phnn(make_model(0), {}))
     d2 = st.put(encode_phnn(make_model(1), {}))
     st.set_ref("sub1", d1)
-    assert st.resolve("sub1") == d1 and st.resolve(d2) == d2 and st.resolve(d2[:10]) == d2
+    assert st.resolve("sub1") == d1
+    assert st.resolve(d2) == d2
+    assert st.resolve(d2[:10]) == d2
     with pytest.raises(ReferenceNotFoundError, match="no model"):
         st.resolve("nope")
     # Force an ambiguous prefix: two fake objects sharing 6 digits.
@@ -97,7 +102,8 @@ def test_gc_keeps_what_names_reach(tmp_path):
     comp = st.put(encode_composite([a, b], chain_coupling(2), {}))
     st.set_ref("both", comp)
     assert reachable(st) == {a, b, comp}
-    assert gc(st, dry_run=True) == [orphan] and orphan in st.list_objects()
+    assert gc(st, dry_run=True) == [orphan]
+    assert orphan in st.list_objects()
     assert gc(st) == [orphan]
     assert sorted(st.list_objects()) == sorted([a, b, comp])
 
@@ -107,17 +113,23 @@ def test_hdf5_round_trip_and_minimal_files(tmp_path):
     data = Trajectories(rng.normal(size=(3, 11, 2)), rng.normal(size=(3, 10, 1)), 0.05)
     write_trajectories(tmp_path / "a.h5", data, system={"kind": "x"}, seed=7)
     back = read_trajectories(tmp_path / "a.h5")
-    assert np.array_equal(back.states, data.states) and np.array_equal(back.controls, data.controls)
-    assert back.dt == 0.05 and back.meta["seed"] == 7 and back.meta["system"] == {"kind": "x"}
+    assert np.array_equal(back.states, data.states)
+    assert np.array_equal(back.controls, data.controls)
+    assert back.dt == 0.05
+    assert back.meta["seed"] == 7
+    assert back.meta["system"] == {"kind": "x"}
     assert back.content_hash() == data.content_hash()
     with h5py.File(tmp_path / "a.h5") as f:
-        assert f["states"].compression == "gzip" and f["states"].chunks is not None
+        assert f["states"].compression == "gzip"
+        assert f["states"].chunks is not None
         assert f.attrs["schema"] == "phctl.trajectories"
     with h5py.File(tmp_path / "min.h5", "w") as f:  # another tool's file: just the contract
         f["states"] = np.zeros((2, 5, 3), np.float32)
         f.attrs["dt"] = 0.1
     m = read_trajectories(tmp_path / "min.h5")
-    assert m.controls is None and m.state_dim == 3 and m.control_dim == 0
+    assert m.controls is None
+    assert m.state_dim == 3
+    assert m.control_dim == 0
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporaries left
 
 
@@ -131,20 +143,38 @@ def test_content_hash_ignores_path_and_metadata(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "build, message",
+    ("build", "message"),
     [
         (lambda f: f.create_dataset("other", data=[1.0]), "no root dataset 'states'"),
         (lambda f: (f.create_dataset("states", data=np.zeros((2, 5))), f.attrs.create("dt", 0.1)), "rank 2"),
-        (lambda f: (f.create_dataset("states", data=np.zeros((2, 5, 2))),
-                    f.create_dataset("controls", data=np.zeros((2, 5, 1))), f.attrs.create("dt", 0.1)), "controls"),
-        (lambda f: (f.create_dataset("states", data=np.zeros((2, 5, 2))),
-                    f.create_dataset("controls", data=np.zeros((3, 4, 1))), f.attrs.create("dt", 0.1)), "controls"),
+        (
+            lambda f: (
+                f.create_dataset("states", data=np.zeros((2, 5, 2))),
+                f.create_dataset("controls", data=np.zeros((2, 5, 1))),
+                f.attrs.create("dt", 0.1),
+            ),
+            "controls",
+        ),
+        (
+            lambda f: (
+                f.create_dataset("states", data=np.zeros((2, 5, 2))),
+                f.create_dataset("controls", data=np.zeros((3, 4, 1))),
+                f.attrs.create("dt", 0.1),
+            ),
+            "controls",
+        ),
         (lambda f: (f.create_dataset("states", data=np.full((2, 5, 2), np.nan)), f.attrs.create("dt", 0.1)), "NaN"),
-        (lambda f: (f.create_dataset("states", data=np.full((2, 5, 2), np.inf)), f.attrs.create("dt", 0.1)), "NaN or inf"),
+        (
+            lambda f: (f.create_dataset("states", data=np.full((2, 5, 2), np.inf)), f.attrs.create("dt", 0.1)),
+            "NaN or inf",
+        ),
         (lambda f: f.create_dataset("states", data=np.zeros((2, 5, 2))), "'dt'"),
         (lambda f: (f.create_dataset("states", data=np.zeros((2, 5, 2))), f.attrs.create("dt", 0.0)), "> 0"),
         (lambda f: (f.create_dataset("states", data=np.zeros((2, 5, 2))), f.attrs.create("dt", -1.0)), "> 0"),
-        (lambda f: (f.create_dataset("states", data=np.array([[["a"]]], dtype="S1")), f.attrs.create("dt", 0.1)), "dtype"),
+        (
+            lambda f: (f.create_dataset("states", data=np.array([[["a"]]], dtype="S1")), f.attrs.create("dt", 0.1)),
+            "dtype",
+        ),
         (lambda f: (f.create_dataset("states", data=np.zeros((0, 5, 2))), f.attrs.create("dt", 0.1)), "shape"),
     ],
 )

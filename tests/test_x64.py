@@ -43,7 +43,8 @@ def test_train_x64_is_float64_reproducible_and_leaves_jax_as_it_was(x64_store, t
     assert jax.config.jax_enable_x64 is False  # the commands restored the setting
     w1, m1 = st.resolve("w1"), st.resolve("m1")
     header = decode(st.get(w1))[0]
-    assert header["dtype"] == "float64" and decode(st.get(m1))[0]["dtype"] == "float32"
+    assert header["dtype"] == "float64"
+    assert decode(st.get(m1))[0]["dtype"] == "float32"
     assert w1 != m1  # same data, options and seed: another dtype is another object
     with jax.enable_x64(True):
         model = load_model(st, w1)
@@ -52,8 +53,20 @@ def test_train_x64_is_float64_reproducible_and_leaves_jax_as_it_was(x64_store, t
     assert _leaf_dtypes(load_model(st, w1)) == {"float32"}  # without x64, JAX can hold float32 only
     # Bit-reproducible in float64: the same run into another store gives the same hash.
     capsys.readouterr()
-    assert _run("train", "--data", x64_store["dir"] / "s1.h5", "--steps", "300", "--store", tmp_path / "other",
-                "-q", "--x64") == 0
+    assert (
+        _run(
+            "train",
+            "--data",
+            x64_store["dir"] / "s1.h5",
+            "--steps",
+            "300",
+            "--store",
+            tmp_path / "other",
+            "-q",
+            "--x64",
+        )
+        == 0
+    )
     assert capsys.readouterr().out.strip().splitlines()[-1] == w1
 
 
@@ -81,8 +94,7 @@ def test_fit_coupling_resolves_c_in_float64_where_float32_cannot(x64_store):
     d, o, store, C = x64_store["dir"], x64_store["out"], x64_store["store"], x64_store["C"]
     # Float32 submodels, computing in float64 because --x64 is given.
     assert _run("compose", "m1", "m2", "--coupling", d / "C.npy", "--name", "k32", "--store", store, "--x64") == 0
-    assert _run("rollout", "k32", "--data", d / "c.h5", "--out", o / "p32.h5", "--store", store, "--x64",
-                "--json") == 0
+    assert _run("rollout", "k32", "--data", d / "c.h5", "--out", o / "p32.h5", "--store", store, "--x64", "--json") == 0
     err64 = _fit_error(store, o / "p32.h5", ["m1", "m2"], C, "--x64")
     err32 = _fit_error(store, o / "p32.h5", ["m1", "m2"], C)
     assert err64 < 1e-10 < 1e-8 < err32, (err64, err32)
@@ -97,8 +109,10 @@ def test_mixed_composite_and_rollout_x64_of_a_float32_model(x64_store, capsys):
     assert _run("rollout", "mixed", "--data", d / "c.h5", "--store", store, "--json") == 0
     out, err = capsys.readouterr()
     metrics = json.loads(out.strip().splitlines()[-1])
-    assert metrics["model"] == hc and all(np.isfinite(v) for k, v in metrics.items() if k not in ("model", "data"))
-    assert "computing in float64" in err and len(err.strip().splitlines()) == 1
+    assert metrics["model"] == hc
+    assert all(np.isfinite(v) for k, v in metrics.items() if k not in ("model", "data"))
+    assert "computing in float64" in err
+    assert len(err.strip().splitlines()) == 1
     # So does a fit with a float64 submodel: no flag needed, and the composite records the precision.
     assert _run("fit-coupling", "w1", "m2", "--data", d / "c.h5", "--method", "euler", "--store", store) == 0
     out, err = capsys.readouterr()
@@ -109,9 +123,22 @@ def test_mixed_composite_and_rollout_x64_of_a_float32_model(x64_store, capsys):
     for flags in ((), ("--x64",)):
         assert _run("rollout", "m1", "--data", d / "s1.h5", "--store", store, "--json", *flags) == 0
         runs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["one_step_error"])
-    assert runs[0] != runs[1] and abs(runs[0] - runs[1]) < 1e-5 * runs[0] + 1e-7
-    assert _run("simulate", x64_store["out"] / "x.h5", "-s", "spring-mass-damper:m=1,k=1,b=1", "--trajectories", "1",
-                "--steps", "5", "--x64") == 0
+    assert runs[0] != runs[1]
+    assert abs(runs[0] - runs[1]) < 1e-5 * runs[0] + 1e-7
+    assert (
+        _run(
+            "simulate",
+            x64_store["out"] / "x.h5",
+            "-s",
+            "spring-mass-damper:m=1,k=1,b=1",
+            "--trajectories",
+            "1",
+            "--steps",
+            "5",
+            "--x64",
+        )
+        == 0
+    )
     assert _run("store", "verify", "--store", store) == 0
     assert jax.config.jax_enable_x64 is False
 
@@ -146,4 +173,5 @@ def test_data_cast_refuses_what_float32_cannot_hold():
     with pytest.raises(InvalidInputError, match="float32's range.*--x64"):
         as_compute_dtype(big)
     (b,) = as_compute_dtype(big, x64=True)
-    assert b.dtype == np.float64 and b[0] == 1e39
+    assert b.dtype == np.float64
+    assert b[0] == 1e39

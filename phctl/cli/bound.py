@@ -12,8 +12,12 @@ from .common import StoreOption, emit
 
 def bound(
     ref: Annotated[str, typer.Argument(help="A composite model: name, hash or hash prefix.")],
-    data: Annotated[Path, typer.Option("--data", help="Composite trajectories written by 'phctl simulate' "
-                                       "(they record the true system).")],
+    data: Annotated[
+        Path,
+        typer.Option(
+            "--data", help="Composite trajectories written by 'phctl simulate' (they record the true system)."
+        ),
+    ],
     json_output: Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of tables.")] = False,
     max_points: Annotated[int, typer.Option(help="Use at most this many states (a uniform sample).")] = 20_000,
     seed: Annotated[int, typer.Option(help="Seed of the sample of states.")] = 0,
@@ -41,14 +45,21 @@ def bound(
     k = result["num_subsystems"]
     eps, eta, gamma, sigma = result["eps"], result["eta"], result["gamma"], result["sigma"]
     per = Table(title=f"Theorem 1 for composite {digest[:12]} on {data} ({result['num_states']} states)")
-    per.caption = ("eps_i: max ||P_i - P_i,theta||; eta_i: max ||grad H_i - grad H_i,theta||; "
-                   "gamma_ij: max ||(C_ij - Cphi_ij) grad H_j||; sigma_ij: ||Cphi_ij||_2; sums over j != i")
+    per.caption = (
+        "eps_i: max ||P_i - P_i,theta||; eta_i: max ||grad H_i - grad H_i,theta||; "
+        "gamma_ij: max ||(C_ij - Cphi_ij) grad H_j||; sigma_ij: ||Cphi_ij||_2; sums over j != i"
+    )
     for c in ("subsystem", "eps_i", "eta_i", "sum_j gamma_ij", "sum_j sigma_ij eta_j"):
         per.add_column(c, justify="right", no_wrap=True)
     for i in range(k):
         others = [j for j in range(k) if j != i]
-        per.add_row(str(i + 1), f"{eps[i]:.3e}", f"{eta[i]:.3e}", f"{sum(gamma[i][j] for j in others):.3e}",
-                    f"{sum(sigma[i][j] * eta[j] for j in others):.3e}")
+        per.add_row(
+            str(i + 1),
+            f"{eps[i]:.3e}",
+            f"{eta[i]:.3e}",
+            f"{sum(gamma[i][j] for j in others):.3e}",
+            f"{sum(sigma[i][j] * eta[j] for j in others):.3e}",
+        )
     out = stdout_console()
     out.print(per)
     summary = Table(title="composite vector field error ||P_c - P_c,theta||")

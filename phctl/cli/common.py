@@ -9,20 +9,25 @@ from __future__ import annotations
 import contextlib
 import functools
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from ..errors import InvalidInputError
 
 StoreOption = Annotated[
-    Optional[Path],
+    Path | None,
     typer.Option("--store", help="Store directory [default: $PHCTL_STORE, else ./.phctl].", show_default=False),
 ]
-NameOption = Annotated[Optional[str], typer.Option("--name", help="Also name the new object (a ref in the store).")]
-X64Option = Annotated[bool, typer.Option(
-    "--x64", help="Compute in float64 (jax_enable_x64): slower, for precision float32 cannot resolve. "
-    "Float64 models switch it on by themselves.")]
+NameOption = Annotated[str | None, typer.Option("--name", help="Also name the new object (a ref in the store).")]
+X64Option = Annotated[
+    bool,
+    typer.Option(
+        "--x64",
+        help="Compute in float64 (jax_enable_x64): slower, for precision float32 cannot resolve. "
+        "Float64 models switch it on by themselves.",
+    ),
+]
 
 
 def stderr_console():
@@ -153,7 +158,9 @@ def load_coupling(path: Path):
         else:
             raise InvalidInputError(f"{path}: sparse format {fmt!r} is not supported; save it as coo, csr or csc")
     except KeyError as e:
-        raise InvalidInputError(f"{path}: not a scipy.sparse .npz (missing {e}); save with scipy.sparse.save_npz") from None
+        raise InvalidInputError(
+            f"{path}: not a scipy.sparse .npz (missing {e}); save with scipy.sparse.save_npz"
+        ) from None
     if len(shape) != 2 or data.dtype.kind not in "fiub":
         raise InvalidInputError(f"{path}: expected a 2-D real sparse matrix")
     rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
@@ -173,8 +180,14 @@ def save_coupling(path: Path, C) -> None:
         with open(tmp, "wb") as f:
             if path.suffix == ".npz":
                 sc = C if isinstance(C, SparseCoupling) else SparseCoupling.from_dense(C)
-                np.savez(f, format=np.array(b"coo"), shape=np.array(sc.shape), row=np.asarray(sc.rows, np.int32),
-                         col=np.asarray(sc.cols, np.int32), data=np.asarray(sc.vals, np.float64))
+                np.savez(
+                    f,
+                    format=np.array(b"coo"),
+                    shape=np.array(sc.shape),
+                    row=np.asarray(sc.rows, np.int32),
+                    col=np.asarray(sc.cols, np.int32),
+                    data=np.asarray(sc.vals, np.float64),
+                )
             else:
                 np.save(f, C.to_dense() if isinstance(C, SparseCoupling) else np.asarray(C))
 
@@ -378,7 +391,7 @@ def resolve_spec(spec: Path | None, items: list[str] | None, coupling, key: str)
     out = []
     for n, entry in enumerate(entries, start=1):
         if not isinstance(entry, dict) or not isinstance(entry.get(key), str):
-            raise InvalidInputError(f"{spec}: [[subsystem]] number {n} needs {key} = \"...\"")
+            raise InvalidInputError(f'{spec}: [[subsystem]] number {n} needs {key} = "..."')
         count = entry.get("count", 1)
         if not isinstance(count, int) or count < 1:
             raise InvalidInputError(f"{spec}: [[subsystem]] number {n} has count {count!r}; need an integer >= 1")
@@ -391,7 +404,7 @@ def resolve_spec(spec: Path | None, items: list[str] | None, coupling, key: str)
 
         return out, chain_coupling(len(out), sparse=True)
     if not isinstance(C, str):
-        raise InvalidInputError(f"{spec}: coupling must be \"chain\" or the path of a .npy / .npz file")
+        raise InvalidInputError(f'{spec}: coupling must be "chain" or the path of a .npy / .npz file')
     return out, (spec.parent / C)
 
 

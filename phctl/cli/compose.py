@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -11,14 +11,29 @@ from .common import NameOption, StoreOption, check_name_early, emit, note, warn
 
 
 def compose(
-    refs: Annotated[Optional[list[str]], typer.Argument(help="Submodels, in the order of the composite state.")] = None,
-    coupling: Annotated[Optional[Path], typer.Option("--coupling", help="Composition matrix C: dense .npy or sparse .npz; skew-symmetric, zero diagonal blocks.")] = None,
-    spec: Annotated[Optional[Path], typer.Option("--spec", help="A system file (TOML) listing models with counts and the coupling.")] = None,
-    data: Annotated[Optional[Path], typer.Option("--data", help="Composite data to check which inputs are driven.")] = None,
+    refs: Annotated[list[str] | None, typer.Argument(help="Submodels, in the order of the composite state.")] = None,
+    coupling: Annotated[
+        Path | None,
+        typer.Option(
+            "--coupling", help="Composition matrix C: dense .npy or sparse .npz; skew-symmetric, zero diagonal blocks."
+        ),
+    ] = None,
+    spec: Annotated[
+        Path | None, typer.Option("--spec", help="A system file (TOML) listing models with counts and the coupling.")
+    ] = None,
+    data: Annotated[
+        Path | None, typer.Option("--data", help="Composite data to check which inputs are driven.")
+    ] = None,
     name: NameOption = None,
     store: StoreOption = None,
-    x64: Annotated[bool, typer.Option("--x64", help="Accepted for uniform pipelines: a composite has no dtype of its "
-                                      "own (it computes in float64 when a submodel is float64, or under --x64).")] = False,
+    x64: Annotated[
+        bool,
+        typer.Option(
+            "--x64",
+            help="Accepted for uniform pipelines: a composite has no dtype of its "
+            "own (it computes in float64 when a submodel is float64, or under --x64).",
+        ),
+    ] = False,
 ) -> None:
     """Compose submodels with a known C; the last stdout line is the composite's hash."""
     from .common import resolve_spec
@@ -67,6 +82,8 @@ def _compose(st, refs, C, data, name) -> str:
     upper = json.dumps(coupling_to_json(C)["upper"]).encode()
     provenance = {"coupling_source": "given", "coupling_sha256": hashlib.sha256(upper).hexdigest()}
     digest = store_composite(st, hashes, C, provenance, name)
-    note(f"composed {len(hashes)} submodels ({len(set(hashes))} distinct) into a {C.shape[0]}-dimensional model"
-         + (f"; named {name}" if name else ""))
+    note(
+        f"composed {len(hashes)} submodels ({len(set(hashes))} distinct) into a {C.shape[0]}-dimensional model"
+        + (f"; named {name}" if name else "")
+    )
     return digest

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -21,22 +21,38 @@ _ROWS = [
 def rollout(
     ref: Annotated[str, typer.Argument(help="A model: name, hash or hash prefix.")],
     data: Annotated[Path, typer.Option("--data", help="Trajectories to predict (their initial states and controls).")],
-    out: Annotated[Optional[Path], typer.Option("--out", help="Write predicted trajectories here (HDF5, same schema).")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Write predicted trajectories here (HDF5, same schema).")
+    ] = None,
     json_output: Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of a table.")] = False,
-    plot: Annotated[Optional[Path], typer.Option("--plot", help="Draw predicted against true states over time "
-                                                 "(.png, .pdf or .svg; needs matplotlib: phctl[plot]).")] = None,
-    plot_trajectory: Annotated[Optional[int], typer.Option("--plot-trajectory", help="Which trajectory --plot draws "
-                                                           "(0-based index into the file) [default: 0].")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(
+            "--plot",
+            help="Draw predicted against true states over time (.png, .pdf or .svg; needs matplotlib: phctl[plot]).",
+        ),
+    ] = None,
+    plot_trajectory: Annotated[
+        int | None,
+        typer.Option(
+            "--plot-trajectory", help="Which trajectory --plot draws (0-based index into the file) [default: 0]."
+        ),
+    ] = None,
     store: StoreOption = None,
     x64: X64Option = False,
-    devices: Annotated[Optional[str], typer.Option(help="Share the trajectories out over N devices (or 'all'); "
-                                                   "on a CPU-only host the cores become devices.")] = None,
+    devices: Annotated[
+        str | None,
+        typer.Option(
+            help="Share the trajectories out over N devices (or 'all'); on a CPU-only host the cores become devices."
+        ),
+    ] = None,
 ) -> None:
     """Roll a model out from each initial state under the dataset's controls."""
     import json
 
-    digest, header, metrics = run_rollout(ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store,
-                                          x64=x64, devices=devices)
+    digest, header, metrics = run_rollout(
+        ref, data, out=out, plot=plot, plot_trajectory=plot_trajectory, store=store, x64=x64, devices=devices
+    )
     result = {"model": digest, "data": str(data), **metrics}
     if json_output:
         emit(json.dumps(result))
@@ -94,8 +110,10 @@ def _rollout(st, digest, traj, data, out, plot, plot_trajectory, x64, devices):
     if plot is not None and not 0 <= k_plot < traj.num_trajectories:
         from ..errors import InvalidInputError
 
-        raise InvalidInputError(f"--plot-trajectory {k_plot} is out of range: {data} holds "
-                                f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})")
+        raise InvalidInputError(
+            f"--plot-trajectory {k_plot} is out of range: {data} holds "
+            f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})"
+        )
     header = read_header(st, digest)
     subs = header["submodels"] if header["kind"] == "composite" else [digest]
     cdims = tuple(m.control_dim for m in model.subsystems) if isinstance(model, Composite) else (model.control_dim,)
@@ -114,13 +132,23 @@ def _rollout(st, digest, traj, data, out, plot, plot_trajectory, x64, devices):
         from ..io.hdf5 import write_trajectories
 
         dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
-        write_trajectories(out, Trajectories(predicted, traj.controls, traj.dt),
-                           system={"kind": "phctl-model", "hash": digest}, subsystem_state_dims=list(dims))
+        write_trajectories(
+            out,
+            Trajectories(predicted, traj.controls, traj.dt),
+            system={"kind": "phctl-model", "hash": digest},
+            subsystem_state_dims=list(dims),
+        )
     if plot is not None:
         from ..plot import plot_rollout
 
         groups = list(model.state_dims) if isinstance(model, Composite) else None
-        plot_rollout(plot, traj.states[k_plot], predicted[k_plot], traj.dt, groups=groups,
-                     title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
-                           "true (black) and predicted (dashed)")
+        plot_rollout(
+            plot,
+            traj.states[k_plot],
+            predicted[k_plot],
+            traj.dt,
+            groups=groups,
+            title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
+            "true (black) and predicted (dashed)",
+        )
     return digest, header, metrics

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -41,21 +41,35 @@ def _expand(specs: list[str]) -> list[str]:
 def simulate(
     out: Annotated[Path, typer.Argument(help="Output HDF5 file.")],
     subsystem: Annotated[
-        Optional[list[str]],
-        typer.Option("--subsystem", "-s", help="KIND:param=value,... e.g. 'spring-mass-damper:m=1,k=1.2,b=1.7'; "
-                     "prefix 'N*' for N copies. Repeat for a composite."),
+        list[str] | None,
+        typer.Option(
+            "--subsystem",
+            "-s",
+            help="KIND:param=value,... e.g. 'spring-mass-damper:m=1,k=1.2,b=1.7'; "
+            "prefix 'N*' for N copies. Repeat for a composite.",
+        ),
     ] = None,
-    spec: Annotated[Optional[Path], typer.Option("--spec", help="A system file (TOML) listing subsystems with counts and the coupling.")] = None,
-    coupling: Annotated[Optional[Path], typer.Option(help="Composition matrix C (.npy), needed for several subsystems.")] = None,
+    spec: Annotated[
+        Path | None,
+        typer.Option("--spec", help="A system file (TOML) listing subsystems with counts and the coupling."),
+    ] = None,
+    coupling: Annotated[
+        Path | None, typer.Option(help="Composition matrix C (.npy), needed for several subsystems.")
+    ] = None,
     trajectories: Annotated[int, typer.Option(help="Number of trajectories N.")] = 100,
     steps: Annotated[int, typer.Option(help="Steps per trajectory T.")] = 500,
     dt: Annotated[float, typer.Option(help="Time step in seconds.")] = 0.01,
-    control: Annotated[str, typer.Option(help="none, or sine: u = A sin(w t + phi), A~U(0,1), w~U(0.5,3), phi~U(0,2pi).")] = "none",
-    control_on: Annotated[Optional[str], typer.Option(help="1-based subsystems whose inputs are driven, e.g. '2,5' [default: all].")] = None,
+    control: Annotated[
+        str, typer.Option(help="none, or sine: u = A sin(w t + phi), A~U(0,1), w~U(0.5,3), phi~U(0,2pi).")
+    ] = "none",
+    control_on: Annotated[
+        str | None, typer.Option(help="1-based subsystems whose inputs are driven, e.g. '2,5' [default: all].")
+    ] = None,
     x0_range: Annotated[float, typer.Option(help="Initial states uniform in [-r, r]^n.")] = 1.0,
     seed: Annotated[int, typer.Option(help="Seed of initial states and control parameters.")] = 0,
-    x64: Annotated[bool, typer.Option("--x64", help="Accepted for uniform pipelines: simulate always computes "
-                                      "and writes float64.")] = False,
+    x64: Annotated[
+        bool, typer.Option("--x64", help="Accepted for uniform pipelines: simulate always computes and writes float64.")
+    ] = False,
 ) -> None:
     """Simulate a true system with RK4 (in float64) and write the trajectories."""
     from .common import resolve_spec
@@ -100,6 +114,7 @@ def simulate(
 
     from ..io.hdf5 import write_trajectories
 
-    write_trajectories(out, data, system=describe_system(system),
-                       subsystem_state_dims=[s.state_dim for s in systems], seed=seed)
+    write_trajectories(
+        out, data, system=describe_system(system), subsystem_state_dims=[s.state_dim for s in systems], seed=seed
+    )
     note(f"wrote {out}: {trajectories} trajectories x {steps} steps of a {system.state_dim}-dimensional system")

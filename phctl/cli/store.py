@@ -93,15 +93,19 @@ def describe_energy_model(header: dict) -> str:
     from ..io.models import LEGACY_CONFIG
 
     c = {**LEGACY_CONFIG, **header["config"]}
-    line = (f"R: {c['dissipation']} on {c['dissipation_on']}{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
-            f"H: {c['hamiltonian']}; G on {c['input_on']}")
+    line = (
+        f"R: {c['dissipation']} on {c['dissipation_on']}{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
+        f"H: {c['hamiltonian']}; G on {c['input_on']}"
+    )
     ident = header.get("provenance", {}).get("identifiability")
     if ident is None:
         return line + "; identifiability not checked (trained before phctl checked it)"
     if ident["free_directions"] == 0:
         return line + "; energy identifiable to first order"
-    return line + (f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order "
-                   "(retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable)")
+    return line + (
+        f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order "
+        "(retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable)"
+    )
 
 
 @app.command("verify")

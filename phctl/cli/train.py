@@ -4,65 +4,124 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from ..errors import UsageError
-from .common import (NameOption, StoreOption, X64Option, check_name_early, emit, native_stdout_to_stderr, note, warn,
-                     with_precision)
+from .common import (
+    NameOption,
+    StoreOption,
+    X64Option,
+    check_name_early,
+    emit,
+    native_stdout_to_stderr,
+    note,
+    warn,
+    with_precision,
+)
 
 
 def train(
     data: Annotated[Path, typer.Option("--data", help="Training trajectories (HDF5).")],
-    test: Annotated[Optional[Path], typer.Option("--test", help="Held-out trajectories: evaluated at the end and recorded.")] = None,
+    test: Annotated[
+        Path | None, typer.Option("--test", help="Held-out trajectories: evaluated at the end and recorded.")
+    ] = None,
     steps: Annotated[int, typer.Option(help="Optimiser steps.")] = 20_000,
     batch_size: Annotated[int, typer.Option(help="Transitions per minibatch.")] = 32,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and minibatches.")] = 0,
-    schedule: Annotated[str, typer.Option(help="Learning rate: cosine (from --lr down to 0) or constant (the paper's).")] = "cosine",
+    schedule: Annotated[
+        str, typer.Option(help="Learning rate: cosine (from --lr down to 0) or constant (the paper's).")
+    ] = "cosine",
     eval_every: Annotated[int, typer.Option(help="Also evaluate --test every N steps (0: only at the end).")] = 0,
     width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
     depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
     activation: Annotated[str, typer.Option(help="tanh, softplus, relu or gelu.")] = "tanh",
     dissipation: Annotated[str, typer.Option(help="R(x): mlp, constant or none.")] = "mlp",
     input_matrix: Annotated[str, typer.Option("--input", help="G(x): constant, mlp or none.")] = "constant",
-    structure: Annotated[str, typer.Option(help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)).")] = "canonical",
-    structure_file: Annotated[Optional[Path], typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")] = None,
-    dissipation_on: Annotated[Optional[str], typer.Option(
-        help="Coordinates R acts on: momenta (the p of each (q, p) pair), all (the paper's choice), or 0-based "
-        "state indices like 1,3; R's other rows and columns are zero. Default: momenta; all with --structure-file.",
-        show_default=False)] = None,
-    dissipation_diagonal: Annotated[bool, typer.Option(
-        "--dissipation-diagonal", help="R diagonal: each coordinate's losses separate (e.g. a DC motor's).")] = False,
-    hamiltonian: Annotated[str, typer.Option(
-        help="H: general (one MLP of x) or separable (V(q) + T(p), two MLPs; with --structure-file: first half "
-        "of the state, second half).")] = "general",
-    input_on: Annotated[str, typer.Option(
-        help="Coordinates G's inputs act on: all, momenta or state indices like 1,3.")] = "all",
+    structure: Annotated[
+        str, typer.Option(help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)).")
+    ] = "canonical",
+    structure_file: Annotated[
+        Path | None, typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")
+    ] = None,
+    dissipation_on: Annotated[
+        str | None,
+        typer.Option(
+            help="Coordinates R acts on: momenta (the p of each (q, p) pair), all (the paper's choice), or 0-based "
+            "state indices like 1,3; R's other rows and columns are zero. Default: momenta; all with --structure-file.",
+            show_default=False,
+        ),
+    ] = None,
+    dissipation_diagonal: Annotated[
+        bool,
+        typer.Option(
+            "--dissipation-diagonal", help="R diagonal: each coordinate's losses separate (e.g. a DC motor's)."
+        ),
+    ] = False,
+    hamiltonian: Annotated[
+        str,
+        typer.Option(
+            help="H: general (one MLP of x) or separable (V(q) + T(p), two MLPs; with --structure-file: first half "
+            "of the state, second half)."
+        ),
+    ] = "general",
+    input_on: Annotated[
+        str, typer.Option(help="Coordinates G's inputs act on: all, momenta or state indices like 1,3.")
+    ] = "all",
     checkpoint_every: Annotated[int, typer.Option(help="Save a checkpoint in the store every N steps (0: never).")] = 0,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue from this run's checkpoint, if there is one.")] = False,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue from this run's checkpoint, if there is one.")
+    ] = False,
     name: NameOption = None,
     store: StoreOption = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     x64: X64Option = False,
-    seeds: Annotated[Optional[str], typer.Option(help="Train an ensemble in one program, one model per seed: '0-9' or '1,4,7'. "
-                                                 "Each model equals its --seed run bit for bit; --name NAME names them NAME-SEED.")] = None,
-    vectorize: Annotated[bool, typer.Option("--vectorize", help="With --seeds: one vmapped computation for all members "
-                                            "(faster; each differs from its --seed run by float32 rounding).")] = False,
-    devices: Annotated[Optional[str], typer.Option(help="Devices to use, N or 'all': --seeds members are shared out among them, "
-                                                   "a single model's minibatches are split (equal up to float32 rounding). "
-                                                   "On a CPU-only host the cores become devices. [default: one; for --seeds "
-                                                   "without --vectorize, one per member up to the device or core count]")] = None,
-    distributed: Annotated[bool, typer.Option("--distributed", help="Join a multi-host run (one process per host, e.g. "
-                                              "'srun phctl train --distributed ...'); --devices then counts every host's "
-                                              "devices [default: all]. Process 0 writes the store.")] = False,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            help="Train an ensemble in one program, one model per seed: '0-9' or '1,4,7'. "
+            "Each model equals its --seed run bit for bit; --name NAME names them NAME-SEED."
+        ),
+    ] = None,
+    vectorize: Annotated[
+        bool,
+        typer.Option(
+            "--vectorize",
+            help="With --seeds: one vmapped computation for all members "
+            "(faster; each differs from its --seed run by float32 rounding).",
+        ),
+    ] = False,
+    devices: Annotated[
+        str | None,
+        typer.Option(
+            help="Devices to use, N or 'all': --seeds members are shared out among them, "
+            "a single model's minibatches are split (equal up to float32 rounding). "
+            "On a CPU-only host the cores become devices. [default: one; for --seeds "
+            "without --vectorize, one per member up to the device or core count]"
+        ),
+    ] = None,
+    distributed: Annotated[
+        bool,
+        typer.Option(
+            "--distributed",
+            help="Join a multi-host run (one process per host, e.g. "
+            "'srun phctl train --distributed ...'); --devices then counts every host's "
+            "devices [default: all]. Process 0 writes the store.",
+        ),
+    ] = False,
 ) -> None:
     """Train a port-Hamiltonian neural network; the last stdout line is its hash (one line per seed with --seeds)."""
     seed_list = parse_seeds(seeds) if seeds is not None else None
     if vectorize and seed_list is None:
         raise UsageError("--vectorize needs --seeds")
-    from ..parallel import core_count, request_devices, request_one_thread_for_small_steps  # imports jax: after the checks
+    from ..parallel import (
+        core_count,
+        request_devices,
+        request_one_thread_for_small_steps,
+    )  # imports jax: after the checks
+
     if distributed:
         from ..parallel import start_distributed
 
@@ -83,13 +142,34 @@ def train(
         request_one_thread_for_small_steps(batch_size * (len(seed_list) if vectorize else 1))
     with native_stdout_to_stderr() if distributed else contextlib.nullcontext():
         results = train_models(
-            data, test=test, steps=steps, batch_size=batch_size, lr=lr, seeds=[seed] if seed_list is None else seed_list,
-            ensemble=seed_list is not None, vectorize=vectorize, devices=devices, schedule=schedule,
-            eval_every=eval_every, width=width, depth=depth, activation=activation, dissipation=dissipation,
-            input_matrix=input_matrix, structure=structure, structure_file=structure_file,
+            data,
+            test=test,
+            steps=steps,
+            batch_size=batch_size,
+            lr=lr,
+            seeds=[seed] if seed_list is None else seed_list,
+            ensemble=seed_list is not None,
+            vectorize=vectorize,
+            devices=devices,
+            schedule=schedule,
+            eval_every=eval_every,
+            width=width,
+            depth=depth,
+            activation=activation,
+            dissipation=dissipation,
+            input_matrix=input_matrix,
+            structure=structure,
+            structure_file=structure_file,
             dissipation_on="auto" if dissipation_on is None else dissipation_on,
-            dissipation_diagonal=dissipation_diagonal, hamiltonian=hamiltonian, input_on=input_on, name=name, store=store,
-            quiet=quiet, checkpoint_every=checkpoint_every, resume=resume, x64=x64,
+            dissipation_diagonal=dissipation_diagonal,
+            hamiltonian=hamiltonian,
+            input_on=input_on,
+            name=name,
+            store=store,
+            quiet=quiet,
+            checkpoint_every=checkpoint_every,
+            resume=resume,
+            x64=x64,
         )
     for digest, _ in results:  # empty on the processes of a multi-host run other than process 0
         emit(digest)
@@ -127,11 +207,37 @@ def run_train(data: Path, *, seed=0, **kwargs) -> tuple[str, dict]:
 
 
 @with_precision
-def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=False, devices=None, test=None, steps=20_000,
-                 batch_size=32, lr=1e-3, schedule="cosine", eval_every=0, width=32, depth=2, activation="tanh",
-                 dissipation="mlp", input_matrix="constant", structure="canonical", structure_file=None,
-                 dissipation_on="auto", dissipation_diagonal=False, hamiltonian="general", input_on="all", name=None,
-                 store=None, quiet=False, checkpoint_every=0, resume=False, x64=False) -> list[tuple[str, dict]]:
+def train_models(
+    data: Path,
+    *,
+    seeds: list[int],
+    ensemble=False,
+    vectorize=False,
+    devices=None,
+    test=None,
+    steps=20_000,
+    batch_size=32,
+    lr=1e-3,
+    schedule="cosine",
+    eval_every=0,
+    width=32,
+    depth=2,
+    activation="tanh",
+    dissipation="mlp",
+    input_matrix="constant",
+    structure="canonical",
+    structure_file=None,
+    dissipation_on="auto",
+    dissipation_diagonal=False,
+    hamiltonian="general",
+    input_on="all",
+    name=None,
+    store=None,
+    quiet=False,
+    checkpoint_every=0,
+    resume=False,
+    x64=False,
+) -> list[tuple[str, dict]]:
     """Train one model per seed (as an ensemble in one program if ``ensemble``), store and
     optionally name them; returns (hash, provenance) per seed."""
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
@@ -148,10 +254,18 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
     test_data = read_trajectories(test) if test is not None else None
     J = load_matrix(structure_file, "structure") if structure_file is not None else None
     config = PHNNConfig(
-        state_dim=train_data.state_dim, control_dim=train_data.control_dim, width=width, depth=depth,
-        activation=activation, dissipation=dissipation, input=input_matrix,
-        structure="custom" if J is not None else structure, hamiltonian=hamiltonian, dissipation_on=dissipation_on,
-        dissipation_diagonal=dissipation_diagonal, input_on=input_on,
+        state_dim=train_data.state_dim,
+        control_dim=train_data.control_dim,
+        width=width,
+        depth=depth,
+        activation=activation,
+        dissipation=dissipation,
+        input=input_matrix,
+        structure="custom" if J is not None else structure,
+        hamiltonian=hamiltonian,
+        dissipation_on=dissipation_on,
+        dissipation_diagonal=dissipation_diagonal,
+        input_on=input_on,
     )
     st = open_store(store)
 
@@ -163,10 +277,9 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
 
     from ..io.models import encode_phnn
     from ..metrics import identity_one_step_error, one_step_error
+    from ..parallel import device_mesh
     from ..training import init_model
     from ..training import train as fit
-
-    from ..parallel import device_mesh
 
     if devices == "auto":
         import jax
@@ -174,8 +287,10 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
         devices = min(len(jax.devices()), len(seeds))
     mesh = device_mesh(devices)
     if mesh is not None and not ensemble and mesh.devices.flat[0].platform == "cpu":
-        warn("on a CPU, one model's minibatches split over devices train slower than on one device (every "
-             "step waits for a cross-device sum); there --devices pays off for --seeds ensembles")
+        warn(
+            "on a CPU, one model's minibatches split over devices train slower than on one device (every "
+            "step waits for a cross-device sum); there --devices pays off for --seeds ensembles"
+        )
     model = init_model(config, seed, J=J)
     if test_data is not None:
         check_data_matches(model, test_data, test)
@@ -197,10 +312,15 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
         determinants["seeds"] = list(seeds)
         if vectorize:
             determinants["vectorized_on_devices"] = 1 if mesh is None else mesh.size
-    key = checkpoint_key(data=train_data.content_hash(), config=config.to_json(), options=options.to_json(),
-                         structure=None if J is None else J.tolist(),
-                         test=None if test_data is None else test_data.content_hash(), eval_every=eval_every,
-                         **determinants)
+    key = checkpoint_key(
+        data=train_data.content_hash(),
+        config=config.to_json(),
+        options=options.to_json(),
+        structure=None if J is None else J.tolist(),
+        test=None if test_data is None else test_data.content_hash(),
+        eval_every=eval_every,
+        **determinants,
+    )
     models = [model] + [init_model(config, s, J=J) for s in seeds[1:]] if ensemble else [model]
     like = initial_ensemble_state(models, options) if ensemble else initial_state(model, options)
     state = load_checkpoint(st, key, like) if resume else None
@@ -217,13 +337,37 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
         if ensemble:
             from ..training import train_ensemble
 
-            results = train_ensemble(models, (x, u, xn), train_data.dt, options, seeds, evaluate=evaluate,
-                                     eval_every=eval_every, on_block=on_block, mesh=mesh, vectorize=vectorize,
-                                     resume=state, checkpoint_every=checkpoint_every, on_checkpoint=save)
+            results = train_ensemble(
+                models,
+                (x, u, xn),
+                train_data.dt,
+                options,
+                seeds,
+                evaluate=evaluate,
+                eval_every=eval_every,
+                on_block=on_block,
+                mesh=mesh,
+                vectorize=vectorize,
+                resume=state,
+                checkpoint_every=checkpoint_every,
+                on_checkpoint=save,
+            )
         else:
-            results = [fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, eval_every=eval_every,
-                           on_block=on_block, resume=state, checkpoint_every=checkpoint_every,
-                           on_checkpoint=save, mesh=mesh)]
+            results = [
+                fit(
+                    model,
+                    (x, u, xn),
+                    train_data.dt,
+                    options,
+                    evaluate=evaluate,
+                    eval_every=eval_every,
+                    on_block=on_block,
+                    resume=state,
+                    checkpoint_every=checkpoint_every,
+                    on_checkpoint=save,
+                    mesh=mesh,
+                )
+            ]
     elapsed = time.perf_counter() - start
     # What could make a model differ from its plain --seed run is recorded (and so changes its hash).
     extra = {}
@@ -232,8 +376,9 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
     if mesh is not None and not ensemble:
         extra["minibatch_split_over_devices"] = mesh.size
 
-    states_c, controls_c = as_compute_dtype(train_data.states, train_data.controls_or_zeros(config.control_dim),
-                                            x64=x64)
+    states_c, controls_c = as_compute_dtype(
+        train_data.states, train_data.controls_or_zeros(config.control_dim), x64=x64
+    )
     states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
     dt_c = jnp.asarray(train_data.dt, states_c.dtype)
     base = {
@@ -285,19 +430,25 @@ def train_models(data: Path, *, seeds: list[int], ensemble=False, vectorize=Fals
     if not worst[0].identifiable:
         warn(identifiability_warning(*worst))
     if ensemble:
-        note(f"trained {len(seeds)} models of {options.steps} steps in {elapsed:.1f} s in one program"
-             + (f" on {mesh.size} devices" if mesh is not None else "")
-             + (f"; named {names[0]} .. {names[-1]}" if name else ""))
+        note(
+            f"trained {len(seeds)} models of {options.steps} steps in {elapsed:.1f} s in one program"
+            + (f" on {mesh.size} devices" if mesh is not None else "")
+            + (f"; named {names[0]} .. {names[-1]}" if name else "")
+        )
     return out
 
 
 def identifiability_warning(identifiability, fix: dict | None) -> str:
     """One line: how many directions the energy is free in, and the flags that would pin it."""
-    line = (f"the learned energy is not identifiable from this part's data: {identifiability.free_directions} "
-            "free direction(s) of (H, R) fit it equally at first order, so composites built on it can be wrong")
+    line = (
+        f"the learned energy is not identifiable from this part's data: {identifiability.free_directions} "
+        "free direction(s) of (H, R) fit it equally at first order, so composites built on it can be wrong"
+    )
     if fix is None:
         return line + "; restrict R (--dissipation-on, --dissipation-diagonal) or H (--hamiltonian separable)"
-    flags = " ".join(f"--{k.replace('_', '-')}" if v is True else f"--{k.replace('_', '-')} {v}" for k, v in fix.items())
+    flags = " ".join(
+        f"--{k.replace('_', '-')}" if v is True else f"--{k.replace('_', '-')} {v}" for k, v in fix.items()
+    )
     return line + f"; retrain with {flags}"
 
 
@@ -315,8 +466,13 @@ class _progress:
         from .common import stderr_console
 
         self.progress = Progress(
-            TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(), console=stderr_console(), transient=False,
+            TextColumn("training"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(),
+            console=stderr_console(),
+            transient=False,
         )
         self.progress.__enter__()
         self.task = self.progress.add_task("train", total=self.total, completed=self.start, info="compiling")

@@ -37,9 +37,16 @@ def bundle_bytes(store: Store, digests: list[str], names: dict[str, str]) -> byt
         header = read_header(store, d)  # a damaged object is refused here, not shipped
         gone = [s for s in header.get("submodels", []) if s not in objects]
         if gone:
-            raise StoreDamagedError(f"composite {d[:12]} uses submodel {gone[0][:12]}, which is missing from "
-                                    f"{store.root}; run 'phctl store verify'")
-    manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "objects": objects, "names": dict(sorted(names.items()))}
+            raise StoreDamagedError(
+                f"composite {d[:12]} uses submodel {gone[0][:12]}, which is missing from "
+                f"{store.root}; run 'phctl store verify'"
+            )
+    manifest = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "objects": objects,
+        "names": dict(sorted(names.items())),
+    }
     out = io.BytesIO()
     with tarfile.open(fileobj=out, mode="w", format=tarfile.PAX_FORMAT) as tar:
         _add(tar, MANIFEST, json.dumps(manifest, indent=1, sort_keys=True).encode() + b"\n")
@@ -56,6 +63,7 @@ def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
 
 def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, str]]:
     """(hash -> object bytes, name -> hash) of a bundle, checked as the module docstring says."""
+
     def bad(why: str) -> InvalidInputError:
         return InvalidInputError(f"{source} is not a usable phctl bundle: {why}")
 
@@ -69,14 +77,17 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
         raise bad(f"not a readable tar archive ({e})") from None
     try:
         manifest = json.loads(files[MANIFEST])
-        assert isinstance(manifest, dict) and manifest.get("format") == FORMAT
+        assert isinstance(manifest, dict)
+        assert manifest.get("format") == FORMAT
         version = int(manifest.get("format_version", 0))
         hashes, names = list(manifest["objects"]), dict(manifest["names"])
     except (ValueError, KeyError, TypeError, AssertionError):
         raise bad(f"{MANIFEST} is not a phctl bundle manifest") from None
     if version > FORMAT_VERSION:
-        raise VersionError(f"{source} has bundle format version {version}, newer than this phctl reads "
-                           f"({FORMAT_VERSION}); upgrade phctl")
+        raise VersionError(
+            f"{source} has bundle format version {version}, newer than this phctl reads "
+            f"({FORMAT_VERSION}); upgrade phctl"
+        )
     objects = {}
     for d in hashes:
         if not isinstance(d, str) or not _HASH.fullmatch(d):

@@ -36,8 +36,15 @@ def save_checkpoint(store: Store, key: str, state) -> None:
 
     buf = io.BytesIO()
     eqx.tree_serialise_leaves(buf, (state.params, state.opt_state))
-    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "key": key, "step": state.step,
-              "history": state.history, "pending_losses": state.pending_losses, "phctl_version": __version__}
+    header = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "key": key,
+        "step": state.step,
+        "history": state.history,
+        "pending_losses": state.pending_losses,
+        "phctl_version": __version__,
+    }
     path = _path(store, key)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(path, json.dumps(header, sort_keys=True).encode() + b"\n" + buf.getvalue())

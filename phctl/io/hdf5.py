@@ -65,7 +65,10 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
             states = _numeric(path, "states", f["states"])
             N, T1, n = states.shape
             if N < 1 or T1 < 2 or n < 1:
-                _fail(path, f"'states' has shape {states.shape}; need N >= 1 trajectories of T+1 >= 2 states of dimension >= 1")
+                _fail(
+                    path,
+                    f"'states' has shape {states.shape}; need N >= 1 trajectories of T+1 >= 2 states of dimension >= 1",
+                )
             controls = None
             if "controls" in f:
                 if not isinstance(f["controls"], h5py.Dataset):
@@ -110,8 +113,14 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
     return Trajectories(states=states, controls=controls, dt=dt, meta=meta)
 
 
-def write_trajectories(path: str | os.PathLike, data: Trajectories, *, system: dict | None = None,
-                       subsystem_state_dims=None, seed: int | None = None) -> None:
+def write_trajectories(
+    path: str | os.PathLike,
+    data: Trajectories,
+    *,
+    system: dict | None = None,
+    subsystem_state_dims=None,
+    seed: int | None = None,
+) -> None:
     """Write atomically: a reader never sees a half-written file."""
     import h5py
 

@@ -100,7 +100,8 @@ def encode_composite(submodel_hashes: list[str], C, provenance: dict, state_coup
         import equinox as eqx
 
         header["state_coupling"] = {
-            "width": state_coupling.width, "depth": state_coupling.depth,
+            "width": state_coupling.width,
+            "depth": state_coupling.depth,
             "entries": [[a, b] for a, b in zip(state_coupling.upper_rows, state_coupling.upper_cols)],
             "dtype": str(state_coupling.net.layers[0].weight.dtype),
         }
@@ -128,10 +129,9 @@ def load_model(store: Store, digest: str, _cache: dict | None = None):
     if header.get("kind") == "phnn":
         model = _phnn_from(header, payload, digest)
     elif header.get("kind") == "composite":
-        from ..systems.composite import Composite
-
         from ..systems import SparseCoupling
         from ..systems import coupling_from_json as sparse_from_json
+        from ..systems.composite import Composite
 
         subs = [load_model(store, h, cache) for h in header["submodels"]]
         sc = sparse_from_json(header["coupling"])
@@ -188,9 +188,15 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
 
     spec = header["state_coupling"]
     try:
+
         def build():
-            return StateCoupling(header["coupling"]["shape"][0], spec["entries"], width=spec["width"],
-                                 depth=spec["depth"], key=jax.random.PRNGKey(0))
+            return StateCoupling(
+                header["coupling"]["shape"][0],
+                spec["entries"],
+                width=spec["width"],
+                depth=spec["depth"],
+                key=jax.random.PRNGKey(0),
+            )
 
         return _deserialise(payload, build, spec.get("dtype", "float32"))
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
@@ -209,7 +215,9 @@ def _phnn_from(header: dict, payload: bytes, digest: str):
     try:
         config = PHNNConfig(**{**LEGACY_CONFIG, **header["config"]})
         J = np.zeros((config.state_dim, config.state_dim)) if config.structure == "custom" else None
-        return _deserialise(payload, lambda: PHNN(config, J=J, key=jax.random.PRNGKey(0)), header.get("dtype", "float32"))
+        return _deserialise(
+            payload, lambda: PHNN(config, J=J, key=jax.random.PRNGKey(0)), header.get("dtype", "float32")
+        )
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
         raise StoreDamagedError(f"object {digest[:12]} cannot be decoded as a PHNN ({e})") from None
 

@@ -113,7 +113,9 @@ class Store:
         out = []
         for sub in sorted(self.objects.iterdir()):
             if sub.is_dir() and len(sub.name) == 2:
-                out.extend(sub.name + p.name for p in sorted(sub.iterdir()) if len(p.name) == 62 and not p.name.startswith("."))
+                out.extend(
+                    sub.name + p.name for p in sorted(sub.iterdir()) if len(p.name) == 62 and not p.name.startswith(".")
+                )
         return out
 
     # ---- refs ----------------------------------------------------------

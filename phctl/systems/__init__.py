@@ -79,8 +79,12 @@ def coupling_to_json(C) -> dict:
     import numpy as np
 
     if isinstance(C, Composite):
-        rows, cols, vals, n = (np.asarray(C.coupling_rows), np.asarray(C.coupling_cols),
-                               np.asarray(C.coupling_vals, np.float64), C.state_dim)
+        rows, cols, vals, n = (
+            np.asarray(C.coupling_rows),
+            np.asarray(C.coupling_cols),
+            np.asarray(C.coupling_vals, np.float64),
+            C.state_dim,
+        )
         shape = (n, n)
     elif isinstance(C, SparseCoupling):
         rows, cols, vals, shape = np.asarray(C.rows), np.asarray(C.cols), np.asarray(C.vals, np.float64), C.shape

@@ -40,17 +40,21 @@ class SparseCoupling:
     vals: object
 
     @classmethod
-    def from_dense(cls, C) -> "SparseCoupling":
+    def from_dense(cls, C) -> SparseCoupling:
         C = np.asarray(C)
         rows, cols = np.nonzero(C)
         return cls(tuple(C.shape), rows, cols, C[rows, cols])
 
     @classmethod
-    def from_upper(cls, shape, rows, cols, vals) -> "SparseCoupling":
+    def from_upper(cls, shape, rows, cols, vals) -> SparseCoupling:
         """From the entries above the diagonal; the lower triangle is their negative."""
         rows, cols = np.asarray(rows, int), np.asarray(cols, int)
-        return cls(tuple(shape), np.concatenate([rows, cols]), np.concatenate([cols, rows]),
-                   jnp.concatenate([jnp.asarray(vals), -jnp.asarray(vals)]))
+        return cls(
+            tuple(shape),
+            np.concatenate([rows, cols]),
+            np.concatenate([cols, rows]),
+            jnp.concatenate([jnp.asarray(vals), -jnp.asarray(vals)]),
+        )
 
     def to_dense(self):
         return jnp.zeros(self.shape, jnp.asarray(self.vals).dtype).at[self.rows, self.cols].add(self.vals)
@@ -150,8 +154,11 @@ class Composite(AbstractPortHamiltonian):
     def coupling(self) -> Float[Array, "nc nc"]:
         """The constant C as a dense matrix (for inspection and small systems; the dynamics
         never form it). A state-dependent term is in :meth:`coupling_at`."""
-        return jnp.zeros((self.state_dim, self.state_dim), self.coupling_vals.dtype).at[
-            self.coupling_rows, self.coupling_cols].add(self.coupling_vals)
+        return (
+            jnp.zeros((self.state_dim, self.state_dim), self.coupling_vals.dtype)
+            .at[self.coupling_rows, self.coupling_cols]
+            .add(self.coupling_vals)
+        )
 
     @property
     def state_dims(self) -> tuple[int, ...]:
@@ -169,7 +176,8 @@ class Composite(AbstractPortHamiltonian):
             members = [i for i, a in enumerate(self.assignment) if a == j]
             sidx = np.array([np.arange(so[i], so[i + 1]) for i in members], dtype=np.int32)
             cidx = np.array([np.arange(co[i], co[i + 1]) for i in members], dtype=np.int32).reshape(
-                len(members), model.control_dim)
+                len(members), model.control_dim
+            )
             out.append((model, sidx, cidx))
         return out
 
@@ -188,8 +196,9 @@ class Composite(AbstractPortHamiltonian):
 
     def apply_coupling(self, h, x=None):
         """C(x) h, the constant part as a sparse product (linear in the non-zeros of C)."""
-        out = jax.ops.segment_sum(self.coupling_vals * h[self.coupling_cols], self.coupling_rows,
-                                  num_segments=self.state_dim)
+        out = jax.ops.segment_sum(
+            self.coupling_vals * h[self.coupling_cols], self.coupling_rows, num_segments=self.state_dim
+        )
         if self.state_coupling is not None:
             out = out + self.state_coupling.apply(x, h)
         return out
@@ -229,7 +238,7 @@ class Composite(AbstractPortHamiltonian):
         h = self.grad_hamiltonian(x)
         y = jnp.zeros((self.control_dim,), x.dtype)
         for m, si, ci in self._groups():
-            y = y.at[ci].set(jax.vmap(lambda xi, hi: m.input_matrix(xi).T @ hi)(x[si], h[si]))
+            y = y.at[ci].set(jax.vmap(lambda xi, hi, m=m: m.input_matrix(xi).T @ hi)(x[si], h[si]))
         return y
 
     def power_violation(self, x, u):

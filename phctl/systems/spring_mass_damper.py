@@ -24,7 +24,7 @@ class SpringMassDamper(AbstractPortHamiltonian):
     parameters: ClassVar[dict[str, float]] = {"m": 1.0, "k": 1.0, "b": 0.0}
 
     @classmethod
-    def from_params(cls, params: dict[str, float]) -> "SpringMassDamper":
+    def from_params(cls, params: dict[str, float]) -> SpringMassDamper:
         p = {**cls.parameters, **params}
         if not p["m"] > 0:
             raise InvalidInputError(f"spring-mass-damper needs m > 0, got m={p['m']:g}")
