@@ -60,7 +60,7 @@ def sample_states(states: np.ndarray, controls: np.ndarray, max_points: int = 20
     x = np.asarray(states)[:, :-1].reshape(total, n)
     u = np.asarray(controls).reshape(total, controls.shape[-1])
     if max_points < 1:
-        raise InvalidInputError(f"--max-points must be >= 1, got {max_points}")
+        raise InvalidInputError(f"max_points must be >= 1, got {max_points}", param="max_points")
     if total > max_points:
         idx = np.sort(np.random.default_rng(seed).choice(total, size=max_points, replace=False))
         x, u = x[idx], u[idx]

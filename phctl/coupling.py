@@ -70,7 +70,8 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt: float, block_mask: np.ndarray |
     if N < need:
         raise InvalidInputError(
             f"{N} transition(s) give {N * nc} equations for {len(entries)} unknown entries of C; "
-            f"use --transitions {need} or more, or a --mask / --chain that allows fewer blocks"
+            f"use transitions {need} or more, or a mask / chain that allows fewer blocks",
+            param=("transitions", "mask", "chain"),
         )
     uncoupled = Composite(subsystems, np.zeros((nc, nc)))
     h, drift = _gradients_and_drift(uncoupled, jnp.asarray(x), jnp.asarray(u))
@@ -84,8 +85,9 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt: float, block_mask: np.ndarray |
     coef, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
     if rank < len(entries):
         raise InvalidInputError(
-            f"the {N} transitions determine only {rank} of the {len(entries)} unknown entries of C; "
-            "use more --transitions, or a --mask / --chain that allows fewer blocks"
+            f"the {N} transition(s) determine only {rank} of the {len(entries)} unknown entries of C; "
+            "use more transitions, or a mask / chain that allows fewer blocks",
+            param=("transitions", "mask", "chain"),
         )
     C = np.zeros((nc, nc))
     for (a, b), c in zip(entries, coef):
@@ -98,9 +100,9 @@ def sample_transitions(states: np.ndarray, controls: np.ndarray, count: int, see
     N, T1, n = states.shape
     total = N * (T1 - 1)
     if count < 1:
-        raise InvalidInputError(f"--transitions must be >= 1, got {count}")
+        raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
     if count > total:
-        raise InvalidInputError(f"--transitions {count} exceeds the {total} transitions in the data")
+        raise InvalidInputError(f"transitions {count} exceeds the {total} transitions in the data", param="transitions")
     idx = np.random.default_rng(seed).choice(total, size=count, replace=False)
     i, t = np.divmod(idx, T1 - 1)
     return states[i, t], controls[i, t], states[i, t + 1]
@@ -156,7 +158,7 @@ def fit_coupling(
 ) -> np.ndarray:
     """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default)."""
     if method not in ("rk4", "euler"):
-        raise InvalidInputError(f"--method must be 'rk4' or 'euler', got {method!r}")
+        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
     C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask)
     if method == "rk4":
         C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask)

@@ -9,10 +9,22 @@ from __future__ import annotations
 
 
 class PhctlError(Exception):
-    """Base class: a message saying what is wrong and how to fix it."""
+    """Base class: a message saying what is wrong and how to fix it.
+
+    Arguments:
+        message: one sentence, naming what is wrong and how to fix it.
+        param: the parameter (or parameters) the message names, as the library calls
+            them (``"steps must be >= 1"``, param="steps"). The command line writes each
+            option's flag in place of its first mention (``--steps must be >= 1``); library
+            callers see the names they passed.
+    """
 
     exit_code: int = 1
     label: str = "error"
+
+    def __init__(self, message: str = "", *, param: str | tuple[str, ...] | None = None):
+        super().__init__(message)
+        self.params: tuple[str, ...] = (param,) if isinstance(param, str) else tuple(param or ())
 
 
 class UsageError(PhctlError):

@@ -32,9 +32,9 @@ def device_mesh(count: int | str | None) -> Mesh | None:
         try:
             n = int(count)
         except ValueError:
-            raise InvalidInputError(f"--devices takes a number or 'all', got {count!r}") from None
+            raise InvalidInputError(f"devices takes a number or 'all', got {count!r}", param="devices") from None
         if n < 1:
-            raise InvalidInputError(f"--devices must be >= 1, got {n}")
+            raise InvalidInputError(f"devices must be >= 1, got {n}", param="devices")
         if n > len(available):
             hint = (
                 " (phctl splits a CPU into --devices N itself; from Python, call "
@@ -42,7 +42,7 @@ def device_mesh(count: int | str | None) -> Mesh | None:
                 if available[0].platform == "cpu"
                 else ""
             )
-            raise InvalidInputError(f"--devices {n}: only {len(available)} device(s) are visible{hint}")
+            raise InvalidInputError(f"devices {n}: only {len(available)} device(s) are visible{hint}", param="devices")
     return None if n == 1 else Mesh(np.array(available[:n]), (AXIS,))
 
 
@@ -146,14 +146,16 @@ def start_distributed() -> None:
             }
         except (KeyError, ValueError):
             raise InvalidInputError(
-                "--distributed: set both JAX_NUM_PROCESSES and JAX_PROCESS_ID to integers"
+                "distributed: set both JAX_NUM_PROCESSES and JAX_PROCESS_ID to integers", param="distributed"
             ) from None
     try:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU hosts talk over TCP
         jax.distributed.initialize(**kwargs)
     except (RuntimeError, ValueError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise InvalidInputError(f"--distributed could not join a multi-process run: {first}") from None
+        raise InvalidInputError(
+            f"distributed could not join a multi-process run: {first}", param="distributed"
+        ) from None
 
 
 def is_writer() -> bool:

@@ -69,7 +69,9 @@ class PHNNConfig:
             ("structure", ("canonical", "interleaved", "custom")),
         ):
             if getattr(self, field) not in allowed:
-                raise InvalidInputError(f"--{field} must be one of {', '.join(allowed)}, got {getattr(self, field)!r}")
+                raise InvalidInputError(
+                    f"{field} must be one of {', '.join(allowed)}, got {getattr(self, field)!r}", param=field
+                )
         if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
             raise InvalidInputError(
                 f"a {self.structure} J needs an even state dimension (q, p pairs), got {self.state_dim}; "
@@ -211,7 +213,7 @@ class PHNN(AbstractPortHamiltonian):
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" else None
         if config.structure == "custom":
             if J is None:
-                raise InvalidInputError("structure 'custom' needs J (pass --structure-file J.npy)")
+                raise InvalidInputError("structure 'custom' needs J (structure_file J.npy)", param="structure_file")
             J = np.asarray(J, dtype=float)
             check_structure(J, n)
         else:

@@ -37,13 +37,13 @@ class TrainOptions:
 
     def __post_init__(self):
         if self.steps < 1:
-            raise InvalidInputError(f"--steps must be >= 1, got {self.steps}")
+            raise InvalidInputError(f"steps must be >= 1, got {self.steps}", param="steps")
         if self.batch_size < 1:
-            raise InvalidInputError(f"--batch-size must be >= 1, got {self.batch_size}")
+            raise InvalidInputError(f"batch_size must be >= 1, got {self.batch_size}", param="batch_size")
         if not self.learning_rate > 0:
-            raise InvalidInputError(f"--lr must be > 0, got {self.learning_rate}")
+            raise InvalidInputError(f"learning_rate must be > 0, got {self.learning_rate}", param="learning_rate")
         if self.schedule not in ("constant", "cosine"):
-            raise InvalidInputError(f"--schedule must be 'constant' or 'cosine', got {self.schedule!r}")
+            raise InvalidInputError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
 
     def optimiser(self):
         return make_optimiser(self.learning_rate, self.schedule, self.steps)
@@ -218,7 +218,9 @@ def train(
     key = _batch_key(options.seed)
     if mesh is not None:
         if options.batch_size % mesh.size:
-            raise InvalidInputError(f"--batch-size {options.batch_size} does not split evenly over {mesh.size} devices")
+            raise InvalidInputError(
+                f"batch_size {options.batch_size} does not split evenly over {mesh.size} devices", param="batch_size"
+            )
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
 
     def run(params, opt_state, done, n):
@@ -429,7 +431,8 @@ def _loop(
             which = f" of member {member + 1}" if len(histories) > 1 else ""
             raise NumericalError(
                 f"training diverged: the loss{which} became {losses[member, bad]} by step {done}; "
-                "lower --lr, or rescale the data (float32 overflows above about 1e38)"
+                "lower learning_rate, or rescale the data (float32 overflows above about 1e38)",
+                param="learning_rate",
             )
         progress = {"step": done, "train_loss": float(losses.mean())}
         evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps)
@@ -456,4 +459,6 @@ def _check_finite(model) -> None:
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
     # On the host: a jnp.isfinite per leaf shape would compile a kernel each (0.5 s a run).
     if not all(np.isfinite(np.asarray(leaf)).all() for leaf in leaves):
-        raise NumericalError("training diverged: the model's parameters are not finite; lower --lr")
+        raise NumericalError(
+            "training diverged: the model's parameters are not finite; lower learning_rate", param="learning_rate"
+        )

@@ -68,7 +68,9 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
         text=True,
     )
     assert resumed.stdout.split()[-1] == straight.stdout.split()[-1]
-    assert not any(ckpt.iterdir())  # the finished run removed its checkpoint
+    # The finished run removed its checkpoint. A SIGKILL that lands inside a checkpoint write leaves
+    # that writer's hidden temporary (.KEY.*.tmp), which no reader takes for a checkpoint.
+    assert [p.name for p in ckpt.iterdir() if not p.name.startswith(".")] == []
     assert_store_sound(store)
 
 

@@ -190,7 +190,7 @@ def test_too_few_transitions_is_refused_and_chain_mask_shrinks_unknowns():
     assert min_transitions(dims, chain_mask(10)) == 2
     subs = [exact_subsystems()[0]] * 10
     x = np.zeros((4, 20))
-    with pytest.raises(InvalidInputError, match="--transitions 9"):
+    with pytest.raises(InvalidInputError, match="use transitions 9 or more"):
         fit_coupling_lstsq(subs, x, np.zeros((4, 10)), x, 0.01)
 
 

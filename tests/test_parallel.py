@@ -67,7 +67,7 @@ def test_device_mesh_arguments():
     with pytest.raises(InvalidInputError, match="only 1 device"):
         device_mesh(len(jax.devices()) + 1)
     for bad in ("0", "two", "-1"):
-        with pytest.raises(InvalidInputError, match="--devices"):
+        with pytest.raises(InvalidInputError, match="^devices"):
             device_mesh(bad)
     assert padded_count(5, None) == 5
 

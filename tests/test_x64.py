@@ -166,11 +166,11 @@ def test_state_term_is_loaded_in_its_recorded_dtype(tmp_path):
 
 
 def test_data_cast_refuses_what_float32_cannot_hold():
-    from phctl.cli.common import as_compute_dtype
     from phctl.errors import InvalidInputError
+    from phctl.precision import as_compute_dtype
 
     big = np.array([1e39])
-    with pytest.raises(InvalidInputError, match="float32's range.*--x64"):
+    with pytest.raises(InvalidInputError, match=r"float32's range.*\(x64\)"):
         as_compute_dtype(big)
     (b,) = as_compute_dtype(big, x64=True)
     assert b.dtype == np.float64

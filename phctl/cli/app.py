@@ -16,6 +16,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: flags show as flags (rich panels print every flag as <bool>)
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -88,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     from typer._click import exceptions as click_exceptions
 
     from ..errors import PhctlError, UsageError
+    from .options import with_flags
 
     use_compilation_cache()
 
@@ -111,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     except PhctlError as e:
         if debug:
             raise
-        _fail(e.label, str(e))
+        _fail(e.label, with_flags(str(e), e.params))
         return e.exit_code
     except (KeyboardInterrupt, typer.Abort):
         _fail("interrupted", "stopped before finishing; nothing partial was written")

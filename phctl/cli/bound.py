@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOption, emit
+from .console import emit, stdout_console
+from .options import StoreOption
 
 
 def bound(
@@ -34,13 +35,14 @@ def bound(
     """
     import json
 
-    digest, result = run_bound(ref, data, max_points=max_points, seed=seed, store=store)
+    from .. import workflows
+
+    found = workflows.bound(ref, data, max_points=max_points, seed=seed, store=store)
+    digest, result = found.hash, found.values
     if json_output:
         emit(json.dumps({"model": digest, "data": str(data), **result}))
         return
     from rich.table import Table
-
-    from .common import stdout_console
 
     k = result["num_subsystems"]
     eps, eta, gamma, sigma = result["eps"], result["eta"], result["gamma"], result["sigma"]
@@ -71,53 +73,3 @@ def bound(
     summary.add_row("  max over the states of the bound at each state", f"{result['pointwise_bound_max']:.3e}")
     summary.add_row("measured error / bound", f"{result['measured_error'] / max(result['bound'], 1e-300):.1%}")
     out.print(summary)
-
-
-def run_bound(ref, data, *, max_points=20_000, seed=0, store=None):
-    """Load the composite and the data's true system, evaluate the bound; returns (hash, result dict)."""
-    from ..errors import InvalidInputError
-    from .common import compute_precision, open_store
-
-    if max_points < 1:
-        raise InvalidInputError(f"--max-points must be >= 1, got {max_points}")
-    st = open_store(store)
-    digest = st.resolve(ref)
-    with compute_precision(False, st, [digest], announce=False):  # float64 models load in float64
-        return _bound(st, digest, ref, data, max_points, seed)
-
-
-def _bound(st, digest, ref, data, max_points, seed):
-    from ..bound import composite_error_bound, sample_states
-    from ..errors import InvalidInputError
-    from ..io.hdf5 import read_trajectories
-    from ..systems import Composite, system_from_description
-    from .common import check_data_matches, resolve_models
-
-    (digest,), (model,) = resolve_models(st, [digest])
-    if not isinstance(model, Composite):
-        raise InvalidInputError(
-            f"{ref} is a submodel, not a composite; Theorem 1 bounds a composition (see 'phctl compose')"
-        )
-    traj = read_trajectories(data)
-    desc = traj.meta.get("system")
-    if not isinstance(desc, dict):
-        raise InvalidInputError(
-            f"{data}: no true system recorded (attribute 'system'); the bound needs data written by 'phctl simulate'"
-        )
-    if desc.get("kind") == "phctl-model":
-        raise InvalidInputError(f"{data}: holds a model's predictions, not simulated data of a true system")
-    if desc.get("kind") != "composite":
-        raise InvalidInputError(
-            f"{data}: records a single {desc.get('kind')} system, not a composite; Theorem 1 needs composite data"
-        )
-    try:
-        true = system_from_description(desc)
-    except (KeyError, TypeError, ValueError) as e:
-        raise InvalidInputError(f"{data}: the recorded system description is malformed ({e})") from None
-    check_data_matches(model, traj, data)
-    if traj.state_dim != true.state_dim:
-        raise InvalidInputError(
-            f"{data}: states have dimension {traj.state_dim} but the recorded system's is {true.state_dim}"
-        )
-    x, u = sample_states(traj.states, traj.controls_or_zeros(true.control_dim), max_points, seed)
-    return digest, composite_error_bound(true, model, x, u)

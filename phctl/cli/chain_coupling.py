@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import check_output_path, note
+from .console import ConsoleReporter
 
 
 def chain_coupling(
@@ -15,13 +15,6 @@ def chain_coupling(
     out: Annotated[Path, typer.Argument(help="Output: .npy (dense) or .npz (sparse, scipy's coo layout).")],
 ) -> None:
     """Write the chain C: spring i+1 joins mass i to mass i+1 (C(p_i, dq_i+1) = 1 = -C(dq_i+1, p_i))."""
-    from ..errors import InvalidInputError
+    from .. import workflows
 
-    if k < 1:
-        raise InvalidInputError(f"a chain needs k >= 1 subsystems, got {k}")
-    check_output_path(out, (".npy", ".npz"))
-    from ..systems import chain_coupling as make
-    from .common import save_coupling
-
-    save_coupling(out, make(k, sparse=out.suffix == ".npz"))
-    note(f"wrote {out}: {2 * k}x{2 * k} chain coupling of {k} subsystems")
+    workflows.write_chain_coupling(k, out, report=ConsoleReporter())

@@ -263,3 +263,68 @@ def gc(store: Store, *, dry_run: bool = False) -> list[str]:
             for tmp in store.temporaries():  # no writer holds the lock: these are dead
                 tmp.unlink(missing_ok=True)
     return doomed
+
+
+def float64_objects(store: Store, hashes) -> list[str]:
+    """The objects among ``hashes`` (a composite's submodels and state term included) stored in float64."""
+    found, seen, todo = [], set(), list(dict.fromkeys(hashes))
+    while todo:
+        h = todo.pop(0)
+        if h in seen:
+            continue
+        seen.add(h)
+        header = read_header(store, h)
+        if header.get("kind") == "composite":
+            if header.get("state_coupling", {}).get("dtype") == "float64":
+                found.append(h)
+            todo.extend(dict.fromkeys(header.get("submodels", [])))
+        elif header.get("dtype") == "float64":
+            found.append(h)
+    return found
+
+
+def load_models(store: Store, refs: list[str]) -> tuple[list[str], list]:
+    """Resolve refs and load them; returns (hashes, models), a model used twice loaded once.
+
+    Under float64 (``jax.enable_x64``) every model comes back in float64: float32 ones
+    are cast up, exactly, so that mixed submodels compute in one dtype.
+    """
+    import jax
+
+    cache: dict = {}
+    hashes = [store.resolve(r) for r in refs]
+    models = [load_model(store, h, cache) for h in hashes]
+    if jax.config.jax_enable_x64:
+        from ..simulation import to_float64
+
+        wide = {id(m): to_float64(m) for m in models}
+        models = [wide[id(m)] for m in models]
+    return hashes, models
+
+
+def store_composite(store: Store, hashes: list[str], C, provenance: dict, name: str | None, state_coupling=None) -> str:
+    """Write a composite object (and name it) under the store's writer lock; returns its hash.
+
+    Under the lock gc cannot run, so checking that the submodels are still there makes
+    sure the composite never references a deleted object.
+    """
+    with store.lock():
+        gone = [h for h in dict.fromkeys(hashes) if not store.path_of(h).exists()]
+        if gone:
+            raise StoreDamagedError(f"submodel {gone[0][:12]} was removed while this command ran (by gc?); rerun it")
+        digest = store.put(encode_composite(hashes, C, provenance, state_coupling))
+        if name:
+            store.set_ref(name, digest)
+    return digest
+
+
+def put_named(store: Store, blobs: list[bytes], names: list[str | None]) -> list[str]:
+    """Write objects and their names (None: unnamed) under one writer lock; returns their hashes."""
+    with store.lock():
+        out = []
+        for blob, name in zip(blobs, names, strict=True):
+            digest = store.put(blob)
+            if name:
+                store.set_ref(name, digest)
+            out.append(digest)
+    return out

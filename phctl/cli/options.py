@@ -1,0 +1,125 @@
+"""Option types the subcommands share, the closed choices, and how library parameters map to flags.
+
+Only typer and the standard library are imported here, so that ``phctl --help`` and
+usage errors answer without importing jax.
+"""
+
+from __future__ import annotations
+
+import enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..errors import UsageError
+
+StoreOption = Annotated[
+    Path | None,
+    typer.Option("--store", help="Store directory [default: $PHCTL_STORE, else ./.phctl].", show_default=False),
+]
+NameOption = Annotated[str | None, typer.Option("--name", help="Also name the new object (a ref in the store).")]
+X64Option = Annotated[
+    bool,
+    typer.Option(
+        "--x64",
+        help="Compute in float64 (jax_enable_x64): slower, for precision float32 cannot resolve. "
+        "Float64 models switch it on by themselves.",
+    ),
+]
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+JsonOption = Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of a table.")]
+
+
+class Schedule(enum.StrEnum):
+    cosine = "cosine"
+    constant = "constant"
+
+
+class Activation(enum.StrEnum):
+    tanh = "tanh"
+    softplus = "softplus"
+    relu = "relu"
+    gelu = "gelu"
+
+
+class Dissipation(enum.StrEnum):
+    mlp = "mlp"
+    constant = "constant"
+    none = "none"
+
+
+class InputMatrix(enum.StrEnum):
+    constant = "constant"
+    mlp = "mlp"
+    none = "none"
+
+
+class Structure(enum.StrEnum):
+    canonical = "canonical"
+    interleaved = "interleaved"
+
+
+class Hamiltonian(enum.StrEnum):
+    general = "general"
+    separable = "separable"
+
+
+class FitMethod(enum.StrEnum):
+    rk4 = "rk4"
+    euler = "euler"
+
+
+class Control(enum.StrEnum):
+    none = "none"
+    sine = "sine"
+
+
+# Library parameters whose flag is not "--" + the name with dashes.
+_FLAGS = {"learning_rate": "--lr", "subsystems": "--subsystem", "refs": "REF..."}
+
+
+def flag(param: str) -> str:
+    """The command-line flag of a library parameter: ``batch_size`` -> ``--batch-size``."""
+    return _FLAGS.get(param, "--" + param.replace("_", "-"))
+
+
+def with_flags(message: str, params: tuple[str, ...]) -> str:
+    """``message`` with each parameter's first mention written as its flag."""
+    import re
+
+    for p in params:
+        message = re.sub(rf"(?<![\w-]){re.escape(p)}(?![\w-])", flag(p), message, count=1)
+    return message
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """'0-9' or '1,4,7' or '0-3,8' as distinct seeds, in the order given."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            first, dash, last = part.strip().partition("-")
+            lo = int(first)
+            hi = int(last) if dash else lo
+            if lo < 0 or hi < lo:
+                raise ValueError
+            seeds.extend(range(lo, hi + 1))
+    except ValueError:
+        raise UsageError(f"--seeds takes seeds >= 0 like '0-9' or '1,4,7', got {text!r}") from None
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seeds {text!r} names a seed twice")
+    if len(seeds) > 4096:
+        raise UsageError(f"--seeds {text!r} asks for {len(seeds)} models; at most 4096 at once")
+    return tuple(seeds)
+
+
+def parse_indices(text: str | None, option: str) -> tuple[int, ...] | None:
+    """'2,5' as (2, 5); None stays None."""
+    if text is None:
+        return None
+    try:
+        return tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        from ..errors import InvalidInputError
+
+        raise InvalidInputError(f"{option} takes 1-based subsystem indices like '2,5', got {text!r}") from None

@@ -1,0 +1,135 @@
+"""What several workflows need: the store, checks of data against models, input warnings."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from ..data import Trajectories
+from ..errors import InvalidInputError
+from ..io.models import float64_objects, read_header
+from ..io.store import Store, check_name, default_store_path
+from ..precision import precision
+from .report import Reporter
+
+StorePath = str | os.PathLike | Store | None
+
+
+def open_store(store: StorePath) -> Store:
+    """A Store from a path (None: ``$PHCTL_STORE``, else ``./.phctl``), or the Store given."""
+    return store if isinstance(store, Store) else Store(default_store_path(store))
+
+
+def check_new_name(name: str | None) -> None:
+    """Refuse a name for a new object before any work is done."""
+    if name is not None:
+        check_name(name)
+
+
+def check_output_path(path: str | os.PathLike | None, suffixes: tuple[str, ...] = ()) -> None:
+    """Refuse an output path that cannot be written, before any work is done."""
+    if path is None:
+        return
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InvalidInputError(f"cannot write {path}: directory {parent} does not exist")
+    if path.is_dir():
+        raise InvalidInputError(f"cannot write {path}: it is a directory")
+    if suffixes and path.suffix not in suffixes:
+        raise InvalidInputError(f"{path}: expected a file ending in {' or '.join(suffixes)}")
+
+
+def check_data_matches(model, data: Trajectories, path) -> None:
+    """The data's state and control dimensions must be the model's."""
+    if data.state_dim != model.state_dim:
+        raise InvalidInputError(
+            f"{path}: states have dimension {data.state_dim} but the model's state dimension is {model.state_dim}"
+        )
+    if data.controls is not None and data.control_dim != model.control_dim:
+        raise InvalidInputError(
+            f"{path}: controls have dimension {data.control_dim} but the model takes {model.control_dim} input(s)"
+        )
+
+
+@contextlib.contextmanager
+def models_precision(x64: bool, store: Store, hashes, report: Reporter, *, announce: bool = True) -> Iterator[bool]:
+    """:func:`phctl.precision.precision`, switched to float64 also when a model among ``hashes`` is.
+
+    A one-line note says so, unless ``announce`` is off. Yields whether the body runs in float64.
+    """
+    wide = float64_objects(store, hashes)
+    if wide and not x64 and announce:
+        report.note(f"computing in float64: model {wide[0][:12]} is stored in float64 (made with --x64)")
+    with precision(x64 or bool(wide)) as is_wide:
+        yield is_wide
+
+
+def input_warning(store: Store, submodel_hashes: list[str], driven: list[bool] | None) -> str | None:
+    """Name submodels that never saw a non-zero input but sit where an input is driven.
+
+    ``driven[i]`` says whether subsystem i's input is driven (None: unknown, no data).
+    """
+    saw = {h: read_header(store, h).get("provenance", {}).get("saw_input", True) for h in set(submodel_hashes)}
+    idle = [i + 1 for i, h in enumerate(submodel_hashes) if saw[h] is False and (driven is None or driven[i])]
+    if not idle:
+        return None
+    which = index_ranges(idle)
+    if driven is None:
+        return (
+            f"submodel(s) {which} never saw a non-zero input in training (their learned G is zero): "
+            "an input applied to those subsystems will have no effect"
+        )
+    return (
+        f"the data drive the input of subsystem(s) {which}, whose submodel(s) never saw a non-zero input "
+        "in training (learned G is zero): that input will have no effect on the prediction"
+    )
+
+
+def driven_subsystems(data: Trajectories, control_dims: tuple[int, ...]) -> list[bool]:
+    """Per subsystem, whether the data drive any of its inputs."""
+    channels = data.driven_inputs()
+    if channels.size == 0:
+        return [False] * len(control_dims)
+    o = np.concatenate([[0], np.cumsum(control_dims)]).astype(int)
+    return [bool(channels[o[i] : o[i + 1]].any()) for i in range(len(control_dims))]
+
+
+def warn_idle_inputs(store: Store, hashes: list[str], driven: list[bool] | None, report: Reporter) -> None:
+    message = input_warning(store, hashes, driven)
+    if message:
+        report.warn(message)
+
+
+def index_ranges(indices: list[int]) -> str:
+    """[1, 2, 3, 7, 9, 10] -> '1-3, 7, 9-10'."""
+    parts, start = [], None
+    for i, v in enumerate(indices):
+        if start is None:
+            start = v
+        if i + 1 == len(indices) or indices[i + 1] != v + 1:
+            parts.append(str(start) if start == v else f"{start}-{v}")
+            start = None
+    return ", ".join(parts)
+
+
+def resolve_system(spec, items: list[str] | None, coupling, key: str) -> tuple[list[str], object]:
+    """Subsystems and C from a system file (``spec``) or as given, not both.
+
+    ``key`` is what the file's entries give: "spec" (simulate) or "model" (compose).
+    """
+    from ..io.systemfile import read_system_file
+
+    if spec is None:
+        if not items:
+            what = "subsystems" if key == "spec" else "refs"
+            raise InvalidInputError(f"give {what} (and coupling), or spec FILE.toml", param=(what, "coupling", "spec"))
+        return list(items), coupling
+    if items or coupling is not None:
+        raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
+    system = read_system_file(Path(spec), "spec" if key == "spec" else "model")
+    return system.items, system.coupling

@@ -1,0 +1,155 @@
+"""Fit the composition term from a few composite transitions (paper 5.2), and store the composite."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from ..coupling import chain_mask, fit_state_coupling, sample_transitions
+from ..coupling import fit_coupling as fit_constant
+from ..errors import InvalidInputError
+from ..io.couplings import load_matrix, save_coupling
+from ..io.hdf5 import read_trajectories
+from ..io.models import load_models, store_composite
+from ..precision import as_compute_dtype
+from ..systems import Composite
+from ..training import TrainOptions
+from .common import (
+    StorePath,
+    check_data_matches,
+    check_new_name,
+    check_output_path,
+    driven_subsystems,
+    models_precision,
+    open_store,
+    warn_idle_inputs,
+)
+from .report import QUIET, Reporter
+
+
+@dataclasses.dataclass(frozen=True)
+class StateDependent:
+    """Learn C_phi(x), an MLP of the composite state, by Adam with the submodels frozen."""
+
+    steps: int = 5000
+    learning_rate: float = 1e-3
+    width: int = 32
+    depth: int = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    hash: str
+    C: np.ndarray | None  # the fitted constant C (None for a state-dependent term)
+    transitions: int
+
+
+def fit_coupling(
+    refs: list[str],
+    data: str | os.PathLike,
+    *,
+    transitions: int | None = None,
+    seed: int = 0,
+    mask: str | os.PathLike | np.ndarray | None = None,
+    chain: bool = False,
+    method: str = "rk4",
+    state_dependent: StateDependent | None = None,
+    out: str | os.PathLike | None = None,
+    name: str | None = None,
+    store: StorePath = None,
+    x64: bool = False,
+    report: Reporter = QUIET,
+) -> FitResult:
+    """Fit C (or C_phi(x)) to transitions of composite data; store the composite.
+
+    Arguments:
+        refs: the submodels, in the order of the composite state.
+        data: composite trajectories to draw transitions from.
+        transitions: how many, drawn uniformly from all trajectories (default 4; all of
+            them for a state-dependent term).
+        seed: seed of the draw (and of C_phi's initialisation).
+        mask: k x k 0/1 matrix (array or .npy path): which subsystem pairs may couple.
+        chain: only neighbours i, i+1 may couple.
+        method: "rk4" (least squares refined by Gauss-Newton on the RK4 step) or "euler"
+            (the paper's least squares).
+        state_dependent: learn C_phi(x) with these options instead of a constant C.
+        out: also write the constant C here (.npy dense, .npz sparse).
+
+    Returns:
+        A :class:`FitResult`.
+    """
+    check_new_name(name)
+    check_output_path(out, (".npy", ".npz"))
+    if mask is not None and chain:
+        raise InvalidInputError("give mask or chain, not both", param=("mask", "chain"))
+    if method not in ("rk4", "euler"):
+        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    if state_dependent is not None and out is not None:
+        raise InvalidInputError("out writes a constant C; a state-dependent term lives in the store only", param="out")
+    options = None
+    if state_dependent is not None:
+        options = TrainOptions(steps=state_dependent.steps, learning_rate=state_dependent.learning_rate, seed=seed)
+    st = open_store(store)
+    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
+        hashes, models = load_models(st, refs)
+        dims = tuple(m.state_dim for m in models)
+        block_mask = None
+        if chain:
+            block_mask = chain_mask(len(models))
+        elif isinstance(mask, np.ndarray):
+            block_mask = mask != 0
+        elif mask is not None:
+            block_mask = load_matrix(mask, "mask") != 0
+        traj = read_trajectories(data)
+        nc, m = sum(dims), sum(model.control_dim for model in models)
+        check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
+        warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
+        if state_dependent is not None and transitions is None:
+            x, u, xn = traj.transitions(m)
+        else:
+            x, u, xn = sample_transitions(
+                traj.states, traj.controls_or_zeros(m), 4 if transitions is None else transitions, seed
+            )
+        xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
+        provenance = {
+            "data_sha256": traj.content_hash(),
+            "transitions": int(x.shape[0]),
+            "seed": seed,
+            "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
+            **({"dtype": "float64"} if wide else {}),  # the precision of the fit (float32 fits keep their hashes)
+        }
+        count = int(x.shape[0])
+        if state_dependent is not None and options is not None:
+            with report.progress("training", options.steps) as on_block:
+                composite = fit_state_coupling(
+                    models,
+                    xc,
+                    uc,
+                    xnc,
+                    traj.dt,
+                    block_mask,
+                    options=options,
+                    width=state_dependent.width,
+                    depth=state_dependent.depth,
+                    on_block=on_block,
+                )
+            provenance.update(coupling_source="fit", method="state-dependent", training=options.to_json())
+            digest = store_composite(st, hashes, np.zeros((nc, nc)), provenance, name, composite.state_coupling)
+            report.note(
+                f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else "")
+            )
+            return FitResult(digest, None, count)
+        C = fit_constant(models, xc, uc, xnc, traj.dt, block_mask, method)
+        provenance.update(coupling_source="fit", method=method)
+        if out is not None:
+            save_coupling(out, C)
+        digest = store_composite(st, hashes, C, provenance, name)
+    with np.printoptions(precision=4, suppress=True, linewidth=120):
+        report.note(
+            f"fitted C from {count} transitions:\n{C}"
+            if nc <= 8
+            else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
+        )
+    return FitResult(digest, np.asarray(C), count)

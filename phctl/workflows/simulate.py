@@ -1,0 +1,135 @@
+"""Simulate a true (composite) system and write its trajectories; write the chain coupling."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..io.couplings import load_coupling, save_coupling
+from ..io.hdf5 import write_trajectories
+from ..simulation import simulate_system, sine_controls
+from ..systems import Composite, check_coupling, describe_system, parse_subsystem
+from ..systems import chain_coupling as make_chain
+from .common import check_output_path, resolve_system
+from .report import QUIET, Reporter
+
+
+@dataclasses.dataclass(frozen=True)
+class Excitation:
+    """Initial states and inputs of the simulated trajectories.
+
+    Attributes:
+        trajectories: N, the number of trajectories.
+        steps: T, the steps per trajectory.
+        dt: the time step in seconds.
+        control: "none", or "sine": u = A sin(w t + phi), A~U(0,1), w~U(0.5,3), phi~U(0,2pi).
+        control_on: the subsystems whose inputs are driven, numbered from 1 as phctl's
+            messages count them (None: all).
+        x0_range: initial states uniform in [-r, r]^n.
+        seed: seed of the initial states and control parameters.
+    """
+
+    trajectories: int = 100
+    steps: int = 500
+    dt: float = 0.01
+    control: str = "none"
+    control_on: tuple[int, ...] | None = None
+    x0_range: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.trajectories < 1 or self.steps < 1:
+            raise InvalidInputError("trajectories and steps must be >= 1", param=("trajectories", "steps"))
+        if not (self.dt > 0 and self.dt < float("inf")):
+            raise InvalidInputError(f"dt must be a finite number > 0, got {self.dt}", param="dt")
+        if not self.x0_range >= 0:
+            raise InvalidInputError(f"x0_range must be >= 0, got {self.x0_range}", param="x0_range")
+        if self.control not in ("none", "sine"):
+            raise InvalidInputError(f"control must be 'none' or 'sine', got {self.control!r}", param="control")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulateResult:
+    path: Path
+    trajectories: int
+    steps: int
+    state_dim: int
+
+
+def simulate(
+    out: str | os.PathLike,
+    subsystems: list[str] | None = None,
+    coupling=None,
+    *,
+    spec: str | os.PathLike | None = None,
+    excitation: Excitation = Excitation(),
+    report: Reporter = QUIET,
+) -> SimulateResult:
+    """Simulate the system of ``subsystems`` joined by ``coupling`` with RK4 in float64; write ``out``.
+
+    Arguments:
+        out: the HDF5 file to write.
+        subsystems: specs like ``spring-mass-damper:m=1,k=1.2,b=1.7`` (``N*SPEC``: N copies).
+        coupling: C (array, SparseCoupling or .npy / .npz path); needed for several subsystems.
+        spec: a system file (TOML) giving the subsystems and C instead.
+        excitation: initial states and inputs (see :class:`Excitation`).
+    """
+    from ..io.systemfile import expand_repeats
+
+    subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
+    specs = expand_repeats(subsystems)
+    if len(specs) > 1 and coupling is None:
+        raise InvalidInputError(
+            f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
+        )
+    check_output_path(out)
+    systems = [parse_subsystem(s) for s in specs]
+    if len(systems) == 1 and coupling is None:
+        system = systems[0]
+    else:
+        C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
+        check_coupling(C, tuple(s.state_dim for s in systems))
+        system = Composite(systems, C)
+    on = _control_on(excitation.control_on, len(systems))
+    e = excitation
+    rng = np.random.default_rng(e.seed)
+    x0 = rng.uniform(-e.x0_range, e.x0_range, (e.trajectories, system.state_dim))
+    cdims = [s.control_dim for s in systems]
+    if e.control == "sine":
+        offsets = np.concatenate([[0], np.cumsum(cdims)]).astype(int)
+        channels = [c for i in on for c in range(offsets[i], offsets[i + 1])]
+        u = sine_controls(rng, e.trajectories, e.steps, e.dt, sum(cdims), channels)
+    else:
+        u = np.zeros((e.trajectories, e.steps, sum(cdims)))
+    data = simulate_system(system, x0, u, e.dt)
+    write_trajectories(
+        out, data, system=describe_system(system), subsystem_state_dims=[s.state_dim for s in systems], seed=e.seed
+    )
+    report.note(
+        f"wrote {out}: {e.trajectories} trajectories x {e.steps} steps of a {system.state_dim}-dimensional system"
+    )
+    return SimulateResult(Path(out), e.trajectories, e.steps, system.state_dim)
+
+
+def _control_on(indices: tuple[int, ...] | None, k: int) -> list[int]:
+    if indices is None:
+        return list(range(k))
+    bad = [i for i in indices if not 1 <= i <= k]
+    if bad:
+        raise InvalidInputError(
+            f"control_on index {bad[0]} is out of range: there are {k} subsystem(s)", param="control_on"
+        )
+    return sorted({i - 1 for i in indices})
+
+
+def write_chain_coupling(k: int, out: str | os.PathLike, *, report: Reporter = QUIET) -> None:
+    """Write the paper's chain C for k (dq, p) subsystems: .npy dense, .npz sparse."""
+    if k < 1:
+        raise InvalidInputError(f"a chain needs k >= 1 subsystems, got {k}")
+    check_output_path(out, (".npy", ".npz"))
+    save_coupling(out, make_chain(k, sparse=Path(out).suffix == ".npz"))
+    report.note(f"wrote {out}: {2 * k}x{2 * k} chain coupling of {k} subsystems")

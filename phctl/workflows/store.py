@@ -1,0 +1,164 @@
+"""The store's verbs: list, show, verify, gc, name, unname, export, import."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
+from ..io.atomic import write_bytes_atomic
+from ..io.bundle import bundle_bytes, import_bundle, read_bundle
+from ..io.models import LEGACY_CONFIG, read_header
+from ..io.models import gc as collect
+from ..io.store import check_name
+from .common import StorePath, open_store
+
+
+@dataclasses.dataclass(frozen=True)
+class Listing:
+    root: Path
+    rows: list[dict]
+
+
+def list_objects(store: StorePath = None) -> Listing:
+    """One row per object: hash, kind, names, dimensions; a submodel's seed, test error and energy check."""
+    st = open_store(store)
+    names: dict[str, list[str]] = {}
+    for n, d in st.refs().items():
+        names.setdefault(d, []).append(n)
+    rows = []
+    for d in st.list_objects():
+        try:
+            h = read_header(st, d)
+        except StoreDamagedError:
+            rows.append({"hash": d, "kind": "DAMAGED", "names": names.get(d, [])})
+            continue
+        row = {"hash": d, "kind": h["kind"], "names": names.get(d, [])}
+        if h["kind"] == "phnn":
+            row["state_dim"], row["control_dim"] = h["config"]["state_dim"], h["config"]["control_dim"]
+            row["test_one_step_error"] = h["provenance"].get("losses", {}).get("test_one_step_error")
+            row["seed"] = h["provenance"].get("training", {}).get("seed")
+            row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
+        else:
+            row["state_dim"] = h["coupling"]["shape"][0]
+            row["submodels"] = len(h["submodels"])
+        rows.append(row)
+    return Listing(st.root, rows)
+
+
+@dataclasses.dataclass(frozen=True)
+class Shown:
+    hash: str
+    header: dict
+    energy: str | None  # for a submodel: where R acts, the form of H, the identifiability verdict
+
+
+def show(ref: str, store: StorePath = None) -> Shown:
+    """An object's header (architecture, provenance, coupling)."""
+    st = open_store(store)
+    d = st.resolve(ref)
+    header = read_header(st, d)
+    return Shown(d, header, describe_energy_model(header) if header.get("kind") == "phnn" else None)
+
+
+def describe_energy_model(header: dict) -> str:
+    """One line: where R acts, the form of H, and the recorded identifiability check."""
+    c = {**LEGACY_CONFIG, **header["config"]}
+    line = (
+        f"R: {c['dissipation']} on {c['dissipation_on']}{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
+        f"H: {c['hamiltonian']}; G on {c['input_on']}"
+    )
+    ident = header.get("provenance", {}).get("identifiability")
+    if ident is None:
+        return line + "; identifiability not checked (trained before phctl checked it)"
+    if ident["free_directions"] == 0:
+        return line + "; energy identifiable to first order"
+    return line + (
+        f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order "
+        "(retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable)"
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Verified:
+    root: Path
+    problems: list[str]
+    objects: int
+    names: int
+
+
+def verify(store: StorePath = None) -> Verified:
+    """Re-hash every object and check every name (the caller decides what damage means)."""
+    st = open_store(store)
+    problems = st.verify()
+    return Verified(st.root, problems, len(st.list_objects()), len(st.refs()))
+
+
+def gc(store: StorePath = None, *, dry_run: bool = False) -> list[str]:
+    """Delete objects no name reaches, directly or through composites; returns their hashes."""
+    return collect(open_store(store), dry_run=dry_run)
+
+
+def name(ref: str, new_name: str, store: StorePath = None) -> tuple[str, str | None]:
+    """Name an object (an existing name moves); returns (its hash, the hash the name had before)."""
+    check_name(new_name)
+    st = open_store(store)
+    st.resolve(ref)  # an unknown ref fails here, before the lock would create a missing store
+    with st.lock():
+        digest = st.resolve(ref)
+        before = st.refs().get(new_name)
+        st.set_ref(new_name, digest)
+    return digest, before
+
+
+def unname(names: list[str], store: StorePath = None) -> int:
+    """Delete names, all or none; their objects stay until gc. Returns how many were deleted."""
+    st = open_store(store)
+
+    def check_all_exist():
+        unknown = [n for n in names if n not in st.refs()]
+        if unknown:
+            raise ReferenceNotFoundError(f"no name {unknown[0]!r} in store {st.root}; see 'phctl store ls'")
+
+    check_all_exist()  # before the lock would create a missing store
+    with st.lock():
+        check_all_exist()
+        for n in dict.fromkeys(names):
+            st.remove_ref(n)
+    return len(set(names))
+
+
+def export(refs: list[str], out: str | os.PathLike, store: StorePath = None) -> tuple[list[str], dict[str, str]]:
+    """Write objects, what they use and the names given into one bundle; returns (hashes, names)."""
+    st = open_store(store)
+    for r in refs:  # an unknown ref fails here, before the lock would create a missing store
+        st.resolve(r)
+    with st.lock():  # gc waits, so nothing is deleted between resolving and reading
+        digests = [st.resolve(r) for r in refs]
+        current = st.refs()
+        names = {r: d for r, d in zip(refs, digests) if current.get(r) == d}  # the refs given by name
+        data = bundle_bytes(st, digests, names)
+    write_bytes_atomic(out, data)
+    return digests, names
+
+
+@dataclasses.dataclass(frozen=True)
+class Imported:
+    root: Path
+    objects: list[str]
+    names: dict[str, str]
+    new: int
+
+
+def import_(bundle: str | os.PathLike, store: StorePath = None, *, force: bool = False) -> Imported:
+    """Add a bundle's objects and names, after checking every object against its hash."""
+    bundle = Path(bundle)
+    try:
+        data = bundle.read_bytes()
+    except OSError as e:
+        raise InvalidInputError(f"cannot read {bundle}: {e.strerror or e}") from None
+    objects, names = read_bundle(data, str(bundle))
+    st = open_store(store)
+    new = import_bundle(st, objects, names, force=force)
+    return Imported(st.root, list(objects), names, new)

@@ -1,0 +1,350 @@
+"""Train submodels on one part's trajectories and store them, with provenance."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..identifiability import Identifiability, check_model
+from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
+from ..io.couplings import load_matrix
+from ..io.hdf5 import read_trajectories
+from ..io.models import encode_phnn, put_named
+from ..metrics import identity_one_step_error, one_step_error
+from ..parallel import (
+    core_count,
+    device_mesh,
+    is_writer,
+    request_devices,
+    request_one_thread_for_small_steps,
+    start_distributed,
+)
+from ..phnn import PHNNConfig
+from ..precision import as_compute_dtype, precision
+from ..training import TrainOptions, init_model, initial_ensemble_state, initial_state, train_ensemble
+from ..training import train as fit
+from .common import StorePath, check_data_matches, check_new_name, open_store
+from .report import QUIET, Reporter
+
+
+@dataclasses.dataclass(frozen=True)
+class Architecture:
+    """A PHNN's form, apart from its dimensions (which come from the data); see :class:`PHNNConfig`."""
+
+    width: int = 32
+    depth: int = 2
+    activation: str = "tanh"
+    dissipation: str = "mlp"
+    input: str = "constant"
+    structure: str = "canonical"
+    hamiltonian: str = "general"
+    dissipation_on: str = "auto"
+    dissipation_diagonal: bool = False
+    input_on: str = "all"
+
+    def config(self, state_dim: int, control_dim: int, *, custom_structure: bool = False) -> PHNNConfig:
+        fields = dataclasses.asdict(self)
+        if custom_structure:
+            fields["structure"] = "custom"
+        return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
+
+
+@dataclasses.dataclass(frozen=True)
+class Execution:
+    """How a training runs, apart from what it computes.
+
+    Attributes:
+        seeds: None for one model (of the options' seed), or an ensemble trained in one
+            program, one model per seed, each equal to its single-seed run bit for bit.
+        vectorize: with several seeds, one vmapped computation (members then differ
+            from their single-seed runs by float32 rounding).
+        devices: None (one), a count, "all", or "auto" (one per ensemble member, up to
+            the device or core count).
+        distributed: join a multi-process run first (process 0 writes the store).
+        eval_every: also evaluate the test data every N steps (0: only at the end).
+        checkpoint_every: save a checkpoint in the store every N steps (0: never).
+        resume: continue from this run's checkpoint, if there is one.
+    """
+
+    seeds: tuple[int, ...] | None = None
+    vectorize: bool = False
+    devices: int | str | None = None
+    distributed: bool = False
+    eval_every: int = 0
+    checkpoint_every: int = 0
+    resume: bool = False
+
+    @property
+    def ensemble(self) -> bool:
+        return self.seeds is not None
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedModel:
+    """One stored submodel: its hash, name, provenance and the energy check's verdict."""
+
+    hash: str
+    name: str | None
+    seed: int
+    provenance: dict
+    identifiability: Identifiability
+    suggested_fix: dict | None
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train` stored (empty on the processes of a multi-host run other than process 0)."""
+
+    models: list[TrainedModel]
+    steps: int
+    seconds: float
+    devices: int  # the mesh size (1: one device)
+    ensemble: bool
+
+
+def train(
+    data: str | os.PathLike,
+    *,
+    test: str | os.PathLike | None = None,
+    architecture: Architecture = Architecture(),
+    options: TrainOptions = TrainOptions(),
+    execution: Execution = Execution(),
+    structure_file: str | os.PathLike | None = None,
+    name: str | None = None,
+    store: StorePath = None,
+    x64: bool = False,
+    report: Reporter = QUIET,
+) -> TrainResult:
+    """Train one model per seed on ``data``, store and name them.
+
+    Arguments:
+        data: training trajectories (HDF5).
+        test: held-out trajectories, evaluated at the end (and every ``eval_every`` steps).
+        architecture: the PHNN's form; ``structure_file`` (a .npy J) replaces its structure.
+        options: steps, batch size, learning rate, schedule; its seed is replaced by each seed.
+        execution: seeds, devices, checkpoints (see :class:`Execution`).
+        name: name the model (an ensemble's members NAME-SEED).
+        store: the store (path or Store; None: the default one).
+        x64: compute and store in float64.
+        report: where notes, warnings and progress go.
+
+    Returns:
+        A :class:`TrainResult`.
+    """
+    ensemble = execution.seeds is not None
+    seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
+    if execution.vectorize and not ensemble:
+        raise InvalidInputError("vectorize needs seeds", param="vectorize")
+    if not seeds:
+        raise InvalidInputError("seeds must name at least one seed", param="seeds")
+    if execution.checkpoint_every < 0 or execution.eval_every < 0:
+        raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
+    names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
+    for n in set(names):
+        check_new_name(n)
+    devices = _request_hardware(execution, options, len(seeds))
+    with precision(x64) as wide:
+        return _train(
+            data,
+            test,
+            architecture,
+            dataclasses.replace(options, seed=seeds[0]),
+            execution,
+            seeds,
+            names,
+            devices,
+            structure_file,
+            name,
+            store,
+            wide,
+            report,
+        )
+
+
+def _request_hardware(execution: Execution, options: TrainOptions, members: int) -> int | str | None:
+    """Devices and CPU threads, asked for before JAX computes anything; returns the device count."""
+    devices = execution.devices
+    if execution.distributed:
+        start_distributed()
+        devices = devices or "all"
+    if devices is None and execution.ensemble and not execution.vectorize:
+        # Members are bit-identical however they are shared out, so an ensemble uses the
+        # hardware there is: one device per member up to the device (on a CPU: core) count.
+        count = min(core_count(), members)
+        request_devices(count)
+        devices, one_device = "auto", count == 1
+    else:
+        request_devices(devices)
+        one_device = devices in (None, 1, "1") or (devices == "all" and core_count() == 1)
+    if one_device:
+        request_one_thread_for_small_steps(options.batch_size * (members if execution.vectorize else 1))
+    return devices
+
+
+def _train(
+    data, test, architecture, options, execution, seeds, names, devices, structure_file, name, store, x64, report
+) -> TrainResult:
+    ensemble = execution.ensemble
+    train_data = read_trajectories(data)
+    test_data = read_trajectories(test) if test is not None else None
+    J = load_matrix(structure_file, "structure") if structure_file is not None else None
+    config = architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None)
+    st = open_store(store)
+
+    import jax
+    import jax.numpy as jnp
+
+    if devices == "auto":
+        devices = min(len(jax.devices()), len(seeds))
+    mesh = device_mesh(devices)
+    if mesh is not None and not ensemble and mesh.devices.flat[0].platform == "cpu":
+        report.warn(
+            "on a CPU, one model's minibatches split over devices train slower than on one device (every "
+            "step waits for a cross-device sum); there --devices pays off for --seeds ensembles"
+        )
+    model = init_model(config, seeds[0], J=J)
+    if test_data is not None:
+        check_data_matches(model, test_data, test)
+    x, u, xn = as_compute_dtype(*train_data.transitions(), x64=x64)
+    evaluate = None
+    if test_data is not None:
+        ts, tu = as_compute_dtype(test_data.states, test_data.controls_or_zeros(config.control_dim), x64=x64)
+        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, ts.dtype)
+
+        def evaluate(m):
+            return one_step_error(m, ts, tu, tdt)
+
+    determinants: dict = {"dtype": "float64"} if x64 else {}
+    if ensemble:  # exact members do not depend on the devices; vmapped ones depend on their company
+        determinants["seeds"] = list(seeds)
+        if execution.vectorize:
+            determinants["vectorized_on_devices"] = 1 if mesh is None else mesh.size
+    key = checkpoint_key(
+        data=train_data.content_hash(),
+        config=config.to_json(),
+        options=options.to_json(),
+        structure=None if J is None else J.tolist(),
+        test=None if test_data is None else test_data.content_hash(),
+        eval_every=execution.eval_every,
+        **determinants,
+    )
+    models = [model] + [init_model(config, s, J=J) for s in seeds[1:]] if ensemble else [model]
+    like = initial_ensemble_state(models, options) if ensemble else initial_state(model, options)
+    state = load_checkpoint(st, key, like) if execution.resume else None
+    if execution.resume:
+        report.note(
+            f"resuming from step {state.step}" if state else "no checkpoint of this run found: starting at step 0"
+        )
+
+    def save(state):  # every process takes part in gathering the state; process 0 writes it
+        if is_writer():
+            save_checkpoint(st, key, state)
+
+    progress = report.progress if is_writer() else QUIET.progress
+    start = time.perf_counter()
+    with progress("training", options.steps, 0 if state is None else state.step) as on_block:
+        common = dict(
+            evaluate=evaluate,
+            eval_every=execution.eval_every,
+            on_block=on_block,
+            resume=state,
+            checkpoint_every=execution.checkpoint_every,
+            on_checkpoint=save,
+            mesh=mesh,
+        )
+        if ensemble:
+            results = train_ensemble(
+                models, (x, u, xn), train_data.dt, options, seeds, vectorize=execution.vectorize, **common
+            )
+        else:
+            results = [fit(model, (x, u, xn), train_data.dt, options, **common)]
+    elapsed = time.perf_counter() - start
+    # What could make a model differ from its plain single-seed run is recorded (and so changes its hash).
+    extra: dict = {}
+    if execution.vectorize:
+        extra["ensemble"] = {"vectorized_with_seeds": list(seeds)}
+    if mesh is not None and not ensemble:
+        extra["minibatch_split_over_devices"] = mesh.size
+
+    states_c, controls_c = as_compute_dtype(
+        train_data.states, train_data.controls_or_zeros(config.control_dim), x64=x64
+    )
+    states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
+    dt_c = jnp.asarray(train_data.dt, states_c.dtype)
+    base = {
+        "data_sha256": train_data.content_hash(),
+        "data_shape": list(train_data.states.shape),
+        "dt": train_data.dt,
+        "saw_input": bool(np.any(train_data.driven_inputs())),
+    }
+    identity_train = float(identity_one_step_error(train_data.states))
+    identity_test = None if test_data is None else float(identity_one_step_error(test_data.states))
+    blobs, made = [], []
+    for s, result in zip(seeds, results):
+        final_train = float(one_step_error(result.model, states_c, controls_c, dt_c))
+        identifiability, fix = check_model(result.model, train_data.states)
+        provenance = {
+            **base,
+            "training": dataclasses.replace(options, seed=s).to_json(),
+            "losses": {"train_one_step_error": final_train, "train_identity_one_step_error": identity_train},
+            "history": result.history,
+            "identifiability": identifiability.to_json(),
+            **extra,
+        }
+        if test_data is not None:
+            provenance["test_sha256"] = test_data.content_hash()
+            provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
+            provenance["losses"]["test_identity_one_step_error"] = identity_test
+        blobs.append(encode_phnn(result.model, provenance))
+        made.append((s, provenance, identifiability, fix))
+    size = 1 if mesh is None else mesh.size
+    if not is_writer():
+        return TrainResult([], options.steps, elapsed, size, ensemble)
+    digests = put_named(st, blobs, names)
+    remove_checkpoint(st, key)
+    stored = [TrainedModel(d, n, s, p, i, f) for d, n, (s, p, i, f) in zip(digests, names, made)]
+    result = TrainResult(stored, options.steps, elapsed, size, ensemble)
+    _summarise(result, test_data is not None, name, report)
+    return result
+
+
+def _summarise(result: TrainResult, tested: bool, name: str | None, report: Reporter) -> None:
+    for m in result.models:
+        losses = m.provenance["losses"]
+        line = (
+            f"seed {m.seed}: {m.hash[:12]}"
+            if result.ensemble
+            else f"trained {result.steps} steps in {result.seconds:.1f} s"
+        )
+        line += f"; train one-step error {losses['train_one_step_error']:.3g}"
+        if tested:
+            line += f", test one-step error {losses['test_one_step_error']:.3g}"
+        report.note(line + (f"; named {name}" if name and not result.ensemble else ""))
+    worst = max(result.models, key=lambda m: m.identifiability.free_directions)  # one line for an ensemble too
+    if not worst.identifiability.identifiable:
+        report.warn(identifiability_warning(worst.identifiability, worst.suggested_fix))
+    if result.ensemble:
+        names = [m.name for m in result.models]
+        report.note(
+            f"trained {len(result.models)} models of {result.steps} steps in {result.seconds:.1f} s in one program"
+            + (f" on {result.devices} devices" if result.devices > 1 else "")
+            + (f"; named {names[0]} .. {names[-1]}" if name else "")
+        )
+
+
+def identifiability_warning(identifiability: Identifiability, fix: dict | None) -> str:
+    """One line: how many directions the energy is free in, and the options that would pin it."""
+    line = (
+        f"the learned energy is not identifiable from this part's data: {identifiability.free_directions} "
+        "free direction(s) of (H, R) fit it equally at first order, so composites built on it can be wrong"
+    )
+    if fix is None:
+        return line + "; restrict R (--dissipation-on, --dissipation-diagonal) or H (--hamiltonian separable)"
+    flags = " ".join(
+        f"--{k.replace('_', '-')}" if v is True else f"--{k.replace('_', '-')} {v}" for k, v in fix.items()
+    )
+    return line + f"; retrain with {flags}"
