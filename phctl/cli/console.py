@@ -13,6 +13,8 @@ from collections.abc import Iterator
 
 import typer
 
+from ..report import OnBlock, Reporter
+
 
 def stderr_console():
     from rich.console import Console
@@ -39,7 +41,7 @@ def emit(line: str) -> None:
     typer.echo(line)
 
 
-class ConsoleReporter:
+class ConsoleReporter(Reporter):
     """A workflow's notes and warnings on stderr, and its progress as a rich bar (unless quiet)."""
 
     def __init__(self, quiet: bool = False):
@@ -52,7 +54,7 @@ class ConsoleReporter:
         warn(message)
 
     @contextlib.contextmanager
-    def progress(self, label: str, total: int, start: int = 0) -> Iterator:
+    def progress(self, label: str, total: int, start: int = 0) -> Iterator[OnBlock]:
         if self.quiet:
             yield lambda entry: None
             return

@@ -6,6 +6,8 @@ warnings and progress go to a :class:`Reporter` (by default, warnings only, as
 :class:`PhctlWarning`).
 """
 
+from ..report import PhctlWarning as PhctlWarning
+from ..report import Reporter as Reporter
 from ..training import TrainOptions as TrainOptions
 from . import store as store
 from .bound import BoundResult as BoundResult
@@ -17,8 +19,6 @@ from .coupling import StateDependent as StateDependent
 from .coupling import fit_coupling as fit_coupling
 from .demo import DemoResult as DemoResult
 from .demo import demo as demo
-from .report import PhctlWarning as PhctlWarning
-from .report import Reporter as Reporter
 from .rollout import RolloutResult as RolloutResult
 from .rollout import rollout as rollout
 from .simulate import Excitation as Excitation

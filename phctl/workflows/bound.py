@@ -9,9 +9,9 @@ from ..bound import composite_error_bound, sample_states
 from ..errors import InvalidInputError
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models
+from ..report import QUIET
 from ..systems import Composite, system_from_description
 from .common import StorePath, check_data_matches, models_precision, open_store
-from .report import QUIET
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +56,8 @@ def bound(
             true = system_from_description(desc)
         except (KeyError, TypeError, ValueError) as e:
             raise InvalidInputError(f"{data}: the recorded system description is malformed ({e})") from None
+        if not isinstance(true, Composite):
+            raise InvalidInputError(f"{data}: the recorded system description is not a composite")
         check_data_matches(model, traj, data)
         if traj.state_dim != true.state_dim:
             raise InvalidInputError(

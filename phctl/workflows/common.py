@@ -14,7 +14,8 @@ from ..errors import InvalidInputError
 from ..io.models import float64_objects, read_header
 from ..io.store import Store, check_name, default_store_path
 from ..precision import precision
-from .report import Reporter
+from ..report import Reporter
+from ..systems import SparseCoupling
 
 StorePath = str | os.PathLike | Store | None
 
@@ -117,7 +118,10 @@ def index_ranges(indices: list[int]) -> str:
     return ", ".join(parts)
 
 
-def resolve_system(spec, items: list[str] | None, coupling, key: str) -> tuple[list[str], object]:
+CouplingLike = str | os.PathLike | np.ndarray | SparseCoupling | None  # C, or the file that holds it
+
+
+def resolve_system(spec, items: list[str] | None, coupling: CouplingLike, key: str) -> tuple[list[str], CouplingLike]:
     """Subsystems and C from a system file (``spec``) or as given, not both.
 
     ``key`` is what the file's entries give: "spec" (simulate) or "model" (compose).

@@ -7,11 +7,14 @@ import hashlib
 import json
 import os
 
+from ..errors import InvalidInputError
 from ..io.couplings import load_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite
-from ..systems import Composite, SparseCoupling, check_coupling, coupling_to_json
+from ..report import QUIET, Reporter
+from ..systems import Composite, check_coupling, coupling_to_json
 from .common import (
+    CouplingLike,
     StorePath,
     check_data_matches,
     check_new_name,
@@ -21,7 +24,6 @@ from .common import (
     resolve_system,
     warn_idle_inputs,
 )
-from .report import QUIET, Reporter
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +35,7 @@ class ComposeResult:
 
 def compose(
     refs: list[str] | None = None,
-    coupling: str | os.PathLike | SparseCoupling | object = None,
+    coupling: CouplingLike = None,
     *,
     spec: str | os.PathLike | None = None,
     data: str | os.PathLike | None = None,
@@ -60,6 +62,8 @@ def compose(
     refs, coupling = resolve_system(spec, refs, coupling, "model")
     check_new_name(name)
     st = open_store(store)
+    if coupling is None:
+        raise InvalidInputError("give coupling C (.npy or .npz) for the submodels", param="coupling")
     C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
         hashes, models = load_models(st, refs)

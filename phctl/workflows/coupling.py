@@ -14,6 +14,7 @@ from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite
 from ..precision import as_compute_dtype
+from ..report import QUIET, Reporter
 from ..systems import Composite
 from ..training import TrainOptions
 from .common import (
@@ -26,7 +27,6 @@ from .common import (
     open_store,
     warn_idle_inputs,
 )
-from .report import QUIET, Reporter
 
 
 @dataclasses.dataclass(frozen=True)

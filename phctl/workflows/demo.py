@@ -10,11 +10,11 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix
 from ..parallel import request_one_thread_for_small_steps
+from ..report import QUIET, Reporter
 from ..training import TrainOptions
 from .common import StorePath
 from .compose import compose
 from .coupling import fit_coupling
-from .report import QUIET, Reporter
 from .rollout import rollout
 from .train import train
 

@@ -15,6 +15,7 @@ from ..io.models import load_models, read_header
 from ..metrics import evaluate
 from ..parallel import device_mesh, request_devices
 from ..precision import as_compute_dtype
+from ..report import QUIET, Reporter
 from ..systems import Composite
 from .common import (
     StorePath,
@@ -25,7 +26,6 @@ from .common import (
     open_store,
     warn_idle_inputs,
 )
-from .report import QUIET, Reporter
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,11 +11,11 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io.couplings import load_coupling, save_coupling
 from ..io.hdf5 import write_trajectories
+from ..report import QUIET, Reporter
 from ..simulation import simulate_system, sine_controls
 from ..systems import Composite, check_coupling, describe_system, parse_subsystem
 from ..systems import chain_coupling as make_chain
-from .common import check_output_path, resolve_system
-from .report import QUIET, Reporter
+from .common import CouplingLike, check_output_path, resolve_system
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +63,7 @@ class SimulateResult:
 def simulate(
     out: str | os.PathLike,
     subsystems: list[str] | None = None,
-    coupling=None,
+    coupling: CouplingLike = None,
     *,
     spec: str | os.PathLike | None = None,
     excitation: Excitation = Excitation(),

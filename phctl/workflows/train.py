@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,10 +26,10 @@ from ..parallel import (
 )
 from ..phnn import PHNNConfig
 from ..precision import as_compute_dtype, precision
+from ..report import QUIET, Reporter
 from ..training import TrainOptions, init_model, initial_ensemble_state, initial_state, train_ensemble
 from ..training import train as fit
 from .common import StorePath, check_data_matches, check_new_name, open_store
-from .report import QUIET, Reporter
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,13 +211,15 @@ def _train(
     if test_data is not None:
         check_data_matches(model, test_data, test)
     x, u, xn = as_compute_dtype(*train_data.transitions(), x64=x64)
-    evaluate = None
+    evaluate: Callable | None = None
     if test_data is not None:
         ts, tu = as_compute_dtype(test_data.states, test_data.controls_or_zeros(config.control_dim), x64=x64)
         ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, ts.dtype)
 
-        def evaluate(m):
+        def test_error(m):
             return one_step_error(m, ts, tu, tdt)
+
+        evaluate = test_error
 
     determinants: dict = {"dtype": "float64"} if x64 else {}
     if ensemble:  # exact members do not depend on the devices; vmapped ones depend on their company
@@ -247,21 +250,27 @@ def _train(
     progress = report.progress if is_writer() else QUIET.progress
     start = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
-        common = dict(
-            evaluate=evaluate,
-            eval_every=execution.eval_every,
-            on_block=on_block,
-            resume=state,
-            checkpoint_every=execution.checkpoint_every,
-            on_checkpoint=save,
-            mesh=mesh,
-        )
+        loop = {
+            "eval_every": execution.eval_every,
+            "on_block": on_block,
+            "resume": state,
+            "checkpoint_every": execution.checkpoint_every,
+            "on_checkpoint": save,
+            "mesh": mesh,
+        }
         if ensemble:
             results = train_ensemble(
-                models, (x, u, xn), train_data.dt, options, seeds, vectorize=execution.vectorize, **common
+                models,
+                (x, u, xn),
+                train_data.dt,
+                options,
+                seeds,
+                evaluate=evaluate,
+                vectorize=execution.vectorize,
+                **loop,
             )
         else:
-            results = [fit(model, (x, u, xn), train_data.dt, options, **common)]
+            results = [fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, **loop)]
     elapsed = time.perf_counter() - start
     # What could make a model differ from its plain single-seed run is recorded (and so changes its hash).
     extra: dict = {}

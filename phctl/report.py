@@ -1,4 +1,7 @@
-"""How a workflow tells its caller what happens while it runs, without printing itself."""
+"""How a workflow tells its caller what happens while it runs, without printing itself.
+
+Only the standard library: the command line subclasses :class:`Reporter` without importing jax.
+"""
 
 from __future__ import annotations
 
