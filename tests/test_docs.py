@@ -85,5 +85,6 @@ def test_the_readme_library_example_runs(tmp_path, monkeypatch):
     printed = []
     exec(compile(example, "README.md", "exec"), {"print": lambda *a: printed.append(a)})
     (digest, free), (ratio,) = printed
-    assert len(digest) == 64 and free == 0
+    assert len(digest) == 64
+    assert free == 0
     assert 0 < ratio < 1  # better than predicting x[t+1] = x[t], even after 50 steps

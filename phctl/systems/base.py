@@ -10,6 +10,7 @@ over batches); everything else follows from them.
 from __future__ import annotations
 
 import abc
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -23,6 +24,18 @@ class AbstractPortHamiltonian(eqx.Module):
     Concrete classes also provide ``state_dim`` (n) and ``control_dim`` (m), as
     static fields or properties.
     """
+
+    if TYPE_CHECKING:
+        # Declared for the type checker only. At run time neither an abstract property
+        # (a subclass's static field would not override it) nor ``eqx.AbstractVar`` (which
+        # type checkers take for a dataclass field, required by every subclass's
+        # ``__init__``) fits subclasses that define these as fields and as properties.
+
+        @property
+        def state_dim(self) -> int: ...
+
+        @property
+        def control_dim(self) -> int: ...
 
     @abc.abstractmethod
     def hamiltonian(self, x: Float[Array, " n"]) -> Float[Array, ""]:
