@@ -4,11 +4,11 @@ import sys
 
 # Every test compiles afresh: phctl's persistent compilation cache (see
 # phctl.cli.app.use_compilation_cache) would make timings and stderr depend on earlier
-# runs; tests/test_parallel.py checks the cache itself with a directory of its own.
+# runs; tests/test_compilation_cache.py checks the cache itself with a directory of its own.
 os.environ["PHCTL_COMPILATION_CACHE"] = "off"
 # One XLA CPU thread for this process and the phctl processes tests start: the suite is
 # small steps and small programs, which one thread runs faster (benchmarks/cpu_threads.py);
-# the default suite takes about 10% less time. tests/test_parallel.py checks phctl's own
+# the default suite takes about 10% less time. tests/test_threads.py checks phctl's own
 # choice, and that the pool gives the same bits, with this unset.
 os.environ.setdefault("PJRT_NPROC", "1")
 

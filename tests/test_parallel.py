@@ -271,44 +271,6 @@ def test_bad_ensemble_options_are_refused_before_jax_is_imported():
     assert p.stdout.split("\n")[0] == "[2, 2] False", p.stdout + p.stderr
 
 
-def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
-    import h5py
-
-    cache = tmp_path / "cache"
-    env = {**os.environ, "PHCTL_COMPILATION_CACHE": str(cache), "JAX_LOG_COMPILES": "1"}  # logs each cache hit
-    states, entries, hits = [], [], []
-    for run in range(2):
-        out = tmp_path / f"run{run}.h5"
-        p = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "phctl",
-                "simulate",
-                str(out),
-                "-s",
-                "spring-mass-damper:m=1,k=1,b=0.5",
-                "--trajectories",
-                "3",
-                "--steps",
-                "20",
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-        )
-        assert p.returncode == 0, p.stderr
-        entries.append(sorted(cache.iterdir()))
-        hits.append(p.stderr.count("Persistent compilation cache hit"))
-        with h5py.File(out) as f:
-            states.append(f["states"][...])
-    assert entries[0]  # the first run filled the cache
-    assert entries[1] == entries[0]
-    assert hits[0] == 0
-    assert hits[1] > 0
-    np.testing.assert_array_equal(states[0], states[1])  # a cached program computes the same bits
-
-
 def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_path):
     from phctl.io.checkpoints import load_checkpoint, save_checkpoint
     from phctl.io.store import Store
@@ -332,53 +294,3 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
     for a, b in zip(whole, resumed):
         assert _identical(a.model, b.model)
         assert a.history == b.history
-
-
-def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch):
-    import phctl.parallel as parallel
-
-    seen = []
-    monkeypatch.setattr(parallel.jax, "devices", lambda: seen.append(os.environ.get("PJRT_NPROC")))
-    monkeypatch.delenv("PJRT_NPROC", raising=False)
-    monkeypatch.delenv("NPROC", raising=False)
-    parallel.request_one_thread_for_small_steps(32)
-    assert seen == ["1"]
-    assert "PJRT_NPROC" not in os.environ
-    parallel.request_one_thread_for_small_steps(parallel.ONE_THREAD_MAX_ROWS + 1)  # large steps keep the pool
-    monkeypatch.setenv("NPROC", "4")  # the user's own setting wins
-    parallel.request_one_thread_for_small_steps(32)
-    assert seen == ["1"]
-    assert os.environ["NPROC"] == "4"
-
-
-_THREADS = textwrap.dedent("""
-    import glob
-    from phctl.parallel import request_one_thread_for_small_steps
-    request_one_thread_for_small_steps(32)
-    import jax.numpy as jnp
-    (jnp.ones((300, 300)) @ jnp.ones((300, 300))).block_until_ready()
-    print(sum("XLAEigen" in open(t + "/comm").read() for t in glob.glob("/proc/self/task/*")))
-""")
-
-
-@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
-def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
-    from conftest import run_cli
-
-    from phctl.parallel import core_count
-
-    monkeypatch.delenv("PJRT_NPROC", raising=False)
-    monkeypatch.delenv("NPROC", raising=False)
-    p = subprocess.run([sys.executable, "-c", _THREADS], capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
-    if int(p.stdout) == 0:
-        pytest.skip("this XLA names its CPU threads differently")
-    assert int(p.stdout) == 1
-    # One thread (this process, see conftest) or the pool (a fresh process told so): the same
-    # model, so the same object.
-    common = ("train", "--data", small_data["dir"] / "s1.h5", "--steps", "60", "--batch-size", "8", "-q")
-    one = cli(*common, "--store", tmp_path / "a")
-    monkeypatch.setenv("PJRT_NPROC", str(core_count()))  # the user's own setting wins
-    pool = run_cli(*common, "--store", tmp_path / "b")
-    assert one[0] == pool[0] == 0, one[2] + pool[2]
-    assert one[1].split()[-1] == pool[1].split()[-1]

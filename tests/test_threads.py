@@ -1,0 +1,58 @@
+"""XLA's CPU threads: one thread for small training steps, never passed on, the same bits."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+
+def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch):
+    import phctl.parallel as parallel
+
+    seen = []
+    monkeypatch.setattr(parallel.jax, "devices", lambda: seen.append(os.environ.get("PJRT_NPROC")))
+    monkeypatch.delenv("PJRT_NPROC", raising=False)
+    monkeypatch.delenv("NPROC", raising=False)
+    parallel.request_one_thread_for_small_steps(32)
+    assert seen == ["1"]
+    assert "PJRT_NPROC" not in os.environ
+    parallel.request_one_thread_for_small_steps(parallel.ONE_THREAD_MAX_ROWS + 1)  # large steps keep the pool
+    monkeypatch.setenv("NPROC", "4")  # the user's own setting wins
+    parallel.request_one_thread_for_small_steps(32)
+    assert seen == ["1"]
+    assert os.environ["NPROC"] == "4"
+
+
+_THREADS = textwrap.dedent("""
+    import glob
+    from phctl.parallel import request_one_thread_for_small_steps
+    request_one_thread_for_small_steps(32)
+    import jax.numpy as jnp
+    (jnp.ones((300, 300)) @ jnp.ones((300, 300))).block_until_ready()
+    print(sum("XLAEigen" in open(t + "/comm").read() for t in glob.glob("/proc/self/task/*")))
+""")
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
+def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
+    from conftest import run_cli
+
+    from phctl.parallel import core_count
+
+    monkeypatch.delenv("PJRT_NPROC", raising=False)
+    monkeypatch.delenv("NPROC", raising=False)
+    p = subprocess.run([sys.executable, "-c", _THREADS], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    if int(p.stdout) == 0:
+        pytest.skip("this XLA names its CPU threads differently")
+    assert int(p.stdout) == 1
+    # One thread (this process, see conftest) or the pool (a fresh process told so): the same
+    # model, so the same object.
+    common = ("train", "--data", small_data["dir"] / "s1.h5", "--steps", "60", "--batch-size", "8", "-q")
+    one = cli(*common, "--store", tmp_path / "a")
+    monkeypatch.setenv("PJRT_NPROC", str(core_count()))  # the user's own setting wins
+    pool = run_cli(*common, "--store", tmp_path / "b")
+    assert one[0] == pool[0] == 0, one[2] + pool[2]
+    assert one[1].split()[-1] == pool[1].split()[-1]
