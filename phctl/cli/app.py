@@ -40,14 +40,15 @@ def _root(
     5 store damage, 6 numerical failure, 130 interrupted."""
 
 
-app.command("simulate")(simulate.simulate)
-app.command("train")(train.train)
-app.command("compose")(compose.compose)
-app.command("fit-coupling")(fit_coupling.fit_coupling)
-app.command("rollout")(rollout.rollout)
-app.command("bound")(bound.bound)
-app.command("chain-coupling")(chain_coupling.chain_coupling)
-app.command("demo")(demo.demo)
+# One line each in 'phctl --help' (click cuts a docstring's first sentence at 45 characters).
+app.command("simulate", short_help="Simulate a true system into an HDF5 file.")(simulate.simulate)
+app.command("train", short_help="Train a PHNN submodel on one part's data.")(train.train)
+app.command("compose", short_help="Join submodels through a known C.")(compose.compose)
+app.command("fit-coupling", short_help="Fit C from a few composite transitions.")(fit_coupling.fit_coupling)
+app.command("rollout", short_help="Predict trajectories; report the metrics.")(rollout.rollout)
+app.command("bound", short_help="Theorem 1's bound against the measured error.")(bound.bound)
+app.command("chain-coupling", short_help="Write the chain C for K subsystems.")(chain_coupling.chain_coupling)
+app.command("demo", short_help="The paper's experiment on sample_data/.")(demo.demo)
 app.add_typer(store.app, name="store")
 
 

@@ -15,7 +15,7 @@ app = typer.Typer(
 )
 
 
-@app.command("ls")
+@app.command("ls", short_help="List objects, their names and what they hold.")
 def ls(
     store: StoreOption = None,
     json_output: Annotated[bool, typer.Option("--json", help="JSON lines instead of a table.")] = False,
@@ -57,7 +57,7 @@ def _detail(row: dict) -> str:
     return ", ".join(parts)
 
 
-@app.command("show")
+@app.command("show", short_help="Print an object's header as JSON.")
 def show(ref: Annotated[str, typer.Argument(help="Name, hash or hash prefix.")], store: StoreOption = None) -> None:
     """Print an object's header (architecture, provenance, coupling) as JSON."""
     import json
@@ -70,7 +70,7 @@ def show(ref: Annotated[str, typer.Argument(help="Name, hash or hash prefix.")],
         note(shown.energy)
 
 
-@app.command("verify")
+@app.command("verify", short_help="Re-hash every object; exit 5 on damage.")
 def verify(store: StoreOption = None) -> None:
     """Re-hash every object and check every name; exit 5 on any damage."""
     from ..errors import StoreDamagedError
@@ -86,7 +86,7 @@ def verify(store: StoreOption = None) -> None:
     note(f"{checked.objects} object(s) and {checked.names} name(s) verified in {checked.root}")
 
 
-@app.command("gc")
+@app.command("gc", short_help="Delete objects no name reaches.")
 def gc(
     store: StoreOption = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Only list what would be deleted.")] = False,
@@ -100,7 +100,7 @@ def gc(
     note(f"{'would delete' if dry_run else 'deleted'} {len(doomed)} unreachable object(s)")
 
 
-@app.command("name")
+@app.command("name", short_help="Name an object (or move a name to it).")
 def name(
     ref: Annotated[str, typer.Argument(help="Name, hash or hash prefix of the object.")],
     new_name: Annotated[str, typer.Argument(metavar="NAME", help="The name to give it (an existing name moves).")],
@@ -115,7 +115,7 @@ def name(
     emit(digest)
 
 
-@app.command("unname")
+@app.command("unname", short_help="Delete names.")
 def unname(
     names: Annotated[list[str], typer.Argument(metavar="NAME...", help="Names to delete.")],
     store: StoreOption = None,
@@ -127,7 +127,7 @@ def unname(
     note(f"deleted {count} name(s); 'phctl store gc' deletes objects nothing reaches any more")
 
 
-@app.command("export")
+@app.command("export", short_help="Write objects and names into a bundle.")
 def export(
     refs: Annotated[list[str], typer.Argument(metavar="REF...", help="Names, hashes or hash prefixes.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The bundle file to write (a tar archive).")],
@@ -142,7 +142,7 @@ def export(
         emit(d)
 
 
-@app.command("import")
+@app.command("import", short_help="Add a bundle's objects and names.")
 def import_(
     bundle: Annotated[Path, typer.Argument(help="A bundle written by 'phctl store export'.")],
     store: StoreOption = None,
