@@ -191,10 +191,12 @@ def fit_state_coupling(
     key = jax.random.split(jax.random.PRNGKey(options.seed))[0]
     term = StateCoupling(nc, entries, width=width, depth=depth, key=key)
     # Start from C_phi = 0: the last layer's weights and bias at zero.
+    last = term.net.layers[-1]
+    assert last.bias is not None  # the MLP's last layer has one (eqx.nn.MLP's use_final_bias defaults to True)
     term = eqx.tree_at(
         lambda t: (t.net.layers[-1].weight, t.net.layers[-1].bias),
         term,
-        (jnp.zeros_like(term.net.layers[-1].weight), jnp.zeros_like(term.net.layers[-1].bias)),
+        (jnp.zeros_like(last.weight), jnp.zeros_like(last.bias)),
     )
     model = Composite(subsystems, np.zeros((nc, nc)), term)
     spec = jax.tree_util.tree_map(lambda _: False, model)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import os
+from typing import Any
 
 import jax
 import numpy as np
@@ -137,7 +138,7 @@ def start_distributed() -> None:
     set JAX_COORDINATOR_ADDRESS (host:port of process 0), JAX_NUM_PROCESSES and
     JAX_PROCESS_ID. Afterwards ``jax.devices()`` lists every process's devices.
     """
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if "JAX_NUM_PROCESSES" in os.environ or "JAX_PROCESS_ID" in os.environ:
         try:
             kwargs = {

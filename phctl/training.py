@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Generic, TypeVar, cast
 
 import equinox as eqx
 import jax
@@ -25,6 +26,9 @@ from .errors import InvalidInputError, NumericalError
 from .integrate import rk4_step
 from .parallel import AXIS, gathered, padded_count, replicated, split_leading
 from .phnn import PHNN, PHNNConfig, trainable_filter
+from .systems.base import AbstractPortHamiltonian
+
+M = TypeVar("M", bound=AbstractPortHamiltonian)  # the trained model's type: a PHNN, or a composite with ``trainable``
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,8 +57,8 @@ class TrainOptions:
 
 
 @dataclasses.dataclass
-class TrainResult:
-    model: PHNN
+class TrainResult(Generic[M]):
+    model: M
     history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error if evaluated
 
 
@@ -65,8 +69,8 @@ class TrainState:
     params: PHNN  # the trainable leaves (eqx.partition of the model)
     opt_state: object
     step: int
-    history: list[dict]
-    pending_losses: list[float]  # per-step losses since the last history entry
+    history: list  # list[dict]; an ensemble's: one such list per member
+    pending_losses: list  # per-step losses (floats) since the last history entry; an ensemble's: one list per member
 
 
 LOG_EVERY = 1000
@@ -103,7 +107,7 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
     optimiser = make_optimiser(*optimiser_spec)
     x, u, xn = data
 
-    def loss_and_grads(params, batch, share=1):
+    def loss_and_grads(params, batch: tuple[jax.Array, jax.Array, jax.Array], share=1):
         return jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt) / share)(params)
 
     if mesh is not None:
@@ -176,18 +180,19 @@ def _run_members(
     )(*args)
 
 
-def initial_state(model: PHNN, options: TrainOptions, trainable=None) -> TrainState:
-    params, _ = eqx.partition(model, trainable_filter(model) if trainable is None else trainable)
+def initial_state(model: AbstractPortHamiltonian, options: TrainOptions, trainable=None) -> TrainState:
+    # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
+    params, _ = eqx.partition(model, trainable_filter(cast(PHNN, model)) if trainable is None else trainable)
     return TrainState(params, options.optimiser().init(params), 0, [], [])
 
 
 def train(
-    model: PHNN,
+    model: M,
     transitions,
     dt: float,
     options: TrainOptions,
     *,
-    evaluate: Callable[[PHNN], float] | None = None,
+    evaluate: Callable[[M], float] | None = None,
     eval_every: int = 0,
     block_size: int = LOG_EVERY,
     on_block: Callable[[dict], None] | None = None,
@@ -196,7 +201,7 @@ def train(
     on_checkpoint: Callable[[TrainState], None] | None = None,
     trainable=None,
     mesh=None,
-) -> TrainResult:
+) -> TrainResult[M]:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
     ``evaluate(model) -> float`` (a held-out error) runs every ``eval_every`` steps
@@ -210,8 +215,9 @@ def train(
     ``mesh`` (see ``phctl.parallel.device_mesh``) splits each minibatch across its
     devices: the same model up to float32 rounding of the batch mean.
     """
-    data, dt = _device_data(transitions, dt, mesh)
-    spec_tree = trainable_filter(model) if trainable is None else trainable
+    data, dt_array = _device_data(transitions, dt, mesh)
+    # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
+    spec_tree = trainable_filter(cast(PHNN, model)) if trainable is None else trainable
     _, static = eqx.partition(model, spec_tree)
     state = resume if resume is not None else initial_state(model, options, spec_tree)
     params, opt_state = state.params, state.opt_state
@@ -231,7 +237,7 @@ def train(
             key,
             jnp.asarray(done),
             data,
-            dt,
+            dt_array,
             optimiser_spec=_spec(options),
             steps=n,
             batch_size=options.batch_size,
@@ -240,6 +246,7 @@ def train(
         return params, opt_state, gathered(mesh, losses)[None]
 
     def checkpoint(params, opt_state, done, histories, pendings):
+        assert on_checkpoint is not None  # _loop checkpoints only when it is given
         on_checkpoint(TrainState(params, opt_state, done, list(histories[0]), list(pendings[0])))
 
     histories, pendings = [list(state.history)], [list(state.pending_losses)]
@@ -288,7 +295,7 @@ def train_ensemble(
     resume: TrainState | None = None,
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[TrainState], None] | None = None,
-) -> list[TrainResult]:
+) -> list[TrainResult[PHNN]]:
     """Train ``models[i]`` with minibatches of ``seeds[i]``, all in one compiled program.
 
     The models share their architecture and J (e.g. ``init_model(config, seed)`` for
@@ -302,7 +309,7 @@ def train_ensemble(
     """
     if len(models) != len(seeds) or not models:
         raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
-    data, dt = _device_data(transitions, dt, None)
+    data, dt_array = _device_data(transitions, dt, None)
     _, static = eqx.partition(models[0], trainable_filter(models[0]))
     count = len(models)
     state = resume if resume is not None else initial_ensemble_state(models, options)
@@ -318,7 +325,7 @@ def train_ensemble(
     keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * pad])
     if mesh is not None:
         params, opt_state, keys = jax.device_put((params, opt_state, keys), split_leading(mesh))
-        data, dt, static = replicated(mesh, (data, dt, static))
+        data, dt_array, static = replicated(mesh, (data, dt_array, static))
 
     def run(params, opt_state, done, n):
         params, opt_state, losses = _run_members(
@@ -328,7 +335,7 @@ def train_ensemble(
             keys,
             jnp.asarray(done),
             data,
-            dt,
+            dt_array,
             optimiser_spec=_spec(options),
             steps=n,
             batch_size=options.batch_size,
@@ -342,6 +349,7 @@ def train_ensemble(
         return [eqx.combine(jax.tree_util.tree_map(lambda a, i=i: a[i], params), static) for i in range(count)]
 
     def checkpoint(params, opt_state, done, histories, pendings):
+        assert on_checkpoint is not None  # _loop checkpoints only when it is given
         on_checkpoint(
             TrainState(
                 unpadded(params), unpadded(opt_state), done, [list(h) for h in histories], [list(p) for p in pendings]
@@ -437,20 +445,22 @@ def _loop(
         progress = {"step": done, "train_loss": float(losses.mean())}
         evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps)
         logged = done % LOG_EVERY == 0 or done == options.steps or evaluated
-        errors = [float(evaluate(m)) for m in members(params)] if evaluated else None
+        # evaluated implies evaluate is not None; errors is not None exactly when evaluated.
+        errors = [float(evaluate(m)) for m in members(params)] if evaluated and evaluate is not None else None
         for i, (history, pending) in enumerate(zip(histories, pendings)):
             pending.extend(losses[i].tolist())
             if logged:
                 entry = {"step": done, "train_loss": float(np.mean(pending))}
                 pending.clear()
-                if evaluated:
+                if errors is not None:
                     entry["test_error"] = errors[i]
                 history.append(entry)
-        if evaluated:
+        if errors is not None:
             progress["test_error"] = float(np.mean(errors))
         if on_block is not None:
             on_block(progress)
         if checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
+            assert on_checkpoint is not None  # callers pass one whenever checkpoint_every > 0
             on_checkpoint(params, opt_state, done, histories, pendings)
     return params, opt_state
 

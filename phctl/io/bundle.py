@@ -72,7 +72,11 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
             members = {m.name: m for m in tar.getmembers() if m.isfile()}
             if MANIFEST not in members:
                 raise bad(f"it has no {MANIFEST}")
-            files = {name: tar.extractfile(m).read() for name, m in members.items()}
+            files: dict[str, bytes] = {}
+            for name, m in members.items():
+                fileobj = tar.extractfile(m)
+                assert fileobj is not None  # a regular file's member always extracts
+                files[name] = fileobj.read()
     except (tarfile.TarError, EOFError, OSError) as e:
         raise bad(f"not a readable tar archive ({e})") from None
     try:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any, NoReturn, cast
 
 import numpy as np
 
@@ -25,7 +26,7 @@ SCHEMA = "phctl.trajectories"
 SCHEMA_VERSION = 1
 
 
-def _fail(path, what: str):
+def _fail(path, what: str) -> NoReturn:
     raise InvalidInputError(f"{path}: {what}")
 
 
@@ -91,11 +92,13 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
             meta = {}
             for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims"):
                 if key in f.attrs:
-                    v = f.attrs[key]
+                    # h5py has no type hints, and what pyright infers for an attribute
+                    # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
+                    v = cast(Any, f.attrs[key])
                     meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
             raw = f.attrs.get("system")
             if raw is None and isinstance(f.get("system"), h5py.Dataset):
-                raw = f["system"][()]
+                raw = cast(h5py.Dataset, f["system"])[()]  # a Dataset: checked just above
             if raw is not None:
                 try:
                     meta["system"] = json.loads(raw.decode() if isinstance(raw, bytes) else raw)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -150,7 +151,7 @@ def _stored_dtype(recorded: str):
 
     if recorded not in ("float32", "float64"):
         raise ValueError(f"unknown dtype {recorded!r}")
-    return np.dtype(np.float64 if recorded == "float64" and jax.config.jax_enable_x64 else np.float32)
+    return np.dtype(np.float64 if recorded == "float64" and jax.config.read("jax_enable_x64") else np.float32)
 
 
 def _deserialise(payload: bytes, build, recorded: str):
@@ -294,7 +295,7 @@ def load_models(store: Store, refs: list[str]) -> tuple[list[str], list]:
     cache: dict = {}
     hashes = [store.resolve(r) for r in refs]
     models = [load_model(store, h, cache) for h in hashes]
-    if jax.config.jax_enable_x64:
+    if jax.config.read("jax_enable_x64"):
         from ..simulation import to_float64
 
         wide = {id(m): to_float64(m) for m in models}
@@ -318,7 +319,7 @@ def store_composite(store: Store, hashes: list[str], C, provenance: dict, name: 
     return digest
 
 
-def put_named(store: Store, blobs: list[bytes], names: list[str | None]) -> list[str]:
+def put_named(store: Store, blobs: list[bytes], names: Sequence[str | None]) -> list[str]:
     """Write objects and their names (None: unnamed) under one writer lock; returns their hashes."""
     with store.lock():
         out = []

@@ -7,6 +7,8 @@ add it to ``KINDS`` below.
 
 from __future__ import annotations
 
+from typing import Any
+
 from ..errors import InvalidInputError
 from .base import AbstractPortHamiltonian as AbstractPortHamiltonian
 from .composite import Composite as Composite
@@ -42,7 +44,7 @@ def parse_subsystem(spec: str):
     return cls.from_params(params)
 
 
-def system_from_description(desc: dict):
+def system_from_description(desc: dict[str, Any]):
     """Inverse of ``describe()``: rebuild a true system recorded in a data file."""
     if desc.get("kind") == "composite":
         import numpy as np
@@ -56,7 +58,8 @@ def system_from_description(desc: dict):
         if isinstance(C, dict):
             return Composite(subs, coupling_from_json(C))
         return Composite(subs, np.asarray(C, dtype=float))
-    cls = KINDS.get(desc.get("kind"))
+    kind: Any = desc.get("kind")  # any JSON value; dict.get gives None for a missing or unknown one
+    cls = KINDS.get(kind)
     if cls is None:
         raise InvalidInputError(f"unknown subsystem kind {desc.get('kind')!r} in system description")
     return cls.from_params(desc.get("params", {}))

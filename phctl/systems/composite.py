@@ -10,12 +10,14 @@ the number of subsystems.
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal, overload
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Float, Int
 
 from ..errors import InvalidInputError
@@ -37,7 +39,7 @@ class SparseCoupling:
     shape: tuple[int, int]
     rows: np.ndarray
     cols: np.ndarray
-    vals: object
+    vals: ArrayLike
 
     @classmethod
     def from_dense(cls, C) -> SparseCoupling:
@@ -307,7 +309,13 @@ def compose(subsystems, coupling) -> Composite:
     return Composite(subsystems, coupling)
 
 
-def chain_coupling(k: int, dims: int = 2, *, sparse: bool = False):
+@overload
+def chain_coupling(k: int, dims: int = 2, *, sparse: Literal[True]) -> SparseCoupling: ...
+@overload
+def chain_coupling(k: int, dims: int = 2, *, sparse: Literal[False] = False) -> np.ndarray: ...
+@overload
+def chain_coupling(k: int, dims: int = 2, *, sparse: bool = False) -> SparseCoupling | np.ndarray: ...
+def chain_coupling(k: int, dims: int = 2, *, sparse: bool = False) -> SparseCoupling | np.ndarray:
     """The paper's chain: spring i+1 pushes mass i, mass i stretches spring i+1.
 
     For subsystems with states (dq_i, p_i): C[p_i, dq_{i+1}] = 1 and

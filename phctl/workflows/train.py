@@ -9,12 +9,14 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..data import Trajectories
 from ..errors import InvalidInputError
 from ..identifiability import Identifiability, check_model
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_phnn, put_named
+from ..io.store import Store
 from ..metrics import identity_one_step_error, one_step_error
 from ..parallel import (
     core_count,
@@ -149,20 +151,68 @@ def train(
         check_new_name(n)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
-        return _train(
-            data,
-            test,
-            architecture,
-            dataclasses.replace(options, seed=seeds[0]),
-            execution,
-            seeds,
-            names,
-            devices,
-            structure_file,
-            name,
-            store,
-            wide,
-            report,
+        train_data = read_trajectories(data)
+        test_data = read_trajectories(test) if test is not None else None
+        J = load_matrix(structure_file, "structure") if structure_file is not None else None
+        job = _Job(
+            train_data=train_data,
+            test_data=test_data,
+            config=architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None),
+            J=J,
+            options=dataclasses.replace(options, seed=seeds[0]),
+            execution=execution,
+            seeds=seeds,
+            x64=wide,
+        )
+        st = open_store(store)
+        mesh = _mesh(job, devices, report)
+        if test_data is not None:
+            check_data_matches(job.config, test_data, test)
+        results, key, elapsed = _fit(job, st, mesh, report)
+        blobs, made = _encode(job, results, mesh)
+    size = 1 if mesh is None else mesh.size
+    if not is_writer():
+        return TrainResult([], options.steps, elapsed, size, job.ensemble)
+    digests = put_named(st, blobs, names)
+    remove_checkpoint(st, key)
+    stored = [TrainedModel(d, n, s, p, i, f) for d, n, (s, p, i, f) in zip(digests, names, made)]
+    result = TrainResult(stored, options.steps, elapsed, size, job.ensemble)
+    _summarise(result, test_data is not None, name, report)
+    return result
+
+
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    """What one training computes: the data, the model's config, the options and the seeds."""
+
+    train_data: Trajectories
+    test_data: Trajectories | None
+    config: PHNNConfig
+    J: np.ndarray | None
+    options: TrainOptions
+    execution: Execution
+    seeds: list[int]
+    x64: bool
+
+    @property
+    def ensemble(self) -> bool:
+        return self.execution.ensemble
+
+    def checkpoint_key(self, mesh) -> str:
+        """The key of this run's checkpoint: everything that determines the models."""
+        determinants: dict = {"dtype": "float64"} if self.x64 else {}
+        if self.ensemble:  # exact members do not depend on the devices; vmapped ones depend on their company
+            determinants["seeds"] = list(self.seeds)
+            if self.execution.vectorize:
+                determinants["vectorized_on_devices"] = 1 if mesh is None else mesh.size
+        return checkpoint_key(
+            data=self.train_data.content_hash(),
+            config=self.config.to_json(),
+            options=self.options.to_json(),
+            structure=None if self.J is None else self.J.tolist(),
+            test=None if self.test_data is None else self.test_data.content_hash(),
+            eval_every=self.execution.eval_every,
+            **determinants,
         )
 
 
@@ -186,57 +236,40 @@ def _request_hardware(execution: Execution, options: TrainOptions, members: int)
     return devices
 
 
-def _train(
-    data, test, architecture, options, execution, seeds, names, devices, structure_file, name, store, x64, report
-) -> TrainResult:
-    ensemble = execution.ensemble
-    train_data = read_trajectories(data)
-    test_data = read_trajectories(test) if test is not None else None
-    J = load_matrix(structure_file, "structure") if structure_file is not None else None
-    config = architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None)
-    st = open_store(store)
-
+def _mesh(job: _Job, devices, report: Reporter):
     import jax
-    import jax.numpy as jnp
 
     if devices == "auto":
-        devices = min(len(jax.devices()), len(seeds))
+        devices = min(len(jax.devices()), len(job.seeds))
     mesh = device_mesh(devices)
-    if mesh is not None and not ensemble and mesh.devices.flat[0].platform == "cpu":
+    if mesh is not None and not job.ensemble and mesh.devices.flat[0].platform == "cpu":
         report.warn(
             "on a CPU, one model's minibatches split over devices train slower than on one device (every "
             "step waits for a cross-device sum); there --devices pays off for --seeds ensembles"
         )
-    model = init_model(config, seeds[0], J=J)
-    if test_data is not None:
-        check_data_matches(model, test_data, test)
-    x, u, xn = as_compute_dtype(*train_data.transitions(), x64=x64)
+    return mesh
+
+
+def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float]:
+    """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key, seconds)."""
+    import jax.numpy as jnp
+
+    config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
+    x, u, xn = as_compute_dtype(*job.train_data.transitions(), x64=job.x64)
     evaluate: Callable | None = None
-    if test_data is not None:
-        ts, tu = as_compute_dtype(test_data.states, test_data.controls_or_zeros(config.control_dim), x64=x64)
-        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test_data.dt, ts.dtype)
+    if job.test_data is not None:
+        test = job.test_data
+        ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(config.control_dim), x64=job.x64)
+        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test.dt, ts.dtype)
 
         def test_error(m):
             return one_step_error(m, ts, tu, tdt)
 
         evaluate = test_error
 
-    determinants: dict = {"dtype": "float64"} if x64 else {}
-    if ensemble:  # exact members do not depend on the devices; vmapped ones depend on their company
-        determinants["seeds"] = list(seeds)
-        if execution.vectorize:
-            determinants["vectorized_on_devices"] = 1 if mesh is None else mesh.size
-    key = checkpoint_key(
-        data=train_data.content_hash(),
-        config=config.to_json(),
-        options=options.to_json(),
-        structure=None if J is None else J.tolist(),
-        test=None if test_data is None else test_data.content_hash(),
-        eval_every=execution.eval_every,
-        **determinants,
-    )
-    models = [model] + [init_model(config, s, J=J) for s in seeds[1:]] if ensemble else [model]
-    like = initial_ensemble_state(models, options) if ensemble else initial_state(model, options)
+    key = job.checkpoint_key(mesh)
+    models = [init_model(config, s, J=job.J) for s in seeds]
+    like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
     state = load_checkpoint(st, key, like) if execution.resume else None
     if execution.resume:
         report.note(
@@ -251,6 +284,7 @@ def _train(
     start = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
         loop = {
+            "evaluate": evaluate,
             "eval_every": execution.eval_every,
             "on_block": on_block,
             "resume": state,
@@ -258,67 +292,55 @@ def _train(
             "on_checkpoint": save,
             "mesh": mesh,
         }
-        if ensemble:
-            results = train_ensemble(
-                models,
-                (x, u, xn),
-                train_data.dt,
-                options,
-                seeds,
-                evaluate=evaluate,
-                vectorize=execution.vectorize,
-                **loop,
-            )
+        dt = job.train_data.dt
+        if job.ensemble:
+            results = train_ensemble(models, (x, u, xn), dt, options, seeds, vectorize=execution.vectorize, **loop)
         else:
-            results = [fit(model, (x, u, xn), train_data.dt, options, evaluate=evaluate, **loop)]
-    elapsed = time.perf_counter() - start
+            results = [fit(models[0], (x, u, xn), dt, options, **loop)]
+    return results, key, time.perf_counter() - start
+
+
+def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
+    """Each trained model as a store object with its provenance; and (seed, provenance, verdict, fix)."""
+    import jax.numpy as jnp
+
+    data, test = job.train_data, job.test_data
     # What could make a model differ from its plain single-seed run is recorded (and so changes its hash).
     extra: dict = {}
-    if execution.vectorize:
-        extra["ensemble"] = {"vectorized_with_seeds": list(seeds)}
-    if mesh is not None and not ensemble:
+    if job.execution.vectorize:
+        extra["ensemble"] = {"vectorized_with_seeds": list(job.seeds)}
+    if mesh is not None and not job.ensemble:
         extra["minibatch_split_over_devices"] = mesh.size
-
-    states_c, controls_c = as_compute_dtype(
-        train_data.states, train_data.controls_or_zeros(config.control_dim), x64=x64
-    )
+    states_c, controls_c = as_compute_dtype(data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64)
     states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
-    dt_c = jnp.asarray(train_data.dt, states_c.dtype)
+    dt_c = jnp.asarray(data.dt, states_c.dtype)
     base = {
-        "data_sha256": train_data.content_hash(),
-        "data_shape": list(train_data.states.shape),
-        "dt": train_data.dt,
-        "saw_input": bool(np.any(train_data.driven_inputs())),
+        "data_sha256": data.content_hash(),
+        "data_shape": list(data.states.shape),
+        "dt": data.dt,
+        "saw_input": bool(np.any(data.driven_inputs())),
     }
-    identity_train = float(identity_one_step_error(train_data.states))
-    identity_test = None if test_data is None else float(identity_one_step_error(test_data.states))
+    identity_train = float(identity_one_step_error(data.states))
+    identity_test = None if test is None else float(identity_one_step_error(test.states))
     blobs, made = [], []
-    for s, result in zip(seeds, results):
+    for s, result in zip(job.seeds, results):
         final_train = float(one_step_error(result.model, states_c, controls_c, dt_c))
-        identifiability, fix = check_model(result.model, train_data.states)
+        identifiability, fix = check_model(result.model, data.states)
         provenance = {
             **base,
-            "training": dataclasses.replace(options, seed=s).to_json(),
+            "training": dataclasses.replace(job.options, seed=s).to_json(),
             "losses": {"train_one_step_error": final_train, "train_identity_one_step_error": identity_train},
             "history": result.history,
             "identifiability": identifiability.to_json(),
             **extra,
         }
-        if test_data is not None:
-            provenance["test_sha256"] = test_data.content_hash()
+        if test is not None:
+            provenance["test_sha256"] = test.content_hash()
             provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
             provenance["losses"]["test_identity_one_step_error"] = identity_test
         blobs.append(encode_phnn(result.model, provenance))
         made.append((s, provenance, identifiability, fix))
-    size = 1 if mesh is None else mesh.size
-    if not is_writer():
-        return TrainResult([], options.steps, elapsed, size, ensemble)
-    digests = put_named(st, blobs, names)
-    remove_checkpoint(st, key)
-    stored = [TrainedModel(d, n, s, p, i, f) for d, n, (s, p, i, f) in zip(digests, names, made)]
-    result = TrainResult(stored, options.steps, elapsed, size, ensemble)
-    _summarise(result, test_data is not None, name, report)
-    return result
+    return blobs, made
 
 
 def _summarise(result: TrainResult, tested: bool, name: str | None, report: Reporter) -> None:
