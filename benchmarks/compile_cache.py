@@ -11,17 +11,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
 import tempfile
-import time
 
-
-def seconds(args: list[str], cache: str) -> float:
-    env = {**os.environ, "PHCTL_COMPILATION_CACHE": cache}
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "phctl", *args], check=True, capture_output=True, env=env)
-    return time.perf_counter() - t0
+from timing import PHCTL, process_seconds
 
 
 def main() -> None:
@@ -32,6 +24,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as work:
         store = os.path.join(work, "store")
         train = [
+            *PHCTL,
             "train",
             "--data",
             "sample_data/smd1_train.h5",
@@ -43,16 +36,17 @@ def main() -> None:
             "--name",
             "m",
         ]
-        rollout = ["rollout", "m", "--data", "sample_data/smd1_test.h5", "--store", store, "--json"]
-        seconds(train, "off")  # the model rollout needs
+        rollout = [*PHCTL, "rollout", "m", "--data", "sample_data/smd1_test.h5", "--store", store, "--json"]
+        process_seconds(train)  # the model rollout needs
         rows = []
         for label, command in ((f"train --steps {args.steps}", train), ("rollout", rollout)):
-            off = min(seconds(command, "off") for _ in range(args.repeats))
+            off = process_seconds(command, repeats=args.repeats)
             cold, warm = [], []
             for r in range(args.repeats):
                 cache = os.path.join(work, f"cache-{label}-{r}")
-                cold.append(seconds(command, cache))
-                warm.append(seconds(command, cache))
+                # This cache directory, explicitly: never the user's ~/.cache/phctl/jax.
+                cold.append(process_seconds(command, env={"PHCTL_COMPILATION_CACHE": cache}))
+                warm.append(process_seconds(command, env={"PHCTL_COMPILATION_CACHE": cache}))
             rows.append((label, off, min(cold), min(warm)))
     print(f"{'command':<22} {'cache off':>10} {'cold':>8} {'warm':>8} {'warm/off':>9}")
     for label, off, cold, warm in rows:

@@ -11,11 +11,12 @@ compiled it), so compilation is excluded; prints the growth ratios.
 from __future__ import annotations
 
 import argparse
-import time
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from timing import best_of
 
 from phctl.metrics import predict_trajectories
 from phctl.phnn import PHNNConfig
@@ -38,14 +39,9 @@ def main() -> None:
         x0 = jnp.asarray(rng.uniform(-1, 1, (args.trajectories, 2 * k)), jnp.float32)
         u = jnp.asarray(rng.uniform(-1, 1, (args.trajectories, args.steps, k)), jnp.float32)
         dt = jnp.float32(0.01)
-        t0 = time.perf_counter()
-        predict_trajectories(model, x0, u, dt).block_until_ready()
-        compile_s = time.perf_counter() - t0
-        best = float("inf")
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            predict_trajectories(model, x0, u, dt).block_until_ready()
-            best = min(best, time.perf_counter() - t0)
+        rollout = functools.partial(predict_trajectories, model, x0, u, dt)
+        compile_s, _ = best_of(rollout, 1)  # the first call, which compiles
+        best, _ = best_of(rollout, args.repeats)
         rows.append((k, compile_s, best))
     print(f"{'subsystems':>10} {'first call (s)':>15} {'rollout (s)':>12} {'vs previous':>12}")
     for i, (k, c, t) in enumerate(rows):

@@ -17,30 +17,29 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
-import time
 
-WORKER = r"""
-import json, sys, time
-import jax.numpy as jnp
-from phctl.io.hdf5 import read_trajectories
-from phctl.phnn import PHNNConfig
-from phctl.training import TrainOptions, init_model, train
-data = read_trajectories(sys.argv[1])
-x, u, xn = (jnp.asarray(a, jnp.float32) for a in data.transitions())
-config = PHNNConfig(data.state_dim, data.control_dim)
-rates = {}
-for b in map(int, sys.argv[2].split(",")):
-    options = TrainOptions(steps=max(200, 200_000 // b), batch_size=b)
-    train(init_model(config, 0), (x, u, xn), data.dt, options)  # compiles
-    best = float("inf")
-    for _ in range(int(sys.argv[3])):
-        t0 = time.perf_counter()
-        train(init_model(config, 0), (x, u, xn), data.dt, options)
-        best = min(best, time.perf_counter() - t0)
-    rates[b] = options.steps / best
-print(json.dumps(rates))
-"""
+from timing import PHCTL, best_of, process_env, process_seconds
+
+
+def worker(args) -> None:
+    """Print the compiled blocks' steps/s per batch size, on the thread setting this process started with."""
+    import jax.numpy as jnp
+
+    from phctl.io.hdf5 import read_trajectories
+    from phctl.phnn import PHNNConfig
+    from phctl.training import TrainOptions, init_model, train
+
+    data = read_trajectories(args.data)
+    x, u, xn = (jnp.asarray(a, jnp.float32) for a in data.transitions())
+    config = PHNNConfig(data.state_dim, data.control_dim)
+    rates = {}
+    for b in map(int, args.batch_sizes.split(",")):
+        options = TrainOptions(steps=max(200, 200_000 // b), batch_size=b)
+        best, _ = best_of(
+            lambda o=options: train(init_model(config, 0), (x, u, xn), data.dt, o).model, args.repeats, warmup=1
+        )  # the warm-up call compiles
+        rates[b] = options.steps / best
+    print(json.dumps(rates))
 
 
 def main() -> None:
@@ -48,20 +47,31 @@ def main() -> None:
     ap.add_argument("--data", default="sample_data/smd1_train.h5")
     ap.add_argument("--batch-sizes", default="32,128,512,1024,2048")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker:
+        worker(args)
+        return
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
     def env(threads):
-        e = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
-        e["PHCTL_COMPILATION_CACHE"] = "off"
-        if threads is not None:
-            e["PJRT_NPROC"] = str(threads)
-        return e
+        """XLA's default pool, or THREADS threads; the compilation cache off (process_env)."""
+        return {"NPROC": None, "PJRT_NPROC": None if threads is None else str(threads)}
 
     def rates(threads):
         out = subprocess.run(
-            [sys.executable, "-c", WORKER, args.data, args.batch_sizes, str(args.repeats)],
-            env=env(threads),
+            [
+                sys.executable,
+                __file__,
+                "--data",
+                args.data,
+                "--batch-sizes",
+                args.batch_sizes,
+                "--repeats",
+                str(args.repeats),
+                "--worker",
+            ],
+            env=process_env(env(threads)),
             check=True,
             capture_output=True,
             text=True,
@@ -71,18 +81,11 @@ def main() -> None:
     one, pool = rates(1), rates(cores)
 
     def end_to_end(threads):
-        best = float("inf")
-        for _ in range(args.repeats):
-            with tempfile.TemporaryDirectory() as store:
-                t0 = time.perf_counter()
-                subprocess.run(
-                    [sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
-                    env=env(threads),
-                    check=True,
-                    capture_output=True,
-                )
-                best = min(best, time.perf_counter() - t0)
-        return best
+        return process_seconds(
+            lambda store: [*PHCTL, "train", "--data", args.data, "--store", store, "-q"],
+            env=env(threads),
+            repeats=args.repeats,
+        )
 
     chosen, forced = end_to_end(None), end_to_end(cores)
 

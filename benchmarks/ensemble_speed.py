@@ -13,38 +13,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
-import tempfile
-import time
+
+from timing import PHCTL, best_of, process_seconds
 
 
 def cli_seconds(data: str, steps: int, repeats: int, *extra: str) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as store:
-            t0 = time.perf_counter()
-            subprocess.run(
-                [
-                    sys.executable,
-                    "-m",
-                    "phctl",
-                    "train",
-                    "--data",
-                    data,
-                    "--steps",
-                    str(steps),
-                    "--store",
-                    store,
-                    "-q",
-                    *extra,
-                ],
-                check=True,
-                capture_output=True,
-                env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"},
-            )  # compiles, as a first run does
-            best = min(best, time.perf_counter() - t0)
-    return best
+    # A fresh store each run, the compilation cache off: it compiles, as a first run does.
+    return process_seconds(
+        lambda store: [*PHCTL, "train", "--data", data, "--steps", steps, "--store", store, "-q", *extra],
+        repeats=repeats,
+    )
 
 
 def main() -> None:
@@ -91,22 +69,26 @@ def main() -> None:
     options = TrainOptions(steps=args.block_steps)
     seeds = list(range(10))
 
-    def seconds(fn) -> float:
-        fn()  # compiles
-        t0 = time.perf_counter()
-        fn()
-        return time.perf_counter() - t0
-
-    single = seconds(lambda: train(init_model(config, 0), transitions, data.dt, dataclasses.replace(options, seed=0)))
+    # Each: one timed call, after one that compiles.
+    single, _ = best_of(
+        lambda: train(init_model(config, 0), transitions, data.dt, dataclasses.replace(options, seed=0)).model,
+        1,
+        warmup=1,
+    )
     print()
     print(f"compiled blocks only, {args.block_steps} steps, one device")
     print(f"{'run':<46} {'s':>8} {'x one model':>11} {'steps/s/model':>14}")
     print(f"{'one model':<46} {single:>8.2f} {1.0:>11.2f} {args.block_steps / single:>14.0f}")
     for label, vectorize in (("ten members, one after another (bit-identical)", False), ("ten members, vmapped", True)):
-        t = seconds(
-            lambda vectorize=vectorize: train_ensemble(
-                [init_model(config, s) for s in seeds], transitions, data.dt, options, seeds, vectorize=vectorize
-            )
+        t, _ = best_of(
+            lambda vectorize=vectorize: [
+                r.model
+                for r in train_ensemble(
+                    [init_model(config, s) for s in seeds], transitions, data.dt, options, seeds, vectorize=vectorize
+                )
+            ],
+            1,
+            warmup=1,
         )
         print(f"{label:<46} {t:>8.2f} {t / single:>11.2f} {10 * args.block_steps / t:>14.0f}")
     print(f"machine: {cores} cores, {jax.devices()[0].device_kind}, jax {jax.__version__}")

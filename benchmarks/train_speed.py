@@ -22,8 +22,8 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
-import time
+
+from timing import PHCTL, best_of, process_env, process_seconds
 
 
 def measure(args) -> dict:
@@ -43,10 +43,8 @@ def measure(args) -> dict:
 
     # phctl's compiled blocks: time after a warm-up run has compiled them.
     options = TrainOptions(steps=20_000)
-    train(init_model(config, 0), (x, u, xn), data.dt, options)  # compiles the blocks
-    t0 = time.perf_counter()
-    train(init_model(config, 0), (x, u, xn), data.dt, options)
-    scan_rate = options.steps / (time.perf_counter() - t0)
+    scan_s, _ = best_of(lambda: train(init_model(config, 0), (x, u, xn), data.dt, options).model, 1, warmup=1)
+    scan_rate = options.steps / scan_s
 
     # The reference: a Python loop around one jitted Equinox step.
     model = init_model(config, 0)
@@ -69,21 +67,21 @@ def measure(args) -> dict:
     flops_per_step = float((cost[0] if isinstance(cost, list) else cost).get("flops", float("nan")))
 
     def loop_rate_of(fn):
-        p, o, loss = fn(params, opt_state, jnp.asarray(0))
-        loss.block_until_ready()
-        t0 = time.perf_counter()
-        for k in range(1, args.loop_steps + 1):
-            p, o, loss = fn(p, o, jnp.asarray(k))
-        loss.block_until_ready()
-        return args.loop_steps / (time.perf_counter() - t0)
+        first = jax.block_until_ready(fn(params, opt_state, jnp.asarray(0)))  # compiles
+
+        def loop():
+            p, o, loss = first
+            for k in range(1, args.loop_steps + 1):
+                p, o, loss = fn(p, o, jnp.asarray(k))
+            return loss
+
+        return args.loop_steps / best_of(loop, 1)[0]
 
     sweep = {}
     for b in (int(v) for v in args.batch_sizes.split(",")):
         opts = TrainOptions(steps=2000, batch_size=b)
-        train(init_model(config, 0), (x, u, xn), data.dt, opts)  # compile
-        t0 = time.perf_counter()
-        train(init_model(config, 0), (x, u, xn), data.dt, opts)
-        sweep[b] = opts.steps / (time.perf_counter() - t0)
+        t, _ = best_of(lambda o=opts: train(init_model(config, 0), (x, u, xn), data.dt, o).model, 1, warmup=1)
+        sweep[b] = opts.steps / t
     return {
         "scan": scan_rate,
         "filter_jit": loop_rate_of(eqx.filter_jit(step.__wrapped__)),  # Equinox's own jit wrapper
@@ -110,28 +108,20 @@ def main() -> None:
         print(json.dumps(measure(args)))
         return
 
-    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
-    env["PHCTL_COMPILATION_CACHE"] = "off"  # every process compiles, as a first run does
+    # XLA's default pool, and the compilation cache off: every process compiles, as a first run does.
+    env = {"PJRT_NPROC": None, "NPROC": None}
     forwarded = ["--data", args.data, "--loop-steps", str(args.loop_steps), "--batch-sizes", args.batch_sizes]
     runs = {}
     for worker in ("one", "pool"):
         out = subprocess.run(
             [sys.executable, __file__, *forwarded, "--worker", worker],
-            env=env,
+            env=process_env(env),
             check=True,
             capture_output=True,
             text=True,
         ).stdout
         runs[worker] = json.loads(out.strip().splitlines()[-1])
-    with tempfile.TemporaryDirectory() as store:
-        t0 = time.perf_counter()
-        subprocess.run(
-            [sys.executable, "-m", "phctl", "train", "--data", args.data, "--store", store, "-q"],
-            check=True,
-            capture_output=True,
-            env=env,
-        )
-        end_to_end = time.perf_counter() - t0
+    end_to_end = process_seconds(lambda store: [*PHCTL, "train", "--data", args.data, "--store", store, "-q"], env=env)
 
     one, pool = runs["one"], runs["pool"]
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1

@@ -6,27 +6,26 @@ On the paper's setup in sample_data/, for each precision (float64 under
 ``jax.enable_x64``, as ``--x64`` does it): train both submodels for --steps steps
 with phctl.training.train, fit C from 4 transitions of composite_train.h5 (rk4),
 and roll the known-C composite out over composite_test.h5. Times are the best of
---repeats runs after a first, compiling one (a fit compiles its Gauss-Newton step
-on every call, as each `phctl fit-coupling` does, so its time includes that).
+--repeats runs after a first, compiling one (the fit's Gauss-Newton step is compiled
+once per set of submodels and reused, so the fit's row is its compiled time; a fresh
+`phctl fit-coupling` process compiles it once).
 Also reported: the test one-step errors, the error of the fitted C, and the error
 of C fitted from 4 transitions of the composite's own trajectories (rolled out in
 float64), where the submodels are exact and only the precision of the fit limits it.
 Last, `phctl train --steps --cli-steps` end to end in a fresh process, without and with
---x64 (imports, data and compilation included; 0 skips it).
+--x64 (imports, data and compilation included, with the persistent compilation
+cache off so that neither run finds the other's programs or an earlier run's; 0 skips it).
 """
 
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
-import tempfile
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from timing import PHCTL, best_of, process_seconds
 
 from phctl.coupling import _gauss_newton_step, fit_coupling, fit_coupling_lstsq, free_entries, sample_transitions
 from phctl.io.hdf5 import read_trajectories
@@ -39,31 +38,20 @@ from phctl.training import TrainOptions, init_model, train
 DATA = Path(__file__).resolve().parent.parent / "sample_data"
 
 
-def best_of(repeats, f):
-    """(best wall time in s, result), after one untimed call that compiles."""
-    result = f()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = f()
-        jax.block_until_ready(result)
-        times.append(time.perf_counter() - start)
-    return min(times), result
-
-
 def fit_compiled(subs, x, u, xn, dt, iterations=8):
     """What fit_coupling computes (least squares, then Gauss-Newton on the RK4 residual),
     with the Gauss-Newton step compiled once: the cost of the arithmetic alone."""
+    subs = tuple(subs)
     dims = tuple(s.state_dim for s in subs)
     ab = np.array(free_entries(dims))
-    step = _gauss_newton_step(tuple(subs), ab[:, 0], ab[:, 1], sum(dims), x.dtype)
+    entries = (tuple(int(i) for i in ab[:, 0]), tuple(int(j) for j in ab[:, 1]), sum(dims))  # as fit_coupling
     dt = jnp.asarray(dt, x.dtype)
 
     def fit():
         C = fit_coupling_lstsq(subs, x, u, xn, float(dt))
         c = jnp.asarray(C[ab[:, 0], ab[:, 1]], x.dtype)
         for _ in range(iterations):
-            c = c + step(c, x, u, xn, dt)
+            c = c + _gauss_newton_step(subs, c, x, u, xn, dt, entries=entries)
         return c
 
     return fit
@@ -79,7 +67,7 @@ def run(dtype, steps: int, repeats: int) -> dict:
         options = TrainOptions(steps=steps)
         transitions = cast(*data.transitions())
         out[f"train{i}"], trained = best_of(
-            repeats, lambda m=model, t=transitions, d=data.dt, o=options: train(m, t, d, o).model
+            lambda m=model, t=transitions, d=data.dt, o=options: train(m, t, d, o).model, repeats, warmup=1
         )
         subs.append(trained)
         ts, tu = cast(test.states, test.controls_or_zeros(config.control_dim))
@@ -90,12 +78,14 @@ def run(dtype, steps: int, repeats: int) -> dict:
         read_trajectories(DATA / "composite_test.h5"),
     )
     x, u, xn = sample_transitions(comp_train.states, comp_train.controls_or_zeros(2), 4, 0)
-    out["fit"], C = best_of(repeats, lambda: fit_coupling(subs, *cast(x, u, xn), comp_train.dt))
+    out["fit"], C = best_of(lambda: fit_coupling(subs, *cast(x, u, xn), comp_train.dt), repeats, warmup=1)
     out["fit_err"] = float(np.max(np.abs(C - C_true)))
-    out["fit_compiled"], _ = best_of(repeats, fit_compiled(subs, *cast(x, u, xn), comp_train.dt))
+    out["fit_compiled"], _ = best_of(fit_compiled(subs, *cast(x, u, xn), comp_train.dt), repeats, warmup=1)
     composite = Composite(subs, jnp.asarray(C_true, dtype))
     states, controls = cast(comp_test.states, comp_test.controls_or_zeros(2))
-    out["rollout"], (metrics, _) = best_of(repeats, lambda: evaluate(composite, states, controls, comp_test.dt))
+    out["rollout"], (metrics, _) = best_of(
+        lambda: evaluate(composite, states, controls, comp_test.dt), repeats, warmup=1
+    )
     out["comp_err"], out["comp_rollout_err"] = metrics["one_step_error"], metrics["rollout_error"]
     # Trajectories of the learned composite itself (float64), so the submodels are exact for them.
     with jax.enable_x64(True):
@@ -113,27 +103,21 @@ def run(dtype, steps: int, repeats: int) -> dict:
 
 
 def cli_train(steps: int, *flags) -> float:
-    with tempfile.TemporaryDirectory() as store:
-        start = time.perf_counter()
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "phctl",
-                "train",
-                "--data",
-                str(DATA / "smd1_train.h5"),
-                "--steps",
-                str(steps),
-                "--store",
-                store,
-                "-q",
-                *flags,
-            ],
-            check=True,
-            capture_output=True,
-        )
-        return time.perf_counter() - start
+    """`phctl train` end to end in a fresh process, into a fresh store, the compilation cache off."""
+    return process_seconds(
+        lambda store: [
+            *PHCTL,
+            "train",
+            "--data",
+            DATA / "smd1_train.h5",
+            "--steps",
+            steps,
+            "--store",
+            store,
+            "-q",
+            *flags,
+        ]
+    )
 
 
 def main() -> None:
@@ -151,7 +135,7 @@ def main() -> None:
     rows = [
         (f"train submodel 1, {args.steps:,} steps (s)", "train1", ".3f"),
         (f"train submodel 2, {args.steps:,} steps (s)", "train2", ".3f"),
-        ("fit C, 4 transitions, rk4: one call, which compiles its Gauss-Newton step (s)", "fit", ".3f"),
+        ("fit C, 4 transitions, rk4, compiled (s)", "fit", ".3f"),
         ("  same arithmetic with that step compiled once: least squares + 8 steps (s)", "fit_compiled", ".4f"),
         ("roll out the composite, 20 x 500 steps (s)", "rollout", ".3f"),
         ("submodel 1 test one-step error", "err1", ".3e"),

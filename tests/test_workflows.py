@@ -105,3 +105,13 @@ def test_command_modules_do_no_work_themselves():
                 assert node.module in ("errors", "report", None), (path.name, node.module)
             if isinstance(node, ast.Import):
                 assert all(a.name in ("typer", "contextlib", "enum", "os", "sys") for a in node.names), path.name
+
+
+def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):
+    code = (
+        "import sys; from phctl.cli import main; "
+        f"codes = [main(['--help']), main(['store', 'ls', '--store', {str(tmp_path)!r}])]; "
+        "print(codes, 'jax' in sys.modules)"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.stdout.splitlines()[-1] == "[0, 0] False", p.stdout + p.stderr

@@ -201,3 +201,11 @@ class Store:
             path.parent.rmdir()
         except OSError:
             pass
+
+
+StorePath = str | os.PathLike | Store | None  # a store's directory, a Store, or None for the default
+
+
+def open_store(store: StorePath) -> Store:
+    """A Store from a path (None: ``$PHCTL_STORE``, else ``./.phctl``), or the Store given."""
+    return store if isinstance(store, Store) else Store(default_store_path(store))

@@ -9,9 +9,10 @@ from ..bound import composite_error_bound, sample_states
 from ..errors import InvalidInputError
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models
+from ..io.store import StorePath, open_store
 from ..report import QUIET
 from ..systems import Composite, system_from_description
-from .common import StorePath, check_data_matches, models_precision, open_store
+from .common import check_data_matches, models_precision
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,17 +12,10 @@ import numpy as np
 from ..data import Trajectories
 from ..errors import InvalidInputError
 from ..io.models import float64_objects, read_header
-from ..io.store import Store, check_name, default_store_path
+from ..io.store import Store, check_name
 from ..precision import precision
 from ..report import Reporter
 from ..systems import SparseCoupling
-
-StorePath = str | os.PathLike | Store | None
-
-
-def open_store(store: StorePath) -> Store:
-    """A Store from a path (None: ``$PHCTL_STORE``, else ``./.phctl``), or the Store given."""
-    return store if isinstance(store, Store) else Store(default_store_path(store))
 
 
 def check_new_name(name: str | None) -> None:

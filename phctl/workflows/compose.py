@@ -11,16 +11,15 @@ from ..errors import InvalidInputError
 from ..io.couplings import load_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite
+from ..io.store import StorePath, open_store
 from ..report import QUIET, Reporter
 from ..systems import Composite, check_coupling, coupling_to_json
 from .common import (
     CouplingLike,
-    StorePath,
     check_data_matches,
     check_new_name,
     driven_subsystems,
     models_precision,
-    open_store,
     resolve_system,
     warn_idle_inputs,
 )

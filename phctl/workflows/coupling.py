@@ -13,18 +13,17 @@ from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite
+from ..io.store import StorePath, open_store
 from ..precision import as_compute_dtype
 from ..report import QUIET, Reporter
 from ..systems import Composite
 from ..training import TrainOptions
 from .common import (
-    StorePath,
     check_data_matches,
     check_new_name,
     check_output_path,
     driven_subsystems,
     models_precision,
-    open_store,
     warn_idle_inputs,
 )
 

@@ -9,10 +9,10 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix
+from ..io.store import StorePath
 from ..parallel import request_one_thread_for_small_steps
 from ..report import QUIET, Reporter
 from ..training import TrainOptions
-from .common import StorePath
 from .compose import compose
 from .coupling import fit_coupling
 from .rollout import rollout

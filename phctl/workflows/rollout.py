@@ -12,20 +12,13 @@ from ..data import Trajectories
 from ..errors import InvalidInputError, NumericalError
 from ..io.hdf5 import read_trajectories, write_trajectories
 from ..io.models import load_models, read_header
+from ..io.store import StorePath, open_store
 from ..metrics import evaluate
 from ..parallel import device_mesh, request_devices
 from ..precision import as_compute_dtype
 from ..report import QUIET, Reporter
 from ..systems import Composite
-from .common import (
-    StorePath,
-    check_data_matches,
-    check_output_path,
-    driven_subsystems,
-    models_precision,
-    open_store,
-    warn_idle_inputs,
-)
+from .common import check_data_matches, check_output_path, driven_subsystems, models_precision, warn_idle_inputs
 
 
 @dataclasses.dataclass(frozen=True)

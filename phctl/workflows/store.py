@@ -11,8 +11,7 @@ from ..io.atomic import write_bytes_atomic
 from ..io.bundle import bundle_bytes, import_bundle, read_bundle
 from ..io.models import LEGACY_CONFIG, read_header
 from ..io.models import gc as collect
-from ..io.store import check_name
-from .common import StorePath, open_store
+from ..io.store import StorePath, check_name, open_store
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,7 +16,7 @@ from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint,
 from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_phnn, put_named
-from ..io.store import Store
+from ..io.store import Store, StorePath, open_store
 from ..metrics import identity_one_step_error, one_step_error
 from ..parallel import (
     core_count,
@@ -29,9 +29,10 @@ from ..parallel import (
 from ..phnn import PHNNConfig
 from ..precision import as_compute_dtype, precision
 from ..report import QUIET, Reporter
+from ..systems import AbstractPart, parse_subsystem
 from ..training import TrainOptions, init_model, initial_ensemble_state, initial_state, train_ensemble
 from ..training import train as fit
-from .common import StorePath, check_data_matches, check_new_name, open_store
+from .common import check_data_matches, check_new_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +118,7 @@ def train(
     options: TrainOptions = TrainOptions(),
     execution: Execution = Execution(),
     structure_file: str | os.PathLike | None = None,
+    structure_of: str | None = None,
     name: str | None = None,
     store: StorePath = None,
     x64: bool = False,
@@ -128,6 +130,9 @@ def train(
         data: training trajectories (HDF5).
         test: held-out trajectories, evaluated at the end (and every ``eval_every`` steps).
         architecture: the PHNN's form; ``structure_file`` (a .npy J) replaces its structure.
+        structure_of: a kind of part (``dc-motor:K=0.8``): train with the J it declares and
+            the R and H forms that make its energy identifiable (``AbstractPart.training_form``);
+            the data must be that kind's (its dimensions), and the part is recorded.
         options: steps, batch size, learning rate, schedule; its seed is replaced by each seed.
         execution: seeds, devices, checkpoints (see :class:`Execution`).
         name: name the model (an ensemble's members NAME-SEED).
@@ -149,11 +154,22 @@ def train(
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
     for n in set(names):
         check_new_name(n)
+    part = None
+    if structure_of is not None:
+        if structure_file is not None:
+            raise InvalidInputError(
+                "give structure_of or structure_file, not both", param=("structure_of", "structure_file")
+            )
+        part = parse_subsystem(structure_of)
+        architecture = dataclasses.replace(architecture, **part.training_form())
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         train_data = read_trajectories(data)
         test_data = read_trajectories(test) if test is not None else None
         J = load_matrix(structure_file, "structure") if structure_file is not None else None
+        if part is not None:
+            check_part_fits(part, train_data, data)
+            J = part.structure_matrix()
         job = _Job(
             train_data=train_data,
             test_data=test_data,
@@ -163,6 +179,9 @@ def train(
             execution=execution,
             seeds=seeds,
             x64=wide,
+            part=None
+            if part is None
+            else {**part.describe(), "coordinates": list(part.coordinates), "inputs": list(part.inputs)},
         )
         st = open_store(store)
         mesh = _mesh(job, devices, report)
@@ -193,6 +212,7 @@ class _Job:
     execution: Execution
     seeds: list[int]
     x64: bool
+    part: dict | None = None  # the kind of part the model was trained as (structure_of)
 
     @property
     def ensemble(self) -> bool:
@@ -311,6 +331,8 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         extra["ensemble"] = {"vectorized_with_seeds": list(job.seeds)}
     if mesh is not None and not job.ensemble:
         extra["minibatch_split_over_devices"] = mesh.size
+    if job.part is not None:
+        extra["part"] = job.part
     states_c, controls_c = as_compute_dtype(data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64)
     states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
     dt_c = jnp.asarray(data.dt, states_c.dtype)
@@ -379,3 +401,17 @@ def identifiability_warning(identifiability: Identifiability, fix: dict | None) 
         f"--{k.replace('_', '-')}" if v is True else f"--{k.replace('_', '-')} {v}" for k, v in fix.items()
     )
     return line + f"; retrain with {flags}"
+
+
+def check_part_fits(part: AbstractPart, data, path) -> None:
+    """The data's dimensions must be the part's: its coordinates and, if the data have controls, its inputs."""
+    if data.state_dim != part.state_dim:
+        raise InvalidInputError(
+            f"{path}: states have dimension {data.state_dim} but a {part.kind} has {part.state_dim} "
+            f"({', '.join(part.coordinates)})"
+        )
+    if data.controls is not None and data.control_dim != part.control_dim:
+        raise InvalidInputError(
+            f"{path}: controls have dimension {data.control_dim} but a {part.kind} takes {part.control_dim} "
+            f"({', '.join(part.inputs) or 'no inputs'})"
+        )
