@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .. import __version__
-from . import bound, chain_coupling, compose, demo, fit_coupling, rollout, simulate, store, train
+from . import bound, chain_coupling, compose, demo, fit_coupling, kinds, rollout, simulate, store, train
 
 app = typer.Typer(
     name="phctl",
@@ -49,6 +49,7 @@ app.command("rollout", short_help="Predict trajectories; report the metrics.")(r
 app.command("bound", short_help="Theorem 1's bound against the measured error.")(bound.bound)
 app.command("chain-coupling", short_help="Write the chain C for K subsystems.")(chain_coupling.chain_coupling)
 app.command("demo", short_help="The paper's experiment on sample_data/.")(demo.demo)
+app.command("kinds", short_help="List the kinds of parts.")(kinds.kinds)
 app.add_typer(store.app, name="store")
 
 

@@ -67,15 +67,25 @@ def train(
         ),
     ] = False,
     hamiltonian: Annotated[
-        Hamiltonian,
+        Hamiltonian | None,
         typer.Option(
             help="H: general (one MLP of x) or separable (V(q) + T(p), two MLPs; with --structure-file: first half "
             "of the state, second half)."
         ),
-    ] = Hamiltonian.general,
+    ] = None,
     input_on: Annotated[
-        str, typer.Option(help="Coordinates G's inputs act on: all, momenta or state indices like 1,3.")
-    ] = "all",
+        str | None,
+        typer.Option(help="Coordinates G's inputs act on: all, momenta or state indices like 1,3. [default: all]"),
+    ] = None,
+    structure_of: Annotated[
+        str | None,
+        typer.Option(
+            help="Train a part of this kind (KIND:PARAMS, see 'phctl kinds'): its J, and the R and H forms that "
+            "make its energy identifiable, instead of --structure, --dissipation-on, --dissipation-diagonal, "
+            "--hamiltonian and --input-on.",
+            show_default=False,
+        ),
+    ] = None,
     checkpoint_every: Annotated[int, typer.Option(help="Save a checkpoint in the store every N steps (0: never).")] = 0,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue from this run's checkpoint, if there is one.")
@@ -122,6 +132,21 @@ def train(
     seed_list = parse_seeds(seeds) if seeds is not None else None
     if vectorize and seed_list is None:
         raise UsageError("--vectorize needs --seeds")
+    if structure_of is not None:
+        given = [
+            flag
+            for flag, value in (
+                ("--structure-file", structure_file),
+                ("--dissipation-on", dissipation_on),
+                ("--hamiltonian", hamiltonian),
+                ("--input-on", input_on),
+            )
+            if value is not None
+        ]
+        if dissipation_diagonal:
+            given.append("--dissipation-diagonal")
+        if given:
+            raise UsageError(f"--structure-of sets what {given[0]} would; give one or the other")
     from .. import workflows
 
     architecture = workflows.Architecture(
@@ -131,10 +156,10 @@ def train(
         dissipation=dissipation.value,
         input=input_matrix.value,
         structure=structure.value,
-        hamiltonian=hamiltonian.value,
+        hamiltonian="general" if hamiltonian is None else hamiltonian.value,
         dissipation_on="auto" if dissipation_on is None else dissipation_on,
         dissipation_diagonal=dissipation_diagonal,
-        input_on=input_on,
+        input_on="all" if input_on is None else input_on,
     )
     options = workflows.TrainOptions(
         steps=steps, batch_size=batch_size, learning_rate=lr, seed=seed, schedule=schedule.value
@@ -156,6 +181,7 @@ def train(
             options=options,
             execution=execution,
             structure_file=structure_file,
+            structure_of=structure_of,
             name=name,
             store=store,
             x64=x64,

@@ -1,8 +1,7 @@
-"""Ground-truth port-Hamiltonian systems, and the registry that names them.
+"""Ground-truth port-Hamiltonian systems, and the registry of kinds of parts that names them.
 
-Adding a kind of subsystem: write one module with an ``AbstractPortHamiltonian``
-subclass that has ``kind``, ``parameters``, ``from_params`` and ``describe``, and
-add it to ``KINDS`` below.
+Adding a kind of part: write one module with an :class:`AbstractPart` subclass (its
+parameters, coordinates, inputs, H, J, R and G) and add it to ``KINDS`` below.
 """
 
 from __future__ import annotations
@@ -17,31 +16,68 @@ from .composite import StateCoupling as StateCoupling
 from .composite import chain_coupling as chain_coupling
 from .composite import check_coupling as check_coupling
 from .composite import compose as compose
+from .dc_motor import DCMotor as DCMotor
+from .duffing import Duffing as Duffing
+from .part import AbstractPart as AbstractPart
+from .part import Parameter as Parameter
+from .pendulum import Pendulum as Pendulum
+from .rlc import RLC as RLC
+from .spring import Spring as Spring
 from .spring_mass_damper import SpringMassDamper as SpringMassDamper
 
-KINDS = {SpringMassDamper.kind: SpringMassDamper}
+KINDS: dict[str, type[AbstractPart]] = {
+    cls.kind: cls for cls in (SpringMassDamper, Duffing, Pendulum, RLC, DCMotor, Spring)
+}
 
 
-def parse_subsystem(spec: str):
-    """'spring-mass-damper:m=1,k=1.2,b=1.7' -> a system (missing parameters take defaults)."""
+def parse_subsystem(spec: str) -> AbstractPart:
+    """'spring-mass-damper:m=1,k=1.2,b=1.7' -> a part (missing parameters take defaults)."""
     kind, _, rest = spec.partition(":")
     kind = kind.strip()
     if kind not in KINDS:
         known = ", ".join(sorted(KINDS))
-        raise InvalidInputError(f"unknown subsystem kind {kind!r} in {spec!r}; known kinds: {known}")
+        raise InvalidInputError(
+            f"unknown subsystem kind {kind!r} in {spec!r}; known kinds: {known} (see 'phctl kinds')"
+        )
     cls = KINDS[kind]
-    params: dict[str, float] = {}
+    params: dict[str, str] = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         name, eq, value = item.partition("=")
         name = name.strip()
-        if not eq or name not in cls.parameters:
-            allowed = ", ".join(f"{k}=<number>" for k in cls.parameters)
+        if not eq or name not in {p.name for p in cls.parameters}:
+            allowed = ", ".join(
+                f"{p.name}=<{'|'.join(p.constraint) if isinstance(p.constraint, tuple) else 'number'}>"
+                for p in cls.parameters
+            )
             raise InvalidInputError(f"bad parameter {item!r} for {kind}; expected {allowed}")
-        try:
-            params[name] = float(value)
-        except ValueError:
-            raise InvalidInputError(f"parameter {name} of {kind} must be a number, got {value!r}") from None
+        params[name] = value.strip()
     return cls.from_params(params)
+
+
+def kinds_table() -> list[dict]:
+    """Every kind: name, parameters (default, constraint, meaning), coordinates, inputs, summary."""
+    rows = []
+    for cls in KINDS.values():
+        doc = (cls.__doc__ or "").strip().split("\n")[0]
+        module_doc = (__import__(cls.__module__, fromlist=["_"]).__doc__ or "").strip().split("\n")[0]
+        rows.append(
+            {
+                "kind": cls.kind,
+                "parameters": [
+                    {
+                        "name": p.name,
+                        "default": p.default,
+                        "constraint": list(p.constraint) if isinstance(p.constraint, tuple) else p.constraint,
+                        "meaning": p.meaning,
+                    }
+                    for p in cls.parameters
+                ],
+                "coordinates": list(cls.coordinates),
+                "inputs": list(cls.inputs),
+                "summary": module_doc or doc,
+            }
+        )
+    return rows
 
 
 def system_from_description(desc: dict[str, Any]):

@@ -1,62 +1,56 @@
-"""The spring-mass-damper of the paper (section 3.1, appendix B).
+"""The spring-mass-damper of the paper (section 3.1, appendix B), with a cubic or linear damper.
 
-State x = (dq, p): spring elongation and momentum of the mass. Damping force
-b qdot^3, so R = diag(0, b p^2 / m^2). One input: a force on the mass.
+State x = (dq, p): spring elongation and momentum of the mass, H = p^2 / 2m + k dq^2 / 2,
+J = [[0, 1], [-1, 0]]. The damping force is b qdot^3 (``law=cubic``, the paper's, so
+R = diag(0, b p^2 / m^2)) or b qdot (``law=linear``, R = diag(0, b)). One input: a force
+on the mass.
 """
 
 from __future__ import annotations
 
 from typing import ClassVar
 
+import equinox as eqx
 import jax.numpy as jnp
 
-from ..errors import InvalidInputError
-from .base import AbstractPortHamiltonian
+from .part import AbstractPart, Parameter
 
 
-class SpringMassDamper(AbstractPortHamiltonian):
+class SpringMassDamper(AbstractPart):
     mass: float
     stiffness: float
     damping: float
+    law: str = eqx.field(static=True, default="cubic")
 
     kind: ClassVar[str] = "spring-mass-damper"
-    # Parameter names on the command line, with defaults, and the constraint each obeys.
-    parameters: ClassVar[dict[str, float]] = {"m": 1.0, "k": 1.0, "b": 0.0}
+    parameters: ClassVar[tuple[Parameter, ...]] = (
+        Parameter("m", 1.0, ">0", "mass"),
+        Parameter("k", 1.0, ">0", "spring constant"),
+        Parameter("b", 0.0, ">=0", "damping coefficient"),
+        Parameter("law", "cubic", ("cubic", "linear"), "damping force b qdot^3 (cubic) or b qdot (linear)"),
+    )
+    coordinates: ClassVar[tuple[str, ...]] = ("dq", "p")
+    inputs: ClassVar[tuple[str, ...]] = ("force",)
+    actuated: ClassVar[tuple[int, ...]] = (1,)
+    interconnection: ClassVar[tuple[tuple[float, ...], ...]] = ((0.0, 1.0), (-1.0, 0.0))
+    dissipative: ClassVar[tuple[int, ...]] = (1,)
 
     @classmethod
-    def from_params(cls, params: dict[str, float]) -> SpringMassDamper:
-        p = {**cls.parameters, **params}
-        if not p["m"] > 0:
-            raise InvalidInputError(f"spring-mass-damper needs m > 0, got m={p['m']:g}")
-        if not p["k"] > 0:
-            raise InvalidInputError(f"spring-mass-damper needs k > 0, got k={p['k']:g}")
-        if not p["b"] >= 0:
-            raise InvalidInputError(f"spring-mass-damper needs b >= 0, got b={p['b']:g}")
-        return cls(mass=float(p["m"]), stiffness=float(p["k"]), damping=float(p["b"]))
+    def _build(cls, values: dict):
+        return cls(mass=values["m"], stiffness=values["k"], damping=values["b"], law=values["law"])
 
-    @property
-    def state_dim(self) -> int:
-        return 2
-
-    @property
-    def control_dim(self) -> int:
-        return 1
-
-    def describe(self) -> dict:
-        return {"kind": self.kind, "params": {"m": self.mass, "k": self.stiffness, "b": self.damping}}
+    def params(self) -> dict:
+        out: dict[str, float | str] = {"m": self.mass, "k": self.stiffness, "b": self.damping}
+        if self.law != "cubic":  # the paper's law is written as before, so its data files keep their bytes
+            out["law"] = self.law
+        return out
 
     def hamiltonian(self, x):
         dq, p = x[0], x[1]
         return p**2 / (2 * self.mass) + self.stiffness * dq**2 / 2
 
-    def structure(self, x):
-        return jnp.array([[0.0, 1.0], [-1.0, 0.0]], dtype=x.dtype)
-
     def dissipation(self, x):
         p = x[1]
         zero = jnp.zeros((), x.dtype)
-        r = self.damping * p**2 / self.mass**2
+        r = self.damping * p**2 / self.mass**2 if self.law == "cubic" else jnp.asarray(self.damping, x.dtype)
         return jnp.stack([jnp.stack([zero, zero]), jnp.stack([zero, r])])
-
-    def input_matrix(self, x):
-        return jnp.array([[0.0], [1.0]], dtype=x.dtype)
