@@ -49,11 +49,7 @@ class Parameter:
             (self.constraint == ">0" and not value > 0) or (self.constraint == ">=0" and not value >= 0)
         )
         if bad:
-            need = (
-                "a finite number"
-                if self.constraint == "any"
-                else self.constraint.replace(">", "> ").replace("> =", ">=")
-            )
+            need = {">0": "> 0", ">=0": ">= 0"}.get(str(self.constraint), "a finite number")
             raise InvalidInputError(f"{kind} needs {self.name} {need}, got {self.name}={value:g}")
         return value
 

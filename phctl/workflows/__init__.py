@@ -15,26 +15,26 @@ import importlib
 from typing import TYPE_CHECKING
 
 _EXPORTS = {
-    "bound": "bound",
-    "BoundResult": "bound",
-    "compose": "compose",
-    "ComposeResult": "compose",
+    "bound": "bounding",
+    "BoundResult": "bounding",
+    "compose": "composing",
+    "ComposeResult": "composing",
     "fit_coupling": "coupling",
     "FitResult": "coupling",
     "StateDependent": "coupling",
-    "demo": "demo",
-    "DemoResult": "demo",
-    "rollout": "rollout",
-    "RolloutResult": "rollout",
-    "simulate": "simulate",
-    "Excitation": "simulate",
-    "SimulateResult": "simulate",
-    "write_chain_coupling": "simulate",
-    "train": "train",
-    "Architecture": "train",
-    "Execution": "train",
-    "TrainedModel": "train",
-    "TrainResult": "train",
+    "demo": "demonstration",
+    "DemoResult": "demonstration",
+    "rollout": "rollouts",
+    "RolloutResult": "rollouts",
+    "simulate": "simulation",
+    "Excitation": "simulation",
+    "SimulateResult": "simulation",
+    "write_chain_coupling": "simulation",
+    "train": "training",
+    "Architecture": "training",
+    "Execution": "training",
+    "TrainedModel": "training",
+    "TrainResult": "training",
 }
 
 if TYPE_CHECKING:
@@ -42,26 +42,26 @@ if TYPE_CHECKING:
     from ..report import Reporter as Reporter
     from ..training import TrainOptions as TrainOptions
     from . import store as store
-    from .bound import BoundResult as BoundResult
-    from .bound import bound as bound
-    from .compose import ComposeResult as ComposeResult
-    from .compose import compose as compose
+    from .bounding import BoundResult as BoundResult
+    from .bounding import bound as bound
+    from .composing import ComposeResult as ComposeResult
+    from .composing import compose as compose
     from .coupling import FitResult as FitResult
     from .coupling import StateDependent as StateDependent
     from .coupling import fit_coupling as fit_coupling
-    from .demo import DemoResult as DemoResult
-    from .demo import demo as demo
-    from .rollout import RolloutResult as RolloutResult
-    from .rollout import rollout as rollout
-    from .simulate import Excitation as Excitation
-    from .simulate import SimulateResult as SimulateResult
-    from .simulate import simulate as simulate
-    from .simulate import write_chain_coupling as write_chain_coupling
-    from .train import Architecture as Architecture
-    from .train import Execution as Execution
-    from .train import TrainedModel as TrainedModel
-    from .train import TrainResult as TrainResult
-    from .train import train as train
+    from .demonstration import DemoResult as DemoResult
+    from .demonstration import demo as demo
+    from .rollouts import RolloutResult as RolloutResult
+    from .rollouts import rollout as rollout
+    from .simulation import Excitation as Excitation
+    from .simulation import SimulateResult as SimulateResult
+    from .simulation import simulate as simulate
+    from .simulation import write_chain_coupling as write_chain_coupling
+    from .training import Architecture as Architecture
+    from .training import Execution as Execution
+    from .training import TrainedModel as TrainedModel
+    from .training import TrainResult as TrainResult
+    from .training import train as train
 else:
     from ..report import PhctlWarning as PhctlWarning
     from ..report import Reporter as Reporter

@@ -13,10 +13,10 @@ from ..io.store import StorePath
 from ..parallel import request_one_thread_for_small_steps
 from ..report import QUIET, Reporter
 from ..training import TrainOptions
-from .compose import compose
+from .composing import compose
 from .coupling import fit_coupling
-from .rollout import rollout
-from .train import train
+from .rollouts import rollout
+from .training import train
 
 # The files `sample_data/make.sh` writes with `phctl simulate`.
 FILES = {
