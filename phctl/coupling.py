@@ -202,3 +202,73 @@ def fit_state_coupling(
     spec = jax.tree_util.tree_map(lambda _: False, model)
     spec = eqx.tree_at(lambda m: m.state_coupling, spec, replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
     return train(model, (x, u, xn), dt, options, trainable=spec, on_block=on_block).model
+
+
+def fit_gains(
+    subsystems, x, u, xn, dt: float, base: SparseCoupling, unknown: list[tuple[int, int]], method: str = "rk4"
+) -> np.ndarray:
+    """The unknown gains g_k of C = base + sum_k g_k (e_a e_b^T - e_b e_a^T), (a, b) = unknown[k].
+
+    The known part of C stays fixed, so there are only as many unknowns as unknown gains
+    (one transition gives n_c equations): 'euler' is least squares on the forward
+    difference, 'rk4' refines it by Gauss-Newton on the RK4 one-step residual.
+    """
+    if method not in ("rk4", "euler"):
+        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    subsystems = tuple(subsystems)
+    if not unknown:
+        return np.zeros(0)
+    nc = sum(s.state_dim for s in subsystems)
+    fixed = Composite(subsystems, base)
+    h, drift = _gradients_and_drift(Composite(subsystems, np.zeros((nc, nc))), jnp.asarray(x), jnp.asarray(u))
+    h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
+    known = np.asarray(jax.vmap(fixed.apply_coupling)(jnp.asarray(h, jnp.asarray(x).dtype)), np.float64)
+    target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift - known
+    N = h.shape[0]
+    A = np.zeros((N, nc, len(unknown)))
+    for k, (a, b) in enumerate(unknown):
+        A[:, a, k] = h[:, b]
+        A[:, b, k] = -h[:, a]
+    A, target = A.reshape(N * nc, -1), target.reshape(-1)
+    g, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
+    if rank < len(unknown):
+        raise InvalidInputError(
+            f"the {N} transition(s) determine only {rank} of the {len(unknown)} unknown gains; "
+            "use more transitions (or the coordinates they join do not move in these data)",
+            param="transitions",
+        )
+    if method == "euler":
+        return g
+    x, u, xn = jnp.asarray(x), jnp.asarray(u), jnp.asarray(xn)
+    dtype = x.dtype
+    rows = np.asarray(base.rows)
+    cols = np.asarray(base.cols)
+    upper = rows < cols
+    fa, fb, fv = rows[upper], cols[upper], np.asarray(base.vals, np.float64)[upper]
+    a = np.array([e[0] for e in unknown] + list(fa))
+    b = np.array([e[1] for e in unknown] + list(fb))
+    entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
+    c = jnp.asarray(g, dtype)
+    fixed_vals = jnp.asarray(fv, dtype)
+    for _ in range(8):
+        delta = _gain_step(subsystems, c, fixed_vals, x, u, xn, jnp.asarray(dt, dtype), entries=entries)
+        c = c + delta
+        if float(jnp.max(jnp.abs(delta))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
+            break
+    return np.asarray(c, np.float64)
+
+
+@eqx.filter_jit
+def _gain_step(subsystems, c, fixed, x, u, xn, dt, *, entries):
+    """One Gauss-Newton step for the unknown gains c, the known entries ``fixed`` held."""
+    from .integrate import rk4_step
+
+    a, b, nc = entries
+
+    def residual(c):
+        vals = jnp.concatenate([c, fixed])
+        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
+        pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
+        return ((pred - xn) / dt).reshape(-1)
+
+    return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]

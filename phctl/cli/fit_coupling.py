@@ -12,8 +12,10 @@ from .options import FitMethod, NameOption, QuietOption, StoreOption, X64Option
 
 
 def fit_coupling(
-    refs: Annotated[list[str], typer.Argument(help="Submodels, in the order of the composite state.")],
     data: Annotated[Path, typer.Option("--data", help="Composite trajectories to draw transitions from.")],
+    refs: Annotated[
+        list[str] | None, typer.Argument(help="Submodels, in the order of the composite state.", show_default=False)
+    ] = None,
     transitions: Annotated[
         int | None,
         typer.Option(
@@ -21,6 +23,13 @@ def fit_coupling(
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the draw (and of the network with --state-dependent).")] = 0,
+    spec: Annotated[
+        Path | None,
+        typer.Option(
+            "--spec",
+            help='A system file of named parts instead of REF...: only its gain = "fit" connections are fitted.',
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option("--out", help="Write the learned constant C here (.npy or sparse .npz).")
     ] = None,
@@ -59,6 +68,7 @@ def fit_coupling(
     result = workflows.fit_coupling(
         refs,
         data,
+        spec=spec,
         transitions=transitions,
         seed=seed,
         mask=mask,

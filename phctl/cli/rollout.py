@@ -66,7 +66,8 @@ def rollout(
     )
     metrics = result.metrics
     if json_output:
-        emit(json.dumps({"model": result.hash, "data": str(data), **metrics}))
+        extra = {} if result.coordinates is None else {"coordinates": result.coordinates}
+        emit(json.dumps({"model": result.hash, "data": str(data), **metrics, **extra}))
         return
     from rich.table import Table
 

@@ -46,7 +46,10 @@ def ls(
 
 def _detail(row: dict) -> str:
     if row["kind"] == "composite":
-        return f"{row['submodels']} submodels"
+        return f"{row['submodels']} submodels" + (f": {', '.join(row['parts'])}" if row.get("parts") else "")
+    if row["kind"] == "known":
+        params = ",".join(f"{k}={v}" for k, v in row["system"].get("params", {}).items())
+        return f"{row['system'].get('kind')}:{params}"
     if row["kind"] != "phnn":
         return ""
     parts = [] if row.get("seed") is None else [f"seed {row['seed']}"]

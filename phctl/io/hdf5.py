@@ -4,8 +4,9 @@ Contract (all a reader needs): root dataset ``states`` [N, T+1, n]; root dataset
 ``controls`` [N, T, m], absent for an unforced system; root attribute ``dt`` > 0.
 phctl also writes root attributes ``schema`` = "phctl.trajectories",
 ``schema_version``, ``system`` (JSON; a root string dataset of that name when it
-exceeds HDF5's 64 KiB attribute limit), ``subsystem_state_dims``, ``seed`` and
-``phctl_version``, with chunked, gzip-compressed arrays.
+exceeds HDF5's 64 KiB attribute limit), ``subsystem_state_dims``, ``seed``,
+``phctl_version`` and, for a system wired by name, ``coordinates`` (JSON list of
+``part.coordinate``), with chunked, gzip-compressed arrays.
 """
 
 from __future__ import annotations
@@ -96,6 +97,14 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
                     # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
                     v = cast(Any, f.attrs[key])
                     meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
+            if "coordinates" in f.attrs:
+                try:
+                    names = json.loads(cast(Any, f.attrs["coordinates"]))
+                except (TypeError, ValueError):
+                    _fail(path, "the recorded 'coordinates' are not valid JSON")
+                if not (isinstance(names, list) and len(names) == n and all(isinstance(c, str) for c in names)):
+                    _fail(path, f"attribute 'coordinates' must list {n} names, one per state coordinate")
+                meta["coordinates"] = names
             raw = f.attrs.get("system")
             if raw is None and isinstance(f.get("system"), h5py.Dataset):
                 raw = cast(h5py.Dataset, f["system"])[()]  # a Dataset: checked just above
@@ -123,6 +132,7 @@ def write_trajectories(
     system: dict | None = None,
     subsystem_state_dims=None,
     seed: int | None = None,
+    coordinates: list[str] | None = None,
 ) -> None:
     """Write atomically: a reader never sees a half-written file."""
     import h5py
@@ -149,3 +159,5 @@ def write_trajectories(
             f.attrs["subsystem_state_dims"] = np.asarray(dims, dtype=np.int64)
             if seed is not None:
                 f.attrs["seed"] = int(seed)
+            if coordinates is not None:  # the state coordinates' names, part.coordinate (a wired system)
+                f.attrs["coordinates"] = json.dumps(list(coordinates))

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .._version import __version__
-from ..errors import StoreDamagedError, VersionError
+from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
@@ -69,6 +69,14 @@ def encode_phnn(model, provenance: dict) -> bytes:
         "provenance": {"phctl_version": __version__, **provenance},
     }
     return _encode(header, buf.getvalue())
+
+
+def encode_known(part) -> bytes:
+    """A part used by its kind's own equations (``known = true``): its kind and parameters, no payload.
+
+    The same part gives the same bytes, so the same hash; composites reference it like a submodel.
+    """
+    return _encode({"kind": "known", "system": part.describe()})
 
 
 def coupling_to_json(C) -> dict:
@@ -129,6 +137,13 @@ def load_model(store: Store, digest: str, _cache: dict | None = None):
     header, payload = decode(store.get(digest), digest)
     if header.get("kind") == "phnn":
         model = _phnn_from(header, payload, digest)
+    elif header.get("kind") == "known":
+        from ..systems import system_from_description
+
+        try:
+            model = system_from_description(header["system"])
+        except (KeyError, TypeError, ValueError, InvalidInputError) as e:
+            raise StoreDamagedError(f"object {digest[:12]} holds no valid part ({e})") from None
     elif header.get("kind") == "composite":
         from ..systems import SparseCoupling
         from ..systems import coupling_from_json as sparse_from_json
@@ -303,13 +318,24 @@ def load_models(store: Store, refs: list[str]) -> tuple[list[str], list]:
     return hashes, models
 
 
-def store_composite(store: Store, hashes: list[str], C, provenance: dict, name: str | None, state_coupling=None) -> str:
+def store_composite(
+    store: Store,
+    hashes: list[str],
+    C,
+    provenance: dict,
+    name: str | None,
+    state_coupling=None,
+    objects: Sequence[bytes] = (),
+) -> str:
     """Write a composite object (and name it) under the store's writer lock; returns its hash.
 
-    Under the lock gc cannot run, so checking that the submodels are still there makes
-    sure the composite never references a deleted object.
+    ``objects`` (the composite's known parts) are written first, under the same lock. Under
+    the lock gc cannot run, so checking that the submodels are still there makes sure the
+    composite never references a deleted object.
     """
     with store.lock():
+        for blob in objects:
+            store.put(blob)
         gone = [h for h in dict.fromkeys(hashes) if not store.path_of(h).exists()]
         if gone:
             raise StoreDamagedError(f"submodel {gone[0][:12]} was removed while this command ran (by gc?); rerun it")

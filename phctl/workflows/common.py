@@ -130,3 +130,40 @@ def resolve_system(spec, items: list[str] | None, coupling: CouplingLike, key: s
         raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
     system = read_system_file(Path(spec), "spec" if key == "spec" else "model")
     return system.items, system.coupling
+
+
+def load_parts(store: Store, description) -> tuple[list[str], list, list[bytes]]:
+    """The submodels of a parts file: each part's model, or the kind itself where ``known``.
+
+    Returns (hashes, models, objects): the objects of the known parts are to be written with
+    the composite (under one lock, so that a refused command writes nothing). A model must
+    have its part's dimensions.
+    """
+    import hashlib
+
+    from ..io.models import encode_known, load_models
+
+    entries, wiring = description.entries, description.wiring
+    refs = [e.model for e in entries if not e.known]
+    missing = [e.name for e in entries if not e.known and e.model is None]
+    if missing:
+        raise InvalidInputError(f'part {missing[0]!r} needs model = "NAME" (a learned submodel) or known = true')
+    loaded = dict(zip(refs, zip(*load_models(store, refs)))) if refs else {}
+    hashes, models, objects = [], [], []
+    for entry, part in zip(entries, wiring.parts):
+        if entry.known:
+            blob = encode_known(part)
+            hashes.append(hashlib.sha256(blob).hexdigest())
+            models.append(part)
+            objects.append(blob)
+            continue
+        digest, model = loaded[entry.model]
+        if (model.state_dim, model.control_dim) != (part.state_dim, part.control_dim):
+            raise InvalidInputError(
+                f"model {entry.model!r} of part {entry.name!r} has {model.state_dim} state dimension(s) and "
+                f"{model.control_dim} input(s), but a {part.kind} has {part.state_dim} ({', '.join(part.coordinates)}) "
+                f"and {part.control_dim}"
+            )
+        hashes.append(digest)
+        models.append(model)
+    return hashes, models, objects

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from pathlib import Path
 
 import numpy as np
 
-from ..coupling import chain_mask, fit_state_coupling, sample_transitions
+from ..coupling import chain_mask, fit_gains, fit_state_coupling, sample_transitions
 from ..coupling import fit_coupling as fit_constant
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite
 from ..io.store import StorePath, open_store
+from ..io.systemfile import read_parts_file
 from ..precision import as_compute_dtype
 from ..report import QUIET, Reporter
 from ..systems import Composite
@@ -23,6 +25,7 @@ from .common import (
     check_new_name,
     check_output_path,
     driven_subsystems,
+    load_parts,
     models_precision,
     warn_idle_inputs,
 )
@@ -43,12 +46,14 @@ class FitResult:
     hash: str
     C: np.ndarray | None  # the fitted constant C (None for a state-dependent term)
     transitions: int
+    gains: dict[str, float] = dataclasses.field(default_factory=dict)  # a parts file's fitted gains, by connection
 
 
 def fit_coupling(
-    refs: list[str],
+    refs: list[str] | None,
     data: str | os.PathLike,
     *,
+    spec: str | os.PathLike | None = None,
     transitions: int | None = None,
     seed: int = 0,
     mask: str | os.PathLike | np.ndarray | None = None,
@@ -65,6 +70,9 @@ def fit_coupling(
 
     Arguments:
         refs: the submodels, in the order of the composite state.
+        spec: instead of refs, a system file of named parts: only its ``gain = "fit"``
+            connections are fitted, every other entry of C stays as the file says (fewer
+            unknowns, so fewer transitions and a more accurate fit).
         data: composite trajectories to draw transitions from.
         transitions: how many, drawn uniformly from all trajectories (default 4; all of
             them for a state-dependent term).
@@ -79,6 +87,25 @@ def fit_coupling(
     Returns:
         A :class:`FitResult`.
     """
+    if spec is not None:
+        if refs or mask is not None or chain or state_dependent is not None:
+            raise InvalidInputError(
+                "give spec, or refs (with mask, chain or state_dependent), not both", param=("spec", "refs")
+            )
+        return _fit_parts(
+            Path(spec),
+            data,
+            transitions=4 if transitions is None else transitions,
+            seed=seed,
+            method=method,
+            out=out,
+            name=name,
+            store=store,
+            x64=x64,
+            report=report,
+        )
+    if not refs:
+        raise InvalidInputError("give refs (the submodels) or spec FILE.toml", param=("refs", "spec"))
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
     if mask is not None and chain:
@@ -152,3 +179,52 @@ def fit_coupling(
             else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
         )
     return FitResult(digest, np.asarray(C), count)
+
+
+def _fit_parts(spec: Path, data, *, transitions, seed, method, out, name, store, x64, report: Reporter) -> FitResult:
+    """Fit a parts file's unknown gains, every other entry of C as the file gives it."""
+    check_new_name(name)
+    check_output_path(out, (".npy", ".npz"))
+    if method not in ("rk4", "euler"):
+        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    description = read_parts_file(spec)
+    wiring = description.wiring
+    if not wiring.unknown:
+        raise InvalidInputError(f'{spec}: no connection has gain = "fit"; compose it with phctl compose --spec')
+    st = open_store(store)
+    refs = [e.model for e in description.entries if e.model is not None]
+    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
+        hashes, models, objects = load_parts(st, description)
+        traj = read_trajectories(data)
+        m = sum(model.control_dim for model in models)
+        base = wiring.coupling()
+        check_data_matches(Composite(models, base), traj, data)
+        learned = [h for h, e in zip(hashes, description.entries) if not e.known]
+        driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
+        warn_idle_inputs(st, learned, [d for d, e in zip(driven, description.entries) if not e.known], report)
+        x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(m), transitions, seed)
+        xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
+        unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
+        values = fit_gains(models, xc, uc, xnc, traj.dt, base, unknown, method)
+        gains = {c.label: float(v) for c, v in zip(wiring.unknown, values)}
+        C = wiring.coupling(gains)
+        provenance = {
+            "data_sha256": traj.content_hash(),
+            "transitions": int(x.shape[0]),
+            "seed": seed,
+            "mask": None,
+            **({"dtype": "float64"} if wide else {}),
+            "coupling_source": "fit",
+            "method": method,
+            "parts": wiring.describe(),
+            "fitted_gains": gains,
+        }
+        if out is not None:
+            save_coupling(out, C)
+        digest = store_composite(st, hashes, C, provenance, name, objects=objects)
+    for label, value in gains.items():
+        report.note(f"fitted gain {label} = {value:.6g}")
+    report.note(
+        f"fitted {len(gains)} gain(s) from {int(x.shape[0])} transition(s)" + (f"; named {name}" if name else "")
+    )
+    return FitResult(digest, np.asarray(C.to_dense(), np.float64), int(x.shape[0]), gains)

@@ -27,6 +27,7 @@ class RolloutResult:
     kind: str  # "phnn" or "composite"
     metrics: dict[str, float]  # one_step_error, identity_one_step_error, rollout_error, mean_state_norm, ...
     predicted: np.ndarray  # [N, T+1, n], float64
+    coordinates: list[str] | None = None  # part.coordinate, for a composite of named parts
 
 
 def rollout(
@@ -85,6 +86,8 @@ def rollout(
         predicted = np.asarray(predicted, np.float64)
     if not np.all(np.isfinite(predicted)):
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
+    parts = header.get("provenance", {}).get("parts")
+    coordinates = [f"{p['name']}.{c}" for p in parts for c in p["coordinates"]] if parts else None
     if out is not None:
         dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
         write_trajectories(
@@ -92,6 +95,7 @@ def rollout(
             Trajectories(predicted, traj.controls, traj.dt),
             system={"kind": "phctl-model", "hash": digest},
             subsystem_state_dims=list(dims),
+            coordinates=coordinates,
         )
     if plot is not None:
         from ..plot import plot_rollout
@@ -106,4 +110,4 @@ def rollout(
             title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
             "true (black) and predicted (dashed)",
         )
-    return RolloutResult(digest, header["kind"], metrics, predicted)
+    return RolloutResult(digest, header["kind"], metrics, predicted, coordinates)

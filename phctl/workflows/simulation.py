@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io.couplings import load_coupling, save_coupling
 from ..io.hdf5 import write_trajectories
+from ..io.systemfile import expand_repeats, is_parts_file, read_parts_file
 from ..report import QUIET, Reporter
 from ..simulation import simulate_system, sine_controls
 from ..systems import Composite, check_coupling, describe_system, parse_subsystem
@@ -75,25 +76,38 @@ def simulate(
         out: the HDF5 file to write.
         subsystems: specs like ``spring-mass-damper:m=1,k=1.2,b=1.7`` (``N*SPEC``: N copies).
         coupling: C (array, SparseCoupling or .npy / .npz path); needed for several subsystems.
-        spec: a system file (TOML) giving the subsystems and C instead.
+        spec: a system file (TOML) giving the subsystems and C instead, or named parts wired by
+            name (every gain a number), whose coordinate names the file then records.
         excitation: initial states and inputs (see :class:`Excitation`).
     """
-    from ..io.systemfile import expand_repeats
-
-    subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
-    specs = expand_repeats(subsystems)
-    if len(specs) > 1 and coupling is None:
-        raise InvalidInputError(
-            f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
-        )
-    check_output_path(out)
-    systems = [parse_subsystem(s) for s in specs]
-    if len(systems) == 1 and coupling is None:
-        system = systems[0]
+    coordinates = None
+    if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
+        if subsystems or coupling is not None:
+            raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
+        wiring = read_parts_file(Path(spec)).wiring
+        if wiring.unknown:
+            raise InvalidInputError(
+                f'{spec}: connection {wiring.unknown[0].label} has gain = "fit"; simulate needs every gain '
+                "(write the true one in the file you simulate)"
+            )
+        check_output_path(out)
+        systems, coordinates = list(wiring.parts), wiring.coordinates
+        system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
     else:
-        C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
-        check_coupling(C, tuple(s.state_dim for s in systems))
-        system = Composite(systems, C)
+        subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
+        specs = expand_repeats(subsystems)
+        if len(specs) > 1 and coupling is None:
+            raise InvalidInputError(
+                f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
+            )
+        check_output_path(out)
+        systems = [parse_subsystem(s) for s in specs]
+        if len(systems) == 1 and coupling is None:
+            system = systems[0]
+        else:
+            C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
+            check_coupling(C, tuple(s.state_dim for s in systems))
+            system = Composite(systems, C)
     on = _control_on(excitation.control_on, len(systems))
     e = excitation
     rng = np.random.default_rng(e.seed)
@@ -107,7 +121,12 @@ def simulate(
         u = np.zeros((e.trajectories, e.steps, sum(cdims)))
     data = simulate_system(system, x0, u, e.dt)
     write_trajectories(
-        out, data, system=describe_system(system), subsystem_state_dims=[s.state_dim for s in systems], seed=e.seed
+        out,
+        data,
+        system=describe_system(system),
+        subsystem_state_dims=[s.state_dim for s in systems],
+        seed=e.seed,
+        coordinates=coordinates,
     )
     report.note(
         f"wrote {out}: {e.trajectories} trajectories x {e.steps} steps of a {system.state_dim}-dimensional system"

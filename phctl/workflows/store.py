@@ -39,9 +39,13 @@ def list_objects(store: StorePath = None) -> Listing:
             row["test_one_step_error"] = h["provenance"].get("losses", {}).get("test_one_step_error")
             row["seed"] = h["provenance"].get("training", {}).get("seed")
             row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
+        elif h["kind"] == "known":
+            row["system"] = h["system"]
         else:
             row["state_dim"] = h["coupling"]["shape"][0]
             row["submodels"] = len(h["submodels"])
+            if "parts" in h.get("provenance", {}):
+                row["parts"] = [p["name"] for p in h["provenance"]["parts"]]
         rows.append(row)
     return Listing(st.root, rows)
 
