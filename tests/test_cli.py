@@ -261,7 +261,7 @@ def test_ambiguous_prefix(cli, small_data, tmp_path):
 def test_bad_subsystems(cli, tmp_path):
     out = tmp_path / "o.h5"
     for spec, msg in (
-        ("pendulum:l=1", "unknown subsystem kind"),
+        ("pendulum3d:l=1", "unknown subsystem kind"),
         ("spring-mass-damper:m=0", "m > 0"),
         ("spring-mass-damper:m=-1", "m > 0"),
         ("spring-mass-damper:q=1", "bad parameter"),

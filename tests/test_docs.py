@@ -45,7 +45,7 @@ def _section(path: str) -> str:
 def test_the_command_list_is_complete():
     names = {p for p, _ in COMMANDS}
     assert {"phctl train", "phctl store import", "phctl store unname", "phctl store export"} <= names
-    assert len(names) == 16
+    assert len(names) == 17
 
 
 @pytest.mark.parametrize(("path", "command"), COMMANDS, ids=[p for p, _ in COMMANDS])
@@ -88,3 +88,14 @@ def test_the_readme_library_example_runs(tmp_path, monkeypatch):
     assert len(digest) == 64
     assert free == 0
     assert 0 < ratio < 1  # better than predicting x[t+1] = x[t], even after 50 steps
+
+
+def test_the_example_system_files_are_valid():
+    from phctl.io.systemfile import read_parts_file
+
+    files = sorted((ROOT / "examples" / "parts").glob("*.toml"))
+    assert [f.stem for f in files] == ["chain", "motor_arm", "rlc_pair"]
+    for f in files:
+        description = read_parts_file(f)
+        assert all(e.known or e.model for e in description.entries)
+        assert not description.wiring.unknown

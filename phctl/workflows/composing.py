@@ -61,9 +61,9 @@ def compose(
     Returns:
         A :class:`ComposeResult`.
     """
+    if spec is not None and (refs or coupling is not None):
+        raise InvalidInputError("give spec, or refs and coupling, not both", param=("spec", "coupling"))
     if spec is not None and is_parts_file(Path(spec)):
-        if refs or coupling is not None:
-            raise InvalidInputError("give spec, or refs and coupling, not both", param=("spec", "refs", "coupling"))
         return _compose_parts(Path(spec), data=data, name=name, store=store, x64=x64, report=report)
     refs, coupling = resolve_system(spec, refs, coupling, "model")
     check_new_name(name)

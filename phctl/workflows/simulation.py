@@ -81,9 +81,9 @@ def simulate(
         excitation: initial states and inputs (see :class:`Excitation`).
     """
     coordinates = None
+    if spec is not None and (subsystems or coupling is not None):
+        raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
     if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
-        if subsystems or coupling is not None:
-            raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
         wiring = read_parts_file(Path(spec)).wiring
         if wiring.unknown:
             raise InvalidInputError(
