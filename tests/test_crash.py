@@ -38,6 +38,7 @@ def assert_store_sound(root):
         assert st.path_of(digest).is_file(), name
 
 
+@pytest.mark.slow  # a 2,500-step training killed and resumed, about a minute
 def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     data = small_data["dir"] / "s1.h5"
     store = tmp_path / "store"

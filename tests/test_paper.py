@@ -3,9 +3,11 @@
 import json
 
 import numpy as np
+import pytest
 from conftest import S1, S2
 
 
+@pytest.mark.slow  # the paper's acceptance checks end to end, 60-90 s; examples/paper_experiment.sh runs them too
 def test_paper_setup(cli, tmp_path):
     w, store = tmp_path, ("--store", tmp_path / "store")
     sims = [

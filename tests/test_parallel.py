@@ -119,6 +119,7 @@ def test_sharded_runs_equal_unsharded_on_two_cpu_devices():
     assert result["metric_diff"] < 1e-5
 
 
+@pytest.mark.slow  # ensembles through the CLI; test_ensemble_members_equal_single_runs... checks the same in-process
 def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
     from conftest import run_cli
 

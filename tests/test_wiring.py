@@ -168,6 +168,7 @@ def test_known_parts_through_the_cli(cli, tmp_path):
     assert len(Store(other).list_objects()) == 4  # the composite and its three known parts
 
 
+@pytest.mark.slow  # two trainings; benchmarks/parts.py measures the same at full size
 def test_learned_parts_with_a_fitted_gain(cli, tmp_path):
     """Motor and pendulum learned from their own data, the shaft known, the arm's gain fitted."""
     store = tmp_path / "store"
