@@ -63,10 +63,20 @@ def draw_trajectory(ax, t, true, predicted, labels, *, colors=None) -> None:
 
 
 def rollout_figure(
-    true: np.ndarray, predicted: np.ndarray, dt: float, *, groups: list[int] | None = None, title: str | None = None
+    true: np.ndarray,
+    predicted: np.ndarray,
+    dt: float,
+    *,
+    groups: list[int] | None = None,
+    title: str | None = None,
+    coordinates: list[str] | None = None,
 ):
     """One axes per subsystem (one per component for a single system): every state
-    component over time, true (black) and predicted (dashed). Returns the figure."""
+    component over time, true (black) and predicted (dashed). Returns the figure.
+
+    ``coordinates`` (``part.coordinate`` names, one per component) label the components
+    and title each part's axes; without them components are x1[0], x1[1], ...
+    """
     true, predicted = np.asarray(true), np.asarray(predicted)
     if true.shape != predicted.shape or true.ndim != 2:
         raise InvalidInputError(
@@ -74,13 +84,16 @@ def rollout_figure(
         )
     n = true.shape[1]
     groups = list(groups) if groups and sum(groups) == n and len(groups) > 1 else None
-    labels = component_labels(n, groups)
+    named = coordinates is not None and len(coordinates) == n
+    labels = list(coordinates) if coordinates is not None and named else component_labels(n, groups)
     panels = (
         [list(range(o, o + g)) for o, g in zip(np.cumsum([0, *groups[:-1]]), groups)]
         if groups
         else [[c] for c in range(n)]
     )
     titles = [f"subsystem {i + 1}" for i in range(len(panels))] if groups else labels
+    if named and groups:
+        titles = [labels[idx[0]].split(".")[0] for idx in panels]
     cols = 1 if len(panels) <= 4 else 2
     rows = -(-len(panels) // cols)
     plt = pyplot()
@@ -103,6 +116,9 @@ def rollout_figure(
     return fig
 
 
-def plot_rollout(path, true, predicted, dt: float, *, groups=None, title=None, dpi: int = DPI) -> None:
+def plot_rollout(
+    path, true, predicted, dt: float, *, groups=None, title=None, coordinates=None, dpi: int = DPI
+) -> None:
     """Write the figure of :func:`rollout_figure` to ``path``."""
-    save_figure(rollout_figure(true, predicted, dt, groups=groups, title=title), path, dpi=dpi)
+    figure = rollout_figure(true, predicted, dt, groups=groups, title=title, coordinates=coordinates)
+    save_figure(figure, path, dpi=dpi)

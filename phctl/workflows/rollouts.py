@@ -107,6 +107,7 @@ def rollout(
             predicted[k_plot],
             traj.dt,
             groups=groups,
+            coordinates=coordinates,
             title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
             "true (black) and predicted (dashed)",
         )
