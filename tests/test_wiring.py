@@ -156,6 +156,12 @@ def test_known_parts_through_the_cli(cli, tmp_path):
     assert read_trajectories(tmp_path / "p.h5").meta["coordinates"] == metrics["coordinates"]
     kinds = sorted(json.loads(line)["kind"] for line in cli("store", "ls", "--json", "--store", store)[1].splitlines())
     assert kinds == ["composite", "composite", "known", "known", "known"]
+    from phctl.io.models import decode
+
+    st = Store(store)
+    known = [decode(st.get(d))[0] for d in st.list_objects() if decode(st.get(d))[0]["kind"] == "known"]
+    assert sorted(h["system"]["kind"] for h in known) == ["dc-motor", "pendulum", "spring"]
+    assert {h["format_version"] for h in known} == {2}  # an older phctl says "upgrade", not "damaged"
     assert cli("store", "verify", "--store", store)[0] == 0
     assert cli("store", "export", "fitted", "-o", tmp_path / "b.tar", "--store", store)[0] == 0
     other = tmp_path / "other"

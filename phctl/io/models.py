@@ -30,11 +30,15 @@ from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the newest object version this phctl reads and writes
+# Submodels and composites are still written as version 1 (their bytes, so their hashes, are as
+# before); known parts are version 2, so that a phctl older than them says "upgrade" instead of
+# taking the object for damage.
+KNOWN_VERSION = 2
 
 
-def _encode(header: dict, payload: bytes = b"") -> bytes:
-    header = {"format": FORMAT, "format_version": FORMAT_VERSION, **header, "payload_bytes": len(payload)}
+def _encode(header: dict, payload: bytes = b"", *, version: int = 1) -> bytes:
+    header = {"format": FORMAT, "format_version": version, **header, "payload_bytes": len(payload)}
     return json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\n" + payload
 
 
@@ -76,7 +80,7 @@ def encode_known(part) -> bytes:
 
     The same part gives the same bytes, so the same hash; composites reference it like a submodel.
     """
-    return _encode({"kind": "known", "system": part.describe()})
+    return _encode({"kind": "known", "system": part.describe()}, version=KNOWN_VERSION)
 
 
 def coupling_to_json(C) -> dict:
