@@ -1,7 +1,9 @@
 """Trajectory data in memory: the arrays of the HDF5 interchange contract.
 
 states [N, T+1, n], controls [N, T, m] (None for an unforced system with no
-inputs), dt > 0. Files are read and written in ``phctl.io.hdf5``.
+inputs), dt > 0; for simulated measurements, the noise-free states_clean [N, T+1, n]
+beside the noisy states (what only evaluation reads). Files are read and written in
+``phctl.io.hdf5``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,17 @@ class Trajectories:
     controls: np.ndarray | None
     dt: float
     meta: dict = dataclasses.field(default_factory=dict)
+    states_clean: np.ndarray | None = None  # the truth behind noisy states, when it is known
+
+    def against_clean(self) -> Trajectories:
+        """The same trajectories with the clean states in place of the measured ones."""
+        if self.states_clean is None:
+            from .errors import InvalidInputError
+
+            raise InvalidInputError(
+                "these data hold no clean states (states_clean); they were not simulated with noise"
+            )
+        return dataclasses.replace(self, states=self.states_clean, states_clean=None)
 
     @property
     def num_trajectories(self) -> int:

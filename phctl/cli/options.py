@@ -70,6 +70,11 @@ class FitMethod(enum.StrEnum):
     euler = "euler"
 
 
+class Against(enum.StrEnum):
+    measured = "measured"
+    clean = "clean"
+
+
 class Control(enum.StrEnum):
     none = "none"
     sine = "sine"

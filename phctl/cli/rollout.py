@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .console import ConsoleReporter, emit, stdout_console
-from .options import JsonOption, StoreOption, X64Option
+from .options import Against, JsonOption, StoreOption, X64Option
 
 _ROWS = [
     ("one_step_error", "one-step error (mean ||x^_{t+1} - x_{t+1}||)"),
@@ -39,6 +39,13 @@ def rollout(
             "--plot-trajectory", help="Which trajectory --plot draws (0-based index into the file) [default: 0]."
         ),
     ] = None,
+    against: Annotated[
+        Against,
+        typer.Option(
+            help="Score against the measured states, or the clean ones of data simulated with --noise "
+            "(predicting from the clean initial states)."
+        ),
+    ] = Against.measured,
     store: StoreOption = None,
     x64: X64Option = False,
     devices: Annotated[
@@ -60,6 +67,7 @@ def rollout(
         plot=plot,
         plot_trajectory=plot_trajectory,
         devices=devices,
+        against=against.value,
         store=store,
         x64=x64,
         report=ConsoleReporter(),

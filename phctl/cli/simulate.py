@@ -40,6 +40,13 @@ def simulate(
     ] = None,
     x0_range: Annotated[float, typer.Option(help="Initial states uniform in [-r, r]^n.")] = 1.0,
     seed: Annotated[int, typer.Option(help="Seed of initial states and control parameters.")] = 0,
+    noise: Annotated[
+        float,
+        typer.Option(
+            help="Std of Gaussian measurement noise on the written states (not the dynamics); "
+            "the clean states are kept in 'states_clean'."
+        ),
+    ] = 0.0,
     x64: Annotated[
         bool,
         typer.Option("--x64", help="Accepted for uniform pipelines: simulate always computes and writes float64."),
@@ -56,5 +63,6 @@ def simulate(
         control_on=parse_indices(control_on, "--control-on"),
         x0_range=x0_range,
         seed=seed,
+        noise=noise,
     )
     workflows.simulate(out, subsystem, coupling, spec=spec, excitation=excitation, report=ConsoleReporter())

@@ -5,8 +5,9 @@ Contract (all a reader needs): root dataset ``states`` [N, T+1, n]; root dataset
 phctl also writes root attributes ``schema`` = "phctl.trajectories",
 ``schema_version``, ``system`` (JSON; a root string dataset of that name when it
 exceeds HDF5's 64 KiB attribute limit), ``subsystem_state_dims``, ``seed``,
-``phctl_version`` and, for a system wired by name, ``coordinates`` (JSON list of
-``part.coordinate``), with chunked, gzip-compressed arrays.
+``phctl_version``, for a system wired by name ``coordinates`` (JSON list of
+``part.coordinate``), and for noisy simulated measurements ``noise_std`` with the
+noise-free ``states_clean`` dataset, with chunked, gzip-compressed arrays.
 """
 
 from __future__ import annotations
@@ -82,6 +83,13 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
                         f"'controls' has shape {controls.shape} but 'states' {states.shape} needs "
                         f"controls of shape ({N}, {T1 - 1}, m)",
                     )
+            states_clean = None
+            if "states_clean" in f:
+                if not isinstance(f["states_clean"], h5py.Dataset):
+                    _fail(path, "'states_clean' is not a dataset")
+                states_clean = _numeric(path, "states_clean", f["states_clean"])
+                if states_clean.shape != states.shape:
+                    _fail(path, f"'states_clean' has shape {states_clean.shape} but 'states' {states.shape}")
             if "dt" not in f.attrs:
                 _fail(path, "root attribute 'dt' (the time step in seconds) is missing")
             dt = np.asarray(f.attrs["dt"])
@@ -91,7 +99,7 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
             if not (np.isfinite(dt) and dt > 0):
                 _fail(path, f"attribute 'dt' must be a finite number > 0, got {dt}")
             meta = {}
-            for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims"):
+            for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims", "noise_std"):
                 if key in f.attrs:
                     # h5py has no type hints, and what pyright infers for an attribute
                     # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
@@ -122,7 +130,7 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
             f"{path}: written with schema version {meta['schema_version']} by a newer phctl "
             f"(this one reads up to {SCHEMA_VERSION}); upgrade phctl"
         )
-    return Trajectories(states=states, controls=controls, dt=dt, meta=meta)
+    return Trajectories(states=states, controls=controls, dt=dt, meta=meta, states_clean=states_clean)
 
 
 def write_trajectories(
@@ -133,13 +141,18 @@ def write_trajectories(
     subsystem_state_dims=None,
     seed: int | None = None,
     coordinates: list[str] | None = None,
+    noise_std: float | None = None,
 ) -> None:
     """Write atomically: a reader never sees a half-written file."""
     import h5py
 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
-            for name, arr in (("states", data.states), ("controls", data.controls)):
+            for name, arr in (
+                ("states", data.states),
+                ("controls", data.controls),
+                ("states_clean", data.states_clean),
+            ):
                 if arr is None:
                     continue
                 arr = np.asarray(arr)
@@ -159,5 +172,7 @@ def write_trajectories(
             f.attrs["subsystem_state_dims"] = np.asarray(dims, dtype=np.int64)
             if seed is not None:
                 f.attrs["seed"] = int(seed)
+            if noise_std is not None:
+                f.attrs["noise_std"] = float(noise_std)
             if coordinates is not None:  # the state coordinates' names, part.coordinate (a wired system)
                 f.attrs["coordinates"] = json.dumps(list(coordinates))

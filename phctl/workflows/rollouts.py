@@ -38,6 +38,7 @@ def rollout(
     plot: str | os.PathLike | None = None,
     plot_trajectory: int | None = None,
     devices: int | str | None = None,
+    against: str = "measured",
     store: StorePath = None,
     x64: bool = False,
     report: Reporter = QUIET,
@@ -51,6 +52,8 @@ def rollout(
         plot: draw predicted against true states of one trajectory (.png, .pdf, .svg;
             needs matplotlib); ``plot_trajectory`` picks it (0-based, default 0).
         devices: share the trajectories out over this many devices (or "all").
+        against: "measured" (the data's states) or "clean": predict from and score against
+            the noise-free ``states_clean`` of data simulated with noise.
 
     Returns:
         A :class:`RolloutResult`.
@@ -64,7 +67,14 @@ def rollout(
         check_output_path(plot, PLOT_SUFFIXES)
         pyplot()  # refuse now, before any work, if matplotlib is missing
     request_devices(devices)  # before JAX computes anything
+    if against not in ("measured", "clean"):
+        raise InvalidInputError(f"against must be 'measured' or 'clean', got {against!r}", param="against")
     traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded
+    if against == "clean":
+        try:
+            traj = traj.against_clean()
+        except InvalidInputError as e:
+            raise InvalidInputError(f"{data}: {e}; score against the measured states") from None
     st = open_store(store)
     digest = st.resolve(ref)
     with models_precision(x64, st, [digest], report) as wide:

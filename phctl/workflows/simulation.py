@@ -32,6 +32,8 @@ class Excitation:
             messages count them (None: all).
         x0_range: initial states uniform in [-r, r]^n.
         seed: seed of the initial states and control parameters.
+        noise: the standard deviation of Gaussian measurement noise added to the written
+            states (not to the dynamics); the clean states are kept as ``states_clean``.
     """
 
     trajectories: int = 100
@@ -41,6 +43,7 @@ class Excitation:
     control_on: tuple[int, ...] | None = None
     x0_range: float = 1.0
     seed: int = 0
+    noise: float = 0.0
 
     def __post_init__(self):
         if self.trajectories < 1 or self.steps < 1:
@@ -49,6 +52,8 @@ class Excitation:
             raise InvalidInputError(f"dt must be a finite number > 0, got {self.dt}", param="dt")
         if not self.x0_range >= 0:
             raise InvalidInputError(f"x0_range must be >= 0, got {self.x0_range}", param="x0_range")
+        if not (self.noise >= 0 and self.noise < float("inf")):
+            raise InvalidInputError(f"noise must be a finite number >= 0, got {self.noise}", param="noise")
         if self.control not in ("none", "sine"):
             raise InvalidInputError(f"control must be 'none' or 'sine', got {self.control!r}", param="control")
 
@@ -120,6 +125,10 @@ def simulate(
     else:
         u = np.zeros((e.trajectories, e.steps, sum(cdims)))
     data = simulate_system(system, x0, u, e.dt)
+    if e.noise > 0:  # its own stream: the same seed gives the same clean states with or without noise
+        noise_rng = np.random.default_rng(np.random.SeedSequence([e.seed, 0x6E6F697365]))
+        noisy = data.states + noise_rng.normal(0.0, e.noise, data.states.shape)
+        data = dataclasses.replace(data, states=noisy, states_clean=data.states)
     write_trajectories(
         out,
         data,
@@ -127,6 +136,7 @@ def simulate(
         subsystem_state_dims=[s.state_dim for s in systems],
         seed=e.seed,
         coordinates=coordinates,
+        noise_std=e.noise if e.noise > 0 else None,
     )
     report.note(
         f"wrote {out}: {e.trajectories} trajectories x {e.steps} steps of a {system.state_dim}-dimensional system"
