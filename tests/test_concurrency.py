@@ -10,7 +10,9 @@ from phctl.io.models import load_model
 from phctl.io.store import Store
 
 
-@pytest.mark.parametrize("workers", [4, pytest.param(8, marks=pytest.mark.slow)])
+# Both slow (about 45 s and more): concurrent writers are also exercised by test_crash.py's
+# random kills and by benchmarks/stress_store.py.
+@pytest.mark.parametrize("workers", [pytest.param(4, marks=pytest.mark.slow), pytest.param(8, marks=pytest.mark.slow)])
 def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers):
     """``workers`` trainers (half writing one name) and a gc loop; 8 with ``-m slow``."""
     d = small_data["dir"]

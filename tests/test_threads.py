@@ -35,6 +35,7 @@ _THREADS = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # about 30 s: three trainings in fresh processes
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
 def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
     from conftest import run_cli
