@@ -246,3 +246,34 @@ def test_bad_system_files_are_one_line_exit_3_and_write_nothing(cli, small_data,
     assert len(err.strip().splitlines()) == 1
     assert sorted(Store(store).list_objects()) == before
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_idle_input_warnings_count_every_part(cli, small_data, tmp_path):
+    """A learned part that never saw an input, third in the file behind two known ones: the
+    warning names subsystem 3, as the composite counts, and ignores the known parts."""
+    parts = [*KNOWN[:2], {"name": "arm", "spec": PENDULUM, "model": "m1"}]  # m1 was trained unforced
+    spec = _file(tmp_path / "s.toml", parts, WIRES)
+    data = tmp_path / "c.h5"
+    true = _file(tmp_path / "true.toml", KNOWN, WIRES)
+    assert (
+        cli(
+            "simulate",
+            data,
+            "--spec",
+            true,
+            "--trajectories",
+            "2",
+            "--steps",
+            "20",
+            "--control",
+            "sine",
+            "--control-on",
+            "3",
+        )[0]
+        == 0
+    )
+    code, _, err = cli("compose", "--spec", spec, "--data", data, "--store", tmp_path / "store")
+    assert code == 4  # m1 lives in small_data's store
+    code, _, err = cli("compose", "--spec", spec, "--data", data, "--store", small_data["store"])
+    assert code == 0, err
+    assert "drive the input of subsystem(s) 3," in err

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -63,13 +63,19 @@ def models_precision(x64: bool, store: Store, hashes, report: Reporter, *, annou
         yield is_wide
 
 
-def input_warning(store: Store, submodel_hashes: list[str], driven: list[bool] | None) -> str | None:
+def input_warning(store: Store, submodel_hashes: Sequence[str | None], driven: list[bool] | None) -> str | None:
     """Name submodels that never saw a non-zero input but sit where an input is driven.
 
-    ``driven[i]`` says whether subsystem i's input is driven (None: unknown, no data).
+    ``submodel_hashes[i]`` is subsystem i's learned submodel, or None where it is not one (a
+    known part); ``driven[i]`` says whether subsystem i's input is driven (None: unknown, no data).
     """
-    saw = {h: read_header(store, h).get("provenance", {}).get("saw_input", True) for h in set(submodel_hashes)}
-    idle = [i + 1 for i, h in enumerate(submodel_hashes) if saw[h] is False and (driven is None or driven[i])]
+    learned = {h for h in submodel_hashes if h is not None}
+    saw = {h: read_header(store, h).get("provenance", {}).get("saw_input", True) for h in learned}
+    idle = [
+        i + 1
+        for i, h in enumerate(submodel_hashes)
+        if h is not None and saw[h] is False and (driven is None or driven[i])
+    ]
     if not idle:
         return None
     which = index_ranges(idle)
@@ -93,7 +99,7 @@ def driven_subsystems(data: Trajectories, control_dims: tuple[int, ...]) -> list
     return [bool(channels[o[i] : o[i + 1]].any()) for i in range(len(control_dims))]
 
 
-def warn_idle_inputs(store: Store, hashes: list[str], driven: list[bool] | None, report: Reporter) -> None:
+def warn_idle_inputs(store: Store, hashes: Sequence[str | None], driven: list[bool] | None, report: Reporter) -> None:
     message = input_warning(store, hashes, driven)
     if message:
         report.warn(message)
@@ -167,3 +173,8 @@ def load_parts(store: Store, description) -> tuple[list[str], list, list[bytes]]
         hashes.append(digest)
         models.append(model)
     return hashes, models, objects
+
+
+def learned_hashes(hashes: list[str], description) -> list[str | None]:
+    """A parts file's submodel hashes, None where the part is known (it has no training to warn about)."""
+    return [None if e.known else h for h, e in zip(hashes, description.entries)]

@@ -21,6 +21,7 @@ from .common import (
     check_data_matches,
     check_new_name,
     driven_subsystems,
+    learned_hashes,
     load_parts,
     models_precision,
     resolve_system,
@@ -117,13 +118,7 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
             traj = read_trajectories(data)
             check_data_matches(composite, traj, data)
             driven = driven_subsystems(traj, tuple(m.control_dim for m in models))
-        learned = [h for h, e in zip(hashes, description.entries) if not e.known]
-        warn_idle_inputs(
-            st,
-            learned,
-            None if driven is None else [d for d, e in zip(driven, description.entries) if not e.known],
-            report,
-        )
+        warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
         provenance = {**_given(C), "parts": wiring.describe()}
         digest = store_composite(st, hashes, C, provenance, name, objects=objects)
     return _composed(digest, hashes, wiring.state_dim, name, report)

@@ -25,6 +25,7 @@ from .common import (
     check_new_name,
     check_output_path,
     driven_subsystems,
+    learned_hashes,
     load_parts,
     models_precision,
     warn_idle_inputs,
@@ -199,9 +200,8 @@ def _fit_parts(spec: Path, data, *, transitions, seed, method, out, name, store,
         m = sum(model.control_dim for model in models)
         base = wiring.coupling()
         check_data_matches(Composite(models, base), traj, data)
-        learned = [h for h, e in zip(hashes, description.entries) if not e.known]
         driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
-        warn_idle_inputs(st, learned, [d for d, e in zip(driven, description.entries) if not e.known], report)
+        warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
         x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(m), transitions, seed)
         xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
         unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
