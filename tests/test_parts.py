@@ -165,3 +165,6 @@ def test_train_structure_of_takes_the_kinds_form(cli, tmp_path):
     code, _, err = cli("train", "--data", data, "--structure-of", spec, "--hamiltonian", "general")
     assert code == 2
     assert "--structure-of sets what --hamiltonian would" in err
+    code, _, err = cli("train", "--data", data, "--structure-of", spec, "--structure", "canonical")
+    assert code == 2
+    assert "--structure-of sets what --structure would" in err

@@ -46,9 +46,11 @@ def train(
         InputMatrix, typer.Option("--input", help="G(x): a constant, an MLP of x, or none.")
     ] = InputMatrix.constant,
     structure: Annotated[
-        Structure,
-        typer.Option(help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...))."),
-    ] = Structure.canonical,
+        Structure | None,
+        typer.Option(
+            help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)). [default: canonical]"
+        ),
+    ] = None,
     structure_file: Annotated[
         Path | None, typer.Option(help="A skew-symmetric J (.npy) instead of --structure.")
     ] = None,
@@ -136,6 +138,7 @@ def train(
         given = [
             flag
             for flag, value in (
+                ("--structure", structure),
                 ("--structure-file", structure_file),
                 ("--dissipation-on", dissipation_on),
                 ("--hamiltonian", hamiltonian),
@@ -155,7 +158,7 @@ def train(
         activation=activation.value,
         dissipation=dissipation.value,
         input=input_matrix.value,
-        structure=structure.value,
+        structure="canonical" if structure is None else structure.value,
         hamiltonian="general" if hamiltonian is None else hamiltonian.value,
         dissipation_on="auto" if dissipation_on is None else dissipation_on,
         dissipation_diagonal=dissipation_diagonal,
