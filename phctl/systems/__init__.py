@@ -6,6 +6,7 @@ parameters, coordinates, inputs, H, J, R and G) and add it to ``KINDS`` below.
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 from ..errors import InvalidInputError
@@ -58,8 +59,7 @@ def kinds_table() -> list[dict]:
     """Every kind: name, parameters (default, constraint, meaning), coordinates, inputs, summary."""
     rows = []
     for cls in KINDS.values():
-        doc = (cls.__doc__ or "").strip().split("\n")[0]
-        module_doc = (__import__(cls.__module__, fromlist=["_"]).__doc__ or "").strip().split("\n")[0]
+        summary = (sys.modules[cls.__module__].__doc__ or "").strip().split("\n")[0]  # the kind's module docstring
         rows.append(
             {
                 "kind": cls.kind,
@@ -74,7 +74,7 @@ def kinds_table() -> list[dict]:
                 ],
                 "coordinates": list(cls.coordinates),
                 "inputs": list(cls.inputs),
-                "summary": module_doc or doc,
+                "summary": summary,
             }
         )
     return rows
