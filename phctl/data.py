@@ -2,8 +2,12 @@
 
 states [N, T+1, n], controls [N, T, m] (None for an unforced system with no
 inputs), dt > 0; for simulated measurements, the noise-free states_clean [N, T+1, n]
-beside the noisy states (what only evaluation reads). Files are read and written in
-``phctl.io.hdf5``.
+beside the noisy states (what only evaluation reads). Measured data may also carry
+their sample times, time [N, T+1] (each row strictly increasing; then every
+transition has its own step, and dt is their mean), and lengths [N] (trajectory i
+is its first lengths[i] states; the rest is padding, held here at the last valid
+state with zero controls, so that it is finite and contributes nothing). Files
+are read and written in ``phctl.io.hdf5``.
 """
 
 from __future__ import annotations
@@ -21,6 +25,56 @@ class Trajectories:
     dt: float
     meta: dict = dataclasses.field(default_factory=dict)
     states_clean: np.ndarray | None = None  # the truth behind noisy states, when it is known
+    time: np.ndarray | None = None  # [N, T+1] sample times (None: uniform, t = k dt)
+    lengths: np.ndarray | None = None  # [N] valid states per trajectory (None: all T+1)
+
+    @property
+    def uniform(self) -> bool:
+        """Every transition is one step of ``dt`` (no recorded sample times)."""
+        return self.time is None
+
+    @property
+    def ragged(self) -> bool:
+        return self.lengths is not None and bool(np.any(self.lengths < self.states.shape[1]))
+
+    def valid_lengths(self) -> np.ndarray:
+        """States per trajectory, shape (N,)."""
+        if self.lengths is None:
+            return np.full(self.num_trajectories, self.states.shape[1], np.int64)
+        return np.asarray(self.lengths, np.int64)
+
+    def transition_mask(self) -> np.ndarray:
+        """Which transitions (i, t) are data rather than padding, shape (N, T)."""
+        return np.arange(self.num_steps)[None, :] < (self.valid_lengths() - 1)[:, None]
+
+    def step_sizes(self) -> np.ndarray:
+        """Each transition's time step, shape (N, T); zero in the padding."""
+        if self.time is None:
+            steps = np.full((self.num_trajectories, self.num_steps), float(self.dt))
+        else:
+            steps = np.diff(self.time, axis=1)
+        return np.where(self.transition_mask(), steps, 0.0)
+
+    def sample_times(self) -> np.ndarray:
+        """The time of every state, shape (N, T+1): the recorded times, or k dt."""
+        if self.time is not None:
+            return self.time
+        return np.broadcast_to(np.arange(self.states.shape[1]) * float(self.dt), self.states.shape[:2])
+
+    def subset(self, index) -> Trajectories:
+        """These trajectories (an index array or slice along N), with everything that belongs to them."""
+
+        def pick(a):
+            return None if a is None else a[index]
+
+        return dataclasses.replace(
+            self,
+            states=self.states[index],
+            controls=pick(self.controls),
+            states_clean=pick(self.states_clean),
+            time=pick(self.time),
+            lengths=pick(self.lengths),
+        )
 
     def against_clean(self) -> Trajectories:
         """The same trajectories with the clean states in place of the measured ones."""
@@ -31,6 +85,11 @@ class Trajectories:
                 "these data hold no clean states (states_clean); they were not simulated with noise"
             )
         return dataclasses.replace(self, states=self.states_clean, states_clean=None)
+
+    @property
+    def shortest(self) -> int:
+        """Transitions in the shortest trajectory."""
+        return int(self.valid_lengths().min()) - 1
 
     @property
     def num_trajectories(self) -> int:
@@ -56,14 +115,22 @@ class Trajectories:
         return np.zeros((self.num_trajectories, self.num_steps, m), self.states.dtype)
 
     def transitions(self, m: int | None = None):
-        """(x_t, u_t, x_{t+1}) flattened over trajectories and time."""
+        """(x_t, u_t, x_{t+1}) flattened over trajectories and time (padding left out)."""
         n = self.state_dim
         u = self.controls_or_zeros(m)
-        return (
+        x, u, xn = (
             self.states[:, :-1].reshape(-1, n),
             u.reshape(self.num_trajectories * self.num_steps, u.shape[-1]),
             self.states[:, 1:].reshape(-1, n),
         )
+        if self.lengths is None:
+            return x, u, xn
+        keep = self.transition_mask().reshape(-1)
+        return x[keep], u[keep], xn[keep]
+
+    def transition_steps(self) -> np.ndarray:
+        """The time step of each of :meth:`transitions`, in the same order."""
+        return self.step_sizes()[self.transition_mask()]
 
     def driven_inputs(self) -> np.ndarray:
         """Which control channels are ever non-zero, shape (m,)."""
@@ -82,4 +149,10 @@ class Trajectories:
             h.update(f"{name}:{a.shape};".encode())
             h.update(a.tobytes())
         h.update(f"dt:{float(self.dt)!r}".encode())
+        # Uneven or ragged data hash their times and lengths too (uniform data hash as before).
+        for name, arr in (("time", self.time), ("lengths", self.lengths)):
+            if arr is not None:
+                a = np.ascontiguousarray(arr, dtype="<f8")
+                h.update(f"{name}:{a.shape};".encode())
+                h.update(a.tobytes())
         return h.hexdigest()

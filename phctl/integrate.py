@@ -20,11 +20,19 @@ def rk4_step(f: VectorField, x: Float[Array, " n"], u: Float[Array, " m"], dt) -
 
 
 def rollout(f: VectorField, x0: Float[Array, " n"], controls: Float[Array, "T m"], dt) -> Float[Array, "T+1 n"]:
-    """States x_0..x_T from x0 under controls u_0..u_{T-1}."""
+    """States x_0..x_T from x0 under controls u_0..u_{T-1}; ``dt`` is one step or one per step, [T]."""
+    if jnp.ndim(dt) == 0:
 
-    def step(x, u):
-        xn = rk4_step(f, x, u, dt)
-        return xn, xn
+        def step(x, u):
+            xn = rk4_step(f, x, u, dt)
+            return xn, xn
 
-    _, xs = jax.lax.scan(step, x0, controls)
+        _, xs = jax.lax.scan(step, x0, controls)
+    else:
+
+        def varying(x, u_dt):
+            xn = rk4_step(f, x, u_dt[0], u_dt[1])
+            return xn, xn
+
+        _, xs = jax.lax.scan(varying, x0, (controls, dt))
     return jnp.concatenate([x0[None], xs], axis=0)

@@ -1,4 +1,4 @@
-"""Training a PHNN on the paper's one-step loss.
+"""Training a PHNN on the paper's one-step loss, or on windows of K steps.
 
 Steps run as compiled blocks (``lax.scan``) with the data resident on the device;
 evaluation and progress happen only between blocks. ``train_ensemble`` runs one block
@@ -7,13 +7,21 @@ model's minibatches or an ensemble's members. Every random choice comes
 from ``seed``: the minibatch of step s is drawn with ``fold_in(key, s)``, so the
 result does not depend on the block size, and the same data, options and seed
 give a bit-identical model.
+
+Beyond the one-step loss, :class:`Windows` hold the trajectories themselves and
+every start of a window of ``horizon`` transitions: the loss rolls the model out
+from each window's first state under the recorded controls and steps, and
+penalises every predicted state (multiple shooting, with the measured states as
+the shooting nodes). A :class:`Curriculum` grows the horizon in stages; held-out
+``validate`` errors can keep the best model and stop early (``TrainOptions.keep``,
+``patience``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Generic, TypeVar, cast
+from typing import Any, Generic, TypeVar, cast
 
 import equinox as eqx
 import jax
@@ -23,7 +31,7 @@ import optax
 from jax.sharding import PartitionSpec
 
 from .errors import InvalidInputError, NumericalError
-from .integrate import rk4_step
+from .integrate import rk4_step, rollout
 from .parallel import AXIS, gathered, padded_count, replicated, split_leading
 from .phnn import PHNN, PHNNConfig, trainable_filter
 from .systems.base import AbstractPortHamiltonian
@@ -38,8 +46,20 @@ class TrainOptions:
     learning_rate: float = 1e-3
     seed: int = 0
     schedule: str = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
+    horizon: tuple[int, int] = (1, 1)  # window length K, growing from the first to the second (a curriculum)
+    keep: str = "last"  # with validation: "best" keeps the model of the lowest validation error
+    patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
 
     def __post_init__(self):
+        first, last = self.horizon
+        if not (1 <= first <= last):
+            raise InvalidInputError(
+                f"horizon must be K >= 1 or FIRST:LAST with 1 <= FIRST <= LAST, got {first}:{last}", param="horizon"
+            )
+        if self.keep not in ("best", "last"):
+            raise InvalidInputError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
+        if self.patience < 0:
+            raise InvalidInputError(f"patience must be >= 0, got {self.patience}", param="patience")
         if self.steps < 1:
             raise InvalidInputError(f"steps must be >= 1, got {self.steps}", param="steps")
         if self.batch_size < 1:
@@ -53,13 +73,25 @@ class TrainOptions:
         return make_optimiser(self.learning_rate, self.schedule, self.steps)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        fields = dataclasses.asdict(self)
+        fields["horizon"] = list(self.horizon)
+        # Options added after the first format are left out at their defaults, so that a
+        # model trained as before keeps its provenance, and so its hash.
+        for name, default in (("horizon", [1, 1]), ("keep", "last"), ("patience", 0)):
+            if fields[name] == default:
+                del fields[name]
+        return fields
+
+    @property
+    def multi_step(self) -> bool:
+        return self.horizon != (1, 1)
 
 
 @dataclasses.dataclass
 class TrainResult(Generic[M]):
     model: M
-    history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error if evaluated
+    history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error / val_error if evaluated
+    selection: dict | None = None  # with validation: which model was kept (see :func:`train`)
 
 
 @dataclasses.dataclass
@@ -71,6 +103,8 @@ class TrainState:
     step: int
     history: list  # list[dict]; an ensemble's: one such list per member
     pending_losses: list  # per-step losses (floats) since the last history entry; an ensemble's: one list per member
+    best: object = None  # with validation: the params of the best validation error so far (same tree as params)
+    selection: list | None = None  # with validation: per member {best_step, best_error, since}
 
 
 LOG_EVERY = 1000
@@ -85,6 +119,119 @@ def one_step_loss(model, x, u, xn, dt):
     """Mean over the batch of the squared Euclidean error of the RK4 prediction."""
     pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
     return jnp.mean(jnp.sum((pred - xn) ** 2, axis=-1))
+
+
+def multi_step_loss(model, x0, u, xs, dts):
+    """Mean over the batch and the K steps of each window of the squared error of the RK4 rollout.
+
+    x0 [B, n], u [B, K, m], xs [B, K, n] (the states after each step), dts [B, K].
+    """
+    pred = jax.vmap(lambda x, uu, dd: rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
+    return jnp.mean(jnp.sum((pred - xs) ** 2, axis=-1))
+
+
+class Windows(eqx.Module):
+    """Every window of ``horizon`` consecutive transitions of some trajectories.
+
+    The trajectories stay whole (states [N, T+1, n], controls [N, T, m], steps [N, T])
+    and a window is its (trajectory, first transition) in ``starts`` [W, 2]; padding
+    past a trajectory's length is never part of a window.
+    """
+
+    states: jax.Array
+    controls: jax.Array
+    steps: jax.Array
+    starts: jax.Array
+    horizon: int = eqx.field(static=True)
+
+    @property
+    def count(self) -> int:
+        return self.starts.shape[0]
+
+    def draw(self, idx):
+        """The windows ``idx``: (x0 [B, n], u [B, K, m], xs [B, K, n], dts [B, K])."""
+        K = self.horizon
+
+        def one(i, t):
+            return (
+                self.states[i, t],
+                jax.lax.dynamic_slice_in_dim(self.controls[i], t, K),
+                jax.lax.dynamic_slice_in_dim(self.states[i], t + 1, K),
+                jax.lax.dynamic_slice_in_dim(self.steps[i], t, K),
+            )
+
+        return jax.vmap(one)(self.starts[idx, 0], self.starts[idx, 1])
+
+
+@eqx.filter_jit
+def window_error(model, windows: Windows):
+    """Mean Euclidean error of the K-step predictions over every window (K = 1: the one-step error)."""
+
+    def one(a):
+        x0, u, xs, dts = a
+        return jnp.linalg.norm(rollout(model.vector_field, x0, u, dts)[1:] - xs, axis=-1)
+
+    x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
+    chunk = max(1, 65536 // max(1, x0.shape[-1] * windows.horizon))
+    return jnp.mean(jax.lax.map(one, (x0, u, xs, dts), batch_size=chunk))
+
+
+def make_windows(states, controls, steps, lengths, horizon: int, *, stride: int = 1) -> Windows:
+    """The windows of ``horizon`` transitions of each trajectory (starting every ``stride`` steps).
+
+    ``lengths`` [N] counts each trajectory's valid states (None: all). A trajectory
+    shorter than the horizon is an error: it would hold no window.
+    """
+    states = np.asarray(states)
+    N, T1 = states.shape[:2]
+    lengths = np.full(N, T1) if lengths is None else np.asarray(lengths)
+    short = int(lengths.min()) - 1
+    if horizon > short:
+        raise InvalidInputError(
+            f"horizon {horizon} is longer than the shortest trajectory ({short} transitions)", param="horizon"
+        )
+    starts = np.concatenate(
+        [
+            np.stack([np.full(len(t), i), t], axis=1)
+            for i, n in enumerate(lengths)
+            if len(t := np.arange(0, n - horizon, stride))
+        ]
+    ).astype(np.int32)
+    return Windows(
+        states=jnp.asarray(states),
+        controls=jnp.asarray(controls),
+        steps=jnp.asarray(np.asarray(steps, states.dtype)),
+        starts=jnp.asarray(starts),
+        horizon=horizon,
+    )
+
+
+def horizon_stages(first: int, last: int, steps: int) -> list[tuple[int, int]]:
+    """A curriculum's (first step, horizon) stages: the horizon doubles from ``first`` to
+    ``last`` (both included), each stage an equal share of the steps."""
+    horizons = [first]
+    while horizons[-1] * 2 < last:
+        horizons.append(horizons[-1] * 2)
+    if horizons[-1] != last:
+        horizons.append(last)
+    # Stages start on multiples of LOG_EVERY where the steps allow, so that every block
+    # has the same length and each stage compiles one program.
+    quantum = LOG_EVERY if steps >= LOG_EVERY * len(horizons) else 1
+    starts = [round(j * steps / len(horizons) / quantum) * quantum for j in range(len(horizons))]
+    return [(s, k) for s, k in zip(starts, horizons) if s < steps or s == 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Curriculum:
+    """Stages of training data, each from its first step on: (first step, data), the first at step 0."""
+
+    stages: tuple[tuple[int, Any], ...]
+
+    def at(self, step: int):
+        return [data for first, data in self.stages if first <= step][-1]
+
+    def boundaries(self) -> list[int]:
+        return [first for first, _ in self.stages[1:]]
 
 
 def init_model(config: PHNNConfig, seed: int, *, J=None) -> PHNN:
@@ -105,10 +252,17 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
     # The optimiser is rebuilt from hashable settings so that compiled blocks are
     # reused across calls (an optax object would be a new static argument each time).
     optimiser = make_optimiser(*optimiser_spec)
-    x, u, xn = data
+    windowed = isinstance(data, Windows)
+    count = data.count if windowed else data[0].shape[0]
 
-    def loss_and_grads(params, batch: tuple[jax.Array, jax.Array, jax.Array], share=1):
-        return jax.value_and_grad(lambda p: one_step_loss(eqx.combine(p, static), *batch, dt) / share)(params)
+    def loss(model, batch):
+        if windowed:
+            return multi_step_loss(model, *batch)
+        x, u, xn = batch
+        return one_step_loss(model, x, u, xn, dt)
+
+    def loss_and_grads(params, batch: tuple[jax.Array, ...], share=1):
+        return jax.value_and_grad(lambda p: loss(eqx.combine(p, static), batch) / share)(params)
 
     if mesh is not None:
 
@@ -127,10 +281,11 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
 
     def step(carry, s):
         params, opt_state = carry
-        idx = jax.random.randint(jax.random.fold_in(key, s), (batch_size,), 0, x.shape[0])
-        loss, grads = sharded(params, (x[idx], u[idx], xn[idx]))
+        idx = jax.random.randint(jax.random.fold_in(key, s), (batch_size,), 0, count)
+        batch = data.draw(idx) if windowed else tuple(a[idx] for a in data)
+        value, grads = sharded(params, batch)
         updates, opt_state = optimiser.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), loss
+        return (optax.apply_updates(params, updates), opt_state), value
 
     (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), first_step + jnp.arange(steps))
     return params, opt_state, losses
@@ -201,12 +356,19 @@ def train(
     on_checkpoint: Callable[[TrainState], None] | None = None,
     trainable=None,
     mesh=None,
+    validate: Callable[[M], float] | None = None,
 ) -> TrainResult[M]:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
+    ``transitions`` may instead be :class:`Windows` (the multi-step loss; ``dt`` is then
+    unused, each window carrying its steps) or a :class:`Curriculum` of them.
     ``evaluate(model) -> float`` (a held-out error) runs every ``eval_every`` steps
-    when that is > 0, and always at the end. ``on_block`` receives a progress dict
-    after each compiled block. ``on_checkpoint`` receives the state every
+    when that is > 0, and always at the end. ``validate(model) -> float`` (an error on
+    held-out trajectories) runs every ``eval_every`` steps (every LOG_EVERY when that is
+    0) and at the end; ``options.keep == "best"`` returns the model of its lowest value
+    and ``options.patience`` stops after that many validations without improvement;
+    the result's ``selection`` says which model it is. ``on_block`` receives a progress
+    dict after each compiled block. ``on_checkpoint`` receives the state every
     ``checkpoint_every`` steps; passing such a state as ``resume`` continues to
     exactly the model an uninterrupted run gives (blocks, checkpoints and logging
     never change what is computed: the batch of step s depends on s alone).
@@ -215,7 +377,8 @@ def train(
     ``mesh`` (see ``phctl.parallel.device_mesh``) splits each minibatch across its
     devices: the same model up to float32 rounding of the batch mean.
     """
-    data, dt_array = _device_data(transitions, dt, mesh)
+    _check_validation(options, validate)
+    stages = _device_data(transitions, dt, mesh)
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     spec_tree = trainable_filter(cast(PHNN, model)) if trainable is None else trainable
     _, static = eqx.partition(model, spec_tree)
@@ -230,6 +393,7 @@ def train(
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
 
     def run(params, opt_state, done, n):
+        data, dt_array = stages.at(done)
         params, opt_state, losses = _run_block(
             params,
             static,
@@ -245,12 +409,12 @@ def train(
         )
         return params, opt_state, gathered(mesh, losses)[None]
 
-    def checkpoint(params, opt_state, done, histories, pendings):
+    def checkpoint(params, opt_state, done, histories, pendings, best, selection):
         assert on_checkpoint is not None  # _loop checkpoints only when it is given
-        on_checkpoint(TrainState(params, opt_state, done, list(histories[0]), list(pendings[0])))
+        on_checkpoint(TrainState(params, opt_state, done, list(histories[0]), list(pendings[0]), best, selection))
 
     histories, pendings = [list(state.history)], [list(state.pending_losses)]
-    params, opt_state = _loop(
+    params, opt_state, best, selection = _loop(
         run,
         params,
         opt_state,
@@ -265,10 +429,16 @@ def train(
         on_block=on_block,
         checkpoint_every=checkpoint_every if on_checkpoint is not None else 0,
         on_checkpoint=checkpoint,
+        boundaries=stages.boundaries(),
+        validate=validate,
+        best=state.best,
+        selection=state.selection,
+        choose=lambda best, params, better: params if better[0] else best,
     )
-    model = eqx.combine(params, static)
+    kept = best if options.keep == "best" and best is not None else params
+    model = eqx.combine(kept, static)
     _check_finite(model)
-    return TrainResult(model=model, history=histories[0])
+    return TrainResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
 
 
 def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainState:
@@ -295,6 +465,7 @@ def train_ensemble(
     resume: TrainState | None = None,
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[TrainState], None] | None = None,
+    validate: Callable[[PHNN], float] | None = None,
 ) -> list[TrainResult[PHNN]]:
     """Train ``models[i]`` with minibatches of ``seeds[i]``, all in one compiled program.
 
@@ -305,11 +476,14 @@ def train_ensemble(
     ``mesh`` gives each device an equal share of the members (padding the last share
     with copies of member 0, whose results are dropped). Checkpoints and ``resume``
     work as in :func:`train`, with the state of :func:`initial_ensemble_state`; a
-    checkpoint holds no padding, so it resumes on any number of devices.
+    checkpoint holds no padding, so it resumes on any number of devices. With
+    ``validate`` each member keeps its own best model; ``patience`` stops the run
+    once every member has run out of it.
     """
     if len(models) != len(seeds) or not models:
         raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
-    data, dt_array = _device_data(transitions, dt, None)
+    _check_validation(options, validate)
+    stages = _device_data(transitions, dt, None)
     _, static = eqx.partition(models[0], trainable_filter(models[0]))
     count = len(models)
     state = resume if resume is not None else initial_ensemble_state(models, options)
@@ -322,12 +496,15 @@ def train_ensemble(
         return jax.tree_util.tree_map(lambda a: a[:count], gathered(mesh, tree))
 
     params, opt_state = padded((state.params, state.opt_state))
+    best = None if state.best is None else padded(state.best)
     keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * pad])
     if mesh is not None:
         params, opt_state, keys = jax.device_put((params, opt_state, keys), split_leading(mesh))
-        data, dt_array, static = replicated(mesh, (data, dt_array, static))
+        stages = Curriculum(tuple((first, replicated(mesh, data)) for first, data in stages.stages))
+        static = replicated(mesh, static)
 
     def run(params, opt_state, done, n):
+        data, dt_array = stages.at(done)
         params, opt_state, losses = _run_members(
             params,
             static,
@@ -348,17 +525,29 @@ def train_ensemble(
         params = unpadded(params)
         return [eqx.combine(jax.tree_util.tree_map(lambda a, i=i: a[i], params), static) for i in range(count)]
 
-    def checkpoint(params, opt_state, done, histories, pendings):
+    def checkpoint(params, opt_state, done, histories, pendings, best, selection):
         assert on_checkpoint is not None  # _loop checkpoints only when it is given
         on_checkpoint(
             TrainState(
-                unpadded(params), unpadded(opt_state), done, [list(h) for h in histories], [list(p) for p in pendings]
+                unpadded(params),
+                unpadded(opt_state),
+                done,
+                [list(h) for h in histories],
+                [list(p) for p in pendings],
+                None if best is None else unpadded(best),
+                selection,
             )
+        )
+
+    def choose(best, params, better):
+        mask = np.concatenate([better, np.zeros(pad, bool)])
+        return jax.tree_util.tree_map(
+            lambda b, p: jnp.where(jnp.asarray(mask).reshape((-1,) + (1,) * (p.ndim - 1)), p, b), best, params
         )
 
     histories = [list(h) for h in state.history]
     pendings = [list(p) for p in state.pending_losses]
-    params, _ = _loop(
+    params, _, best, selection = _loop(
         run,
         params,
         opt_state,
@@ -373,11 +562,19 @@ def train_ensemble(
         on_block=on_block,
         checkpoint_every=checkpoint_every if on_checkpoint is not None else 0,
         on_checkpoint=checkpoint,
+        boundaries=stages.boundaries(),
+        validate=validate,
+        best=best,
+        selection=state.selection,
+        choose=choose,
     )
-    trained = unstack(params)
+    trained = unstack(best if options.keep == "best" and best is not None else params)
     for model in trained:
         _check_finite(model)
-    return [TrainResult(model=m, history=h) for m, h in zip(trained, histories)]
+    return [
+        TrainResult(model=m, history=h, selection=_selection_record(options, selection, i))
+        for i, (m, h) in enumerate(zip(trained, histories))
+    ]
 
 
 def _spec(options: TrainOptions) -> tuple:
@@ -388,14 +585,37 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
 
 
-def _device_data(transitions, dt, mesh):
-    x, u, xn = (jnp.asarray(a) for a in transitions)
-    if x.shape[0] == 0:
-        raise InvalidInputError("training data hold no transitions")
-    data, dt = (x, u, xn), jnp.asarray(dt, x.dtype)
-    if mesh is not None:
-        data, dt = replicated(mesh, (data, dt))
-    return data, dt
+def _check_validation(options: TrainOptions, validate) -> None:
+    if validate is None and (options.keep == "best" or options.patience > 0):
+        what = "keep='best'" if options.keep == "best" else "patience"
+        raise InvalidInputError(f"{what} needs validation data (val_fraction)", param="keep")
+
+
+def _selection_record(options: TrainOptions, selection: list | None, member: int) -> dict | None:
+    """What the stored model records of its validation: which model it is, and why."""
+    if selection is None:
+        return None
+    return {"keep": options.keep, **selection[member]}
+
+
+def _device_data(transitions, dt, mesh) -> Curriculum:
+    """The training data on the device, as stages of (data, dt) (one stage without a curriculum)."""
+    curriculum = transitions if isinstance(transitions, Curriculum) else Curriculum(((0, transitions),))
+    stages = []
+    for first, data in curriculum.stages:
+        if isinstance(data, Windows):
+            if data.count == 0:
+                raise InvalidInputError("training data hold no windows")
+            data_dt = (data, jnp.asarray(0.0, data.states.dtype))  # each window carries its own steps
+        else:
+            x, u, xn = (jnp.asarray(a) for a in data)
+            if x.shape[0] == 0:
+                raise InvalidInputError("training data hold no transitions")
+            data_dt = ((x, u, xn), jnp.asarray(dt, x.dtype))
+        if mesh is not None:
+            data_dt = replicated(mesh, data_dt)
+        stages.append((first, data_dt))
+    return Curriculum(tuple(stages))
 
 
 def _loop(
@@ -414,17 +634,34 @@ def _loop(
     on_block,
     checkpoint_every=0,
     on_checkpoint=None,
+    boundaries=(),
+    validate=None,
+    best=None,
+    selection=None,
+    choose=None,
 ):
     """Compiled blocks until ``options.steps``, logging, evaluating and checkpointing between them.
 
     ``run(params, opt_state, done, n)`` advances every member n steps and returns
-    their losses as a (members, n) array; ``members(params)`` gives the models.
+    their losses as a (members, n) array; ``members(params)`` gives the models. Blocks
+    also end at ``boundaries`` (a curriculum's stages). With ``validate``, ``best``
+    holds the params of each member's lowest validation error so far, updated by
+    ``choose(best, params, better)`` (better: one bool per member), and ``selection``
+    each member's {best_step, best_error, since, final_error, stopped_at}.
+    Returns (params, opt_state, best, selection).
     """
+    val_every = (eval_every if eval_every > 0 else LOG_EVERY) if validate is not None else 0
+    if validate is not None and selection is None:
+        selection = [
+            {"best_step": 0, "best_error": float("inf"), "since": 0, "final_error": None, "stopped_at": None}
+            for _ in histories
+        ]
 
     def next_boundary(step: int) -> int:
-        """The nearest step > ``step`` where a block must end (log, eval, checkpoint, or the end)."""
+        """The nearest step > ``step`` where a block must end (log, eval, checkpoint, stage, or the end)."""
         ends = [options.steps, (step // block_size + 1) * block_size, (step // LOG_EVERY + 1) * LOG_EVERY]
-        for every in (eval_every, checkpoint_every):
+        ends += [b for b in boundaries if b > step]
+        for every in (eval_every, checkpoint_every, val_every):
             if every > 0:
                 ends.append((step // every + 1) * every)
         return min(ends)
@@ -444,9 +681,11 @@ def _loop(
             )
         progress = {"step": done, "train_loss": float(losses.mean())}
         evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps)
-        logged = done % LOG_EVERY == 0 or done == options.steps or evaluated
+        validated = validate is not None and (done % val_every == 0 or done == options.steps)
+        logged = done % LOG_EVERY == 0 or done == options.steps or evaluated or validated
         # evaluated implies evaluate is not None; errors is not None exactly when evaluated.
         errors = [float(evaluate(m)) for m in members(params)] if evaluated and evaluate is not None else None
+        val_errors = [float(validate(m)) for m in members(params)] if validated and validate is not None else None
         for i, (history, pending) in enumerate(zip(histories, pendings)):
             pending.extend(losses[i].tolist())
             if logged:
@@ -454,15 +693,35 @@ def _loop(
                 pending.clear()
                 if errors is not None:
                     entry["test_error"] = errors[i]
+                if val_errors is not None:
+                    entry["val_error"] = val_errors[i]
                 history.append(entry)
         if errors is not None:
             progress["test_error"] = float(np.mean(errors))
+        stop = False
+        if val_errors is not None:
+            assert selection is not None  # set whenever validate is given
+            assert choose is not None
+            progress["val_error"] = float(np.mean(val_errors))
+            better = np.array([e < sel["best_error"] for e, sel in zip(val_errors, selection)])
+            for sel, error, improved in zip(selection, val_errors, better):
+                sel["final_error"] = error
+                sel.update(
+                    {"best_step": done, "best_error": error, "since": 0} if improved else {"since": sel["since"] + 1}
+                )
+            best = params if best is None else choose(best, params, better)
+            stop = options.patience > 0 and all(sel["since"] >= options.patience for sel in selection)
+            if stop:
+                for sel in selection:
+                    sel["stopped_at"] = done
         if on_block is not None:
             on_block(progress)
+        if stop:
+            break
         if checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
             assert on_checkpoint is not None  # callers pass one whenever checkpoint_every > 0
-            on_checkpoint(params, opt_state, done, histories, pendings)
-    return params, opt_state
+            on_checkpoint(params, opt_state, done, histories, pendings, best, selection)
+    return params, opt_state, best, selection
 
 
 def _check_finite(model) -> None:

@@ -36,6 +36,11 @@ class Schedule(enum.StrEnum):
     constant = "constant"
 
 
+class Keep(enum.StrEnum):
+    last = "last"
+    best = "best"
+
+
 class Activation(enum.StrEnum):
     tanh = "tanh"
     softplus = "softplus"
@@ -116,6 +121,18 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     if len(seeds) > 4096:
         raise UsageError(f"--seeds {text!r} asks for {len(seeds)} models; at most 4096 at once")
     return tuple(seeds)
+
+
+def parse_horizon(text: str) -> tuple[int, int]:
+    """'8' as (8, 8); '1:32' as (1, 32): a curriculum growing the horizon from 1 to 32."""
+    first, colon, last = text.strip().partition(":")
+    try:
+        lo, hi = int(first), int(last) if colon else int(first)
+    except ValueError:
+        raise UsageError(f"--horizon takes K or FIRST:LAST (whole numbers), got {text!r}") from None
+    if not 1 <= lo <= hi:
+        raise UsageError(f"--horizon takes K >= 1 or FIRST:LAST with 1 <= FIRST <= LAST, got {text!r}")
+    return lo, hi
 
 
 def parse_indices(text: str | None, option: str) -> tuple[int, ...] | None:

@@ -15,12 +15,14 @@ from .options import (
     Dissipation,
     Hamiltonian,
     InputMatrix,
+    Keep,
     NameOption,
     QuietOption,
     Schedule,
     StoreOption,
     Structure,
     X64Option,
+    parse_horizon,
     parse_seeds,
 )
 
@@ -37,7 +39,28 @@ def train(
     schedule: Annotated[
         Schedule, typer.Option(help="Learning rate: cosine (from --lr down to 0) or constant (the paper's).")
     ] = Schedule.cosine,
-    eval_every: Annotated[int, typer.Option(help="Also evaluate --test every N steps (0: only at the end).")] = 0,
+    eval_every: Annotated[
+        int,
+        typer.Option(help="Also evaluate --test (and validate) every N steps (0: only at the end; validation: 1000)."),
+    ] = 0,
+    horizon: Annotated[
+        str,
+        typer.Option(
+            help="Train on windows of K steps: roll out K RK4 steps from each window's first state under the "
+            "recorded controls and penalise every predicted state (1: the one-step loss); FIRST:LAST grows K "
+            "by doubling, in equal shares of the steps."
+        ),
+    ] = "1",
+    val_fraction: Annotated[
+        float,
+        typer.Option(help="Hold out this share of the trajectories (whole ones) and validate on them between blocks."),
+    ] = 0.0,
+    keep: Annotated[
+        Keep, typer.Option(help="With --val-fraction: store the model of the best validation error, or the last.")
+    ] = Keep.last,
+    patience: Annotated[
+        int, typer.Option(help="With --val-fraction: stop after N validations without improvement (0: never).")
+    ] = 0,
     width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
     depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
     activation: Annotated[Activation, typer.Option(help="The MLPs' activation.")] = Activation.tanh,
@@ -164,8 +187,17 @@ def train(
         dissipation_diagonal=dissipation_diagonal,
         input_on="all" if input_on is None else input_on,
     )
+    if (keep is Keep.best or patience) and not val_fraction:
+        raise UsageError(f"{'--keep best' if keep is Keep.best else '--patience'} needs --val-fraction")
     options = workflows.TrainOptions(
-        steps=steps, batch_size=batch_size, learning_rate=lr, seed=seed, schedule=schedule.value
+        steps=steps,
+        batch_size=batch_size,
+        learning_rate=lr,
+        seed=seed,
+        schedule=schedule.value,
+        horizon=parse_horizon(horizon),
+        keep=keep.value,
+        patience=patience,
     )
     execution = workflows.Execution(
         seeds=seed_list,
@@ -188,6 +220,7 @@ def train(
             name=name,
             store=store,
             x64=x64,
+            val_fraction=val_fraction,
             report=ConsoleReporter(quiet),
         )
     for model in result.models:  # none on the processes of a multi-host run other than process 0

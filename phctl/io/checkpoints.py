@@ -35,7 +35,8 @@ def save_checkpoint(store: Store, key: str, state) -> None:
     import equinox as eqx
 
     buf = io.BytesIO()
-    eqx.tree_serialise_leaves(buf, (state.params, state.opt_state))
+    leaves = (state.params, state.opt_state) if state.best is None else (state.params, state.opt_state, state.best)
+    eqx.tree_serialise_leaves(buf, leaves)
     header = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -45,6 +46,8 @@ def save_checkpoint(store: Store, key: str, state) -> None:
         "pending_losses": state.pending_losses,
         "phctl_version": __version__,
     }
+    if state.selection is not None:  # validation: each member's best so far (its params follow the state's)
+        header["selection"] = state.selection
     path = _path(store, key)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(path, json.dumps(header, sort_keys=True).encode() + b"\n" + buf.getvalue())
@@ -64,10 +67,15 @@ def load_checkpoint(store: Store, key: str, like):
         header = json.loads(head)
         if header.get("format") != FORMAT or header.get("key") != key:
             return None
-        params, opt_state = eqx.tree_deserialise_leaves(io.BytesIO(payload), (like.params, like.opt_state))
+        selection = header.get("selection")
+        like_leaves = (like.params, like.opt_state) if selection is None else (like.params, like.opt_state, like.params)
+        leaves = eqx.tree_deserialise_leaves(io.BytesIO(payload), like_leaves)
     except Exception:  # noqa: BLE001 - an unusable checkpoint means starting over, not failing
         return None
-    return TrainState(params, opt_state, int(header["step"]), header["history"], header["pending_losses"])
+    params, opt_state, best = leaves if selection is not None else (*leaves, None)
+    return TrainState(
+        params, opt_state, int(header["step"]), header["history"], header["pending_losses"], best, selection
+    )
 
 
 def remove_checkpoint(store: Store, key: str) -> None:

@@ -8,6 +8,12 @@ exceeds HDF5's 64 KiB attribute limit), ``subsystem_state_dims``, ``seed``,
 ``phctl_version``, for a system wired by name ``coordinates`` (JSON list of
 ``part.coordinate``), and for noisy simulated measurements ``noise_std`` with the
 noise-free ``states_clean`` dataset, with chunked, gzip-compressed arrays.
+
+Schema version 2 adds two optional root datasets for measured data: ``time``
+[N, T+1] (each trajectory's sample times, strictly increasing; then ``dt`` may be
+left out) and ``lengths`` [N] (trajectory i is its first lengths[i] >= 2 states;
+the rest is padding, the only place NaN is allowed). Version-1 files read as
+before; phctl writes version 2 only for data that carry times or lengths.
 """
 
 from __future__ import annotations
@@ -25,23 +31,78 @@ from ..errors import InvalidInputError, VersionError
 from .atomic import atomic_path
 
 SCHEMA = "phctl.trajectories"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # the newest this phctl reads and writes
 
 
 def _fail(path, what: str) -> NoReturn:
     raise InvalidInputError(f"{path}: {what}")
 
 
-def _numeric(path, name: str, ds) -> np.ndarray:
+def _numeric(path, name: str, ds, rank: int = 3) -> np.ndarray:
+    if not isinstance(ds, _dataset_type()):
+        _fail(path, f"'{name}' is not a dataset")
     if ds.dtype.kind not in "fiu":
         _fail(path, f"dataset '{name}' has dtype {ds.dtype}; it must hold real numbers")
-    if ds.ndim != 3:
-        _fail(path, f"dataset '{name}' has rank {ds.ndim} (shape {ds.shape}); expected rank 3")
-    arr = np.asarray(ds[()], dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
-        _fail(path, f"dataset '{name}' contains {bad} NaN or inf value(s); clean the data first")
-    return arr
+    if ds.ndim != rank:
+        _fail(path, f"dataset '{name}' has rank {ds.ndim} (shape {ds.shape}); expected rank {rank}")
+    return np.asarray(ds[()], dtype=np.float64)
+
+
+def _dataset_type():
+    import h5py
+
+    return h5py.Dataset
+
+
+def _check_finite(path, name: str, arr: np.ndarray, valid: np.ndarray | None) -> None:
+    """NaN or inf only where ``valid`` (rows [N, T']) is False: in the padding."""
+    bad = ~np.isfinite(arr)
+    if valid is not None:
+        bad &= valid.reshape(valid.shape + (1,) * (arr.ndim - 2))
+    if np.any(bad):
+        where = " outside the padding (past each trajectory's length)" if valid is not None else ""
+        _fail(path, f"dataset '{name}' contains {int(bad.sum())} NaN or inf value(s){where}; clean the data first")
+
+
+def _lengths(path, f, N: int, T1: int) -> np.ndarray | None:
+    if "lengths" not in f:
+        return None
+    raw = _numeric(path, "lengths", f["lengths"], rank=1)
+    if raw.shape != (N,):
+        _fail(path, f"'lengths' has shape {raw.shape}; it needs one length per trajectory, ({N},)")
+    if not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
+        _fail(path, "'lengths' must hold whole numbers")
+    lengths = raw.astype(np.int64)
+    if np.any(lengths < 2) or np.any(lengths > T1):
+        i = int(np.argmax((lengths < 2) | (lengths > T1)))
+        _fail(path, f"lengths[{i}] = {lengths[i]}; each must be at least 2 states and at most the {T1} stored")
+    return lengths
+
+
+def _times(path, f, N: int, T1: int, valid_states: np.ndarray | None) -> np.ndarray | None:
+    if "time" not in f:
+        return None
+    time = _numeric(path, "time", f["time"], rank=2)
+    if time.shape != (N, T1):
+        _fail(path, f"'time' has shape {time.shape}; 'states' needs one time per state, ({N}, {T1})")
+    _check_finite(path, "time", time[..., None], valid_states)
+    steps = np.diff(time, axis=1)
+    live = np.ones_like(steps, bool) if valid_states is None else valid_states[:, 1:]
+    if np.any(live & ~(steps > 0)):
+        i, t = (int(v) for v in np.argwhere(live & ~(steps > 0))[0])
+        _fail(
+            path, f"'time' of trajectory {i} does not increase at sample {t + 1} ({time[i, t]} then {time[i, t + 1]})"
+        )
+    return time
+
+
+def _fill_padding(arr: np.ndarray, lengths: np.ndarray, offset: int, value: str) -> np.ndarray:
+    """Padding (index >= lengths + offset) replaced by the last valid row ("last") or 0 ("zero")."""
+    out = arr.copy()
+    for i, n in enumerate(lengths + offset):
+        if n < out.shape[1]:
+            out[i, n:] = out[i, n - 1] if value == "last" else 0.0
+    return out
 
 
 def read_trajectories(path: str | os.PathLike) -> Trajectories:
@@ -72,10 +133,12 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
                     path,
                     f"'states' has shape {states.shape}; need N >= 1 trajectories of T+1 >= 2 states of dimension >= 1",
                 )
+            lengths = _lengths(path, f, N, T1)
+            valid_states = None if lengths is None else np.arange(T1)[None, :] < lengths[:, None]
+            valid_steps = None if valid_states is None else valid_states[:, 1:]
+            _check_finite(path, "states", states, valid_states)
             controls = None
             if "controls" in f:
-                if not isinstance(f["controls"], h5py.Dataset):
-                    _fail(path, "'controls' is not a dataset")
                 controls = _numeric(path, "controls", f["controls"])
                 if controls.shape[:2] != (N, T1 - 1):
                     _fail(
@@ -83,21 +146,26 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
                         f"'controls' has shape {controls.shape} but 'states' {states.shape} needs "
                         f"controls of shape ({N}, {T1 - 1}, m)",
                     )
+                _check_finite(path, "controls", controls, valid_steps)
             states_clean = None
             if "states_clean" in f:
-                if not isinstance(f["states_clean"], h5py.Dataset):
-                    _fail(path, "'states_clean' is not a dataset")
                 states_clean = _numeric(path, "states_clean", f["states_clean"])
                 if states_clean.shape != states.shape:
                     _fail(path, f"'states_clean' has shape {states_clean.shape} but 'states' {states.shape}")
-            if "dt" not in f.attrs:
-                _fail(path, "root attribute 'dt' (the time step in seconds) is missing")
-            dt = np.asarray(f.attrs["dt"])
-            if dt.dtype.kind not in "fiu" or dt.size != 1:
-                _fail(path, f"attribute 'dt' must be one number, got {f.attrs['dt']!r}")
-            dt = float(dt.reshape(()))
-            if not (np.isfinite(dt) and dt > 0):
-                _fail(path, f"attribute 'dt' must be a finite number > 0, got {dt}")
+                _check_finite(path, "states_clean", states_clean, valid_states)
+            time = _times(path, f, N, T1, valid_states)
+            if "dt" in f.attrs:
+                dt = np.asarray(f.attrs["dt"])
+                if dt.dtype.kind not in "fiu" or dt.size != 1:
+                    _fail(path, f"attribute 'dt' must be one number, got {f.attrs['dt']!r}")
+                dt = float(dt.reshape(()))
+                if not (np.isfinite(dt) and dt > 0):
+                    _fail(path, f"attribute 'dt' must be a finite number > 0, got {dt}")
+            elif time is None:
+                _fail(path, "root attribute 'dt' (the time step in seconds) is missing, and there is no 'time' dataset")
+            else:  # the mean step over the data
+                live = np.diff(time, axis=1)[valid_steps if valid_steps is not None else slice(None)]
+                dt = float(np.mean(live))
             meta = {}
             for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims", "noise_std"):
                 if key in f.attrs:
@@ -130,7 +198,14 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
             f"{path}: written with schema version {meta['schema_version']} by a newer phctl "
             f"(this one reads up to {SCHEMA_VERSION}); upgrade phctl"
         )
-    return Trajectories(states=states, controls=controls, dt=dt, meta=meta, states_clean=states_clean)
+    if lengths is not None:
+        states = _fill_padding(states, lengths, 0, "last")
+        states_clean = None if states_clean is None else _fill_padding(states_clean, lengths, 0, "last")
+        controls = None if controls is None else _fill_padding(controls, lengths, -1, "zero")
+        time = None if time is None else _fill_padding(time[..., None], lengths, 0, "last")[..., 0]
+    return Trajectories(
+        states=states, controls=controls, dt=dt, meta=meta, states_clean=states_clean, time=time, lengths=lengths
+    )
 
 
 def write_trajectories(
@@ -148,19 +223,29 @@ def write_trajectories(
 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
-            for name, arr in (
-                ("states", data.states),
-                ("controls", data.controls),
-                ("states_clean", data.states_clean),
+            padded = data.lengths is not None
+            for name, arr, offset in (
+                ("states", data.states, 0),
+                ("controls", data.controls, -1),
+                ("states_clean", data.states_clean, 0),
+                ("time", data.time, 0),
             ):
                 if arr is None:
                     continue
                 arr = np.asarray(arr)
-                chunks = (1, min(arr.shape[1], 1024), arr.shape[2]) if arr.size else None
+                if padded:  # padding is written as NaN: no reader can take it for data
+                    assert data.lengths is not None
+                    arr = arr.astype(np.float64, copy=True)
+                    for i, length in enumerate(np.asarray(data.lengths) + offset):
+                        arr[i, length:] = np.nan
+                chunks = (1, min(arr.shape[1], 1024), *arr.shape[2:]) if arr.size else None
                 f.create_dataset(name, data=arr, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True)
+            if data.lengths is not None:
+                f.create_dataset("lengths", data=np.asarray(data.lengths, np.int64))
             f.attrs["dt"] = float(data.dt)
             f.attrs["schema"] = SCHEMA
-            f.attrs["schema_version"] = SCHEMA_VERSION
+            # Files stay version 1 unless they need 2 (sample times or lengths).
+            f.attrs["schema_version"] = 2 if (data.time is not None or padded) else 1
             f.attrs["phctl_version"] = __version__
             if system is not None:
                 text = json.dumps(system, sort_keys=True, separators=(",", ":"))

@@ -30,7 +30,18 @@ from ..phnn import PHNNConfig
 from ..precision import as_compute_dtype, precision
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
-from ..training import TrainOptions, init_model, initial_ensemble_state, initial_state, train_ensemble
+from ..training import (
+    Curriculum,
+    TrainOptions,
+    Windows,
+    horizon_stages,
+    init_model,
+    initial_ensemble_state,
+    initial_state,
+    make_windows,
+    train_ensemble,
+    window_error,
+)
 from ..training import train as fit
 from .common import check_data_matches, check_new_name
 
@@ -122,6 +133,7 @@ def train(
     name: str | None = None,
     store: StorePath = None,
     x64: bool = False,
+    val_fraction: float = 0.0,
     report: Reporter = QUIET,
 ) -> TrainResult:
     """Train one model per seed on ``data``, store and name them.
@@ -133,16 +145,23 @@ def train(
         structure_of: a kind of part (``dc-motor:K=0.8``): train with the J it declares and
             the R and H forms that make its energy identifiable (``AbstractPart.training_form``);
             the data must be that kind's (its dimensions), and the part is recorded.
-        options: steps, batch size, learning rate, schedule; its seed is replaced by each seed.
+        options: steps, batch size, learning rate, schedule, horizon (windows of K steps, or a
+            curriculum growing K), keep and patience; its seed is replaced by each seed.
         execution: seeds, devices, checkpoints (see :class:`Execution`).
         name: name the model (an ensemble's members NAME-SEED).
         store: the store (path or Store; None: the default one).
         x64: compute and store in float64.
+        val_fraction: hold out this share of the trajectories (whole ones, at least one) and
+            evaluate them between blocks (every ``eval_every`` steps, else every 1,000); with
+            ``options.keep == "best"`` the model of the lowest validation error is stored,
+            and ``options.patience`` stops early. The model records which it is.
         report: where notes, warnings and progress go.
 
     Returns:
         A :class:`TrainResult`.
     """
+    if not 0 <= val_fraction < 1:
+        raise InvalidInputError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     if execution.vectorize and not ensemble:
@@ -164,7 +183,8 @@ def train(
         architecture = dataclasses.replace(architecture, **part.training_form())
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
-        train_data = read_trajectories(data)
+        source = read_trajectories(data)
+        train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
         J = load_matrix(structure_file, "structure") if structure_file is not None else None
         if part is not None:
@@ -179,6 +199,10 @@ def train(
             execution=execution,
             seeds=seeds,
             x64=wide,
+            val_data=val_data,
+            held_out=held_out,
+            source_hash=source.content_hash(),
+            source_shape=list(source.states.shape),
             part=None
             if part is None
             else {**part.describe(), "coordinates": list(part.coordinates), "inputs": list(part.inputs)},
@@ -213,6 +237,10 @@ class _Job:
     seeds: list[int]
     x64: bool
     part: dict | None = None  # the kind of part the model was trained as (structure_of)
+    val_data: Trajectories | None = None  # the held-out validation trajectories
+    held_out: tuple[int, ...] = ()  # their indices in the data file
+    source_hash: str = ""  # the data file's content hash (before holding out)
+    source_shape: list | None = None
 
     @property
     def ensemble(self) -> bool:
@@ -233,6 +261,7 @@ class _Job:
             test=None if self.test_data is None else self.test_data.content_hash(),
             eval_every=self.execution.eval_every,
             **determinants,
+            **({"validation": list(self.held_out)} if self.held_out else {}),
         )
 
 
@@ -275,17 +304,34 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
     import jax.numpy as jnp
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
-    x, u, xn = as_compute_dtype(*job.train_data.transitions(), x64=job.x64)
+    m = config.control_dim
+    training_data = _training_data(job.train_data, options, m, job.x64)
     evaluate: Callable | None = None
     if job.test_data is not None:
         test = job.test_data
-        ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(config.control_dim), x64=job.x64)
-        ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test.dt, ts.dtype)
+        if test.uniform and not test.ragged:
+            ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(m), x64=job.x64)
+            ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test.dt, ts.dtype)
 
-        def test_error(m):
-            return one_step_error(m, ts, tu, tdt)
+            def test_error(model):
+                return one_step_error(model, ts, tu, tdt)
+
+        else:  # each transition's own step, padding left out
+            test_windows = _windows(test, m, job.x64, 1)
+
+            def test_error(model):
+                return window_error(model, test_windows)
 
         evaluate = test_error
+    validate: Callable | None = None
+    if job.val_data is not None:  # K-step windows at the last horizon, one after another
+        horizon = options.horizon[1]
+        val_windows = _windows(job.val_data, m, job.x64, horizon, stride=horizon)
+
+        def val_error(model):
+            return window_error(model, val_windows)
+
+        validate = val_error
 
     key = job.checkpoint_key(mesh)
     models = [init_model(config, s, J=job.J) for s in seeds]
@@ -311,13 +357,55 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
             "checkpoint_every": execution.checkpoint_every,
             "on_checkpoint": save,
             "mesh": mesh,
+            "validate": validate,
         }
         dt = job.train_data.dt
         if job.ensemble:
-            results = train_ensemble(models, (x, u, xn), dt, options, seeds, vectorize=execution.vectorize, **loop)
+            results = train_ensemble(models, training_data, dt, options, seeds, vectorize=execution.vectorize, **loop)
         else:
-            results = [fit(models[0], (x, u, xn), dt, options, **loop)]
+            results = [fit(models[0], training_data, dt, options, **loop)]
     return results, key, time.perf_counter() - start
+
+
+def _windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1) -> Windows:
+    """The data's windows of ``horizon`` transitions, in the compute dtype."""
+    states, controls = as_compute_dtype(data.states, data.controls_or_zeros(m), x64=x64)
+    return make_windows(states, controls, data.step_sizes(), data.lengths, horizon, stride=stride)
+
+
+def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool):
+    """What :func:`phctl.training.train` trains on: today's transitions for the one-step
+    loss on uniformly sampled data (so that a model is what it always was), else windows
+    with each transition's own step, in curriculum stages when the horizon grows."""
+    if not options.multi_step and data.uniform:
+        return as_compute_dtype(*data.transitions(m), x64=x64)
+    first, last = options.horizon
+    if last > data.shortest:
+        raise InvalidInputError(
+            f"horizon {last} is longer than the shortest training trajectory ({data.shortest} transitions)",
+            param="horizon",
+        )
+    stages = horizon_stages(first, last, options.steps)
+    if len(stages) == 1:
+        return _windows(data, m, x64, first)
+    return Curriculum(tuple((start, _windows(data, m, x64, k)) for start, k in stages))
+
+
+def split_validation(data: Trajectories, fraction: float, path) -> tuple[Trajectories, Trajectories | None, tuple]:
+    """(training, validation, held-out indices): ``fraction`` of the trajectories, at least one,
+    drawn by a fixed permutation (the same for every seed, so an ensemble shares it)."""
+    if fraction == 0:
+        return data, None, ()
+    N = data.num_trajectories
+    count = max(1, round(fraction * N))
+    if count >= N:
+        raise InvalidInputError(
+            f"{path}: holds {N} trajectories; val_fraction {fraction} would leave none to train on",
+            param="val_fraction",
+        )
+    held = np.sort(np.random.default_rng(np.random.SeedSequence([N, 0x76616C])).permutation(N)[:count])
+    keep = np.setdiff1d(np.arange(N), held)
+    return data.subset(keep), data.subset(held), tuple(int(i) for i in held)
 
 
 def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
@@ -333,20 +421,38 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         extra["minibatch_split_over_devices"] = mesh.size
     if job.part is not None:
         extra["part"] = job.part
-    states_c, controls_c = as_compute_dtype(data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64)
-    states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
-    dt_c = jnp.asarray(data.dt, states_c.dtype)
+    if data.uniform and not data.ragged:
+        states_c, controls_c = as_compute_dtype(
+            data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64
+        )
+        states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
+        dt_c = jnp.asarray(data.dt, states_c.dtype)
+
+        def train_error(model):
+            return one_step_error(model, states_c, controls_c, dt_c)
+
+    else:
+        train_windows = _windows(data, job.config.control_dim, job.x64, 1)
+
+        def train_error(model):
+            return window_error(model, train_windows)
+
     base = {
         "data_sha256": data.content_hash(),
         "data_shape": list(data.states.shape),
         "dt": data.dt,
         "saw_input": bool(np.any(data.driven_inputs())),
     }
-    identity_train = float(identity_one_step_error(data.states))
-    identity_test = None if test is None else float(identity_one_step_error(test.states))
+    if not data.uniform:
+        base["sampling"] = "recorded times"
+    if job.held_out:
+        base["data_sha256"] = job.source_hash
+        base["data_shape"] = job.source_shape
+    identity_train = float(_identity_error(data))
+    identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
     for s, result in zip(job.seeds, results):
-        final_train = float(one_step_error(result.model, states_c, controls_c, dt_c))
+        final_train = float(train_error(result.model))
         identifiability, fix = check_model(result.model, data.states)
         provenance = {
             **base,
@@ -356,6 +462,12 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
             "identifiability": identifiability.to_json(),
             **extra,
         }
+        if result.selection is not None:
+            provenance["validation"] = {
+                "held_out": list(job.held_out),
+                "horizon": job.options.horizon[1],
+                **result.selection,
+            }
         if test is not None:
             provenance["test_sha256"] = test.content_hash()
             provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
@@ -363,6 +475,14 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         blobs.append(encode_phnn(result.model, provenance))
         made.append((s, provenance, identifiability, fix))
     return blobs, made
+
+
+def _identity_error(data: Trajectories) -> float:
+    """The identity predictor's mean one-step error over the data's transitions (padding left out)."""
+    if not data.ragged:
+        return float(identity_one_step_error(data.states))
+    x, _, xn = data.transitions()
+    return float(np.mean(np.linalg.norm(xn - x, axis=-1)))
 
 
 def _summarise(result: TrainResult, tested: bool, name: str | None, report: Reporter) -> None:
@@ -377,6 +497,8 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
         if tested:
             line += f", test one-step error {losses['test_one_step_error']:.3g}"
         report.note(line + (f"; named {name}" if name and not result.ensemble else ""))
+        if "validation" in m.provenance:
+            report.note(validation_line(m.provenance["validation"], result.ensemble, m.seed))
     worst = max(result.models, key=lambda m: m.identifiability.free_directions)  # one line for an ensemble too
     if not worst.identifiability.identifiable:
         report.warn(identifiability_warning(worst.identifiability, worst.suggested_fix))
@@ -387,6 +509,20 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             + (f" on {result.devices} devices" if result.devices > 1 else "")
             + (f"; named {names[0]} .. {names[-1]}" if name else "")
         )
+
+
+def validation_line(validation: dict, ensemble: bool, seed: int) -> str:
+    """One line: the best validation error, when it was reached, which model was stored, and any early stop."""
+    who = f"seed {seed}: " if ensemble else ""
+    line = (
+        f"{who}validation error {validation['final_error']:.3g} at the end, best {validation['best_error']:.3g} "
+        f"at step {validation['best_step']}; stored the {validation['keep']} model"
+    )
+    if validation["stopped_at"] is not None:
+        line += (
+            f"; stopped early at step {validation['stopped_at']} (no improvement in {validation['since']} validations)"
+        )
+    return line
 
 
 def identifiability_warning(identifiability: Identifiability, fix: dict | None) -> str:

@@ -1,0 +1,252 @@
+"""Multi-step training (windows of K steps, curricula), each transition's own step, and
+validation with early stopping and best-model selection."""
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_measurements import measured, oscillator
+
+from phctl.errors import InvalidInputError
+from phctl.integrate import rk4_step
+from phctl.io.hdf5 import read_trajectories
+from phctl.phnn import PHNNConfig
+from phctl.training import (
+    Curriculum,
+    TrainOptions,
+    horizon_stages,
+    init_model,
+    make_windows,
+    multi_step_loss,
+    one_step_loss,
+    train,
+    train_ensemble,
+    window_error,
+)
+
+CONFIG = PHNNConfig(state_dim=2, control_dim=0, width=8, depth=1)
+
+
+class Exact(eqx.Module):
+    """The true oscillator as a model (vector_field only)."""
+
+    def vector_field(self, x, u):
+        return jnp.asarray(oscillator(0.0, x))
+
+
+def test_windows_are_the_right_slices():
+    rng = np.random.default_rng(0)
+    states, controls = rng.normal(size=(3, 9, 2)).astype(np.float32), rng.normal(size=(3, 8, 1)).astype(np.float32)
+    steps = rng.uniform(0.1, 0.2, (3, 8)).astype(np.float32)
+    lengths = np.array([9, 5, 7])
+    w = make_windows(states, controls, steps, lengths, 3)
+    starts = np.asarray(w.starts)
+    assert sorted(map(tuple, starts)) == [(i, t) for i, n in enumerate(lengths) for t in range(n - 3)]
+    x0, u, xs, d = (np.asarray(a) for a in w.draw(jnp.arange(w.count)))
+    for k, (i, t) in enumerate(starts):
+        np.testing.assert_array_equal(x0[k], states[i, t])
+        np.testing.assert_array_equal(u[k], controls[i, t : t + 3])
+        np.testing.assert_array_equal(xs[k], states[i, t + 1 : t + 4])
+        np.testing.assert_array_equal(d[k], steps[i, t : t + 3])
+        assert t + 3 <= lengths[i] - 1  # never into the padding
+    strided = make_windows(states, controls, steps, lengths, 2, stride=2)
+    assert sorted(map(tuple, np.asarray(strided.starts))) == [
+        (i, t) for i, n in enumerate(lengths) for t in range(0, n - 2, 2)
+    ]
+    with pytest.raises(InvalidInputError, match="longer than the shortest"):
+        make_windows(states, controls, steps, lengths, 5)
+
+
+def test_horizon_one_is_the_one_step_loss(x64):
+    model = init_model(CONFIG, 0)
+    rng = np.random.default_rng(1)
+    x, xn = jnp.asarray(rng.normal(size=(16, 2))), jnp.asarray(rng.normal(size=(16, 2)))
+    u = jnp.zeros((16, 0))
+    one = one_step_loss(model, x, u, xn, 0.05)
+    many = multi_step_loss(model, x, u[:, None], xn[:, None], jnp.full((16, 1), 0.05))
+    assert float(one) == float(many)
+
+
+def test_each_transition_is_integrated_with_its_own_step(x64, tmp_path):
+    """On scipy data sampled at jittered times, the true system's K-step error is at the
+    RK4 truncation level; integrating with the mean step instead is far off."""
+    p = tmp_path / "m.h5"
+    measured(p, jitter=0.3)
+    data = read_trajectories(p)
+    empty = np.zeros(data.states.shape[:2] + (0,))[:, :-1]
+    own = make_windows(data.states, empty, data.step_sizes(), data.lengths, 8)
+    mean = make_windows(data.states, empty, np.full_like(data.step_sizes(), data.dt), data.lengths, 8)
+    assert float(window_error(Exact(), own)) < 1e-6
+    assert float(window_error(Exact(), mean)) > 1e-3
+    # and window_error at K = 1 is the mean one-step error over the valid transitions
+    one = make_windows(data.states, empty, data.step_sizes(), data.lengths, 1)
+    x, _, xn = data.transitions()
+    dts = data.transition_steps()
+    pred = np.stack([rk4_step(Exact().vector_field, xi, None, d) for xi, d in zip(x, dts)])
+    assert float(window_error(Exact(), one)) == pytest.approx(np.mean(np.linalg.norm(pred - xn, axis=1)), rel=1e-12)
+
+
+def test_curriculum_stages():
+    assert horizon_stages(1, 32, 12_000) == [(0, 1), (2000, 2), (4000, 4), (6000, 8), (8000, 16), (10000, 32)]
+    assert horizon_stages(1, 5, 4000) == [(0, 1), (1000, 2), (2000, 4), (3000, 5)]
+    stages = horizon_stages(3, 20, 100)
+    assert [k for _, k in stages] == [3, 6, 12, 20]
+    assert [s for s, _ in stages] == [0, 25, 50, 75]
+    assert horizon_stages(4, 4, 500) == [(0, 4)]
+
+
+def _windows(horizon, seed=0):
+    rng = np.random.default_rng(seed)
+    # a forced linear oscillator's samples, rough but deterministic
+    states = np.cumsum(rng.normal(scale=0.05, size=(6, 41, 2)), axis=1).astype(np.float32)
+    return make_windows(states, np.zeros((6, 40, 0), np.float32), np.full((6, 40), 0.05, np.float32), None, horizon)
+
+
+def test_curriculum_resumes_bit_for_bit():
+    opts = TrainOptions(steps=40, batch_size=8, seed=3, horizon=(1, 2))
+    stages = horizon_stages(1, 2, opts.steps)
+    assert stages == [(0, 1), (20, 2)]
+    data = Curriculum(tuple((s, _windows(k)) for s, k in stages))
+    whole = train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10)
+    saved = []
+    train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, checkpoint_every=30, on_checkpoint=saved.append)
+    assert saved[0].step == 30  # inside the second stage
+    resumed = train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, resume=saved[0])
+    for a, b in zip(jax.tree_util.tree_leaves(whole.model), jax.tree_util.tree_leaves(resumed.model)):
+        np.testing.assert_array_equal(a, b)
+    assert whole.history == resumed.history
+
+
+def scripted(values):
+    """A validation function that returns ``values`` in turn (and records the calls)."""
+    calls = []
+
+    def validate(model):
+        calls.append(model)
+        return values[len(calls) - 1]
+
+    return validate, calls
+
+
+def test_keep_best_returns_the_model_of_the_lowest_validation_error():
+    opts = TrainOptions(steps=60, batch_size=8, keep="best")
+    values = [5.0, 2.0, 3.0, 4.0, 6.0, 7.0]
+    validate, calls = scripted(values)
+    result = train(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    assert len(calls) == 6
+    assert result.selection["best_step"] == 20
+    assert result.selection["best_error"] == 2.0
+    assert result.selection["final_error"] == 7.0
+    assert result.selection["stopped_at"] is None
+    for a, b in zip(jax.tree_util.tree_leaves(result.model), jax.tree_util.tree_leaves(calls[1])):
+        np.testing.assert_array_equal(a, b)
+    assert [h.get("val_error") for h in result.history] == values
+    last = train(
+        init_model(CONFIG, 0),
+        _windows(2),
+        0.05,
+        TrainOptions(steps=60, batch_size=8),
+        validate=scripted(values)[0],
+        eval_every=10,
+    )
+    for a, b in zip(jax.tree_util.tree_leaves(last.model), jax.tree_util.tree_leaves(calls[-1])):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_patience_stops_early():
+    opts = TrainOptions(steps=60, batch_size=8, keep="best", patience=2)
+    validate, calls = scripted([5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
+    result = train(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    assert len(calls) == 4  # two validations without improvement after step 20
+    assert result.selection["stopped_at"] == 40
+    assert result.history[-1]["step"] == 40
+
+
+def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
+    opts = TrainOptions(steps=60, batch_size=8, keep="best")
+    data = _windows(2)
+    values = {0: [3.0, 1.0, 2.0, 2.5, 2.6, 2.7], 1: [3.0, 2.9, 2.8, 0.5, 0.6, 0.7]}
+    made = {}
+
+    def validate(model):  # the members' models arrive in seed order at each validation
+        seed = len(made) % 2
+        made[len(made)] = model
+        return values[seed][(len(made) - 1) // 2]
+
+    members = train_ensemble(
+        [init_model(CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], validate=validate, eval_every=10
+    )
+    assert [m.selection["best_step"] for m in members] == [20, 40]
+    for seed, member in enumerate(members):
+        single = train(
+            init_model(CONFIG, seed),
+            data,
+            0.05,
+            TrainOptions(steps=60, batch_size=8, keep="best", seed=seed),
+            validate=scripted(values[seed])[0],
+            eval_every=10,
+        )
+        for a, b in zip(jax.tree_util.tree_leaves(member.model), jax.tree_util.tree_leaves(single.model)):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_train_through_the_cli_on_ragged_jittered_data(cli, tmp_path):
+    train_file, test_file = tmp_path / "train.h5", tmp_path / "test.h5"
+    measured(train_file, n_traj=12, seed=1)
+    measured(test_file, n_traj=4, seed=2)
+    store = ("--store", tmp_path / "store")
+    common = ("--data", train_file, "--test", test_file, "--steps", "400", "--dissipation", "constant", *store, "-q")
+    code, out, err = cli(
+        "train",
+        *common,
+        "--horizon",
+        "4",
+        "--val-fraction",
+        "0.25",
+        "--keep",
+        "best",
+        "--eval-every",
+        "100",
+        "--name",
+        "w",
+    )
+    assert code == 0, err
+    assert "validation error" in err
+    code, out, err = cli("store", "show", "w", *store)
+    shown = json.loads(out)
+    provenance = shown.get("provenance", shown)
+    validation = provenance["validation"]
+    assert validation["keep"] == "best"
+    assert len(validation["held_out"]) == 3
+    assert validation["horizon"] == 4
+    assert provenance["training"]["horizon"] == [4, 4]
+    assert provenance["sampling"] == "recorded times"
+    losses = provenance["losses"]
+    assert losses["test_one_step_error"] < losses["test_identity_one_step_error"]
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "message"),
+    [
+        (("--horizon", "0"), 2, "--horizon"),
+        (("--horizon", "8:2"), 2, "--horizon"),
+        (("--horizon", "x"), 2, "--horizon"),
+        (("--horizon", "80"), 3, "--horizon 80 is longer than the shortest"),
+        (("--keep", "best"), 2, "--val-fraction"),
+        (("--patience", "3"), 2, "--val-fraction"),
+        (("--val-fraction", "1.5"), 3, "--val-fraction"),
+        (("--val-fraction", "0.99"), 3, "would leave none"),
+    ],
+)
+def test_bad_training_options_are_refused(cli, tmp_path, args, code, message):
+    p = tmp_path / "m.h5"
+    measured(p, n_traj=4, samples=80)  # the longest has 79 transitions
+    store = tmp_path / "store"
+    got, out, err = cli("train", "--data", p, "--steps", "10", "--store", store, "-q", *args)
+    assert got == code, err
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not store.exists() or not any((store / "objects").rglob("*"))

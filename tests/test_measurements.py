@@ -1,0 +1,150 @@
+"""Measured data: HDF5 schema version 2 (sample times, ragged trajectories), written here
+with h5py and scipy, not by phctl."""
+
+import h5py
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from phctl.data import Trajectories
+from phctl.errors import InvalidInputError
+from phctl.io.hdf5 import read_trajectories, write_trajectories
+
+
+def oscillator(t, x, k=1.3, b=0.2):
+    q, p = x
+    return [p, -k * q - b * p]
+
+
+def measured(path, *, n_traj=5, samples=80, jitter=0.3, ragged=True, seed=0, with_dt=False):
+    """Unforced damped oscillator sampled at jittered times (scipy), padded with NaN past each length."""
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(samples // 2, samples + 1, n_traj) if ragged else np.full(n_traj, samples)
+    lengths[0] = samples
+    time = np.full((n_traj, samples), np.nan)
+    states = np.full((n_traj, samples, 2), np.nan)
+    for i, n in enumerate(lengths):
+        steps = 0.05 * (1 + jitter * rng.uniform(-1, 1, n - 1))
+        t = np.concatenate([[0.0], np.cumsum(steps)])
+        sol = solve_ivp(oscillator, (0, t[-1]), rng.uniform(-1, 1, 2), t_eval=t, rtol=1e-10, atol=1e-12)
+        time[i, :n], states[i, :n] = t, sol.y.T
+    with h5py.File(path, "w") as f:
+        f.create_dataset("states", data=states)
+        f.create_dataset("time", data=time)
+        if ragged:
+            f.create_dataset("lengths", data=lengths)
+        if with_dt:
+            f.attrs["dt"] = 0.05
+    return time, states, lengths
+
+
+def test_version_2_reads_times_and_lengths(tmp_path):
+    p = tmp_path / "m.h5"
+    time, states, lengths = measured(p)
+    data = read_trajectories(p)
+    np.testing.assert_array_equal(data.lengths, lengths)
+    assert not data.uniform
+    assert data.ragged
+    for i, n in enumerate(lengths):
+        np.testing.assert_array_equal(data.states[i, :n], states[i, :n])
+        np.testing.assert_array_equal(data.step_sizes()[i, : n - 1], np.diff(time[i, :n]))
+        assert np.all(data.step_sizes()[i, n - 1 :] == 0)  # padding: no step
+        assert np.all(data.states[i, n:] == states[i, n - 1])  # padding held at the last state
+    assert np.all(np.isfinite(data.states))
+    x, u, xn = data.transitions()
+    assert len(x) == int((lengths - 1).sum()) == len(data.transition_steps())
+    np.testing.assert_array_equal(
+        data.transition_steps(), np.concatenate([np.diff(time[i, :n]) for i, n in enumerate(lengths)])
+    )
+    # dt was left out: it is the mean step
+    assert data.dt == pytest.approx(np.mean(data.transition_steps()))
+
+
+def test_round_trip_writes_version_2_only_when_needed(tmp_path):
+    p, q = tmp_path / "m.h5", tmp_path / "again.h5"
+    measured(p, with_dt=True)
+    data = read_trajectories(p)
+    write_trajectories(q, data)
+    again = read_trajectories(q)
+    with h5py.File(q) as f:
+        assert f.attrs["schema_version"] == 2
+        n = data.lengths[1]
+        assert np.isnan(f["states"][1, n:]).all()  # padding is written as NaN
+        assert np.isnan(f["time"][1, n:]).all()
+    for name in ("states", "time", "lengths"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(data, name))
+    assert again.content_hash() == data.content_hash()
+    uniform = Trajectories(states=np.zeros((2, 5, 2)), controls=None, dt=0.1)
+    write_trajectories(q, uniform)
+    with h5py.File(q) as f:
+        assert f.attrs["schema_version"] == 1
+        assert "time" not in f
+        assert "lengths" not in f
+
+
+def test_content_hash_sees_times(tmp_path):
+    p = tmp_path / "m.h5"
+    measured(p, ragged=False)
+    data = read_trajectories(p)
+    shifted = Trajectories(data.states, None, data.dt, time=data.time * 1.01)
+    assert shifted.content_hash() != data.content_hash()
+    plain = Trajectories(data.states, None, data.dt)
+    assert plain.content_hash() != data.content_hash()
+
+
+def _edit(path, **change):
+    with h5py.File(path, "a") as f:
+        for name, value in change.items():
+            del f[name]
+            f.create_dataset(name, data=value)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ("nan_inside", "outside the padding"),
+        ("long", "at most"),
+        ("short", "at least 2"),
+        ("backwards", "does not increase"),
+        ("repeated", "does not increase"),
+        ("no_dt", "'dt'"),
+        ("fractional", "whole numbers"),
+    ],
+)
+def test_bad_measurements_are_refused(tmp_path, change, message):
+    p = tmp_path / "m.h5"
+    time, states, lengths = measured(p)
+    if change == "nan_inside":
+        states[2, 3, 0] = np.nan
+        _edit(p, states=states)
+    elif change == "long":
+        _edit(p, lengths=np.where(np.arange(len(lengths)) == 1, states.shape[1] + 1, lengths))
+    elif change == "short":
+        _edit(p, lengths=np.where(np.arange(len(lengths)) == 1, 1, lengths))
+    elif change == "backwards":
+        time[1, 4] = time[1, 2]
+        _edit(p, time=time)
+    elif change == "repeated":
+        time[1, 4] = time[1, 3]
+        _edit(p, time=time)
+    elif change == "no_dt":
+        with h5py.File(p, "a") as f:
+            del f["time"]
+    elif change == "fractional":
+        _edit(p, lengths=lengths + 0.5)
+    with pytest.raises(InvalidInputError, match=message) as e:
+        read_trajectories(p)
+    assert "\n" not in str(e.value)
+
+
+def test_cli_refuses_bad_measurements_in_one_line_and_writes_nothing(cli, tmp_path):
+    p = tmp_path / "m.h5"
+    time, states, lengths = measured(p)
+    time[0, 10] = time[0, 9]
+    _edit(p, time=time)
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", p, "--steps", "10", "--store", store, "-q")
+    assert code == 3
+    assert len(err.strip().splitlines()) == 1
+    assert "does not increase" in err
+    assert not store.exists() or not any((store / "objects").rglob("*"))
