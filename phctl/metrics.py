@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .integrate import rk4_step, rollout
@@ -61,33 +64,59 @@ def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[
     return jnp.max(_chunked(model.power_violation, x, u))
 
 
+# evaluate runs three programs, not one: the rollout, the metrics on the data (the one-step
+# error, which costs about as much as the rollout, and the identity predictor's), and the
+# metrics on the prediction (power violation, rollout error). The data's metrics do not
+# depend on the rollout, so a second thread compiles and runs them while the rollout runs:
+# a rollout is a sequential scan that keeps one core busy, and XLA runs the two programs
+# side by side. Each program computes what the single program computed, bit for bit
+# (tests/test_rollout_scale.py). benchmarks/rollout_scale.py measures it.
+
+
 @eqx.filter_jit
-def _evaluate(model, states, controls, dt, count):
+def _rollout_program(model, states, controls, dt, count):
     # Trajectories past ``count`` only pad the batch to a multiple of the devices.
-    predicted = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)[:count]
+    return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)[:count]
+
+
+@eqx.filter_jit
+def _data_metrics(model, states, controls, dt, count):
     states, controls = states[:count], controls[:count]
     x, u, xn = _flat_transitions(states, controls)
-    one_step = jnp.mean(jnp.linalg.norm(one_step_predictions(model, x, u, dt) - xn, axis=-1))
-    px, pu, _ = _flat_transitions(predicted, controls)
-    metrics = {
-        "one_step_error": one_step,
+    return {
+        "one_step_error": jnp.mean(jnp.linalg.norm(one_step_predictions(model, x, u, dt) - xn, axis=-1)),
         "identity_one_step_error": identity_one_step_error(states),
-        "rollout_error": rollout_error(predicted, states),
         "mean_state_norm": jnp.mean(jnp.linalg.norm(states[:, 1:], axis=-1)),
+    }
+
+
+@eqx.filter_jit
+def _prediction_metrics(model, predicted, states, controls, count):
+    states, controls = states[:count], controls[:count]
+    px, pu, _ = _flat_transitions(predicted, controls)
+    return {
+        "rollout_error": rollout_error(predicted, states),
         "max_power_violation": jnp.max(_chunked(model.power_violation, px, pu)),
     }
-    return metrics, predicted
+
+
+def _on_device(a):
+    # jax.device_put, not jnp.asarray: this JAX compiles a small program for every shape
+    # jnp.asarray lifts from NumPy, a few hundredths of a second each.
+    return a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a))
 
 
 def evaluate(model, states, controls, dt, *, mesh=None) -> tuple[dict[str, float], jnp.ndarray]:
-    """All metrics of a model on a dataset, and its predicted trajectories (one compiled call).
+    """All metrics of a model on a dataset, and its predicted trajectories.
 
     With a ``mesh`` (``phctl.parallel.device_mesh``) the rollouts are split across its
     devices by trajectory; the set is padded to a multiple of the device count with
-    copies of the last trajectory, which no metric counts.
+    copies of the last trajectory, which no metric counts. Without one, the metrics on
+    the data are computed in a second thread while the rollout runs.
     """
     count = len(states)
-    states, controls = jnp.asarray(states), jnp.asarray(controls)
+    states, controls = _on_device(states), _on_device(controls)
+    dt = jax.device_put(np.asarray(dt, states.dtype))
     if mesh is not None:
         from .parallel import padded_count, replicated, split_leading
 
@@ -95,5 +124,24 @@ def evaluate(model, states, controls, dt, *, mesh=None) -> tuple[dict[str, float
         states, controls = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in (states, controls))
         states, controls = jax.device_put((states, controls), split_leading(mesh))
         model = replicated(mesh, model)
-    metrics, predicted = _evaluate(model, states, controls, jnp.asarray(dt, states.dtype), count)
-    return {k: float(v) for k, v in metrics.items()}, predicted
+        on_data = _data_metrics(model, states, controls, dt, count)
+        predicted = _rollout_program(model, states, controls, dt, count)
+    else:
+        x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
+
+        def data_metrics():
+            with jax.enable_x64(x64):
+                return jax.block_until_ready(_data_metrics(model, states, controls, dt, count))
+
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
+            pending = pool.submit(data_metrics)
+            predicted = _rollout_program(model, states, controls, dt, count)
+            on_prediction = jax.block_until_ready(_prediction_metrics(model, predicted, states, controls, count))
+            on_data = pending.result()
+        return _floats(on_data, on_prediction), predicted
+    return _floats(on_data, _prediction_metrics(model, predicted, states, controls, count)), predicted
+
+
+def _floats(*parts) -> dict[str, float]:
+    # In name order, as one program's output dict came back (JAX flattens dicts sorted).
+    return {k: float(v) for k, v in sorted(kv for part in parts for kv in part.items())}

@@ -192,12 +192,17 @@ def _deserialise(payload: bytes, build, recorded: str):
 
     skeleton = jax.tree_util.tree_map(in_dtype, eqx.filter_eval_shape(build))
 
-    def rounded(f, like):  # float64 leaves without x64: round them to float32 explicitly
+    round_leaves = dtype.name != recorded  # float64 leaves without x64: round them to float32 explicitly
+
+    def spec(f, like):
+        # Equinox's default, jnp.load, lifts each leaf with jnp.asarray, which in this JAX
+        # compiles a small program per leaf shape (a few tenths of a second per command);
+        # jax.device_put gives the same array without one.
         if isinstance(like, (jax.Array, jax.ShapeDtypeStruct)):
-            return jax.numpy.asarray(np.load(f).astype(dtype))
+            leaf = np.load(f)
+            return jax.device_put(leaf.astype(dtype) if round_leaves else leaf)
         return eqx.default_deserialise_filter_spec(f, like)
 
-    spec = eqx.default_deserialise_filter_spec if dtype.name == recorded else rounded
     return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton, filter_spec=spec)
 
 

@@ -10,6 +10,7 @@ the number of subsystems.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Literal, overload
 
 import equinox as eqx
@@ -51,12 +52,13 @@ class SparseCoupling:
     def from_upper(cls, shape, rows, cols, vals) -> SparseCoupling:
         """From the entries above the diagonal; the lower triangle is their negative."""
         rows, cols = np.asarray(rows, int), np.asarray(cols, int)
-        return cls(
-            tuple(shape),
-            np.concatenate([rows, cols]),
-            np.concatenate([cols, rows]),
-            jnp.concatenate([jnp.asarray(vals), -jnp.asarray(vals)]),
-        )
+        if isinstance(vals, jax.Array):  # traced by a fit, or on a device already
+            both = jnp.concatenate([jnp.asarray(vals), -jnp.asarray(vals)])
+        else:  # NumPy in JAX's dtype (float32 without x64), as jnp gave, without compiling a program
+            vals = np.asarray(vals)
+            vals = vals.astype(jax.dtypes.canonicalize_dtype(vals.dtype))
+            both = np.concatenate([vals, -vals])
+        return cls(tuple(shape), np.concatenate([rows, cols]), np.concatenate([cols, rows]), both)
 
     def to_dense(self):
         return jnp.zeros(self.shape, jnp.asarray(self.vals).dtype).at[self.rows, self.cols].add(self.vals)
@@ -96,15 +98,49 @@ class StateCoupling(eqx.Module):
         return jnp.zeros((x.shape[0], x.shape[0]), x.dtype).at[a, b].set(c).at[b, a].set(-c)
 
 
+@functools.lru_cache(maxsize=64)
+def _group_indices(assignment: tuple[int, ...], dims: tuple[tuple[int, int], ...]):
+    """Per distinct model j (state and control dimensions ``dims[j]``), the state and control
+    indices of its members, [k_j, n_j] and [k_j, m_j]. Cached: every traced evaluation of a
+    composite's vector field asks, and a 1,000-part composite builds them in milliseconds."""
+    so = _offsets(tuple(dims[a][0] for a in assignment))
+    co = _offsets(tuple(dims[a][1] for a in assignment))
+    out = []
+    for j, (_, m) in enumerate(dims):
+        members = np.array([i for i, a in enumerate(assignment) if a == j], dtype=np.int64)
+        sidx = (np.asarray(so)[members][:, None] + np.arange(dims[j][0])).astype(np.int32)
+        cidx = (np.asarray(co)[members][:, None] + np.arange(m)).astype(np.int32).reshape(len(members), m)
+        for a in (sidx, cidx):
+            a.setflags(write=False)  # shared by every caller
+        out.append((sidx, cidx))
+    return tuple(out)
+
+
 def _same_model(a, b) -> bool:
+    """Whether two subsystems are equal: the same structure and static fields, equal leaves.
+
+    Compared on the host: ``eqx.tree_equal`` on arrays runs (and first compiles) an equality
+    program per leaf shape, which took a tenth of a second per pair of loaded submodels.
+    """
     if a is b:
         return True
     if type(a) is not type(b):
         return False
-    try:
-        return bool(eqx.tree_equal(a, b))
-    except Exception:  # noqa: BLE001 - traced or incomparable leaves: treat as distinct
+    leaves_a, tree_a = jax.tree_util.tree_flatten(a)
+    leaves_b, tree_b = jax.tree_util.tree_flatten(b)
+    if tree_a != tree_b:
         return False
+    for x, y in zip(leaves_a, leaves_b):
+        if isinstance(x, (jax.Array, np.ndarray)) or isinstance(y, (jax.Array, np.ndarray)):
+            try:
+                x, y = np.asarray(x), np.asarray(y)
+            except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+                return False  # traced leaves: treat as distinct
+            if x.shape != y.shape or x.dtype != y.dtype or not np.array_equal(x, y):
+                return False
+        elif x is not y and x != y:
+            return False
+    return True
 
 
 class Composite(AbstractPortHamiltonian):
@@ -137,9 +173,11 @@ class Composite(AbstractPortHamiltonian):
                 assignment.append(len(models) - 1)
         self.models, self.assignment = tuple(models), tuple(assignment)
         sparse = coupling if isinstance(coupling, SparseCoupling) else SparseCoupling.from_dense(coupling)
-        self.coupling_rows = jnp.asarray(sparse.rows, jnp.int32)
-        self.coupling_cols = jnp.asarray(sparse.cols, jnp.int32)
-        self.coupling_vals = jnp.asarray(sparse.vals)
+        # device_put, not jnp.asarray, for NumPy: this JAX compiles a program per shape lifted.
+        self.coupling_rows = jax.device_put(np.asarray(sparse.rows, np.int32))
+        self.coupling_cols = jax.device_put(np.asarray(sparse.cols, np.int32))
+        vals = sparse.vals
+        self.coupling_vals = jnp.asarray(vals) if isinstance(vals, jax.Array) else jax.device_put(np.asarray(vals))
         self.state_coupling = state_coupling
         self.state_dim = sum(m.state_dim for m in self.subsystems)
         self.control_dim = sum(m.control_dim for m in self.subsystems)
@@ -172,16 +210,8 @@ class Composite(AbstractPortHamiltonian):
 
     def _groups(self):
         """(model, state index [k_g, n_g], control index [k_g, m_g]) per distinct model (static)."""
-        so, co = _offsets(self.state_dims), _offsets(self.control_dims)
-        out = []
-        for j, model in enumerate(self.models):
-            members = [i for i, a in enumerate(self.assignment) if a == j]
-            sidx = np.array([np.arange(so[i], so[i + 1]) for i in members], dtype=np.int32)
-            cidx = np.array([np.arange(co[i], co[i + 1]) for i in members], dtype=np.int32).reshape(
-                len(members), model.control_dim
-            )
-            out.append((model, sidx, cidx))
-        return out
+        dims = tuple((m.state_dim, m.control_dim) for m in self.models)
+        return [(m, sidx, cidx) for m, (sidx, cidx) in zip(self.models, _group_indices(self.assignment, dims))]
 
     def _split(self, v, dims):
         o = _offsets(dims)
