@@ -16,6 +16,7 @@ import math
 
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
@@ -57,8 +58,8 @@ def _gradients_and_drift(uncoupled: Composite, x, u):
     return h, drift
 
 
-def fit_coupling_lstsq(subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None) -> np.ndarray:
-    """Least-squares C (float64, exactly skew-symmetric) from transitions x, u -> xn."""
+def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None) -> np.ndarray:
+    """Least-squares C (float64, exactly skew-symmetric) from transitions x, u -> xn (dt: one, or [N, 1])."""
     subsystems = tuple(subsystems)
     dims = tuple(s.state_dim for s in subsystems)
     nc = sum(dims)
@@ -108,6 +109,86 @@ def sample_transitions(states: np.ndarray, controls: np.ndarray, count: int, see
     return states[i, t], controls[i, t], states[i, t + 1]
 
 
+def sample_windows(states, controls, steps, lengths, count: int, horizon: int, seed: int):
+    """``count`` windows of ``horizon`` transitions drawn uniformly without replacement from
+    every valid start: (x0 [W, n], u [W, K, m], xs [W, K, n], dts [W, K]).
+
+    ``steps`` [N, T] holds each transition's time step and ``lengths`` [N] each
+    trajectory's valid states (None: all); windows never reach into the padding.
+    """
+    N, T1, _ = states.shape
+    lengths = np.full(N, T1) if lengths is None else np.asarray(lengths)
+    if count < 1:
+        raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
+    if horizon > int(lengths.min()) - 1:
+        raise InvalidInputError(
+            f"horizon {horizon} is longer than the shortest trajectory ({int(lengths.min()) - 1} transitions)",
+            param="horizon",
+        )
+    starts = [(i, t) for i, n in enumerate(lengths) for t in range(n - horizon)]
+    if count > len(starts):
+        raise InvalidInputError(
+            f"transitions {count} exceeds the {len(starts)} windows of {horizon} steps in the data", param="transitions"
+        )
+    pick = np.random.default_rng(seed).choice(len(starts), size=count, replace=False)
+    i, t = np.asarray(starts)[pick].T
+    k = t[:, None] + np.arange(horizon)[None, :]
+    return states[i, t], controls[i[:, None], k], states[i[:, None], k + 1], steps[i[:, None], k]
+
+
+def window_transitions(x0, u, xs, dts):
+    """Every transition inside the windows, flattened: (x, u, x', dt), dt of shape [W K, 1]."""
+    W, K, n = xs.shape
+    x = np.concatenate([np.asarray(x0)[:, None], np.asarray(xs)[:, :-1]], axis=1)
+    return (
+        x.reshape(W * K, n),
+        np.asarray(u).reshape(W * K, -1),
+        np.asarray(xs).reshape(W * K, n),
+        np.asarray(dts).reshape(W * K, 1),
+    )
+
+
+@eqx.filter_jit
+def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
+    """One Gauss-Newton step on the windows' K-step RK4 residual (multiple shooting).
+
+    The unknowns are the free entries c of C (the entries ``fixed`` held) and each
+    window's initial state x0 (its shooting node, started at the ``measured`` one): a
+    noisy first state would otherwise bias C, as nothing else could explain its error.
+    Every residual, the node's against its measurement included, is over its dt.
+    """
+    from .integrate import rollout
+
+    a, b, nc = entries
+    scale = dts[:, :1, None]
+
+    def residual(unknowns):
+        c, x0 = unknowns
+        vals = jnp.concatenate([c, fixed])
+        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
+        pred = jax.vmap(lambda x, uu, dd: rollout(model.vector_field, x, uu, dd))(x0, u, dts)
+        err = jnp.concatenate([pred[:, :1] - measured[:, None], pred[:, 1:] - xs], axis=1)
+        return (err / jnp.concatenate([scale, dts[..., None]], axis=1)).reshape(-1)
+
+    flat, unflatten = jax.flatten_util.ravel_pytree((c, x0))
+    r = lambda v: residual(unflatten(v))  # noqa: E731
+    return unflatten(jnp.linalg.lstsq(jax.jacfwd(r)(flat), -r(flat))[0])
+
+
+def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations: int = 8):
+    """Gauss-Newton from the free values ``c`` on the K-step residual of ``windows``."""
+    x0, u, xs, dts = (jnp.asarray(w) for w in windows)
+    dtype = x0.dtype
+    c, fixed, nodes = jnp.asarray(c, dtype), jnp.asarray(fixed, dtype), x0
+    entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
+    for _ in range(iterations):
+        dc, dx = _window_step(subsystems, c, nodes, fixed, x0, u, xs, jnp.asarray(dts, dtype), entries=entries)
+        c, nodes = c + dc, nodes + dx
+        if float(jnp.max(jnp.abs(dc))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
+            break
+    return np.asarray(c, np.float64)
+
+
 def refine_coupling_rk4(
     subsystems, x, u, xn, dt: float, C0: np.ndarray, block_mask: np.ndarray | None = None, *, iterations: int = 8
 ) -> np.ndarray:
@@ -154,13 +235,25 @@ def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
 
 
 def fit_coupling(
-    subsystems, x, u, xn, dt: float, block_mask: np.ndarray | None = None, method: str = "rk4"
+    subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None, method: str = "rk4", *, windows=None
 ) -> np.ndarray:
-    """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default)."""
+    """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default).
+
+    ``dt`` is one step or one per transition ([N, 1]). With ``windows`` = (x0, u, xs,
+    dts) of K steps (:func:`sample_windows`; x, u, xn then their transitions), 'rk4'
+    refines on the K-step rollout's residual instead of the one-step one.
+    """
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
     C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask)
-    if method == "rk4":
+    if method == "rk4" and windows is not None:
+        entries = free_entries(tuple(s.state_dim for s in subsystems), block_mask)
+        if entries:
+            a, b = (np.array(e) for e in zip(*entries))
+            c = _refine_on_windows(tuple(subsystems), C[a, b], np.zeros(0), windows, a, b, C.shape[0])
+            C = np.zeros(C.shape)
+            C[a, b], C[b, a] = c, -c
+    elif method == "rk4":
         C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask)
     return C
 
@@ -205,13 +298,23 @@ def fit_state_coupling(
 
 
 def fit_gains(
-    subsystems, x, u, xn, dt: float, base: SparseCoupling, unknown: list[tuple[int, int]], method: str = "rk4"
+    subsystems,
+    x,
+    u,
+    xn,
+    dt,
+    base: SparseCoupling,
+    unknown: list[tuple[int, int]],
+    method: str = "rk4",
+    *,
+    windows=None,
 ) -> np.ndarray:
     """The unknown gains g_k of C = base + sum_k g_k (e_a e_b^T - e_b e_a^T), (a, b) = unknown[k].
 
     The known part of C stays fixed, so there are only as many unknowns as unknown gains
     (one transition gives n_c equations): 'euler' is least squares on the forward
-    difference, 'rk4' refines it by Gauss-Newton on the RK4 one-step residual.
+    difference, 'rk4' refines it by Gauss-Newton on the RK4 one-step residual, or with
+    ``windows`` (as in :func:`fit_coupling`) on their K-step residual.
     """
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
@@ -247,6 +350,8 @@ def fit_gains(
     fa, fb, fv = rows[upper], cols[upper], np.asarray(base.vals, np.float64)[upper]
     a = np.array([e[0] for e in unknown] + list(fa))
     b = np.array([e[1] for e in unknown] + list(fb))
+    if windows is not None:
+        return _refine_on_windows(subsystems, g, fv, windows, a, b, nc)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
     c = jnp.asarray(g, dtype)
     fixed_vals = jnp.asarray(fv, dtype)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_measurements import measured, oscillator
 
+from phctl.coupling import sample_windows, window_transitions
 from phctl.errors import InvalidInputError
 from phctl.integrate import rk4_step
 from phctl.io.hdf5 import read_trajectories
@@ -250,3 +251,71 @@ def test_bad_training_options_are_refused(cli, tmp_path, args, code, message):
     assert message in err
     assert len(err.strip().splitlines()) == 1
     assert not store.exists() or not any((store / "objects").rglob("*"))
+
+
+def test_sample_windows_stay_inside_each_trajectory():
+    rng = np.random.default_rng(4)
+    states, controls = rng.normal(size=(3, 12, 2)), rng.normal(size=(3, 11, 1))
+    steps = rng.uniform(0.1, 0.2, (3, 11))
+    lengths = np.array([12, 6, 9])
+    x0, u, xs, dts = sample_windows(states, controls, steps, lengths, 10, 4, seed=0)
+    for k in range(10):
+        i, t = np.argwhere((states == x0[k][None, None]).all(-1))[0]
+        assert t + 4 <= lengths[i] - 1
+        np.testing.assert_array_equal(xs[k], states[i, t + 1 : t + 5])
+        np.testing.assert_array_equal(u[k], controls[i, t : t + 4])
+        np.testing.assert_array_equal(dts[k], steps[i, t : t + 4])
+    x, uu, xn, dt = window_transitions(x0, u, xs, dts)
+    np.testing.assert_array_equal(x[:4], np.concatenate([x0[:1], xs[0, :3]]))
+    np.testing.assert_array_equal(xn[:4], xs[0])
+    assert dt.shape == (40, 1)
+    with pytest.raises(InvalidInputError, match="windows of 4 steps"):
+        sample_windows(states, controls, steps, lengths, 1000, 4, seed=0)
+
+
+def _true_chain(noise, T=300):
+    from phctl.simulation import simulate_system
+    from phctl.systems import Composite, parse_subsystem
+
+    parts = (parse_subsystem("spring-mass-damper:m=1,k=1.2,b=1.7"), parse_subsystem("duffing:m=1,k=1,a=0.5,b=0.3"))
+    C = np.zeros((4, 4))
+    C[1, 2], C[2, 1] = 1.0, -1.0
+    rng = np.random.default_rng(0)
+    truth = simulate_system(Composite(parts, C), rng.uniform(-1, 1, (5, 4)), np.zeros((5, T, 2)), 0.01)
+    return parts, C, truth.states + rng.normal(scale=noise, size=truth.states.shape) if noise else truth.states
+
+
+def test_windows_recover_c_and_gains_exactly(x64):
+    from phctl.coupling import fit_coupling, fit_gains
+    from phctl.systems import SparseCoupling
+
+    parts, C, states = _true_chain(0.0, T=40)
+    windows = sample_windows(states, np.zeros((5, 40, 2)), np.full((5, 40), 0.01), None, 4, 8, seed=1)
+    x, u, xn, dt = window_transitions(*windows)
+    fitted = fit_coupling(parts, x, u, xn, dt, windows=windows)
+    np.testing.assert_allclose(fitted, C, atol=1e-9)
+    base = SparseCoupling.from_upper((4, 4), np.array([1]), np.array([2]), np.array([0.0]))
+    (gain,) = fit_gains(parts, x, u, xn, dt, base, [(1, 2)], windows=windows)
+    assert abs(gain - 1.0) < 1e-9
+
+
+@pytest.mark.slow
+def test_windows_fit_c_through_noise(x64):
+    """With the true parts as submodels, only the measurement noise is left: the one-step fit
+    drowns in it, the 64-step refinement from 4 windows (shooting nodes fitted too) does not."""
+    from phctl.coupling import fit_coupling, fit_gains
+    from phctl.systems import SparseCoupling
+
+    parts, C, noisy = _true_chain(0.01)
+    steps = np.full((5, 300), 0.01)
+    errors = {}
+    for horizon in (1, 64):
+        windows = sample_windows(noisy, np.zeros((5, 300, 2)), steps, None, 4, horizon, seed=1)
+        x, u, xn, dt = window_transitions(*windows)
+        fitted = fit_coupling(parts, x, u, xn, dt, windows=windows)
+        errors[horizon] = np.max(np.abs(fitted - C))
+        assert np.array_equal(fitted, -fitted.T)
+        base = SparseCoupling.from_upper((4, 4), np.array([1]), np.array([2]), np.array([0.0]))
+        (gain,) = fit_gains(parts, x, u, xn, dt, base, [(1, 2)], windows=windows)
+        assert abs(gain - 1.0) < 2 * errors[horizon] + 1e-2
+    assert errors[64] < 2e-2 < errors[1]

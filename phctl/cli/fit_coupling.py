@@ -23,6 +23,13 @@ def fit_coupling(
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the draw (and of the network with --state-dependent).")] = 0,
+    horizon: Annotated[
+        int,
+        typer.Option(
+            help="Draw windows of K steps instead of transitions (--transitions counts windows): least squares on "
+            "every transition in them, then Gauss-Newton on the K-step rollout (for noisy data)."
+        ),
+    ] = 1,
     spec: Annotated[
         Path | None,
         typer.Option(
@@ -79,6 +86,7 @@ def fit_coupling(
         name=name,
         store=store,
         x64=x64,
+        horizon=horizon,
         report=ConsoleReporter(quiet),
     )
     emit(result.hash)

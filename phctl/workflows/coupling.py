@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..coupling import chain_mask, fit_gains, fit_state_coupling, sample_transitions
+from ..coupling import (
+    chain_mask,
+    fit_gains,
+    fit_state_coupling,
+    sample_transitions,
+    sample_windows,
+    window_transitions,
+)
 from ..coupling import fit_coupling as fit_constant
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
@@ -65,6 +72,7 @@ def fit_coupling(
     name: str | None = None,
     store: StorePath = None,
     x64: bool = False,
+    horizon: int = 1,
     report: Reporter = QUIET,
 ) -> FitResult:
     """Fit C (or C_phi(x)) to transitions of composite data; store the composite.
@@ -84,10 +92,17 @@ def fit_coupling(
             (the paper's least squares).
         state_dependent: learn C_phi(x) with these options instead of a constant C.
         out: also write the constant C here (.npy dense, .npz sparse).
+        horizon: draw windows of this many steps instead of transitions (``transitions``
+            counts the windows); the least-squares start uses every transition inside
+            them, and "rk4" refines C on their K-step rollout (for noisy data).
 
     Returns:
         A :class:`FitResult`.
     """
+    if horizon < 1:
+        raise InvalidInputError(f"horizon must be >= 1, got {horizon}", param="horizon")
+    if horizon > 1 and state_dependent is not None:
+        raise InvalidInputError("horizon > 1 fits a constant C; not with state_dependent", param="horizon")
     if spec is not None:
         if refs or mask is not None or chain or state_dependent is not None:
             raise InvalidInputError(
@@ -97,6 +112,7 @@ def fit_coupling(
             Path(spec),
             data,
             transitions=4 if transitions is None else transitions,
+            horizon=horizon,
             seed=seed,
             method=method,
             out=out,
@@ -133,20 +149,29 @@ def fit_coupling(
         nc, m = sum(dims), sum(model.control_dim for model in models)
         check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
         warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
+        if state_dependent is not None and not traj.uniform:
+            raise InvalidInputError(
+                f"{data}: a state-dependent term is fitted on uniformly sampled data (no 'time' dataset)",
+                param="state_dependent",
+            )
+        windows = None
         if state_dependent is not None and transitions is None:
             x, u, xn = traj.transitions(m)
+            xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
+            dt = traj.dt
         else:
-            x, u, xn = sample_transitions(
-                traj.states, traj.controls_or_zeros(m), 4 if transitions is None else transitions, seed
-            )
-        xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
+            xc, uc, xnc, dt, windows = _draw(traj, m, 4 if transitions is None else transitions, horizon, seed, wide)
+            x = xc
         provenance = {
             "data_sha256": traj.content_hash(),
             "transitions": int(x.shape[0]),
             "seed": seed,
             "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
             **({"dtype": "float64"} if wide else {}),  # the precision of the fit (float32 fits keep their hashes)
+            **({"horizon": horizon} if horizon > 1 else {}),
         }
+        if windows is not None and horizon == 1:
+            provenance["sampling"] = "recorded times"
         count = int(x.shape[0])
         if state_dependent is not None and options is not None:
             with report.progress("training", options.steps) as on_block:
@@ -155,7 +180,7 @@ def fit_coupling(
                     xc,
                     uc,
                     xnc,
-                    traj.dt,
+                    traj.dt,  # a state-dependent fit has uniform data (checked above)
                     block_mask,
                     options=options,
                     width=state_dependent.width,
@@ -168,7 +193,7 @@ def fit_coupling(
                 f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else "")
             )
             return FitResult(digest, None, count)
-        C = fit_constant(models, xc, uc, xnc, traj.dt, block_mask, method)
+        C = fit_constant(models, xc, uc, xnc, dt, block_mask, method, windows=windows)
         provenance.update(coupling_source="fit", method=method)
         if out is not None:
             save_coupling(out, C)
@@ -182,7 +207,23 @@ def fit_coupling(
     return FitResult(digest, np.asarray(C), count)
 
 
-def _fit_parts(spec: Path, data, *, transitions, seed, method, out, name, store, x64, report: Reporter) -> FitResult:
+def _draw(traj, m: int, count: int, horizon: int, seed: int, wide: bool):
+    """(x, u, x', dt, windows) in the compute dtype: ``count`` transitions of uniformly
+    sampled data (windows None), else ``count`` windows of ``horizon`` steps, each
+    transition with its own dt, and the transitions inside them."""
+    if horizon == 1 and traj.uniform and not traj.ragged:
+        x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(m), count, seed)
+        return (*as_compute_dtype(x, u, xn, x64=wide), traj.dt, None)
+    windows = sample_windows(
+        traj.states, traj.controls_or_zeros(m), traj.step_sizes(), traj.lengths, count, horizon, seed
+    )
+    windows = tuple(as_compute_dtype(*windows, x64=wide))
+    return (*window_transitions(*windows), windows)
+
+
+def _fit_parts(
+    spec: Path, data, *, transitions, horizon, seed, method, out, name, store, x64, report: Reporter
+) -> FitResult:
     """Fit a parts file's unknown gains, every other entry of C as the file gives it."""
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
@@ -202,10 +243,10 @@ def _fit_parts(spec: Path, data, *, transitions, seed, method, out, name, store,
         check_data_matches(Composite(models, base), traj, data)
         driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
         warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
-        x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(m), transitions, seed)
-        xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
+        xc, uc, xnc, dt, windows = _draw(traj, m, transitions, horizon, seed, wide)
+        x = xc
         unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
-        values = fit_gains(models, xc, uc, xnc, traj.dt, base, unknown, method)
+        values = fit_gains(models, xc, uc, xnc, dt, base, unknown, method, windows=windows)
         gains = {c.label: float(v) for c, v in zip(wiring.unknown, values)}
         C = wiring.coupling(gains)
         provenance = {
@@ -218,6 +259,7 @@ def _fit_parts(spec: Path, data, *, transitions, seed, method, out, name, store,
             "method": method,
             "parts": wiring.describe(),
             "fitted_gains": gains,
+            **({"horizon": horizon} if horizon > 1 else {}),
         }
         if out is not None:
             save_coupling(out, C)
