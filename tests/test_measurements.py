@@ -148,3 +148,79 @@ def test_cli_refuses_bad_measurements_in_one_line_and_writes_nothing(cli, tmp_pa
     assert len(err.strip().splitlines()) == 1
     assert "does not increase" in err
     assert not store.exists() or not any((store / "objects").rglob("*"))
+
+
+def write_csv(path, rows, header=("id", "t", "q", "p", "u")):
+    import csv
+
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+
+
+def test_import_csv_round_trip(cli, tmp_path):
+    """Interleaved rows of three trajectories of different lengths, uneven times."""
+    rng = np.random.default_rng(3)
+    truth = {}
+    for name, n in (("a", 7), ("b", 4), ("c", 6)):
+        t = np.cumsum(np.concatenate([[0.5], rng.uniform(0.05, 0.15, n - 1)]))
+        truth[name] = (t, rng.normal(size=(n, 2)), rng.normal(size=n))
+    rows = [(name, t[k], *x[k], u[k]) for name, (t, x, u) in truth.items() for k in range(len(t))]
+    order = np.argsort([r[1] for r in rows], kind="stable")  # by time: trajectories interleave
+    write_csv(tmp_path / "m.csv", [rows[i] for i in order])
+    out = tmp_path / "m.h5"
+    code, _, err = cli(
+        "import-csv", tmp_path / "m.csv", out, "--time", "t", "--states", "q,p", "--controls", "u", "--trajectory", "id"
+    )
+    assert code == 0, err
+    data = read_trajectories(out)
+    assert data.meta["coordinates"] == ["q", "p"]
+    assert data.meta["schema_version"] == 2
+    first_seen = [rows[i][0] for i in order]
+    names = list(dict.fromkeys(first_seen))
+    for i, name in enumerate(names):
+        t, x, u = truth[name]
+        n = len(t)
+        assert data.valid_lengths()[i] == n
+        np.testing.assert_array_equal(data.time[i, :n], t)
+        np.testing.assert_array_equal(data.states[i, :n], x)
+        np.testing.assert_array_equal(data.controls[i, : n - 1, 0], u[:-1])  # the last sample's input acts on nothing
+        np.testing.assert_allclose(data.step_sizes()[i, : n - 1], np.diff(t))
+
+
+@pytest.mark.parametrize(
+    ("rows", "args", "message"),
+    [
+        ([], (), "no samples"),
+        ([("a", 0, 1, 2, 0), ("a", 0.1, "x", 2, 0)], (), "line 3: column 'q' holds 'x', not a number"),
+        ([("a", 0, 1, 2, 0), ("a", 0.1, "nan", 2, 0)], (), "values must be finite"),
+        (
+            [("a", 0, 1, 2, 0), ("a", 0.2, 1, 2, 0), ("a", 0.1, 1, 2, 0)],
+            (),
+            "line 4: the time of trajectory 'a' goes back",
+        ),
+        ([("a", 0, 1, 2, 0), ("a", 0, 1, 2, 0)], (), "repeats"),
+        ([("a", 0, 1, 2, 0), ("a", 0.1, 1, 2, 0), ("b", 0, 1, 2, 0)], (), "trajectory 'b' has 1 sample"),
+        ([("a", 0, 1, 2, 0), ("a", 0.1, 1, 2)], (), "line 3: 4 cells"),
+        ([("a", 0, 1, 2, 0)], ("--controls", "v"), "no column 'v'"),
+    ],
+)
+def test_import_csv_refuses_bad_files(cli, tmp_path, rows, args, message):
+    write_csv(tmp_path / "m.csv", rows)
+    out = tmp_path / "m.h5"
+    code, _, err = cli(
+        "import-csv", tmp_path / "m.csv", out, "--time", "t", "--states", "q,p", "--trajectory", "id", *args
+    )
+    assert code == 3, err
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_import_csv_refuses_an_empty_file(cli, tmp_path):
+    (tmp_path / "m.csv").write_text("")
+    code, _, err = cli("import-csv", tmp_path / "m.csv", tmp_path / "m.h5", "--time", "t", "--states", "q")
+    assert code == 3
+    assert "empty" in err
+    assert not (tmp_path / "m.h5").exists()

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .. import __version__
-from . import bound, chain_coupling, compose, demo, fit_coupling, kinds, rollout, simulate, store, train
+from . import bound, chain_coupling, compose, demo, fit_coupling, import_csv, kinds, rollout, simulate, store, train
 
 app = typer.Typer(
     name="phctl",
@@ -50,6 +50,7 @@ app.command("bound", short_help="Theorem 1's bound against the measured error.")
 app.command("chain-coupling", short_help="Write the chain C for K subsystems.")(chain_coupling.chain_coupling)
 app.command("demo", short_help="The paper's experiment on sample_data/.")(demo.demo)
 app.command("kinds", short_help="List the kinds of parts.")(kinds.kinds)
+app.command("import-csv", short_help="Measurements in a long CSV to HDF5.")(import_csv.import_csv)
 app.add_typer(store.app, name="store")
 
 

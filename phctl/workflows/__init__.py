@@ -24,6 +24,8 @@ _EXPORTS = {
     "StateDependent": "coupling",
     "demo": "demonstration",
     "DemoResult": "demonstration",
+    "import_csv": "importing",
+    "ImportResult": "importing",
     "rollout": "rollouts",
     "RolloutResult": "rollouts",
     "simulate": "simulation",
@@ -51,6 +53,8 @@ if TYPE_CHECKING:
     from .coupling import fit_coupling as fit_coupling
     from .demonstration import DemoResult as DemoResult
     from .demonstration import demo as demo
+    from .importing import ImportResult as ImportResult
+    from .importing import import_csv as import_csv
     from .rollouts import RolloutResult as RolloutResult
     from .rollouts import rollout as rollout
     from .simulation import Excitation as Excitation
@@ -89,6 +93,8 @@ __all__ = [  # grouped by module
     "StateDependent",
     "demo",
     "DemoResult",
+    "import_csv",
+    "ImportResult",
     "rollout",
     "RolloutResult",
     "simulate",
