@@ -52,13 +52,17 @@ from .simulation import to_float64
 from .systems.composite import Composite, _offsets
 
 
-def sample_states(states: np.ndarray, controls: np.ndarray, max_points: int = 20_000, seed: int = 0):
+def sample_states(states: np.ndarray, controls: np.ndarray, max_points: int = 20_000, seed: int = 0, *, valid=None):
     """The states x_t, t = 0..T-1, with their controls u_t, flattened over trajectories;
-    a uniform sample without replacement (fixed ``seed``) of ``max_points`` if there are more."""
+    a uniform sample without replacement (fixed ``seed``) of ``max_points`` if there are more.
+    ``valid`` [N, T] (ragged data) leaves out the transitions where it is False."""
     N, T1, n = states.shape
     total = N * (T1 - 1)
     x = np.asarray(states)[:, :-1].reshape(total, n)
     u = np.asarray(controls).reshape(total, controls.shape[-1])
+    if valid is not None:
+        keep = np.asarray(valid).reshape(total)
+        x, u, total = x[keep], u[keep], int(keep.sum())
     if max_points < 1:
         raise InvalidInputError(f"max_points must be >= 1, got {max_points}", param="max_points")
     if total > max_points:

@@ -64,5 +64,6 @@ def bound(
             raise InvalidInputError(
                 f"{data}: states have dimension {traj.state_dim} but the recorded system's is {true.state_dim}"
             )
-        x, u = sample_states(traj.states, traj.controls_or_zeros(true.control_dim), max_points, seed)
+        valid = traj.transition_mask() if traj.ragged else None  # never the padding
+        x, u = sample_states(traj.states, traj.controls_or_zeros(true.control_dim), max_points, seed, valid=valid)
         return BoundResult(digest, composite_error_bound(true, model, x, u))
