@@ -49,7 +49,9 @@ def mixed_composite():
     return compose(subs, C - C.T)
 
 
-@pytest.mark.parametrize("wide", [False, True], ids=["float32", "float64"])
+@pytest.mark.parametrize(
+    "wide", [pytest.param(False, marks=pytest.mark.slow), True], ids=["float32", "float64"]
+)  # float64 checks that the metrics' thread inherits x64; float32 (slow) the default precision
 def test_evaluate_gives_the_bits_of_one_program(wide):
     with jax.enable_x64(wide):  # the metrics' thread must compute in the caller's precision
         model = mixed_composite()
@@ -83,16 +85,25 @@ def test_grouped_vector_field_equals_the_unrolled_one_in_float64(x64):
     rng = np.random.default_rng(2)
     x, u = jnp.asarray(rng.normal(size=model.state_dim)), jnp.asarray(rng.normal(size=model.control_dim))
     so, co = _offsets(model.state_dims), _offsets(model.control_dims)
-    h = jnp.concatenate([s.grad_hamiltonian(x[so[i] : so[i + 1]]) for i, s in enumerate(model.subsystems)])
-    f = jnp.concatenate(
-        [
+
+    @eqx.filter_jit  # one program each, not an eager program per operation
+    def unrolled(model, x, u):
+        h = jnp.concatenate([s.grad_hamiltonian(x[so[i] : so[i + 1]]) for i, s in enumerate(model.subsystems)])
+        f = [
             s.vector_field_from_grad(x[so[i] : so[i + 1]], h[so[i] : so[i + 1]], u[co[i] : co[i + 1]])
             for i, s in enumerate(model.subsystems)
         ]
-    )
-    np.testing.assert_allclose(model.grad_hamiltonian(x), h, rtol=1e-14, atol=1e-14)
-    np.testing.assert_allclose(model.uncoupled_vector_field_from_grad(x, h, u), f, rtol=1e-14, atol=1e-14)
-    np.testing.assert_allclose(model.vector_field(x, u), f + model.coupling @ h, rtol=1e-13, atol=1e-13)
+        return h, jnp.concatenate(f)
+
+    @eqx.filter_jit
+    def grouped(model, x, h, u):
+        return model.grad_hamiltonian(x), model.uncoupled_vector_field_from_grad(x, h, u), model.vector_field(x, u)
+
+    h, f = unrolled(model, x, u)
+    gh, gf, vf = grouped(model, x, h, u)
+    np.testing.assert_allclose(gh, h, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(gf, f, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(vf, f + np.asarray(model.coupling) @ np.asarray(h), rtol=1e-13, atol=1e-13)
 
 
 def test_same_model_compares_values_on_the_host():
