@@ -8,6 +8,7 @@ whatever the gains are. A gain may be unknown (None), for ``fit-coupling`` to es
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 
@@ -66,9 +67,13 @@ class Wiring:
         if len(set(pairs)) != len(pairs):
             raise InvalidInputError("two connections join the same pair of coordinates")
 
-    @property
+    @functools.cached_property
     def offsets(self) -> list[int]:
         return [int(v) for v in np.concatenate([[0], np.cumsum([p.state_dim for p in self.parts])])]
+
+    @functools.cached_property
+    def _position(self) -> dict[str, int]:  # part name -> its place (computed once: wiring 1,000 parts stays linear)
+        return {n: i for i, n in enumerate(self.names)}
 
     @property
     def state_dim(self) -> int:
@@ -86,11 +91,11 @@ class Wiring:
     def index(self, coordinate: str) -> int:
         """The state index of ``part.coordinate``."""
         name, dot, coord = coordinate.partition(".")
-        if not dot or name not in self.names:
+        if not dot or name not in self._position:
             raise InvalidInputError(
                 f"unknown coordinate {coordinate!r}: write PART.COORDINATE with a part among {', '.join(self.names)}"
             )
-        i = self.names.index(name)
+        i = self._position[name]
         part = self.parts[i]
         if coord not in part.coordinates:
             raise InvalidInputError(
