@@ -22,7 +22,15 @@ def _chunked(f, *xs):
 
 
 def one_step_predictions(model: AbstractPortHamiltonian, x: Float[Array, "B n"], u: Float[Array, "B m"], dt):
-    return _chunked(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt), x, u)
+    """RK4 from each x under u; ``dt`` is one step, or one per transition, [B]."""
+    if jnp.ndim(dt) == 0:
+        return _chunked(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt), x, u)
+    return _chunked(lambda xi, ui, di: rk4_step(model.vector_field, xi, ui, di), x, u, dt)
+
+
+def _mean(values, weights):
+    """The mean, or with ``weights`` (1 for data, 0 for padding) the weighted mean."""
+    return jnp.mean(values) if weights is None else jnp.sum(values * weights) / jnp.sum(weights)
 
 
 @eqx.filter_jit
@@ -73,30 +81,47 @@ def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[
 # (tests/test_rollout_scale.py). benchmarks/rollout_scale.py measures it.
 
 
+# Measured data (HDF5 schema 2) bring a time step per transition, dt [N, T], and ragged
+# trajectories a mask [N, T] of the transitions that are data: the means are then over the
+# data alone, and the padding (zero steps) predicts nothing. Uniform, whole data take the
+# paths with a scalar dt and no mask, as always.
+
+
 @eqx.filter_jit
 def _rollout_program(model, states, controls, dt, count):
     # Trajectories past ``count`` only pad the batch to a multiple of the devices.
-    return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)[:count]
+    if jnp.ndim(dt) == 0:
+        return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)[:count]
+    return jax.vmap(lambda x, u, d: rollout(model.vector_field, x, u, d))(states[:, 0], controls, dt)[:count]
 
 
 @eqx.filter_jit
-def _data_metrics(model, states, controls, dt, count):
+def _data_metrics(model, states, controls, dt, count, mask=None):
     states, controls = states[:count], controls[:count]
     x, u, xn = _flat_transitions(states, controls)
+    step = dt if jnp.ndim(dt) == 0 else dt[:count].reshape(-1)
+    valid = None if mask is None else mask[:count]
+    w = None if valid is None else valid.reshape(-1)
     return {
-        "one_step_error": jnp.mean(jnp.linalg.norm(one_step_predictions(model, x, u, dt) - xn, axis=-1)),
-        "identity_one_step_error": identity_one_step_error(states),
-        "mean_state_norm": jnp.mean(jnp.linalg.norm(states[:, 1:], axis=-1)),
+        "one_step_error": _mean(jnp.linalg.norm(one_step_predictions(model, x, u, step) - xn, axis=-1), w),
+        "identity_one_step_error": identity_one_step_error(states)
+        if w is None
+        else _mean(jnp.linalg.norm(xn - x, axis=-1), w),
+        "mean_state_norm": _mean(jnp.linalg.norm(states[:, 1:], axis=-1), valid),
     }
 
 
 @eqx.filter_jit
-def _prediction_metrics(model, predicted, states, controls, count):
+def _prediction_metrics(model, predicted, states, controls, count, mask=None):
     states, controls = states[:count], controls[:count]
     px, pu, _ = _flat_transitions(predicted, controls)
+    violation = _chunked(model.power_violation, px, pu)
+    if mask is None:
+        return {"rollout_error": rollout_error(predicted, states), "max_power_violation": jnp.max(violation)}
+    valid = mask[:count]
     return {
-        "rollout_error": rollout_error(predicted, states),
-        "max_power_violation": jnp.max(_chunked(model.power_violation, px, pu)),
+        "rollout_error": _mean(jnp.linalg.norm(predicted[:, 1:] - states[:, 1:], axis=-1), valid),
+        "max_power_violation": jnp.max(jnp.where(valid.reshape(-1), violation, -jnp.inf)),
     }
 
 
@@ -106,40 +131,49 @@ def _on_device(a):
     return a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a))
 
 
-def evaluate(model, states, controls, dt, *, mesh=None) -> tuple[dict[str, float], jnp.ndarray]:
+def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict[str, float], jnp.ndarray]:
     """All metrics of a model on a dataset, and its predicted trajectories.
 
-    With a ``mesh`` (``phctl.parallel.device_mesh``) the rollouts are split across its
-    devices by trajectory; the set is padded to a multiple of the device count with
-    copies of the last trajectory, which no metric counts. Without one, the metrics on
-    the data are computed in a second thread while the rollout runs.
+    ``dt`` is one step, or one per transition [N, T] (data with sample times); ``mask``
+    [N, T] marks the transitions that are data in ragged trajectories (the metrics
+    leave the rest out). With a ``mesh`` (``phctl.parallel.device_mesh``) the rollouts
+    are split across its devices by trajectory; the set is padded to a multiple of the
+    device count with copies of the last trajectory, which no metric counts. Without
+    one, the metrics on the data are computed in a second thread while the rollout runs.
     """
     count = len(states)
     states, controls = _on_device(states), _on_device(controls)
     dt = jax.device_put(np.asarray(dt, states.dtype))
+    weights = None if mask is None else jax.device_put(np.asarray(mask, states.dtype))
     if mesh is not None:
         from .parallel import padded_count, replicated, split_leading
 
         pad = padded_count(count, mesh) - count
-        states, controls = (jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in (states, controls))
-        states, controls = jax.device_put((states, controls), split_leading(mesh))
+        per_trajectory = [states, controls] + ([dt] if dt.ndim else []) + ([weights] if weights is not None else [])
+        padded = [jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in per_trajectory]
+        padded = list(jax.device_put(padded, split_leading(mesh)))
+        states, controls = padded[0], padded[1]
+        dt = padded[2] if dt.ndim else dt
+        weights = padded[-1] if weights is not None else None
         model = replicated(mesh, model)
-        on_data = _data_metrics(model, states, controls, dt, count)
+        on_data = _data_metrics(model, states, controls, dt, count, weights)
         predicted = _rollout_program(model, states, controls, dt, count)
     else:
         x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
 
         def data_metrics():
             with jax.enable_x64(x64):
-                return jax.block_until_ready(_data_metrics(model, states, controls, dt, count))
+                return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights))
 
         with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
             pending = pool.submit(data_metrics)
             predicted = _rollout_program(model, states, controls, dt, count)
-            on_prediction = jax.block_until_ready(_prediction_metrics(model, predicted, states, controls, count))
+            on_prediction = jax.block_until_ready(
+                _prediction_metrics(model, predicted, states, controls, count, weights)
+            )
             on_data = pending.result()
         return _floats(on_data, on_prediction), predicted
-    return _floats(on_data, _prediction_metrics(model, predicted, states, controls, count)), predicted
+    return _floats(on_data, _prediction_metrics(model, predicted, states, controls, count, weights)), predicted
 
 
 def _floats(*parts) -> dict[str, float]:

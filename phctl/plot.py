@@ -65,7 +65,7 @@ def draw_trajectory(ax, t, true, predicted, labels, *, colors=None) -> None:
 def rollout_figure(
     true: np.ndarray,
     predicted: np.ndarray,
-    dt: float,
+    dt,
     *,
     groups: list[int] | None = None,
     title: str | None = None,
@@ -73,6 +73,8 @@ def rollout_figure(
 ):
     """One axes per subsystem (one per component for a single system): every state
     component over time, true (black) and predicted (dashed). Returns the figure.
+
+    ``dt`` is the time step, or each state's sample time, shape (T+1,).
 
     ``coordinates`` (``part.coordinate`` names, one per component) label the components
     and title each part's axes; without them components are x1[0], x1[1], ...
@@ -98,7 +100,7 @@ def rollout_figure(
     rows = -(-len(panels) // cols)
     plt = pyplot()
     fig, axes = plt.subplots(rows, cols, figsize=(7.5 * cols, 1.9 * rows + 0.9), sharex=True, squeeze=False)
-    t = np.arange(true.shape[0]) * dt
+    t = np.asarray(dt, float) if np.ndim(dt) == 1 else np.arange(true.shape[0]) * dt
     for ax, idx, name in zip(axes.flat, panels, titles):
         draw_trajectory(
             ax, t, true[:, idx], predicted[:, idx], [labels[c] for c in idx], colors=[f"C{c % 10}" for c in idx]
@@ -116,9 +118,7 @@ def rollout_figure(
     return fig
 
 
-def plot_rollout(
-    path, true, predicted, dt: float, *, groups=None, title=None, coordinates=None, dpi: int = DPI
-) -> None:
+def plot_rollout(path, true, predicted, dt, *, groups=None, title=None, coordinates=None, dpi: int = DPI) -> None:
     """Write the figure of :func:`rollout_figure` to ``path``."""
     figure = rollout_figure(true, predicted, dt, groups=groups, title=title, coordinates=coordinates)
     save_figure(figure, path, dpi=dpi)

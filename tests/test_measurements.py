@@ -224,3 +224,54 @@ def test_import_csv_refuses_an_empty_file(cli, tmp_path):
     assert code == 3
     assert "empty" in err
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_metrics_use_each_step_and_leave_out_the_padding(x64, tmp_path):
+    """evaluate on ragged, jittered data equals evaluating each trajectory's samples alone,
+    combined by their counts; with the mean step instead of each one, the true system is off."""
+    import jax.numpy as jnp
+
+    from phctl.metrics import evaluate
+    from phctl.systems import parse_subsystem
+
+    p = tmp_path / "m.h5"
+    measured(p, jitter=0.3)  # k=1.3, b=0.2: a linear spring-mass-damper of m=1
+    data = read_trajectories(p)
+    true = parse_subsystem("spring-mass-damper:m=1,k=1.3,b=0.2,law=linear")
+    u = np.zeros(data.states.shape[:2] + (1,))[:, :-1]
+    metrics, predicted = evaluate(true, data.states, u, data.step_sizes(), mask=data.transition_mask())
+    assert metrics["one_step_error"] < 1e-7
+    assert metrics["rollout_error"] < 1e-6
+    assert metrics["max_power_violation"] <= 1e-12
+    off, _ = evaluate(true, data.states, u, np.full_like(data.step_sizes(), data.dt), mask=data.transition_mask())
+    assert off["one_step_error"] > 100 * metrics["one_step_error"]
+    sums = {k: 0.0 for k in ("one_step_error", "identity_one_step_error", "rollout_error", "mean_state_norm")}
+    for i, n in enumerate(data.lengths):
+        alone, pred = evaluate(
+            true, data.states[i : i + 1, :n], u[i : i + 1, : n - 1], data.step_sizes()[i : i + 1, : n - 1]
+        )
+        np.testing.assert_allclose(np.asarray(predicted)[i, :n], np.asarray(pred)[0], rtol=0, atol=1e-14)
+        for k in sums:
+            sums[k] += alone[k] * (n - 1)
+    for k, total in sums.items():
+        assert metrics[k] == pytest.approx(total / int((data.lengths - 1).sum()), rel=1e-12), k
+    assert jnp.all(jnp.isfinite(predicted))
+
+
+def test_rollout_of_measured_data_through_the_cli(cli, small_data, tmp_path):
+    p, out, fig = tmp_path / "m.h5", tmp_path / "pred.h5", tmp_path / "m.png"
+    measured(p, jitter=0.3)
+    store = ("--store", small_data["store"])
+    code, stdout, err = cli(
+        "rollout", "m1", "--data", p, "--out", out, "--json", "--plot", fig, "--plot-trajectory", "1", *store
+    )
+    assert code == 0, err
+    assert fig.stat().st_size > 1000
+    metrics = __import__("json").loads(stdout)
+    assert all(np.isfinite(v) for v in metrics.values() if isinstance(v, float))
+    data, pred = read_trajectories(p), read_trajectories(out)
+    np.testing.assert_array_equal(pred.lengths, data.lengths)
+    np.testing.assert_array_equal(pred.time, data.time)
+    with h5py.File(out) as f:
+        assert f.attrs["schema_version"] == 2
+        assert np.isnan(f["states"][1, data.lengths[1] :]).all()

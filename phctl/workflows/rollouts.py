@@ -92,7 +92,9 @@ def rollout(
         cdims = tuple(m.control_dim for m in model.subsystems) if isinstance(model, Composite) else (model.control_dim,)
         warn_idle_inputs(st, subs, driven_subsystems(traj, cdims), report)
         states, controls = as_compute_dtype(traj.states, traj.controls_or_zeros(model.control_dim), x64=wide)
-        metrics, predicted = evaluate(model, states, controls, traj.dt, mesh=device_mesh(devices))
+        steps = traj.dt if traj.uniform else traj.step_sizes()  # each transition's own, for sampled times
+        mask = traj.transition_mask() if traj.ragged else None
+        metrics, predicted = evaluate(model, states, controls, steps, mesh=device_mesh(devices), mask=mask)
         predicted = np.asarray(predicted, np.float64)
     if not np.all(np.isfinite(predicted)):
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
@@ -102,7 +104,7 @@ def rollout(
         dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
         write_trajectories(
             out,
-            Trajectories(predicted, traj.controls, traj.dt),
+            Trajectories(predicted, traj.controls, traj.dt, time=traj.time, lengths=traj.lengths),
             system={"kind": "phctl-model", "hash": digest},
             subsystem_state_dims=list(dims),
             coordinates=coordinates,
@@ -111,11 +113,12 @@ def rollout(
         from ..plot import plot_rollout
 
         groups = list(model.state_dims) if isinstance(model, Composite) else None
+        length = int(traj.valid_lengths()[k_plot])  # the samples, not the padding
         plot_rollout(
             plot,
-            traj.states[k_plot],
-            predicted[k_plot],
-            traj.dt,
+            traj.states[k_plot, :length],
+            predicted[k_plot, :length],
+            traj.dt if traj.uniform else traj.sample_times()[k_plot, :length],
             groups=groups,
             coordinates=coordinates,
             title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
