@@ -17,6 +17,7 @@ def dense_vector_field(comp, x, u):
     return (comp.structure(x) - comp.dissipation(x)) @ h + comp.input_matrix(x) @ u
 
 
+@pytest.mark.slow  # 25 s; test_large_chain_float32_matches_dense_to_1e6 compares grouped and dense at scale
 def test_grouped_sparse_composite_equals_dense(x64):
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
     models = [

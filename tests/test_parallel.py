@@ -272,6 +272,7 @@ def test_bad_ensemble_options_are_refused_before_jax_is_imported():
     assert p.stdout.split("\n")[0] == "[2, 2] False", p.stdout + p.stderr
 
 
+@pytest.mark.slow  # 30 s; test_crash and test_horizon resume through checkpoints in the default run
 def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_path):
     from phctl.io.checkpoints import load_checkpoint, save_checkpoint
     from phctl.io.store import Store

@@ -49,9 +49,8 @@ def mixed_composite():
     return compose(subs, C - C.T)
 
 
-@pytest.mark.parametrize(
-    "wide", [pytest.param(False, marks=pytest.mark.slow), True], ids=["float32", "float64"]
-)  # float64 checks that the metrics' thread inherits x64; float32 (slow) the default precision
+@pytest.mark.slow  # 26 s of compiling; tests/test_measurements.py checks the metrics' thread computes in float64
+@pytest.mark.parametrize("wide", [False, True], ids=["float32", "float64"])
 def test_evaluate_gives_the_bits_of_one_program(wide):
     with jax.enable_x64(wide):  # the metrics' thread must compute in the caller's precision
         model = mixed_composite()
