@@ -102,13 +102,13 @@ def simulate(cwd: Path, std: float) -> None:
 
 
 def scipy_oscillator(path: Path, *, jitter: float, seed: int, n_traj: int = 100, steps: int = 500) -> None:
-    """Submodel 1's true system (cubic spring) sampled by scipy at steps of 0.01 (1 +- jitter)."""
+    """Submodel 1's true system sampled by scipy at steps of 0.01 (1 +- jitter)."""
     import h5py
     from scipy.integrate import solve_ivp
 
-    def field(t, x):  # phctl's spring-mass-damper law=cubic: H = p^2/2m + k q^4/4
-        q, p = x
-        return [p, -1.2 * q**3 - 1.7 * p]
+    def field(t, x):  # the paper's spring-mass-damper: H = p^2/2m + k dq^2/2, damping force b qdot^3 (m = 1)
+        dq, p = x
+        return [p, -1.2 * dq - 1.7 * p**3]
 
     rng = np.random.default_rng(seed)
     time_ = np.zeros((n_traj, steps + 1))
@@ -120,6 +120,7 @@ def scipy_oscillator(path: Path, *, jitter: float, seed: int, n_traj: int = 100,
         time_[i], states[i] = t, sol.y.T
     with h5py.File(path, "w") as f:
         f.create_dataset("states", data=states)
+        f.create_dataset("controls", data=np.zeros((n_traj, steps, 1)))  # the part's force, never applied
         if jitter:
             f.create_dataset("time", data=time_)
         else:
@@ -135,7 +136,7 @@ def main() -> None:
     ap.add_argument("--no-jitter", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    stds = [float(s) for s in args.stds.split(",")]
+    stds = [float(s) for s in args.stds.split(",") if s.strip()]  # --stds '': the jitter comparison alone
     horizons = [int(h) for h in args.horizons.split(",")]
     rows, start = [], time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
