@@ -75,7 +75,7 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     assert_store_sound(store)
 
 
-@pytest.mark.parametrize("delay", [1.0, 3.5])
+@pytest.mark.parametrize("delay", [1.0, pytest.param(3.5, marks=pytest.mark.slow)])  # 3.5: 12 s, slow
 def test_kill_train_compose_fit_at_random_moments(small_data, tmp_path, delay):
     import shutil
 

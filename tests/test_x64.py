@@ -88,6 +88,7 @@ def _fit_error(store, data, subs, C, *flags):
     return float(np.max(np.abs(np.load(out) - C)))
 
 
+@pytest.mark.slow  # 16 s; test_numerics checks the RK4 fit recovers C to 1e-10 in float64
 def test_fit_coupling_resolves_c_in_float64_where_float32_cannot(x64_store):
     """On trajectories of the composite of the submodels themselves, the submodels are exact:
     the RK4 fit then recovers C to float64 rounding, which float32 cannot resolve."""
