@@ -46,11 +46,13 @@ class TrainOptions:
     learning_rate: float = 1e-3
     seed: int = 0
     schedule: str = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
-    horizon: tuple[int, int] = (1, 1)  # window length K, growing from the first to the second (a curriculum)
+    horizon: tuple[int, int] = (1, 1)  # window length K from the first to the second (a curriculum); an int K: (K, K)
     keep: str = "last"  # with validation: "best" keeps the model of the lowest validation error
     patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
 
     def __post_init__(self):
+        if isinstance(self.horizon, int):  # type: ignore[unreachable]  # horizon=8: windows of 8 steps throughout
+            object.__setattr__(self, "horizon", (self.horizon, self.horizon))
         first, last = self.horizon
         if not (1 <= first <= last):
             raise InvalidInputError(

@@ -53,7 +53,13 @@ def hdf5_files(draw):
         )
     )
     spec["group_states"] = draw(st.booleans()) and "states" not in spec
-    spec["schema_version"] = draw(st.sampled_from([None, 1, 2]))
+    spec["schema_version"] = draw(st.sampled_from([None, 1, 2, 3]))
+    if draw(st.booleans()):  # schema 2: ragged lengths, hostile or not
+        spec["lengths"] = draw(st.one_of(arrays(), st.lists(st.integers(-2, 8), min_size=0, max_size=5).map(np.array)))
+    if draw(st.booleans()):  # schema 2: sample times, increasing or not
+        spec["time"] = draw(
+            st.one_of(arrays(), st.just(np.cumsum(np.full((3, 4), 0.1), axis=1)), st.just(np.zeros((3, 4))))
+        )
     return spec
 
 
@@ -65,6 +71,9 @@ def write(path, spec):
             f.create_group("states")
         if "controls" in spec:
             f.create_dataset("controls", data=spec["controls"])
+        for name in ("lengths", "time"):
+            if name in spec:
+                f.create_dataset(name, data=spec[name])
         if spec["dt"] is not None:
             f.attrs["dt"] = spec["dt"]
         if spec["schema_version"] is not None:
@@ -93,6 +102,13 @@ def test_reader_accepts_or_refuses_cleanly(tmp_path, spec):
     if data.controls is not None:
         assert data.controls.shape[:2] == (N, T1 - 1)
         assert np.all(np.isfinite(data.controls))
+    lengths = data.valid_lengths()
+    assert lengths.shape == (N,)
+    assert np.all((lengths >= 2) & (lengths <= T1))
+    steps = data.step_sizes()
+    assert np.all(np.isfinite(steps))
+    assert np.all(steps[data.transition_mask()] > 0)  # every transition that is data takes time
+    assert np.all(steps[~data.transition_mask()] == 0)
 
 
 @settings(max_examples=30, **SETTINGS)
