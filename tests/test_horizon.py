@@ -319,3 +319,53 @@ def test_windows_fit_c_through_noise(x64):
         (gain,) = fit_gains(parts, x, u, xn, dt, base, [(1, 2)], windows=windows)
         assert abs(gain - 1.0) < 2 * errors[horizon] + 1e-2
     assert errors[64] < 2e-2 < errors[1]
+
+
+WINDOWS_ON_TWO_DEVICES = """
+import json, sys
+sys.path.insert(0, {tests!r})
+import equinox as eqx, jax, numpy as np
+from test_horizon import CONFIG, _windows, scripted
+from phctl.parallel import device_mesh
+from phctl.training import TrainOptions, init_model, train, train_ensemble
+
+data = _windows(3)
+opts = TrainOptions(steps=40, batch_size=8, horizon=(3, 3))
+one = train(init_model(CONFIG, 0), data, 0.05, opts).model
+split = train(init_model(CONFIG, 0), data, 0.05, opts, mesh=device_mesh(2)).model
+leaves = lambda m: jax.tree_util.tree_leaves(eqx.filter(m, eqx.is_array))
+diff = max(float(np.max(np.abs(a - b), initial=0.0)) for a, b in zip(leaves(one), leaves(split)))
+values = [[3.0, 1.0, 2.0, 2.5], [3.0, 2.9, 2.8, 0.5]]
+calls = []
+def validate(model):
+    calls.append(0)
+    return values[(len(calls) - 1) % 2][(len(calls) - 1) // 2]
+best = TrainOptions(steps=40, batch_size=8, horizon=(3, 3), keep="best")
+members = train_ensemble([init_model(CONFIG, s) for s in (0, 1)], data, 0.05, best, [0, 1], mesh=device_mesh(2),
+                         validate=validate, eval_every=10)
+same = []
+for seed, member in enumerate(members):
+    from dataclasses import replace
+    single = train(init_model(CONFIG, seed), data, 0.05, replace(best, seed=seed), validate=scripted(values[seed])[0],
+                   eval_every=10).model
+    same.append(all(bool(np.array_equal(a, b)) for a, b in zip(leaves(member.model), leaves(single))))
+print(json.dumps({{"devices": len(jax.devices()), "diff": diff, "same": same,
+                  "best": [m.selection["best_step"] for m in members]}}))
+"""
+
+
+@pytest.mark.slow  # a fresh process with two CPU devices
+def test_windows_on_two_devices():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    code = WINDOWS_ON_TWO_DEVICES.format(tests=os.path.dirname(__file__))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stderr
+    result = json.loads(p.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 2
+    assert result["diff"] < 1e-5  # one model's windows split over devices: float32 rounding of the batch mean
+    assert result["same"] == [True, True]  # members shared out over devices keep their single-run bits
+    assert result["best"] == [20, 40]
