@@ -75,30 +75,17 @@ def train(data: str, test: str, horizon: int, steps: int, cwd: Path) -> tuple[st
     return digest, ratio(show(digest, cwd)), time.perf_counter() - start
 
 
+def composite(out: str, trajectories: int, seed: int, *extra, cwd: Path) -> None:
+    """The paper's composite (C.npy in ``cwd``), a sine force on subsystem 2."""
+    args = f"simulate {out} --coupling C.npy --trajectories {trajectories} --control sine --control-on 2 --seed {seed}"
+    phctl(*args.split(), "-s", S1, "-s", S2, *extra, cwd=cwd)
+
+
 def simulate(cwd: Path, std: float) -> None:
     noise = ("--noise", std) if std > 0 else ()
     phctl("simulate", "s1.h5", "-s", S1, "--trajectories", 100, "--seed", 1, *noise, cwd=cwd)
     phctl("simulate", "s2.h5", "-s", S2, "--trajectories", 100, "--control", "sine", "--seed", 3, *noise, cwd=cwd)
-    phctl(
-        "simulate",
-        "c_fit.h5",
-        "-s",
-        S1,
-        "-s",
-        S2,
-        "--coupling",
-        "C.npy",
-        "--trajectories",
-        5,
-        "--control",
-        "sine",
-        "--control-on",
-        2,
-        "--seed",
-        5,
-        *noise,
-        cwd=cwd,
-    )
+    composite("c_fit.h5", 5, 5, *noise, cwd=cwd)
 
 
 def scipy_oscillator(path: Path, *, jitter: float, seed: int, n_traj: int = 100, steps: int = 500) -> None:
@@ -145,25 +132,7 @@ def main() -> None:
         assert np.array_equal(np.load(base / "C.npy"), TRUE_C)
         phctl("simulate", "s1_test.h5", "-s", S1, "--trajectories", 20, "--seed", 2, cwd=base)
         phctl("simulate", "s2_test.h5", "-s", S2, "--trajectories", 20, "--control", "sine", "--seed", 4, cwd=base)
-        phctl(
-            "simulate",
-            "c_test.h5",
-            "-s",
-            S1,
-            "-s",
-            S2,
-            "--coupling",
-            "C.npy",
-            "--trajectories",
-            20,
-            "--control",
-            "sine",
-            "--control-on",
-            2,
-            "--seed",
-            6,
-            cwd=base,
-        )
+        composite("c_test.h5", 20, 6, cwd=base)
         for std in stds:
             simulate(base, std)
             for horizon in horizons:

@@ -20,6 +20,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
+from .data import window_starts
 from .errors import InvalidInputError
 from .systems.composite import Composite, SparseCoupling, _offsets
 
@@ -117,21 +118,14 @@ def sample_windows(states, controls, steps, lengths, count: int, horizon: int, s
     trajectory's valid states (None: all); windows never reach into the padding.
     """
     N, T1, _ = states.shape
-    lengths = np.full(N, T1) if lengths is None else np.asarray(lengths)
     if count < 1:
         raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
-    if horizon > int(lengths.min()) - 1:
-        raise InvalidInputError(
-            f"horizon {horizon} is longer than the shortest trajectory ({int(lengths.min()) - 1} transitions)",
-            param="horizon",
-        )
-    starts = [(i, t) for i, n in enumerate(lengths) for t in range(n - horizon)]
+    starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon)
     if count > len(starts):
         raise InvalidInputError(
             f"transitions {count} exceeds the {len(starts)} windows of {horizon} steps in the data", param="transitions"
         )
-    pick = np.random.default_rng(seed).choice(len(starts), size=count, replace=False)
-    i, t = np.asarray(starts)[pick].T
+    i, t = starts[np.random.default_rng(seed).choice(len(starts), size=count, replace=False)].T
     k = t[:, None] + np.arange(horizon)[None, :]
     return states[i, t], controls[i[:, None], k], states[i[:, None], k + 1], steps[i[:, None], k]
 
@@ -175,6 +169,12 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
     return unflatten(jnp.linalg.lstsq(jax.jacfwd(r)(flat), -r(flat))[0])
 
 
+def _converged(delta, c) -> bool:
+    """A Gauss-Newton step below 10 ulp of the largest unknown (or of 1): nothing left to gain."""
+    eps = float(jnp.finfo(c.dtype).eps)
+    return float(jnp.max(jnp.abs(delta))) <= 10 * eps * max(1.0, float(jnp.max(jnp.abs(c))))
+
+
 def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations: int = 8):
     """Gauss-Newton from the free values ``c`` on the K-step residual of ``windows``."""
     x0, u, xs, dts = (jnp.asarray(w) for w in windows)
@@ -184,7 +184,7 @@ def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations:
     for _ in range(iterations):
         dc, dx = _window_step(subsystems, c, nodes, fixed, x0, u, xs, jnp.asarray(dts, dtype), entries=entries)
         c, nodes = c + dc, nodes + dx
-        if float(jnp.max(jnp.abs(dc))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
+        if _converged(dc, c):
             break
     return np.asarray(c, np.float64)
 
@@ -212,7 +212,7 @@ def refine_coupling_rk4(
     for _ in range(iterations):
         delta = _gauss_newton_step(subsystems, c, x, u, xn, jnp.asarray(dt, dtype), entries=entries)
         c = c + delta
-        if float(jnp.max(jnp.abs(delta))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
+        if _converged(delta, c):
             break
     C = np.zeros(np.shape(C0))
     C[a, b], C[b, a] = np.asarray(c, np.float64), -np.asarray(c, np.float64)
@@ -358,7 +358,7 @@ def fit_gains(
     for _ in range(8):
         delta = _gain_step(subsystems, c, fixed_vals, x, u, xn, jnp.asarray(dt, dtype), entries=entries)
         c = c + delta
-        if float(jnp.max(jnp.abs(delta))) <= 10 * float(jnp.finfo(dtype).eps) * max(1.0, float(jnp.max(jnp.abs(c)))):
+        if _converged(delta, c):
             break
     return np.asarray(c, np.float64)
 

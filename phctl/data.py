@@ -18,6 +18,29 @@ import hashlib
 import numpy as np
 
 
+def window_starts(lengths, horizon: int, stride: int = 1) -> np.ndarray:
+    """(trajectory, first transition) of every window of ``horizon`` transitions, one
+    starting every ``stride`` steps, inside trajectories of ``lengths`` states: [W, 2] int32.
+
+    A trajectory shorter than the horizon is an error: it would hold no window.
+    """
+    from .errors import InvalidInputError
+
+    lengths = np.asarray(lengths)
+    if horizon > int(lengths.min()) - 1:
+        raise InvalidInputError(
+            f"horizon {horizon} is longer than the shortest trajectory ({int(lengths.min()) - 1} transitions)",
+            param="horizon",
+        )
+    return np.concatenate(
+        [
+            np.stack([np.full(len(t), i), t], axis=1)
+            for i, n in enumerate(lengths)
+            for t in [np.arange(0, n - horizon, stride)]
+        ]
+    ).astype(np.int32)
+
+
 @dataclasses.dataclass(frozen=True)
 class Trajectories:
     states: np.ndarray
@@ -85,11 +108,6 @@ class Trajectories:
                 "these data hold no clean states (states_clean); they were not simulated with noise"
             )
         return dataclasses.replace(self, states=self.states_clean, states_clean=None)
-
-    @property
-    def shortest(self) -> int:
-        """Transitions in the shortest trajectory."""
-        return int(self.valid_lengths().min()) - 1
 
     @property
     def num_trajectories(self) -> int:

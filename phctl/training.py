@@ -30,6 +30,7 @@ import numpy as np
 import optax
 from jax.sharding import PartitionSpec
 
+from .data import window_starts
 from .errors import InvalidInputError, NumericalError
 from .integrate import rk4_step, rollout
 from .parallel import AXIS, gathered, padded_count, replicated, split_leading
@@ -186,19 +187,7 @@ def make_windows(states, controls, steps, lengths, horizon: int, *, stride: int 
     """
     states = np.asarray(states)
     N, T1 = states.shape[:2]
-    lengths = np.full(N, T1) if lengths is None else np.asarray(lengths)
-    short = int(lengths.min()) - 1
-    if horizon > short:
-        raise InvalidInputError(
-            f"horizon {horizon} is longer than the shortest trajectory ({short} transitions)", param="horizon"
-        )
-    starts = np.concatenate(
-        [
-            np.stack([np.full(len(t), i), t], axis=1)
-            for i, n in enumerate(lengths)
-            if len(t := np.arange(0, n - horizon, stride))
-        ]
-    ).astype(np.int32)
+    starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon, stride)
     return Windows(
         states=jnp.asarray(states),
         controls=jnp.asarray(controls),

@@ -39,19 +39,15 @@ def _fail(path, what: str) -> NoReturn:
 
 
 def _numeric(path, name: str, ds, rank: int = 3) -> np.ndarray:
-    if not isinstance(ds, _dataset_type()):
+    import h5py
+
+    if not isinstance(ds, h5py.Dataset):
         _fail(path, f"'{name}' is not a dataset")
     if ds.dtype.kind not in "fiu":
         _fail(path, f"dataset '{name}' has dtype {ds.dtype}; it must hold real numbers")
     if ds.ndim != rank:
         _fail(path, f"dataset '{name}' has rank {ds.ndim} (shape {ds.shape}); expected rank {rank}")
     return np.asarray(ds[()], dtype=np.float64)
-
-
-def _dataset_type():
-    import h5py
-
-    return h5py.Dataset
 
 
 def _check_finite(path, name: str, arr: np.ndarray, valid: np.ndarray | None) -> None:

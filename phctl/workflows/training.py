@@ -380,11 +380,6 @@ def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool)
     if not options.multi_step and data.uniform:
         return as_compute_dtype(*data.transitions(m), x64=x64)
     first, last = options.horizon
-    if last > data.shortest:
-        raise InvalidInputError(
-            f"horizon {last} is longer than the shortest training trajectory ({data.shortest} transitions)",
-            param="horizon",
-        )
     stages = horizon_stages(first, last, options.steps)
     if len(stages) == 1:
         return _windows(data, m, x64, first)
