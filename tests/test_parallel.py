@@ -105,6 +105,7 @@ SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # 24 s; test_cli_rollout_sharded_over_two_devices shares out rollouts in the default run
 def test_sharded_runs_equal_unsharded_on_two_cpu_devices():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     code = SHARDED.format(tests=os.path.dirname(__file__))
