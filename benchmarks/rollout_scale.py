@@ -12,8 +12,8 @@ the same file (``--trajectories`` x ``--steps``, sine forces). Then it times
 - ``phctl rollout CHAIN --data TEST.h5 --json`` end to end in fresh processes with the
   compilation cache off (best of ``--repeats``), and
 - in this process: reading the file, loading the model, the compiled rollout alone
-  (``predict_trajectories``, best of ``--repeats`` after a compiling call), each metric
-  compiled, and ``evaluate`` whole (its first call, which compiles, and compiled),
+  (``predict_trajectories``, best of ``--repeats`` after a compiling call), the one-step
+  metric compiled, and ``evaluate`` whole (its first call, which compiles, and compiled),
 
 and prints the budget of issue 12 (end to end at most 2 x compiled rollout + 3 s) and
 whether it is met. Unless ``--no-mixed``, it also builds a system file of ``--parts``
@@ -133,7 +133,7 @@ def run(args, work: Path) -> None:
     from phctl.io.hdf5 import read_trajectories
     from phctl.io.models import load_models
     from phctl.io.store import open_store
-    from phctl.metrics import evaluate, max_power_violation, one_step_error, predict_trajectories
+    from phctl.metrics import evaluate, one_step_error, predict_trajectories
 
     read_s = timed(lambda: read_trajectories(test))
     traj = read_trajectories(test)
@@ -148,12 +148,10 @@ def run(args, work: Path) -> None:
     def rollout():
         return predict_trajectories(model, states[:, 0], controls, dt)
 
-    rollout_first, predicted = best_of(rollout, 1)
+    rollout_first, _ = best_of(rollout, 1)
     rollout_s, _ = best_of(rollout, r)
     one_step_first, _ = best_of(lambda: one_step_error(model, states, controls, dt), 1)
     one_step_s, _ = best_of(lambda: one_step_error(model, states, controls, dt), r)
-    power_first, _ = best_of(lambda: max_power_violation(model, predicted, controls), 1)
-    power_s, _ = best_of(lambda: max_power_violation(model, predicted, controls), r)
     host_states, host_controls = np.asarray(traj.states, np.float32), traj.controls_or_zeros(model.control_dim)
     host_controls = np.asarray(host_controls, np.float32)
     evaluate_first, _ = best_of(lambda: evaluate(model, host_states, host_controls, traj.dt)[1], 1)
@@ -169,14 +167,12 @@ def run(args, work: Path) -> None:
         ("compiled rollout alone (`predict_trajectories`)", rollout_s),
         ("budget: 2 x compiled rollout + 3 s", budget),
         ("  start-up: `python -c 'import phctl.workflows.rollouts'`", imports_s),
-        ("  read the HDF5 file", read_s),
+        ("  read the HDF5 file (`phctl rollout` reads it while JAX imports)", read_s),
         ("  load the model from the store", load_s),
         ("  rollout: first call (compiles) - compiled", rollout_first - rollout_s),
         ("  one-step metric, compiled", one_step_s),
         ("  one-step metric: first call - compiled", one_step_first - one_step_s),
-        ("  power violation, compiled", power_s),
-        ("  power violation: first call - compiled", power_first - power_s),
-        ("  `evaluate`, compiled (all metrics and the rollout)", evaluate_s),
+        ("  `evaluate`, compiled (the rollout scoring its prediction, and the data's metrics beside it)", evaluate_s),
         ("  `evaluate`: first call - compiled", evaluate_first - evaluate_s),
     ]
     print("| measure | s |\n| --- | ---: |")

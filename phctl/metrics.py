@@ -72,13 +72,15 @@ def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[
     return jnp.max(_chunked(model.power_violation, x, u))
 
 
-# evaluate runs three programs, not one: the rollout, the metrics on the data (the one-step
-# error, which costs about as much as the rollout, and the identity predictor's), and the
-# metrics on the prediction (power violation, rollout error). The data's metrics do not
+# evaluate runs two programs, not one: the rollout, which also scores the prediction (the
+# power violation at each step's first stage, from the grad H that stage computes anyway,
+# and the rollout error), and the metrics on the data (the one-step error, which costs
+# about as much as the rollout, and the identity predictor's). The data's metrics do not
 # depend on the rollout, so a second thread compiles and runs them while the rollout runs:
 # a rollout is a sequential scan that keeps one core busy, and XLA runs the two programs
-# side by side. Each program computes what the single program computed, bit for bit
-# (tests/test_rollout_scale.py). benchmarks/rollout_scale.py measures it.
+# side by side. The predicted states are the bits of a plain rollout, and the data's
+# metrics those of one program over everything (tests/test_rollout_scale.py).
+# benchmarks/rollout_scale.py measures it.
 
 
 # Measured data (HDF5 schema 2) bring a time step per transition, dt [N, T], and ragged
@@ -88,11 +90,25 @@ def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[
 
 
 @eqx.filter_jit
-def _rollout_program(model, states, controls, dt, count):
+def _rollout_program(model, states, controls, dt, count, mask=None):
     # Trajectories past ``count`` only pad the batch to a multiple of the devices.
+    observe = model.vector_field_and_power_violation
     if jnp.ndim(dt) == 0:
-        return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)[:count]
-    return jax.vmap(lambda x, u, d: rollout(model.vector_field, x, u, d))(states[:, 0], controls, dt)[:count]
+        predicted, power = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt, observe=observe))(
+            states[:, 0], controls
+        )
+    else:
+        predicted, power = jax.vmap(lambda x, u, d: rollout(model.vector_field, x, u, d, observe=observe))(
+            states[:, 0], controls, dt
+        )
+    predicted, power, states = predicted[:count], power[:count], states[:count]
+    if mask is None:
+        return predicted, {"rollout_error": rollout_error(predicted, states), "max_power_violation": jnp.max(power)}
+    valid = mask[:count]
+    return predicted, {
+        "rollout_error": _mean(jnp.linalg.norm(predicted[:, 1:] - states[:, 1:], axis=-1), valid),
+        "max_power_violation": jnp.max(jnp.where(valid, power, -jnp.inf)),
+    }
 
 
 @eqx.filter_jit
@@ -108,20 +124,6 @@ def _data_metrics(model, states, controls, dt, count, mask=None):
         if w is None
         else _mean(jnp.linalg.norm(xn - x, axis=-1), w),
         "mean_state_norm": _mean(jnp.linalg.norm(states[:, 1:], axis=-1), valid),
-    }
-
-
-@eqx.filter_jit
-def _prediction_metrics(model, predicted, states, controls, count, mask=None):
-    states, controls = states[:count], controls[:count]
-    px, pu, _ = _flat_transitions(predicted, controls)
-    violation = _chunked(model.power_violation, px, pu)
-    if mask is None:
-        return {"rollout_error": rollout_error(predicted, states), "max_power_violation": jnp.max(violation)}
-    valid = mask[:count]
-    return {
-        "rollout_error": _mean(jnp.linalg.norm(predicted[:, 1:] - states[:, 1:], axis=-1), valid),
-        "max_power_violation": jnp.max(jnp.where(valid.reshape(-1), violation, -jnp.inf)),
     }
 
 
@@ -157,23 +159,19 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
         weights = padded[-1] if weights is not None else None
         model = replicated(mesh, model)
         on_data = _data_metrics(model, states, controls, dt, count, weights)
-        predicted = _rollout_program(model, states, controls, dt, count)
-    else:
-        x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
-
-        def data_metrics():
-            with jax.enable_x64(x64):
-                return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights))
-
-        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
-            pending = pool.submit(data_metrics)
-            predicted = _rollout_program(model, states, controls, dt, count)
-            on_prediction = jax.block_until_ready(
-                _prediction_metrics(model, predicted, states, controls, count, weights)
-            )
-            on_data = pending.result()
+        predicted, on_prediction = _rollout_program(model, states, controls, dt, count, weights)
         return _floats(on_data, on_prediction), predicted
-    return _floats(on_data, _prediction_metrics(model, predicted, states, controls, count, weights)), predicted
+    x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
+
+    def data_metrics():
+        with jax.enable_x64(x64):
+            return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights))
+
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
+        pending = pool.submit(data_metrics)
+        predicted, on_prediction = jax.block_until_ready(_rollout_program(model, states, controls, dt, count, weights))
+        on_data = pending.result()
+    return _floats(on_data, on_prediction), predicted
 
 
 def _floats(*parts) -> dict[str, float]:

@@ -62,8 +62,14 @@ def test_evaluate_gives_the_bits_of_one_program(wide):
         reference, expected = one_program(model, jnp.asarray(states), jnp.asarray(controls), jnp.asarray(0.01, dtype))
         assert predicted.dtype == dtype
         np.testing.assert_array_equal(np.asarray(predicted), np.asarray(expected))
-        assert metrics == {k: float(v) for k, v in sorted(reference.items())}
-        assert list(metrics) == sorted(metrics)  # the order rollout --json prints them in
+        assert list(metrics) == sorted(reference)  # all of them, in the order rollout --json prints them in
+        expected_metrics = {k: float(v) for k, v in sorted(reference.items())}
+        # The power violation comes from each step's first stage now, a different program
+        # than the one over the predicted states: the same values up to rounding.
+        power, expected_power = metrics.pop("max_power_violation"), expected_metrics.pop("max_power_violation")
+        assert metrics == expected_metrics
+        assert power == pytest.approx(expected_power, rel=1e-12 if wide else 2e-4)
+        assert power < 0  # a dissipative model: dH/dt - y u = -h R h
 
 
 def test_group_indices_are_each_members_coordinates():

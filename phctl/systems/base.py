@@ -67,7 +67,11 @@ class AbstractPortHamiltonian(eqx.Module):
 
     def output(self, x: Float[Array, " n"]) -> Float[Array, " m"]:
         """The power-conjugate output y = G(x)^T grad H(x)."""
-        return self.input_matrix(x).T @ self.grad_hamiltonian(x)
+        return self.output_from_grad(x, self.grad_hamiltonian(x))
+
+    def output_from_grad(self, x: Float[Array, " n"], h: Float[Array, " n"]) -> Float[Array, " m"]:
+        """y = G(x)^T h for a given h = grad H(x)."""
+        return self.input_matrix(x).T @ h
 
     def power_violation(self, x: Float[Array, " n"], u: Float[Array, " m"]) -> Float[Array, ""]:
         """dH/dt - y^T u at (x, u), computed pointwise as grad H . f - y . u.
@@ -75,7 +79,13 @@ class AbstractPortHamiltonian(eqx.Module):
         Passivity of the port-Hamiltonian form makes this equal to
         h^T J h - h^T R h <= 0 up to rounding, whatever H is.
         """
+        return self.vector_field_and_power_violation(x, u)[1]
+
+    def vector_field_and_power_violation(
+        self, x: Float[Array, " n"], u: Float[Array, " m"]
+    ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
+        """(f(x, u), dH/dt - y^T u) from one grad H(x): a rollout scores passivity at each
+        step for the price of two dot products (``phctl.integrate.rollout``'s ``observe``)."""
         h = self.grad_hamiltonian(x)
         f = self.vector_field_from_grad(x, h, u)
-        y = self.input_matrix(x).T @ h
-        return jnp.dot(h, f) - jnp.dot(y, u)
+        return f, jnp.dot(h, f) - jnp.dot(self.output_from_grad(x, h), u)

@@ -266,16 +266,11 @@ class Composite(AbstractPortHamiltonian):
     def vector_field_from_grad(self, x, h, u):
         return self.uncoupled_vector_field_from_grad(x, h, u) + self.apply_coupling(h, x)
 
-    def output(self, x):
-        h = self.grad_hamiltonian(x)
+    def output_from_grad(self, x, h):
         y = jnp.zeros((self.control_dim,), x.dtype)
         for m, si, ci in self._groups():
-            y = y.at[ci].set(jax.vmap(lambda xi, hi, m=m: m.input_matrix(xi).T @ hi)(x[si], h[si]))
+            y = y.at[ci].set(jax.vmap(m.output_from_grad)(x[si], h[si]))
         return y
-
-    def power_violation(self, x, u):
-        h = self.grad_hamiltonian(x)
-        return jnp.dot(h, self.vector_field_from_grad(x, h, u)) - jnp.dot(self.output(x), u)
 
 
 def check_coupling(C, dims: tuple[int, ...], *, tol: float = 1e-6) -> None:
