@@ -197,3 +197,36 @@ def test_missing_and_non_hdf5_files(tmp_path):
     (tmp_path / "trunc.h5").write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(InvalidInputError):
         read_trajectories(tmp_path / "trunc.h5")
+
+
+def test_prefetched_reads_are_taken_once_and_only_for_the_unchanged_file(tmp_path, monkeypatch):
+    from phctl.io import hdf5
+
+    rng = np.random.default_rng(3)
+    path = tmp_path / "d.h5"
+    data = Trajectories(rng.normal(size=(2, 9, 2)), rng.normal(size=(2, 8, 1)), 0.05)
+    write_trajectories(path, data)
+    hdf5.prefetch_trajectories(path)
+    ((_, future),) = hdf5._prefetched.values()
+    future.result(timeout=30)
+    with monkeypatch.context() as m:  # the prefetched result is returned: no second read
+        m.setattr(hdf5, "_read_trajectories", lambda p: pytest.fail("read again"))
+        back = read_trajectories(path)
+    assert back.content_hash() == data.content_hash()
+    assert hdf5._prefetched == {}  # taken: the next read reads the file
+    assert read_trajectories(path).content_hash() == data.content_hash()
+
+    hdf5.prefetch_trajectories(path)
+    next(iter(hdf5._prefetched.values()))[1].result(timeout=30)
+    changed = Trajectories(data.states + 1.0, data.controls, 0.05)
+    write_trajectories(path, changed)  # after the prefetch: its result is stale
+    assert read_trajectories(path).content_hash() == changed.content_hash()
+
+    (tmp_path / "text.h5").write_text("hello")
+    hdf5.prefetch_trajectories(tmp_path / "text.h5")
+    with pytest.raises(InvalidInputError, match="not an HDF5 file"):  # the read's own error, raised by the reader
+        read_trajectories(tmp_path / "text.h5")
+    hdf5.prefetch_trajectories(tmp_path / "missing.h5")  # left for the read to report
+    assert hdf5._prefetched == {}
+    with pytest.raises(InvalidInputError, match="no such file"):
+        read_trajectories(tmp_path / "missing.h5")

@@ -59,6 +59,9 @@ def rollout(
     import json
 
     from .. import workflows
+    from ..io.hdf5 import prefetch_trajectories
+
+    prefetch_trajectories(data)  # read while JAX imports
 
     result = workflows.rollout(
         ref,

@@ -18,8 +18,10 @@ before; phctl writes version 2 only for data that carry times or lengths.
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import os
+import threading
 from pathlib import Path
 from typing import Any, NoReturn, cast
 
@@ -101,8 +103,64 @@ def _fill_padding(arr: np.ndarray, lengths: np.ndarray, offset: int, value: str)
     return out
 
 
+# Reads started ahead by prefetch_trajectories: the file's identity when the read began,
+# and the read's outcome. Keyed by real path; read_trajectories takes an entry out.
+_prefetched: dict[str, tuple[tuple[int, int, int], concurrent.futures.Future[Trajectories]]] = {}
+_prefetch_lock = threading.Lock()
+
+
+def _identity(path: str | os.PathLike) -> tuple[str, tuple[int, int, int]] | None:
+    """(real path, (inode, size, mtime in ns)), or None where it cannot be stat'ed."""
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return os.path.realpath(path), (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def prefetch_trajectories(path: str | os.PathLike) -> None:
+    """Start reading ``path`` in a background thread; the next :func:`read_trajectories`
+    of the same, unchanged file takes that read's result, or raises its error.
+
+    For a command with other work to do before it needs the data: importing JAX takes
+    about a second, and h5py lets other threads run while it decompresses, so the read
+    costs nothing. A file changed in between is read again. A path that cannot be
+    stat'ed is left for the read to report.
+    """
+    ident = _identity(path)
+    if ident is None:
+        return
+    key, stamp = ident
+    future: concurrent.futures.Future[Trajectories] = concurrent.futures.Future()
+
+    def work() -> None:
+        try:
+            future.set_result(_read_trajectories(path))
+        except BaseException as e:  # noqa: BLE001 - handed to the reader, whatever it is
+            future.set_exception(e)
+
+    with _prefetch_lock:
+        _prefetched[key] = (stamp, future)
+    # Not a daemon: the process waits for a read it no longer needs (a second at most)
+    # rather than finalise while HDF5 holds its lock in this thread.
+    threading.Thread(target=work, name="phctl-prefetch").start()
+
+
 def read_trajectories(path: str | os.PathLike) -> Trajectories:
     """Read and validate a trajectory file; every problem is an InvalidInputError."""
+    ident = _identity(path)
+    if ident is not None:
+        with _prefetch_lock:
+            entry = _prefetched.pop(ident[0], None)
+        if entry is not None:
+            stamp, future = entry
+            concurrent.futures.wait([future])
+            if _identity(path) == (ident[0], stamp):  # unchanged since the read began
+                return future.result()  # or raises the read's error
+    return _read_trajectories(path)
+
+
+def _read_trajectories(path: str | os.PathLike) -> Trajectories:
     import h5py
 
     path = Path(path)
