@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures
+import threading
 
 import equinox as eqx
 import jax
@@ -162,13 +163,26 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
         predicted, on_prediction = _rollout_program(model, states, controls, dt, count, weights)
         return _floats(on_data, on_prediction), predicted
     x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
+    data_ready = threading.Event()
 
     def data_metrics():
         with jax.enable_x64(x64):
+            try:
+                _data_metrics.lower(model, states, controls, dt, count, weights).compile()
+            finally:
+                data_ready.set()
             return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights))
 
+    # The order is measured (benchmarks/rollout_scale.py). The rollout is traced first and
+    # alone: tracing is Python, and two traces take turns on the GIL. Its compilation (C++)
+    # overlaps the worker's trace and compilation, and it starts running once both programs
+    # are compiled, beside the data's metrics: a compilation beside a running rollout took
+    # twice as long. Each step is a no-op once the programs are cached.
+    _rollout_program.lower(model, states, controls, dt, count, weights)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
         pending = pool.submit(data_metrics)
+        _rollout_program.lower(model, states, controls, dt, count, weights).compile()
+        data_ready.wait()
         predicted, on_prediction = jax.block_until_ready(_rollout_program(model, states, controls, dt, count, weights))
         on_data = pending.result()
     return _floats(on_data, on_prediction), predicted
