@@ -230,3 +230,8 @@ def test_prefetched_reads_are_taken_once_and_only_for_the_unchanged_file(tmp_pat
     assert hdf5._prefetched == {}
     with pytest.raises(InvalidInputError, match="no such file"):
         read_trajectories(tmp_path / "missing.h5")
+    hdf5.prefetch_trajectories(path)
+    hdf5.prefetch_trajectories(tmp_path / "text.h5")  # one held at most: a read nobody took is dropped
+    assert list(hdf5._prefetched) == [os.path.realpath(tmp_path / "text.h5")]
+    with pytest.raises(InvalidInputError, match="not an HDF5 file"):
+        read_trajectories(tmp_path / "text.h5")

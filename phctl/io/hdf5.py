@@ -103,8 +103,8 @@ def _fill_padding(arr: np.ndarray, lengths: np.ndarray, offset: int, value: str)
     return out
 
 
-# Reads started ahead by prefetch_trajectories: the file's identity when the read began,
-# and the read's outcome. Keyed by real path; read_trajectories takes an entry out.
+# The read started ahead by prefetch_trajectories: the file's identity when the read began,
+# and the read's outcome, keyed by real path; read_trajectories takes it out.
 _prefetched: dict[str, tuple[tuple[int, int, int], concurrent.futures.Future[Trajectories]]] = {}
 _prefetch_lock = threading.Lock()
 
@@ -140,6 +140,7 @@ def prefetch_trajectories(path: str | os.PathLike) -> None:
             future.set_exception(e)
 
     with _prefetch_lock:
+        _prefetched.clear()  # one at most: a read nobody took (a command refused early) is dropped
         _prefetched[key] = (stamp, future)
     # Not a daemon: the process waits for a read it no longer needs (a second at most)
     # rather than finalise while HDF5 holds its lock in this thread.
