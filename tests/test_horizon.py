@@ -369,3 +369,43 @@ def test_windows_on_two_devices():
     assert result["diff"] < 1e-5  # one model's windows split over devices: float32 rounding of the batch mean
     assert result["same"] == [True, True]  # members shared out over devices keep their single-run bits
     assert result["best"] == [20, 40]
+
+
+def coupled_pair(t, x, g=0.6):
+    """Two linear masses (m = 1, k = 1.2 and 0.8, b = 0.3 and 0.2), C[p1, p2] = g: by hand, for scipy."""
+    q1, p1, q2, p2 = x
+    return [p1, -1.2 * q1 - 0.3 * p1 + g * p2, p2, -0.8 * q2 - 0.2 * p2 - g * p1]
+
+
+@pytest.mark.slow  # two fits of 500 Adam steps: 20-30 s on 2 cores
+def test_a_state_dependent_term_learns_from_each_transitions_own_step():
+    """On jittered, ragged scipy data of a known pair, C_phi(x) fitted over each transition's
+    own step recovers the true gain; fitted over the mean step it cannot (the step sizes
+    are not a function of the state)."""
+    from scipy.integrate import solve_ivp
+
+    from phctl.coupling import fit_state_coupling
+    from phctl.systems import parse_subsystem
+
+    rng = np.random.default_rng(5)
+    x, xn, dts = [], [], []
+    for _ in range(6):
+        steps = 0.05 * (1 + 0.6 * rng.uniform(-1, 1, int(rng.integers(30, 60))))
+        t = np.concatenate([[0.0], np.cumsum(steps)])
+        sol = solve_ivp(coupled_pair, (0, t[-1]), rng.uniform(-1, 1, 4), t_eval=t, rtol=1e-11, atol=1e-12).y.T
+        x.append(sol[:-1]), xn.append(sol[1:]), dts.append(steps)
+    x, xn, dts = (np.concatenate(a).astype(np.float32) for a in (x, xn, dts))
+    u = np.zeros((len(x), 2), np.float32)
+    parts = [parse_subsystem(f"spring-mass-damper:m=1,k={k},b={b},law=linear") for k, b in ((1.2, 0.3), (0.8, 0.2))]
+    options = TrainOptions(steps=500, learning_rate=2e-2, seed=0)
+    own = fit_state_coupling(parts, x, u, xn, dts, options=options, width=8, depth=1)
+    mean = fit_state_coupling(parts, x, u, xn, float(dts.mean()), options=options, width=8, depth=1)
+    gain = {name: np.asarray(jax.vmap(lambda s, m=m: m.coupling_at(s)[1, 3])(jnp.asarray(x))) for name, m in
+            (("own", own), ("mean", mean))}  # fmt: skip
+    assert np.median(np.abs(gain["own"] - 0.6)) < 0.01, np.median(gain["own"])
+    assert np.median(np.abs(gain["mean"] - 0.6)) > 3 * np.median(np.abs(gain["own"] - 0.6))
+    pred = jax.vmap(lambda a, b, d: rk4_step(own.vector_field, a, b, d))(
+        jnp.asarray(x), jnp.asarray(u), jnp.asarray(dts)
+    )
+    err = np.linalg.norm(np.asarray(pred) - xn, axis=1).mean()
+    assert err < 0.02 * np.linalg.norm(xn - x, axis=1).mean()  # under 2% of the identity predictor's

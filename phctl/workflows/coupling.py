@@ -149,16 +149,11 @@ def fit_coupling(
         nc, m = sum(dims), sum(model.control_dim for model in models)
         check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
         warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
-        if state_dependent is not None and not traj.uniform:
-            raise InvalidInputError(
-                f"{data}: a state-dependent term is fitted on uniformly sampled data (no 'time' dataset)",
-                param="state_dependent",
-            )
         windows = None
         if state_dependent is not None and transitions is None:
             x, u, xn = traj.transitions(m)
             xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
-            dt = traj.dt
+            dt = traj.dt if traj.uniform else traj.transition_steps()  # each transition's own step
         else:
             xc, uc, xnc, dt, windows = _draw(traj, m, 4 if transitions is None else transitions, horizon, seed, wide)
             x = xc
@@ -170,7 +165,7 @@ def fit_coupling(
             **({"dtype": "float64"} if wide else {}),  # the precision of the fit (float32 fits keep their hashes)
             **({"horizon": horizon} if horizon > 1 else {}),
         }
-        if windows is not None and horizon == 1:
+        if (windows is not None and horizon == 1) or not traj.uniform:
             provenance["sampling"] = "recorded times"
         count = int(x.shape[0])
         if state_dependent is not None and options is not None:
@@ -180,7 +175,7 @@ def fit_coupling(
                     xc,
                     uc,
                     xnc,
-                    traj.dt,  # a state-dependent fit has uniform data (checked above)
+                    dt,
                     block_mask,
                     options=options,
                     width=state_dependent.width,
