@@ -36,7 +36,9 @@ def bound(
     import json
 
     from .. import workflows
+    from ..io.hdf5 import prefetch_trajectories
 
+    prefetch_trajectories(data)  # read while JAX imports
     found = workflows.bound(ref, data, max_points=max_points, seed=seed, store=store)
     digest, result = found.hash, found.values
     if json_output:

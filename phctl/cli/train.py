@@ -174,7 +174,9 @@ def train(
         if given:
             raise UsageError(f"--structure-of sets what {given[0]} would; give one or the other")
     from .. import workflows
+    from ..io.hdf5 import prefetch_trajectories
 
+    prefetch_trajectories(data)  # read while JAX imports
     architecture = workflows.Architecture(
         width=width,
         depth=depth,
