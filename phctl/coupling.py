@@ -260,10 +260,8 @@ def fit_coupling(
 
 def fit_state_coupling(
     subsystems,
-    x,
-    u,
-    xn,
-    dt,
+    data,
+    dt=None,
     block_mask: np.ndarray | None = None,
     *,
     options=None,
@@ -272,13 +270,18 @@ def fit_state_coupling(
     on_block=None,
 ):
     """Learn C_phi(x) (an MLP, skew-symmetric with zero diagonal blocks by construction)
-    by Adam on the composite one-step loss, the submodels frozen. Returns the composite.
+    by Adam on the composite's loss, the submodels frozen. Returns the composite.
 
-    ``dt`` is one step, or each transition's own (data with sample times), [B] or [B, 1].
+    ``data`` is (x, u, x') transitions of one step ``dt`` (the one-step loss), or
+    :class:`phctl.training.Windows` (the multi-step loss over each transition's own
+    step; ``dt`` unused): windows of one transition for data with sample times, of K
+    for noisy data.
     """
     from .systems.composite import StateCoupling
     from .training import TrainOptions, Windows, train
 
+    if dt is None and not isinstance(data, Windows):
+        raise ValueError("transitions need their step dt")
     options = options or TrainOptions(steps=5000)
     subsystems = tuple(subsystems)
     dims = tuple(s.state_dim for s in subsystems)
@@ -297,20 +300,7 @@ def fit_state_coupling(
     model = Composite(subsystems, np.zeros((nc, nc)), term)
     spec = jax.tree_util.tree_map(lambda _: False, model)
     spec = eqx.tree_at(lambda m: m.state_coupling, spec, replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
-    if np.ndim(dt) == 0:
-        return train(model, (x, u, xn), dt, options, trainable=spec, on_block=on_block).model
-    # Each transition its own step: windows of one transition (a two-state trajectory each),
-    # whose multi-step loss is the one-step loss over each transition's dt.
-    x, u, xn = jnp.asarray(x), jnp.asarray(u), jnp.asarray(xn)
-    count = x.shape[0]
-    windows = Windows(
-        states=jnp.stack([x, xn], axis=1),
-        controls=u[:, None],
-        steps=jnp.asarray(np.asarray(dt).reshape(count, 1), x.dtype),
-        starts=jnp.stack([jnp.arange(count), jnp.zeros(count, int)], axis=1),
-        horizon=1,
-    )
-    return train(model, windows, 0.0, options, trainable=spec, on_block=on_block).model
+    return train(model, data, 0.0 if dt is None else float(dt), options, trainable=spec, on_block=on_block).model
 
 
 def fit_gains(

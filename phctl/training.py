@@ -147,6 +147,20 @@ class Windows(eqx.Module):
     starts: jax.Array
     horizon: int = eqx.field(static=True)
 
+    @classmethod
+    def of(cls, x0, u, xs, dts) -> Windows:
+        """Windows given one by one: x0 [W, n], u [W, K, m], xs [W, K, n], dts [W, K]
+        (as ``phctl.coupling.sample_windows`` draws them), each its own trajectory."""
+        x0, u, xs, dts = (jnp.asarray(a) for a in (x0, u, xs, dts))
+        W, K = xs.shape[:2]
+        return cls(
+            states=jnp.concatenate([x0[:, None], xs], axis=1),
+            controls=u,
+            steps=dts.astype(xs.dtype),
+            starts=jnp.stack([jnp.arange(W), jnp.zeros(W, jnp.arange(W).dtype)], axis=1),
+            horizon=K,
+        )
+
     @property
     def count(self) -> int:
         return self.starts.shape[0]

@@ -18,6 +18,7 @@ from phctl.phnn import PHNNConfig
 from phctl.training import (
     Curriculum,
     TrainOptions,
+    Windows,
     horizon_stages,
     init_model,
     make_windows,
@@ -398,8 +399,9 @@ def test_a_state_dependent_term_learns_from_each_transitions_own_step():
     u = np.zeros((len(x), 2), np.float32)
     parts = [parse_subsystem(f"spring-mass-damper:m=1,k={k},b={b},law=linear") for k, b in ((1.2, 0.3), (0.8, 0.2))]
     options = TrainOptions(steps=500, learning_rate=2e-2, seed=0)
-    own = fit_state_coupling(parts, x, u, xn, dts, options=options, width=8, depth=1)
-    mean = fit_state_coupling(parts, x, u, xn, float(dts.mean()), options=options, width=8, depth=1)
+    windows = Windows.of(x, u[:, None], xn[:, None], dts[:, None])  # one transition each, its own step
+    own = fit_state_coupling(parts, windows, options=options, width=8, depth=1)
+    mean = fit_state_coupling(parts, (x, u, xn), float(dts.mean()), options=options, width=8, depth=1)
     gain = {name: np.asarray(jax.vmap(lambda s, m=m: m.coupling_at(s)[1, 3])(jnp.asarray(x))) for name, m in
             (("own", own), ("mean", mean))}  # fmt: skip
     assert np.median(np.abs(gain["own"] - 0.6)) < 0.01, np.median(gain["own"])
@@ -409,3 +411,39 @@ def test_a_state_dependent_term_learns_from_each_transitions_own_step():
     )
     err = np.linalg.norm(np.asarray(pred) - xn, axis=1).mean()
     assert err < 0.02 * np.linalg.norm(xn - x, axis=1).mean()  # under 2% of the identity predictor's
+
+
+@pytest.mark.slow  # two fits of 400 Adam steps, one on 8-step windows (8 s; the default run is near 5 min)
+def test_a_state_dependent_term_on_noisy_windows_beats_noisy_transitions():
+    """Noise of std 0.01 on scipy states of a known pair: C_phi(x) trained on 8-step windows
+    recovers the gain better than on single transitions, which the noise biases."""
+    from scipy.integrate import solve_ivp
+
+    from phctl.coupling import fit_state_coupling
+    from phctl.systems import parse_subsystem
+
+    rng = np.random.default_rng(6)
+    t = np.arange(121) * 0.05
+    clean = np.stack(
+        [
+            solve_ivp(coupled_pair, (0, t[-1]), rng.uniform(-1, 1, 4), t_eval=t, rtol=1e-11, atol=1e-12).y.T
+            for _ in range(8)
+        ]
+    )
+    states = (clean + rng.normal(scale=0.01, size=clean.shape)).astype(np.float32)
+    controls = np.zeros((8, 120, 2), np.float32)
+    steps = np.full((8, 120), 0.05, np.float32)
+    parts = [parse_subsystem(f"spring-mass-damper:m=1,k={k},b={b},law=linear") for k, b in ((1.2, 0.3), (0.8, 0.2))]
+    options = TrainOptions(steps=400, learning_rate=2e-2, seed=0)
+    x, xn = states[:, :-1].reshape(-1, 4), states[:, 1:].reshape(-1, 4)
+    single = fit_state_coupling(parts, (x, controls.reshape(-1, 2), xn), 0.05, options=options, width=8, depth=1)
+    windowed = fit_state_coupling(
+        parts, make_windows(states, controls, steps, None, 8), options=options, width=8, depth=1
+    )
+    at = jnp.asarray(clean[:, :-1].reshape(-1, 4), jnp.float32)
+    error = {
+        name: float(np.median(np.abs(np.asarray(jax.vmap(lambda s, m=m: m.coupling_at(s)[1, 3])(at)) - 0.6)))
+        for name, m in (("single", single), ("windowed", windowed))
+    }
+    assert error["windowed"] < 0.5 * error["single"], error
+    assert error["windowed"] < 0.02, error

@@ -27,7 +27,8 @@ def fit_coupling(
         int,
         typer.Option(
             help="Draw windows of K steps instead of transitions (--transitions counts windows): least squares on "
-            "every transition in them, then Gauss-Newton on the K-step rollout (for noisy data)."
+            "every transition in them, then Gauss-Newton on the K-step rollout (for noisy data); with "
+            "--state-dependent, C_phi(x) learns on the K-step loss."
         ),
     ] = 1,
     spec: Annotated[

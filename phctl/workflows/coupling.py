@@ -26,7 +26,7 @@ from ..io.systemfile import read_parts_file
 from ..precision import as_compute_dtype
 from ..report import QUIET, Reporter
 from ..systems import Composite
-from ..training import TrainOptions
+from ..training import TrainOptions, Windows, make_windows
 from .common import (
     check_data_matches,
     check_new_name,
@@ -94,15 +94,15 @@ def fit_coupling(
         out: also write the constant C here (.npy dense, .npz sparse).
         horizon: draw windows of this many steps instead of transitions (``transitions``
             counts the windows); the least-squares start uses every transition inside
-            them, and "rk4" refines C on their K-step rollout (for noisy data).
+            them, and "rk4" refines C on their K-step rollout (for noisy data). With
+            ``state_dependent``, C_phi(x) is trained on the K-step loss (over every window
+            unless ``transitions`` is given).
 
     Returns:
         A :class:`FitResult`.
     """
     if horizon < 1:
         raise InvalidInputError(f"horizon must be >= 1, got {horizon}", param="horizon")
-    if horizon > 1 and state_dependent is not None:
-        raise InvalidInputError("horizon > 1 fits a constant C; not with state_dependent", param="horizon")
     if spec is not None:
         if refs or mask is not None or chain or state_dependent is not None:
             raise InvalidInputError(
@@ -151,31 +151,35 @@ def fit_coupling(
         warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
         windows = None
         if state_dependent is not None and transitions is None:
-            x, u, xn = traj.transitions(m)
-            xc, uc, xnc = as_compute_dtype(x, u, xn, x64=wide)
-            dt = traj.dt if traj.uniform else traj.transition_steps()  # each transition's own step
+            if traj.uniform and horizon == 1:  # every transition, one step: the one-step loss
+                xc, uc, xnc = as_compute_dtype(*traj.transitions(m), x64=wide)
+                learn_from, dt = (xc, uc, xnc), traj.dt
+            else:  # every window of the horizon, each transition over its own step
+                states, controls, steps = as_compute_dtype(
+                    traj.states, traj.controls_or_zeros(m), traj.step_sizes(), x64=wide
+                )
+                learn_from = make_windows(states, controls, steps, traj.lengths, horizon)
+            count = int(learn_from[0].shape[0]) if isinstance(learn_from, tuple) else learn_from.count * horizon
         else:
             xc, uc, xnc, dt, windows = _draw(traj, m, 4 if transitions is None else transitions, horizon, seed, wide)
-            x = xc
+            learn_from = (xc, uc, xnc) if windows is None else Windows.of(*windows)
+            count = int(xc.shape[0])
         provenance = {
             "data_sha256": traj.content_hash(),
-            "transitions": int(x.shape[0]),
+            "transitions": count,
             "seed": seed,
             "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
             **({"dtype": "float64"} if wide else {}),  # the precision of the fit (float32 fits keep their hashes)
             **({"horizon": horizon} if horizon > 1 else {}),
         }
-        if (windows is not None and horizon == 1) or not traj.uniform:
+        if horizon == 1 and (windows is not None or isinstance(learn_from, Windows)):
             provenance["sampling"] = "recorded times"
-        count = int(x.shape[0])
         if state_dependent is not None and options is not None:
             with report.progress("training", options.steps) as on_block:
                 composite = fit_state_coupling(
                     models,
-                    xc,
-                    uc,
-                    xnc,
-                    dt,
+                    learn_from,
+                    dt if isinstance(learn_from, tuple) else None,
                     block_mask,
                     options=options,
                     width=state_dependent.width,
