@@ -69,7 +69,9 @@ def fit_coupling(
 ) -> None:
     """Fit the composition term (paper 5.2); stores the composite, last stdout line its hash."""
     from .. import workflows
+    from ..io.hdf5 import prefetch_trajectories
 
+    prefetch_trajectories(data)  # read while JAX imports
     term = (
         workflows.StateDependent(steps=steps, learning_rate=lr, width=width, depth=depth) if state_dependent else None
     )
