@@ -53,6 +53,10 @@ class PHNNConfig:
     dissipation_on: str = "auto"
     dissipation_diagonal: bool = False
     input_on: str = "all"
+    # State coordinates that are angles ("0" or "0,2"; "" none): every network sees their
+    # cos and sin instead, so the learned H, R and G are 2 pi-periodic in them (a pendulum
+    # that swings over the top). Left out of the stored JSON when empty.
+    periodic: str = ""
 
     def __post_init__(self):
         if self.state_dim < 1:
@@ -87,6 +91,7 @@ class PHNNConfig:
         object.__setattr__(self, "dissipation_on", _normalise_coordinates(on, self, "dissipation_on"))
         object.__setattr__(self, "input_on", _normalise_coordinates(self.input_on, self, "input_on"))
         object.__setattr__(self, "dissipation_diagonal", bool(self.dissipation_diagonal))
+        object.__setattr__(self, "periodic", _normalise_indices(self.periodic, self.state_dim, "periodic"))
 
     @property
     def positions(self) -> tuple[int, ...]:
@@ -117,8 +122,40 @@ class PHNNConfig:
         )
         return rows[keep], cols[keep]
 
+    @property
+    def angles(self) -> tuple[int, ...]:
+        """The ``periodic`` coordinates."""
+        return tuple(int(i) for i in self.periodic.split(",")) if self.periodic else ()
+
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        fields = dataclasses.asdict(self)
+        if not self.periodic:  # configs from before the field hash as they did
+            del fields["periodic"]
+        return fields
+
+
+def _normalise_indices(value: str, n: int, field: str) -> str:
+    """'' or sorted distinct state indices '0,2'."""
+    text = str(value).strip()
+    if not text:
+        return ""
+    try:
+        indices = sorted({int(i) for i in text.split(",")})
+    except ValueError:
+        raise InvalidInputError(
+            f"{field} must be state indices like '0' or '0,2', got {value!r}", param=field
+        ) from None
+    if indices[0] < 0 or indices[-1] >= n:
+        raise InvalidInputError(f"{field} index out of range for a {n}-dimensional state: {value!r}", param=field)
+    return ",".join(map(str, indices))
+
+
+def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
+    """x at ``coordinates``, each angle among them as (cos, sin): the networks' input."""
+    parts = []
+    for i in coordinates:
+        parts += [jnp.cos(x[i : i + 1]), jnp.sin(x[i : i + 1])] if i in angles else [x[i : i + 1]]
+    return jnp.concatenate(parts)
 
 
 def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
@@ -194,13 +231,14 @@ class PHNN(AbstractPortHamiltonian):
         act = _ACTIVATIONS[config.activation]
         kh, kr, kg = jax.random.split(key, 3)
 
-        def mlp(out, k, inputs=n):
+        def mlp(out, k, coordinates=tuple(range(n))):
+            inputs = len(coordinates) + sum(i in config.angles for i in coordinates)  # an angle gives cos, sin
             return eqx.nn.MLP(inputs, out, config.width, config.depth, activation=act, key=k)
 
         if config.hamiltonian == "separable":  # V(q) from hamiltonian_net, T(p) from kinetic_net
             kv, kt = jax.random.split(kh)
-            self.hamiltonian_net = mlp("scalar", kv, len(config.positions))
-            self.kinetic_net = mlp("scalar", kt, len(config.momenta))
+            self.hamiltonian_net = mlp("scalar", kv, config.positions)
+            self.kinetic_net = mlp("scalar", kt, config.momenta)
         else:
             self.hamiltonian_net, self.kinetic_net = mlp("scalar", kh), None
         entries = len(config.dissipation_entries()[0])
@@ -220,11 +258,20 @@ class PHNN(AbstractPortHamiltonian):
             J = canonical_structure(n, interleaved=config.structure == "interleaved")
         self.J = jnp.asarray(J, dtype=jnp.zeros(()).dtype)
 
+    def _inputs(self, x, coordinates=None):
+        """What a network sees of x (at ``coordinates``, default all): x itself unless some
+        coordinates are angles."""
+        angles = self.config.angles
+        if coordinates is None:
+            return x if not angles else _features(x, tuple(range(self.state_dim)), angles)
+        return x[np.asarray(coordinates)] if not angles else _features(x, coordinates, angles)
+
     def hamiltonian(self, x):
         if self.kinetic_net is None:
-            return self.hamiltonian_net(x)
-        q, p = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return self.hamiltonian_net(x[q]) + self.kinetic_net(x[p])
+            return self.hamiltonian_net(self._inputs(x))
+        return self.hamiltonian_net(self._inputs(x, self.config.positions)) + self.kinetic_net(
+            self._inputs(x, self.config.momenta)
+        )
 
     def structure(self, x):
         return jax.lax.stop_gradient(self.J)
@@ -233,7 +280,7 @@ class PHNN(AbstractPortHamiltonian):
         n = self.state_dim
         rows, cols = self.config.dissipation_entries()
         if self.dissipation_net is not None:
-            return _lower_triangular(self.dissipation_net(x), n, rows, cols)
+            return _lower_triangular(self.dissipation_net(self._inputs(x)), n, rows, cols)
         if self.dissipation_param is not None:
             return _lower_triangular(self.dissipation_param, n, rows, cols)
         return jnp.zeros((n, n), x.dtype)
@@ -245,7 +292,7 @@ class PHNN(AbstractPortHamiltonian):
     def input_matrix(self, x):
         n, m = self.state_dim, self.control_dim
         if self.input_net is not None:
-            G = self.input_net(x).reshape(n, m)
+            G = self.input_net(self._inputs(x)).reshape(n, m)
         elif self.input_param is not None:
             G = self.input_param
         else:

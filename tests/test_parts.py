@@ -168,3 +168,64 @@ def test_train_structure_of_takes_the_kinds_form(cli, tmp_path):
     code, _, err = cli("train", "--data", data, "--structure-of", spec, "--structure", "canonical")
     assert code == 2
     assert "--structure-of sets what --structure would" in err
+
+
+def test_angles_make_every_network_periodic_in_them(x64):
+    import jax
+
+    from phctl.phnn import PHNN, PHNNConfig
+
+    rng = np.random.default_rng(3)
+    for config in (
+        PHNNConfig(2, 1, periodic="0", hamiltonian="separable", dissipation_on="1", input="mlp"),
+        PHNNConfig(4, 2, periodic="2,0", input="mlp"),
+    ):
+        model = PHNN(config, key=jax.random.PRNGKey(0))
+        x = jnp.asarray(rng.normal(size=config.state_dim))
+        for turns in (1, -3):
+            shift = jnp.zeros(config.state_dim).at[jnp.asarray(config.angles)].set(2 * np.pi * turns)
+            for f in (model.hamiltonian, model.grad_hamiltonian, model.dissipation, model.input_matrix):
+                np.testing.assert_allclose(f(x + shift), f(x), rtol=0, atol=1e-12)
+        other = next(i for i in range(config.state_dim) if i not in config.angles)
+        assert abs(float(model.hamiltonian(x.at[other].add(2 * np.pi)) - model.hamiltonian(x))) > 1e-6
+    assert "periodic" not in PHNNConfig(2, 1).to_json()  # configs from before keep their JSON and hashes
+    assert PHNNConfig(4, 2, periodic=" 2, 0").to_json()["periodic"] == "0,2"
+    with pytest.raises(InvalidInputError, match="out of range"):
+        PHNNConfig(2, 1, periodic="2")
+    with pytest.raises(InvalidInputError, match="state indices"):
+        PHNNConfig(2, 1, periodic="theta")
+    assert parse_subsystem(SPECS["pendulum"]).training_form()["periodic"] == "0"
+    assert "periodic" not in parse_subsystem(SPECS["dc-motor"]).training_form()
+
+
+def test_a_pendulum_is_trained_periodic_in_its_angle(cli, tmp_path):
+    from phctl.io.models import load_model
+    from phctl.io.store import Store
+
+    data, store = tmp_path / "arm.h5", tmp_path / "store"
+    assert (
+        cli("simulate", data, "-s", SPECS["pendulum"], "--trajectories", "4", "--steps", "50", "--control", "sine")[0]
+        == 0
+    )
+    code, out, err = cli(
+        "train", "--data", data, "--structure-of", SPECS["pendulum"], "--steps", "50", "--store", store, "-q"
+    )
+    assert code == 0, err
+    digest = out.split()[-1]
+    header = json.loads(cli("store", "show", digest, "--store", store)[1])
+    assert header["config"]["periodic"] == "0"
+    model = load_model(Store(store), digest)
+    x = jnp.asarray([0.4, -0.2], jnp.float32)
+    np.testing.assert_allclose(
+        model.grad_hamiltonian(x + jnp.asarray([2 * np.pi, 0])), model.grad_hamiltonian(x), atol=1e-5
+    )
+    code, _, err = cli(
+        "train", "--data", data, "--structure-of", SPECS["pendulum"], "--periodic", "0", "--store", store
+    )
+    assert code == 2
+    assert "--structure-of sets what --periodic would" in err
+    code, _, err = cli("train", "--data", data, "--periodic", "2", "--store", tmp_path / "other")
+    assert code == 3
+    assert "periodic index out of range for a 2-dimensional state" in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "other").exists() or not any((tmp_path / "other" / "objects").rglob("*"))

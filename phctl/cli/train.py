@@ -102,6 +102,13 @@ def train(
         str | None,
         typer.Option(help="Coordinates G's inputs act on: all, momenta or state indices like 1,3. [default: all]"),
     ] = None,
+    periodic: Annotated[
+        str | None,
+        typer.Option(
+            help="State coordinates that are angles (0-based indices like 0 or 0,2): the networks see their cos "
+            "and sin, so the learned H, R and G are 2 pi-periodic in them. [default: none]"
+        ),
+    ] = None,
     structure_of: Annotated[
         str | None,
         typer.Option(
@@ -166,6 +173,7 @@ def train(
                 ("--dissipation-on", dissipation_on),
                 ("--hamiltonian", hamiltonian),
                 ("--input-on", input_on),
+                ("--periodic", periodic),
             )
             if value is not None
         ]
@@ -188,6 +196,7 @@ def train(
         dissipation_on="auto" if dissipation_on is None else dissipation_on,
         dissipation_diagonal=dissipation_diagonal,
         input_on="all" if input_on is None else input_on,
+        periodic="" if periodic is None else periodic,
     )
     if (keep is Keep.best or patience) and not val_fraction:
         raise UsageError(f"{'--keep best' if keep is Keep.best else '--patience'} needs --val-fraction")

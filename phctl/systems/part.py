@@ -68,6 +68,7 @@ class AbstractPart(AbstractPortHamiltonian):
         dissipative: the coordinates R can be non-zero on (indices).
         diagonal_dissipation: whether R is diagonal (each coordinate's losses separate).
         separable: whether H is V(first half) + T(second half).
+        angles: the coordinates that are angles (H, R and G are 2 pi-periodic in them).
     """
 
     kind: ClassVar[str]
@@ -79,6 +80,7 @@ class AbstractPart(AbstractPortHamiltonian):
     dissipative: ClassVar[tuple[int, ...]]
     diagonal_dissipation: ClassVar[bool] = True
     separable: ClassVar[bool] = True
+    angles: ClassVar[tuple[int, ...]] = ()
 
     @property
     def state_dim(self) -> int:
@@ -132,14 +134,21 @@ class AbstractPart(AbstractPortHamiltonian):
         """The PHNN options that give a learned model of this kind its J and an identifiable energy.
 
         Returns ``Architecture`` fields: ``dissipation_on``, ``dissipation_diagonal``,
-        ``hamiltonian`` and ``input_on``; the J to train with is :meth:`structure_matrix`.
+        ``hamiltonian``, ``input_on`` and, for a kind with angles, ``periodic``; the J to
+        train with is :meth:`structure_matrix`.
         """
         n = self.state_dim
+        periodic = {"periodic": ",".join(map(str, self.angles))} if self.angles else {}
         if not self.dissipative:  # a lossless kind: no R to learn
-            return {"dissipation": "none", "hamiltonian": "separable" if self.separable and n % 2 == 0 else "general"}
+            return {
+                "dissipation": "none",
+                "hamiltonian": "separable" if self.separable and n % 2 == 0 else "general",
+                **periodic,
+            }
         return {
             "dissipation_on": ",".join(map(str, self.dissipative)),
             "dissipation_diagonal": self.diagonal_dissipation,
             "hamiltonian": "separable" if self.separable and n % 2 == 0 else "general",
             "input_on": ",".join(map(str, sorted(set(self.actuated)))) if self.inputs else "all",
+            **periodic,
         }

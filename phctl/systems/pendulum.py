@@ -31,6 +31,7 @@ class Pendulum(AbstractPart):
     actuated: ClassVar[tuple[int, ...]] = (1,)
     interconnection: ClassVar[tuple[tuple[float, ...], ...]] = ((0.0, 1.0), (-1.0, 0.0))
     dissipative: ClassVar[tuple[int, ...]] = (1,)
+    angles: ClassVar[tuple[int, ...]] = (0,)  # theta: it may swing over the top
 
     def hamiltonian(self, x):
         theta, p = x[0], x[1]

@@ -60,6 +60,7 @@ class Architecture:
     dissipation_on: str = "auto"
     dissipation_diagonal: bool = False
     input_on: str = "all"
+    periodic: str = ""
 
     def config(self, state_dim: int, control_dim: int, *, custom_structure: bool = False) -> PHNNConfig:
         fields = dataclasses.asdict(self)
