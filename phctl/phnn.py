@@ -134,20 +134,24 @@ class PHNNConfig:
         return fields
 
 
+def _state_indices(value, n: int, field: str, forms: str, param: str | None = None) -> list[int]:
+    """The sorted distinct 0-based state indices in ``value`` ('1,3'); ``forms`` says what may be given."""
+    try:
+        indices = sorted({int(i) for i in str(value).split(",")})
+    except ValueError:
+        raise InvalidInputError(f"{field} must be {forms} like '1,3', got {value!r}", param=param) from None
+    if not indices or indices[0] < 0 or indices[-1] >= n:
+        raise InvalidInputError(
+            f"{field} indices must lie in 0..{n - 1} (the state dimension is {n}), got {value!r}", param=param
+        )
+    return indices
+
+
 def _normalise_indices(value: str, n: int, field: str) -> str:
     """'' or sorted distinct state indices '0,2'."""
-    text = str(value).strip()
-    if not text:
+    if not str(value).strip():
         return ""
-    try:
-        indices = sorted({int(i) for i in text.split(",")})
-    except ValueError:
-        raise InvalidInputError(
-            f"{field} must be state indices like '0' or '0,2', got {value!r}", param=field
-        ) from None
-    if indices[0] < 0 or indices[-1] >= n:
-        raise InvalidInputError(f"{field} index out of range for a {n}-dimensional state: {value!r}", param=field)
-    return ",".join(map(str, indices))
+    return ",".join(map(str, _state_indices(value, n, field, "0-based state indices", param=field)))
 
 
 def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
@@ -171,14 +175,7 @@ def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
                 "with a J from a file give 'all' or state indices like '1,3'"
             )
         return text
-    try:
-        indices = sorted({int(i) for i in text.split(",")})
-    except ValueError:
-        raise InvalidInputError(
-            f"{field} must be momenta, all or 0-based state indices like '1,3', got {value!r}"
-        ) from None
-    if not indices or indices[0] < 0 or indices[-1] >= n:
-        raise InvalidInputError(f"{field} indices must lie in 0..{n - 1} (the state dimension is {n}), got {value!r}")
+    indices = _state_indices(value, n, field, "momenta, all or 0-based state indices")
     if len(indices) == n:
         return "all"
     if pairs and tuple(indices) == config.momenta:

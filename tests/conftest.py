@@ -34,6 +34,20 @@ def run_cli(*args, cwd=None):
 
 
 @pytest.fixture
+def on_two_cpu_devices():
+    """Run Python code in a fresh process with two CPU devices; the JSON of its last stdout line."""
+    import json
+
+    def run(code: str) -> dict:
+        env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+        assert p.returncode == 0, p.stderr
+        return json.loads(p.stdout.strip().splitlines()[-1])
+
+    return run
+
+
+@pytest.fixture
 def cli(capsys):
     """phctl in-process (fast): returns (exit code, stdout, stderr)."""
     from phctl.cli import main

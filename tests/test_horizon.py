@@ -356,16 +356,10 @@ print(json.dumps({{"devices": len(jax.devices()), "diff": diff, "same": same,
 
 
 @pytest.mark.slow  # a fresh process with two CPU devices
-def test_windows_on_two_devices():
+def test_windows_on_two_devices(on_two_cpu_devices):
     import os
-    import subprocess
-    import sys
 
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    code = WINDOWS_ON_TWO_DEVICES.format(tests=os.path.dirname(__file__))
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    assert p.returncode == 0, p.stderr
-    result = json.loads(p.stdout.strip().splitlines()[-1])
+    result = on_two_cpu_devices(WINDOWS_ON_TWO_DEVICES.format(tests=os.path.dirname(__file__)))
     assert result["devices"] == 2
     assert result["diff"] < 1e-5  # one model's windows split over devices: float32 rounding of the batch mean
     assert result["same"] == [True, True]  # members shared out over devices keep their single-run bits

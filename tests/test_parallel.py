@@ -106,12 +106,8 @@ SHARDED = textwrap.dedent("""
 
 
 @pytest.mark.slow  # 24 s; test_cli_rollout_sharded_over_two_devices shares out rollouts in the default run
-def test_sharded_runs_equal_unsharded_on_two_cpu_devices():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    code = SHARDED.format(tests=os.path.dirname(__file__))
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    assert p.returncode == 0, p.stderr
-    result = json.loads(p.stdout.strip().splitlines()[-1])
+def test_sharded_runs_equal_unsharded_on_two_cpu_devices(on_two_cpu_devices):
+    result = on_two_cpu_devices(SHARDED.format(tests=os.path.dirname(__file__)))
     assert result["devices"] == 2
     assert result["padded"] == 4
     assert result["max_param_diff"] < 1e-5  # data parallel: equal up to float32 rounding of the batch mean
