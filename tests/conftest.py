@@ -27,6 +27,30 @@ def x64():
         yield
 
 
+def rounding(dtype, scale=1.0, terms=1) -> float:
+    """How far rounding moves a quantity that is zero in exact arithmetic (a power violation, a
+    skew residual, a difference of two programs' results): the gamma_n bound of a sum of ``terms``
+    products whose absolute values add up to ``scale``, 2 * terms * eps(dtype) * scale. Compare
+    such quantities absolutely against this: a tolerance relative to the quantity itself fails
+    whenever rounding lands on the other side of zero."""
+    return 2.0 * terms * float(np.finfo(dtype).eps) * float(scale)
+
+
+def power_rounding(model, x, u) -> float:
+    """rounding() for model.power_violation(x, u) = h . f - y . u, in x's dtype, at the size of
+    the products it sums (h = grad H(x), f the vector field, y the output)."""
+    h, f, y = model.grad_hamiltonian(x), model.vector_field(x, u), model.output(x)
+    magnitude = np.sum(np.abs(np.asarray(h) * np.asarray(f))) + np.sum(np.abs(np.asarray(y) * np.asarray(u)))
+    return rounding(np.asarray(x).dtype, magnitude, terms=len(h) + len(u))
+
+
+def cli_power_rounding(metrics: dict, terms: int, dtype=np.float32) -> float:
+    """rounding() for a ``phctl rollout --json`` max power violation, which has no model at hand:
+    ``terms`` (n + m) products of the size of the squared state norm (h and f are about as large
+    as x for the O(1) parameters the tests use)."""
+    return rounding(dtype, max(1.0, metrics["mean_state_norm"]) ** 2, terms=terms)
+
+
 def run_cli(*args, cwd=None):
     """phctl as a user runs it: a real process. Returns (exit code, stdout, stderr)."""
     p = subprocess.run([sys.executable, "-m", "phctl", *map(str, args)], capture_output=True, text=True, cwd=cwd)

@@ -51,6 +51,7 @@ def test_true_parts_and_true_c_give_zero(x64):
     true, same = Composite(subs, C), Composite([SpringMassDamper(s.mass, s.stiffness, s.damping) for s in subs], C)
     x, u = rng.uniform(-1, 1, (200, 6)), rng.uniform(-1, 1, (200, 3))
     r = composite_error_bound(true, same, x, u)
+    # The same parts computed the same way: every term is exactly 0, or float64 rounding of O(1) terms.
     for key in ("measured_error", "bound", "bound_paper_form", "pointwise_bound_max"):
         assert r[key] < 1e-12, key
     assert np.max(r["eps"]) < 1e-12

@@ -6,7 +6,7 @@ import os
 import h5py
 import numpy as np
 import pytest
-from conftest import S1, S2, run_cli
+from conftest import S1, S2, cli_power_rounding, run_cli
 
 
 def snapshot(*dirs):
@@ -102,7 +102,7 @@ def test_pipeline_end_to_end(cli, tmp_path):
     assert metrics["model"] == hc
     for key in ("one_step_error", "rollout_error", "max_power_violation"):
         assert np.isfinite(metrics[key])
-    assert metrics["max_power_violation"] <= 1e-5
+    assert metrics["max_power_violation"] <= cli_power_rounding(metrics, terms=4 + 2)  # the pair: zero, rounded
     with h5py.File(tmp_path / "pred.h5") as f:
         assert f["states"].shape == (3, 41, 4)
         assert f["controls"].shape == (3, 40, 2)
@@ -390,7 +390,8 @@ def test_minimal_file_without_controls(cli, tmp_path):
     digest = out.strip().splitlines()[-1]
     code, out, err = cli("rollout", digest[:6], "--data", tmp_path / "plain.h5", "--store", store, "--json")
     assert code == 0, err
-    assert json.loads(out)["max_power_violation"] <= 1e-6
+    metrics = json.loads(out)
+    assert metrics["max_power_violation"] <= cli_power_rounding(metrics, terms=2)  # 2 states, no input: zero, rounded
 
 
 def test_help_does_not_import_jax():

@@ -47,7 +47,7 @@ def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers)
             )
         )
     gc_runs = 0
-    while any(p.poll() is None for p in procs):
+    while gc_runs == 0 or any(p.poll() is None for p in procs):  # at least one gc, however fast the writers
         r = subprocess.run([sys.executable, "-m", "phctl", "store", "gc", "--store", str(store)], capture_output=True)
         assert r.returncode == 0
         gc_runs += 1

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import power_rounding, rounding
 from reference_systems import Part, dataset, simulate, write_h5
 
 from phctl.errors import InvalidInputError
@@ -139,13 +140,13 @@ def test_model_obeys_its_patterns_exactly(x64, kw):
         R = np.asarray(model.dissipation(x))
         assert np.all(R[~r_pattern] == 0)
         assert np.allclose(R, R.T, atol=0)
-        assert np.linalg.eigvalsh(R).min() >= -1e-12
+        assert np.linalg.eigvalsh(R).min() >= -rounding(np.float64, np.abs(R).sum(), terms=len(R))  # eigvalsh's own
         Q = np.asarray(jax.hessian(model.hamiltonian)(x))
         assert np.all(Q[~q_pattern] == 0)
         G = np.asarray(model.input_matrix(x))
         assert np.all(G[~g_rows] == 0)
         assert np.all(G[g_rows] != 0)
-        assert float(model.power_violation(x, jnp.ones(2))) <= 1e-12
+        assert float(model.power_violation(x, jnp.ones(2))) <= power_rounding(model, x, jnp.ones(2))  # zero, rounded
 
 
 def test_stored_objects_without_the_new_fields_load_as_full_r(tmp_path):

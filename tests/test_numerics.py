@@ -83,7 +83,7 @@ def test_phnn_is_passive(input_kind):
             v = np.asarray(jax.vmap(model.power_violation)(x, u))
             h = np.asarray(jax.vmap(model.grad_hamiltonian)(x))
             scale = np.max(np.abs(h)) ** 2 + 1
-            assert v.max() <= 1e-12 * scale
+            assert v.max() <= 1e-12 * scale  # float64: about 4,500 ulps of the products h f and y u it sums
 
 
 def test_g_starts_at_zero_and_j_is_canonical():

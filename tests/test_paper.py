@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import S1, S2
+from conftest import S1, S2, cli_power_rounding
 
 
 @pytest.mark.slow  # the paper's acceptance checks end to end, 60-90 s; examples/paper_experiment.sh runs them too
@@ -56,12 +56,16 @@ def test_paper_setup(cli, tmp_path):
         assert code == 0, err
         return json.loads(out)
 
-    for ref, data, limit in (("sub1", "s1_test", 0.02), ("sub2", "s2_test", 0.02), ("known", "c_test", 0.05)):
+    for ref, data, limit, terms in (
+        ("sub1", "s1_test", 0.02, 3),
+        ("sub2", "s2_test", 0.02, 3),
+        ("known", "c_test", 0.05, 6),
+    ):
         m = metrics(ref, data)
         assert m["one_step_error"] < limit * m["identity_one_step_error"], (ref, m)
         # Passive up to float32 rounding: where the learned R is ~0 (R on the momenta only, cubic
-        # damping near p = 0) grad H . f - y . u rounds to +-1 ulp of grad H . f.
-        assert m["max_power_violation"] <= 1e-6
+        # damping near p = 0) grad H . f - y . u is rounding around 0, of either sign.
+        assert m["max_power_violation"] <= cli_power_rounding(m, terms), ref
     m = metrics("chain", "chain")
     assert m["one_step_error"] < 0.05 * m["identity_one_step_error"]
     assert m["rollout_error"] < 0.10 * m["mean_state_norm"]
@@ -112,4 +116,4 @@ def test_paper_setup(cli, tmp_path):
     state, lstsq = metrics("state", "c_test"), metrics("lstsq", "c_test")
     assert state["one_step_error"] <= 3 * lstsq["one_step_error"], (state, lstsq)
     assert state["one_step_error"] <= 0.01 * state["identity_one_step_error"], state
-    assert state["max_power_violation"] <= 1e-6
+    assert state["max_power_violation"] <= cli_power_rounding(state, terms=4 + 2)  # the pair: zero, rounded

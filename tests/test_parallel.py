@@ -242,7 +242,7 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
 
 def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
     import h5py
-    from conftest import run_cli
+    from conftest import cli_power_rounding, run_cli
 
     common = ("rollout", "m1", "--data", small_data["dir"] / "s1.h5", "--store", small_data["store"], "--json")
     code, out, _ = cli(*common, "--out", tmp_path / "one.h5")
@@ -251,11 +251,17 @@ def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
     code, out, err = run_cli(*common, "--out", tmp_path / "two.h5", "--devices", "2")  # 8 trajectories, 2 devices
     assert code == 0, err
     sharded = json.loads(out)
+    # The states may differ by float32 rounding (XLA may compile a device's share of the batch
+    # differently): up to 1e-6 (1 + |x|), as checked below. The errors are means of norms of state
+    # differences, so by the triangle inequality they move no further than the states do.
+    state_tol = 1e-6 * (1 + plain["mean_state_norm"])
     for key, value in plain.items():
-        if isinstance(value, float):
-            assert abs(sharded[key] - value) <= 1e-6 * max(abs(value), 1e-12), key
+        if key == "max_power_violation":
+            # Zero up to rounding (2-D model, 1 input): each run's value is within the bound of 0.
+            assert abs(sharded[key] - value) <= 2 * cli_power_rounding(plain, terms=3), key
+        elif isinstance(value, float):
+            assert abs(sharded[key] - value) <= state_tol, key
     with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "two.h5") as b:
-        # Equal up to float32 rounding: XLA may compile a device's share of the batch differently.
         np.testing.assert_allclose(a["states"][...], b["states"][...], rtol=1e-6, atol=1e-6)
 
 

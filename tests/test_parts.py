@@ -7,6 +7,7 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import power_rounding, rounding
 from scipy.integrate import solve_ivp
 
 from phctl.errors import InvalidInputError
@@ -57,8 +58,8 @@ def test_structure_is_port_hamiltonian_and_equations_are_the_physics(spec, x64):
         J, R = np.asarray(part.structure(x)), np.asarray(part.dissipation(x))
         np.testing.assert_array_equal(J, -J.T)
         np.testing.assert_array_equal(R, R.T)
-        assert np.linalg.eigvalsh(R).min() >= 0
-        assert float(part.power_violation(x, u)) <= 1e-15
+        assert np.linalg.eigvalsh(R).min() >= -rounding(np.float64, np.abs(R).sum(), terms=len(R))  # eigvalsh's own
+        assert float(part.power_violation(x, u)) <= power_rounding(part, x, u)  # -h R h <= 0, up to rounding
         np.testing.assert_allclose(
             part.vector_field(x, u), by_hand(spec)(np.asarray(x), np.asarray(u)), rtol=1e-12, atol=1e-14
         )

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import cli_power_rounding
 
 from phctl.integrate import rollout
 from phctl.metrics import _chunked, _flat_transitions, evaluate, identity_one_step_error, one_step_predictions
@@ -175,4 +176,5 @@ def test_a_thousand_named_parts_compose_and_roll_out(cli, tmp_path):
     assert len(result["coordinates"]) == 1500
     assert result["coordinates"][:3] == ["d0.dq", "d0.p", "s0.dq"]
     assert np.isfinite(result["one_step_error"])
-    assert result["max_power_violation"] <= 1e-4  # passive by construction, known parts included
+    # Passive by construction, known parts included: zero up to the rounding of n + m <= 2n products.
+    assert result["max_power_violation"] <= cli_power_rounding(result, terms=2 * len(result["coordinates"]))

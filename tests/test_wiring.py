@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import cli_power_rounding, power_rounding
 
 from phctl.coupling import fit_gains
 from phctl.errors import InvalidInputError
@@ -53,7 +54,7 @@ def test_a_composite_of_known_and_learned_parts_is_passive(x64):
     rng = np.random.default_rng(0)
     for _ in range(20):
         x, u = jnp.asarray(rng.normal(size=5)), jnp.asarray(rng.normal(size=2))
-        assert float(composite.power_violation(x, u)) <= 1e-12
+        assert float(composite.power_violation(x, u)) <= power_rounding(composite, x, u)  # -h R h <= 0, rounded
 
 
 @pytest.mark.parametrize("method", ["rk4", "euler"])
@@ -202,7 +203,7 @@ def test_learned_parts_with_a_fitted_gain(cli, tmp_path):
     assert abs(gain + 1) < 0.05
     m = json.loads(cli("rollout", "fitted", "--data", data, "--json", "--store", store)[1])
     assert m["one_step_error"] < 0.05 * m["identity_one_step_error"]
-    assert m["max_power_violation"] <= 1e-6
+    assert m["max_power_violation"] <= cli_power_rounding(m, terms=5 + 2)  # 5 states, 2 inputs: zero, rounded
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import rounding
 
 from phctl.cli import main
 from phctl.io.models import decode, encode_composite, load_model
@@ -123,9 +124,13 @@ def test_mixed_composite_and_rollout_x64_of_a_float32_model(x64_store, capsys):
     runs = []
     for flags in ((), ("--x64",)):
         assert _run("rollout", "m1", "--data", d / "s1.h5", "--store", store, "--json", *flags) == 0
-        runs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["one_step_error"])
+        m1 = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        runs.append(m1["one_step_error"])
+    scale = m1["mean_state_norm"]
     assert runs[0] != runs[1]
-    assert abs(runs[0] - runs[1]) < 1e-5 * runs[0] + 1e-7
+    # Each predicted state moves by float32 rounding of the network's sums (64 terms of |x| at most):
+    # the mean error of the predictions moves no further.
+    assert abs(runs[0] - runs[1]) < rounding(np.float32, 1 + scale, terms=64)
     assert (
         _run(
             "simulate",
