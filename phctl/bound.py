@@ -155,7 +155,7 @@ def pointwise_terms(true: Composite, learned: Composite, x, u) -> dict[str, np.n
         )
     with jax.enable_x64(True):
         out = _pointwise_jit(
-            to_float64(true), to_float64(learned), jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64)
+            to_float64(true), to_float64(learned), np.asarray(x, np.float64), np.asarray(u, np.float64)
         )
         out = {key: np.asarray(v, np.float64) for key, v in out.items()}
     out["bound"], out["bound_paper_form"] = combine_terms(out["eps"], out["eta"], out["gamma"], out["sigma"])

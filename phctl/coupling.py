@@ -59,6 +59,13 @@ def _gradients_and_drift(uncoupled: Composite, x, u):
     return h, drift
 
 
+@eqx.filter_jit
+def _gradients_drift_and_known(uncoupled: Composite, fixed: Composite, x, u):
+    """``_gradients_and_drift`` and the known coupling's term C_known h, in one program."""
+    h, drift = _gradients_and_drift(uncoupled, x, u)
+    return h, drift, jax.vmap(fixed.apply_coupling)(h)
+
+
 def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None) -> np.ndarray:
     """Least-squares C (float64, exactly skew-symmetric) from transitions x, u -> xn (dt: one, or [N, 1])."""
     subsystems = tuple(subsystems)
@@ -76,7 +83,7 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
             param=("transitions", "mask", "chain"),
         )
     uncoupled = Composite(subsystems, np.zeros((nc, nc)))
-    h, drift = _gradients_and_drift(uncoupled, jnp.asarray(x), jnp.asarray(u))
+    h, drift = _gradients_and_drift(uncoupled, *jax.device_put((x, u)))
     h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
     target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift
     A = np.zeros((N, nc, len(entries)))
@@ -169,23 +176,37 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
     return unflatten(jnp.linalg.lstsq(jax.jacfwd(r)(flat), -r(flat))[0])
 
 
-def _converged(delta, c) -> bool:
+def _converged(delta: np.ndarray, c: np.ndarray) -> bool:
     """A Gauss-Newton step below 10 ulp of the largest unknown (or of 1): nothing left to gain."""
-    eps = float(jnp.finfo(c.dtype).eps)
-    return float(jnp.max(jnp.abs(delta))) <= 10 * eps * max(1.0, float(jnp.max(jnp.abs(c))))
+    eps = float(np.finfo(c.dtype).eps)
+    return float(np.max(np.abs(delta))) <= 10 * eps * max(1.0, float(np.max(np.abs(c))))
+
+
+def _gauss_newton(step, unknowns: tuple, iterations: int) -> tuple:
+    """Gauss-Newton from ``unknowns`` (a tuple of arrays; the first one is C's free values):
+    ``step(*unknowns)``, one compiled program, gives their updates, until the update of the
+    first is below 10 ulp (``_converged``). The sums and the test run on the host, in the
+    unknowns' dtype: IEEE additions, the bits XLA's would give, without a program of their own."""
+    unknowns = tuple(np.asarray(v) for v in unknowns)
+    for _ in range(iterations):
+        deltas = tuple(np.asarray(d) for d in step(*unknowns))
+        unknowns = tuple(v + d for v, d in zip(unknowns, deltas))
+        if _converged(deltas[0], unknowns[0]):
+            break
+    return unknowns
 
 
 def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations: int = 8):
     """Gauss-Newton from the free values ``c`` on the K-step residual of ``windows``."""
-    x0, u, xs, dts = (jnp.asarray(w) for w in windows)
+    x0, u, xs = jax.device_put(tuple(windows[:3]))  # transfers: jnp.asarray would compile a program per shape
     dtype = x0.dtype
-    c, fixed, nodes = jnp.asarray(c, dtype), jnp.asarray(fixed, dtype), x0
+    fixed, dts = np.asarray(fixed, dtype), np.asarray(windows[3], dtype)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
-    for _ in range(iterations):
-        dc, dx = _window_step(subsystems, c, nodes, fixed, x0, u, xs, jnp.asarray(dts, dtype), entries=entries)
-        c, nodes = c + dc, nodes + dx
-        if _converged(dc, c):
-            break
+
+    def step(c, nodes):
+        return _window_step(subsystems, c, nodes, fixed, x0, u, xs, dts, entries=entries)
+
+    c, _ = _gauss_newton(step, (np.asarray(c, dtype), np.asarray(x0)), iterations)
     return np.asarray(c, np.float64)
 
 
@@ -205,15 +226,15 @@ def refine_coupling_rk4(
         return np.asarray(C0)
     a = np.array([e[0] for e in entries])
     b = np.array([e[1] for e in entries])
-    x, u, xn = jnp.asarray(x), jnp.asarray(u), jnp.asarray(xn)
+    x, u, xn = jax.device_put((x, u, xn))  # transfers: jnp.asarray would compile a program per shape
     dtype = x.dtype
-    c = jnp.asarray(np.asarray(C0)[a, b], dtype)
+    step_size = np.asarray(dt, dtype)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), sum(dims))
-    for _ in range(iterations):
-        delta = _gauss_newton_step(subsystems, c, x, u, xn, jnp.asarray(dt, dtype), entries=entries)
-        c = c + delta
-        if _converged(delta, c):
-            break
+
+    def step(c):
+        return (_gauss_newton_step(subsystems, c, x, u, xn, step_size, entries=entries),)
+
+    (c,) = _gauss_newton(step, (np.asarray(C0)[a, b].astype(dtype),), iterations)
     C = np.zeros(np.shape(C0))
     C[a, b], C[b, a] = np.asarray(c, np.float64), -np.asarray(c, np.float64)
     return C
@@ -329,9 +350,10 @@ def fit_gains(
         return np.zeros(0)
     nc = sum(s.state_dim for s in subsystems)
     fixed = Composite(subsystems, base)
-    h, drift = _gradients_and_drift(Composite(subsystems, np.zeros((nc, nc))), jnp.asarray(x), jnp.asarray(u))
-    h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
-    known = np.asarray(jax.vmap(fixed.apply_coupling)(jnp.asarray(h, jnp.asarray(x).dtype)), np.float64)
+    h, drift, known = _gradients_drift_and_known(
+        Composite(subsystems, np.zeros((nc, nc))), fixed, *jax.device_put((x, u))
+    )
+    h, drift, known = np.asarray(h, np.float64), np.asarray(drift, np.float64), np.asarray(known, np.float64)
     target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift - known
     N = h.shape[0]
     A = np.zeros((N, nc, len(unknown)))
@@ -348,7 +370,7 @@ def fit_gains(
         )
     if method == "euler":
         return g
-    x, u, xn = jnp.asarray(x), jnp.asarray(u), jnp.asarray(xn)
+    x, u, xn = jax.device_put((x, u, xn))  # transfers: jnp.asarray would compile a program per shape
     dtype = x.dtype
     rows = np.asarray(base.rows)
     cols = np.asarray(base.cols)
@@ -359,13 +381,12 @@ def fit_gains(
     if windows is not None:
         return _refine_on_windows(subsystems, g, fv, windows, a, b, nc)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
-    c = jnp.asarray(g, dtype)
-    fixed_vals = jnp.asarray(fv, dtype)
-    for _ in range(8):
-        delta = _gain_step(subsystems, c, fixed_vals, x, u, xn, jnp.asarray(dt, dtype), entries=entries)
-        c = c + delta
-        if _converged(delta, c):
-            break
+    fixed_vals, dt = np.asarray(fv, dtype), np.asarray(dt, dtype)
+
+    def step(c):
+        return (_gain_step(subsystems, c, fixed_vals, x, u, xn, dt, entries=entries),)
+
+    (c,) = _gauss_newton(step, (np.asarray(g, dtype),), 8)
     return np.asarray(c, np.float64)
 
 

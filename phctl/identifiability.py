@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import equinox as eqx
+import jax
 import numpy as np
 
 # Relative singular values below this count as zero (the structural null directions come
@@ -119,20 +121,33 @@ def patterns(config) -> tuple[np.ndarray, np.ndarray]:
     return r, q
 
 
-def linearisation(model, states: np.ndarray, max_points: int = 2000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(J, mean R, mean Hessian of H) of ``model`` over up to ``max_points`` of ``states`` (any leading shape)."""
-    import jax
-    import jax.numpy as jnp
-
-    x = np.asarray(states).reshape(-1, model.state_dim)
+def linearisation_points(states: np.ndarray, state_dim: int, max_points: int = 2000) -> np.ndarray:
+    """Up to ``max_points`` finite states of ``states`` (any leading shape), evenly spaced:
+    deterministic, and spread over every trajectory."""
+    x = np.asarray(states).reshape(-1, state_dim)
     x = x[np.isfinite(x).all(axis=1)]
-    if len(x) > max_points:  # evenly spaced: deterministic, and spread over every trajectory
+    if len(x) > max_points:
         x = x[np.linspace(0, len(x) - 1, max_points).round().astype(int)]
-    xs = jnp.asarray(x, model.J.dtype)
+    return x
+
+
+@eqx.filter_jit
+def linear_samples(model, xs):
+    """(J, R at each of ``xs``, the Hessian of H at each), in one compiled program."""
     R = jax.vmap(model.dissipation)(xs)
     Q = jax.vmap(jax.hessian(model.hamiltonian))(xs)
-    J = model.structure(xs[0])
-    return (np.asarray(J, np.float64), np.asarray(R, np.float64).mean(0), np.asarray(Q, np.float64).mean(0))
+    return model.structure(xs[0]), R, Q
+
+
+def linearisation(model, states: np.ndarray, max_points: int = 2000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(J, mean R, mean Hessian of H) of ``model`` over up to ``max_points`` of ``states`` (any leading shape)."""
+    xs = linearisation_points(states, model.state_dim, max_points).astype(model.J.dtype)
+    return mean_linearisation(*linear_samples(model, xs))
+
+
+def mean_linearisation(J, R, Q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``linear_samples``' answer as (J, mean R, mean Hessian), averaged in float64."""
+    return np.asarray(J, np.float64), np.asarray(R, np.float64).mean(0), np.asarray(Q, np.float64).mean(0)
 
 
 def check_model(model, states: np.ndarray) -> tuple[Identifiability, dict[str, object] | None]:
@@ -143,8 +158,11 @@ def check_model(model, states: np.ndarray) -> tuple[Identifiability, dict[str, o
         same R and Hessian, as config field values, or None if none of those helps or
         none is needed).
     """
-    config = model.config
-    J, R, Q = linearisation(model, states)
+    return check_linearisation(model.config, *linearisation(model, states))
+
+
+def check_linearisation(config, J, R, Q) -> tuple[Identifiability, dict[str, object] | None]:
+    """``check_model`` for a config at a given (J, mean R, mean Hessian)."""
     result = free_directions(J, R, Q, *patterns(config))
     if result.identifiable:
         return result, None

@@ -56,7 +56,9 @@ def replicated(mesh: Mesh, tree):
 def gathered(mesh: Mesh | None, tree):
     """``tree`` with every array whole on every device, so that each process can read it
     (in a multi-process run a sharded array has parts on other hosts)."""
-    return tree if mesh is None else _gather(mesh)(tree)
+    if mesh is None or jax.process_count() == 1:  # every part is on this host, where np.asarray reads it whole
+        return tree
+    return _gather(mesh)(tree)
 
 
 @functools.cache

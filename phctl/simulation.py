@@ -46,6 +46,7 @@ def cast_floats(tree, dtype):
 
     def cast(a):
         is_float = isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
-        return jnp.asarray(a, dtype) if is_float else a
+        # On the host (IEEE rounding, as XLA's convert): jnp.asarray would compile a program per shape.
+        return jax.device_put(np.asarray(a, dtype)) if is_float else a
 
     return jax.tree_util.tree_map(cast, tree)

@@ -202,13 +202,8 @@ def make_windows(states, controls, steps, lengths, horizon: int, *, stride: int 
     states = np.asarray(states)
     N, T1 = states.shape[:2]
     starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon, stride)
-    return Windows(
-        states=jnp.asarray(states),
-        controls=jnp.asarray(controls),
-        steps=jnp.asarray(np.asarray(steps, states.dtype)),
-        starts=jnp.asarray(starts),
-        horizon=horizon,
-    )
+    placed = jax.device_put((states, np.asarray(controls), np.asarray(steps, states.dtype), starts))
+    return Windows(*placed, horizon=horizon)
 
 
 def horizon_stages(first: int, last: int, steps: int) -> list[tuple[int, int]]:
@@ -240,16 +235,32 @@ class Curriculum:
 
 
 def init_model(config: PHNNConfig, seed: int, *, J=None) -> PHNN:
+    """A PHNN of ``config`` initialised from ``seed`` (J for a custom structure), built by one
+    compiled program per config and J, whatever the seed: the same bits as building it eagerly,
+    without compiling each of its random draws and broadcasts as a program of its own."""
+    structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
+    return _init_program(config, structure, seed_array(seed))
+
+
+@eqx.filter_jit
+def _init_program(config: PHNNConfig, structure, seed):
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
-    return PHNN(config, J=J, key=init_key)
+    return PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key)
 
 
-def _batch_key(seed: int):
+def seed_array(seed: int | list[int]) -> np.ndarray:
+    """A seed as a NumPy integer, which compiled programs take as an argument (a Python int
+    would be a static one, compiled anew for each seed); PRNGKey gives it the same key."""
+    return np.asarray(seed, jax.dtypes.canonicalize_dtype(np.int64))
+
+
+def _batch_key(seed):
     return jax.random.split(jax.random.PRNGKey(seed))[1]
 
 
-def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):
-    """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with ``fold_in(key, s)``.
+def _block(params, static, opt_state, seed, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):
+    """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with
+    ``fold_in(key, s)``, ``key`` the second half of ``PRNGKey(seed)``.
 
     With a ``mesh`` each device takes an equal slice of every minibatch (``shard_map``)
     and the loss and gradients are those of the whole minibatch's mean.
@@ -257,6 +268,7 @@ def _block(params, static, opt_state, key, first_step, data, dt, *, optimiser_sp
     # The optimiser is rebuilt from hashable settings so that compiled blocks are
     # reused across calls (an optax object would be a new static argument each time).
     optimiser = make_optimiser(*optimiser_spec)
+    key = _batch_key(seed)
     windowed = isinstance(data, Windows)
     count = data.count if windowed else data[0].shape[0]
 
@@ -301,9 +313,9 @@ _run_block = eqx.filter_jit(_block)
 
 @eqx.filter_jit
 def _run_members(
-    params, static, opt_state, keys, first_step, data, dt, *, optimiser_spec, steps, batch_size, vectorize, mesh
+    params, static, opt_state, seeds, first_step, data, dt, *, optimiser_spec, steps, batch_size, vectorize, mesh
 ):
-    """One block for every ensemble member (leading axis of params, opt_state, keys).
+    """One block for every ensemble member (leading axis of params, opt_state, seeds).
 
     Without ``vectorize`` the members run one after another inside the program
     (``lax.map``), each computing exactly what ``_run_block`` computes for it; with
@@ -312,7 +324,7 @@ def _run_members(
     """
     static_arrays, static_rest = eqx.partition(static, eqx.is_array)
 
-    def local(params, opt_state, keys, static_arrays, first_step, data, dt):
+    def local(params, opt_state, seeds, static_arrays, first_step, data, dt):
         def one(p, o, k):
             return _block(
                 p,
@@ -328,10 +340,10 @@ def _run_members(
             )
 
         if vectorize:
-            return jax.vmap(one)(params, opt_state, keys)
-        return jax.lax.map(lambda a: one(*a), (params, opt_state, keys))
+            return jax.vmap(one)(params, opt_state, seeds)
+        return jax.lax.map(lambda a: one(*a), (params, opt_state, seeds))
 
-    args = (params, opt_state, keys, static_arrays, first_step, data, dt)
+    args = (params, opt_state, seeds, static_arrays, first_step, data, dt)
     if mesh is None:
         return local(*args)
     split, same = PartitionSpec(AXIS), PartitionSpec()
@@ -343,7 +355,14 @@ def _run_members(
 def initial_state(model: AbstractPortHamiltonian, options: TrainOptions, trainable=None) -> TrainState:
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     params, _ = eqx.partition(model, trainable_filter(cast(PHNN, model)) if trainable is None else trainable)
-    return TrainState(params, options.optimiser().init(params), 0, [], [])
+    return TrainState(params, _optimiser_init(params, _spec(options), False), 0, [], [])
+
+
+@eqx.filter_jit
+def _optimiser_init(params, spec: tuple, stacked: bool):
+    """The optimiser's state for ``params`` (a leading member axis if ``stacked``), in one program."""
+    init = make_optimiser(*spec).init
+    return jax.vmap(init)(params) if stacked else init(params)
 
 
 def train(
@@ -389,7 +408,7 @@ def train(
     _, static = eqx.partition(model, spec_tree)
     state = resume if resume is not None else initial_state(model, options, spec_tree)
     params, opt_state = state.params, state.opt_state
-    key = _batch_key(options.seed)
+    seed = seed_array(options.seed)
     if mesh is not None:
         if options.batch_size % mesh.size:
             raise InvalidInputError(
@@ -403,8 +422,8 @@ def train(
             params,
             static,
             opt_state,
-            key,
-            jnp.asarray(done),
+            seed,
+            np.asarray(done),
             data,
             dt_array,
             optimiser_spec=_spec(options),
@@ -412,7 +431,7 @@ def train(
             batch_size=options.batch_size,
             mesh=mesh,
         )
-        return params, opt_state, gathered(mesh, losses)[None]
+        return params, opt_state, np.asarray(gathered(mesh, losses))[None]  # on the host: no program
 
     def checkpoint(params, opt_state, done, histories, pendings, best, selection):
         assert on_checkpoint is not None  # _loop checkpoints only when it is given
@@ -450,7 +469,7 @@ def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainSt
     """An ensemble's state before step 0: every leaf stacked along a leading member axis,
     one history (and pending-loss list) per member."""
     params = _stack([eqx.partition(m, trainable_filter(m))[0] for m in models])
-    opt_state = jax.vmap(options.optimiser().init)(params)
+    opt_state = _optimiser_init(params, _spec(options), True)
     return TrainState(params, opt_state, 0, [[] for _ in models], [[] for _ in models])
 
 
@@ -494,17 +513,18 @@ def train_ensemble(
     state = resume if resume is not None else initial_ensemble_state(models, options)
     pad = padded_count(count, mesh) - count
 
-    def padded(tree):  # copies of member 0 fill the last device's share
-        return jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), tree)
+    def padded(tree):  # copies of member 0 fill the last device's share, on the host (no program)
+        return jax.tree_util.tree_map(_pad_on_host(pad), tree) if pad else tree
 
     def unpadded(tree):
-        return jax.tree_util.tree_map(lambda a: a[:count], gathered(mesh, tree))
+        return _first_members(gathered(mesh, tree), count) if pad else gathered(mesh, tree)
 
     params, opt_state = padded((state.params, state.opt_state))
     best = None if state.best is None else padded(state.best)
-    keys = jnp.stack([_batch_key(s) for s in list(seeds) + [seeds[0]] * pad])
-    if mesh is not None:
-        params, opt_state, keys = jax.device_put((params, opt_state, keys), split_leading(mesh))
+    member_seeds = seed_array(list(seeds) + [seeds[0]] * pad)
+    if mesh is not None:  # from the host: a device_put of device arrays would compile a slice per leaf
+        params, opt_state = jax.tree_util.tree_map(np.asarray, (params, opt_state))
+        params, opt_state, member_seeds = jax.device_put((params, opt_state, member_seeds), split_leading(mesh))
         stages = Curriculum(tuple((first, replicated(mesh, data)) for first, data in stages.stages))
         static = replicated(mesh, static)
 
@@ -514,8 +534,8 @@ def train_ensemble(
             params,
             static,
             opt_state,
-            keys,
-            jnp.asarray(done),
+            member_seeds,
+            np.asarray(done),
             data,
             dt_array,
             optimiser_spec=_spec(options),
@@ -524,11 +544,10 @@ def train_ensemble(
             vectorize=vectorize,
             mesh=mesh,
         )
-        return params, opt_state, gathered(mesh, losses)[:count]
+        return params, opt_state, np.asarray(gathered(mesh, losses))[:count]  # on the host: no program
 
     def unstack(params):
-        params = unpadded(params)
-        return [eqx.combine(jax.tree_util.tree_map(lambda a, i=i: a[i], params), static) for i in range(count)]
+        return [eqx.combine(p, static) for p in _member_list(gathered(mesh, params), count)]
 
     def checkpoint(params, opt_state, done, histories, pendings, best, selection):
         assert on_checkpoint is not None  # _loop checkpoints only when it is given
@@ -586,6 +605,27 @@ def _spec(options: TrainOptions) -> tuple:
     return (options.learning_rate, options.schedule, options.steps)
 
 
+def _pad_on_host(pad: int):
+    def pad_leaf(leaf):
+        a = np.asarray(leaf)
+        return np.concatenate([a, np.repeat(a[:1], pad, axis=0)])
+
+    return pad_leaf
+
+
+@eqx.filter_jit
+def _first_members(tree, count: int):
+    """The first ``count`` members of a stacked ``tree``, stacked (one program for every leaf)."""
+    return jax.tree_util.tree_map(lambda a: a[:count], tree)
+
+
+@eqx.filter_jit
+def _member_list(tree, count: int) -> list:
+    """The first ``count`` members of a stacked ``tree``, one tree each (one program for every slice)."""
+    return [jax.tree_util.tree_map(lambda a, i=i: a[i], tree) for i in range(count)]
+
+
+@eqx.filter_jit
 def _stack(trees):
     return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
 
@@ -611,12 +651,12 @@ def _device_data(transitions, dt, mesh) -> Curriculum:
         if isinstance(data, Windows):
             if data.count == 0:
                 raise InvalidInputError("training data hold no windows")
-            data_dt = (data, jnp.asarray(0.0, data.states.dtype))  # each window carries its own steps
+            data_dt = (data, np.asarray(0.0, data.states.dtype))  # each window carries its own steps
         else:
-            x, u, xn = (jnp.asarray(a) for a in data)
+            x, u, xn = jax.device_put(tuple(data))  # a transfer (jnp.asarray would compile a program per shape)
             if x.shape[0] == 0:
                 raise InvalidInputError("training data hold no transitions")
-            data_dt = ((x, u, xn), jnp.asarray(dt, x.dtype))
+            data_dt = ((x, u, xn), np.asarray(dt, x.dtype))
         if mesh is not None:
             data_dt = replicated(mesh, data_dt)
         stages.append((first, data_dt))

@@ -7,11 +7,18 @@ import os
 import time
 from collections.abc import Callable
 
+import equinox as eqx
 import numpy as np
 
 from ..data import Trajectories
 from ..errors import InvalidInputError
-from ..identifiability import Identifiability, check_model
+from ..identifiability import (
+    Identifiability,
+    check_linearisation,
+    linear_samples,
+    linearisation_points,
+    mean_linearisation,
+)
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
@@ -27,7 +34,7 @@ from ..parallel import (
     start_distributed,
 )
 from ..phnn import PHNNConfig
-from ..precision import as_compute_dtype, precision
+from ..precision import as_compute_dtype, compute_dtype, precision
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
 from ..training import (
@@ -302,7 +309,7 @@ def _mesh(job: _Job, devices, report: Reporter):
 
 def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float]:
     """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key, seconds)."""
-    import jax.numpy as jnp
+    import jax
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
@@ -312,7 +319,8 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         test = job.test_data
         if test.uniform and not test.ragged:
             ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(m), x64=job.x64)
-            ts, tu, tdt = jnp.asarray(ts), jnp.asarray(tu), jnp.asarray(test.dt, ts.dtype)
+            ts, tu = jax.device_put((ts, tu))  # a transfer: jnp.asarray would compile a program per shape
+            tdt = np.asarray(test.dt, ts.dtype)
 
             def test_error(model):
                 return one_step_error(model, ts, tu, tdt)
@@ -336,9 +344,10 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
 
     key = job.checkpoint_key(mesh)
     models = [init_model(config, s, J=job.J) for s in seeds]
-    like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
-    state = load_checkpoint(st, key, like) if execution.resume else None
+    state = None
     if execution.resume:
+        like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
+        state = load_checkpoint(st, key, like)
         report.note(
             f"resuming from step {state.step}" if state else "no checkpoint of this run found: starting at step 0"
         )
@@ -406,7 +415,6 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
 
 def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
     """Each trained model as a store object with its provenance; and (seed, provenance, verdict, fix)."""
-    import jax.numpy as jnp
 
     data, test = job.train_data, job.test_data
     # What could make a model differ from its plain single-seed run is recorded (and so changes its hash).
@@ -421,18 +429,11 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         states_c, controls_c = as_compute_dtype(
             data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64
         )
-        states_c, controls_c = jnp.asarray(states_c), jnp.asarray(controls_c)
-        dt_c = jnp.asarray(data.dt, states_c.dtype)
-
-        def train_error(model):
-            return one_step_error(model, states_c, controls_c, dt_c)
-
+        error_data = (states_c, controls_c, np.asarray(data.dt, states_c.dtype))
     else:
-        train_windows = _windows(data, job.config.control_dim, job.x64, 1)
-
-        def train_error(model):
-            return window_error(model, train_windows)
-
+        error_data = _windows(data, job.config.control_dim, job.x64, 1)
+    points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
+    identity_states = None if data.ragged else data.states
     base = {
         "data_sha256": data.content_hash(),
         "data_shape": list(data.states.shape),
@@ -444,12 +445,13 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
     if job.held_out:
         base["data_sha256"] = job.source_hash
         base["data_shape"] = job.source_shape
-    identity_train = float(_identity_error(data))
     identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
     for s, result in zip(job.seeds, results):
-        final_train = float(train_error(result.model))
-        identifiability, fix = check_model(result.model, data.states)
+        train, identity, linear = _trained_report(result.model, error_data, identity_states, points)
+        final_train = float(train)
+        identity_train = float(_identity_error(data) if identity is None else identity)
+        identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
         provenance = {
             **base,
             "training": dataclasses.replace(job.options, seed=s).to_json(),
@@ -471,6 +473,17 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         blobs.append(encode_phnn(result.model, provenance))
         made.append((s, provenance, identifiability, fix))
     return blobs, made
+
+
+@eqx.filter_jit
+def _trained_report(model, error_data: tuple | Windows, identity_states, points):
+    """What is stored of a trained model, in one compiled program: its one-step error on the
+    training data (``error_data``: (states, controls, dt), or windows of one transition), the
+    identity predictor's on ``identity_states`` (None: not computed), and the samples of
+    (J, R, Hessian of H) at ``points`` that the identifiability check averages."""
+    train = window_error(model, error_data) if isinstance(error_data, Windows) else one_step_error(model, *error_data)
+    identity = None if identity_states is None else identity_one_step_error(identity_states)
+    return train, identity, linear_samples(model, points)
 
 
 def _identity_error(data: Trajectories) -> float:

@@ -1,0 +1,138 @@
+"""Cold start: whole-process wall time of phctl's commands, and how many XLA programs each compiles.
+
+Each command runs as a user runs it, a fresh process: with the persistent compilation cache
+off ("off"), and with a warm cache ("warm": the second run on a cache directory of its own).
+Every figure is the median of ``--repeats`` runs. ``--against SRC`` also times the phctl
+source tree SRC (e.g. a ``git worktree`` of an older commit) in the same run, interleaved
+with this tree's runs, so that the two are compared on the same machine state.
+
+    python benchmarks/cold_start.py [--repeats 3] [--against /tmp/base]
+
+The programs are counted from JAX's compile log (tests/scripts/count_compiles.py), with
+the cache off. ``train --steps 20000`` also reports the training loop's own time, as
+phctl prints it ("trained N steps in S s"), to compare with the whole process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+from timing import PHCTL, process_env
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+COUNT = os.path.join(ROOT, "tests", "scripts", "count_compiles.py")
+S = os.path.join(ROOT, "sample_data")
+S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
+S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
+
+
+def run(argv, src: str, env: dict | None = None) -> tuple[float, str]:
+    """(wall seconds, stderr) of one fresh process of phctl from source tree ``src``."""
+    child = process_env({**(env or {}), "PYTHONPATH": src})
+    start = time.perf_counter()
+    done = subprocess.run([str(a) for a in argv], capture_output=True, text=True, env=child, cwd=ROOT)
+    elapsed = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(map(str, argv))}: exit {done.returncode}\n{done.stderr[-2000:]}")
+    return elapsed, done.stderr
+
+
+def programs(args, src: str) -> list[str]:
+    child = process_env({"PYTHONPATH": src})
+    done = subprocess.run([sys.executable, COUNT, *map(str, args)], capture_output=True, text=True, env=child)
+    return json.loads(done.stdout.strip().splitlines()[-1])["programs"]
+
+
+def setup(work: str) -> None:
+    """Models and data the commands need: two submodels, a pair and a 10-part chain."""
+    store = os.path.join(work, "store")
+    steps = ["--store", store, "-q"]
+    for args in (
+        ["chain-coupling", "10", f"{work}/C10.npy"],
+        ["simulate", f"{work}/chain.h5", "-s", f"9*{S1}", "-s", S2, "--coupling", f"{work}/C10.npy",
+         "--trajectories", "8", "--steps", "500", "--control", "sine", "--control-on", "10", "--seed", "1"],
+        ["train", "--data", f"{S}/smd1_train.h5", "--steps", "300", "--name", "sub1", *steps],
+        ["train", "--data", f"{S}/smd2_train.h5", "--steps", "300", "--name", "sub2", *steps],
+        ["compose", "sub1", "sub2", "--coupling", f"{S}/coupling.npy", "--name", "pair", "--store", store],
+        ["compose", *["sub1"] * 9, "sub2", "--coupling", f"{work}/C10.npy", "--name", "chain", "--store", store],
+    ):  # fmt: skip
+        run([*PHCTL, *args], ROOT)
+
+
+def commands(work: str) -> dict[str, list[str]]:
+    store = os.path.join(work, "store")
+    return {
+        "train --steps 20000": ["train", "--data", f"{S}/smd1_train.h5", "--steps", "20000", "--store",
+                                os.path.join(work, "t")],
+        "train --steps 1000": ["train", "--data", f"{S}/smd1_train.h5", "--steps", "1000", "--store",
+                               os.path.join(work, "t")],
+        "fit-coupling of a pair": ["fit-coupling", "sub1", "sub2", "--data", f"{S}/composite_train.h5",
+                                   "--store", store, "-q"],
+        "bound of a 10-part chain": ["bound", "chain", "--data", f"{work}/chain.h5", "--store", store, "--json"],
+        "rollout of a 10-part chain": ["rollout", "chain", "--data", f"{work}/chain.h5", "--store", store, "--json"],
+        "rollout of one 2-D model": ["rollout", "sub1", "--data", f"{S}/smd1_test.h5", "--store", store, "--json"],
+    }  # fmt: skip
+
+
+def loop_seconds(stderr: str) -> float | None:
+    m = re.search(r"trained \d+ steps in ([0-9.]+) s", stderr)
+    return float(m.group(1)) if m else None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--against", help="another phctl source tree, timed in the same run")
+    args = ap.parse_args()
+    trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
+    with tempfile.TemporaryDirectory() as work:
+        setup(work)
+        rows = []
+        for label, argv in commands(work).items():
+            row: dict = {"command": label}
+            for tree, src in trees.items():
+                compiled = programs(argv, src)
+                row[f"{tree} programs"] = len(compiled)
+                if tree == "this":
+                    row["this names"] = compiled
+            off: dict = {t: [] for t in trees}
+            warm: dict = {t: [] for t in trees}
+            loops: dict = {t: [] for t in trees}
+            for r in range(args.repeats):
+                for tree, src in trees.items():  # interleaved: the trees see the same machine
+                    seconds, err = run([*PHCTL, *argv], src)
+                    off[tree].append(seconds)
+                    loops[tree].append(loop_seconds(err))
+                    cache = os.path.join(work, f"cache-{tree}-{len(rows)}-{r}")
+                    run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})  # fills it
+                    warm[tree].append(run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})[0])
+            for tree in trees:
+                row[f"{tree} off"] = statistics.median(off[tree])
+                row[f"{tree} warm"] = statistics.median(warm[tree])
+                if loops[tree][0] is not None:
+                    row[f"{tree} loop"] = statistics.median(loops[tree])
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    head = f"{'command':<28}" + "".join(f" {t + ' ' + k:>16}" for t in trees for k in ("programs", "off s", "warm s"))
+    print(head)
+    for row in rows:
+        cells = "".join(
+            f" {row[f'{t} programs']:>16d} {row[f'{t} off']:>16.2f} {row[f'{t} warm']:>16.2f}" for t in trees
+        )
+        print(f"{row['command']:<28}{cells}")
+        for t in trees:
+            if f"{t} loop" in row:
+                print(f"{'':<28} {t}: training loop {row[f'{t} loop']:.2f} s of {row[f'{t} off']:.2f} s")
+    print(f"medians of {args.repeats}; {len(os.sched_getaffinity(0))} cores")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""A cold command compiles a few whole programs, not one per eager operation (counted from
+JAX's compile log in a fresh process, so that nothing an earlier test compiled is reused)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+SCRIPT = os.path.join(os.path.dirname(__file__), "scripts", "count_compiles.py")
+
+# What each command compiles: (the programs that must be there, the most there may be).
+# `stage` is JAX lifting one Python scalar while a stored model is decoded.
+COMMANDS = {
+    "train": (
+        lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q"],
+        # the model's initialisation, the optimiser's, the training block, and after training the
+        # one-step and identity errors with the samples the identifiability check averages
+        {"_init_program", "_optimiser_init", "_block", "_trained_report"},
+    ),
+    "fit-coupling": (
+        lambda d, st: ["fit-coupling", "m1", "m2", "--data", d / "c.h5", "--store", st, "-q"],
+        {"_gradients_and_drift", "_gauss_newton_step"},  # least squares' inputs; one Gauss-Newton step
+    ),
+    "bound": (
+        lambda d, st: ["bound", "pair", "--data", d / "c.h5", "--store", st, "--json"],
+        {"_pointwise_jit"},  # every term of Theorem 1 at every sampled state
+    ),
+    "rollout": (
+        lambda d, st: ["rollout", "pair", "--data", d / "c.h5", "--store", st, "--json"],
+        {"_rollout_program", "_data_metrics"},  # the rollout with its scores; the data's one-step metrics
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def pair(small_data):
+    from phctl.cli import main
+
+    d, store = small_data["dir"], small_data["store"]
+    args = ["compose", "m1", "m2", "--coupling", str(d / "C.npy"), "--name", "pair", "--store", str(store)]
+    assert main(args) == 0
+    return small_data
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
+    args, expected = COMMANDS[command]
+    store = pair["store"]
+    if command == "train":
+        store = tmp_path / "store"  # a new model: nothing of the shared store is touched
+    p = subprocess.run(
+        [sys.executable, SCRIPT, *map(str, args(pair["dir"], store))],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"},
+    )
+    result = json.loads(p.stdout.strip().splitlines()[-1])
+    assert result["code"] == 0, p.stderr[-2000:]
+    names = {name.removeprefix("jit(").removesuffix(")") for name in result["programs"]}
+    assert expected <= names, result["programs"]
+    assert len(result["programs"]) <= 4, result["programs"]
