@@ -34,6 +34,66 @@ _ACTIVATIONS = {"tanh": jnp.tanh, "softplus": jax.nn.softplus, "relu": jax.nn.re
 
 
 @dataclasses.dataclass(frozen=True)
+class Units:
+    """The units of a model's training data, which its networks divide out (docs/units.md).
+
+    The networks see z = (x - center) / scale and model the standardised dynamics in the
+    time t / time_scale under the inputs u / control_scale, and the model is
+    port-Hamiltonian in the user's units with the user's J: H(x) = energy_scale h(z),
+    R(x) = S r(z) S / (time_scale energy_scale), G(x) = S g(z) / (time_scale control_scale),
+    S = diag(scale). ``energy_scale`` makes the standardised structure
+    time_scale energy_scale S^-1 J S^-1 of order one, so H carries the energy's units.
+    """
+
+    center: tuple[float, ...]
+    scale: tuple[float, ...]
+    control_scale: tuple[float, ...]
+    time_scale: float
+    energy_scale: float
+
+    def __post_init__(self):
+        for field in ("center", "scale", "control_scale"):
+            object.__setattr__(self, field, tuple(float(v) for v in getattr(self, field)))
+        object.__setattr__(self, "time_scale", float(self.time_scale))
+        object.__setattr__(self, "energy_scale", float(self.energy_scale))
+        positive = [*self.scale, *self.control_scale, self.time_scale, self.energy_scale]
+        if not all(np.isfinite(v) and v > 0 for v in positive) or not all(np.isfinite(self.center)):
+            raise InvalidInputError("units: scales must be finite and positive, and the center finite")
+
+    @classmethod
+    def of_data(
+        cls,
+        states: np.ndarray,
+        rates: np.ndarray,
+        controls: np.ndarray | None,
+        J: np.ndarray,
+        angles: tuple[int, ...] = (),
+    ) -> tuple[Units, tuple[int, ...]]:
+        """The units of training data: ``states`` [S, n] (every valid sample), ``rates`` [T, n]
+        (finite differences over each transition), ``controls`` [T, m] or None, the model's J
+        and its angle coordinates (which keep radians). Returns (units, the coordinates that do
+        not vary, which keep scale 1)."""
+        n = states.shape[1]
+        center, scale = states.mean(0), states.std(0)
+        constant = tuple(int(i) for i in np.flatnonzero(~(scale > 0)))
+        scale = np.where(scale > 0, scale, 1.0)
+        for i in angles:
+            center[i], scale[i] = 0.0, 1.0
+        rate = rates.std(0)
+        moving = (rate > 0) & (np.arange(n)[:, None] != np.asarray(constant, int)).all(1)
+        time_scale = float(np.exp(np.mean(np.log(scale[moving] / rate[moving])))) if moving.any() else 1.0
+        control = np.ones(0) if controls is None else np.sqrt(np.mean(np.square(controls), axis=0))
+        control = np.where(control > 0, control, 1.0)
+        i, j = np.nonzero(J)
+        size = np.abs(J[i, j]) / (scale[i] * scale[j])  # J's entries in standardised units, per time_scale
+        energy_scale = 1.0 / (time_scale * float(np.exp(np.mean(np.log(size))))) if size.size else 1.0 / time_scale
+        return cls(tuple(center), tuple(scale), tuple(control), time_scale, energy_scale), constant
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class PHNNConfig:
     """Everything needed, with the leaves, to rebuild a PHNN (stored as JSON)."""
 
@@ -57,6 +117,9 @@ class PHNNConfig:
     # cos and sin instead, so the learned H, R and G are 2 pi-periodic in them (a pendulum
     # that swings over the top). Left out of the stored JSON when empty.
     periodic: str = ""
+    # The training data's units, divided out before the networks (None: they see the raw
+    # values, as every model stored before units existed). Left out of the JSON when None.
+    units: Units | None = None
 
     def __post_init__(self):
         if self.state_dim < 1:
@@ -92,6 +155,12 @@ class PHNNConfig:
         object.__setattr__(self, "input_on", _normalise_coordinates(self.input_on, self, "input_on"))
         object.__setattr__(self, "dissipation_diagonal", bool(self.dissipation_diagonal))
         object.__setattr__(self, "periodic", _normalise_indices(self.periodic, self.state_dim, "periodic"))
+        if isinstance(self.units, dict):  # as stored
+            object.__setattr__(self, "units", Units(**self.units))
+        if self.units is not None and (
+            len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
+        ):
+            raise InvalidInputError("units: one scale per state coordinate and per input are needed")
 
     @property
     def positions(self) -> tuple[int, ...]:
@@ -131,6 +200,10 @@ class PHNNConfig:
         fields = dataclasses.asdict(self)
         if not self.periodic:  # configs from before the field hash as they did
             del fields["periodic"]
+        if self.units is None:
+            del fields["units"]
+        else:
+            fields["units"] = {k: list(v) if isinstance(v, tuple) else v for k, v in fields["units"].items()}
         return fields
 
 
@@ -259,16 +332,22 @@ class PHNN(AbstractPortHamiltonian):
         """What a network sees of x (at ``coordinates``, default all): x itself unless some
         coordinates are angles."""
         angles = self.config.angles
+        units = self.config.units
+        if units is not None:  # standardised: angles keep center 0 and scale 1, so radians
+            x = (x - np.asarray(units.center, x.dtype)) / np.asarray(units.scale, x.dtype)
         if coordinates is None:
             return x if not angles else _features(x, tuple(range(self.state_dim)), angles)
         return x[np.asarray(coordinates)] if not angles else _features(x, coordinates, angles)
 
     def hamiltonian(self, x):
         if self.kinetic_net is None:
-            return self.hamiltonian_net(self._inputs(x))
-        return self.hamiltonian_net(self._inputs(x, self.config.positions)) + self.kinetic_net(
-            self._inputs(x, self.config.momenta)
-        )
+            h = self.hamiltonian_net(self._inputs(x))
+        else:
+            h = self.hamiltonian_net(self._inputs(x, self.config.positions)) + self.kinetic_net(
+                self._inputs(x, self.config.momenta)
+            )
+        units = self.config.units
+        return h if units is None else units.energy_scale * h
 
     def structure(self, x):
         return jax.lax.stop_gradient(self.J)
@@ -284,7 +363,11 @@ class PHNN(AbstractPortHamiltonian):
 
     def dissipation(self, x):
         L = self.cholesky_factor(x)
-        return L @ L.T
+        units = self.config.units
+        if units is None:
+            return L @ L.T
+        L = np.asarray(units.scale, x.dtype)[:, None] * L  # S r S / (time_scale energy_scale), r = L L^T
+        return (L @ L.T) / (units.time_scale * units.energy_scale)
 
     def input_matrix(self, x):
         n, m = self.state_dim, self.control_dim
@@ -294,6 +377,11 @@ class PHNN(AbstractPortHamiltonian):
             G = self.input_param
         else:
             return jnp.zeros((n, m), x.dtype)
+        units = self.config.units
+        if units is not None:  # S g / (time_scale control_scale)
+            G = G * (
+                np.asarray(units.scale)[:, None] / (units.time_scale * np.asarray(units.control_scale))[None, :]
+            ).astype(G.dtype)
         if self.config.input_on == "all":
             return G
         rows = np.zeros((n, 1), bool)

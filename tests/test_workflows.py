@@ -118,11 +118,13 @@ def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):
 
 
 def test_architecture_has_the_form_fields_and_defaults_of_phnn_config():
-    """Architecture repeats PHNNConfig's fields but the dimensions: they must not drift apart."""
+    """Architecture repeats PHNNConfig's fields but the dimensions and the units (which come from
+    the data): they must not drift apart."""
     import dataclasses
 
     from phctl.phnn import PHNNConfig
 
-    form = {f.name: f.default for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim")}
+    data_fields = ("state_dim", "control_dim", "units")
+    form = {f.name: f.default for f in dataclasses.fields(PHNNConfig) if f.name not in data_fields}
     assert {f.name: f.default for f in dataclasses.fields(workflows.Architecture)} == form
     assert workflows.Architecture().config(4, 2) == PHNNConfig(4, 2)

@@ -61,6 +61,14 @@ def train(
     patience: Annotated[
         int, typer.Option(help="With --val-fraction: stop after N validations without improvement (0: never).")
     ] = 0,
+    raw_units: Annotated[
+        bool,
+        typer.Option(
+            "--raw-units",
+            help="Feed the networks the data's values as they are, instead of standardised by the training "
+            "data's scale per coordinate, time scale and input scale (docs/units.md).",
+        ),
+    ] = False,
     width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
     depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
     activation: Annotated[Activation, typer.Option(help="The MLPs' activation.")] = Activation.tanh,
@@ -232,6 +240,7 @@ def train(
             store=store,
             x64=x64,
             val_fraction=val_fraction,
+            standardise=not raw_units,
             report=ConsoleReporter(quiet),
         )
     for model in result.models:  # none on the processes of a multi-host run other than process 0

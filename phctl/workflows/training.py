@@ -33,7 +33,7 @@ from ..parallel import (
     request_one_thread_for_small_steps,
     start_distributed,
 )
-from ..phnn import PHNNConfig
+from ..phnn import PHNNConfig, Units, canonical_structure
 from ..precision import as_compute_dtype, compute_dtype, precision
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
@@ -142,6 +142,7 @@ def train(
     store: StorePath = None,
     x64: bool = False,
     val_fraction: float = 0.0,
+    standardise: bool = True,
     report: Reporter = QUIET,
 ) -> TrainResult:
     """Train one model per seed on ``data``, store and name them.
@@ -159,6 +160,10 @@ def train(
         name: name the model (an ensemble's members NAME-SEED).
         store: the store (path or Store; None: the default one).
         x64: compute and store in float64.
+        standardise: the networks see the data standardised by the training data's units (a
+            scale per coordinate, a time scale and an input scale, stored in the model's
+            config); the model stays port-Hamiltonian in the data's units (docs/units.md).
+            False: they see the raw values, as models of before.
         val_fraction: hold out this share of the trajectories (whole ones, at least one) and
             evaluate them between blocks (every ``eval_every`` steps, else every 1,000); with
             ``options.keep == "best"`` the model of the lowest validation error is stored,
@@ -201,7 +206,14 @@ def train(
         job = _Job(
             train_data=train_data,
             test_data=test_data,
-            config=architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None),
+            config=_with_units(
+                architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None),
+                train_data,
+                J,
+                standardise,
+                data,
+                report,
+            ),
             J=J,
             options=dataclasses.replace(options, seed=seeds[0]),
             execution=execution,
@@ -271,6 +283,25 @@ class _Job:
             **determinants,
             **({"validation": list(self.held_out)} if self.held_out else {}),
         )
+
+
+def _with_units(config: PHNNConfig, data: Trajectories, J, standardise: bool, path, report: Reporter) -> PHNNConfig:
+    """``config`` with the training data's units (see :class:`phctl.phnn.Units`), if ``standardise``."""
+    if not standardise:
+        return config
+    if J is None:
+        J = canonical_structure(config.state_dim, interleaved=config.structure == "interleaved")
+    valid = np.arange(data.states.shape[1])[None, :] < data.valid_lengths()[:, None]
+    x, u, xn = data.transitions(config.control_dim)
+    rates = (xn - x) / data.transition_steps()[:, None]
+    controls = u if data.controls is not None and config.control_dim else None
+    units, constant = Units.of_data(data.states[valid], rates, controls, np.asarray(J, float), config.angles)
+    if constant:
+        report.note(
+            f"{path}: state coordinate(s) {', '.join(map(str, constant))} do not vary in the training data; "
+            "they keep scale 1"
+        )
+    return dataclasses.replace(config, units=units)
 
 
 def _request_hardware(execution: Execution, options: TrainOptions, members: int) -> int | str | None:

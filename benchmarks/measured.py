@@ -1,0 +1,123 @@
+"""Recordings in a sensor's units: does phctl learn from data in pixels?
+
+Each system is simulated by scipy (not phctl) as one long recording, in the form a camera gives:
+positions rounded to 1% of the amplitude, velocities from central differences of the rounded
+positions, both in units x100 (pixels). The first 4/5 of the recording is the training data, the
+last 1/5 the test. phctl trains with its defaults (the networks see standardised data) and with
+``--raw-units`` (the raw values, as before units existed); the figures are the test one-step
+error as a share of the identity predictor's and the RMS of the position error of a rollout from
+the first test state over the whole test fifth, in pixels.
+
+    python benchmarks/measured.py [--steps 20000] [--systems a,c] [--units 100]
+
+The systems (issue 19): (a) a mass-spring-damper, 870 samples at 30 Hz; (b) two unequal masses
+(ratio 1.5) joined by a spring, each with springs to the walls, 500 samples; (c) a Duffing
+oscillator, 870 samples. The state is (positions, velocities): for one body of mass 1, p = v.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import h5py
+import numpy as np
+from scipy.integrate import solve_ivp
+
+HZ = 30.0
+
+
+def msd(t, x):  # m = 1, k = 4, b = 0.1
+    q, v = x
+    return [v, -4.0 * q - 0.1 * v]
+
+
+def duffing(t, x):  # q'' = -q - q^3 - 0.05 q'
+    q, v = x
+    return [v, -q - q**3 - 0.05 * v]
+
+
+def two_masses(t, x):  # m1 = 1, m2 = 1.5, walls k = 3 and 2, coupling k_c = 1.5, light damping
+    q1, q2, v1, v2 = x
+    f1 = -3.0 * q1 - 1.5 * (q1 - q2) - 0.05 * v1
+    f2 = -2.0 * q2 - 1.5 * (q2 - q1) - 0.05 * v2
+    return [v1, v2, f1 / 1.0, f2 / 1.5]
+
+
+SYSTEMS = {
+    "a": ("mass-spring-damper", msd, [1.0, 0.0], 870),
+    "b": ("two unequal masses", two_masses, [1.0, -0.5, 0.0, 0.0], 500),
+    "c": ("Duffing oscillator", duffing, [1.5, 0.0], 870),
+}
+
+
+def recording(rhs, x0, samples: int, units: float) -> np.ndarray:
+    """One recording [samples, n]: rounded positions and central-difference velocities, in ``units``."""
+    t = np.arange(samples + 2) / HZ
+    sol = solve_ivp(rhs, (0, t[-1]), x0, t_eval=t, rtol=1e-10, atol=1e-12).y.T
+    d = len(x0) // 2
+    q = sol[:, :d]
+    step = 0.01 * np.max(np.abs(q), axis=0)  # positions in whole pixels: 1% of the amplitude
+    q = np.round(q / step) * step
+    v = (q[2:] - q[:-2]) * HZ / 2
+    return np.concatenate([q[1:-1], v], axis=1) * units
+
+
+def write(path: str, states: np.ndarray) -> None:
+    with h5py.File(path, "w") as f:
+        f["states"] = states[None].astype(np.float64)
+        f.attrs["dt"] = 1.0 / HZ
+
+
+def phctl(*args) -> str:
+    p = subprocess.run([sys.executable, "-m", "phctl", *map(str, args)], capture_output=True, text=True,
+                       env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})  # fmt: skip
+    if p.returncode != 0:
+        raise RuntimeError(p.stderr)
+    return p.stdout
+
+
+def evaluate(work: str, label: str, flags: list[str], steps: int, d: int) -> dict:
+    store = os.path.join(work, "store")
+    digest = phctl("train", "--data", f"{work}/train.h5", "--steps", steps, "--store", store, "-q", *flags).split()[-1]
+    out = f"{work}/pred-{label}.h5"
+    metrics = json.loads(
+        phctl("rollout", digest, "--data", f"{work}/test.h5", "--store", store, "--json", "--out", out)
+    )
+    with h5py.File(out) as f, h5py.File(f"{work}/test.h5") as g:
+        error = f["states"][0, :, :d] - g["states"][0, :, :d]
+    return {
+        "one_step_share": metrics["one_step_error"] / metrics["identity_one_step_error"],
+        "rollout_rms_px": float(np.sqrt(np.mean(error**2))),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--systems", default="a,c")
+    ap.add_argument("--units", type=float, default=100.0)
+    args = ap.parse_args()
+    rows = []
+    for key in args.systems.split(","):
+        name, rhs, x0, samples = SYSTEMS[key]
+        states = recording(rhs, x0, samples, args.units)
+        cut = int(round(0.8 * len(states)))
+        with tempfile.TemporaryDirectory() as work:
+            write(f"{work}/train.h5", states[:cut])
+            write(f"{work}/test.h5", states[cut - 1 :])
+            for label, flags in (("default", []), ("raw units", ["--raw-units"])):
+                r = evaluate(work, label.replace(" ", "-"), flags, args.steps, len(x0) // 2)
+                rows.append({"system": f"({key}) {name}", "fit": f"phctl, {label}", **r})
+                print(json.dumps(rows[-1]), flush=True)
+    print(f"{'system':<26} {'fit':<20} {'one-step share':>15} {'rollout RMS (px)':>17}")
+    for r in rows:
+        print(f"{r['system']:<26} {r['fit']:<20} {r['one_step_share']:>15.3f} {r['rollout_rms_px']:>17.2f}")
+
+
+if __name__ == "__main__":
+    main()

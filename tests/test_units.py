@@ -1,0 +1,113 @@
+"""Units: the networks see standardised data, and the model stays port-Hamiltonian in the user's
+units. A recording in other units (each coordinate by its own factor, time by 10) trains the
+same model, whose predictions are the first model's in those units."""
+
+import json
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import power_rounding, rounding
+from scipy.integrate import solve_ivp
+
+from phctl.io.models import load_model
+from phctl.io.store import Store
+from phctl.phnn import PHNN, PHNNConfig, Units
+
+
+def oscillator(t, x):  # a damped, driven-free oscillator of mass 1: dq = p, dp = -3 q - 0.4 p
+    q, p = x
+    return [p, -3.0 * q - 0.4 * p]
+
+
+def recording(path, factors=(1.0, 1.0), time_factor=1.0, n_traj=4, samples=100, dt=0.05):
+    """scipy trajectories, then each coordinate multiplied by its factor and time by time_factor."""
+    rng = np.random.default_rng(0)
+    t = np.arange(samples) * dt
+    states = np.stack(
+        [solve_ivp(oscillator, (0, t[-1]), rng.uniform(-1, 1, 2), t_eval=t, rtol=1e-10, atol=1e-12).y.T
+         for _ in range(n_traj)]
+    )  # fmt: skip
+    with h5py.File(path, "w") as f:
+        f["states"] = states * np.asarray(factors)
+        f.attrs["dt"] = dt * time_factor
+
+
+def test_a_model_with_units_is_port_hamiltonian_in_the_users_units(x64):
+    J = np.array([[0.0, 1.0], [-1.0, 0.0]])
+    units = Units((3.0, -40.0), (0.02, 250.0), (7.0,), 0.3, 11.0)
+    config = PHNNConfig(2, 1, input="mlp", units=units)
+    model = jax.tree_util.tree_map(
+        lambda a: a.astype(jnp.float64) if isinstance(a, jax.Array) else a, PHNN(config, key=jax.random.PRNGKey(1))
+    )
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        x = jnp.asarray(rng.normal(size=2) * np.array([0.02, 250.0]) + np.array([3.0, -40.0]))
+        u = jnp.asarray(rng.normal(size=1) * 7.0)
+        np.testing.assert_array_equal(model.structure(x), J)  # the user's J, exactly
+        R = np.asarray(model.dissipation(x))
+        np.testing.assert_array_equal(R, R.T)
+        assert np.linalg.eigvalsh(R).min() >= -rounding(np.float64, np.abs(R).sum(), terms=2)
+        assert float(model.power_violation(x, u)) <= power_rounding(model, x, u)
+
+
+def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
+    recording(tmp_path / "d.h5", factors=(100.0, 250.0))
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", tmp_path / "d.h5", "--steps", "20", "--store", store, "-q")
+    assert code == 0, err
+    digest = out.split()[-1]
+    model = load_model(Store(store), digest)
+    units = model.config.units
+    assert units is not None
+    np.testing.assert_allclose(units.scale, np.std(h5py.File(tmp_path / "d.h5")["states"][...].reshape(-1, 2), 0))
+    code, out, err = cli("train", "--data", tmp_path / "d.h5", "--steps", "20", "--store", store, "-q", "--raw-units")
+    assert code == 0, err
+    assert out.split()[-1] != digest
+    assert load_model(Store(store), out.split()[-1]).config.units is None
+    assert "units" not in json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])["config"]
+
+
+@pytest.mark.parametrize(("factors", "time_factor"), [((37.0, 0.02), 10.0), ((1e-3, 1e3), 1.0), ((250.0, 250.0), 0.1)])
+def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
+    """In float64 the standardised training problem is the same whatever the units, so the
+    predictions in the other units are the first predictions times the factors."""
+    recording(tmp_path / "a.h5")
+    recording(tmp_path / "b.h5", factors, time_factor)
+    store = tmp_path / "store"
+    runs = {}
+    for name in ("a", "b"):
+        args = ("train", "--data", tmp_path / f"{name}.h5", "--steps", "150", "--x64", "--store", store, "-q")
+        code, out, err = cli(*args)
+        assert code == 0, err
+        code, out, err = cli(
+            "rollout", out.split()[-1], "--data", tmp_path / f"{name}.h5", "--store", store, "--json",
+            "--out", tmp_path / f"p{name}.h5",
+        )  # fmt: skip
+        assert code == 0, err
+        runs[name] = json.loads(out)
+    with h5py.File(tmp_path / "pa.h5") as a, h5py.File(tmp_path / "pb.h5") as b:
+        np.testing.assert_allclose(b["states"][...], a["states"][...] * np.asarray(factors), rtol=1e-7, atol=0)
+    # With one factor for every coordinate the Euclidean figures scale with it too, so their
+    # ratios to the identity predictor's stay put.
+    if factors[0] == factors[1]:
+        for key in ("one_step_error", "rollout_error"):
+            assert runs["b"][key] / runs["b"]["identity_one_step_error"] == pytest.approx(
+                runs["a"][key] / runs["a"]["identity_one_step_error"], rel=1e-6
+            )
+
+
+def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):
+    recording(tmp_path / "d.h5")
+    with h5py.File(tmp_path / "d.h5", "a") as f:
+        states = f["states"][...]
+        del f["states"]
+        f["states"] = np.concatenate([states, np.full(states.shape[:2] + (2,), 5.0)], axis=2)
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", tmp_path / "d.h5", "--steps", "10", "--store", store)
+    assert code == 0, err
+    assert "state coordinate(s) 2, 3 do not vary in the training data; they keep scale 1" in err
+    units = load_model(Store(store), out.split()[-1]).config.units
+    assert units.scale[2:] == (1.0, 1.0)
