@@ -70,7 +70,15 @@ def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
     assert "units" not in json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])["config"]
 
 
-@pytest.mark.parametrize(("factors", "time_factor"), [((37.0, 0.02), 10.0), ((1e-3, 1e3), 1.0), ((250.0, 250.0), 0.1)])
+@pytest.mark.parametrize(
+    ("factors", "time_factor"),
+    [
+        ((37.0, 0.02), 10.0),
+        # 15 s each on 2 cores; the first case covers the same path in the default run
+        pytest.param((1e-3, 1e3), 1.0, marks=pytest.mark.slow),
+        pytest.param((250.0, 250.0), 0.1, marks=pytest.mark.slow),
+    ],
+)
 def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
     """In float64 the standardised training problem is the same whatever the units, so the
     predictions in the other units are the first predictions times the factors."""
