@@ -3,8 +3,10 @@
 Each system is simulated by scipy (not phctl) as one long recording, in the form a camera gives:
 positions rounded to 1% of the amplitude, velocities from central differences of the rounded
 positions, both in units x100 (pixels). The first 4/5 of the recording is the training data, the
-last 1/5 the test. phctl trains with its defaults (the networks see standardised data) and with
-``--raw-units`` (the raw values, as before units existed); the figures are the test one-step
+last 1/5 the test. phctl trains with its defaults (the networks see standardised data), with
+``--raw-units`` (the raw values, as before units existed), holding out the last fifth of the
+training recording for validation (``--val-fraction 0.2``), and that with up to 1,000 L-BFGS
+iterations after Adam kept by 64-step validation (``--refine 1000``); the figures are the test one-step
 error as a share of the identity predictor's and the RMS of the position error of a rollout from
 the first test state over the whole test fifth, in pixels.
 
@@ -110,13 +112,18 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as work:
             write(f"{work}/train.h5", states[:cut])
             write(f"{work}/test.h5", states[cut - 1 :])
-            for label, flags in (("default", []), ("raw units", ["--raw-units"])):
+            for label, flags in (
+                ("default", []),
+                ("raw units", ["--raw-units"]),
+                ("val 0.2", ["--val-fraction", "0.2"]),
+                ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
+            ):
                 r = evaluate(work, label.replace(" ", "-"), flags, args.steps, len(x0) // 2)
                 rows.append({"system": f"({key}) {name}", "fit": f"phctl, {label}", **r})
                 print(json.dumps(rows[-1]), flush=True)
-    print(f"{'system':<26} {'fit':<20} {'one-step share':>15} {'rollout RMS (px)':>17}")
+    print(f"{'system':<26} {'fit':<26} {'one-step share':>15} {'rollout RMS (px)':>17}")
     for r in rows:
-        print(f"{r['system']:<26} {r['fit']:<20} {r['one_step_share']:>15.3f} {r['rollout_rms_px']:>17.2f}")
+        print(f"{r['system']:<26} {r['fit']:<26} {r['one_step_share']:>15.3f} {r['rollout_rms_px']:>17.2f}")
 
 
 if __name__ == "__main__":

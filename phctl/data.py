@@ -99,6 +99,26 @@ class Trajectories:
             lengths=pick(self.lengths),
         )
 
+    def between(self, first: int, last: int) -> Trajectories:
+        """States ``first`` to ``last`` (inclusive) of every trajectory, with their controls and
+        times: the transitions first .. last - 1. Whole (not ragged) trajectories only."""
+        if self.ragged:
+            raise ValueError("between() needs trajectories of one length")
+
+        def states_of(a):
+            return None if a is None else a[:, first : last + 1]
+
+        time = states_of(self.time)
+        return dataclasses.replace(
+            self,
+            states=self.states[:, first : last + 1],
+            controls=None if self.controls is None else self.controls[:, first:last],
+            states_clean=states_of(self.states_clean),
+            time=time,
+            dt=self.dt if time is None else float(np.mean(np.diff(time, axis=1))),
+            lengths=None,
+        )
+
     def against_clean(self) -> Trajectories:
         """The same trajectories with the clean states in place of the measured ones."""
         if self.states_clean is None:

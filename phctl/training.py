@@ -50,6 +50,7 @@ class TrainOptions:
     horizon: tuple[int, int] = (1, 1)  # window length K from the first to the second (a curriculum); an int K: (K, K)
     keep: str = "last"  # with validation: "best" keeps the model of the lowest validation error
     patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
+    refine: int = 0  # with validation: at most this many full-batch L-BFGS iterations after Adam (see refine)
 
     def __post_init__(self):
         if isinstance(self.horizon, int):  # type: ignore[unreachable]  # horizon=8: windows of 8 steps throughout
@@ -61,6 +62,8 @@ class TrainOptions:
             )
         if self.keep not in ("best", "last"):
             raise InvalidInputError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
+        if self.refine < 0:
+            raise InvalidInputError(f"refine must be >= 0, got {self.refine}", param="refine")
         if self.patience < 0:
             raise InvalidInputError(f"patience must be >= 0, got {self.patience}", param="patience")
         if self.steps < 1:
@@ -80,7 +83,7 @@ class TrainOptions:
         fields["horizon"] = list(self.horizon)
         # Options added after the first format are left out at their defaults, so that a
         # model trained as before keeps its provenance, and so its hash.
-        for name, default in (("horizon", [1, 1]), ("keep", "last"), ("patience", 0)):
+        for name, default in (("horizon", [1, 1]), ("keep", "last"), ("patience", 0), ("refine", 0)):
             if fields[name] == default:
                 del fields[name]
         return fields
@@ -95,6 +98,7 @@ class TrainResult(Generic[M]):
     model: M
     history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error / val_error if evaluated
     selection: dict | None = None  # with validation: which model was kept (see :func:`train`)
+    refinement: dict | None = None  # after :func:`refine`: its record
 
 
 @dataclasses.dataclass
@@ -471,6 +475,92 @@ def train(
     model = eqx.combine(kept, static)
     _check_finite(model)
     return TrainResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
+
+
+REFINE_BLOCK = 25  # L-BFGS iterations between validations
+
+
+def refine(
+    model: M,
+    transitions,
+    dt: float,
+    iterations: int,
+    validate: Callable[[M], float],
+    *,
+    patience: int = 4,
+    on_block: Callable[[dict], None] | None = None,
+) -> tuple[M, dict]:
+    """Full-batch L-BFGS (optax's, with its zoom line search) from ``model`` on the loss Adam
+    minimised over all of ``transitions`` (x, u, x_next arrays, or :class:`Windows`), validated
+    every REFINE_BLOCK iterations. Adam on minibatches stops short of the minimum its loss
+    determines; a full-batch quasi-Newton method gets there, and then fits the data's noise,
+    so the model of the lowest validation error is kept, and the run stops after ``patience``
+    validations without improvement or ``iterations`` iterations.
+
+    Returns (the kept model, {iterations, best_iteration, val_error_before, val_error_after}).
+    """
+    spec = trainable_filter(cast(PHNN, model))
+    params, static = eqx.partition(model, spec)
+    if isinstance(transitions, Curriculum):
+        transitions = transitions.stages[-1][1]
+    if isinstance(transitions, Windows):
+        data, step = transitions, np.asarray(0.0, transitions.states.dtype)
+    else:
+        data = jax.device_put(tuple(transitions))
+        step = np.asarray(dt, data[0].dtype)
+    opt_state = _lbfgs_init(params)
+    before = best_error = float(validate(model))
+    best, best_iteration, done, since = params, 0, 0, 0
+    while done < iterations and since < patience:
+        n = min(REFINE_BLOCK, iterations - done)
+        params, opt_state, losses = _lbfgs_block(params, static, opt_state, data, step, steps=n)
+        done += n
+        losses = np.asarray(losses)
+        if not np.all(np.isfinite(losses)):
+            break  # a line search that left the finite: the best model so far stands
+        error = float(validate(eqx.combine(params, static)))
+        if error < best_error:
+            best, best_error, best_iteration, since = params, error, done, 0
+        else:
+            since += 1
+        if on_block is not None:
+            on_block({"step": done, "train_loss": float(losses[-1]), "val_error": error})
+    kept = eqx.combine(best, static)
+    _check_finite(kept)
+    record = {"iterations": done, "best_iteration": best_iteration, "val_error_before": before,
+              "val_error_after": best_error}  # fmt: skip
+    return kept, record
+
+
+@eqx.filter_jit
+def _lbfgs_init(params):
+    # Strongly typed: optax's line-search state starts with weakly typed scalars, which its
+    # updates return strongly typed, and the second block would compile again.
+    state = optax.lbfgs().init(params)
+    return jax.tree_util.tree_map(lambda a: jax.lax.convert_element_type(a, a.dtype), state)
+
+
+@eqx.filter_jit
+def _lbfgs_block(params, static, opt_state, data, dt, *, steps: int):
+    """``steps`` L-BFGS iterations on the full-batch loss, in one program."""
+    optimiser = optax.lbfgs()
+
+    def loss(p):
+        model = eqx.combine(p, static)
+        if isinstance(data, Windows):
+            return multi_step_loss(model, *data.draw(jnp.arange(data.count)))
+        return one_step_loss(model, *data, dt)
+
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    def step(carry, _):
+        params, state = carry
+        value, grad = value_and_grad(params, state=state)
+        updates, state = optimiser.update(grad, state, params, value=value, grad=grad, value_fn=loss)
+        return (optax.apply_updates(params, updates), state), value
+
+    (params, opt_state), values = jax.lax.scan(step, (params, opt_state), None, length=steps)
+    return params, opt_state, values
 
 
 def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainState:

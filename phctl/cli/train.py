@@ -53,13 +53,24 @@ def train(
     ] = "1",
     val_fraction: Annotated[
         float,
-        typer.Option(help="Hold out this share of the trajectories (whole ones) and validate on them between blocks."),
+        typer.Option(
+            help="Hold out this share of the trajectories (whole ones; with too few trajectories, the last share "
+            "of each one's transitions) and validate on them between blocks."
+        ),
     ] = 0.0,
     keep: Annotated[
         Keep, typer.Option(help="With --val-fraction: store the model of the best validation error, or the last.")
     ] = Keep.last,
     patience: Annotated[
         int, typer.Option(help="With --val-fraction: stop after N validations without improvement (0: never).")
+    ] = 0,
+    refine: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="After Adam: at most N full-batch L-BFGS iterations on the same loss, keeping the model of the "
+            "lowest validation error (needs --val-fraction; one model at a time).",
+        ),
     ] = 0,
     raw_units: Annotated[
         bool,
@@ -208,6 +219,10 @@ def train(
     )
     if (keep is Keep.best or patience) and not val_fraction:
         raise UsageError(f"{'--keep best' if keep is Keep.best else '--patience'} needs --val-fraction")
+    if refine and not val_fraction:
+        raise UsageError("--refine needs --val-fraction: it keeps the model of the lowest validation error")
+    if refine and seeds is not None:
+        raise UsageError("--refine trains one model at a time; leave out --seeds")
     options = workflows.TrainOptions(
         steps=steps,
         batch_size=batch_size,
@@ -217,6 +232,7 @@ def train(
         horizon=parse_horizon(horizon),
         keep=keep.value,
         patience=patience,
+        refine=refine,
     )
     execution = workflows.Execution(
         seeds=seed_list,

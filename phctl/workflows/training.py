@@ -46,6 +46,7 @@ from ..training import (
     initial_ensemble_state,
     initial_state,
     make_windows,
+    refine,
     train_ensemble,
     window_error,
 )
@@ -164,8 +165,9 @@ def train(
             scale per coordinate, a time scale and an input scale, stored in the model's
             config); the model stays port-Hamiltonian in the data's units (docs/units.md).
             False: they see the raw values, as models of before.
-        val_fraction: hold out this share of the trajectories (whole ones, at least one) and
-            evaluate them between blocks (every ``eval_every`` steps, else every 1,000); with
+        val_fraction: hold out this share of the trajectories (whole ones, at least one; with
+            too few trajectories, the last share of each one's transitions) and evaluate them
+            between blocks (every ``eval_every`` steps, else every 1,000); with
             ``options.keep == "best"`` the model of the lowest validation error is stored,
             and ``options.patience`` stops early. The model records which it is.
         report: where notes, warnings and progress go.
@@ -181,6 +183,10 @@ def train(
         raise InvalidInputError("vectorize needs seeds", param="vectorize")
     if not seeds:
         raise InvalidInputError("seeds must name at least one seed", param="seeds")
+    if options.refine and not val_fraction:
+        raise InvalidInputError("refine needs validation data (val_fraction): it stops by validation", param="refine")
+    if options.refine and ensemble:
+        raise InvalidInputError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
     if execution.checkpoint_every < 0 or execution.eval_every < 0:
         raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
@@ -258,7 +264,7 @@ class _Job:
     x64: bool
     part: dict | None = None  # the kind of part the model was trained as (structure_of)
     val_data: Trajectories | None = None  # the held-out validation trajectories
-    held_out: tuple[int, ...] = ()  # their indices in the data file
+    held_out: tuple = ()  # their indices in the data file, or ("after_state", k) held out by time
     source_hash: str = ""  # the data file's content hash (before holding out)
     source_shape: list | None = None
 
@@ -405,7 +411,22 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
             results = train_ensemble(models, training_data, dt, options, seeds, vectorize=execution.vectorize, **loop)
         else:
             results = [fit(models[0], training_data, dt, options, **loop)]
+    if options.refine and job.val_data is not None:
+        # Validated on windows of up to REFINE_HORIZON steps: on noisy recordings the one-step
+        # error is mostly the noise, and a model that drifts shows only over many steps.
+        horizon = min(REFINE_HORIZON, int(job.val_data.valid_lengths().min()) - 1)
+        refine_windows = _windows(job.val_data, m, job.x64, horizon, stride=horizon)
+
+        def refine_error(model):
+            return window_error(model, refine_windows)
+
+        with progress("refining (L-BFGS)", options.refine, 0) as on_block:
+            model, record = refine(results[0].model, training_data, dt, options.refine, refine_error, on_block=on_block)
+        results = [dataclasses.replace(results[0], model=model, refinement={**record, "val_horizon": horizon})]
     return results, key, time.perf_counter() - start
+
+
+REFINE_HORIZON = 64  # the longest validation windows of refine
 
 
 def _windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1) -> Windows:
@@ -428,20 +449,29 @@ def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool)
 
 
 def split_validation(data: Trajectories, fraction: float, path) -> tuple[Trajectories, Trajectories | None, tuple]:
-    """(training, validation, held-out indices): ``fraction`` of the trajectories, at least one,
-    drawn by a fixed permutation (the same for every seed, so an ensemble shares it)."""
+    """(training, validation, what was held out): ``fraction`` of the trajectories, at least one,
+    drawn by a fixed permutation (the same for every seed, so an ensemble shares it); with too
+    few trajectories for that (one long recording), the last ``fraction`` of every trajectory's
+    transitions instead, held out as ("after_state", k): states k onwards."""
     if fraction == 0:
         return data, None, ()
     N = data.num_trajectories
     count = max(1, round(fraction * N))
-    if count >= N:
+    if count < N:
+        held = np.sort(np.random.default_rng(np.random.SeedSequence([N, 0x76616C])).permutation(N)[:count])
+        keep = np.setdiff1d(np.arange(N), held)
+        return data.subset(keep), data.subset(held), tuple(int(i) for i in held)
+    T = data.num_steps
+    held_steps = round(fraction * T)
+    if data.ragged or held_steps < 1 or held_steps > T // 2:
         raise InvalidInputError(
-            f"{path}: holds {N} trajectories; val_fraction {fraction} would leave none to train on",
+            f"{path}: holds {N} trajector{'y' if N == 1 else 'ies'} of {T} transitions; val_fraction {fraction} "
+            "would leave none to train on, or hold out more than half of each by time, or none to validate on"
+            + (" (holding out by time needs trajectories of one length)" if data.ragged else ""),
             param="val_fraction",
         )
-    held = np.sort(np.random.default_rng(np.random.SeedSequence([N, 0x76616C])).permutation(N)[:count])
-    keep = np.setdiff1d(np.arange(N), held)
-    return data.subset(keep), data.subset(held), tuple(int(i) for i in held)
+    cut = T - held_steps  # the first validation state: the last transition trained on ends there
+    return data.between(0, cut), data.between(cut, T), ("after_state", cut)
 
 
 def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
@@ -491,6 +521,8 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
             "identifiability": identifiability.to_json(),
             **extra,
         }
+        if result.refinement is not None:
+            provenance["refinement"] = {"method": "lbfgs", **result.refinement}
         if result.selection is not None:
             provenance["validation"] = {
                 "held_out": list(job.held_out),
