@@ -8,7 +8,10 @@ last 1/5 the test. phctl trains with its defaults (the networks see standardised
 training recording for validation (``--val-fraction 0.2``), and that with up to 1,000 L-BFGS
 iterations after Adam kept by 64-step validation (``--refine 1000``); the figures are the test one-step
 error as a share of the identity predictor's and the RMS of the position error of a rollout from
-the first test state over the whole test fifth, in pixels.
+the first test state over the whole test fifth, in pixels. The baseline is a linear
+port-Hamiltonian model fitted by Levenberg-Marquardt (scipy, best of 5 starts) on the RK4
+one-step residual, with the canonical J, and for (b) also with learned masses
+(J = [[0, M^-1], [-M^-1, 0]]), which velocities need.
 
     python benchmarks/measured.py [--steps 20000] [--systems a,c] [--units 100]
 
@@ -69,6 +72,73 @@ def recording(rhs, x0, samples: int, units: float) -> np.ndarray:
     return np.concatenate([q[1:-1], v], axis=1) * units
 
 
+def _rk4(f, x, dt):
+    k1 = f(x)
+    k2 = f(x + dt / 2 * k1)
+    k3 = f(x + dt / 2 * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def linear_ph(theta: np.ndarray, n: int, masses: bool) -> np.ndarray:
+    """The matrix A of dx/dt = (J - R) Q x: Q = L L^T, R diagonal on the velocities (r^2), and J
+    canonical, or [[0, M^-1], [-M^-1, 0]] with a learned diagonal mass M = exp(m)."""
+    d = n // 2
+    k = n * (n + 1) // 2
+    L = np.zeros((n, n))
+    L[np.tril_indices(n)] = theta[:k]
+    R = np.diag(np.concatenate([np.zeros(d), theta[k : k + d] ** 2]))
+    inverse_mass = np.exp(-theta[k + d : k + 2 * d]) if masses else np.ones(d)
+    J = np.zeros((n, n))
+    J[:d, d:], J[d:, :d] = np.diag(inverse_mass), -np.diag(inverse_mass)
+    return (J - R) @ (L @ L.T)
+
+
+def linear_ph_fit(states: np.ndarray, dt: float, masses: bool, starts: int = 5):
+    """Levenberg-Marquardt (scipy) on the RK4 one-step residual of a linear port-Hamiltonian
+    model, in standardised units, the best of ``starts`` random starts; returns a predictor."""
+    from scipy.optimize import least_squares
+
+    n = states.shape[1]
+    scale = states.std(0)
+    z = states / scale
+    x, xn = z[:-1], z[1:]
+
+    def residual(theta):
+        A = linear_ph(theta, n, masses)
+        return (_rk4(lambda y: y @ A.T, x, dt) - xn).ravel()
+
+    size = n * (n + 1) // 2 + n // 2 + (n // 2 if masses else 0)
+    rng = np.random.default_rng(0)
+    best = min(
+        (least_squares(residual, rng.normal(size=size), method="lm") for _ in range(starts)), key=lambda r: r.cost
+    )
+    A = linear_ph(best.x, n, masses)
+
+    def roll(x0: np.ndarray, steps: int) -> np.ndarray:
+        out = [x0 / scale]
+        for _ in range(steps):
+            out.append(_rk4(lambda y: A @ y, out[-1], dt))
+        return np.asarray(out) * scale
+
+    def one_step(x: np.ndarray) -> np.ndarray:
+        return _rk4(lambda y: y @ A.T, x / scale, dt) * scale
+
+    return roll, one_step
+
+
+def linear_row(train: np.ndarray, test: np.ndarray, masses: bool) -> dict:
+    roll, one_step = linear_ph_fit(train, 1.0 / HZ, masses)
+    d = train.shape[1] // 2
+    error = np.linalg.norm(one_step(test[:-1]) - test[1:], axis=1).mean()
+    identity = np.linalg.norm(test[:-1] - test[1:], axis=1).mean()
+    predicted = roll(test[0], len(test) - 1)
+    return {
+        "one_step_share": float(error / identity),
+        "rollout_rms_px": float(np.sqrt(np.mean((predicted[:, :d] - test[:, :d]) ** 2))),
+    }
+
+
 def write(path: str, states: np.ndarray) -> None:
     with h5py.File(path, "w") as f:
         f["states"] = states[None].astype(np.float64)
@@ -109,6 +179,12 @@ def main() -> None:
         name, rhs, x0, samples = SYSTEMS[key]
         states = recording(rhs, x0, samples, args.units)
         cut = int(round(0.8 * len(states)))
+        for masses in (False, True) if len(x0) > 2 else (False,):
+            label = "linear PH, LM" + (", learned masses" if masses else "")
+            rows.append(
+                {"system": f"({key}) {name}", "fit": label, **linear_row(states[:cut], states[cut - 1 :], masses)}
+            )
+            print(json.dumps(rows[-1]), flush=True)
         with tempfile.TemporaryDirectory() as work:
             write(f"{work}/train.h5", states[:cut])
             write(f"{work}/test.h5", states[cut - 1 :])
