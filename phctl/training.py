@@ -481,15 +481,15 @@ REFINE_BLOCK = 25  # L-BFGS iterations between validations
 
 
 def refine(
-    model: M,
+    model: PHNN,
     transitions,
     dt: float,
     iterations: int,
-    validate: Callable[[M], float],
+    validate: Callable[[PHNN], Any],
     *,
     patience: int = 4,
     on_block: Callable[[dict], None] | None = None,
-) -> tuple[M, dict]:
+) -> tuple[PHNN, dict]:
     """Full-batch L-BFGS (optax's, with its zoom line search) from ``model`` on the loss Adam
     minimised over all of ``transitions`` (x, u, x_next arrays, or :class:`Windows`), validated
     every REFINE_BLOCK iterations. Adam on minibatches stops short of the minimum its loss
@@ -499,7 +499,7 @@ def refine(
 
     Returns (the kept model, {iterations, best_iteration, val_error_before, val_error_after}).
     """
-    spec = trainable_filter(cast(PHNN, model))
+    spec = trainable_filter(model)
     params, static = eqx.partition(model, spec)
     if isinstance(transitions, Curriculum):
         transitions = transitions.stages[-1][1]
@@ -518,14 +518,14 @@ def refine(
         losses = np.asarray(losses)
         if not np.all(np.isfinite(losses)):
             break  # a line search that left the finite: the best model so far stands
-        error = float(validate(eqx.combine(params, static)))
+        error = float(validate(cast(PHNN, eqx.combine(params, static))))
         if error < best_error:
             best, best_error, best_iteration, since = params, error, done, 0
         else:
             since += 1
         if on_block is not None:
             on_block({"step": done, "train_loss": float(losses[-1]), "val_error": error})
-    kept = eqx.combine(best, static)
+    kept = cast(PHNN, eqx.combine(best, static))
     _check_finite(kept)
     record = {"iterations": done, "best_iteration": best_iteration, "val_error_before": before,
               "val_error_after": best_error}  # fmt: skip
@@ -549,7 +549,8 @@ def _lbfgs_block(params, static, opt_state, data, dt, *, steps: int):
         model = eqx.combine(p, static)
         if isinstance(data, Windows):
             return multi_step_loss(model, *data.draw(jnp.arange(data.count)))
-        return one_step_loss(model, *data, dt)
+        x, u, xn = data
+        return one_step_loss(model, x, u, xn, dt)
 
     value_and_grad = optax.value_and_grad_from_state(loss)
 
