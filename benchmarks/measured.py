@@ -3,8 +3,8 @@
 Each system is simulated by scipy (not phctl) as one long recording, in the form a camera gives:
 positions rounded to 1% of the amplitude, velocities from central differences of the rounded
 positions, both in units x100 (pixels). The first 4/5 of the recording is the training data, the
-last 1/5 the test. phctl trains with its defaults (the networks see standardised data), with
-``--raw-units`` (the raw values, as before units existed), holding out the last fifth of the
+last 1/5 the test. phctl trains with its defaults (``--units auto``, which standardises values in the hundreds), with
+``--units raw`` (the raw values, as before units existed), holding out the last fifth of the
 training recording for validation (``--val-fraction 0.2``), and that with up to 1,000 L-BFGS
 iterations after Adam kept by 64-step validation (``--refine 1000``); the figures are the test one-step
 error as a share of the identity predictor's and the RMS of the position error of a rollout from
@@ -190,7 +190,7 @@ def main() -> None:
             write(f"{work}/test.h5", states[cut - 1 :])
             for label, flags in (
                 ("default", []),
-                ("raw units", ["--raw-units"]),
+                ("raw units", ["--units", "raw"]),
                 ("val 0.2", ["--val-fraction", "0.2"]),
                 ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
             ):

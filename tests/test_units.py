@@ -63,7 +63,9 @@ def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
     units = model.config.units
     assert units is not None
     np.testing.assert_allclose(units.scale, np.std(h5py.File(tmp_path / "d.h5")["states"][...].reshape(-1, 2), 0))
-    code, out, err = cli("train", "--data", tmp_path / "d.h5", "--steps", "20", "--store", store, "-q", "--raw-units")
+    code, out, err = cli(
+        "train", "--data", tmp_path / "d.h5", "--steps", "20", "--store", store, "-q", "--units", "raw"
+    )
     assert code == 0, err
     assert out.split()[-1] != digest
     assert load_model(Store(store), out.split()[-1]).config.units is None
@@ -87,7 +89,8 @@ def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
     store = tmp_path / "store"
     runs = {}
     for name in ("a", "b"):
-        args = ("train", "--data", tmp_path / f"{name}.h5", "--steps", "150", "--x64", "--store", store, "-q")
+        args = ("train", "--data", tmp_path / f"{name}.h5", "--steps", "150", "--x64", "--units", "standardise")
+        args = (*args, "--store", store, "-q")
         code, out, err = cli(*args)
         assert code == 0, err
         code, out, err = cli(
@@ -114,8 +117,26 @@ def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):
         del f["states"]
         f["states"] = np.concatenate([states, np.full(states.shape[:2] + (2,), 5.0)], axis=2)
     store = tmp_path / "store"
-    code, out, err = cli("train", "--data", tmp_path / "d.h5", "--steps", "10", "--store", store)
+    code, out, err = cli(
+        "train", "--data", tmp_path / "d.h5", "--steps", "10", "--store", store, "--units", "standardise"
+    )
     assert code == 0, err
     assert "state coordinate(s) 2, 3 do not vary in the training data; they keep scale 1" in err
     units = load_model(Store(store), out.split()[-1]).config.units
     assert units.scale[2:] == (1.0, 1.0)
+
+
+def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tmp_path):
+    """Data of order one (the paper's) train as they always did; values in the hundreds, or a time
+    scale far from one, are standardised, with a note."""
+    store = tmp_path / "store"
+    for name, factors, time_factor, standardised in (
+        ("one", (1.0, 1.0), 1.0, False),
+        ("pixels", (100.0, 250.0), 1.0, True),
+        ("slow", (1.0, 1.0), 100.0, True),
+    ):
+        recording(tmp_path / f"{name}.h5", factors, time_factor)
+        code, out, err = cli("train", "--data", tmp_path / f"{name}.h5", "--steps", "5", "--store", store)
+        assert code == 0, err
+        assert (load_model(Store(store), out.split()[-1]).config.units is not None) is standardised, name
+        assert ("the networks see them standardised" in err) is standardised, name

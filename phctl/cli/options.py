@@ -41,6 +41,12 @@ class Keep(enum.StrEnum):
     best = "best"
 
 
+class UnitsMode(enum.StrEnum):
+    auto = "auto"
+    standardise = "standardise"
+    raw = "raw"
+
+
 class Activation(enum.StrEnum):
     tanh = "tanh"
     softplus = "softplus"

@@ -21,6 +21,7 @@ from .options import (
     Schedule,
     StoreOption,
     Structure,
+    UnitsMode,
     X64Option,
     parse_horizon,
     parse_seeds,
@@ -72,14 +73,14 @@ def train(
             "lowest validation error (needs --val-fraction; one model at a time).",
         ),
     ] = 0,
-    raw_units: Annotated[
-        bool,
+    units: Annotated[
+        UnitsMode,
         typer.Option(
-            "--raw-units",
-            help="Feed the networks the data's values as they are, instead of standardised by the training "
-            "data's scale per coordinate, time scale and input scale (docs/units.md).",
+            help="standardise: the networks see the data standardised by the training data's scale per "
+            "coordinate, time scale and input scale (docs/units.md); raw: the values as they are; auto: "
+            "standardise where a coordinate's RMS or the time scale lies outside [0.1, 10].",
         ),
-    ] = False,
+    ] = UnitsMode.auto,
     width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
     depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
     activation: Annotated[Activation, typer.Option(help="The MLPs' activation.")] = Activation.tanh,
@@ -256,7 +257,7 @@ def train(
             store=store,
             x64=x64,
             val_fraction=val_fraction,
-            standardise=not raw_units,
+            units=units.value,
             report=ConsoleReporter(quiet),
         )
     for model in result.models:  # none on the processes of a multi-host run other than process 0

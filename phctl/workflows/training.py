@@ -143,7 +143,7 @@ def train(
     store: StorePath = None,
     x64: bool = False,
     val_fraction: float = 0.0,
-    standardise: bool = True,
+    units: str = "auto",
     report: Reporter = QUIET,
 ) -> TrainResult:
     """Train one model per seed on ``data``, store and name them.
@@ -161,10 +161,11 @@ def train(
         name: name the model (an ensemble's members NAME-SEED).
         store: the store (path or Store; None: the default one).
         x64: compute and store in float64.
-        standardise: the networks see the data standardised by the training data's units (a
-            scale per coordinate, a time scale and an input scale, stored in the model's
-            config); the model stays port-Hamiltonian in the data's units (docs/units.md).
-            False: they see the raw values, as models of before.
+        units: "standardise": the networks see the data standardised by the training data's
+            units (a scale per coordinate, a time scale and an input scale, stored in the
+            model's config), and the model stays port-Hamiltonian in the data's units
+            (docs/units.md); "raw": they see the raw values, as models of before; "auto":
+            standardise where the raw values are far from order one (``needs_units``).
         val_fraction: hold out this share of the trajectories (whole ones, at least one; with
             too few trajectories, the last share of each one's transitions) and evaluate them
             between blocks (every ``eval_every`` steps, else every 1,000); with
@@ -216,7 +217,7 @@ def train(
                 architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None),
                 train_data,
                 J,
-                standardise,
+                units,
                 data,
                 report,
             ),
@@ -291,9 +292,25 @@ class _Job:
         )
 
 
-def _with_units(config: PHNNConfig, data: Trajectories, J, standardise: bool, path, report: Reporter) -> PHNNConfig:
-    """``config`` with the training data's units (see :class:`phctl.phnn.Units`), if ``standardise``."""
-    if not standardise:
+UNITS_MODES = ("auto", "standardise", "raw")
+ORDER_ONE = (0.1, 10.0)  # the range of RMS values and time scales "auto" leaves raw
+
+
+def needs_units(states: np.ndarray, units: Units) -> bool:
+    """Whether "auto" standardises: a coordinate's RMS (offset included) or the time scale
+    outside ORDER_ONE, where tanh networks of the raw values saturate or see nothing. On data of
+    order one, such as the paper's, the raw values train composites as well or better
+    (benchmarks/README.md, "Units on data of order one"), and the models stay as they were."""
+    low, high = ORDER_ONE
+    rms = np.sqrt(np.mean(np.square(states), axis=0))
+    return bool(np.any((rms < low) | (rms > high)) or not low <= units.time_scale <= high)
+
+
+def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
+    """``config`` with the training data's units (see :class:`phctl.phnn.Units`), as ``mode`` says."""
+    if mode not in UNITS_MODES:
+        raise InvalidInputError(f"units must be one of {', '.join(UNITS_MODES)}, got {mode!r}", param="units")
+    if mode == "raw":
         return config
     if J is None:
         J = canonical_structure(config.state_dim, interleaved=config.structure == "interleaved")
@@ -302,6 +319,10 @@ def _with_units(config: PHNNConfig, data: Trajectories, J, standardise: bool, pa
     rates = (xn - x) / data.transition_steps()[:, None]
     controls = u if data.controls is not None and config.control_dim else None
     units, constant = Units.of_data(data.states[valid], rates, controls, np.asarray(J, float), config.angles)
+    if mode == "auto" and not needs_units(data.states[valid], units):
+        return config
+    if mode == "auto":
+        report.note(f"{path}: values far from order one; the networks see them standardised (--units raw: as they are)")
     if constant:
         report.note(
             f"{path}: state coordinate(s) {', '.join(map(str, constant))} do not vary in the training data; "
