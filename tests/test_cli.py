@@ -320,8 +320,10 @@ def test_diverging_training(cli, small_data, tmp_path):
         "train", "--data", tmp_path / "huge.h5", "--steps", "50", "--store", store, "-q", "--name", "boom"
     )
     assert code == 6
-    assert "diverged" in err
-    assert len(err.strip().splitlines()) == 1
+    # Values of 1e20 are standardised for the networks (a note), but H = E h overflows float32.
+    note, error = err.strip().splitlines()
+    assert "the networks see them standardised" in note
+    assert "diverged" in error
     bad_h5(tmp_path / "overflow.h5", states=np.full((2, 20, 2), 1e39), dt=0.01)
     code, _, err = cli("train", "--data", tmp_path / "overflow.h5", "--steps", "50", "--store", store, "-q")
     assert code == 3

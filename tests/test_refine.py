@@ -50,13 +50,13 @@ def test_refine_lowers_the_long_validation_error_and_is_recorded(cli, tmp_path):
     long_recording(tmp_path / "d.h5")
     store = tmp_path / "store"
     args = ("train", "--data", tmp_path / "d.h5", "--steps", "300", "--val-fraction", "0.25", "--x64")
-    code, out, err = cli(*args, "--refine", "150", "--store", store, "-q")
+    code, out, err = cli(*args, "--refine", "100", "--store", store, "-q")
     assert code == 0, err
     provenance = json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])["provenance"]
     refinement = provenance["refinement"]
     assert refinement["method"] == "lbfgs"
     assert refinement["val_horizon"] == 64
-    assert 0 < refinement["iterations"] <= 150
+    assert 0 < refinement["iterations"] <= 100
     assert refinement["best_iteration"] > 0
     # Adam stopped after 300 steps, far from the minimum: the full-batch stage gets much closer.
     assert refinement["val_error_after"] < 0.5 * refinement["val_error_before"], refinement

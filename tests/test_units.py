@@ -53,6 +53,7 @@ def test_a_model_with_units_is_port_hamiltonian_in_the_users_units(x64):
         assert float(model.power_violation(x, u)) <= power_rounding(model, x, u)
 
 
+@pytest.mark.slow  # 10 s; test_auto_standardises... checks units stored or not through the CLI in the default run
 def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
     recording(tmp_path / "d.h5", factors=(100.0, 250.0))
     store = tmp_path / "store"
