@@ -141,3 +141,22 @@ def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tm
         assert code == 0, err
         assert (load_model(Store(store), out.split()[-1]).config.units is not None) is standardised, name
         assert ("the networks see them standardised" in err) is standardised, name
+
+
+def test_the_standardised_structure_is_of_order_one():
+    """Units.of_data: z has mean 0 and std 1, and tau E S^-1 J S^-1 has entries of geometric mean 1."""
+    rng = np.random.default_rng(3)
+    states = rng.normal(size=(500, 4)) * np.array([300.0, 0.01, 2.0, 50.0]) + np.array([1e3, 0, -5, 0])
+    rates = rng.normal(size=(499, 4)) * np.array([30.0, 0.5, 1.0, 5.0])
+    J = np.zeros((4, 4))
+    J[0, 2], J[1, 3] = 1.0, 2.5
+    J -= J.T
+    units, constant = Units.of_data(states, rates, None, J)
+    assert constant == ()
+    s = np.asarray(units.scale)
+    z = (states - np.asarray(units.center)) / s
+    np.testing.assert_allclose(z.mean(0), 0, atol=1e-12)
+    np.testing.assert_allclose(z.std(0), 1, rtol=1e-12)
+    Jz = units.time_scale * units.energy_scale * J / np.outer(s, s)
+    assert np.exp(np.mean(np.log(np.abs(Jz[J != 0])))) == pytest.approx(1.0, rel=1e-12)
+    assert units.time_scale == pytest.approx(np.exp(np.mean(np.log(s / rates.std(0)))), rel=1e-12)
