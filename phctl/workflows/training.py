@@ -296,13 +296,14 @@ UNITS_MODES = ("auto", "standardise", "raw")
 ORDER_ONE = (0.1, 10.0)  # the range of RMS values and time scales "auto" leaves raw
 
 
-def needs_units(states: np.ndarray, units: Units) -> bool:
-    """Whether "auto" standardises: a coordinate's RMS (offset included) or the time scale
-    outside ORDER_ONE, where tanh networks of the raw values saturate or see nothing. On data of
+def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) -> bool:
+    """Whether "auto" standardises: a coordinate's RMS (offset included; angles, which the
+    networks see as cos and sin, left out) or the time scale outside ORDER_ONE, where tanh
+    networks of the raw values saturate or see nothing. On data of
     order one, such as the paper's, the raw values train composites as well or better
     (benchmarks/README.md, "Units on data of order one"), and the models stay as they were."""
     low, high = ORDER_ONE
-    rms = np.sqrt(np.mean(np.square(states), axis=0))
+    rms = np.delete(np.sqrt(np.mean(np.square(states), axis=0)), list(angles))
     return bool(np.any((rms < low) | (rms > high)) or not low <= units.time_scale <= high)
 
 
@@ -319,7 +320,7 @@ def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, repo
     rates = (xn - x) / data.transition_steps()[:, None]
     controls = u if data.controls is not None and config.control_dim else None
     units, constant = Units.of_data(data.states[valid], rates, controls, np.asarray(J, float), config.angles)
-    if mode == "auto" and not needs_units(data.states[valid], units):
+    if mode == "auto" and not needs_units(data.states[valid], units, config.angles):
         return config
     if mode == "auto":
         report.note(f"{path}: values far from order one; the networks see them standardised (--units raw: as they are)")
