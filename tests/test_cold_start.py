@@ -11,7 +11,8 @@ import pytest
 SCRIPT = os.path.join(os.path.dirname(__file__), "scripts", "count_compiles.py")
 
 # What each command compiles: (the programs that must be there, the most there may be).
-# `stage` is JAX lifting one Python scalar while a stored model is decoded.
+# `stage` is Equinox's tree_deserialise_leaves lifting one scalar (jnp.array(0)) as it decodes a
+# stored model.
 COMMANDS = {
     "train": (
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q"],
