@@ -73,14 +73,13 @@ class Units:
         (finite differences over each transition), ``controls`` [T, m] or None, the model's J
         and its angle coordinates (which keep radians). Returns (units, the coordinates that do
         not vary, which keep scale 1)."""
-        n = states.shape[1]
         center, scale = states.mean(0), states.std(0)
         constant = tuple(int(i) for i in np.flatnonzero(~(scale > 0)))
         scale = np.where(scale > 0, scale, 1.0)
         for i in angles:
             center[i], scale[i] = 0.0, 1.0
         rate = rates.std(0)
-        moving = (rate > 0) & (np.arange(n)[:, None] != np.asarray(constant, int)).all(1)
+        moving = rate > 0  # a constant coordinate has no rate either
         time_scale = float(np.exp(np.mean(np.log(scale[moving] / rate[moving])))) if moving.any() else 1.0
         control = np.ones(0) if controls is None else np.sqrt(np.mean(np.square(controls), axis=0))
         control = np.where(control > 0, control, 1.0)
@@ -88,9 +87,6 @@ class Units:
         size = np.abs(J[i, j]) / (scale[i] * scale[j])  # J's entries in standardised units, per time_scale
         energy_scale = 1.0 / (time_scale * float(np.exp(np.mean(np.log(size))))) if size.size else 1.0 / time_scale
         return cls(tuple(center), tuple(scale), tuple(control), time_scale, energy_scale), constant
-
-    def to_json(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass(frozen=True)
