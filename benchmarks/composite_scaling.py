@@ -19,7 +19,7 @@ import numpy as np
 from timing import best_of
 
 from phctl.metrics import predict_trajectories
-from phctl.phnn import PHNNConfig
+from phctl.models import PHNNConfig
 from phctl.systems import Composite, chain_coupling
 from phctl.training import init_model
 

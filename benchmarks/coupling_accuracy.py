@@ -16,11 +16,12 @@ import argparse
 import jax
 import numpy as np
 
-from phctl.coupling import fit_coupling, sample_transitions
+from phctl.coupling import estimate_coupling
+from phctl.data import sample_transitions
 from phctl.io.hdf5 import read_trajectories
-from phctl.phnn import PHNNConfig
+from phctl.models import PHNNConfig
 from phctl.systems import system_from_description
-from phctl.training import TrainOptions, init_model, train
+from phctl.training import TrainOptions, fit, init_model
 
 
 def errors(subsystems, data, C_true, counts, draws, dtype):
@@ -30,7 +31,9 @@ def errors(subsystems, data, C_true, counts, draws, dtype):
             errs = []
             for seed in range(draws):
                 x, u, xn = sample_transitions(data.states, data.controls, n, seed)
-                C = fit_coupling(subsystems, x.astype(dtype), u.astype(dtype), xn.astype(dtype), data.dt, None, method)
+                C = estimate_coupling(
+                    subsystems, x.astype(dtype), u.astype(dtype), xn.astype(dtype), data.dt, None, method
+                )
                 errs.append(np.max(np.abs(C - C_true)))
             out[method, n] = np.percentile(errs, [25, 50, 75])
     return out
@@ -56,7 +59,7 @@ def main() -> None:
         d = read_trajectories(f"sample_data/smd{i}_train.h5")
         model = init_model(PHNNConfig(d.state_dim, d.control_dim), 0)
         x, u, xn = (a.astype(np.float32) for a in d.transitions())
-        learned.append(train(model, (x, u, xn), d.dt, TrainOptions(steps=args.steps)).model)
+        learned.append(fit(model, (x, u, xn), d.dt, TrainOptions(steps=args.steps)).model)
     fitted = errors(learned, data, C_true, counts, args.draws, np.float32)
 
     print(f"max_ij |C_fit - C_true|: median [25th, 75th percentile] over {args.draws} draws")

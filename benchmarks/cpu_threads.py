@@ -1,7 +1,7 @@
 """One XLA CPU thread against the default pool, for training steps of each size.
 
 phctl runs one-device training on one XLA thread when a step has at most
-``phctl.parallel.ONE_THREAD_MAX_ROWS`` rows (batch size x vectorized members). This
+``phctl._runtime.parallel.ONE_THREAD_MAX_ROWS`` rows (batch size x vectorized members). This
 measures the crossover that constant comes from: the compiled blocks' steps/s for
 each batch size in a fresh process with ``PJRT_NPROC=1`` and with the default pool
 (one thread per core), and ``phctl train`` end to end as phctl chooses against the
@@ -26,8 +26,8 @@ def worker(args) -> None:
     import jax.numpy as jnp
 
     from phctl.io.hdf5 import read_trajectories
-    from phctl.phnn import PHNNConfig
-    from phctl.training import TrainOptions, init_model, train
+    from phctl.models import PHNNConfig
+    from phctl.training import TrainOptions, fit, init_model
 
     data = read_trajectories(args.data)
     x, u, xn = (jnp.asarray(a, jnp.float32) for a in data.transitions())
@@ -36,7 +36,7 @@ def worker(args) -> None:
     for b in map(int, args.batch_sizes.split(",")):
         options = TrainOptions(steps=max(200, 200_000 // b), batch_size=b)
         best, _ = best_of(
-            lambda o=options: train(init_model(config, 0), (x, u, xn), data.dt, o).model, args.repeats, warmup=1
+            lambda o=options: fit(init_model(config, 0), (x, u, xn), data.dt, o).model, args.repeats, warmup=1
         )  # the warm-up call compiles
         rates[b] = options.steps / best
     print(json.dumps(rates))

@@ -52,7 +52,7 @@ def main() -> None:
 
     import dataclasses
 
-    from phctl.parallel import request_one_thread_for_small_steps
+    from phctl._runtime.parallel import request_one_thread_for_small_steps
 
     request_one_thread_for_small_steps(32 * 10)  # as phctl runs ten vectorized members of batch 32 on one device
 
@@ -60,8 +60,8 @@ def main() -> None:
     import numpy as np
 
     from phctl.io.hdf5 import read_trajectories
-    from phctl.phnn import PHNNConfig
-    from phctl.training import TrainOptions, init_model, train, train_ensemble
+    from phctl.models import PHNNConfig
+    from phctl.training import TrainOptions, fit, fit_ensemble, init_model
 
     data = read_trajectories(args.data)
     transitions = [np.asarray(a, np.float32) for a in data.transitions()]
@@ -71,7 +71,7 @@ def main() -> None:
 
     # Each: one timed call, after one that compiles.
     single, _ = best_of(
-        lambda: train(init_model(config, 0), transitions, data.dt, dataclasses.replace(options, seed=0)).model,
+        lambda: fit(init_model(config, 0), transitions, data.dt, dataclasses.replace(options, seed=0)).model,
         1,
         warmup=1,
     )
@@ -83,7 +83,7 @@ def main() -> None:
         t, _ = best_of(
             lambda vectorize=vectorize: [
                 r.model
-                for r in train_ensemble(
+                for r in fit_ensemble(
                     [init_model(config, s) for s in seeds], transitions, data.dt, options, seeds, vectorize=vectorize
                 )
             ],

@@ -20,7 +20,7 @@ coordinates: the default), `separable` (momenta and H = V(q) + T(p)), `input-mom
 Columns (means over runs; C errors over 5 draws of 4 composite transitions per run):
   gradH %        mean ||grad H_theta - grad H|| / mean ||grad H|| over each part's test states
                  (worst part)
-  free           free directions of the first-order identifiability check (phctl.identifiability)
+  free           free directions of the first-order identifiability check (phctl.models)
   comp known %   composite one-step error with the true C, % of the identity predictor's
   rollout %      the same composite's rollout error, % of the mean state norm
   C med / worst  largest entry-wise error of C fitted from 4 transitions: median / worst of 5 draws
@@ -45,13 +45,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from reference_systems import PAIR_COUPLING, Part, dataset, pair_field  # noqa: E402
 
-from phctl.coupling import fit_coupling, sample_transitions  # noqa: E402
-from phctl.identifiability import check_model  # noqa: E402
+from phctl.coupling import estimate_coupling
+from phctl.data import sample_transitions  # noqa: E402
 from phctl.metrics import identity_one_step_error, one_step_error, predict_trajectories, rollout_error  # noqa: E402
-from phctl.phnn import PHNNConfig  # noqa: E402
+from phctl.models import (
+    PHNNConfig,  # noqa: E402
+    check_model,  # noqa: E402
+)
 from phctl.simulation import simulate_system, sine_controls  # noqa: E402
-from phctl.systems import Composite, chain_coupling, compose, parse_subsystem  # noqa: E402
-from phctl.training import TrainOptions, init_model, train  # noqa: E402
+from phctl.systems import Composite, assemble, chain_coupling, parse_subsystem  # noqa: E402
+from phctl.training import TrainOptions, fit, init_model  # noqa: E402
 
 DT, N, T, NT = 0.01, 100, 500, 20
 VARIANTS = {
@@ -133,7 +136,7 @@ def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, poo
     models, grad_errors, free = [], [], []
     for i, ((s, u), (ts, _)) in enumerate(zip(train_sets, test_sets)):
         config = PHNNConfig(state_dim=2, control_dim=1, **variant)
-        model = train(
+        model = fit(
             init_model(config, 10 * run + i), transitions(s, u), DT, TrainOptions(steps=steps, seed=10 * run + i)
         ).model
         x = ts[:, :-1].reshape(-1, 2)
@@ -146,7 +149,7 @@ def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, poo
     cs32, cu32 = f32(cs, cu)
     dt32 = jnp.asarray(DT, jnp.float32)
     identity = float(identity_one_step_error(cs32))
-    known = compose(models, PAIR_COUPLING)
+    known = assemble(models, PAIR_COUPLING)
     pred = predict_trajectories(known, cs32[:, 0], cu32, dt32)
     row = {
         "gradH": 100 * max(grad_errors),
@@ -157,14 +160,14 @@ def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, poo
     c_errors, fit_errors = [], []
     for draw in range(5):
         x, u, xn = (np.asarray(a, np.float32) for a in sample_transitions(pool[0], pool[1], 4, seed=1000 * run + draw))
-        C = fit_coupling(models, x, u, xn, DT)
+        C = estimate_coupling(models, x, u, xn, DT)
         c_errors.append(float(np.max(np.abs(C - PAIR_COUPLING))))
-        fit_errors.append(100 * float(one_step_error(compose(models, C), cs32, cu32, dt32)) / identity)
+        fit_errors.append(100 * float(one_step_error(assemble(models, C), cs32, cu32, dt32)) / identity)
     row["C_med"], row["C_worst"] = float(np.median(c_errors)), float(np.max(c_errors))
     row["comp_fit"] = float(np.median(fit_errors))
     if chain is not None:
         chs, chu = f32(*chain)
-        chained = compose([models[0]] * 9 + [models[1]], chain_coupling(10))
+        chained = assemble([models[0]] * 9 + [models[1]], chain_coupling(10))
         pred = predict_trajectories(chained, chs[:, 0], chu, dt32)
         row["chain"] = 100 * float(rollout_error(pred, chs)) / float(jnp.mean(jnp.linalg.norm(chs, axis=-1)))
     return row

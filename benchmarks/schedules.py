@@ -15,8 +15,8 @@ import numpy as np
 
 from phctl.io.hdf5 import read_trajectories
 from phctl.metrics import one_step_error
-from phctl.phnn import PHNNConfig
-from phctl.training import TrainOptions, init_model, train
+from phctl.models import PHNNConfig
+from phctl.training import TrainOptions, fit, init_model
 
 
 def main() -> None:
@@ -36,7 +36,7 @@ def main() -> None:
             errs = []
             for seed in range(args.seeds):
                 opts = TrainOptions(steps=args.steps, seed=seed, schedule=schedule)
-                model = train(init_model(PHNNConfig(2, 1), seed), (x, u, xn), tr.dt, opts).model
+                model = fit(init_model(PHNNConfig(2, 1), seed), (x, u, xn), tr.dt, opts).model
                 errs.append(float(one_step_error(model, ts, tu, jnp.float32(te.dt))))
             q = np.percentile(errs, [25, 50, 75])
             cells.append(f"{q[1]:.2e} [{q[0]:.2e}, {q[2]:.2e}]")

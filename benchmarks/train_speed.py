@@ -8,7 +8,7 @@ throughput against the batch size.
 
 XLA's CPU thread count is fixed when JAX starts, so every in-process measurement
 runs twice, in two fresh processes: on one thread (what ``phctl train`` uses for
-such small steps, ``phctl.parallel.request_one_thread_for_small_steps``) and on the
+such small steps, ``phctl._runtime.parallel.request_one_thread_for_small_steps``) and on the
 default pool of one thread per core. The headline speed-up is phctl's blocks, as
 phctl runs them, over the faster of the two for each loop.
 
@@ -33,8 +33,9 @@ def measure(args) -> dict:
     import jax.numpy as jnp
 
     from phctl.io.hdf5 import read_trajectories
-    from phctl.phnn import PHNNConfig, trainable_filter
-    from phctl.training import TrainOptions, _batch_key, init_model, one_step_loss, train
+    from phctl.models import PHNNConfig, trainable_filter
+    from phctl.training import TrainOptions, fit, init_model, one_step_loss
+    from phctl.training._loop import _batch_key
 
     data = read_trajectories(args.data)
     x, u, xn = (jnp.asarray(a, jnp.float32) for a in data.transitions())
@@ -43,7 +44,7 @@ def measure(args) -> dict:
 
     # phctl's compiled blocks: time after a warm-up run has compiled them.
     options = TrainOptions(steps=20_000)
-    scan_s, _ = best_of(lambda: train(init_model(config, 0), (x, u, xn), data.dt, options).model, 1, warmup=1)
+    scan_s, _ = best_of(lambda: fit(init_model(config, 0), (x, u, xn), data.dt, options).model, 1, warmup=1)
     scan_rate = options.steps / scan_s
 
     # The reference: a Python loop around one jitted Equinox step.
@@ -80,7 +81,7 @@ def measure(args) -> dict:
     sweep = {}
     for b in (int(v) for v in args.batch_sizes.split(",")):
         opts = TrainOptions(steps=2000, batch_size=b)
-        t, _ = best_of(lambda o=opts: train(init_model(config, 0), (x, u, xn), data.dt, o).model, 1, warmup=1)
+        t, _ = best_of(lambda o=opts: fit(init_model(config, 0), (x, u, xn), data.dt, o).model, 1, warmup=1)
         sweep[b] = opts.steps / t
     return {
         "scan": scan_rate,
@@ -102,7 +103,7 @@ def main() -> None:
 
     if args.worker:
         if args.worker == "one":
-            from phctl.parallel import request_one_thread_for_small_steps
+            from phctl._runtime.parallel import request_one_thread_for_small_steps
 
             request_one_thread_for_small_steps(32)
         print(json.dumps(measure(args)))

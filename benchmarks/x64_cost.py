@@ -4,7 +4,7 @@
 
 On the paper's setup in sample_data/, for each precision (float64 under
 ``jax.enable_x64``, as ``--x64`` does it): train both submodels for --steps steps
-with phctl.training.train, fit C from 4 transitions of composite_train.h5 (rk4),
+with phctl.training.fit, fit C from 4 transitions of composite_train.h5 (rk4),
 and roll the known-C composite out over composite_test.h5. Times are the best of
 --repeats runs after a first, compiling one (the fit's Gauss-Newton step is compiled
 once per set of submodels and reused, so the fit's row is its compiled time; a fresh
@@ -27,13 +27,15 @@ import jax.numpy as jnp
 import numpy as np
 from timing import PHCTL, best_of, process_seconds
 
-from phctl.coupling import _gauss_newton_step, fit_coupling, fit_coupling_lstsq, free_entries, sample_transitions
+from phctl.coupling import estimate_coupling, fit_coupling_lstsq, free_entries
+from phctl.coupling._fit import _gauss_newton_step
+from phctl.data import sample_transitions
 from phctl.io.hdf5 import read_trajectories
 from phctl.metrics import evaluate, one_step_error, predict_trajectories
-from phctl.phnn import PHNNConfig
+from phctl.models import PHNNConfig
 from phctl.simulation import to_float64
 from phctl.systems import Composite
-from phctl.training import TrainOptions, init_model, train
+from phctl.training import TrainOptions, fit, init_model
 
 DATA = Path(__file__).resolve().parent.parent / "sample_data"
 
@@ -67,7 +69,7 @@ def run(dtype, steps: int, repeats: int) -> dict:
         options = TrainOptions(steps=steps)
         transitions = cast(*data.transitions())
         out[f"train{i}"], trained = best_of(
-            lambda m=model, t=transitions, d=data.dt, o=options: train(m, t, d, o).model, repeats, warmup=1
+            lambda m=model, t=transitions, d=data.dt, o=options: fit(m, t, d, o).model, repeats, warmup=1
         )
         subs.append(trained)
         ts, tu = cast(test.states, test.controls_or_zeros(config.control_dim))
@@ -78,7 +80,7 @@ def run(dtype, steps: int, repeats: int) -> dict:
         read_trajectories(DATA / "composite_test.h5"),
     )
     x, u, xn = sample_transitions(comp_train.states, comp_train.controls_or_zeros(2), 4, 0)
-    out["fit"], C = best_of(lambda: fit_coupling(subs, *cast(x, u, xn), comp_train.dt), repeats, warmup=1)
+    out["fit"], C = best_of(lambda: estimate_coupling(subs, *cast(x, u, xn), comp_train.dt), repeats, warmup=1)
     out["fit_err"] = float(np.max(np.abs(C - C_true)))
     out["fit_compiled"], _ = best_of(fit_compiled(subs, *cast(x, u, xn), comp_train.dt), repeats, warmup=1)
     composite = Composite(subs, jnp.asarray(C_true, dtype))
@@ -98,7 +100,7 @@ def run(dtype, steps: int, repeats: int) -> dict:
             )
         )
     x, u, xn = sample_transitions(own, comp_train.controls_or_zeros(2), 4, 0)
-    out["exact_fit_err"] = float(np.max(np.abs(fit_coupling(subs, *cast(x, u, xn), comp_train.dt) - C_true)))
+    out["exact_fit_err"] = float(np.max(np.abs(estimate_coupling(subs, *cast(x, u, xn), comp_train.dt) - C_true)))
     return out
 
 

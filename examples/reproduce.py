@@ -41,14 +41,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from phctl.bound import composite_error_bound, sample_states
-from phctl.coupling import fit_coupling, sample_transitions
+from phctl.coupling import estimate_coupling
+from phctl.data import sample_transitions
 from phctl.io.atomic import write_bytes_atomic
+from phctl.io.plot import draw_trajectory, pyplot, save_figure
 from phctl.metrics import evaluate, identity_one_step_error, one_step_error, predict_trajectories
-from phctl.phnn import PHNNConfig
-from phctl.plot import draw_trajectory, pyplot, save_figure
+from phctl.models import PHNNConfig
 from phctl.simulation import simulate_system, sine_controls, to_float64
-from phctl.systems import Composite, chain_coupling, compose, parse_subsystem
-from phctl.training import TrainOptions, init_model, train
+from phctl.systems import Composite, assemble, chain_coupling, parse_subsystem
+from phctl.training import TrainOptions, fit, init_model
 
 S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
 S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
@@ -123,7 +124,7 @@ def train_with_snapshots(config, data, test, seed: int, steps: int, eval_every: 
         return one_step_error(m, ts, tu, tdt)
 
     start = time.perf_counter()
-    result = train(
+    result = fit(
         model, transitions32(data), DT, TrainOptions(steps=steps, seed=seed), evaluate=record, eval_every=eval_every
     )
     seconds = time.perf_counter() - start
@@ -421,7 +422,9 @@ def main(argv=None) -> int:
         train_seconds += [t1, t2]
         assert [s for s, _, _ in snaps1] == [s for s, _, _ in snaps2]
         steps_axis = [s for s, _, _ in snaps1]
-        comp = [float(one_step_error(compose([p, q], C2), cs, cu, cdt)) for (_, _, p), (_, _, q) in zip(snaps1, snaps2)]
+        comp = [
+            float(one_step_error(assemble([p, q], C2), cs, cu, cdt)) for (_, _, p), (_, _, q) in zip(snaps1, snaps2)
+        ]
         runs.append({"sub1": [e for _, e, _ in snaps1], "sub2": [e for _, e, _ in snaps2], "composite": comp})
         finals.append((m1, m2))
         print(
@@ -435,7 +438,7 @@ def main(argv=None) -> int:
 
     # Theorem 1 on each run's composite (known C) over the composite test states.
     x, u = sample_states(tests["composite"].states, tests["composite"].controls)
-    theorem1 = [composite_error_bound(true_c, compose(list(m), C2), x, u) for m in finals]
+    theorem1 = [composite_error_bound(true_c, assemble(list(m), C2), x, u) for m in finals]
     write_json(
         out / "theorem1.json", {"composite": "known C", "states": "composite test set, t = 0..T-1", "runs": theorem1}
     )
@@ -444,8 +447,8 @@ def main(argv=None) -> int:
     # Fig. 3 and 4: the run-0 submodels, C fitted from a few composite transitions.
     m1, m2 = finals[0]
     x, u, xn = sample_transitions(pool.states, pool.controls, a.fit_transitions, seed=0)
-    C_fit = fit_coupling([m1, m2], *(np.asarray(v, np.float32) for v in (x, u, xn)), DT, method="rk4")
-    fitted = compose([m1, m2], C_fit)
+    C_fit = estimate_coupling([m1, m2], *(np.asarray(v, np.float32) for v in (x, u, xn)), DT, method="rk4")
+    fitted = assemble([m1, m2], C_fit)
     fig3 = figure3(out, {"sub1": m1, "sub2": m2, "composite": fitted}, tests, C_fit, C2, a.fit_transitions)
     fig4 = figure4(out, fitted, true_c, tests["composite"].states[0, 0], T)
     lap("fig3, fig4")
@@ -454,7 +457,7 @@ def main(argv=None) -> int:
     C10 = chain_coupling(10)
     chain_true = Composite([s1] * 9 + [s2], C10)
     chain_test = make_data(chain_true, Nt, a.chain_steps, 17, [9])
-    fig5 = figure5(out, compose([m1] * 9 + [m2], C10), chain_test)
+    fig5 = figure5(out, assemble([m1] * 9 + [m2], C10), chain_test)
     lap("fig5")
 
     # Figure e: composite error against composite data, composition vs monolithic PHNNs.
@@ -466,8 +469,8 @@ def main(argv=None) -> int:
         row = {key: [] for key in table}
         for n in a.transitions:
             x, u, xn = (np.asarray(v, np.float32) for v in sample_transitions(pool.states, pool.controls, n, seed=r))
-            C = fit_coupling(list(finals[r]), x, u, xn, DT, method="rk4")
-            row["composition"].append(float(one_step_error(compose(list(finals[r]), C), cs, cu, cdt)))
+            C = estimate_coupling(list(finals[r]), x, u, xn, DT, method="rk4")
+            row["composition"].append(float(one_step_error(assemble(list(finals[r]), C), cs, cu, cdt)))
             if r < a.baseline_seeds:
                 # Baselines that know nothing of the parts: R on every coordinate.
                 for key, cfg, J in (
@@ -475,7 +478,7 @@ def main(argv=None) -> int:
                     ("monolithic_true_J", PHNNConfig(state_dim=4, control_dim=2, structure="custom"), Jc),
                 ):
                     start = time.perf_counter()
-                    res = train(init_model(cfg, r, J=J), (x, u, xn), DT, TrainOptions(steps=a.baseline_steps, seed=r))
+                    res = fit(init_model(cfg, r, J=J), (x, u, xn), DT, TrainOptions(steps=a.baseline_steps, seed=r))
                     mono_seconds.append(time.perf_counter() - start)
                     row[key].append(float(one_step_error(res.model, cs, cu, cdt)))
         for key in table:

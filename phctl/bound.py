@@ -49,7 +49,8 @@ import numpy as np
 
 from .errors import InvalidInputError
 from .simulation import to_float64
-from .systems.composite import Composite, _offsets
+from .systems.composite import Composite
+from .systems.coupling_matrix import _offsets
 
 
 def sample_states(states: np.ndarray, controls: np.ndarray, max_points: int = 20_000, seed: int = 0, *, valid=None):

@@ -25,10 +25,10 @@ def rk4_step(f: VectorField, x: Float[Array, " n"], u: Float[Array, " m"], dt, k
 
 
 @overload
-def rollout(f: VectorField, x0, controls, dt) -> Float[Array, "T+1 n"]: ...
+def rk4_rollout(f: VectorField, x0, controls, dt) -> Float[Array, "T+1 n"]: ...
 @overload
-def rollout(f: VectorField, x0, controls, dt, *, observe: Observe) -> tuple[Float[Array, "T+1 n"], Any]: ...
-def rollout(f: VectorField, x0: Float[Array, " n"], controls: Float[Array, "T m"], dt, *, observe=None):
+def rk4_rollout(f: VectorField, x0, controls, dt, *, observe: Observe) -> tuple[Float[Array, "T+1 n"], Any]: ...
+def rk4_rollout(f: VectorField, x0: Float[Array, " n"], controls: Float[Array, "T m"], dt, *, observe=None):
     """States x_0..x_T from x0 under controls u_0..u_{T-1}; ``dt`` is one step or one per step, [T].
 
     With ``observe``, a function of (x_t, u_t) that returns (f(x_t, u_t), anything), also

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .integrate import rk4_step, rollout
+from .integrate import rk4_rollout, rk4_step
 from .systems.base import AbstractPortHamiltonian
 
 
@@ -58,7 +58,7 @@ def identity_one_step_error(states) -> Float[Array, ""]:
 def predict_trajectories(
     model, x0: Float[Array, "N n"], controls: Float[Array, "N T m"], dt
 ) -> Float[Array, "N T+1 n"]:
-    return jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(x0, controls)
+    return jax.vmap(lambda x, u: rk4_rollout(model.vector_field, x, u, dt))(x0, controls)
 
 
 def rollout_error(predicted, states) -> Float[Array, ""]:
@@ -95,11 +95,11 @@ def _rollout_program(model, states, controls, dt, count, mask=None):
     # Trajectories past ``count`` only pad the batch to a multiple of the devices.
     observe = model.vector_field_and_power_violation
     if jnp.ndim(dt) == 0:
-        predicted, power = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt, observe=observe))(
+        predicted, power = jax.vmap(lambda x, u: rk4_rollout(model.vector_field, x, u, dt, observe=observe))(
             states[:, 0], controls
         )
     else:
-        predicted, power = jax.vmap(lambda x, u, d: rollout(model.vector_field, x, u, d, observe=observe))(
+        predicted, power = jax.vmap(lambda x, u, d: rk4_rollout(model.vector_field, x, u, d, observe=observe))(
             states[:, 0], controls, dt
         )
     predicted, power, states = predicted[:count], power[:count], states[:count]
@@ -139,7 +139,7 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
 
     ``dt`` is one step, or one per transition [N, T] (data with sample times); ``mask``
     [N, T] marks the transitions that are data in ragged trajectories (the metrics
-    leave the rest out). With a ``mesh`` (``phctl.parallel.device_mesh``) the rollouts
+    leave the rest out). With a ``mesh`` (``phctl._runtime.parallel.device_mesh``) the rollouts
     are split across its devices by trajectory; the set is padded to a multiple of the
     device count with copies of the last trajectory, which no metric counts. Without
     one, the metrics on the data are computed in a second thread while the rollout runs.
@@ -149,7 +149,7 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
     dt = jax.device_put(np.asarray(dt, states.dtype))
     weights = None if mask is None else jax.device_put(np.asarray(mask, states.dtype))
     if mesh is not None:
-        from .parallel import padded_count, replicated, split_leading
+        from ._runtime.parallel import padded_count, replicated, split_leading
 
         pad = padded_count(count, mesh) - count
         per_trajectory = [states, controls] + ([dt] if dt.ndim else []) + ([weights] if weights is not None else [])

@@ -75,7 +75,7 @@ def test_state_dependent_coupling_is_bounded_pointwise():
     import jax
 
     from phctl.coupling import free_entries
-    from phctl.systems.composite import StateCoupling
+    from phctl.models import StateCoupling
 
     subs = [SpringMassDamper(1.0, 1.2, 1.7), SpringMassDamper(1.0, 1.5, 1.7)]
     true = Composite(subs, chain_coupling(2))

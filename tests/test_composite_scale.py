@@ -8,8 +8,8 @@ from conftest import power_rounding
 
 from phctl.errors import InvalidInputError
 from phctl.io.hdf5 import read_trajectories
-from phctl.phnn import PHNN, PHNNConfig
-from phctl.systems import Composite, SparseCoupling, chain_coupling, check_coupling, compose
+from phctl.models import PHNN, PHNNConfig
+from phctl.systems import Composite, SparseCoupling, assemble, chain_coupling, check_coupling
 
 
 def dense_vector_field(comp, x, u):
@@ -36,7 +36,7 @@ def test_grouped_sparse_composite_equals_dense(x64):
     o = np.concatenate([[0], np.cumsum(dims)])
     for i in range(len(dims)):
         C[o[i] : o[i + 1], o[i] : o[i + 1]] = 0
-    comp = compose(subs, C)
+    comp = assemble(subs, C)
     assert len(comp.models) == 3
     assert comp.assignment == tuple(order)
     assert np.array_equal(np.asarray(comp.coupling), C)

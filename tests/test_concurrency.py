@@ -80,14 +80,14 @@ def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
 
     from test_store_and_files import make_model
 
-    from phctl.io.models import encode_phnn, gc
+    from phctl.io.models import collect_garbage, encode_phnn
 
     st = Store(tmp_path)
     data = encode_phnn(make_model(), {})
     done = {}
 
     def collector():
-        done["deleted"] = gc(st)
+        done["deleted"] = collect_garbage(st)
 
     with st.lock():
         digest = st.put(data)

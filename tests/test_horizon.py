@@ -10,22 +10,22 @@ import numpy as np
 import pytest
 from test_measurements import measured, oscillator
 
-from phctl.coupling import sample_windows, window_transitions
+from phctl.data import sample_windows, window_transitions
 from phctl.errors import InvalidInputError
 from phctl.integrate import rk4_step
 from phctl.io.hdf5 import read_trajectories
-from phctl.phnn import PHNNConfig
+from phctl.models import PHNNConfig
 from phctl.training import (
     Curriculum,
     TrainOptions,
     Windows,
+    fit,
+    fit_ensemble,
     horizon_stages,
     init_model,
     make_windows,
     multi_step_loss,
     one_step_loss,
-    train,
-    train_ensemble,
     window_error,
 )
 
@@ -112,11 +112,11 @@ def test_curriculum_resumes_bit_for_bit():
     stages = horizon_stages(1, 2, opts.steps)
     assert stages == [(0, 1), (20, 2)]
     data = Curriculum(tuple((s, _windows(k)) for s, k in stages))
-    whole = train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10)
+    whole = fit(init_model(CONFIG, 3), data, 0.05, opts, block_size=10)
     saved = []
-    train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, checkpoint_every=30, on_checkpoint=saved.append)
+    fit(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, checkpoint_every=30, on_checkpoint=saved.append)
     assert saved[0].step == 30  # inside the second stage
-    resumed = train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, resume=saved[0])
+    resumed = fit(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, resume=saved[0])
     for a, b in zip(jax.tree_util.tree_leaves(whole.model), jax.tree_util.tree_leaves(resumed.model)):
         np.testing.assert_array_equal(a, b)
     assert whole.history == resumed.history
@@ -137,7 +137,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
     values = [5.0, 2.0, 3.0, 4.0, 6.0, 7.0]
     validate, calls = scripted(values)
-    result = train(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    result = fit(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
     assert len(calls) == 6
     assert result.selection["best_step"] == 20
     assert result.selection["best_error"] == 2.0
@@ -146,7 +146,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
     for a, b in zip(jax.tree_util.tree_leaves(result.model), jax.tree_util.tree_leaves(calls[1])):
         np.testing.assert_array_equal(a, b)
     assert [h.get("val_error") for h in result.history] == values
-    last = train(
+    last = fit(
         init_model(CONFIG, 0),
         _windows(2),
         0.05,
@@ -161,7 +161,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
 def test_patience_stops_early():
     opts = TrainOptions(steps=60, batch_size=8, keep="best", patience=2)
     validate, calls = scripted([5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
-    result = train(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    result = fit(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
     assert len(calls) == 4  # two validations without improvement after step 20
     assert result.selection["stopped_at"] == 40
     assert result.history[-1]["step"] == 40
@@ -178,12 +178,12 @@ def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
         made[len(made)] = model
         return values[seed][(len(made) - 1) // 2]
 
-    members = train_ensemble(
+    members = fit_ensemble(
         [init_model(CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], validate=validate, eval_every=10
     )
     assert [m.selection["best_step"] for m in members] == [20, 40]
     for seed, member in enumerate(members):
-        single = train(
+        single = fit(
             init_model(CONFIG, seed),
             data,
             0.05,
@@ -287,13 +287,13 @@ def _true_chain(noise, T=300):
 
 
 def test_windows_recover_c_and_gains_exactly(x64):
-    from phctl.coupling import fit_coupling, fit_gains
+    from phctl.coupling import estimate_coupling, fit_gains
     from phctl.systems import SparseCoupling
 
     parts, C, states = _true_chain(0.0, T=40)
     windows = sample_windows(states, np.zeros((5, 40, 2)), np.full((5, 40), 0.01), None, 4, 8, seed=1)
     x, u, xn, dt = window_transitions(*windows)
-    fitted = fit_coupling(parts, x, u, xn, dt, windows=windows)
+    fitted = estimate_coupling(parts, x, u, xn, dt, windows=windows)
     np.testing.assert_allclose(fitted, C, atol=1e-9)
     base = SparseCoupling.from_upper((4, 4), np.array([1]), np.array([2]), np.array([0.0]))
     (gain,) = fit_gains(parts, x, u, xn, dt, base, [(1, 2)], windows=windows)
@@ -304,7 +304,7 @@ def test_windows_recover_c_and_gains_exactly(x64):
 def test_windows_fit_c_through_noise(x64):
     """With the true parts as submodels, only the measurement noise is left: the one-step fit
     drowns in it, the 64-step refinement from 4 windows (shooting nodes fitted too) does not."""
-    from phctl.coupling import fit_coupling, fit_gains
+    from phctl.coupling import estimate_coupling, fit_gains
     from phctl.systems import SparseCoupling
 
     parts, C, noisy = _true_chain(0.01)
@@ -313,7 +313,7 @@ def test_windows_fit_c_through_noise(x64):
     for horizon in (1, 64):
         windows = sample_windows(noisy, np.zeros((5, 300, 2)), steps, None, 4, horizon, seed=1)
         x, u, xn, dt = window_transitions(*windows)
-        fitted = fit_coupling(parts, x, u, xn, dt, windows=windows)
+        fitted = estimate_coupling(parts, x, u, xn, dt, windows=windows)
         errors[horizon] = np.max(np.abs(fitted - C))
         assert np.array_equal(fitted, -fitted.T)
         base = SparseCoupling.from_upper((4, 4), np.array([1]), np.array([2]), np.array([0.0]))
@@ -327,13 +327,13 @@ import json, sys
 sys.path.insert(0, {tests!r})
 import equinox as eqx, jax, numpy as np
 from test_horizon import CONFIG, _windows, scripted
-from phctl.parallel import device_mesh
-from phctl.training import TrainOptions, init_model, train, train_ensemble
+from phctl._runtime.parallel import device_mesh
+from phctl.training import TrainOptions, init_model, fit, fit_ensemble
 
 data = _windows(3)
 opts = TrainOptions(steps=40, batch_size=8, horizon=(3, 3))
-one = train(init_model(CONFIG, 0), data, 0.05, opts).model
-split = train(init_model(CONFIG, 0), data, 0.05, opts, mesh=device_mesh(2)).model
+one = fit(init_model(CONFIG, 0), data, 0.05, opts).model
+split = fit(init_model(CONFIG, 0), data, 0.05, opts, mesh=device_mesh(2)).model
 leaves = lambda m: jax.tree_util.tree_leaves(eqx.filter(m, eqx.is_array))
 diff = max(float(np.max(np.abs(a - b), initial=0.0)) for a, b in zip(leaves(one), leaves(split)))
 values = [[3.0, 1.0, 2.0, 2.5], [3.0, 2.9, 2.8, 0.5]]
@@ -342,12 +342,12 @@ def validate(model):
     calls.append(0)
     return values[(len(calls) - 1) % 2][(len(calls) - 1) // 2]
 best = TrainOptions(steps=40, batch_size=8, horizon=(3, 3), keep="best")
-members = train_ensemble([init_model(CONFIG, s) for s in (0, 1)], data, 0.05, best, [0, 1], mesh=device_mesh(2),
+members = fit_ensemble([init_model(CONFIG, s) for s in (0, 1)], data, 0.05, best, [0, 1], mesh=device_mesh(2),
                          validate=validate, eval_every=10)
 same = []
 for seed, member in enumerate(members):
     from dataclasses import replace
-    single = train(init_model(CONFIG, seed), data, 0.05, replace(best, seed=seed), validate=scripted(values[seed])[0],
+    single = fit(init_model(CONFIG, seed), data, 0.05, replace(best, seed=seed), validate=scripted(values[seed])[0],
                    eval_every=10).model
     same.append(all(bool(np.array_equal(a, b)) for a, b in zip(leaves(member.model), leaves(single))))
 print(json.dumps({{"devices": len(jax.devices()), "diff": diff, "same": same,

@@ -16,10 +16,9 @@ from conftest import power_rounding, rounding
 from reference_systems import Part, dataset, simulate, write_h5
 
 from phctl.errors import InvalidInputError
-from phctl.identifiability import check_model, free_directions, patterns
 from phctl.io.models import decode, encode_phnn, load_model
 from phctl.io.store import Store
-from phctl.phnn import PHNN, PHNNConfig, trainable_filter
+from phctl.models import PHNN, PHNNConfig, check_model, free_directions, patterns, trainable_filter
 
 SMD_J = np.array([[0.0, 1.0], [-1.0, 0.0]])
 FULL = np.ones((2, 2), bool)
@@ -31,7 +30,7 @@ MOTOR_J = np.array([[0.0, -K], [K, 0.0]])
 
 def null_vectors(J, R, Q, r_pattern, q_pattern):
     """The null space of (D_Q, D_R) -> (J - R) D_Q - D_R Q, by the same basis, for the direct check."""
-    from phctl.identifiability import symmetric_basis
+    from phctl.models import symmetric_basis
 
     qb, rb = symmetric_basis(q_pattern), symmetric_basis(r_pattern)
     M = np.stack([((J - R) @ E).ravel() for E in qb] + [(-E @ Q).ravel() for E in rb], axis=1)
@@ -255,7 +254,7 @@ def test_bad_dissipation_options_write_nothing(cli, part_files, tmp_path):
 
 def test_check_model_on_trained_models_matches_the_exact_count(part_files):
     """check_model on a PHNN counts what free_directions counts for its own averaged R and Hessian."""
-    from phctl.identifiability import linearisation
+    from phctl.models import linearisation
 
     states = motor_data(4, 50, 3)[0]
     for kw, expected in (

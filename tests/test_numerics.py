@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from phctl.coupling import chain_mask, fit_coupling, fit_coupling_lstsq, free_entries, min_transitions
+from phctl.coupling import chain_mask, estimate_coupling, fit_coupling_lstsq, free_entries, min_transitions
 from phctl.errors import InvalidInputError
-from phctl.integrate import rollout
+from phctl.integrate import rk4_rollout
 from phctl.metrics import predict_trajectories
-from phctl.phnn import PHNN, PHNNConfig, canonical_structure, trainable_filter
-from phctl.systems import Composite, SpringMassDamper, chain_coupling, check_coupling, compose
+from phctl.models import PHNN, PHNNConfig, canonical_structure, trainable_filter
+from phctl.systems import Composite, SpringMassDamper, assemble, chain_coupling, check_coupling
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -47,7 +47,7 @@ def test_composite_structure_is_skew_and_dissipation_psd(seed):
         perturb(random_phnn(seed * 10 + i, n, 1, dissipation=d), seed + i)
         for i, (n, d) in enumerate(zip(dims, ("mlp", "constant", "mlp")))
     ]
-    comp = compose(subs, random_coupling(rng, dims))
+    comp = assemble(subs, random_coupling(rng, dims))
     for x in rng.normal(size=(10, sum(dims))):
         J = np.asarray(comp.structure(jnp.asarray(x)))
         R = np.asarray(comp.dissipation(jnp.asarray(x)))
@@ -76,7 +76,7 @@ def test_phnn_is_passive(input_kind):
     for seed in range(5):
         a = perturb(random_phnn(seed, 2, 1, input=input_kind), seed)
         b = perturb(random_phnn(seed + 50, 2, 1, input=input_kind), seed + 1)
-        comp = compose([a, b], random_coupling(rng, (2, 2)))
+        comp = assemble([a, b], random_coupling(rng, (2, 2)))
         for model, n, m in ((a, 2, 1), (comp, 4, 2)):
             x = jnp.asarray(rng.normal(size=(50, n)) * 2)
             u = jnp.asarray(rng.normal(size=(50, m)) * 3)
@@ -107,7 +107,7 @@ def test_rk4_is_fourth_order_on_linear_oscillator():
     errors, dts = [], [0.1, 0.05, 0.025, 0.0125]
     for dt in dts:
         steps = int(round(t_end / dt))
-        xs = rollout(f, x0, jnp.zeros((steps, 0)), dt)
+        xs = rk4_rollout(f, x0, jnp.zeros((steps, 0)), dt)
         errors.append(np.linalg.norm(np.asarray(xs[-1]) - exact))
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
     assert 3.8 < slope < 4.2
@@ -127,7 +127,7 @@ def paper_composite_vector_field(x, u, p1, p2):
 def test_true_composition_reproduces_true_composite():
     p1, p2 = (1.0, 1.2, 1.7), (1.3, 1.5, 0.9)
     subs = [SpringMassDamper.from_params(dict(zip("mkb", p))) for p in (p1, p2)]
-    comp = compose(subs, chain_coupling(2))
+    comp = assemble(subs, chain_coupling(2))
     rng = np.random.default_rng(3)
     for _ in range(20):
         x, u = rng.uniform(-2, 2, 4), rng.uniform(-1, 1, 2)
@@ -176,8 +176,8 @@ def test_rk4_fit_recovers_c_where_euler_cannot():
     x0, us = rng.uniform(-1, 1, (4, 4)), rng.uniform(-1, 1, (4, 1, 2))
     xn = np.asarray(predict_trajectories(Composite(subs, C), jnp.asarray(x0), jnp.asarray(us), dt))[:, 1]
     u = us[:, 0]
-    euler = fit_coupling(subs, x0, u, xn, dt, method="euler")
-    rk4 = fit_coupling(subs, x0, u, xn, dt, method="rk4")
+    euler = estimate_coupling(subs, x0, u, xn, dt, method="euler")
+    rk4 = estimate_coupling(subs, x0, u, xn, dt, method="rk4")
     assert np.max(np.abs(rk4 - C)) < 1e-10
     assert np.max(np.abs(euler - C)) > 1e-4
 

@@ -15,10 +15,10 @@ import jax
 import numpy as np
 import pytest
 
+from phctl._runtime.parallel import device_mesh, padded_count
 from phctl.errors import InvalidInputError
-from phctl.parallel import device_mesh, padded_count
-from phctl.phnn import PHNNConfig
-from phctl.training import TrainOptions, init_model, train, train_ensemble
+from phctl.models import PHNNConfig
+from phctl.training import TrainOptions, fit, fit_ensemble, init_model
 
 
 def _data(n=400, seed=0, noise=0.0):
@@ -47,15 +47,13 @@ OPTIONS = TrainOptions(steps=120, batch_size=16)
 def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
     data = _data()
     seeds = [3, 0]
-    alone = [
-        train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50) for s in seeds
-    ]
-    exact = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
+    alone = [fit(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50) for s in seeds]
+    exact = fit_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
     for member, single in zip(exact, alone):
         assert _identical(member.model, single.model)
         assert member.history == single.history
     assert not _identical(exact[0].model, exact[1].model)  # the seeds really differ
-    fast = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, vectorize=True)
+    fast = fit_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, vectorize=True)
     for member, single in zip(fast, alone):
         for a, b in zip(_leaves(member.model), _leaves(single.model)):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
@@ -78,20 +76,20 @@ SHARDED = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     from test_parallel import CONFIG, OPTIONS, _data, _identical, _leaves
     from phctl.metrics import evaluate
-    from phctl.parallel import device_mesh, padded_count
-    from phctl.training import init_model, train, train_ensemble
+    from phctl._runtime.parallel import device_mesh, padded_count
+    from phctl.training import init_model, fit, fit_ensemble
 
     mesh = device_mesh("all")
     data = _data()
     # Noisy targets keep the gradients far above Adam's eps: near 1e-8 its normalised step
     # would turn the rounding of a batch mean into a visible difference in the parameters.
     noisy = _data(noise=0.1)
-    plain = train(init_model(CONFIG, 0), noisy, 0.01, OPTIONS)
-    sharded = train(init_model(CONFIG, 0), noisy, 0.01, OPTIONS, mesh=mesh)
+    plain = fit(init_model(CONFIG, 0), noisy, 0.01, OPTIONS)
+    sharded = fit(init_model(CONFIG, 0), noisy, 0.01, OPTIONS, mesh=mesh)
     diff = max(float(np.max(np.abs(a - b))) for a, b in zip(_leaves(plain.model), _leaves(sharded.model)))
     seeds = [0, 1, 2]  # three members on two devices: the last share is padded
-    members = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, mesh=mesh)
-    alone = [train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s)) for s in seeds]
+    members = fit_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, mesh=mesh)
+    alone = [fit(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s)) for s in seeds]
     x = np.asarray(data[0][:15]).reshape(5, 3, 2)  # five short "trajectories"
     u = np.zeros((5, 2, 1), np.float32)
     m1, p1 = evaluate(plain.model, x, u, 0.01)
@@ -286,16 +284,16 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
     def models():
         return [init_model(CONFIG, s) for s in seeds]
 
-    whole = train_ensemble(models(), data, 0.01, OPTIONS, seeds)
+    whole = fit_ensemble(models(), data, 0.01, OPTIONS, seeds)
     saved = []
-    train_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoint_every=50, on_checkpoint=saved.append)
+    fit_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoint_every=50, on_checkpoint=saved.append)
     assert [s.step for s in saved] == [50, 100]
     store = Store(tmp_path / "store")
     save_checkpoint(store, "key", saved[0])
     state = load_checkpoint(store, "key", initial_ensemble_state(models(), OPTIONS))
     assert state.step == 50
     assert len(state.history) == 2
-    resumed = train_ensemble(models(), data, 0.01, OPTIONS, seeds, resume=state)
+    resumed = fit_ensemble(models(), data, 0.01, OPTIONS, seeds, resume=state)
     for a, b in zip(whole, resumed):
         assert _identical(a.model, b.model)
         assert a.history == b.history

@@ -174,7 +174,7 @@ def test_train_structure_of_takes_the_kinds_form(cli, tmp_path):
 def test_angles_make_every_network_periodic_in_them(x64):
     import jax
 
-    from phctl.phnn import PHNN, PHNNConfig
+    from phctl.models import PHNN, PHNNConfig
 
     rng = np.random.default_rng(3)
     for config in (

@@ -1,4 +1,4 @@
-"""`phctl rollout --plot`, phctl.plot, and the plotting pieces of examples/reproduce.py."""
+"""`phctl rollout --plot`, phctl.io.plot, and the plotting pieces of examples/reproduce.py."""
 
 import importlib.util
 import json
@@ -70,7 +70,7 @@ def test_missing_matplotlib_is_a_clear_error(cli, small_data, tmp_path, monkeypa
 
 
 def test_failed_figure_leaves_the_old_file(tmp_path):
-    from phctl.plot import pyplot, save_figure
+    from phctl.io.plot import pyplot, save_figure
 
     target = tmp_path / "f.png"
     target.write_bytes(b"old")

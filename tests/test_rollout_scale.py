@@ -10,18 +10,19 @@ import numpy as np
 import pytest
 from conftest import cli_power_rounding
 
-from phctl.integrate import rollout
+from phctl.integrate import rk4_rollout
 from phctl.metrics import _chunked, _flat_transitions, evaluate, identity_one_step_error, one_step_predictions
 from phctl.metrics import rollout_error as rollout_error_of
-from phctl.phnn import PHNN, PHNNConfig
-from phctl.systems import Composite, compose, parse_subsystem
-from phctl.systems.composite import _group_indices, _offsets, _same_model
+from phctl.models import PHNN, PHNNConfig
+from phctl.systems import Composite, assemble, parse_subsystem
+from phctl.systems.composite import _group_indices, _same_model
+from phctl.systems.coupling_matrix import _offsets
 
 
 @eqx.filter_jit
 def one_program(model, states, controls, dt):
     """evaluate's metrics as the single compiled program of phctl 0.x computed them."""
-    predicted = jax.vmap(lambda x, u: rollout(model.vector_field, x, u, dt))(states[:, 0], controls)
+    predicted = jax.vmap(lambda x, u: rk4_rollout(model.vector_field, x, u, dt))(states[:, 0], controls)
     x, u, xn = _flat_transitions(states, controls)
     px, pu, _ = _flat_transitions(predicted, controls)
     metrics = {
@@ -47,7 +48,7 @@ def mixed_composite():
     C = np.zeros((n, n))
     for s in (1, 3):  # each spring twists at the velocity of the mass before it, minus the next one's
         C[o[s], o[s - 1] + 1], C[o[s], o[s + 1] + 1] = 1.0, -1.0
-    return compose(subs, C - C.T)
+    return assemble(subs, C - C.T)
 
 
 @pytest.mark.slow  # 26 s of compiling; tests/test_measurements.py checks the metrics' thread computes in float64

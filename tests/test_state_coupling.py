@@ -8,8 +8,8 @@ from conftest import power_rounding
 from phctl.coupling import chain_mask, free_entries
 from phctl.io.models import encode_composite, load_model
 from phctl.io.store import Store
-from phctl.phnn import PHNN, PHNNConfig
-from phctl.systems import Composite, StateCoupling
+from phctl.models import PHNN, PHNNConfig, StateCoupling
+from phctl.systems import Composite
 
 
 def random_term(dims, seed, mask=None):

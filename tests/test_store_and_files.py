@@ -11,9 +11,9 @@ import pytest
 from phctl.data import Trajectories
 from phctl.errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
 from phctl.io.hdf5 import read_trajectories, write_trajectories
-from phctl.io.models import decode, encode_composite, encode_phnn, gc, load_model, reachable
+from phctl.io.models import collect_garbage, decode, encode_composite, encode_phnn, load_model, reachable
 from phctl.io.store import Store, check_name
-from phctl.phnn import PHNN, PHNNConfig
+from phctl.models import PHNN, PHNNConfig
 from phctl.systems import Composite, chain_coupling
 
 
@@ -102,9 +102,9 @@ def test_gc_keeps_what_names_reach(tmp_path):
     comp = st.put(encode_composite([a, b], chain_coupling(2), {}))
     st.set_ref("both", comp)
     assert reachable(st) == {a, b, comp}
-    assert gc(st, dry_run=True) == [orphan]
+    assert collect_garbage(st, dry_run=True) == [orphan]
     assert orphan in st.list_objects()
-    assert gc(st) == [orphan]
+    assert collect_garbage(st) == [orphan]
     assert sorted(st.list_objects()) == sorted([a, b, comp])
 
 

@@ -9,7 +9,7 @@ import pytest
 
 
 def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch):
-    import phctl.parallel as parallel
+    import phctl._runtime.parallel as parallel
 
     seen = []
     monkeypatch.setattr(parallel.jax, "devices", lambda: seen.append(os.environ.get("PJRT_NPROC")))
@@ -27,7 +27,7 @@ def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch)
 
 _THREADS = textwrap.dedent("""
     import glob
-    from phctl.parallel import request_one_thread_for_small_steps
+    from phctl._runtime.parallel import request_one_thread_for_small_steps
     request_one_thread_for_small_steps(32)
     import jax.numpy as jnp
     (jnp.ones((300, 300)) @ jnp.ones((300, 300))).block_until_ready()
@@ -40,7 +40,7 @@ _THREADS = textwrap.dedent("""
 def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
     from conftest import run_cli
 
-    from phctl.parallel import core_count
+    from phctl._runtime.parallel import core_count
 
     monkeypatch.delenv("PJRT_NPROC", raising=False)
     monkeypatch.delenv("NPROC", raising=False)

@@ -14,7 +14,7 @@ from scipy.integrate import solve_ivp
 
 from phctl.io.models import load_model
 from phctl.io.store import Store
-from phctl.phnn import PHNN, PHNNConfig, Units
+from phctl.models import PHNN, PHNNConfig, Units
 
 
 def oscillator(t, x):  # a damped, driven-free oscillator of mass 1: dq = p, dp = -3 q - 0.4 p

@@ -13,7 +13,7 @@ from conftest import cli_power_rounding, power_rounding
 from phctl.coupling import fit_gains
 from phctl.errors import InvalidInputError
 from phctl.io.store import Store
-from phctl.phnn import PHNNConfig
+from phctl.models import PHNNConfig
 from phctl.systems import Composite, check_coupling, parse_subsystem
 from phctl.systems.wiring import Connection, Wiring
 from phctl.training import init_model

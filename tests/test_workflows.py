@@ -11,7 +11,8 @@ import pytest
 from phctl import workflows
 from phctl.errors import InvalidInputError
 from phctl.io.store import Store
-from phctl.report import Reporter
+from phctl.report import PhctlWarning, Reporter
+from phctl.training import TrainOptions
 
 
 class Recorder(Reporter):
@@ -30,9 +31,7 @@ def test_train_gives_the_object_the_command_line_stored(cli, small_data, tmp_pat
     code, out, _ = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "60", "--store", store, "-q")
     assert code == 0
     report = Recorder()
-    result = workflows.train(
-        small_data["dir"] / "s1.h5", options=workflows.TrainOptions(steps=60), store=store, report=report
-    )
+    result = workflows.train(small_data["dir"] / "s1.h5", options=TrainOptions(steps=60), store=store, report=report)
     (model,) = result.models
     assert model.hash == out.split()[-1]  # the same bytes, so the same object
     assert Store(store).list_objects() == [model.hash]
@@ -57,13 +56,13 @@ def test_compose_fit_and_rollout_return_results(small_data, tmp_path):
 
 def test_library_errors_name_parameters_and_the_cli_names_flags(cli, small_data):
     with pytest.raises(InvalidInputError, match="^steps must be >= 1") as e:
-        workflows.TrainOptions(steps=0)
+        TrainOptions(steps=0)
     assert e.value.params == ("steps",)
     code, _, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "0")
     assert code == 3
     assert "--steps must be >= 1" in err
     with pytest.raises(InvalidInputError, match="^learning_rate must be > 0"):
-        workflows.TrainOptions(learning_rate=-1.0)
+        TrainOptions(learning_rate=-1.0)
     code, _, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--lr", "-1")
     assert code == 3
     assert "--lr must be > 0" in err
@@ -74,7 +73,7 @@ def test_the_default_reporter_raises_warnings(small_data, tmp_path):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         workflows.compose(["m1", "m2"], small_data["C"], store=small_data["store"])
-    assert [w.category for w in caught] == [workflows.PhctlWarning]
+    assert [w.category for w in caught] == [PhctlWarning]
     assert "never saw a non-zero input" in str(caught[0].message)
 
 
@@ -122,7 +121,7 @@ def test_architecture_has_the_form_fields_and_defaults_of_phnn_config():
     the data): they must not drift apart."""
     import dataclasses
 
-    from phctl.phnn import PHNNConfig
+    from phctl.models import PHNNConfig
 
     data_fields = ("state_dim", "control_dim", "units")
     form = {f.name: f.default for f in dataclasses.fields(PHNNConfig) if f.name not in data_fields}

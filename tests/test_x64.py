@@ -153,8 +153,7 @@ def test_state_term_is_loaded_in_its_recorded_dtype(tmp_path):
     """A float32 C_phi loads as float32 under x64 (and so does one from before its dtype was recorded)."""
     from phctl.coupling import free_entries
     from phctl.io.models import encode_phnn
-    from phctl.phnn import PHNN, PHNNConfig
-    from phctl.systems import StateCoupling
+    from phctl.models import PHNN, PHNNConfig, StateCoupling
 
     st = Store(tmp_path)
     subs = [st.put(encode_phnn(PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(i)), {})) for i in range(2)]
@@ -172,8 +171,8 @@ def test_state_term_is_loaded_in_its_recorded_dtype(tmp_path):
 
 
 def test_data_cast_refuses_what_float32_cannot_hold():
+    from phctl._runtime.precision import as_compute_dtype
     from phctl.errors import InvalidInputError
-    from phctl.precision import as_compute_dtype
 
     big = np.array([1e39])
     with pytest.raises(InvalidInputError, match=r"float32's range.*\(x64\)"):

@@ -203,6 +203,7 @@ def train(
             raise UsageError(f"--structure-of sets what {given[0]} would; give one or the other")
     from .. import workflows
     from ..io.hdf5 import prefetch_trajectories
+    from ..training import TrainOptions
 
     prefetch_trajectories(data)  # read while JAX imports
     architecture = workflows.Architecture(
@@ -224,7 +225,7 @@ def train(
         raise UsageError("--refine needs --val-fraction: it keeps the model of the lowest validation error")
     if refine and seeds is not None:
         raise UsageError("--refine trains one model at a time; leave out --seeds")
-    options = workflows.TrainOptions(
+    options = TrainOptions(
         steps=steps,
         batch_size=batch_size,
         learning_rate=lr,

@@ -83,25 +83,11 @@ def encode_known(part) -> bytes:
     return _encode({"kind": "known", "system": part.describe()}, version=KNOWN_VERSION)
 
 
-def coupling_to_json(C) -> dict:
-    from ..systems import coupling_to_json as to_json
-
-    return to_json(C)
-
-
-def coupling_from_json(obj: dict) -> np.ndarray:
-    """The dense C of a composite object (for inspection and tests)."""
-    from ..systems import coupling_from_json as from_json
-
-    sc = from_json(obj)
-    C = np.zeros(sc.shape)
-    C[sc.rows, sc.cols] = sc.vals
-    return C
-
-
 def encode_composite(submodel_hashes: list[str], C, provenance: dict, state_coupling=None) -> bytes:
     """A composite: submodels by hash, the constant C sparsely, and any state-dependent
     term C_phi(x) (its architecture in the header, its leaves as the payload)."""
+    from ..systems import coupling_to_json  # imports JAX: not at module level, for the store verbs
+
     header = {
         "kind": "composite",
         "submodels": list(submodel_hashes),
@@ -209,7 +195,7 @@ def _deserialise(payload: bytes, build, recorded: str):
 def _state_coupling_from(header: dict, payload: bytes, digest: str):
     import jax
 
-    from ..systems import StateCoupling
+    from ..models import StateCoupling
 
     spec = header["state_coupling"]
     try:
@@ -235,7 +221,7 @@ LEGACY_CONFIG = {"hamiltonian": "general", "dissipation_on": "all", "dissipation
 def _phnn_from(header: dict, payload: bytes, digest: str):
     import jax
 
-    from ..phnn import PHNN, PHNNConfig
+    from ..models import PHNN, PHNNConfig
 
     try:
         config = PHNNConfig(**{**LEGACY_CONFIG, **header["config"]})
@@ -272,7 +258,7 @@ def reachable(store: Store, roots: list[str] | None = None) -> set[str]:
     return seen
 
 
-def gc(store: Store, *, dry_run: bool = False) -> list[str]:
+def collect_garbage(store: Store, *, dry_run: bool = False) -> list[str]:
     """Delete unreachable objects and dead writers' temporary files, under the exclusive lock.
 
     Returns the deleted (or, with ``dry_run``, deletable) object hashes.

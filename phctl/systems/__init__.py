@@ -12,11 +12,12 @@ from typing import Any
 from ..errors import InvalidInputError
 from .base import AbstractPortHamiltonian as AbstractPortHamiltonian
 from .composite import Composite as Composite
-from .composite import SparseCoupling as SparseCoupling
-from .composite import StateCoupling as StateCoupling
-from .composite import chain_coupling as chain_coupling
-from .composite import check_coupling as check_coupling
-from .composite import compose as compose
+from .composite import assemble as assemble
+from .coupling_matrix import SparseCoupling as SparseCoupling
+from .coupling_matrix import chain_coupling as chain_coupling
+from .coupling_matrix import check_coupling as check_coupling
+from .coupling_matrix import coupling_from_json as coupling_from_json
+from .coupling_matrix import coupling_to_json as coupling_to_json
 from .dc_motor import DCMotor as DCMotor
 from .duffing import Duffing as Duffing
 from .part import AbstractPart as AbstractPart
@@ -111,35 +112,3 @@ def describe_system(system) -> dict:
             "coupling": coupling_to_json(system),
         }
     return system.describe()
-
-
-def coupling_to_json(C) -> dict:
-    """{"shape": [n, n], "upper": [[i, j, C_ij], ...]}: the non-zero entries above the diagonal."""
-    import numpy as np
-
-    if isinstance(C, Composite):
-        rows, cols, vals, n = (
-            np.asarray(C.coupling_rows),
-            np.asarray(C.coupling_cols),
-            np.asarray(C.coupling_vals, np.float64),
-            C.state_dim,
-        )
-        shape = (n, n)
-    elif isinstance(C, SparseCoupling):
-        rows, cols, vals, shape = np.asarray(C.rows), np.asarray(C.cols), np.asarray(C.vals, np.float64), C.shape
-    else:
-        C = np.asarray(C, np.float64)
-        rows, cols = np.nonzero(C)
-        vals, shape = C[rows, cols], C.shape
-    keep = (rows < cols) & (vals != 0)
-    order = np.lexsort((cols[keep], rows[keep]))
-    r, c, v = rows[keep][order], cols[keep][order], vals[keep][order]
-    return {"shape": [int(shape[0]), int(shape[1])], "upper": [[int(a), int(b), float(x)] for a, b, x in zip(r, c, v)]}
-
-
-def coupling_from_json(obj: dict) -> SparseCoupling:
-    import numpy as np
-
-    upper = np.asarray(obj["upper"], dtype=np.float64).reshape(-1, 3)
-    sc = SparseCoupling.from_upper(tuple(obj["shape"]), upper[:, 0].astype(int), upper[:, 1].astype(int), upper[:, 2])
-    return SparseCoupling(sc.shape, sc.rows, sc.cols, np.asarray(sc.vals))

@@ -9,93 +9,18 @@ the number of subsystems.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-from typing import Literal, overload
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
-from jax.typing import ArrayLike
 from jaxtyping import Array, Float, Int
 
-from ..errors import InvalidInputError
+from ..models._state_coupling import StateCoupling
 from .base import AbstractPortHamiltonian
-
-
-def _offsets(dims: tuple[int, ...]) -> list[int]:
-    return [int(v) for v in np.concatenate([[0], np.cumsum(dims)])]
-
-
-@dataclasses.dataclass(frozen=True)
-class SparseCoupling:
-    """C in coordinate form: C[rows[k], cols[k]] = vals[k] (both triangles listed).
-
-    ``vals`` may be a traced array (the coupling fits differentiate through it);
-    ``rows`` and ``cols`` are concrete integer arrays.
-    """
-
-    shape: tuple[int, int]
-    rows: np.ndarray
-    cols: np.ndarray
-    vals: ArrayLike
-
-    @classmethod
-    def from_dense(cls, C) -> SparseCoupling:
-        C = np.asarray(C)
-        rows, cols = np.nonzero(C)
-        return cls(tuple(C.shape), rows, cols, C[rows, cols])
-
-    @classmethod
-    def from_upper(cls, shape, rows, cols, vals) -> SparseCoupling:
-        """From the entries above the diagonal; the lower triangle is their negative."""
-        rows, cols = np.asarray(rows, int), np.asarray(cols, int)
-        if isinstance(vals, jax.Array):  # traced by a fit, or on a device already
-            both = jnp.concatenate([jnp.asarray(vals), -jnp.asarray(vals)])
-        else:  # NumPy in JAX's dtype (float32 without x64), as jnp gave, without compiling a program
-            vals = np.asarray(vals)
-            vals = vals.astype(jax.dtypes.canonicalize_dtype(vals.dtype))
-            both = np.concatenate([vals, -vals])
-        return cls(tuple(shape), np.concatenate([rows, cols]), np.concatenate([cols, rows]), both)
-
-    def to_dense(self):
-        return jnp.zeros(self.shape, jnp.asarray(self.vals).dtype).at[self.rows, self.cols].add(self.vals)
-
-
-class StateCoupling(eqx.Module):
-    """A state-dependent composition term C_phi(x_c) (paper 5.2, general case).
-
-    An MLP of the composite state gives the entries above the diagonal in the
-    allowed off-diagonal blocks; the entries below are their negatives. So C_phi(x)
-    is skew-symmetric with zero diagonal blocks for every x, by construction.
-    """
-
-    net: eqx.nn.MLP
-    upper_rows: tuple[int, ...] = eqx.field(static=True)
-    upper_cols: tuple[int, ...] = eqx.field(static=True)
-    width: int = eqx.field(static=True)
-    depth: int = eqx.field(static=True)
-
-    def __init__(self, state_dim: int, entries, *, width: int = 32, depth: int = 2, key):
-        self.upper_rows = tuple(int(a) for a, _ in entries)
-        self.upper_cols = tuple(int(b) for _, b in entries)
-        self.width, self.depth = width, depth
-        self.net = eqx.nn.MLP(state_dim, max(1, len(entries)), width, depth, activation=jnp.tanh, key=key)
-
-    def values(self, x):
-        return self.net(x)[: len(self.upper_rows)]
-
-    def apply(self, x, h):
-        c = self.values(x)
-        a, b = np.asarray(self.upper_rows, int), np.asarray(self.upper_cols, int)
-        return jnp.zeros_like(h).at[a].add(c * h[b]).at[b].add(-c * h[a])
-
-    def dense(self, x):
-        c = self.values(x)
-        a, b = np.asarray(self.upper_rows, int), np.asarray(self.upper_cols, int)
-        return jnp.zeros((x.shape[0], x.shape[0]), x.dtype).at[a, b].set(c).at[b, a].set(-c)
+from .coupling_matrix import SparseCoupling, _offsets, check_coupling
 
 
 @functools.lru_cache(maxsize=64)
@@ -201,6 +126,16 @@ class Composite(AbstractPortHamiltonian):
         )
 
     @property
+    def sparse_coupling(self) -> SparseCoupling:
+        """The constant C as coordinates (both triangles)."""
+        return SparseCoupling(
+            (self.state_dim, self.state_dim),
+            np.asarray(self.coupling_rows),
+            np.asarray(self.coupling_cols),
+            np.asarray(self.coupling_vals),
+        )
+
+    @property
     def state_dims(self) -> tuple[int, ...]:
         return tuple(s.state_dim for s in self.subsystems)
 
@@ -273,86 +208,9 @@ class Composite(AbstractPortHamiltonian):
         return y
 
 
-def check_coupling(C, dims: tuple[int, ...], *, tol: float = 1e-6) -> None:
-    """Refuse a composition matrix that is not n_c x n_c, skew-symmetric, zero on diagonal blocks.
-
-    ``C`` is a dense array or a :class:`SparseCoupling`. ``tol`` is relative to the
-    largest entry, so a C written in float32 passes.
-    """
-    nc = int(sum(dims))
-    sparse = C if isinstance(C, SparseCoupling) else None
-    shape = sparse.shape if sparse else np.shape(C)
-    if len(shape) != 2 or tuple(shape) != (nc, nc):
-        raise InvalidInputError(
-            f"coupling has shape {tuple(shape)} but the subsystems' states have {nc} "
-            f"dimensions in all ({_dims_text(dims)}); give a {nc}x{nc} matrix"
-        )
-    vals = np.asarray(sparse.vals if sparse else C)
-    if not np.issubdtype(vals.dtype, np.number) or np.iscomplexobj(vals):
-        raise InvalidInputError(f"coupling must hold real numbers, got dtype {vals.dtype}")
-    if not np.all(np.isfinite(vals)):
-        raise InvalidInputError("coupling contains NaN or inf")
-    if sparse is None:
-        sparse = SparseCoupling.from_dense(np.asarray(C, dtype=np.float64))
-    rows, cols, vals = np.asarray(sparse.rows), np.asarray(sparse.cols), np.asarray(sparse.vals, np.float64)
-    if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= nc or cols.max() >= nc):
-        raise InvalidInputError(f"coupling has an entry outside its {nc}x{nc} shape")
-    scale = max(1.0, float(np.max(np.abs(vals), initial=0.0)))
-    # Skew symmetry on the coordinates: C + C^T, summed over duplicate entries.
-    keys = np.concatenate([rows * nc + cols, cols * nc + rows])
-    uniq, inv = np.unique(keys, return_inverse=True)
-    total = np.zeros(uniq.size)
-    np.add.at(total, inv, np.concatenate([vals, vals]))
-    if total.size and np.max(np.abs(total)) > tol * scale:
-        k = int(np.argmax(np.abs(total)))
-        i, j = divmod(int(uniq[k]), nc)
-        raise InvalidInputError(
-            f"coupling is not skew-symmetric: C[{i},{j}] + C[{j},{i}] = {total[k]:.3g} (need C = -C^T)"
-        )
-    block = np.repeat(np.arange(len(dims)), dims)
-    inside = (block[rows] == block[cols]) & (np.abs(vals) > tol * scale)
-    if np.any(inside):
-        b = int(block[rows[np.argmax(inside)]])
-        o = _offsets(dims)
-        raise InvalidInputError(
-            f"coupling has non-zero entries in diagonal block {b + 1} (rows/columns "
-            f"{o[b]}..{o[b + 1] - 1}); a composition term must not change a subsystem's own J"
-        )
-
-
-def _dims_text(dims) -> str:
-    if len(dims) > 6:
-        return f"{len(dims)} subsystems"
-    return " + ".join(map(str, dims))
-
-
-def compose(subsystems, coupling) -> Composite:
+def assemble(subsystems, coupling) -> Composite:
     """Join subsystems (true systems or PHNNs alike) through a checked composition matrix
     (dense, or a :class:`SparseCoupling`)."""
     subsystems = tuple(subsystems)
     check_coupling(coupling, tuple(s.state_dim for s in subsystems))
     return Composite(subsystems, coupling)
-
-
-@overload
-def chain_coupling(k: int, dims: int = 2, *, sparse: Literal[True]) -> SparseCoupling: ...
-@overload
-def chain_coupling(k: int, dims: int = 2, *, sparse: Literal[False] = False) -> np.ndarray: ...
-@overload
-def chain_coupling(k: int, dims: int = 2, *, sparse: bool = False) -> SparseCoupling | np.ndarray: ...
-def chain_coupling(k: int, dims: int = 2, *, sparse: bool = False) -> SparseCoupling | np.ndarray:
-    """The paper's chain: spring i+1 pushes mass i, mass i stretches spring i+1.
-
-    For subsystems with states (dq_i, p_i): C[p_i, dq_{i+1}] = 1 and
-    C[dq_{i+1}, p_i] = -1 for i = 1..k-1. Dense, or a SparseCoupling.
-    """
-    if dims != 2:
-        raise InvalidInputError("the chain coupling is defined for 2-dimensional (dq, p) subsystems")
-    n = 2 * k
-    i = np.arange(k - 1)
-    coupling = SparseCoupling.from_upper((n, n), 2 * i + 1, 2 * (i + 1), np.ones(k - 1))
-    if sparse:
-        return SparseCoupling(coupling.shape, coupling.rows, coupling.cols, np.asarray(coupling.vals))
-    C = np.zeros((n, n))
-    C[coupling.rows, coupling.cols] = np.asarray(coupling.vals)
-    return C

@@ -15,7 +15,7 @@ import re
 import numpy as np
 
 from ..errors import InvalidInputError
-from .composite import SparseCoupling
+from .coupling_matrix import SparseCoupling
 from .part import AbstractPart
 
 NAME = re.compile(r"[a-z][a-z0-9_]*")

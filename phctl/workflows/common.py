@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .._runtime.precision import precision
 from ..data import Trajectories
 from ..errors import InvalidInputError
 from ..io.models import float64_objects, read_header
 from ..io.store import Store, check_name
-from ..precision import precision
 from ..report import Reporter
 from ..systems import SparseCoupling
 
@@ -52,7 +52,7 @@ def check_data_matches(model, data: Trajectories, path) -> None:
 
 @contextlib.contextmanager
 def models_precision(x64: bool, store: Store, hashes, report: Reporter, *, announce: bool = True) -> Iterator[bool]:
-    """:func:`phctl.precision.precision`, switched to float64 also when a model among ``hashes`` is.
+    """:func:`phctl._runtime.precision.precision`, switched to float64 also when a model among ``hashes`` is.
 
     A one-line note says so, unless ``announce`` is off. Yields whether the body runs in float64.
     """

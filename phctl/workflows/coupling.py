@@ -8,22 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..coupling import (
-    chain_mask,
-    fit_gains,
-    fit_state_coupling,
-    sample_transitions,
-    sample_windows,
-    window_transitions,
-)
-from ..coupling import fit_coupling as fit_constant
+from .._runtime.precision import as_compute_dtype
+from ..coupling import chain_mask, estimate_coupling, fit_gains, fit_state_coupling
+from ..data import sample_transitions, sample_windows, window_transitions
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite
 from ..io.store import StorePath, open_store
 from ..io.systemfile import read_parts_file
-from ..precision import as_compute_dtype
 from ..report import QUIET, Reporter
 from ..systems import Composite
 from ..training import TrainOptions, Windows, make_windows
@@ -50,7 +43,7 @@ class StateDependent:
 
 
 @dataclasses.dataclass(frozen=True)
-class FitResult:
+class FitCouplingResult:
     hash: str
     C: np.ndarray | None  # the fitted constant C (None for a state-dependent term)
     transitions: int
@@ -74,7 +67,7 @@ def fit_coupling(
     x64: bool = False,
     horizon: int = 1,
     report: Reporter = QUIET,
-) -> FitResult:
+) -> FitCouplingResult:
     """Fit C (or C_phi(x)) to transitions of composite data; store the composite.
 
     Arguments:
@@ -99,7 +92,7 @@ def fit_coupling(
             unless ``transitions`` is given).
 
     Returns:
-        A :class:`FitResult`.
+        A :class:`FitCouplingResult`.
     """
     if horizon < 1:
         raise InvalidInputError(f"horizon must be >= 1, got {horizon}", param="horizon")
@@ -191,8 +184,8 @@ def fit_coupling(
             report.note(
                 f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else "")
             )
-            return FitResult(digest, None, count)
-        C = fit_constant(models, xc, uc, xnc, dt, block_mask, method, windows=windows)
+            return FitCouplingResult(digest, None, count)
+        C = estimate_coupling(models, xc, uc, xnc, dt, block_mask, method, windows=windows)
         provenance.update(coupling_source="fit", method=method)
         if out is not None:
             save_coupling(out, C)
@@ -203,7 +196,7 @@ def fit_coupling(
             if nc <= 8
             else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
         )
-    return FitResult(digest, np.asarray(C), count)
+    return FitCouplingResult(digest, np.asarray(C), count)
 
 
 def _draw(traj, m: int, count: int, horizon: int, seed: int, wide: bool):
@@ -222,7 +215,7 @@ def _draw(traj, m: int, count: int, horizon: int, seed: int, wide: bool):
 
 def _fit_parts(
     spec: Path, data, *, transitions, horizon, seed, method, out, name, store, x64, report: Reporter
-) -> FitResult:
+) -> FitCouplingResult:
     """Fit a parts file's unknown gains, every other entry of C as the file gives it."""
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
@@ -268,4 +261,4 @@ def _fit_parts(
     report.note(
         f"fitted {len(gains)} gain(s) from {int(x.shape[0])} transition(s)" + (f"; named {name}" if name else "")
     )
-    return FitResult(digest, np.asarray(C.to_dense(), np.float64), int(x.shape[0]), gains)
+    return FitCouplingResult(digest, np.asarray(C.to_dense(), np.float64), int(x.shape[0]), gains)

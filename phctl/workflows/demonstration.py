@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._runtime.parallel import request_one_thread_for_small_steps
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix
 from ..io.store import StorePath
-from ..parallel import request_one_thread_for_small_steps
 from ..report import QUIET, Reporter
 from ..training import TrainOptions
 from .composing import compose

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .._runtime.parallel import device_mesh, request_devices
+from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
 from ..errors import InvalidInputError, NumericalError
 from ..io.hdf5 import read_trajectories, write_trajectories
 from ..io.models import load_models, read_header
 from ..io.store import StorePath, open_store
 from ..metrics import evaluate
-from ..parallel import device_mesh, request_devices
-from ..precision import as_compute_dtype
 from ..report import QUIET, Reporter
 from ..systems import Composite
 from .common import check_data_matches, check_output_path, driven_subsystems, models_precision, warn_idle_inputs
@@ -62,7 +62,7 @@ def rollout(
     if plot is None and plot_trajectory is not None:
         raise InvalidInputError("plot_trajectory needs plot FILE", param=("plot_trajectory", "plot"))
     if plot is not None:
-        from ..plot import PLOT_SUFFIXES, pyplot
+        from ..io.plot import PLOT_SUFFIXES, pyplot
 
         check_output_path(plot, PLOT_SUFFIXES)
         pyplot()  # refuse now, before any work, if matplotlib is missing
@@ -110,7 +110,7 @@ def rollout(
             coordinates=coordinates,
         )
     if plot is not None:
-        from ..plot import plot_rollout
+        from ..io.plot import plot_rollout
 
         groups = list(model.state_dims) if isinstance(model, Composite) else None
         length = int(traj.valid_lengths()[k_plot])  # the samples, not the padding

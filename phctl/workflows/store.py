@@ -9,8 +9,7 @@ from pathlib import Path
 from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
 from ..io.atomic import write_bytes_atomic
 from ..io.bundle import bundle_bytes, import_bundle, read_bundle
-from ..io.models import LEGACY_CONFIG, read_header
-from ..io.models import gc as collect
+from ..io.models import LEGACY_CONFIG, collect_garbage, read_header
 from ..io.store import StorePath, check_name, open_store
 
 
@@ -100,7 +99,7 @@ def verify(store: StorePath = None) -> Verified:
 
 def gc(store: StorePath = None, *, dry_run: bool = False) -> list[str]:
     """Delete objects no name reaches, directly or through composites; returns their hashes."""
-    return collect(open_store(store), dry_run=dry_run)
+    return collect_garbage(open_store(store), dry_run=dry_run)
 
 
 def name(ref: str, new_name: str, store: StorePath = None) -> tuple[str, str | None]:

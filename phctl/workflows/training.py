@@ -10,22 +10,7 @@ from collections.abc import Callable
 import equinox as eqx
 import numpy as np
 
-from ..data import Trajectories
-from ..errors import InvalidInputError
-from ..identifiability import (
-    Identifiability,
-    check_linearisation,
-    linear_samples,
-    linearisation_points,
-    mean_linearisation,
-)
-from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
-from ..io.couplings import load_matrix
-from ..io.hdf5 import read_trajectories
-from ..io.models import encode_phnn, put_named
-from ..io.store import Store, StorePath, open_store
-from ..metrics import identity_one_step_error, one_step_error
-from ..parallel import (
+from .._runtime.parallel import (
     core_count,
     device_mesh,
     is_writer,
@@ -33,24 +18,41 @@ from ..parallel import (
     request_one_thread_for_small_steps,
     start_distributed,
 )
-from ..phnn import PHNNConfig, Units, canonical_structure
-from ..precision import as_compute_dtype, compute_dtype, precision
+from .._runtime.precision import as_compute_dtype, compute_dtype, precision
+from ..data import Trajectories
+from ..errors import InvalidInputError
+from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
+from ..io.couplings import load_matrix
+from ..io.hdf5 import read_trajectories
+from ..io.models import encode_phnn, put_named
+from ..io.store import Store, StorePath, open_store
+from ..metrics import identity_one_step_error, one_step_error
+from ..models import (
+    Identifiability,
+    PHNNConfig,
+    Units,
+    canonical_structure,
+    check_linearisation,
+    linear_samples,
+    linearisation_points,
+    mean_linearisation,
+)
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
 from ..training import (
     Curriculum,
     TrainOptions,
     Windows,
+    fit,
+    fit_ensemble,
     horizon_stages,
     init_model,
     initial_ensemble_state,
     initial_state,
     make_windows,
     refine,
-    train_ensemble,
     window_error,
 )
-from ..training import train as fit
 from .common import check_data_matches, check_new_name
 
 
@@ -308,7 +310,7 @@ def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) 
 
 
 def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
-    """``config`` with the training data's units (see :class:`phctl.phnn.Units`), as ``mode`` says."""
+    """``config`` with the training data's units (see :class:`phctl.models.Units`), as ``mode`` says."""
     if mode not in UNITS_MODES:
         raise InvalidInputError(f"units must be one of {', '.join(UNITS_MODES)}, got {mode!r}", param="units")
     if mode == "raw":
@@ -430,7 +432,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         }
         dt = job.train_data.dt
         if job.ensemble:
-            results = train_ensemble(models, training_data, dt, options, seeds, vectorize=execution.vectorize, **loop)
+            results = fit_ensemble(models, training_data, dt, options, seeds, vectorize=execution.vectorize, **loop)
         else:
             results = [fit(models[0], training_data, dt, options, **loop)]
     if options.refine and job.val_data is not None:
@@ -458,7 +460,7 @@ def _windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 
 
 
 def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool):
-    """What :func:`phctl.training.train` trains on: today's transitions for the one-step
+    """What :func:`phctl.training.fit` trains on: today's transitions for the one-step
     loss on uniformly sampled data (so that a model is what it always was), else windows
     with each transition's own step, in curriculum stages when the horizon grows."""
     if not options.multi_step and data.uniform:

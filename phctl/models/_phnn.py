@@ -23,8 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .errors import InvalidInputError
-from .systems.base import AbstractPortHamiltonian
+from ..errors import InvalidInputError
+from ..systems.base import AbstractPortHamiltonian
 
 DissipationKind = Literal["mlp", "constant", "none"]
 InputKind = Literal["constant", "mlp", "none"]

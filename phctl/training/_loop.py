@@ -2,7 +2,7 @@
 
 Steps run as compiled blocks (``lax.scan``) with the data resident on the device;
 evaluation and progress happen only between blocks. ``train_ensemble`` runs one block
-for many seeds in one program, and a device mesh (``phctl.parallel``) shares out a
+for many seeds in one program, and a device mesh (``phctl._runtime.parallel``) shares out a
 model's minibatches or an ensemble's members. Every random choice comes
 from ``seed``: the minibatch of step s is drawn with ``fold_in(key, s)``, so the
 result does not depend on the block size, and the same data, options and seed
@@ -19,9 +19,8 @@ the shooting nodes). A :class:`Curriculum` grows the horizon in stages; held-out
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar, cast
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -30,220 +29,13 @@ import numpy as np
 import optax
 from jax.sharding import PartitionSpec
 
-from .data import window_starts
-from .errors import InvalidInputError, NumericalError
-from .integrate import rk4_step, rollout
-from .parallel import AXIS, gathered, padded_count, replicated, split_leading
-from .phnn import PHNN, PHNNConfig, trainable_filter
-from .systems.base import AbstractPortHamiltonian
-
-M = TypeVar("M", bound=AbstractPortHamiltonian)  # the trained model's type: a PHNN, or a composite with ``trainable``
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainOptions:
-    steps: int = 20_000
-    batch_size: int = 32
-    learning_rate: float = 1e-3
-    seed: int = 0
-    schedule: str = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
-    horizon: tuple[int, int] = (1, 1)  # window length K from the first to the second (a curriculum); an int K: (K, K)
-    keep: str = "last"  # with validation: "best" keeps the model of the lowest validation error
-    patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
-    refine: int = 0  # with validation: at most this many full-batch L-BFGS iterations after Adam (see refine)
-
-    def __post_init__(self):
-        if isinstance(self.horizon, int):  # type: ignore[unreachable]  # horizon=8: windows of 8 steps throughout
-            object.__setattr__(self, "horizon", (self.horizon, self.horizon))
-        first, last = self.horizon
-        if not (1 <= first <= last):
-            raise InvalidInputError(
-                f"horizon must be K >= 1 or FIRST:LAST with 1 <= FIRST <= LAST, got {first}:{last}", param="horizon"
-            )
-        if self.keep not in ("best", "last"):
-            raise InvalidInputError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
-        if self.refine < 0:
-            raise InvalidInputError(f"refine must be >= 0, got {self.refine}", param="refine")
-        if self.patience < 0:
-            raise InvalidInputError(f"patience must be >= 0, got {self.patience}", param="patience")
-        if self.steps < 1:
-            raise InvalidInputError(f"steps must be >= 1, got {self.steps}", param="steps")
-        if self.batch_size < 1:
-            raise InvalidInputError(f"batch_size must be >= 1, got {self.batch_size}", param="batch_size")
-        if not self.learning_rate > 0:
-            raise InvalidInputError(f"learning_rate must be > 0, got {self.learning_rate}", param="learning_rate")
-        if self.schedule not in ("constant", "cosine"):
-            raise InvalidInputError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
-
-    def optimiser(self):
-        return make_optimiser(self.learning_rate, self.schedule, self.steps)
-
-    def to_json(self) -> dict:
-        fields = dataclasses.asdict(self)
-        fields["horizon"] = list(self.horizon)
-        # Options added after the first format are left out at their defaults, so that a
-        # model trained as before keeps its provenance, and so its hash.
-        for name, default in (("horizon", [1, 1]), ("keep", "last"), ("patience", 0), ("refine", 0)):
-            if fields[name] == default:
-                del fields[name]
-        return fields
-
-    @property
-    def multi_step(self) -> bool:
-        return self.horizon != (1, 1)
-
-
-@dataclasses.dataclass
-class TrainResult(Generic[M]):
-    model: M
-    history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error / val_error if evaluated
-    selection: dict | None = None  # with validation: which model was kept (see :func:`train`)
-    refinement: dict | None = None  # after :func:`refine`: its record
-
-
-@dataclasses.dataclass
-class TrainState:
-    """Where training stands after ``step`` steps: enough to continue bit-identically."""
-
-    params: PHNN  # the trainable leaves (eqx.partition of the model)
-    opt_state: object
-    step: int
-    history: list  # list[dict]; an ensemble's: one such list per member
-    pending_losses: list  # per-step losses (floats) since the last history entry; an ensemble's: one list per member
-    best: object = None  # with validation: the params of the best validation error so far (same tree as params)
-    selection: list | None = None  # with validation: per member {best_step, best_error, since}
-
-
-LOG_EVERY = 1000
-
-
-def make_optimiser(learning_rate: float, schedule: str, steps: int):
-    lr = optax.cosine_decay_schedule(learning_rate, steps) if schedule == "cosine" else learning_rate
-    return optax.adam(lr)
-
-
-def _standardised(model, error):
-    """``error`` in the model's standardised units (a model with ``config.units``), so that the
-    loss weighs every coordinate alike whatever its units; else as it is."""
-    units = getattr(getattr(model, "config", None), "units", None)
-    return error if units is None else error / np.asarray(units.scale, error.dtype)
-
-
-def one_step_loss(model, x, u, xn, dt):
-    """Mean over the batch of the squared Euclidean error of the RK4 prediction (in the model's
-    standardised units, if it has them)."""
-    pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
-    return jnp.mean(jnp.sum(_standardised(model, pred - xn) ** 2, axis=-1))
-
-
-def multi_step_loss(model, x0, u, xs, dts):
-    """Mean over the batch and the K steps of each window of the squared error of the RK4 rollout.
-
-    x0 [B, n], u [B, K, m], xs [B, K, n] (the states after each step), dts [B, K].
-    """
-    pred = jax.vmap(lambda x, uu, dd: rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
-    return jnp.mean(jnp.sum(_standardised(model, pred - xs) ** 2, axis=-1))
-
-
-class Windows(eqx.Module):
-    """Every window of ``horizon`` consecutive transitions of some trajectories.
-
-    The trajectories stay whole (states [N, T+1, n], controls [N, T, m], steps [N, T])
-    and a window is its (trajectory, first transition) in ``starts`` [W, 2]; padding
-    past a trajectory's length is never part of a window.
-    """
-
-    states: jax.Array
-    controls: jax.Array
-    steps: jax.Array
-    starts: jax.Array
-    horizon: int = eqx.field(static=True)
-
-    @classmethod
-    def of(cls, x0, u, xs, dts) -> Windows:
-        """Windows given one by one: x0 [W, n], u [W, K, m], xs [W, K, n], dts [W, K]
-        (as ``phctl.coupling.sample_windows`` draws them), each its own trajectory."""
-        x0, u, xs, dts = (jnp.asarray(a) for a in (x0, u, xs, dts))
-        W, K = xs.shape[:2]
-        return cls(
-            states=jnp.concatenate([x0[:, None], xs], axis=1),
-            controls=u,
-            steps=dts.astype(xs.dtype),
-            starts=jnp.stack([jnp.arange(W), jnp.zeros(W, jnp.arange(W).dtype)], axis=1),
-            horizon=K,
-        )
-
-    @property
-    def count(self) -> int:
-        return self.starts.shape[0]
-
-    def draw(self, idx):
-        """The windows ``idx``: (x0 [B, n], u [B, K, m], xs [B, K, n], dts [B, K])."""
-        K = self.horizon
-
-        def one(i, t):
-            return (
-                self.states[i, t],
-                jax.lax.dynamic_slice_in_dim(self.controls[i], t, K),
-                jax.lax.dynamic_slice_in_dim(self.states[i], t + 1, K),
-                jax.lax.dynamic_slice_in_dim(self.steps[i], t, K),
-            )
-
-        return jax.vmap(one)(self.starts[idx, 0], self.starts[idx, 1])
-
-
-@eqx.filter_jit
-def window_error(model, windows: Windows):
-    """Mean Euclidean error of the K-step predictions over every window (K = 1: the one-step error)."""
-
-    def one(a):
-        x0, u, xs, dts = a
-        return jnp.linalg.norm(rollout(model.vector_field, x0, u, dts)[1:] - xs, axis=-1)
-
-    x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
-    chunk = max(1, 65536 // max(1, x0.shape[-1] * windows.horizon))
-    return jnp.mean(jax.lax.map(one, (x0, u, xs, dts), batch_size=chunk))
-
-
-def make_windows(states, controls, steps, lengths, horizon: int, *, stride: int = 1) -> Windows:
-    """The windows of ``horizon`` transitions of each trajectory (starting every ``stride`` steps).
-
-    ``lengths`` [N] counts each trajectory's valid states (None: all). A trajectory
-    shorter than the horizon is an error: it would hold no window.
-    """
-    states = np.asarray(states)
-    N, T1 = states.shape[:2]
-    starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon, stride)
-    placed = jax.device_put((states, np.asarray(controls), np.asarray(steps, states.dtype), starts))
-    return Windows(*placed, horizon=horizon)
-
-
-def horizon_stages(first: int, last: int, steps: int) -> list[tuple[int, int]]:
-    """A curriculum's (first step, horizon) stages: the horizon doubles from ``first`` to
-    ``last`` (both included), each stage an equal share of the steps."""
-    horizons = [first]
-    while horizons[-1] * 2 < last:
-        horizons.append(horizons[-1] * 2)
-    if horizons[-1] != last:
-        horizons.append(last)
-    # Stages start on multiples of LOG_EVERY where the steps allow, so that every block
-    # has the same length and each stage compiles one program.
-    quantum = LOG_EVERY if steps >= LOG_EVERY * len(horizons) else 1
-    starts = [round(j * steps / len(horizons) / quantum) * quantum for j in range(len(horizons))]
-    return [(s, k) for s, k in zip(starts, horizons) if s < steps or s == 0]
-
-
-@dataclasses.dataclass(frozen=True)
-class Curriculum:
-    """Stages of training data, each from its first step on: (first step, data), the first at step 0."""
-
-    stages: tuple[tuple[int, Any], ...]
-
-    def at(self, step: int):
-        return [data for first, data in self.stages if first <= step][-1]
-
-    def boundaries(self) -> list[int]:
-        return [first for first, _ in self.stages[1:]]
+from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
+from ..errors import InvalidInputError, NumericalError
+from ..models import PHNN, PHNNConfig, trainable_filter
+from ..systems.base import AbstractPortHamiltonian
+from ._losses import multi_step_loss, one_step_loss
+from ._options import LOG_EVERY, FitResult, M, TrainOptions, TrainState, _spec, make_optimiser
+from ._windows import Curriculum, Windows
 
 
 def init_model(config: PHNNConfig, seed: int, *, J=None) -> PHNN:
@@ -377,7 +169,7 @@ def _optimiser_init(params, spec: tuple, stacked: bool):
     return jax.vmap(init)(params) if stacked else init(params)
 
 
-def train(
+def fit(
     model: M,
     transitions,
     dt: float,
@@ -393,7 +185,7 @@ def train(
     trainable=None,
     mesh=None,
     validate: Callable[[M], float] | None = None,
-) -> TrainResult[M]:
+) -> FitResult[M]:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
     ``transitions`` may instead be :class:`Windows` (the multi-step loss; ``dt`` is then
@@ -410,7 +202,7 @@ def train(
     never change what is computed: the batch of step s depends on s alone).
     ``trainable`` is a filter spec of the leaves to optimise (default: a PHNN's all
     but J); the rest stay frozen, e.g. the submodels when fitting a coupling.
-    ``mesh`` (see ``phctl.parallel.device_mesh``) splits each minibatch across its
+    ``mesh`` (see ``phctl._runtime.parallel.device_mesh``) splits each minibatch across its
     devices: the same model up to float32 rounding of the batch mean.
     """
     _check_validation(options, validate)
@@ -474,94 +266,7 @@ def train(
     kept = best if options.keep == "best" and best is not None else params
     model = eqx.combine(kept, static)
     _check_finite(model)
-    return TrainResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
-
-
-REFINE_BLOCK = 25  # L-BFGS iterations between validations
-
-
-def refine(
-    model: PHNN,
-    transitions,
-    dt: float,
-    iterations: int,
-    validate: Callable[[PHNN], Any],
-    *,
-    patience: int = 4,
-    on_block: Callable[[dict], None] | None = None,
-) -> tuple[PHNN, dict]:
-    """Full-batch L-BFGS (optax's, with its zoom line search) from ``model`` on the loss Adam
-    minimised over all of ``transitions`` (x, u, x_next arrays, or :class:`Windows`), validated
-    every REFINE_BLOCK iterations. Adam on minibatches stops short of the minimum its loss
-    determines; a full-batch quasi-Newton method gets there, and then fits the data's noise,
-    so the model of the lowest validation error is kept, and the run stops after ``patience``
-    validations without improvement or ``iterations`` iterations.
-
-    Returns (the kept model, {iterations, best_iteration, val_error_before, val_error_after}).
-    """
-    spec = trainable_filter(model)
-    params, static = eqx.partition(model, spec)
-    if isinstance(transitions, Curriculum):
-        transitions = transitions.stages[-1][1]
-    if isinstance(transitions, Windows):
-        data, step = transitions, np.asarray(0.0, transitions.states.dtype)
-    else:
-        data = jax.device_put(tuple(transitions))
-        step = np.asarray(dt, data[0].dtype)
-    opt_state = _lbfgs_init(params)
-    before = best_error = float(validate(model))
-    best, best_iteration, done, since = params, 0, 0, 0
-    while done < iterations and since < patience:
-        n = min(REFINE_BLOCK, iterations - done)
-        params, opt_state, losses = _lbfgs_block(params, static, opt_state, data, step, steps=n)
-        done += n
-        losses = np.asarray(losses)
-        if not np.all(np.isfinite(losses)):
-            break  # a line search that left the finite: the best model so far stands
-        error = float(validate(cast(PHNN, eqx.combine(params, static))))
-        if error < best_error:
-            best, best_error, best_iteration, since = params, error, done, 0
-        else:
-            since += 1
-        if on_block is not None:
-            on_block({"step": done, "train_loss": float(losses[-1]), "val_error": error})
-    kept = cast(PHNN, eqx.combine(best, static))
-    _check_finite(kept)
-    record = {"iterations": done, "best_iteration": best_iteration, "val_error_before": before,
-              "val_error_after": best_error}  # fmt: skip
-    return kept, record
-
-
-@eqx.filter_jit
-def _lbfgs_init(params):
-    # Strongly typed: optax's line-search state starts with weakly typed scalars, which its
-    # updates return strongly typed, and the second block would compile again.
-    state = optax.lbfgs().init(params)
-    return jax.tree_util.tree_map(lambda a: jax.lax.convert_element_type(a, a.dtype), state)
-
-
-@eqx.filter_jit
-def _lbfgs_block(params, static, opt_state, data, dt, *, steps: int):
-    """``steps`` L-BFGS iterations on the full-batch loss, in one program."""
-    optimiser = optax.lbfgs()
-
-    def loss(p):
-        model = eqx.combine(p, static)
-        if isinstance(data, Windows):
-            return multi_step_loss(model, *data.draw(jnp.arange(data.count)))
-        x, u, xn = data
-        return one_step_loss(model, x, u, xn, dt)
-
-    value_and_grad = optax.value_and_grad_from_state(loss)
-
-    def step(carry, _):
-        params, state = carry
-        value, grad = value_and_grad(params, state=state)
-        updates, state = optimiser.update(grad, state, params, value=value, grad=grad, value_fn=loss)
-        return (optax.apply_updates(params, updates), state), value
-
-    (params, opt_state), values = jax.lax.scan(step, (params, opt_state), None, length=steps)
-    return params, opt_state, values
+    return FitResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
 
 
 def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainState:
@@ -572,7 +277,7 @@ def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainSt
     return TrainState(params, opt_state, 0, [[] for _ in models], [[] for _ in models])
 
 
-def train_ensemble(
+def fit_ensemble(
     models: list[PHNN],
     transitions,
     dt: float,
@@ -589,7 +294,7 @@ def train_ensemble(
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[TrainState], None] | None = None,
     validate: Callable[[PHNN], float] | None = None,
-) -> list[TrainResult[PHNN]]:
+) -> list[FitResult[PHNN]]:
     """Train ``models[i]`` with minibatches of ``seeds[i]``, all in one compiled program.
 
     The models share their architecture and J (e.g. ``init_model(config, seed)`` for
@@ -695,13 +400,9 @@ def train_ensemble(
     for model in trained:
         _check_finite(model)
     return [
-        TrainResult(model=m, history=h, selection=_selection_record(options, selection, i))
+        FitResult(model=m, history=h, selection=_selection_record(options, selection, i))
         for i, (m, h) in enumerate(zip(trained, histories))
     ]
-
-
-def _spec(options: TrainOptions) -> tuple:
-    return (options.learning_rate, options.schedule, options.steps)
 
 
 def _pad_on_host(pad: int):

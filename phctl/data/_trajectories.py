@@ -24,7 +24,7 @@ def window_starts(lengths, horizon: int, stride: int = 1) -> np.ndarray:
 
     A trajectory shorter than the horizon is an error: it would hold no window.
     """
-    from .errors import InvalidInputError
+    from ..errors import InvalidInputError
 
     lengths = np.asarray(lengths)
     if horizon > int(lengths.min()) - 1:
@@ -122,7 +122,7 @@ class Trajectories:
     def against_clean(self) -> Trajectories:
         """The same trajectories with the clean states in place of the measured ones."""
         if self.states_clean is None:
-            from .errors import InvalidInputError
+            from ..errors import InvalidInputError
 
             raise InvalidInputError(
                 "these data hold no clean states (states_clean); they were not simulated with noise"

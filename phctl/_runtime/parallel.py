@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 
 AXIS = "devices"
 

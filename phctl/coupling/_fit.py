@@ -20,9 +20,11 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from .data import window_starts
-from .errors import InvalidInputError
-from .systems.composite import Composite, SparseCoupling, _offsets
+from ..errors import InvalidInputError
+from ..systems import SparseCoupling
+from ..systems.composite import Composite
+from ..systems.coupling_matrix import _offsets
+from ._solver import gauss_newton
 
 
 def free_entries(dims: tuple[int, ...], block_mask: np.ndarray | None = None) -> list[tuple[int, int]]:
@@ -104,51 +106,6 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
     return C
 
 
-def sample_transitions(states: np.ndarray, controls: np.ndarray, count: int, seed: int):
-    """``count`` transitions drawn uniformly without replacement from all trajectories."""
-    N, T1, n = states.shape
-    total = N * (T1 - 1)
-    if count < 1:
-        raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
-    if count > total:
-        raise InvalidInputError(f"transitions {count} exceeds the {total} transitions in the data", param="transitions")
-    idx = np.random.default_rng(seed).choice(total, size=count, replace=False)
-    i, t = np.divmod(idx, T1 - 1)
-    return states[i, t], controls[i, t], states[i, t + 1]
-
-
-def sample_windows(states, controls, steps, lengths, count: int, horizon: int, seed: int):
-    """``count`` windows of ``horizon`` transitions drawn uniformly without replacement from
-    every valid start: (x0 [W, n], u [W, K, m], xs [W, K, n], dts [W, K]).
-
-    ``steps`` [N, T] holds each transition's time step and ``lengths`` [N] each
-    trajectory's valid states (None: all); windows never reach into the padding.
-    """
-    N, T1, _ = states.shape
-    if count < 1:
-        raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
-    starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon)
-    if count > len(starts):
-        raise InvalidInputError(
-            f"transitions {count} exceeds the {len(starts)} windows of {horizon} steps in the data", param="transitions"
-        )
-    i, t = starts[np.random.default_rng(seed).choice(len(starts), size=count, replace=False)].T
-    k = t[:, None] + np.arange(horizon)[None, :]
-    return states[i, t], controls[i[:, None], k], states[i[:, None], k + 1], steps[i[:, None], k]
-
-
-def window_transitions(x0, u, xs, dts):
-    """Every transition inside the windows, flattened: (x, u, x', dt), dt of shape [W K, 1]."""
-    W, K, n = xs.shape
-    x = np.concatenate([np.asarray(x0)[:, None], np.asarray(xs)[:, :-1]], axis=1)
-    return (
-        x.reshape(W * K, n),
-        np.asarray(u).reshape(W * K, -1),
-        np.asarray(xs).reshape(W * K, n),
-        np.asarray(dts).reshape(W * K, 1),
-    )
-
-
 @eqx.filter_jit
 def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
     """One Gauss-Newton step on the windows' K-step RK4 residual (multiple shooting).
@@ -158,7 +115,7 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
     noisy first state would otherwise bias C, as nothing else could explain its error.
     Every residual, the node's against its measurement included, is over its dt.
     """
-    from .integrate import rollout
+    from ..integrate import rk4_rollout
 
     a, b, nc = entries
     scale = dts[:, :1, None]
@@ -167,33 +124,13 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
         c, x0 = unknowns
         vals = jnp.concatenate([c, fixed])
         model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
-        pred = jax.vmap(lambda x, uu, dd: rollout(model.vector_field, x, uu, dd))(x0, u, dts)
+        pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd))(x0, u, dts)
         err = jnp.concatenate([pred[:, :1] - measured[:, None], pred[:, 1:] - xs], axis=1)
         return (err / jnp.concatenate([scale, dts[..., None]], axis=1)).reshape(-1)
 
     flat, unflatten = jax.flatten_util.ravel_pytree((c, x0))
     r = lambda v: residual(unflatten(v))  # noqa: E731
     return unflatten(jnp.linalg.lstsq(jax.jacfwd(r)(flat), -r(flat))[0])
-
-
-def _converged(delta: np.ndarray, c: np.ndarray) -> bool:
-    """A Gauss-Newton step below 10 ulp of the largest unknown (or of 1): nothing left to gain."""
-    eps = float(np.finfo(c.dtype).eps)
-    return float(np.max(np.abs(delta))) <= 10 * eps * max(1.0, float(np.max(np.abs(c))))
-
-
-def _gauss_newton(step, unknowns: tuple, iterations: int) -> tuple:
-    """Gauss-Newton from ``unknowns`` (a tuple of arrays; the first one is C's free values):
-    ``step(*unknowns)``, one compiled program, gives their updates, until the update of the
-    first is below 10 ulp (``_converged``). The sums and the test run on the host, in the
-    unknowns' dtype: IEEE additions, the bits XLA's would give, without a program of their own."""
-    unknowns = tuple(np.asarray(v) for v in unknowns)
-    for _ in range(iterations):
-        deltas = tuple(np.asarray(d) for d in step(*unknowns))
-        unknowns = tuple(v + d for v, d in zip(unknowns, deltas))
-        if _converged(deltas[0], unknowns[0]):
-            break
-    return unknowns
 
 
 def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations: int = 8):
@@ -206,7 +143,7 @@ def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations:
     def step(c, nodes):
         return _window_step(subsystems, c, nodes, fixed, x0, u, xs, dts, entries=entries)
 
-    c, _ = _gauss_newton(step, (np.asarray(c, dtype), np.asarray(x0)), iterations)
+    c, _ = gauss_newton(step, (np.asarray(c, dtype), np.asarray(x0)), iterations)
     return np.asarray(c, np.float64)
 
 
@@ -234,7 +171,7 @@ def refine_coupling_rk4(
     def step(c):
         return (_gauss_newton_step(subsystems, c, x, u, xn, step_size, entries=entries),)
 
-    (c,) = _gauss_newton(step, (np.asarray(C0)[a, b].astype(dtype),), iterations)
+    (c,) = gauss_newton(step, (np.asarray(C0)[a, b].astype(dtype),), iterations)
     C = np.zeros(np.shape(C0))
     C[a, b], C[b, a] = np.asarray(c, np.float64), -np.asarray(c, np.float64)
     return C
@@ -243,7 +180,7 @@ def refine_coupling_rk4(
 @eqx.filter_jit
 def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
     """One Gauss-Newton step for the free entries c of C (compiled once per system and shape)."""
-    from .integrate import rk4_step
+    from ..integrate import rk4_step
 
     a, b, nc = entries
 
@@ -255,7 +192,7 @@ def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
     return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]
 
 
-def fit_coupling(
+def estimate_coupling(
     subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None, method: str = "rk4", *, windows=None
 ) -> np.ndarray:
     """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default).
@@ -298,8 +235,8 @@ def fit_state_coupling(
     step; ``dt`` unused): windows of one transition for data with sample times, of K
     for noisy data.
     """
-    from .systems.composite import StateCoupling
-    from .training import TrainOptions, Windows, train
+    from ..models import StateCoupling
+    from ..training import TrainOptions, Windows, fit
 
     if dt is None and not isinstance(data, Windows):
         raise ValueError("transitions need their step dt")
@@ -321,7 +258,7 @@ def fit_state_coupling(
     model = Composite(subsystems, np.zeros((nc, nc)), term)
     spec = jax.tree_util.tree_map(lambda _: False, model)
     spec = eqx.tree_at(lambda m: m.state_coupling, spec, replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
-    return train(model, data, 0.0 if dt is None else float(dt), options, trainable=spec, on_block=on_block).model
+    return fit(model, data, 0.0 if dt is None else float(dt), options, trainable=spec, on_block=on_block).model
 
 
 def fit_gains(
@@ -386,14 +323,14 @@ def fit_gains(
     def step(c):
         return (_gain_step(subsystems, c, fixed_vals, x, u, xn, dt, entries=entries),)
 
-    (c,) = _gauss_newton(step, (np.asarray(g, dtype),), 8)
+    (c,) = gauss_newton(step, (np.asarray(g, dtype),), 8)
     return np.asarray(c, np.float64)
 
 
 @eqx.filter_jit
 def _gain_step(subsystems, c, fixed, x, u, xn, dt, *, entries):
     """One Gauss-Newton step for the unknown gains c, the known entries ``fixed`` held."""
-    from .integrate import rk4_step
+    from ..integrate import rk4_step
 
     a, b, nc = entries
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 DPI = 110
@@ -32,7 +32,7 @@ def pyplot():
 
 def save_figure(fig, path: str | os.PathLike, *, dpi: int = DPI) -> None:
     """Write ``fig`` to ``path`` (format from the suffix) atomically, and close it."""
-    from .io.atomic import atomic_path
+    from .atomic import atomic_path
 
     path = Path(path)
     fmt = path.suffix.lower().lstrip(".")

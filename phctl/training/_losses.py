@@ -1,0 +1,32 @@
+"""The losses training minimises: the paper's one-step loss and the K-step loss of windows."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..integrate import rk4_rollout, rk4_step
+
+
+def _standardised(model, error):
+    """``error`` in the model's standardised units (a model with ``config.units``), so that the
+    loss weighs every coordinate alike whatever its units; else as it is."""
+    units = getattr(getattr(model, "config", None), "units", None)
+    return error if units is None else error / np.asarray(units.scale, error.dtype)
+
+
+def one_step_loss(model, x, u, xn, dt):
+    """Mean over the batch of the squared Euclidean error of the RK4 prediction (in the model's
+    standardised units, if it has them)."""
+    pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
+    return jnp.mean(jnp.sum(_standardised(model, pred - xn) ** 2, axis=-1))
+
+
+def multi_step_loss(model, x0, u, xs, dts):
+    """Mean over the batch and the K steps of each window of the squared error of the RK4 rollout.
+
+    x0 [B, n], u [B, K, m], xs [B, K, n] (the states after each step), dts [B, K].
+    """
+    pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
+    return jnp.mean(jnp.sum(_standardised(model, pred - xs) ** 2, axis=-1))

@@ -1,0 +1,100 @@
+"""Training options, the optimiser they describe, and what training returns."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Generic, TypeVar
+
+import optax
+
+from ..errors import InvalidInputError
+from ..models import PHNN
+from ..systems.base import AbstractPortHamiltonian
+
+M = TypeVar("M", bound=AbstractPortHamiltonian)  # the trained model's type: a PHNN, or a composite with ``trainable``
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainOptions:
+    steps: int = 20_000
+    batch_size: int = 32
+    learning_rate: float = 1e-3
+    seed: int = 0
+    schedule: str = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
+    horizon: tuple[int, int] = (1, 1)  # window length K from the first to the second (a curriculum); an int K: (K, K)
+    keep: str = "last"  # with validation: "best" keeps the model of the lowest validation error
+    patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
+    refine: int = 0  # with validation: at most this many full-batch L-BFGS iterations after Adam (see refine)
+
+    def __post_init__(self):
+        if isinstance(self.horizon, int):  # type: ignore[unreachable]  # horizon=8: windows of 8 steps throughout
+            object.__setattr__(self, "horizon", (self.horizon, self.horizon))
+        first, last = self.horizon
+        if not (1 <= first <= last):
+            raise InvalidInputError(
+                f"horizon must be K >= 1 or FIRST:LAST with 1 <= FIRST <= LAST, got {first}:{last}", param="horizon"
+            )
+        if self.keep not in ("best", "last"):
+            raise InvalidInputError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
+        if self.refine < 0:
+            raise InvalidInputError(f"refine must be >= 0, got {self.refine}", param="refine")
+        if self.patience < 0:
+            raise InvalidInputError(f"patience must be >= 0, got {self.patience}", param="patience")
+        if self.steps < 1:
+            raise InvalidInputError(f"steps must be >= 1, got {self.steps}", param="steps")
+        if self.batch_size < 1:
+            raise InvalidInputError(f"batch_size must be >= 1, got {self.batch_size}", param="batch_size")
+        if not self.learning_rate > 0:
+            raise InvalidInputError(f"learning_rate must be > 0, got {self.learning_rate}", param="learning_rate")
+        if self.schedule not in ("constant", "cosine"):
+            raise InvalidInputError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
+
+    def optimiser(self):
+        return make_optimiser(self.learning_rate, self.schedule, self.steps)
+
+    def to_json(self) -> dict:
+        fields = dataclasses.asdict(self)
+        fields["horizon"] = list(self.horizon)
+        # Options added after the first format are left out at their defaults, so that a
+        # model trained as before keeps its provenance, and so its hash.
+        for name, default in (("horizon", [1, 1]), ("keep", "last"), ("patience", 0), ("refine", 0)):
+            if fields[name] == default:
+                del fields[name]
+        return fields
+
+    @property
+    def multi_step(self) -> bool:
+        return self.horizon != (1, 1)
+
+
+@dataclasses.dataclass
+class FitResult(Generic[M]):
+    model: M
+    history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error / val_error if evaluated
+    selection: dict | None = None  # with validation: which model was kept (see :func:`train`)
+    refinement: dict | None = None  # after :func:`refine`: its record
+
+
+@dataclasses.dataclass
+class TrainState:
+    """Where training stands after ``step`` steps: enough to continue bit-identically."""
+
+    params: PHNN  # the trainable leaves (eqx.partition of the model)
+    opt_state: object
+    step: int
+    history: list  # list[dict]; an ensemble's: one such list per member
+    pending_losses: list  # per-step losses (floats) since the last history entry; an ensemble's: one list per member
+    best: object = None  # with validation: the params of the best validation error so far (same tree as params)
+    selection: list | None = None  # with validation: per member {best_step, best_error, since}
+
+
+LOG_EVERY = 1000
+
+
+def make_optimiser(learning_rate: float, schedule: str, steps: int):
+    lr = optax.cosine_decay_schedule(learning_rate, steps) if schedule == "cosine" else learning_rate
+    return optax.adam(lr)
+
+
+def _spec(options: TrainOptions) -> tuple:
+    return (options.learning_rate, options.schedule, options.steps)
