@@ -116,14 +116,41 @@ def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):
     assert p.stdout.splitlines()[-1] == "[0, 0] False", p.stdout + p.stderr
 
 
-def test_architecture_has_the_form_fields_and_defaults_of_phnn_config():
-    """Architecture repeats PHNNConfig's fields but the dimensions and the units (which come from
-    the data): they must not drift apart."""
-    import dataclasses
-
+def test_architecture_takes_phnn_config_fields_and_refuses_others(small_data, tmp_path):
+    """``architecture`` names PHNNConfig's own fields (the rest keep its defaults); a field it
+    does not have is refused before anything is read or written."""
+    from phctl.errors import UsageError
     from phctl.models import PHNNConfig
 
-    data_fields = ("state_dim", "control_dim", "units")
-    form = {f.name: f.default for f in dataclasses.fields(PHNNConfig) if f.name not in data_fields}
-    assert {f.name: f.default for f in dataclasses.fields(workflows.Architecture)} == form
-    assert workflows.Architecture().config(4, 2) == PHNNConfig(4, 2)
+    store = tmp_path / "store"
+    result = workflows.train(
+        small_data["dir"] / "s1.h5",
+        architecture={"width": 8, "hamiltonian": "separable"},
+        options=TrainOptions(steps=20),
+        store=store,
+    )
+    header = workflows.store.show(result.models[0].hash, store=store).header
+    assert header["config"] == PHNNConfig(2, 1, width=8, hamiltonian="separable").to_json()
+    with pytest.raises(UsageError, match="architecture has no field 'widht'"):
+        workflows.train(small_data["dir"] / "s1.h5", architecture={"widht": 8}, store=tmp_path / "other")
+    assert not (tmp_path / "other").exists()
+
+
+def test_command_line_defaults_are_the_library_defaults():
+    """``phctl train``'s defaults are read from PHNNConfig and TrainOptions, not written again."""
+    import dataclasses
+
+    import typer
+
+    from phctl.cli.app import app
+    from phctl.models import PHNNConfig
+
+    command = typer.main.get_command(app).commands["train"]  # type: ignore[attr-defined]
+    given = {p.name: p.default for p in command.params}
+    for f in dataclasses.fields(PHNNConfig):  # (--units is how to treat them, not PHNNConfig's units)
+        if f.name in given and given[f.name] is not None and f.name != "units":
+            assert given[f.name] == f.default, f.name
+    for f in dataclasses.fields(TrainOptions):
+        name = {"learning_rate": "lr"}.get(f.name, f.name)
+        if name in given and f.name != "horizon":
+            assert given[name] == f.default, f.name

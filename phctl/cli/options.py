@@ -1,18 +1,23 @@
 """Option types the subcommands share, the closed choices, and how library parameters map to flags.
 
-Only typer and the standard library are imported here, so that ``phctl --help`` and
-usage errors answer without importing jax.
+Only typer, click, the standard library and phctl's JAX-free option classes are imported
+here, so that ``phctl --help`` and usage errors answer without importing jax. The closed
+choices (``Literal`` types) and the defaults of training's options are read from the library's own types
+(``PHNNConfig``, ``TrainOptions``), so that each is written once.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from ..errors import UsageError
+from ..models._config import PHNNConfig
+from ..training._options import TrainOptions
 
 StoreOption = Annotated[
     Path | None,
@@ -31,51 +36,6 @@ QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress ba
 JsonOption = Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of a table.")]
 
 
-class Schedule(enum.StrEnum):
-    cosine = "cosine"
-    constant = "constant"
-
-
-class Keep(enum.StrEnum):
-    last = "last"
-    best = "best"
-
-
-class UnitsMode(enum.StrEnum):
-    auto = "auto"
-    standardise = "standardise"
-    raw = "raw"
-
-
-class Activation(enum.StrEnum):
-    tanh = "tanh"
-    softplus = "softplus"
-    relu = "relu"
-    gelu = "gelu"
-
-
-class Dissipation(enum.StrEnum):
-    mlp = "mlp"
-    constant = "constant"
-    none = "none"
-
-
-class InputMatrix(enum.StrEnum):
-    constant = "constant"
-    mlp = "mlp"
-    none = "none"
-
-
-class Structure(enum.StrEnum):
-    canonical = "canonical"
-    interleaved = "interleaved"
-
-
-class Hamiltonian(enum.StrEnum):
-    general = "general"
-    separable = "separable"
-
-
 class FitMethod(enum.StrEnum):
     rk4 = "rk4"
     euler = "euler"
@@ -90,6 +50,14 @@ class Control(enum.StrEnum):
     none = "none"
     sine = "sine"
 
+
+def defaults(cls: Any) -> dict[str, Any]:
+    """A dataclass's field defaults (the command line's defaults for the options it maps to)."""
+    return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+
+
+ARCHITECTURE = defaults(PHNNConfig)
+TRAINING = defaults(TrainOptions)
 
 # Library parameters whose flag is not "--" + the name with dashes.
 _FLAGS = {"learning_rate": "--lr", "subsystems": "--subsystem", "refs": "REF..."}

@@ -8,20 +8,15 @@ from typing import Annotated
 
 import typer
 
-from ..errors import UsageError
+from ..models._config import ActivationKind, DissipationKind, HamiltonianKind, InputKind, PairedStructure, UnitsMode
+from ..training._options import Keep, Schedule
 from .console import ConsoleReporter, emit, native_stdout_to_stderr
 from .options import (
-    Activation,
-    Dissipation,
-    Hamiltonian,
-    InputMatrix,
-    Keep,
+    ARCHITECTURE,
+    TRAINING,
     NameOption,
     QuietOption,
-    Schedule,
     StoreOption,
-    Structure,
-    UnitsMode,
     X64Option,
     parse_horizon,
     parse_seeds,
@@ -33,13 +28,14 @@ def train(
     test: Annotated[
         Path | None, typer.Option("--test", help="Held-out trajectories: evaluated at the end and recorded.")
     ] = None,
-    steps: Annotated[int, typer.Option(help="Optimiser steps.")] = 20_000,
-    batch_size: Annotated[int, typer.Option(help="Transitions per minibatch.")] = 32,
-    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation and minibatches.")] = 0,
+    steps: Annotated[int, typer.Option(help="Optimiser steps.")] = TRAINING["steps"],
+    batch_size: Annotated[int, typer.Option(help="Transitions per minibatch.")] = TRAINING["batch_size"],
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = TRAINING["learning_rate"],
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and minibatches.")] = TRAINING["seed"],
     schedule: Annotated[
-        Schedule, typer.Option(help="Learning rate: cosine (from --lr down to 0) or constant (the paper's).")
-    ] = Schedule.cosine,
+        Schedule,
+        typer.Option(help="Learning rate: cosine (from --lr down to 0) or constant (the paper's)."),
+    ] = TRAINING["schedule"],
     eval_every: Annotated[
         int,
         typer.Option(help="Also evaluate --test (and validate) every N steps (0: only at the end; validation: 1000)."),
@@ -60,11 +56,12 @@ def train(
         ),
     ] = 0.0,
     keep: Annotated[
-        Keep, typer.Option(help="With --val-fraction: store the model of the best validation error, or the last.")
-    ] = Keep.last,
+        Keep,
+        typer.Option(help="With --val-fraction: store the model of the best validation error, or the last."),
+    ] = TRAINING["keep"],
     patience: Annotated[
         int, typer.Option(help="With --val-fraction: stop after N validations without improvement (0: never).")
-    ] = 0,
+    ] = TRAINING["patience"],
     refine: Annotated[
         int,
         typer.Option(
@@ -80,18 +77,20 @@ def train(
             "coordinate, time scale and input scale (docs/units.md); raw: the values as they are; auto: "
             "standardise where a coordinate's RMS or the time scale lies outside [0.1, 10].",
         ),
-    ] = UnitsMode.auto,
-    width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = 32,
-    depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = 2,
-    activation: Annotated[Activation, typer.Option(help="The MLPs' activation.")] = Activation.tanh,
-    dissipation: Annotated[Dissipation, typer.Option(help="R(x): an MLP of x, a constant, or none.")] = Dissipation.mlp,
+    ] = "auto",
+    width: Annotated[int, typer.Option(help="Hidden units per MLP layer.")] = ARCHITECTURE["width"],
+    depth: Annotated[int, typer.Option(help="Hidden layers per MLP.")] = ARCHITECTURE["depth"],
+    activation: Annotated[ActivationKind, typer.Option(help="The MLPs' activation.")] = ARCHITECTURE["activation"],
+    dissipation: Annotated[
+        DissipationKind, typer.Option(help="R(x): an MLP of x, a constant, or none.")
+    ] = ARCHITECTURE["dissipation"],
     input_matrix: Annotated[
-        InputMatrix, typer.Option("--input", help="G(x): a constant, an MLP of x, or none.")
-    ] = InputMatrix.constant,
+        InputKind, typer.Option("--input", help="G(x): a constant, an MLP of x, or none.")
+    ] = ARCHITECTURE["input"],
     structure: Annotated[
-        Structure | None,
+        PairedStructure | None,
         typer.Option(
-            help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)). [default: canonical]"
+            help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)). [default: canonical]",
         ),
     ] = None,
     structure_file: Annotated[
@@ -112,10 +111,10 @@ def train(
         ),
     ] = False,
     hamiltonian: Annotated[
-        Hamiltonian | None,
+        HamiltonianKind | None,
         typer.Option(
             help="H: general (one MLP of x) or separable (V(q) + T(p), two MLPs; with --structure-file: first half "
-            "of the state, second half)."
+            "of the state, second half).",
         ),
     ] = None,
     input_on: Annotated[
@@ -181,63 +180,40 @@ def train(
     ] = False,
 ) -> None:
     """Train a port-Hamiltonian neural network; the last stdout line is its hash (one line per seed with --seeds)."""
-    seed_list = parse_seeds(seeds) if seeds is not None else None
-    if vectorize and seed_list is None:
-        raise UsageError("--vectorize needs --seeds")
-    if structure_of is not None:
-        given = [
-            flag
-            for flag, value in (
-                ("--structure", structure),
-                ("--structure-file", structure_file),
-                ("--dissipation-on", dissipation_on),
-                ("--hamiltonian", hamiltonian),
-                ("--input-on", input_on),
-                ("--periodic", periodic),
-            )
-            if value is not None
-        ]
-        if dissipation_diagonal:
-            given.append("--dissipation-diagonal")
-        if given:
-            raise UsageError(f"--structure-of sets what {given[0]} would; give one or the other")
     from .. import workflows
     from ..io.hdf5 import prefetch_trajectories
     from ..training import TrainOptions
 
     prefetch_trajectories(data)  # read while JAX imports
-    architecture = workflows.Architecture(
-        width=width,
-        depth=depth,
-        activation=activation.value,
-        dissipation=dissipation.value,
-        input=input_matrix.value,
-        structure="canonical" if structure is None else structure.value,
-        hamiltonian="general" if hamiltonian is None else hamiltonian.value,
-        dissipation_on="auto" if dissipation_on is None else dissipation_on,
-        dissipation_diagonal=dissipation_diagonal,
-        input_on="all" if input_on is None else input_on,
-        periodic="" if periodic is None else periodic,
-    )
-    if (keep is Keep.best or patience) and not val_fraction:
-        raise UsageError(f"{'--keep best' if keep is Keep.best else '--patience'} needs --val-fraction")
-    if refine and not val_fraction:
-        raise UsageError("--refine needs --val-fraction: it keeps the model of the lowest validation error")
-    if refine and seeds is not None:
-        raise UsageError("--refine trains one model at a time; leave out --seeds")
+    given = {  # the options left out take PHNNConfig's defaults, or --structure-of's form
+        "structure": structure,
+        "dissipation_on": dissipation_on,
+        "dissipation_diagonal": dissipation_diagonal or None,
+        "hamiltonian": hamiltonian,
+        "input_on": input_on,
+        "periodic": periodic,
+    }
+    architecture = {
+        "width": width,
+        "depth": depth,
+        "activation": activation,
+        "dissipation": dissipation,
+        "input": input_matrix,
+        **{k: v for k, v in given.items() if v is not None},
+    }
     options = TrainOptions(
         steps=steps,
         batch_size=batch_size,
         learning_rate=lr,
         seed=seed,
-        schedule=schedule.value,
+        schedule=schedule,
         horizon=parse_horizon(horizon),
-        keep=keep.value,
+        keep=keep,
         patience=patience,
         refine=refine,
     )
     execution = workflows.Execution(
-        seeds=seed_list,
+        seeds=parse_seeds(seeds) if seeds is not None else None,
         vectorize=vectorize,
         devices=devices,
         distributed=distributed,
@@ -258,7 +234,7 @@ def train(
             store=store,
             x64=x64,
             val_fraction=val_fraction,
-            units=units.value,
+            units=units,
             report=ConsoleReporter(quiet),
         )
     for model in result.models:  # none on the processes of a multi-host run other than process 0

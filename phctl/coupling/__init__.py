@@ -1,11 +1,9 @@
 """Fitting the composition matrix C (and the gains of known parts' couplings) from a few
-transitions of a composite, with the submodels fixed (paper section 5.2)."""
+transitions of a composite, with the submodels fixed (paper section 5.2).
 
-from ._fit import chain_mask as chain_mask
-from ._fit import estimate_coupling as estimate_coupling
-from ._fit import fit_coupling_lstsq as fit_coupling_lstsq
-from ._fit import fit_gains as fit_gains
-from ._fit import fit_state_coupling as fit_state_coupling
-from ._fit import free_entries as free_entries
-from ._fit import min_transitions as min_transitions
-from ._fit import refine_coupling_rk4 as refine_coupling_rk4
+The names are listed once, in ``__init__.pyi``, and load on first use (``lazy_loader``).
+"""
+
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

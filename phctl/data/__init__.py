@@ -1,8 +1,9 @@
 """Trajectory data in memory (states, controls, steps, lengths) and the draws of transitions
-and windows from it. Reading and writing files is :mod:`phctl.io`'s."""
+and windows from it. Reading and writing files is :mod:`phctl.io`'s.
 
-from ._sampling import sample_transitions as sample_transitions
-from ._sampling import sample_windows as sample_windows
-from ._sampling import window_transitions as window_transitions
-from ._trajectories import Trajectories as Trajectories
-from ._trajectories import window_starts as window_starts
+The names are listed once, in ``__init__.pyi``, and load on first use (``lazy_loader``).
+"""
+
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

@@ -1,17 +1,22 @@
-"""Training options, the optimiser they describe, and what training returns."""
+"""Training options, the optimiser they describe, and what training returns.
+
+Without JAX at import (optax loads when an optimiser is built), so that the command line
+reads the options' defaults cheaply."""
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Generic, TypeVar
-
-import optax
+from typing import TYPE_CHECKING, Generic, Literal, TypeVar, get_args
 
 from ..errors import InvalidInputError
-from ..models import PHNN
-from ..systems.base import AbstractPortHamiltonian
 
-M = TypeVar("M", bound=AbstractPortHamiltonian)  # the trained model's type: a PHNN, or a composite with ``trainable``
+if TYPE_CHECKING:
+    from ..models import PHNN
+    from ..systems.base import AbstractPortHamiltonian
+
+Schedule = Literal["cosine", "constant"]
+Keep = Literal["last", "best"]
+M = TypeVar("M", bound="AbstractPortHamiltonian")  # the trained model's type: a PHNN, or a composite with ``trainable``
 
 
 @dataclasses.dataclass(frozen=True)
@@ -20,9 +25,9 @@ class TrainOptions:
     batch_size: int = 32
     learning_rate: float = 1e-3
     seed: int = 0
-    schedule: str = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
+    schedule: Schedule = "cosine"  # decays from learning_rate to 0; "constant" is the paper's
     horizon: tuple[int, int] = (1, 1)  # window length K from the first to the second (a curriculum); an int K: (K, K)
-    keep: str = "last"  # with validation: "best" keeps the model of the lowest validation error
+    keep: Keep = "last"  # with validation: "best" keeps the model of the lowest validation error
     patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
     refine: int = 0  # with validation: at most this many full-batch L-BFGS iterations after Adam (see refine)
 
@@ -34,7 +39,7 @@ class TrainOptions:
             raise InvalidInputError(
                 f"horizon must be K >= 1 or FIRST:LAST with 1 <= FIRST <= LAST, got {first}:{last}", param="horizon"
             )
-        if self.keep not in ("best", "last"):
+        if self.keep not in get_args(Keep):
             raise InvalidInputError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
         if self.refine < 0:
             raise InvalidInputError(f"refine must be >= 0, got {self.refine}", param="refine")
@@ -46,7 +51,7 @@ class TrainOptions:
             raise InvalidInputError(f"batch_size must be >= 1, got {self.batch_size}", param="batch_size")
         if not self.learning_rate > 0:
             raise InvalidInputError(f"learning_rate must be > 0, got {self.learning_rate}", param="learning_rate")
-        if self.schedule not in ("constant", "cosine"):
+        if self.schedule not in get_args(Schedule):
             raise InvalidInputError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
 
     def optimiser(self):
@@ -92,6 +97,8 @@ LOG_EVERY = 1000
 
 
 def make_optimiser(learning_rate: float, schedule: str, steps: int):
+    import optax
+
     lr = optax.cosine_decay_schedule(learning_rate, steps) if schedule == "cosine" else learning_rate
     return optax.adam(lr)
 

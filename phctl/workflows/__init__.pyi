@@ -18,7 +18,6 @@ from .simulation import Excitation as Excitation
 from .simulation import SimulateResult as SimulateResult
 from .simulation import simulate as simulate
 from .simulation import write_chain_coupling as write_chain_coupling
-from .training import Architecture as Architecture
 from .training import Execution as Execution
 from .training import TrainedModel as TrainedModel
 from .training import TrainResult as TrainResult

@@ -5,7 +5,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any, get_args
 
 import equinox as eqx
 import numpy as np
@@ -20,7 +21,7 @@ from .._runtime.parallel import (
 )
 from .._runtime.precision import as_compute_dtype, compute_dtype, precision
 from ..data import Trajectories
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
@@ -31,6 +32,7 @@ from ..models import (
     Identifiability,
     PHNNConfig,
     Units,
+    UnitsMode,
     canonical_structure,
     check_linearisation,
     linear_samples,
@@ -55,28 +57,25 @@ from ..training import (
 )
 from .common import check_data_matches, check_new_name
 
+# PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
+# What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
+# ``dissipation`` for a lossless kind, which it overrides).
+STRUCTURE_OF_SETS = ("structure_file", "structure", "dissipation_on", "dissipation_diagonal", "hamiltonian", "input_on", "periodic")
+FORM_FIELDS = tuple(
+    f.name for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim", "units")
+)
 
-@dataclasses.dataclass(frozen=True)
-class Architecture:
-    """A PHNN's form, apart from its dimensions (which come from the data); see :class:`PHNNConfig`."""
 
-    width: int = 32
-    depth: int = 2
-    activation: str = "tanh"
-    dissipation: str = "mlp"
-    input: str = "constant"
-    structure: str = "canonical"
-    hamiltonian: str = "general"
-    dissipation_on: str = "auto"
-    dissipation_diagonal: bool = False
-    input_on: str = "all"
-    periodic: str = ""
-
-    def config(self, state_dim: int, control_dim: int, *, custom_structure: bool = False) -> PHNNConfig:
-        fields = dataclasses.asdict(self)
-        if custom_structure:
-            fields["structure"] = "custom"
-        return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
+def _config(architecture: Mapping[str, Any], state_dim: int, control_dim: int, *, custom: bool) -> PHNNConfig:
+    """The PHNNConfig of ``architecture`` (any of FORM_FIELDS; the rest take PHNNConfig's defaults)
+    for data of these dimensions; a J from a file makes the structure custom."""
+    unknown = sorted(set(architecture) - set(FORM_FIELDS))
+    if unknown:
+        raise UsageError(
+            f"architecture has no field {unknown[0]!r}; PHNNConfig's are {', '.join(FORM_FIELDS)}", param="architecture"
+        )
+    fields = {**architecture, **({"structure": "custom"} if custom else {})}
+    return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +135,7 @@ def train(
     data: str | os.PathLike,
     *,
     test: str | os.PathLike | None = None,
-    architecture: Architecture = Architecture(),
+    architecture: Mapping[str, Any] | None = None,
     options: TrainOptions = TrainOptions(),
     execution: Execution = Execution(),
     structure_file: str | os.PathLike | None = None,
@@ -145,7 +144,7 @@ def train(
     store: StorePath = None,
     x64: bool = False,
     val_fraction: float = 0.0,
-    units: str = "auto",
+    units: UnitsMode = "auto",
     report: Reporter = QUIET,
 ) -> TrainResult:
     """Train one model per seed on ``data``, store and name them.
@@ -153,7 +152,9 @@ def train(
     Arguments:
         data: training trajectories (HDF5).
         test: held-out trajectories, evaluated at the end (and every ``eval_every`` steps).
-        architecture: the PHNN's form; ``structure_file`` (a .npy J) replaces its structure.
+        architecture: the PHNN's form: any of :class:`PHNNConfig`'s fields but the dimensions
+            and units (``FORM_FIELDS``), the rest at its defaults; ``structure_file`` (a .npy J)
+            replaces its structure.
         structure_of: a kind of part (``dc-motor:K=0.8``): train with the J it declares and
             the R and H forms that make its energy identifiable (``AbstractPart.training_form``);
             the data must be that kind's (its dimensions), and the part is recorded.
@@ -183,26 +184,34 @@ def train(
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     if execution.vectorize and not ensemble:
-        raise InvalidInputError("vectorize needs seeds", param="vectorize")
+        raise UsageError("vectorize needs seeds", param=("vectorize", "seeds"))
     if not seeds:
         raise InvalidInputError("seeds must name at least one seed", param="seeds")
-    if options.refine and not val_fraction:
-        raise InvalidInputError("refine needs validation data (val_fraction): it stops by validation", param="refine")
+    for given, what in (
+        (options.keep == "best", "keep best"),
+        (options.patience, "patience"),
+        (options.refine, "refine"),
+    ):
+        if given and not val_fraction:
+            raise UsageError(
+                f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
+            )
     if options.refine and ensemble:
-        raise InvalidInputError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
+        raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
     if execution.checkpoint_every < 0 or execution.eval_every < 0:
         raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
     for n in set(names):
         check_new_name(n)
+    architecture = dict(architecture or {})
     part = None
     if structure_of is not None:
-        if structure_file is not None:
-            raise InvalidInputError(
-                "give structure_of or structure_file, not both", param=("structure_of", "structure_file")
-            )
         part = parse_subsystem(structure_of)
-        architecture = dataclasses.replace(architecture, **part.training_form())
+        form = part.training_form()
+        for field in STRUCTURE_OF_SETS:
+            if structure_file is not None if field == "structure_file" else field in architecture:
+                raise UsageError(f"structure_of sets what {field} would; give one or the other", param=("structure_of", field))
+        architecture.update(form)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
@@ -216,7 +225,7 @@ def train(
             train_data=train_data,
             test_data=test_data,
             config=_with_units(
-                architecture.config(train_data.state_dim, train_data.control_dim, custom_structure=J is not None),
+                _config(architecture, train_data.state_dim, train_data.control_dim, custom=J is not None),
                 train_data,
                 J,
                 units,
@@ -294,7 +303,6 @@ class _Job:
         )
 
 
-UNITS_MODES = ("auto", "standardise", "raw")
 ORDER_ONE = (0.1, 10.0)  # the range of RMS values and time scales "auto" leaves raw
 
 
@@ -311,8 +319,8 @@ def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) 
 
 def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
     """``config`` with the training data's units (see :class:`phctl.models.Units`), as ``mode`` says."""
-    if mode not in UNITS_MODES:
-        raise InvalidInputError(f"units must be one of {', '.join(UNITS_MODES)}, got {mode!r}", param="units")
+    if mode not in get_args(UnitsMode):
+        raise InvalidInputError(f"units must be one of {', '.join(get_args(UnitsMode))}, got {mode!r}", param="units")
     if mode == "raw":
         return config
     if J is None:

@@ -1,0 +1,7 @@
+# phctl.data's public names, listed once (``__init__.py`` loads each on first use).
+
+from ._sampling import sample_transitions as sample_transitions
+from ._sampling import sample_windows as sample_windows
+from ._sampling import window_transitions as window_transitions
+from ._trajectories import Trajectories as Trajectories
+from ._trajectories import window_starts as window_starts

@@ -1,0 +1,237 @@
+"""A PHNN's configuration and its data's units: plain data, validated on construction, stored
+as JSON. NumPy only, so that the command line reads its defaults without importing JAX."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal, get_args
+
+import numpy as np
+
+from ..errors import InvalidInputError
+
+DissipationKind = Literal["mlp", "constant", "none"]
+
+
+InputKind = Literal["constant", "mlp", "none"]
+
+
+PairedStructure = Literal["canonical", "interleaved"]  # J from (q, p) pairs; "custom": J given
+StructureKind = Literal[PairedStructure, "custom"]
+
+
+HamiltonianKind = Literal["general", "separable"]
+ActivationKind = Literal["tanh", "softplus", "relu", "gelu"]
+# How training treats the data's units (see phctl.workflows.train): standardise, raw, or
+# auto (standardise where the values are far from order one).
+UnitsMode = Literal["auto", "standardise", "raw"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Units:
+    """The units of a model's training data, which its networks divide out (docs/units.md).
+
+    The networks see z = (x - center) / scale and model the standardised dynamics in the
+    time t / time_scale under the inputs u / control_scale, and the model is
+    port-Hamiltonian in the user's units with the user's J: H(x) = energy_scale h(z),
+    R(x) = S r(z) S / (time_scale energy_scale), G(x) = S g(z) / (time_scale control_scale),
+    S = diag(scale). ``energy_scale`` makes the standardised structure
+    time_scale energy_scale S^-1 J S^-1 of order one, so H carries the energy's units.
+    """
+
+    center: tuple[float, ...]
+    scale: tuple[float, ...]
+    control_scale: tuple[float, ...]
+    time_scale: float
+    energy_scale: float
+
+    def __post_init__(self):
+        for field in ("center", "scale", "control_scale"):
+            object.__setattr__(self, field, tuple(float(v) for v in getattr(self, field)))
+        object.__setattr__(self, "time_scale", float(self.time_scale))
+        object.__setattr__(self, "energy_scale", float(self.energy_scale))
+        positive = [*self.scale, *self.control_scale, self.time_scale, self.energy_scale]
+        if not all(np.isfinite(v) and v > 0 for v in positive) or not all(np.isfinite(self.center)):
+            raise InvalidInputError("units: scales must be finite and positive, and the center finite")
+
+    @classmethod
+    def of_data(
+        cls,
+        states: np.ndarray,
+        rates: np.ndarray,
+        controls: np.ndarray | None,
+        J: np.ndarray,
+        angles: tuple[int, ...] = (),
+    ) -> tuple[Units, tuple[int, ...]]:
+        """The units of training data: ``states`` [S, n] (every valid sample), ``rates`` [T, n]
+        (finite differences over each transition), ``controls`` [T, m] or None, the model's J
+        and its angle coordinates (which keep radians). Returns (units, the coordinates that do
+        not vary, which keep scale 1)."""
+        center, scale = states.mean(0), states.std(0)
+        constant = tuple(int(i) for i in np.flatnonzero(~(scale > 0)))
+        scale = np.where(scale > 0, scale, 1.0)
+        for i in angles:
+            center[i], scale[i] = 0.0, 1.0
+        rate = rates.std(0)
+        moving = rate > 0  # a constant coordinate has no rate either
+        time_scale = float(np.exp(np.mean(np.log(scale[moving] / rate[moving])))) if moving.any() else 1.0
+        control = np.ones(0) if controls is None else np.sqrt(np.mean(np.square(controls), axis=0))
+        control = np.where(control > 0, control, 1.0)
+        i, j = np.nonzero(J)
+        size = np.abs(J[i, j]) / (scale[i] * scale[j])  # J's entries in standardised units, per time_scale
+        energy_scale = 1.0 / (time_scale * float(np.exp(np.mean(np.log(size))))) if size.size else 1.0 / time_scale
+        return cls(tuple(center), tuple(scale), tuple(control), time_scale, energy_scale), constant
+
+
+@dataclasses.dataclass(frozen=True)
+class PHNNConfig:
+    """Everything needed, with the leaves, to rebuild a PHNN (stored as JSON)."""
+
+    state_dim: int
+    control_dim: int
+    width: int = 32
+    depth: int = 2
+    activation: ActivationKind = "tanh"
+    dissipation: DissipationKind = "mlp"
+    input: InputKind = "constant"
+    structure: StructureKind = "canonical"
+    hamiltonian: HamiltonianKind = "general"
+    # Coordinates R acts on: "momenta" (the p of each (q, p) pair), "all", or 0-based
+    # indices "1,3". "auto" resolves to momenta for a canonical or interleaved J and to
+    # all for a custom one. Objects stored before these fields existed load as
+    # dissipation_on="all", dissipation_diagonal=False, input_on="all", general H.
+    dissipation_on: str = "auto"
+    dissipation_diagonal: bool = False
+    input_on: str = "all"
+    # State coordinates that are angles ("0" or "0,2"; "" none): every network sees their
+    # cos and sin instead, so the learned H, R and G are 2 pi-periodic in them (a pendulum
+    # that swings over the top). Left out of the stored JSON when empty.
+    periodic: str = ""
+    # The training data's units, divided out before the networks (None: they see the raw
+    # values, as every model stored before units existed). Left out of the JSON when None.
+    units: Units | None = None
+
+    def __post_init__(self):
+        if self.state_dim < 1:
+            raise InvalidInputError("a PHNN needs a state dimension of at least 1")
+        if self.control_dim < 0:
+            raise InvalidInputError("control dimension must be >= 0")
+        if self.width < 1 or self.depth < 0:
+            raise InvalidInputError("hidden width must be >= 1 and depth >= 0")
+        for field, kind in (
+            ("activation", ActivationKind),
+            ("dissipation", DissipationKind),
+            ("input", InputKind),
+            ("structure", StructureKind),
+            ("hamiltonian", HamiltonianKind),
+        ):
+            allowed = get_args(kind)
+            if getattr(self, field) not in allowed:
+                raise InvalidInputError(
+                    f"{field} must be one of {', '.join(allowed)}, got {getattr(self, field)!r}", param=field
+                )
+        if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
+            raise InvalidInputError(
+                f"a {self.structure} J needs an even state dimension (q, p pairs), got {self.state_dim}; "
+                "give J from a file with --structure-file"
+            )
+        if self.hamiltonian == "separable" and self.state_dim % 2:
+            raise InvalidInputError(f"a separable H = V(q) + T(p) needs an even state dimension, got {self.state_dim}")
+        on = "momenta" if self.dissipation_on == "auto" and self.structure != "custom" else self.dissipation_on
+        on = "all" if on == "auto" else on
+        # Frozen: normalise through object.__setattr__, so one model has one config (and one hash).
+        object.__setattr__(self, "dissipation_on", _normalise_coordinates(on, self, "dissipation_on"))
+        object.__setattr__(self, "input_on", _normalise_coordinates(self.input_on, self, "input_on"))
+        object.__setattr__(self, "dissipation_diagonal", bool(self.dissipation_diagonal))
+        object.__setattr__(self, "periodic", _normalise_indices(self.periodic, self.state_dim, "periodic"))
+        if isinstance(self.units, dict):  # as stored
+            object.__setattr__(self, "units", Units(**self.units))
+        if self.units is not None and (
+            len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
+        ):
+            raise InvalidInputError("units: one scale per state coordinate and per input are needed")
+
+    @property
+    def positions(self) -> tuple[int, ...]:
+        """The q coordinates of the (q, p) pairs (for a custom J: the first half of the state)."""
+        n, d = self.state_dim, self.state_dim // 2
+        return tuple(range(0, n, 2)) if self.structure == "interleaved" else tuple(range(d))
+
+    @property
+    def momenta(self) -> tuple[int, ...]:
+        """The p coordinates of the (q, p) pairs (for a custom J: the second half of the state)."""
+        return tuple(i for i in range(self.state_dim) if i not in self.positions)
+
+    def coordinates(self, field: str) -> tuple[int, ...]:
+        """The state indices that ``dissipation_on`` or ``input_on`` names."""
+        value = getattr(self, field)
+        if value == "all":
+            return tuple(range(self.state_dim))
+        if value == "momenta":
+            return self.momenta
+        return tuple(int(i) for i in value.split(",")) if value else ()
+
+    def dissipation_entries(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) of L's free entries, in np.tril_indices order."""
+        on = set(self.coordinates("dissipation_on"))
+        rows, cols = np.tril_indices(self.state_dim)
+        keep = np.array(
+            [r in on and c in on and (r == c or not self.dissipation_diagonal) for r, c in zip(rows, cols)], dtype=bool
+        )
+        return rows[keep], cols[keep]
+
+    @property
+    def angles(self) -> tuple[int, ...]:
+        """The ``periodic`` coordinates."""
+        return tuple(int(i) for i in self.periodic.split(",")) if self.periodic else ()
+
+    def to_json(self) -> dict:
+        fields = dataclasses.asdict(self)
+        if not self.periodic:  # configs from before the field hash as they did
+            del fields["periodic"]
+        if self.units is None:
+            del fields["units"]
+        else:
+            fields["units"] = {k: list(v) if isinstance(v, tuple) else v for k, v in fields["units"].items()}
+        return fields
+
+
+def _state_indices(value, n: int, field: str, forms: str, param: str | None = None) -> list[int]:
+    """The sorted distinct 0-based state indices in ``value`` ('1,3'); ``forms`` says what may be given."""
+    try:
+        indices = sorted({int(i) for i in str(value).split(",")})
+    except ValueError:
+        raise InvalidInputError(f"{field} must be {forms} like '1,3', got {value!r}", param=param) from None
+    if not indices or indices[0] < 0 or indices[-1] >= n:
+        raise InvalidInputError(
+            f"{field} indices must lie in 0..{n - 1} (the state dimension is {n}), got {value!r}", param=param
+        )
+    return indices
+
+
+def _normalise_indices(value: str, n: int, field: str) -> str:
+    """'' or sorted distinct state indices '0,2'."""
+    if not str(value).strip():
+        return ""
+    return ",".join(map(str, _state_indices(value, n, field, "0-based state indices", param=field)))
+
+
+def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
+    """'all', 'momenta' or sorted distinct indices '0,3'; a list naming all (or the momenta) becomes that word."""
+    text = str(value).strip()
+    if text == "all":
+        return text
+    n, pairs = config.state_dim, config.structure != "custom"
+    if text == "momenta":
+        if not pairs:
+            raise InvalidInputError(
+                f"{field}='momenta' needs a canonical or interleaved J (which names the momenta); "
+                "with a J from a file give 'all' or state indices like '1,3'"
+            )
+        return text
+    indices = _state_indices(value, n, field, "momenta, all or 0-based state indices")
+    if len(indices) == n:
+        return "all"
+    if pairs and tuple(indices) == config.momenta:
+        return "momenta"
+    return ",".join(map(str, indices))
