@@ -49,7 +49,7 @@ from phctl.metrics import evaluate, identity_one_step_error, one_step_error, pre
 from phctl.models import PHNNConfig
 from phctl.simulation import simulate_system, sine_controls, to_float64
 from phctl.systems import Composite, assemble, chain_coupling, parse_subsystem
-from phctl.training import TrainOptions, fit, init_model
+from phctl.training import Monitor, TrainOptions, fit, init_model
 
 S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
 S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
@@ -125,7 +125,11 @@ def train_with_snapshots(config, data, test, seed: int, steps: int, eval_every: 
 
     start = time.perf_counter()
     result = fit(
-        model, transitions32(data), DT, TrainOptions(steps=steps, seed=seed), evaluate=record, eval_every=eval_every
+        model,
+        transitions32(data),
+        DT,
+        TrainOptions(steps=steps, seed=seed),
+        monitor=Monitor(evaluate=record, eval_every=eval_every),
     )
     seconds = time.perf_counter() - start
     evaluated = [e for e in result.history if "test_error" in e]

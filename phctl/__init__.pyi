@@ -60,7 +60,9 @@ from .systems import check_coupling as check_coupling
 from .systems import parse_subsystem as parse_subsystem
 
 # Training a part, and fitting the coupling of a composite
+from .training import Checkpoints as Checkpoints
 from .training import FitResult as FitResult
+from .training import Monitor as Monitor
 from .training import TrainOptions as TrainOptions
 from .training import Windows as Windows
 from .training import fit as fit

@@ -140,11 +140,13 @@ def test_training_is_bit_identical_and_hash_ignores_path(cli, small_data, tmp_pa
     from phctl.io.models import load_model
     from phctl.io.store import Store
     from phctl.models import PHNNConfig
-    from phctl.training import TrainOptions, fit, init_model
+    from phctl.training import Monitor, TrainOptions, fit, init_model
 
     data = read_trajectories(d / "s1.h5")
     x, u, xn = (a.astype(np.float32) for a in data.transitions())
-    res = fit(init_model(PHNNConfig(2, 1), 0), (x, u, xn), data.dt, TrainOptions(steps=300), block_size=70)
+    res = fit(
+        init_model(PHNNConfig(2, 1), 0), (x, u, xn), data.dt, TrainOptions(steps=300), monitor=Monitor(block_size=70)
+    )
     _, out4, _ = cli(
         "train", "--data", d / "s1.h5", *args, "--units", "raw"
     )  # the library's PHNNConfig(2, 1): no units

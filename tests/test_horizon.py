@@ -16,7 +16,9 @@ from phctl.integrate import rk4_step
 from phctl.io.hdf5 import read_trajectories
 from phctl.models import PHNNConfig
 from phctl.training import (
+    Checkpoints,
     Curriculum,
+    Monitor,
     TrainOptions,
     Windows,
     fit,
@@ -112,11 +114,25 @@ def test_curriculum_resumes_bit_for_bit():
     stages = horizon_stages(1, 2, opts.steps)
     assert stages == [(0, 1), (20, 2)]
     data = Curriculum(tuple((s, _windows(k)) for s, k in stages))
-    whole = fit(init_model(CONFIG, 3), data, 0.05, opts, block_size=10)
+    whole = fit(init_model(CONFIG, 3), data, 0.05, opts, monitor=Monitor(block_size=10))
     saved = []
-    fit(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, checkpoint_every=30, on_checkpoint=saved.append)
+    fit(
+        init_model(CONFIG, 3),
+        data,
+        0.05,
+        opts,
+        monitor=Monitor(block_size=10),
+        checkpoints=Checkpoints(every=30, save=saved.append),
+    )
     assert saved[0].step == 30  # inside the second stage
-    resumed = fit(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, resume=saved[0])
+    resumed = fit(
+        init_model(CONFIG, 3),
+        data,
+        0.05,
+        opts,
+        monitor=Monitor(block_size=10),
+        checkpoints=Checkpoints(resume=saved[0]),
+    )
     for a, b in zip(jax.tree_util.tree_leaves(whole.model), jax.tree_util.tree_leaves(resumed.model)):
         np.testing.assert_array_equal(a, b)
     assert whole.history == resumed.history
@@ -137,7 +153,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
     values = [5.0, 2.0, 3.0, 4.0, 6.0, 7.0]
     validate, calls = scripted(values)
-    result = fit(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    result = fit(init_model(CONFIG, 0), _windows(2), 0.05, opts, monitor=Monitor(validate=validate, eval_every=10))
     assert len(calls) == 6
     assert result.selection["best_step"] == 20
     assert result.selection["best_error"] == 2.0
@@ -151,8 +167,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
         _windows(2),
         0.05,
         TrainOptions(steps=60, batch_size=8),
-        validate=scripted(values)[0],
-        eval_every=10,
+        monitor=Monitor(validate=scripted(values)[0], eval_every=10),
     )
     for a, b in zip(jax.tree_util.tree_leaves(last.model), jax.tree_util.tree_leaves(calls[-1])):
         np.testing.assert_array_equal(a, b)
@@ -161,7 +176,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
 def test_patience_stops_early():
     opts = TrainOptions(steps=60, batch_size=8, keep="best", patience=2)
     validate, calls = scripted([5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
-    result = fit(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    result = fit(init_model(CONFIG, 0), _windows(2), 0.05, opts, monitor=Monitor(validate=validate, eval_every=10))
     assert len(calls) == 4  # two validations without improvement after step 20
     assert result.selection["stopped_at"] == 40
     assert result.history[-1]["step"] == 40
@@ -179,7 +194,12 @@ def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
         return values[seed][(len(made) - 1) // 2]
 
     members = fit_ensemble(
-        [init_model(CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], validate=validate, eval_every=10
+        [init_model(CONFIG, s) for s in (0, 1)],
+        data,
+        0.05,
+        opts,
+        [0, 1],
+        monitor=Monitor(validate=validate, eval_every=10),
     )
     assert [m.selection["best_step"] for m in members] == [20, 40]
     for seed, member in enumerate(members):
@@ -188,8 +208,7 @@ def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
             data,
             0.05,
             TrainOptions(steps=60, batch_size=8, keep="best", seed=seed),
-            validate=scripted(values[seed])[0],
-            eval_every=10,
+            monitor=Monitor(validate=scripted(values[seed])[0], eval_every=10),
         )
         for a, b in zip(jax.tree_util.tree_leaves(member.model), jax.tree_util.tree_leaves(single.model)):
             np.testing.assert_array_equal(a, b)
@@ -328,7 +347,7 @@ sys.path.insert(0, {tests!r})
 import equinox as eqx, jax, numpy as np
 from test_horizon import CONFIG, _windows, scripted
 from phctl._runtime.parallel import device_mesh
-from phctl.training import TrainOptions, init_model, fit, fit_ensemble
+from phctl.training import Checkpoints, Monitor, TrainOptions, init_model, fit, fit_ensemble
 
 data = _windows(3)
 opts = TrainOptions(steps=40, batch_size=8, horizon=(3, 3))

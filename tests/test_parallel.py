@@ -18,7 +18,7 @@ import pytest
 from phctl._runtime.parallel import device_mesh, padded_count
 from phctl.errors import InvalidInputError
 from phctl.models import PHNNConfig
-from phctl.training import TrainOptions, fit, fit_ensemble, init_model
+from phctl.training import Checkpoints, Monitor, TrainOptions, fit, fit_ensemble, init_model
 
 
 def _data(n=400, seed=0, noise=0.0):
@@ -47,8 +47,13 @@ OPTIONS = TrainOptions(steps=120, batch_size=16)
 def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
     data = _data()
     seeds = [3, 0]
-    alone = [fit(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50) for s in seeds]
-    exact = fit_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
+    alone = [
+        fit(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), monitor=Monitor(block_size=50))
+        for s in seeds
+    ]
+    exact = fit_ensemble(
+        [init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, monitor=Monitor(block_size=50)
+    )
     for member, single in zip(exact, alone):
         assert _identical(member.model, single.model)
         assert member.history == single.history
@@ -77,7 +82,7 @@ SHARDED = textwrap.dedent("""
     from test_parallel import CONFIG, OPTIONS, _data, _identical, _leaves
     from phctl.metrics import evaluate
     from phctl._runtime.parallel import device_mesh, padded_count
-    from phctl.training import init_model, fit, fit_ensemble
+    from phctl.training import Checkpoints, Monitor, init_model, fit, fit_ensemble
 
     mesh = device_mesh("all")
     data = _data()
@@ -286,14 +291,14 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
 
     whole = fit_ensemble(models(), data, 0.01, OPTIONS, seeds)
     saved = []
-    fit_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoint_every=50, on_checkpoint=saved.append)
+    fit_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoints=Checkpoints(every=50, save=saved.append))
     assert [s.step for s in saved] == [50, 100]
     store = Store(tmp_path / "store")
     save_checkpoint(store, "key", saved[0])
     state = load_checkpoint(store, "key", initial_ensemble_state(models(), OPTIONS))
     assert state.step == 50
     assert len(state.history) == 2
-    resumed = fit_ensemble(models(), data, 0.01, OPTIONS, seeds, resume=state)
+    resumed = fit_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoints=Checkpoints(resume=state))
     for a, b in zip(whole, resumed):
         assert _identical(a.model, b.model)
         assert a.history == b.history

@@ -236,7 +236,7 @@ def fit_state_coupling(
     for noisy data.
     """
     from ..models import StateCoupling
-    from ..training import TrainOptions, Windows, fit
+    from ..training import Monitor, TrainOptions, Windows, fit
 
     if dt is None and not isinstance(data, Windows):
         raise ValueError("transitions need their step dt")
@@ -258,7 +258,9 @@ def fit_state_coupling(
     model = Composite(subsystems, np.zeros((nc, nc)), term)
     spec = jax.tree_util.tree_map(lambda _: False, model)
     spec = eqx.tree_at(lambda m: m.state_coupling, spec, replace=jax.tree_util.tree_map(eqx.is_inexact_array, term))
-    return fit(model, data, 0.0 if dt is None else float(dt), options, trainable=spec, on_block=on_block).model
+    return fit(
+        model, data, 0.0 if dt is None else float(dt), options, trainable=spec, monitor=Monitor(on_block=on_block)
+    ).model
 
 
 def fit_gains(

@@ -9,7 +9,9 @@ from ._loop import seed_array as seed_array
 from ._losses import multi_step_loss as multi_step_loss
 from ._losses import one_step_loss as one_step_loss
 from ._options import LOG_EVERY as LOG_EVERY
+from ._options import Checkpoints as Checkpoints
 from ._options import FitResult as FitResult
+from ._options import Monitor as Monitor
 from ._options import TrainOptions as TrainOptions
 from ._options import TrainState as TrainState
 from ._options import make_optimiser as make_optimiser

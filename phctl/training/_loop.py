@@ -19,6 +19,7 @@ the shooting nodes). A :class:`Curriculum` grows the horizon in stages; held-out
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import cast
 
@@ -34,7 +35,7 @@ from ..errors import InvalidInputError, NumericalError
 from ..models import PHNN, PHNNConfig, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
 from ._losses import multi_step_loss, one_step_loss
-from ._options import LOG_EVERY, FitResult, M, TrainOptions, TrainState, _spec, make_optimiser
+from ._options import LOG_EVERY, Checkpoints, FitResult, M, Monitor, TrainOptions, TrainState, _spec, make_optimiser
 from ._windows import Curriculum, Windows
 
 
@@ -175,42 +176,30 @@ def fit(
     dt: float,
     options: TrainOptions,
     *,
-    evaluate: Callable[[M], float] | None = None,
-    eval_every: int = 0,
-    block_size: int = LOG_EVERY,
-    on_block: Callable[[dict], None] | None = None,
-    resume: TrainState | None = None,
-    checkpoint_every: int = 0,
-    on_checkpoint: Callable[[TrainState], None] | None = None,
+    monitor: Monitor = Monitor(),
+    checkpoints: Checkpoints = Checkpoints(),
     trainable=None,
     mesh=None,
-    validate: Callable[[M], float] | None = None,
 ) -> FitResult[M]:
     """Adam on the one-step loss over ``transitions`` = (x, u, x_next) arrays.
 
     ``transitions`` may instead be :class:`Windows` (the multi-step loss; ``dt`` is then
     unused, each window carrying its steps) or a :class:`Curriculum` of them.
-    ``evaluate(model) -> float`` (a held-out error) runs every ``eval_every`` steps
-    when that is > 0, and always at the end. ``validate(model) -> float`` (an error on
-    held-out trajectories) runs every ``eval_every`` steps (every LOG_EVERY when that is
-    0) and at the end; ``options.keep == "best"`` returns the model of its lowest value
-    and ``options.patience`` stops after that many validations without improvement;
-    the result's ``selection`` says which model it is. ``on_block`` receives a progress
-    dict after each compiled block. ``on_checkpoint`` receives the state every
-    ``checkpoint_every`` steps; passing such a state as ``resume`` continues to
-    exactly the model an uninterrupted run gives (blocks, checkpoints and logging
-    never change what is computed: the batch of step s depends on s alone).
+    ``monitor`` (:class:`Monitor`) evaluates, validates and reports between blocks; with
+    validation the result's ``selection`` says which model it is. ``checkpoints``
+    (:class:`Checkpoints`) saves the state and resumes from one. Blocks, checkpoints and
+    logging never change what is computed: the batch of step s depends on s alone.
     ``trainable`` is a filter spec of the leaves to optimise (default: a PHNN's all
     but J); the rest stay frozen, e.g. the submodels when fitting a coupling.
     ``mesh`` (see ``phctl._runtime.parallel.device_mesh``) splits each minibatch across its
     devices: the same model up to float32 rounding of the batch mean.
     """
-    _check_validation(options, validate)
+    _check_validation(options, monitor.validate)
     stages = _device_data(transitions, dt, mesh)
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     spec_tree = trainable_filter(cast(PHNN, model)) if trainable is None else trainable
     _, static = eqx.partition(model, spec_tree)
-    state = resume if resume is not None else initial_state(model, options, spec_tree)
+    state = checkpoints.resume if checkpoints.resume is not None else initial_state(model, options, spec_tree)
     params, opt_state = state.params, state.opt_state
     seed = seed_array(options.seed)
     if mesh is not None:
@@ -237,34 +226,28 @@ def fit(
         )
         return params, opt_state, np.asarray(gathered(mesh, losses))[None]  # on the host: no program
 
-    def checkpoint(params, opt_state, done, histories, pendings, best, selection):
-        assert on_checkpoint is not None  # _loop checkpoints only when it is given
-        on_checkpoint(TrainState(params, opt_state, done, list(histories[0]), list(pendings[0]), best, selection))
+    def checkpoint(at: TrainState):
+        assert checkpoints.save is not None  # _loop checkpoints only when it is given
+        single = dataclasses.replace(at, history=list(at.history[0]), pending_losses=list(at.pending_losses[0]))
+        checkpoints.save(single)
 
-    histories, pendings = [list(state.history)], [list(state.pending_losses)]
-    params, opt_state, best, selection = _loop(
-        run,
-        params,
-        opt_state,
-        state.step,
-        histories,
-        pendings,
-        options,
+    driver = _Driver(
+        run=run,
         members=lambda p: [eqx.combine(p, static)],
-        evaluate=evaluate,
-        eval_every=eval_every,
-        block_size=block_size,
-        on_block=on_block,
-        checkpoint_every=checkpoint_every if on_checkpoint is not None else 0,
-        on_checkpoint=checkpoint,
-        boundaries=stages.boundaries(),
-        validate=validate,
-        best=state.best,
-        selection=state.selection,
         choose=lambda best, params, better: params if better[0] else best,
+        checkpoint=checkpoint,
     )
+    start = dataclasses.replace(
+        state,
+        params=params,
+        opt_state=opt_state,
+        history=[list(state.history)],
+        pending_losses=[list(state.pending_losses)],
+    )
+    end = _loop(driver, start, options, monitor, checkpoints.every if checkpoints.save else 0, stages.boundaries())
+    params, best, selection, histories = end.params, end.best, end.selection, end.history
     kept = best if options.keep == "best" and best is not None else params
-    model = eqx.combine(kept, static)
+    model = cast(M, eqx.combine(kept, static))
     _check_finite(model)
     return FitResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
 
@@ -284,16 +267,10 @@ def fit_ensemble(
     options: TrainOptions,
     seeds: list[int],
     *,
-    evaluate: Callable[[PHNN], float] | None = None,
-    eval_every: int = 0,
-    block_size: int = LOG_EVERY,
-    on_block: Callable[[dict], None] | None = None,
+    monitor: Monitor = Monitor(),
+    checkpoints: Checkpoints = Checkpoints(),
     mesh=None,
     vectorize: bool = False,
-    resume: TrainState | None = None,
-    checkpoint_every: int = 0,
-    on_checkpoint: Callable[[TrainState], None] | None = None,
-    validate: Callable[[PHNN], float] | None = None,
 ) -> list[FitResult[PHNN]]:
     """Train ``models[i]`` with minibatches of ``seeds[i]``, all in one compiled program.
 
@@ -302,19 +279,19 @@ def fit_ensemble(
     ``train(models[i], ..., replace(options, seed=seeds[i]))`` returns; with it the
     members run as one ``vmap`` (faster on a CPU, equal up to float32 rounding). A
     ``mesh`` gives each device an equal share of the members (padding the last share
-    with copies of member 0, whose results are dropped). Checkpoints and ``resume``
-    work as in :func:`train`, with the state of :func:`initial_ensemble_state`; a
+    with copies of member 0, whose results are dropped). ``monitor`` and ``checkpoints``
+    work as in :func:`fit`, with the state of :func:`initial_ensemble_state`; a
     checkpoint holds no padding, so it resumes on any number of devices. With
-    ``validate`` each member keeps its own best model; ``patience`` stops the run
-    once every member has run out of it.
+    validation each member keeps its own best model; ``patience`` stops the run once
+    every member has run out of it.
     """
     if len(models) != len(seeds) or not models:
         raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
-    _check_validation(options, validate)
+    _check_validation(options, monitor.validate)
     stages = _device_data(transitions, dt, None)
     _, static = eqx.partition(models[0], trainable_filter(models[0]))
     count = len(models)
-    state = resume if resume is not None else initial_ensemble_state(models, options)
+    state = checkpoints.resume if checkpoints.resume is not None else initial_ensemble_state(models, options)
     pad = padded_count(count, mesh) - count
 
     def padded(tree):  # copies of member 0 fill the last device's share, on the host (no program)
@@ -353,17 +330,17 @@ def fit_ensemble(
     def unstack(params):
         return [eqx.combine(p, static) for p in _member_list(gathered(mesh, params), count)]
 
-    def checkpoint(params, opt_state, done, histories, pendings, best, selection):
-        assert on_checkpoint is not None  # _loop checkpoints only when it is given
-        on_checkpoint(
+    def checkpoint(at: TrainState):
+        assert checkpoints.save is not None  # _loop checkpoints only when it is given
+        checkpoints.save(
             TrainState(
-                unpadded(params),
-                unpadded(opt_state),
-                done,
-                [list(h) for h in histories],
-                [list(p) for p in pendings],
-                None if best is None else unpadded(best),
-                selection,
+                unpadded(at.params),
+                unpadded(at.opt_state),
+                at.step,
+                [list(h) for h in at.history],
+                [list(p) for p in at.pending_losses],
+                None if at.best is None else unpadded(at.best),
+                at.selection,
             )
         )
 
@@ -373,29 +350,18 @@ def fit_ensemble(
             lambda b, p: jnp.where(jnp.asarray(mask).reshape((-1,) + (1,) * (p.ndim - 1)), p, b), best, params
         )
 
-    histories = [list(h) for h in state.history]
-    pendings = [list(p) for p in state.pending_losses]
-    params, _, best, selection = _loop(
-        run,
+    driver = _Driver(run=run, members=unstack, choose=choose, checkpoint=checkpoint)
+    start = TrainState(
         params,
         opt_state,
         state.step,
-        histories,
-        pendings,
-        options,
-        members=unstack,
-        evaluate=evaluate,
-        eval_every=eval_every,
-        block_size=block_size,
-        on_block=on_block,
-        checkpoint_every=checkpoint_every if on_checkpoint is not None else 0,
-        on_checkpoint=checkpoint,
-        boundaries=stages.boundaries(),
-        validate=validate,
-        best=best,
-        selection=state.selection,
-        choose=choose,
+        [list(h) for h in state.history],
+        [list(p) for p in state.pending_losses],
+        best,
+        state.selection,
     )
+    end = _loop(driver, start, options, monitor, checkpoints.every if checkpoints.save else 0, stages.boundaries())
+    params, best, selection, histories = end.params, end.best, end.selection, end.history
     trained = unstack(best if options.keep == "best" and best is not None else params)
     for model in trained:
         _check_finite(model)
@@ -463,38 +429,37 @@ def _device_data(transitions, dt, mesh) -> Curriculum:
     return Curriculum(tuple(stages))
 
 
+@dataclasses.dataclass(frozen=True)
+class _Driver:
+    """How :func:`_loop` drives one model or an ensemble.
+
+    ``run(params, opt_state, done, n)`` advances every member n steps and returns their
+    losses as a (members, n) array; ``members(params)`` gives the models;
+    ``choose(best, params, better)`` (better: one bool per member) updates the params of
+    each member's lowest validation error; ``checkpoint(state)`` saves the loop's state.
+    """
+
+    run: Callable
+    members: Callable
+    choose: Callable
+    checkpoint: Callable
+
+
 def _loop(
-    run,
-    params,
-    opt_state,
-    done,
-    histories,
-    pendings,
-    options,
-    *,
-    members,
-    evaluate,
-    eval_every,
-    block_size,
-    on_block,
-    checkpoint_every=0,
-    on_checkpoint=None,
-    boundaries=(),
-    validate=None,
-    best=None,
-    selection=None,
-    choose=None,
-):
+    driver: _Driver, state: TrainState, options: TrainOptions, monitor: Monitor, checkpoint_every: int, boundaries
+) -> TrainState:
     """Compiled blocks until ``options.steps``, logging, evaluating and checkpointing between them.
 
-    ``run(params, opt_state, done, n)`` advances every member n steps and returns
-    their losses as a (members, n) array; ``members(params)`` gives the models. Blocks
-    also end at ``boundaries`` (a curriculum's stages). With ``validate``, ``best``
-    holds the params of each member's lowest validation error so far, updated by
-    ``choose(best, params, better)`` (better: one bool per member), and ``selection``
-    each member's {best_step, best_error, since, final_error, stopped_at}.
-    Returns (params, opt_state, best, selection).
+    ``state`` holds one history and one list of pending losses per member (a single model:
+    lists of one). Blocks also end at ``boundaries`` (a curriculum's stages). With
+    validation, ``state.best`` holds the params of each member's lowest validation error
+    so far and ``state.selection`` each member's {best_step, best_error, since,
+    final_error, stopped_at}. Returns the state at the end.
     """
+    params, opt_state, done, best, selection = state.params, state.opt_state, state.step, state.best, state.selection
+    histories, pendings = state.history, state.pending_losses
+    evaluate, eval_every, validate = monitor.evaluate, monitor.eval_every, monitor.validate
+    block_size, on_block = monitor.block_size, monitor.on_block
     val_every = (eval_every if eval_every > 0 else LOG_EVERY) if validate is not None else 0
     if validate is not None and selection is None:
         selection = [
@@ -513,7 +478,7 @@ def _loop(
 
     while done < options.steps:
         n = next_boundary(done) - done
-        params, opt_state, losses = run(params, opt_state, done, n)
+        params, opt_state, losses = driver.run(params, opt_state, done, n)
         done += n
         losses = np.asarray(losses, np.float64)
         if not np.all(np.isfinite(losses)):
@@ -529,8 +494,9 @@ def _loop(
         validated = validate is not None and (done % val_every == 0 or done == options.steps)
         logged = done % LOG_EVERY == 0 or done == options.steps or evaluated or validated
         # evaluated implies evaluate is not None; errors is not None exactly when evaluated.
-        errors = [float(evaluate(m)) for m in members(params)] if evaluated and evaluate is not None else None
-        val_errors = [float(validate(m)) for m in members(params)] if validated and validate is not None else None
+        models = driver.members(params) if evaluated or validated else []
+        errors = [float(evaluate(m)) for m in models] if evaluated and evaluate is not None else None
+        val_errors = [float(validate(m)) for m in models] if validated and validate is not None else None
         for i, (history, pending) in enumerate(zip(histories, pendings)):
             pending.extend(losses[i].tolist())
             if logged:
@@ -546,7 +512,6 @@ def _loop(
         stop = False
         if val_errors is not None:
             assert selection is not None  # set whenever validate is given
-            assert choose is not None
             progress["val_error"] = float(np.mean(val_errors))
             better = np.array([e < sel["best_error"] for e, sel in zip(val_errors, selection)])
             for sel, error, improved in zip(selection, val_errors, better):
@@ -554,7 +519,7 @@ def _loop(
                 sel.update(
                     {"best_step": done, "best_error": error, "since": 0} if improved else {"since": sel["since"] + 1}
                 )
-            best = params if best is None else choose(best, params, better)
+            best = params if best is None else driver.choose(best, params, better)
             stop = options.patience > 0 and all(sel["since"] >= options.patience for sel in selection)
             if stop:
                 for sel in selection:
@@ -564,9 +529,8 @@ def _loop(
         if stop:
             break
         if checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
-            assert on_checkpoint is not None  # callers pass one whenever checkpoint_every > 0
-            on_checkpoint(params, opt_state, done, histories, pendings, best, selection)
-    return params, opt_state, best, selection
+            driver.checkpoint(TrainState(params, opt_state, done, histories, pendings, best, selection))
+    return TrainState(params, opt_state, done, histories, pendings, best, selection)
 
 
 def _check_finite(model) -> None:

@@ -6,7 +6,8 @@ reads the options' defaults cheaply."""
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Generic, Literal, TypeVar, get_args
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Generic, Literal, TypeVar, get_args
 
 from ..errors import InvalidInputError
 
@@ -105,3 +106,41 @@ def make_optimiser(learning_rate: float, schedule: str, steps: int):
 
 def _spec(options: TrainOptions) -> tuple:
     return (options.learning_rate, options.schedule, options.steps)
+
+
+@dataclasses.dataclass(frozen=True)
+class Monitor:
+    """What training watches between its compiled blocks; none of it changes what is computed.
+
+    Attributes:
+        evaluate: model -> a held-out error, run every ``eval_every`` steps when that is > 0,
+            and always at the end; recorded as ``test_error``.
+        eval_every: see ``evaluate``; also how often ``validate`` runs (0: every LOG_EVERY steps).
+        validate: model -> an error on held-out trajectories, run as often and at the end:
+            ``TrainOptions.keep == "best"`` keeps the model of its lowest value and
+            ``patience`` stops after that many validations without improvement.
+        on_block: receives a progress dict after each compiled block.
+        block_size: the most steps in one compiled block.
+    """
+
+    evaluate: Callable[[Any], float] | None = None
+    eval_every: int = 0
+    validate: Callable[[Any], float] | None = None
+    on_block: Callable[[dict], None] | None = None
+    block_size: int = LOG_EVERY
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoints:
+    """Saving and resuming a training run.
+
+    Attributes:
+        every: pass the state to ``save`` every this many steps (0: never).
+        save: receives a :class:`TrainState`.
+        resume: such a state: training continues to exactly the model an uninterrupted run
+            gives (the minibatch of step s depends on s alone).
+    """
+
+    every: int = 0
+    save: Callable[[TrainState], None] | None = None
+    resume: TrainState | None = None

@@ -42,7 +42,9 @@ from ..models import (
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
 from ..training import (
+    Checkpoints,
     Curriculum,
+    Monitor,
     TrainOptions,
     Windows,
     fit,
@@ -60,7 +62,15 @@ from .common import check_data_matches, check_new_name
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
 # ``dissipation`` for a lossless kind, which it overrides).
-STRUCTURE_OF_SETS = ("structure_file", "structure", "dissipation_on", "dissipation_diagonal", "hamiltonian", "input_on", "periodic")
+STRUCTURE_OF_SETS = (
+    "structure_file",
+    "structure",
+    "dissipation_on",
+    "dissipation_diagonal",
+    "hamiltonian",
+    "input_on",
+    "periodic",
+)
 FORM_FIELDS = tuple(
     f.name for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim", "units")
 )
@@ -210,7 +220,9 @@ def train(
         form = part.training_form()
         for field in STRUCTURE_OF_SETS:
             if structure_file is not None if field == "structure_file" else field in architecture:
-                raise UsageError(f"structure_of sets what {field} would; give one or the other", param=("structure_of", field))
+                raise UsageError(
+                    f"structure_of sets what {field} would; give one or the other", param=("structure_of", field)
+                )
         architecture.update(form)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
@@ -428,21 +440,23 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
     progress = report.progress if is_writer() else QUIET.progress
     start = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
-        loop = {
-            "evaluate": evaluate,
-            "eval_every": execution.eval_every,
-            "on_block": on_block,
-            "resume": state,
-            "checkpoint_every": execution.checkpoint_every,
-            "on_checkpoint": save,
-            "mesh": mesh,
-            "validate": validate,
-        }
+        monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=on_block)
+        checkpoints = Checkpoints(every=execution.checkpoint_every, save=save, resume=state)
         dt = job.train_data.dt
         if job.ensemble:
-            results = fit_ensemble(models, training_data, dt, options, seeds, vectorize=execution.vectorize, **loop)
+            results = fit_ensemble(
+                models,
+                training_data,
+                dt,
+                options,
+                seeds,
+                monitor=monitor,
+                checkpoints=checkpoints,
+                mesh=mesh,
+                vectorize=execution.vectorize,
+            )
         else:
-            results = [fit(models[0], training_data, dt, options, **loop)]
+            results = [fit(models[0], training_data, dt, options, monitor=monitor, checkpoints=checkpoints, mesh=mesh)]
     if options.refine and job.val_data is not None:
         # Validated on windows of up to REFINE_HORIZON steps: on noisy recordings the one-step
         # error is mostly the noise, and a model that drifts shows only over many steps.
