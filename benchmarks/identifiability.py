@@ -132,7 +132,7 @@ def transitions(states, controls):
     return [np.asarray(a.reshape(-1, a.shape[-1]), np.float32) for a in (states[:, :-1], controls, states[:, 1:])]
 
 
-def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, pool, run: int, steps: int, chain):
+def evaluate_variant(variant: dict, parts, train_sets, test_sets, comp_test, pool, run: int, steps: int, chain):  # noqa: PLR0913 - a benchmark's one experiment, all its inputs
     models, grad_errors, free = [], [], []
     for i, ((s, u), (ts, _)) in enumerate(zip(train_sets, test_sets)):
         config = PHNNConfig(state_dim=2, control_dim=1, **variant)

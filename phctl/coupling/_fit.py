@@ -107,7 +107,7 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
 
 
 @eqx.filter_jit
-def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):
+def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
     """One Gauss-Newton step on the windows' K-step RK4 residual (multiple shooting).
 
     The unknowns are the free entries c of C (the entries ``fixed`` held) and each
@@ -263,7 +263,7 @@ def fit_state_coupling(
     ).model
 
 
-def fit_gains(
+def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own options
     subsystems,
     x,
     u,

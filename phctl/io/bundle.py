@@ -61,7 +61,7 @@ def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     tar.addfile(info, io.BytesIO(data))
 
 
-def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, str]]:
+def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, str]]:  # noqa: C901 - a validator: one check, and one message, per way a bundle can be wrong
     """(hash -> object bytes, name -> hash) of a bundle, checked as the module docstring says."""
 
     def bad(why: str) -> InvalidInputError:

@@ -20,7 +20,7 @@ from ..data import Trajectories
 from ..errors import InvalidInputError
 
 
-def read_long_csv(
+def read_long_csv(  # noqa: C901 - a validator: one check, and one message, per way a CSV can be wrong
     path: str | os.PathLike,
     *,
     time: str,

@@ -19,6 +19,7 @@ before; phctl writes version 2 only for data that carry times or lengths.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import json
 import os
 import threading
@@ -161,10 +162,10 @@ def read_trajectories(path: str | os.PathLike) -> Trajectories:
     return _read_trajectories(path)
 
 
-def _read_trajectories(path: str | os.PathLike) -> Trajectories:
+def _check_readable(path: Path) -> None:
+    """Refuse a path that is not a readable HDF5 file, saying which it is."""
     import h5py
 
-    path = Path(path)
     if not path.exists():
         _fail(path, "no such file")
     if path.is_dir():
@@ -177,89 +178,120 @@ def _read_trajectories(path: str | os.PathLike) -> Trajectories:
         _fail(path, f"cannot read: {e}")
     if not is_hdf5:
         _fail(path, "not an HDF5 file (expected datasets 'states', optional 'controls', attribute 'dt')")
+
+
+def _optional(path, f, name: str, shape: tuple[int, ...], valid, what: str) -> np.ndarray | None:
+    """The rank-3 dataset ``name`` if the file has it: of ``shape`` in its first axes, finite
+    where ``valid``; ``what`` says the shape expected."""
+    if name not in f:
+        return None
+    arr = _numeric(path, name, f[name])
+    if arr.shape[: len(shape)] != shape:
+        _fail(path, f"'{name}' has shape {arr.shape} but {what}")
+    _check_finite(path, name, arr, valid)
+    return arr
+
+
+def _step(path, f, time: np.ndarray | None, valid_steps: np.ndarray | None) -> float:
+    """The attribute 'dt', or else the mean step of the 'time' dataset."""
+    if "dt" in f.attrs:
+        dt = np.asarray(f.attrs["dt"])
+        if dt.dtype.kind not in "fiu" or dt.size != 1:
+            _fail(path, f"attribute 'dt' must be one number, got {f.attrs['dt']!r}")
+        dt = float(dt.reshape(()))
+        if not (np.isfinite(dt) and dt > 0):
+            _fail(path, f"attribute 'dt' must be a finite number > 0, got {dt}")
+        return dt
+    if time is None:
+        _fail(path, "root attribute 'dt' (the time step in seconds) is missing, and there is no 'time' dataset")
+    live = np.diff(time, axis=1)[valid_steps if valid_steps is not None else slice(None)]
+    return float(np.mean(live))
+
+
+def _json(path, raw, what: str):
     try:
-        with h5py.File(path, "r") as f:
-            if "states" not in f or not isinstance(f["states"], h5py.Dataset):
-                _fail(path, "no root dataset 'states' [N, T+1, n]")
-            states = _numeric(path, "states", f["states"])
-            N, T1, n = states.shape
-            if N < 1 or T1 < 2 or n < 1:
-                _fail(
-                    path,
-                    f"'states' has shape {states.shape}; need N >= 1 trajectories of T+1 >= 2 states of dimension >= 1",
-                )
-            lengths = _lengths(path, f, N, T1)
-            valid_states = None if lengths is None else np.arange(T1)[None, :] < lengths[:, None]
-            valid_steps = None if valid_states is None else valid_states[:, 1:]
-            _check_finite(path, "states", states, valid_states)
-            controls = None
-            if "controls" in f:
-                controls = _numeric(path, "controls", f["controls"])
-                if controls.shape[:2] != (N, T1 - 1):
-                    _fail(
-                        path,
-                        f"'controls' has shape {controls.shape} but 'states' {states.shape} needs "
-                        f"controls of shape ({N}, {T1 - 1}, m)",
-                    )
-                _check_finite(path, "controls", controls, valid_steps)
-            states_clean = None
-            if "states_clean" in f:
-                states_clean = _numeric(path, "states_clean", f["states_clean"])
-                if states_clean.shape != states.shape:
-                    _fail(path, f"'states_clean' has shape {states_clean.shape} but 'states' {states.shape}")
-                _check_finite(path, "states_clean", states_clean, valid_states)
-            time = _times(path, f, N, T1, valid_states)
-            if "dt" in f.attrs:
-                dt = np.asarray(f.attrs["dt"])
-                if dt.dtype.kind not in "fiu" or dt.size != 1:
-                    _fail(path, f"attribute 'dt' must be one number, got {f.attrs['dt']!r}")
-                dt = float(dt.reshape(()))
-                if not (np.isfinite(dt) and dt > 0):
-                    _fail(path, f"attribute 'dt' must be a finite number > 0, got {dt}")
-            elif time is None:
-                _fail(path, "root attribute 'dt' (the time step in seconds) is missing, and there is no 'time' dataset")
-            else:  # the mean step over the data
-                live = np.diff(time, axis=1)[valid_steps if valid_steps is not None else slice(None)]
-                dt = float(np.mean(live))
-            meta = {}
-            for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims", "noise_std"):
-                if key in f.attrs:
-                    # h5py has no type hints, and what pyright infers for an attribute
-                    # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
-                    v = cast(Any, f.attrs[key])
-                    meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
-            if "coordinates" in f.attrs:
-                try:
-                    names = json.loads(cast(Any, f.attrs["coordinates"]))
-                except (TypeError, ValueError):
-                    _fail(path, "the recorded 'coordinates' are not valid JSON")
-                if not (isinstance(names, list) and len(names) == n and all(isinstance(c, str) for c in names)):
-                    _fail(path, f"attribute 'coordinates' must list {n} names, one per state coordinate")
-                meta["coordinates"] = names
-            raw = f.attrs.get("system")
-            if raw is None and isinstance(f.get("system"), h5py.Dataset):
-                raw = cast(h5py.Dataset, f["system"])[()]  # a Dataset: checked just above
-            if raw is not None:
-                try:
-                    meta["system"] = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
-                except (TypeError, ValueError, UnicodeDecodeError):
-                    _fail(path, "the recorded 'system' is not valid JSON")
+        return json.loads(raw.decode() if isinstance(raw, bytes) else raw)
+    except (TypeError, ValueError, UnicodeDecodeError):
+        _fail(path, f"the recorded '{what}' is not valid JSON")
+
+
+def _meta(path, f, n: int) -> dict:
+    """The file's attributes phctl records: schema, seed, version, coordinate names, the system."""
+    import h5py
+
+    meta = {}
+    for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims", "noise_std"):
+        if key in f.attrs:
+            # h5py has no type hints, and what pyright infers for an attribute
+            # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
+            v = cast(Any, f.attrs[key])
+            meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
+    if "coordinates" in f.attrs:
+        names = _json(path, cast(Any, f.attrs["coordinates"]), "coordinates")
+        if not (isinstance(names, list) and len(names) == n and all(isinstance(c, str) for c in names)):
+            _fail(path, f"attribute 'coordinates' must list {n} names, one per state coordinate")
+        meta["coordinates"] = names
+    raw = f.attrs.get("system")
+    if raw is None and isinstance(f.get("system"), h5py.Dataset):
+        raw = cast(h5py.Dataset, f["system"])[()]  # a Dataset: checked just above
+    if raw is not None:
+        meta["system"] = _json(path, raw, "system")
+    return meta
+
+
+def _read_file(path: Path) -> Trajectories:
+    """The file's arrays and attributes, validated, with the padding as stored."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        if "states" not in f or not isinstance(f["states"], h5py.Dataset):
+            _fail(path, "no root dataset 'states' [N, T+1, n]")
+        states = _numeric(path, "states", f["states"])
+        N, T1, n = states.shape
+        if N < 1 or T1 < 2 or n < 1:
+            _fail(
+                path,
+                f"'states' has shape {states.shape}; need N >= 1 trajectories of T+1 >= 2 states of dimension >= 1",
+            )
+        lengths = _lengths(path, f, N, T1)
+        valid_states = None if lengths is None else np.arange(T1)[None, :] < lengths[:, None]
+        valid_steps = None if valid_states is None else valid_states[:, 1:]
+        _check_finite(path, "states", states, valid_states)
+        needs = f"'states' {states.shape} needs controls of shape ({N}, {T1 - 1}, m)"
+        controls = _optional(path, f, "controls", (N, T1 - 1), valid_steps, needs)
+        states_clean = _optional(path, f, "states_clean", states.shape, valid_states, f"'states' {states.shape}")
+        time = _times(path, f, N, T1, valid_states)
+        dt = _step(path, f, time, valid_steps)
+        meta = _meta(path, f, n)
+    return Trajectories(
+        states=states, controls=controls, dt=dt, meta=meta, states_clean=states_clean, time=time, lengths=lengths
+    )
+
+
+def _read_trajectories(path: str | os.PathLike) -> Trajectories:
+    path = Path(path)
+    _check_readable(path)
+    try:
+        data = _read_file(path)
     except InvalidInputError:
         raise
     except (OSError, KeyError, ValueError, TypeError) as e:
         _fail(path, f"cannot read HDF5 contents ({e}); the file may be truncated or damaged")
+    meta = data.meta
     if meta.get("schema") == SCHEMA and int(meta.get("schema_version", 1)) > SCHEMA_VERSION:
         raise VersionError(
             f"{path}: written with schema version {meta['schema_version']} by a newer phctl "
             f"(this one reads up to {SCHEMA_VERSION}); upgrade phctl"
         )
-    if lengths is not None:
-        states = _fill_padding(states, lengths, 0, "last")
-        states_clean = None if states_clean is None else _fill_padding(states_clean, lengths, 0, "last")
-        controls = None if controls is None else _fill_padding(controls, lengths, -1, "zero")
-        time = None if time is None else _fill_padding(time[..., None], lengths, 0, "last")[..., 0]
-    return Trajectories(
-        states=states, controls=controls, dt=dt, meta=meta, states_clean=states_clean, time=time, lengths=lengths
+    lengths = data.lengths
+    if lengths is None:
+        return data
+    return dataclasses.replace(
+        data,
+        states=_fill_padding(data.states, lengths, 0, "last"),
+        states_clean=None if data.states_clean is None else _fill_padding(data.states_clean, lengths, 0, "last"),
+        controls=None if data.controls is None else _fill_padding(data.controls, lengths, -1, "zero"),
+        time=None if data.time is None else _fill_padding(data.time[..., None], lengths, 0, "last")[..., 0],
     )
 
 

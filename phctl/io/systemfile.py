@@ -82,7 +82,7 @@ def is_parts_file(path: Path) -> bool:
     return "part" in _load(path)
 
 
-def read_parts_file(path: Path) -> PartsDescription:
+def read_parts_file(path: Path) -> PartsDescription:  # noqa: C901 - a validator: one check, and one message, per way a system file can be wrong
     """The [[part]] and [[connect]] tables of a system file; every problem is one InvalidInputError."""
     doc = _load(path)
     if "subsystem" in doc or "coupling" in doc:

@@ -63,7 +63,7 @@ def _batch_key(seed):
     return jax.random.split(jax.random.PRNGKey(seed))[1]
 
 
-def _block(params, static, opt_state, seed, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):
+def _block(params, static, opt_state, seed, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):  # noqa: PLR0913 - a compiled program: traced arrays, then its static settings
     """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with
     ``fold_in(key, s)``, ``key`` the second half of ``PRNGKey(seed)``.
 
@@ -117,7 +117,7 @@ _run_block = eqx.filter_jit(_block)
 
 
 @eqx.filter_jit
-def _run_members(
+def _run_members(  # noqa: PLR0913 - a compiled program: traced arrays, then its static settings
     params, static, opt_state, seeds, first_step, data, dt, *, optimiser_spec, steps, batch_size, vectorize, mesh
 ):
     """One block for every ensemble member (leading axis of params, opt_state, seeds).
@@ -260,7 +260,7 @@ def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainSt
     return TrainState(params, opt_state, 0, [[] for _ in models], [[] for _ in models])
 
 
-def fit_ensemble(
+def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair with the models
     models: list[PHNN],
     transitions,
     dt: float,
@@ -466,71 +466,84 @@ def _loop(
             {"best_step": 0, "best_error": float("inf"), "since": 0, "final_error": None, "stopped_at": None}
             for _ in histories
         ]
-
-    def next_boundary(step: int) -> int:
-        """The nearest step > ``step`` where a block must end (log, eval, checkpoint, stage, or the end)."""
-        ends = [options.steps, (step // block_size + 1) * block_size, (step // LOG_EVERY + 1) * LOG_EVERY]
-        ends += [b for b in boundaries if b > step]
-        for every in (eval_every, checkpoint_every, val_every):
-            if every > 0:
-                ends.append((step // every + 1) * every)
-        return min(ends)
-
+    # Blocks end at every log, evaluation, validation and checkpoint, at a stage, and at the end.
+    ends = (block_size, LOG_EVERY, *(every for every in (eval_every, checkpoint_every, val_every) if every > 0))
     while done < options.steps:
-        n = next_boundary(done) - done
-        params, opt_state, losses = driver.run(params, opt_state, done, n)
-        done += n
-        losses = np.asarray(losses, np.float64)
-        if not np.all(np.isfinite(losses)):
-            member, bad = np.argwhere(~np.isfinite(losses))[0]
-            which = f" of member {member + 1}" if len(histories) > 1 else ""
-            raise NumericalError(
-                f"training diverged: the loss{which} became {losses[member, bad]} by step {done}; "
-                "lower learning_rate, or rescale the data (float32 overflows above about 1e38)",
-                param="learning_rate",
-            )
-        progress = {"step": done, "train_loss": float(losses.mean())}
-        evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or done == options.steps)
-        validated = validate is not None and (done % val_every == 0 or done == options.steps)
-        logged = done % LOG_EVERY == 0 or done == options.steps or evaluated or validated
-        # evaluated implies evaluate is not None; errors is not None exactly when evaluated.
+        n = min([options.steps, *((done // every + 1) * every for every in ends), *(b for b in boundaries if b > done)])
+        params, opt_state, losses = driver.run(params, opt_state, done, n - done)
+        done = n
+        losses = _finite_losses(losses, done)
+        final = done == options.steps
+        evaluated = evaluate is not None and ((eval_every > 0 and done % eval_every == 0) or final)
+        validated = validate is not None and (done % val_every == 0 or final)
         models = driver.members(params) if evaluated or validated else []
+        # evaluated implies evaluate is not None; errors is not None exactly when evaluated.
         errors = [float(evaluate(m)) for m in models] if evaluated and evaluate is not None else None
         val_errors = [float(validate(m)) for m in models] if validated and validate is not None else None
-        for i, (history, pending) in enumerate(zip(histories, pendings)):
-            pending.extend(losses[i].tolist())
-            if logged:
-                entry = {"step": done, "train_loss": float(np.mean(pending))}
-                pending.clear()
-                if errors is not None:
-                    entry["test_error"] = errors[i]
-                if val_errors is not None:
-                    entry["val_error"] = val_errors[i]
-                history.append(entry)
+        _log(
+            histories,
+            pendings,
+            losses,
+            done,
+            done % LOG_EVERY == 0 or final or evaluated or validated,
+            {"test_error": errors, "val_error": val_errors},
+        )
+        progress = {"step": done, "train_loss": float(losses.mean())}
         if errors is not None:
             progress["test_error"] = float(np.mean(errors))
         stop = False
         if val_errors is not None:
             assert selection is not None  # set whenever validate is given
             progress["val_error"] = float(np.mean(val_errors))
-            better = np.array([e < sel["best_error"] for e, sel in zip(val_errors, selection)])
-            for sel, error, improved in zip(selection, val_errors, better):
-                sel["final_error"] = error
-                sel.update(
-                    {"best_step": done, "best_error": error, "since": 0} if improved else {"since": sel["since"] + 1}
-                )
+            better, stop = _select(selection, val_errors, done, options.patience)
             best = params if best is None else driver.choose(best, params, better)
-            stop = options.patience > 0 and all(sel["since"] >= options.patience for sel in selection)
-            if stop:
-                for sel in selection:
-                    sel["stopped_at"] = done
         if on_block is not None:
             on_block(progress)
         if stop:
             break
-        if checkpoint_every > 0 and done % checkpoint_every == 0 and done < options.steps:
+        if checkpoint_every > 0 and done % checkpoint_every == 0 and not final:
             driver.checkpoint(TrainState(params, opt_state, done, histories, pendings, best, selection))
     return TrainState(params, opt_state, done, histories, pendings, best, selection)
+
+
+def _finite_losses(losses, done: int) -> np.ndarray:
+    """The block's losses (members, n) in float64, or a NumericalError if one is not finite."""
+    losses = np.asarray(losses, np.float64)
+    if not np.all(np.isfinite(losses)):
+        member, bad = np.argwhere(~np.isfinite(losses))[0]
+        which = f" of member {member + 1}" if losses.shape[0] > 1 else ""
+        raise NumericalError(
+            f"training diverged: the loss{which} became {losses[member, bad]} by step {done}; "
+            "lower learning_rate, or rescale the data (float32 overflows above about 1e38)",
+            param="learning_rate",
+        )
+    return losses
+
+
+def _log(histories, pendings, losses, done: int, logged: bool, errors: dict[str, list[float] | None]) -> None:
+    """Each member's losses into its pending list and, when ``logged``, a history entry of
+    their mean and of each error given (test_error, val_error)."""
+    for i, (history, pending) in enumerate(zip(histories, pendings)):
+        pending.extend(losses[i].tolist())
+        if logged:
+            entry = {"step": done, "train_loss": float(np.mean(pending))}
+            pending.clear()
+            entry.update({key: values[i] for key, values in errors.items() if values is not None})
+            history.append(entry)
+
+
+def _select(selection: list[dict], val_errors: list[float], done: int, patience: int) -> tuple[np.ndarray, bool]:
+    """Update each member's selection record with its validation error; returns (which members
+    improved, whether every member has run out of patience, which stops the run)."""
+    better = np.array([e < sel["best_error"] for e, sel in zip(val_errors, selection)])
+    for sel, error, improved in zip(selection, val_errors, better):
+        sel["final_error"] = error
+        sel.update({"best_step": done, "best_error": error, "since": 0} if improved else {"since": sel["since"] + 1})
+    stop = patience > 0 and all(sel["since"] >= patience for sel in selection)
+    if stop:
+        for sel in selection:
+            sel["stopped_at"] = done
+    return better, stop
 
 
 def _check_finite(model) -> None:

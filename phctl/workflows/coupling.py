@@ -114,16 +114,9 @@ def fit_coupling(
             x64=x64,
             report=report,
         )
-    if not refs:
-        raise InvalidInputError("give refs (the submodels) or spec FILE.toml", param=("refs", "spec"))
-    check_new_name(name)
-    check_output_path(out, (".npy", ".npz"))
-    if mask is not None and chain:
-        raise InvalidInputError("give mask or chain, not both", param=("mask", "chain"))
-    if method not in ("rk4", "euler"):
-        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
-    if state_dependent is not None and out is not None:
-        raise InvalidInputError("out writes a constant C; a state-dependent term lives in the store only", param="out")
+    refs = _check_request(
+        refs, name=name, out=out, mask=mask, chain=chain, method=method, state_dependent=state_dependent
+    )
     options = None
     if state_dependent is not None:
         options = TrainOptions(steps=state_dependent.steps, learning_rate=state_dependent.learning_rate, seed=seed)
@@ -131,27 +124,14 @@ def fit_coupling(
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         hashes, models = load_models(st, refs)
         dims = tuple(m.state_dim for m in models)
-        block_mask = None
-        if chain:
-            block_mask = chain_mask(len(models))
-        elif isinstance(mask, np.ndarray):
-            block_mask = mask != 0
-        elif mask is not None:
-            block_mask = load_matrix(mask, "mask") != 0
+        block_mask = chain_mask(len(models)) if chain else _mask(mask)
         traj = read_trajectories(data)
         nc, m = sum(dims), sum(model.control_dim for model in models)
         check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
         warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
         windows = None
         if state_dependent is not None and transitions is None:
-            if traj.uniform and horizon == 1:  # every transition, one step: the one-step loss
-                xc, uc, xnc = as_compute_dtype(*traj.transitions(m), x64=wide)
-                learn_from, dt = (xc, uc, xnc), traj.dt
-            else:  # every window of the horizon, each transition over its own step
-                states, controls, steps = as_compute_dtype(
-                    traj.states, traj.controls_or_zeros(m), traj.step_sizes(), x64=wide
-                )
-                learn_from = make_windows(states, controls, steps, traj.lengths, horizon)
+            learn_from, dt = _all_data(traj, m, horizon, wide)
             count = int(learn_from[0].shape[0]) if isinstance(learn_from, tuple) else learn_from.count * horizon
         else:
             xc, uc, xnc, dt, windows = _draw(traj, m, 4 if transitions is None else transitions, horizon, seed, wide)
@@ -197,6 +177,37 @@ def fit_coupling(
             else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
         )
     return FitCouplingResult(digest, np.asarray(C), count)
+
+
+def _check_request(refs: list[str] | None, *, name, out, mask, chain, method, state_dependent) -> list[str]:
+    """The refs of a fit that can be made; refuses one that cannot, before anything is read."""
+    if not refs:
+        raise InvalidInputError("give refs (the submodels) or spec FILE.toml", param=("refs", "spec"))
+    check_new_name(name)
+    check_output_path(out, (".npy", ".npz"))
+    if mask is not None and chain:
+        raise InvalidInputError("give mask or chain, not both", param=("mask", "chain"))
+    if method not in ("rk4", "euler"):
+        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    if state_dependent is not None and out is not None:
+        raise InvalidInputError("out writes a constant C; a state-dependent term lives in the store only", param="out")
+    return refs
+
+
+def _mask(mask) -> np.ndarray | None:
+    """Which subsystem pairs may couple: None (all), or a k x k boolean matrix from an array or .npy."""
+    if mask is None:
+        return None
+    return (mask if isinstance(mask, np.ndarray) else load_matrix(mask, "mask")) != 0
+
+
+def _all_data(traj, m: int, horizon: int, wide: bool):
+    """(data, dt) of every transition (the one-step loss) for uniform data and one step; else
+    every window of the horizon, each transition over its own step (dt None)."""
+    if traj.uniform and horizon == 1:
+        return tuple(as_compute_dtype(*traj.transitions(m), x64=wide)), traj.dt
+    states, controls, steps = as_compute_dtype(traj.states, traj.controls_or_zeros(m), traj.step_sizes(), x64=wide)
+    return make_windows(states, controls, steps, traj.lengths, horizon), None
 
 
 def _draw(traj, m: int, count: int, horizon: int, seed: int, wide: bool):

@@ -189,41 +189,14 @@ def train(
     Returns:
         A :class:`TrainResult`.
     """
-    if not 0 <= val_fraction < 1:
-        raise InvalidInputError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
+    _check_request(options, execution, val_fraction)
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
-    if execution.vectorize and not ensemble:
-        raise UsageError("vectorize needs seeds", param=("vectorize", "seeds"))
-    if not seeds:
-        raise InvalidInputError("seeds must name at least one seed", param="seeds")
-    for given, what in (
-        (options.keep == "best", "keep best"),
-        (options.patience, "patience"),
-        (options.refine, "refine"),
-    ):
-        if given and not val_fraction:
-            raise UsageError(
-                f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
-            )
-    if options.refine and ensemble:
-        raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
-    if execution.checkpoint_every < 0 or execution.eval_every < 0:
-        raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
     for n in set(names):
         check_new_name(n)
-    architecture = dict(architecture or {})
-    part = None
-    if structure_of is not None:
-        part = parse_subsystem(structure_of)
-        form = part.training_form()
-        for field in STRUCTURE_OF_SETS:
-            if structure_file is not None if field == "structure_file" else field in architecture:
-                raise UsageError(
-                    f"structure_of sets what {field} would; give one or the other", param=("structure_of", field)
-                )
-        architecture.update(form)
+    part = None if structure_of is None else parse_subsystem(structure_of)
+    architecture = _form(architecture, part, structure_file)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
@@ -272,6 +245,43 @@ def train(
     result = TrainResult(stored, options.steps, elapsed, size, job.ensemble)
     _summarise(result, test_data is not None, name, report)
     return result
+
+
+def _check_request(options: TrainOptions, execution: Execution, val_fraction: float) -> None:
+    """Refuse a combination of options that cannot train, before anything is read."""
+    if not 0 <= val_fraction < 1:
+        raise InvalidInputError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
+    ensemble = execution.seeds is not None
+    if execution.vectorize and not ensemble:
+        raise UsageError("vectorize needs seeds", param=("vectorize", "seeds"))
+    if execution.seeds is not None and not execution.seeds:
+        raise InvalidInputError("seeds must name at least one seed", param="seeds")
+    for given, what in (
+        (options.keep == "best", "keep best"),
+        (options.patience, "patience"),
+        (options.refine, "refine"),
+    ):
+        if given and not val_fraction:
+            raise UsageError(
+                f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
+            )
+    if options.refine and ensemble:
+        raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
+    if execution.checkpoint_every < 0 or execution.eval_every < 0:
+        raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
+
+
+def _form(architecture: Mapping[str, Any] | None, part: AbstractPart | None, structure_file) -> dict[str, Any]:
+    """``architecture`` with a part's training form (``structure_of``), which it must not contradict."""
+    architecture = dict(architecture or {})
+    if part is None:
+        return architecture
+    for field in STRUCTURE_OF_SETS:
+        if structure_file is not None if field == "structure_file" else field in architecture:
+            raise UsageError(
+                f"structure_of sets what {field} would; give one or the other", param=("structure_of", field)
+            )
+    return {**architecture, **part.training_form()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -388,31 +398,26 @@ def _mesh(job: _Job, devices, report: Reporter):
     return mesh
 
 
+def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
+    """model -> its one-step error on ``test`` (each transition over its own step, padding left out)."""
+    import jax
+
+    if test.uniform and not test.ragged:
+        ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(m), x64=x64)
+        ts, tu = jax.device_put((ts, tu))  # a transfer: jnp.asarray would compile a program per shape
+        tdt = np.asarray(test.dt, ts.dtype)
+        return lambda model: one_step_error(model, ts, tu, tdt)
+    windows = _windows(test, m, x64, 1)
+    return lambda model: window_error(model, windows)
+
+
 def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float]:
     """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key, seconds)."""
-    import jax
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
     training_data = _training_data(job.train_data, options, m, job.x64)
-    evaluate: Callable | None = None
-    if job.test_data is not None:
-        test = job.test_data
-        if test.uniform and not test.ragged:
-            ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(m), x64=job.x64)
-            ts, tu = jax.device_put((ts, tu))  # a transfer: jnp.asarray would compile a program per shape
-            tdt = np.asarray(test.dt, ts.dtype)
-
-            def test_error(model):
-                return one_step_error(model, ts, tu, tdt)
-
-        else:  # each transition's own step, padding left out
-            test_windows = _windows(test, m, job.x64, 1)
-
-            def test_error(model):
-                return window_error(model, test_windows)
-
-        evaluate = test_error
+    evaluate = None if job.test_data is None else _test_error(job.test_data, m, job.x64)
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
         horizon = options.horizon[1]
