@@ -129,8 +129,8 @@ def _data_metrics(model, states, controls, dt, count, mask=None):
 
 
 def _on_device(a):
-    # jax.device_put, not jnp.asarray: this JAX compiles a small program for every shape
-    # jnp.asarray lifts from NumPy, a few hundredths of a second each.
+    # jax.device_put, not jnp.asarray: JAX 0.10 compiles a small program for every shape
+    # jnp.asarray lifts from NumPy (benchmarks/README.md, "Cold start").
     return a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a))
 
 
@@ -173,11 +173,11 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
                 data_ready.set()
             return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights))
 
-    # The order is measured (benchmarks/rollout_scale.py). The rollout is traced first and
-    # alone: tracing is Python, and two traces take turns on the GIL. Its compilation (C++)
-    # overlaps the worker's trace and compilation, and it starts running once both programs
-    # are compiled, beside the data's metrics: a compilation beside a running rollout took
-    # twice as long. Each step is a no-op once the programs are cached.
+    # The rollout is traced first and alone: tracing is Python, and two traces take turns on
+    # the GIL. Its compilation (C++) overlaps the worker's trace and compilation, and it starts
+    # running once both programs are compiled, beside the data's metrics, because a compilation
+    # beside a running rollout is slowed by it (benchmarks/rollout_scale.py and its README
+    # section give the timings). Each step is a no-op once the programs are cached.
     _rollout_program.lower(model, states, controls, dt, count, weights)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
         pending = pool.submit(data_metrics)

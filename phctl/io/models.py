@@ -9,6 +9,9 @@ An object is one JSON header line (compact, sorted keys) followed by a payload:
      "submodels": [hash, ...], "coupling": {"shape": [n, n], "upper": [[i, j, c_ij], ...]},
      "provenance": {...}}\n
 
+Submodels and composites are written as format version 1 (as above), known parts
+(``"kind": "known"``) as version 2; this phctl reads both.
+
 A composite names its submodels by hash, so one submodel used nine times in a
 chain is stored once; C is kept sparse (its non-zero upper-triangle entries).
 
@@ -181,9 +184,8 @@ def _deserialise(payload: bytes, build, recorded: str):
     round_leaves = dtype.name != recorded  # float64 leaves without x64: round them to float32 explicitly
 
     def spec(f, like):
-        # Equinox's default, jnp.load, lifts each leaf with jnp.asarray, which in this JAX
-        # compiles a small program per leaf shape (a few tenths of a second per command);
-        # jax.device_put gives the same array without one.
+        # Equinox's default, jnp.load, lifts each leaf with jnp.asarray, which in JAX 0.10
+        # compiles a small program per leaf shape; jax.device_put gives the same array without one.
         if isinstance(like, (jax.Array, jax.ShapeDtypeStruct)):
             leaf = np.load(f)
             return jax.device_put(leaf.astype(dtype) if round_leaves else leaf)

@@ -98,7 +98,7 @@ class Composite(AbstractPortHamiltonian):
                 assignment.append(len(models) - 1)
         self.models, self.assignment = tuple(models), tuple(assignment)
         sparse = coupling if isinstance(coupling, SparseCoupling) else SparseCoupling.from_dense(coupling)
-        # device_put, not jnp.asarray, for NumPy: this JAX compiles a program per shape lifted.
+        # device_put, not jnp.asarray, for NumPy: JAX 0.10 compiles a program per shape lifted.
         self.coupling_rows = jax.device_put(np.asarray(sparse.rows, np.int32))
         self.coupling_cols = jax.device_put(np.asarray(sparse.cols, np.int32))
         vals = sparse.vals

@@ -548,7 +548,7 @@ def _select(selection: list[dict], val_errors: list[float], done: int, patience:
 
 def _check_finite(model) -> None:
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
-    # On the host: a jnp.isfinite per leaf shape would compile a kernel each (0.5 s a run).
+    # On the host: a jnp.isfinite per leaf shape would compile a kernel each.
     if not all(np.isfinite(np.asarray(leaf)).all() for leaf in leaves):
         raise NumericalError(
             "training diverged: the model's parameters are not finite; lower learning_rate", param="learning_rate"
