@@ -91,7 +91,8 @@ def test_closed_choices_are_usage_errors_and_flags_print_as_flags(cli):
 
 
 def test_command_modules_do_no_work_themselves():
-    """A command module imports typer and phctl's cli helpers at the top, and the work lazily."""
+    """A command module imports typer and phctl's cli helpers at the top, and the work lazily;
+    at most the option classes whose defaults and choices it reads (NumPy, no JAX)."""
     import ast
     from pathlib import Path
 
@@ -101,9 +102,11 @@ def test_command_modules_do_no_work_themselves():
             if isinstance(node, ast.ImportFrom) and node.level == 0:
                 assert node.module in ("__future__", "pathlib", "typing", "collections.abc"), (path.name, node.module)
             if isinstance(node, ast.ImportFrom) and node.level == 2:  # from ..x import
-                assert node.module in ("errors", "report", None), (path.name, node.module)
+                allowed = ("errors", "report", "models._config", "training._options", None)
+                assert node.module in allowed, (path.name, node.module)
             if isinstance(node, ast.Import):
-                assert all(a.name in ("typer", "contextlib", "enum", "os", "sys") for a in node.names), path.name
+                allowed = ("typer", "contextlib", "dataclasses", "enum", "os", "sys")
+                assert all(a.name in allowed for a in node.names), path.name
 
 
 def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):

@@ -1,6 +1,7 @@
 # The workflows' public names, listed once (``__init__.py`` loads each on first use).
 
 from . import store as store
+from ._execution import Execution as Execution
 from .bounding import BoundResult as BoundResult
 from .bounding import bound as bound
 from .composing import ComposeResult as ComposeResult
@@ -18,7 +19,6 @@ from .simulation import Excitation as Excitation
 from .simulation import SimulateResult as SimulateResult
 from .simulation import simulate as simulate
 from .simulation import write_chain_coupling as write_chain_coupling
-from .training import Execution as Execution
 from .training import TrainedModel as TrainedModel
 from .training import TrainResult as TrainResult
 from .training import train as train

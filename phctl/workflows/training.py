@@ -57,6 +57,7 @@ from ..training import (
     refine,
     window_error,
 )
+from ._execution import Execution
 from .common import check_data_matches, check_new_name
 
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
@@ -86,36 +87,6 @@ def _config(architecture: Mapping[str, Any], state_dim: int, control_dim: int, *
         )
     fields = {**architecture, **({"structure": "custom"} if custom else {})}
     return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
-
-
-@dataclasses.dataclass(frozen=True)
-class Execution:
-    """How a training runs, apart from what it computes.
-
-    Attributes:
-        seeds: None for one model (of the options' seed), or an ensemble trained in one
-            program, one model per seed, each equal to its single-seed run bit for bit.
-        vectorize: with several seeds, one vmapped computation (members then differ
-            from their single-seed runs by float32 rounding).
-        devices: None (one), a count, "all", or "auto" (one per ensemble member, up to
-            the device or core count).
-        distributed: join a multi-process run first (process 0 writes the store).
-        eval_every: also evaluate the test data every N steps (0: only at the end).
-        checkpoint_every: save a checkpoint in the store every N steps (0: never).
-        resume: continue from this run's checkpoint, if there is one.
-    """
-
-    seeds: tuple[int, ...] | None = None
-    vectorize: bool = False
-    devices: int | str | None = None
-    distributed: bool = False
-    eval_every: int = 0
-    checkpoint_every: int = 0
-    resume: bool = False
-
-    @property
-    def ensemble(self) -> bool:
-        return self.seeds is not None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,11 +222,6 @@ def _check_request(options: TrainOptions, execution: Execution, val_fraction: fl
     """Refuse a combination of options that cannot train, before anything is read."""
     if not 0 <= val_fraction < 1:
         raise InvalidInputError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
-    ensemble = execution.seeds is not None
-    if execution.vectorize and not ensemble:
-        raise UsageError("vectorize needs seeds", param=("vectorize", "seeds"))
-    if execution.seeds is not None and not execution.seeds:
-        raise InvalidInputError("seeds must name at least one seed", param="seeds")
     for given, what in (
         (options.keep == "best", "keep best"),
         (options.patience, "patience"),
@@ -265,10 +231,8 @@ def _check_request(options: TrainOptions, execution: Execution, val_fraction: fl
             raise UsageError(
                 f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
             )
-    if options.refine and ensemble:
+    if options.refine and execution.ensemble:
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
-    if execution.checkpoint_every < 0 or execution.eval_every < 0:
-        raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
 
 
 def _form(architecture: Mapping[str, Any] | None, part: AbstractPart | None, structure_file) -> dict[str, Any]:
