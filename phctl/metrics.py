@@ -35,7 +35,7 @@ def _mean(values, weights):
 
 
 @eqx.filter_jit
-def one_step_error(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"], dt) -> Float[Array, ""]:
+def one_step_error(model, states: Float[Array, "N S n"], controls: Float[Array, "N T m"], dt) -> Float[Array, ""]:
     """Mean over all transitions of ||RK4(x_t, u_t) - x_{t+1}||: the paper's prediction loss."""
     x, u, xn = _flat_transitions(states, controls)
     pred = one_step_predictions(model, x, u, dt)
@@ -67,7 +67,7 @@ def rollout_error(predicted, states) -> Float[Array, ""]:
 
 
 @eqx.filter_jit
-def max_power_violation(model, states: Float[Array, "N T+1 n"], controls: Float[Array, "N T m"]) -> Float[Array, ""]:
+def max_power_violation(model, states: Float[Array, "N S n"], controls: Float[Array, "N T m"]) -> Float[Array, ""]:
     """max over (x_t, u_t), t < T, of dH/dt - y^T u; <= 0 up to rounding for a PH model."""
     x, u, _ = _flat_transitions(states, controls)
     return jnp.max(_chunked(model.power_violation, x, u))

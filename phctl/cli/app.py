@@ -21,7 +21,7 @@ app = typer.Typer(
 )
 
 
-def _version(value: bool) -> None:
+def _version(value: bool | None) -> None:
     if value:
         typer.echo(f"phctl {__version__}")
         raise typer.Exit()
