@@ -13,7 +13,7 @@ port-Hamiltonian model fitted by Levenberg-Marquardt (scipy, best of 5 starts) o
 one-step residual, with the canonical J, and for (b) also with learned masses
 (J = [[0, M^-1], [-M^-1, 0]]), which velocities need.
 
-    python benchmarks/measured.py [--steps 20000] [--systems a,c] [--units 100]
+    python benchmarks/measured.py [--steps 20000] [--systems a,c] [--units 100] [--variants default,velocities]
 
 The systems (issue 19): (a) a mass-spring-damper, 870 samples at 30 Hz; (b) two unequal masses
 (ratio 1.5) joined by a spring, each with springs to the walls, 500 samples; (c) a Duffing
@@ -168,11 +168,21 @@ def evaluate(work: str, label: str, flags: list[str], steps: int, d: int) -> dic
     }
 
 
+VARIANTS = {  # name: (label, phctl train flags)
+    "default": ("default", []),
+    "raw": ("raw units", ["--units", "raw"]),
+    "val": ("val 0.2", ["--val-fraction", "0.2"]),
+    "refine": ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
+    "velocities": ("--velocities", ["--velocities"]),
+}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--systems", default="a,c")
     ap.add_argument("--units", type=float, default=100.0)
+    ap.add_argument("--variants", default="default,raw,val,refine", help=f"of {', '.join(VARIANTS)}")
     args = ap.parse_args()
     rows = []
     for key in args.systems.split(","):
@@ -188,12 +198,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as work:
             write(f"{work}/train.h5", states[:cut])
             write(f"{work}/test.h5", states[cut - 1 :])
-            for label, flags in (
-                ("default", []),
-                ("raw units", ["--units", "raw"]),
-                ("val 0.2", ["--val-fraction", "0.2"]),
-                ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
-            ):
+            for label, flags in (VARIANTS[v] for v in args.variants.split(",")):
                 r = evaluate(work, label.replace(" ", "-"), flags, args.steps, len(x0) // 2)
                 rows.append({"system": f"({key}) {name}", "fit": f"phctl, {label}", **r})
                 print(json.dumps(rows[-1]), flush=True)

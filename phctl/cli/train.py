@@ -128,6 +128,14 @@ def train(
             "and sin, so the learned H, R and G are 2 pi-periodic in them. [default: none]"
         ),
     ] = None,
+    velocities: Annotated[
+        bool,
+        typer.Option(
+            "--velocities",
+            help="The second coordinate of each (q, v) pair is a measured velocity, not a momentum: learn a "
+            "diagonal mass M > 0 and use J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).",
+        ),
+    ] = False,
     structure_of: Annotated[
         str | None,
         typer.Option(
@@ -192,6 +200,7 @@ def train(
         "hamiltonian": hamiltonian,
         "input_on": input_on,
         "periodic": periodic,
+        "velocities": velocities or None,
     }
     architecture = {
         "width": width,

@@ -107,6 +107,10 @@ class PHNNConfig:
     # cos and sin instead, so the learned H, R and G are 2 pi-periodic in them (a pendulum
     # that swings over the top). Left out of the stored JSON when empty.
     periodic: str = ""
+    # The second coordinate of each (q, v) pair is a velocity, not a momentum: the model learns
+    # a constant diagonal mass M > 0 and J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).
+    # Left out of the stored JSON when False.
+    velocities: bool = False
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
     units: Units | None = None
@@ -144,6 +148,12 @@ class PHNNConfig:
         object.__setattr__(self, "input_on", _normalise_coordinates(self.input_on, self, "input_on"))
         object.__setattr__(self, "dissipation_diagonal", bool(self.dissipation_diagonal))
         object.__setattr__(self, "periodic", _normalise_indices(self.periodic, self.state_dim, "periodic"))
+        object.__setattr__(self, "velocities", bool(self.velocities))
+        if self.velocities and self.structure == "custom":
+            raise InvalidInputError(
+                "velocities needs (q, v) pairs, a canonical or interleaved J; a J from a file has no mass to learn",
+                param=("velocities", "structure_file"),
+            )
         if isinstance(self.units, dict):  # as stored
             object.__setattr__(self, "units", Units(**self.units))
         if self.units is not None and (
@@ -189,6 +199,8 @@ class PHNNConfig:
         fields = dataclasses.asdict(self)
         if not self.periodic:  # configs from before the field hash as they did
             del fields["periodic"]
+        if not self.velocities:
+            del fields["velocities"]
         if self.units is None:
             del fields["units"]
         else:

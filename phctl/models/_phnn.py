@@ -77,6 +77,7 @@ class PHNN(AbstractPortHamiltonian):
     input_net: eqx.nn.MLP | None
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
+    log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
     config: PHNNConfig = eqx.field(static=True)
     state_dim: int = eqx.field(static=True)
     control_dim: int = eqx.field(static=True)
@@ -113,6 +114,7 @@ class PHNN(AbstractPortHamiltonian):
         else:
             J = canonical_structure(n, interleaved=config.structure == "interleaved")
         self.J = jnp.asarray(J, dtype=jnp.zeros(()).dtype)
+        self.log_mass = jnp.zeros((n // 2,)) if config.velocities else None
 
     def _inputs(self, x, coordinates=None):
         """What a network sees of x (at ``coordinates``, default all): x itself unless some
@@ -136,7 +138,17 @@ class PHNN(AbstractPortHamiltonian):
         return h if units is None else units.energy_scale * h
 
     def structure(self, x):
-        return jax.lax.stop_gradient(self.J)
+        if self.log_mass is None:
+            return jax.lax.stop_gradient(self.J)
+        # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]] with M = diag(exp(log_mass)), skew by construction.
+        w = jnp.exp(-self.log_mass).astype(x.dtype)
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return jnp.zeros((self.state_dim, self.state_dim), x.dtype).at[q, v].set(w).at[v, q].set(-w)
+
+    @property
+    def mass(self) -> Float[Array, " d"] | None:
+        """With velocities, the learned diagonal mass M (None otherwise)."""
+        return None if self.log_mass is None else jnp.exp(self.log_mass)
 
     def cholesky_factor(self, x) -> Float[Array, "n n"]:
         n = self.state_dim

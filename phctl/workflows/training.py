@@ -71,6 +71,7 @@ STRUCTURE_OF_SETS = (
     "hamiltonian",
     "input_on",
     "periodic",
+    "velocities",
 )
 FORM_FIELDS = tuple(
     f.name for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim", "units")
@@ -215,6 +216,11 @@ def train(
     stored = [TrainedModel(d, n, s, p, i, f) for d, n, (s, p, i, f) in zip(digests, names, made)]
     result = TrainResult(stored, options.steps, elapsed, size, job.ensemble)
     _summarise(result, test_data is not None, name, report)
+    if job.config.velocities:
+        report.note(
+            "velocities: H, the masses M and R are determined up to one common scale c (c H, c M and R / c "
+            "give the same motion); compare masses by their ratios"
+        )
     return result
 
 
