@@ -140,15 +140,28 @@ class PHNN(AbstractPortHamiltonian):
     def structure(self, x):
         if self.log_mass is None:
             return jax.lax.stop_gradient(self.J)
-        # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]] with M = diag(exp(log_mass)), skew by construction.
-        w = jnp.exp(-self.log_mass).astype(x.dtype)
+        # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]], skew by construction.
+        w = self._inverse_mass().astype(x.dtype)
         q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
         return jnp.zeros((self.state_dim, self.state_dim), x.dtype).at[q, v].set(w).at[v, q].set(-w)
 
+    def _inverse_mass(self):
+        """M^-1 in the data's units. ``log_mass`` is the log of the mass in the standardised units
+        (where every pair's J entry starts at 1, whatever the data's units): M^-1 = exp(-log_mass)
+        s_q s_v / (time_scale energy_scale) per pair."""
+        assert self.log_mass is not None
+        w = jnp.exp(-self.log_mass)
+        units = self.config.units
+        if units is None:
+            return w
+        s = np.asarray(units.scale)
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return w * (s[q] * s[v] / (units.time_scale * units.energy_scale)).astype(w.dtype)
+
     @property
     def mass(self) -> Float[Array, " d"] | None:
-        """With velocities, the learned diagonal mass M (None otherwise)."""
-        return None if self.log_mass is None else jnp.exp(self.log_mass)
+        """With velocities, the learned diagonal mass M in the data's units (None otherwise)."""
+        return None if self.log_mass is None else 1.0 / self._inverse_mass()
 
     def cholesky_factor(self, x) -> Float[Array, "n n"]:
         n = self.state_dim
