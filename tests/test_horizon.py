@@ -89,7 +89,8 @@ def test_each_transition_is_integrated_with_its_own_step(x64, tmp_path):
     one = make_windows(data.states, empty, data.step_sizes(), data.lengths, 1)
     x, _, xn = data.transitions()
     dts = data.transition_steps()
-    pred = np.stack([rk4_step(Exact().vector_field, xi, None, d) for xi, d in zip(x, dts)])
+    no_input = jnp.zeros(0, x.dtype)
+    pred = np.stack([rk4_step(Exact().vector_field, jnp.asarray(xi), no_input, d) for xi, d in zip(x, dts)])
     assert float(window_error(Exact(), one)) == pytest.approx(np.mean(np.linalg.norm(pred - xn, axis=1)), rel=1e-12)
 
 
