@@ -1,6 +1,8 @@
+"""Fixtures. What test modules share besides fixtures is in tests/helpers/, which they import;
+nothing imports this module."""
+
 import os
-import subprocess
-import sys
+from typing import Any
 
 # Every test compiles afresh: phctl's persistent compilation cache (see
 # phctl.cli.app.use_compilation_cache) would make timings and stderr depend on earlier
@@ -15,9 +17,8 @@ os.environ.setdefault("PJRT_NPROC", "1")
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-
-S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
-S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
+from helpers import S1, S2  # noqa: E402
+from helpers.scripts import last_json, run_script  # noqa: E402
 
 
 @pytest.fixture
@@ -27,46 +28,16 @@ def x64():
         yield
 
 
-def rounding(dtype, scale=1.0, terms=1) -> float:
-    """How far rounding moves a quantity that is zero in exact arithmetic (a power violation, a
-    skew residual, a difference of two programs' results): the gamma_n bound of a sum of ``terms``
-    products whose absolute values add up to ``scale``, 2 * terms * eps(dtype) * scale. Compare
-    such quantities absolutely against this: a tolerance relative to the quantity itself fails
-    whenever rounding lands on the other side of zero."""
-    return 2.0 * terms * float(np.finfo(dtype).eps) * float(scale)
-
-
-def power_rounding(model, x, u) -> float:
-    """rounding() for model.power_violation(x, u) = h . f - y . u, in x's dtype, at the size of
-    the products it sums (h = grad H(x), f the vector field, y the output)."""
-    h, f, y = model.grad_hamiltonian(x), model.vector_field(x, u), model.output(x)
-    magnitude = np.sum(np.abs(np.asarray(h) * np.asarray(f))) + np.sum(np.abs(np.asarray(y) * np.asarray(u)))
-    return rounding(np.asarray(x).dtype, magnitude, terms=len(h) + len(u))
-
-
-def cli_power_rounding(metrics: dict, terms: int, dtype=np.float32) -> float:
-    """rounding() for a ``phctl rollout --json`` max power violation, which has no model at hand:
-    ``terms`` (n + m) products of the size of the squared state norm (h and f are about as large
-    as x for the O(1) parameters the tests use)."""
-    return rounding(dtype, max(1.0, metrics["mean_state_norm"]) ** 2, terms=terms)
-
-
-def run_cli(*args, cwd=None):
-    """phctl as a user runs it: a real process. Returns (exit code, stdout, stderr)."""
-    p = subprocess.run([sys.executable, "-m", "phctl", *map(str, args)], capture_output=True, text=True, cwd=cwd)
-    return p.returncode, p.stdout, p.stderr
-
-
 @pytest.fixture
 def on_two_cpu_devices():
-    """Run Python code in a fresh process with two CPU devices; the JSON of its last stdout line."""
-    import json
+    """Run a script of tests/scripts/ in a fresh process with two CPU devices; the JSON of its last
+    stdout line."""
 
-    def run(code: str) -> dict:
+    def run(script: str, *args: object) -> Any:
         env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+        p = run_script(script, *args, env=env)
         assert p.returncode == 0, p.stderr
-        return json.loads(p.stdout.strip().splitlines()[-1])
+        return last_json(p)
 
     return run
 

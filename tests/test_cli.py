@@ -6,7 +6,8 @@ import os
 import h5py
 import numpy as np
 import pytest
-from conftest import S1, S2, cli_power_rounding, run_cli
+from helpers import S1, S2, cli_power_rounding, run_cli
+from helpers.scripts import last_json, run_script
 
 
 def snapshot(*dirs):
@@ -400,15 +401,8 @@ def test_minimal_file_without_controls(cli, tmp_path):
 
 
 def test_help_does_not_import_jax():
-    import subprocess
-    import sys
-
-    code = (
-        "import sys; from phctl.cli import main; rc = main(['--help']); "
-        "rc2 = main(['train', '--bogus']); print(rc, rc2, 'jax' in sys.modules)"
-    )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert p.stdout.strip().splitlines()[-1] == "0 2 False"
+    p = run_script("main_without_jax.py", json.dumps(["--help"]), json.dumps(["train", "--bogus"]))
+    assert last_json(p) == {"codes": [0, 2], "jax_imported": False}, p.stderr
 
 
 @pytest.mark.slow  # 15 s: compiles every command's programs for the sample data's shapes

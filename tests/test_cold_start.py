@@ -1,14 +1,10 @@
 """A cold command compiles a few whole programs, not one per eager operation (counted from
 JAX's compile log in a fresh process, so that nothing an earlier test compiled is reused)."""
 
-import json
 import os
-import subprocess
-import sys
 
 import pytest
-
-SCRIPT = os.path.join(os.path.dirname(__file__), "scripts", "count_compiles.py")
+from helpers.scripts import last_json, run_script
 
 # What each command compiles: (the programs that must be there, the most there may be).
 # `stage` is Equinox's tree_deserialise_leaves lifting one scalar (jnp.array(0)) as it decodes a
@@ -51,13 +47,8 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     store = pair["store"]
     if command == "train":
         store = tmp_path / "store"  # a new model: nothing of the shared store is touched
-    p = subprocess.run(
-        [sys.executable, SCRIPT, *map(str, args(pair["dir"], store))],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"},
-    )
-    result = json.loads(p.stdout.strip().splitlines()[-1])
+    p = run_script("count_compiles.py", *args(pair["dir"], store), env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})
+    result = last_json(p)
     assert result["code"] == 0, p.stderr[-2000:]
     names = {name.removeprefix("jit(").removesuffix(")") for name in result["programs"]}
     assert expected <= names, result["programs"]

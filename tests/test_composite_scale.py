@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import power_rounding
+from helpers import power_rounding
 
 from phctl.errors import InvalidInputError
 from phctl.io.hdf5 import read_trajectories

@@ -5,6 +5,7 @@ import sys
 import time
 
 import pytest
+from helpers.models import make_model
 
 from phctl.io.models import load_model
 from phctl.io.store import Store
@@ -77,8 +78,6 @@ def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers)
 def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
     """An object written but not yet named survives a gc that starts in between."""
     import threading
-
-    from test_store_and_files import make_model
 
     from phctl.io.models import encode_phnn, gc
 

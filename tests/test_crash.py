@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import S1, S2
+from helpers import S1, S2
 
 from phctl.io.hdf5 import read_trajectories
 from phctl.io.models import load_model

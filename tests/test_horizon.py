@@ -8,13 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_measurements import measured, oscillator
+from helpers.measurements import measured, oscillator
+from helpers.training import WINDOWS_CONFIG, rough_windows, scripted
 
 from phctl.coupling import sample_windows, window_transitions
 from phctl.errors import InvalidInputError
 from phctl.integrate import rk4_step
 from phctl.io.hdf5 import read_trajectories
-from phctl.phnn import PHNNConfig
 from phctl.training import (
     Curriculum,
     TrainOptions,
@@ -28,8 +28,6 @@ from phctl.training import (
     train_ensemble,
     window_error,
 )
-
-CONFIG = PHNNConfig(state_dim=2, control_dim=0, width=8, depth=1)
 
 
 class Exact(eqx.Module):
@@ -63,7 +61,7 @@ def test_windows_are_the_right_slices():
 
 
 def test_horizon_one_is_the_one_step_loss(x64):
-    model = init_model(CONFIG, 0)
+    model = init_model(WINDOWS_CONFIG, 0)
     rng = np.random.default_rng(1)
     x, xn = jnp.asarray(rng.normal(size=(16, 2))), jnp.asarray(rng.normal(size=(16, 2)))
     u = jnp.zeros((16, 0))
@@ -100,44 +98,28 @@ def test_curriculum_stages():
     assert horizon_stages(4, 4, 500) == [(0, 4)]
 
 
-def _windows(horizon, seed=0):
-    rng = np.random.default_rng(seed)
-    # a forced linear oscillator's samples, rough but deterministic
-    states = np.cumsum(rng.normal(scale=0.05, size=(6, 41, 2)), axis=1).astype(np.float32)
-    return make_windows(states, np.zeros((6, 40, 0), np.float32), np.full((6, 40), 0.05, np.float32), None, horizon)
-
-
 def test_curriculum_resumes_bit_for_bit():
     opts = TrainOptions(steps=40, batch_size=8, seed=3, horizon=(1, 2))
     stages = horizon_stages(1, 2, opts.steps)
     assert stages == [(0, 1), (20, 2)]
-    data = Curriculum(tuple((s, _windows(k)) for s, k in stages))
-    whole = train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10)
+    data = Curriculum(tuple((s, rough_windows(k)) for s, k in stages))
+    whole = train(init_model(WINDOWS_CONFIG, 3), data, 0.05, opts, block_size=10)
     saved = []
-    train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, checkpoint_every=30, on_checkpoint=saved.append)
+    train(
+        init_model(WINDOWS_CONFIG, 3), data, 0.05, opts, block_size=10, checkpoint_every=30, on_checkpoint=saved.append
+    )
     assert saved[0].step == 30  # inside the second stage
-    resumed = train(init_model(CONFIG, 3), data, 0.05, opts, block_size=10, resume=saved[0])
+    resumed = train(init_model(WINDOWS_CONFIG, 3), data, 0.05, opts, block_size=10, resume=saved[0])
     for a, b in zip(jax.tree_util.tree_leaves(whole.model), jax.tree_util.tree_leaves(resumed.model)):
         np.testing.assert_array_equal(a, b)
     assert whole.history == resumed.history
-
-
-def scripted(values):
-    """A validation function that returns ``values`` in turn (and records the calls)."""
-    calls = []
-
-    def validate(model):
-        calls.append(model)
-        return values[len(calls) - 1]
-
-    return validate, calls
 
 
 def test_keep_best_returns_the_model_of_the_lowest_validation_error():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
     values = [5.0, 2.0, 3.0, 4.0, 6.0, 7.0]
     validate, calls = scripted(values)
-    result = train(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    result = train(init_model(WINDOWS_CONFIG, 0), rough_windows(2), 0.05, opts, validate=validate, eval_every=10)
     assert len(calls) == 6
     assert result.selection["best_step"] == 20
     assert result.selection["best_error"] == 2.0
@@ -147,8 +129,8 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
         np.testing.assert_array_equal(a, b)
     assert [h.get("val_error") for h in result.history] == values
     last = train(
-        init_model(CONFIG, 0),
-        _windows(2),
+        init_model(WINDOWS_CONFIG, 0),
+        rough_windows(2),
         0.05,
         TrainOptions(steps=60, batch_size=8),
         validate=scripted(values)[0],
@@ -161,7 +143,7 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
 def test_patience_stops_early():
     opts = TrainOptions(steps=60, batch_size=8, keep="best", patience=2)
     validate, calls = scripted([5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
-    result = train(init_model(CONFIG, 0), _windows(2), 0.05, opts, validate=validate, eval_every=10)
+    result = train(init_model(WINDOWS_CONFIG, 0), rough_windows(2), 0.05, opts, validate=validate, eval_every=10)
     assert len(calls) == 4  # two validations without improvement after step 20
     assert result.selection["stopped_at"] == 40
     assert result.history[-1]["step"] == 40
@@ -169,7 +151,7 @@ def test_patience_stops_early():
 
 def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
-    data = _windows(2)
+    data = rough_windows(2)
     values = {0: [3.0, 1.0, 2.0, 2.5, 2.6, 2.7], 1: [3.0, 2.9, 2.8, 0.5, 0.6, 0.7]}
     made = {}
 
@@ -179,12 +161,12 @@ def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
         return values[seed][(len(made) - 1) // 2]
 
     members = train_ensemble(
-        [init_model(CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], validate=validate, eval_every=10
+        [init_model(WINDOWS_CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], validate=validate, eval_every=10
     )
     assert [m.selection["best_step"] for m in members] == [20, 40]
     for seed, member in enumerate(members):
         single = train(
-            init_model(CONFIG, seed),
+            init_model(WINDOWS_CONFIG, seed),
             data,
             0.05,
             TrainOptions(steps=60, batch_size=8, keep="best", seed=seed),
@@ -322,44 +304,9 @@ def test_windows_fit_c_through_noise(x64):
     assert errors[64] < 2e-2 < errors[1]
 
 
-WINDOWS_ON_TWO_DEVICES = """
-import json, sys
-sys.path.insert(0, {tests!r})
-import equinox as eqx, jax, numpy as np
-from test_horizon import CONFIG, _windows, scripted
-from phctl.parallel import device_mesh
-from phctl.training import TrainOptions, init_model, train, train_ensemble
-
-data = _windows(3)
-opts = TrainOptions(steps=40, batch_size=8, horizon=(3, 3))
-one = train(init_model(CONFIG, 0), data, 0.05, opts).model
-split = train(init_model(CONFIG, 0), data, 0.05, opts, mesh=device_mesh(2)).model
-leaves = lambda m: jax.tree_util.tree_leaves(eqx.filter(m, eqx.is_array))
-diff = max(float(np.max(np.abs(a - b), initial=0.0)) for a, b in zip(leaves(one), leaves(split)))
-values = [[3.0, 1.0, 2.0, 2.5], [3.0, 2.9, 2.8, 0.5]]
-calls = []
-def validate(model):
-    calls.append(0)
-    return values[(len(calls) - 1) % 2][(len(calls) - 1) // 2]
-best = TrainOptions(steps=40, batch_size=8, horizon=(3, 3), keep="best")
-members = train_ensemble([init_model(CONFIG, s) for s in (0, 1)], data, 0.05, best, [0, 1], mesh=device_mesh(2),
-                         validate=validate, eval_every=10)
-same = []
-for seed, member in enumerate(members):
-    from dataclasses import replace
-    single = train(init_model(CONFIG, seed), data, 0.05, replace(best, seed=seed), validate=scripted(values[seed])[0],
-                   eval_every=10).model
-    same.append(all(bool(np.array_equal(a, b)) for a, b in zip(leaves(member.model), leaves(single))))
-print(json.dumps({{"devices": len(jax.devices()), "diff": diff, "same": same,
-                  "best": [m.selection["best_step"] for m in members]}}))
-"""
-
-
 @pytest.mark.slow  # a fresh process with two CPU devices
 def test_windows_on_two_devices(on_two_cpu_devices):
-    import os
-
-    result = on_two_cpu_devices(WINDOWS_ON_TWO_DEVICES.format(tests=os.path.dirname(__file__)))
+    result = on_two_cpu_devices("windows_on_two_devices.py")
     assert result["devices"] == 2
     assert result["diff"] < 1e-5  # one model's windows split over devices: float32 rounding of the batch mean
     assert result["same"] == [True, True]  # members shared out over devices keep their single-run bits

@@ -2,7 +2,7 @@
 
 The worked examples are exact, in float64: a linear spring-mass-damper (issue 10) and a
 linear DC motor (J = [[0, -K], [K, 0]], R = diag(R_a, b)). Trained models come from data
-scipy wrote (tests/reference_systems.py), not phctl.
+scipy wrote (tests/helpers/reference_systems.py), not phctl.
 """
 
 import json
@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import power_rounding, rounding
-from reference_systems import Part, dataset, simulate, write_h5
+from helpers import power_rounding, rounding
+from helpers.reference_systems import Part, dataset, simulate, write_h5
 
 from phctl.errors import InvalidInputError
 from phctl.identifiability import check_model, free_directions, patterns
@@ -289,7 +289,7 @@ def test_heterogeneous_composite_through_the_cli(cli, tmp_path):
     """A Duffing part (linear damping) and a linear part (quadratic damping), each learned from
     its own scipy data with the defaults, composed by the known C and by C fitted from 4
     transitions: accurate, and far better than with the paper's full R (about 60 s)."""
-    from reference_systems import PAIR_COUPLING, pair_field
+    from helpers.reference_systems import PAIR_COUPLING, pair_field
 
     parts = (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5), Part("linear", "quadratic", m=0.8, k=1.5, b=0.8))
     files = {}

@@ -4,39 +4,12 @@ with h5py and scipy, not by phctl."""
 import h5py
 import numpy as np
 import pytest
-from conftest import cli_power_rounding
-from scipy.integrate import solve_ivp
+from helpers import cli_power_rounding
+from helpers.measurements import measured
 
 from phctl.data import Trajectories
 from phctl.errors import InvalidInputError
 from phctl.io.hdf5 import read_trajectories, write_trajectories
-
-
-def oscillator(t, x, k=1.3, b=0.2):
-    q, p = x
-    return [p, -k * q - b * p]
-
-
-def measured(path, *, n_traj=5, samples=80, jitter=0.3, ragged=True, seed=0, with_dt=False):
-    """Unforced damped oscillator sampled at jittered times (scipy), padded with NaN past each length."""
-    rng = np.random.default_rng(seed)
-    lengths = rng.integers(samples // 2, samples + 1, n_traj) if ragged else np.full(n_traj, samples)
-    lengths[0] = samples
-    time = np.full((n_traj, samples), np.nan)
-    states = np.full((n_traj, samples, 2), np.nan)
-    for i, n in enumerate(lengths):
-        steps = 0.05 * (1 + jitter * rng.uniform(-1, 1, n - 1))
-        t = np.concatenate([[0.0], np.cumsum(steps)])
-        sol = solve_ivp(oscillator, (0, t[-1]), rng.uniform(-1, 1, 2), t_eval=t, rtol=1e-10, atol=1e-12)
-        time[i, :n], states[i, :n] = t, sol.y.T
-    with h5py.File(path, "w") as f:
-        f.create_dataset("states", data=states)
-        f.create_dataset("time", data=time)
-        if ragged:
-            f.create_dataset("lengths", data=lengths)
-        if with_dt:
-            f.attrs["dt"] = 0.05
-    return time, states, lengths
 
 
 def test_version_2_reads_times_and_lengths(tmp_path):

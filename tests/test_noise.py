@@ -5,7 +5,7 @@ import json
 
 import h5py
 import numpy as np
-from conftest import S1
+from helpers import S1
 
 
 def test_noise_is_added_to_the_measurements_only(cli, tmp_path):

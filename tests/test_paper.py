@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import S1, S2, cli_power_rounding
+from helpers import S1, S2, cli_power_rounding
 
 
 @pytest.mark.slow  # the paper's acceptance checks end to end, 60-90 s; examples/paper_experiment.sh runs them too

@@ -9,55 +9,45 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 
 import jax
 import numpy as np
 import pytest
+from helpers import cli_power_rounding, run_cli
+from helpers.models import array_leaves, identical
+from helpers.scripts import last_json, run_script
+from helpers.training import TRANSITIONS_CONFIG, TRANSITIONS_OPTIONS, transitions
 
 from phctl.errors import InvalidInputError
 from phctl.parallel import device_mesh, padded_count
-from phctl.phnn import PHNNConfig
-from phctl.training import TrainOptions, init_model, train, train_ensemble
-
-
-def _data(n=400, seed=0, noise=0.0):
-    """Transitions of a damped oscillator, enough for a short run."""
-    rng = np.random.default_rng(seed)
-    x = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
-    u = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
-    f = np.stack([x[:, 1], -x[:, 0] - 0.5 * x[:, 1] + u[:, 0]], axis=1)
-    return x, u, (x + 0.01 * f + noise * rng.normal(size=x.shape)).astype(np.float32)
-
-
-def _leaves(model):
-    import equinox as eqx
-
-    return [np.asarray(a) for a in jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_array))]
-
-
-def _identical(a, b) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(_leaves(a), _leaves(b)))
-
-
-CONFIG = PHNNConfig(2, 1, width=16)
-OPTIONS = TrainOptions(steps=120, batch_size=16)
+from phctl.training import init_model, train, train_ensemble
 
 
 def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
-    data = _data()
+    data = transitions()
     seeds = [3, 0]
     alone = [
-        train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s), block_size=50) for s in seeds
+        train(
+            init_model(TRANSITIONS_CONFIG, s),
+            data,
+            0.01,
+            dataclasses.replace(TRANSITIONS_OPTIONS, seed=s),
+            block_size=50,
+        )
+        for s in seeds
     ]
-    exact = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, block_size=50)
+    exact = train_ensemble(
+        [init_model(TRANSITIONS_CONFIG, s) for s in seeds], data, 0.01, TRANSITIONS_OPTIONS, seeds, block_size=50
+    )
     for member, single in zip(exact, alone):
-        assert _identical(member.model, single.model)
+        assert identical(member.model, single.model)
         assert member.history == single.history
-    assert not _identical(exact[0].model, exact[1].model)  # the seeds really differ
-    fast = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, vectorize=True)
+    assert not identical(exact[0].model, exact[1].model)  # the seeds really differ
+    fast = train_ensemble(
+        [init_model(TRANSITIONS_CONFIG, s) for s in seeds], data, 0.01, TRANSITIONS_OPTIONS, seeds, vectorize=True
+    )
     for member, single in zip(fast, alone):
-        for a, b in zip(_leaves(member.model), _leaves(single.model)):
+        for a, b in zip(array_leaves(member.model), array_leaves(single.model)):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
@@ -72,42 +62,9 @@ def test_device_mesh_arguments():
     assert padded_count(5, None) == 5
 
 
-SHARDED = textwrap.dedent("""
-    import dataclasses, json, sys
-    import numpy as np
-    sys.path.insert(0, {tests!r})
-    from test_parallel import CONFIG, OPTIONS, _data, _identical, _leaves
-    from phctl.metrics import evaluate
-    from phctl.parallel import device_mesh, padded_count
-    from phctl.training import init_model, train, train_ensemble
-
-    mesh = device_mesh("all")
-    data = _data()
-    # Noisy targets keep the gradients far above Adam's eps: near 1e-8 its normalised step
-    # would turn the rounding of a batch mean into a visible difference in the parameters.
-    noisy = _data(noise=0.1)
-    plain = train(init_model(CONFIG, 0), noisy, 0.01, OPTIONS)
-    sharded = train(init_model(CONFIG, 0), noisy, 0.01, OPTIONS, mesh=mesh)
-    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(_leaves(plain.model), _leaves(sharded.model)))
-    seeds = [0, 1, 2]  # three members on two devices: the last share is padded
-    members = train_ensemble([init_model(CONFIG, s) for s in seeds], data, 0.01, OPTIONS, seeds, mesh=mesh)
-    alone = [train(init_model(CONFIG, s), data, 0.01, dataclasses.replace(OPTIONS, seed=s)) for s in seeds]
-    x = np.asarray(data[0][:15]).reshape(5, 3, 2)  # five short "trajectories"
-    u = np.zeros((5, 2, 1), np.float32)
-    m1, p1 = evaluate(plain.model, x, u, 0.01)
-    m2, p2 = evaluate(plain.model, x, u, 0.01, mesh=mesh)
-    print(json.dumps({{
-        "devices": mesh.size, "padded": padded_count(3, mesh), "max_param_diff": diff,
-        "identical_members": [_identical(m.model, a.model) for m, a in zip(members, alone)],
-        "rollout_diff": float(np.max(np.abs(np.asarray(p1) - np.asarray(p2)))),
-        "metric_diff": max(abs(m1[k] - m2[k]) / max(abs(m1[k]), 1e-12) for k in m1),
-    }}))
-""")
-
-
 @pytest.mark.slow  # 24 s; test_cli_rollout_sharded_over_two_devices shares out rollouts in the default run
 def test_sharded_runs_equal_unsharded_on_two_cpu_devices(on_two_cpu_devices):
-    result = on_two_cpu_devices(SHARDED.format(tests=os.path.dirname(__file__)))
+    result = on_two_cpu_devices("sharded_runs.py")
     assert result["devices"] == 2
     assert result["padded"] == 4
     assert result["max_param_diff"] < 1e-5  # data parallel: equal up to float32 rounding of the batch mean
@@ -118,8 +75,6 @@ def test_sharded_runs_equal_unsharded_on_two_cpu_devices(on_two_cpu_devices):
 
 @pytest.mark.slow  # ensembles through the CLI; test_ensemble_members_equal_single_runs... checks the same in-process
 def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
-    from conftest import run_cli
-
     data, store = small_data["dir"] / "s1.h5", tmp_path / "store"
     common = ("train", "--data", data, "--steps", "60", "--batch-size", "8", "--store", store, "-q")
     code, out, _ = cli(*common, "--seeds", "2,0", "--name", "ens")
@@ -242,7 +197,6 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
 
 def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
     import h5py
-    from conftest import cli_power_rounding, run_cli
 
     common = ("rollout", "m1", "--data", small_data["dir"] / "s1.h5", "--store", small_data["store"], "--json")
     code, out, _ = cli(*common, "--out", tmp_path / "one.h5")
@@ -266,13 +220,9 @@ def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
 
 
 def test_bad_ensemble_options_are_refused_before_jax_is_imported():
-    code = (
-        "import sys; from phctl.cli import main; "
-        "codes = [main(['train', '--data', 'x.h5', '--seeds', '0-x']), main(['train', '--data', 'x.h5', '--vectorize'])]; "
-        "print(codes, 'jax' in sys.modules)"
-    )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert p.stdout.split("\n")[0] == "[2, 2] False", p.stdout + p.stderr
+    bad = (["train", "--data", "x.h5", "--seeds", "0-x"], ["train", "--data", "x.h5", "--vectorize"])
+    p = run_script("main_without_jax.py", *map(json.dumps, bad))
+    assert last_json(p) == {"codes": [2, 2], "jax_imported": False}, p.stdout + p.stderr
 
 
 @pytest.mark.slow  # 30 s; test_crash and test_horizon resume through checkpoints in the default run
@@ -281,21 +231,21 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
     from phctl.io.store import Store
     from phctl.training import initial_ensemble_state
 
-    data, seeds = _data(), [1, 4]
+    data, seeds = transitions(), [1, 4]
 
     def models():
-        return [init_model(CONFIG, s) for s in seeds]
+        return [init_model(TRANSITIONS_CONFIG, s) for s in seeds]
 
-    whole = train_ensemble(models(), data, 0.01, OPTIONS, seeds)
+    whole = train_ensemble(models(), data, 0.01, TRANSITIONS_OPTIONS, seeds)
     saved = []
-    train_ensemble(models(), data, 0.01, OPTIONS, seeds, checkpoint_every=50, on_checkpoint=saved.append)
+    train_ensemble(models(), data, 0.01, TRANSITIONS_OPTIONS, seeds, checkpoint_every=50, on_checkpoint=saved.append)
     assert [s.step for s in saved] == [50, 100]
     store = Store(tmp_path / "store")
     save_checkpoint(store, "key", saved[0])
-    state = load_checkpoint(store, "key", initial_ensemble_state(models(), OPTIONS))
+    state = load_checkpoint(store, "key", initial_ensemble_state(models(), TRANSITIONS_OPTIONS))
     assert state.step == 50
     assert len(state.history) == 2
-    resumed = train_ensemble(models(), data, 0.01, OPTIONS, seeds, resume=state)
+    resumed = train_ensemble(models(), data, 0.01, TRANSITIONS_OPTIONS, seeds, resume=state)
     for a, b in zip(whole, resumed):
-        assert _identical(a.model, b.model)
+        assert identical(a.model, b.model)
         assert a.history == b.history

@@ -7,7 +7,7 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import power_rounding, rounding
+from helpers import power_rounding, rounding
 from scipy.integrate import solve_ivp
 
 from phctl.errors import InvalidInputError

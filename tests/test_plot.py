@@ -1,12 +1,12 @@
 """`phctl rollout --plot`, phctl.plot, and the plotting pieces of examples/reproduce.py."""
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, load_module
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -82,17 +82,9 @@ def test_failed_figure_leaves_the_old_file(tmp_path):
     assert _files(tmp_path) == {"f.png"}
 
 
-def _reproduce():
-    path = Path(__file__).resolve().parents[1] / "examples" / "reproduce.py"
-    spec = importlib.util.spec_from_file_location("reproduce", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_reproduce_figure_pieces(tmp_path):
     """The figure-writing pieces of examples/reproduce.py on synthetic numbers (no training)."""
-    rep = _reproduce()
+    rep = load_module(ROOT / "examples" / "reproduce.py")
     a = rep.parse_args([str(tmp_path), "--seeds", "3", "--steps", "50", "--transitions", "4,16"])
     assert a.transitions == [4, 16]
     assert a.baseline_seeds == 3

@@ -6,7 +6,7 @@ import os
 import subprocess
 
 import pytest
-from conftest import S1
+from helpers import S1
 
 from phctl.io.store import Store
 

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import cli_power_rounding
+from helpers import ROOT, cli_power_rounding, load_module
 
 from phctl.integrate import rollout
 from phctl.metrics import _chunked, _flat_transitions, evaluate, identity_one_step_error, one_step_predictions
@@ -151,11 +151,9 @@ def test_loading_a_composite_compiles_nothing(cli, small_data, caplog):
 def test_a_thousand_named_parts_compose_and_roll_out(cli, tmp_path):
     """A mixed file of 1,000 parts (learned Duffing and linear masses, known springs) end to end."""
     import json
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-    from rollout_scale import DUFFING, LINEAR, mixed_file
+    rollout_scale = load_module(ROOT / "benchmarks" / "rollout_scale.py")
+    DUFFING, LINEAR, mixed_file = rollout_scale.DUFFING, rollout_scale.LINEAR, rollout_scale.mixed_file
 
     store = tmp_path / "store"
     for name, spec in (("duffing1", DUFFING), ("linear1", LINEAR)):

@@ -3,7 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-from conftest import power_rounding
+from helpers import power_rounding
 
 from phctl.coupling import chain_mask, free_entries
 from phctl.io.models import encode_composite, load_model

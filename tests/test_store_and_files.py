@@ -7,18 +7,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers.models import make_model
 
 from phctl.data import Trajectories
 from phctl.errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
 from phctl.io.hdf5 import read_trajectories, write_trajectories
 from phctl.io.models import decode, encode_composite, encode_phnn, gc, load_model, reachable
 from phctl.io.store import Store, check_name
-from phctl.phnn import PHNN, PHNNConfig
 from phctl.systems import Composite, chain_coupling
-
-
-def make_model(seed=0):
-    return PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(seed))
 
 
 def test_object_layout_and_round_trip(tmp_path):

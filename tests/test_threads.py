@@ -1,11 +1,10 @@
 """XLA's CPU threads: one thread for small training steps, never passed on, the same bits."""
 
 import os
-import subprocess
-import sys
-import textwrap
 
 import pytest
+from helpers import run_cli
+from helpers.scripts import run_script
 
 
 def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch):
@@ -25,26 +24,14 @@ def test_one_thread_is_asked_for_small_steps_only_and_not_passed_on(monkeypatch)
     assert os.environ["NPROC"] == "4"
 
 
-_THREADS = textwrap.dedent("""
-    import glob
-    from phctl.parallel import request_one_thread_for_small_steps
-    request_one_thread_for_small_steps(32)
-    import jax.numpy as jnp
-    (jnp.ones((300, 300)) @ jnp.ones((300, 300))).block_until_ready()
-    print(sum("XLAEigen" in open(t + "/comm").read() for t in glob.glob("/proc/self/task/*")))
-""")
-
-
 @pytest.mark.slow  # about 30 s: three trainings in fresh processes
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
 def test_small_training_steps_run_on_one_xla_thread_and_give_the_same_bits(cli, small_data, tmp_path, monkeypatch):
-    from conftest import run_cli
-
     from phctl.parallel import core_count
 
     monkeypatch.delenv("PJRT_NPROC", raising=False)
     monkeypatch.delenv("NPROC", raising=False)
-    p = subprocess.run([sys.executable, "-c", _THREADS], capture_output=True, text=True)
+    p = run_script("xla_threads.py")
     assert p.returncode == 0, p.stderr
     if int(p.stdout) == 0:
         pytest.skip("this XLA names its CPU threads differently")

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import power_rounding, rounding
+from helpers import power_rounding, rounding
 from scipy.integrate import solve_ivp
 
 from phctl.io.models import load_model

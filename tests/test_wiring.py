@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import cli_power_rounding, power_rounding
+from helpers import cli_power_rounding, power_rounding
 
 from phctl.coupling import fit_gains
 from phctl.errors import InvalidInputError

@@ -1,12 +1,14 @@
 """The workflow layer as a library: the same objects as the command line, errors that name
 parameters, and a quiet default reporter that still raises warnings."""
 
+import json
 import subprocess
 import sys
 import warnings
 
 import numpy as np
 import pytest
+from helpers.scripts import last_json, run_script
 
 from phctl import workflows
 from phctl.errors import InvalidInputError
@@ -108,13 +110,8 @@ def test_command_modules_do_no_work_themselves():
 
 
 def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):
-    code = (
-        "import sys; from phctl.cli import main; "
-        f"codes = [main(['--help']), main(['store', 'ls', '--store', {str(tmp_path)!r}])]; "
-        "print(codes, 'jax' in sys.modules)"
-    )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert p.stdout.splitlines()[-1] == "[0, 0] False", p.stdout + p.stderr
+    p = run_script("main_without_jax.py", json.dumps(["--help"]), json.dumps(["store", "ls", "--store", str(tmp_path)]))
+    assert last_json(p) == {"codes": [0, 0], "jax_imported": False}, p.stdout + p.stderr
 
 
 def test_architecture_has_the_form_fields_and_defaults_of_phnn_config():

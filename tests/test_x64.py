@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import rounding
+from helpers import rounding
 
 from phctl.cli import main
 from phctl.io.models import decode, encode_composite, load_model
