@@ -75,8 +75,9 @@ def test_concurrent_trainers_and_gc_share_a_store(small_data, tmp_path, workers)
     assert set(refs.values()) <= set(st.list_objects())
 
 
-def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
+def test_gc_waits_for_a_writer_holding_the_lock(tmp_path, monkeypatch):
     """An object written but not yet named survives a gc that starts in between."""
+    import fcntl
     import threading
 
     from phctl.io.models import encode_phnn, gc
@@ -84,17 +85,37 @@ def test_gc_waits_for_a_writer_holding_the_lock(tmp_path):
     st = Store(tmp_path)
     data = encode_phnn(make_model(), {})
     done = {}
+    tried = threading.Event()
+    flock = fcntl.flock
 
     def collector():
         done["deleted"] = gc(st)
 
+    def watched_flock(fd, operation):
+        """The collector's exclusive lock is first tried without waiting, which fails exactly when
+        another holder has the lock (the kernel's answer, not a timing), then waited for."""
+        if threading.current_thread() is t and operation & fcntl.LOCK_EX:
+            try:
+                flock(fd, operation | fcntl.LOCK_NB)
+            except BlockingIOError:
+                done["had_to_wait"] = True
+                tried.set()
+            else:
+                done["had_to_wait"] = False
+                tried.set()
+                return
+        flock(fd, operation)
+
+    monkeypatch.setattr(fcntl, "flock", watched_flock)
+    t = threading.Thread(target=collector)
     with st.lock():
         digest = st.put(data)
-        t = threading.Thread(target=collector)
         t.start()
-        time.sleep(0.3)
-        assert t.is_alive()  # gc is blocked on the exclusive lock
+        assert tried.wait(60)
+        assert done["had_to_wait"]  # gc found the exclusive lock taken by this writer, and waits on it
+        assert "deleted" not in done  # it cannot get past the lock while the writer holds it
         st.set_ref("kept", digest)
-    t.join(10)
+    t.join(60)
+    assert not t.is_alive()
     assert done["deleted"] == []
     assert st.path_of(digest).is_file()

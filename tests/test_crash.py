@@ -45,15 +45,14 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     args = ["train", "--data", data, "--steps", "2500", "--store", store, "-q", "--checkpoint-every", "250"]
     proc = start(*args, "--name", "resumed")
     ckpt = store / "checkpoints"
-    deadline = time.time() + 120
-    while not (ckpt.is_dir() and any(ckpt.iterdir())) and time.time() < deadline and proc.poll() is None:
+    deadline = time.monotonic() + 120
+    while not (ckpt.is_dir() and any(ckpt.iterdir())) and proc.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint within 120 s"
         time.sleep(0.05)
-    if proc.poll() is not None:
+    code = kill_after(proc, 0.3)  # a little past the first checkpoint, or at once if it is done
+    if code == 0:
         pytest.skip("training finished before a checkpoint could be interrupted")
-    time.sleep(0.3)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+    assert code == -signal.SIGKILL
     assert "resumed" not in Store(store).refs()
     assert_store_sound(store)
     resumed = subprocess.run(
