@@ -19,6 +19,7 @@ def _learned_and_true(small_data):
     m1, m2 = (load_model(st, st.resolve(r)) for r in ("m1", "m2"))
     traj = read_trajectories(small_data["dir"] / "c.h5")
     true = system_from_description(traj.meta["system"])
+    assert isinstance(true, Composite)  # c.h5 is the composite's data
     x, u = sample_states(traj.states, traj.controls_or_zeros(2))
     return Composite([m1, m2], small_data["C"]), true, x, u
 
@@ -119,7 +120,7 @@ def test_mismatched_composites_are_refused():
     with pytest.raises(InvalidInputError, match="3 subsystems"):
         composite_error_bound(three, two, np.zeros((2, 6)), np.zeros((2, 3)))
     with pytest.raises(InvalidInputError, match="not a composite"):
-        composite_error_bound(two, SpringMassDamper(1.0, 1.0, 0.0), np.zeros((2, 4)), np.zeros((2, 2)))
+        composite_error_bound(two, SpringMassDamper(1.0, 1.0, 0.0), np.zeros((2, 4)), np.zeros((2, 2)))  # pyright: ignore[reportArgumentType]  # deliberately not a composite
     with pytest.raises(InvalidInputError, match="shape"):
         composite_error_bound(two, two, np.zeros((2, 5)), np.zeros((2, 2)))
 

@@ -89,8 +89,12 @@ def test_export_import_round_trip(cli, store_with_pair, small_data, tmp_path):
 
 def _rewrite(bundle, out, edit):
     """A copy of ``bundle`` with each member's bytes passed through ``edit(name, data)``."""
+    members = []
     with tarfile.open(bundle) as tar:
-        members = [(m.name, tar.extractfile(m).read()) for m in tar.getmembers()]
+        for m in tar.getmembers():
+            f = tar.extractfile(m)
+            assert f is not None, f"{m.name} is not a regular file"
+            members.append((m.name, f.read()))
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w") as tar:
         for name, data in members:

@@ -6,7 +6,7 @@ import os
 import h5py
 import numpy as np
 import pytest
-from helpers import S1, S2, cli_power_rounding, run_cli
+from helpers import S1, S2, cli_power_rounding, h5, run_cli
 from helpers.scripts import last_json, run_script
 
 
@@ -105,8 +105,8 @@ def test_pipeline_end_to_end(cli, tmp_path):
         assert np.isfinite(metrics[key])
     assert metrics["max_power_violation"] <= cli_power_rounding(metrics, terms=4 + 2)  # the pair: zero, rounded
     with h5py.File(tmp_path / "pred.h5") as f:
-        assert f["states"].shape == (3, 41, 4)
-        assert f["controls"].shape == (3, 40, 2)
+        assert h5.dataset(f, "states").shape == (3, 41, 4)
+        assert h5.dataset(f, "controls").shape == (3, 40, 2)
     code, out, _ = cli("rollout", "pair", "--data", tmp_path / "c.h5", *env_store)
     assert code == 0
     assert "one-step error" in out

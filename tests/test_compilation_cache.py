@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+from helpers import h5
 
 
 def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
@@ -37,7 +38,7 @@ def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
         entries.append(sorted(cache.iterdir()))
         hits.append(p.stderr.count("Persistent compilation cache hit"))
         with h5py.File(out) as f:
-            states.append(f["states"][...])
+            states.append(h5.array(f, "states"))
     assert entries[0]  # the first run filled the cache
     assert entries[1] == entries[0]
     assert hits[0] == 0

@@ -64,7 +64,9 @@ def test_every_command_and_option_is_documented(path, command):
 def test_the_readme_is_a_front_door():
     assert len(README.splitlines()) <= 200
     quick = README.split("## Quick start", 1)[1]
-    block = re.search(r"```sh\n(.*?)```", quick, re.DOTALL).group(1)
+    found = re.search(r"```sh\n(.*?)```", quick, re.DOTALL)
+    assert found, "the Quick start has no sh block"
+    block = found.group(1)
     commands = [line for line in block.splitlines() if line.strip()]
     assert commands == ["pip install . && phctl demo", "pip install '.[test]' && python -m pytest"]
 
@@ -79,7 +81,9 @@ def test_relative_links_resolve():
 
 def test_the_readme_library_example_runs(tmp_path, monkeypatch):
     code = README.split("## As a library", 1)[1]
-    example = re.search(r"```python\n(.*?)```", code, re.DOTALL).group(1)
+    found = re.search(r"```python\n(.*?)```", code, re.DOTALL)
+    assert found, "the library section has no python block"
+    example = found.group(1)
     example = example.replace("steps=2000", "steps=50")  # the same calls, quicker
     monkeypatch.chdir(tmp_path)
     printed = []

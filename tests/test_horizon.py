@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers.measurements import measured, oscillator
-from helpers.training import WINDOWS_CONFIG, rough_windows, scripted
+from helpers.training import WINDOWS_CONFIG, rough_windows, scripted, selection
 
 from phctl.coupling import sample_windows, window_transitions
 from phctl.errors import InvalidInputError
@@ -85,7 +85,7 @@ def test_each_transition_is_integrated_with_its_own_step(x64, tmp_path):
     one = make_windows(data.states, empty, data.step_sizes(), data.lengths, 1)
     x, _, xn = data.transitions()
     dts = data.transition_steps()
-    pred = np.stack([rk4_step(Exact().vector_field, xi, None, d) for xi, d in zip(x, dts)])
+    pred = np.stack([rk4_step(Exact().vector_field, jnp.asarray(xi), jnp.zeros(0), d) for xi, d in zip(x, dts)])
     assert float(window_error(Exact(), one)) == pytest.approx(np.mean(np.linalg.norm(pred - xn, axis=1)), rel=1e-12)
 
 
@@ -121,10 +121,10 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
     validate, calls = scripted(values)
     result = train(init_model(WINDOWS_CONFIG, 0), rough_windows(2), 0.05, opts, validate=validate, eval_every=10)
     assert len(calls) == 6
-    assert result.selection["best_step"] == 20
-    assert result.selection["best_error"] == 2.0
-    assert result.selection["final_error"] == 7.0
-    assert result.selection["stopped_at"] is None
+    assert selection(result)["best_step"] == 20
+    assert selection(result)["best_error"] == 2.0
+    assert selection(result)["final_error"] == 7.0
+    assert selection(result)["stopped_at"] is None
     for a, b in zip(jax.tree_util.tree_leaves(result.model), jax.tree_util.tree_leaves(calls[1])):
         np.testing.assert_array_equal(a, b)
     assert [h.get("val_error") for h in result.history] == values
@@ -145,7 +145,7 @@ def test_patience_stops_early():
     validate, calls = scripted([5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
     result = train(init_model(WINDOWS_CONFIG, 0), rough_windows(2), 0.05, opts, validate=validate, eval_every=10)
     assert len(calls) == 4  # two validations without improvement after step 20
-    assert result.selection["stopped_at"] == 40
+    assert selection(result)["stopped_at"] == 40
     assert result.history[-1]["step"] == 40
 
 
@@ -163,7 +163,7 @@ def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
     members = train_ensemble(
         [init_model(WINDOWS_CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], validate=validate, eval_every=10
     )
-    assert [m.selection["best_step"] for m in members] == [20, 40]
+    assert [selection(m)["best_step"] for m in members] == [20, 40]
     for seed, member in enumerate(members):
         single = train(
             init_model(WINDOWS_CONFIG, seed),
@@ -335,7 +335,9 @@ def test_a_state_dependent_term_learns_from_each_transitions_own_step():
         steps = 0.05 * (1 + 0.6 * rng.uniform(-1, 1, int(rng.integers(30, 60))))
         t = np.concatenate([[0.0], np.cumsum(steps)])
         sol = solve_ivp(coupled_pair, (0, t[-1]), rng.uniform(-1, 1, 4), t_eval=t, rtol=1e-11, atol=1e-12).y.T
-        x.append(sol[:-1]), xn.append(sol[1:]), dts.append(steps)
+        x.append(sol[:-1])
+        xn.append(sol[1:])
+        dts.append(steps)
     x, xn, dts = (np.concatenate(a).astype(np.float32) for a in (x, xn, dts))
     u = np.zeros((len(x), 2), np.float32)
     parts = [parse_subsystem(f"spring-mass-damper:m=1,k={k},b={b},law=linear") for k, b in ((1.2, 0.3), (0.8, 0.2))]

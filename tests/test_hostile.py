@@ -13,7 +13,8 @@ from phctl.io.hdf5 import read_trajectories
 from phctl.io.store import Store, check_name
 from phctl.systems import check_coupling
 
-SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+# The profile every test here starts from (a hypothesis settings object, to pass as the parent).
+SETTINGS = settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 dims = st.integers(0, 4)
 values = st.sampled_from([0.0, 1.0, -3.5, np.nan, np.inf, -np.inf, 1e300, 1e-300])
@@ -81,7 +82,7 @@ def write(path, spec):
             f.attrs["schema_version"] = spec["schema_version"]
 
 
-@settings(max_examples=200, **SETTINGS)
+@settings(SETTINGS, max_examples=200)
 @given(spec=hdf5_files())
 def test_reader_accepts_or_refuses_cleanly(tmp_path, spec):
     p = tmp_path / "f.h5"
@@ -111,7 +112,7 @@ def test_reader_accepts_or_refuses_cleanly(tmp_path, spec):
     assert np.all(steps[~data.transition_mask()] == 0)
 
 
-@settings(max_examples=30, **SETTINGS)
+@settings(SETTINGS, max_examples=30)
 @given(spec=hdf5_files(), cut=st.floats(0.0, 0.99))
 def test_cli_refuses_bad_and_truncated_files_in_one_line(cli, small_data, tmp_path, spec, cut):
     p = tmp_path / "f.h5"
@@ -149,7 +150,7 @@ def couplings(draw):
     return A
 
 
-@settings(max_examples=200, **SETTINGS)
+@settings(SETTINGS, max_examples=200)
 @given(C=couplings())
 @example(C=np.diag([5e-125, 0.0, 0.0, 0.0]))  # found by hypothesis: tiny, within tolerance
 def test_couplings_are_checked(C):
@@ -169,7 +170,7 @@ def test_couplings_are_checked(C):
     assert np.max(np.abs(C[2:, 2:])) <= tol
 
 
-@settings(max_examples=20, **SETTINGS)
+@settings(SETTINGS, max_examples=20)
 @given(C=couplings())
 def test_cli_compose_refuses_bad_couplings(cli, small_data, tmp_path, C):
     np.save(tmp_path / "C.npy", C)
@@ -185,7 +186,7 @@ def test_cli_compose_refuses_bad_couplings(cli, small_data, tmp_path, C):
 refs = st.text(alphabet=st.sampled_from(list("ab01/.\\;|&$`'\" *?~\n")), min_size=1, max_size=12)
 
 
-@settings(max_examples=200, **SETTINGS)
+@settings(SETTINGS, max_examples=200)
 @given(ref=refs)
 def test_references_cannot_escape_the_store(tmp_path, ref):
     (tmp_path / "secret").write_text("0" * 64 + "\n")  # a file outside refs/ that looks like a ref

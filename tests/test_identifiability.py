@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import power_rounding, rounding
+from helpers.models import load_phnn
 from helpers.reference_systems import Part, dataset, simulate, write_h5
 
 from phctl.errors import InvalidInputError
 from phctl.identifiability import check_model, free_directions, patterns
-from phctl.io.models import decode, encode_phnn, load_model
+from phctl.io.models import decode, encode_phnn
 from phctl.io.store import Store
 from phctl.phnn import PHNN, PHNNConfig, trainable_filter
 
@@ -157,7 +158,7 @@ def test_stored_objects_without_the_new_fields_load_as_full_r(tmp_path):
         del header["config"][k]
     old = json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\n" + payload
     st = Store(tmp_path / "store")
-    loaded = load_model(st, st.put(old))
+    loaded = load_phnn(st, st.put(old))
     assert loaded.config.dissipation_on == "all"
     x = jnp.array([0.3, -0.7])
     np.testing.assert_array_equal(loaded.dissipation(x), model.dissipation(x))
@@ -258,11 +259,11 @@ def test_check_model_on_trained_models_matches_the_exact_count(part_files):
     from phctl.identifiability import linearisation
 
     states = motor_data(4, 50, 3)[0]
-    for kw, expected in (
-        ({"dissipation_diagonal": True}, 1),
-        ({"dissipation_diagonal": True, "hamiltonian": "separable"}, 0),
+    for config, expected in (
+        (PHNNConfig(2, 1, structure="custom", dissipation_diagonal=True), 1),
+        (PHNNConfig(2, 1, structure="custom", dissipation_diagonal=True, hamiltonian="separable"), 0),
     ):
-        model = PHNN(PHNNConfig(2, 1, structure="custom", **kw), J=MOTOR_J, key=jax.random.PRNGKey(0))
+        model = PHNN(config, J=MOTOR_J, key=jax.random.PRNGKey(0))
         result, fix = check_model(model, states)
         J, R, Q = linearisation(model, states)
         assert result.free_directions == expected == free_directions(J, R, Q, *patterns(model.config)).free_directions

@@ -4,7 +4,7 @@ with h5py and scipy, not by phctl."""
 import h5py
 import numpy as np
 import pytest
-from helpers import cli_power_rounding
+from helpers import cli_power_rounding, h5
 from helpers.measurements import measured
 
 from phctl.data import Trajectories
@@ -42,9 +42,10 @@ def test_round_trip_writes_version_2_only_when_needed(tmp_path):
     again = read_trajectories(q)
     with h5py.File(q) as f:
         assert f.attrs["schema_version"] == 2
+        assert data.lengths is not None
         n = data.lengths[1]
-        assert np.isnan(f["states"][1, n:]).all()  # padding is written as NaN
-        assert np.isnan(f["time"][1, n:]).all()
+        assert np.isnan(h5.array(f, "states")[1, n:]).all()  # padding is written as NaN
+        assert np.isnan(h5.array(f, "time")[1, n:]).all()
     for name in ("states", "time", "lengths"):
         np.testing.assert_array_equal(getattr(again, name), getattr(data, name))
     assert again.content_hash() == data.content_hash()
@@ -60,6 +61,7 @@ def test_content_hash_sees_times(tmp_path):
     p = tmp_path / "m.h5"
     measured(p, ragged=False)
     data = read_trajectories(p)
+    assert data.time is not None
     shifted = Trajectories(data.states, None, data.dt, time=data.time * 1.01)
     assert shifted.content_hash() != data.content_hash()
     plain = Trajectories(data.states, None, data.dt)
@@ -149,6 +151,8 @@ def test_import_csv_round_trip(cli, tmp_path):
     )
     assert code == 0, err
     data = read_trajectories(out)
+    assert data.time is not None
+    assert data.controls is not None
     assert data.meta["coordinates"] == ["q", "p"]
     assert data.meta["schema_version"] == 2
     first_seen = [rows[i][0] for i in order]
@@ -211,6 +215,7 @@ def test_metrics_use_each_step_and_leave_out_the_padding(x64, tmp_path):
     p = tmp_path / "m.h5"
     measured(p, jitter=0.3)  # k=1.3, b=0.2: a linear spring-mass-damper of m=1
     data = read_trajectories(p)
+    assert data.lengths is not None
     true = parse_subsystem("spring-mass-damper:m=1,k=1.3,b=0.2,law=linear")
     u = np.zeros(data.states.shape[:2] + (1,))[:, :-1]
     metrics, predicted = evaluate(true, data.states, u, data.step_sizes(), mask=data.transition_mask())
@@ -244,8 +249,9 @@ def test_rollout_of_measured_data_through_the_cli(cli, small_data, tmp_path):
     metrics = __import__("json").loads(stdout)
     assert all(np.isfinite(v) for v in metrics.values() if isinstance(v, float))
     data, pred = read_trajectories(p), read_trajectories(out)
+    assert data.lengths is not None
     np.testing.assert_array_equal(pred.lengths, data.lengths)
     np.testing.assert_array_equal(pred.time, data.time)
     with h5py.File(out) as f:
         assert f.attrs["schema_version"] == 2
-        assert np.isnan(f["states"][1, data.lengths[1] :]).all()
+        assert np.isnan(h5.array(f, "states")[1, data.lengths[1] :]).all()

@@ -5,7 +5,7 @@ import json
 
 import h5py
 import numpy as np
-from helpers import S1
+from helpers import S1, h5
 
 
 def test_noise_is_added_to_the_measurements_only(cli, tmp_path):
@@ -16,10 +16,10 @@ def test_noise_is_added_to_the_measurements_only(cli, tmp_path):
     with h5py.File(clean) as a, h5py.File(noisy) as b:
         assert "states_clean" not in a
         assert "noise_std" not in a.attrs
-        np.testing.assert_array_equal(b["states_clean"][()], a["states"][()])  # the same truth
-        np.testing.assert_array_equal(b["controls"][()], a["controls"][()])
-        residual = b["states"][()] - b["states_clean"][()]
-        assert float(b.attrs["noise_std"]) == 0.01
+        np.testing.assert_array_equal(h5.array(b, "states_clean"), h5.array(a, "states"))  # the same truth
+        np.testing.assert_array_equal(h5.array(b, "controls"), h5.array(a, "controls"))
+        residual = h5.array(b, "states") - h5.array(b, "states_clean")
+        assert h5.number(b, "noise_std") == 0.01
     assert abs(residual.std() - 0.01) < 0.0003  # 8,040 samples: a 3% band is about 4 standard errors
     assert abs(residual.mean()) < 0.0003
     assert abs(np.corrcoef(residual[:, :-1].ravel(), residual[:, 1:].ravel())[0, 1]) < 0.05  # white

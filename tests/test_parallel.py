@@ -13,7 +13,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from helpers import cli_power_rounding, run_cli
+from helpers import cli_power_rounding, h5, run_cli
 from helpers.models import array_leaves, identical
 from helpers.scripts import last_json, run_script
 from helpers.training import TRANSITIONS_CONFIG, TRANSITIONS_OPTIONS, transitions
@@ -216,7 +216,7 @@ def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
         elif isinstance(value, float):
             assert abs(sharded[key] - value) <= state_tol, key
     with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "two.h5") as b:
-        np.testing.assert_allclose(a["states"][...], b["states"][...], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(h5.array(a, "states"), h5.array(b, "states"), rtol=1e-6, atol=1e-6)
 
 
 def test_bad_ensemble_options_are_refused_before_jax_is_imported():
@@ -243,6 +243,7 @@ def test_ensemble_checkpoint_through_the_store_resumes_to_the_same_models(tmp_pa
     store = Store(tmp_path / "store")
     save_checkpoint(store, "key", saved[0])
     state = load_checkpoint(store, "key", initial_ensemble_state(models(), TRANSITIONS_OPTIONS))
+    assert state is not None
     assert state.step == 50
     assert len(state.history) == 2
     resumed = train_ensemble(models(), data, 0.01, TRANSITIONS_OPTIONS, seeds, resume=state)

@@ -7,7 +7,8 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, rounding
+from helpers import h5, power_rounding, rounding
+from helpers.models import load_phnn
 from scipy.integrate import solve_ivp
 
 from phctl.errors import InvalidInputError
@@ -74,8 +75,8 @@ def test_simulate_matches_scipy(cli, tmp_path, kind):
     code, _, err = cli("simulate", out, "-s", spec, "--trajectories", "3", "--steps", "200", "--seed", "4")
     assert code == 0, err
     with h5py.File(out) as f:
-        states, dt = f["states"][()], float(f.attrs["dt"])
-        system = json.loads(f.attrs["system"])
+        states, dt = h5.array(f, "states"), h5.number(f, "dt")
+        system = json.loads(h5.text(f, "system"))
     assert system["kind"] == parse_subsystem(spec).kind
     field = by_hand(spec)
     for x0, traj in zip(states[:, 0], states):
@@ -154,10 +155,9 @@ def test_train_structure_of_takes_the_kinds_form(cli, tmp_path):
     assert header["provenance"]["part"]["kind"] == "dc-motor"
     assert header["provenance"]["part"]["coordinates"] == ["phi", "p"]
     assert header["provenance"]["identifiability"]["free_directions"] == 0
-    from phctl.io.models import load_model
     from phctl.io.store import Store
 
-    model = load_model(Store(store), header["hash"])
+    model = load_phnn(Store(store), header["hash"])
     np.testing.assert_allclose(np.asarray(model.J), [[0, -0.8], [0.8, 0]], rtol=1e-7)
     # The wrong part's data, and flags that --structure-of already sets, are refused.
     code, _, err = cli("train", "--data", data, "--structure-of", "spring:k=1", "--store", store)

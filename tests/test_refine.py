@@ -31,6 +31,7 @@ def test_one_recording_is_split_by_time():
     controls = np.random.default_rng(1).normal(size=(1, 100, 1))
     train, val, held = split_validation(Trajectories(states, controls, 0.1), 0.2, "x.h5")
     assert held == ("after_state", 80)
+    assert val is not None
     np.testing.assert_array_equal(train.states, states[:, :81])  # transitions 0..79
     np.testing.assert_array_equal(val.states, states[:, 80:])  # transitions 80..99
     np.testing.assert_array_equal(train.controls, controls[:, :80])

@@ -4,9 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from helpers import power_rounding
+from helpers.models import load_composite
 
 from phctl.coupling import chain_mask, free_entries
-from phctl.io.models import encode_composite, load_model
+from phctl.io.models import encode_composite
 from phctl.io.store import Store
 from phctl.phnn import PHNN, PHNNConfig
 from phctl.systems import Composite, StateCoupling
@@ -52,6 +53,7 @@ def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
     hashes = [st.put(encode_phnn(s, {})) for s in subs]
     with jax.enable_x64(False):
         digest = st.put(encode_composite(hashes, np.zeros((4, 4)), {}, term))
-        back = load_model(st, digest)
+        back = load_composite(st, digest)
     x = jnp.asarray(rng.normal(size=4), jnp.float32)
+    assert back.state_coupling is not None
     np.testing.assert_allclose(back.state_coupling.dense(x), term.dense(x.astype(jnp.float64)), atol=1e-6)

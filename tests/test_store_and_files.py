@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import h5
 from helpers.models import make_model
 
 from phctl.data import Trajectories
@@ -110,14 +111,16 @@ def test_hdf5_round_trip_and_minimal_files(tmp_path):
     write_trajectories(tmp_path / "a.h5", data, system={"kind": "x"}, seed=7)
     back = read_trajectories(tmp_path / "a.h5")
     assert np.array_equal(back.states, data.states)
+    assert back.controls is not None
+    assert data.controls is not None
     assert np.array_equal(back.controls, data.controls)
     assert back.dt == 0.05
     assert back.meta["seed"] == 7
     assert back.meta["system"] == {"kind": "x"}
     assert back.content_hash() == data.content_hash()
     with h5py.File(tmp_path / "a.h5") as f:
-        assert f["states"].compression == "gzip"
-        assert f["states"].chunks is not None
+        assert h5.dataset(f, "states").compression == "gzip"
+        assert h5.dataset(f, "states").chunks is not None
         assert f.attrs["schema"] == "phctl.trajectories"
     with h5py.File(tmp_path / "min.h5", "w") as f:  # another tool's file: just the contract
         f["states"] = np.zeros((2, 5, 3), np.float32)

@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, rounding
+from helpers import h5, power_rounding, rounding
+from helpers.models import load_phnn
 from scipy.integrate import solve_ivp
 
-from phctl.io.models import load_model
 from phctl.io.store import Store
 from phctl.phnn import PHNN, PHNNConfig, Units
 
@@ -60,16 +60,18 @@ def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
     code, out, err = cli("train", "--data", tmp_path / "d.h5", "--steps", "20", "--store", store, "-q")
     assert code == 0, err
     digest = out.split()[-1]
-    model = load_model(Store(store), digest)
+    model = load_phnn(Store(store), digest)
     units = model.config.units
     assert units is not None
-    np.testing.assert_allclose(units.scale, np.std(h5py.File(tmp_path / "d.h5")["states"][...].reshape(-1, 2), 0))
+    with h5py.File(tmp_path / "d.h5") as f:
+        states = h5.array(f, "states")
+    np.testing.assert_allclose(units.scale, np.std(states.reshape(-1, 2), 0))
     code, out, err = cli(
         "train", "--data", tmp_path / "d.h5", "--steps", "20", "--store", store, "-q", "--units", "raw"
     )
     assert code == 0, err
     assert out.split()[-1] != digest
-    assert load_model(Store(store), out.split()[-1]).config.units is None
+    assert load_phnn(Store(store), out.split()[-1]).config.units is None
     assert "units" not in json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])["config"]
 
 
@@ -101,7 +103,9 @@ def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
         assert code == 0, err
         runs[name] = json.loads(out)
     with h5py.File(tmp_path / "pa.h5") as a, h5py.File(tmp_path / "pb.h5") as b:
-        np.testing.assert_allclose(b["states"][...], a["states"][...] * np.asarray(factors), rtol=1e-7, atol=0)
+        np.testing.assert_allclose(
+            h5.array(b, "states"), h5.array(a, "states") * np.asarray(factors), rtol=1e-7, atol=0
+        )
     # With one factor for every coordinate the Euclidean figures scale with it too, so their
     # ratios to the identity predictor's stay put.
     if factors[0] == factors[1]:
@@ -114,7 +118,7 @@ def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
 def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):
     recording(tmp_path / "d.h5")
     with h5py.File(tmp_path / "d.h5", "a") as f:
-        states = f["states"][...]
+        states = h5.array(f, "states")
         del f["states"]
         f["states"] = np.concatenate([states, np.full(states.shape[:2] + (2,), 5.0)], axis=2)
     store = tmp_path / "store"
@@ -123,7 +127,8 @@ def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):
     )
     assert code == 0, err
     assert "state coordinate(s) 2, 3 do not vary in the training data; they keep scale 1" in err
-    units = load_model(Store(store), out.split()[-1]).config.units
+    units = load_phnn(Store(store), out.split()[-1]).config.units
+    assert units is not None
     assert units.scale[2:] == (1.0, 1.0)
 
 
@@ -139,7 +144,7 @@ def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tm
         recording(tmp_path / f"{name}.h5", factors, time_factor)
         code, out, err = cli("train", "--data", tmp_path / f"{name}.h5", "--steps", "5", "--store", store)
         assert code == 0, err
-        assert (load_model(Store(store), out.split()[-1]).config.units is not None) is standardised, name
+        assert (load_phnn(Store(store), out.split()[-1]).config.units is not None) is standardised, name
         assert ("the networks see them standardised" in err) is standardised, name
 
 

@@ -22,7 +22,7 @@ MOTOR = "dc-motor:L=0.5,R=1,K=0.8,J=0.1,b=0.05"
 PENDULUM = "pendulum:m=0.3,l=0.5,b=0.02"
 
 
-def motor_arm(gain=-1.0):
+def motor_arm(gain: float | None = -1.0):
     parts = tuple(parse_subsystem(s) for s in (MOTOR, "spring:k=2", PENDULUM))
     connections = (Connection("shaft.dq", "motor.p", 1.0), Connection("shaft.dq", "arm.p", gain))
     return Wiring(("motor", "shaft", "arm"), parts, connections)
@@ -65,6 +65,7 @@ def test_fit_gains_recovers_the_unknown_gain_from_one_transition(x64, method):
 
     rng = np.random.default_rng(1)
     data = simulate_system(true, rng.uniform(-1, 1, (2, 5)), rng.uniform(-1, 1, (2, 20, 2)), 0.01)
+    assert data.controls is not None
     x, u, xn = data.states[:1, 5], data.controls[:1, 5], data.states[:1, 6]
     unknown = [(w.index("shaft.dq"), w.index("arm.p"))]
     (g,) = fit_gains(list(w.parts), x, u, xn, 0.01, w.coupling(), unknown, method)

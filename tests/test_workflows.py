@@ -49,6 +49,7 @@ def test_compose_fit_and_rollout_return_results(small_data, tmp_path):
     assert composed.state_dim == 4
     assert len(composed.submodels) == 2
     fitted = workflows.fit_coupling(["m1", "m2"], small_data["dir"] / "c.h5", transitions=8, store=store)
+    assert fitted.C is not None  # a constant C was fitted
     assert fitted.C.shape == (4, 4)
     np.testing.assert_array_equal(fitted.C, -fitted.C.T)
     scored = workflows.rollout(fitted.hash, small_data["dir"] / "c.h5", store=store)

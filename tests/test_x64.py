@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import rounding
+from helpers.models import load_composite
 
 from phctl.cli import main
 from phctl.io.models import decode, encode_composite, load_model
@@ -41,7 +42,7 @@ def _leaf_dtypes(model):
 
 def test_train_x64_is_float64_reproducible_and_leaves_jax_as_it_was(x64_store, tmp_path, capsys):
     st = Store(x64_store["store"])
-    assert jax.config.jax_enable_x64 is False  # the commands restored the setting
+    assert jax.config.read("jax_enable_x64") is False  # the commands restored the setting
     w1, m1 = st.resolve("w1"), st.resolve("m1")
     header = decode(st.get(w1))[0]
     assert header["dtype"] == "float64"
@@ -146,7 +147,7 @@ def test_mixed_composite_and_rollout_x64_of_a_float32_model(x64_store, capsys):
         == 0
     )
     assert _run("store", "verify", "--store", store) == 0
-    assert jax.config.jax_enable_x64 is False
+    assert jax.config.read("jax_enable_x64") is False
 
 
 def test_state_term_is_loaded_in_its_recorded_dtype(tmp_path):
@@ -166,7 +167,7 @@ def test_state_term_is_loaded_in_its_recorded_dtype(tmp_path):
     old = json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\n" + payload
     for digest in (st.put(blob), st.put(old)):
         with jax.enable_x64(True):
-            back = load_model(st, digest)
+            back = load_composite(st, digest)
             assert _leaf_dtypes(back.state_coupling) == {"float32"}
             assert back.coupling_vals.dtype == jnp.float64
 

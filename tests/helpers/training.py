@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from phctl.phnn import PHNNConfig
-from phctl.training import TrainOptions, Windows, make_windows
+from phctl.training import TrainOptions, TrainResult, Windows, make_windows
 
 # Single transitions of a forced damped oscillator (transitions()): ensembles and sharding.
 TRANSITIONS_CONFIG = PHNNConfig(2, 1, width=16)
@@ -44,3 +44,9 @@ def scripted(values: Sequence[float]) -> tuple[Callable[[object], float], list[o
         return values[len(calls) - 1]
 
     return validate, calls
+
+
+def selection(result: TrainResult) -> dict:
+    """Which model training with validation kept (``result.selection``: None without validation)."""
+    assert result.selection is not None, "trained without validation"
+    return result.selection

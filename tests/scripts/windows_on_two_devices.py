@@ -8,7 +8,7 @@ import json
 import jax
 import numpy as np
 from helpers.models import array_leaves
-from helpers.training import WINDOWS_CONFIG, rough_windows, scripted
+from helpers.training import WINDOWS_CONFIG, rough_windows, scripted, selection
 
 from phctl.parallel import device_mesh
 from phctl.training import TrainOptions, init_model, train, train_ensemble
@@ -55,7 +55,7 @@ print(
             "devices": len(jax.devices()),
             "diff": diff,
             "same": same,
-            "best": [m.selection["best_step"] for m in members],
+            "best": [selection(m)["best_step"] for m in members],
         }
     )
 )
