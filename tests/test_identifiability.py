@@ -2,7 +2,7 @@
 
 The worked examples are exact, in float64: a linear spring-mass-damper (issue 10) and a
 linear DC motor (J = [[0, -K], [K, 0]], R = diag(R_a, b)). Trained models come from data
-scipy wrote (tests/reference_systems.py), not phctl.
+scipy wrote (tests/helpers/reference_systems.py), not phctl.
 """
 
 import json
@@ -12,11 +12,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import power_rounding, rounding
-from reference_systems import Part, dataset, simulate, write_h5
+from helpers import power_rounding, rounding
+from helpers.models import load_phnn
+from helpers.reference_systems import Part, dataset, simulate, write_h5
 
 from phctl.errors import InvalidInputError
-from phctl.io.models import decode, encode_phnn, load_model
+from phctl.io.models import decode, encode_phnn
 from phctl.io.store import Store
 from phctl.models import PHNN, PHNNConfig, check_model, free_directions, patterns, trainable_filter
 
@@ -156,7 +157,7 @@ def test_stored_objects_without_the_new_fields_load_as_full_r(tmp_path):
         del header["config"][k]
     old = json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\n" + payload
     st = Store(tmp_path / "store")
-    loaded = load_model(st, st.put(old))
+    loaded = load_phnn(st, st.put(old))
     assert loaded.config.dissipation_on == "all"
     x = jnp.array([0.3, -0.7])
     np.testing.assert_array_equal(loaded.dissipation(x), model.dissipation(x))
@@ -257,11 +258,11 @@ def test_check_model_on_trained_models_matches_the_exact_count(part_files):
     from phctl.models import linearisation
 
     states = motor_data(4, 50, 3)[0]
-    for kw, expected in (
-        ({"dissipation_diagonal": True}, 1),
-        ({"dissipation_diagonal": True, "hamiltonian": "separable"}, 0),
+    for config, expected in (
+        (PHNNConfig(2, 1, structure="custom", dissipation_diagonal=True), 1),
+        (PHNNConfig(2, 1, structure="custom", dissipation_diagonal=True, hamiltonian="separable"), 0),
     ):
-        model = PHNN(PHNNConfig(2, 1, structure="custom", **kw), J=MOTOR_J, key=jax.random.PRNGKey(0))
+        model = PHNN(config, J=MOTOR_J, key=jax.random.PRNGKey(0))
         result, fix = check_model(model, states)
         J, R, Q = linearisation(model, states)
         assert result.free_directions == expected == free_directions(J, R, Q, *patterns(model.config)).free_directions
@@ -288,7 +289,7 @@ def test_heterogeneous_composite_through_the_cli(cli, tmp_path):
     """A Duffing part (linear damping) and a linear part (quadratic damping), each learned from
     its own scipy data with the defaults, composed by the known C and by C fitted from 4
     transitions: accurate, and far better than with the paper's full R (about 60 s)."""
-    from reference_systems import PAIR_COUPLING, pair_field
+    from helpers.reference_systems import PAIR_COUPLING, pair_field
 
     parts = (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5), Part("linear", "quadratic", m=0.8, k=1.5, b=0.8))
     files = {}

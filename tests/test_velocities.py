@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import power_rounding
+from helpers import power_rounding
 from scipy.integrate import solve_ivp
 
 from phctl.errors import InvalidInputError
