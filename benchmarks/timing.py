@@ -31,7 +31,7 @@ def best_of(fn: Callable[[], Any], repeats: int = 3, *, warmup: int = 0) -> tupl
     ``warmup`` untimed calls run first (to compile). Each timed call includes waiting for
     the JAX arrays in its result (``jax.block_until_ready`` on the returned pytree);
     results without JAX arrays are returned as they are. Only pytree leaves are waited
-    for: an object JAX does not traverse (a plain dataclass such as phctl's TrainResult)
+    for: an object JAX does not traverse (a plain dataclass such as phctl's FitResult)
     is one opaque leaf, so return the arrays inside it (``train(...).model``).
     """
     if repeats < 1:
