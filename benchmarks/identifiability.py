@@ -12,7 +12,7 @@ every variant:
   cosh     a cosh-potential part (m=1.2, k=0.8, cubic damping b=1) joined to a linear part (m=1,
            k=2, linear damping b=0.3)
 
-The last two are simulated by scipy (tests/reference_systems.py), not by phctl. Variants are
+The last two are simulated by scipy (tests/helpers/reference_systems.py), not by phctl. Variants are
 the training defaults with one change each: `all` (the paper's full R), `momenta` (R on the p
 coordinates: the default), `separable` (momenta and H = V(q) + T(p)), `input-momenta`
 (momenta and G on the p coordinates only).
@@ -43,7 +43,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from reference_systems import PAIR_COUPLING, Part, dataset, pair_field  # noqa: E402
+from helpers.reference_systems import PAIR_COUPLING, Part, dataset, pair_field  # noqa: E402
 
 from phctl.coupling import estimate_coupling
 from phctl.data import sample_transitions  # noqa: E402
