@@ -1,8 +1,8 @@
 """What several test modules (and the scripts under tests/scripts/) share.
 
 Test modules import from here, never from each other or from conftest.py, which holds the
-fixtures only. This package imports no JAX at the top, so that importing it changes nothing
-a fresh process checks (tests/scripts/main_without_jax.py).
+fixtures only. This module imports no JAX (helpers.models and helpers.training do), so that a
+script may import it without loading JAX.
 """
 
 from __future__ import annotations
