@@ -36,6 +36,21 @@ def test_structure_is_exactly_skew_with_the_inverse_masses(x64, structure):
     np.testing.assert_allclose(np.asarray(model.mass), [2.0, 0.5], rtol=1e-15)
 
 
+def test_with_units_the_mass_is_in_the_data_units_and_j_its_inverse(x64):
+    """Standardised data: log_mass is the standardised mass, J holds the data units' M^-1 = 1 / mass."""
+    from phctl.models import Units
+
+    units = Units(center=(0.0,) * 4, scale=(100.0, 20.0, 300.0, 50.0), control_scale=(1.0,), time_scale=0.5,
+                  energy_scale=7.0)  # fmt: skip
+    model = _with_masses(PHNN(PHNNConfig(4, 1, velocities=True, units=units), key=jax.random.PRNGKey(4)), [2.0, 0.5])
+    J = np.asarray(model.structure(jnp.ones(4)))
+    np.testing.assert_array_equal(J, -J.T)
+    mass = np.asarray(model.mass)
+    np.testing.assert_allclose([J[0, 2], J[1, 3]], 1.0 / mass, rtol=1e-14)
+    # M^-1 = exp(-log_mass) s_q s_v / (time_scale energy_scale)
+    np.testing.assert_allclose(1.0 / mass, [0.5 * 100 * 300 / 3.5, 2.0 * 20 * 50 / 3.5], rtol=1e-14)
+
+
 def test_velocity_and_momentum_parts_compose_and_stay_passive(x64):
     """A learned velocity part coupled to a true momentum part (and to another velocity part):
     dH/dt - y.u <= 0 up to float64 rounding at random states and inputs."""

@@ -1,9 +1,9 @@
 """Option types the subcommands share, the closed choices, and how library parameters map to flags.
 
-Only typer, click, the standard library and phctl's JAX-free option classes are imported
-here, so that ``phctl --help`` and usage errors answer without importing jax. The closed
-choices (``Literal`` types) and the defaults of training's options are read from the library's own types
-(``PHNNConfig``, ``TrainOptions``), so that each is written once.
+Only typer, the standard library and phctl's JAX-free option classes are imported here, so
+that ``phctl --help`` and usage errors answer without importing jax. The closed choices
+(``Literal`` types) and the defaults of training's options are read from the library's own
+types (``PHNNConfig``, ``TrainOptions``), so that each is written once.
 """
 
 from __future__ import annotations

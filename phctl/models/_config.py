@@ -11,15 +11,9 @@ import numpy as np
 from ..errors import InvalidInputError
 
 DissipationKind = Literal["mlp", "constant", "none"]
-
-
 InputKind = Literal["constant", "mlp", "none"]
-
-
 PairedStructure = Literal["canonical", "interleaved"]  # J from (q, p) pairs; "custom": J given
 StructureKind = Literal[PairedStructure, "custom"]
-
-
 HamiltonianKind = Literal["general", "separable"]
 ActivationKind = Literal["tanh", "softplus", "relu", "gelu"]
 # How training treats the data's units (see phctl.workflows.train): standardise, raw, or
