@@ -13,6 +13,13 @@ from .coupling import fit_state_coupling as fit_state_coupling
 from .data import Trajectories as Trajectories
 from .data import sample_transitions as sample_transitions
 
+# Ensembles: members stacked and predicted in one program, their band and its calibration
+from .ensemble import Ensemble as Ensemble
+from .ensemble import calibration_scales as calibration_scales
+from .ensemble import ensemble_metrics as ensemble_metrics
+from .ensemble import predict_members as predict_members
+from .ensemble import stack_members as stack_members
+
 # Errors (each with its exit code) and the reporter workflows tell what happens
 from .errors import PhctlError as PhctlError
 

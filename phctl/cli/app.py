@@ -8,7 +8,20 @@ from typing import Annotated
 import typer
 
 from .. import __version__
-from . import bound, chain_coupling, compose, demo, fit_coupling, import_csv, kinds, rollout, simulate, store, train
+from . import (
+    bound,
+    calibrate,
+    chain_coupling,
+    compose,
+    demo,
+    fit_coupling,
+    import_csv,
+    kinds,
+    rollout,
+    simulate,
+    store,
+    train,
+)
 
 app = typer.Typer(
     name="phctl",
@@ -46,6 +59,7 @@ app.command("train", short_help="Train a PHNN submodel on one part's data.")(tra
 app.command("compose", short_help="Join submodels through a known C.")(compose.compose)
 app.command("fit-coupling", short_help="Fit C from a few composite transitions.")(fit_coupling.fit_coupling)
 app.command("rollout", short_help="Predict trajectories; report the metrics.")(rollout.rollout)
+app.command("calibrate", short_help="Fit an ensemble's band on held-out data.")(calibrate.calibrate)
 app.command("bound", short_help="Theorem 1's bound against the measured error.")(bound.bound)
 app.command("chain-coupling", short_help="Write the chain C for K subsystems.")(chain_coupling.chain_coupling)
 app.command("demo", short_help="The paper's experiment on sample_data/.")(demo.demo)

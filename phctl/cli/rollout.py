@@ -18,6 +18,13 @@ _ROWS = [
     ("max_power_violation", "max power violation (dH/dt - y^T u; <= 0 up to rounding is passive)"),
 ]
 
+_ENSEMBLE_ROWS = [
+    ("median_member_rollout_error", "median member's rollout error"),
+    ("spread", "spread (mean std across members)"),
+    ("coverage_90", "share of true states inside the 90% band"),
+    ("coverage_90_uncalibrated", "  same, before calibration"),
+]
+
 
 def rollout(
     ref: Annotated[str, typer.Argument(help="A model: name, hash or hash prefix.")],
@@ -46,6 +53,12 @@ def rollout(
             "(predicting from the clean initial states)."
         ),
     ] = Against.measured,
+    members: Annotated[
+        bool,
+        typer.Option(
+            "--members", help="For an ensemble: also write every member's prediction to --out (member_states)."
+        ),
+    ] = False,
     store: StoreOption = None,
     x64: X64Option = False,
     devices: Annotated[
@@ -55,7 +68,10 @@ def rollout(
         ),
     ] = None,
 ) -> None:
-    """Roll a model out from each initial state under the dataset's controls."""
+    """Roll a model out from each initial state under the dataset's controls.
+
+    An ensemble is rolled out by every member in one program: the errors are the ensemble mean's,
+    with each member's, the spread and the coverage of the members' 90% band."""
     import json
 
     from .. import workflows
@@ -71,6 +87,7 @@ def rollout(
         plot_trajectory=plot_trajectory,
         devices=devices,
         against=against.value,
+        members=members,
         store=store,
         x64=x64,
         report=ConsoleReporter(),
@@ -89,4 +106,9 @@ def rollout(
         table.add_row(label, f"{metrics[key]:.4g}")
     ratio = metrics["one_step_error"] / max(metrics["identity_one_step_error"], 1e-300)
     table.add_row("one-step error / identity predictor's", f"{ratio:.3%}")
+    if result.kind == "ensemble":
+        for key, label in _ENSEMBLE_ROWS:
+            if key in metrics:
+                table.add_row(label, f"{metrics[key]:.4g}")
+        table.add_row("members", str(len(metrics["members"])))
     stdout_console().print(table)

@@ -47,6 +47,13 @@ def ls(
 def _detail(row: dict) -> str:
     if row["kind"] == "composite":
         return f"{row['submodels']} submodels" + (f": {', '.join(row['parts'])}" if row.get("parts") else "")
+    if row["kind"] == "ensemble":
+        line = f"{row['members']} {row['member_kind']} members"
+        if row.get("calibrated") and row.get("coverage_before") is not None:
+            line += f", calibrated (90% band coverage {row['coverage_before']:.2f} -> {row['coverage_after']:.2f})"
+        elif row.get("calibrated"):
+            line += ", calibrated by its parts"
+        return line
     if row["kind"] == "known":
         params = ",".join(f"{k}={v}" for k, v in row["system"].get("params", {}).items())
         return f"{row['system'].get('kind')}:{params}"
@@ -94,7 +101,7 @@ def gc(
     store: StoreOption = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Only list what would be deleted.")] = False,
 ) -> None:
-    """Delete objects that no name reaches, directly or through composites."""
+    """Delete objects that no name reaches, directly or through composites and ensembles."""
     from ..workflows import store as verbs
 
     doomed = verbs.gc(store, dry_run=dry_run)
@@ -136,7 +143,7 @@ def export(
     out: Annotated[Path, typer.Option("--out", "-o", help="The bundle file to write (a tar archive).")],
     store: StoreOption = None,
 ) -> None:
-    """Write objects, what they use (a composite's submodels) and the names given into one bundle file."""
+    """Write objects, what they use (a composite's submodels, an ensemble's members) and the names given into one bundle file."""
     from ..workflows import store as verbs
 
     digests, names = verbs.export(refs, out, store)

@@ -187,7 +187,8 @@ def train(
         ),
     ] = False,
 ) -> None:
-    """Train a port-Hamiltonian neural network; the last stdout line is its hash (one line per seed with --seeds)."""
+    """Train a port-Hamiltonian neural network; the last stdout line is its hash (with --seeds, one line per
+    member, then the ensemble's)."""
     from .. import workflows
     from ..io.hdf5 import prefetch_trajectories
     from ..training import TrainOptions
@@ -248,3 +249,5 @@ def train(
         )
     for model in result.models:  # none on the processes of a multi-host run other than process 0
         emit(model.hash)
+    if result.ensemble_hash is not None:
+        emit(result.ensemble_hash)

@@ -21,7 +21,7 @@ import re
 import tarfile
 
 from ..errors import InvalidInputError, StoreDamagedError, VersionError
-from .models import decode, reachable, read_header
+from .models import decode, reachable, read_header, references
 from .store import Store, check_name
 
 FORMAT = "phctl-bundle"
@@ -35,7 +35,7 @@ def bundle_bytes(store: Store, digests: list[str], names: dict[str, str]) -> byt
     objects = sorted(reachable(store, digests))
     for d in objects:
         header = read_header(store, d)  # a damaged object is refused here, not shipped
-        gone = [s for s in header.get("submodels", []) if s not in objects]
+        gone = [s for s in references(header) if s not in objects]
         if gone:
             raise StoreDamagedError(
                 f"composite {d[:12]} uses submodel {gone[0][:12]}, which is missing from "
@@ -105,9 +105,9 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
             header, _ = decode(body, d)  # a newer object format: VersionError, exit 7
         except StoreDamagedError as e:
             raise bad(str(e)) from None
-        missing = [s for s in header.get("submodels", []) if s not in hashes]
+        missing = [s for s in references(header) if s not in hashes]
         if missing:
-            raise bad(f"composite {d[:12]} needs submodel {missing[0][:12]}, which the bundle lacks")
+            raise bad(f"{header.get('kind')} {d[:12]} needs object {missing[0][:12]}, which the bundle lacks")
         objects[d] = body
     for name, d in names.items():
         try:

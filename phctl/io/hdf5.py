@@ -304,8 +304,13 @@ def write_trajectories(
     seed: int | None = None,
     coordinates: list[str] | None = None,
     noise_std: float | None = None,
+    extra: dict[str, np.ndarray] | None = None,
 ) -> None:
-    """Write atomically: a reader never sees a half-written file."""
+    """Write atomically: a reader never sees a half-written file.
+
+    ``extra`` adds root datasets (an ensemble rollout's ``states_std``, ``band_lower``,
+    ``band_upper`` [N, T+1, n] and ``member_states`` [M, N, T+1, n]), written as given.
+    """
     import h5py
 
     with atomic_path(path) as tmp:
@@ -329,6 +334,8 @@ def write_trajectories(
                 f.create_dataset(name, data=arr, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True)
             if data.lengths is not None:
                 f.create_dataset("lengths", data=np.asarray(data.lengths, np.int64))
+            for name, arr in (extra or {}).items():
+                f.create_dataset(name, data=np.asarray(arr), compression="gzip", compression_opts=4, shuffle=True)
             f.attrs["dt"] = float(data.dt)
             f.attrs["schema"] = SCHEMA
             # Files stay version 1 unless they need 2 (sample times or lengths).

@@ -9,8 +9,14 @@ An object is one JSON header line (compact, sorted keys) followed by a payload:
      "submodels": [hash, ...], "coupling": {"shape": [n, n], "upper": [[i, j, c_ij], ...]},
      "provenance": {...}}\n
 
+    {"format": "phctl-object", "format_version": 3, "kind": "ensemble",
+     "members": [hash, ...], "calibration": {"scales": [s_1, ..., s_n], ...}, "provenance": {...}}\n
+
 Submodels and composites are written as format version 1 (as above), known parts
-(``"kind": "known"``) as version 2; this phctl reads both.
+(``"kind": "known"``) as version 2, ensembles as version 3; this phctl reads all three.
+An ensemble lists its members (submodels or composites of one structure) by hash; its
+optional calibration (phctl calibrate, or carried over from the parts by compose) holds a
+factor per state coordinate on the half-width of the members' 90% band.
 
 A composite names its submodels by hash, so one submodel used nine times in a
 chain is stored once; C is kept sparse (its non-zero upper-triangle entries).
@@ -33,11 +39,12 @@ from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
-FORMAT_VERSION = 2  # the newest object version this phctl reads and writes
+FORMAT_VERSION = 3  # the newest object version this phctl reads and writes
 # Submodels and composites are still written as version 1 (their bytes, so their hashes, are as
 # before); known parts are version 2, so that a phctl older than them says "upgrade" instead of
 # taking the object for damage.
 KNOWN_VERSION = 2
+ENSEMBLE_VERSION = 3
 
 
 def _encode(header: dict, payload: bytes = b"", *, version: int = 1) -> bytes:
@@ -113,6 +120,23 @@ def encode_composite(submodel_hashes: list[str], C, provenance: dict, state_coup
     return _encode(header, payload)
 
 
+def encode_ensemble(member_hashes: Sequence[str], provenance: dict, calibration: dict | None = None) -> bytes:
+    """An ensemble: its members by hash, in member order, and an optional band calibration."""
+    header: dict = {
+        "kind": "ensemble",
+        "members": list(member_hashes),
+        "provenance": {"phctl_version": __version__, **provenance},
+    }
+    if calibration is not None:
+        header["calibration"] = calibration
+    return _encode(header, version=ENSEMBLE_VERSION)
+
+
+def references(header: dict) -> list[str]:
+    """The objects an object's header names: a composite's submodels, an ensemble's members."""
+    return list(header.get("submodels", [])) + list(header.get("members", []))
+
+
 def read_header(store: Store, digest: str) -> dict:
     return decode(store.get(digest), digest)[0]
 
@@ -137,6 +161,12 @@ def load_model(store: Store, digest: str, _cache: dict | None = None):
             model = system_from_description(header["system"])
         except (KeyError, TypeError, ValueError, InvalidInputError) as e:
             raise StoreDamagedError(f"object {digest[:12]} holds no valid part ({e})") from None
+    elif header.get("kind") == "ensemble":
+        from ..ensemble import stack_members
+
+        if any(store_kind(store, h) == "ensemble" for h in header["members"]):
+            raise StoreDamagedError(f"object {digest[:12]} is an ensemble of ensembles, which phctl does not make")
+        model = stack_members([load_model(store, h, cache) for h in header["members"]])
     elif header.get("kind") == "composite":
         from ..systems import SparseCoupling
         from ..systems import coupling_from_json as sparse_from_json
@@ -235,11 +265,17 @@ def _phnn_from(header: dict, payload: bytes, digest: str):
         raise StoreDamagedError(f"object {digest[:12]} cannot be decoded as a PHNN ({e})") from None
 
 
+def store_kind(store: Store, digest: str) -> str:
+    return str(read_header(store, digest).get("kind"))
+
+
 def submodel_hashes(store: Store, digest: str) -> list[str]:
-    """The PHNN objects a model uses: itself, or a composite's distinct submodels."""
+    """The PHNN objects a model uses: itself, a composite's distinct submodels, an ensemble's members'."""
     header = read_header(store, digest)
     if header["kind"] == "composite":
         return list(dict.fromkeys(header["submodels"]))
+    if header["kind"] == "ensemble":
+        return list(dict.fromkeys(h for m in header["members"] for h in submodel_hashes(store, m)))
     return [digest]
 
 
@@ -256,7 +292,7 @@ def reachable(store: Store, roots: list[str] | None = None) -> set[str]:
             header = read_header(store, d)
         except StoreDamagedError:
             continue  # keep a damaged object reachable: verify reports it, gc must not hide it
-        stack.extend(header.get("submodels", []))
+        stack.extend(references(header))
     return seen
 
 
@@ -287,10 +323,10 @@ def float64_objects(store: Store, hashes) -> list[str]:
             continue
         seen.add(h)
         header = read_header(store, h)
-        if header.get("kind") == "composite":
+        if header.get("kind") in ("composite", "ensemble"):
             if header.get("state_coupling", {}).get("dtype") == "float64":
                 found.append(h)
-            todo.extend(dict.fromkeys(header.get("submodels", [])))
+            todo.extend(dict.fromkeys(references(header)))
         elif header.get("dtype") == "float64":
             found.append(h)
     return found
@@ -340,6 +376,43 @@ def store_composite(
         if name:
             store.set_ref(name, digest)
     return digest
+
+
+def store_composite_ensemble(
+    store: Store,
+    members: Sequence[Sequence[str]],
+    couplings: Sequence,
+    provenance: dict,
+    name: str | None,
+    *,
+    calibration: dict | None = None,
+    state_couplings: Sequence | None = None,
+    objects: Sequence[bytes] = (),
+) -> tuple[str, list[str]]:
+    """Write an ensemble of composites (member i: submodels ``members[i]`` through
+    ``couplings[i]``), and the ensemble object listing them, under one writer lock.
+
+    Returns (the ensemble's hash, the composites' hashes). As :func:`store_composite`,
+    the submodels are checked to be there under the lock.
+    """
+    import hashlib
+
+    terms = state_couplings if state_couplings is not None else [None] * len(members)
+    blobs = [encode_composite(list(h), C, provenance, t) for h, C, t in zip(members, couplings, terms, strict=True)]
+    digests = [hashlib.sha256(b).hexdigest() for b in blobs]
+    ensemble = encode_ensemble(digests, {"composed": provenance}, calibration)
+    with store.lock():
+        for blob in objects:
+            store.put(blob)
+        gone = [h for h in dict.fromkeys(h for m in members for h in m) if not store.path_of(h).exists()]
+        if gone:
+            raise StoreDamagedError(f"submodel {gone[0][:12]} was removed while this command ran (by gc?); rerun it")
+        for blob in blobs:
+            store.put(blob)
+        digest = store.put(ensemble)
+        if name:
+            store.set_ref(name, digest)
+    return digest, digests
 
 
 def put_named(store: Store, blobs: list[bytes], names: Sequence[str | None]) -> list[str]:

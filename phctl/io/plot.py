@@ -54,9 +54,13 @@ def component_labels(n: int, groups: list[int] | None = None) -> list[str]:
     return [f"x{i + 1}[{c}]" for i, g in enumerate(groups) for c in range(g)]
 
 
-def draw_trajectory(ax, t, true, predicted, labels, *, colors=None) -> None:
-    """True components in black, predicted ones dashed in colour, on one axes."""
+def draw_trajectory(ax, t, true, predicted, labels, *, colors=None, band=None) -> None:
+    """True components in black, predicted ones dashed in colour, on one axes; ``band``
+    (lower, upper), shaped like ``predicted``, is shaded in each component's colour."""
     colors = colors or [f"C{c}" for c in range(len(labels))]
+    if band is not None:
+        for c in range(len(labels)):
+            ax.fill_between(t, band[0][:, c], band[1][:, c], color=colors[c % len(colors)], alpha=0.2, lw=0)
     for c, label in enumerate(labels):
         ax.plot(t, true[:, c], color="black", lw=1.6, alpha=0.8, label="true" if c == 0 else None)
         ax.plot(t, predicted[:, c], color=colors[c % len(colors)], lw=1.4, ls="--", label=f"predicted {label}")
@@ -70,6 +74,7 @@ def rollout_figure(
     groups: list[int] | None = None,
     title: str | None = None,
     coordinates: list[str] | None = None,
+    band: tuple[np.ndarray, np.ndarray] | None = None,
 ):
     """One axes per subsystem (one per component for a single system): every state
     component over time, true (black) and predicted (dashed). Returns the figure.
@@ -78,6 +83,7 @@ def rollout_figure(
 
     ``coordinates`` (``part.coordinate`` names, one per component) label the components
     and title each part's axes; without them components are x1[0], x1[1], ...
+    ``band`` (lower, upper), each (T+1, n), is shaded (an ensemble's 90% band).
     """
     true, predicted = np.asarray(true), np.asarray(predicted)
     if true.shape != predicted.shape or true.ndim != 2:
@@ -103,7 +109,13 @@ def rollout_figure(
     t = np.asarray(dt, float) if np.ndim(dt) == 1 else np.arange(true.shape[0]) * dt
     for ax, idx, name in zip(axes.flat, panels, titles):
         draw_trajectory(
-            ax, t, true[:, idx], predicted[:, idx], [labels[c] for c in idx], colors=[f"C{c % 10}" for c in idx]
+            ax,
+            t,
+            true[:, idx],
+            predicted[:, idx],
+            [labels[c] for c in idx],
+            colors=[f"C{c % 10}" for c in idx],
+            band=None if band is None else (np.asarray(band[0])[:, idx], np.asarray(band[1])[:, idx]),
         )
         ax.set_title(name, fontsize=9, loc="left")
         ax.legend(fontsize=7, loc="best", ncol=len(idx) + 1)
@@ -118,7 +130,9 @@ def rollout_figure(
     return fig
 
 
-def plot_rollout(path, true, predicted, dt, *, groups=None, title=None, coordinates=None, dpi: int = DPI) -> None:
+def plot_rollout(  # noqa: PLR0913 - the figure's own arguments, and where to write it
+    path, true, predicted, dt, *, groups=None, title=None, coordinates=None, band=None, dpi: int = DPI
+) -> None:
     """Write the figure of :func:`rollout_figure` to ``path``."""
-    figure = rollout_figure(true, predicted, dt, groups=groups, title=title, coordinates=coordinates)
+    figure = rollout_figure(true, predicted, dt, groups=groups, title=title, coordinates=coordinates, band=band)
     save_figure(figure, path, dpi=dpi)

@@ -11,6 +11,8 @@ from .coupling import StateDependent as StateDependent
 from .coupling import fit_coupling as fit_coupling
 from .demonstration import DemoResult as DemoResult
 from .demonstration import demo as demo
+from .ensembles import CalibrateResult as CalibrateResult
+from .ensembles import calibrate as calibrate
 from .importing import ImportResult as ImportResult
 from .importing import import_csv as import_csv
 from .rollouts import RolloutResult as RolloutResult

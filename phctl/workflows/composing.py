@@ -11,7 +11,7 @@ from pathlib import Path
 from ..errors import InvalidInputError
 from ..io.couplings import load_coupling
 from ..io.hdf5 import read_trajectories
-from ..io.models import load_models, store_composite
+from ..io.models import load_models, store_composite, store_composite_ensemble
 from ..io.store import StorePath, open_store
 from ..io.systemfile import is_parts_file, read_parts_file
 from ..report import QUIET, Reporter
@@ -27,13 +27,15 @@ from .common import (
     resolve_system,
     warn_idle_inputs,
 )
+from .ensembles import ensemble_note, member_refs, parts_calibration
 
 
 @dataclasses.dataclass(frozen=True)
 class ComposeResult:
-    hash: str
-    submodels: list[str]  # one hash per subsystem, in the composite's order
+    hash: str  # the composite, or the ensemble of composites
+    submodels: list[str]  # one hash per subsystem, in the composite's order (of member 0 for an ensemble)
     state_dim: int
+    members: list[str] | None = None  # an ensemble's composites, in member order
 
 
 def compose(
@@ -73,16 +75,34 @@ def compose(
         raise InvalidInputError("give coupling C (.npy or .npz) for the submodels", param="coupling")
     C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
-        hashes, models = load_models(st, refs)
-        check_coupling(C, tuple(m.state_dim for m in models))
+        per_member = member_refs(st, refs)
+        loaded = [load_models(st, m) for m in (per_member or [refs])]
+        for _, models in loaded:
+            check_coupling(C, tuple(m.state_dim for m in models))
+        hashes, models = loaded[0]
         driven = None
         if data is not None:
             traj = read_trajectories(data)
             check_data_matches(Composite(models, C), traj, data)
             driven = driven_subsystems(traj, tuple(m.control_dim for m in models))
         warn_idle_inputs(st, hashes, driven, report)
-        digest = store_composite(st, hashes, C, _given(C), name)
+        if per_member is None:
+            digest = store_composite(st, hashes, C, _given(C), name)
+        else:
+            dims = [m.state_dim for m in models]
+            return _compose_members(st, per_member, refs, dims, C, _given(C), name, report)
     return _composed(digest, hashes, int(C.shape[0]), name, report)
+
+
+def _compose_members(st, per_member, refs, dims, C, provenance, name, report, objects=()) -> ComposeResult:
+    """Store an ensemble of composites, member i from member i of each part's ensemble."""
+    calibration, uncalibrated = parts_calibration(st, refs, dims)
+    digest, composites = store_composite_ensemble(
+        st, per_member, [C] * len(per_member), provenance, name, calibration=calibration, objects=objects
+    )
+    ensemble_note(report, len(per_member), calibration, uncalibrated)
+    result = _composed(digest, per_member[0], sum(dims), name, report)
+    return dataclasses.replace(result, members=composites)
 
 
 def _given(C) -> dict:
@@ -98,6 +118,13 @@ def _composed(digest: str, hashes: list[str], state_dim: int, name: str | None, 
     return ComposeResult(digest, hashes, state_dim)
 
 
+def _with_models(description, member: list[str]):
+    """``description`` with its learned parts' models replaced, in order, by ``member``'s hashes."""
+    models = iter(member)
+    entries = [e if e.known else dataclasses.replace(e, model=next(models)) for e in description.entries]
+    return dataclasses.replace(description, entries=entries)
+
+
 def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> ComposeResult:
     """A composite of named parts: learned ones from their models, known ones from their kinds."""
     description = read_parts_file(spec)
@@ -110,7 +137,13 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
     st = open_store(store)
     refs = [e.model for e in description.entries if e.model is not None]
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
-        hashes, models, objects = load_parts(st, description)
+        per_member = member_refs(st, refs) if refs else None
+        if per_member is None:
+            hashes, models, objects = load_parts(st, description)
+        else:
+            for member in per_member:  # every member must fit its parts
+                hashes, models, objects = load_parts(st, _with_models(description, member))
+            hashes, models, objects = load_parts(st, _with_models(description, per_member[0]))
         C = wiring.coupling()
         composite = Composite(models, C)
         driven = None
@@ -120,5 +153,13 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
             driven = driven_subsystems(traj, tuple(m.control_dim for m in models))
         warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
         provenance = {**_given(C), "parts": wiring.describe()}
+        if per_member is not None:
+            part_refs = [None if e.known else e.model for e in description.entries]
+            members = []
+            for member in per_member:
+                learned = iter(member)
+                members.append([h if e.known else next(learned) for h, e in zip(hashes, description.entries)])
+            dims = [m.state_dim for m in models]
+            return _compose_members(st, members, part_refs, dims, C, provenance, name, report, objects)
         digest = store_composite(st, hashes, C, provenance, name, objects=objects)
     return _composed(digest, hashes, wiring.state_dim, name, report)

@@ -5,13 +5,15 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .._runtime.parallel import device_mesh, request_devices
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
-from ..errors import InvalidInputError, NumericalError
+from ..ensemble import Ensemble
+from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories, write_trajectories
 from ..io.models import load_models, read_header
 from ..io.store import StorePath, open_store
@@ -24,10 +26,21 @@ from .common import check_data_matches, check_output_path, driven_subsystems, mo
 @dataclasses.dataclass(frozen=True)
 class RolloutResult:
     hash: str
-    kind: str  # "phnn" or "composite"
-    metrics: dict[str, float]  # one_step_error, identity_one_step_error, rollout_error, mean_state_norm, ...
-    predicted: np.ndarray  # [N, T+1, n], float64
+    kind: str  # "phnn", "composite" or "ensemble"
+    metrics: dict[str, Any]  # one_step_error, identity_one_step_error, rollout_error, mean_state_norm, ...
+    predicted: np.ndarray  # [N, T+1, n], float64 (an ensemble's mean)
     coordinates: list[str] | None = None  # part.coordinate, for a composite of named parts
+    std: np.ndarray | None = None  # an ensemble's standard deviation across members, [N, T+1, n]
+    band: tuple[np.ndarray, np.ndarray] | None = None  # an ensemble's 90% band (calibrated if it is)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prediction:
+    metrics: dict[str, Any]
+    predicted: np.ndarray
+    extra: dict[str, np.ndarray]  # further datasets for --out
+    std: np.ndarray | None = None
+    band: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def rollout(
@@ -39,6 +52,7 @@ def rollout(
     plot_trajectory: int | None = None,
     devices: int | str | None = None,
     against: str = "measured",
+    members: bool = False,
     store: StorePath = None,
     x64: bool = False,
     report: Reporter = QUIET,
@@ -54,21 +68,17 @@ def rollout(
         devices: share the trajectories out over this many devices (or "all").
         against: "measured" (the data's states) or "clean": predict from and score against
             the noise-free ``states_clean`` of data simulated with noise.
+        members: for an ensemble, also write every member's prediction to ``out``.
+
+    An ensemble is predicted by all its members in one program: the metrics are the
+    ensemble mean's, with each member's, the spread and the coverage of the 90% band
+    (docs/ensembles.md); ``out`` holds the mean, ``states_std`` and the band.
 
     Returns:
         A :class:`RolloutResult`.
     """
-    check_output_path(out)
-    if plot is None and plot_trajectory is not None:
-        raise InvalidInputError("plot_trajectory needs plot FILE", param=("plot_trajectory", "plot"))
-    if plot is not None:
-        from ..io.plot import PLOT_SUFFIXES, pyplot
-
-        check_output_path(plot, PLOT_SUFFIXES)
-        pyplot()  # refuse now, before any work, if matplotlib is missing
+    _check_request(out, plot, plot_trajectory, against)
     request_devices(devices)  # before JAX computes anything
-    if against not in ("measured", "clean"):
-        raise InvalidInputError(f"against must be 'measured' or 'clean', got {against!r}", param="against")
     traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded
     if against == "clean":
         try:
@@ -77,6 +87,11 @@ def rollout(
             raise InvalidInputError(f"{data}: {e}; score against the measured states") from None
     st = open_store(store)
     digest = st.resolve(ref)
+    header = read_header(st, digest)
+    if header["kind"] == "ensemble" and devices is not None:
+        raise UsageError("devices shares one model's trajectories out; an ensemble runs on one", param="devices")
+    if members and header["kind"] != "ensemble":
+        raise UsageError(f"members needs an ensemble; {ref!r} is a {header['kind']}", param="members")
     with models_precision(x64, st, [digest], report) as wide:
         (digest,), (model,) = load_models(st, [digest])
         check_data_matches(model, traj, data)
@@ -87,18 +102,28 @@ def rollout(
                 f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})",
                 param="plot_trajectory",
             )
-        header = read_header(st, digest)
-        subs = header["submodels"] if header["kind"] == "composite" else [digest]
-        cdims = tuple(m.control_dim for m in model.subsystems) if isinstance(model, Composite) else (model.control_dim,)
+        first_hash = header["members"][0] if header["kind"] == "ensemble" else digest  # an ensemble's member 0
+        first = read_header(st, first_hash)
+        subs = first["submodels"] if first["kind"] == "composite" else [first_hash]
+        structure = model.stacked if isinstance(model, Ensemble) else model
+        cdims = (
+            tuple(m.control_dim for m in structure.subsystems)
+            if isinstance(structure, Composite)
+            else (structure.control_dim,)
+        )
         warn_idle_inputs(st, subs, driven_subsystems(traj, cdims), report)
         states, controls = as_compute_dtype(traj.states, traj.controls_or_zeros(model.control_dim), x64=wide)
         steps = traj.dt if traj.uniform else traj.step_sizes()  # each transition's own, for sampled times
         mask = traj.transition_mask() if traj.ragged else None
-        metrics, predicted = evaluate(model, states, controls, steps, mesh=device_mesh(devices), mask=mask)
-        predicted = np.asarray(predicted, np.float64)
+        if isinstance(model, Ensemble):
+            prediction = _predict_ensemble(model, header, states, controls, steps, mask, members)
+        else:
+            metrics, predicted = evaluate(model, states, controls, steps, mesh=device_mesh(devices), mask=mask)
+            prediction = _Prediction(metrics, np.asarray(predicted, np.float64), {})
+    predicted = prediction.predicted
     if not np.all(np.isfinite(predicted)):
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
-    parts = header.get("provenance", {}).get("parts")
+    parts = first.get("provenance", {}).get("parts")
     coordinates = [f"{p['name']}.{c}" for p in parts for c in p["coordinates"]] if parts else None
     if out is not None:
         dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
@@ -108,20 +133,63 @@ def rollout(
             system={"kind": "phctl-model", "hash": digest},
             subsystem_state_dims=list(dims),
             coordinates=coordinates,
+            extra=prediction.extra,
         )
     if plot is not None:
-        from ..io.plot import plot_rollout
+        title = f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}"
+        _plot(plot, traj, k_plot, prediction, structure, coordinates, title)
+    return RolloutResult(
+        digest, header["kind"], prediction.metrics, predicted, coordinates, prediction.std, prediction.band
+    )
 
-        groups = list(model.state_dims) if isinstance(model, Composite) else None
-        length = int(traj.valid_lengths()[k_plot])  # the samples, not the padding
-        plot_rollout(
-            plot,
-            traj.states[k_plot, :length],
-            predicted[k_plot, :length],
-            traj.dt if traj.uniform else traj.sample_times()[k_plot, :length],
-            groups=groups,
-            coordinates=coordinates,
-            title=f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}: "
-            "true (black) and predicted (dashed)",
-        )
-    return RolloutResult(digest, header["kind"], metrics, predicted, coordinates)
+
+def _check_request(out, plot, plot_trajectory, against: str) -> None:
+    """Refuse outputs that cannot be written and options that contradict, before any work."""
+    check_output_path(out)
+    if plot is None and plot_trajectory is not None:
+        raise InvalidInputError("plot_trajectory needs plot FILE", param=("plot_trajectory", "plot"))
+    if plot is not None:
+        from ..io.plot import PLOT_SUFFIXES, pyplot
+
+        check_output_path(plot, PLOT_SUFFIXES)
+        pyplot()  # refuse now, before any work, if matplotlib is missing
+    if against not in ("measured", "clean"):
+        raise InvalidInputError(f"against must be 'measured' or 'clean', got {against!r}", param="against")
+
+
+def _plot(plot, traj: Trajectories, k: int, prediction: _Prediction, structure, coordinates, title: str) -> None:
+    """Trajectory ``k``: true against predicted, with an ensemble's band shaded."""
+    from ..io.plot import plot_rollout
+
+    length = int(traj.valid_lengths()[k])  # the samples, not the padding
+    shown = prediction.band
+    plot_rollout(
+        plot,
+        traj.states[k, :length],
+        prediction.predicted[k, :length],
+        traj.dt if traj.uniform else traj.sample_times()[k, :length],
+        groups=list(structure.state_dims) if isinstance(structure, Composite) else None,
+        coordinates=coordinates,
+        band=None if shown is None else (shown[0][k, :length], shown[1][k, :length]),
+        title=title
+        + ": true (black) and predicted (dashed)"
+        + ("; shaded: the members' 90% band" if shown is not None else ""),
+    )
+
+
+def _predict_ensemble(model: Ensemble, header: dict, states, controls, steps, mask, members: bool) -> _Prediction:
+    """Every member in one program; the mean's metrics, the members', the spread and the band."""
+    from ..ensemble import band, ensemble_metrics, predict_members
+
+    calibration = header.get("calibration")
+    scales = None if calibration is None else np.asarray(calibration["scales"], np.float64)
+    each, one_step, power = predict_members(model, states, controls, steps, mask)
+    metrics = ensemble_metrics(states, each, one_step, power, mask=mask, scales=scales)
+    metrics["calibrated"] = calibration is not None
+    centre, half = band(each, scales)
+    lower, upper = centre - half, centre + half
+    std = each.std(0)
+    extra = {"states_std": std, "band_lower": lower, "band_upper": upper}
+    if members:
+        extra["member_states"] = each
+    return _Prediction(metrics, each.mean(0), extra, std, (lower, upper))

@@ -40,6 +40,14 @@ def list_objects(store: StorePath = None) -> Listing:
             row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
         elif h["kind"] == "known":
             row["system"] = h["system"]
+        elif h["kind"] == "ensemble":
+            row["members"] = len(h["members"])
+            row["member_kind"] = _member_kind(st, h["members"])
+            calibration = h.get("calibration")
+            row["calibrated"] = calibration is not None
+            if calibration is not None:
+                row["coverage_before"] = calibration.get("coverage_before")
+                row["coverage_after"] = calibration.get("coverage_after")
         else:
             row["state_dim"] = h["coupling"]["shape"][0]
             row["submodels"] = len(h["submodels"])
@@ -47,6 +55,13 @@ def list_objects(store: StorePath = None) -> Listing:
                 row["parts"] = [p["name"] for p in h["provenance"]["parts"]]
         rows.append(row)
     return Listing(st.root, rows)
+
+
+def _member_kind(st, members: list[str]) -> str:
+    try:
+        return str(read_header(st, members[0]).get("kind")) if members else "none"
+    except StoreDamagedError:
+        return "DAMAGED"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,7 +113,7 @@ def verify(store: StorePath = None) -> Verified:
 
 
 def gc(store: StorePath = None, *, dry_run: bool = False) -> list[str]:
-    """Delete objects no name reaches, directly or through composites; returns their hashes."""
+    """Delete objects no name reaches, directly or through composites and ensembles; returns their hashes."""
     return collect_garbage(open_store(store), dry_run=dry_run)
 
 

@@ -25,7 +25,7 @@ from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
-from ..io.models import encode_phnn, put_named
+from ..io.models import encode_ensemble, encode_phnn, put_named
 from ..io.store import Store, StorePath, open_store
 from ..metrics import identity_one_step_error, one_step_error
 from ..models import (
@@ -59,6 +59,7 @@ from ..training import (
 )
 from ._execution import Execution
 from .common import check_data_matches, check_new_name
+from .ensembles import calibration_line, calibration_on, object_hash
 
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
@@ -111,6 +112,9 @@ class TrainResult:
     seconds: float
     devices: int  # the mesh size (1: one device)
     ensemble: bool
+    ensemble_hash: str | None = None  # with seeds: the ensemble object listing the members
+    calibration: dict | None = None  # with seeds and held-out data: the band's calibration
+    calibrated_on: str | None = None  # what it was calibrated on (a path, or the validation share)
 
 
 def train(
@@ -143,7 +147,9 @@ def train(
         options: steps, batch size, learning rate, schedule, horizon (windows of K steps, or a
             curriculum growing K), keep and patience; its seed is replaced by each seed.
         execution: seeds, devices, checkpoints (see :class:`Execution`).
-        name: name the model (an ensemble's members NAME-SEED).
+        name: name the model; with seeds, the ensemble object (which lists the members) is
+            NAME and its members NAME-SEED. With seeds and held-out data (``test``, else the
+            ``val_fraction`` held out) the ensemble's 90% band is calibrated on them.
         store: the store (path or Store; None: the default one).
         x64: compute and store in float64.
         units: "standardise": the networks see the data standardised by the training data's
@@ -165,7 +171,7 @@ def train(
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
-    for n in set(names):
+    for n in {*names, name}:
         check_new_name(n)
     part = None if structure_of is None else parse_subsystem(structure_of)
     architecture = _form(architecture, part, structure_file)
@@ -208,13 +214,28 @@ def train(
             check_data_matches(job.config, test_data, test)
         results, key, elapsed = _fit(job, st, mesh, report)
         blobs, made = _encode(job, results, mesh)
+        calibrated = _calibration(job, [r.model for r in results], test) if job.ensemble else None
+        calibration = None if calibrated is None else calibrated[0]
     size = 1 if mesh is None else mesh.size
     if not is_writer():
         return TrainResult([], options.steps, elapsed, size, job.ensemble)
+    if job.ensemble:  # the ensemble object, written with its members under one lock
+        provenance = {"seeds": seeds, "data_sha256": job.source_hash}
+        blobs = [*blobs, encode_ensemble([object_hash(b) for b in blobs], provenance, calibration)]
+        names = [*names, name]
     digests = put_named(st, blobs, names)
     remove_checkpoint(st, key)
     stored = [TrainedModel(d, n, s, p, i, f) for d, n, (s, p, i, f) in zip(digests, names, made)]
-    result = TrainResult(stored, options.steps, elapsed, size, job.ensemble)
+    result = TrainResult(
+        stored,
+        options.steps,
+        elapsed,
+        size,
+        job.ensemble,
+        digests[-1] if job.ensemble else None,
+        calibration,
+        None if calibrated is None else calibrated[1],
+    )
     _summarise(result, test_data is not None, name, report)
     if job.config.velocities:
         report.note(
@@ -450,6 +471,20 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
 REFINE_HORIZON = 64  # the longest validation windows of refine
 
 
+def _calibration(job: _Job, models: list, test) -> tuple[dict, str] | None:
+    """The ensemble's band calibrated on the part's held-out data: the test data, else the validation share."""
+    from ..ensemble import stack_members
+
+    if job.test_data is not None:
+        held, source = job.test_data, str(test)
+    elif job.val_data is not None:
+        held, source = job.val_data, "the validation share"
+    else:
+        return None
+    calibration = calibration_on(stack_members(models), held, job.x64)
+    return calibration, source
+
+
 def _windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1) -> Windows:
     """The data's windows of ``horizon`` transitions, in the compute dtype."""
     states, controls = as_compute_dtype(data.states, data.controls_or_zeros(m), x64=x64)
@@ -601,6 +636,12 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             f"trained {len(result.models)} models of {result.steps} steps in {result.seconds:.1f} s in one program"
             + (f" on {result.devices} devices" if result.devices > 1 else "")
             + (f"; named {names[0]} .. {names[-1]}" if name else "")
+        )
+        if result.calibration is not None:
+            report.note(calibration_line(result.calibration, result.calibrated_on or "held-out data"))
+        report.note(
+            f"ensemble {result.ensemble_hash[:12] if result.ensemble_hash else '?'} lists the {len(names)} members"
+            + (f"; named {name}" if name else "")
         )
 
 

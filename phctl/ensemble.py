@@ -1,0 +1,236 @@
+"""Ensembles: M models of one structure, predicted together in one program, and their band.
+
+An :class:`Ensemble` stacks its members' array leaves along a new leading axis where they
+differ, and keeps once the leaves every member shares (a known part, a composite's
+coupling indices), so one ``vmap`` over the members predicts them all.
+
+The band is the members' central 90% interval, per coordinate and time (empirical
+quantiles across members). A calibration multiplies its half-width, per coordinate, by
+a factor fitted on held-out data of the parts themselves (:func:`calibration_scales`):
+raw ensembles are usually over-confident. docs/ensembles.md says what each figure means.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from .errors import InvalidInputError
+from .metrics import _flat_transitions, _rollout_program, one_step_predictions
+
+LEVEL = 0.9  # the band's nominal coverage
+
+
+class Ensemble(eqx.Module):
+    """Members of one structure, stacked. Build with :func:`stack_members`.
+
+    ``batched[k]`` says whether array leaf k (in ``jax.tree_util.tree_leaves`` order of
+    the arrays) has a member axis; the others are shared by every member.
+    """
+
+    stacked: Any
+    batched: tuple[bool, ...] = eqx.field(static=True)
+    size: int = eqx.field(static=True)
+
+    @property
+    def state_dim(self) -> int:
+        return self.stacked.state_dim
+
+    @property
+    def control_dim(self) -> int:
+        return self.stacked.control_dim
+
+    def in_axes(self):
+        """The ``vmap`` axes of ``stacked``: 0 on the member-stacked leaves, None elsewhere."""
+        arrays = eqx.filter(self.stacked, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(arrays)
+        return jax.tree_util.tree_unflatten(treedef, [0 if b else None for b in self.batched])
+
+    def member(self, i: int):
+        """Member ``i`` as a model of its own (host-side indexing: no program compiled)."""
+        if not 0 <= i < self.size:
+            raise IndexError(f"member {i} of an ensemble of {self.size}")
+        arrays, static = eqx.partition(self.stacked, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(arrays)
+        picked = [jax.device_put(np.asarray(a)[i]) if b else a for a, b in zip(leaves, self.batched)]
+        return eqx.combine(jax.tree_util.tree_unflatten(treedef, picked), static)
+
+
+def stack_members(models: Sequence) -> Ensemble:
+    """One :class:`Ensemble` of ``models``, which must share their structure (kind, sizes, config).
+
+    Stacking runs in NumPy: no program is compiled.
+    """
+    if not models:
+        raise InvalidInputError("an ensemble needs at least one member")
+    arrays, statics = zip(*(eqx.partition(m, eqx.is_array) for m in models))
+    treedef = jax.tree_util.tree_structure(arrays[0])
+    rest = jax.tree_util.tree_leaves(statics[0])
+    for i, (a, s) in enumerate(zip(arrays, statics)):
+        same = jax.tree_util.tree_structure(a) == treedef and jax.tree_util.tree_structure(
+            s
+        ) == jax.tree_util.tree_structure(statics[0])
+        if same:
+            same = all(x is y or _equal(x, y) for x, y in zip(jax.tree_util.tree_leaves(s), rest))
+        if not same:
+            raise InvalidInputError(
+                f"ensemble member {i} differs in structure from member 0 (kind, dimensions or architecture); "
+                "members must be trained with the same options"
+            )
+    per_member = [jax.tree_util.tree_leaves(a) for a in arrays]
+    if any(
+        np.shape(x) != np.shape(y) or np.asarray(x).dtype != np.asarray(y).dtype
+        for leaves in per_member[1:]
+        for x, y in zip(leaves, per_member[0])
+    ):
+        raise InvalidInputError("ensemble members differ in the shapes or dtypes of their parameters")
+    stacked, batched = [], []
+    for column in zip(*per_member):
+        host = [np.asarray(c) for c in column]
+        if all(np.array_equal(h, host[0]) for h in host[1:]):
+            stacked.append(column[0])
+            batched.append(False)
+        else:
+            stacked.append(jax.device_put(np.stack(host)))
+            batched.append(True)
+    model = eqx.combine(jax.tree_util.tree_unflatten(treedef, stacked), statics[0])
+    return Ensemble(model, tuple(batched), len(models))
+
+
+def _equal(x, y) -> bool:
+    try:
+        return bool(x == y)
+    except (TypeError, ValueError):  # arrays among the static leaves: compare them whole
+        return bool(np.array_equal(np.asarray(x), np.asarray(y)))
+
+
+@eqx.filter_jit
+def _members_program(ensemble: Ensemble, states, controls, dt, mask):
+    """Every member's rollout from each initial state, one-step predictions and power check."""
+    count = states.shape[0]
+    x, u, _ = _flat_transitions(states, controls)
+    step = dt if dt.ndim == 0 else dt.reshape(-1)
+
+    def one(model):
+        predicted, on_prediction = _rollout_program(model, states, controls, dt, count, mask)
+        return predicted, one_step_predictions(model, x, u, step), on_prediction["max_power_violation"]
+
+    return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),))(ensemble.stacked)
+
+
+def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
+    """(predicted [M, N, T+1, n], one-step predictions [M, N*T, n], max power violation [M]), float64.
+
+    ``dt`` is one step or one per transition [N, T]; ``mask`` [N, T] marks the transitions
+    that are data (ragged trajectories). One compiled program maps over the members.
+    """
+    states = jax.device_put(np.asarray(states))
+    controls = jax.device_put(np.asarray(controls))
+    dt = jax.device_put(np.asarray(dt, states.dtype))
+    weights = None if mask is None else jax.device_put(np.asarray(mask, states.dtype))
+    predicted, one_step, power = jax.block_until_ready(_members_program(ensemble, states, controls, dt, weights))
+    return np.asarray(predicted, np.float64), np.asarray(one_step, np.float64), np.asarray(power, np.float64)
+
+
+def band(predicted: np.ndarray, scales: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, half-width) of the members' central 90% band, per coordinate and time.
+
+    ``predicted`` is [M, ..., n]; ``scales`` [n] (a calibration) multiply the half-width.
+    """
+    lo, hi = np.quantile(predicted, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+    half = (hi - lo) / 2
+    return (lo + hi) / 2, half if scales is None else half * np.asarray(scales)
+
+
+def _valid_states(states: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """[N, T] of the predicted states t = 1..T that are data."""
+    return np.ones(states.shape[:2], bool)[:, 1:] if mask is None else np.asarray(mask, bool)
+
+
+def coverage(states, predicted, mask=None, scales=None) -> float:
+    """The share of true states, per coordinate and time t >= 1, inside the band."""
+    centre, half = band(predicted, scales)
+    inside = np.abs(np.asarray(states) - centre) <= half
+    valid = _valid_states(states, mask)
+    return float(inside[:, 1:][valid].mean())
+
+
+def calibration_scales(states, predicted, mask=None) -> np.ndarray:
+    """Per coordinate, the factor on the band's half-width that makes 90% of ``states`` fall inside.
+
+    Fitted on held-out data the ensemble did not train on. A coordinate whose band has no
+    width (members that agree exactly there, as known parts do) keeps factor 1.
+    """
+    centre, half = band(predicted)
+    err = np.abs(np.asarray(states) - centre)[:, 1:]
+    half = half[:, 1:]
+    valid = _valid_states(states, mask)
+    scales = np.ones(states.shape[-1])
+    for j in range(states.shape[-1]):
+        h, e = half[..., j][valid], err[..., j][valid]
+        if not np.any(h > 0):
+            continue
+        z = np.where(h > 0, e / np.where(h > 0, h, 1.0), np.where(e > 0, np.inf, 0.0))
+        s = float(np.quantile(z, LEVEL))
+        scales[j] = s if np.isfinite(s) and s > 0 else 1.0
+    return scales
+
+
+def ensemble_metrics(states, predicted, one_step, power, *, mask=None, scales=None) -> dict:
+    """The metrics of the ensemble mean, each member's, the spread and the band's coverage.
+
+    ``states`` [N, T+1, n] are the true states; ``predicted``, ``one_step`` and ``power``
+    as :func:`predict_members` gives them.
+    """
+    states = np.asarray(states, np.float64)
+    N, T1, n = states.shape
+    nxt = states[:, 1:].reshape(-1, n)
+    prev = states[:, :-1].reshape(-1, n)
+    w = np.ones(N * (T1 - 1)) if mask is None else np.asarray(mask, np.float64).reshape(-1)
+    valid = _valid_states(states, mask)
+
+    def over_transitions(pred):
+        return float(np.sum(np.linalg.norm(pred - nxt, axis=-1) * w) / np.sum(w))
+
+    def over_rollout(pred):
+        return float(np.linalg.norm(pred[:, 1:] - states[:, 1:], axis=-1)[valid].mean())
+
+    members = [
+        {"one_step_error": over_transitions(one_step[i]), "rollout_error": over_rollout(predicted[i])}
+        for i in range(len(predicted))
+    ]
+    metrics = {
+        "one_step_error": over_transitions(one_step.mean(0)),
+        "identity_one_step_error": float(np.sum(np.linalg.norm(nxt - prev, axis=-1) * w) / np.sum(w)),
+        "rollout_error": over_rollout(predicted.mean(0)),
+        "mean_state_norm": float(np.linalg.norm(states[:, 1:], axis=-1)[valid].mean()),
+        "max_power_violation": float(np.max(power)),
+        "members": members,
+        "median_member_rollout_error": float(np.median([m["rollout_error"] for m in members])),
+        "spread": float(predicted.std(0)[:, 1:][valid].mean()),
+        "coverage_90": coverage(states, predicted, mask, scales),
+    }
+    if scales is not None:
+        metrics["coverage_90_uncalibrated"] = coverage(states, predicted, mask)
+    return metrics
+
+
+def fit_calibration(ensemble: Ensemble, states, controls, dt, mask=None) -> dict:
+    """Calibrate the band on held-out data of the ensemble's own system.
+
+    Returns ``{"level", "scales", "coverage_before", "coverage_after"}``: the scales
+    (:func:`calibration_scales`) and the band's coverage of ``states`` without and with them.
+    """
+    predicted, _, _ = predict_members(ensemble, states, controls, dt, mask)
+    states = np.asarray(states, np.float64)
+    scales = calibration_scales(states, predicted, mask)
+    return {
+        "level": LEVEL,
+        "scales": [float(s) for s in scales],
+        "coverage_before": coverage(states, predicted, mask),
+        "coverage_after": coverage(states, predicted, mask, scales),
+    }

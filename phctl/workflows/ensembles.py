@@ -1,0 +1,153 @@
+"""Ensembles in the store: write them, calibrate their band on a part's held-out data."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+
+from .._runtime.precision import as_compute_dtype
+from ..data import Trajectories
+from ..errors import InvalidInputError
+from ..io.hdf5 import read_trajectories
+from ..io.models import encode_ensemble, load_models, read_header
+from ..io.store import Store, StorePath, open_store
+from ..report import QUIET, Reporter
+from .common import check_data_matches, check_new_name, models_precision
+
+LEVEL = 0.9  # phctl.ensemble.LEVEL, here without importing JAX
+
+
+def object_hash(blob: bytes) -> str:
+    return hashlib.sha256(blob).hexdigest()
+
+
+def calibration_on(ensemble, data: Trajectories, x64: bool) -> dict:
+    """The band's calibration (:func:`phctl.ensemble.fit_calibration`) on ``data``, recorded with its hash."""
+    from ..ensemble import fit_calibration
+
+    states, controls = as_compute_dtype(data.states, data.controls_or_zeros(ensemble.control_dim), x64=x64)
+    steps = data.dt if data.uniform else data.step_sizes()
+    mask = data.transition_mask() if data.ragged else None
+    fitted = fit_calibration(ensemble, states, controls, steps, mask)
+    return {**fitted, "data_sha256": data.content_hash()}
+
+
+def calibration_line(calibration: dict, source: str) -> str:
+    return (
+        f"calibrated the 90% band on {source}: coverage {calibration['coverage_before']:.2f} "
+        f"before, {calibration['coverage_after']:.2f} after (half-width x "
+        f"{min(calibration['scales']):.3g} .. {max(calibration['scales']):.3g} per coordinate)"
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrateResult:
+    hash: str  # the calibrated ensemble
+    members: list[str]
+    calibration: dict
+
+
+def calibrate(
+    ref: str,
+    data: str | os.PathLike,
+    *,
+    name: str | None = None,
+    store: StorePath = None,
+    x64: bool = False,
+    report: Reporter = QUIET,
+) -> CalibrateResult:
+    """Calibrate an ensemble of submodels' 90% band on held-out data of their part; store it.
+
+    Arguments:
+        ref: an ensemble of submodels (``train --seeds``), by name, hash or prefix.
+        data: held-out trajectories of the part the members were trained on (never a
+            composite's: a composite takes its parts' calibrations).
+        name: name the calibrated ensemble; by default ``ref``'s name moves to it when
+            ``ref`` is a name.
+
+    Returns:
+        A :class:`CalibrateResult`.
+    """
+    check_new_name(name)
+    traj = read_trajectories(data)
+    st = open_store(store)
+    digest = st.resolve(ref)
+    header = read_header(st, digest)
+    if header.get("kind") != "ensemble":
+        raise InvalidInputError(f"{ref!r} is a {header.get('kind')}, not an ensemble; train one with --seeds")
+    if any(read_header(st, m).get("kind") != "phnn" for m in header["members"]):
+        raise InvalidInputError(
+            f"{ref!r} is an ensemble of composites: calibrate its parts' ensembles on their own held-out data "
+            "and compose again (a composite takes its parts' calibrations)"
+        )
+    with models_precision(x64, st, [digest], report) as wide:
+        (_,), (ensemble,) = load_models(st, [digest])
+        check_data_matches(ensemble, traj, data)
+        calibration = calibration_on(ensemble, traj, wide)
+    report.note(calibration_line(calibration, str(data)))
+    target = name if name is not None else (ref if st.refs().get(ref) == digest else None)
+    blob = encode_ensemble(header["members"], header.get("provenance", {}), calibration)
+    with st.lock():
+        missing = [m for m in header["members"] if not st.path_of(m).exists()]
+        if missing:
+            raise InvalidInputError(f"member {missing[0][:12]} was removed while this command ran (by gc?); rerun it")
+        new = st.put(blob)
+        if target:
+            st.set_ref(target, new)
+    return CalibrateResult(new, list(header["members"]), calibration)
+
+
+def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
+    """Per member i, ``refs`` with each ensemble replaced by its member i; None if no ref is an ensemble.
+
+    The pairing: member i of a composite is built from member i of every ensemble among its
+    parts, and a single model (or known part) is shared by every member. Ensembles of
+    different sizes are refused.
+    """
+    hashes = {r: st.resolve(r) for r in dict.fromkeys(refs)}
+    ensembles = {}
+    for r, h in hashes.items():
+        header = read_header(st, h)
+        if header.get("kind") == "ensemble":
+            ensembles[r] = list(header["members"])
+    if not ensembles:
+        return None
+    sizes = {len(m) for m in ensembles.values()}
+    if len(sizes) > 1:
+        given = ", ".join(f"{r} has {len(m)}" for r, m in ensembles.items())
+        raise InvalidInputError(
+            f"ensembles of different sizes ({given}): member i of the composite is built from member i of "
+            "each ensemble, so they must have as many members"
+        )
+    for r, members in ensembles.items():
+        if read_header(st, members[0]).get("kind") == "composite":
+            raise InvalidInputError(f"{r!r} is an ensemble of composites; compose the parts' ensembles instead")
+    return [[ensembles[r][i] if r in ensembles else hashes[r] for r in refs] for i in range(sizes.pop())]
+
+
+def parts_calibration(st: Store, refs: list[str | None], dims: list[int]) -> tuple[dict | None, list[str]]:
+    """A composite ensemble's calibration from its parts': their per-coordinate factors, 1 for a
+    single model or known part (ref None). Returns (calibration, the ensembles that have none)."""
+    scales: list[float] = []
+    uncalibrated = []
+    for r, n in zip(refs, dims):
+        header = {} if r is None else read_header(st, st.resolve(r))
+        if header.get("kind") != "ensemble":
+            scales += [1.0] * n
+        elif "calibration" in header:
+            scales += [float(v) for v in header["calibration"]["scales"]]
+        else:
+            uncalibrated.append(r)
+    if uncalibrated:
+        return None, list(dict.fromkeys(uncalibrated))
+    return {"level": LEVEL, "scales": scales, "from": "parts"}, []
+
+
+def ensemble_note(report: Reporter, members: int, calibration: dict | None, uncalibrated: list[str]) -> None:
+    line = f"an ensemble of {members} composites (member i from member i of each part's ensemble)"
+    if calibration is not None:
+        line += "; its 90% band carries the parts' calibrations"
+    elif uncalibrated:
+        line += f"; uncalibrated: {', '.join(uncalibrated)} (phctl calibrate, on its part's held-out data)"
+    report.note(line)
