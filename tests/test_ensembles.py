@@ -1,0 +1,271 @@
+"""Ensembles: stacking and one-program prediction (exact against single models), the band and its
+calibration (on synthetic draws with known coverage), ensembles as store objects, composing and
+rolling them out through the CLI on parts that scipy simulated, and the refusals."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import jax
+import numpy as np
+import pytest
+from helpers.models import array_leaves, make_model
+from helpers.reference_systems import PAIR_COUPLING, Part, dataset, pair_field, write_h5
+
+from phctl.ensemble import (
+    band,
+    calibration_scales,
+    coverage,
+    ensemble_metrics,
+    predict_members,
+    stack_members,
+)
+from phctl.errors import InvalidInputError
+from phctl.metrics import evaluate
+from phctl.models import PHNN, PHNNConfig
+from phctl.simulation import to_float64
+
+# ---- numerics ---------------------------------------------------------------------------------
+
+
+def test_stacked_members_predict_what_each_model_predicts(x64):
+    models = [to_float64(make_model(s)) for s in range(3)]
+    ensemble = stack_members(models)
+    assert ensemble.size == 3
+    assert any(ensemble.batched)
+    for i, m in enumerate(models):  # member(i) gives back the model, leaf for leaf
+        assert all(np.array_equal(a, b) for a, b in zip(array_leaves(ensemble.member(i)), array_leaves(m)))
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(4, 31, 2))
+    controls = rng.normal(size=(4, 30, 1)) * 0.3
+    predicted, one_step, power = predict_members(ensemble, states, controls, 0.05)
+    assert predicted.shape == (3, 4, 31, 2)
+    assert one_step.shape == (3, 120, 2)
+    assert power.shape == (3,)
+    metrics = ensemble_metrics(states, predicted, one_step, power)
+    for i, m in enumerate(models):
+        single, alone = evaluate(m, states, controls, 0.05)
+        np.testing.assert_allclose(predicted[i], np.asarray(alone), rtol=1e-12, atol=1e-12)
+        assert metrics["members"][i]["rollout_error"] == pytest.approx(single["rollout_error"], rel=1e-10)
+        assert metrics["members"][i]["one_step_error"] == pytest.approx(single["one_step_error"], rel=1e-10)
+    mean = predicted.mean(0)
+    expected = np.linalg.norm(mean[:, 1:] - states[:, 1:], axis=-1).mean()
+    assert metrics["rollout_error"] == pytest.approx(expected, rel=1e-12)
+    assert metrics["spread"] == pytest.approx(predicted.std(0)[:, 1:].mean(), rel=1e-12)
+
+
+def test_shared_leaves_are_kept_once_and_structures_must_match():
+    a, b = make_model(0), make_model(1)
+    same = stack_members([a, a, a])
+    assert not any(same.batched)  # identical members: nothing to stack
+    mixed = stack_members([a, b])
+    assert all(np.shape(leaf)[0] == 2 for leaf, on in zip(array_leaves(mixed.stacked), mixed.batched) if on)
+    other = PHNN(PHNNConfig(state_dim=2, control_dim=1, width=8), key=jax.random.PRNGKey(0))
+    with pytest.raises(InvalidInputError, match="differ"):
+        stack_members([a, other])
+    with pytest.raises(InvalidInputError, match="at least one"):
+        stack_members([])
+
+
+def _draws(rng, members: int, spread: float, error: float, shape=(50, 41, 3)):
+    """Members scattered by ``spread`` around a centre that misses the truth by ``error``, per coordinate."""
+    truth = rng.normal(size=shape)
+    centre = truth + rng.normal(size=shape) * error
+    predicted = centre[None] + rng.normal(size=(members, *shape)) * spread
+    predicted[:, :, 0] = truth[:, 0]  # every member starts at the true initial state
+    return truth, predicted
+
+
+def test_calibration_makes_an_over_confident_band_cover_ninety_percent_of_fresh_draws():
+    rng = np.random.default_rng(1)
+    spread, error = np.array([0.1, 0.5, 0.02]), np.array([0.3, 0.2, 0.1])
+    truth, predicted = _draws(rng, 20, spread, error)
+    before = coverage(truth, predicted)
+    scales = calibration_scales(truth, predicted)
+    assert before < 0.8  # over-confident: the members agree more than they are right
+    assert coverage(truth, predicted, scales=scales) == pytest.approx(0.9, abs=2e-3)  # by construction
+    # The factor is about the ratio of the error to the band's width, per coordinate.
+    assert scales[0] > scales[1]
+    assert scales[2] > scales[1]
+    fresh_truth, fresh = _draws(np.random.default_rng(2), 20, spread, error)
+    assert 0.85 < coverage(fresh_truth, fresh, scales=scales) < 0.95
+    # Units: a coordinate in other units has the same factor.
+    factors = np.array([1e-3, 1.0, 250.0])
+    np.testing.assert_allclose(calibration_scales(truth * factors, predicted * factors), scales, rtol=1e-9)
+
+
+def test_band_and_coverage_by_hand():
+    predicted = np.array([[[[0.0], [0.0]]], [[[0.0], [1.0]]], [[[0.0], [2.0]]]])  # 3 members, N=1, T=1, n=1
+    centre, half = band(predicted)
+    assert centre[0, 1, 0] == pytest.approx(1.0)
+    assert half[0, 1, 0] == pytest.approx(0.9)  # the 5% and 95% quantiles of (0, 1, 2): 0.1 and 1.9
+    assert coverage(np.array([[[0.0], [1.85]]]), predicted) == 1.0
+    assert coverage(np.array([[[0.0], [1.95]]]), predicted) == 0.0
+    assert coverage(np.array([[[0.0], [1.95]]]), predicted, scales=np.array([2.0])) == 1.0
+    # No width and no error: the factor stays 1, and a true state on the band counts as inside.
+    flat = np.zeros((3, 1, 2, 1))
+    assert calibration_scales(np.zeros((1, 2, 1)), flat)[0] == 1.0
+
+
+# ---- through the command line, on parts scipy simulated ------------------------------------------
+
+PARTS = (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5), Part("cosh", "cubic", m=0.8, k=1.5, b=0.8))
+
+
+@pytest.fixture(scope="module")
+def scipy_parts(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ensembles")
+    files = {}
+    for i, p in enumerate(PARTS):
+        files[f"train{i}"] = write_h5(d / f"part{i}.h5", *dataset(p.field, 2, 1, 12, 150, 0.02, 21 + i, [0]), 0.02)
+        files[f"test{i}"] = write_h5(d / f"held{i}.h5", *dataset(p.field, 2, 1, 6, 150, 0.02, 31 + i, [0]), 0.02)
+    comp = dataset(lambda x, u: pair_field(PARTS, x, u), 4, 2, 4, 150, 0.02, 41, [1])
+    files["comp"] = write_h5(d / "comp.h5", *comp, 0.02)
+    np.save(d / "C.npy", PAIR_COUPLING)
+    files["C"] = d / "C.npy"
+    return {"dir": d, **files}
+
+
+def _objects(store) -> list[str]:
+    return sorted(p.name for p in (store / "objects").rglob("*") if p.is_file())
+
+
+def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_parts, tmp_path):
+    store = tmp_path / "store"
+    common = ("--steps", "400", "--batch-size", "32", "--store", store, "-q")
+    code, out, err = cli(
+        "train",
+        "--data",
+        scipy_parts["train0"],
+        "--test",
+        scipy_parts["test0"],
+        "--seeds",
+        "0-2",
+        "--name",
+        "a",
+        *common,
+    )
+    assert code == 0, err
+    lines = out.split()
+    assert len(lines) == 4  # three members, then the ensemble
+    assert "calibrated the 90% band" in err
+    code, out, err = cli("train", "--data", scipy_parts["train1"], "--seeds", "0-2", "--name", "b", *common)
+    assert code == 0, err
+    code, out, _ = cli("store", "ls", "--json", "--store", store)
+    rows = {tuple(r["names"]): r for r in map(json.loads, out.splitlines())}
+    assert rows[("a",)]["kind"] == "ensemble"
+    assert rows[("a",)]["members"] == 3
+    assert rows[("a",)]["calibrated"]
+    assert rows[("b",)]["calibrated"] is False
+    assert rows[("a-1",)]["kind"] == "phnn"
+    code, out, err = cli("store", "show", "a", "--store", store)
+    assert json.loads(out)["members"] == lines[:3]
+
+    # b has no calibration: the composite's band is the raw one, and compose says which part lacks it
+    code, out, err = cli("compose", "a", "b", "--coupling", scipy_parts["C"], "--name", "raw", "--store", store)
+    assert code == 0, err
+    assert "uncalibrated: b" in err
+    code, out, err = cli("calibrate", "b", "--data", scipy_parts["test1"], "--store", store)
+    assert code == 0, err
+    code, out, err = cli("compose", "a", "b", "--coupling", scipy_parts["C"], "--name", "ab", "--store", store)
+    assert code == 0, err
+    ensemble = out.split()[-1]
+    header = json.loads(cli("store", "show", "ab", "--store", store)[1])
+    assert header["kind"] == "ensemble"
+    assert len(header["members"]) == 3
+    assert (
+        header["calibration"]["scales"][:2]
+        == json.loads(cli("store", "show", "a", "--store", store)[1])["calibration"]["scales"]
+    )
+    for i, member in enumerate(header["members"]):  # member i is built from member i of each part
+        composite = json.loads(cli("store", "show", member, "--store", store)[1])
+        assert composite["submodels"] == [
+            lines[i],
+            json.loads(cli("store", "show", f"b-{i}", "--store", store)[1])["hash"],
+        ]
+
+    out_file = tmp_path / "pred.h5"
+    code, out, err = cli(
+        "rollout", "ab", "--data", scipy_parts["comp"], "--json", "--out", out_file, "--members", "--store", store
+    )
+    assert code == 0, err
+    metrics = json.loads(out)
+    assert metrics["model"] == ensemble
+    assert metrics["calibrated"] is True
+    assert len(metrics["members"]) == 3
+    assert 0 <= metrics["coverage_90_uncalibrated"] <= metrics["coverage_90"] <= 1  # calibration widens the band
+    assert metrics["spread"] > 0
+    with h5py.File(out_file) as f:
+        members, mean, std = f["member_states"][()], f["states"][()], f["states_std"][()]
+        lower, upper = f["band_lower"][()], f["band_upper"][()]
+    np.testing.assert_allclose(mean, members.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(std, members.std(0), rtol=1e-12)
+    assert np.all(lower <= upper)
+    with h5py.File(scipy_parts["comp"]) as f:
+        truth = f["states"][()]
+    inside = (truth >= lower - 1e-12) & (truth <= upper + 1e-12)
+    assert inside[:, 1:].mean() == pytest.approx(metrics["coverage_90"], abs=1e-9)
+    code, out, _ = cli("rollout", "ab", "--data", scipy_parts["comp"], "--json", "--store", store)
+    assert json.loads(out)["one_step_error"] == metrics["one_step_error"]  # the same program, the same bits
+
+    # The ensemble moves as one: its composites and their submodels come with it.
+    bundle, fresh = tmp_path / "ab.tar", tmp_path / "fresh"
+    assert cli("store", "export", "ab", "--out", bundle, "--store", store)[0] == 0
+    assert cli("store", "import", bundle, "--store", fresh)[0] == 0
+    code, out, _ = cli("rollout", "ab", "--data", scipy_parts["comp"], "--json", "--store", fresh)
+    assert code == 0
+    assert json.loads(out)["rollout_error"] == metrics["rollout_error"]
+    # gc keeps what an ensemble reaches, even when no name points at its members.
+    assert cli("store", "unname", "a-0", "a-1", "a-2", "b-0", "b-1", "b-2", "raw", "--store", store)[0] == 0
+    kept = _objects(store)
+    code, out, _ = cli("store", "gc", "--store", store)
+    assert code == 0
+    assert cli("store", "verify", "--store", store)[0] == 0
+    code, out, _ = cli("rollout", "ab", "--data", scipy_parts["comp"], "--json", "--store", store)
+    assert code == 0
+    assert json.loads(out)["rollout_error"] == metrics["rollout_error"]
+    assert len(_objects(store)) < len(kept)  # the uncalibrated raw ensemble and its composites went
+
+
+def test_ensemble_refusals_write_nothing(cli, scipy_parts, tmp_path):
+    store = tmp_path / "store"
+    common = ("--steps", "50", "--store", store, "-q")
+    assert cli("train", "--data", scipy_parts["train0"], "--seeds", "0-2", "--name", "three", *common)[0] == 0
+    assert cli("train", "--data", scipy_parts["train1"], "--seeds", "0-1", "--name", "two", *common)[0] == 0
+    assert cli("train", "--data", scipy_parts["train1"], "--name", "single", *common)[0] == 0
+    before = _objects(store)
+    refs = set((store / "refs").iterdir())
+    cases = [
+        (("compose", "three", "two", "--coupling", scipy_parts["C"], "--name", "x"), 3, "different sizes"),
+        (("calibrate", "single", "--data", scipy_parts["test1"]), 3, "not an ensemble"),
+        (("calibrate", "three", "--data", scipy_parts["comp"]), 3, "dimension"),
+        (("rollout", "single", "--data", scipy_parts["test1"], "--members"), 2, "--members needs an ensemble"),
+        (("rollout", "three", "--data", scipy_parts["test0"], "--devices", "2"), 2, "--devices"),
+    ]
+    for args, exit_code, message in cases:
+        code, out, err = cli(*args, "--store", store)
+        assert code == exit_code, (args, err)
+        assert message in err, err
+        assert len(err.strip().splitlines()) == 1, err
+    assert _objects(store) == before
+    assert set((store / "refs").iterdir()) == refs
+    # A single model beside an ensemble is shared by every member (the documented rule).
+    code, out, err = cli(
+        "compose", "three", "single", "--coupling", scipy_parts["C"], "--name", "shared", "--store", store
+    )
+    assert code == 0, err
+    header = json.loads(cli("store", "show", "shared", "--store", store)[1])
+    single = json.loads(cli("store", "show", "single", "--store", store)[1])["hash"]
+    assert all(
+        json.loads(cli("store", "show", m, "--store", store)[1])["submodels"][1] == single for m in header["members"]
+    )
+    # A member gone from the store: the ensemble is damaged (exit 5), said in one line.
+    member = json.loads(cli("store", "show", "three-1", "--store", store)[1])["hash"]
+    path = store / "objects" / member[:2] / member[2:]
+    path.chmod(0o644)
+    path.unlink()
+    code, _, err = cli("rollout", "three", "--data", scipy_parts["test0"], "--store", store)
+    assert code == 5
+    assert "missing" in err
+    assert len(err.strip().splitlines()) == 1
