@@ -386,19 +386,22 @@ def store_composite_ensemble(
     name: str | None,
     *,
     calibration: dict | None = None,
-    state_couplings: Sequence | None = None,
+    own: Sequence[dict] | None = None,
     objects: Sequence[bytes] = (),
 ) -> tuple[str, list[str]]:
     """Write an ensemble of composites (member i: submodels ``members[i]`` through
-    ``couplings[i]``), and the ensemble object listing them, under one writer lock.
+    ``couplings[i]``, its provenance ``provenance`` and ``own[i]``), and the ensemble object
+    listing them, under one writer lock.
 
     Returns (the ensemble's hash, the composites' hashes). As :func:`store_composite`,
     the submodels are checked to be there under the lock.
     """
     import hashlib
 
-    terms = state_couplings if state_couplings is not None else [None] * len(members)
-    blobs = [encode_composite(list(h), C, provenance, t) for h, C, t in zip(members, couplings, terms, strict=True)]
+    extra = own if own is not None else [{}] * len(members)
+    blobs = [
+        encode_composite(list(h), C, {**provenance, **e}) for h, C, e in zip(members, couplings, extra, strict=True)
+    ]
     digests = [hashlib.sha256(b).hexdigest() for b in blobs]
     ensemble = encode_ensemble(digests, {"composed": provenance}, calibration)
     with store.lock():

@@ -27,7 +27,7 @@ from .common import (
     resolve_system,
     warn_idle_inputs,
 )
-from .ensembles import ensemble_note, member_refs, parts_calibration
+from .ensembles import ensemble_note, member_refs, parts_calibration, with_models
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,13 +118,6 @@ def _composed(digest: str, hashes: list[str], state_dim: int, name: str | None, 
     return ComposeResult(digest, hashes, state_dim)
 
 
-def _with_models(description, member: list[str]):
-    """``description`` with its learned parts' models replaced, in order, by ``member``'s hashes."""
-    models = iter(member)
-    entries = [e if e.known else dataclasses.replace(e, model=next(models)) for e in description.entries]
-    return dataclasses.replace(description, entries=entries)
-
-
 def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> ComposeResult:
     """A composite of named parts: learned ones from their models, known ones from their kinds."""
     description = read_parts_file(spec)
@@ -142,8 +135,8 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
             hashes, models, objects = load_parts(st, description)
         else:
             for member in per_member:  # every member must fit its parts
-                hashes, models, objects = load_parts(st, _with_models(description, member))
-            hashes, models, objects = load_parts(st, _with_models(description, per_member[0]))
+                hashes, models, objects = load_parts(st, with_models(description, member))
+            hashes, models, objects = load_parts(st, with_models(description, per_member[0]))
         C = wiring.coupling()
         composite = Composite(models, C)
         driven = None

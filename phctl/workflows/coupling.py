@@ -14,7 +14,7 @@ from ..data import sample_transitions, sample_windows, window_transitions
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
-from ..io.models import load_models, store_composite
+from ..io.models import load_models, store_composite, store_composite_ensemble
 from ..io.store import StorePath, open_store
 from ..io.systemfile import read_parts_file
 from ..report import QUIET, Reporter
@@ -30,6 +30,7 @@ from .common import (
     models_precision,
     warn_idle_inputs,
 )
+from .ensembles import ensemble_note, member_refs, parts_calibration, with_models
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +49,10 @@ class FitCouplingResult:
     C: np.ndarray | None  # the fitted constant C (None for a state-dependent term)
     transitions: int
     gains: dict[str, float] = dataclasses.field(default_factory=dict)  # a parts file's fitted gains, by connection
+    # For ensembles: the composites (one per member), and each gain's (or C entry's) standard
+    # deviation across members; ``gains`` and ``C`` are then the members' means.
+    members: list[str] | None = None
+    gain_spread: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def fit_coupling(
@@ -121,6 +126,17 @@ def fit_coupling(
     if state_dependent is not None:
         options = TrainOptions(steps=state_dependent.steps, learning_rate=state_dependent.learning_rate, seed=seed)
     st = open_store(store)
+    per_member = member_refs(st, refs)
+    if per_member is not None:
+        if state_dependent is not None or out is not None:
+            raise InvalidInputError(
+                "with ensembles, fit-coupling fits a constant C per member; leave out state_dependent and out",
+                param=("state_dependent", "out"),
+            )
+        draw = _Draw(4 if transitions is None else transitions, horizon, seed, method)
+        return _fit_members(
+            st, refs, per_member, data, draw, chain_mask(len(refs)) if chain else _mask(mask), name, x64, report
+        )
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         hashes, models = load_models(st, refs)
         dims = tuple(m.state_dim for m in models)
@@ -137,14 +153,7 @@ def fit_coupling(
             xc, uc, xnc, dt, windows = _draw(traj, m, 4 if transitions is None else transitions, horizon, seed, wide)
             learn_from = (xc, uc, xnc) if windows is None else Windows.of(*windows)
             count = int(xc.shape[0])
-        provenance = {
-            "data_sha256": traj.content_hash(),
-            "transitions": count,
-            "seed": seed,
-            "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
-            **({"dtype": "float64"} if wide else {}),  # the precision of the fit (float32 fits keep their hashes)
-            **({"horizon": horizon} if horizon > 1 else {}),
-        }
+        provenance = _provenance(traj, count, seed, block_mask, wide, horizon)
         if horizon == 1 and (windows is not None or isinstance(learn_from, Windows)):
             provenance["sampling"] = "recorded times"
         if state_dependent is not None and options is not None:
@@ -177,6 +186,69 @@ def fit_coupling(
             else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
         )
     return FitCouplingResult(digest, np.asarray(C), count)
+
+
+def _provenance(traj, count: int, seed: int, block_mask, wide: bool, horizon: int) -> dict:
+    return {
+        "data_sha256": traj.content_hash(),
+        "transitions": count,
+        "seed": seed,
+        "mask": None if block_mask is None else np.asarray(block_mask, int).tolist(),
+        **({"dtype": "float64"} if wide else {}),  # the precision of the fit (float32 fits keep their hashes)
+        **({"horizon": horizon} if horizon > 1 else {}),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class _Draw:
+    """What is drawn from the composite data, and how C is fitted to it."""
+
+    transitions: int
+    horizon: int
+    seed: int
+    method: str
+
+
+def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64, report: Reporter) -> FitCouplingResult:
+    """C per member of an ensemble composite, from the same transitions; an ensemble of composites."""
+    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
+        loaded = [load_models(st, member) for member in per_member]
+        models = loaded[0][1]
+        nc, m = sum(model.state_dim for model in models), sum(model.control_dim for model in models)
+        traj = read_trajectories(data)
+        check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
+        warn_idle_inputs(
+            st, loaded[0][0], driven_subsystems(traj, tuple(model.control_dim for model in models)), report
+        )
+        xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
+        Cs = [
+            np.asarray(estimate_coupling(member, xc, uc, xnc, dt, block_mask, draw.method, windows=windows))
+            for _, member in loaded
+        ]
+        provenance = {
+            **_provenance(traj, int(xc.shape[0]), draw.seed, block_mask, wide, draw.horizon),
+            "coupling_source": "fit",
+            "method": draw.method,
+        }
+        dims = [model.state_dim for model in models]
+        calibration, uncalibrated = parts_calibration(st, list(refs), dims)
+        digest, composites = store_composite_ensemble(st, per_member, Cs, provenance, name, calibration=calibration)
+    stacked = np.stack(Cs)
+    rows, cols = np.nonzero(np.triu(np.any(stacked != 0, axis=0)))
+    mean = {f"C[{i},{j}]": float(stacked[:, i, j].mean()) for i, j in zip(rows, cols)}
+    spread = {f"C[{i},{j}]": float(stacked[:, i, j].std()) for i, j in zip(rows, cols)}
+    _note_spread(report, mean, spread, len(Cs), int(xc.shape[0]))
+    ensemble_note(report, len(Cs), calibration, uncalibrated)
+    return FitCouplingResult(digest, stacked.mean(0), int(xc.shape[0]), mean, composites, spread)
+
+
+def _note_spread(report: Reporter, mean: dict, spread: dict, members: int, count: int) -> None:
+    shown = list(mean.items())[:12]
+    for label, value in shown:
+        report.note(f"{label} = {value:.6g} +- {spread[label]:.2g} (mean +- std over {members} members)")
+    if len(mean) > len(shown):
+        report.note(f"... and {len(mean) - len(shown)} more entries")
+    report.note(f"fitted C per member from {count} transition(s)")
 
 
 def _check_request(refs: list[str] | None, *, name, out, mask, chain, method, state_dependent) -> list[str]:
@@ -238,6 +310,12 @@ def _fit_parts(
         raise InvalidInputError(f'{spec}: no connection has gain = "fit"; compose it with phctl compose --spec')
     st = open_store(store)
     refs = [e.model for e in description.entries if e.model is not None]
+    per_member = member_refs(st, refs) if refs else None
+    if per_member is not None:
+        if out is not None:
+            raise InvalidInputError("with ensembles, fit-coupling stores a C per member; leave out out", param="out")
+        draw = _Draw(transitions, horizon, seed, method)
+        return _fit_parts_members(st, description, refs, per_member, data, draw, name, x64, report)
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         hashes, models, objects = load_parts(st, description)
         traj = read_trajectories(data)
@@ -273,3 +351,51 @@ def _fit_parts(
         f"fitted {len(gains)} gain(s) from {int(x.shape[0])} transition(s)" + (f"; named {name}" if name else "")
     )
     return FitCouplingResult(digest, np.asarray(C.to_dense(), np.float64), int(x.shape[0]), gains)
+
+
+def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, name, x64, report) -> FitCouplingResult:
+    """A parts file's unknown gains per member of its ensembles, from the same transitions."""
+    wiring = description.wiring
+    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
+        loaded = [load_parts(st, with_models(description, member)) for member in per_member]
+        hashes, models, objects = loaded[0]
+        traj = read_trajectories(data)
+        m = sum(model.control_dim for model in models)
+        base = wiring.coupling()
+        check_data_matches(Composite(models, base), traj, data)
+        driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
+        warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
+        xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
+        unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
+        fitted = [
+            np.asarray(fit_gains(member, xc, uc, xnc, dt, base, unknown, draw.method, windows=windows), np.float64)
+            for _, member, _ in loaded
+        ]
+        labels = [c.label for c in wiring.unknown]
+        per = [dict(zip(labels, (float(v) for v in values))) for values in fitted]
+        couplings = [wiring.coupling(g) for g in per]
+        mean = {label: float(np.mean([g[label] for g in per])) for label in labels}
+        spread = {label: float(np.std([g[label] for g in per])) for label in labels}
+        provenance = {
+            **_provenance(traj, int(xc.shape[0]), draw.seed, None, wide, draw.horizon),
+            "coupling_source": "fit",
+            "method": draw.method,
+            "parts": wiring.describe(),
+        }
+        members = [h for h, _, _ in loaded]
+        part_refs = [None if e.known else e.model for e in description.entries]
+        calibration, uncalibrated = parts_calibration(st, part_refs, [model.state_dim for model in models])
+        digest, composites = store_composite_ensemble(
+            st,
+            members,
+            couplings,
+            provenance,
+            name,
+            calibration=calibration,
+            own=[{"fitted_gains": g} for g in per],
+            objects=objects,
+        )
+    _note_spread(report, mean, spread, len(per), int(xc.shape[0]))
+    ensemble_note(report, len(per), calibration, uncalibrated)
+    C = np.mean([np.asarray(c.to_dense(), np.float64) for c in couplings], axis=0)
+    return FitCouplingResult(digest, C, int(xc.shape[0]), mean, composites, spread)

@@ -151,3 +151,10 @@ def ensemble_note(report: Reporter, members: int, calibration: dict | None, unca
     elif uncalibrated:
         line += f"; uncalibrated: {', '.join(uncalibrated)} (phctl calibrate, on its part's held-out data)"
     report.note(line)
+
+
+def with_models(description, member: list[str]):
+    """``description`` with its learned parts' models replaced, in order, by ``member``'s hashes."""
+    models = iter(member)
+    entries = [e if e.known else dataclasses.replace(e, model=next(models)) for e in description.entries]
+    return dataclasses.replace(description, entries=entries)
