@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from .errors import InvalidInputError
-from .metrics import _flat_transitions, _rollout_program, one_step_predictions
+from .metrics import _flat_transitions, _rollout_program, one_step_predictions, predict_trajectories
 
 LEVEL = 0.9  # the band's nominal coverage
 
@@ -120,6 +120,14 @@ def _members_program(ensemble: Ensemble, states, controls, dt, mask):
         return predicted, one_step_predictions(model, x, u, step), on_prediction["max_power_violation"]
 
     return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),))(ensemble.stacked)
+
+
+@eqx.filter_jit
+def _rollouts_program(ensemble: Ensemble, x0, controls, dt):
+    """Every member's rollout from each of ``x0`` [N, n] under ``controls`` [N, T, m]: [M, N, T+1, n]."""
+    return eqx.filter_vmap(lambda model: predict_trajectories(model, x0, controls, dt), in_axes=(ensemble.in_axes(),))(
+        ensemble.stacked
+    )
 
 
 def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
@@ -225,12 +233,71 @@ def fit_calibration(ensemble: Ensemble, states, controls, dt, mask=None) -> dict
     Returns ``{"level", "scales", "coverage_before", "coverage_after"}``: the scales
     (:func:`calibration_scales`) and the band's coverage of ``states`` without and with them.
     """
-    predicted, _, _ = predict_members(ensemble, states, controls, dt, mask)
+    predicted, one_step, _ = predict_members(ensemble, states, controls, dt, mask)
     states = np.asarray(states, np.float64)
     scales = calibration_scales(states, predicted, mask)
+    valid = _valid_states(states, mask)
+    one_step_ratio = _rms_ratio(
+        one_step.mean(0) - states[:, 1:].reshape(-1, states.shape[-1]), one_step.std(0), valid.reshape(-1)
+    )
+    rollout_ratio = _rms_ratio((predicted.mean(0) - states)[:, 1:][valid], predicted.std(0)[:, 1:][valid])
     return {
         "level": LEVEL,
         "scales": [float(s) for s in scales],
         "coverage_before": coverage(states, predicted, mask),
         "coverage_after": coverage(states, predicted, mask, scales),
+        "one_step_ratio": [float(r) for r in one_step_ratio],
+        "rollout_ratio": [float(r) for r in rollout_ratio],
+    }
+
+
+def _rms_ratio(error: np.ndarray, spread: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Per coordinate, the RMS of the mean's error over the RMS of the members' standard deviation
+    (1 where the members agree exactly)."""
+    if valid is not None:
+        error, spread = error[valid], spread[valid]
+    num, den = np.sqrt(np.mean(error**2, axis=0)), np.sqrt(np.mean(spread**2, axis=0))
+    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
+
+
+def estimate_errors(  # noqa: PLR0913 - the draw, and the two calibrations it is scaled by
+    ensemble: Ensemble,
+    mean: np.ndarray,
+    std: np.ndarray,
+    dt: float,
+    steps: int,
+    one_step_ratio: np.ndarray,
+    rollout_ratio: np.ndarray,
+    *,
+    count: int = 256,
+    seed: int = 0,
+) -> dict:
+    """The expected one-step and rollout errors of the ensemble mean, before any data of its system.
+
+    Initial states are drawn per coordinate from N(``mean``, ``std``^2) (the parts' training
+    data), with zero inputs; every member predicts one step and ``steps`` steps from each. The
+    members' standard deviation, per coordinate, times its part's ratio of error to spread on
+    the part's held-out data (``one_step_ratio``, ``rollout_ratio``) estimates the error of the
+    mean there; the estimates are the mean norms of those vectors, as ``rollout`` measures them.
+    """
+    rng = np.random.default_rng(seed)
+    n = ensemble.state_dim
+    dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
+    x0 = (np.asarray(mean) + rng.standard_normal((count, n)) * np.asarray(std)).astype(dtype)
+    controls = np.zeros((count, steps, ensemble.control_dim), dtype)
+    predicted = np.asarray(
+        _rollouts_program(
+            ensemble, jax.device_put(x0), jax.device_put(controls), jax.device_put(np.asarray(dt, dtype))
+        ),
+        np.float64,
+    )
+    one = np.linalg.norm(predicted[:, :, 1].std(0) * np.asarray(one_step_ratio), axis=-1)  # the step from x0
+    spread = predicted.std(0)[:, 1:]
+    return {
+        "one_step_error": float(one.mean()),
+        "rollout_error": float(np.linalg.norm(spread * np.asarray(rollout_ratio), axis=-1).mean()),
+        "spread": float(spread.mean()),
+        "states": count,
+        "steps": steps,
+        "finite": bool(np.all(np.isfinite(predicted))),
     }

@@ -385,13 +385,15 @@ def store_composite_ensemble(
     provenance: dict,
     name: str | None,
     *,
-    calibration: dict | None = None,
+    ensemble: dict | None = None,
     own: Sequence[dict] | None = None,
     objects: Sequence[bytes] = (),
 ) -> tuple[str, list[str]]:
     """Write an ensemble of composites (member i: submodels ``members[i]`` through
     ``couplings[i]``, its provenance ``provenance`` and ``own[i]``), and the ensemble object
-    listing them, under one writer lock.
+    listing them, under one writer lock. ``ensemble`` may give the ensemble's ``calibration``
+    and its ``part_ensembles`` (per subsystem, the ensemble its models come from, or None),
+    which its provenance records.
 
     Returns (the ensemble's hash, the composites' hashes). As :func:`store_composite`,
     the submodels are checked to be there under the lock.
@@ -403,7 +405,12 @@ def store_composite_ensemble(
         encode_composite(list(h), C, {**provenance, **e}) for h, C, e in zip(members, couplings, extra, strict=True)
     ]
     digests = [hashlib.sha256(b).hexdigest() for b in blobs]
-    ensemble = encode_ensemble(digests, {"composed": provenance}, calibration)
+    extras = ensemble or {}
+    recorded = {
+        "composed": provenance,
+        **({"part_ensembles": extras["part_ensembles"]} if "part_ensembles" in extras else {}),
+    }
+    listing = encode_ensemble(digests, recorded, extras.get("calibration"))
     with store.lock():
         for blob in objects:
             store.put(blob)
@@ -412,7 +419,7 @@ def store_composite_ensemble(
             raise StoreDamagedError(f"submodel {gone[0][:12]} was removed while this command ran (by gc?); rerun it")
         for blob in blobs:
             store.put(blob)
-        digest = store.put(ensemble)
+        digest = store.put(listing)
         if name:
             store.set_ref(name, digest)
     return digest, digests

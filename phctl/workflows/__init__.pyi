@@ -12,7 +12,9 @@ from .coupling import fit_coupling as fit_coupling
 from .demonstration import DemoResult as DemoResult
 from .demonstration import demo as demo
 from .ensembles import CalibrateResult as CalibrateResult
+from .ensembles import EstimateResult as EstimateResult
 from .ensembles import calibrate as calibrate
+from .ensembles import estimate as estimate
 from .importing import ImportResult as ImportResult
 from .importing import import_csv as import_csv
 from .rollouts import RolloutResult as RolloutResult

@@ -27,7 +27,7 @@ from .common import (
     resolve_system,
     warn_idle_inputs,
 )
-from .ensembles import ensemble_note, member_refs, parts_calibration, with_models
+from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,7 +98,13 @@ def _compose_members(st, per_member, refs, dims, C, provenance, name, report, ob
     """Store an ensemble of composites, member i from member i of each part's ensemble."""
     calibration, uncalibrated = parts_calibration(st, refs, dims)
     digest, composites = store_composite_ensemble(
-        st, per_member, [C] * len(per_member), provenance, name, calibration=calibration, objects=objects
+        st,
+        per_member,
+        [C] * len(per_member),
+        provenance,
+        name,
+        ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, refs)},
+        objects=objects,
     )
     ensemble_note(report, len(per_member), calibration, uncalibrated)
     result = _composed(digest, per_member[0], sum(dims), name, report)

@@ -30,7 +30,7 @@ from .common import (
     models_precision,
     warn_idle_inputs,
 )
-from .ensembles import ensemble_note, member_refs, parts_calibration, with_models
+from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,7 +232,14 @@ def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64,
         }
         dims = [model.state_dim for model in models]
         calibration, uncalibrated = parts_calibration(st, list(refs), dims)
-        digest, composites = store_composite_ensemble(st, per_member, Cs, provenance, name, calibration=calibration)
+        digest, composites = store_composite_ensemble(
+            st,
+            per_member,
+            Cs,
+            provenance,
+            name,
+            ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, list(refs))},
+        )
     stacked = np.stack(Cs)
     rows, cols = np.nonzero(np.triu(np.any(stacked != 0, axis=0)))
     mean = {f"C[{i},{j}]": float(stacked[:, i, j].mean()) for i, j in zip(rows, cols)}
@@ -391,7 +398,7 @@ def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, nam
             couplings,
             provenance,
             name,
-            calibration=calibration,
+            ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, part_refs)},
             own=[{"fitted_gains": g} for g in per],
             objects=objects,
         )

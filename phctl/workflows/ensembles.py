@@ -6,9 +6,11 @@ import dataclasses
 import hashlib
 import os
 
+import numpy as np
+
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, NumericalError
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, load_models, read_header
 from ..io.store import Store, StorePath, open_store
@@ -31,6 +33,26 @@ def calibration_on(ensemble, data: Trajectories, x64: bool) -> dict:
     mask = data.transition_mask() if data.ragged else None
     fitted = fit_calibration(ensemble, states, controls, steps, mask)
     return {**fitted, "data_sha256": data.content_hash()}
+
+
+def state_statistics(data: Trajectories) -> dict:
+    """What ``estimate`` draws states from: each coordinate's mean and standard deviation over
+    the data's samples (padding left out), and the time step."""
+    valid = np.arange(data.states.shape[1])[None, :] < data.valid_lengths()[:, None]
+    samples = data.states[valid]
+    return {
+        "states": {"mean": samples.mean(0).tolist(), "std": samples.std(0).tolist()},
+        "dt": float(data.dt),
+    }
+
+
+def part_ensembles(st: Store, refs: list[str | None]) -> list[str | None]:
+    """Per subsystem, the hash of the ensemble its model comes from (None: a single model or known part)."""
+    out: list[str | None] = []
+    for r in refs:
+        digest = None if r is None else st.resolve(r)
+        out.append(digest if digest is not None and read_header(st, digest).get("kind") == "ensemble" else None)
+    return out
 
 
 def calibration_line(calibration: dict, source: str) -> str:
@@ -158,3 +180,92 @@ def with_models(description, member: list[str]):
     models = iter(member)
     entries = [e if e.known else dataclasses.replace(e, model=next(models)) for e in description.entries]
     return dataclasses.replace(description, entries=entries)
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateResult:
+    hash: str
+    one_step_error: float  # expected, of the ensemble mean, on states like the parts' data
+    rollout_error: float  # expected mean error over ``steps`` steps
+    steps: int
+    spread: float  # the members' mean standard deviation over the rollouts
+    states: int  # how many initial states were drawn
+
+
+def estimate(
+    ref: str,
+    *,
+    steps: int = 500,
+    count: int = 256,
+    seed: int = 0,
+    store: StorePath = None,
+    x64: bool = False,
+    report: Reporter = QUIET,
+) -> EstimateResult:
+    """The expected one-step and rollout errors of a composite ensemble, from its parts alone.
+
+    Initial states are drawn from each part's training data (per coordinate, its mean and
+    standard deviation, recorded by ``train --seeds``), every member predicts from them with
+    zero inputs, and the members' disagreement, scaled coordinate by coordinate by the ratio of
+    error to disagreement each part showed on its own held-out data, estimates the error of the
+    mean (:func:`phctl.ensemble.estimate_errors`). docs/ensembles.md says what this assumes.
+
+    Arguments:
+        ref: an ensemble of composites (``compose`` or ``fit-coupling`` of part ensembles).
+        steps: the rollout horizon, in the parts' time steps.
+        count: how many initial states to draw; ``seed`` seeds the draw.
+    """
+    from ..ensemble import estimate_errors
+
+    if steps < 1 or count < 1:
+        raise InvalidInputError("steps and count must be >= 1", param=("steps", "count"))
+    st = open_store(store)
+    digest = st.resolve(ref)
+    header = read_header(st, digest)
+    kind = header.get("kind")
+    if kind != "ensemble" or read_header(st, header["members"][0]).get("kind") != "composite":
+        what = "an ensemble of submodels" if kind == "ensemble" else f"a {kind}"
+        raise InvalidInputError(
+            f"{ref!r} is {what}: estimate needs a composite ensemble (compose or fit-coupling of ensembles, "
+            "train --seeds)"
+        )
+    parts = header.get("provenance", {}).get("part_ensembles")
+    if parts is None:
+        raise InvalidInputError(
+            f"{ref!r} does not record its parts' ensembles (composed by an older phctl); compose it again"
+        )
+    with models_precision(x64, st, [digest], report):
+        (_,), (ensemble,) = load_models(st, [digest])
+        mean, std, dt, one_step_ratio, rollout_ratio = _draw_from_parts(st, parts, list(ensemble.stacked.state_dims))
+        figures = estimate_errors(ensemble, mean, std, dt, steps, one_step_ratio, rollout_ratio, count=count, seed=seed)
+    if not figures["finite"]:
+        raise NumericalError("the members' predictions reach NaN or inf from states like the parts' data")
+    return EstimateResult(digest, figures["one_step_error"], figures["rollout_error"], steps, figures["spread"], count)
+
+
+def _draw_from_parts(st: Store, parts: list[str | None], dims: list[int]):
+    """(mean, std, dt, one-step ratio, rollout ratio), per composite coordinate, from the parts'
+    ensembles: a known part or single model contributes zeros and ratio 1."""
+    mean, std, one, roll, dts = [], [], [], [], []
+    for digest, n in zip(parts, dims, strict=True):
+        if digest is None:
+            mean += [0.0] * n
+            std += [0.0] * n
+            one += [1.0] * n
+            roll += [1.0] * n
+            continue
+        header = read_header(st, digest)
+        recorded, calibration = header.get("provenance", {}), header.get("calibration") or {}
+        if "states" not in recorded or "one_step_ratio" not in calibration:
+            raise InvalidInputError(
+                f"part ensemble {digest[:12]} has no record of its data or no calibration with error ratios: "
+                "train it with --seeds and held-out data (--test or --val-fraction), or run phctl calibrate"
+            )
+        mean += recorded["states"]["mean"]
+        std += recorded["states"]["std"]
+        one += calibration["one_step_ratio"]
+        roll += calibration["rollout_ratio"]
+        dts.append(recorded["dt"])
+    if not dts:
+        raise InvalidInputError("no part of this composite is an ensemble: there is no disagreement to estimate from")
+    return np.asarray(mean), np.asarray(std), float(min(dts)), np.asarray(one), np.asarray(roll)

@@ -59,7 +59,7 @@ from ..training import (
 )
 from ._execution import Execution
 from .common import check_data_matches, check_new_name
-from .ensembles import calibration_line, calibration_on, object_hash
+from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
 
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
@@ -220,7 +220,7 @@ def train(
     if not is_writer():
         return TrainResult([], options.steps, elapsed, size, job.ensemble)
     if job.ensemble:  # the ensemble object, written with its members under one lock
-        provenance = {"seeds": seeds, "data_sha256": job.source_hash}
+        provenance = {"seeds": seeds, "data_sha256": job.source_hash, **state_statistics(job.train_data)}
         blobs = [*blobs, encode_ensemble([object_hash(b) for b in blobs], provenance, calibration)]
         names = [*names, name]
     digests = put_named(st, blobs, names)

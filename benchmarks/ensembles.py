@@ -1,0 +1,207 @@
+"""Ensembles of parts: is the mean better than a member, is the band calibrated, what does it cost?
+
+Three systems, every part trained from its own data alone as a 10-member ensemble
+(``phctl train --seeds 0-9 --test HELD_OUT.h5``, which calibrates the band on the held-out
+data), composed, and rolled out on composite data no part saw:
+
+- ``pair``, ``chain10``: the paper's two spring-mass-dampers (sample_data/), the pair and the
+  ten-subsystem chain (nine of subsystem 1, then subsystem 2, the last one driven), known C;
+- ``motor_arm``: the DC motor, known shaft and pendulum of examples/parts, the last gain
+  fitted from 4 transitions per member (``fit-coupling --spec``);
+- ``scipy_pair``: a Duffing part (linear damping) and a cosh part (cubic damping), simulated
+  by scipy (tests/helpers/reference_systems.py), joined as in the paper, known C.
+
+For each: the ensemble mean's rollout error against the median member's, both against the mean
+state norm; the band's coverage before and after calibration; ``phctl estimate``'s one-step
+and rollout errors against the measured ones. Then the whole-process time of
+``phctl rollout`` of the 10-member chain against one of its members (compilation cache off,
+median of 3, in one run).
+
+    python benchmarks/ensembles.py [--steps 20000] [--members 10] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+S1 = "spring-mass-damper:m=1,k=1.2,b=1.7"
+S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
+MOTOR = "dc-motor:L=0.5,R=1,K=0.8,J=0.1,b=0.05"
+ARM = "pendulum:m=0.3,l=0.5,b=0.02"
+
+
+def phctl(*args, env, capture=True) -> str:
+    p = subprocess.run(
+        [sys.executable, "-m", "phctl", *map(str, args)], env=env, capture_output=capture, text=True, check=False
+    )
+    if p.returncode != 0:
+        raise SystemExit(f"phctl {' '.join(map(str, args))} failed ({p.returncode}): {p.stderr.strip()}")
+    return p.stdout
+
+
+def timed(*args, env) -> float:
+    start = time.perf_counter()
+    phctl(*args, env=env)
+    return time.perf_counter() - start
+
+
+def scipy_parts(work: Path) -> dict:
+    from helpers.reference_systems import PAIR_COUPLING, Part, dataset, pair_field, write_h5
+
+    parts = (Part("duffing", "linear", m=1.0, k=1.0, a=2.0, b=0.5), Part("cosh", "cubic", m=0.8, k=1.5, b=0.8))
+    files = {}
+    for i, p in enumerate(parts):
+        files[f"train{i}"] = write_h5(work / f"sp{i}.h5", *dataset(p.field, 2, 1, 100, 500, 0.01, 11 + i, [0]), 0.01)
+        files[f"test{i}"] = write_h5(work / f"sp{i}_test.h5", *dataset(p.field, 2, 1, 20, 500, 0.01, 21 + i, [0]), 0.01)
+    comp = dataset(lambda x, u: pair_field(parts, x, u), 4, 2, 20, 500, 0.01, 13, [1])
+    files["comp"] = write_h5(work / "sp_comp.h5", *comp, 0.01)
+    np.save(work / "sp_C.npy", PAIR_COUPLING)
+    files["C"] = work / "sp_C.npy"
+    return files
+
+
+def summarise(name: str, rollout: dict, estimate: dict | None) -> dict:
+    row = {
+        "system": name,
+        "mean_rollout": rollout["rollout_error"] / rollout["mean_state_norm"],
+        "median_member_rollout": rollout["median_member_rollout_error"] / rollout["mean_state_norm"],
+        "one_step_ratio": rollout["one_step_error"] / rollout["identity_one_step_error"],
+        "coverage_raw": rollout.get("coverage_90_uncalibrated", rollout["coverage_90"]),
+        "coverage": rollout["coverage_90"],
+        "one_step_error": rollout["one_step_error"],
+        "rollout_error": rollout["rollout_error"],
+    }
+    row["mean_over_median"] = row["mean_rollout"] / row["median_member_rollout"]
+    if estimate is not None:
+        row["estimated_one_step"] = estimate["one_step_error"]
+        row["estimated_rollout"] = estimate["rollout_error"]
+        row["one_step_estimate_ratio"] = estimate["one_step_error"] / rollout["one_step_error"]
+        row["rollout_estimate_ratio"] = estimate["rollout_error"] / rollout["rollout_error"]
+    return row
+
+
+def rollout_and_estimate(name: str, model: str, data: Path, env, steps: int) -> dict:
+    rolled = json.loads(phctl("rollout", model, "--data", data, "--json", env=env))
+    try:
+        estimated = json.loads(phctl("estimate", model, "--steps", steps, "--json", env=env))
+    except SystemExit as e:  # an older phctl without the command
+        print(f"  estimate: {e}", file=sys.stderr)
+        estimated = None
+    row = summarise(name, rolled, estimated)
+    print(f"  {name}: {json.dumps(row)}", file=sys.stderr, flush=True)
+    return row
+
+
+def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--members", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    seeds = f"0-{args.members - 1}"
+    rows = []
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        env = {**os.environ, "PHCTL_STORE": str(work / "store"), "PHCTL_COMPILATION_CACHE": "off"}
+        sd = ROOT / "sample_data"
+        train = ("--steps", args.steps, "--seeds", seeds, "-q")
+
+        print("paper's parts", file=sys.stderr, flush=True)
+        phctl("train", "--data", sd / "smd1_train.h5", "--test", sd / "smd1_test.h5", "--name", "sub1", *train, env=env)
+        phctl("train", "--data", sd / "smd2_train.h5", "--test", sd / "smd2_test.h5", "--name", "sub2", *train, env=env)
+        phctl("compose", "sub1", "sub2", "--coupling", sd / "coupling.npy", "--name", "pair", env=env)
+        rows.append(rollout_and_estimate("pair", "pair", sd / "composite_test.h5", env, 500))
+        phctl("chain-coupling", "10", work / "C10.npy", env=env)
+        chain_data = work / "chain10.h5"
+        specs = [a for s in [S1] * 9 + [S2] for a in ("-s", s)]
+        phctl("simulate", chain_data, *specs, "--coupling", work / "C10.npy", "--trajectories", "20",
+              "--control", "sine", "--control-on", "10", "--seed", "7", env=env)  # fmt: skip
+        phctl("compose", *(["sub1"] * 9), "sub2", "--coupling", work / "C10.npy", "--name", "chain10", env=env)
+        rows.append(rollout_and_estimate("chain10", "chain10", chain_data, env, 500))
+
+        print("motor, shaft, pendulum", file=sys.stderr, flush=True)
+        for name, spec, seed in (("motor", MOTOR, 31), ("arm", ARM, 32)):
+            phctl("simulate", work / f"{name}.h5", "-s", spec, "--control", "sine", "--seed", seed, env=env)
+            phctl("simulate", work / f"{name}_test.h5", "-s", spec, "--control", "sine", "--trajectories", "20",
+                  "--seed", seed + 10, env=env)  # fmt: skip
+            phctl("train", "--data", work / f"{name}.h5", "--test", work / f"{name}_test.h5", "--structure-of", spec,
+                  "--name", name, *train, env=env)  # fmt: skip
+        text = (ROOT / "examples" / "parts" / "motor_arm.toml").read_text()
+        text = text.replace('model = "motor1"', 'model = "motor"').replace('model = "arm1"', 'model = "arm"')
+        (work / "motor_arm.toml").write_text(text)
+        head, sep, _ = text.rpartition("gain = ")
+        (work / "motor_arm_fit.toml").write_text(head + sep + '"fit"\n')
+        system_data = work / "motor_arm.h5"
+        phctl("simulate", system_data, "--spec", work / "motor_arm.toml", "--trajectories", "20", "--control", "sine",
+              "--control-on", "1", "--seed", "50", env=env)  # fmt: skip
+        phctl("fit-coupling", "--spec", work / "motor_arm_fit.toml", "--data", system_data, "--transitions", "4",
+              "--name", "motor_arm", env=env)  # fmt: skip
+        rows.append(rollout_and_estimate("motor_arm (gain fitted)", "motor_arm", system_data, env, 500))
+
+        print("scipy's Duffing and cosh parts", file=sys.stderr, flush=True)
+        files = scipy_parts(work)
+        for i in (0, 1):
+            phctl(
+                "train", "--data", files[f"train{i}"], "--test", files[f"test{i}"], "--name", f"sp{i}", *train, env=env
+            )
+        phctl("compose", "sp0", "sp1", "--coupling", files["C"], "--name", "scipy_pair", env=env)
+        rows.append(rollout_and_estimate("scipy_pair", "scipy_pair", files["comp"], env, 500))
+
+        print("timing: the 10-member chain against one member", file=sys.stderr, flush=True)
+        member = json.loads(phctl("store", "show", "chain10", env=env))["members"][0]
+        one, ten = [], []
+        for _ in range(args.repeats):  # interleaved, so that drift in the machine hits both alike
+            one.append(timed("rollout", member, "--data", chain_data, "--json", env=env))
+            ten.append(timed("rollout", "chain10", "--data", chain_data, "--json", env=env))
+        timing = {
+            "one_member_s": statistics.median(one),
+            "ensemble_s": statistics.median(ten),
+            "ratio": statistics.median(ten) / statistics.median(one),
+        }
+    result = {"steps": args.steps, "members": args.members, "rows": rows, "timing": timing,
+              "seconds": time.perf_counter() - start}  # fmt: skip
+    print(json.dumps(result, indent=1))
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+    print(_table(rows, timing), file=sys.stderr)
+
+
+def _table(rows: list[dict], timing: dict) -> str:
+    lines = [
+        "| system | mean rollout / state norm | median member's | mean / median | coverage raw | calibrated "
+        "| estimate / measured one-step | estimate / measured rollout |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        est = (
+            (f"{r['one_step_estimate_ratio']:.2f}", f"{r['rollout_estimate_ratio']:.2f}")
+            if "one_step_estimate_ratio" in r
+            else ("-", "-")
+        )
+        lines.append(
+            f"| {r['system']} | {r['mean_rollout']:.2%} | {r['median_member_rollout']:.2%} | "
+            f"{r['mean_over_median']:.2f} | {r['coverage_raw']:.2f} | {r['coverage']:.2f} | {est[0]} | {est[1]} |"
+        )
+    lines.append(
+        f"\nrollout of the 10-chain, whole process: one member {timing['one_member_s']:.2f} s, "
+        f"the ensemble {timing['ensemble_s']:.2f} s ({timing['ratio']:.2f}x)"
+    )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
