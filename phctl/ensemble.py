@@ -119,15 +119,17 @@ def _members_program(ensemble: Ensemble, states, controls, dt, mask):
         predicted, on_prediction = _rollout_program(model, states, controls, dt, count, mask)
         return predicted, one_step_predictions(model, x, u, step), on_prediction["max_power_violation"]
 
-    return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),))(ensemble.stacked)
+    return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),), axis_size=ensemble.size)(ensemble.stacked)
 
 
 @eqx.filter_jit
 def _rollouts_program(ensemble: Ensemble, x0, controls, dt):
     """Every member's rollout from each of ``x0`` [N, n] under ``controls`` [N, T, m]: [M, N, T+1, n]."""
-    return eqx.filter_vmap(lambda model: predict_trajectories(model, x0, controls, dt), in_axes=(ensemble.in_axes(),))(
-        ensemble.stacked
-    )
+    return eqx.filter_vmap(
+        lambda model: predict_trajectories(model, x0, controls, dt),
+        in_axes=(ensemble.in_axes(),),
+        axis_size=ensemble.size,
+    )(ensemble.stacked)
 
 
 def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):

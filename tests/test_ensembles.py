@@ -68,6 +68,23 @@ def test_shared_leaves_are_kept_once_and_structures_must_match():
         stack_members([])
 
 
+def test_the_estimate_scales_with_the_disagreement_and_vanishes_without_it():
+    from phctl.ensemble import estimate_errors
+
+    a, b = make_model(0), make_model(1)
+    mean, std, ones = np.zeros(2), np.full(2, 0.5), np.ones(2)
+    agree = estimate_errors(stack_members([a, a]), mean, std, 0.05, 20, ones, ones)
+    assert agree["one_step_error"] == 0.0
+    assert agree["rollout_error"] == 0.0
+    once = estimate_errors(stack_members([a, b]), mean, std, 0.05, 20, ones, ones)
+    twice = estimate_errors(stack_members([a, b]), mean, std, 0.05, 20, 2 * ones, 3 * ones)
+    assert once["one_step_error"] > 0
+    assert twice["one_step_error"] == pytest.approx(2 * once["one_step_error"], rel=1e-6)
+    assert twice["rollout_error"] == pytest.approx(3 * once["rollout_error"], rel=1e-6)
+    # One step from x0 is the first step of the rollout: the one-step spread is the rollout's at t = 1.
+    assert once["one_step_error"] < once["rollout_error"]
+
+
 def _draws(rng, members: int, spread: float, error: float, shape=(50, 41, 3)):
     """Members scattered by ``spread`` around a centre that misses the truth by ``error``, per coordinate."""
     truth = rng.normal(size=shape)
@@ -209,6 +226,35 @@ def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_par
     code, out, _ = cli("rollout", "ab", "--data", scipy_parts["comp"], "--json", "--store", store)
     assert json.loads(out)["one_step_error"] == metrics["one_step_error"]  # the same program, the same bits
 
+    # fit-coupling fits each member's C from the same transitions: member i's C is what fitting
+    # a-i and b-i alone gives.
+    code, out, err = cli("fit-coupling", "a", "b", "--data", scipy_parts["comp"], "--name", "fitted", "--store", store)
+    assert code == 0, err
+    assert "mean +- std over 3 members" in err
+    fitted = json.loads(cli("store", "show", "fitted", "--store", store)[1])
+    for i in (0, 2):
+        code, out, _ = cli(
+            "fit-coupling", f"a-{i}", f"b-{i}", "--data", scipy_parts["comp"], "--name", f"alone{i}", "--store", store
+        )
+        assert code == 0
+        alone = json.loads(cli("store", "show", f"alone{i}", "--store", store)[1])
+        member = json.loads(cli("store", "show", fitted["members"][i], "--store", store)[1])
+        assert member["coupling"] == alone["coupling"]
+        assert member["submodels"] == alone["submodels"]
+
+    # estimate: from the parts alone, reproducible, and of the order of the measured errors
+    code, out, err = cli("estimate", "ab", "--steps", "100", "--json", "--store", store)
+    assert code == 0, err
+    estimate = json.loads(out)
+    assert cli("estimate", "ab", "--steps", "100", "--json", "--store", store)[1] == out
+    assert estimate["model"] == ensemble
+    assert 0 < estimate["one_step_error"] < estimate["rollout_error"]
+    assert 0.1 < estimate["one_step_error"] / metrics["one_step_error"] < 10
+    for ref in ("a", "alone0", "raw"):  # a part's ensemble, a single composite, parts without calibration
+        code, _, err = cli("estimate", ref, "--store", store)
+        assert code == 3, (ref, err)
+        assert len(err.strip().splitlines()) == 1
+
     # The ensemble moves as one: its composites and their submodels come with it.
     bundle, fresh = tmp_path / "ab.tar", tmp_path / "fresh"
     assert cli("store", "export", "ab", "--out", bundle, "--store", store)[0] == 0
@@ -217,7 +263,8 @@ def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_par
     assert code == 0
     assert json.loads(out)["rollout_error"] == metrics["rollout_error"]
     # gc keeps what an ensemble reaches, even when no name points at its members.
-    assert cli("store", "unname", "a-0", "a-1", "a-2", "b-0", "b-1", "b-2", "raw", "--store", store)[0] == 0
+    unnamed = ("a-0", "a-1", "a-2", "b-0", "b-1", "b-2", "raw", "fitted", "alone0", "alone2")
+    assert cli("store", "unname", *unnamed, "--store", store)[0] == 0
     kept = _objects(store)
     code, out, _ = cli("store", "gc", "--store", store)
     assert code == 0
