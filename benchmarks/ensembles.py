@@ -84,6 +84,8 @@ def summarise(name: str, rollout: dict, estimate: dict | None) -> dict:
         "rollout_error": rollout["rollout_error"],
     }
     row["mean_over_median"] = row["mean_rollout"] / row["median_member_rollout"]
+    each = sorted(m["rollout_error"] / rollout["mean_state_norm"] for m in rollout["members"])
+    row["best_member_rollout"], row["worst_member_rollout"] = each[0], each[-1]
     if estimate is not None:
         row["estimated_one_step"] = estimate["one_step_error"]
         row["estimated_rollout"] = estimate["rollout_error"]
@@ -182,8 +184,8 @@ def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
 
 def _table(rows: list[dict], timing: dict) -> str:
     lines = [
-        "| system | mean rollout / state norm | median member's | mean / median | coverage raw | calibrated "
-        "| estimate / measured one-step | estimate / measured rollout |",
+        "| system | mean rollout / state norm | members' (best, median, worst) | mean / median | coverage raw "
+        "| calibrated | estimate / measured one-step | estimate / measured rollout |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
@@ -193,7 +195,8 @@ def _table(rows: list[dict], timing: dict) -> str:
             else ("-", "-")
         )
         lines.append(
-            f"| {r['system']} | {r['mean_rollout']:.2%} | {r['median_member_rollout']:.2%} | "
+            f"| {r['system']} | {r['mean_rollout']:.2%} | {r['best_member_rollout']:.2%}, "
+            f"{r['median_member_rollout']:.2%}, {r['worst_member_rollout']:.2%} | "
             f"{r['mean_over_median']:.2f} | {r['coverage_raw']:.2f} | {r['coverage']:.2f} | {est[0]} | {est[1]} |"
         )
     lines.append(

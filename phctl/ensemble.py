@@ -262,30 +262,20 @@ def _rms_ratio(error: np.ndarray, spread: np.ndarray, valid: np.ndarray | None =
     return np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
 
 
-def estimate_errors(  # noqa: PLR0913 - the draw, and the two calibrations it is scaled by
-    ensemble: Ensemble,
-    mean: np.ndarray,
-    std: np.ndarray,
-    dt: float,
-    steps: int,
-    one_step_ratio: np.ndarray,
-    rollout_ratio: np.ndarray,
-    *,
-    count: int = 256,
-    seed: int = 0,
+def estimate_errors(
+    ensemble: Ensemble, x0: np.ndarray, dt: float, steps: int, one_step_ratio: np.ndarray, rollout_ratio: np.ndarray
 ) -> dict:
     """The expected one-step and rollout errors of the ensemble mean, before any data of its system.
 
-    Initial states are drawn per coordinate from N(``mean``, ``std``^2) (the parts' training
-    data), with zero inputs; every member predicts one step and ``steps`` steps from each. The
-    members' standard deviation, per coordinate, times its part's ratio of error to spread on
-    the part's held-out data (``one_step_ratio``, ``rollout_ratio``) estimates the error of the
-    mean there; the estimates are the mean norms of those vectors, as ``rollout`` measures them.
+    Every member predicts one step, and ``steps`` steps, from each initial state ``x0`` [K, n]
+    (drawn like the parts' training data) with zero inputs. The members' standard deviation,
+    per coordinate, times its part's ratio of error to spread on the part's held-out data
+    (``one_step_ratio``, ``rollout_ratio``) estimates the error of the mean there; the
+    estimates are the mean norms of those vectors, as ``rollout`` measures them.
     """
-    rng = np.random.default_rng(seed)
-    n = ensemble.state_dim
+    count = len(x0)
     dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
-    x0 = (np.asarray(mean) + rng.standard_normal((count, n)) * np.asarray(std)).astype(dtype)
+    x0 = np.asarray(x0, dtype)
     controls = np.zeros((count, steps, ensemble.control_dim), dtype)
     predicted = np.asarray(
         _rollouts_program(

@@ -72,12 +72,12 @@ def test_the_estimate_scales_with_the_disagreement_and_vanishes_without_it():
     from phctl.ensemble import estimate_errors
 
     a, b = make_model(0), make_model(1)
-    mean, std, ones = np.zeros(2), np.full(2, 0.5), np.ones(2)
-    agree = estimate_errors(stack_members([a, a]), mean, std, 0.05, 20, ones, ones)
+    x0, ones = np.random.default_rng(0).normal(size=(64, 2)) * 0.5, np.ones(2)
+    agree = estimate_errors(stack_members([a, a]), x0, 0.05, 20, ones, ones)
     assert agree["one_step_error"] == 0.0
     assert agree["rollout_error"] == 0.0
-    once = estimate_errors(stack_members([a, b]), mean, std, 0.05, 20, ones, ones)
-    twice = estimate_errors(stack_members([a, b]), mean, std, 0.05, 20, 2 * ones, 3 * ones)
+    once = estimate_errors(stack_members([a, b]), x0, 0.05, 20, ones, ones)
+    twice = estimate_errors(stack_members([a, b]), x0, 0.05, 20, 2 * ones, 3 * ones)
     assert once["one_step_error"] > 0
     assert twice["one_step_error"] == pytest.approx(2 * once["one_step_error"], rel=1e-6)
     assert twice["rollout_error"] == pytest.approx(3 * once["rollout_error"], rel=1e-6)

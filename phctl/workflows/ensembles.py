@@ -35,13 +35,23 @@ def calibration_on(ensemble, data: Trajectories, x64: bool) -> dict:
     return {**fitted, "data_sha256": data.content_hash()}
 
 
+SAMPLED_STATES = 256  # how many of a part's training states its ensemble records for estimate
+
+
 def state_statistics(data: Trajectories) -> dict:
     """What ``estimate`` draws states from: each coordinate's mean and standard deviation over
-    the data's samples (padding left out), and the time step."""
+    the data's samples (padding left out), a fixed draw of SAMPLED_STATES of the samples
+    themselves, and the time step."""
     valid = np.arange(data.states.shape[1])[None, :] < data.valid_lengths()[:, None]
     samples = data.states[valid]
+    rng = np.random.default_rng(np.random.SeedSequence([len(samples), 0x657374]))
+    drawn = samples[rng.choice(len(samples), min(SAMPLED_STATES, len(samples)), replace=False)]
     return {
-        "states": {"mean": samples.mean(0).tolist(), "std": samples.std(0).tolist()},
+        "states": {
+            "mean": samples.mean(0).tolist(),
+            "std": samples.std(0).tolist(),
+            "sample": np.round(drawn, 12).tolist(),
+        },
         "dt": float(data.dt),
     }
 
@@ -149,20 +159,27 @@ def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
 
 
 def parts_calibration(st: Store, refs: list[str | None], dims: list[int]) -> tuple[dict | None, list[str]]:
-    """A composite ensemble's calibration from its parts': their per-coordinate factors, 1 for a
-    single model or known part (ref None). Returns (calibration, the ensembles that have none)."""
-    scales: list[float] = []
+    """A composite ensemble's calibration from its parts': their per-coordinate factors. A single
+    model or known part (ref None) has no held-out rollouts of its own, and its members agree
+    until the coupling carries the learned parts' disagreement into it, so its coordinates take
+    the geometric mean of the learned parts' factors. Returns (calibration, the ensembles that
+    have none)."""
+    per: list[list[float] | None] = []
     uncalibrated = []
-    for r, n in zip(refs, dims):
+    for r in refs:
         header = {} if r is None else read_header(st, st.resolve(r))
         if header.get("kind") != "ensemble":
-            scales += [1.0] * n
+            per.append(None)
         elif "calibration" in header:
-            scales += [float(v) for v in header["calibration"]["scales"]]
+            per.append([float(v) for v in header["calibration"]["scales"]])
         else:
+            per.append(None)
             uncalibrated.append(r)
     if uncalibrated:
         return None, list(dict.fromkeys(uncalibrated))
+    learned = [v for factors in per if factors is not None for v in factors]
+    shared = float(np.exp(np.mean(np.log(learned)))) if learned else 1.0
+    scales = [v for factors, n in zip(per, dims) for v in (factors if factors is not None else [shared] * n)]
     return {"level": LEVEL, "scales": scales, "from": "parts"}, []
 
 
@@ -236,36 +253,39 @@ def estimate(
         )
     with models_precision(x64, st, [digest], report):
         (_,), (ensemble,) = load_models(st, [digest])
-        mean, std, dt, one_step_ratio, rollout_ratio = _draw_from_parts(st, parts, list(ensemble.stacked.state_dims))
-        figures = estimate_errors(ensemble, mean, std, dt, steps, one_step_ratio, rollout_ratio, count=count, seed=seed)
+        x0, dt, one_step_ratio, rollout_ratio = _draw_from_parts(
+            st, parts, list(ensemble.stacked.state_dims), count, seed
+        )
+        figures = estimate_errors(ensemble, x0, dt, steps, one_step_ratio, rollout_ratio)
     if not figures["finite"]:
         raise NumericalError("the members' predictions reach NaN or inf from states like the parts' data")
     return EstimateResult(digest, figures["one_step_error"], figures["rollout_error"], steps, figures["spread"], count)
 
 
-def _draw_from_parts(st: Store, parts: list[str | None], dims: list[int]):
-    """(mean, std, dt, one-step ratio, rollout ratio), per composite coordinate, from the parts'
-    ensembles: a known part or single model contributes zeros and ratio 1."""
-    mean, std, one, roll, dts = [], [], [], [], []
+def _draw_from_parts(st: Store, parts: list[str | None], dims: list[int], count: int, seed: int):
+    """(initial states [count, n], dt, one-step ratio, rollout ratio per coordinate) from the parts'
+    ensembles: each part's states drawn from the training states its ensemble recorded, the
+    parts independently; a known part or single model starts at 0, with ratio 1."""
+    rng = np.random.default_rng(seed)
+    blocks, one, roll, dts = [], [], [], []
     for digest, n in zip(parts, dims, strict=True):
         if digest is None:
-            mean += [0.0] * n
-            std += [0.0] * n
+            blocks.append(np.zeros((count, n)))
             one += [1.0] * n
             roll += [1.0] * n
             continue
         header = read_header(st, digest)
         recorded, calibration = header.get("provenance", {}), header.get("calibration") or {}
-        if "states" not in recorded or "one_step_ratio" not in calibration:
+        if "sample" not in recorded.get("states", {}) or "one_step_ratio" not in calibration:
             raise InvalidInputError(
                 f"part ensemble {digest[:12]} has no record of its data or no calibration with error ratios: "
                 "train it with --seeds and held-out data (--test or --val-fraction), or run phctl calibrate"
             )
-        mean += recorded["states"]["mean"]
-        std += recorded["states"]["std"]
+        sample = np.asarray(recorded["states"]["sample"], np.float64)
+        blocks.append(sample[rng.integers(0, len(sample), count)])
         one += calibration["one_step_ratio"]
         roll += calibration["rollout_ratio"]
         dts.append(recorded["dt"])
     if not dts:
         raise InvalidInputError("no part of this composite is an ensemble: there is no disagreement to estimate from")
-    return np.asarray(mean), np.asarray(std), float(min(dts)), np.asarray(one), np.asarray(roll)
+    return np.concatenate(blocks, axis=1), float(min(dts)), np.asarray(one), np.asarray(roll)
