@@ -44,6 +44,22 @@ class Ensemble(eqx.Module):
     def control_dim(self) -> int:
         return self.stacked.control_dim
 
+    def _each(self, f):
+        """f(member) for every member, stacked on a leading axis (one vmap)."""
+        return eqx.filter_vmap(f, in_axes=(self.in_axes(),), axis_size=self.size)(self.stacked)
+
+    def vector_field(self, x, u):
+        """The members' mean vector field: how MPC plans through an ensemble."""
+        return self._each(lambda m: m.vector_field(x, u)).mean(0)
+
+    def output(self, x):
+        """The members' mean passive output y = G^T grad H: what damping injection feeds back."""
+        return self._each(lambda m: m.output(x)).mean(0)
+
+    def hamiltonian(self, x):
+        """The members' mean energy."""
+        return self._each(lambda m: m.hamiltonian(x)).mean(0)
+
     def in_axes(self):
         """The ``vmap`` axes of ``stacked``: 0 on the member-stacked leaves, None elsewhere."""
         arrays = eqx.filter(self.stacked, eqx.is_array)

@@ -316,3 +316,20 @@ def test_ensemble_refusals_write_nothing(cli, scipy_parts, tmp_path):
     assert code == 5
     assert "missing" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_a_composite_takes_its_parts_factors_and_their_geometric_mean_where_a_part_has_none(tmp_path):
+    from phctl.io.models import encode_ensemble
+    from phctl.io.store import Store
+    from phctl.workflows.ensembles import parts_calibration
+
+    st = Store(tmp_path / "store")
+    calibrated = st.put(encode_ensemble(["0" * 64], {}, {"scales": [2.0, 8.0]}))
+    raw = st.put(encode_ensemble(["1" * 64], {}))
+    st.set_ref("cal", calibrated)
+    st.set_ref("raw", raw)
+    calibration, missing = parts_calibration(st, ["cal", None, "cal"], [2, 1, 2])
+    assert missing == []
+    assert calibration is not None
+    assert calibration["scales"] == pytest.approx([2.0, 8.0, 4.0, 2.0, 8.0])  # sqrt(2 * 8) for the known part
+    assert parts_calibration(st, ["cal", "raw"], [2, 2]) == (None, ["raw"])

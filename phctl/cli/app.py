@@ -13,6 +13,7 @@ from . import (
     calibrate,
     chain_coupling,
     compose,
+    control,
     demo,
     estimate,
     fit_coupling,
@@ -62,6 +63,7 @@ app.command("fit-coupling", short_help="Fit C from a few composite transitions."
 app.command("rollout", short_help="Predict trajectories; report the metrics.")(rollout.rollout)
 app.command("calibrate", short_help="Fit an ensemble's band on held-out data.")(calibrate.calibrate)
 app.command("estimate", short_help="Expected errors of a composite ensemble.")(estimate.estimate)
+app.command("control", short_help="Drive a true plant through a model.")(control.control)
 app.command("bound", short_help="Theorem 1's bound against the measured error.")(bound.bound)
 app.command("chain-coupling", short_help="Write the chain C for K subsystems.")(chain_coupling.chain_coupling)
 app.command("demo", short_help="The paper's experiment on sample_data/.")(demo.demo)

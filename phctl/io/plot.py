@@ -136,3 +136,29 @@ def plot_rollout(  # noqa: PLR0913 - the figure's own arguments, and where to wr
     """Write the figure of :func:`rollout_figure` to ``path``."""
     figure = rollout_figure(true, predicted, dt, groups=groups, title=title, coordinates=coordinates, band=band)
     save_figure(figure, path, dpi=dpi)
+
+
+def plot_closed_loop(  # noqa: PLR0913 - the figure's own arguments, and where to write it
+    path, states, inputs, dt: float, target, weights, coordinates: list[str], *, dpi: int = DPI
+) -> None:
+    """A closed loop: each state coordinate over time (targeted ones with their target dotted)
+    above the inputs, as steps held over each sample."""
+    states, inputs = np.asarray(states), np.asarray(inputs)
+    plt = pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True, height_ratios=[2, 1])
+    t = np.arange(states.shape[0]) * dt
+    for c, label in enumerate(coordinates):
+        top.plot(t, states[:, c], color=f"C{c % 10}", lw=1.4, label=label)
+        if weights[c] > 0:
+            top.axhline(target[c], color=f"C{c % 10}", ls=":", lw=1.0)
+    top.set_title("states (dotted: targets)", fontsize=9, loc="left")
+    top.legend(fontsize=7, loc="best", ncol=min(len(coordinates), 4))
+    top.grid(alpha=0.3)
+    for c in range(inputs.shape[1]):
+        bottom.step(t[:-1], inputs[:, c], where="post", lw=1.2, label=f"u[{c}]")
+    bottom.set_title("inputs", fontsize=9, loc="left")
+    bottom.legend(fontsize=7, loc="best")
+    bottom.grid(alpha=0.3)
+    bottom.set_xlabel("time (s)")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=dpi)

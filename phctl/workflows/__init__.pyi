@@ -1,11 +1,15 @@
 # The workflows' public names, listed once (``__init__.py`` loads each on first use).
 
 from . import store as store
+from ._control_options import Controller as Controller
+from ._control_options import Run as Run
 from ._execution import Execution as Execution
 from .bounding import BoundResult as BoundResult
 from .bounding import bound as bound
 from .composing import ComposeResult as ComposeResult
 from .composing import compose as compose
+from .controlling import ControlResult as ControlResult
+from .controlling import control as control
 from .coupling import FitCouplingResult as FitCouplingResult
 from .coupling import StateDependent as StateDependent
 from .coupling import fit_coupling as fit_coupling

@@ -85,34 +85,7 @@ def simulate(
             name (every gain a number), whose coordinate names the file then records.
         excitation: initial states and inputs (see :class:`Excitation`).
     """
-    coordinates = None
-    if spec is not None and (subsystems or coupling is not None):
-        raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
-    if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
-        wiring = read_parts_file(Path(spec)).wiring
-        if wiring.unknown:
-            raise InvalidInputError(
-                f'{spec}: connection {wiring.unknown[0].label} has gain = "fit"; simulate needs every gain '
-                "(write the true one in the file you simulate)"
-            )
-        check_output_path(out)
-        systems, coordinates = list(wiring.parts), wiring.coordinates
-        system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
-    else:
-        subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
-        specs = expand_repeats(subsystems)
-        if len(specs) > 1 and coupling is None:
-            raise InvalidInputError(
-                f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
-            )
-        check_output_path(out)
-        systems = [parse_subsystem(s) for s in specs]
-        if len(systems) == 1 and coupling is None:
-            system = systems[0]
-        else:
-            C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
-            check_coupling(C, tuple(s.state_dim for s in systems))
-            system = Composite(systems, C)
+    system, systems, coordinates = true_system(subsystems, coupling, spec, lambda: check_output_path(out))
     on = _control_on(excitation.control_on, len(systems))
     e = excitation
     rng = np.random.default_rng(e.seed)
@@ -142,6 +115,39 @@ def simulate(
         f"wrote {out}: {e.trajectories} trajectories x {e.steps} steps of a {system.state_dim}-dimensional system"
     )
     return SimulateResult(Path(out), e.trajectories, e.steps, system.state_dim)
+
+
+def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, check=lambda: None):
+    """(the system, its subsystems, its coordinate names or None) from specs and C, or a system file.
+
+    ``check`` runs once the description is read and before the system is built (the caller's
+    output checks, so that a bad description is reported first)."""
+    if spec is not None and (subsystems or coupling is not None):
+        raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
+    if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
+        wiring = read_parts_file(Path(spec)).wiring
+        if wiring.unknown:
+            raise InvalidInputError(
+                f'{spec}: connection {wiring.unknown[0].label} has gain = "fit"; simulate needs every gain '
+                "(write the true one in the file you simulate)"
+            )
+        check()
+        systems = list(wiring.parts)
+        system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
+        return system, systems, wiring.coordinates
+    subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
+    specs = expand_repeats(subsystems)
+    if len(specs) > 1 and coupling is None:
+        raise InvalidInputError(
+            f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
+        )
+    check()
+    systems = [parse_subsystem(s) for s in specs]
+    if len(systems) == 1 and coupling is None:
+        return systems[0], systems, None
+    C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
+    check_coupling(C, tuple(s.state_dim for s in systems))
+    return Composite(systems, C), systems, None
 
 
 def _control_on(indices: tuple[int, ...] | None, k: int) -> list[int]:
