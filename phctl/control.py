@@ -45,6 +45,7 @@ class Objective:
     weights: np.ndarray  # [n], >= 0
     input_weight: float = 1e-3  # r
     u_max: float | None = None  # |u_i| <= u_max, every input
+    active: np.ndarray | None = None  # [m] 0/1: the inputs the controller drives (None: all); the rest stay 0
 
     def cost(self, states: np.ndarray, inputs: np.ndarray) -> float:
         """The closed loop's cost: the MPC stage cost summed over the run (states t = 1..T)."""
@@ -58,18 +59,23 @@ class StageCost(eqx.Module):
     target: Float[Array, " n"]
     weights: Float[Array, " n"]
     input_weight: Float[Array, ""]
+    active: Float[Array, " m"]
     u_max: float | None = eqx.field(static=True)
 
     @classmethod
-    def of(cls, objective: Objective, dtype) -> StageCost:
+    def of(cls, objective: Objective, dtype, control_dim: int) -> StageCost:
         def put(a):
             return jax.device_put(np.asarray(a, dtype))
 
-        return cls(put(objective.target), put(objective.weights), put(objective.input_weight), objective.u_max)
+        active = np.ones(control_dim) if objective.active is None else objective.active
+        return cls(
+            put(objective.target), put(objective.weights), put(objective.input_weight), put(active), objective.u_max
+        )
 
     def bounded(self, v):
-        """u from the optimiser's variable: u_max tanh(v), within the bound exactly, or v itself."""
-        return v if self.u_max is None else self.u_max * jnp.tanh(v)
+        """u from the optimiser's variable: u_max tanh(v), within the bound exactly, or v itself;
+        zero on the inputs the controller does not drive."""
+        return self.active * (v if self.u_max is None else self.u_max * jnp.tanh(v))
 
     def __call__(self, model, x, v, dt):
         """The MPC cost of the plan ``v`` [H, m] from ``x``, through the model's RK4 rollout."""
@@ -121,19 +127,21 @@ def shift(plans: np.ndarray) -> np.ndarray:
     return np.concatenate([plans[:, 1:], plans[:, -1:]], axis=1)
 
 
-def damping_input(model: AbstractPortHamiltonian, x: Float[Array, " n"], gain, u_max=None) -> Float[Array, " m"]:
-    """u = -K y, y = G(x)^T grad H(x) the model's passive output; clipped to the bound if any.
+def damping_input(model: AbstractPortHamiltonian, x: Float[Array, " n"], gain, u_max=None, active=None):
+    """u = -K y, y = G(x)^T grad H(x) the model's passive output; zero on the inputs not in
+    ``active``, and clipped to the bound if any.
 
-    Clipping keeps u = -k(y) y with k >= 0 componentwise, so y^T u <= 0 still: the model's
-    energy cannot rise.
+    Masking and clipping keep u = -k(y) y with k >= 0 componentwise, so y^T u <= 0 still: the
+    model's energy cannot rise.
     """
     u = -gain * model.output(x)
+    u = u if active is None else active * u
     return u if u_max is None else jnp.clip(u, -u_max, u_max)
 
 
 @eqx.filter_jit
-def damping_step(model, x, gain, u_max):
-    return jax.vmap(lambda xi: damping_input(model, xi, gain, u_max))(x)
+def damping_step(model, x, gain, u_max, active):
+    return jax.vmap(lambda xi: damping_input(model, xi, gain, u_max, active))(x)
 
 
 @eqx.filter_jit
@@ -187,7 +195,7 @@ def mpc_controller(  # noqa: PLR0913 - the model, the objective and the plan's f
 ):
     """A controller for :func:`closed_loop`: MPC through ``model``, warm-started from the last plan."""
     dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
-    step, stage = jax.device_put(np.asarray(dt, dtype)), StageCost.of(objective, dtype)
+    step, stage = jax.device_put(np.asarray(dt, dtype)), StageCost.of(objective, dtype, control_dim)
     plans: list[np.ndarray] = []
 
     def control(x, t):
@@ -203,11 +211,14 @@ def mpc_controller(  # noqa: PLR0913 - the model, the objective and the plan's f
     return control
 
 
-def damping_controller(model, gain: float, u_max: float | None):
+def damping_controller(model, gain: float, objective: Objective, control_dim: int):
+    """A controller for :func:`closed_loop`: damping injection through ``model``'s passive output."""
     dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
+    active = jax.device_put(np.asarray(np.ones(control_dim) if objective.active is None else objective.active, dtype))
 
     def control(x, t):
-        return np.asarray(jax.block_until_ready(damping_step(model, jax.device_put(np.asarray(x, dtype)), gain, u_max)))
+        u = damping_step(model, jax.device_put(np.asarray(x, dtype)), gain, objective.u_max, active)
+        return np.asarray(jax.block_until_ready(u))
 
     return control
 

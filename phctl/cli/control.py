@@ -38,6 +38,12 @@ def control(
         list[str] | None,
         typer.Option("--target", help="COORD=VALUE, repeated: a coordinate's name (arm.theta), index, or * for all."),
     ] = None,
+    drive: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--drive", help="An input the controller may use (motor.voltage, or its index), repeated [default: all]."
+        ),
+    ] = None,
     u_max: Annotated[float | None, typer.Option("--u-max", help="Bound every input: |u_i| <= U, exactly.")] = None,
     input_weight: Annotated[float, typer.Option(help="r, the cost of |u|^2 per sample.")] = 1e-3,
     controller: Annotated[
@@ -79,6 +85,7 @@ def control(
         coupling=coupling,
         oracle=oracle,
         target=target or [],
+        drive=drive or [],
         input_weight=input_weight,
         u_max=u_max,
         controller=workflows.Controller(controller, horizon, iterations, optimiser, gain),

@@ -62,6 +62,25 @@ def parse_target(items: Sequence[str], coordinates: list[str]) -> tuple[np.ndarr
     return target, weights
 
 
+def parse_drive(items: Sequence[str], inputs: list[str]) -> np.ndarray | None:
+    """The 0/1 mask of the inputs named by ``items`` (names or 0-based indices); None for all."""
+    if not items:
+        return None
+    active = np.zeros(len(inputs))
+    for item in items:
+        name = item.strip()
+        if name in inputs:
+            active[inputs.index(name)] = 1.0
+        elif name.isdigit() and int(name) < len(inputs):
+            active[int(name)] = 1.0
+        else:
+            raise UsageError(
+                f"drive {item!r} names no input; the plant's are {', '.join(inputs) or 'none'} (or their indices)",
+                param="drive",
+            )
+    return active
+
+
 def control(
     ref: str | None,
     *,
@@ -70,6 +89,7 @@ def control(
     coupling: CouplingLike = None,
     oracle: bool = False,
     target: Sequence[str] = (),
+    drive: Sequence[str] = (),
     input_weight: float = 1e-3,
     u_max: float | None = None,
     controller: Controller = Controller(),
@@ -88,6 +108,8 @@ def control(
             float64 by RK4 in the loop, the inputs held over each sample.
         oracle: plan through the plant itself (the baseline every figure is judged against).
         target: ``COORD=VALUE`` items (see :func:`parse_target`).
+        drive: the inputs the controller may use, by name (``motor.voltage``) or 0-based index;
+            the others are held at zero. Empty: all of them.
         input_weight: r, the cost of |u|^2 per sample.
         u_max: the bound |u_i| <= u_max, met exactly.
         controller: MPC or damping injection, and their settings.
@@ -101,11 +123,12 @@ def control(
     from ..control import Objective
 
     _check_request(ref, oracle, out, plot, input_weight, u_max)
-    plant, systems, named = true_system(subsystems, coupling, spec)
+    plant, systems, named, inputs = true_system(subsystems, coupling, spec)
     coordinates = list(named) if named is not None else [f"x[{i}]" for i in range(plant.state_dim)]
     goal, weights = parse_target(target, coordinates)
+    active = parse_drive(drive, list(inputs) if inputs is not None else [f"u[{i}]" for i in range(plant.control_dim)])
     x0 = _initial_states(run, plant.state_dim)
-    objective = Objective(goal, weights, float(input_weight), u_max)
+    objective = Objective(goal, weights, float(input_weight), u_max, active)
     st = open_store(store)
     digest = None if oracle else st.resolve(ref or "")
     with models_precision(x64, st, [] if digest is None else [digest], report) as wide:
@@ -203,7 +226,7 @@ def _run(model, plant, objective, controller: Controller, x0, steps: int, dt: fl
             model, objective, dt, controller.horizon, controller.iterations, plant.control_dim, controller.optimiser
         )
     else:
-        policy = damping_controller(model, controller.gain, objective.u_max)
+        policy = damping_controller(model, controller.gain, objective, plant.control_dim)
     return closed_loop(plant, policy, x0, steps, dt)
 
 

@@ -85,7 +85,7 @@ def simulate(
             name (every gain a number), whose coordinate names the file then records.
         excitation: initial states and inputs (see :class:`Excitation`).
     """
-    system, systems, coordinates = true_system(subsystems, coupling, spec, lambda: check_output_path(out))
+    system, systems, coordinates, _ = true_system(subsystems, coupling, spec, lambda: check_output_path(out))
     on = _control_on(excitation.control_on, len(systems))
     e = excitation
     rng = np.random.default_rng(e.seed)
@@ -118,7 +118,8 @@ def simulate(
 
 
 def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, check=lambda: None):
-    """(the system, its subsystems, its coordinate names or None) from specs and C, or a system file.
+    """(the system, its subsystems, its coordinates' and inputs' names or None) from specs and C,
+    or a system file.
 
     ``check`` runs once the description is read and before the system is built (the caller's
     output checks, so that a bad description is reported first)."""
@@ -134,7 +135,7 @@ def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, chec
         check()
         systems = list(wiring.parts)
         system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
-        return system, systems, wiring.coordinates
+        return system, systems, wiring.coordinates, wiring.inputs
     subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
     specs = expand_repeats(subsystems)
     if len(specs) > 1 and coupling is None:
@@ -144,10 +145,10 @@ def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, chec
     check()
     systems = [parse_subsystem(s) for s in specs]
     if len(systems) == 1 and coupling is None:
-        return systems[0], systems, None
+        return systems[0], systems, None, None
     C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
     check_coupling(C, tuple(s.state_dim for s in systems))
-    return Composite(systems, C), systems, None
+    return Composite(systems, C), systems, None, None
 
 
 def _control_on(indices: tuple[int, ...] | None, k: int) -> list[int]:
