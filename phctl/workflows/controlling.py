@@ -138,8 +138,6 @@ def control(
     if not np.all(np.isfinite(loop.states)):
         raise NumericalError("the closed loop reached NaN or inf: the controller destabilised the plant")
     metrics = _metrics(loop, objective, plant, dt, run.tolerance, controller)
-    if controller.kind == "damping":
-        metrics["model_energy_max_rise"] = _model_energy_rise(model, loop.states)
     if out is not None:
         write_trajectories(
             out,
@@ -265,10 +263,3 @@ def _settled_at(inside: np.ndarray, dt: float) -> float | None:
         return None
     last_outside = [np.flatnonzero(~row) for row in inside]
     return float(max((o[-1] + 1 if len(o) else 0) for o in last_outside) * dt)
-
-
-def _model_energy_rise(model, states: np.ndarray) -> float:
-    """The largest rise of the model's H from one sample to the next along the closed loop."""
-    from ..control import energies
-
-    return float(np.max(np.diff(energies(model, states), axis=1)))
