@@ -120,6 +120,15 @@ def test_control_through_a_learned_model_and_damping(cli, small_data, tmp_path):
     damping = json.loads(out)
     assert damping["plant_energy_end"] < damping["plant_energy_start"]
     assert mpc["plant_energy_end"] < mpc["plant_energy_start"]
+    # An ensemble plans through its members' mean vector field.
+    code, _, err = cli("train", "--data", small_data["dir"] / "s2.h5", "--steps", "60", "--seeds", "0-1",
+                       "--name", "ens2", "--store", tmp_path / "own", "-q")  # fmt: skip
+    assert code == 0, err
+    own = ("control", "ens2", "-s", S2, "--store", tmp_path / "own", "--x0", "0.5,0.5", "--steps", "30", "--json")
+    for extra in (("--horizon", "5"), ("--controller", "damping")):
+        code, out, err = cli(*own, "--target", "*=0", *extra)
+        assert code == 0, err
+        assert np.isfinite(json.loads(out)["cost"])
 
 
 @pytest.mark.parametrize(

@@ -45,7 +45,7 @@ def _section(path: str) -> str:
 def test_the_command_list_is_complete():
     names = {p for p, _ in COMMANDS}
     assert {"phctl train", "phctl store import", "phctl store unname", "phctl store export"} <= names
-    assert len(names) == 20
+    assert len(names) == 21
 
 
 @pytest.mark.parametrize(("path", "command"), COMMANDS, ids=[p for p, _ in COMMANDS])
