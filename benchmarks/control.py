@@ -5,11 +5,12 @@ through the true plant (``--oracle``).
     their own data (``--structure-of``), the shaft known, the shaft-to-arm gain fitted from 4
     transitions. MPC through the motor voltage (|u| <= 10 V) drives the arm from rest to
     theta = 1 rad and holds it. Closed-loop cost against the oracle's, the final |theta - 1|,
-    and the compute per control step against the 10 ms sample period.
+    and the compute per control step against the 50 ms sample period.
 (b) The paper's ten-part chain (nine of subsystem 1, then subsystem 2, learned from
     sample_data/, composed with the known C), driven at the last mass: bring every mass to rest
-    from 10 random states. The time until the true plant's energy falls below 1% of its start,
-    with no control, damping injection u = -K y through the learned composite, and MPC through it.
+    from 4 random states, sampled every 50 ms. The time until the true plant's energy falls
+    below 1% of its start, with no control, damping injection u = -K y through the learned
+    composite (K = 0.5, 1, 2), and MPC through it (horizon 2 s), and the MPC oracle.
 (c) (a) again with both parts trained on data with noise std 0.01, with ``--horizon 16``, and the
     gain fitted from 4 windows of 64 steps.
 
@@ -35,7 +36,9 @@ S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
 MOTOR = "dc-motor:L=0.5,R=1,K=0.8,J=0.1,b=0.05"
 ARM = "pendulum:m=0.3,l=0.5,b=0.02"
 ARM_TASK = ("--target", "arm.theta=1", "--target", "arm.p=0", "--target", "motor.p=0", "--drive", "motor.voltage",
-            "--u-max", "10", "--x0", "0,0,0,0,0", "--steps", "500", "--horizon", "100")  # fmt: skip
+            "--u-max", "10", "--x0", "0,0,0,0,0", "--dt", "0.05", "--steps", "100", "--horizon", "20")  # fmt: skip
+CHAIN_RUN = 2400  # samples of 0.05 s (120 s) without control and with damping injection
+MPC_RUN = 600  # MPC's run (30 s): it is slower per sample, and brings the chain to rest sooner
 
 
 def phctl(*args, env) -> str:
@@ -106,21 +109,23 @@ def chain(work: Path, env, steps: int) -> dict:
     sd = ROOT / "sample_data"
     phctl("train", "--data", sd / "smd1_train.h5", "--steps", steps, "--name", "sub1", "-q", env=env)
     phctl("train", "--data", sd / "smd2_train.h5", "--steps", steps, "--name", "sub2", "-q", env=env)
+    # (the chain's damping is cubic: without control its energy decays slowly at small amplitude)
     phctl("chain-coupling", "10", work / "C10.npy", env=env)
     phctl("compose", *(["sub1"] * 9), "sub2", "--coupling", work / "C10.npy", "--name", "chain10", env=env)
     specs = [a for s in [S1] * 9 + [S2] for a in ("-s", s)]
     plant_args = (*specs, "--coupling", work / "C10.npy")
-    task = ("--target", "*=0", "--drive", "9", "--trajectories", "10", "--seed", "1", "--steps", "1500", "--json")
+    task = ("--target", "*=0", "--drive", "9", "--trajectories", "4", "--seed", "1", "--dt", "0.05", "--json")
     with jax.enable_x64(True):
         plant = Composite([parse_subsystem(s) for s in [S1] * 9 + [S2]], chain_coupling(10))
     out: dict = {"case": "chain10 to rest"}
+    damped = ("--controller", "damping", "--steps", CHAIN_RUN)
     runs = {
-        "none": ("chain10", "--controller", "damping", "--gain", "0"),
-        "damping_K1": ("chain10", "--controller", "damping", "--gain", "1"),
-        "damping_K5": ("chain10", "--controller", "damping", "--gain", "5"),
-        "damping_K20": ("chain10", "--controller", "damping", "--gain", "20"),
-        "mpc": ("chain10", "--horizon", "50"),
-        "mpc_oracle": ("--oracle", "--horizon", "50"),
+        "none": ("chain10", *damped, "--gain", "0"),
+        "damping_K0.5": ("chain10", *damped, "--gain", "0.5"),
+        "damping_K1": ("chain10", *damped, "--gain", "1"),
+        "damping_K2": ("chain10", *damped, "--gain", "2"),
+        "mpc": ("chain10", "--horizon", "40", "--steps", MPC_RUN),
+        "mpc_oracle": ("--oracle", "--horizon", "40", "--steps", MPC_RUN),
     }
     for label, args in runs.items():
         path = work / f"chain_{label}.h5"
@@ -132,7 +137,7 @@ def chain(work: Path, env, steps: int) -> dict:
         out[f"{label}_step_seconds"] = metrics["step_seconds"]
         out[f"{label}_wall_s"] = time.perf_counter() - start
         print(f"  {label}: {out[f'{label}_time_to_1pct']:.2f} s to 1% energy", file=sys.stderr, flush=True)
-    best = min(("damping_K1", "damping_K5", "damping_K20"), key=lambda k: out[f"{k}_time_to_1pct"])
+    best = min(("damping_K0.5", "damping_K1", "damping_K2"), key=lambda k: out[f"{k}_time_to_1pct"])
     out["best_damping"] = best
     out["damping_speedup"] = out["none_time_to_1pct"] / out[f"{best}_time_to_1pct"]
     out["mpc_over_damping"] = out["mpc_time_to_1pct"] / out[f"{best}_time_to_1pct"]
