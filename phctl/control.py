@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -117,7 +118,8 @@ def mpc_step(model, x, v, dt, stage: StageCost, iterations: int, optimiser: str 
         # Strongly typed: optax's L-BFGS state starts with weakly typed scalars.
         state = jax.tree_util.tree_map(lambda a: jax.lax.convert_element_type(a, a.dtype), transform.init(v0))
         (p, _), _ = jax.lax.scan(step, (v0, state), None, length=iterations)
-        return stage.bounded(p[0]), p, loss(p)
+        plan = cast(jax.Array, p)
+        return stage.bounded(plan[0]), plan, loss(plan)
 
     return jax.vmap(one)(x, v)
 

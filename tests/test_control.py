@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers.h5 import text
 from helpers.models import make_model
 
 from phctl.control import (
@@ -95,11 +96,12 @@ def test_control_cli_writes_the_closed_loop_as_simulate_writes_data(cli, tmp_pat
     from phctl.io.hdf5 import read_trajectories
 
     traj = read_trajectories(out)
+    assert traj.controls is not None
     assert traj.states.shape == (1, 81, 2)
     assert traj.controls.shape == (1, 80, 1)
     assert traj.dt == 0.05
     with h5py.File(out) as f:
-        assert json.loads(f.attrs["system"])["kind"] == "spring-mass-damper"
+        assert json.loads(text(f, "system"))["kind"] == "spring-mass-damper"
     # The closed loop replays: the written inputs through the plant give the written states.
     from phctl.simulation import simulate_system
 

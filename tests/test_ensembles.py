@@ -10,6 +10,7 @@ import h5py
 import jax
 import numpy as np
 import pytest
+from helpers.h5 import array
 from helpers.models import array_leaves, make_model
 from helpers.reference_systems import PAIR_COUPLING, Part, dataset, pair_field, write_h5
 
@@ -85,7 +86,7 @@ def test_the_estimate_scales_with_the_disagreement_and_vanishes_without_it():
     assert once["one_step_error"] < once["rollout_error"]
 
 
-def _draws(rng, members: int, spread: float, error: float, shape=(50, 41, 3)):
+def _draws(rng, members: int, spread: np.ndarray, error: np.ndarray, shape=(50, 41, 3)):
     """Members scattered by ``spread`` around a centre that misses the truth by ``error``, per coordinate."""
     truth = rng.normal(size=shape)
     centre = truth + rng.normal(size=shape) * error
@@ -214,13 +215,13 @@ def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_par
     assert 0 <= metrics["coverage_90_uncalibrated"] <= metrics["coverage_90"] <= 1  # calibration widens the band
     assert metrics["spread"] > 0
     with h5py.File(out_file) as f:
-        members, mean, std = f["member_states"][()], f["states"][()], f["states_std"][()]
-        lower, upper = f["band_lower"][()], f["band_upper"][()]
+        members, mean, std = array(f, "member_states"), array(f, "states"), array(f, "states_std")
+        lower, upper = array(f, "band_lower"), array(f, "band_upper")
     np.testing.assert_allclose(mean, members.mean(0), rtol=1e-12)
     np.testing.assert_allclose(std, members.std(0), rtol=1e-12)
     assert np.all(lower <= upper)
     with h5py.File(scipy_parts["comp"]) as f:
-        truth = f["states"][()]
+        truth = array(f, "states")
     inside = (truth >= lower - 1e-12) & (truth <= upper + 1e-12)
     assert inside[:, 1:].mean() == pytest.approx(metrics["coverage_90"], abs=1e-9)
     code, out, _ = cli("rollout", "ab", "--data", scipy_parts["comp"], "--json", "--store", store)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import io
 import json
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -141,8 +142,9 @@ def read_header(store: Store, digest: str) -> dict:
     return decode(store.get(digest), digest)[0]
 
 
-def load_model(store: Store, digest: str, _cache: dict | None = None):
-    """Rebuild the model an object holds (a PHNN, or a composite of PHNNs), in its recorded dtype.
+def load_model(store: Store, digest: str, _cache: dict | None = None) -> Any:
+    """Rebuild the model an object holds (a PHNN, a known part, a composite, or an ensemble as
+    :class:`phctl.ensemble.Ensemble`), in its recorded dtype.
 
     A float64 object needs JAX in float64 (``with jax.enable_x64(True):``, as the
     commands arrange); with x64 off, JAX holds float32 only and its leaves are rounded

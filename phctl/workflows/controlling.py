@@ -151,8 +151,9 @@ def control(
         from ..io.plot import plot_closed_loop
 
         plot_closed_loop(plot, loop.states[0], loop.inputs[0], dt, goal, weights, coordinates)
+    who = "the plant itself (oracle)" if digest is None else f"model {digest[:12]}"
     report.note(
-        f"{controller.kind} through {'the plant itself (oracle)' if oracle else f'model {digest[:12]}'}: "
+        f"{controller.kind} through {who}: "
         f"cost {metrics['cost']:.4g}, final error {metrics['final_error']:.3g}, "
         f"{metrics['step_seconds'] * 1e3:.2f} ms per step"
     )
