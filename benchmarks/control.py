@@ -10,7 +10,8 @@ through the true plant (``--oracle``).
     sample_data/, composed with the known C), driven at the last mass: bring every mass to rest
     from 4 random states, sampled every 50 ms. The time until the true plant's energy falls
     below 1% of its start, with no control, damping injection u = -K y through the learned
-    composite (K = 0.5, 1, 2), and MPC through it (horizon 2 s), and the MPC oracle.
+    composite (K = 0.5, 1, 2) and through the plant (K = 1), and MPC through the composite and
+    through the plant (horizon 3 s); and the closed-loop cost over the first 30 s.
 (c) (a) again with both parts trained on data with noise std 0.01, with ``--horizon 16``, and the
     gain fitted from 4 windows of 64 steps.
 
@@ -87,18 +88,20 @@ def motor_arm(work: Path, env, steps: int, noise: float) -> dict:
     return row
 
 
-def time_to_one_percent(path: Path, plant) -> float:
-    """Median over trajectories of the first time the plant's energy is below 1% of its start."""
+def closed_loop_figures(path: Path, plant) -> tuple[float, float]:
+    """(median over trajectories of the first time the plant's energy is below 1% of its start,
+    the mean closed-loop cost over the first MPC_RUN samples, Q = I and r = 1e-3 as the task's)."""
     import h5py
 
     from phctl.control import energies
 
     with h5py.File(path) as f:
-        states, dt = f["states"][()], float(f.attrs["dt"])
+        states, inputs, dt = f["states"][()], f["controls"][()], float(f.attrs["dt"])
     h = energies(plant, states)
     below = h < 0.01 * h[:, :1]
     first = [np.argmax(row) * dt if row.any() else np.inf for row in below]
-    return float(np.median(first))
+    cost = np.sum(states[:, 1 : MPC_RUN + 1] ** 2) + 1e-3 * np.sum(inputs[:, :MPC_RUN] ** 2)
+    return float(np.median(first)), float(cost / len(states))
 
 
 def chain(work: Path, env, steps: int) -> dict:
@@ -124,16 +127,16 @@ def chain(work: Path, env, steps: int) -> dict:
         "damping_K0.5": ("chain10", *damped, "--gain", "0.5"),
         "damping_K1": ("chain10", *damped, "--gain", "1"),
         "damping_K2": ("chain10", *damped, "--gain", "2"),
-        "mpc": ("chain10", "--horizon", "40", "--steps", MPC_RUN),
-        "mpc_oracle": ("--oracle", "--horizon", "40", "--steps", MPC_RUN),
+        "damping_oracle_K1": ("--oracle", *damped, "--gain", "1"),
+        "mpc": ("chain10", "--horizon", "60", "--steps", MPC_RUN),
+        "mpc_oracle": ("--oracle", "--horizon", "60", "--steps", MPC_RUN),
     }
     for label, args in runs.items():
         path = work / f"chain_{label}.h5"
         start = time.perf_counter()
         metrics = json.loads(phctl("control", *args, *plant_args, *task, "--out", path, env=env))
         with jax.enable_x64(True):
-            out[f"{label}_time_to_1pct"] = time_to_one_percent(path, plant)
-        out[f"{label}_cost"] = metrics["cost"]
+            out[f"{label}_time_to_1pct"], out[f"{label}_cost_first_30s"] = closed_loop_figures(path, plant)
         out[f"{label}_step_seconds"] = metrics["step_seconds"]
         out[f"{label}_wall_s"] = time.perf_counter() - start
         print(f"  {label}: {out[f'{label}_time_to_1pct']:.2f} s to 1% energy", file=sys.stderr, flush=True)
@@ -141,6 +144,7 @@ def chain(work: Path, env, steps: int) -> dict:
     out["best_damping"] = best
     out["damping_speedup"] = out["none_time_to_1pct"] / out[f"{best}_time_to_1pct"]
     out["mpc_over_damping"] = out["mpc_time_to_1pct"] / out[f"{best}_time_to_1pct"]
+    out["mpc_cost_over_damping"] = out["mpc_cost_first_30s"] / out[f"{best}_cost_first_30s"]
     return out
 
 
@@ -148,18 +152,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--cases", default="a,b,c", help="Which of (a), (b), (c) to run.")
     args = ap.parse_args()
+    cases = set(args.cases.split(","))
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         env = {**os.environ, "PHCTL_STORE": str(work / "store")}
-        print("(a) motor, shaft and arm", file=sys.stderr, flush=True)
-        a = motor_arm(work, env, args.steps, 0.0)
-        print("(b) the ten-part chain", file=sys.stderr, flush=True)
-        b = chain(work, env, args.steps)
-        print("(c) motor, shaft and arm from noisy data", file=sys.stderr, flush=True)
-        c = motor_arm(work, env, args.steps, 0.01)
-    result = {"a": a, "b": b, "c": c, "seconds": time.perf_counter() - start}
+        result: dict = {}
+        if "a" in cases:
+            print("(a) motor, shaft and arm", file=sys.stderr, flush=True)
+            result["a"] = motor_arm(work, env, args.steps, 0.0)
+        if "b" in cases:
+            print("(b) the ten-part chain", file=sys.stderr, flush=True)
+            result["b"] = chain(work, env, args.steps)
+        if "c" in cases:
+            print("(c) motor, shaft and arm from noisy data", file=sys.stderr, flush=True)
+            result["c"] = motor_arm(work, env, args.steps, 0.01)
+    result["seconds"] = time.perf_counter() - start
     print(json.dumps(result, indent=1))
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=1) + "\n")
