@@ -105,7 +105,14 @@ def test_command_modules_do_no_work_themselves():
             if isinstance(node, ast.ImportFrom) and node.level == 0:
                 assert node.module in ("__future__", "pathlib", "typing", "collections.abc"), (path.name, node.module)
             if isinstance(node, ast.ImportFrom) and node.level == 2:  # from ..x import
-                allowed = ("errors", "report", "models._config", "training._options", None)
+                allowed = (
+                    "errors",
+                    "report",
+                    "models._config",
+                    "training._options",
+                    "workflows._control_options",
+                    None,
+                )
                 assert node.module in allowed, (path.name, node.module)
             if isinstance(node, ast.Import):
                 allowed = ("typer", "contextlib", "dataclasses", "enum", "os", "sys")
