@@ -37,7 +37,8 @@ S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
 MOTOR = "dc-motor:L=0.5,R=1,K=0.8,J=0.1,b=0.05"
 ARM = "pendulum:m=0.3,l=0.5,b=0.02"
 ARM_TASK = ("--target", "arm.theta=1", "--target", "arm.p=0", "--target", "motor.p=0", "--drive", "motor.voltage",
-            "--u-max", "10", "--x0", "0,0,0,0,0", "--dt", "0.05", "--steps", "100", "--horizon", "20")  # fmt: skip
+            "--u-max", "10", "--x0", "0,0,0,0,0", "--dt", "0.05", "--steps", "100", "--horizon", "20",
+            "--iterations", "10")  # fmt: skip
 CHAIN_RUN = 2400  # samples of 0.05 s (120 s) without control and with damping injection
 MPC_RUN = 600  # MPC's run (30 s): it is slower per sample, and brings the chain to rest sooner
 
