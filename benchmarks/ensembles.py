@@ -17,7 +17,7 @@ and rollout errors against the measured ones. Then the whole-process time of
 ``phctl rollout`` of the 10-member chain against one of its members (compilation cache off,
 median of 3, in one run).
 
-    python benchmarks/ensembles.py [--steps 20000] [--members 10] [--json OUT.json]
+    python benchmarks/ensembles.py [--steps 20000] [--members 10] [--bootstrap] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -112,6 +112,7 @@ def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
     ap.add_argument("--members", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--bootstrap", action="store_true", help="Train the members with --bootstrap (bagging).")
     args = ap.parse_args()
     seeds = f"0-{args.members - 1}"
     rows = []
@@ -120,7 +121,7 @@ def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
         work = Path(tmp)
         env = {**os.environ, "PHCTL_STORE": str(work / "store"), "PHCTL_COMPILATION_CACHE": "off"}
         sd = ROOT / "sample_data"
-        train = ("--steps", args.steps, "--seeds", seeds, "-q")
+        train = ("--steps", args.steps, "--seeds", seeds, "-q", *(("--bootstrap",) if args.bootstrap else ()))
 
         print("paper's parts", file=sys.stderr, flush=True)
         phctl("train", "--data", sd / "smd1_train.h5", "--test", sd / "smd1_test.h5", "--name", "sub1", *train, env=env)
@@ -174,7 +175,7 @@ def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
             "ensemble_s": statistics.median(ten),
             "ratio": statistics.median(ten) / statistics.median(one),
         }
-    result = {"steps": args.steps, "members": args.members, "rows": rows, "timing": timing,
+    result = {"steps": args.steps, "members": args.members, "bootstrap": args.bootstrap, "rows": rows, "timing": timing,
               "seconds": time.perf_counter() - start}  # fmt: skip
     print(json.dumps(result, indent=1))
     if args.json is not None:

@@ -334,3 +334,26 @@ def test_a_composite_takes_its_parts_factors_and_their_geometric_mean_where_a_pa
     assert calibration is not None
     assert calibration["scales"] == pytest.approx([2.0, 8.0, 4.0, 2.0, 8.0])  # sqrt(2 * 8) for the known part
     assert parts_calibration(st, ["cal", "raw"], [2, 2]) == (None, ["raw"])
+
+
+def test_bootstrap_draws_each_seed_its_own_resample_reproducibly():
+    import dataclasses
+
+    from helpers.training import TRANSITIONS_CONFIG, TRANSITIONS_OPTIONS, transitions
+
+    from phctl.training import fit, fit_ensemble, init_model
+
+    data = transitions()
+    plain = TRANSITIONS_OPTIONS
+    bagged = dataclasses.replace(plain, bootstrap=True)
+    assert "bootstrap" not in plain.to_json()  # left out at its default: models keep their hashes
+    assert bagged.to_json()["bootstrap"] is True
+    model = init_model(TRANSITIONS_CONFIG, 0)
+    a = fit(model, data, 0.01, bagged).model
+    b = fit(model, data, 0.01, bagged).model
+    c = fit(model, data, 0.01, plain).model
+    assert all(np.array_equal(x, y) for x, y in zip(array_leaves(a), array_leaves(b)))
+    assert not all(np.array_equal(x, y) for x, y in zip(array_leaves(a), array_leaves(c)))
+    # In an ensemble each member draws from its own seed's resample, as it would alone.
+    members = fit_ensemble([init_model(TRANSITIONS_CONFIG, s) for s in (0, 1)], data, 0.01, bagged, [0, 1])
+    assert all(np.array_equal(x, y) for x, y in zip(array_leaves(members[0].model), array_leaves(a)))

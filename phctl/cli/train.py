@@ -70,6 +70,14 @@ def train(
             "lowest validation error (needs --val-fraction; one model at a time).",
         ),
     ] = 0,
+    bootstrap: Annotated[
+        bool,
+        typer.Option(
+            "--bootstrap",
+            help="Draw minibatches from a resample of the data (with replacement), one per seed: bagging, "
+            "for more diverse --seeds members.",
+        ),
+    ] = TRAINING["bootstrap"],
     units: Annotated[
         UnitsMode,
         typer.Option(
@@ -221,6 +229,7 @@ def train(
         keep=keep,
         patience=patience,
         refine=refine,
+        bootstrap=bootstrap,
     )
     execution = workflows.Execution(
         seeds=parse_seeds(seeds) if seeds is not None else None,

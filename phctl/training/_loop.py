@@ -63,9 +63,31 @@ def _batch_key(seed):
     return jax.random.split(jax.random.PRNGKey(seed))[1]
 
 
-def _block(params, static, opt_state, seed, first_step, data, dt, *, optimiser_spec, steps, batch_size, mesh=None):  # noqa: PLR0913 - a compiled program: traced arrays, then its static settings
+def _bootstrap_key(seed):
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x626F6F74)
+
+
+def _block(  # noqa: PLR0913 - a compiled program: traced arrays, then its static settings
+    params,
+    static,
+    opt_state,
+    seed,
+    first_step,
+    data,
+    dt,
+    *,
+    optimiser_spec,
+    steps,
+    batch_size,
+    mesh=None,
+    bootstrap=False,
+):
     """``steps`` Adam steps from ``first_step``; the minibatch of step s is drawn with
     ``fold_in(key, s)``, ``key`` the second half of ``PRNGKey(seed)``.
+
+    With ``bootstrap`` the minibatches are drawn from a resample of the data (as many
+    transitions or windows, drawn with replacement by a key of the seed's own), the same in
+    every block: bagging, so that ensemble members see different data.
 
     With a ``mesh`` each device takes an equal slice of every minibatch (``shard_map``)
     and the loss and gradients are those of the whole minibatch's mean.
@@ -76,6 +98,7 @@ def _block(params, static, opt_state, seed, first_step, data, dt, *, optimiser_s
     key = _batch_key(seed)
     windowed = isinstance(data, Windows)
     count = data.count if windowed else data[0].shape[0]
+    resample = jax.random.randint(_bootstrap_key(seed), (count,), 0, count) if bootstrap else None
 
     def loss(model, batch):
         if windowed:
@@ -104,6 +127,7 @@ def _block(params, static, opt_state, seed, first_step, data, dt, *, optimiser_s
     def step(carry, s):
         params, opt_state = carry
         idx = jax.random.randint(jax.random.fold_in(key, s), (batch_size,), 0, count)
+        idx = idx if resample is None else resample[idx]
         batch = data.draw(idx) if windowed else tuple(a[idx] for a in data)
         value, grads = sharded(params, batch)
         updates, opt_state = optimiser.update(grads, opt_state, params)
@@ -118,7 +142,20 @@ _run_block = eqx.filter_jit(_block)
 
 @eqx.filter_jit
 def _run_members(  # noqa: PLR0913 - a compiled program: traced arrays, then its static settings
-    params, static, opt_state, seeds, first_step, data, dt, *, optimiser_spec, steps, batch_size, vectorize, mesh
+    params,
+    static,
+    opt_state,
+    seeds,
+    first_step,
+    data,
+    dt,
+    *,
+    optimiser_spec,
+    steps,
+    batch_size,
+    vectorize,
+    mesh,
+    bootstrap=False,
 ):
     """One block for every ensemble member (leading axis of params, opt_state, seeds).
 
@@ -142,6 +179,7 @@ def _run_members(  # noqa: PLR0913 - a compiled program: traced arrays, then its
                 optimiser_spec=optimiser_spec,
                 steps=steps,
                 batch_size=batch_size,
+                bootstrap=bootstrap,
             )
 
         if vectorize:
@@ -223,6 +261,7 @@ def fit(
             steps=n,
             batch_size=options.batch_size,
             mesh=mesh,
+            bootstrap=options.bootstrap,
         )
         return params, opt_state, np.asarray(gathered(mesh, losses))[None]  # on the host: no program
 
@@ -324,6 +363,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
             batch_size=options.batch_size,
             vectorize=vectorize,
             mesh=mesh,
+            bootstrap=options.bootstrap,
         )
         return params, opt_state, np.asarray(gathered(mesh, losses))[:count]  # on the host: no program
 

@@ -31,6 +31,7 @@ class TrainOptions:
     keep: Keep = "last"  # with validation: "best" keeps the model of the lowest validation error
     patience: int = 0  # with validation: stop after this many validations without improvement (0: never)
     refine: int = 0  # with validation: at most this many full-batch L-BFGS iterations after Adam (see refine)
+    bootstrap: bool = False  # draw minibatches from a resample of the data, one per seed (bagging)
 
     def __post_init__(self):
         if isinstance(self.horizon, int):  # type: ignore[unreachable]  # horizon=8: windows of 8 steps throughout
@@ -63,7 +64,13 @@ class TrainOptions:
         fields["horizon"] = list(self.horizon)
         # Options added after the first format are left out at their defaults, so that a
         # model trained as before keeps its provenance, and so its hash.
-        for name, default in (("horizon", [1, 1]), ("keep", "last"), ("patience", 0), ("refine", 0)):
+        for name, default in (
+            ("horizon", [1, 1]),
+            ("keep", "last"),
+            ("patience", 0),
+            ("refine", 0),
+            ("bootstrap", False),
+        ):
             if fields[name] == default:
                 del fields[name]
         return fields
