@@ -5,6 +5,12 @@
 from . import workflows as workflows
 from ._version import __version__ as __version__
 from .bound import composite_error_bound as composite_error_bound
+
+# Control: MPC through a model's RK4 rollout, damping injection, the closed loop against a plant
+from .control import Objective as Objective
+from .control import closed_loop as closed_loop
+from .control import damping_input as damping_input
+from .control import mpc_step as mpc_step
 from .coupling import estimate_coupling as estimate_coupling
 from .coupling import fit_gains as fit_gains
 from .coupling import fit_state_coupling as fit_state_coupling
