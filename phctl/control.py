@@ -31,6 +31,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
+from .ensemble import Ensemble
 from .integrate import rk4_rollout, rk4_step
 from .systems.base import AbstractPortHamiltonian
 
@@ -129,7 +130,7 @@ def shift(plans: np.ndarray) -> np.ndarray:
     return np.concatenate([plans[:, 1:], plans[:, -1:]], axis=1)
 
 
-def damping_input(model: AbstractPortHamiltonian, x: Float[Array, " n"], gain, u_max=None, active=None):
+def damping_input(model: AbstractPortHamiltonian | Ensemble, x: Float[Array, " n"], gain, u_max=None, active=None):
     """u = -K y, y = G(x)^T grad H(x) the model's passive output; zero on the inputs not in
     ``active``, and clipped to the bound if any.
 
@@ -225,7 +226,7 @@ def damping_controller(model, gain: float, objective: Objective, control_dim: in
     return control
 
 
-def energies(model: AbstractPortHamiltonian, states: np.ndarray) -> np.ndarray:
+def energies(model: AbstractPortHamiltonian | Ensemble, states: np.ndarray) -> np.ndarray:
     """H of ``model`` at every state [..., n] (float64 host array)."""
     flat = np.asarray(states).reshape(-1, states.shape[-1])
     return np.asarray(

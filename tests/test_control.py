@@ -144,6 +144,8 @@ def test_control_through_a_learned_model_and_damping(cli, small_data, tmp_path):
         (("--oracle", "-s", PLANT, "--target", "0=1", "--u-max", "-1"), 2, "--u-max"),
         (("--oracle", "-s", PLANT, "--target", "0=1", "--drive", "motor.voltage"), 2, "names no input"),
         (("--oracle", "-s", PLANT, "--target", "0=1", "--horizon", "0"), 2, "--horizon"),
+        (("--oracle", "-s", PLANT, "--target", "0=1", "--controller", "damping", "--gain", "-1"), 2, "--gain"),
+        (("--oracle", "-s", PLANT, "--target", "0=1", "--u-max", "0"), 2, "--u-max"),
         (("m1", "-s", PLANT, "-s", PLANT, "--coupling", "C.npy", "--target", "0=1"), 3, "dimension"),
     ],
 )
