@@ -113,7 +113,7 @@ def test_control_through_a_learned_model_and_damping(cli, small_data, tmp_path):
     from helpers import S2
 
     store = small_data["store"]
-    common = ("control", "m2", "-s", S2, "--store", store, "--x0", "0.5,0.5", "--steps", "60", "--json")
+    common = ("control", "m2", "-s", S2, "--store", store, "--x0", "0.5,0.5", "--steps", "40", "--json")
     code, out, err = cli(*common, "--target", "*=0", "--horizon", "10")
     assert code == 0, err
     mpc = json.loads(out)
@@ -123,7 +123,7 @@ def test_control_through_a_learned_model_and_damping(cli, small_data, tmp_path):
     assert damping["plant_energy_end"] < damping["plant_energy_start"]
     assert mpc["plant_energy_end"] < mpc["plant_energy_start"]
     # An ensemble plans through its members' mean vector field.
-    code, _, err = cli("train", "--data", small_data["dir"] / "s2.h5", "--steps", "60", "--seeds", "0-1",
+    code, _, err = cli("train", "--data", small_data["dir"] / "s2.h5", "--steps", "30", "--seeds", "0-1",
                        "--name", "ens2", "--store", tmp_path / "own", "-q")  # fmt: skip
     assert code == 0, err
     own = ("control", "ens2", "-s", S2, "--store", tmp_path / "own", "--x0", "0.5,0.5", "--steps", "30", "--json")

@@ -149,27 +149,46 @@ def _objects(store) -> list[str]:
     return sorted(p.name for p in (store / "objects").rglob("*") if p.is_file())
 
 
-def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_parts, tmp_path):
-    store = tmp_path / "store"
-    common = ("--steps", "400", "--batch-size", "32", "--store", store, "-q")
-    code, out, err = cli(
-        "train",
-        "--data",
-        scipy_parts["train0"],
-        "--test",
-        scipy_parts["test0"],
-        "--seeds",
-        "0-2",
-        "--name",
-        "a",
-        *common,
-    )
-    assert code == 0, err
+@pytest.fixture(scope="module")
+def trained(scipy_parts, tmp_path_factory):
+    """A store of part ensembles, trained once for this module: a (3 members, calibrated on its held-out
+    data), b (3, uncalibrated), two (2 members of part 1) and single (one model of part 1); and what
+    training a printed."""
+    import contextlib
+    import io
+
+    from phctl.cli import main
+
+    store = tmp_path_factory.mktemp("trained") / "store"
+    common = ["--steps", "150", "--batch-size", "32", "--store", str(store), "-q"]
+    runs = {
+        "a": ["--data", scipy_parts["train0"], "--test", scipy_parts["test0"], "--seeds", "0-2"],
+        "b": ["--data", scipy_parts["train1"], "--seeds", "0-2"],
+        "two": ["--data", scipy_parts["train1"], "--seeds", "0-1"],
+        "single": ["--data", scipy_parts["train1"]],
+    }
+    printed = {}
+    for name, args in runs.items():
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["train", *map(str, args), "--name", name, *common])
+        assert code == 0, err.getvalue()
+        printed[name] = (out.getvalue(), err.getvalue())
+    return {"store": store, "printed": printed}
+
+
+def _copy(trained, tmp_path):
+    import shutil
+
+    return shutil.copytree(trained["store"], tmp_path / "store")
+
+
+def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_parts, trained, tmp_path):
+    store = _copy(trained, tmp_path)
+    out, err = trained["printed"]["a"]
     lines = out.split()
     assert len(lines) == 4  # three members, then the ensemble
     assert "calibrated the 90% band" in err
-    code, out, err = cli("train", "--data", scipy_parts["train1"], "--seeds", "0-2", "--name", "b", *common)
-    assert code == 0, err
     code, out, _ = cli("store", "ls", "--json", "--store", store)
     rows = {tuple(r["names"]): r for r in map(json.loads, out.splitlines())}
     assert rows[("a",)]["kind"] == "ensemble"
@@ -244,10 +263,10 @@ def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_par
         assert member["submodels"] == alone["submodels"]
 
     # estimate: from the parts alone, reproducible, and of the order of the measured errors
-    code, out, err = cli("estimate", "ab", "--steps", "100", "--json", "--store", store)
+    code, out, err = cli("estimate", "ab", "--steps", "50", "--states", "64", "--json", "--store", store)
     assert code == 0, err
     estimate = json.loads(out)
-    assert cli("estimate", "ab", "--steps", "100", "--json", "--store", store)[1] == out
+    assert cli("estimate", "ab", "--steps", "50", "--states", "64", "--json", "--store", store)[1] == out
     assert estimate["model"] == ensemble
     assert 0 < estimate["one_step_error"] < estimate["rollout_error"]
     assert 0.1 < estimate["one_step_error"] / metrics["one_step_error"] < 10
@@ -276,20 +295,16 @@ def test_ensembles_train_compose_roll_out_and_move_between_stores(cli, scipy_par
     assert len(_objects(store)) < len(kept)  # the uncalibrated raw ensemble and its composites went
 
 
-def test_ensemble_refusals_write_nothing(cli, scipy_parts, tmp_path):
-    store = tmp_path / "store"
-    common = ("--steps", "50", "--store", store, "-q")
-    assert cli("train", "--data", scipy_parts["train0"], "--seeds", "0-2", "--name", "three", *common)[0] == 0
-    assert cli("train", "--data", scipy_parts["train1"], "--seeds", "0-1", "--name", "two", *common)[0] == 0
-    assert cli("train", "--data", scipy_parts["train1"], "--name", "single", *common)[0] == 0
+def test_ensemble_refusals_write_nothing(cli, scipy_parts, trained, tmp_path):
+    store = _copy(trained, tmp_path)
     before = _objects(store)
     refs = set((store / "refs").iterdir())
     cases = [
-        (("compose", "three", "two", "--coupling", scipy_parts["C"], "--name", "x"), 3, "different sizes"),
+        (("compose", "a", "two", "--coupling", scipy_parts["C"], "--name", "x"), 3, "different sizes"),
         (("calibrate", "single", "--data", scipy_parts["test1"]), 3, "not an ensemble"),
-        (("calibrate", "three", "--data", scipy_parts["comp"]), 3, "dimension"),
+        (("calibrate", "a", "--data", scipy_parts["comp"]), 3, "dimension"),
         (("rollout", "single", "--data", scipy_parts["test1"], "--members"), 2, "--members needs an ensemble"),
-        (("rollout", "three", "--data", scipy_parts["test0"], "--devices", "2"), 2, "--devices"),
+        (("rollout", "a", "--data", scipy_parts["test0"], "--devices", "2"), 2, "--devices"),
     ]
     for args, exit_code, message in cases:
         code, out, err = cli(*args, "--store", store)
@@ -299,9 +314,7 @@ def test_ensemble_refusals_write_nothing(cli, scipy_parts, tmp_path):
     assert _objects(store) == before
     assert set((store / "refs").iterdir()) == refs
     # A single model beside an ensemble is shared by every member (the documented rule).
-    code, out, err = cli(
-        "compose", "three", "single", "--coupling", scipy_parts["C"], "--name", "shared", "--store", store
-    )
+    code, out, err = cli("compose", "a", "single", "--coupling", scipy_parts["C"], "--name", "shared", "--store", store)
     assert code == 0, err
     header = json.loads(cli("store", "show", "shared", "--store", store)[1])
     single = json.loads(cli("store", "show", "single", "--store", store)[1])["hash"]
@@ -309,11 +322,11 @@ def test_ensemble_refusals_write_nothing(cli, scipy_parts, tmp_path):
         json.loads(cli("store", "show", m, "--store", store)[1])["submodels"][1] == single for m in header["members"]
     )
     # A member gone from the store: the ensemble is damaged (exit 5), said in one line.
-    member = json.loads(cli("store", "show", "three-1", "--store", store)[1])["hash"]
+    member = json.loads(cli("store", "show", "a-1", "--store", store)[1])["hash"]
     path = store / "objects" / member[:2] / member[2:]
     path.chmod(0o644)
     path.unlink()
-    code, _, err = cli("rollout", "three", "--data", scipy_parts["test0"], "--store", store)
+    code, _, err = cli("rollout", "a", "--data", scipy_parts["test0"], "--store", store)
     assert code == 5
     assert "missing" in err
     assert len(err.strip().splitlines()) == 1
@@ -344,7 +357,7 @@ def test_bootstrap_draws_each_seed_its_own_resample_reproducibly():
     from phctl.training import fit, fit_ensemble, init_model
 
     data = transitions()
-    plain = TRANSITIONS_OPTIONS
+    plain = dataclasses.replace(TRANSITIONS_OPTIONS, steps=40)
     bagged = dataclasses.replace(plain, bootstrap=True)
     assert "bootstrap" not in plain.to_json()  # left out at its default: models keep their hashes
     assert bagged.to_json()["bootstrap"] is True
