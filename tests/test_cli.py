@@ -36,6 +36,7 @@ def test_help_version_and_usage_errors():
     assert len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow  # 50 s: the same pipeline runs in-process in test_workflows.py, and fresh processes in test_cold_start.py
 def test_pipeline_end_to_end(cli, tmp_path):
     """simulate -> train -> compose -> fit-coupling -> rollout; the model commands as separate processes."""
     store = tmp_path / "store"
