@@ -1,5 +1,6 @@
 """The grouped, sparse composite against dense block matrices; sparse files and system files."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -54,7 +55,9 @@ def test_large_chain_float32_matches_dense_to_1e6():
     x = jnp.asarray(np.random.default_rng(2).normal(size=2 * k), jnp.float32)
     u = jnp.ones(k, jnp.float32)
     assert len(sparse.models) == 2
-    np.testing.assert_allclose(sparse.vector_field(x, u), dense_vector_field(dense, x, u), atol=1e-6)
+    # Compiled, not eager: 40 subsystems of eager operations compile hundreds of tiny programs.
+    grouped = eqx.filter_jit(lambda m, x, u: m.vector_field(x, u))(sparse, x, u)
+    np.testing.assert_allclose(grouped, eqx.filter_jit(dense_vector_field)(dense, x, u), atol=1e-6)
 
 
 def test_sparse_checks():

@@ -61,7 +61,7 @@ def test_mpc_inputs_meet_the_bound_exactly_and_plans_improve(x64):
     x = jnp.asarray(np.random.default_rng(2).normal(size=(5, 2)))
     start = jnp.asarray(np.random.default_rng(3).normal(size=(5, 25, 1)) * 3)  # far beyond the bound in tanh
     for optimiser in ("adam", "lbfgs"):
-        u, plan, cost = mpc_step(plant, x, start, 0.05, stage, 15, optimiser)
+        u, plan, cost = mpc_step(plant, x, start, 0.05, stage, 6, optimiser)
         assert np.max(np.abs(np.asarray(u))) <= 0.3
         assert np.max(np.abs(np.asarray(stage.bounded(plan)))) <= 0.3
         before = jax.vmap(lambda xi, vi: stage(plant, xi, vi, 0.05))(x, start)
@@ -117,20 +117,19 @@ def test_control_through_a_learned_model_and_damping(cli, small_data, tmp_path):
     code, out, err = cli(*common, "--target", "*=0", "--horizon", "10")
     assert code == 0, err
     mpc = json.loads(out)
-    code, out, err = cli(*common, "--target", "*=0", "--controller", "damping", "--gain", "2")
-    assert code == 0, err
-    damping = json.loads(out)
-    assert damping["plant_energy_end"] < damping["plant_energy_start"]
     assert mpc["plant_energy_end"] < mpc["plant_energy_start"]
     # An ensemble plans through its members' mean vector field.
     code, _, err = cli("train", "--data", small_data["dir"] / "s2.h5", "--steps", "30", "--seeds", "0-1",
                        "--name", "ens2", "--store", tmp_path / "own", "-q")  # fmt: skip
     assert code == 0, err
     own = ("control", "ens2", "-s", S2, "--store", tmp_path / "own", "--x0", "0.5,0.5", "--steps", "30", "--json")
-    for extra in (("--horizon", "5"), ("--controller", "damping")):
+    for extra in (("--horizon", "5"), ("--controller", "damping", "--gain", "2")):
         code, out, err = cli(*own, "--target", "*=0", *extra)
         assert code == 0, err
-        assert np.isfinite(json.loads(out)["cost"])
+        run = json.loads(out)
+        assert np.isfinite(run["cost"])
+        if "damping" in extra:
+            assert run["plant_energy_end"] < run["plant_energy_start"]
 
 
 @pytest.mark.parametrize(

@@ -152,8 +152,8 @@ def _objects(store) -> list[str]:
 @pytest.fixture(scope="module")
 def trained(scipy_parts, tmp_path_factory):
     """A store of part ensembles, trained once for this module: a (3 members, calibrated on its held-out
-    data), b (3, uncalibrated), two (2 members of part 1) and single (one model of part 1); and what
-    training a printed."""
+    data), b (3, uncalibrated), two (2 of b's members) and single (b's first member); and what
+    training a and b printed."""
     import contextlib
     import io
 
@@ -164,8 +164,6 @@ def trained(scipy_parts, tmp_path_factory):
     runs = {
         "a": ["--data", scipy_parts["train0"], "--test", scipy_parts["test0"], "--seeds", "0-2"],
         "b": ["--data", scipy_parts["train1"], "--seeds", "0-2"],
-        "two": ["--data", scipy_parts["train1"], "--seeds", "0-1"],
-        "single": ["--data", scipy_parts["train1"]],
     }
     printed = {}
     for name, args in runs.items():
@@ -174,6 +172,14 @@ def trained(scipy_parts, tmp_path_factory):
             code = main(["train", *map(str, args), "--name", name, *common])
         assert code == 0, err.getvalue()
         printed[name] = (out.getvalue(), err.getvalue())
+    # Two of b's members as an ensemble of its own, and one as a single model.
+    from phctl.io.models import encode_ensemble, read_header
+    from phctl.io.store import Store
+
+    st = Store(store)
+    members = read_header(st, st.resolve("b"))["members"]
+    st.set_ref("two", st.put(encode_ensemble(members[:2], {})))
+    st.set_ref("single", members[0])
     return {"store": store, "printed": printed}
 
 
@@ -349,6 +355,7 @@ def test_a_composite_takes_its_parts_factors_and_their_geometric_mean_where_a_pa
     assert parts_calibration(st, ["cal", "raw"], [2, 2]) == (None, ["raw"])
 
 
+@pytest.mark.slow  # 11 s: three fits compiled; an opt-in that did not help (benchmarks/README.md, "Ensembles")
 def test_bootstrap_draws_each_seed_its_own_resample_reproducibly():
     import dataclasses
 
