@@ -8,8 +8,7 @@ Both take and return arrays and modules; the closed loop against a plant is
     sum_k (x_k - x*)^T Q (x_k - x*) + r |u_k|^2,   k = 1..horizon,
 
 through the model's differentiable RK4 rollout, by ``iterations`` of optax's Adam (or L-BFGS,
-which plans a little better and compiles three times longer), from the last plan shifted by one
-sample. With a bound, ``u = u_max * tanh(v)`` and the optimiser works
+whose line search takes longer to compile), from the last plan shifted by one sample. With a bound, ``u = u_max * tanh(v)`` and the optimiser works
 on ``v``: every input it returns is within the bound exactly. The first input is applied; the
 whole step (the rollout, its gradient, the optimiser's iterations) is one compiled program.
 

@@ -179,10 +179,12 @@ def _valid_states(states: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
 
 def coverage(states, predicted, mask=None, scales=None) -> float:
     """The share of true states, per coordinate and time t >= 1, inside the band."""
-    centre, half = band(predicted, scales)
+    return _share_inside(states, *band(predicted, scales), mask)
+
+
+def _share_inside(states, centre, half, mask) -> float:
     inside = np.abs(np.asarray(states) - centre) <= half
-    valid = _valid_states(states, mask)
-    return float(inside[:, 1:][valid].mean())
+    return float(inside[:, 1:][_valid_states(states, mask)].mean())
 
 
 def calibration_scales(states, predicted, mask=None) -> np.ndarray:
@@ -238,10 +240,11 @@ def ensemble_metrics(states, predicted, one_step, power, *, mask=None, scales=No
         "members": members,
         "median_member_rollout_error": float(np.median([m["rollout_error"] for m in members])),
         "spread": float(predicted.std(0)[:, 1:][valid].mean()),
-        "coverage_90": coverage(states, predicted, mask, scales),
     }
+    centre, half = band(predicted)  # the quantiles once: a calibration only scales the half-width
+    metrics["coverage_90"] = _share_inside(states, centre, half if scales is None else half * scales, mask)
     if scales is not None:
-        metrics["coverage_90_uncalibrated"] = coverage(states, predicted, mask)
+        metrics["coverage_90_uncalibrated"] = _share_inside(states, centre, half, mask)
     return metrics
 
 
@@ -254,6 +257,7 @@ def fit_calibration(ensemble: Ensemble, states, controls, dt, mask=None) -> dict
     predicted, one_step, _ = predict_members(ensemble, states, controls, dt, mask)
     states = np.asarray(states, np.float64)
     scales = calibration_scales(states, predicted, mask)
+    centre, half = band(predicted)
     valid = _valid_states(states, mask)
     one_step_ratio = _rms_ratio(
         one_step.mean(0) - states[:, 1:].reshape(-1, states.shape[-1]), one_step.std(0), valid.reshape(-1)
@@ -262,8 +266,8 @@ def fit_calibration(ensemble: Ensemble, states, controls, dt, mask=None) -> dict
     return {
         "level": LEVEL,
         "scales": [float(s) for s in scales],
-        "coverage_before": coverage(states, predicted, mask),
-        "coverage_after": coverage(states, predicted, mask, scales),
+        "coverage_before": _share_inside(states, centre, half, mask),
+        "coverage_after": _share_inside(states, centre, half * scales, mask),
         "one_step_ratio": [float(r) for r in one_step_ratio],
         "rollout_ratio": [float(r) for r in rollout_ratio],
     }

@@ -139,10 +139,8 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
         per_member = member_refs(st, refs) if refs else None
         if per_member is None:
             hashes, models, objects = load_parts(st, description)
-        else:
-            for member in per_member:  # every member must fit its parts
-                hashes, models, objects = load_parts(st, with_models(description, member))
-            hashes, models, objects = load_parts(st, with_models(description, per_member[0]))
+        else:  # every member must fit its parts; member 0 stands for them in the checks below
+            hashes, models, objects = [load_parts(st, with_models(description, m)) for m in per_member][0]
         C = wiring.coupling()
         composite = Composite(models, C)
         driven = None

@@ -318,46 +318,49 @@ def _fit_parts(
     st = open_store(store)
     refs = [e.model for e in description.entries if e.model is not None]
     per_member = member_refs(st, refs) if refs else None
+    draw = _Draw(transitions, horizon, seed, method)
     if per_member is not None:
         if out is not None:
             raise InvalidInputError("with ensembles, fit-coupling stores a C per member; leave out out", param="out")
-        draw = _Draw(transitions, horizon, seed, method)
         return _fit_parts_members(st, description, refs, per_member, data, draw, name, x64, report)
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         hashes, models, objects = load_parts(st, description)
-        traj = read_trajectories(data)
-        m = sum(model.control_dim for model in models)
-        base = wiring.coupling()
-        check_data_matches(Composite(models, base), traj, data)
-        driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
-        warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
-        xc, uc, xnc, dt, windows = _draw(traj, m, transitions, horizon, seed, wide)
-        x = xc
-        unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
+        (xc, uc, xnc, dt, windows), base, unknown, provenance = _gain_problem(
+            st, description, hashes, models, data, draw, wide, report
+        )
+        count = int(xc.shape[0])
         values = fit_gains(models, xc, uc, xnc, dt, base, unknown, method, windows=windows)
         gains = {c.label: float(v) for c, v in zip(wiring.unknown, values)}
         C = wiring.coupling(gains)
-        provenance = {
-            "data_sha256": traj.content_hash(),
-            "transitions": int(x.shape[0]),
-            "seed": seed,
-            "mask": None,
-            **({"dtype": "float64"} if wide else {}),
-            "coupling_source": "fit",
-            "method": method,
-            "parts": wiring.describe(),
-            "fitted_gains": gains,
-            **({"horizon": horizon} if horizon > 1 else {}),
-        }
+        provenance["fitted_gains"] = gains
         if out is not None:
             save_coupling(out, C)
         digest = store_composite(st, hashes, C, provenance, name, objects=objects)
     for label, value in gains.items():
         report.note(f"fitted gain {label} = {value:.6g}")
-    report.note(
-        f"fitted {len(gains)} gain(s) from {int(x.shape[0])} transition(s)" + (f"; named {name}" if name else "")
-    )
-    return FitCouplingResult(digest, np.asarray(C.to_dense(), np.float64), int(x.shape[0]), gains)
+    report.note(f"fitted {len(gains)} gain(s) from {count} transition(s)" + (f"; named {name}" if name else ""))
+    return FitCouplingResult(digest, np.asarray(C.to_dense(), np.float64), count, gains)
+
+
+def _gain_problem(st, description, hashes, models, data, draw: _Draw, wide: bool, report: Reporter):
+    """What a parts file's gains are fitted from: the transitions drawn from the composite data
+    (checked against the models), C's known part, the unknown entries, and the fit's provenance."""
+    wiring = description.wiring
+    traj = read_trajectories(data)
+    base = wiring.coupling()
+    check_data_matches(Composite(models, base), traj, data)
+    driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
+    warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
+    m = sum(model.control_dim for model in models)
+    drawn = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
+    unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
+    provenance = {
+        **_provenance(traj, int(drawn[0].shape[0]), draw.seed, None, wide, draw.horizon),
+        "coupling_source": "fit",
+        "method": draw.method,
+        "parts": wiring.describe(),
+    }
+    return drawn, base, unknown, provenance
 
 
 def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, name, x64, report) -> FitCouplingResult:
@@ -366,14 +369,9 @@ def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, nam
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         loaded = [load_parts(st, with_models(description, member)) for member in per_member]
         hashes, models, objects = loaded[0]
-        traj = read_trajectories(data)
-        m = sum(model.control_dim for model in models)
-        base = wiring.coupling()
-        check_data_matches(Composite(models, base), traj, data)
-        driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
-        warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
-        xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
-        unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
+        (xc, uc, xnc, dt, windows), base, unknown, provenance = _gain_problem(
+            st, description, hashes, models, data, draw, wide, report
+        )
         fitted = [
             np.asarray(fit_gains(member, xc, uc, xnc, dt, base, unknown, draw.method, windows=windows), np.float64)
             for _, member, _ in loaded
@@ -383,12 +381,6 @@ def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, nam
         couplings = [wiring.coupling(g) for g in per]
         mean = {label: float(np.mean([g[label] for g in per])) for label in labels}
         spread = {label: float(np.std([g[label] for g in per])) for label in labels}
-        provenance = {
-            **_provenance(traj, int(xc.shape[0]), draw.seed, None, wide, draw.horizon),
-            "coupling_source": "fit",
-            "method": draw.method,
-            "parts": wiring.describe(),
-        }
         members = [h for h, _, _ in loaded]
         part_refs = [None if e.known else e.model for e in description.entries]
         calibration, uncalibrated = parts_calibration(st, part_refs, [model.state_dim for model in models])
