@@ -352,15 +352,15 @@ def _gain_problem(st, description, hashes, models, data, draw: _Draw, wide: bool
     driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
     warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
     m = sum(model.control_dim for model in models)
-    drawn = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
+    xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
     unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
     provenance = {
-        **_provenance(traj, int(drawn[0].shape[0]), draw.seed, None, wide, draw.horizon),
+        **_provenance(traj, int(xc.shape[0]), draw.seed, None, wide, draw.horizon),
         "coupling_source": "fit",
         "method": draw.method,
         "parts": wiring.describe(),
     }
-    return drawn, base, unknown, provenance
+    return (xc, uc, xnc, dt, windows), base, unknown, provenance
 
 
 def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, name, x64, report) -> FitCouplingResult:
