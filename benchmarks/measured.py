@@ -174,6 +174,17 @@ VARIANTS = {  # name: (label, phctl train flags)
     "val": ("val 0.2", ["--val-fraction", "0.2"]),
     "refine": ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
     "velocities": ("--velocities", ["--velocities"]),
+    "quadratic": ("--quadratic", ["--quadratic"]),
+    "quadratic-velocities": ("--quadratic --velocities", ["--quadratic", "--velocities"]),
+    "qv-best": (
+        "--quadratic --velocities, val 0.2 best",
+        ["--quadratic", "--velocities", "--val-fraction", "0.2", "--keep", "best"],
+    ),
+    "qv-lr": ("--quadratic --velocities, lr 1e-4", ["--quadratic", "--velocities", "--lr", "1e-4"]),
+    "q-best": ("--quadratic, val 0.2 best", ["--quadratic", "--val-fraction", "0.2", "--keep", "best"]),
+    "q-lr": ("--quadratic, lr 1e-4", ["--quadratic", "--lr", "1e-4"]),
+    "q-h16": ("--quadratic --horizon 16", ["--quadratic", "--horizon", "16"]),
+    "qv-h16": ("--quadratic --velocities --horizon 16", ["--quadratic", "--velocities", "--horizon", "16"]),
 }
 
 

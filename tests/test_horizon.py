@@ -131,19 +131,19 @@ def test_curriculum_resumes_bit_for_bit():
 
 def test_keep_best_returns_the_model_of_the_lowest_validation_error():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
-    values = [5.0, 2.0, 3.0, 4.0, 6.0, 7.0]
+    values = [9.0, 5.0, 2.0, 3.0, 4.0, 6.0, 7.0]  # the start, then every 10 steps
     validate, calls = scripted(values)
     result = fit(
         init_model(WINDOWS_CONFIG, 0), rough_windows(2), 0.05, opts, monitor=Monitor(validate=validate, eval_every=10)
     )
-    assert len(calls) == 6
+    assert len(calls) == 7
     assert selection(result)["best_step"] == 20
     assert selection(result)["best_error"] == 2.0
     assert selection(result)["final_error"] == 7.0
     assert selection(result)["stopped_at"] is None
-    for a, b in zip(jax.tree_util.tree_leaves(result.model), jax.tree_util.tree_leaves(calls[1])):
+    for a, b in zip(jax.tree_util.tree_leaves(result.model), jax.tree_util.tree_leaves(calls[2])):
         np.testing.assert_array_equal(a, b)
-    assert [h.get("val_error") for h in result.history] == values
+    assert [h.get("val_error") for h in result.history] == values[1:]  # the start is not logged
     last = fit(
         init_model(WINDOWS_CONFIG, 0),
         rough_windows(2),
@@ -155,13 +155,24 @@ def test_keep_best_returns_the_model_of_the_lowest_validation_error():
         np.testing.assert_array_equal(a, b)
 
 
+def test_keep_best_keeps_the_start_when_training_only_makes_it_worse():
+    start = init_model(WINDOWS_CONFIG, 0)
+    validate, calls = scripted([1.0, 2.0, 3.0, 4.0])
+    opts = TrainOptions(steps=30, batch_size=8, keep="best")
+    result = fit(start, rough_windows(2), 0.05, opts, monitor=Monitor(validate=validate, eval_every=10))
+    assert selection(result)["best_step"] == 0
+    assert selection(result)["best_error"] == 1.0
+    for a, b in zip(jax.tree_util.tree_leaves(result.model), jax.tree_util.tree_leaves(start)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_patience_stops_early():
     opts = TrainOptions(steps=60, batch_size=8, keep="best", patience=2)
-    validate, calls = scripted([5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
+    validate, calls = scripted([9.0, 5.0, 2.0, 3.0, 4.0, 1.0, 0.5])
     result = fit(
         init_model(WINDOWS_CONFIG, 0), rough_windows(2), 0.05, opts, monitor=Monitor(validate=validate, eval_every=10)
     )
-    assert len(calls) == 4  # two validations without improvement after step 20
+    assert len(calls) == 5  # the start, then two validations without improvement after step 20
     assert selection(result)["stopped_at"] == 40
     assert result.history[-1]["step"] == 40
 
@@ -169,7 +180,7 @@ def test_patience_stops_early():
 def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
     data = rough_windows(2)
-    values = {0: [3.0, 1.0, 2.0, 2.5, 2.6, 2.7], 1: [3.0, 2.9, 2.8, 0.5, 0.6, 0.7]}
+    values = {0: [9.0, 3.0, 1.0, 2.0, 2.5, 2.6, 2.7], 1: [9.0, 3.0, 2.9, 2.8, 0.5, 0.6, 0.7]}  # the starts first
     made = {}
 
     def validate(model):  # the members' models arrive in seed order at each validation

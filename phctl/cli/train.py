@@ -144,6 +144,14 @@ def train(
             "diagonal mass M > 0 and use J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).",
         ),
     ] = False,
+    quadratic: Annotated[
+        bool,
+        typer.Option(
+            "--quadratic",
+            help="Add a quadratic (z - c)^T Q (z - c) / 2 (Q PSD) to H, started at the data's best linear "
+            "port-Hamiltonian model by Levenberg-Marquardt (docs/quadratic.md).",
+        ),
+    ] = False,
     structure_of: Annotated[
         str | None,
         typer.Option(
@@ -210,6 +218,7 @@ def train(
         "input_on": input_on,
         "periodic": periodic,
         "velocities": velocities or None,
+        "quadratic": quadratic or None,
     }
     architecture = {
         "width": width,

@@ -105,6 +105,12 @@ class PHNNConfig:
     # a constant diagonal mass M > 0 and J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).
     # Left out of the stored JSON when False.
     velocities: bool = False
+    # H = (z - c)^T Q (z - c) / 2 + MLP(z) in the standardised state z, with Q = L L^T PSD and
+    # the center c learned, started at the data's best linear port-Hamiltonian model
+    # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
+    # quadratic, and with a separable H it has no (q, p) cross terms. Left out of the stored
+    # JSON when False.
+    quadratic: bool = False
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
     units: Units | None = None
@@ -143,6 +149,7 @@ class PHNNConfig:
         object.__setattr__(self, "dissipation_diagonal", bool(self.dissipation_diagonal))
         object.__setattr__(self, "periodic", _normalise_indices(self.periodic, self.state_dim, "periodic"))
         object.__setattr__(self, "velocities", bool(self.velocities))
+        object.__setattr__(self, "quadratic", bool(self.quadratic))
         if self.velocities and self.structure == "custom":
             raise InvalidInputError(
                 "velocities needs (q, v) pairs, a canonical or interleaved J; a J from a file has no mass to learn",
@@ -184,6 +191,18 @@ class PHNNConfig:
         )
         return rows[keep], cols[keep]
 
+    def quadratic_mask(self) -> np.ndarray:
+        """[n, n] bool: the entries of the quadratic's factor L that may be non-zero (lower
+        triangular; no row or column of an angle; no (q, p) entry with a separable H)."""
+        n = self.state_dim
+        mask = np.tril(np.ones((n, n), bool))
+        for i in self.angles:
+            mask[i, :] = mask[:, i] = False
+        if self.hamiltonian == "separable":
+            q = np.isin(np.arange(n), self.positions)
+            mask &= q[:, None] == q[None, :]
+        return mask
+
     @property
     def angles(self) -> tuple[int, ...]:
         """The ``periodic`` coordinates."""
@@ -195,6 +214,8 @@ class PHNNConfig:
             del fields["periodic"]
         if not self.velocities:
             del fields["velocities"]
+        if not self.quadratic:
+            del fields["quadratic"]
         if self.units is None:
             del fields["units"]
         else:

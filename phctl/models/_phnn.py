@@ -78,6 +78,8 @@ class PHNN(AbstractPortHamiltonian):
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
     log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
+    quadratic_factor: Float[Array, "n n"] | None  # with quadratic: L of Q = L L^T (standardised)
+    quadratic_center: Float[Array, " n"] | None  # with quadratic: its center c (standardised)
     config: PHNNConfig = eqx.field(static=True)
     state_dim: int = eqx.field(static=True)
     control_dim: int = eqx.field(static=True)
@@ -115,14 +117,20 @@ class PHNN(AbstractPortHamiltonian):
             J = canonical_structure(n, interleaved=config.structure == "interleaved")
         self.J = jnp.asarray(J, dtype=jnp.zeros(()).dtype)
         self.log_mass = jnp.zeros((n // 2,)) if config.velocities else None
+        # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
+        self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
+        self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
+
+    def _standardised(self, x):
+        """z = (x - center) / scale (x itself without units); angles keep center 0 and scale 1, so radians."""
+        units = self.config.units
+        return x if units is None else (x - np.asarray(units.center, x.dtype)) / np.asarray(units.scale, x.dtype)
 
     def _inputs(self, x, coordinates=None):
         """What a network sees of x (at ``coordinates``, default all): x itself unless some
         coordinates are angles."""
         angles = self.config.angles
-        units = self.config.units
-        if units is not None:  # standardised: angles keep center 0 and scale 1, so radians
-            x = (x - np.asarray(units.center, x.dtype)) / np.asarray(units.scale, x.dtype)
+        x = self._standardised(x)
         if coordinates is None:
             return x if not angles else _features(x, tuple(range(self.state_dim)), angles)
         return x[np.asarray(coordinates)] if not angles else _features(x, coordinates, angles)
@@ -134,8 +142,19 @@ class PHNN(AbstractPortHamiltonian):
             h = self.hamiltonian_net(self._inputs(x, self.config.positions)) + self.kinetic_net(
                 self._inputs(x, self.config.momenta)
             )
+        if self.quadratic_factor is not None:
+            h = h + self._quadratic(x)
         units = self.config.units
         return h if units is None else units.energy_scale * h
+
+    def _quadratic(self, x):
+        """(z - c)^T L L^T (z - c) / 2 in the standardised state z (x itself without units)."""
+        assert self.quadratic_factor is not None
+        assert self.quadratic_center is not None
+        z = self._standardised(x)
+        L = jnp.where(self.config.quadratic_mask(), self.quadratic_factor, 0).astype(x.dtype)
+        w = L.T @ (z - self.quadratic_center.astype(x.dtype))
+        return 0.5 * jnp.dot(w, w)
 
     def structure(self, x):
         if self.log_mass is None:

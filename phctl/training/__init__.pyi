@@ -1,5 +1,8 @@
 # phctl.training's public names, listed once (``__init__.py`` loads each on first use).
 
+from ._linear import LINEAR_HORIZON as LINEAR_HORIZON
+from ._linear import LINEAR_RESIDUALS as LINEAR_RESIDUALS
+from ._linear import linear_start as linear_start
 from ._loop import fit as fit
 from ._loop import fit_ensemble as fit_ensemble
 from ._loop import init_model as init_model

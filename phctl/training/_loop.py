@@ -34,23 +34,29 @@ from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_
 from ..errors import InvalidInputError, NumericalError
 from ..models import PHNN, PHNNConfig, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
+from ._linear import linear_start
 from ._losses import multi_step_loss, one_step_loss
 from ._options import LOG_EVERY, Checkpoints, FitResult, M, Monitor, TrainOptions, TrainState, _spec, make_optimiser
 from ._windows import Curriculum, Windows
 
 
-def init_model(config: PHNNConfig, seed: int, *, J=None) -> PHNN:
+def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = None) -> PHNN:
     """A PHNN of ``config`` initialised from ``seed`` (J for a custom structure), built by one
     compiled program per config and J, whatever the seed: the same bits as building it eagerly,
-    without compiling each of its random draws and broadcasts as a program of its own."""
+    without compiling each of its random draws and broadcasts as a program of its own.
+
+    With ``config.quadratic`` and ``data`` (windows of the training data, for example
+    ``phctl.workflows.training._linear_windows``), the quadratic part of H starts at the data's best linear
+    port-Hamiltonian model (:func:`linear_start`), in the same program."""
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
-    return _init_program(config, structure, seed_array(seed))
+    return _init_program(config, structure, seed_array(seed), data if config.quadratic else None)
 
 
 @eqx.filter_jit
-def _init_program(config: PHNNConfig, structure, seed):
+def _init_program(config: PHNNConfig, structure, seed, start=None):
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
-    return PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key)
+    model = PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key)
+    return model if start is None else linear_start(model, start)
 
 
 def seed_array(seed: int | list[int]) -> np.ndarray:
@@ -502,10 +508,14 @@ def _loop(
     block_size, on_block = monitor.block_size, monitor.on_block
     val_every = (eval_every if eval_every > 0 else LOG_EVERY) if validate is not None else 0
     if validate is not None and selection is None:
+        # The start is a candidate too: a model started at a linear fit can be the best there is.
+        start = [float(validate(m)) for m in driver.members(params)]
         selection = [
-            {"best_step": 0, "best_error": float("inf"), "since": 0, "final_error": None, "stopped_at": None}
-            for _ in histories
-        ]
+            {"best_step": 0, "best_error": e if np.isfinite(e) else float("inf"), "since": 0, "final_error": None,
+             "stopped_at": None}
+            for e in start
+        ]  # fmt: skip
+        best = params
     # Blocks end at every log, evaluation, validation and checkpoint, at a stage, and at the end.
     ends = (block_size, LOG_EVERY, *(every for every in (eval_every, checkpoint_every, val_every) if every > 0))
     while done < options.steps:

@@ -23,10 +23,16 @@ def one_step_loss(model, x, u, xn, dt):
     return jnp.mean(jnp.sum(_standardised(model, pred - xn) ** 2, axis=-1))
 
 
+def multi_step_errors(model, x0, u, xs, dts):
+    """The errors [B, K, n] of the RK4 rollouts of windows (as :func:`multi_step_loss` takes them),
+    in the model's standardised units (if it has them)."""
+    pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
+    return _standardised(model, pred - xs)
+
+
 def multi_step_loss(model, x0, u, xs, dts):
     """Mean over the batch and the K steps of each window of the squared error of the RK4 rollout.
 
     x0 [B, n], u [B, K, m], xs [B, K, n] (the states after each step), dts [B, K].
     """
-    pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
-    return jnp.mean(jnp.sum(_standardised(model, pred - xs) ** 2, axis=-1))
+    return jnp.mean(jnp.sum(multi_step_errors(model, x0, u, xs, dts) ** 2, axis=-1))

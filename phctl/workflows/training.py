@@ -42,6 +42,8 @@ from ..models import (
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
 from ..training import (
+    LINEAR_HORIZON,
+    LINEAR_RESIDUALS,
     Checkpoints,
     Curriculum,
     Monitor,
@@ -420,7 +422,8 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         validate = val_error
 
     key = job.checkpoint_key(mesh)
-    models = [init_model(config, s, J=job.J) for s in seeds]
+    start = _linear_windows(job.train_data, m, job.x64) if config.quadratic else None
+    models = [init_model(config, s, J=job.J, data=start) for s in seeds]
     state = None
     if execution.resume:
         like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
@@ -489,6 +492,17 @@ def _windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 
     """The data's windows of ``horizon`` transitions, in the compute dtype."""
     states, controls = as_compute_dtype(data.states, data.controls_or_zeros(m), x64=x64)
     return make_windows(states, controls, data.step_sizes(), data.lengths, horizon, stride=stride)
+
+
+def _linear_windows(data: Trajectories, m: int, x64: bool) -> Windows:
+    """The windows a quadratic H's linear start is fitted on: LINEAR_HORIZON transitions long
+    (or the shortest trajectory's length), evenly spaced so that there are at most
+    LINEAR_RESIDUALS predicted states in all."""
+    lengths = data.valid_lengths()
+    horizon = int(min(LINEAR_HORIZON, lengths.min() - 1))
+    count = int(np.sum(lengths - horizon))
+    stride = max(1, -(-count * horizon // LINEAR_RESIDUALS))
+    return _windows(data, m, x64, horizon, stride=stride)
 
 
 def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool):

@@ -1,0 +1,135 @@
+"""`--quadratic`: H = (z - c)^T L L^T (z - c) / 2 + MLP(z), started at the data's best linear
+port-Hamiltonian model by Levenberg-Marquardt (phctl.training.linear_start)."""
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import power_rounding
+from helpers.reference_systems import simulate, sine_forces
+from scipy.integrate import solve_ivp
+
+from phctl.models import PHNN, PHNNConfig, Units
+from phctl.systems import Composite, SpringMassDamper, check_coupling
+from phctl.training import init_model, make_windows
+
+
+def _random_quadratic(model: PHNN, seed: int) -> PHNN:
+    import equinox as eqx
+
+    rng = np.random.default_rng(seed)
+    n = model.state_dim
+    return eqx.tree_at(
+        lambda m: (m.quadratic_factor, m.quadratic_center),
+        model,
+        (jnp.asarray(rng.normal(size=(n, n))), jnp.asarray(rng.normal(size=n))),
+    )
+
+
+def test_the_energy_is_the_network_plus_a_psd_quadratic_in_the_standardised_state(x64):
+    units = Units(center=(3.0, -1.0), scale=(100.0, 250.0), control_scale=(1.0,), time_scale=0.4, energy_scale=7.0)
+    config = PHNNConfig(2, 1, quadratic=True, units=units)
+    model = _random_quadratic(PHNN(config, key=jax.random.PRNGKey(0)), 1)
+    plain = PHNN(PHNNConfig(2, 1, units=units), key=jax.random.PRNGKey(0))  # the same networks
+    L = np.tril(np.asarray(model.quadratic_factor))
+    c = np.asarray(model.quadratic_center)
+    for x in np.random.default_rng(2).normal(scale=300, size=(10, 2)):
+        z = (x - np.asarray(units.center)) / np.asarray(units.scale)
+        expected = float(plain.hamiltonian(jnp.asarray(x))) + 7.0 * 0.5 * (z - c) @ L @ L.T @ (z - c)
+        np.testing.assert_allclose(float(model.hamiltonian(jnp.asarray(x))), expected, rtol=1e-12)
+    assert np.linalg.eigvalsh(L @ L.T).min() >= 0  # Q = L L^T
+    assert "quadratic" not in PHNNConfig(2, 1).to_json()  # models of before keep their hashes
+    assert PHNNConfig(2, 1, quadratic=True).to_json()["quadratic"] is True
+
+
+def test_angles_stay_periodic_and_a_separable_energy_separable(x64):
+    angle = _random_quadratic(PHNN(PHNNConfig(2, 0, quadratic=True, periodic="0"), key=jax.random.PRNGKey(3)), 4)
+    x = jnp.asarray([0.3, -0.7])
+    shifted = x.at[0].add(2 * np.pi)
+    np.testing.assert_allclose(float(angle.hamiltonian(shifted)), float(angle.hamiltonian(x)), rtol=1e-12)
+    separable = PHNNConfig(4, 0, quadratic=True, hamiltonian="separable")
+    model = _random_quadratic(PHNN(separable, key=jax.random.PRNGKey(5)), 6)
+    hessian = np.asarray(jax.hessian(model.hamiltonian)(jnp.asarray([0.1, -0.2, 0.3, 0.4])))
+    np.testing.assert_array_equal(hessian[:2, 2:], 0.0)  # no (q, p) cross terms, exactly
+
+
+def test_a_quadratic_part_composes_and_stays_passive(x64):
+    part = _random_quadratic(PHNN(PHNNConfig(2, 1, quadratic=True), key=jax.random.PRNGKey(7)), 8)
+    C = np.zeros((4, 4))
+    C[1, 2], C[2, 1] = 1.0, -1.0
+    check_coupling(C, (2, 2))
+    composite = Composite([part, SpringMassDamper(1.0, 1.2, 0.5)], C)
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        x, u = jnp.asarray(rng.normal(size=4)), jnp.asarray(rng.normal(size=2))
+        assert float(composite.power_violation(x, u)) <= power_rounding(composite, x, u)
+
+
+def _linear_field(x, u):
+    """A forced spring-mass-damper in sensor units: q in px (x100), p in px/s; k = 4, b = 0.3."""
+    q, p = x[..., 0] / 100.0, x[..., 1] / 100.0
+    return np.stack([p * 100.0, (-4.0 * q - 0.3 * p + u[..., 0]) * 100.0], axis=-1)
+
+
+def test_the_linear_start_recovers_a_linear_system_in_sensor_units(x64):
+    """Noise-free scipy data in the hundreds: before any Adam step, the model's vector field is
+    the true linear one (A and the input column) to 1e-6, whatever its networks' random start."""
+    dt, rng = 0.05, np.random.default_rng(0)
+    u = sine_forces(rng, 4, 60, dt, [0], 1)
+    states = simulate(_linear_field, rng.uniform(-150, 150, (4, 2)), u, dt)
+    rates = np.diff(states, axis=1).reshape(-1, 2) / dt
+    J = np.array([[0.0, 1.0], [-1.0, 0.0]])
+    units, _ = Units.of_data(states.reshape(-1, 2), rates, u.reshape(-1, 1), J)
+    config = PHNNConfig(2, 1, quadratic=True, units=units)
+    windows = make_windows(states, u, np.full((4, 60), dt), None, 16, stride=4)
+    A_true = np.array([[0.0, 1.0], [-4.0, -0.3]])
+    for seed in (0, 1):
+        model = init_model(config, seed, data=windows)
+        jacobian = jax.jacfwd(lambda y, m=model: m.vector_field(y, jnp.zeros(1)))
+        for x in rng.uniform(-150, 150, (5, 2)):
+            A = np.asarray(jacobian(jnp.asarray(x)))
+            np.testing.assert_allclose(A, A_true, atol=1e-6 * 4)
+        np.testing.assert_allclose(np.asarray(model.input_matrix(jnp.zeros(2)))[:, 0], [0.0, 100.0], atol=1e-4)
+
+
+def _recording(path, samples: int, seed: int = 0):
+    """One recording as a camera gives it: positions in whole pixels (1% of the amplitude),
+    central-difference velocities; a lightly damped oscillator at 30 Hz (scipy)."""
+    hz = 30.0
+    t = np.arange(samples + 2) / hz
+    sol = solve_ivp(lambda _, x: [x[1], -4.0 * x[0] - 0.1 * x[1]], (0, t[-1]), [1.0, 0.0], t_eval=t, rtol=1e-10)
+    q = np.round(sol.y[0] * 100.0)
+    states = np.stack([q[1:-1], (q[2:] - q[:-2]) * hz / 2], axis=1)
+    with h5py.File(path, "w") as f:
+        f["states"] = states[None]
+        f.attrs["dt"] = 1.0 / hz
+    return states
+
+
+@pytest.fixture(scope="module")
+def pixels(tmp_path_factory):
+    work = tmp_path_factory.mktemp("pixels")
+    states = _recording(work / "all.h5", 600)
+    for name, part in (("train", states[:480]), ("test", states[479:])):
+        with h5py.File(work / f"{name}.h5", "w") as f:
+            f["states"] = part[None]
+            f.attrs["dt"] = 1.0 / 30.0
+    return work
+
+
+def _rollout_rms(cli, work, flags) -> float:
+    store = ("--store", work / "store")
+    code, out, err = cli("train", "--data", work / "train.h5", "--steps", "300", *store, "-q", *flags)
+    assert code == 0, err
+    pred = work / f"pred{len(flags)}.h5"
+    code, _, err = cli("rollout", out.split()[-1], "--data", work / "test.h5", *store, "--out", pred)
+    assert code == 0, err
+    with h5py.File(pred) as f, h5py.File(work / "test.h5") as g:
+        return float(np.sqrt(np.mean((f["states"][0, :, 0] - g["states"][0, :, 0]) ** 2)))
+
+
+def test_cli_quadratic_rolls_out_a_pixel_recording(cli, pixels):
+    """One noisy recording in pixels, 300 Adam steps: the quadratic model's rollout over the test
+    fifth is within a few pixels (of an amplitude of about 80)."""
+    assert _rollout_rms(cli, pixels, ["--quadratic"]) < 5.0  # without --quadratic: 30 px (300 steps)
