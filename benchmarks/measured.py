@@ -14,6 +14,11 @@ one-step residual, with the canonical J, and for (b) also with learned masses
 (J = [[0, M^-1], [-M^-1, 0]]), which velocities need.
 
     python benchmarks/measured.py [--steps 20000] [--systems a,c] [--units 100] [--variants default,velocities]
+        [--velocities-on b]
+
+``--quadratic`` (docs/quadratic.md) adds a quadratic part to H started at the best linear
+port-Hamiltonian model (Levenberg-Marquardt on 16-step windows); the ``quadratic-*`` variants
+pair it with the one-step loss, with keep-best on a validation share, and with 16-step windows.
 
 The systems (issue 19): (a) a mass-spring-damper, 870 samples at 30 Hz; (b) two unequal masses
 (ratio 1.5) joined by a spring, each with springs to the walls, 500 samples; (c) a Duffing
@@ -28,6 +33,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 
 import h5py
 import numpy as np
@@ -155,8 +161,10 @@ def phctl(*args) -> str:
 
 def evaluate(work: str, label: str, flags: list[str], steps: int, d: int) -> dict:
     store = os.path.join(work, "store")
+    start = time.perf_counter()
     digest = phctl("train", "--data", f"{work}/train.h5", "--steps", steps, "--store", store, "-q", *flags).split()[-1]
     out = f"{work}/pred-{label}.h5"
+    seconds = time.perf_counter() - start
     metrics = json.loads(
         phctl("rollout", digest, "--data", f"{work}/test.h5", "--store", store, "--json", "--out", out)
     )
@@ -165,6 +173,7 @@ def evaluate(work: str, label: str, flags: list[str], steps: int, d: int) -> dic
     return {
         "one_step_share": metrics["one_step_error"] / metrics["identity_one_step_error"],
         "rollout_rms_px": float(np.sqrt(np.mean(error**2))),
+        "train_seconds": seconds,
     }
 
 
@@ -175,16 +184,8 @@ VARIANTS = {  # name: (label, phctl train flags)
     "refine": ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
     "velocities": ("--velocities", ["--velocities"]),
     "quadratic": ("--quadratic", ["--quadratic"]),
-    "quadratic-velocities": ("--quadratic --velocities", ["--quadratic", "--velocities"]),
-    "qv-best": (
-        "--quadratic --velocities, val 0.2 best",
-        ["--quadratic", "--velocities", "--val-fraction", "0.2", "--keep", "best"],
-    ),
-    "qv-lr": ("--quadratic --velocities, lr 1e-4", ["--quadratic", "--velocities", "--lr", "1e-4"]),
-    "q-best": ("--quadratic, val 0.2 best", ["--quadratic", "--val-fraction", "0.2", "--keep", "best"]),
-    "q-lr": ("--quadratic, lr 1e-4", ["--quadratic", "--lr", "1e-4"]),
-    "q-h16": ("--quadratic --horizon 16", ["--quadratic", "--horizon", "16"]),
-    "qv-h16": ("--quadratic --velocities --horizon 16", ["--quadratic", "--velocities", "--horizon", "16"]),
+    "quadratic-best": ("--quadratic, val 0.2, keep best", ["--quadratic", "--val-fraction", "0.2", "--keep", "best"]),
+    "quadratic-h16": ("--quadratic --horizon 16", ["--quadratic", "--horizon", "16"]),
 }
 
 
@@ -194,6 +195,7 @@ def main() -> None:
     ap.add_argument("--systems", default="a,c")
     ap.add_argument("--units", type=float, default=100.0)
     ap.add_argument("--variants", default="default,raw,val,refine", help=f"of {', '.join(VARIANTS)}")
+    ap.add_argument("--velocities-on", default="", help="systems whose every variant adds --velocities (b)")
     args = ap.parse_args()
     rows = []
     for key in args.systems.split(","):
@@ -210,12 +212,15 @@ def main() -> None:
             write(f"{work}/train.h5", states[:cut])
             write(f"{work}/test.h5", states[cut - 1 :])
             for label, flags in (VARIANTS[v] for v in args.variants.split(",")):
+                if key in args.velocities_on.split(",") and "--velocities" not in flags:
+                    flags, label = [*flags, "--velocities"], f"{label}, --velocities"
                 r = evaluate(work, label.replace(" ", "-"), flags, args.steps, len(x0) // 2)
                 rows.append({"system": f"({key}) {name}", "fit": f"phctl, {label}", **r})
                 print(json.dumps(rows[-1]), flush=True)
-    print(f"{'system':<26} {'fit':<26} {'one-step share':>15} {'rollout RMS (px)':>17}")
+    print(f"{'system':<26} {'fit':<44} {'one-step share':>15} {'rollout RMS (px)':>17} {'train s':>8}")
     for r in rows:
-        print(f"{r['system']:<26} {r['fit']:<26} {r['one_step_share']:>15.3f} {r['rollout_rms_px']:>17.2f}")
+        seconds = f"{r['train_seconds']:>8.1f}" if "train_seconds" in r else ""
+        print(f"{r['system']:<26} {r['fit']:<44} {r['one_step_share']:>15.3f} {r['rollout_rms_px']:>17.2f} {seconds}")
 
 
 if __name__ == "__main__":

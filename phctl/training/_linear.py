@@ -67,7 +67,7 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
     tolerance = 1e-10 if xs.dtype == jnp.float64 else 1e-6
     solver = optx.LevenbergMarquardt(rtol=tolerance, atol=tolerance)
-    for horizon in sorted({1, windows.horizon}):
+    for horizon in (windows.horizon,):
 
         def residuals(p, _, k=horizon):
             return multi_step_errors(eqx.combine(p, static), x0, u[:, :k], xs[:, :k], dts[:, :k]).reshape(-1)
