@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding
+from helpers import power_rounding, power_violation
 
 from phctl.errors import InvalidInputError
 from phctl.io.hdf5 import read_trajectories
@@ -44,7 +44,7 @@ def test_grouped_sparse_composite_equals_dense(x64):
     for _ in range(5):
         x, u = jnp.asarray(rng.normal(size=n)), jnp.asarray(rng.normal(size=comp.control_dim))
         np.testing.assert_allclose(comp.vector_field(x, u), dense_vector_field(comp, x, u), rtol=1e-12, atol=1e-12)
-        assert float(comp.power_violation(x, u)) <= power_rounding(comp, x, u)  # -h R h <= 0, up to rounding
+        assert power_violation(comp, x, u) <= power_rounding(comp, x, u)  # -h R h <= 0, up to rounding
 
 
 def test_large_chain_float32_matches_dense_to_1e6():

@@ -136,17 +136,25 @@ def test_model_obeys_its_patterns_exactly(x64, kw):
     )
     r_pattern, q_pattern = patterns(c)
     g_rows = np.isin(np.arange(c.state_dim), c.coordinates("input_on"))
+
+    @eqx.filter_jit  # one program, not one per operation
+    def terms(model, x):
+        return (
+            model.dissipation(x),
+            jax.hessian(model.hamiltonian)(x),
+            model.input_matrix(x),
+            model.power_violation(x, jnp.ones(2)),
+        )
+
     for x in jax.random.normal(jax.random.PRNGKey(5), (20, c.state_dim), jnp.float64):
-        R = np.asarray(model.dissipation(x))
+        R, Q, G, violation = (np.asarray(a) for a in terms(model, x))
         assert np.all(R[~r_pattern] == 0)
         assert np.allclose(R, R.T, atol=0)
         assert np.linalg.eigvalsh(R).min() >= -rounding(np.float64, np.abs(R).sum(), terms=len(R))  # eigvalsh's own
-        Q = np.asarray(jax.hessian(model.hamiltonian)(x))
         assert np.all(Q[~q_pattern] == 0)
-        G = np.asarray(model.input_matrix(x))
         assert np.all(G[~g_rows] == 0)
         assert np.all(G[g_rows] != 0)
-        assert float(model.power_violation(x, jnp.ones(2))) <= power_rounding(model, x, jnp.ones(2))  # zero, rounded
+        assert float(violation) <= power_rounding(model, x, jnp.ones(2))  # zero, rounded
 
 
 def test_stored_objects_without_the_new_fields_load_as_full_r(tmp_path):

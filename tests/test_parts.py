@@ -7,7 +7,7 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import h5, power_rounding, rounding
+from helpers import h5, power_rounding, power_violation, rounding
 from helpers.models import load_phnn
 from scipy.integrate import solve_ivp
 
@@ -60,7 +60,7 @@ def test_structure_is_port_hamiltonian_and_equations_are_the_physics(spec, x64):
         np.testing.assert_array_equal(J, -J.T)
         np.testing.assert_array_equal(R, R.T)
         assert np.linalg.eigvalsh(R).min() >= -rounding(np.float64, np.abs(R).sum(), terms=len(R))  # eigvalsh's own
-        assert float(part.power_violation(x, u)) <= power_rounding(part, x, u)  # -h R h <= 0, up to rounding
+        assert power_violation(part, x, u) <= power_rounding(part, x, u)  # -h R h <= 0, up to rounding
         np.testing.assert_allclose(
             part.vector_field(x, u), by_hand(spec)(np.asarray(x), np.asarray(u)), rtol=1e-12, atol=1e-14
         )

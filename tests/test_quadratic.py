@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding
+from helpers import power_rounding, power_violation
 from helpers.reference_systems import simulate, sine_forces
 from scipy.integrate import solve_ivp
 
@@ -63,7 +63,7 @@ def test_a_quadratic_part_composes_and_stays_passive(x64):
     rng = np.random.default_rng(9)
     for _ in range(20):
         x, u = jnp.asarray(rng.normal(size=4)), jnp.asarray(rng.normal(size=2))
-        assert float(composite.power_violation(x, u)) <= power_rounding(composite, x, u)
+        assert power_violation(composite, x, u) <= power_rounding(composite, x, u)
 
 
 def _linear_field(x, u):

@@ -3,7 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-from helpers import power_rounding
+from helpers import power_rounding, power_violation
 from helpers.models import load_composite
 
 from phctl.coupling import chain_mask, free_entries
@@ -43,7 +43,7 @@ def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
     rng = np.random.default_rng(1)
     for _ in range(10):
         x, u = jnp.asarray(rng.normal(size=4)), jnp.asarray(rng.normal(size=2))
-        assert float(comp.power_violation(x, u)) <= power_rounding(comp, x, u)  # -h R h <= 0, up to rounding
+        assert power_violation(comp, x, u) <= power_rounding(comp, x, u)  # -h R h <= 0, up to rounding
         h = comp.grad_hamiltonian(x)
         dense = (comp.structure(x) - comp.dissipation(x)) @ h + comp.input_matrix(x) @ u
         np.testing.assert_allclose(comp.vector_field(x, u), dense, atol=1e-12)

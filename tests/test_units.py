@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import h5, power_rounding, rounding
+from helpers import h5, power_rounding, power_violation, rounding
 from helpers.models import load_phnn
 from scipy.integrate import solve_ivp
 
@@ -50,7 +50,7 @@ def test_a_model_with_units_is_port_hamiltonian_in_the_users_units(x64):
         R = np.asarray(model.dissipation(x))
         np.testing.assert_array_equal(R, R.T)
         assert np.linalg.eigvalsh(R).min() >= -rounding(np.float64, np.abs(R).sum(), terms=2)
-        assert float(model.power_violation(x, u)) <= power_rounding(model, x, u)
+        assert power_violation(model, x, u) <= power_rounding(model, x, u)
 
 
 @pytest.mark.slow  # 10 s; test_auto_standardises... checks units stored or not through the CLI in the default run

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding
+from helpers import power_rounding, power_violation
 from scipy.integrate import solve_ivp
 
 from phctl.errors import InvalidInputError
@@ -66,7 +66,7 @@ def test_velocity_and_momentum_parts_compose_and_stay_passive(x64):
     rng = np.random.default_rng(0)
     for _ in range(20):
         x, u = jnp.asarray(rng.normal(size=6)), jnp.asarray(rng.normal(size=3))
-        assert float(composite.power_violation(x, u)) <= power_rounding(composite, x, u)
+        assert power_violation(composite, x, u) <= power_rounding(composite, x, u)
 
 
 def test_velocities_are_stored_and_loaded_and_leave_other_configs_as_they_were(tmp_path):

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import cli_power_rounding, power_rounding
+from helpers import cli_power_rounding, power_rounding, power_violation
 
 from phctl.coupling import fit_gains
 from phctl.errors import InvalidInputError
@@ -54,7 +54,7 @@ def test_a_composite_of_known_and_learned_parts_is_passive(x64):
     rng = np.random.default_rng(0)
     for _ in range(20):
         x, u = jnp.asarray(rng.normal(size=5)), jnp.asarray(rng.normal(size=2))
-        assert float(composite.power_violation(x, u)) <= power_rounding(composite, x, u)  # -h R h <= 0, rounded
+        assert power_violation(composite, x, u) <= power_rounding(composite, x, u)  # -h R h <= 0, rounded
 
 
 @pytest.mark.parametrize("method", ["rk4", "euler"])

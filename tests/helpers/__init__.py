@@ -14,6 +14,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+import equinox as eqx
 import numpy as np
 import numpy.typing as npt
 
@@ -34,10 +35,27 @@ def rounding(dtype: npt.DTypeLike, scale: float = 1.0, terms: int = 1) -> float:
     return 2.0 * terms * float(np.finfo(dtype).eps) * float(scale)
 
 
+@eqx.filter_jit
+def _power_terms(model: Any, x: Any, u: Any) -> tuple[Any, Any, Any]:
+    """(grad H(x), the vector field, the output) in one program (eagerly, each is many)."""
+    return model.grad_hamiltonian(x), model.vector_field(x, u), model.output(x)
+
+
+@eqx.filter_jit
+def _power_violation(model: Any, x: Any, u: Any) -> Any:
+    return model.power_violation(x, u)
+
+
+def power_violation(model: Any, x: Any, u: Any) -> float:
+    """model.power_violation(x, u), h . f - y . u, computed in one program (compare it against
+    :func:`power_rounding`)."""
+    return float(_power_violation(model, x, u))
+
+
 def power_rounding(model: Any, x: Any, u: Any) -> float:
     """rounding() for model.power_violation(x, u) = h . f - y . u, in x's dtype, at the size of
     the products it sums (h = grad H(x), f the vector field, y the output)."""
-    h, f, y = model.grad_hamiltonian(x), model.vector_field(x, u), model.output(x)
+    h, f, y = _power_terms(model, x, u)
     magnitude = np.sum(np.abs(np.asarray(h) * np.asarray(f))) + np.sum(np.abs(np.asarray(y) * np.asarray(u)))
     return rounding(np.asarray(x).dtype, float(magnitude), terms=len(h) + len(u))
 
