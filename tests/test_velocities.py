@@ -140,3 +140,74 @@ def test_cli_learns_the_mass_ratio_of_two_bodies_measured_as_velocities(cli, tmp
     )
     assert code == 2
     assert "--structure-of sets what --velocities would" in err
+
+
+def test_simulate_writes_velocities_as_the_momenta_over_the_masses(cli, tmp_path):
+    """The same seed with and without --velocities: every p divided by its part's mass exactly,
+    the velocities recorded, and the composite's chain of two unequal masses too."""
+    spec = ("-s", "spring-mass-damper:m=2.5,k=3,b=0.2", "-s", "pendulum:m=0.5,l=2")
+    common = (*spec, "--coupling", tmp_path / "C.npy", "--trajectories", "3", "--steps", "20", "--seed", "4")
+    assert cli("chain-coupling", "2", tmp_path / "C.npy")[0] == 0
+    assert cli("simulate", tmp_path / "p.h5", *common)[0] == 0
+    code, _, err = cli("simulate", tmp_path / "v.h5", *common, "--velocities")
+    assert code == 0, err
+    with h5py.File(tmp_path / "p.h5") as p, h5py.File(tmp_path / "v.h5") as v:
+        momenta, velocities = p["states"][()], v["states"][()]
+        assert list(v.attrs["velocities"]) == [1, 3]
+        assert "velocities" not in p.attrs
+    np.testing.assert_array_equal(velocities[..., [0, 2]], momenta[..., [0, 2]])
+    np.testing.assert_array_equal(velocities[..., 1], momenta[..., 1] * (1 / 2.5))
+    np.testing.assert_array_equal(velocities[..., 3], momenta[..., 3] * (1 / (0.5 * 2.0**2)))
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("-s", "dc-motor"), "has no masses"),
+        (("-s", "spring-mass-damper", "--velocities", "--trajectories", "0"), "trajectories"),
+    ],
+)
+def test_simulate_velocities_of_a_part_without_masses_is_refused(cli, tmp_path, args, message):
+    code, _, err = cli("simulate", tmp_path / "v.h5", *args, "--velocities")
+    assert code == 3, err
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "v.h5").exists()
+
+
+PAIR_OF_MASSES = """[[part]]
+name = "left"
+spec = "spring-mass-damper:m=1,k=2"
+known = true
+[[part]]
+name = "spring"
+spec = "spring:k=1.5"
+known = true
+[[part]]
+name = "right"
+spec = "spring-mass-damper:m=1.5,k=3"
+known = true
+[[connect]]
+a = "spring.dq"
+b = "left.p"
+gain = 1.0
+[[connect]]
+a = "spring.dq"
+b = "right.p"
+gain = -1.0
+"""
+
+
+def test_wired_velocities_are_named_and_the_bound_refuses_them(cli, tmp_path):
+    (tmp_path / "pair.toml").write_text(PAIR_OF_MASSES)
+    store = ("--store", tmp_path / "store")
+    args = ("--spec", tmp_path / "pair.toml", "--trajectories", "2", "--steps", "10")
+    code, _, err = cli("simulate", tmp_path / "v.h5", *args, "--velocities")
+    assert code == 0, err
+    with h5py.File(tmp_path / "v.h5") as f:
+        assert json.loads(f.attrs["coordinates"]) == ["left.dq", "left.v", "spring.dq", "right.dq", "right.v"]
+    code, out, err = cli("compose", "--spec", tmp_path / "pair.toml", *store)
+    assert code == 0, err
+    code, _, err = cli("bound", out.split()[-1], "--data", tmp_path / "v.h5", *store)
+    assert code == 3, err
+    assert "velocities" in err

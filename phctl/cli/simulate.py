@@ -47,6 +47,14 @@ def simulate(
             "the clean states are kept in 'states_clean'."
         ),
     ] = 0.0,
+    velocities: Annotated[
+        bool,
+        typer.Option(
+            "--velocities",
+            help="Write each part's momenta as the velocities a sensor measures, v = p / m (for "
+            "'phctl train --velocities'); every part with momenta needs masses (see 'phctl kinds').",
+        ),
+    ] = False,
     x64: Annotated[
         bool,
         typer.Option("--x64", help="Accepted for uniform pipelines: simulate always computes and writes float64."),
@@ -65,4 +73,6 @@ def simulate(
         seed=seed,
         noise=noise,
     )
-    workflows.simulate(out, subsystem, coupling, spec=spec, excitation=excitation, report=ConsoleReporter())
+    workflows.simulate(
+        out, subsystem, coupling, spec=spec, excitation=excitation, velocities=velocities, report=ConsoleReporter()
+    )

@@ -220,7 +220,7 @@ def _meta(path, f, n: int) -> dict:
     import h5py
 
     meta = {}
-    for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims", "noise_std"):
+    for key in ("schema", "schema_version", "seed", "phctl_version", "subsystem_state_dims", "noise_std", "velocities"):
         if key in f.attrs:
             # h5py has no type hints, and what pyright infers for an attribute
             # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
@@ -303,10 +303,14 @@ def write_trajectories(
     subsystem_state_dims=None,
     seed: int | None = None,
     coordinates: list[str] | None = None,
-    noise_std: float | None = None,
+    measurement: dict[str, Any] | None = None,
     extra: dict[str, np.ndarray] | None = None,
 ) -> None:
     """Write atomically: a reader never sees a half-written file.
+
+    ``measurement`` says how the states were measured, as attributes: ``noise_std`` (the
+    measurement noise's standard deviation) and ``velocities`` (the state coordinates that are
+    velocities v = p / m, not the recorded system's momenta: ``phctl simulate --velocities``).
 
     ``extra`` adds root datasets (an ensemble rollout's ``states_std``, ``band_lower``,
     ``band_upper`` [N, T+1, n] and ``member_states`` [M, N, T+1, n]), written as given.
@@ -351,7 +355,7 @@ def write_trajectories(
             f.attrs["subsystem_state_dims"] = np.asarray(dims, dtype=np.int64)
             if seed is not None:
                 f.attrs["seed"] = int(seed)
-            if noise_std is not None:
-                f.attrs["noise_std"] = float(noise_std)
+            for key, value in (measurement or {}).items():
+                f.attrs[key] = np.asarray(value, dtype=np.int64 if key == "velocities" else np.float64)
             if coordinates is not None:  # the state coordinates' names, part.coordinate (a wired system)
                 f.attrs["coordinates"] = json.dumps(list(coordinates))

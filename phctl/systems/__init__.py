@@ -74,6 +74,15 @@ def kinds_table() -> list[dict]:
                     for p in cls.parameters
                 ],
                 "coordinates": list(cls.coordinates),
+                # As simulate --velocities writes them: each momentum with a mass as its velocity.
+                "velocity_coordinates": [
+                    f"{cls.velocity_coordinates[i][0]} = {cls.velocity_coordinates[i][1]}"
+                    if i in cls.velocity_coordinates
+                    else c
+                    for i, c in enumerate(cls.coordinates)
+                ]
+                if cls.velocity_coordinates
+                else None,
                 "inputs": list(cls.inputs),
                 "summary": summary,
             }

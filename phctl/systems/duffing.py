@@ -27,10 +27,14 @@ class Duffing(AbstractPart):
         Parameter("b", 0.0, ">=0", "linear damping coefficient"),
     )
     coordinates: ClassVar[tuple[str, ...]] = ("dq", "p")
+    velocity_coordinates: ClassVar[dict[int, tuple[str, str]]] = {1: ("v", "p / m")}
     inputs: ClassVar[tuple[str, ...]] = ("force",)
     actuated: ClassVar[tuple[int, ...]] = (1,)
     interconnection: ClassVar[tuple[tuple[float, ...], ...]] = ((0.0, 1.0), (-1.0, 0.0))
     dissipative: ClassVar[tuple[int, ...]] = (1,)
+
+    def masses(self) -> dict[int, float]:
+        return {1: self.m}
 
     def hamiltonian(self, x):
         dq, p = x[0], x[1]

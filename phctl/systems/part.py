@@ -69,6 +69,10 @@ class AbstractPart(AbstractPortHamiltonian):
         diagonal_dissipation: whether R is diagonal (each coordinate's losses separate).
         separable: whether H is V(first half) + T(second half).
         angles: the coordinates that are angles (H, R and G are 2 pi-periodic in them).
+        velocity_coordinates: the momenta a sensor measures as velocities, {coordinate: (the
+            velocity's name, how it follows from the momentum)} (``phctl simulate --velocities``);
+            :meth:`masses` gives the masses. Empty for a kind without masses (a DC motor's flux
+            and momentum are not a (position, velocity) pair).
     """
 
     kind: ClassVar[str]
@@ -81,6 +85,7 @@ class AbstractPart(AbstractPortHamiltonian):
     diagonal_dissipation: ClassVar[bool] = True
     separable: ClassVar[bool] = True
     angles: ClassVar[tuple[int, ...]] = ()
+    velocity_coordinates: ClassVar[dict[int, tuple[str, str]]] = {}
 
     @property
     def state_dim(self) -> int:
@@ -116,6 +121,10 @@ class AbstractPart(AbstractPortHamiltonian):
 
     def describe(self) -> dict:
         return {"kind": self.kind, "params": self.params()}
+
+    def masses(self) -> dict[int, float]:
+        """The mass m of each momentum in ``velocity_coordinates`` (p = m v)."""
+        return {}
 
     def structure_matrix(self) -> np.ndarray:
         """J, constant in x for every kind here."""

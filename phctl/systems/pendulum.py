@@ -27,11 +27,15 @@ class Pendulum(AbstractPart):
         Parameter("b", 0.0, ">=0", "damping: R = diag(0, b)"),
     )
     coordinates: ClassVar[tuple[str, ...]] = ("theta", "p")
+    velocity_coordinates: ClassVar[dict[int, tuple[str, str]]] = {1: ("omega", "p / (m l^2)")}
     inputs: ClassVar[tuple[str, ...]] = ("torque",)
     actuated: ClassVar[tuple[int, ...]] = (1,)
     interconnection: ClassVar[tuple[tuple[float, ...], ...]] = ((0.0, 1.0), (-1.0, 0.0))
     dissipative: ClassVar[tuple[int, ...]] = (1,)
     angles: ClassVar[tuple[int, ...]] = (0,)  # theta: it may swing over the top
+
+    def masses(self) -> dict[int, float]:
+        return {1: self.m * self.l**2}
 
     def hamiltonian(self, x):
         theta, p = x[0], x[1]

@@ -26,10 +26,14 @@ class RLC(AbstractPart):
         Parameter("R", 0.0, ">=0", "resistance"),
     )
     coordinates: ClassVar[tuple[str, ...]] = ("q", "phi")
+    velocity_coordinates: ClassVar[dict[int, tuple[str, str]]] = {1: ("i", "phi / L")}
     inputs: ClassVar[tuple[str, ...]] = ("voltage",)
     actuated: ClassVar[tuple[int, ...]] = (1,)
     interconnection: ClassVar[tuple[tuple[float, ...], ...]] = ((0.0, 1.0), (-1.0, 0.0))
     dissipative: ClassVar[tuple[int, ...]] = (1,)
+
+    def masses(self) -> dict[int, float]:
+        return {1: self.L}
 
     def hamiltonian(self, x):
         q, phi = x[0], x[1]

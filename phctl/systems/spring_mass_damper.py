@@ -30,6 +30,7 @@ class SpringMassDamper(AbstractPart):
         Parameter("law", "cubic", ("cubic", "linear"), "damping force b qdot^3 (cubic) or b qdot (linear)"),
     )
     coordinates: ClassVar[tuple[str, ...]] = ("dq", "p")
+    velocity_coordinates: ClassVar[dict[int, tuple[str, str]]] = {1: ("v", "p / m")}
     inputs: ClassVar[tuple[str, ...]] = ("force",)
     actuated: ClassVar[tuple[int, ...]] = (1,)
     interconnection: ClassVar[tuple[tuple[float, ...], ...]] = ((0.0, 1.0), (-1.0, 0.0))
@@ -44,6 +45,9 @@ class SpringMassDamper(AbstractPart):
         if self.law != "cubic":  # the paper's law is written as before, so its data files keep their bytes
             out["law"] = self.law
         return out
+
+    def masses(self) -> dict[int, float]:
+        return {1: self.mass}
 
     def hamiltonian(self, x):
         dq, p = x[0], x[1]

@@ -47,6 +47,11 @@ def bound(
             raise InvalidInputError(
                 f"{data}: no true system recorded (attribute 'system'); the bound needs data written by 'phctl simulate'"
             )
+        if traj.meta.get("velocities"):
+            raise InvalidInputError(
+                f"{data}: holds velocities (simulate --velocities), not the recorded system's momenta; "
+                "Theorem 1 needs the system's own coordinates"
+            )
         if desc.get("kind") == "phctl-model":
             raise InvalidInputError(f"{data}: holds a model's predictions, not simulated data of a true system")
         if desc.get("kind") != "composite":

@@ -14,7 +14,7 @@ from ..io.hdf5 import write_trajectories
 from ..io.systemfile import expand_repeats, is_parts_file, read_parts_file
 from ..report import QUIET, Reporter
 from ..simulation import simulate_system, sine_controls
-from ..systems import Composite, check_coupling, describe_system, parse_subsystem
+from ..systems import AbstractPart, Composite, check_coupling, describe_system, parse_subsystem
 from ..systems import chain_coupling as make_chain
 from .common import CouplingLike, check_output_path, resolve_system
 
@@ -73,6 +73,7 @@ def simulate(
     *,
     spec: str | os.PathLike | None = None,
     excitation: Excitation = Excitation(),
+    velocities: bool = False,
     report: Reporter = QUIET,
 ) -> SimulateResult:
     """Simulate the system of ``subsystems`` joined by ``coupling`` with RK4 in float64; write ``out``.
@@ -84,6 +85,10 @@ def simulate(
         spec: a system file (TOML) giving the subsystems and C instead, or named parts wired by
             name (every gain a number), whose coordinate names the file then records.
         excitation: initial states and inputs (see :class:`Excitation`).
+        velocities: write each part's momenta as the velocities a sensor measures, v = p / m
+            (:meth:`phctl.systems.AbstractPart.masses`), before any noise is added, and
+            record which coordinates they are (attribute ``velocities``); for
+            ``phctl train --velocities``. Every part with momenta must have masses.
     """
     system, systems, coordinates, _ = true_system(subsystems, coupling, spec, lambda: check_output_path(out))
     on = _control_on(excitation.control_on, len(systems))
@@ -97,7 +102,13 @@ def simulate(
         u = sine_controls(rng, e.trajectories, e.steps, e.dt, sum(cdims), channels)
     else:
         u = np.zeros((e.trajectories, e.steps, sum(cdims)))
+    converted: list[int] | None = None
+    if velocities:  # checked before simulating
+        scale, coordinates, converted = _velocity_scale(systems, coordinates)
     data = simulate_system(system, x0, u, e.dt)
+    if velocities:
+        clean = None if data.states_clean is None else data.states_clean * scale
+        data = dataclasses.replace(data, states=data.states * scale, states_clean=clean)
     if e.noise > 0:  # its own stream: the same seed gives the same clean states with or without noise
         noise_rng = np.random.default_rng(np.random.SeedSequence([e.seed, 0x6E6F697365]))
         noisy = data.states + noise_rng.normal(0.0, e.noise, data.states.shape)
@@ -109,12 +120,36 @@ def simulate(
         subsystem_state_dims=[s.state_dim for s in systems],
         seed=e.seed,
         coordinates=coordinates,
-        noise_std=e.noise if e.noise > 0 else None,
+        measurement={
+            **({"noise_std": e.noise} if e.noise > 0 else {}),
+            **({"velocities": converted} if converted is not None else {}),
+        },
     )
     report.note(
         f"wrote {out}: {e.trajectories} trajectories x {e.steps} steps of a {system.state_dim}-dimensional system"
     )
     return SimulateResult(Path(out), e.trajectories, e.steps, system.state_dim)
+
+
+def _velocity_scale(systems, coordinates) -> tuple[np.ndarray, list[str] | None, list[int]]:
+    """(the factor on each state coordinate, 1 / m on every part's momenta; the coordinates' names
+    with the velocities' names; the indices of the velocities)."""
+    scale, names, converted, offset = np.ones(sum(p.state_dim for p in systems)), list(coordinates or []), [], 0
+    for k, part in enumerate(systems):
+        masses = part.masses() if isinstance(part, AbstractPart) else {}
+        if not masses and (part.state_dim > 1 or not isinstance(part, AbstractPart)):
+            kind = getattr(part, "kind", type(part).__name__)
+            raise InvalidInputError(
+                f"--velocities: subsystem {k + 1} ({kind}) has no masses to turn its momenta into velocities",
+                param="velocities",
+            )
+        for i, mass in masses.items():
+            scale[offset + i] = 1.0 / mass
+            converted.append(offset + i)
+            if names:
+                names[offset + i] = names[offset + i].rsplit(".", 1)[0] + "." + part.velocity_coordinates[i][0]
+        offset += part.state_dim
+    return scale, names or None, converted
 
 
 def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, check=lambda: None):
