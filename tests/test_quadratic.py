@@ -1,6 +1,8 @@
 """`--quadratic`: H = (z - c)^T L L^T (z - c) / 2 + MLP(z), started at the data's best linear
 port-Hamiltonian model by Levenberg-Marquardt (phctl.training.linear_start)."""
 
+import json
+
 import h5py
 import jax
 import jax.numpy as jnp
@@ -122,6 +124,12 @@ def _rollout_rms(cli, work, flags) -> float:
     store = ("--store", work / "store")
     code, out, err = cli("train", "--data", work / "train.h5", "--steps", "300", *store, "-q", *flags)
     assert code == 0, err
+    provenance = json.loads(cli("store", "show", out.split()[-1], *store)[1])["provenance"]
+    check = provenance["linear_start"]
+    assert check["kept"] in ("start", "trained")
+    assert check["horizon"] == 16
+    assert np.isfinite(check["window_error_start"])
+    assert np.isfinite(check["window_error_trained"])
     pred = work / f"pred{len(flags)}.h5"
     code, _, err = cli("rollout", out.split()[-1], "--data", work / "test.h5", *store, "--out", pred)
     assert code == 0, err
@@ -133,3 +141,27 @@ def test_cli_quadratic_rolls_out_a_pixel_recording(cli, pixels):
     """One noisy recording in pixels, 300 Adam steps: the quadratic model's rollout over the test
     fifth is within a few pixels (of an amplitude of about 80)."""
     assert _rollout_rms(cli, pixels, ["--quadratic"]) < 5.0  # without --quadratic: 30 px (300 steps)
+
+
+def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64):
+    """The check after training: a model worse than its start over the start's windows is
+    replaced by the start; one as good is kept."""
+    import equinox as eqx
+
+    from phctl.training import FitResult
+    from phctl.workflows.training import _against_start
+
+    dt, rng = 0.05, np.random.default_rng(1)
+    u = sine_forces(rng, 2, 40, dt, [0], 1)
+    states = simulate(_linear_field, rng.uniform(-150, 150, (2, 2)), u, dt)
+    windows = make_windows(states, u, np.full((2, 40), dt), None, 16, stride=4)
+    units, _ = Units.of_data(states.reshape(-1, 2), np.diff(states, axis=1).reshape(-1, 2) / dt, u.reshape(-1, 1),
+                             np.array([[0.0, 1.0], [-1.0, 0.0]]))  # fmt: skip
+    start = init_model(PHNNConfig(2, 1, quadratic=True, units=units), 0, data=windows)
+    worse = eqx.tree_at(lambda m: m.quadratic_center, start, start.quadratic_center + 0.5)
+    kept = _against_start(FitResult(worse, []), start, windows)
+    assert kept.model is start
+    assert kept.start["kept"] == "start"
+    assert kept.start["window_error_trained"] > kept.start["window_error_start"]
+    same = _against_start(FitResult(start, []), start, windows)
+    assert same.start["kept"] == "trained"

@@ -86,6 +86,7 @@ class FitResult(Generic[M]):
     history: list[dict]  # every LOG_EVERY steps (and eval point): step, train_loss, test_error / val_error if evaluated
     selection: dict | None = None  # with validation: which model was kept (see :func:`train`)
     refinement: dict | None = None  # after :func:`refine`: its record
+    start: dict | None = None  # a quadratic model's check against its linear start (phctl.workflows.train)
 
 
 @dataclasses.dataclass

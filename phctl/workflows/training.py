@@ -29,6 +29,7 @@ from ..io.models import encode_ensemble, encode_phnn, put_named
 from ..io.store import Store, StorePath, open_store
 from ..metrics import identity_one_step_error, one_step_error
 from ..models import (
+    PHNN,
     Identifiability,
     PHNNConfig,
     Units,
@@ -437,7 +438,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
             save_checkpoint(st, key, state)
 
     progress = report.progress if is_writer() else QUIET.progress
-    start = time.perf_counter()
+    begun = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
         monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=on_block)
         checkpoints = Checkpoints(every=execution.checkpoint_every, save=save, resume=state)
@@ -468,7 +469,19 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         with progress("refining (L-BFGS)", options.refine, 0) as on_block:
             model, record = refine(results[0].model, training_data, dt, options.refine, refine_error, on_block=on_block)
         results = [dataclasses.replace(results[0], model=model, refinement={**record, "val_horizon": horizon})]
-    return results, key, time.perf_counter() - start
+    if start is not None:
+        results = [_against_start(r, m, start) for r, m in zip(results, models)]
+    return results, key, time.perf_counter() - begun
+
+
+def _against_start(result, started: PHNN, windows: Windows):
+    """A quadratic model's trained result, or its linear start where training made the error over
+    the start's windows of the training data worse: Adam on the one-step loss of a short noisy
+    recording can fit its noise, which a rollout of 16 steps shows. Recorded either way."""
+    before, after = (float(window_error(m, windows)) for m in (started, result.model))
+    kept = "trained" if after <= before else "start"
+    record = {"horizon": windows.horizon, "window_error_start": before, "window_error_trained": after, "kept": kept}
+    return dataclasses.replace(result, model=result.model if kept == "trained" else started, start=record)
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
@@ -593,6 +606,8 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         }
         if result.refinement is not None:
             provenance["refinement"] = {"method": "lbfgs", **result.refinement}
+        if result.start is not None:
+            provenance["linear_start"] = result.start
         if result.selection is not None:
             provenance["validation"] = {
                 "held_out": list(job.held_out),
