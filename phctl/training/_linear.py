@@ -3,10 +3,10 @@
 With ``PHNNConfig.quadratic``, H = (z - c)^T L L^T (z - c) / 2 + MLP(z). Before Adam, the
 networks' last layers are set so that the MLP part of H is zero and R and G are constant, and
 Levenberg-Marquardt (optimistix's) fits L, c, R's and G's constants and the masses on the
-one-step residual of all the training transitions: the best linear port-Hamiltonian model in
-the model's own class, found by a second-order method instead of by Adam on minibatches.
-Linear and near-linear parts are then right from the start, and the networks learn only what
-is not linear.
+residual of 16-step rollouts over windows of the training data: the best linear
+port-Hamiltonian model in the model's own class, found by a second-order method instead of by
+Adam on minibatches. Linear and near-linear parts are then right from the start, and the
+networks learn only what is not linear.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from ._windows import Windows
 
 LINEAR_HORIZON = 16  # the windows' length, where the trajectories allow
 LINEAR_RESIDUALS = 16384  # windows times horizon at most (evenly spaced windows)
-LINEAR_STEPS = 100  # Levenberg-Marquardt steps at most, per stage
+LINEAR_STEPS = 100  # Levenberg-Marquardt steps at most
 
 
 def _free(model: PHNN) -> list:
@@ -52,12 +52,11 @@ def _last_weights(model: PHNN) -> list:
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) -> PHNN:
     """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
     (:func:`_last_weights`), and its quadratic, masses and constants fitted by Levenberg-Marquardt
-    in two stages: on the standardised RK4 one-step residual of every window's first transition,
-    then from there on the residual of the windows' whole rollouts. Noisy states bias a one-step
-    fit (the inputs carry the noise too: errors in variables); over K steps the model must
-    follow the recorded motion, which the noise does not. Each stage is kept only if it lowers
-    its own residual and stays finite. Traceable: :func:`phctl.training.init_model` runs it
-    inside its one program."""
+    on the standardised residual of the RK4 rollouts of ``windows``, kept only if that lowers the
+    residual and stays finite. Over windows, not single transitions: noisy states bias a one-step
+    fit (the inputs carry the noise too: errors in variables), while over K steps the model must
+    follow the recorded motion, which the noise does not. Traceable:
+    :func:`phctl.training.init_model` runs it inside its one program."""
     import optimistix as optx  # only a quadratic model needs it
 
     model = eqx.tree_at(_last_weights, model, replace_fn=jnp.zeros_like)
@@ -65,15 +64,14 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     spec = eqx.tree_at(_free, spec, replace=[True] * len(_free(model)))
     params, static = eqx.partition(model, spec)
     x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
+
+    def residuals(p, _):
+        return multi_step_errors(eqx.combine(p, static), x0, u, xs, dts).reshape(-1)
+
     tolerance = 1e-10 if xs.dtype == jnp.float64 else 1e-6
     solver = optx.LevenbergMarquardt(rtol=tolerance, atol=tolerance)
-    for horizon in (windows.horizon,):
-
-        def residuals(p, _, k=horizon):
-            return multi_step_errors(eqx.combine(p, static), x0, u[:, :k], xs[:, :k], dts[:, :k]).reshape(-1)
-
-        fitted = optx.least_squares(residuals, solver, params, max_steps=steps, throw=False).value
-        before, after = (jnp.sum(residuals(p, None) ** 2) for p in (params, fitted))
-        better = jnp.isfinite(after) & (after < before)
-        params = jax.tree_util.tree_map(lambda a, b, keep=better: jnp.where(keep, a, b), fitted, params)
+    fitted = optx.least_squares(residuals, solver, params, max_steps=steps, throw=False).value
+    before, after = (jnp.sum(residuals(p, None) ** 2) for p in (params, fitted))
+    better = jnp.isfinite(after) & (after < before)
+    params = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), fitted, params)
     return eqx.combine(params, static)
