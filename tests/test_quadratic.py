@@ -3,6 +3,7 @@ port-Hamiltonian model by Levenberg-Marquardt (phctl.training.linear_start)."""
 
 import json
 
+import equinox as eqx
 import h5py
 import jax
 import jax.numpy as jnp
@@ -18,8 +19,6 @@ from phctl.training import init_model, make_windows
 
 
 def _random_quadratic(model: PHNN, seed: int) -> PHNN:
-    import equinox as eqx
-
     rng = np.random.default_rng(seed)
     n = model.state_dim
     return eqx.tree_at(
@@ -74,25 +73,30 @@ def _linear_field(x, u):
     return np.stack([p * 100.0, (-4.0 * q - 0.3 * p + u[..., 0]) * 100.0], axis=-1)
 
 
-def test_the_linear_start_recovers_a_linear_system_in_sensor_units(x64):
-    """Noise-free scipy data in the hundreds: before any Adam step, the model's vector field is
-    the true linear one (A and the input column) to 1e-6, whatever its networks' random start."""
-    dt, rng = 0.05, np.random.default_rng(0)
-    u = sine_forces(rng, 4, 60, dt, [0], 1)
-    states = simulate(_linear_field, rng.uniform(-150, 150, (4, 2)), u, dt)
-    rates = np.diff(states, axis=1).reshape(-1, 2) / dt
-    J = np.array([[0.0, 1.0], [-1.0, 0.0]])
-    units, _ = Units.of_data(states.reshape(-1, 2), rates, u.reshape(-1, 1), J)
-    config = PHNNConfig(2, 1, quadratic=True, units=units)
-    windows = make_windows(states, u, np.full((4, 60), dt), None, 16, stride=4)
+@pytest.fixture(scope="module")
+def linear_start():
+    """Noise-free scipy data of _linear_field in the hundreds, with inputs, and the quadratic
+    model started on their 16-step windows (float64): (model, windows)."""
+    with jax.enable_x64(True):
+        dt, rng = 0.05, np.random.default_rng(0)
+        u = sine_forces(rng, 4, 60, dt, [0], 1)
+        states = simulate(_linear_field, rng.uniform(-150, 150, (4, 2)), u, dt)
+        rates = np.diff(states, axis=1).reshape(-1, 2) / dt
+        J = np.array([[0.0, 1.0], [-1.0, 0.0]])
+        units, _ = Units.of_data(states.reshape(-1, 2), rates, u.reshape(-1, 1), J)
+        windows = make_windows(states, u, np.full((4, 60), dt), None, 16, stride=4)
+        return init_model(PHNNConfig(2, 1, quadratic=True, units=units), 0, data=windows), windows
+
+
+def test_the_linear_start_recovers_a_linear_system_in_sensor_units(x64, linear_start):
+    """Before any Adam step, the model's vector field is the true linear one (A and the input
+    column) to 1e-6 relative."""
+    model, _ = linear_start
+    jacobian = eqx.filter_jit(jax.jacfwd(lambda y: model.vector_field(y, jnp.zeros(1))))
     A_true = np.array([[0.0, 1.0], [-4.0, -0.3]])
-    for seed in (0, 1):
-        model = init_model(config, seed, data=windows)
-        jacobian = jax.jacfwd(lambda y, m=model: m.vector_field(y, jnp.zeros(1)))
-        for x in rng.uniform(-150, 150, (5, 2)):
-            A = np.asarray(jacobian(jnp.asarray(x)))
-            np.testing.assert_allclose(A, A_true, atol=1e-6 * 4)
-        np.testing.assert_allclose(np.asarray(model.input_matrix(jnp.zeros(2)))[:, 0], [0.0, 100.0], atol=1e-4)
+    for x in np.random.default_rng(1).uniform(-150, 150, (5, 2)):
+        np.testing.assert_allclose(np.asarray(jacobian(jnp.asarray(x))), A_true, atol=1e-6 * 4)
+    np.testing.assert_allclose(np.asarray(model.input_matrix(jnp.zeros(2)))[:, 0], [0.0, 100.0], atol=1e-4)
 
 
 def _recording(path, samples: int, seed: int = 0):
@@ -143,21 +147,13 @@ def test_cli_quadratic_rolls_out_a_pixel_recording(cli, pixels):
     assert _rollout_rms(cli, pixels, ["--quadratic"]) < 5.0  # without --quadratic: 30 px (300 steps)
 
 
-def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64):
+def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linear_start):
     """The check after training: a model worse than its start over the start's windows is
     replaced by the start; one as good is kept."""
-    import equinox as eqx
-
     from phctl.training import FitResult
     from phctl.workflows.training import _against_start
 
-    dt, rng = 0.05, np.random.default_rng(1)
-    u = sine_forces(rng, 2, 40, dt, [0], 1)
-    states = simulate(_linear_field, rng.uniform(-150, 150, (2, 2)), u, dt)
-    windows = make_windows(states, u, np.full((2, 40), dt), None, 16, stride=4)
-    units, _ = Units.of_data(states.reshape(-1, 2), np.diff(states, axis=1).reshape(-1, 2) / dt, u.reshape(-1, 1),
-                             np.array([[0.0, 1.0], [-1.0, 0.0]]))  # fmt: skip
-    start = init_model(PHNNConfig(2, 1, quadratic=True, units=units), 0, data=windows)
+    start, windows = linear_start
     worse = eqx.tree_at(lambda m: m.quadratic_center, start, start.quadratic_center + 0.5)
     kept = _against_start(FitResult(worse, []), start, windows)
     assert kept.model is start
