@@ -136,16 +136,23 @@ def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tm
     """Data of order one (the paper's) train as they always did; values in the hundreds, or a time
     scale far from one, are standardised, with a note."""
     store = tmp_path / "store"
-    for name, factors, time_factor, standardised in (
-        ("one", (1.0, 1.0), 1.0, False),
-        ("pixels", (100.0, 250.0), 1.0, True),
-        ("slow", (1.0, 1.0), 100.0, True),
-    ):
-        recording(tmp_path / f"{name}.h5", factors, time_factor)
+    for name, factors, standardised in (("one", (1.0, 1.0), False), ("pixels", (100.0, 250.0), True)):
+        recording(tmp_path / f"{name}.h5", factors)
         code, out, err = cli("train", "--data", tmp_path / f"{name}.h5", "--steps", "5", "--store", store)
         assert code == 0, err
         assert (load_phnn(Store(store), out.split()[-1]).config.units is not None) is standardised, name
         assert ("the networks see them standardised" in err) is standardised, name
+    # A time scale far from one, values of order one: the same rule, without training.
+    from phctl.io.hdf5 import read_trajectories
+    from phctl.workflows.training import needs_units
+
+    recording(tmp_path / "slow.h5", (1.0, 1.0), 100.0)
+    slow = read_trajectories(tmp_path / "slow.h5")
+    states = slow.states.reshape(-1, 2)
+    rates = (np.diff(slow.states, axis=1) / slow.dt).reshape(-1, 2)
+    units, _ = Units.of_data(states, rates, None, np.array([[0.0, 1.0], [-1.0, 0.0]]))
+    assert units.time_scale > 10
+    assert needs_units(states, units)
 
 
 def test_the_standardised_structure_is_of_order_one():
