@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, power_violation
+from helpers import h5, power_rounding, power_violation
 from helpers.reference_systems import simulate, sine_forces
 from scipy.integrate import solve_ivp
 
@@ -138,7 +138,7 @@ def _rollout_rms(cli, work, flags) -> float:
     code, _, err = cli("rollout", out.split()[-1], "--data", work / "test.h5", *store, "--out", pred)
     assert code == 0, err
     with h5py.File(pred) as f, h5py.File(work / "test.h5") as g:
-        return float(np.sqrt(np.mean((f["states"][0, :, 0] - g["states"][0, :, 0]) ** 2)))
+        return float(np.sqrt(np.mean((h5.array(f, "states")[0, :, 0] - h5.array(g, "states")[0, :, 0]) ** 2)))
 
 
 def test_cli_quadratic_rolls_out_a_pixel_recording(cli, pixels):
@@ -157,7 +157,9 @@ def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linea
     worse = eqx.tree_at(lambda m: m.quadratic_center, start, start.quadratic_center + 0.5)
     kept = _against_start(FitResult(worse, []), start, windows)
     assert kept.model is start
+    assert kept.start is not None
     assert kept.start["kept"] == "start"
     assert kept.start["window_error_trained"] > kept.start["window_error_start"]
     same = _against_start(FitResult(start, []), start, windows)
+    assert same.start is not None
     assert same.start["kept"] == "trained"

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, power_violation
+from helpers import h5, power_rounding, power_violation
 from scipy.integrate import solve_ivp
 
 from phctl.errors import InvalidInputError
@@ -152,8 +152,8 @@ def test_simulate_writes_velocities_as_the_momenta_over_the_masses(cli, tmp_path
     code, _, err = cli("simulate", tmp_path / "v.h5", *common, "--velocities")
     assert code == 0, err
     with h5py.File(tmp_path / "p.h5") as p, h5py.File(tmp_path / "v.h5") as v:
-        momenta, velocities = p["states"][()], v["states"][()]
-        assert list(v.attrs["velocities"]) == [1, 3]
+        momenta, velocities = h5.array(p, "states"), h5.array(v, "states")
+        assert np.asarray(v.attrs["velocities"]).tolist() == [1, 3]
         assert "velocities" not in p.attrs
     np.testing.assert_array_equal(velocities[..., [0, 2]], momenta[..., [0, 2]])
     np.testing.assert_array_equal(velocities[..., 1], momenta[..., 1] * (1 / 2.5))
@@ -205,7 +205,7 @@ def test_wired_velocities_are_named_and_the_bound_refuses_them(cli, tmp_path):
     code, _, err = cli("simulate", tmp_path / "v.h5", *args, "--velocities")
     assert code == 0, err
     with h5py.File(tmp_path / "v.h5") as f:
-        assert json.loads(f.attrs["coordinates"]) == ["left.dq", "left.v", "spring.dq", "right.dq", "right.v"]
+        assert json.loads(h5.text(f, "coordinates")) == ["left.dq", "left.v", "spring.dq", "right.dq", "right.v"]
     code, out, err = cli("compose", "--spec", tmp_path / "pair.toml", *store)
     assert code == 0, err
     code, _, err = cli("bound", out.split()[-1], "--data", tmp_path / "v.h5", *store)
