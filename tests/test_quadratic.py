@@ -141,6 +141,7 @@ def _rollout_rms(cli, work, flags) -> float:
         return float(np.sqrt(np.mean((h5.array(f, "states")[0, :, 0] - h5.array(g, "states")[0, :, 0]) ** 2)))
 
 
+@pytest.mark.slow  # 20-45 s (its own Levenberg-Marquardt compile); the library tests above run by default
 def test_cli_quadratic_rolls_out_a_pixel_recording(cli, pixels):
     """One noisy recording in pixels, 300 Adam steps: the quadratic model's rollout over the test
     fifth is within a few pixels (of an amplitude of about 80)."""

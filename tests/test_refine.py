@@ -47,6 +47,7 @@ def test_a_split_by_time_that_leaves_too_little_is_refused(fraction):
         split_validation(Trajectories(np.zeros((1, 101, 2)), None, 0.1), fraction, "x.h5")
 
 
+@pytest.mark.slow  # 15-35 s: an opt-in stage; benchmarks/measured.py's refine variant runs it end to end
 def test_refine_lowers_the_long_validation_error_and_is_recorded(cli, tmp_path):
     long_recording(tmp_path / "d.h5")
     store = tmp_path / "store"
