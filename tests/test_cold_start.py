@@ -6,6 +6,10 @@ import os
 import pytest
 from helpers.scripts import last_json, run_script
 
+# Scalars optimistix and lineax convert while Levenberg-Marquardt is traced (about 0.01 s each;
+# four in a quadratic train): not phctl's eager numerics, and cached like the rest.
+LIBRARY_CONSTANTS = {"convert_element_type", "stage"}
+
 # What each command compiles: (the programs that must be there, the most there may be).
 # `stage` is Equinox's tree_deserialise_leaves lifting one scalar (jnp.array(0)) as it decodes a
 # stored model.
@@ -14,6 +18,12 @@ COMMANDS = {
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q"],
         # the model's initialisation, the optimiser's, the training block, and after training the
         # one-step and identity errors with the samples the identifiability check averages
+        {"_init_program", "_optimiser_init", "_block", "_trained_report"},
+    ),
+    "train --quadratic": (
+        lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q", "--quadratic"],
+        # the same four: the linear start's Levenberg-Marquardt is in the initialisation, and the
+        # check against the start in the report after training
         {"_init_program", "_optimiser_init", "_block", "_trained_report"},
     ),
     "fit-coupling": (
@@ -45,11 +55,13 @@ def pair(small_data):
 def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     args, expected = COMMANDS[command]
     store = pair["store"]
-    if command == "train":
+    if command.startswith("train"):
         store = tmp_path / "store"  # a new model: nothing of the shared store is touched
     p = run_script("count_compiles.py", *args(pair["dir"], store), env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})
     result = last_json(p)
     assert result["code"] == 0, p.stderr[-2000:]
     names = {name.removeprefix("jit(").removesuffix(")") for name in result["programs"]}
     assert expected <= names, result["programs"]
-    assert len(result["programs"]) <= 4, result["programs"]
+    ours = [p for p in result["programs"] if p.removeprefix("jit(").removesuffix(")") not in LIBRARY_CONSTANTS]
+    assert len(ours) <= 4, result["programs"]
+    assert len(result["programs"]) <= (8 if "quadratic" in command else 4), result["programs"]

@@ -67,6 +67,48 @@ def test_a_quadratic_part_composes_and_stays_passive(x64):
         assert power_violation(composite, x, u) <= power_rounding(composite, x, u)
 
 
+@pytest.mark.parametrize(
+    "options",
+    [
+        {
+            "units": Units(
+                center=(3.0, -1.0, 0.0, 2.0),
+                scale=(100.0, 250.0, 0.5, 4.0),
+                control_scale=(3.0,),
+                time_scale=0.4,
+                energy_scale=7.0,
+            )
+        },  # fmt: skip
+        {"hamiltonian": "separable", "dissipation": "constant", "input": "constant"},
+        {"periodic": "0"},
+        {"velocities": True},
+    ],
+)
+def test_the_start_fits_a_model_whose_zeroed_networks_are_constants_exactly(x64, options):
+    """linear_start fits the model with each network replaced by its constant output (no network
+    to differentiate through): exactly the model's vector field while the last weights are zero.
+    Then the fitted constants go back into the networks' last biases."""
+    from phctl.training._linear import _as_constants, _free, _last_weights
+
+    model = _random_quadratic(PHNN(PHNNConfig(4, 1, quadratic=True, **options), key=jax.random.PRNGKey(1)), 2)
+    model = eqx.tree_at(_last_weights, model, replace_fn=jnp.zeros_like)
+    rng = np.random.default_rng(3)
+    free = [jnp.asarray(rng.normal(size=leaf.shape)) for leaf in _free(model)]  # R, G constants not zero
+    model = eqx.tree_at(_free, model, free)
+    constants = _as_constants(model)
+    assert not any(
+        isinstance(leaf, eqx.nn.MLP)
+        for leaf in jax.tree_util.tree_leaves(constants, is_leaf=lambda m: isinstance(m, eqx.nn.MLP))
+    )
+    for _ in range(5):
+        x, u = jnp.asarray(rng.normal(scale=3.0, size=4)), jnp.asarray(rng.normal(size=1))
+        np.testing.assert_allclose(
+            np.asarray(constants.vector_field(x, u)), np.asarray(model.vector_field(x, u)), rtol=1e-12, atol=1e-12
+        )
+    back = eqx.tree_at(_free, model, _free(constants))
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(model)))
+
+
 def _linear_field(x, u):
     """A forced spring-mass-damper in sensor units: q in px (x100), p in px/s; k = 4, b = 0.3."""
     q, p = x[..., 0] / 100.0, x[..., 1] / 100.0
@@ -150,17 +192,22 @@ def test_cli_quadratic_rolls_out_a_pixel_recording(cli, pixels):
 
 def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linear_start):
     """The check after training: a model worse than its start over the start's windows is
-    replaced by the start; one as good is kept."""
+    replaced by the start (and its figures are the start's); one as good is kept."""
+    from types import SimpleNamespace
+
+    from phctl.data import Trajectories
     from phctl.training import FitResult
-    from phctl.workflows.training import _against_start
+    from phctl.workflows.training import _figures
 
     start, windows = linear_start
+    data = Trajectories(np.asarray(windows.states), np.asarray(windows.controls), 0.05)
+    job = SimpleNamespace(train_data=data, config=start.config, x64=True)
     worse = eqx.tree_at(lambda m: m.quadratic_center, start, start.quadratic_center + 0.5)
-    kept = _against_start(FitResult(worse, []), start, windows)
+    (kept, same), figures = _figures(job, [FitResult(worse, []), FitResult(start, [])], ([start, start], windows))
     assert kept.model is start
     assert kept.start is not None
     assert kept.start["kept"] == "start"
     assert kept.start["window_error_trained"] > kept.start["window_error_start"]
-    same = _against_start(FitResult(start, []), start, windows)
     assert same.start is not None
     assert same.start["kept"] == "trained"
+    assert float(figures[0][0]) == float(figures[1][0])  # the start's one-step error, reported for the start

@@ -24,14 +24,46 @@ LINEAR_RESIDUALS = 16384  # windows times horizon at most (evenly spaced windows
 LINEAR_STEPS = 100  # Levenberg-Marquardt steps at most
 
 
+class _Constant(eqx.Module):
+    """A network whose last weights are zero, as what it then is: its last bias, whatever its input."""
+
+    value: jax.Array
+
+    def __call__(self, _):
+        return self.value
+
+
+def _networks(model: PHNN) -> list:
+    return [
+        net
+        for net in (model.hamiltonian_net, model.kinetic_net, model.dissipation_net, model.input_net)
+        if net is not None
+    ]
+
+
+def _as_constants(model: PHNN) -> PHNN:
+    """``model`` (its last weights zero, :func:`_last_weights`) with each network replaced by its
+    constant output: the same vector field, with no network to differentiate through, which
+    makes the least-squares program several times smaller to compile."""
+    constants = [
+        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in _networks(model)
+    ]
+    return eqx.tree_at(_networks, model, constants)
+
+
+def _bias(net):
+    return net.value if isinstance(net, _Constant) else net.layers[-1].bias
+
+
 def _free(model: PHNN) -> list:
-    """The leaves Levenberg-Marquardt fits: the quadratic, the masses, and R's and G's constants."""
+    """The leaves Levenberg-Marquardt fits: the quadratic, the masses, and R's and G's constants
+    (of ``model`` or of its :func:`_as_constants`, in the same order)."""
     leaves = [model.quadratic_factor, model.quadratic_center, model.log_mass]
     if model.dissipation_net is not None:
-        leaves.append(model.dissipation_net.layers[-1].bias)
+        leaves.append(_bias(model.dissipation_net))
     leaves.append(model.dissipation_param)
     if model.input_net is not None:
-        leaves.append(model.input_net.layers[-1].bias)
+        leaves.append(_bias(model.input_net))
     leaves.append(model.input_param)
     return [leaf for leaf in leaves if leaf is not None]
 
@@ -60,9 +92,10 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     import optimistix as optx  # only a quadratic model needs it
 
     model = eqx.tree_at(_last_weights, model, replace_fn=jnp.zeros_like)
-    spec = jax.tree_util.tree_map(lambda _: False, model)
-    spec = eqx.tree_at(_free, spec, replace=[True] * len(_free(model)))
-    params, static = eqx.partition(model, spec)
+    linear = _as_constants(model)
+    spec = jax.tree_util.tree_map(lambda _: False, linear)
+    spec = eqx.tree_at(_free, spec, replace=[True] * len(_free(linear)))
+    params, static = eqx.partition(linear, spec)
     x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
 
     def residuals(p, _):
@@ -74,4 +107,4 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     before, after = (jnp.sum(residuals(p, None) ** 2) for p in (params, fitted))
     better = jnp.isfinite(after) & (after < before)
     params = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), fitted, params)
-    return eqx.combine(params, static)
+    return eqx.tree_at(_free, model, _free(eqx.combine(params, static)))

@@ -29,7 +29,6 @@ from ..io.models import encode_ensemble, encode_phnn, put_named
 from ..io.store import Store, StorePath, open_store
 from ..metrics import identity_one_step_error, one_step_error
 from ..models import (
-    PHNN,
     Identifiability,
     PHNNConfig,
     Units,
@@ -215,8 +214,9 @@ def train(
         mesh = _mesh(job, devices, report)
         if test_data is not None:
             check_data_matches(job.config, test_data, test)
-        results, key, elapsed = _fit(job, st, mesh, report)
-        blobs, made = _encode(job, results, mesh)
+        results, key, elapsed, starts = _fit(job, st, mesh, report)
+        results, figures = _figures(job, results, starts)
+        blobs, made = _encode(job, results, figures, mesh)
         calibrated = _calibration(job, [r.model for r in results], test) if job.ensemble else None
         calibration = None if calibrated is None else calibrated[0]
     size = 1 if mesh is None else mesh.size
@@ -405,8 +405,9 @@ def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     return lambda model: window_error(model, windows)
 
 
-def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float]:
-    """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key, seconds)."""
+def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float, tuple | None]:
+    """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key,
+    seconds, and for a quadratic model (the linear starts, the windows they were fitted on))."""
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
@@ -469,19 +470,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         with progress("refining (L-BFGS)", options.refine, 0) as on_block:
             model, record = refine(results[0].model, training_data, dt, options.refine, refine_error, on_block=on_block)
         results = [dataclasses.replace(results[0], model=model, refinement={**record, "val_horizon": horizon})]
-    if start is not None:
-        results = [_against_start(r, m, start) for r, m in zip(results, models)]
-    return results, key, time.perf_counter() - begun
-
-
-def _against_start(result, started: PHNN, windows: Windows):
-    """A quadratic model's trained result, or its linear start where training made the error over
-    the start's windows of the training data worse: Adam on the one-step loss of a short noisy
-    recording can fit its noise, which a rollout of 16 steps shows. Recorded either way."""
-    before, after = (float(window_error(m, windows)) for m in (started, result.model))
-    kept = "trained" if after <= before else "start"
-    record = {"horizon": windows.horizon, "window_error_start": before, "window_error_trained": after, "kept": kept}
-    return dataclasses.replace(result, model=result.model if kept == "trained" else started, start=record)
+    return results, key, time.perf_counter() - begun, None if start is None else (models, start)
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
@@ -557,7 +546,41 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
     return data.between(0, cut), data.between(cut, T), ("after_state", cut)
 
 
-def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
+def _figures(job: _Job, results: list, starts: tuple | None) -> tuple[list, list]:
+    """Each result's figures from one compiled program (:func:`_trained_report`): its one-step
+    error, the identity predictor's and the identifiability samples. A quadratic model is
+    replaced by its linear start where training made the error over the start's windows of the
+    training data worse (Adam on the one-step loss of a short noisy recording can fit its noise,
+    which a rollout of 16 steps shows), and that check is recorded either way. The start's
+    figures come from the same program, compiled once."""
+    data = job.train_data
+    if data.uniform and not data.ragged:
+        states_c, controls_c = as_compute_dtype(
+            data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64
+        )
+        error_data = (states_c, controls_c, np.asarray(data.dt, states_c.dtype))
+    else:
+        error_data = _windows(data, job.config.control_dim, job.x64, 1)
+    points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
+    identity_states = None if data.ragged else data.states
+    started, windows = (None, None) if starts is None else starts
+    chosen, figures = [], []
+    for i, result in enumerate(results):
+        trained = _trained_report(result.model, error_data, identity_states, points, windows)
+        if started is not None:
+            start = _trained_report(started[i], error_data, identity_states, points, windows)
+            before, after = float(start[-1]), float(trained[-1])
+            kept = "trained" if after <= before else "start"
+            record = {"horizon": windows.horizon, "window_error_start": before, "window_error_trained": after}
+            model = result.model if kept == "trained" else started[i]
+            result = dataclasses.replace(result, model=model, start={**record, "kept": kept})
+            trained = trained if kept == "trained" else start
+        chosen.append(result)
+        figures.append(trained[:3])
+    return chosen, figures
+
+
+def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]]:
     """Each trained model as a store object with its provenance; and (seed, provenance, verdict, fix)."""
 
     data, test = job.train_data, job.test_data
@@ -569,15 +592,6 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         extra["minibatch_split_over_devices"] = mesh.size
     if job.part is not None:
         extra["part"] = job.part
-    if data.uniform and not data.ragged:
-        states_c, controls_c = as_compute_dtype(
-            data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64
-        )
-        error_data = (states_c, controls_c, np.asarray(data.dt, states_c.dtype))
-    else:
-        error_data = _windows(data, job.config.control_dim, job.x64, 1)
-    points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
-    identity_states = None if data.ragged else data.states
     base = {
         "data_sha256": data.content_hash(),
         "data_shape": list(data.states.shape),
@@ -591,8 +605,7 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
         base["data_shape"] = job.source_shape
     identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
-    for s, result in zip(job.seeds, results):
-        train, identity, linear = _trained_report(result.model, error_data, identity_states, points)
+    for s, result, (train, identity, linear) in zip(job.seeds, results, figures):
         final_train = float(train)
         identity_train = float(_identity_error(data) if identity is None else identity)
         identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
@@ -624,14 +637,15 @@ def _encode(job: _Job, results, mesh) -> tuple[list[bytes], list[tuple]]:
 
 
 @eqx.filter_jit
-def _trained_report(model, error_data: tuple | Windows, identity_states, points):
+def _trained_report(model, error_data: tuple | Windows, identity_states, points, windows: Windows | None = None):
     """What is stored of a trained model, in one compiled program: its one-step error on the
     training data (``error_data``: (states, controls, dt), or windows of one transition), the
-    identity predictor's on ``identity_states`` (None: not computed), and the samples of
-    (J, R, Hessian of H) at ``points`` that the identifiability check averages."""
+    identity predictor's on ``identity_states`` (None: not computed), the samples of
+    (J, R, Hessian of H) at ``points`` that the identifiability check averages, and its error
+    over ``windows`` (a quadratic model's check against its start; None: not computed)."""
     train = window_error(model, error_data) if isinstance(error_data, Windows) else one_step_error(model, *error_data)
     identity = None if identity_states is None else identity_one_step_error(identity_states)
-    return train, identity, linear_samples(model, points)
+    return train, identity, linear_samples(model, points), None if windows is None else window_error(model, windows)
 
 
 def _identity_error(data: Trajectories) -> float:
