@@ -2,6 +2,7 @@
 port-Hamiltonian model by Levenberg-Marquardt (phctl.training.linear_start)."""
 
 import json
+from typing import Any
 
 import equinox as eqx
 import h5py
@@ -201,7 +202,7 @@ def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linea
 
     start, windows = linear_start
     data = Trajectories(np.asarray(windows.states), np.asarray(windows.controls), 0.05)
-    job = SimpleNamespace(train_data=data, config=start.config, x64=True)
+    job: Any = SimpleNamespace(train_data=data, config=start.config, x64=True)
     worse = eqx.tree_at(lambda m: m.quadratic_center, start, start.quadratic_center + 0.5)
     (kept, same), figures = _figures(job, [FitResult(worse, []), FitResult(start, [])], ([start, start], windows))
     assert kept.model is start

@@ -563,16 +563,17 @@ def _figures(job: _Job, results: list, starts: tuple | None) -> tuple[list, list
         error_data = _windows(data, job.config.control_dim, job.x64, 1)
     points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
     identity_states = None if data.ragged else data.states
-    started, windows = (None, None) if starts is None else starts
     chosen, figures = [], []
     for i, result in enumerate(results):
+        windows = None if starts is None else starts[1]
         trained = _trained_report(result.model, error_data, identity_states, points, windows)
-        if started is not None:
-            start = _trained_report(started[i], error_data, identity_states, points, windows)
-            before, after = float(start[-1]), float(trained[-1])
+        if starts is not None:
+            started = starts[0][i]
+            start = _trained_report(started, error_data, identity_states, points, windows)
+            before, after = float(np.asarray(start[3])), float(np.asarray(trained[3]))
             kept = "trained" if after <= before else "start"
-            record = {"horizon": windows.horizon, "window_error_start": before, "window_error_trained": after}
-            model = result.model if kept == "trained" else started[i]
+            record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
+            model = result.model if kept == "trained" else started
             result = dataclasses.replace(result, model=model, start={**record, "kept": kept})
             trained = trained if kept == "trained" else start
         chosen.append(result)
