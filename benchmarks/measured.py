@@ -16,8 +16,9 @@ one-step residual, with the canonical J, and for (b) also with learned masses
     python benchmarks/measured.py [--steps 20000] [--systems a,c] [--units 100] [--variants default,velocities]
         [--velocities-on b]
 
-``--quadratic`` (docs/quadratic.md) adds a quadratic part to H started at the best linear
-port-Hamiltonian model (Levenberg-Marquardt on 16-step windows); the ``quadratic-*`` variants
+The defaults include the quadratic part of H (docs/quadratic.md) started at the best linear
+port-Hamiltonian model (Levenberg-Marquardt on 16-step windows); ``no-quadratic`` trains without
+it, as phctl's defaults did before; the ``quadratic-*`` variants
 pair it with the one-step loss, with keep-best on a validation share, and with 16-step windows.
 
 The systems (issue 19): (a) a mass-spring-damper, 870 samples at 30 Hz; (b) two unequal masses
@@ -184,6 +185,7 @@ VARIANTS = {  # name: (label, phctl train flags)
     "refine": ("val 0.2, refine", ["--val-fraction", "0.2", "--refine", "1000"]),
     "velocities": ("--velocities", ["--velocities"]),
     "quadratic": ("--quadratic", ["--quadratic"]),
+    "no-quadratic": ("--no-quadratic", ["--no-quadratic"]),
     "quadratic-best": ("--quadratic, val 0.2, keep best", ["--quadratic", "--val-fraction", "0.2", "--keep", "best"]),
     "quadratic-h16": ("--quadratic --horizon 16", ["--quadratic", "--horizon", "16"]),
 }

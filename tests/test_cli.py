@@ -147,11 +147,15 @@ def test_training_is_bit_identical_and_hash_ignores_path(cli, small_data, tmp_pa
     data = read_trajectories(d / "s1.h5")
     x, u, xn = (a.astype(np.float32) for a in data.transitions())
     res = fit(
-        init_model(PHNNConfig(2, 1), 0), (x, u, xn), data.dt, TrainOptions(steps=300), monitor=Monitor(block_size=70)
+        init_model(PHNNConfig(2, 1, quadratic=False), 0),
+        (x, u, xn),
+        data.dt,
+        TrainOptions(steps=300),
+        monitor=Monitor(block_size=70),
     )
     _, out4, _ = cli(
-        "train", "--data", d / "s1.h5", *args, "--units", "raw"
-    )  # the library's PHNNConfig(2, 1): no units
+        "train", "--data", d / "s1.h5", *args, "--units", "raw", "--no-quadratic"
+    )  # PHNNConfig(2, 1, quadratic=False): no units, no linear start
     stored = load_model(Store(store), out4.strip().splitlines()[-1])
     same = jax.tree_util.tree_map(
         lambda a, b: bool(np.array_equal(a, b)), eqx.filter(res.model, eqx.is_array), eqx.filter(stored, eqx.is_array)

@@ -7,7 +7,7 @@ import pytest
 from helpers.scripts import last_json, run_script
 
 # Scalars optimistix and lineax convert while Levenberg-Marquardt is traced (about 0.01 s each;
-# four in a quadratic train): not phctl's eager numerics, and cached like the rest.
+# four in a default train, whose H has a quadratic part): not phctl's eager numerics, and cached like the rest.
 LIBRARY_CONSTANTS = {"convert_element_type", "stage"}
 
 # What each command compiles: (the programs that must be there, the most there may be).
@@ -16,14 +16,13 @@ LIBRARY_CONSTANTS = {"convert_element_type", "stage"}
 COMMANDS = {
     "train": (
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q"],
-        # the model's initialisation, the optimiser's, the training block, and after training the
-        # one-step and identity errors with the samples the identifiability check averages
+        # the model's initialisation (with the linear start's Levenberg-Marquardt), the
+        # optimiser's, the training block, and after training the one-step and identity errors
+        # with the samples the identifiability check averages, and the check against the start
         {"_init_program", "_optimiser_init", "_block", "_trained_report"},
     ),
-    "train --quadratic": (
-        lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q", "--quadratic"],
-        # the same four: the linear start's Levenberg-Marquardt is in the initialisation, and the
-        # check against the start in the report after training
+    "train --no-quadratic": (
+        lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q", "--no-quadratic"],
         {"_init_program", "_optimiser_init", "_block", "_trained_report"},
     ),
     "fit-coupling": (
@@ -64,4 +63,5 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     assert expected <= names, result["programs"]
     ours = [p for p in result["programs"] if p.removeprefix("jit(").removesuffix(")") not in LIBRARY_CONSTANTS]
     assert len(ours) <= 4, result["programs"]
-    assert len(result["programs"]) <= (8 if "quadratic" in command else 4), result["programs"]
+    quadratic = command == "train"  # the default train: a quadratic H started by Levenberg-Marquardt
+    assert len(result["programs"]) <= (8 if quadratic else 4), result["programs"]

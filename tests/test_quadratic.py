@@ -33,7 +33,7 @@ def test_the_energy_is_the_network_plus_a_psd_quadratic_in_the_standardised_stat
     units = Units(center=(3.0, -1.0), scale=(100.0, 250.0), control_scale=(1.0,), time_scale=0.4, energy_scale=7.0)
     config = PHNNConfig(2, 1, quadratic=True, units=units)
     model = _random_quadratic(PHNN(config, key=jax.random.PRNGKey(0)), 1)
-    plain = PHNN(PHNNConfig(2, 1, units=units), key=jax.random.PRNGKey(0))  # the same networks
+    plain = PHNN(PHNNConfig(2, 1, units=units, quadratic=False), key=jax.random.PRNGKey(0))  # the same networks
     L = np.tril(np.asarray(model.quadratic_factor))
     c = np.asarray(model.quadratic_center)
     for x in np.random.default_rng(2).normal(scale=300, size=(10, 2)):
@@ -41,8 +41,25 @@ def test_the_energy_is_the_network_plus_a_psd_quadratic_in_the_standardised_stat
         expected = float(plain.hamiltonian(jnp.asarray(x))) + 7.0 * 0.5 * (z - c) @ L @ L.T @ (z - c)
         np.testing.assert_allclose(float(model.hamiltonian(jnp.asarray(x))), expected, rtol=1e-12)
     assert np.linalg.eigvalsh(L @ L.T).min() >= 0  # Q = L L^T
-    assert "quadratic" not in PHNNConfig(2, 1).to_json()  # models of before keep their hashes
-    assert PHNNConfig(2, 1, quadratic=True).to_json()["quadratic"] is True
+    assert "quadratic" not in PHNNConfig(2, 1, quadratic=False).to_json()  # models of before keep their hashes
+    assert PHNNConfig(2, 1).to_json()["quadratic"] is True  # the default
+
+
+def test_a_stored_model_of_before_loads_without_a_quadratic(tmp_path):
+    """A config stored without the field (every model from before it was the default) means
+    quadratic=False, now that the default is True; a quadratic model round-trips as one."""
+    from phctl.io.models import encode_phnn, load_model, read_header
+    from phctl.io.store import Store
+
+    store = Store(tmp_path / "store")
+    for quadratic in (False, True):
+        model = PHNN(PHNNConfig(2, 1, quadratic=quadratic), key=jax.random.PRNGKey(0))
+        digest = store.put(encode_phnn(model, {}))
+        assert ("quadratic" in read_header(store, digest)["config"]) is quadratic
+        loaded = load_model(store, digest)
+        assert loaded.config.quadratic is quadratic
+        x = jnp.asarray([0.3, -0.2])
+        assert float(loaded.hamiltonian(x)) == float(model.hamiltonian(x))
 
 
 def test_angles_stay_periodic_and_a_separable_energy_separable(x64):

@@ -147,11 +147,12 @@ def train(
     quadratic: Annotated[
         bool,
         typer.Option(
-            "--quadratic",
-            help="Add a quadratic (z - c)^T Q (z - c) / 2 (Q PSD) to H, started at the data's best linear "
-            "port-Hamiltonian model by Levenberg-Marquardt (docs/quadratic.md).",
+            "--quadratic/--no-quadratic",
+            help="H has a quadratic part (z - c)^T Q (z - c) / 2 (Q PSD), started at the data's best linear "
+            "port-Hamiltonian model by Levenberg-Marquardt (docs/quadratic.md); --no-quadratic: H is "
+            "the network alone, as phctl trained it before.",
         ),
-    ] = False,
+    ] = True,
     structure_of: Annotated[
         str | None,
         typer.Option(
@@ -218,7 +219,7 @@ def train(
         "input_on": input_on,
         "periodic": periodic,
         "velocities": velocities or None,
-        "quadratic": quadratic or None,
+        "quadratic": quadratic,
     }
     architecture = {
         "width": width,

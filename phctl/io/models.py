@@ -249,7 +249,15 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
 
 
 # What a PHNN config without these fields (an object stored before they existed) meant.
-LEGACY_CONFIG = {"hamiltonian": "general", "dissipation_on": "all", "dissipation_diagonal": False, "input_on": "all"}
+# What a stored config without a field meant when it was written: the fields that came later,
+# with the values of before (a default since changed, such as quadratic, must be here).
+LEGACY_CONFIG = {
+    "hamiltonian": "general",
+    "dissipation_on": "all",
+    "dissipation_diagonal": False,
+    "input_on": "all",
+    "quadratic": False,
+}
 
 
 def _phnn_from(header: dict, payload: bytes, digest: str):

@@ -108,9 +108,10 @@ class PHNNConfig:
     # H = (z - c)^T Q (z - c) / 2 + MLP(z) in the standardised state z, with Q = L L^T PSD and
     # the center c learned, started at the data's best linear port-Hamiltonian model
     # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
-    # quadratic, and with a separable H it has no (q, p) cross terms. Left out of the stored
-    # JSON when False.
-    quadratic: bool = False
+    # quadratic, and with a separable H it has no (q, p) cross terms. On by default (phctl
+    # train's default too); left out of the stored JSON when False, and a stored config
+    # without it is a model of before, without it (phctl.io.models.LEGACY_CONFIG).
+    quadratic: bool = True
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
     units: Units | None = None
