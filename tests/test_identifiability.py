@@ -209,8 +209,16 @@ def train_and_show(cli, data, store, *flags):
     [
         ((), 0, None),
         (("--dissipation-on", "all"), 2, "--dissipation-on momenta"),
-        (("--dissipation-on", "all", "--dissipation-diagonal"), 1, "--dissipation-on momenta"),
-        (("--dissipation-on", "all", "--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
+        # 25-35 s each on 2 cores (a compile of their own): the two above cover both verdicts
+        pytest.param(
+            ("--dissipation-on", "all", "--dissipation-diagonal"), 1, "--dissipation-on momenta", marks=pytest.mark.slow
+        ),
+        pytest.param(
+            ("--dissipation-on", "all", "--dissipation-diagonal", "--hamiltonian", "separable"),
+            0,
+            None,
+            marks=pytest.mark.slow,
+        ),
     ],
 )
 def test_train_reports_identifiability_of_a_duffing_part(cli, part_files, tmp_path, flags, free, fix):
@@ -230,7 +238,8 @@ def test_train_reports_identifiability_of_a_duffing_part(cli, part_files, tmp_pa
     [
         (("--dissipation-diagonal",), 1, "--hamiltonian separable"),
         (("--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
-        ((), 2, "--dissipation-diagonal --hamiltonian separable"),  # full R: it takes both
+        # full R: it takes both (30 s on 2 cores; the two above cover the report and its fix)
+        pytest.param((), 2, "--dissipation-diagonal --hamiltonian separable", marks=pytest.mark.slow),
     ],
 )
 def test_train_reports_identifiability_of_a_dc_motor(cli, part_files, tmp_path, flags, free, fix):
