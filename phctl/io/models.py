@@ -248,7 +248,6 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
         raise StoreDamagedError(f"object {digest[:12]} has an undecodable state-dependent coupling ({e})") from None
 
 
-# What a PHNN config without these fields (an object stored before they existed) meant.
 # What a stored config without a field meant when it was written: the fields that came later,
 # with the values of before (a default since changed, such as quadratic, must be here).
 LEGACY_CONFIG = {
