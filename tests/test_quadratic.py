@@ -96,7 +96,7 @@ def test_a_quadratic_part_composes_and_stays_passive(x64):
                 time_scale=0.4,
                 energy_scale=7.0,
             )
-        },  # fmt: skip
+        },
         {"hamiltonian": "separable", "dissipation": "constant", "input": "constant"},
         {"periodic": "0"},
         {"velocities": True},
@@ -123,8 +123,13 @@ def test_the_start_fits_a_model_whose_zeroed_networks_are_constants_exactly(x64,
         np.testing.assert_allclose(
             np.asarray(constants.vector_field(x, u)), np.asarray(model.vector_field(x, u)), rtol=1e-12, atol=1e-12
         )
-    back = eqx.tree_at(_free, model, _free(constants))
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(model)))
+    # What Levenberg-Marquardt fits in the constants goes back to the networks' last biases.
+    fitted = eqx.tree_at(_free, constants, [jnp.asarray(rng.normal(size=leaf.shape)) for leaf in _free(constants)])
+    back = eqx.tree_at(_free, model, _free(fitted))
+    np.testing.assert_allclose(
+        np.asarray(back.vector_field(x, u)), np.asarray(fitted.vector_field(x, u)), rtol=1e-12, atol=1e-12
+    )
+    assert not np.allclose(np.asarray(back.vector_field(x, u)), np.asarray(model.vector_field(x, u)))
 
 
 def _linear_field(x, u):

@@ -563,9 +563,9 @@ def _figures(job: _Job, results: list, starts: tuple | None) -> tuple[list, list
         error_data = _windows(data, job.config.control_dim, job.x64, 1)
     points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
     identity_states = None if data.ragged else data.states
+    windows = None if starts is None else starts[1]
     chosen, figures = [], []
     for i, result in enumerate(results):
-        windows = None if starts is None else starts[1]
         trained = _trained_report(result.model, error_data, identity_states, points, windows)
         if starts is not None:
             started = starts[0][i]
