@@ -34,6 +34,12 @@ eta_j. So when one submodel's gradient is much worse than another's, the printed
 form can fall below the error it claims to bound; when the coupling error sits on
 the other side it is larger than needed. Only ``bound`` is a bound.
 
+The norms are Euclidean in the state's own units, as the paper's. With ``scale`` (one s_k per
+state coordinate, S = diag(s); ``phctl bound``'s default is each coordinate's spread in the
+data), every term is the same term in the standardised coordinates z = S^-1 x, where the
+theorem holds as it is: vector fields S^-1 f, gradients S grad H, couplings S^-1 C S^-1. The
+bound then does not depend on the units of each coordinate; with s = 1 it is the paper's.
+
 Everything here is computed in float64: the models' float32 leaves are cast
 (exactly) to float64, so the terms describe the functions the models represent,
 free of float32 rounding. The maxima are over the states given (a sample of a
@@ -90,22 +96,24 @@ def check_compatible(true: Composite, learned: Composite) -> None:
 
 
 @eqx.filter_jit
-def _pointwise_jit(true: Composite, learned: Composite, x, u):
-    return jax.vmap(lambda xi, ui: _pointwise_one(true, learned, xi, ui))(x, u)
+def _pointwise_jit(true: Composite, learned: Composite, x, u, scale):
+    return jax.vmap(lambda xi, ui: _pointwise_one(true, learned, xi, ui, scale))(x, u)
 
 
-def _pointwise_one(true: Composite, learned: Composite, x, u):
+def _pointwise_one(true: Composite, learned: Composite, x, u, s):  # noqa: PLR0914 - the theorem's terms, one by one
+    """The terms at one state, in the coordinates z = x / s."""
     so, co = _offsets(true.state_dims), _offsets(true.control_dims)
     k = len(true.subsystems)
     eps, eta, h_true = [], [], []
-    for i, (s, m) in enumerate(zip(true.subsystems, learned.subsystems)):
-        xi, ui = x[so[i] : so[i + 1]], u[co[i] : co[i + 1]]
-        h, ht = s.grad_hamiltonian(xi), m.grad_hamiltonian(xi)
-        f, ft = s.vector_field_from_grad(xi, h, ui), m.vector_field_from_grad(xi, ht, ui)
-        eps.append(jnp.linalg.norm(f - ft))
-        eta.append(jnp.linalg.norm(h - ht))
-        h_true.append(h)
+    for i, (part, m) in enumerate(zip(true.subsystems, learned.subsystems)):
+        xi, ui, si = x[so[i] : so[i + 1]], u[co[i] : co[i + 1]], s[so[i] : so[i + 1]]
+        h, ht = part.grad_hamiltonian(xi), m.grad_hamiltonian(xi)
+        f, ft = part.vector_field_from_grad(xi, h, ui), m.vector_field_from_grad(xi, ht, ui)
+        eps.append(jnp.linalg.norm((f - ft) / si))
+        eta.append(jnp.linalg.norm((h - ht) * si))
+        h_true.append(h * si)
     C, Cp = true.coupling_at(x), learned.coupling_at(x)  # dense; a state-dependent C_phi(x) included
+    C, Cp = C / (s[:, None] * s[None, :]), Cp / (s[:, None] * s[None, :])  # S^-1 C S^-1
     zero = jnp.zeros((), x.dtype)
     gamma = [[zero] * k for _ in range(k)]
     sigma = [[zero] * k for _ in range(k)]
@@ -117,7 +125,7 @@ def _pointwise_one(true: Composite, learned: Composite, x, u):
             gamma[i][j] = jnp.linalg.norm((C[rows, cols] - Cp[rows, cols]) @ h_true[j])
             block = Cp[rows, cols]
             sigma[i][j] = jnp.linalg.norm(block, 2) if block.size else zero
-    measured = jnp.linalg.norm(true.vector_field(x, u) - learned.vector_field(x, u))
+    measured = jnp.linalg.norm((true.vector_field(x, u) - learned.vector_field(x, u)) / s)
     return {
         "eps": jnp.stack(eps),
         "eta": jnp.stack(eta),
@@ -139,8 +147,9 @@ def combine_terms(eps, eta, gamma, sigma):
     return bound, paper
 
 
-def pointwise_terms(true: Composite, learned: Composite, x, u) -> dict[str, np.ndarray]:
-    """Every term of the proof's inequality at each state (arrays with a leading axis B).
+def pointwise_terms(true: Composite, learned: Composite, x, u, *, scale=None) -> dict[str, np.ndarray]:
+    """Every term of the proof's inequality at each state (arrays with a leading axis B), in
+    the coordinates x / ``scale`` (None: the state's own).
 
     Returns eps, eta [B, k]; gamma, sigma [B, k, k] (zero diagonal); measured [B]
     (||P_c - P_c,theta||); bound [B] (the right-hand side at that state, which is
@@ -154,17 +163,21 @@ def pointwise_terms(true: Composite, learned: Composite, x, u) -> dict[str, np.n
         raise InvalidInputError(
             f"controls have shape {u.shape}; the composite needs ({x.shape[0]}, {true.control_dim})"
         )
+    s = np.ones(true.state_dim) if scale is None else np.asarray(scale, np.float64)
+    if s.shape != (true.state_dim,) or not np.all(np.isfinite(s) & (s > 0)):
+        raise InvalidInputError(f"scale: {true.state_dim} finite positive values are needed, one per coordinate")
     with jax.enable_x64(True):
         out = _pointwise_jit(
-            to_float64(true), to_float64(learned), np.asarray(x, np.float64), np.asarray(u, np.float64)
+            to_float64(true), to_float64(learned), np.asarray(x, np.float64), np.asarray(u, np.float64), s
         )
         out = {key: np.asarray(v, np.float64) for key, v in out.items()}
     out["bound"], out["bound_paper_form"] = combine_terms(out["eps"], out["eta"], out["gamma"], out["sigma"])
     return out
 
 
-def composite_error_bound(true: Composite, learned: Composite, x, u) -> dict:
-    """Theorem 1's constants over the states ``x`` [B, n_c] with inputs ``u`` [B, m_c].
+def composite_error_bound(true: Composite, learned: Composite, x, u, *, scale=None) -> dict:
+    """Theorem 1's constants over the states ``x`` [B, n_c] with inputs ``u`` [B, m_c], in the
+    coordinates x / ``scale`` (None: the state's own units, the paper's norms).
 
     ``true`` and ``learned`` are composites of any port-Hamiltonian subsystems (true
     systems and PHNNs alike). Returns plain floats and lists: eps, eta (per
@@ -174,7 +187,7 @@ def composite_error_bound(true: Composite, learned: Composite, x, u) -> dict:
     a tighter bound on the same states), the three parts of ``bound``, and
     num_states.
     """
-    p = pointwise_terms(true, learned, x, u)
+    p = pointwise_terms(true, learned, x, u, scale=scale)
     eps, eta = p["eps"].max(0), p["eta"].max(0)
     gamma, sigma = p["gamma"].max(0), p["sigma"].max(0)
     bound, paper = combine_terms(eps, eta, gamma, sigma)

@@ -137,6 +137,15 @@ def test_cli_bound(cli, small_data, tmp_path):
     assert 0 < r["measured_error"] <= r["bound"]
     assert len(r["eps"]) == 2
     assert r["num_states"] == 240
+    assert r["norm"] == "scaled"
+    assert len(r["scale"]) == 4
+    code, out, err = cli("bound", "bound-known", "--data", d / "c.h5", "--json", "--norm", "euclidean", *store)
+    assert code == 0, err
+    euclidean = json.loads(out)
+    assert euclidean["norm"] == "euclidean"
+    assert "scale" not in euclidean
+    assert 0 < euclidean["measured_error"] <= euclidean["bound"]
+    assert euclidean["bound"] != pytest.approx(r["bound"], rel=1e-3)  # the data's spreads are not all 1
     code, out, err = cli("bound", "bound-known", "--data", d / "c.h5", "--max-points", "50", *store)
     assert code == 0, err
     assert "measured error" in out
@@ -151,6 +160,7 @@ def test_cli_bound(cli, small_data, tmp_path):
         (("bound-known", "--data", bare), "no true system recorded"),
         (("bound-known", "--data", d / "s1.h5"), "not a composite"),
         (("bound-known", "--data", d / "c.h5", "--max-points", "0"), "--max-points"),
+        (("bound-known", "--data", d / "c.h5", "--norm", "l1"), "--norm"),
     ):
         code, out, err = cli("bound", *args, *store)
         assert code == 3, (args, err)

@@ -2,8 +2,10 @@
 units. A recording in other units (each coordinate by its own factor, time by 10) trains the
 same model, whose predictions are the first model's in those units."""
 
+import dataclasses
 import json
 
+import equinox as eqx
 import h5py
 import jax
 import jax.numpy as jnp
@@ -14,7 +16,7 @@ from helpers.models import load_phnn
 from scipy.integrate import solve_ivp
 
 from phctl.io.store import Store
-from phctl.models import PHNN, PHNNConfig, Units
+from phctl.models import PHNN, PHNNConfig, Units, trainable_filter
 
 
 def oscillator(t, x):  # a damped, driven-free oscillator of mass 1: dq = p, dp = -3 q - 0.4 p
@@ -172,3 +174,77 @@ def test_the_standardised_structure_is_of_order_one():
     Jz = units.time_scale * units.energy_scale * J / np.outer(s, s)
     assert np.exp(np.mean(np.log(np.abs(Jz[J != 0])))) == pytest.approx(1.0, rel=1e-12)
     assert units.time_scale == pytest.approx(np.exp(np.mean(np.log(s / rates.std(0)))), rel=1e-12)
+
+
+def _in_other_units(model, factors, time_factor):
+    """The same model in units where its coordinates are ``factors`` times larger and time
+    ``time_factor`` times: z, and so every network, unchanged; H times f_q f_p / time_factor."""
+    units = model.config.units
+    f = np.asarray(factors)
+    other = Units(
+        tuple(np.asarray(units.center) * f),
+        tuple(np.asarray(units.scale) * f),
+        units.control_scale,
+        units.time_scale * time_factor,
+        units.energy_scale * float(np.prod(f)) / time_factor,
+    )
+    shell = PHNN(dataclasses.replace(model.config, units=other), key=jax.random.PRNGKey(0))
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shell), jax.tree_util.tree_leaves(model))
+
+
+def _random_model(seed, center, scale):
+    """A float64 PHNN with units whose every parameter is drawn (the last layers too), J kept."""
+    config = PHNNConfig(2, 0, units=Units(center, scale, (), 0.7, 1.3))
+    model = jax.tree_util.tree_map(
+        lambda a: a.astype(jnp.float64) if eqx.is_inexact_array(a) else a, PHNN(config, key=jax.random.PRNGKey(seed))
+    )
+    params, static = eqx.partition(model, trainable_filter(model))
+    leaves, tree = jax.tree_util.tree_flatten(params)
+    keys = jax.random.split(jax.random.PRNGKey(seed + 100), len(leaves))
+    leaves = [a + 0.3 * jax.random.normal(k, a.shape, a.dtype) for a, k in zip(leaves, keys)]
+    return eqx.combine(jax.tree_util.tree_unflatten(tree, leaves), static)
+
+
+def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
+    """Each coordinate times its own factor (1e-3 to 1e3) and time times 10: C fitted from the
+    same noisy transitions is S C S / (time factor x energy factor), and the bound's figures
+    scale together, so measured / bound is unchanged. Without the weights neither holds."""
+    from phctl.bound import composite_error_bound
+    from phctl.coupling import coupling_scale, estimate_coupling
+    from phctl.integrate import rk4_step
+    from phctl.systems.composite import Composite
+
+    parts = [_random_model(0, (0.2, -0.1), (1.0, 2.0)), _random_model(1, (0.0, 0.3), (0.5, 1.5))]
+    # f_q f_p alike for both parts (0.74): one energy unit for the whole composite, so C stays skew
+    factors, tau = np.array([37.0, 0.02, 1e-3, 740.0]), 10.0
+    other = [_in_other_units(p, factors[2 * i : 2 * i + 2], tau) for i, p in enumerate(parts)]
+    kappa = 0.74 / tau
+    C = np.zeros((4, 4))
+    C[0, 3], C[1, 2] = 0.8, -0.5
+    C = C - C.T
+    true = Composite(parts, C)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(12, 4)) * np.array([1.0, 2.0, 0.5, 1.5])
+    u = np.zeros((12, 0))
+    dt = 0.05
+    xn = np.asarray(jax.vmap(lambda a, b: rk4_step(true.vector_field, a, b, dt))(x, u))
+    xn = xn + 1e-3 * rng.normal(size=xn.shape) * np.array([1.0, 2.0, 0.5, 1.5])  # inconsistent: the weights matter
+    S = np.diag(factors)
+
+    fitted = estimate_coupling(parts, x, u, xn, dt)
+    fitted_other = estimate_coupling(other, x * factors, u, xn * factors, dt * tau)
+    expected = S @ fitted @ S / (tau * kappa)
+    np.testing.assert_allclose(fitted_other, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
+    raw = estimate_coupling(other, x * factors, u, xn * factors, dt * tau, scale=np.ones(4))
+    assert np.abs(raw - expected).max() > 1e-4 * np.abs(expected).max()  # unweighted, the units decide
+
+    learned, learned_other = Composite(parts, fitted), Composite(other, fitted_other)
+    true_other = Composite(other, S @ C @ S / (tau * kappa))
+    a = composite_error_bound(true, learned, x, u, scale=coupling_scale(parts, x))
+    b = composite_error_bound(true_other, learned_other, x * factors, u, scale=coupling_scale(other, x * factors))
+    for key in ("measured_error", "bound", "subsystem_term", "coupling_term", "gradient_term"):
+        assert b[key] * tau == pytest.approx(a[key], rel=1e-6), key
+    euclid_a = composite_error_bound(true, learned, x, u)
+    euclid_b = composite_error_bound(true_other, learned_other, x * factors, u)
+    ratio_a = euclid_a["measured_error"] / euclid_a["bound"]
+    assert euclid_b["measured_error"] / euclid_b["bound"] != pytest.approx(ratio_a, rel=1e-2)

@@ -22,6 +22,13 @@ def bound(
     json_output: Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of tables.")] = False,
     max_points: Annotated[int, typer.Option(help="Use at most this many states (a uniform sample).")] = 20_000,
     seed: Annotated[int, typer.Option(help="Seed of the sample of states.")] = 0,
+    norm: Annotated[
+        str,
+        typer.Option(
+            help="scaled: each coordinate over its spread in the data (the same figures in any units); "
+            "euclidean: the state's own units, as the paper."
+        ),
+    ] = "scaled",
     store: StoreOption = None,
 ) -> None:
     """Theorem 1 on the data's states: per-subsystem errors, the bound, the measured error.
@@ -32,6 +39,9 @@ def bound(
 
     bound = sum_i eps_i + sum_{i!=j} (gamma_ij + sigma_ij eta_j) is never below
     the measured max ||P_c - P_c,theta||; the paper's printed form is shown too.
+    With --norm scaled (the default) every norm is taken in the coordinates x / s,
+    s each coordinate's standard deviation in the data, so the figures do not depend
+    on the units; --norm euclidean takes them in the data's own units.
     """
     import json
 
@@ -39,7 +49,7 @@ def bound(
     from ..io.hdf5 import prefetch_trajectories
 
     prefetch_trajectories(data)  # read while JAX imports
-    found = workflows.bound(ref, data, max_points=max_points, seed=seed, store=store)
+    found = workflows.bound(ref, data, max_points=max_points, seed=seed, norm=norm, store=store)
     digest, result = found.hash, found.values
     if json_output:
         emit(json.dumps({"model": digest, "data": str(data), **result}))
@@ -48,7 +58,7 @@ def bound(
 
     k = result["num_subsystems"]
     eps, eta, gamma, sigma = result["eps"], result["eta"], result["gamma"], result["sigma"]
-    per = Table(title=f"Theorem 1 for composite {digest[:12]} on {data} ({result['num_states']} states)")
+    per = Table(title=f"Theorem 1 for composite {digest[:12]} on {data} ({result['num_states']} states, {norm} norms)")
     per.caption = (
         "eps_i: max ||P_i - P_i,theta||; eta_i: max ||grad H_i - grad H_i,theta||; "
         "gamma_ij: max ||(C_ij - Cphi_ij) grad H_j||; sigma_ij: ||Cphi_ij||_2; sums over j != i"

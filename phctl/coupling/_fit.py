@@ -5,6 +5,11 @@ the free entries of C:
 
     (x' - x) / dt - [(J~ - R) grad H + G u](x, u)  ~=  C grad H(x)
 
+Every fit weights each coordinate's residual by 1 / its scale (:func:`coupling_scale`: the
+spread of that coordinate in the data), so C does not depend on the units of the state: with
+each coordinate multiplied by s_i (S = diag(s)), the fit gives S C S, the same C in the new
+units. Unweighted, the coordinates with the largest numbers would decide it.
+
 (the paper's displayed equation prints "+ G u": a sign typo). C is skew-symmetric
 with zero diagonal blocks, so the unknowns are the entries above the diagonal in
 the off-diagonal blocks that ``block_mask`` allows.
@@ -54,6 +59,27 @@ def min_transitions(dims: tuple[int, ...], block_mask: np.ndarray | None = None)
     return max(1, math.ceil(len(free_entries(dims, block_mask)) / sum(dims)))
 
 
+def coupling_scale(subsystems, states) -> np.ndarray:
+    """Each composite coordinate's scale for the fits' residuals: its standard deviation over
+    ``states`` [..., n_c]; where it does not vary there, the submodel's own stored scale
+    (``PHNNConfig.units``), else 1."""
+    states = np.asarray(states, np.float64).reshape(-1, sum(s.state_dim for s in subsystems))
+    stored = []
+    for s in subsystems:
+        units = getattr(getattr(s, "config", None), "units", None)
+        stored.extend(units.scale if units is not None else [1.0] * s.state_dim)
+    spread = states.std(0)
+    return np.where(np.isfinite(spread) & (spread > 0), spread, np.asarray(stored, np.float64))
+
+
+def _weights(subsystems, x, scale) -> np.ndarray:
+    """1 / scale per coordinate (``scale`` given, or :func:`coupling_scale` of ``x``)."""
+    scale = coupling_scale(subsystems, x) if scale is None else np.asarray(scale, np.float64)
+    if scale.shape != (sum(s.state_dim for s in subsystems),) or not np.all(np.isfinite(scale) & (scale > 0)):
+        raise InvalidInputError("coupling scale: one finite positive scale per composite coordinate is needed")
+    return 1.0 / scale
+
+
 @eqx.filter_jit
 def _gradients_and_drift(uncoupled: Composite, x, u):
     h = jax.vmap(uncoupled.grad_hamiltonian)(x)
@@ -68,8 +94,9 @@ def _gradients_drift_and_known(uncoupled: Composite, fixed: Composite, x, u):
     return h, drift, jax.vmap(fixed.apply_coupling)(h)
 
 
-def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None) -> np.ndarray:
-    """Least-squares C (float64, exactly skew-symmetric) from transitions x, u -> xn (dt: one, or [N, 1])."""
+def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None, *, scale=None) -> np.ndarray:
+    """Least-squares C (float64, exactly skew-symmetric) from transitions x, u -> xn (dt: one, or [N, 1]),
+    each coordinate's residual over its ``scale`` (default :func:`coupling_scale` of ``x``)."""
     subsystems = tuple(subsystems)
     dims = tuple(s.state_dim for s in subsystems)
     nc = sum(dims)
@@ -84,6 +111,7 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
             f"use transitions {need} or more, or a mask / chain that allows fewer blocks",
             param=("transitions", "mask", "chain"),
         )
+    w = _weights(subsystems, x, scale)
     uncoupled = Composite(subsystems, np.zeros((nc, nc)))
     h, drift = _gradients_and_drift(uncoupled, *jax.device_put((x, u)))
     h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
@@ -92,7 +120,7 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
     for k, (a, b) in enumerate(entries):
         A[:, a, k] = h[:, b]
         A[:, b, k] = -h[:, a]
-    A, target = A.reshape(N * nc, -1), target.reshape(-1)
+    A, target = (A * w[:, None]).reshape(N * nc, -1), (target * w).reshape(-1)
     coef, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
     if rank < len(entries):
         raise InvalidInputError(
@@ -107,13 +135,14 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
 
 
 @eqx.filter_jit
-def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
+def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, w, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
     """One Gauss-Newton step on the windows' K-step RK4 residual (multiple shooting).
 
     The unknowns are the free entries c of C (the entries ``fixed`` held) and each
     window's initial state x0 (its shooting node, started at the ``measured`` one): a
     noisy first state would otherwise bias C, as nothing else could explain its error.
-    Every residual, the node's against its measurement included, is over its dt.
+    Every residual, the node's against its measurement included, is over its dt, and each
+    coordinate's times its weight ``w``.
     """
     from ..integrate import rk4_rollout
 
@@ -126,35 +155,45 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, *, entries):  #
         model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
         pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd))(x0, u, dts)
         err = jnp.concatenate([pred[:, :1] - measured[:, None], pred[:, 1:] - xs], axis=1)
-        return (err / jnp.concatenate([scale, dts[..., None]], axis=1)).reshape(-1)
+        return (err * w / jnp.concatenate([scale, dts[..., None]], axis=1)).reshape(-1)
 
     flat, unflatten = jax.flatten_util.ravel_pytree((c, x0))
     r = lambda v: residual(unflatten(v))  # noqa: E731
     return unflatten(jnp.linalg.lstsq(jax.jacfwd(r)(flat), -r(flat))[0])
 
 
-def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, iterations: int = 8):
-    """Gauss-Newton from the free values ``c`` on the K-step residual of ``windows``."""
+def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, w, iterations: int = 8):  # noqa: PLR0913 - the fit's unknowns, data and weights
+    """Gauss-Newton from the free values ``c`` on the K-step residual of ``windows``, weighted by ``w``."""
     x0, u, xs = jax.device_put(tuple(windows[:3]))  # transfers: jnp.asarray would compile a program per shape
     dtype = x0.dtype
-    fixed, dts = np.asarray(fixed, dtype), np.asarray(windows[3], dtype)
+    fixed, dts, w = np.asarray(fixed, dtype), np.asarray(windows[3], dtype), np.asarray(w, dtype)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
 
     def step(c, nodes):
-        return _window_step(subsystems, c, nodes, fixed, x0, u, xs, dts, entries=entries)
+        return _window_step(subsystems, c, nodes, fixed, x0, u, xs, dts, w, entries=entries)
 
     c, _ = gauss_newton(step, (np.asarray(c, dtype), np.asarray(x0)), iterations)
     return np.asarray(c, np.float64)
 
 
-def refine_coupling_rk4(
-    subsystems, x, u, xn, dt: float, C0: np.ndarray, block_mask: np.ndarray | None = None, *, iterations: int = 8
+def refine_coupling_rk4(  # noqa: PLR0913 - the data (x, u, x', dt), the start and the fit's options
+    subsystems,
+    x,
+    u,
+    xn,
+    dt: float,
+    C0: np.ndarray,
+    block_mask: np.ndarray | None = None,
+    *,
+    iterations: int = 8,
+    scale=None,
 ) -> np.ndarray:
     """Gauss-Newton on the RK4 one-step residual, started from ``C0`` (the least-squares fit).
 
     The forward difference (x' - x) / dt in the least-squares equations carries an
     O(dt) bias; the residual RK4(x, u; C) - x' has none, and is nearly linear in C,
-    so a few steps converge. Computed in the dtype of ``x``.
+    so a few steps converge. Computed in the dtype of ``x``; each coordinate's residual over
+    its ``scale`` (default :func:`coupling_scale` of ``x``).
     """
     subsystems = tuple(subsystems)
     dims = tuple(s.state_dim for s in subsystems)
@@ -163,13 +202,14 @@ def refine_coupling_rk4(
         return np.asarray(C0)
     a = np.array([e[0] for e in entries])
     b = np.array([e[1] for e in entries])
+    w = _weights(subsystems, x, scale)
     x, u, xn = jax.device_put((x, u, xn))  # transfers: jnp.asarray would compile a program per shape
     dtype = x.dtype
-    step_size = np.asarray(dt, dtype)
+    step_size, w = np.asarray(dt, dtype), np.asarray(w, dtype)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), sum(dims))
 
     def step(c):
-        return (_gauss_newton_step(subsystems, c, x, u, xn, step_size, entries=entries),)
+        return (_gauss_newton_step(subsystems, c, x, u, xn, step_size, w, entries=entries),)
 
     (c,) = gauss_newton(step, (np.asarray(C0)[a, b].astype(dtype),), iterations)
     C = np.zeros(np.shape(C0))
@@ -178,7 +218,7 @@ def refine_coupling_rk4(
 
 
 @eqx.filter_jit
-def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
+def _gauss_newton_step(subsystems, c, x, u, xn, dt, w, *, entries):
     """One Gauss-Newton step for the free entries c of C (compiled once per system and shape)."""
     from ..integrate import rk4_step
 
@@ -187,32 +227,35 @@ def _gauss_newton_step(subsystems, c, x, u, xn, dt, *, entries):
     def residual(c):
         model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), c))
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
-        return ((pred - xn) / dt).reshape(-1)
+        return ((pred - xn) * w / dt).reshape(-1)
 
     return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]
 
 
-def estimate_coupling(
-    subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None, method: str = "rk4", *, windows=None
+def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's options
+    subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None, method: str = "rk4", *, windows=None, scale=None
 ) -> np.ndarray:
     """C from transitions: 'euler' is the paper's least squares, 'rk4' refines it (default).
 
     ``dt`` is one step or one per transition ([N, 1]). With ``windows`` = (x0, u, xs,
     dts) of K steps (:func:`sample_windows`; x, u, xn then their transitions), 'rk4'
-    refines on the K-step rollout's residual instead of the one-step one.
+    refines on the K-step rollout's residual instead of the one-step one. Each coordinate's
+    residual is over its ``scale`` (default :func:`coupling_scale` of ``x``), so C does not
+    depend on the state's units.
     """
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
-    C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask)
+    scale = 1.0 / _weights(subsystems, x, scale)
+    C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask, scale=scale)
     if method == "rk4" and windows is not None:
         entries = free_entries(tuple(s.state_dim for s in subsystems), block_mask)
         if entries:
             a, b = (np.array(e) for e in zip(*entries))
-            c = _refine_on_windows(tuple(subsystems), C[a, b], np.zeros(0), windows, a, b, C.shape[0])
+            c = _refine_on_windows(tuple(subsystems), C[a, b], np.zeros(0), windows, a, b, C.shape[0], 1.0 / scale)
             C = np.zeros(C.shape)
             C[a, b], C[b, a] = c, -c
     elif method == "rk4":
-        C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask)
+        C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask, scale=scale)
     return C
 
 
@@ -274,13 +317,15 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
     method: str = "rk4",
     *,
     windows=None,
+    scale=None,
 ) -> np.ndarray:
     """The unknown gains g_k of C = base + sum_k g_k (e_a e_b^T - e_b e_a^T), (a, b) = unknown[k].
 
     The known part of C stays fixed, so there are only as many unknowns as unknown gains
     (one transition gives n_c equations): 'euler' is least squares on the forward
     difference, 'rk4' refines it by Gauss-Newton on the RK4 one-step residual, or with
-    ``windows`` (as in :func:`fit_coupling`) on their K-step residual.
+    ``windows`` (as in :func:`fit_coupling`) on their K-step residual. Each coordinate's
+    residual is over its ``scale``, as in :func:`estimate_coupling`.
     """
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
@@ -288,6 +333,7 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
     if not unknown:
         return np.zeros(0)
     nc = sum(s.state_dim for s in subsystems)
+    w = _weights(subsystems, x, scale)
     fixed = Composite(subsystems, base)
     h, drift, known = _gradients_drift_and_known(
         Composite(subsystems, np.zeros((nc, nc))), fixed, *jax.device_put((x, u))
@@ -299,7 +345,7 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
     for k, (a, b) in enumerate(unknown):
         A[:, a, k] = h[:, b]
         A[:, b, k] = -h[:, a]
-    A, target = A.reshape(N * nc, -1), target.reshape(-1)
+    A, target = (A * w[:, None]).reshape(N * nc, -1), (target * w).reshape(-1)
     g, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
     if rank < len(unknown):
         raise InvalidInputError(
@@ -318,19 +364,19 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
     a = np.array([e[0] for e in unknown] + list(fa))
     b = np.array([e[1] for e in unknown] + list(fb))
     if windows is not None:
-        return _refine_on_windows(subsystems, g, fv, windows, a, b, nc)
+        return _refine_on_windows(subsystems, g, fv, windows, a, b, nc, w)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
-    fixed_vals, dt = np.asarray(fv, dtype), np.asarray(dt, dtype)
+    fixed_vals, dt, w = np.asarray(fv, dtype), np.asarray(dt, dtype), np.asarray(w, dtype)
 
     def step(c):
-        return (_gain_step(subsystems, c, fixed_vals, x, u, xn, dt, entries=entries),)
+        return (_gain_step(subsystems, c, fixed_vals, x, u, xn, dt, w, entries=entries),)
 
     (c,) = gauss_newton(step, (np.asarray(g, dtype),), 8)
     return np.asarray(c, np.float64)
 
 
 @eqx.filter_jit
-def _gain_step(subsystems, c, fixed, x, u, xn, dt, *, entries):
+def _gain_step(subsystems, c, fixed, x, u, xn, dt, w, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
     """One Gauss-Newton step for the unknown gains c, the known entries ``fixed`` held."""
     from ..integrate import rk4_step
 
@@ -340,6 +386,6 @@ def _gain_step(subsystems, c, fixed, x, u, xn, dt, *, entries):
         vals = jnp.concatenate([c, fixed])
         model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
-        return ((pred - xn) / dt).reshape(-1)
+        return ((pred - xn) * w / dt).reshape(-1)
 
     return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]

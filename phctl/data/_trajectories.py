@@ -66,6 +66,10 @@ class Trajectories:
             return np.full(self.num_trajectories, self.states.shape[1], np.int64)
         return np.asarray(self.lengths, np.int64)
 
+    def valid_states(self) -> np.ndarray:
+        """Every state that is data rather than padding, shape (K, n)."""
+        return self.states[np.arange(self.states.shape[1])[None, :] < self.valid_lengths()[:, None]]
+
     def transition_mask(self) -> np.ndarray:
         """Which transitions (i, t) are data rather than padding, shape (N, T)."""
         return np.arange(self.num_steps)[None, :] < (self.valid_lengths() - 1)[:, None]

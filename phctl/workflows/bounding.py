@@ -6,6 +6,7 @@ import dataclasses
 import os
 
 from ..bound import composite_error_bound, sample_states
+from ..coupling import coupling_scale
 from ..errors import InvalidInputError
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models
@@ -14,6 +15,8 @@ from ..report import QUIET
 from ..systems import Composite, system_from_description
 from .common import check_data_matches, models_precision
 
+NORMS = ("scaled", "euclidean")
+
 
 @dataclasses.dataclass(frozen=True)
 class BoundResult:
@@ -21,8 +24,14 @@ class BoundResult:
     values: dict  # eps, eta, gamma, sigma, bound, measured_error, ... (see phctl.bound.composite_error_bound)
 
 
-def bound(
-    ref: str, data: str | os.PathLike, *, max_points: int = 20_000, seed: int = 0, store: StorePath = None
+def bound(  # noqa: PLR0913 - the model, the data and the sample's options
+    ref: str,
+    data: str | os.PathLike,
+    *,
+    max_points: int = 20_000,
+    seed: int = 0,
+    norm: str = "scaled",
+    store: StorePath = None,
 ) -> BoundResult:
     """Evaluate Theorem 1 for composite ``ref`` on the states of ``data`` (which records its true system).
 
@@ -30,9 +39,14 @@ def bound(
         ref: a composite model.
         data: composite trajectories written by ``phctl simulate`` (attribute ``system``).
         max_points: use at most this many states, a uniform sample drawn with ``seed``.
+        norm: "scaled" (each coordinate over its spread in the data,
+            :func:`phctl.coupling.coupling_scale`: the same figures in any units) or
+            "euclidean" (the state's own units, the paper's norms).
     """
     if max_points < 1:
         raise InvalidInputError(f"max_points must be >= 1, got {max_points}", param="max_points")
+    if norm not in NORMS:
+        raise InvalidInputError(f"norm must be one of {', '.join(NORMS)}, got {norm!r}", param="norm")
     st = open_store(store)
     digest = st.resolve(ref)
     with models_precision(False, st, [digest], QUIET, announce=False):  # float64 models load in float64
@@ -71,4 +85,9 @@ def bound(
             )
         valid = traj.transition_mask() if traj.ragged else None  # never the padding
         x, u = sample_states(traj.states, traj.controls_or_zeros(true.control_dim), max_points, seed, valid=valid)
-        return BoundResult(digest, composite_error_bound(true, model, x, u))
+        scale = coupling_scale(model.subsystems, traj.valid_states()) if norm == "scaled" else None
+        values = composite_error_bound(true, model, x, u, scale=scale)
+        values["norm"] = norm
+        if scale is not None:
+            values["scale"] = scale.tolist()
+        return BoundResult(digest, values)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .._runtime.precision import as_compute_dtype
-from ..coupling import chain_mask, estimate_coupling, fit_gains, fit_state_coupling
+from ..coupling import chain_mask, coupling_scale, estimate_coupling, fit_gains, fit_state_coupling
 from ..data import sample_transitions, sample_windows, window_transitions
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
@@ -174,7 +174,8 @@ def fit_coupling(
                 f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else "")
             )
             return FitCouplingResult(digest, None, count)
-        C = estimate_coupling(models, xc, uc, xnc, dt, block_mask, method, windows=windows)
+        scale = coupling_scale(models, traj.valid_states())
+        C = estimate_coupling(models, xc, uc, xnc, dt, block_mask, method, windows=windows, scale=scale)
         provenance.update(coupling_source="fit", method=method)
         if out is not None:
             save_coupling(out, C)
@@ -221,10 +222,15 @@ def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64,
             st, loaded[0][0], driven_subsystems(traj, tuple(model.control_dim for model in models)), report
         )
         xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
+        scale = coupling_scale(models, traj.valid_states())  # the members' fallbacks (constant coordinates) alike
         Cs = [
-            np.asarray(estimate_coupling(member, xc, uc, xnc, dt, block_mask, draw.method, windows=windows))
+            np.asarray(
+                estimate_coupling(
+                    member, xc, uc, xnc, dt, block_mask, draw.method, windows=windows, scale=scale,
+                )
+            )
             for _, member in loaded
-        ]
+        ]  # fmt: skip
         provenance = {
             **_provenance(traj, int(xc.shape[0]), draw.seed, block_mask, wide, draw.horizon),
             "coupling_source": "fit",
@@ -325,11 +331,11 @@ def _fit_parts(
         return _fit_parts_members(st, description, refs, per_member, data, draw, name, x64, report)
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         hashes, models, objects = load_parts(st, description)
-        (xc, uc, xnc, dt, windows), base, unknown, provenance = _gain_problem(
+        (xc, uc, xnc, dt, windows), base, unknown, provenance, scale = _gain_problem(
             st, description, hashes, models, data, draw, wide, report
         )
         count = int(xc.shape[0])
-        values = fit_gains(models, xc, uc, xnc, dt, base, unknown, method, windows=windows)
+        values = fit_gains(models, xc, uc, xnc, dt, base, unknown, method, windows=windows, scale=scale)
         gains = {c.label: float(v) for c, v in zip(wiring.unknown, values)}
         C = wiring.coupling(gains)
         provenance["fitted_gains"] = gains
@@ -344,7 +350,8 @@ def _fit_parts(
 
 def _gain_problem(st, description, hashes, models, data, draw: _Draw, wide: bool, report: Reporter):
     """What a parts file's gains are fitted from: the transitions drawn from the composite data
-    (checked against the models), C's known part, the unknown entries, and the fit's provenance."""
+    (checked against the models), C's known part, the unknown entries, the fit's provenance, and
+    each coordinate's scale for the residuals (:func:`phctl.coupling.coupling_scale`)."""
     wiring = description.wiring
     traj = read_trajectories(data)
     base = wiring.coupling()
@@ -360,7 +367,7 @@ def _gain_problem(st, description, hashes, models, data, draw: _Draw, wide: bool
         "method": draw.method,
         "parts": wiring.describe(),
     }
-    return (xc, uc, xnc, dt, windows), base, unknown, provenance
+    return (xc, uc, xnc, dt, windows), base, unknown, provenance, coupling_scale(models, traj.valid_states())
 
 
 def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, name, x64, report) -> FitCouplingResult:
@@ -369,11 +376,13 @@ def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, nam
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         loaded = [load_parts(st, with_models(description, member)) for member in per_member]
         hashes, models, objects = loaded[0]
-        (xc, uc, xnc, dt, windows), base, unknown, provenance = _gain_problem(
+        (xc, uc, xnc, dt, windows), base, unknown, provenance, scale = _gain_problem(
             st, description, hashes, models, data, draw, wide, report
         )
         fitted = [
-            np.asarray(fit_gains(member, xc, uc, xnc, dt, base, unknown, draw.method, windows=windows), np.float64)
+            np.asarray(
+                fit_gains(member, xc, uc, xnc, dt, base, unknown, draw.method, windows=windows, scale=scale), np.float64
+            )
             for _, member, _ in loaded
         ]
         labels = [c.label for c in wiring.unknown]
