@@ -1,6 +1,6 @@
 """C fitted from a few composite transitions in mixed units: weighted residuals against unweighted.
 
-    python benchmarks/coupling_units.py [--draws 10] [--transitions 4] [--steps 20000]
+    python benchmarks/coupling_units.py [--draws 10] [--transitions 4] [--steps 20000] [--units standardise]
 
 The paper's pair (sample_data/) twice: as written, and with every coordinate multiplied by
 its own factor, as a recording in mixed units would give it (subsystem 1's q by 100,
@@ -63,6 +63,7 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=10)
     ap.add_argument("--transitions", type=int, default=4)
     ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--units", default="standardise", help="how both unit systems train (train --units)")
     args = ap.parse_args()
     C_true = np.load(os.path.join(S, "coupling.npy"))
     with tempfile.TemporaryDirectory() as tmp:
@@ -76,7 +77,7 @@ def main() -> None:
             for i, part in ((1, slice(0, 2)), (2, slice(2, 4))):
                 path = os.path.join(tmp, f"smd{i}-{label.replace(' ', '_')}.h5")
                 scaled_copy(os.path.join(S, f"smd{i}_train.h5"), path, factors[part])
-                result = workflows.train(path, options=TrainOptions(steps=args.steps), units="standardise", store=store)
+                result = workflows.train(path, options=TrainOptions(steps=args.steps), units=args.units, store=store)
                 names.append(result.models[0].hash)
             composite_path = os.path.join(tmp, f"composite-{label.replace(' ', '_')}.h5")
             scaled_copy(os.path.join(S, "composite_train.h5"), composite_path, factors)
