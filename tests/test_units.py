@@ -248,3 +248,19 @@ def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
     euclid_b = composite_error_bound(true_other, learned_other, x * factors, u)
     ratio_a = euclid_a["measured_error"] / euclid_a["bound"]
     assert euclid_b["measured_error"] / euclid_b["bound"] != pytest.approx(ratio_a, rel=1e-2)
+
+
+def test_the_identifiability_check_does_not_depend_on_the_units(x64):
+    """The same model in other units (one factor per coordinate, time x10): the same free
+    directions and the same margin, as the check runs in the standardised units."""
+    from phctl.models import check_model
+
+    model = _random_model(3, (0.2, -0.1), (1.0, 2.0))
+    factors, tau = np.array([1e3, 1e-3]), 10.0
+    other = _in_other_units(model, factors, tau)
+    states = np.random.default_rng(1).normal(size=(50, 2)) * np.array([1.0, 2.0])
+    (a, _), (b, _) = check_model(model, states), check_model(other, states * factors)
+    assert (a.free_directions, a.unknowns) == (b.free_directions, b.unknowns)
+    assert a.margin is not None
+    assert b.margin is not None
+    assert b.margin == pytest.approx(a.margin, rel=1e-9)

@@ -18,6 +18,7 @@ from ._identifiability import linearisation as linearisation
 from ._identifiability import linearisation_points as linearisation_points
 from ._identifiability import mean_linearisation as mean_linearisation
 from ._identifiability import patterns as patterns
+from ._identifiability import standardised_linearisation as standardised_linearisation
 from ._identifiability import symmetric_basis as symmetric_basis
 from ._phnn import PHNN as PHNN
 from ._phnn import canonical_structure as canonical_structure

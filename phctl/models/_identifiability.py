@@ -161,8 +161,25 @@ def check_model(model, states: np.ndarray) -> tuple[Identifiability, dict[str, o
     return check_linearisation(model.config, *linearisation(model, states))
 
 
+def standardised_linearisation(config, J, R, Q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(J, R, Q) of a model with units in the standardised state z = (x - center) / scale and
+    time t / time_scale, with h = H / energy_scale: T E S^-1 J S^-1, T E S^-1 R S^-1 and
+    S Q S / E, the linearisation the networks see. A change of the data's units changes S, T and
+    E with the data, and leaves these as they were; without units, (J, R, Q) as they are."""
+    units = config.units
+    if units is None:
+        return J, R, Q
+    s = np.asarray(units.scale, np.float64)
+    outer = np.outer(s, s)
+    factor = units.time_scale * units.energy_scale
+    return factor * J / outer, factor * R / outer, Q * outer / units.energy_scale
+
+
 def check_linearisation(config, J, R, Q) -> tuple[Identifiability, dict[str, object] | None]:
-    """``check_model`` for a config at a given (J, mean R, mean Hessian)."""
+    """``check_model`` for a config at a given (J, mean R, mean Hessian), in the standardised
+    units of a model with units (:func:`standardised_linearisation`): the answer and its margin do not
+    depend on the data's units."""
+    J, R, Q = standardised_linearisation(config, J, R, Q)
     result = free_directions(J, R, Q, *patterns(config))
     if result.identifiable:
         return result, None
