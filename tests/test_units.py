@@ -188,21 +188,26 @@ def _in_other_units(model, factors, time_factor):
         units.time_scale * time_factor,
         units.energy_scale * float(np.prod(f)) / time_factor,
     )
-    shell = PHNN(dataclasses.replace(model.config, units=other), key=jax.random.PRNGKey(0))
+    shell = eqx.filter_eval_shape(PHNN, dataclasses.replace(model.config, units=other), key=jax.random.PRNGKey(0))
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shell), jax.tree_util.tree_leaves(model))
 
 
 def _random_model(seed, center, scale):
     """A float64 PHNN with units whose every parameter is drawn (the last layers too), J kept."""
-    config = PHNNConfig(2, 0, units=Units(center, scale, (), 0.7, 1.3))
-    model = jax.tree_util.tree_map(
-        lambda a: a.astype(jnp.float64) if eqx.is_inexact_array(a) else a, PHNN(config, key=jax.random.PRNGKey(seed))
-    )
-    params, static = eqx.partition(model, trainable_filter(model))
-    leaves, tree = jax.tree_util.tree_flatten(params)
-    keys = jax.random.split(jax.random.PRNGKey(seed + 100), len(leaves))
-    leaves = [a + 0.3 * jax.random.normal(k, a.shape, a.dtype) for a, k in zip(leaves, keys)]
-    return eqx.combine(jax.tree_util.tree_unflatten(tree, leaves), static)
+    config = PHNNConfig(2, 0, width=8, depth=1, dissipation="constant", units=Units(center, scale, (), 0.7, 1.3))
+
+    @eqx.filter_jit
+    def draw(key):
+        model = jax.tree_util.tree_map(
+            lambda a: a.astype(jnp.float64) if eqx.is_inexact_array(a) else a, PHNN(config, key=key)
+        )
+        params, static = eqx.partition(model, trainable_filter(model))
+        leaves, tree = jax.tree_util.tree_flatten(params)
+        keys = jax.random.split(jax.random.fold_in(key, 1), len(leaves))
+        leaves = [a + 0.3 * jax.random.normal(k, a.shape, a.dtype) for a, k in zip(leaves, keys)]
+        return eqx.combine(jax.tree_util.tree_unflatten(tree, leaves), static)
+
+    return draw(jax.random.PRNGKey(seed))
 
 
 def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
@@ -227,7 +232,7 @@ def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
     x = rng.normal(size=(12, 4)) * np.array([1.0, 2.0, 0.5, 1.5])
     u = np.zeros((12, 0))
     dt = 0.05
-    xn = np.asarray(jax.vmap(lambda a, b: rk4_step(true.vector_field, a, b, dt))(x, u))
+    xn = np.asarray(eqx.filter_jit(jax.vmap(lambda a, b: rk4_step(true.vector_field, a, b, dt)))(x, u))
     xn = xn + 1e-3 * rng.normal(size=xn.shape) * np.array([1.0, 2.0, 0.5, 1.5])  # inconsistent: the weights matter
     S = np.diag(factors)
 
