@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from .errors import InvalidInputError
-from .metrics import _flat_transitions, _rollout_program, one_step_predictions, predict_trajectories
+from .metrics import _flat_transitions, _rollout_program, one_step_predictions, one_step_share, predict_trajectories
 
 LEVEL = 0.9  # the band's nominal coverage
 
@@ -234,6 +234,7 @@ def ensemble_metrics(states, predicted, one_step, power, *, mask=None, scales=No
     metrics = {
         "one_step_error": over_transitions(one_step.mean(0)),
         "identity_one_step_error": float(np.sum(np.linalg.norm(nxt - prev, axis=-1) * w) / np.sum(w)),
+        "one_step_share": float(one_step_share(one_step.mean(0), prev, nxt, w)),
         "rollout_error": over_rollout(predicted.mean(0)),
         "mean_state_norm": float(np.linalg.norm(states[:, 1:], axis=-1)[valid].mean()),
         "max_power_violation": float(np.max(power)),

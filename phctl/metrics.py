@@ -42,6 +42,21 @@ def one_step_error(model, states: Float[Array, "N S n"], controls: Float[Array, 
     return jnp.mean(jnp.linalg.norm(pred - xn, axis=-1))
 
 
+def one_step_share(pred, x, xn, weights=None):
+    """The one-step error over the identity predictor's, each coordinate over its standard
+    deviation among the transitions' first states ``x`` (1 where it does not vary): a share
+    that is the same in any units of each coordinate and of time. ``weights`` (1 for data, 0
+    for padding) leave the padding out. NumPy or JAX arrays alike."""
+    xp = jnp if isinstance(pred, jax.Array) or isinstance(x, jax.Array) else np
+    w = xp.ones(x.shape[0], x.dtype) if weights is None else weights
+    mean = xp.sum(x * w[:, None], 0) / xp.sum(w)
+    s = xp.sqrt(xp.sum((x - mean) ** 2 * w[:, None], 0) / xp.sum(w))
+    s = xp.where(s > 0, s, 1.0)
+    model = xp.sum(xp.linalg.norm((pred - xn) / s, axis=-1) * w)
+    identity = xp.sum(xp.linalg.norm((xn - x) / s, axis=-1) * w)
+    return model / xp.maximum(identity, xp.finfo(x.dtype).tiny)
+
+
 def _flat_transitions(states, controls):
     # Explicit sizes: reshape(-1, 0) is ambiguous for systems without inputs.
     N, T1, n = states.shape
@@ -119,8 +134,10 @@ def _data_metrics(model, states, controls, dt, count, mask=None):
     step = dt if jnp.ndim(dt) == 0 else dt[:count].reshape(-1)
     valid = None if mask is None else mask[:count]
     w = None if valid is None else valid.reshape(-1)
+    pred = one_step_predictions(model, x, u, step)
     return {
-        "one_step_error": _mean(jnp.linalg.norm(one_step_predictions(model, x, u, step) - xn, axis=-1), w),
+        "one_step_error": _mean(jnp.linalg.norm(pred - xn, axis=-1), w),
+        "one_step_share": one_step_share(pred, x, xn, w),
         "identity_one_step_error": identity_one_step_error(states)
         if w is None
         else _mean(jnp.linalg.norm(xn - x, axis=-1), w),

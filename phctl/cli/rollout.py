@@ -104,8 +104,10 @@ def rollout(
     table.add_column("value", justify="right")
     for key, label in _ROWS:
         table.add_row(label, f"{metrics[key]:.4g}")
-    ratio = metrics["one_step_error"] / max(metrics["identity_one_step_error"], 1e-300)
-    table.add_row("one-step error / identity predictor's", f"{ratio:.3%}")
+    table.add_row(
+        "one-step error / identity predictor's (each coordinate over its spread: any units)",
+        f"{metrics['one_step_share']:.3%}",
+    )
     if result.kind == "ensemble":
         for key, label in _ENSEMBLE_ROWS:
             if key in metrics:
