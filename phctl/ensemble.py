@@ -20,7 +20,14 @@ import jax
 import numpy as np
 
 from .errors import InvalidInputError
-from .metrics import _flat_transitions, _rollout_program, one_step_predictions, one_step_share, predict_trajectories
+from .metrics import (
+    _flat_transitions,
+    _rollout_program,
+    one_step_predictions,
+    one_step_share,
+    predict_trajectories,
+    rollout_share,
+)
 
 LEVEL = 0.9  # the band's nominal coverage
 
@@ -236,6 +243,7 @@ def ensemble_metrics(states, predicted, one_step, power, *, mask=None, scales=No
         "identity_one_step_error": float(np.sum(np.linalg.norm(nxt - prev, axis=-1) * w) / np.sum(w)),
         "one_step_share": float(one_step_share(one_step.mean(0), prev, nxt, w)),
         "rollout_error": over_rollout(predicted.mean(0)),
+        "rollout_share": float(rollout_share(predicted.mean(0), states, valid)),
         "mean_state_norm": float(np.linalg.norm(states[:, 1:], axis=-1)[valid].mean()),
         "max_power_violation": float(np.max(power)),
         "members": members,

@@ -57,6 +57,22 @@ def one_step_share(pred, x, xn, weights=None):
     return model / xp.maximum(identity, xp.finfo(x.dtype).tiny)
 
 
+def rollout_share(predicted, states, valid=None):
+    """The rollout error over the true states' spread, each coordinate over its standard
+    deviation among the states t = 1..T: mean ||(x^_t - x_t) / s|| over mean ||(x_t - m) / s||
+    (m the states' mean; s 1 where a coordinate does not vary). The same in any units (and any
+    origin) of each coordinate and of time. ``valid`` [N, T] leaves out the padding."""
+    xp = jnp if isinstance(predicted, jax.Array) or isinstance(states, jax.Array) else np
+    x, p = states[:, 1:], predicted[:, 1:]
+    w = (xp.ones(x.shape[:2], x.dtype) if valid is None else valid.astype(x.dtype))[..., None]
+    mean = xp.sum(x * w, (0, 1)) / xp.sum(w)
+    s = xp.sqrt(xp.sum((x - mean) ** 2 * w, (0, 1)) / xp.sum(w))
+    s = xp.where(s > 0, s, 1.0)
+    error = xp.sum(xp.linalg.norm((p - x) / s, axis=-1) * w[..., 0])
+    spread = xp.sum(xp.linalg.norm((x - mean) / s, axis=-1) * w[..., 0])
+    return error / xp.maximum(spread, xp.finfo(x.dtype).tiny)
+
+
 def _flat_transitions(states, controls):
     # Explicit sizes: reshape(-1, 0) is ambiguous for systems without inputs.
     N, T1, n = states.shape
@@ -119,10 +135,15 @@ def _rollout_program(model, states, controls, dt, count, mask=None):
         )
     predicted, power, states = predicted[:count], power[:count], states[:count]
     if mask is None:
-        return predicted, {"rollout_error": rollout_error(predicted, states), "max_power_violation": jnp.max(power)}
+        return predicted, {
+            "rollout_error": rollout_error(predicted, states),
+            "rollout_share": rollout_share(predicted, states),
+            "max_power_violation": jnp.max(power),
+        }
     valid = mask[:count]
     return predicted, {
         "rollout_error": _mean(jnp.linalg.norm(predicted[:, 1:] - states[:, 1:], axis=-1), valid),
+        "rollout_share": rollout_share(predicted, states, valid > 0),
         "max_power_violation": jnp.max(jnp.where(valid, power, -jnp.inf)),
     }
 

@@ -109,7 +109,8 @@ def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
             h5.array(b, "states"), h5.array(a, "states") * np.asarray(factors), rtol=1e-7, atol=0
         )
     # Each coordinate over its spread in the data: the share is the same whatever the factors.
-    assert runs["b"]["one_step_share"] == pytest.approx(runs["a"]["one_step_share"], rel=1e-6)
+    for key in ("one_step_share", "rollout_share"):
+        assert runs["b"][key] == pytest.approx(runs["a"][key], rel=1e-6), key
     # With one factor for every coordinate the Euclidean figures scale with it too, so their
     # ratios to the identity predictor's stay put.
     if factors[0] == factors[1]:

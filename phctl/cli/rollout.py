@@ -108,6 +108,10 @@ def rollout(
         "one-step error / identity predictor's (each coordinate over its spread: any units)",
         f"{metrics['one_step_share']:.3%}",
     )
+    table.add_row(
+        "rollout error / the true states' spread (each coordinate over its spread: any units)",
+        f"{metrics['rollout_share']:.3%}",
+    )
     if result.kind == "ensemble":
         for key, label in _ENSEMBLE_ROWS:
             if key in metrics:
