@@ -42,6 +42,21 @@ def one_step_error(model, states: Float[Array, "N S n"], controls: Float[Array, 
     return jnp.mean(jnp.linalg.norm(pred - xn, axis=-1))
 
 
+def _spread(x, w, xp):
+    """(mean, standard deviation) per coordinate of the rows of ``x`` [B, n] weighted by
+    ``w`` [B]; the deviation 1 where a coordinate does not vary."""
+    mean = xp.sum(x * w[:, None], 0) / xp.sum(w)
+    s = xp.sqrt(xp.sum((x - mean) ** 2 * w[:, None], 0) / xp.sum(w))
+    return mean, xp.where(s > 0, s, 1.0)
+
+
+def _weighted_ratio(a, b, w, xp):
+    """sum_i ||a_i|| w_i over sum_i ||b_i|| w_i."""
+    return xp.sum(xp.linalg.norm(a, axis=-1) * w) / xp.maximum(
+        xp.sum(xp.linalg.norm(b, axis=-1) * w), xp.finfo(a.dtype).tiny
+    )
+
+
 def one_step_share(pred, x, xn, weights=None):
     """The one-step error over the identity predictor's, each coordinate over its standard
     deviation among the transitions' first states ``x`` (1 where it does not vary): a share
@@ -49,12 +64,8 @@ def one_step_share(pred, x, xn, weights=None):
     for padding) leave the padding out. NumPy or JAX arrays alike."""
     xp = jnp if isinstance(pred, jax.Array) or isinstance(x, jax.Array) else np
     w = xp.ones(x.shape[0], x.dtype) if weights is None else weights
-    mean = xp.sum(x * w[:, None], 0) / xp.sum(w)
-    s = xp.sqrt(xp.sum((x - mean) ** 2 * w[:, None], 0) / xp.sum(w))
-    s = xp.where(s > 0, s, 1.0)
-    model = xp.sum(xp.linalg.norm((pred - xn) / s, axis=-1) * w)
-    identity = xp.sum(xp.linalg.norm((xn - x) / s, axis=-1) * w)
-    return model / xp.maximum(identity, xp.finfo(x.dtype).tiny)
+    _, s = _spread(x, w, xp)
+    return _weighted_ratio((pred - xn) / s, (xn - x) / s, w, xp)
 
 
 def rollout_share(predicted, states, valid=None):
@@ -63,14 +74,11 @@ def rollout_share(predicted, states, valid=None):
     (m the states' mean; s 1 where a coordinate does not vary). The same in any units (and any
     origin) of each coordinate and of time. ``valid`` [N, T] leaves out the padding."""
     xp = jnp if isinstance(predicted, jax.Array) or isinstance(states, jax.Array) else np
-    x, p = states[:, 1:], predicted[:, 1:]
-    w = (xp.ones(x.shape[:2], x.dtype) if valid is None else valid.astype(x.dtype))[..., None]
-    mean = xp.sum(x * w, (0, 1)) / xp.sum(w)
-    s = xp.sqrt(xp.sum((x - mean) ** 2 * w, (0, 1)) / xp.sum(w))
-    s = xp.where(s > 0, s, 1.0)
-    error = xp.sum(xp.linalg.norm((p - x) / s, axis=-1) * w[..., 0])
-    spread = xp.sum(xp.linalg.norm((x - mean) / s, axis=-1) * w[..., 0])
-    return error / xp.maximum(spread, xp.finfo(x.dtype).tiny)
+    n = states.shape[-1]
+    x, p = states[:, 1:].reshape(-1, n), predicted[:, 1:].reshape(-1, n)
+    w = xp.ones(x.shape[0], x.dtype) if valid is None else valid.reshape(-1).astype(x.dtype)
+    mean, s = _spread(x, w, xp)
+    return _weighted_ratio((p - x) / s, (x - mean) / s, w, xp)
 
 
 def _flat_transitions(states, controls):

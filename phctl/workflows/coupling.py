@@ -225,12 +225,10 @@ def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64,
         scale = coupling_scale(models, traj.valid_states())  # the members' fallbacks (constant coordinates) alike
         Cs = [
             np.asarray(
-                estimate_coupling(
-                    member, xc, uc, xnc, dt, block_mask, draw.method, windows=windows, scale=scale,
-                )
+                estimate_coupling(member, xc, uc, xnc, dt, block_mask, draw.method, windows=windows, scale=scale)
             )
             for _, member in loaded
-        ]  # fmt: skip
+        ]
         provenance = {
             **_provenance(traj, int(xc.shape[0]), draw.seed, block_mask, wide, draw.horizon),
             "coupling_source": "fit",
