@@ -188,6 +188,7 @@ VARIANTS = {  # name: (label, phctl train flags)
     "no-quadratic": ("--no-quadratic", ["--no-quadratic"]),
     "quadratic-best": ("--quadratic, val 0.2, keep best", ["--quadratic", "--val-fraction", "0.2", "--keep", "best"]),
     "quadratic-h16": ("--quadratic --horizon 16", ["--quadratic", "--horizon", "16"]),
+    "h16-best": ("--horizon 16, val 0.2, keep best", ["--horizon", "16", "--val-fraction", "0.2", "--keep", "best"]),
 }
 
 

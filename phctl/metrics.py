@@ -68,6 +68,14 @@ def one_step_share(pred, x, xn, weights=None):
     return _weighted_ratio((pred - xn) / s, (xn - x) / s, w, xp)
 
 
+def one_step_figures(model, x, u, xn, dt):
+    """(the mean one-step error, :func:`one_step_share`) of RK4 from each transition's first
+    state ``x`` [B, n] under ``u`` [B, m] against ``xn`` [B, n]; ``dt`` one step or one per
+    transition [B]. Traced into the caller's program."""
+    pred = one_step_predictions(model, x, u, dt)
+    return jnp.mean(jnp.linalg.norm(pred - xn, axis=-1)), one_step_share(pred, x, xn)
+
+
 def rollout_share(predicted, states, valid=None):
     """The rollout error over the true states' spread, each coordinate over its standard
     deviation among the states t = 1..T: mean ||(x^_t - x_t) / s|| over mean ||(x_t - m) / s||

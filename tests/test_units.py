@@ -24,13 +24,14 @@ def oscillator(t, x):  # a damped, driven-free oscillator of mass 1: dq = p, dp 
     return [p, -3.0 * q - 0.4 * p]
 
 
-def recording(path, factors=(1.0, 1.0), time_factor=1.0, n_traj=4, samples=100, dt=0.05):
-    """scipy trajectories, then each coordinate multiplied by its factor and time by time_factor."""
-    rng = np.random.default_rng(0)
-    t = np.arange(samples) * dt
+def recording(path, factors=(1.0, 1.0), time_factor=1.0, rhs=oscillator, seed=0):
+    """4 scipy trajectories of 100 samples (dt 0.05) of ``rhs`` from uniform starts in [-1, 1],
+    then each coordinate multiplied by its factor and time by time_factor."""
+    rng = np.random.default_rng(seed)
+    dt, t = 0.05, np.arange(100) * 0.05
     states = np.stack(
-        [solve_ivp(oscillator, (0, t[-1]), rng.uniform(-1, 1, 2), t_eval=t, rtol=1e-10, atol=1e-12).y.T
-         for _ in range(n_traj)]
+        [solve_ivp(rhs, (0, t[-1]), rng.uniform(-1, 1, len(factors)), t_eval=t, rtol=1e-10, atol=1e-12).y.T
+         for _ in range(4)]
     )  # fmt: skip
     with h5py.File(path, "w") as f:
         f["states"] = states * np.asarray(factors)
@@ -98,18 +99,21 @@ def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
         args = (*args, "--store", store, "-q")
         code, out, err = cli(*args)
         assert code == 0, err
+        digest = out.split()[-1]
         code, out, err = cli(
-            "rollout", out.split()[-1], "--data", tmp_path / f"{name}.h5", "--store", store, "--json",
+            "rollout", digest, "--data", tmp_path / f"{name}.h5", "--store", store, "--json",
             "--out", tmp_path / f"p{name}.h5",
         )  # fmt: skip
         assert code == 0, err
         runs[name] = json.loads(out)
+        shown = json.loads(cli("store", "show", digest, "--store", store)[1])
+        runs[name]["train_one_step_share"] = shown["provenance"]["losses"]["train_one_step_share"]
     with h5py.File(tmp_path / "pa.h5") as a, h5py.File(tmp_path / "pb.h5") as b:
         np.testing.assert_allclose(
             h5.array(b, "states"), h5.array(a, "states") * np.asarray(factors), rtol=1e-7, atol=0
         )
     # Each coordinate over its spread in the data: the share is the same whatever the factors.
-    for key in ("one_step_share", "rollout_share"):
+    for key in ("one_step_share", "rollout_share", "train_one_step_share"):
         assert runs["b"][key] == pytest.approx(runs["a"][key], rel=1e-6), key
     # With one factor for every coordinate the Euclidean figures scale with it too, so their
     # ratios to the identity predictor's stay put.
@@ -118,6 +122,61 @@ def test_other_units_train_the_same_model(cli, tmp_path, factors, time_factor):
             assert runs["b"][key] / runs["b"]["identity_one_step_error"] == pytest.approx(
                 runs["a"][key] / runs["a"]["identity_one_step_error"], rel=1e-6
             )
+
+
+def _pair(t, x):  # two damped oscillators (k 3 and 1.5) joined through C[1, 2] = 0.6
+    q1, p1, q2, p2 = x
+    return [p1, -3.0 * q1 - 0.4 * p1 + 0.6 * 1.5 * q2, p2 - 0.6 * p1, -1.5 * q2 - 0.2 * p2]
+
+
+def _second(t, x):
+    q, p = x
+    return [p, -1.5 * q - 0.2 * p]
+
+
+@pytest.mark.slow  # 93 s on 2 cores (four float64 trains, each compiled anew for its units)
+def test_train_fit_coupling_and_rollout_of_a_composite_do_not_depend_on_the_units(cli, tmp_path):
+    """The whole pipeline through the CLI, in float64, on scipy data: two parts trained, C fitted
+    from 4 composite transitions and the composite rolled out, once as recorded and once with each
+    coordinate by its own factor (1e-3 to 740) and time by 10. f_q f_p is alike for both parts, so
+    the composite has one energy unit and C in the new units is S C S / (f_q f_p). Every units-free
+    figure (the shares, the identifiability margin) must agree."""
+    factors, tau = np.array([37.0, 0.02, 1e-3, 740.0]), 10.0
+    runs = {}
+    for name, f, t in (("a", np.ones(4), 1.0), ("b", factors, tau)):
+        d = tmp_path / name
+        d.mkdir()
+        store = d / "store"
+        recording(d / "p1.h5", f[:2], t, seed=1)
+        recording(d / "p2.h5", f[2:], t, rhs=_second, seed=2)
+        recording(d / "pair.h5", f, t, rhs=_pair, seed=3)
+        parts, shown = [], []
+        for part in ("p1", "p2"):
+            code, out, err = cli(
+                "train", "--data", d / f"{part}.h5", "--steps", "150", "--x64", "--units", "standardise",
+                "--store", store, "-q",
+            )  # fmt: skip
+            assert code == 0, err
+            parts.append(out.split()[-1])
+            shown.append(json.loads(cli("store", "show", parts[-1], "--store", store)[1])["provenance"])
+        code, out, err = cli(
+            "fit-coupling", *parts, "--data", d / "pair.h5", "--x64", "--out", d / "C.npy", "--store", store, "-q"
+        )
+        assert code == 0, err
+        code, out, err = cli("rollout", out.split()[-1], "--data", d / "pair.h5", "--store", store, "--json")
+        assert code == 0, err
+        runs[name] = (shown, np.load(d / "C.npy"), json.loads(out))
+    (shown_a, C_a, rollout_a), (shown_b, C_b, rollout_b) = runs["a"], runs["b"]
+    for a, b in zip(shown_a, shown_b):
+        share = "train_one_step_share"
+        assert b["losses"][share] == pytest.approx(a["losses"][share], rel=1e-6)
+        assert b["identifiability"]["margin"] == pytest.approx(a["identifiability"]["margin"], rel=1e-6)
+    S = np.diag(factors)
+    expected = S @ C_a @ S / (factors[0] * factors[1])
+    np.testing.assert_allclose(C_b, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
+    for key in ("one_step_share", "rollout_share"):
+        assert rollout_b[key] == pytest.approx(rollout_a[key], rel=1e-6), key
+    assert rollout_a["one_step_share"] < 0.5  # and the composite learned something
 
 
 def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):

@@ -54,6 +54,13 @@ class Windows(eqx.Module):
     def count(self) -> int:
         return self.starts.shape[0]
 
+    def transitions(self):
+        """Windows of one transition as flat transitions: (x [W, n], u [W, m], x' [W, n], dt [W])."""
+        if self.horizon != 1:
+            raise ValueError(f"transitions() needs windows of one transition, not {self.horizon}")
+        x0, u, xs, dts = self.draw(jnp.arange(self.count))
+        return x0, u[:, 0], xs[:, 0], dts[:, 0]
+
     def draw(self, idx):
         """The windows ``idx``: (x0 [B, n], u [B, K, m], xs [B, K, n], dts [B, K])."""
         K = self.horizon

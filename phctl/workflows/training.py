@@ -27,7 +27,7 @@ from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, encode_phnn, put_named
 from ..io.store import Store, StorePath, open_store
-from ..metrics import identity_one_step_error, one_step_error
+from ..metrics import _flat_transitions, identity_one_step_error, one_step_error, one_step_figures
 from ..models import (
     Identifiability,
     PHNNConfig,
@@ -607,13 +607,17 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
     for s, result, (train, identity, linear) in zip(job.seeds, results, figures):
-        final_train = float(train)
+        final_train, train_share = (float(v) for v in train)
         identity_train = float(_identity_error(data) if identity is None else identity)
         identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
         provenance = {
             **base,
             "training": dataclasses.replace(job.options, seed=s).to_json(),
-            "losses": {"train_one_step_error": final_train, "train_identity_one_step_error": identity_train},
+            "losses": {
+                "train_one_step_error": final_train,
+                "train_identity_one_step_error": identity_train,
+                "train_one_step_share": train_share,
+            },
             "history": result.history,
             "identifiability": identifiability.to_json(),
             **extra,
@@ -643,8 +647,14 @@ def _trained_report(model, error_data: tuple | Windows, identity_states, points,
     training data (``error_data``: (states, controls, dt), or windows of one transition), the
     identity predictor's on ``identity_states`` (None: not computed), the samples of
     (J, R, Hessian of H) at ``points`` that the identifiability check averages, and its error
-    over ``windows`` (a quadratic model's check against its start; None: not computed)."""
-    train = window_error(model, error_data) if isinstance(error_data, Windows) else one_step_error(model, *error_data)
+    over ``windows`` (a quadratic model's check against its start; None: not computed). The
+    one-step figures are (error, share): the share is :func:`phctl.metrics.one_step_share`, the
+    same in any units."""
+    if isinstance(error_data, Windows):  # windows of one transition: every transition once, no padding
+        train = one_step_figures(model, *error_data.transitions())
+    else:
+        states, controls, dt = error_data
+        train = one_step_figures(model, *_flat_transitions(states, controls), dt)
     identity = None if identity_states is None else identity_one_step_error(identity_states)
     return train, identity, linear_samples(model, points), None if windows is None else window_error(model, windows)
 
@@ -666,6 +676,8 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             else f"trained {result.steps} steps in {result.seconds:.1f} s"
         )
         line += f"; train one-step error {losses['train_one_step_error']:.3g}"
+        if "train_one_step_share" in losses:
+            line += f" (share {losses['train_one_step_share']:.3g})"
         if tested:
             line += f", test one-step error {losses['test_one_step_error']:.3g}"
         report.note(line + (f"; named {name}" if name and not result.ensemble else ""))
