@@ -231,6 +231,7 @@ def test_train_through_the_cli_on_ragged_jittered_data(cli, tmp_path):
     )
     assert code == 0, err
     assert "validation error" in err
+    assert "--horizon without --val-fraction" not in err
     code, out, err = cli("store", "show", "w", *store)
     shown = json.loads(out)
     provenance = shown.get("provenance", shown)
@@ -266,6 +267,14 @@ def test_bad_training_options_are_refused(cli, tmp_path, args, code, message):
     assert message in err
     assert len(err.strip().splitlines()) == 1
     assert not store.exists() or not any((store / "objects").rglob("*"))
+
+
+def test_multi_step_without_validation_says_how_to_keep_the_best(cli, tmp_path):
+    p = tmp_path / "m.h5"
+    measured(p, n_traj=4, samples=80)
+    code, out, err = cli("train", "--data", p, "--steps", "5", "--horizon", "4", "--store", tmp_path / "store", "-q")
+    assert code == 0, err
+    assert "--val-fraction 0.2 --keep best keeps the best by validation" in err
 
 
 def test_sample_windows_stay_inside_each_trajectory():

@@ -412,6 +412,13 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
     training_data = _training_data(job.train_data, options, m, job.x64)
+    if options.multi_step and job.val_data is None:
+        # benchmarks/README.md, "Multi-step training and validation": 1.46 px without, 0.76 with
+        report.note(
+            "--horizon without --val-fraction stores the last model, which can roll out worse than the "
+            "one-step fit on a noisy recording; --val-fraction 0.2 --keep best keeps the best by validation "
+            "(the start included)"
+        )
     evaluate = None if job.test_data is None else _test_error(job.test_data, m, job.x64)
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
