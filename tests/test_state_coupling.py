@@ -1,9 +1,12 @@
 """The state-dependent composition term: skew-symmetric with zero diagonal blocks for every x."""
 
+import shutil
+
+import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
-from helpers import power_rounding, power_violation
+from helpers import h5, power_rounding, power_violation
 from helpers.models import load_composite
 
 from phctl.coupling import chain_mask, free_entries
@@ -57,3 +60,21 @@ def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
     x = jnp.asarray(rng.normal(size=4), jnp.float32)
     assert back.state_coupling is not None
     np.testing.assert_allclose(back.state_coupling.dense(x), term.dense(x.astype(jnp.float64)), atol=1e-6)
+
+
+def test_state_dependent_fit_says_when_the_data_are_far_from_order_one(cli, small_data, tmp_path):
+    """C_phi(x) is not standardised yet: on values in the hundreds fit-coupling says so."""
+    d, store = small_data["dir"], tmp_path / "store"
+    shutil.copytree(small_data["store"], store)  # the shared store stays as other tests expect it
+    with h5py.File(d / "c.h5") as f, h5py.File(tmp_path / "big.h5", "w") as g:
+        for key in f:
+            if key == "states":
+                g[key] = h5.array(f, key) * 100.0
+            else:
+                f.copy(key, g)
+        g.attrs.update(f.attrs)
+    for path, far in ((d / "c.h5", False), (tmp_path / "big.h5", True)):
+        args = ("fit-coupling", "m1", "m2", "--data", path, "--state-dependent", "--steps", "5", "--store", store, "-q")
+        code, out, err = cli(*args)
+        assert code == 0, err
+        assert ("values far from order one; C_phi(x) sees the composite state as it is" in err) is far, err

@@ -17,6 +17,8 @@ from ..io.store import Store, check_name
 from ..report import Reporter
 from ..systems import SparseCoupling
 
+ORDER_ONE = (0.1, 10.0)  # RMS values and time scales a tanh network takes as they are ("auto" leaves them raw)
+
 
 def check_new_name(name: str | None) -> None:
     """Refuse a name for a new object before any work is done."""

@@ -21,6 +21,7 @@ from ..report import QUIET, Reporter
 from ..systems import Composite
 from ..training import TrainOptions, Windows, make_windows
 from .common import (
+    ORDER_ONE,
     check_data_matches,
     check_new_name,
     check_output_path,
@@ -157,6 +158,14 @@ def fit_coupling(
         if horizon == 1 and (windows is not None or isinstance(learn_from, Windows)):
             provenance["sampling"] = "recorded times"
         if state_dependent is not None and options is not None:
+            states = traj.valid_states()
+            rms = np.sqrt(np.mean(np.square(states), axis=0))
+            if np.any((rms < ORDER_ONE[0]) | (rms > ORDER_ONE[1])):
+                report.note(
+                    f"{data}: values far from order one; C_phi(x) sees the composite state as it is and weighs "
+                    "each coordinate's error in its units (not standardised, unlike a constant C), so its network "
+                    "may saturate"
+                )
             with report.progress("training", options.steps) as on_block:
                 composite = fit_state_coupling(
                     models,

@@ -60,7 +60,7 @@ from ..training import (
     window_error,
 )
 from ._execution import Execution
-from .common import check_data_matches, check_new_name
+from .common import ORDER_ONE, check_data_matches, check_new_name
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
 
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
@@ -317,9 +317,6 @@ class _Job:
             **determinants,
             **({"validation": list(self.held_out)} if self.held_out else {}),
         )
-
-
-ORDER_ONE = (0.1, 10.0)  # the range of RMS values and time scales "auto" leaves raw
 
 
 def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) -> bool:
