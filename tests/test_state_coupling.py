@@ -1,5 +1,6 @@
 """The state-dependent composition term: skew-symmetric with zero diagonal blocks for every x."""
 
+import json
 import shutil
 
 import h5py
@@ -62,8 +63,9 @@ def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
     np.testing.assert_allclose(back.state_coupling.dense(x), term.dense(x.astype(jnp.float64)), atol=1e-6)
 
 
-def test_state_dependent_fit_says_when_the_data_are_far_from_order_one(cli, small_data, tmp_path):
-    """C_phi(x) is not standardised yet: on values in the hundreds fit-coupling says so."""
+def test_state_dependent_fit_is_standardised_on_data_far_from_order_one(cli, small_data, tmp_path):
+    """On values in the hundreds C_phi(x) is fitted in units, which the store keeps; on the
+    paper's data of order one (submodels without units) it is fitted as it always was."""
     d, store = small_data["dir"], tmp_path / "store"
     shutil.copytree(small_data["store"], store)  # the shared store stays as other tests expect it
     with h5py.File(d / "c.h5") as f, h5py.File(tmp_path / "big.h5", "w") as g:
@@ -77,4 +79,13 @@ def test_state_dependent_fit_says_when_the_data_are_far_from_order_one(cli, smal
         args = ("fit-coupling", "m1", "m2", "--data", path, "--state-dependent", "--steps", "5", "--store", store, "-q")
         code, out, err = cli(*args)
         assert code == 0, err
-        assert ("values far from order one; C_phi(x) sees the composite state as it is" in err) is far, err
+        assert ("C_phi(x) sees the composite state standardised" in err) is far, err
+        term = load_composite(Store(store), out.split()[-1]).state_coupling
+        assert term is not None
+        assert (term.units is not None) is far
+        if term.units is not None:
+            with h5py.File(path) as f:
+                states = h5.array(f, "states").reshape(-1, 4)
+            np.testing.assert_allclose(term.units[1], states.std(0), rtol=1e-6)
+            header = json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])
+            assert header["state_coupling"]["units"]["scale"] == list(term.units[1])

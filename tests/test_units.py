@@ -317,6 +317,44 @@ def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
     assert euclid_b["measured_error"] / euclid_b["bound"] != pytest.approx(ratio_a, rel=1e-2)
 
 
+def test_a_state_dependent_term_does_not_depend_on_the_units(x64):
+    """C_phi(x) fitted in units (the network sees z, the loss weighs each coordinate over its
+    scale): the same Adam steps on other units give S C_phi S / (tau kappa) at the same states.
+    Without units the fit moves with them."""
+    from phctl.coupling import fit_state_coupling, state_coupling_units
+    from phctl.integrate import rk4_step
+    from phctl.systems.composite import Composite
+    from phctl.training import TrainOptions
+
+    parts = [_random_model(0, (0.2, -0.1), (1.0, 2.0)), _random_model(1, (0.0, 0.3), (0.5, 1.5))]
+    factors, tau = np.array([37.0, 0.02, 1e-3, 740.0]), 10.0  # f_q f_p alike (0.74): one energy unit
+    other = [_in_other_units(p, factors[2 * i : 2 * i + 2], tau) for i, p in enumerate(parts)]
+    C = np.zeros((4, 4))
+    C[0, 3], C[1, 2] = 0.8, -0.5
+    C = C - C.T
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(24, 4)) * np.array([1.0, 2.0, 0.5, 1.5])
+    u, dt = np.zeros((24, 0)), 0.05
+    xn = np.asarray(eqx.filter_jit(jax.vmap(lambda a, b: rk4_step(Composite(parts, C).vector_field, a, b, dt)))(x, u))
+    options = TrainOptions(steps=40, batch_size=8, learning_rate=1e-2, seed=0)
+    S = np.diag(factors)
+
+    def fitted(models, f, scaled):
+        units = state_coupling_units(models, x * f) if scaled else None
+        composite = fit_state_coupling(models, (x * f, u, xn * f), dt * (tau if f is factors else 1.0),
+                                       options=options, width=8, depth=1, units=units)  # fmt: skip
+        term = composite.state_coupling
+        assert term is not None
+        return np.stack([np.asarray(term.dense(jnp.asarray(xi * f))) for xi in x[:5]])
+
+    a, b = fitted(parts, np.ones(4), True), fitted(other, factors, True)
+    expected = S @ a @ S / 0.74  # S C S / (tau kappa), tau kappa = f_q f_p
+    assert np.abs(a).max() > 1e-2  # the term learned something
+    np.testing.assert_allclose(b, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
+    raw_a, raw_b = fitted(parts, np.ones(4), False), fitted(other, factors, False)
+    assert np.abs(raw_b - S @ raw_a @ S / 0.74).max() > 1e-3 * np.abs(expected).max()
+
+
 def test_the_identifiability_check_does_not_depend_on_the_units(x64):
     """The same model in other units (one factor per coordinate, time x10): the same free
     directions and the same margin, as the check runs in the standardised units."""

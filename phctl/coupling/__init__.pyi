@@ -9,3 +9,4 @@ from ._fit import fit_state_coupling as fit_state_coupling
 from ._fit import free_entries as free_entries
 from ._fit import min_transitions as min_transitions
 from ._fit import refine_coupling_rk4 as refine_coupling_rk4
+from ._fit import state_coupling_units as state_coupling_units

@@ -72,6 +72,24 @@ def coupling_scale(subsystems, states) -> np.ndarray:
     return np.where(np.isfinite(spread) & (spread > 0), spread, np.asarray(stored, np.float64))
 
 
+def state_coupling_units(subsystems, states) -> tuple[np.ndarray, np.ndarray, float]:
+    """The units of a state-dependent term C_phi(x) fitted to ``states`` [..., n_c]
+    (:class:`phctl.models.StateCoupling`): each coordinate's mean, its
+    :func:`coupling_scale`, and the composite's time x energy scale, the geometric mean of
+    time_scale x energy_scale over the submodels with units (1 if none has). With every
+    coordinate multiplied by its own factor, time by tau and every part's energy unit alike,
+    the term in the new units is S C_phi S / (tau kappa), as a constant C is."""
+    n = sum(s.state_dim for s in subsystems)
+    states = np.asarray(states, np.float64).reshape(-1, n)
+    products = [
+        units.time_scale * units.energy_scale
+        for units in (getattr(getattr(s, "config", None), "units", None) for s in subsystems)
+        if units is not None
+    ]
+    time_energy = float(np.exp(np.mean(np.log(products)))) if products else 1.0
+    return states.mean(0), coupling_scale(subsystems, states), time_energy
+
+
 def _weights(subsystems, x, scale) -> np.ndarray:
     """1 / scale per coordinate (``scale`` given, or :func:`coupling_scale` of ``x``)."""
     scale = coupling_scale(subsystems, x) if scale is None else np.asarray(scale, np.float64)
@@ -259,7 +277,7 @@ def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's 
     return C
 
 
-def fit_state_coupling(
+def fit_state_coupling(  # noqa: PLR0913 - the data, then the network's and the fit's own options
     subsystems,
     data,
     dt=None,
@@ -269,9 +287,14 @@ def fit_state_coupling(
     width: int = 32,
     depth: int = 2,
     on_block=None,
+    units=None,
 ):
     """Learn C_phi(x) (an MLP, skew-symmetric with zero diagonal blocks by construction)
     by Adam on the composite's loss, the submodels frozen. Returns the composite.
+
+    With ``units`` (:func:`state_coupling_units` of the composite data) the network sees the
+    standardised state and the loss weighs each coordinate's error over its scale, so the
+    fitted term does not depend on the units; without, both are as the data are.
 
     ``data`` is (x, u, x') transitions of one step ``dt`` (the one-step loss), or
     :class:`phctl.training.Windows` (the multi-step loss over each transition's own
@@ -289,7 +312,7 @@ def fit_state_coupling(
     nc = sum(dims)
     entries = free_entries(dims, block_mask)
     key = jax.random.split(jax.random.PRNGKey(options.seed))[0]
-    term = StateCoupling(nc, entries, width=width, depth=depth, key=key)
+    term = StateCoupling(nc, entries, width=width, depth=depth, key=key, units=units)
     # Start from C_phi = 0: the last layer's weights and bias at zero.
     last = term.net.layers[-1]
     assert last.bias is not None  # the MLP's last layer has one (eqx.nn.MLP's use_final_bias defaults to True)

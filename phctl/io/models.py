@@ -115,6 +115,13 @@ def encode_composite(submodel_hashes: list[str], C, provenance: dict, state_coup
             "entries": [[a, b] for a, b in zip(state_coupling.upper_rows, state_coupling.upper_cols)],
             "dtype": str(state_coupling.net.layers[0].weight.dtype),
         }
+        if state_coupling.units is not None:
+            center, scale, time_energy = state_coupling.units
+            header["state_coupling"]["units"] = {
+                "center": list(center),
+                "scale": list(scale),
+                "time_energy": time_energy,
+            }
         buf = io.BytesIO()
         eqx.tree_serialise_leaves(buf, state_coupling)
         payload = buf.getvalue()
@@ -241,6 +248,9 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
                 width=spec["width"],
                 depth=spec["depth"],
                 key=jax.random.PRNGKey(0),
+                units=None
+                if "units" not in spec
+                else (spec["units"]["center"], spec["units"]["scale"], spec["units"]["time_energy"]),
             )
 
         return _deserialise(payload, build, spec.get("dtype", "float32"))

@@ -10,10 +10,13 @@ from ..integrate import rk4_rollout, rk4_step
 
 
 def _standardised(model, error):
-    """``error`` in the model's standardised units (a model with ``config.units``), so that the
-    loss weighs every coordinate alike whatever its units; else as it is."""
+    """``error`` in the model's standardised units (a model with ``config.units``, or a
+    composite whose state-dependent term has units), so that the loss weighs every coordinate
+    alike whatever its units; else as it is."""
     units = getattr(getattr(model, "config", None), "units", None)
-    return error if units is None else error / np.asarray(units.scale, error.dtype)
+    term = getattr(model, "state_coupling", None)
+    scale = units.scale if units is not None else None if term is None else term.scale
+    return error if scale is None else error / np.asarray(scale, error.dtype)
 
 
 def one_step_loss(model, x, u, xn, dt):

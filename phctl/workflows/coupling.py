@@ -9,7 +9,14 @@ from pathlib import Path
 import numpy as np
 
 from .._runtime.precision import as_compute_dtype
-from ..coupling import chain_mask, coupling_scale, estimate_coupling, fit_gains, fit_state_coupling
+from ..coupling import (
+    chain_mask,
+    coupling_scale,
+    estimate_coupling,
+    fit_gains,
+    fit_state_coupling,
+    state_coupling_units,
+)
 from ..data import sample_transitions, sample_windows, window_transitions
 from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
@@ -158,14 +165,9 @@ def fit_coupling(
         if horizon == 1 and (windows is not None or isinstance(learn_from, Windows)):
             provenance["sampling"] = "recorded times"
         if state_dependent is not None and options is not None:
-            states = traj.valid_states()
-            rms = np.sqrt(np.mean(np.square(states), axis=0))
-            if np.any((rms < ORDER_ONE[0]) | (rms > ORDER_ONE[1])):
-                report.note(
-                    f"{data}: values far from order one; C_phi(x) sees the composite state as it is and weighs "
-                    "each coordinate's error in its units (not standardised, unlike a constant C), so its network "
-                    "may saturate"
-                )
+            units = _state_coupling_units(models, traj.valid_states())
+            if units is not None:
+                report.note("C_phi(x) sees the composite state standardised, as the submodels do")
             with report.progress("training", options.steps) as on_block:
                 composite = fit_state_coupling(
                     models,
@@ -176,6 +178,7 @@ def fit_coupling(
                     width=state_dependent.width,
                     depth=state_dependent.depth,
                     on_block=on_block,
+                    units=units,
                 )
             provenance.update(coupling_source="fit", method="state-dependent", training=options.to_json())
             digest = store_composite(st, hashes, np.zeros((nc, nc)), provenance, name, composite.state_coupling)
@@ -291,6 +294,17 @@ def _mask(mask) -> np.ndarray | None:
     if mask is None:
         return None
     return (mask if isinstance(mask, np.ndarray) else load_matrix(mask, "mask")) != 0
+
+
+def _state_coupling_units(models, states):
+    """The units C_phi(x) is fitted in (:func:`phctl.coupling.state_coupling_units`) where a
+    submodel has units or the data are far from order one (the rule of ``train --units auto``,
+    so that the paper's composites fit as they always did); else None: the state as it is."""
+    rms = np.sqrt(np.mean(np.square(states), axis=0))
+    far = np.any((rms < ORDER_ONE[0]) | (rms > ORDER_ONE[1]))
+    if not far and all(getattr(getattr(m, "config", None), "units", None) is None for m in models):
+        return None
+    return state_coupling_units(models, states)
 
 
 def _all_data(traj, m: int, horizon: int, wide: bool):
