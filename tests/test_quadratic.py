@@ -233,4 +233,5 @@ def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linea
     assert kept.start["window_error_trained"] > kept.start["window_error_start"]
     assert same.start is not None
     assert same.start["kept"] == "trained"
-    assert float(figures[0][0]) == float(figures[1][0])  # the start's one-step error, reported for the start
+    # the start's one-step error and share, reported for the start
+    assert [float(v) for v in figures[0][0]] == [float(v) for v in figures[1][0]]

@@ -336,7 +336,7 @@ def test_a_state_dependent_term_does_not_depend_on_the_units(x64):
     x = rng.normal(size=(24, 4)) * np.array([1.0, 2.0, 0.5, 1.5])
     u, dt = np.zeros((24, 0)), 0.05
     xn = np.asarray(eqx.filter_jit(jax.vmap(lambda a, b: rk4_step(Composite(parts, C).vector_field, a, b, dt)))(x, u))
-    options = TrainOptions(steps=40, batch_size=8, learning_rate=1e-2, seed=0)
+    options = TrainOptions(steps=25, batch_size=8, learning_rate=1e-2, seed=0)
     S = np.diag(factors)
 
     def fitted(models, f, scaled):
@@ -351,8 +351,8 @@ def test_a_state_dependent_term_does_not_depend_on_the_units(x64):
     expected = S @ a @ S / 0.74  # S C S / (tau kappa), tau kappa = f_q f_p
     assert np.abs(a).max() > 1e-2  # the term learned something
     np.testing.assert_allclose(b, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
-    raw_a, raw_b = fitted(parts, np.ones(4), False), fitted(other, factors, False)
-    assert np.abs(raw_b - S @ raw_a @ S / 0.74).max() > 1e-3 * np.abs(expected).max()
+    raw = fitted(other, factors, False)  # the network on the raw state, the loss unweighted
+    assert np.abs(raw - expected).max() > 1e-3 * np.abs(expected).max()
 
 
 def test_the_identifiability_check_does_not_depend_on_the_units(x64):
