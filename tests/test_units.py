@@ -202,7 +202,8 @@ def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tm
     store = tmp_path / "store"
     for name, factors, standardised in (("one", (1.0, 1.0), False), ("pixels", (100.0, 250.0), True)):
         recording(tmp_path / f"{name}.h5", factors)
-        code, out, err = cli("train", "--data", tmp_path / f"{name}.h5", "--steps", "5", "--store", store)
+        args = ("train", "--data", tmp_path / f"{name}.h5", "--steps", "5", "--store", store, "--no-quadratic")
+        code, out, err = cli(*args)  # --no-quadratic: what units auto chooses, without the linear start
         assert code == 0, err
         assert (load_phnn(Store(store), out.split()[-1]).config.units is not None) is standardised, name
         assert ("the networks see them standardised" in err) is standardised, name
