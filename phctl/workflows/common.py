@@ -20,6 +20,12 @@ from ..systems import SparseCoupling
 ORDER_ONE = (0.1, 10.0)  # RMS values and time scales a tanh network takes as they are ("auto" leaves them raw)
 
 
+def outside_order_one(values) -> bool:
+    """Whether any of ``values`` (RMS values, a time scale) lies outside ORDER_ONE."""
+    values = np.asarray(values)
+    return bool(np.any((values < ORDER_ONE[0]) | (values > ORDER_ONE[1])))
+
+
 def check_new_name(name: str | None) -> None:
     """Refuse a name for a new object before any work is done."""
     if name is not None:

@@ -28,7 +28,6 @@ from ..report import QUIET, Reporter
 from ..systems import Composite
 from ..training import TrainOptions, Windows, make_windows
 from .common import (
-    ORDER_ONE,
     check_data_matches,
     check_new_name,
     check_output_path,
@@ -36,6 +35,7 @@ from .common import (
     learned_hashes,
     load_parts,
     models_precision,
+    outside_order_one,
     warn_idle_inputs,
 )
 from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
@@ -167,7 +167,7 @@ def fit_coupling(
         if state_dependent is not None and options is not None:
             units = _state_coupling_units(models, traj.valid_states())
             if units is not None:
-                report.note("C_phi(x) sees the composite state standardised, as the submodels do")
+                report.note("C_phi(x) sees the composite state standardised (its units are stored with it)")
             with report.progress("training", options.steps) as on_block:
                 composite = fit_state_coupling(
                     models,
@@ -300,8 +300,7 @@ def _state_coupling_units(models, states):
     """The units C_phi(x) is fitted in (:func:`phctl.coupling.state_coupling_units`) where a
     submodel has units or the data are far from order one (the rule of ``train --units auto``,
     so that the paper's composites fit as they always did); else None: the state as it is."""
-    rms = np.sqrt(np.mean(np.square(states), axis=0))
-    far = np.any((rms < ORDER_ONE[0]) | (rms > ORDER_ONE[1]))
+    far = outside_order_one(np.sqrt(np.mean(np.square(states), axis=0)))
     if not far and all(getattr(getattr(m, "config", None), "units", None) is None for m in models):
         return None
     return state_coupling_units(models, states)

@@ -60,7 +60,7 @@ from ..training import (
     window_error,
 )
 from ._execution import Execution
-from .common import ORDER_ONE, check_data_matches, check_new_name
+from .common import check_data_matches, check_new_name, outside_order_one
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
 
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
@@ -325,9 +325,8 @@ def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) 
     networks of the raw values saturate or see nothing. On data of
     order one, such as the paper's, the raw values train composites as well or better
     (benchmarks/README.md, "Units on data of order one"), and the models stay as they were."""
-    low, high = ORDER_ONE
     rms = np.delete(np.sqrt(np.mean(np.square(states), axis=0)), list(angles))
-    return bool(np.any((rms < low) | (rms > high)) or not low <= units.time_scale <= high)
+    return outside_order_one(rms) or outside_order_one(units.time_scale)
 
 
 def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
