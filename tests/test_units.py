@@ -2,8 +2,8 @@
 units. A recording in other units (each coordinate by its own factor, time by 10) trains the
 same model, whose predictions are the first model's in those units."""
 
-import dataclasses
 import json
+import os
 
 import equinox as eqx
 import h5py
@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 from helpers import h5, power_rounding, power_violation, rounding
 from helpers.models import load_phnn
+from helpers.scripts import last_json, run_script
 from scipy.integrate import solve_ivp
 
 from phctl.io.store import Store
-from phctl.models import PHNN, PHNNConfig, Units, trainable_filter
+from phctl.models import PHNN, PHNNConfig, UnitArrays, Units, trainable_filter, units_of
 
 
 def oscillator(t, x):  # a damped, driven-free oscillator of mass 1: dq = p, dp = -3 q - 0.4 p
@@ -64,7 +65,7 @@ def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
     assert code == 0, err
     digest = out.split()[-1]
     model = load_phnn(Store(store), digest)
-    units = model.config.units
+    units = units_of(model)
     assert units is not None
     with h5py.File(tmp_path / "d.h5") as f:
         states = h5.array(f, "states")
@@ -74,7 +75,7 @@ def test_units_are_stored_and_hashed_with_the_model(cli, tmp_path):
     )
     assert code == 0, err
     assert out.split()[-1] != digest
-    assert load_phnn(Store(store), out.split()[-1]).config.units is None
+    assert units_of(load_phnn(Store(store), out.split()[-1])) is None
     assert "units" not in json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])["config"]
 
 
@@ -191,9 +192,56 @@ def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):
     )
     assert code == 0, err
     assert "state coordinate(s) 2, 3 do not vary in the training data; they keep scale 1" in err
-    units = load_phnn(Store(store), out.split()[-1]).config.units
+    units = units_of(load_phnn(Store(store), out.split()[-1]))
     assert units is not None
     assert units.scale[2:] == (1.0, 1.0)
+
+
+def test_units_round_trip_through_the_store_outside_the_payload(tmp_path):
+    """A model with units: its units are in the header's config, not in the payload (which is
+    the same bytes as its twin's without units, so models stored before keep their bytes); it
+    loads with the same units and predicts bit for bit as before it was stored."""
+    from phctl.io.models import decode, encode_phnn, load_model
+
+    units = Units((3.0, -40.0), (0.02, 250.0), (7.0,), 0.3, 11.0)
+    model = PHNN(PHNNConfig(2, 1, input="mlp", units=units), key=jax.random.PRNGKey(1))
+    twin = PHNN(PHNNConfig(2, 1, input="mlp"), key=jax.random.PRNGKey(1))
+    header, payload = decode(encode_phnn(model, {}))
+    assert payload == decode(encode_phnn(twin, {}))[1]
+    stored = header["config"]["units"]
+    assert stored["scale"] == [0.019999999552965164, 250.0]  # float32 values, as the model holds them
+    store = Store(tmp_path / "store")
+    loaded = load_model(store, store.put(encode_phnn(model, {})))
+    assert units_of(loaded) == units_of(model)
+    assert loaded.config == model.config
+    x, u = jnp.array([3.01, -100.0]), jnp.array([5.0])
+    np.testing.assert_array_equal(loaded.vector_field(x, u), model.vector_field(x, u))
+    np.testing.assert_array_equal(loaded.hamiltonian(x), model.hamiltonian(x))
+    with pytest.raises(AttributeError, match="units_of"):
+        _ = model.config.units.scale
+
+
+def test_a_recording_in_other_units_reuses_every_program(tmp_path):
+    """The units are arrays of the model, not constants of its programs: after train and rollout
+    on one recording in pixels, the same on another recording of the same shapes in other
+    units (a new model) compiles nothing, in one process. Before, each compiled everything again."""
+    recording(tmp_path / "a.h5", (100.0, 250.0))
+    recording(tmp_path / "b.h5", (37.0, 900.0), 10.0, seed=1)
+    store, commands = tmp_path / "store", []
+    for name in ("a", "b"):
+        data = tmp_path / f"{name}.h5"
+        commands += ["++", "train", "--data", data, "--steps", "20", "--store", store, "--name", name, "-q"]
+        commands += ["++", "rollout", name, "--data", data, "--store", store, "--json"]
+    p = run_script("count_compiles.py", *commands[1:], env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})
+    result = last_json(p)
+    assert result["codes"] == [0, 0, 0, 0], p.stderr[-2000:]
+    first, second = result["per_command"][:2], result["per_command"][2:]
+    assert {"jit(_init_program)", "jit(_block)", "jit(_rollout_program)"} <= set(first[0] + first[1]), first
+    assert second == [[], []], second
+    stored = [units_of(load_phnn(Store(store), Store(store).resolve(name))) for name in ("a", "b")]
+    assert stored[0] is not None
+    assert stored[1] is not None
+    assert stored[0].scale != stored[1].scale  # two models, each in its own units
 
 
 def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tmp_path):
@@ -205,7 +253,7 @@ def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tm
         args = ("train", "--data", tmp_path / f"{name}.h5", "--steps", "5", "--store", store, "--no-quadratic")
         code, out, err = cli(*args)  # --no-quadratic: what units auto chooses, without the linear start
         assert code == 0, err
-        assert (load_phnn(Store(store), out.split()[-1]).config.units is not None) is standardised, name
+        assert (units_of(load_phnn(Store(store), out.split()[-1])) is not None) is standardised, name
         assert ("the networks see them standardised" in err) is standardised, name
     # A time scale far from one, values of order one: the same rule, without training.
     from phctl.io.hdf5 import read_trajectories
@@ -242,7 +290,8 @@ def test_the_standardised_structure_is_of_order_one():
 def _in_other_units(model, factors, time_factor):
     """The same model in units where its coordinates are ``factors`` times larger and time
     ``time_factor`` times: z, and so every network, unchanged; H times f_q f_p / time_factor."""
-    units = model.config.units
+    units = units_of(model)
+    assert units is not None
     f = np.asarray(factors)
     other = Units(
         tuple(np.asarray(units.center) * f),
@@ -251,8 +300,7 @@ def _in_other_units(model, factors, time_factor):
         units.time_scale * time_factor,
         units.energy_scale * float(np.prod(f)) / time_factor,
     )
-    shell = eqx.filter_eval_shape(PHNN, dataclasses.replace(model.config, units=other), key=jax.random.PRNGKey(0))
-    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shell), jax.tree_util.tree_leaves(model))
+    return eqx.tree_at(lambda m: m.units, model, UnitArrays.of(other, model.units.scale.dtype))
 
 
 def _random_model(seed, center, scale):

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..models import units_of
 from ..systems import SparseCoupling
 from ..systems.composite import Composite
 from ..systems.coupling_matrix import _offsets
@@ -66,7 +67,7 @@ def coupling_scale(subsystems, states) -> np.ndarray:
     states = np.asarray(states, np.float64).reshape(-1, sum(s.state_dim for s in subsystems))
     stored = []
     for s in subsystems:
-        units = getattr(getattr(s, "config", None), "units", None)
+        units = units_of(s)
         stored.extend(units.scale if units is not None else [1.0] * s.state_dim)
     spread = states.std(0)
     return np.where(np.isfinite(spread) & (spread > 0), spread, np.asarray(stored, np.float64))
@@ -81,11 +82,7 @@ def state_coupling_units(subsystems, states) -> tuple[np.ndarray, np.ndarray, fl
     the term in the new units is S C_phi S / (tau kappa), as a constant C is."""
     n = sum(s.state_dim for s in subsystems)
     states = np.asarray(states, np.float64).reshape(-1, n)
-    products = [
-        units.time_scale * units.energy_scale
-        for units in (getattr(getattr(s, "config", None), "units", None) for s in subsystems)
-        if units is not None
-    ]
+    products = [units.time_scale * units.energy_scale for units in map(units_of, subsystems) if units is not None]
     time_energy = float(np.exp(np.mean(np.log(products)))) if products else 1.0
     return states.mean(0), coupling_scale(subsystems, states), time_energy
 

@@ -73,13 +73,17 @@ def decode(data: bytes, digest: str = "?") -> tuple[dict, bytes]:
 
 
 def encode_phnn(model, provenance: dict) -> bytes:
+    import dataclasses
+
     import equinox as eqx
 
+    from ..models import units_of
+
     buf = io.BytesIO()
-    eqx.tree_serialise_leaves(buf, model)
+    eqx.tree_serialise_leaves(buf, _without_units(model))  # the header's config holds them
     header = {
         "kind": "phnn",
-        "config": model.config.to_json(),
+        "config": dataclasses.replace(model.config, units=units_of(model)).to_json(),
         "dtype": str(model.J.dtype),
         "provenance": {"phctl_version": __version__, **provenance},
     }
@@ -269,17 +273,28 @@ LEGACY_CONFIG = {
 }
 
 
+def _without_units(model):
+    """A PHNN without its units' arrays (they are stored as values, in the header's config)."""
+    import equinox as eqx
+
+    return model if model.units is None else eqx.tree_at(lambda m: m.units, model, None)
+
+
 def _phnn_from(header: dict, payload: bytes, digest: str):
+    import equinox as eqx
     import jax
 
-    from ..models import PHNN, PHNNConfig
+    from ..models import PHNN, PHNNConfig, UnitArrays, Units
 
     try:
         config = PHNNConfig(**{**LEGACY_CONFIG, **header["config"]})
         J = np.zeros((config.state_dim, config.state_dim)) if config.structure == "custom" else None
-        return _deserialise(
-            payload, lambda: PHNN(config, J=J, key=jax.random.PRNGKey(0)), header.get("dtype", "float32")
-        )
+        recorded = header.get("dtype", "float32")
+        model = _deserialise(payload, lambda: _without_units(PHNN(config, J=J, key=jax.random.PRNGKey(0))), recorded)
+        if not isinstance(config.units, Units):
+            return model
+        units = UnitArrays.of(config.units, _stored_dtype(recorded))
+        return eqx.tree_at(lambda m: m.units, model, units, is_leaf=lambda x: x is None)
     except Exception as e:  # noqa: BLE001 - any decoding failure means a bad object
         raise StoreDamagedError(f"object {digest[:12]} cannot be decoded as a PHNN ({e})") from None
 

@@ -1,5 +1,6 @@
 # The learned models' public names, listed once (``__init__.py`` loads each on first use).
 
+from ._config import UNITS_IN_MODEL as UNITS_IN_MODEL
 from ._config import ActivationKind as ActivationKind
 from ._config import DissipationKind as DissipationKind
 from ._config import HamiltonianKind as HamiltonianKind
@@ -21,7 +22,9 @@ from ._identifiability import patterns as patterns
 from ._identifiability import standardised_linearisation as standardised_linearisation
 from ._identifiability import symmetric_basis as symmetric_basis
 from ._phnn import PHNN as PHNN
+from ._phnn import UnitArrays as UnitArrays
 from ._phnn import canonical_structure as canonical_structure
 from ._phnn import check_structure as check_structure
 from ._phnn import trainable_filter as trainable_filter
+from ._phnn import units_of as units_of
 from ._state_coupling import StateCoupling as StateCoupling

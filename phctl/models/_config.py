@@ -77,6 +77,36 @@ class Units:
         return cls(tuple(center), tuple(scale), tuple(control), time_scale, energy_scale), constant
 
 
+class _UnitsInModel:
+    """``PHNNConfig.units`` of a built PHNN with units: their values are arrays of the model
+    (``PHNN.units``), not constants of its static config, so that a program compiled for one
+    recording's units serves every recording of the same shapes. Read them with
+    :func:`phctl.models.units_of`; reading them here fails loudly instead of giving None."""
+
+    _instance: _UnitsInModel | None = None
+
+    def __new__(cls):
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __reduce__(self):  # copies (dataclasses.replace, deepcopy, pickle) are the one marker
+        return (_UnitsInModel, ())
+
+    def __repr__(self) -> str:
+        return "<units: arrays of the model>"
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        raise AttributeError(
+            f"a built PHNN keeps its units as arrays: read phctl.models.units_of(model), not config.units.{name}"
+        )
+
+
+UNITS_IN_MODEL = _UnitsInModel()
+
+
 @dataclasses.dataclass(frozen=True)
 class PHNNConfig:
     """Everything needed, with the leaves, to rebuild a PHNN (stored as JSON)."""
@@ -114,7 +144,9 @@ class PHNNConfig:
     quadratic: bool = True
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
-    units: Units | None = None
+    # A built PHNN's own config holds UNITS_IN_MODEL instead, its units being arrays of the
+    # model (phctl.models.units_of reads them).
+    units: Units | _UnitsInModel | None = None
 
     def __post_init__(self):
         if self.state_dim < 1:
@@ -158,7 +190,7 @@ class PHNNConfig:
             )
         if isinstance(self.units, dict):  # as stored
             object.__setattr__(self, "units", Units(**self.units))
-        if self.units is not None and (
+        if isinstance(self.units, Units) and (
             len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
         ):
             raise InvalidInputError("units: one scale per state coordinate and per input are needed")
@@ -210,6 +242,10 @@ class PHNNConfig:
         return tuple(int(i) for i in self.periodic.split(",")) if self.periodic else ()
 
     def to_json(self) -> dict:
+        if self.units is UNITS_IN_MODEL:
+            raise ValueError(
+                "a built PHNN's config has no unit values: store dataclasses.replace(config, units=units_of(model))"
+            )
         fields = dataclasses.asdict(self)
         if not self.periodic:  # configs from before the field hash as they did
             del fields["periodic"]

@@ -158,7 +158,9 @@ def check_model(model, states: np.ndarray) -> tuple[Identifiability, dict[str, o
         same R and Hessian, as config field values, or None if none of those helps or
         none is needed).
     """
-    return check_linearisation(model.config, *linearisation(model, states))
+    from ._phnn import units_of
+
+    return check_linearisation(dataclasses.replace(model.config, units=units_of(model)), *linearisation(model, states))
 
 
 def standardised_linearisation(config, J, R, Q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ coordinate, many (H, R) give the same vector field (docs/identifiability.md).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import equinox as eqx
@@ -24,7 +25,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ..errors import InvalidInputError
 from ..systems.base import AbstractPortHamiltonian
-from ._config import ActivationKind, PHNNConfig
+from ._config import UNITS_IN_MODEL, ActivationKind, PHNNConfig, Units
 
 _ACTIVATIONS: dict[ActivationKind, Callable[[jax.Array], jax.Array]] = {
     "tanh": jnp.tanh,
@@ -69,6 +70,43 @@ def _lower_triangular(entries: Float[Array, " k"], n: int, rows: np.ndarray, col
     return L.at[np.diag_indices(n)].set(jnp.abs(jnp.diagonal(L)))
 
 
+class UnitArrays(eqx.Module):
+    """A PHNN's :class:`Units` as arrays: leaves of the model, not constants of its static
+    config, so that the programs compiled for one recording's units serve every recording of
+    the same shapes. Never trained (:func:`trainable_filter`) and not in the stored payload
+    (the object's header keeps them, in its config)."""
+
+    center: Float[Array, " n"]
+    scale: Float[Array, " n"]
+    control_scale: Float[Array, " m"]
+    time_scale: Float[Array, ""]
+    energy_scale: Float[Array, ""]
+
+    @classmethod
+    def of(cls, units: Units, dtype=None) -> UnitArrays:
+        """``units`` as arrays of ``dtype`` (default: JAX's default float), placed without a program."""
+        dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
+        values = (units.center, units.scale, units.control_scale, units.time_scale, units.energy_scale)
+        with np.errstate(over="ignore"):  # beyond float32 (an energy of 1e40): inf, as a constant would be
+            return cls(*(jax.device_put(np.asarray(v, dtype)) for v in values))
+
+    def values(self) -> Units:
+        """The units as Python floats (on the host: not inside a compiled program)."""
+        return Units(
+            tuple(np.asarray(self.center).tolist()),
+            tuple(np.asarray(self.scale).tolist()),
+            tuple(np.asarray(self.control_scale).tolist()),
+            float(self.time_scale),
+            float(self.energy_scale),
+        )
+
+
+def units_of(model) -> Units | None:
+    """The units of a PHNN's training data (:class:`Units`), or None: a PHNN without units, or
+    a model that is not a PHNN (a known part, a composite). On the host only."""
+    return model.units.values() if isinstance(model, PHNN) and model.units is not None else None
+
+
 class PHNN(AbstractPortHamiltonian):
     hamiltonian_net: eqx.nn.MLP
     kinetic_net: eqx.nn.MLP | None
@@ -80,11 +118,20 @@ class PHNN(AbstractPortHamiltonian):
     log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
     quadratic_factor: Float[Array, "n n"] | None  # with quadratic: L of Q = L L^T (standardised)
     quadratic_center: Float[Array, " n"] | None  # with quadratic: its center c (standardised)
+    units: UnitArrays | None  # the data's units (config.units is then UNITS_IN_MODEL)
     config: PHNNConfig = eqx.field(static=True)
     state_dim: int = eqx.field(static=True)
     control_dim: int = eqx.field(static=True)
 
-    def __init__(self, config: PHNNConfig, *, J=None, key: PRNGKeyArray):
+    def __init__(self, config: PHNNConfig, *, J=None, key: PRNGKeyArray, units: UnitArrays | None = None):
+        """``config.units`` as values (a :class:`Units`) become the model's ``units``; a config
+        whose units are UNITS_IN_MODEL (a built model's) takes them as ``units``."""
+        if isinstance(config.units, Units):
+            units = UnitArrays.of(config.units) if units is None else units
+            config = dataclasses.replace(config, units=UNITS_IN_MODEL)
+        elif (config.units is UNITS_IN_MODEL) != (units is not None):
+            raise ValueError("a PHNN has units as arrays exactly when its config's units are UNITS_IN_MODEL")
+        self.units = units
         n, m = config.state_dim, config.control_dim
         self.config, self.state_dim, self.control_dim = config, n, m
         act = _ACTIVATIONS[config.activation]
@@ -123,8 +170,8 @@ class PHNN(AbstractPortHamiltonian):
 
     def _standardised(self, x):
         """z = (x - center) / scale (x itself without units); angles keep center 0 and scale 1, so radians."""
-        units = self.config.units
-        return x if units is None else (x - np.asarray(units.center, x.dtype)) / np.asarray(units.scale, x.dtype)
+        u = self.units
+        return x if u is None else (x - u.center.astype(x.dtype)) / u.scale.astype(x.dtype)
 
     def _inputs(self, x, coordinates=None):
         """What a network sees of x (at ``coordinates``, default all): x itself unless some
@@ -144,8 +191,7 @@ class PHNN(AbstractPortHamiltonian):
             )
         if self.quadratic_factor is not None:
             h = h + self._quadratic(x)
-        units = self.config.units
-        return h if units is None else units.energy_scale * h
+        return h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
 
     def _quadratic(self, x):
         """(z - c)^T L L^T (z - c) / 2 in the standardised state z (x itself without units)."""
@@ -170,12 +216,11 @@ class PHNN(AbstractPortHamiltonian):
         s_q s_v / (time_scale energy_scale) per pair."""
         assert self.log_mass is not None
         w = jnp.exp(-self.log_mass)
-        units = self.config.units
-        if units is None:
+        u = self.units
+        if u is None:
             return w
-        s = np.asarray(units.scale)
         q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return w * (s[q] * s[v] / (units.time_scale * units.energy_scale)).astype(w.dtype)
+        return w * (u.scale[q] * u.scale[v] / (u.time_scale * u.energy_scale)).astype(w.dtype)
 
     @property
     def mass(self) -> Float[Array, " d"] | None:
@@ -193,11 +238,11 @@ class PHNN(AbstractPortHamiltonian):
 
     def dissipation(self, x):
         L = self.cholesky_factor(x)
-        units = self.config.units
-        if units is None:
+        u = self.units
+        if u is None:
             return L @ L.T
-        L = np.asarray(units.scale, x.dtype)[:, None] * L  # S r S / (time_scale energy_scale), r = L L^T
-        return (L @ L.T) / (units.time_scale * units.energy_scale)
+        L = u.scale.astype(x.dtype)[:, None] * L  # S r S / (time_scale energy_scale), r = L L^T
+        return (L @ L.T) / (u.time_scale * u.energy_scale).astype(x.dtype)
 
     def input_matrix(self, x):
         n, m = self.state_dim, self.control_dim
@@ -207,11 +252,9 @@ class PHNN(AbstractPortHamiltonian):
             G = self.input_param
         else:
             return jnp.zeros((n, m), x.dtype)
-        units = self.config.units
-        if units is not None:  # S g / (time_scale control_scale)
-            G = G * (
-                np.asarray(units.scale)[:, None] / (units.time_scale * np.asarray(units.control_scale))[None, :]
-            ).astype(G.dtype)
+        u = self.units
+        if u is not None:  # S g / (time_scale control_scale)
+            G = G * (u.scale[:, None] / (u.time_scale * u.control_scale)[None, :]).astype(G.dtype)
         if self.config.input_on == "all":
             return G
         rows = np.zeros((n, 1), bool)
@@ -220,6 +263,9 @@ class PHNN(AbstractPortHamiltonian):
 
 
 def trainable_filter(model: PHNN):
-    """Which leaves the optimiser updates: every array but the known J."""
+    """Which leaves the optimiser updates: every array but the known J and the data's units."""
     spec = jax.tree_util.tree_map(eqx.is_inexact_array, model)
-    return eqx.tree_at(lambda m: m.J, spec, replace=False)
+    spec = eqx.tree_at(lambda m: m.J, spec, replace=False)
+    if model.units is None:
+        return spec
+    return eqx.tree_at(lambda m: m.units, spec, replace=jax.tree_util.tree_map(lambda _: False, model.units))

@@ -32,7 +32,7 @@ from jax.sharding import PartitionSpec
 
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
 from ..errors import InvalidInputError, NumericalError
-from ..models import PHNN, PHNNConfig, trainable_filter
+from ..models import PHNN, UNITS_IN_MODEL, PHNNConfig, UnitArrays, Units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
 from ._linear import linear_start
 from ._losses import multi_step_loss, one_step_loss
@@ -49,13 +49,17 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
     ``phctl.workflows.training._linear_windows``), the quadratic part of H starts at the data's best linear
     port-Hamiltonian model (:func:`linear_start`), in the same program."""
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
-    return _init_program(config, structure, seed_array(seed), data if config.quadratic else None)
+    # The units go in as arrays, so that one program serves every recording of these shapes.
+    units = UnitArrays.of(config.units) if isinstance(config.units, Units) else None
+    if units is not None:
+        config = dataclasses.replace(config, units=UNITS_IN_MODEL)
+    return _init_program(config, structure, seed_array(seed), data if config.quadratic else None, units)
 
 
 @eqx.filter_jit
-def _init_program(config: PHNNConfig, structure, seed, start=None):
+def _init_program(config: PHNNConfig, structure, seed, start=None, units=None):
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
-    model = PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key)
+    model = PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key, units=units)
     return model if start is None else linear_start(model, start)
 
 

@@ -7,15 +7,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..integrate import rk4_rollout, rk4_step
+from ..models import PHNN
 
 
 def _standardised(model, error):
-    """``error`` in the model's standardised units (a model with ``config.units``, or a
-    composite whose state-dependent term has units), so that the loss weighs every coordinate
-    alike whatever its units; else as it is."""
-    units = getattr(getattr(model, "config", None), "units", None)
+    """``error`` in the model's standardised units (a PHNN with units, or a composite whose
+    state-dependent term has units), so that the loss weighs every coordinate alike whatever
+    its units; else as it is."""
+    if isinstance(model, PHNN) and model.units is not None:
+        return error / model.units.scale.astype(error.dtype)
     term = getattr(model, "state_coupling", None)
-    scale = units.scale if units is not None else None if term is None else term.scale
+    scale = None if term is None else term.scale
     return error if scale is None else error / np.asarray(scale, error.dtype)
 
 

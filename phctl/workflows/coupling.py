@@ -24,6 +24,7 @@ from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite, store_composite_ensemble
 from ..io.store import StorePath, open_store
 from ..io.systemfile import read_parts_file
+from ..models import units_of
 from ..report import QUIET, Reporter
 from ..systems import Composite
 from ..training import TrainOptions, Windows, make_windows
@@ -301,7 +302,7 @@ def _state_coupling_units(models, states):
     submodel has units or the data are far from order one (the rule of ``train --units auto``,
     so that the paper's composites fit as they always did); else None: the state as it is."""
     far = outside_order_one(np.sqrt(np.mean(np.square(states), axis=0)))
-    if not far and all(getattr(getattr(m, "config", None), "units", None) is None for m in models):
+    if not far and all(units_of(m) is None for m in models):
         return None
     return state_coupling_units(models, states)
 

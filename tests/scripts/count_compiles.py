@@ -1,5 +1,6 @@
-"""Run one phctl command in this fresh process; print, as JSON on the last line, its exit code
-and the XLA programs it compiled (from JAX's compile log, one entry per compilation)."""
+"""Run phctl commands in this fresh process, one after another (separated by ``++``); print, as
+JSON on the last line, the largest exit code, the XLA programs they compiled (from JAX's compile
+log, one entry per compilation) and, in ``per_command``, the programs each one compiled."""
 
 import json
 import logging
@@ -23,5 +24,15 @@ logging.getLogger("jax").addHandler(Compilations())
 
 from phctl.cli import main  # noqa: E402
 
-code = main(sys.argv[1:])
-print(json.dumps({"code": code, "programs": programs}))
+commands: list[list[str]] = [[]]
+for arg in sys.argv[1:]:
+    if arg == "++":
+        commands.append([])
+    else:
+        commands[-1].append(arg)
+codes, per_command = [], []
+for command in commands:
+    before = len(programs)
+    codes.append(main(command))
+    per_command.append(programs[before:])
+print(json.dumps({"code": max(codes), "codes": codes, "programs": programs, "per_command": per_command}))
