@@ -218,7 +218,7 @@ def test_units_round_trip_through_the_store_outside_the_payload(tmp_path):
     np.testing.assert_array_equal(loaded.vector_field(x, u), model.vector_field(x, u))
     np.testing.assert_array_equal(loaded.hamiltonian(x), model.hamiltonian(x))
     with pytest.raises(AttributeError, match="units_of"):
-        _ = model.config.units.scale
+        _ = model.config.units.scale  # pyright: ignore[reportOptionalMemberAccess]
 
 
 def test_a_recording_in_other_units_reuses_every_program(tmp_path):
