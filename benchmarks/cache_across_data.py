@@ -1,7 +1,8 @@
 """Does a warm compilation cache help a train on another recording of the same shapes?
 
 A model with units (data far from order one, standardised by ``--units auto``) holds its
-units as Python constants of its static config, so they are compiled into every program.
+units as arrays (``PHNN.units``); before 2026-12-21 they were Python constants of its static
+config, compiled into every program, so a recording in other units compiled everything again.
 This script trains, in fresh processes sharing one cache directory: recording A (cold: fills
 the cache), A again (warm), then B, a recording of the same shapes in other units, twice.
 The same for two recordings of order one (no units: the programs do not depend on the data).
