@@ -1,11 +1,12 @@
-"""What the quadratic H's linear start costs a cold `train`, by Levenberg-Marquardt's linear solver,
-and whether compiling two programs in two threads saves time.
+"""What the quadratic H's linear start costs a cold `train`: its programs' trace, compile and run.
 
-Each case runs in a fresh process with the persistent cache off: one `_init_program` (the
-model's initialisation, with the linear start on 8 trajectories of 100 noisy steps of a 2-D
-oscillator, windows of 16) lowered, compiled and run. "none" is the initialisation without a
-start. "threads" compiles two such programs (widths 32 and 33) one after the other and then
-in two threads.
+Each case runs in a fresh process with the persistent cache off, on 8 trajectories of 100 noisy
+steps of a 2-D oscillator (windows of 16). "host" is phctl's start: `_init_program` (the model,
+its last weights zeroed), then the program of the residuals and their Jacobian
+(`_residuals_and_jacobian`) lowered and compiled, then Levenberg-Marquardt on the host (SciPy's),
+which calls it once per step ("run" is the whole fit). "none" is the initialisation without a
+start (`--no-quadratic`'s). Before 2026-12-21 the start was optimistix's Levenberg-Marquardt
+traced inside `_init_program` (benchmarks/README.md, "What the linear start costs").
 
     python benchmarks/linear_start_compile.py
 """
@@ -17,46 +18,42 @@ import subprocess
 import sys
 
 CASE = r"""
-import json, os, sys, threading, time
+import json, os, sys, time
 os.environ["PHCTL_COMPILATION_CACHE"] = "off"
-import jax, lineax as lx, numpy as np, optimistix as optx
-solver = sys.argv[1]
-original = optx.LevenbergMarquardt
-def patched(rtol, atol, **kw):
-    kw["linear_solver"] = {"qr": lx.QR(), "cholesky": lx.Normal(lx.Cholesky()), "svd": lx.SVD()}.get(solver, lx.QR())
-    return original(rtol, atol, **kw)
-optx.LevenbergMarquardt = patched
+import jax, numpy as np
 from phctl.models import PHNNConfig
 from phctl.training import make_windows
+from phctl.training._linear import _free, _residuals_and_jacobian, linear_start
 from phctl.training._loop import _init_program, seed_array
 rng = np.random.default_rng(0)
 t = np.arange(101) * 0.1
 states = np.stack([np.stack([np.cos(2 * t + a), -2 * np.sin(2 * t + a)], 1) for a in rng.uniform(0, 6, 8)])
 states = (states + 0.01 * rng.normal(size=states.shape)).astype(np.float32)
 windows = make_windows(states, np.zeros((8, 100, 0), np.float32), np.full((8, 100), 0.1, np.float32), None, 16)
-def program(width, start):
-    config = PHNNConfig(2, 0, width=width, quadratic=start is not None)
+start = sys.argv[1] == "host"
+config = PHNNConfig(2, 0, quadratic=start)
+t0 = time.perf_counter()
+lowered = _init_program.lower(config, None, seed_array(0), start)
+t1 = time.perf_counter()
+lowered.compile()
+t2 = time.perf_counter()
+model = jax.block_until_ready(_init_program(config, None, seed_array(0), start))
+row = {"case": sys.argv[1], "init trace+lower": t1 - t0, "init compile": t2 - t1, "init run": time.perf_counter() - t2}
+if start:
+    flat = np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(model)])
     t0 = time.perf_counter()
-    lowered = _init_program.lower(config, None, seed_array(0), start)
+    lowered = _residuals_and_jacobian.lower(flat, model, windows)
     t1 = time.perf_counter()
     lowered.compile()
     t2 = time.perf_counter()
-    jax.block_until_ready(_init_program(config, None, seed_array(0), start))
-    return t1 - t0, t2 - t1, time.perf_counter() - t2
-if solver == "threads":
-    t0 = time.perf_counter(); program(32, windows); program(33, windows); one_after = time.perf_counter() - t0
-    out = {}
-    threads = [threading.Thread(target=lambda w=w: out.setdefault(w, program(w + 2, windows))) for w in (32, 33)]
-    t0 = time.perf_counter(); [th.start() for th in threads]; [th.join() for th in threads]
-    print(json.dumps({"case": solver, "one_after_the_other": one_after, "two_threads": time.perf_counter() - t0}))
-else:
-    trace, compile_, run = program(32, None if solver == "none" else windows)
-    print(json.dumps({"case": solver, "trace_lower": trace, "compile": compile_, "run": run}))
+    jax.block_until_ready(linear_start(model, windows))
+    row.update({"start trace+lower": t1 - t0, "start compile": t2 - t1, "start run": time.perf_counter() - t2})
+print(json.dumps(row))
 """
 
 
 def main() -> None:
-    for case in ("qr", "cholesky", "svd", "none", "threads"):
+    for case in ("host", "none"):
         out = subprocess.run([sys.executable, "-c", CASE, case], capture_output=True, text=True, check=True).stdout
         row = json.loads(out.strip().splitlines()[-1])
         print("  ".join(f"{k} {v:.2f} s" if isinstance(v, float) else str(v) for k, v in row.items()), flush=True)

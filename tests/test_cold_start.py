@@ -3,27 +3,29 @@ JAX's compile log in a fresh process, so that nothing an earlier test compiled i
 
 import os
 
+import equinox as eqx
+import jax
+import numpy as np
 import pytest
 from helpers.scripts import last_json, run_script
 
-# Scalars optimistix and lineax convert while Levenberg-Marquardt is traced (about 0.01 s each;
-# four in a default train, whose H has a quadratic part): not phctl's eager numerics, and cached like the rest.
-LIBRARY_CONSTANTS = {"convert_element_type", "stage"}
-
-# What each command compiles: (the programs that must be there, the most there may be).
 # `stage` is Equinox's tree_deserialise_leaves lifting one scalar (jnp.array(0)) as it decodes a
-# stored model.
+# stored model: not phctl's eager numerics, and cached like the rest.
+LIBRARY_CONSTANTS = {"stage"}
+
+# What each command compiles: the programs that must be there (at most 4 of phctl's in all).
 COMMANDS = {
     "train": (
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q"],
-        # the model's initialisation (with the linear start's Levenberg-Marquardt), the
-        # optimiser's, the training block, and after training the one-step and identity errors
-        # with the samples the identifiability check averages, and the check against the start
-        {"_init_program", "_optimiser_init", "_block", "_trained_report"},
+        # the model's initialisation, the linear start's residuals and Jacobian (its
+        # Levenberg-Marquardt runs on the host), the training block, and after training the
+        # one-step and identity errors with the samples the identifiability check averages,
+        # and the check against the start
+        {"_init_program", "_residuals_and_jacobian", "_block", "_trained_report"},
     ),
     "train --no-quadratic": (
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q", "--no-quadratic"],
-        {"_init_program", "_optimiser_init", "_block", "_trained_report"},
+        {"_init_program", "_block", "_trained_report"},
     ),
     "fit-coupling": (
         lambda d, st: ["fit-coupling", "m1", "m2", "--data", d / "c.h5", "--store", st, "-q"],
@@ -63,5 +65,27 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     assert expected <= names, result["programs"]
     ours = [p for p in result["programs"] if p.removeprefix("jit(").removesuffix(")") not in LIBRARY_CONSTANTS]
     assert len(ours) <= 4, result["programs"]
-    quadratic = command == "train"  # the default train: a quadratic H started by Levenberg-Marquardt
-    assert len(result["programs"]) <= (8 if quadratic else 4), result["programs"]
+    assert len(result["programs"]) <= 4, result["programs"]
+
+
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+@pytest.mark.parametrize("stacked", [False, True])
+def test_the_optimisers_first_state_is_optaxs_init_without_a_program(schedule, stacked):
+    """_optimiser_init fills the state's shapes with zeros on the host: optax's own init, leaf
+    for leaf (values, shapes and dtypes), for one model and for a stack of members."""
+    from phctl.models import PHNN, PHNNConfig, trainable_filter
+    from phctl.training._loop import _optimiser_init, _stack
+    from phctl.training._options import make_optimiser
+
+    model = PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(0))
+    params = eqx.partition(model, trainable_filter(model))[0]
+    params = _stack([params, params]) if stacked else params
+    spec = (1e-3, schedule, 100)
+    init = make_optimiser(*spec).init
+    expected = jax.vmap(init)(params) if stacked else init(params)
+    got = _optimiser_init(params, spec, stacked)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(expected)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected)):
+        assert a.shape == b.shape
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)

@@ -2,18 +2,25 @@
 
 With ``PHNNConfig.quadratic``, H = (z - c)^T L L^T (z - c) / 2 + MLP(z). Before Adam, the
 networks' last layers are set so that the MLP part of H is zero and R and G are constant, and
-Levenberg-Marquardt (optimistix's) fits L, c, R's and G's constants and the masses on the
-residual of 16-step rollouts over windows of the training data: the best linear
+Levenberg-Marquardt (SciPy's, MINPACK's) fits L, c, R's and G's constants and the masses on
+the residual of 16-step rollouts over windows of the training data: the best linear
 port-Hamiltonian model in the model's own class, found by a second-order method instead of by
 Adam on minibatches. Linear and near-linear parts are then right from the start, and the
 networks learn only what is not linear.
+
+Levenberg-Marquardt runs on the host; the residuals and their Jacobian are one compiled
+program (:func:`_residuals_and_jacobian`), called once per step. Traced whole in JAX
+(optimistix's, before 2026-12-21), the solver's loops made the cold start's largest program
+(benchmarks/README.md, "What the linear start costs").
 """
 
 from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
+import numpy as np
 
 from ..models import PHNN
 from ._losses import multi_step_errors
@@ -81,30 +88,77 @@ def _last_weights(model: PHNN) -> list:
     return leaves
 
 
-def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) -> PHNN:
-    """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
-    (:func:`_last_weights`), and its quadratic, masses and constants fitted by Levenberg-Marquardt
-    on the standardised residual of the RK4 rollouts of ``windows``, kept only if that lowers the
-    residual and stays finite. Over windows, not single transitions: noisy states bias a one-step
-    fit (the inputs carry the noise too: errors in variables), while over K steps the model must
-    follow the recorded motion, which the noise does not. Traceable:
-    :func:`phctl.training.init_model` runs it inside its one program."""
-    import optimistix as optx  # only a quadratic model needs it
+def prepared(model: PHNN) -> PHNN:
+    """``model`` with the MLP part of H zero and R and G constant (:func:`_last_weights` zero):
+    the model :func:`linear_start` fits. Traceable (:func:`phctl.training.init_model` runs it
+    in its program)."""
+    return eqx.tree_at(_last_weights, model, replace_fn=jnp.zeros_like)
 
-    model = eqx.tree_at(_last_weights, model, replace_fn=jnp.zeros_like)
+
+@eqx.filter_jit
+def _residuals_and_jacobian(flat, model: PHNN, windows: Windows):
+    """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
+    :func:`prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
+    Jacobian [W K n, len(flat)] (forward mode: a few dozen parameters against thousands of
+    residuals)."""
     linear = _as_constants(model)
-    spec = jax.tree_util.tree_map(lambda _: False, linear)
-    spec = eqx.tree_at(_free, spec, replace=[True] * len(_free(linear)))
-    params, static = eqx.partition(linear, spec)
     x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
+    _, unflatten = jax.flatten_util.ravel_pytree(_free(linear))
 
-    def residuals(p, _):
-        return multi_step_errors(eqx.combine(p, static), x0, u, xs, dts).reshape(-1)
+    def residuals(f):
+        return multi_step_errors(eqx.tree_at(_free, linear, unflatten(f)), x0, u, xs, dts).reshape(-1)
 
-    tolerance = 1e-10 if xs.dtype == jnp.float64 else 1e-6
-    solver = optx.LevenbergMarquardt(rtol=tolerance, atol=tolerance)
-    fitted = optx.least_squares(residuals, solver, params, max_steps=steps, throw=False).value
-    before, after = (jnp.sum(residuals(p, None) ** 2) for p in (params, fitted))
-    better = jnp.isfinite(after) & (after < before)
-    params = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), fitted, params)
-    return eqx.tree_at(_free, model, _free(eqx.combine(params, static)))
+    r, tangent = jax.linearize(residuals, flat.astype(xs.dtype))
+    return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=xs.dtype))
+
+
+def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) -> PHNN:
+    """``model`` (with ``config.quadratic``, as :func:`prepared` makes it) with its quadratic,
+    masses and constants fitted by Levenberg-Marquardt on the standardised residual of the RK4
+    rollouts of ``windows``, kept only if that lowers the residual and stays finite. Over
+    windows, not single transitions: noisy states bias a one-step fit (the inputs carry the
+    noise too: errors in variables), while over K steps the model must follow the recorded
+    motion, which the noise does not. On the host, with one compiled program
+    (:func:`_residuals_and_jacobian`) for every step and every seed."""
+    import scipy.optimize
+
+    leaves = _free(model)
+    shapes = [np.shape(leaf) for leaf in leaves]
+    start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
+    dtype = np.asarray(leaves[0]).dtype
+    last: dict = {}
+
+    def evaluate(flat: np.ndarray):
+        key = flat.tobytes()
+        if last.get("key") != key:  # SciPy asks for the residuals, then the Jacobian, at one point
+            r, jac = (np.asarray(a, np.float64) for a in _residuals_and_jacobian(flat.astype(dtype), model, windows))
+            finite = np.isfinite(r).all() and np.isfinite(jac).all()
+            # A point where the rollouts blow up: a residual so large that the step is rejected.
+            last.update(key=key, r=r if finite else np.full_like(r, 1e150), jac=np.where(np.isfinite(jac), jac, 0.0))
+        return last["r"], last["jac"]
+
+    before = evaluate(start)[0]
+    if not np.isfinite(before).all() or before.max() >= 1e150:
+        return model
+    tolerance = 1e-10 if dtype == np.float64 else 1e-6
+    # MINPACK's Levenberg-Marquardt needs at least as many residuals as parameters; the
+    # trust-region method takes any.
+    method = "lm" if before.size >= start.size else "trf"
+    fitted = scipy.optimize.least_squares(
+        lambda f: evaluate(f)[0],
+        start,
+        jac=lambda f: evaluate(f)[1],  # pyright: ignore[reportArgumentType]
+        method=method,
+        xtol=tolerance,
+        ftol=tolerance,
+        gtol=tolerance,
+        max_nfev=steps,
+    ).x
+    after = evaluate(fitted)[0]
+    if not (np.isfinite(after).all() and np.sum(after**2) < np.sum(before**2)):
+        return model
+    offsets = np.cumsum([0] + [int(np.prod(shape)) for shape in shapes])
+    values = [
+        jax.device_put(fitted[a:b].reshape(shape).astype(dtype)) for a, b, shape in zip(offsets, offsets[1:], shapes)
+    ]
+    return eqx.tree_at(_free, model, values)

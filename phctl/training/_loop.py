@@ -34,7 +34,7 @@ from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_
 from ..errors import InvalidInputError, NumericalError
 from ..models import PHNN, UNITS_IN_MODEL, PHNNConfig, UnitArrays, Units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
-from ._linear import linear_start
+from ._linear import linear_start, prepared
 from ._losses import multi_step_loss, one_step_loss
 from ._options import LOG_EVERY, Checkpoints, FitResult, M, Monitor, TrainOptions, TrainState, _spec, make_optimiser
 from ._windows import Curriculum, Windows
@@ -47,20 +47,24 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
 
     With ``config.quadratic`` and ``data`` (windows of the training data, for example
     ``phctl.workflows.training._linear_windows``), the quadratic part of H starts at the data's best linear
-    port-Hamiltonian model (:func:`linear_start`), in the same program."""
+    port-Hamiltonian model (:func:`linear_start`: Levenberg-Marquardt on the host, whose
+    residuals and Jacobian are one more program)."""
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
     # The units go in as arrays, so that one program serves every recording of these shapes.
     units = UnitArrays.of(config.units) if isinstance(config.units, Units) else None
     if units is not None:
         config = dataclasses.replace(config, units=UNITS_IN_MODEL)
-    return _init_program(config, structure, seed_array(seed), data if config.quadratic else None, units)
+    start = data is not None and config.quadratic
+    model = _init_program(config, structure, seed_array(seed), start, units)
+    return linear_start(model, data) if start and data is not None else model
 
 
 @eqx.filter_jit
-def _init_program(config: PHNNConfig, structure, seed, start=None, units=None):
+def _init_program(config: PHNNConfig, structure, seed, start: bool = False, units=None):
+    """The PHNN, and with ``start`` its networks' last weights zeroed for :func:`linear_start`."""
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
     model = PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key, units=units)
-    return model if start is None else linear_start(model, start)
+    return prepared(model) if start else model
 
 
 def seed_array(seed: int | list[int]) -> np.ndarray:
@@ -211,11 +215,14 @@ def initial_state(model: AbstractPortHamiltonian, options: TrainOptions, trainab
     return TrainState(params, _optimiser_init(params, _spec(options), False), 0, [], [])
 
 
-@eqx.filter_jit
 def _optimiser_init(params, spec: tuple, stacked: bool):
-    """The optimiser's state for ``params`` (a leading member axis if ``stacked``), in one program."""
+    """The optimiser's state for ``params`` (a leading member axis if ``stacked``), without a
+    program: Adam's state before step 0 is zeros (its step count and both moments), so it is its
+    shapes (traced, not compiled) filled with zeros on the host. ``tests/test_cold_start.py``
+    checks it against optax's own ``init``."""
     init = make_optimiser(*spec).init
-    return jax.vmap(init)(params) if stacked else init(params)
+    shapes = jax.eval_shape(jax.vmap(init) if stacked else init, params)
+    return jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), shapes)
 
 
 def fit(
