@@ -6,7 +6,7 @@ Every figure is the median of ``--repeats`` runs. ``--against SRC`` also times t
 source tree SRC (e.g. a ``git worktree`` of an older commit) in the same run, interleaved
 with this tree's runs, so that the two are compared on the same machine state.
 
-    python benchmarks/cold_start.py [--repeats 3] [--against /tmp/base]
+    python benchmarks/cold_start.py [--repeats 3] [--against /tmp/base] [--only train]
 
 The programs are counted from JAX's compile log (tests/scripts/count_compiles.py), with
 the cache off. ``train --steps 20000`` also reports the training loop's own time, as
@@ -91,12 +91,15 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--against", help="another phctl source tree, timed in the same run")
+    ap.add_argument("--only", help="time only the commands whose label contains this (e.g. train)")
     args = ap.parse_args()
     trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
     with tempfile.TemporaryDirectory() as work:
         setup(work)
         rows = []
         for label, argv in commands(work).items():
+            if args.only and args.only not in label:
+                continue
             row: dict = {"command": label}
             for tree, src in trees.items():
                 compiled = programs(argv, src)
