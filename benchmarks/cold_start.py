@@ -35,14 +35,32 @@ S2 = "spring-mass-damper:m=1,k=1.5,b=1.7"
 
 
 def run(argv, src: str, env: dict | None = None) -> tuple[float, str]:
-    """(wall seconds, stderr) of one fresh process of phctl from source tree ``src``."""
+    """(wall seconds, stderr) of one fresh process of phctl from source tree ``src``.
+
+    It runs in ``src``: ``python -m`` puts its working directory first on the module path,
+    ahead of PYTHONPATH (before 2026-12-21 every tree ran in this one, so ``--against`` timed
+    this tree twice; :func:`check_tree` now makes sure)."""
     child = process_env({**(env or {}), "PYTHONPATH": src})
     start = time.perf_counter()
-    done = subprocess.run([str(a) for a in argv], capture_output=True, text=True, env=child, cwd=ROOT)
+    done = subprocess.run([str(a) for a in argv], capture_output=True, text=True, env=child, cwd=src)
     elapsed = time.perf_counter() - start
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, argv))}: exit {done.returncode}\n{done.stderr[-2000:]}")
     return elapsed, done.stderr
+
+
+def check_tree(src: str) -> None:
+    """Fail unless a process run as :func:`run` runs it imports phctl from ``src``."""
+    child = process_env({"PYTHONPATH": src})
+    where = subprocess.run(
+        [sys.executable, "-c", "import phctl; print(phctl.__file__)"],
+        capture_output=True,
+        text=True,
+        env=child,
+        cwd=src,
+    ).stdout.strip()
+    if not os.path.realpath(where).startswith(os.path.realpath(src) + os.sep):
+        raise RuntimeError(f"a process for {src} imports phctl from {where}")
 
 
 def programs(args, src: str) -> list[str]:
@@ -87,6 +105,34 @@ def loop_seconds(stderr: str) -> float | None:
     return float(m.group(1)) if m else None
 
 
+def time_command(label: str, argv: list[str], trees: dict[str, str], repeats: int, caches: str) -> dict:
+    """One row: each tree's programs, and its medians with the cache off and warm (interleaved
+    runs, so that the trees see the same machine)."""
+    row: dict = {"command": label}
+    for tree, src in trees.items():
+        compiled = programs(argv, src)
+        row[f"{tree} programs"] = len(compiled)
+        if tree == "this":
+            row["this names"] = compiled
+    off: dict = {t: [] for t in trees}
+    warm: dict = {t: [] for t in trees}
+    loops: dict = {t: [] for t in trees}
+    for r in range(repeats):
+        for tree, src in trees.items():
+            seconds, err = run([*PHCTL, *argv], src)
+            off[tree].append(seconds)
+            loops[tree].append(loop_seconds(err))
+            cache = f"{caches}-{tree}-{r}"
+            run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})  # fills it
+            warm[tree].append(run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})[0])
+    for tree in trees:
+        row[f"{tree} off"] = statistics.median(off[tree])
+        row[f"{tree} warm"] = statistics.median(warm[tree])
+        if loops[tree][0] is not None:
+            row[f"{tree} loop"] = statistics.median(loops[tree])
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
@@ -94,34 +140,15 @@ def main() -> None:
     ap.add_argument("--only", help="time only the commands whose label contains this (e.g. train)")
     args = ap.parse_args()
     trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
+    for src in trees.values():
+        check_tree(src)
     with tempfile.TemporaryDirectory() as work:
         setup(work)
         rows = []
         for label, argv in commands(work).items():
             if args.only and args.only not in label:
                 continue
-            row: dict = {"command": label}
-            for tree, src in trees.items():
-                compiled = programs(argv, src)
-                row[f"{tree} programs"] = len(compiled)
-                if tree == "this":
-                    row["this names"] = compiled
-            off: dict = {t: [] for t in trees}
-            warm: dict = {t: [] for t in trees}
-            loops: dict = {t: [] for t in trees}
-            for r in range(args.repeats):
-                for tree, src in trees.items():  # interleaved: the trees see the same machine
-                    seconds, err = run([*PHCTL, *argv], src)
-                    off[tree].append(seconds)
-                    loops[tree].append(loop_seconds(err))
-                    cache = os.path.join(work, f"cache-{tree}-{len(rows)}-{r}")
-                    run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})  # fills it
-                    warm[tree].append(run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})[0])
-            for tree in trees:
-                row[f"{tree} off"] = statistics.median(off[tree])
-                row[f"{tree} warm"] = statistics.median(warm[tree])
-                if loops[tree][0] is not None:
-                    row[f"{tree} loop"] = statistics.median(loops[tree])
+            row = time_command(label, argv, trees, args.repeats, os.path.join(work, f"cache-{len(rows)}"))
             rows.append(row)
             print(json.dumps(row), flush=True)
     head = f"{'command':<28}" + "".join(f" {t + ' ' + k:>16}" for t in trees for k in ("programs", "off s", "warm s"))
