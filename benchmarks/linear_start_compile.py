@@ -1,8 +1,8 @@
 """What the quadratic H's linear start costs a cold `train`: its programs' trace, compile and run.
 
 Each case runs in a fresh process with the persistent cache off, on 8 trajectories of 100 noisy
-steps of a 2-D oscillator (windows of 16). "host" is phctl's start: `_init_program` (the model,
-its last weights zeroed), then the program of the residuals and their Jacobian
+steps of a 2-D oscillator (windows of 16). "host" is phctl's start: `_init_program` (the model),
+then the program of the residuals and their Jacobian
 (`_residuals_and_jacobian`) lowered and compiled, then Levenberg-Marquardt on the host (SciPy's),
 which calls it once per step ("run" is the whole fit). "none" is the initialisation without a
 start (`--no-quadratic`'s). Before 2026-12-21 the start was optimistix's Levenberg-Marquardt
@@ -23,7 +23,7 @@ os.environ["PHCTL_COMPILATION_CACHE"] = "off"
 import jax, numpy as np
 from phctl.models import PHNNConfig
 from phctl.training import make_windows
-from phctl.training._linear import _free, _residuals_and_jacobian, linear_start
+from phctl.training._linear import _free, _prepared, _residuals_and_jacobian, linear_start
 from phctl.training._loop import _init_program, seed_array
 rng = np.random.default_rng(0)
 t = np.arange(101) * 0.1
@@ -33,16 +33,16 @@ windows = make_windows(states, np.zeros((8, 100, 0), np.float32), np.full((8, 10
 start = sys.argv[1] == "host"
 config = PHNNConfig(2, 0, quadratic=start)
 t0 = time.perf_counter()
-lowered = _init_program.lower(config, None, seed_array(0), start)
+lowered = _init_program.lower(config, None, seed_array(0))
 t1 = time.perf_counter()
 lowered.compile()
 t2 = time.perf_counter()
-model = jax.block_until_ready(_init_program(config, None, seed_array(0), start))
+model = jax.block_until_ready(_init_program(config, None, seed_array(0)))
 row = {"case": sys.argv[1], "init trace+lower": t1 - t0, "init compile": t2 - t1, "init run": time.perf_counter() - t2}
 if start:
     flat = np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(model)])
     t0 = time.perf_counter()
-    lowered = _residuals_and_jacobian.lower(flat, model, windows)
+    lowered = _residuals_and_jacobian.lower(flat, _prepared(model), windows)
     t1 = time.perf_counter()
     lowered.compile()
     t2 = time.perf_counter()

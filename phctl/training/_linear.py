@@ -88,17 +88,17 @@ def _last_weights(model: PHNN) -> list:
     return leaves
 
 
-def prepared(model: PHNN) -> PHNN:
-    """``model`` with the MLP part of H zero and R and G constant (:func:`_last_weights` zero):
-    the model :func:`linear_start` fits. Traceable (:func:`phctl.training.init_model` runs it
-    in its program)."""
-    return eqx.tree_at(_last_weights, model, replace_fn=jnp.zeros_like)
+def _prepared(model: PHNN) -> PHNN:
+    """``model`` with the MLP part of H zero and R and G constant (:func:`_last_weights` zero),
+    the zeros made on the host (no program): the model :func:`linear_start` fits."""
+    zeros = [jax.device_put(np.zeros(np.shape(w), np.asarray(w).dtype)) for w in _last_weights(model)]
+    return eqx.tree_at(_last_weights, model, zeros)
 
 
 @eqx.filter_jit
 def _residuals_and_jacobian(flat, model: PHNN, windows: Windows):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
-    :func:`prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
+    :func:`_prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
     Jacobian [W K n, len(flat)] (forward mode: a few dozen parameters against thousands of
     residuals)."""
     linear = _as_constants(model)
@@ -113,8 +113,8 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows):
 
 
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) -> PHNN:
-    """``model`` (with ``config.quadratic``, as :func:`prepared` makes it) with its quadratic,
-    masses and constants fitted by Levenberg-Marquardt on the standardised residual of the RK4
+    """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
+    (:func:`_last_weights`), and its quadratic, masses and constants fitted by Levenberg-Marquardt on the standardised residual of the RK4
     rollouts of ``windows``, kept only if that lowers the residual and stays finite. Over
     windows, not single transitions: noisy states bias a one-step fit (the inputs carry the
     noise too: errors in variables), while over K steps the model must follow the recorded
@@ -122,6 +122,7 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     (:func:`_residuals_and_jacobian`) for every step and every seed."""
     import scipy.optimize
 
+    model = _prepared(model)
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])

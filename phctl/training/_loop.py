@@ -34,7 +34,7 @@ from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_
 from ..errors import InvalidInputError, NumericalError
 from ..models import PHNN, UNITS_IN_MODEL, PHNNConfig, UnitArrays, Units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
-from ._linear import linear_start, prepared
+from ._linear import linear_start
 from ._losses import multi_step_loss, one_step_loss
 from ._options import LOG_EVERY, Checkpoints, FitResult, M, Monitor, TrainOptions, TrainState, _spec, make_optimiser
 from ._windows import Curriculum, Windows
@@ -54,17 +54,14 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
     units = UnitArrays.of(config.units) if isinstance(config.units, Units) else None
     if units is not None:
         config = dataclasses.replace(config, units=UNITS_IN_MODEL)
-    start = data is not None and config.quadratic
-    model = _init_program(config, structure, seed_array(seed), start, units)
-    return linear_start(model, data) if start and data is not None else model
+    model = _init_program(config, structure, seed_array(seed), units)
+    return linear_start(model, data) if config.quadratic and data is not None else model
 
 
 @eqx.filter_jit
-def _init_program(config: PHNNConfig, structure, seed, start: bool = False, units=None):
-    """The PHNN, and with ``start`` its networks' last weights zeroed for :func:`linear_start`."""
+def _init_program(config: PHNNConfig, structure, seed, units=None):
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
-    model = PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key, units=units)
-    return prepared(model) if start else model
+    return PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key, units=units)
 
 
 def seed_array(seed: int | list[int]) -> np.ndarray:
