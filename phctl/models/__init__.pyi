@@ -25,6 +25,7 @@ from ._phnn import PHNN as PHNN
 from ._phnn import UnitArrays as UnitArrays
 from ._phnn import canonical_structure as canonical_structure
 from ._phnn import check_structure as check_structure
+from ._phnn import split_units as split_units
 from ._phnn import trainable_filter as trainable_filter
 from ._phnn import units_of as units_of
 from ._state_coupling import StateCoupling as StateCoupling

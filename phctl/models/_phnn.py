@@ -101,6 +101,14 @@ class UnitArrays(eqx.Module):
         )
 
 
+def split_units(config: PHNNConfig) -> tuple[PHNNConfig, UnitArrays | None]:
+    """(``config`` with its units as the marker UNITS_IN_MODEL, those units as arrays) for a
+    config whose units are values; (``config``, None) for any other."""
+    if not isinstance(config.units, Units):
+        return config, None
+    return dataclasses.replace(config, units=UNITS_IN_MODEL), UnitArrays.of(config.units)
+
+
 def units_of(model) -> Units | None:
     """The units of a PHNN's training data (:class:`Units`), or None: a PHNN without units, or
     a model that is not a PHNN (a known part, a composite). On the host only."""
@@ -127,8 +135,8 @@ class PHNN(AbstractPortHamiltonian):
         """``config.units`` as values (a :class:`Units`) become the model's ``units``; a config
         whose units are UNITS_IN_MODEL (a built model's) takes them as ``units``."""
         if isinstance(config.units, Units):
-            units = UnitArrays.of(config.units) if units is None else units
-            config = dataclasses.replace(config, units=UNITS_IN_MODEL)
+            config, own = split_units(config)
+            units = own if units is None else units
         elif (config.units is UNITS_IN_MODEL) != (units is not None):
             raise ValueError("a PHNN has units as arrays exactly when its config's units are UNITS_IN_MODEL")
         self.units = units

@@ -114,12 +114,13 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows):
 
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) -> PHNN:
     """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
-    (:func:`_last_weights`), and its quadratic, masses and constants fitted by Levenberg-Marquardt on the standardised residual of the RK4
-    rollouts of ``windows``, kept only if that lowers the residual and stays finite. Over
-    windows, not single transitions: noisy states bias a one-step fit (the inputs carry the
-    noise too: errors in variables), while over K steps the model must follow the recorded
-    motion, which the noise does not. On the host, with one compiled program
-    (:func:`_residuals_and_jacobian`) for every step and every seed."""
+    (:func:`_last_weights`), and its quadratic, masses and constants fitted by
+    Levenberg-Marquardt on the standardised residual of the RK4 rollouts of ``windows``, kept
+    only if that lowers the residual and stays finite. Over windows, not single transitions:
+    noisy states bias a one-step fit (the inputs carry the noise too: errors in variables),
+    while over K steps the model must follow the recorded motion, which the noise does not. On
+    the host, with one compiled program (:func:`_residuals_and_jacobian`) for every step and
+    every seed."""
     import scipy.optimize
 
     model = _prepared(model)
@@ -133,13 +134,14 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
         key = flat.tobytes()
         if last.get("key") != key:  # SciPy asks for the residuals, then the Jacobian, at one point
             r, jac = (np.asarray(a, np.float64) for a in _residuals_and_jacobian(flat.astype(dtype), model, windows))
-            finite = np.isfinite(r).all() and np.isfinite(jac).all()
+            finite = bool(np.isfinite(r).all() and np.isfinite(jac).all())
             # A point where the rollouts blow up: a residual so large that the step is rejected.
-            last.update(key=key, r=r if finite else np.full_like(r, 1e150), jac=np.where(np.isfinite(jac), jac, 0.0))
+            r = r if finite else np.full_like(r, 1e150)
+            last.update(key=key, finite=finite, r=r, jac=np.where(np.isfinite(jac), jac, 0.0))
         return last["r"], last["jac"]
 
     before = evaluate(start)[0]
-    if not np.isfinite(before).all() or before.max() >= 1e150:
+    if not last["finite"]:
         return model
     tolerance = 1e-10 if dtype == np.float64 else 1e-6
     # MINPACK's Levenberg-Marquardt needs at least as many residuals as parameters; the
@@ -156,7 +158,7 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
         max_nfev=steps,
     ).x
     after = evaluate(fitted)[0]
-    if not (np.isfinite(after).all() and np.sum(after**2) < np.sum(before**2)):
+    if not (last["finite"] and np.sum(after**2) < np.sum(before**2)):
         return model
     offsets = np.cumsum([0] + [int(np.prod(shape)) for shape in shapes])
     values = [

@@ -32,7 +32,7 @@ from jax.sharding import PartitionSpec
 
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
 from ..errors import InvalidInputError, NumericalError
-from ..models import PHNN, UNITS_IN_MODEL, PHNNConfig, UnitArrays, Units, trainable_filter
+from ..models import PHNN, PHNNConfig, split_units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
 from ._linear import linear_start
 from ._losses import multi_step_loss, one_step_loss
@@ -51,10 +51,8 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
     residuals and Jacobian are one more program)."""
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
     # The units go in as arrays, so that one program serves every recording of these shapes.
-    units = UnitArrays.of(config.units) if isinstance(config.units, Units) else None
-    if units is not None:
-        config = dataclasses.replace(config, units=UNITS_IN_MODEL)
-    model = _init_program(config, structure, seed_array(seed), units)
+    static, units = split_units(config)
+    model = _init_program(static, structure, seed_array(seed), units)
     return linear_start(model, data) if config.quadratic and data is not None else model
 
 
