@@ -23,6 +23,21 @@ COMMANDS = {
         # and the check against the start
         {"_init_program", "_residuals_and_jacobian", "_block", "_trained_report"},
     ),
+    "train in blocks": (  # the report compiles on a worker thread beside the second block: once
+        lambda d, st: [
+            "train",
+            "--data",
+            d / "s1.h5",
+            "--steps",
+            "20",
+            "--checkpoint-every",
+            "10",
+            "--store",
+            st,
+            "-q",
+        ],
+        {"_init_program", "_residuals_and_jacobian", "_block", "_trained_report"},
+    ),
     "train --no-quadratic": (
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q", "--no-quadratic"],
         {"_init_program", "_block", "_trained_report"},
@@ -89,3 +104,40 @@ def test_the_optimisers_first_state_is_optaxs_init_without_a_program(schedule, s
         assert a.shape == b.shape
         assert a.dtype == b.dtype
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("x64", [False, True])
+def test_a_program_compiled_ahead_is_not_compiled_again_by_its_call(x64):
+    """compile_ahead compiles on a worker thread, under the caller's precision (JAX's x64 switch
+    is thread-local): the call that follows finds it compiled, and computes what a plain call does."""
+    import logging
+
+    from phctl._runtime.ahead import compile_ahead
+
+    compiled: list[str] = []
+
+    class Log(logging.Handler):
+        def emit(self, record):
+            if record.getMessage().startswith("Finished XLA compilation of jit(ahead_program)"):
+                compiled.append(record.getMessage())
+
+    @eqx.filter_jit
+    def ahead_program(model, x):
+        return jax.numpy.tanh(model[0] * x) + model[1]
+
+    handler, logged = Log(), jax.config.jax_log_compiles  # pyright: ignore[reportAttributeAccessIssue]
+    logging.getLogger("jax").addHandler(handler)
+    jax.config.update("jax_log_compiles", True)  # for every thread (the context manager is this thread's)
+    try:
+        with jax.enable_x64(x64):
+            dtype = np.float64 if x64 else np.float32
+            model, x = (np.full(3, 2.0, dtype), np.ones(3, dtype)), np.linspace(0, 1, 3).astype(dtype)
+            compile_ahead(ahead_program, model, x).wait()
+            assert len(compiled) == 1
+            out = ahead_program(model, x)
+            assert len(compiled) == 1, compiled
+            assert out.dtype == dtype
+            np.testing.assert_array_equal(out, np.tanh(model[0] * x) + model[1])
+    finally:
+        jax.config.update("jax_log_compiles", logged)
+        logging.getLogger("jax").removeHandler(handler)

@@ -11,6 +11,7 @@ from typing import Any, get_args
 import equinox as eqx
 import numpy as np
 
+from .._runtime.ahead import compile_ahead
 from .._runtime.parallel import (
     core_count,
     device_mesh,
@@ -214,8 +215,8 @@ def train(
         mesh = _mesh(job, devices, report)
         if test_data is not None:
             check_data_matches(job.config, test_data, test)
-        results, key, elapsed, starts = _fit(job, st, mesh, report)
-        results, figures = _figures(job, results, starts)
+        results, key, elapsed, starts, inputs = _fit(job, st, mesh, report)
+        results, figures = _figures(job, results, starts, inputs)
         blobs, made = _encode(job, results, figures, mesh)
         calibrated = _calibration(job, [r.model for r in results], test) if job.ensemble else None
         calibration = None if calibrated is None else calibrated[0]
@@ -401,9 +402,10 @@ def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     return lambda model: window_error(model, windows)
 
 
-def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float, tuple | None]:
+def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float, tuple | None, tuple]:
     """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key,
-    seconds, and for a quadratic model (the linear starts, the windows they were fitted on))."""
+    seconds, for a quadratic model (the linear starts, the windows they were fitted on), and
+    :func:`_trained_report`'s inputs, which that program was compiled for while the models trained)."""
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
@@ -429,6 +431,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
     key = job.checkpoint_key(mesh)
     start = _linear_windows(job.train_data, m, job.x64) if config.quadratic else None
     models = [init_model(config, s, J=job.J, data=start) for s in seeds]
+    inputs = _report_inputs(job, start)
     state = None
     if execution.resume:
         like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
@@ -444,7 +447,8 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
     progress = report.progress if is_writer() else QUIET.progress
     begun = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
-        monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=on_block)
+        ahead = _ReportAhead(on_block, (models[0], *inputs) if mesh is None else None)
+        monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=ahead)
         checkpoints = Checkpoints(every=execution.checkpoint_every, save=save, resume=state)
         dt = job.train_data.dt
         if job.ensemble:
@@ -473,10 +477,33 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         with progress("refining (L-BFGS)", options.refine, 0) as on_block:
             model, record = refine(results[0].model, training_data, dt, options.refine, refine_error, on_block=on_block)
         results = [dataclasses.replace(results[0], model=model, refinement={**record, "val_horizon": horizon})]
-    return results, key, time.perf_counter() - begun, None if start is None else (models, start)
+    elapsed = time.perf_counter() - begun
+    ahead.wait()
+    return results, key, elapsed, None if start is None else (models, start), inputs
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
+
+
+class _ReportAhead:
+    """The training loop's ``on_block``: passes each block's progress on, and after the first
+    block starts compiling :func:`_trained_report` for ``args`` (the first model and the
+    report's inputs; None: not at all) on a worker thread, beside the blocks that follow.
+    The training program is compiled by then, so the two compilations do not share the two
+    cores, and the loop leaves one of them idle (benchmarks/cold_start.py)."""
+
+    def __init__(self, on_block: Callable[[dict], None], args: tuple | None) -> None:
+        self._on_block, self._args, self._ahead = on_block, args, None
+
+    def __call__(self, progress: dict) -> None:
+        if self._ahead is None and self._args is not None:
+            self._ahead = compile_ahead(_trained_report, *self._args)
+        self._on_block(progress)
+
+    def wait(self) -> None:
+        """Until that compilation ends (before the program's first call)."""
+        if self._ahead is not None:
+            self._ahead.wait()
 
 
 def _calibration(job: _Job, models: list, test) -> tuple[dict, str] | None:
@@ -549,13 +576,10 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
     return data.between(0, cut), data.between(cut, T), ("after_state", cut)
 
 
-def _figures(job: _Job, results: list, starts: tuple | None) -> tuple[list, list]:
-    """Each result's figures from one compiled program (:func:`_trained_report`): its one-step
-    error, the identity predictor's and the identifiability samples. A quadratic model is
-    replaced by its linear start where training made the error over the start's windows of the
-    training data worse (Adam on the one-step loss of a short noisy recording can fit its noise,
-    which a rollout of 16 steps shows), and that check is recorded either way. The start's
-    figures come from the same program, compiled once."""
+def _report_inputs(job: _Job, start: Windows | None) -> tuple:
+    """What :func:`_trained_report` takes besides the model: (the training data's transitions
+    or windows of one, the identity predictor's states or None, the linearisation points,
+    the linear start's windows or None)."""
     data = job.train_data
     if data.uniform and not data.ragged:
         states_c, controls_c = as_compute_dtype(
@@ -566,13 +590,23 @@ def _figures(job: _Job, results: list, starts: tuple | None) -> tuple[list, list
         error_data = _windows(data, job.config.control_dim, job.x64, 1)
     points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
     identity_states = None if data.ragged else data.states
-    windows = None if starts is None else starts[1]
+    return error_data, identity_states, points, start
+
+
+def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> tuple[list, list]:
+    """Each result's figures from one compiled program (:func:`_trained_report`, on
+    ``inputs`` from :func:`_report_inputs`): its one-step error, the identity predictor's and
+    the identifiability samples. A quadratic model is replaced by its linear start where
+    training made the error over the start's windows of the training data worse (Adam on the
+    one-step loss of a short noisy recording can fit its noise, which a rollout of 16 steps
+    shows), and that check is recorded either way. The start's figures come from the same
+    program, compiled once."""
     chosen, figures = [], []
     for i, result in enumerate(results):
-        trained = _trained_report(result.model, error_data, identity_states, points, windows)
+        trained = _trained_report(result.model, *inputs)
         if starts is not None:
             started = starts[0][i]
-            start = _trained_report(started, error_data, identity_states, points, windows)
+            start = _trained_report(started, *inputs)
             before, after = float(np.asarray(start[3])), float(np.asarray(trained[3]))
             kept = "trained" if after <= before else "start"
             record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
