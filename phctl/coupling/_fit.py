@@ -149,6 +149,15 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
     return C
 
 
+def _newton_direction(residual, c):
+    """The Gauss-Newton step -J^+ r of ``residual`` at ``c``: r and its Jacobian J (forward
+    mode, a few unknowns against many residuals) from one linearisation, so that the
+    program computes (and compiles) the residual once, not once more beside its Jacobian."""
+    r, tangent = jax.linearize(residual, c)
+    J = jax.vmap(tangent, out_axes=1)(jnp.eye(c.shape[0], dtype=c.dtype))
+    return jnp.linalg.lstsq(J, -r)[0]
+
+
 @eqx.filter_jit
 def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, w, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
     """One Gauss-Newton step on the windows' K-step RK4 residual (multiple shooting).
@@ -174,7 +183,7 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, w, *, entries):
 
     flat, unflatten = jax.flatten_util.ravel_pytree((c, x0))
     r = lambda v: residual(unflatten(v))  # noqa: E731
-    return unflatten(jnp.linalg.lstsq(jax.jacfwd(r)(flat), -r(flat))[0])
+    return unflatten(_newton_direction(r, flat))
 
 
 def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, w, iterations: int = 8):  # noqa: PLR0913 - the fit's unknowns, data and weights
@@ -244,7 +253,7 @@ def _gauss_newton_step(subsystems, c, x, u, xn, dt, w, *, entries):
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
         return ((pred - xn) * w / dt).reshape(-1)
 
-    return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]
+    return _newton_direction(residual, c)
 
 
 def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's options
@@ -408,4 +417,4 @@ def _gain_step(subsystems, c, fixed, x, u, xn, dt, w, *, entries):  # noqa: PLR0
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
         return ((pred - xn) * w / dt).reshape(-1)
 
-    return jnp.linalg.lstsq(jax.jacfwd(residual)(c), -residual(c))[0]
+    return _newton_direction(residual, c)
