@@ -17,7 +17,8 @@ and rollout errors against the measured ones. Then the whole-process time of
 ``phctl rollout`` of the 10-member chain against one of its members (compilation cache off,
 median of 3, in one run).
 
-    python benchmarks/ensembles.py [--steps 20000] [--members 10] [--bootstrap] [--json OUT.json]
+    python benchmarks/ensembles.py [--steps 20000] [--members 10] [--bootstrap] [--systems paper,motor_arm,scipy]
+        [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -113,68 +114,25 @@ def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--bootstrap", action="store_true", help="Train the members with --bootstrap (bagging).")
+    ap.add_argument("--systems", default="paper,motor_arm,scipy", help="Which: paper (the pair, the 10-chain and "
+                    "the timing), motor_arm, scipy; comma-separated.")  # fmt: skip
     args = ap.parse_args()
+    systems = set(args.systems.split(","))
     seeds = f"0-{args.members - 1}"
     rows = []
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         env = {**os.environ, "PHCTL_STORE": str(work / "store"), "PHCTL_COMPILATION_CACHE": "off"}
-        sd = ROOT / "sample_data"
         train = ("--steps", args.steps, "--seeds", seeds, "-q", *(("--bootstrap",) if args.bootstrap else ()))
 
-        print("paper's parts", file=sys.stderr, flush=True)
-        phctl("train", "--data", sd / "smd1_train.h5", "--test", sd / "smd1_test.h5", "--name", "sub1", *train, env=env)
-        phctl("train", "--data", sd / "smd2_train.h5", "--test", sd / "smd2_test.h5", "--name", "sub2", *train, env=env)
-        phctl("compose", "sub1", "sub2", "--coupling", sd / "coupling.npy", "--name", "pair", env=env)
-        rows.append(rollout_and_estimate("pair", "pair", sd / "composite_test.h5", env, 500))
-        phctl("chain-coupling", "10", work / "C10.npy", env=env)
-        chain_data = work / "chain10.h5"
-        specs = [a for s in [S1] * 9 + [S2] for a in ("-s", s)]
-        phctl("simulate", chain_data, *specs, "--coupling", work / "C10.npy", "--trajectories", "20",
-              "--control", "sine", "--control-on", "10", "--seed", "7", env=env)  # fmt: skip
-        phctl("compose", *(["sub1"] * 9), "sub2", "--coupling", work / "C10.npy", "--name", "chain10", env=env)
-        rows.append(rollout_and_estimate("chain10", "chain10", chain_data, env, 500))
-
-        print("motor, shaft, pendulum", file=sys.stderr, flush=True)
-        for name, spec, seed in (("motor", MOTOR, 31), ("arm", ARM, 32)):
-            phctl("simulate", work / f"{name}.h5", "-s", spec, "--control", "sine", "--seed", seed, env=env)
-            phctl("simulate", work / f"{name}_test.h5", "-s", spec, "--control", "sine", "--trajectories", "20",
-                  "--seed", seed + 10, env=env)  # fmt: skip
-            phctl("train", "--data", work / f"{name}.h5", "--test", work / f"{name}_test.h5", "--structure-of", spec,
-                  "--name", name, *train, env=env)  # fmt: skip
-        text = (ROOT / "examples" / "parts" / "motor_arm.toml").read_text()
-        text = text.replace('model = "motor1"', 'model = "motor"').replace('model = "arm1"', 'model = "arm"')
-        (work / "motor_arm.toml").write_text(text)
-        head, sep, _ = text.rpartition("gain = ")
-        (work / "motor_arm_fit.toml").write_text(head + sep + '"fit"\n')
-        system_data = work / "motor_arm.h5"
-        phctl("simulate", system_data, "--spec", work / "motor_arm.toml", "--trajectories", "20", "--control", "sine",
-              "--control-on", "1", "--seed", "50", env=env)  # fmt: skip
-        phctl("fit-coupling", "--spec", work / "motor_arm_fit.toml", "--data", system_data, "--transitions", "4",
-              "--name", "motor_arm", env=env)  # fmt: skip
-        rows.append(rollout_and_estimate("motor_arm (gain fitted)", "motor_arm", system_data, env, 500))
-
-        print("scipy's Duffing and cosh parts", file=sys.stderr, flush=True)
-        files = scipy_parts(work)
-        for i in (0, 1):
-            phctl(
-                "train", "--data", files[f"train{i}"], "--test", files[f"test{i}"], "--name", f"sp{i}", *train, env=env
-            )
-        phctl("compose", "sp0", "sp1", "--coupling", files["C"], "--name", "scipy_pair", env=env)
-        rows.append(rollout_and_estimate("scipy_pair", "scipy_pair", files["comp"], env, 500))
-
-        print("timing: the 10-member chain against one member", file=sys.stderr, flush=True)
-        member = json.loads(phctl("store", "show", "chain10", env=env))["members"][0]
-        one, ten = [], []
-        for _ in range(args.repeats):  # interleaved, so that drift in the machine hits both alike
-            one.append(timed("rollout", member, "--data", chain_data, "--json", env=env))
-            ten.append(timed("rollout", "chain10", "--data", chain_data, "--json", env=env))
-        timing = {
-            "one_member_s": statistics.median(one),
-            "ensemble_s": statistics.median(ten),
-            "ratio": statistics.median(ten) / statistics.median(one),
-        }
+        if "paper" in systems:
+            rows += paper_systems(work, train, env)
+        if "motor_arm" in systems:
+            rows.append(motor_arm(work, train, env))
+        if "scipy" in systems:
+            rows.append(scipy_pair(work, train, env))
+        timing = chain_timing(work, args.repeats, env) if "paper" in systems else None
     result = {"steps": args.steps, "members": args.members, "bootstrap": args.bootstrap, "rows": rows, "timing": timing,
               "seconds": time.perf_counter() - start}  # fmt: skip
     print(json.dumps(result, indent=1))
@@ -183,7 +141,71 @@ def main() -> None:  # noqa: PLR0915 - one benchmark, step by step
     print(_table(rows, timing), file=sys.stderr)
 
 
-def _table(rows: list[dict], timing: dict) -> str:
+def paper_systems(work: Path, train: tuple, env) -> list[dict]:
+    """The paper's pair and 10-chain, with known C."""
+    sd = ROOT / "sample_data"
+    print("paper's parts", file=sys.stderr, flush=True)
+    phctl("train", "--data", sd / "smd1_train.h5", "--test", sd / "smd1_test.h5", "--name", "sub1", *train, env=env)
+    phctl("train", "--data", sd / "smd2_train.h5", "--test", sd / "smd2_test.h5", "--name", "sub2", *train, env=env)
+    phctl("compose", "sub1", "sub2", "--coupling", sd / "coupling.npy", "--name", "pair", env=env)
+    rows = [rollout_and_estimate("pair", "pair", sd / "composite_test.h5", env, 500)]
+    phctl("chain-coupling", "10", work / "C10.npy", env=env)
+    specs = [a for s in [S1] * 9 + [S2] for a in ("-s", s)]
+    phctl("simulate", work / "chain10.h5", *specs, "--coupling", work / "C10.npy", "--trajectories", "20",
+          "--control", "sine", "--control-on", "10", "--seed", "7", env=env)  # fmt: skip
+    phctl("compose", *(["sub1"] * 9), "sub2", "--coupling", work / "C10.npy", "--name", "chain10", env=env)
+    rows.append(rollout_and_estimate("chain10", "chain10", work / "chain10.h5", env, 500))
+    return rows
+
+
+def motor_arm(work: Path, train: tuple, env) -> dict:
+    """The motor, known shaft and pendulum of examples/parts, the gain fitted per member."""
+    print("motor, shaft, pendulum", file=sys.stderr, flush=True)
+    for name, spec, seed in (("motor", MOTOR, 31), ("arm", ARM, 32)):
+        phctl("simulate", work / f"{name}.h5", "-s", spec, "--control", "sine", "--seed", seed, env=env)
+        phctl("simulate", work / f"{name}_test.h5", "-s", spec, "--control", "sine", "--trajectories", "20",
+              "--seed", seed + 10, env=env)  # fmt: skip
+        phctl("train", "--data", work / f"{name}.h5", "--test", work / f"{name}_test.h5", "--structure-of", spec,
+              "--name", name, *train, env=env)  # fmt: skip
+    text = (ROOT / "examples" / "parts" / "motor_arm.toml").read_text()
+    text = text.replace('model = "motor1"', 'model = "motor"').replace('model = "arm1"', 'model = "arm"')
+    (work / "motor_arm.toml").write_text(text)
+    head, sep, _ = text.rpartition("gain = ")
+    (work / "motor_arm_fit.toml").write_text(head + sep + '"fit"\n')
+    system_data = work / "motor_arm.h5"
+    phctl("simulate", system_data, "--spec", work / "motor_arm.toml", "--trajectories", "20", "--control", "sine",
+          "--control-on", "1", "--seed", "50", env=env)  # fmt: skip
+    phctl("fit-coupling", "--spec", work / "motor_arm_fit.toml", "--data", system_data, "--transitions", "4",
+          "--name", "motor_arm", env=env)  # fmt: skip
+    return rollout_and_estimate("motor_arm (gain fitted)", "motor_arm", system_data, env, 500)
+
+
+def scipy_pair(work: Path, train: tuple, env) -> dict:
+    """A Duffing part and a cosh part simulated by scipy, known C."""
+    print("scipy's Duffing and cosh parts", file=sys.stderr, flush=True)
+    files = scipy_parts(work)
+    for i in (0, 1):
+        phctl("train", "--data", files[f"train{i}"], "--test", files[f"test{i}"], "--name", f"sp{i}", *train, env=env)
+    phctl("compose", "sp0", "sp1", "--coupling", files["C"], "--name", "scipy_pair", env=env)
+    return rollout_and_estimate("scipy_pair", "scipy_pair", files["comp"], env, 500)
+
+
+def chain_timing(work: Path, repeats: int, env) -> dict:
+    """Whole-process rollout of the 10-member chain against one of its members, interleaved."""
+    print("timing: the 10-member chain against one member", file=sys.stderr, flush=True)
+    member = json.loads(phctl("store", "show", "chain10", env=env))["members"][0]
+    one, ten = [], []
+    for _ in range(repeats):  # interleaved, so that drift in the machine hits both alike
+        one.append(timed("rollout", member, "--data", work / "chain10.h5", "--json", env=env))
+        ten.append(timed("rollout", "chain10", "--data", work / "chain10.h5", "--json", env=env))
+    return {
+        "one_member_s": statistics.median(one),
+        "ensemble_s": statistics.median(ten),
+        "ratio": statistics.median(ten) / statistics.median(one),
+    }
+
+
+def _table(rows: list[dict], timing: dict | None) -> str:
     lines = [
         "| system | mean rollout / state norm | members' (best, median, worst) | mean / median | coverage raw "
         "| calibrated | estimate / measured one-step | estimate / measured rollout |",
@@ -200,10 +222,11 @@ def _table(rows: list[dict], timing: dict) -> str:
             f"{r['median_member_rollout']:.2%}, {r['worst_member_rollout']:.2%} | "
             f"{r['mean_over_median']:.2f} | {r['coverage_raw']:.2f} | {r['coverage']:.2f} | {est[0]} | {est[1]} |"
         )
-    lines.append(
-        f"\nrollout of the 10-chain, whole process: one member {timing['one_member_s']:.2f} s, "
-        f"the ensemble {timing['ensemble_s']:.2f} s ({timing['ratio']:.2f}x)"
-    )
+    if timing is not None:
+        lines.append(
+            f"\nrollout of the 10-chain, whole process: one member {timing['one_member_s']:.2f} s, "
+            f"the ensemble {timing['ensemble_s']:.2f} s ({timing['ratio']:.2f}x)"
+        )
     return "\n".join(lines)
 
 
