@@ -6,7 +6,7 @@ Every figure is the median of ``--repeats`` runs. ``--against SRC`` also times t
 source tree SRC (e.g. a ``git worktree`` of an older commit) in the same run, interleaved
 with this tree's runs, so that the two are compared on the same machine state.
 
-    python benchmarks/cold_start.py [--repeats 3] [--against /tmp/base] [--only train]
+    python benchmarks/cold_start.py [--repeats 3] [--against /tmp/base] [--only train,bound]
 
 The programs are counted from JAX's compile log (tests/scripts/count_compiles.py), with
 the cache off. ``train --steps 20000`` also reports the training loop's own time, as
@@ -92,12 +92,28 @@ def commands(work: str) -> dict[str, list[str]]:
                                 os.path.join(work, "t")],
         "train --steps 1000": ["train", "--data", f"{S}/smd1_train.h5", "--steps", "1000", "--store",
                                os.path.join(work, "t")],
+        # H without its quadratic part, as every tree before 2026-12-18 trained by default
+        # (in such a tree, which lacks the option, it runs without it: see tree_argv)
+        "train --steps 20000 --no-quadratic": ["train", "--data", f"{S}/smd1_train.h5", "--steps", "20000",
+                                               "--no-quadratic", "--store", os.path.join(work, "t")],
+        "train --steps 1000 --no-quadratic": ["train", "--data", f"{S}/smd1_train.h5", "--steps", "1000",
+                                              "--no-quadratic", "--store", os.path.join(work, "t")],
         "fit-coupling of a pair": ["fit-coupling", "sub1", "sub2", "--data", f"{S}/composite_train.h5",
                                    "--store", store, "-q"],
         "bound of a 10-part chain": ["bound", "chain", "--data", f"{work}/chain.h5", "--store", store, "--json"],
         "rollout of a 10-part chain": ["rollout", "chain", "--data", f"{work}/chain.h5", "--store", store, "--json"],
         "rollout of one 2-D model": ["rollout", "sub1", "--data", f"{S}/smd1_test.h5", "--store", store, "--json"],
     }  # fmt: skip
+
+
+def tree_argv(argv: list[str], src: str) -> list[str]:
+    """``argv`` for the tree ``src``: without ``--no-quadratic`` where that tree's train has no
+    such option (before 2026-12-18 H had no quadratic part, so its default is what the option asks)."""
+    if "--no-quadratic" not in argv:
+        return argv
+    with open(os.path.join(src, "phctl", "cli", "train.py")) as f:
+        known = "no-quadratic" in f.read()
+    return argv if known else [a for a in argv if a != "--no-quadratic"]
 
 
 def loop_seconds(stderr: str) -> float | None:
@@ -109,8 +125,9 @@ def time_command(label: str, argv: list[str], trees: dict[str, str], repeats: in
     """One row: each tree's programs, and its medians with the cache off and warm (interleaved
     runs, so that the trees see the same machine)."""
     row: dict = {"command": label}
+    argvs = {tree: tree_argv(argv, src) for tree, src in trees.items()}
     for tree, src in trees.items():
-        compiled = programs(argv, src)
+        compiled = programs(argvs[tree], src)
         row[f"{tree} programs"] = len(compiled)
         if tree == "this":
             row["this names"] = compiled
@@ -119,12 +136,12 @@ def time_command(label: str, argv: list[str], trees: dict[str, str], repeats: in
     loops: dict = {t: [] for t in trees}
     for r in range(repeats):
         for tree, src in trees.items():
-            seconds, err = run([*PHCTL, *argv], src)
+            seconds, err = run([*PHCTL, *argvs[tree]], src)
             off[tree].append(seconds)
             loops[tree].append(loop_seconds(err))
             cache = f"{caches}-{tree}-{r}"
-            run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})  # fills it
-            warm[tree].append(run([*PHCTL, *argv], src, {"PHCTL_COMPILATION_CACHE": cache})[0])
+            run([*PHCTL, *argvs[tree]], src, {"PHCTL_COMPILATION_CACHE": cache})  # fills it
+            warm[tree].append(run([*PHCTL, *argvs[tree]], src, {"PHCTL_COMPILATION_CACHE": cache})[0])
     for tree in trees:
         row[f"{tree} off"] = statistics.median(off[tree])
         row[f"{tree} warm"] = statistics.median(warm[tree])
@@ -137,7 +154,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--against", help="another phctl source tree, timed in the same run")
-    ap.add_argument("--only", help="time only the commands whose label contains this (e.g. train)")
+    ap.add_argument("--only", help="time only the commands whose label contains this (e.g. train; "
+                    "several, comma-separated: any of them)")  # fmt: skip
     args = ap.parse_args()
     trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
     for src in trees.values():
@@ -146,7 +164,7 @@ def main() -> None:
         setup(work)
         rows = []
         for label, argv in commands(work).items():
-            if args.only and args.only not in label:
+            if args.only and not any(part in label for part in args.only.split(",")):
                 continue
             row = time_command(label, argv, trees, args.repeats, os.path.join(work, f"cache-{len(rows)}"))
             rows.append(row)

@@ -377,38 +377,3 @@ def test_bootstrap_draws_each_seed_its_own_resample_reproducibly():
     # In an ensemble each member draws from its own seed's resample, as it would alone.
     members = fit_ensemble([init_model(TRANSITIONS_CONFIG, s) for s in (0, 1)], data, 0.01, bagged, [0, 1])
     assert all(np.array_equal(x, y) for x, y in zip(array_leaves(members[0].model), array_leaves(a)))
-
-
-def test_bagged_members_fit_their_linear_starts_on_their_own_resamples():
-    """Without --bootstrap every member of a quadratic ensemble starts at the same linear model
-    (its networks' contributions are zero then, whatever the seed: the same up to rounding); with it each member's start
-    is fitted on its own resample of the start's windows: as many, drawn from them, the same
-    for a seed, and a different start on noisy data."""
-    from phctl.training import init_model, make_windows
-    from phctl.workflows.training import _bagged
-
-    rng = np.random.default_rng(3)
-    dt, T = 0.05, 60
-    states = np.zeros((4, T + 1, 2))
-    states[:, 0] = rng.uniform(-1, 1, (4, 2))
-    for t in range(T):  # a damped oscillator by Euler, then noise as a sensor adds it
-        q, p = states[:, t, 0], states[:, t, 1]
-        states[:, t + 1] = np.stack([q + dt * p, p + dt * (-4.0 * q - 0.3 * p)], axis=1)
-    states = (states + 0.02 * rng.standard_normal(states.shape)).astype(np.float32)
-    windows = make_windows(states, np.zeros((4, T, 0), np.float32), np.full((4, T), dt), None, 16, stride=4)
-
-    assert _bagged(windows, 0, False) is windows
-    assert _bagged(None, 0, True) is None
-    a, again, b = _bagged(windows, 0, True), _bagged(windows, 0, True), _bagged(windows, 1, True)
-    assert a.count == windows.count
-    assert a.horizon == windows.horizon
-    rows = {tuple(r) for r in np.asarray(windows.starts)}
-    assert {tuple(r) for r in np.asarray(a.starts)} <= rows
-    np.testing.assert_array_equal(np.asarray(a.starts), np.asarray(again.starts))
-    assert not np.array_equal(np.asarray(a.starts), np.asarray(b.starts))
-
-    config = PHNNConfig(2, 0, width=8, depth=1)
-    plain = [np.asarray(init_model(config, s, data=windows).quadratic_factor) for s in (0, 1)]
-    bagged = [np.asarray(init_model(config, s, data=_bagged(windows, s, True)).quadratic_factor) for s in (0, 1)]
-    np.testing.assert_allclose(plain[0], plain[1], rtol=1e-5, atol=1e-6)  # the same, up to float32 rounding
-    assert np.max(np.abs(bagged[0] - bagged[1])) > 1e-3 * np.max(np.abs(bagged[0]))

@@ -9,7 +9,6 @@ from collections.abc import Callable, Mapping
 from typing import Any, get_args
 
 import equinox as eqx
-import jax
 import numpy as np
 
 from .._runtime.ahead import compile_ahead
@@ -431,7 +430,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
 
     key = job.checkpoint_key(mesh)
     start = _linear_windows(job.train_data, m, job.x64) if config.quadratic else None
-    models = [init_model(config, s, J=job.J, data=_bagged(start, s, options.bootstrap)) for s in seeds]
+    models = [init_model(config, s, J=job.J, data=start) for s in seeds]
     inputs = _report_inputs(job, start)
     state = None
     if execution.resume:
@@ -536,19 +535,6 @@ def _linear_windows(data: Trajectories, m: int, x64: bool) -> Windows:
     count = int(np.sum(lengths - horizon))
     stride = max(1, -(-count * horizon // LINEAR_RESIDUALS))
     return _windows(data, m, x64, horizon, stride=stride)
-
-
-def _bagged(windows: Windows | None, seed: int, bootstrap: bool) -> Windows | None:
-    """The linear start's windows for one member: with ``bootstrap``, as many of them drawn with
-    replacement by a generator of the seed's own (bagging then covers the start too, which
-    otherwise every member shares: Levenberg-Marquardt reaches one linear model whatever the
-    seed); else ``windows`` themselves. Drawn on the host, so the start's one program serves
-    every member."""
-    if windows is None or not bootstrap:
-        return windows
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6C696E]))
-    starts = np.asarray(windows.starts)[rng.integers(0, windows.count, windows.count)]
-    return eqx.tree_at(lambda w: w.starts, windows, jax.device_put(starts))
 
 
 def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool):
