@@ -12,7 +12,7 @@ data), composed, and rolled out on composite data no part saw:
   by scipy (tests/helpers/reference_systems.py), joined as in the paper, known C.
 
 For each: the ensemble mean's rollout error against the median member's, both against the mean
-state norm; the band's coverage before and after calibration; ``phctl estimate``'s one-step
+state norm; how much of their rollout error the members share (``shared_error_share``); the band's coverage before and after calibration; ``phctl estimate``'s one-step
 and rollout errors against the measured ones. Then the whole-process time of
 ``phctl rollout`` of the 10-member chain against one of its members (compilation cache off,
 median of 3, in one run).
@@ -95,14 +95,31 @@ def summarise(name: str, rollout: dict, estimate: dict | None) -> dict:
     return row
 
 
+def shared_error_share(predicted: Path, data: Path) -> float:
+    """How much of the members' rollout error they share: sum ||mean_i e_i||^2 over
+    mean_i sum ||e_i||^2, e_i member i's error at every coordinate and time t >= 1. With errors
+    that are a common part plus independent ones of equal size, it is the common part's share
+    of each member's squared error, and the ensemble mean's RMS error is sqrt(share) of the
+    members' RMS error at best (1/M of the rest is left with M members)."""
+    import h5py
+
+    with h5py.File(predicted, "r") as f, h5py.File(data, "r") as g:
+        members = np.asarray(f["member_states"], np.float64)[:, :, 1:]
+        true = np.asarray(g["states"], np.float64)[:, 1:]
+    errors = members - true[None]
+    return float(np.sum(errors.mean(axis=0) ** 2) / np.mean(np.sum(errors**2, axis=(1, 2, 3))))
+
+
 def rollout_and_estimate(name: str, model: str, data: Path, env, steps: int) -> dict:
-    rolled = json.loads(phctl("rollout", model, "--data", data, "--json", env=env))
+    predicted = Path(env["PHCTL_STORE"]).parent / f"{name.split()[0]}_members.h5"
+    rolled = json.loads(phctl("rollout", model, "--data", data, "--json", "--out", predicted, "--members", env=env))
     try:
         estimated = json.loads(phctl("estimate", model, "--steps", steps, "--json", env=env))
     except SystemExit as e:  # an older phctl without the command
         print(f"  estimate: {e}", file=sys.stderr)
         estimated = None
     row = summarise(name, rolled, estimated)
+    row["shared_error_share"] = shared_error_share(predicted, data)
     print(f"  {name}: {json.dumps(row)}", file=sys.stderr, flush=True)
     return row
 
@@ -208,8 +225,8 @@ def chain_timing(work: Path, repeats: int, env) -> dict:
 def _table(rows: list[dict], timing: dict | None) -> str:
     lines = [
         "| system | mean rollout / state norm | members' (best, median, worst) | mean / median | coverage raw "
-        "| calibrated | estimate / measured one-step | estimate / measured rollout |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| calibrated | estimate / measured one-step | estimate / measured rollout | shared error share |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         est = (
@@ -220,7 +237,8 @@ def _table(rows: list[dict], timing: dict | None) -> str:
         lines.append(
             f"| {r['system']} | {r['mean_rollout']:.2%} | {r['best_member_rollout']:.2%}, "
             f"{r['median_member_rollout']:.2%}, {r['worst_member_rollout']:.2%} | "
-            f"{r['mean_over_median']:.2f} | {r['coverage_raw']:.2f} | {r['coverage']:.2f} | {est[0]} | {est[1]} |"
+            f"{r['mean_over_median']:.2f} | {r['coverage_raw']:.2f} | {r['coverage']:.2f} | {est[0]} | {est[1]} | "
+            f"{r.get('shared_error_share', float('nan')):.2f} |"
         )
     if timing is not None:
         lines.append(
