@@ -353,6 +353,8 @@ def test_gc_and_names_through_cli(cli, small_data, tmp_path):
 
     store = tmp_path / "store"
     shutil.copytree(small_data["store"], store)
+    # Other tests in this process may have left unnamed objects in the shared store: gone first.
+    assert cli("store", "gc", "--store", store)[0] == 0
     np.save(tmp_path / "C3.npy", 3 * small_data["C"])  # a composite no other test names
     code, out, _ = cli("compose", "m1", "m2", "--coupling", tmp_path / "C3.npy", "--store", store)
     orphan = out.strip().splitlines()[-1]
