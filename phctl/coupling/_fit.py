@@ -151,8 +151,8 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
 
 def _newton_direction(residual, c):
     """The Gauss-Newton step -J^+ r of ``residual`` at ``c``: r and its Jacobian J (forward
-    mode, a few unknowns against many residuals) from one linearisation, so that the
-    program computes (and compiles) the residual once, not once more beside its Jacobian."""
+    mode, a few unknowns against many residuals) from one linearisation, which evaluates the
+    residual once by construction (``jacfwd`` beside a second call left that to XLA)."""
     r, tangent = jax.linearize(residual, c)
     J = jax.vmap(tangent, out_axes=1)(jnp.eye(c.shape[0], dtype=c.dtype))
     return jnp.linalg.lstsq(J, -r)[0]

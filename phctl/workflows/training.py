@@ -489,8 +489,9 @@ class _ReportAhead:
     """The training loop's ``on_block``: passes each block's progress on, and after the first
     block starts compiling :func:`_trained_report` for ``args`` (the first model and the
     report's inputs; None: not at all) on a worker thread, beside the blocks that follow.
-    The training program is compiled by then, so the two compilations do not share the two
-    cores, and the loop leaves one of them idle (benchmarks/cold_start.py)."""
+    The training program is compiled by then, so the two compilations do not contend for the
+    two cores, and the loop leaves one of them mostly idle (benchmarks/README.md, "The stored
+    figures compiled beside the training loop")."""
 
     def __init__(self, on_block: Callable[[dict], None], args: tuple | None) -> None:
         self._on_block, self._args, self._ahead = on_block, args, None
