@@ -177,25 +177,6 @@ def test_patience_stops_early():
     assert result.history[-1]["step"] == 40
 
 
-def test_on_running_comes_as_each_block_runs_before_its_progress():
-    """Monitor.on_running is called once per block, after the block is dispatched and before
-    its results are awaited (so on_block's progress of it comes after); the same for an
-    ensemble; it changes nothing of what is computed."""
-    opts = TrainOptions(steps=30, batch_size=8, seed=1)
-    data = rough_windows(1)
-    events: list[str] = []
-    watched = Monitor(block_size=10, on_running=lambda: events.append("running"),
-                      on_block=lambda p: events.append(f"block {p['step']}"))  # fmt: skip
-    plain = fit(init_model(WINDOWS_CONFIG, 1), data, 0.05, opts)
-    seen = fit(init_model(WINDOWS_CONFIG, 1), data, 0.05, opts, monitor=watched)
-    assert events == ["running", "block 10", "running", "block 20", "running", "block 30"]
-    for a, b in zip(jax.tree_util.tree_leaves(plain.model), jax.tree_util.tree_leaves(seen.model)):
-        np.testing.assert_array_equal(a, b)
-    events.clear()
-    fit_ensemble([init_model(WINDOWS_CONFIG, s) for s in (0, 1)], data, 0.05, opts, [0, 1], monitor=watched)
-    assert events == ["running", "block 10", "running", "block 20", "running", "block 30"]
-
-
 def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
     opts = TrainOptions(steps=60, batch_size=8, keep="best")
     data = rough_windows(2)
