@@ -275,7 +275,6 @@ def fit(
             mesh=mesh,
             bootstrap=options.bootstrap,
         )
-        _running(monitor)
         return params, opt_state, np.asarray(gathered(mesh, losses))[None]  # on the host: no program
 
     def checkpoint(at: TrainState):
@@ -378,7 +377,6 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
             mesh=mesh,
             bootstrap=options.bootstrap,
         )
-        _running(monitor)
         return params, opt_state, np.asarray(gathered(mesh, losses))[:count]  # on the host: no program
 
     def unstack(params):
@@ -562,13 +560,6 @@ def _loop(
         if checkpoint_every > 0 and done % checkpoint_every == 0 and not final:
             driver.checkpoint(TrainState(params, opt_state, done, histories, pendings, best, selection))
     return TrainState(params, opt_state, done, histories, pendings, best, selection)
-
-
-def _running(monitor: Monitor) -> None:
-    """A block has been compiled and handed to the device (JAX dispatches it and returns);
-    its results are awaited next. The monitor's ``on_running`` may start work beside it."""
-    if monitor.on_running is not None:
-        monitor.on_running()
 
 
 def _finite_losses(losses, done: int) -> np.ndarray:

@@ -128,9 +128,6 @@ class Monitor:
             ``TrainOptions.keep == "best"`` keeps the model of its lowest value and
             ``patience`` stops after that many validations without improvement.
         on_block: receives a progress dict after each compiled block.
-        on_running: called as each block starts running (compiled, dispatched, its results
-            not yet awaited): work for the host beside the training program, for example
-            compiling the next program (``phctl._runtime.ahead``).
         block_size: the most steps in one compiled block.
     """
 
@@ -138,7 +135,6 @@ class Monitor:
     eval_every: int = 0
     validate: Callable[[Any], float] | None = None
     on_block: Callable[[dict], None] | None = None
-    on_running: Callable[[], None] | None = None
     block_size: int = LOG_EVERY
 
 

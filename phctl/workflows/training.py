@@ -447,10 +447,8 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
     progress = report.progress if is_writer() else QUIET.progress
     begun = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
-        ahead = _ReportAhead((models[0], *inputs) if mesh is None else None)
-        monitor = Monitor(
-            evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=on_block, on_running=ahead
-        )
+        ahead = _ReportAhead(on_block, (models[0], *inputs) if mesh is None else None)
+        monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=ahead)
         checkpoints = Checkpoints(every=execution.checkpoint_every, save=save, resume=state)
         dt = job.train_data.dt
         if job.ensemble:
@@ -488,18 +486,20 @@ REFINE_HORIZON = 64  # the longest validation windows of refine
 
 
 class _ReportAhead:
-    """The training loop's ``on_running``: once the first block runs, starts compiling
-    :func:`_trained_report` for ``args`` (the first model and the report's inputs; None: not
-    at all) on a worker thread, beside the training. The training program is compiled by then,
-    so the two compilations do not contend for the two cores, and the loop leaves one of them
-    mostly idle (benchmarks/README.md, "The stored figures compiled beside the training loop")."""
+    """The training loop's ``on_block``: passes each block's progress on, and after the first
+    block starts compiling :func:`_trained_report` for ``args`` (the first model and the
+    report's inputs; None: not at all) on a worker thread, beside the blocks that follow.
+    The training program is compiled by then, so the two compilations do not contend for the
+    two cores, and the loop leaves one of them mostly idle (benchmarks/README.md, "The stored
+    figures compiled beside the training loop")."""
 
-    def __init__(self, args: tuple | None) -> None:
-        self._args, self._ahead = args, None
+    def __init__(self, on_block: Callable[[dict], None], args: tuple | None) -> None:
+        self._on_block, self._args, self._ahead = on_block, args, None
 
-    def __call__(self) -> None:
+    def __call__(self, progress: dict) -> None:
         if self._ahead is None and self._args is not None:
             self._ahead = compile_ahead(_trained_report, *self._args)
+        self._on_block(progress)
 
     def wait(self) -> None:
         """Until that compilation ends (before the program's first call)."""
