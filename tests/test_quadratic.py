@@ -220,13 +220,14 @@ def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linea
 
     from phctl.data import Trajectories
     from phctl.training import FitResult
-    from phctl.workflows.training import _figures
+    from phctl.workflows.training import _figures, _report_inputs
 
     start, windows = linear_start
     data = Trajectories(np.asarray(windows.states), np.asarray(windows.controls), 0.05)
     job: Any = SimpleNamespace(train_data=data, config=start.config, x64=True)
     worse = eqx.tree_at(lambda m: m.quadratic_center, start, start.quadratic_center + 0.5)
-    (kept, same), figures = _figures(job, [FitResult(worse, []), FitResult(start, [])], ([start, start], windows))
+    results = [FitResult(worse, []), FitResult(start, [])]
+    (kept, same), figures = _figures(job, results, ([start, start], windows), _report_inputs(job, windows))
     assert kept.model is start
     assert kept.start is not None
     assert kept.start["kept"] == "start"
