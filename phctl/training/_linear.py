@@ -91,7 +91,7 @@ def _last_weights(model: PHNN) -> list:
 def _prepared(model: PHNN) -> PHNN:
     """``model`` with the MLP part of H zero and R and G constant (:func:`_last_weights` zero),
     the zeros made on the host (no program): the model :func:`linear_start` fits."""
-    zeros = [jax.device_put(np.zeros(np.shape(w), np.asarray(w).dtype)) for w in _last_weights(model)]
+    zeros = [jax.device_put(np.zeros(w.shape, w.dtype)) for w in _last_weights(model)]
     return eqx.tree_at(_last_weights, model, zeros)
 
 

@@ -58,6 +58,7 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
 
 @eqx.filter_jit
 def _init_program(config: PHNNConfig, structure, seed, units=None):
+    """The PHNN of ``config`` (units as the marker) from ``seed``, with ``units`` as its arrays."""
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
     return PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key, units=units)
 
