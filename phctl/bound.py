@@ -55,7 +55,7 @@ import numpy as np
 
 from .errors import InvalidInputError
 from .simulation import to_float64
-from .systems.composite import Composite
+from .systems.composite import Composite, _group_indices
 from .systems.coupling_matrix import _offsets
 
 
@@ -100,37 +100,65 @@ def _pointwise_jit(true: Composite, learned: Composite, x, u, scale):
     return jax.vmap(lambda xi, ui: _pointwise_one(true, learned, xi, ui, scale))(x, u)
 
 
-def _pointwise_one(true: Composite, learned: Composite, x, u, s):  # noqa: PLR0914 - the theorem's terms, one by one
-    """The terms at one state, in the coordinates z = x / s."""
-    so, co = _offsets(true.state_dims), _offsets(true.control_dims)
+def _part_pairs(true: Composite, learned: Composite):
+    """Per distinct (true part, submodel) pair: (true part, submodel, members [k_g], state index
+    [k_g, n_g], control index [k_g, m_g]), static. A chain of ten parts made of two kinds of
+    pair is two groups, each evaluated by one ``vmap``, not ten copies in the program."""
+    pairs = tuple(zip(true.assignment, learned.assignment))
+    distinct = list(dict.fromkeys(pairs))
+    assignment = tuple(distinct.index(p) for p in pairs)
+    dims = tuple((true.models[a].state_dim, true.models[a].control_dim) for a, _ in distinct)
+    return [
+        (true.models[a], learned.models[b], np.array([i for i, g in enumerate(assignment) if g == j]), si, ci)
+        for j, ((a, b), (si, ci)) in enumerate(zip(distinct, _group_indices(assignment, dims)))
+    ]
+
+
+def _blocks(dims: tuple[int, ...]) -> np.ndarray:
+    """[k, d] with d the largest part's dimension: the state indices of each part, padded with
+    n (one past the last coordinate, which :func:`_pointwise_one` fills with zeros)."""
+    so, d = _offsets(dims), max(dims)
+    idx = np.full((len(dims), d), so[-1], np.int32)
+    for i, n_i in enumerate(dims):
+        idx[i, :n_i] = np.arange(so[i], so[i + 1])
+    return idx
+
+
+def _pointwise_one(true: Composite, learned: Composite, x, u, s):
+    """The terms at one state, in the coordinates z = x / s.
+
+    The parts' terms are one ``vmap`` per distinct pair of true part and submodel; the pairs'
+    terms are one batched product and one batched spectral norm over every block (i, j) of C,
+    each block zero-padded to the largest part's dimension (which changes neither norm)."""
     k = len(true.subsystems)
-    eps, eta, h_true = [], [], []
-    for i, (part, m) in enumerate(zip(true.subsystems, learned.subsystems)):
-        xi, ui, si = x[so[i] : so[i + 1]], u[co[i] : co[i + 1]], s[so[i] : so[i + 1]]
-        h, ht = part.grad_hamiltonian(xi), m.grad_hamiltonian(xi)
-        f, ft = part.vector_field_from_grad(xi, h, ui), m.vector_field_from_grad(xi, ht, ui)
-        eps.append(jnp.linalg.norm((f - ft) / si))
-        eta.append(jnp.linalg.norm((h - ht) * si))
-        h_true.append(h * si)
-    C, Cp = true.coupling_at(x), learned.coupling_at(x)  # dense; a state-dependent C_phi(x) included
-    C, Cp = C / (s[:, None] * s[None, :]), Cp / (s[:, None] * s[None, :])  # S^-1 C S^-1
-    zero = jnp.zeros((), x.dtype)
-    gamma = [[zero] * k for _ in range(k)]
-    sigma = [[zero] * k for _ in range(k)]
-    for i in range(k):
-        for j in range(k):
-            if i == j:
-                continue  # diagonal blocks of C are zero by definition
-            rows, cols = slice(so[i], so[i + 1]), slice(so[j], so[j + 1])
-            gamma[i][j] = jnp.linalg.norm((C[rows, cols] - Cp[rows, cols]) @ h_true[j])
-            block = Cp[rows, cols]
-            sigma[i][j] = jnp.linalg.norm(block, 2) if block.size else zero
-    measured = jnp.linalg.norm((true.vector_field(x, u) - learned.vector_field(x, u)) / s)
+    eps, eta = jnp.zeros(k, x.dtype), jnp.zeros(k, x.dtype)
+    h_true, h_model = jnp.zeros_like(x), jnp.zeros_like(x)  # grad H of the composites
+    f_true, f_model = jnp.zeros_like(x), jnp.zeros_like(x)  # their uncoupled vector fields
+    for part, m, members, si, ci in _part_pairs(true, learned):
+        xi, ui, sg = x[si], u[ci], s[si]
+        h, ht = jax.vmap(part.grad_hamiltonian)(xi), jax.vmap(m.grad_hamiltonian)(xi)
+        f = jax.vmap(part.vector_field_from_grad)(xi, h, ui)
+        ft = jax.vmap(m.vector_field_from_grad)(xi, ht, ui)
+        eps = eps.at[members].set(jnp.linalg.norm((f - ft) / sg, axis=-1))
+        eta = eta.at[members].set(jnp.linalg.norm((h - ht) * sg, axis=-1))
+        h_true, h_model = h_true.at[si].set(h), h_model.at[si].set(ht)
+        f_true, f_model = f_true.at[si].set(f), f_model.at[si].set(ft)
+    # the composites' vector fields from the same terms (Composite.vector_field_from_grad)
+    field_true = f_true + true.apply_coupling(h_true, x)
+    field_model = f_model + learned.apply_coupling(h_model, x)
+    idx = _blocks(true.state_dims)
+    scaled = [c / (s[:, None] * s[None, :]) for c in (true.coupling_at(x), learned.coupling_at(x))]  # S^-1 C S^-1
+    C, Cp = (jnp.pad(c, ((0, 1), (0, 1)))[idx[:, None, :, None], idx[None, :, None, :]] for c in scaled)  # [k, k, d, d]
+    off = jnp.asarray(~np.eye(k, dtype=bool))  # diagonal blocks of C are zero by definition
+    h_scaled = jnp.append(h_true * s, 0.0)  # the last entry: the padding's zero
+    gamma = jnp.linalg.norm(jnp.einsum("ijab,jb->ija", C - Cp, h_scaled[idx]), axis=-1)
+    sigma = jnp.linalg.norm(Cp, 2, axis=(-2, -1))
+    measured = jnp.linalg.norm((field_true - field_model) / s)
     return {
-        "eps": jnp.stack(eps),
-        "eta": jnp.stack(eta),
-        "gamma": jnp.stack([jnp.stack(r) for r in gamma]),
-        "sigma": jnp.stack([jnp.stack(r) for r in sigma]),
+        "eps": eps,
+        "eta": eta,
+        "gamma": jnp.where(off, gamma, 0.0),
+        "sigma": jnp.where(off, sigma, 0.0),
         "measured": measured,
     }
 

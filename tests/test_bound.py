@@ -94,6 +94,68 @@ def test_state_dependent_coupling_is_bounded_pointwise():
     assert r["measured_error"] <= r["bound"]
 
 
+def _skew_between_parts(rng, dims):
+    """A random skew-symmetric matrix, zero on the parts' diagonal blocks."""
+    C = np.triu(rng.normal(size=(sum(dims), sum(dims))), 1)
+    C = C - C.T
+    so = np.cumsum([0, *dims])
+    for i in range(len(dims)):
+        C[so[i] : so[i + 1], so[i] : so[i + 1]] = 0
+    return C
+
+
+def _terms_by_hand(true, model, x, u, s):
+    """Theorem 1's terms at one state, part by part and block by block, in NumPy (float64)."""
+    so, co = np.cumsum([0, *true.state_dims]), np.cumsum([0, *true.control_dims])
+    k = len(true.subsystems)
+    eps, eta, h = np.zeros(k), np.zeros(k), []
+    for i, (part, m) in enumerate(zip(true.subsystems, model.subsystems)):
+        xi, ui, si = x[so[i] : so[i + 1]], u[co[i] : co[i + 1]], s[so[i] : so[i + 1]]
+        eps[i] = np.linalg.norm((np.asarray(part.vector_field(xi, ui)) - np.asarray(m.vector_field(xi, ui))) / si)
+        eta[i] = np.linalg.norm((np.asarray(part.grad_hamiltonian(xi)) - np.asarray(m.grad_hamiltonian(xi))) * si)
+        h.append(np.asarray(part.grad_hamiltonian(xi)) * si)
+    C = np.asarray(true.coupling_at(x)) / np.outer(s, s)
+    Cp = np.asarray(model.coupling_at(x)) / np.outer(s, s)
+    gamma, sigma = np.zeros((k, k)), np.zeros((k, k))
+    for i in range(k):
+        for j in range(k):
+            if i != j:
+                rows, cols = slice(so[i], so[i + 1]), slice(so[j], so[j + 1])
+                gamma[i, j] = np.linalg.norm((C[rows, cols] - Cp[rows, cols]) @ h[j])
+                sigma[i, j] = np.linalg.norm(Cp[rows, cols], 2)
+    measured = np.linalg.norm((np.asarray(true.vector_field(x, u)) - np.asarray(model.vector_field(x, u))) / s)
+    return eps, eta, gamma, sigma, measured
+
+
+def test_terms_of_parts_of_different_sizes_match_a_part_by_part_computation(x64):
+    # Parts of 4, 2, 2 and 4 coordinates (a pair composed into one part, springs), some repeated,
+    # some model parts shared by two true parts: the vectorised terms (one vmap per pair of true
+    # part and model, every block of C zero-padded to 4 x 4) against a loop over parts and blocks.
+    a, b = SpringMassDamper(1.0, 1.2, 1.7), SpringMassDamper(2.0, 0.5, 0.3)
+    inner = Composite([a, b], chain_coupling(2))
+    wrong_inner = Composite([SpringMassDamper(1.1, 1.2, 1.5), b], 1.2 * chain_coupling(2))
+    rng = np.random.default_rng(3)
+    C = _skew_between_parts(rng, (4, 2, 2, 4))
+    true = Composite([inner, a, a, inner], C)
+    model = Composite(
+        [wrong_inner, SpringMassDamper(1.3, 1.2, 1.7), a, inner], C + 0.1 * _skew_between_parts(rng, (4, 2, 2, 4))
+    )
+    x, u = rng.uniform(-1, 1, (40, 12)), rng.uniform(-1, 1, (40, 6))
+    s = rng.uniform(0.5, 2.0, 12)
+    p = pointwise_terms(true, model, x, u, scale=s)
+    for t in range(len(x)):
+        eps, eta, gamma, sigma, measured = _terms_by_hand(true, model, x[t], u[t], s)
+        np.testing.assert_allclose(p["eps"][t], eps, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(p["eta"][t], eta, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(p["gamma"][t], gamma, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(p["sigma"][t], sigma, rtol=1e-12, atol=1e-15)
+        assert p["measured"][t] == pytest.approx(measured, rel=1e-12)
+    assert np.max(p["gamma"]) > 0
+    assert np.max(p["eps"][:, 1]) > 0  # a wrong spring
+    assert np.max(p["eps"][:, 2]) == 0  # the true spring
+    assert np.all(p["measured"] <= p["bound"] * (1 + 1e-12))
+
+
 def test_combine_terms_batches():
     eps, eta = np.ones((3, 2)), np.full((3, 2), 2.0)
     gamma, sigma = np.zeros((3, 2, 2)), np.tile([[0.0, 1.0], [1.0, 0.0]], (3, 1, 1))
