@@ -4,7 +4,9 @@ Each command runs as a user runs it, a fresh process: with the persistent compil
 off ("off"), and with a warm cache ("warm": the second run on a cache directory of its own).
 Every figure is the median of ``--repeats`` runs. ``--against SRC`` also times the phctl
 source tree SRC (e.g. a ``git worktree`` of an older commit) in the same run, interleaved
-with this tree's runs, so that the two are compared on the same machine state.
+with this tree's runs, so that the two are compared on the same machine state. Each tree makes
+its own models and data with its own phctl, so that every command, ``fit-coupling`` and ``bound``
+included, compares with trees whose store objects this one's would not read.
 
     python benchmarks/cold_start.py [--repeats 3] [--against /tmp/base] [--only train,bound]
 
@@ -69,8 +71,9 @@ def programs(args, src: str) -> list[str]:
     return json.loads(done.stdout.strip().splitlines()[-1])["programs"]
 
 
-def setup(work: str) -> None:
-    """Models and data the commands need: two submodels, a pair and a 10-part chain."""
+def setup(work: str, src: str) -> None:
+    """Models and data the commands need: two submodels, a pair and a 10-part chain, made by the
+    phctl of the tree ``src`` (each tree reads the store objects of its own version)."""
     store = os.path.join(work, "store")
     steps = ["--store", store, "-q"]
     for args in (
@@ -82,7 +85,7 @@ def setup(work: str) -> None:
         ["compose", "sub1", "sub2", "--coupling", f"{S}/coupling.npy", "--name", "pair", "--store", store],
         ["compose", *["sub1"] * 9, "sub2", "--coupling", f"{work}/C10.npy", "--name", "chain", "--store", store],
     ):  # fmt: skip
-        run([*PHCTL, *args], ROOT)
+        run([*PHCTL, *args], src)
 
 
 def commands(work: str) -> dict[str, list[str]]:
@@ -121,11 +124,11 @@ def loop_seconds(stderr: str) -> float | None:
     return float(m.group(1)) if m else None
 
 
-def time_command(label: str, argv: list[str], trees: dict[str, str], repeats: int, caches: str) -> dict:
+def time_command(label: str, argvs: dict[str, list[str]], trees: dict[str, str], repeats: int, caches: str) -> dict:
     """One row: each tree's programs, and its medians with the cache off and warm (interleaved
-    runs, so that the trees see the same machine)."""
+    runs, so that the trees see the same machine); ``argvs`` are each tree's arguments."""
     row: dict = {"command": label}
-    argvs = {tree: tree_argv(argv, src) for tree, src in trees.items()}
+    argvs = {tree: tree_argv(argvs[tree], src) for tree, src in trees.items()}
     for tree, src in trees.items():
         compiled = programs(argvs[tree], src)
         row[f"{tree} programs"] = len(compiled)
@@ -161,12 +164,17 @@ def main() -> None:
     for src in trees.values():
         check_tree(src)
     with tempfile.TemporaryDirectory() as work:
-        setup(work)
+        per_tree = {}
+        for tree, src in trees.items():
+            os.makedirs(os.path.join(work, tree))
+            setup(os.path.join(work, tree), src)
+            per_tree[tree] = commands(os.path.join(work, tree))
         rows = []
-        for label, argv in commands(work).items():
+        for label in per_tree["this"]:
             if args.only and not any(part in label for part in args.only.split(",")):
                 continue
-            row = time_command(label, argv, trees, args.repeats, os.path.join(work, f"cache-{len(rows)}"))
+            argvs = {tree: per_tree[tree][label] for tree in trees}
+            row = time_command(label, argvs, trees, args.repeats, os.path.join(work, f"cache-{len(rows)}"))
             rows.append(row)
             print(json.dumps(row), flush=True)
     head = f"{'command':<28}" + "".join(f" {t + ' ' + k:>16}" for t in trees for k in ("programs", "off s", "warm s"))
