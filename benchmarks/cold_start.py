@@ -84,8 +84,12 @@ def setup(work: str, src: str) -> None:
         ["train", "--data", f"{S}/smd2_train.h5", "--steps", "300", "--name", "sub2", *steps],
         ["compose", "sub1", "sub2", "--coupling", f"{S}/coupling.npy", "--name", "pair", "--store", store],
         ["compose", *["sub1"] * 9, "sub2", "--coupling", f"{work}/C10.npy", "--name", "chain", "--store", store],
+        # the same without H's quadratic part (see tree_argv): models like those of trees before 2026-12-18
+        ["train", "--data", f"{S}/smd1_train.h5", "--steps", "300", "--no-quadratic", "--name", "lin1", *steps],
+        ["train", "--data", f"{S}/smd2_train.h5", "--steps", "300", "--no-quadratic", "--name", "lin2", *steps],
+        ["compose", *["lin1"] * 9, "lin2", "--coupling", f"{work}/C10.npy", "--name", "lin-chain", "--store", store],
     ):  # fmt: skip
-        run([*PHCTL, *args], src)
+        run([*PHCTL, *tree_argv(args, src)], src)
 
 
 def commands(work: str) -> dict[str, list[str]]:
@@ -106,6 +110,12 @@ def commands(work: str) -> dict[str, list[str]]:
         "bound of a 10-part chain": ["bound", "chain", "--data", f"{work}/chain.h5", "--store", store, "--json"],
         "rollout of a 10-part chain": ["rollout", "chain", "--data", f"{work}/chain.h5", "--store", store, "--json"],
         "rollout of one 2-D model": ["rollout", "sub1", "--data", f"{S}/smd1_test.h5", "--store", store, "--json"],
+        "fit-coupling of a pair, no quadratic": ["fit-coupling", "lin1", "lin2", "--data", f"{S}/composite_train.h5",
+                                                 "--store", store, "-q"],
+        "bound of a 10-part chain, no quadratic": ["bound", "lin-chain", "--data", f"{work}/chain.h5", "--store",
+                                                   store, "--json"],
+        "rollout of a 10-part chain, no quadratic": ["rollout", "lin-chain", "--data", f"{work}/chain.h5", "--store",
+                                                     store, "--json"],
     }  # fmt: skip
 
 
