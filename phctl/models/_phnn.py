@@ -63,11 +63,17 @@ def check_structure(J: np.ndarray, n: int) -> None:
 
 
 def _lower_triangular(entries: Float[Array, " k"], n: int, rows: np.ndarray, cols: np.ndarray) -> Float[Array, "n n"]:
-    """L with ``entries`` at (rows, cols) and zeros elsewhere, so R = L L^T is zero outside them."""
-    L = jnp.zeros((n, n), entries.dtype).at[rows, cols].set(entries)
+    """L with ``entries`` at (rows, cols) and zeros elsewhere, so R = L L^T is zero outside them.
+
+    One gather from a static index of the entries (a zero appended for the rest), not a scatter
+    into zeros: the same values, and under jvp, vmap and grad fewer operations to trace and to
+    compile (fit-coupling's Gauss-Newton step differentiates it forward inside RK4's stages)."""
+    where = np.full((n, n), len(rows), np.int32)
+    where[rows, cols] = np.arange(len(rows))
     # Non-negative diagonal: |.| reaches exactly zero (true R often has zero rows),
     # which a softplus could only approach.
-    return L.at[np.diag_indices(n)].set(jnp.abs(jnp.diagonal(L)))
+    entries = jnp.where(rows == cols, jnp.abs(entries), entries)
+    return jnp.append(entries, jnp.zeros((), entries.dtype))[where]
 
 
 class UnitArrays(eqx.Module):

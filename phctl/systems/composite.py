@@ -41,6 +41,17 @@ def _group_indices(assignment: tuple[int, ...], dims: tuple[tuple[int, int], ...
     return tuple(out)
 
 
+def _ungroup(blocks, indices) -> Float[Array, " n"]:
+    """The vector whose entries ``indices[g]`` [k_g, d_g] are ``blocks[g]`` [k_g, d_g], for index
+    sets that together cover 0..n-1 once: one gather of the concatenated blocks, not a scatter
+    into zeros per group (the same values; fewer operations to trace, differentiate and compile)."""
+    flat = np.concatenate([np.asarray(i).reshape(-1) for i in indices])
+    values = jnp.concatenate([b.reshape(-1) for b in blocks])
+    if np.array_equal(flat, np.arange(len(flat))):
+        return values
+    return values[np.argsort(flat)]
+
+
 def _same_model(a, b) -> bool:
     """Whether two subsystems are equal: the same structure and static fields, equal leaves.
 
@@ -156,10 +167,8 @@ class Composite(AbstractPortHamiltonian):
         return sum(jnp.sum(jax.vmap(m.hamiltonian)(x[si])) for m, si, _ in self._groups())
 
     def grad_hamiltonian(self, x):
-        h = jnp.zeros_like(x)
-        for m, si, _ in self._groups():
-            h = h.at[si].set(jax.vmap(m.grad_hamiltonian)(x[si]))
-        return h
+        groups = self._groups()
+        return _ungroup([jax.vmap(m.grad_hamiltonian)(x[si]) for m, si, _ in groups], [si for _, si, _ in groups])
 
     def apply_coupling(self, h, x=None):
         """C(x) h, the constant part as a sparse product (linear in the non-zeros of C)."""
@@ -193,19 +202,20 @@ class Composite(AbstractPortHamiltonian):
 
     def uncoupled_vector_field_from_grad(self, x, h, u):
         """Each subsystem's own (J_i - R_i) h_i + G_i u_i, stacked."""
-        f = jnp.zeros_like(x)
-        for m, si, ci in self._groups():
-            f = f.at[si].set(jax.vmap(m.vector_field_from_grad)(x[si], h[si], u[ci]))
-        return f
+        groups = self._groups()
+        return _ungroup(
+            [jax.vmap(m.vector_field_from_grad)(x[si], h[si], u[ci]) for m, si, ci in groups],
+            [si for _, si, _ in groups],
+        )
 
     def vector_field_from_grad(self, x, h, u):
         return self.uncoupled_vector_field_from_grad(x, h, u) + self.apply_coupling(h, x)
 
     def output_from_grad(self, x, h):
-        y = jnp.zeros((self.control_dim,), x.dtype)
-        for m, si, ci in self._groups():
-            y = y.at[ci].set(jax.vmap(m.output_from_grad)(x[si], h[si]))
-        return y
+        groups = self._groups()
+        return _ungroup(
+            [jax.vmap(m.output_from_grad)(x[si], h[si]) for m, si, _ in groups], [ci for _, _, ci in groups]
+        )
 
 
 def assemble(subsystems, coupling) -> Composite:
