@@ -355,6 +355,35 @@ def test_a_composite_takes_its_parts_factors_and_their_geometric_mean_where_a_pa
     assert parts_calibration(st, ["cal", "raw"], [2, 2]) == (None, ["raw"])
 
 
+def test_a_part_joined_to_a_less_certain_part_takes_its_factor(tmp_path):
+    from phctl.io.models import encode_ensemble
+    from phctl.io.store import Store
+    from phctl.systems import SparseCoupling
+    from phctl.workflows.ensembles import coupled_parts, parts_calibration
+
+    st = Store(tmp_path / "store")
+    st.set_ref("wide", st.put(encode_ensemble(["0" * 64], {}, {"scales": [2.0, 8.0]})))
+    st.set_ref("narrow", st.put(encode_ensemble(["1" * 64], {}, {"scales": [1.0, 3.0]})))
+    dims = [2, 1, 2]
+    through_known = np.zeros((5, 5))  # narrow - known - wide, as the motor, shaft and arm
+    through_known[1, 2], through_known[2, 4] = 1.0, -1.0
+    through_known -= through_known.T
+    direct = np.zeros((5, 5))
+    direct[1, 3] = 0.5
+    direct -= direct.T
+    assert coupled_parts([through_known], dims) == [{1}, {0, 2}, {1}]
+    assert coupled_parts([direct], dims) == [{2}, set(), {0}]
+    geometric = (1 * 3 * 2 * 8) ** 0.25
+    calibration, _ = parts_calibration(st, ["narrow", None, "wide"], dims, [through_known])
+    assert calibration is not None
+    assert calibration["scales"] == pytest.approx([1.0, 3.0, geometric, 2.0, 8.0])  # a known part passes nothing on
+    calibration, _ = parts_calibration(st, ["narrow", None, "wide"], dims, [through_known, direct])
+    assert calibration is not None
+    assert calibration["scales"] == pytest.approx([8.0, 8.0, geometric, 3.0, 8.0])  # any member's C joins them
+    sparse = SparseCoupling.from_dense(direct)
+    assert coupled_parts([sparse], dims) == coupled_parts([direct], dims)
+
+
 @pytest.mark.slow  # 11 s: three fits compiled; an opt-in that did not help (benchmarks/README.md, "Ensembles")
 def test_bootstrap_draws_each_seed_its_own_resample_reproducibly():
     import dataclasses

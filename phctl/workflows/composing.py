@@ -96,7 +96,7 @@ def compose(
 
 def _compose_members(st, per_member, refs, dims, C, provenance, name, report, objects=()) -> ComposeResult:
     """Store an ensemble of composites, member i from member i of each part's ensemble."""
-    calibration, uncalibrated = parts_calibration(st, refs, dims)
+    calibration, uncalibrated = parts_calibration(st, refs, dims, [C])
     digest, composites = store_composite_ensemble(
         st,
         per_member,

@@ -248,7 +248,7 @@ def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64,
             "method": draw.method,
         }
         dims = [model.state_dim for model in models]
-        calibration, uncalibrated = parts_calibration(st, list(refs), dims)
+        calibration, uncalibrated = parts_calibration(st, list(refs), dims, Cs)
         digest, composites = store_composite_ensemble(
             st,
             per_member,
@@ -413,7 +413,7 @@ def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, nam
         spread = {label: float(np.std([g[label] for g in per])) for label in labels}
         members = [h for h, _, _ in loaded]
         part_refs = [None if e.known else e.model for e in description.entries]
-        calibration, uncalibrated = parts_calibration(st, part_refs, [model.state_dim for model in models])
+        calibration, uncalibrated = parts_calibration(st, part_refs, [model.state_dim for model in models], couplings)
         digest, composites = store_composite_ensemble(
             st,
             members,

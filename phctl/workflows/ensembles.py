@@ -158,12 +158,36 @@ def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
     return [[ensembles[r][i] if r in ensembles else hashes[r] for r in refs] for i in range(sizes.pop())]
 
 
-def parts_calibration(st: Store, refs: list[str | None], dims: list[int]) -> tuple[dict | None, list[str]]:
-    """A composite ensemble's calibration from its parts': their per-coordinate factors. A single
-    model or known part (ref None) has no held-out rollouts of its own, and its members agree
-    until the coupling carries the learned parts' disagreement into it, so its coordinates take
-    the geometric mean of the learned parts' factors. Returns (calibration, the ensembles that
-    have none)."""
+def coupled_parts(couplings, dims: list[int]) -> list[set[int]]:
+    """Per part, the parts that any of ``couplings`` (dense matrices or SparseCouplings, one per
+    member) joins to it: a non-zero entry in block (i, j) of C."""
+    bounds = np.cumsum([0, *dims])
+    linked: list[set[int]] = [set() for _ in dims]
+    for C in couplings:
+        if hasattr(C, "rows"):
+            keep = np.asarray(C.vals) != 0
+            rows, cols = np.asarray(C.rows)[keep], np.asarray(C.cols)[keep]
+        else:
+            rows, cols = np.nonzero(np.asarray(C))
+        for i, j in zip(np.searchsorted(bounds, rows, "right") - 1, np.searchsorted(bounds, cols, "right") - 1):
+            if i != j:
+                linked[int(i)].add(int(j))
+    return linked
+
+
+def parts_calibration(
+    st: Store, refs: list[str | None], dims: list[int], couplings=()
+) -> tuple[dict | None, list[str]]:
+    """A composite ensemble's calibration from its parts': their per-coordinate factors.
+
+    The coupling carries each part's errors, and its members' disagreement, into the parts it is
+    joined to, so a learned part's coordinate takes at least the largest factor of any learned
+    part that ``couplings`` join to it (on the systems of benchmarks/ensembles.py, a Duffing part
+    joined to a cosh part covered 0.60 of its true states with its own factors, 0.93 with this).
+    A single model or known part (ref None) has no held-out rollouts of its own, and its members
+    agree until the coupling carries the learned parts' disagreement into it, so its coordinates
+    take the geometric mean of the learned parts' factors. Returns (calibration, the ensembles
+    that have none)."""
     per: list[list[float] | None] = []
     uncalibrated = []
     for r in refs:
@@ -179,8 +203,15 @@ def parts_calibration(st: Store, refs: list[str | None], dims: list[int]) -> tup
         return None, list(dict.fromkeys(uncalibrated))
     learned = [v for factors in per if factors is not None for v in factors]
     shared = float(np.exp(np.mean(np.log(learned)))) if learned else 1.0
-    scales = [v for factors, n in zip(per, dims) for v in (factors if factors is not None else [shared] * n)]
-    return {"level": LEVEL, "scales": scales, "from": "parts"}, []
+    linked = coupled_parts(couplings, dims)
+    scales = []
+    for i, (factors, n) in enumerate(zip(per, dims)):
+        if factors is None:
+            scales += [shared] * n
+            continue
+        widest = max((max(f) for j in linked[i] if (f := per[j]) is not None), default=0.0)
+        scales += [max(v, widest) for v in factors]
+    return {"level": LEVEL, "scales": scales, "from": "parts", "widened_by": "coupled parts"}, []
 
 
 def ensemble_note(report: Reporter, members: int, calibration: dict | None, uncalibrated: list[str]) -> None:
