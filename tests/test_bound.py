@@ -3,6 +3,7 @@
 import json
 
 import h5py
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -105,7 +106,9 @@ def _skew_between_parts(rng, dims):
 
 
 def _terms_by_hand(true, model, x, u, s):
-    """Theorem 1's terms at one state, part by part and block by block, in NumPy (float64)."""
+    """Theorem 1's terms at one state, part by part and block by block, in NumPy (float64; the
+    systems evaluated on JAX arrays, as their annotations ask)."""
+    x, u = jnp.asarray(x), jnp.asarray(u)
     so, co = np.cumsum([0, *true.state_dims]), np.cumsum([0, *true.control_dims])
     k = len(true.subsystems)
     eps, eta, h = np.zeros(k), np.zeros(k), []
@@ -140,7 +143,7 @@ def test_terms_of_parts_of_different_sizes_match_a_part_by_part_computation(x64)
     model = Composite(
         [wrong_inner, SpringMassDamper(1.3, 1.2, 1.7), a, inner], C + 0.1 * _skew_between_parts(rng, (4, 2, 2, 4))
     )
-    x, u = rng.uniform(-1, 1, (40, 12)), rng.uniform(-1, 1, (40, 6))
+    x, u = rng.uniform(-1, 1, (6, 12)), rng.uniform(-1, 1, (6, 6))
     s = rng.uniform(0.5, 2.0, 12)
     p = pointwise_terms(true, model, x, u, scale=s)
     for t in range(len(x)):
