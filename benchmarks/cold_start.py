@@ -116,6 +116,8 @@ def commands(work: str) -> dict[str, list[str]]:
                                                    store, "--json"],
         "rollout of a 10-part chain, no quadratic": ["rollout", "lin-chain", "--data", f"{work}/chain.h5", "--store",
                                                      store, "--json"],
+        "rollout of one 2-D model, no quadratic": ["rollout", "lin1", "--data", f"{S}/smd1_test.h5", "--store", store,
+                                                   "--json"],
     }  # fmt: skip
 
 
