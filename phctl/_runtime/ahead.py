@@ -45,10 +45,11 @@ def compile_ahead(program, *args) -> Ahead:
     return Ahead(program, *args)
 
 
-def import_ahead(module: str) -> None:
+def import_ahead(module: str) -> threading.Thread:
     """Start importing ``module`` on a daemon thread, to overlap its import with a compilation
     (which releases the GIL); a later ``import`` finds it in ``sys.modules``, or waits for the
-    import in progress on Python's per-module lock. An error is left for that ``import`` to raise."""
+    import in progress on Python's per-module lock. An error is left for that ``import`` to raise.
+    Returns the thread (``join`` it to wait for the import)."""
 
     def run() -> None:
         try:
@@ -56,4 +57,6 @@ def import_ahead(module: str) -> None:
         except Exception:  # the caller's own import raises it where it belongs
             pass
 
-    threading.Thread(target=run, name=f"phctl-import-{module}", daemon=True).start()
+    thread = threading.Thread(target=run, name=f"phctl-import-{module}", daemon=True)
+    thread.start()
+    return thread
