@@ -141,20 +141,3 @@ def test_a_program_compiled_ahead_is_not_compiled_again_by_its_call(x64):
     finally:
         jax.config.update("jax_log_compiles", logged)
         logging.getLogger("jax").removeHandler(handler)
-
-
-def test_a_module_imported_ahead_is_imported_on_the_worker_and_an_error_is_left_to_the_caller(tmp_path, monkeypatch):
-    import importlib
-    import sys
-
-    from phctl._runtime.ahead import import_ahead
-
-    (tmp_path / "phctl_probe_module.py").write_text("import threading\nimported_in = threading.current_thread().name\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.delitem(sys.modules, "phctl_probe_module", raising=False)
-    import_ahead("phctl_probe_module").join()
-    assert sys.modules["phctl_probe_module"].imported_in == "phctl-import-phctl_probe_module"
-    import_ahead("phctl_no_such_module").join()  # nothing raised on the worker
-    with pytest.raises(ModuleNotFoundError):
-        importlib.import_module("phctl_no_such_module")
-    del sys.modules["phctl_probe_module"]

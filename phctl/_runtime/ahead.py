@@ -45,11 +45,10 @@ def compile_ahead(program, *args) -> Ahead:
     return Ahead(program, *args)
 
 
-def import_ahead(module: str) -> threading.Thread:
+def import_ahead(module: str) -> None:
     """Start importing ``module`` on a daemon thread, to overlap its import with a compilation
     (which releases the GIL); a later ``import`` finds it in ``sys.modules``, or waits for the
-    import in progress on Python's per-module lock. An error is left for that ``import`` to raise.
-    Returns the thread (``join`` it to wait for the import)."""
+    import in progress on Python's per-module lock. An error is left for that ``import`` to raise."""
 
     def run() -> None:
         try:
@@ -57,6 +56,4 @@ def import_ahead(module: str) -> threading.Thread:
         except Exception:  # the caller's own import raises it where it belongs
             pass
 
-    thread = threading.Thread(target=run, name=f"phctl-import-{module}", daemon=True)
-    thread.start()
-    return thread
+    threading.Thread(target=run, name=f"phctl-import-{module}", daemon=True).start()
