@@ -1,5 +1,4 @@
-"""Compiling a program (or importing a module) on a worker thread while the main thread does
-other work.
+"""Compiling a program on a worker thread while the main thread does other work.
 
 XLA compiles in C++ without the GIL, and a command's programs are often known (by their
 arguments' shapes) long before they run: the figures stored after training, for one, can
@@ -12,8 +11,6 @@ compiled, only earlier.
 from __future__ import annotations
 
 import concurrent.futures
-import importlib
-import threading
 
 import jax
 
@@ -43,17 +40,3 @@ def compile_ahead(program, *args) -> Ahead:
     """Start compiling ``program`` (a ``jax.jit`` or ``eqx.filter_jit`` function) for ``args``
     (arrays of the shapes and dtypes it will be called with, and the same static values)."""
     return Ahead(program, *args)
-
-
-def import_ahead(module: str) -> None:
-    """Start importing ``module`` on a daemon thread, to overlap its import with a compilation
-    (which releases the GIL); a later ``import`` finds it in ``sys.modules``, or waits for the
-    import in progress on Python's per-module lock. An error is left for that ``import`` to raise."""
-
-    def run() -> None:
-        try:
-            importlib.import_module(module)
-        except Exception:  # the caller's own import raises it where it belongs
-            pass
-
-    threading.Thread(target=run, name=f"phctl-import-{module}", daemon=True).start()

@@ -30,7 +30,6 @@ import numpy as np
 import optax
 from jax.sharding import PartitionSpec
 
-from .._runtime.ahead import import_ahead
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
 from ..errors import InvalidInputError, NumericalError
 from ..models import PHNN, PHNNConfig, split_units, trainable_filter
@@ -53,10 +52,8 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
     # The units go in as arrays, so that one program serves every recording of these shapes.
     static, units = split_units(config)
-    if not (config.quadratic and data is not None):
-        return _init_program(static, structure, seed_array(seed), units)
-    import_ahead("scipy.optimize")  # its import (half a second) overlaps the initialisation's compilation
-    return linear_start(_init_program(static, structure, seed_array(seed), units), data)
+    model = _init_program(static, structure, seed_array(seed), units)
+    return linear_start(model, data) if config.quadratic and data is not None else model
 
 
 @eqx.filter_jit
