@@ -16,12 +16,14 @@ parts' factors in each):
 - part pooled: each part the 90% quantile of its coordinates' ratios pooled;
 - all pooled: one factor, the 90% quantile of every part's ratios pooled;
 - max all: every coordinate the largest factor of any part;
-- coupled: at least the largest factor of a learned part joined to it by C (phctl's rule).
+- coupled: at least the largest factor of a learned part joined to it by C: phctl's rule, read
+  from the composite ensemble's stored calibration (``phctl store show``), not computed here.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -36,18 +38,17 @@ import ensembles as E  # noqa: E402 - this directory's benchmark, whose systems 
 from phctl.ensemble import band, calibration_scales  # noqa: E402
 
 LEVEL = 0.9
-# Each composite: its members' rollout (written by ensembles.rollout_and_estimate), its data,
-# its parts in order (None: the known shaft) and which parts C joins to each.
-CHAIN = [[j for j in (i - 1, i + 1) if 0 <= j < 10] for i in range(10)]
 
 
 def systems(work: Path) -> dict:
+    """Each composite ensemble (by its store name): its members' rollout (written by
+    ensembles.rollout_and_estimate), its data and its parts in order (None: the known shaft)."""
     sd = E.ROOT / "sample_data"
     return {
-        "pair": (work / "pair_members.h5", sd / "composite_test.h5", ["sub1", "sub2"], [[1], [0]]),
-        "chain10": (work / "chain10_members.h5", work / "chain10.h5", ["sub1"] * 9 + ["sub2"], CHAIN),
-        "motor_arm": (work / "motor_arm_members.h5", work / "motor_arm.h5", ["motor", None, "arm"], [[1], [0, 2], [1]]),
-        "scipy_pair": (work / "scipy_pair_members.h5", work / "sp_comp.h5", ["sp0", "sp1"], [[1], [0]]),
+        "pair": (work / "pair_members.h5", sd / "composite_test.h5", ["sub1", "sub2"]),
+        "chain10": (work / "chain10_members.h5", work / "chain10.h5", ["sub1"] * 9 + ["sub2"]),
+        "motor_arm": (work / "motor_arm_members.h5", work / "motor_arm.h5", ["motor", None, "arm"]),
+        "scipy_pair": (work / "scipy_pair_members.h5", work / "sp_comp.h5", ["sp0", "sp1"]),
     }
 
 
@@ -74,13 +75,14 @@ def quantile(z: np.ndarray) -> float:
     return float(np.quantile(z[np.isfinite(z)], LEVEL))
 
 
-def factors(rule: str, parts: list, linked: list, own: dict, pooled: dict) -> np.ndarray:
+def factors(rule: str, parts: list, own: dict, pooled: dict) -> np.ndarray:
+    """The composite's factors by one of the rules computed here (all but "coupled")."""
     learned = [p for p in parts if p is not None]
     every = [v for p in learned for v in own[p]]
     shared = float(np.exp(np.mean(np.log(every))))
     everything = quantile(np.concatenate([pooled[p] for p in dict.fromkeys(learned)]))
     out = []
-    for i, p in enumerate(parts):
+    for p in parts:
         if p is None:
             out.append([max(every) if rule == "max all" else shared])
         elif rule == "own":
@@ -91,11 +93,8 @@ def factors(rule: str, parts: list, linked: list, own: dict, pooled: dict) -> np
             out.append([quantile(pooled[p])] * len(own[p]))
         elif rule == "all pooled":
             out.append([everything] * len(own[p]))
-        elif rule == "max all":
+        else:  # max all
             out.append([max(every)] * len(own[p]))
-        else:  # coupled
-            widest = max((max(own[parts[j]]) for j in linked[i] if parts[j] is not None), default=0.0)
-            out.append([max(v, widest) for v in own[p]])
     return np.concatenate(out)
 
 
@@ -128,12 +127,14 @@ def main() -> None:
         print("| rule | " + " | ".join(systems(work)) + " |")
         print("| --- " * (len(systems(work)) + 1) + "|")
         scored = {}
-        for name, (predicted, data, parts, linked) in systems(work).items():
+        for name, (predicted, data, parts) in systems(work).items():
             members, true = rollouts(predicted, data)
             z = ratios(members, true)
-            scored[name] = {rule: float((z <= factors(rule, parts, linked, own, pooled)).mean()) for rule in RULES}
+            rules = {rule: factors(rule, parts, own, pooled) for rule in RULES if rule != "coupled"}
+            rules["coupled"] = np.asarray(json.loads(E.phctl("store", "show", name, env=env))["calibration"]["scales"])
+            scored[name] = {rule: float((z <= s).mean()) for rule, s in rules.items()}
             for rule in ("own", "coupled"):
-                each = (z <= factors(rule, parts, linked, own, pooled)).mean(axis=(0, 1))
+                each = (z <= rules[rule]).mean(axis=(0, 1))
                 print(f"{name}, {rule}: per coordinate", " ".join(f"{v:.2f}" for v in each))
         for rule in RULES:
             print(f"| {rule} | " + " | ".join(f"{scored[n][rule]:.3f}" for n in scored) + " |")
