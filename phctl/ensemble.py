@@ -146,13 +146,24 @@ def _members_program(ensemble: Ensemble, states, controls, dt, mask):
 
 
 @eqx.filter_jit
-def _rollouts_program(ensemble: Ensemble, x0, controls, dt):
-    """Every member's rollout from each of ``x0`` [N, n] under ``controls`` [N, T, m]: [M, N, T+1, n]."""
-    return eqx.filter_vmap(
-        lambda model: predict_trajectories(model, x0, controls, dt),
-        in_axes=(ensemble.in_axes(),),
-        axis_size=ensemble.size,
+def _estimate_program(ensemble: Ensemble, x0, controls, dt):
+    """The members' disagreement from each of ``x0`` [K, n] under ``controls`` [K, T, m]: the
+    standard deviation across members of their rollouts [K, T+1, n], and of their one-step
+    predictions from every state the ensemble mean's rollout visits before step T [K, T, n].
+    Each deviation is taken from member 0's prediction first, so that float32 keeps the
+    digits of a disagreement far smaller than the states."""
+    members = (ensemble.in_axes(),)
+    count, steps, n = x0.shape[0], controls.shape[1], x0.shape[-1]
+    rolled = eqx.filter_vmap(
+        lambda model: predict_trajectories(model, x0, controls, dt), in_axes=members, axis_size=ensemble.size
     )(ensemble.stacked)
+    visited = rolled.mean(0)[:, :-1].reshape(-1, n)
+    inputs = controls.reshape(-1, controls.shape[-1])
+    one = eqx.filter_vmap(
+        lambda model: one_step_predictions(model, visited, inputs, dt), in_axes=members, axis_size=ensemble.size
+    )(ensemble.stacked)
+    spread = lambda p: (p - p[:1]).std(0)  # noqa: E731 - one line, used twice
+    return spread(rolled), spread(one).reshape(count, steps, n)
 
 
 def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
@@ -296,9 +307,12 @@ def estimate_errors(
 ) -> dict:
     """The expected one-step and rollout errors of the ensemble mean, before any data of its system.
 
-    Every member predicts one step, and ``steps`` steps, from each initial state ``x0`` [K, n]
-    (drawn like the parts' training data) with zero inputs. The members' standard deviation,
-    per coordinate, times its part's ratio of error to spread on the part's held-out data
+    Every member predicts ``steps`` steps from each initial state ``x0`` [K, n] (drawn like
+    the parts' training data) with zero inputs, and one step from every state the ensemble
+    mean's rollout visits on the way: the one-step error is measured over the states of a
+    trajectory too, and a composite's trajectories leave the parts' data (a coupled part
+    moves less, or more, than it did alone). The members' standard deviation, per coordinate,
+    times its part's ratio of error to spread on the part's held-out data
     (``one_step_ratio``, ``rollout_ratio``) estimates the error of the mean there; the
     estimates are the mean norms of those vectors, as ``rollout`` measures them.
     """
@@ -306,19 +320,18 @@ def estimate_errors(
     dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
     x0 = np.asarray(x0, dtype)
     controls = np.zeros((count, steps, ensemble.control_dim), dtype)
-    predicted = np.asarray(
-        _rollouts_program(
+    rolled, one = (
+        np.asarray(a, np.float64)
+        for a in _estimate_program(
             ensemble, jax.device_put(x0), jax.device_put(controls), jax.device_put(np.asarray(dt, dtype))
-        ),
-        np.float64,
+        )
     )
-    one = np.linalg.norm(predicted[:, :, 1].std(0) * np.asarray(one_step_ratio), axis=-1)  # the step from x0
-    spread = predicted.std(0)[:, 1:]
+    spread = rolled[:, 1:]
     return {
-        "one_step_error": float(one.mean()),
+        "one_step_error": float(np.linalg.norm(one * np.asarray(one_step_ratio), axis=-1).mean()),
         "rollout_error": float(np.linalg.norm(spread * np.asarray(rollout_ratio), axis=-1).mean()),
         "spread": float(spread.mean()),
         "states": count,
         "steps": steps,
-        "finite": bool(np.all(np.isfinite(predicted))),
+        "finite": bool(np.all(np.isfinite(rolled)) and np.all(np.isfinite(one))),
     }

@@ -82,8 +82,31 @@ def test_the_estimate_scales_with_the_disagreement_and_vanishes_without_it():
     assert once["one_step_error"] > 0
     assert twice["one_step_error"] == pytest.approx(2 * once["one_step_error"], rel=1e-6)
     assert twice["rollout_error"] == pytest.approx(3 * once["rollout_error"], rel=1e-6)
-    # One step from x0 is the first step of the rollout: the one-step spread is the rollout's at t = 1.
-    assert once["one_step_error"] < once["rollout_error"]
+
+
+def test_the_one_step_estimate_is_the_disagreement_along_the_mean_rollout(x64):
+    """One step from every state the ensemble mean's rollout visits, by hand, per coordinate."""
+    from phctl.ensemble import estimate_errors
+    from phctl.metrics import one_step_predictions, predict_trajectories
+
+    models = [to_float64(make_model(s)) for s in range(3)]
+    K, T, dt = 8, 6, 0.05
+    x0 = jax.numpy.asarray(np.random.default_rng(2).normal(size=(K, 2)) * 0.5)
+    zeros = jax.numpy.zeros((K, T, models[0].control_dim))
+    one_ratio, roll_ratio = np.array([2.0, 0.5]), np.array([0.25, 3.0])
+    got = estimate_errors(stack_members(models), np.asarray(x0), dt, T, one_ratio, roll_ratio)
+
+    rolled = np.stack([np.asarray(predict_trajectories(m, x0, zeros, dt)) for m in models])
+    visited = jax.numpy.asarray(rolled.mean(0)[:, :-1].reshape(-1, 2))
+    flat = jax.numpy.zeros((K * T, models[0].control_dim))
+    one = np.stack([np.asarray(one_step_predictions(m, visited, flat, dt)) for m in models])
+    expected_one = np.linalg.norm(one.std(0) * one_ratio, axis=-1).mean()
+    expected_roll = np.linalg.norm(rolled.std(0)[:, 1:] * roll_ratio, axis=-1).mean()
+    assert got["one_step_error"] == pytest.approx(expected_one, rel=1e-9)
+    assert got["rollout_error"] == pytest.approx(expected_roll, rel=1e-9)
+    # Not the disagreement at the initial states alone: the mean rollout moves away from them.
+    at_start = np.stack([np.asarray(one_step_predictions(m, x0, zeros[:, 0], dt)) for m in models])
+    assert abs(np.linalg.norm(at_start.std(0) * one_ratio, axis=-1).mean() - expected_one) > 1e-3 * expected_one
 
 
 def _draws(rng, members: int, spread: np.ndarray, error: np.ndarray, shape=(50, 41, 3)):
