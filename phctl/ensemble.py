@@ -162,8 +162,12 @@ def _estimate_program(ensemble: Ensemble, x0, controls, dt):
     one = eqx.filter_vmap(
         lambda model: one_step_predictions(model, visited, inputs, dt), in_axes=members, axis_size=ensemble.size
     )(ensemble.stacked)
-    spread = lambda p: (p - p[:1]).std(0)  # noqa: E731 - one line, used twice
-    return spread(rolled), spread(one).reshape(count, steps, n)
+    return _spread(rolled), _spread(one).reshape(count, steps, n)
+
+
+def _spread(predicted):
+    """The standard deviation across members (axis 0), of the deviations from member 0."""
+    return (predicted - predicted[:1]).std(0)
 
 
 def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
