@@ -83,7 +83,9 @@ def test_group_indices_are_each_members_coordinates():
         np.testing.assert_array_equal(sidx, [np.arange(o[i], o[i + 1]) for i in members])
         np.testing.assert_array_equal(cidx, np.reshape([np.arange(co[i], co[i + 1]) for i in members], cidx.shape))
         assert sidx.dtype == cidx.dtype == np.int32
-    assert _group_indices.cache_info().hits > 0  # asked again, not rebuilt
+    hits = _group_indices.cache_info().hits
+    model._groups()
+    assert _group_indices.cache_info().hits == hits + 1  # asked again, not rebuilt
 
 
 def test_grouped_vector_field_equals_the_unrolled_one_in_float64(x64):
