@@ -20,6 +20,7 @@ from helpers.training import TRANSITIONS_CONFIG, TRANSITIONS_OPTIONS, transition
 
 from phctl._runtime.parallel import device_mesh, padded_count
 from phctl.errors import InvalidInputError
+from phctl.io.store import open_store
 from phctl.training import Checkpoints, Monitor, fit, fit_ensemble, init_model
 
 
@@ -84,16 +85,17 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
     common = ("train", "--data", data, "--steps", "60", "--batch-size", "8", "--store", store, "-q")
     code, out, _ = cli(*common, "--seeds", "2,0", "--name", "ens")
     assert code == 0
-    ensemble = out.split()
+    *members, ensemble = out.split()  # a line per member, then the ensemble's
     singles = []
     for seed in (2, 0):
         code, out, _ = cli(*common, "--seed", seed)
         singles.append(out.split()[-1])
-    assert ensemble == singles  # same bits, same provenance: the same objects
+    assert members == singles  # same bits, same provenance: the same objects
+    assert open_store(store).resolve("ens") == ensemble  # the name is the ensemble's
     code, out, err = cli(*common, "--seeds", "2,0", "--checkpoint-every", "20", "--resume")
     assert code == 0
     assert "no checkpoint of this run found" in err
-    assert out.split() == singles
+    assert out.split()[:-1] == singles
     assert not any((store / "checkpoints").iterdir())  # written every 20 steps, removed once stored
     code, out, _ = cli("store", "ls", "--store", store)
     assert "ens-2" in out
@@ -101,7 +103,7 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
     assert "seed 2" in out
     code, out, err = run_cli(*common, "--seeds", "0,2")  # a fresh process: by default a device per core
     assert code == 0, err
-    assert out.split() == singles[::-1]
+    assert out.split()[:-1] == singles[::-1]
     if len(os.sched_getaffinity(0)) >= 2:
         assert "on 2 devices" in err
     code, out, _ = cli(*common, "--seeds", "0-1", "--vectorize")
@@ -177,7 +179,8 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
         )
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs[0][1] + outs[1][1]
-    hashes = outs[0][0].split()  # stdout holds the hashes alone (gloo's connection lines go to stderr)
+    # stdout holds the hashes alone, a line per member, then the ensemble's (gloo's connection lines go to stderr)
+    hashes = outs[0][0].split()[:-1]
     assert outs[1][0] == ""
     singles = []
     for seed in range(3):

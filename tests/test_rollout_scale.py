@@ -11,7 +11,15 @@ import pytest
 from helpers import ROOT, cli_power_rounding, load_module
 
 from phctl.integrate import rk4_rollout
-from phctl.metrics import _chunked, _flat_transitions, evaluate, identity_one_step_error, one_step_predictions
+from phctl.metrics import (
+    _chunked,
+    _flat_transitions,
+    evaluate,
+    identity_one_step_error,
+    one_step_predictions,
+    one_step_share,
+    rollout_share,
+)
 from phctl.metrics import rollout_error as rollout_error_of
 from phctl.models import PHNN, PHNNConfig
 from phctl.systems import Composite, assemble, parse_subsystem
@@ -21,14 +29,18 @@ from phctl.systems.coupling_matrix import _offsets
 
 @eqx.filter_jit
 def one_program(model, states, controls, dt):
-    """evaluate's metrics as the single compiled program of phctl 0.x computed them."""
+    """evaluate's metrics as the single compiled program of phctl 0.x computed them (and the two
+    shares added since)."""
     predicted = jax.vmap(lambda x, u: rk4_rollout(model.vector_field, x, u, dt))(states[:, 0], controls)
     x, u, xn = _flat_transitions(states, controls)
     px, pu, _ = _flat_transitions(predicted, controls)
+    pred = one_step_predictions(model, x, u, dt)
     metrics = {
-        "one_step_error": jnp.mean(jnp.linalg.norm(one_step_predictions(model, x, u, dt) - xn, axis=-1)),
+        "one_step_error": jnp.mean(jnp.linalg.norm(pred - xn, axis=-1)),
+        "one_step_share": one_step_share(pred, x, xn),
         "identity_one_step_error": identity_one_step_error(states),
         "rollout_error": rollout_error_of(predicted, states),
+        "rollout_share": rollout_share(predicted, states),
         "mean_state_norm": jnp.mean(jnp.linalg.norm(states[:, 1:], axis=-1)),
         "max_power_violation": jnp.max(_chunked(model.power_violation, px, pu)),
     }
