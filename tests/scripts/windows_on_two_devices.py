@@ -18,7 +18,7 @@ opts = TrainOptions(steps=40, batch_size=8, horizon=(3, 3))
 one = fit(init_model(WINDOWS_CONFIG, 0), data, 0.05, opts).model
 split = fit(init_model(WINDOWS_CONFIG, 0), data, 0.05, opts, mesh=device_mesh(2)).model
 diff = max(float(np.max(np.abs(a - b), initial=0.0)) for a, b in zip(array_leaves(one), array_leaves(split)))
-values = [[3.0, 1.0, 2.0, 2.5], [3.0, 2.9, 2.8, 0.5]]
+values = [[9.0, 3.0, 1.0, 2.0, 2.5], [9.0, 3.0, 2.9, 2.8, 0.5]]  # the starts first, then steps 10 .. 40
 calls = []
 
 
