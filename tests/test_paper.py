@@ -103,9 +103,7 @@ def test_paper_setup(cli, tmp_path):
         "sub2",
         "--data",
         w / "c_fit.h5",
-        "--state-dependent",
-        "--steps",
-        "2000",
+        "--state-dependent",  # the default 5,000 Adam steps: 2,000 reach 3.7x of least squares, since the parts improved
         "--name",
         "state",
         "-q",
