@@ -89,7 +89,7 @@ def test_gc_waits_for_a_writer_holding_the_lock(tmp_path, monkeypatch):
     flock = fcntl.flock
 
     def collector():
-        done["deleted"] = collect_garbage(st)
+        done["deleted"] = collect_garbage(st).deleted
 
     def watched_flock(fd, operation):
         """The collector's exclusive lock is first tried without waiting, which fails exactly when

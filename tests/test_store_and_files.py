@@ -99,9 +99,9 @@ def test_gc_keeps_what_names_reach(tmp_path):
     comp = st.put(encode_composite([a, b], chain_coupling(2), {}))
     st.set_ref("both", comp)
     assert reachable(st) == {a, b, comp}
-    assert collect_garbage(st, dry_run=True) == [orphan]
+    assert collect_garbage(st, dry_run=True).deleted == [orphan]
     assert orphan in st.list_objects()
-    assert collect_garbage(st) == [orphan]
+    assert collect_garbage(st).deleted == [orphan]
     assert sorted(st.list_objects()) == sorted([a, b, comp])
 
 

@@ -101,13 +101,23 @@ def gc(
     store: StoreOption = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Only list what would be deleted.")] = False,
 ) -> None:
-    """Delete objects that no name reaches, directly or through composites and ensembles."""
+    """Delete objects that no name reaches, directly or through composites and ensembles.
+
+    A symbolic link in the store is damage: gc never follows it nor deletes it, deletes the
+    rest, and exits 5 naming it.
+    """
+    from ..errors import StoreDamagedError
     from ..workflows import store as verbs
 
-    doomed = verbs.gc(store, dry_run=dry_run)
-    for d in doomed:
+    done = verbs.gc(store, dry_run=dry_run)
+    for d in done.deleted:
         emit(d)
-    note(f"{'would delete' if dry_run else 'deleted'} {len(doomed)} unreachable object(s)")
+    note(f"{'would delete' if dry_run else 'deleted'} {len(done.deleted)} unreachable object(s)")
+    if done.links:
+        raise StoreDamagedError(
+            f"left {len(done.links)} symbolic link(s) untouched, never followed: {done.links[0]}"
+            f"{' and others' if len(done.links) > 1 else ''}; remove them by hand ('phctl store verify' lists them)"
+        )
 
 
 @app.command("name", short_help="Name an object (or move a name to it).")

@@ -28,12 +28,13 @@ def checkpoint_key(**determinants) -> str:
 
 
 def _path(store: Store, key: str):
-    return store.root / "checkpoints" / key
+    return store.inside(store.root / "checkpoints" / key)  # never through a link
 
 
 def save_checkpoint(store: Store, key: str, state) -> None:
     import equinox as eqx
 
+    path = _path(store, key)
     buf = io.BytesIO()
     leaves = (state.params, state.opt_state) if state.best is None else (state.params, state.opt_state, state.best)
     eqx.tree_serialise_leaves(buf, leaves)
@@ -48,9 +49,8 @@ def save_checkpoint(store: Store, key: str, state) -> None:
     }
     if state.selection is not None:  # validation: each member's best so far (its params follow the state's)
         header["selection"] = state.selection
-    path = _path(store, key)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes_atomic(path, json.dumps(header, sort_keys=True).encode() + b"\n" + buf.getvalue())
+    write_bytes_atomic(_path(store, key), json.dumps(header, sort_keys=True).encode() + b"\n" + buf.getvalue())
 
 
 def load_checkpoint(store: Store, key: str, like):
@@ -79,4 +79,5 @@ def load_checkpoint(store: Store, key: str, like):
 
 
 def remove_checkpoint(store: Store, key: str) -> None:
-    _path(store, key).unlink(missing_ok=True)
+    if _path(store, key).exists():
+        store.unlink(_path(store, key))

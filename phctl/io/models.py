@@ -28,9 +28,12 @@ state-coupling dtype (objects written before it was recorded) means float32.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import io
 import json
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -319,7 +322,14 @@ def reachable(store: Store, roots: list[str] | None = None) -> set[str]:
     stack = list(store.refs().values() if roots is None else roots)
     while stack:
         d = stack.pop()
-        if d in seen or not store.path_of(d).exists():
+        if d in seen:
+            continue
+        try:
+            present = store.has(d)
+        except StoreDamagedError:  # a link in its place, or no hash: left alone (gc reports the links)
+            seen.add(d)
+            continue
+        if not present:
             continue
         seen.add(d)
         try:
@@ -330,22 +340,33 @@ def reachable(store: Store, roots: list[str] | None = None) -> set[str]:
     return seen
 
 
-def collect_garbage(store: Store, *, dry_run: bool = False) -> list[str]:
+@dataclasses.dataclass(frozen=True)
+class Collected:
+    """What ``collect_garbage`` deleted (or would), and the damage it left where it was."""
+
+    deleted: list[str]  # object hashes
+    links: list[Path]  # symbolic links in the store: never followed, never deleted
+
+
+def collect_garbage(store: Store, *, dry_run: bool = False) -> Collected:
     """Delete unreachable objects and dead writers' temporary files, under the exclusive lock.
 
-    Returns the deleted (or, with ``dry_run``, deletable) object hashes.
+    Nothing is deleted through a link, nor is a link itself deleted: the links found are
+    returned for the caller to report (``phctl store gc`` exits 5 on them).
     """
     if not store.root.is_dir():
-        return []
+        return Collected([], [])
     with store.lock(exclusive=True):
+        links = store.links()
         keep = reachable(store)
         doomed = [d for d in store.list_objects() if d not in keep]
         if not dry_run:
             for d in doomed:
                 store.remove(d)
             for tmp in store.temporaries():  # no writer holds the lock: these are dead
-                tmp.unlink(missing_ok=True)
-    return doomed
+                with contextlib.suppress(FileNotFoundError):
+                    store.unlink(tmp)
+    return Collected(doomed, links)
 
 
 def float64_objects(store: Store, hashes) -> list[str]:

@@ -9,7 +9,8 @@ from pathlib import Path
 from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
 from ..io.atomic import write_bytes_atomic
 from ..io.bundle import bundle_bytes, import_bundle, read_bundle
-from ..io.models import LEGACY_CONFIG, collect_garbage, read_header
+from ..io.models import LEGACY_CONFIG, Collected, collect_garbage, read_header
+from ..io.paths import refuse_paths_inside
 from ..io.store import StorePath, check_name, open_store
 
 
@@ -112,8 +113,11 @@ def verify(store: StorePath = None) -> Verified:
     return Verified(st.root, problems, len(st.list_objects()), len(st.refs()))
 
 
-def gc(store: StorePath = None, *, dry_run: bool = False) -> list[str]:
-    """Delete objects no name reaches, directly or through composites and ensembles; returns their hashes."""
+def gc(store: StorePath = None, *, dry_run: bool = False) -> Collected:
+    """Delete objects no name reaches, directly or through composites and ensembles.
+
+    Returns their hashes, and the links found in the store: damage, left untouched.
+    """
     return collect_garbage(open_store(store), dry_run=dry_run)
 
 
@@ -149,6 +153,7 @@ def unname(names: list[str], store: StorePath = None) -> int:
 def export(refs: list[str], out: str | os.PathLike, store: StorePath = None) -> tuple[list[str], dict[str, str]]:
     """Write objects, what they use and the names given into one bundle; returns (hashes, names)."""
     st = open_store(store)
+    _refuse_store_files({"out": out}, st)  # the objects it reads, and the names
     for r in refs:  # an unknown ref fails here, before the lock would create a missing store
         st.resolve(r)
     with st.lock():  # gc waits, so nothing is deleted between resolving and reading
@@ -158,6 +163,11 @@ def export(refs: list[str], out: str | os.PathLike, store: StorePath = None) -> 
         data = bundle_bytes(st, digests, names)
     write_bytes_atomic(out, data)
     return digests, names
+
+
+def _refuse_store_files(paths, st) -> None:
+    """A bundle is never one of the store's objects or names, nor its lock."""
+    refuse_paths_inside(paths, f"store {st.root}", [st.objects, st.refs_dir, st.root / "lock"])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,11 +181,12 @@ class Imported:
 def import_(bundle: str | os.PathLike, store: StorePath = None, *, force: bool = False) -> Imported:
     """Add a bundle's objects and names, after checking every object against its hash."""
     bundle = Path(bundle)
+    st = open_store(store)
+    _refuse_store_files({"BUNDLE.tar": bundle}, st)  # the objects and names it writes
     try:
         data = bundle.read_bytes()
     except OSError as e:
         raise InvalidInputError(f"cannot read {bundle}: {e.strerror or e}") from None
     objects, names = read_bundle(data, str(bundle))
-    st = open_store(store)
     new = import_bundle(st, objects, names, force=force)
     return Imported(st.root, list(objects), names, new)
