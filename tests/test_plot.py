@@ -33,19 +33,19 @@ def test_rollout_plot_writes_a_png(cli, small_data, tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("extra", "message"),
+    ("extra", "message", "expected"),
     [
-        (("--plot", "{t}/fig.txt"), "ending in .png"),
-        (("--plot", "{t}/fig.png", "--plot-trajectory", "8"), "out of range"),
-        (("--plot", "{t}/fig.png", "--plot-trajectory", "-1"), "out of range"),
-        (("--plot-trajectory", "1"), "needs --plot"),
-        (("--plot", "{t}/nodir/fig.png"), "does not exist"),
+        (("--plot", "{t}/fig.txt"), "ending in .png", 3),
+        (("--plot", "{t}/fig.png", "--plot-trajectory", "8"), "out of range", 3),
+        (("--plot", "{t}/fig.png", "--plot-trajectory", "-1"), "out of range", 3),
+        (("--plot-trajectory", "1"), "needs --plot", 3),
+        (("--plot", "{t}/nodir/fig.png"), "does not exist", 8),  # cannot be written
     ],
 )
-def test_rollout_plot_errors_write_nothing(cli, small_data, tmp_path, extra, message):
+def test_rollout_plot_errors_write_nothing(cli, small_data, tmp_path, extra, message, expected):
     extra = [a.format(t=tmp_path) for a in extra]
     code, out, err = cli("rollout", "m1", "--data", small_data["dir"] / "s1.h5", *extra, "--store", small_data["store"])
-    assert code == 3, err
+    assert code == expected, err
     assert out == "", out
     assert message in err, err
     assert err.count("\n") == 1, err

@@ -7,7 +7,8 @@ import os
 import tempfile
 from pathlib import Path
 
-from ..errors import InvalidInputError, WriteFailedError
+from ..errors import WriteFailedError
+from .paths import output_directory
 
 
 @contextlib.contextmanager
@@ -15,14 +16,13 @@ def atomic_path(path: str | os.PathLike, *, mode: int = 0o644):
     """Yield a temporary path beside ``path``; on success fsync and rename it into place.
 
     On any exception the temporary file is removed and ``path`` is untouched; an
-    OSError (disk full, read-only file system, permissions) becomes WriteFailedError.
-    A process killed mid-write leaves only a hidden ``.NAME.*.tmp`` file, which no
-    reader takes for the output (and ``phctl store gc`` removes inside a store).
+    OSError (disk full, read-only file system, permissions) becomes WriteFailedError, and
+    so does a directory that does not exist. A process killed mid-write leaves only a
+    hidden ``.NAME.*.tmp`` file, which no reader takes for the output (and ``phctl store
+    gc`` removes inside a store).
     """
     path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InvalidInputError(f"cannot write {path}: directory {parent} does not exist")
+    parent = output_directory(path)  # none: WriteFailedError
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
     except OSError as e:

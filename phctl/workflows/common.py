@@ -13,6 +13,7 @@ from .._runtime.precision import precision
 from ..data import Trajectories
 from ..errors import InvalidInputError
 from ..io.models import float64_objects, read_header
+from ..io.paths import output_directory
 from ..io.store import Store, check_name
 from ..report import Reporter
 from ..systems import SparseCoupling
@@ -37,9 +38,7 @@ def check_output_path(path: str | os.PathLike | None, suffixes: tuple[str, ...] 
     if path is None:
         return
     path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InvalidInputError(f"cannot write {path}: directory {parent} does not exist")
+    output_directory(path)  # a directory that does not exist: WriteFailedError (exit 8)
     if path.is_dir():
         raise InvalidInputError(f"cannot write {path}: it is a directory")
     if suffixes and path.suffix not in suffixes:
