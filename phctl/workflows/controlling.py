@@ -13,6 +13,7 @@ from ..data import Trajectories
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import write_trajectories
 from ..io.models import load_models, read_header
+from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
 from ..report import QUIET, Reporter
 from ..systems import describe_system
@@ -122,8 +123,10 @@ def control(
     """
     from ..control import Objective
 
+    outputs = {"out": out, "plot": plot}
+    refuse_overwriting_inputs(outputs, {"spec": spec, "coupling": coupling})
     _check_request(ref, oracle, out, plot, input_weight, u_max)
-    plant, systems, named, inputs = true_system(subsystems, coupling, spec)
+    plant, systems, named, inputs = true_system(subsystems, coupling, spec, outputs=outputs)
     coordinates = list(named) if named is not None else [f"x[{i}]" for i in range(plant.state_dim)]
     goal, weights = parse_target(target, coordinates)
     active = parse_drive(drive, list(inputs) if inputs is not None else [f"u[{i}]" for i in range(plant.control_dim)])

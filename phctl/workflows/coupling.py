@@ -22,6 +22,7 @@ from ..errors import InvalidInputError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite, store_composite_ensemble
+from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
 from ..io.systemfile import read_parts_file
 from ..models import units_of
@@ -108,6 +109,7 @@ def fit_coupling(
     Returns:
         A :class:`FitCouplingResult`.
     """
+    refuse_overwriting_inputs({"out": out}, {"data": data, "spec": spec, "mask": mask})
     if horizon < 1:
         raise InvalidInputError(f"horizon must be >= 1, got {horizon}", param="horizon")
     if spec is not None:

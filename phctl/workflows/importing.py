@@ -7,6 +7,7 @@ import os
 
 from ..io.csvfile import read_long_csv
 from ..io.hdf5 import write_trajectories
+from ..io.paths import refuse_overwriting_inputs
 from ..report import QUIET, Reporter
 from .common import check_output_path
 
@@ -42,6 +43,7 @@ def import_csv(
         An :class:`ImportResult`; the file has each trajectory's ``time`` and, when they
         differ in length, ``lengths``.
     """
+    refuse_overwriting_inputs({"OUT.h5": out}, {"IN.csv": source})
     check_output_path(out)
     data = read_long_csv(source, time=time, states=states, controls=controls, trajectory=trajectory)
     write_trajectories(out, data, coordinates=list(states))

@@ -16,6 +16,7 @@ from ..ensemble import Ensemble
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories, write_trajectories
 from ..io.models import load_models, read_header
+from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
 from ..metrics import evaluate
 from ..report import QUIET, Reporter
@@ -77,6 +78,7 @@ def rollout(
     Returns:
         A :class:`RolloutResult`.
     """
+    refuse_overwriting_inputs({"out": out, "plot": plot}, {"data": data})
     _check_request(out, plot, plot_trajectory, against)
     request_devices(devices)  # before JAX computes anything
     traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded

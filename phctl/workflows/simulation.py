@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io.couplings import load_coupling, save_coupling
 from ..io.hdf5 import write_trajectories
+from ..io.paths import refuse_overwriting_inputs
 from ..io.systemfile import expand_repeats, is_parts_file, read_parts_file
 from ..report import QUIET, Reporter
 from ..simulation import simulate_system, sine_controls
@@ -90,7 +92,11 @@ def simulate(
             record which coordinates they are (attribute ``velocities``); for
             ``phctl train --velocities``. Every part with momenta must have masses.
     """
-    system, systems, coordinates, _ = true_system(subsystems, coupling, spec, lambda: check_output_path(out))
+    outputs = {"OUT.h5": out}
+    refuse_overwriting_inputs(outputs, {"spec": spec, "coupling": coupling})
+    system, systems, coordinates, _ = true_system(
+        subsystems, coupling, spec, lambda: check_output_path(out), outputs=outputs
+    )
     on = _control_on(excitation.control_on, len(systems))
     e = excitation
     rng = np.random.default_rng(e.seed)
@@ -152,12 +158,20 @@ def _velocity_scale(systems, coordinates) -> tuple[np.ndarray, list[str] | None,
     return scale, names or None, converted
 
 
-def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, check=lambda: None):
+def true_system(
+    subsystems: list[str] | None,
+    coupling: CouplingLike,
+    spec,
+    check=lambda: None,
+    *,
+    outputs: Mapping[str, str | os.PathLike | None] | None = None,
+):
     """(the system, its subsystems, its coordinates' and inputs' names or None) from specs and C,
     or a system file.
 
     ``check`` runs once the description is read and before the system is built (the caller's
-    output checks, so that a bad description is reported first)."""
+    output checks, so that a bad description is reported first). ``outputs`` (label -> path)
+    are refused where one is the coupling file a system file names, before that file is read."""
     if spec is not None and (subsystems or coupling is not None):
         raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
     if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
@@ -172,6 +186,8 @@ def true_system(subsystems: list[str] | None, coupling: CouplingLike, spec, chec
         system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
         return system, systems, wiring.coordinates, wiring.inputs
     subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
+    if spec is not None and outputs:
+        refuse_overwriting_inputs(outputs, {"coupling file the system file names": coupling})
     specs = expand_repeats(subsystems)
     if len(specs) > 1 and coupling is None:
         raise InvalidInputError(
