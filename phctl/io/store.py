@@ -65,6 +65,7 @@ class Store:
         self.root = Path(root)
         self.objects = self.root / "objects"
         self.refs_dir = self.root / "refs"
+        self.moved: list[tuple[str, str, str]] = []  # (name, old hash, new hash) of each name this moved
 
     # ---- paths ---------------------------------------------------------
     def inside(self, path: Path) -> Path:
@@ -177,13 +178,29 @@ class Store:
         return path.is_dir() and not path.is_symlink()
 
     # ---- refs ----------------------------------------------------------
-    def set_ref(self, name: str, digest: str) -> None:
+    def set_ref(self, name: str, digest: str) -> str | None:
+        """Point a name at an object; returns the hash it held before (None: a new name).
+
+        Reading the old hash and writing the new one happen under an exclusive lock on
+        ``refs/``, so of two writers of one name the later one sees what the earlier wrote.
+        A name that moved to another object is also recorded in ``self.moved``.
+        """
         check_name(name)
         try:
             self.refs_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise WriteFailedError(f"cannot write to store {self.root}: {e.strerror or e}") from None
-        write_bytes_atomic(self.inside(self.refs_dir / name), (digest + "\n").encode())
+        path = self.inside(self.refs_dir / name)
+        fd = os.open(self.refs_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            before = _read_ref(path) if path.is_file() else None
+            write_bytes_atomic(path, (digest + "\n").encode())
+        finally:
+            os.close(fd)
+        if before is not None and before != digest:
+            self.moved.append((name, before, digest))
+        return before
 
     def remove_ref(self, name: str) -> None:
         """Delete a name (its object stays until ``gc`` finds nothing else reaches it)."""

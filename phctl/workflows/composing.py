@@ -12,7 +12,7 @@ from ..errors import InvalidInputError
 from ..io.couplings import load_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite, store_composite_ensemble
-from ..io.store import StorePath, open_store
+from ..io.store import Store, StorePath, open_store
 from ..io.systemfile import is_parts_file, read_parts_file
 from ..report import QUIET, Reporter
 from ..systems import Composite, check_coupling, coupling_to_json
@@ -28,6 +28,7 @@ from .common import (
     warn_idle_inputs,
 )
 from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
+from .store import note_moves
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +92,7 @@ def compose(
         else:
             dims = [m.state_dim for m in models]
             return _compose_members(st, per_member, refs, dims, C, _given(C), name, report)
-    return _composed(digest, hashes, int(C.shape[0]), name, report)
+    return _composed(st, digest, hashes, int(C.shape[0]), name, report)
 
 
 def _compose_members(st, per_member, refs, dims, C, provenance, name, report, objects=()) -> ComposeResult:
@@ -107,7 +108,7 @@ def _compose_members(st, per_member, refs, dims, C, provenance, name, report, ob
         objects=objects,
     )
     ensemble_note(report, len(per_member), calibration, uncalibrated)
-    result = _composed(digest, per_member[0], sum(dims), name, report)
+    result = _composed(st, digest, per_member[0], sum(dims), name, report)
     return dataclasses.replace(result, members=composites)
 
 
@@ -116,7 +117,10 @@ def _given(C) -> dict:
     return {"coupling_source": "given", "coupling_sha256": hashlib.sha256(upper).hexdigest()}
 
 
-def _composed(digest: str, hashes: list[str], state_dim: int, name: str | None, report: Reporter) -> ComposeResult:
+def _composed(
+    st: Store, digest: str, hashes: list[str], state_dim: int, name: str | None, report: Reporter
+) -> ComposeResult:
+    note_moves(st, report)
     report.note(
         f"composed {len(hashes)} submodels ({len(set(hashes))} distinct) into a {state_dim}-dimensional model"
         + (f"; named {name}" if name else "")
@@ -159,4 +163,4 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
             dims = [m.state_dim for m in models]
             return _compose_members(st, members, part_refs, dims, C, provenance, name, report, objects)
         digest = store_composite(st, hashes, C, provenance, name, objects=objects)
-    return _composed(digest, hashes, wiring.state_dim, name, report)
+    return _composed(st, digest, hashes, wiring.state_dim, name, report)

@@ -11,7 +11,8 @@ from ..io.atomic import write_bytes_atomic
 from ..io.bundle import bundle_bytes, import_bundle, read_bundle
 from ..io.models import LEGACY_CONFIG, Collected, collect_garbage, read_header
 from ..io.paths import refuse_paths_inside
-from ..io.store import StorePath, check_name, open_store
+from ..io.store import Store, StorePath, check_name, open_store
+from ..report import Reporter
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +122,12 @@ def gc(store: StorePath = None, *, dry_run: bool = False) -> Collected:
     return collect_garbage(open_store(store), dry_run=dry_run)
 
 
+def note_moves(st: Store, report: Reporter) -> None:
+    """A note for each name the command moved from one object to another (``Store.moved``)."""
+    for moved, before, after in st.moved:
+        report.note(f"moved name {moved} from {before[:12]} to {after[:12]}")
+
+
 def name(ref: str, new_name: str, store: StorePath = None) -> tuple[str, str | None]:
     """Name an object (an existing name moves); returns (its hash, the hash the name had before)."""
     check_name(new_name)
@@ -128,8 +135,7 @@ def name(ref: str, new_name: str, store: StorePath = None) -> tuple[str, str | N
     st.resolve(ref)  # an unknown ref fails here, before the lock would create a missing store
     with st.lock():
         digest = st.resolve(ref)
-        before = st.refs().get(new_name)
-        st.set_ref(new_name, digest)
+        before = st.set_ref(new_name, digest)
     return digest, before
 
 

@@ -63,6 +63,7 @@ from ..training import (
 from ._execution import Execution
 from .common import check_data_matches, check_new_name, outside_order_one
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
+from .store import note_moves
 
 # PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
@@ -228,6 +229,7 @@ def train(
         blobs = [*blobs, encode_ensemble([object_hash(b) for b in blobs], provenance, calibration)]
         names = [*names, name]
     digests = put_named(st, blobs, names)
+    note_moves(st, report)
     remove_checkpoint(st, key)
     stored = [TrainedModel(d, n, s, p, i, f) for d, n, (s, p, i, f) in zip(digests, names, made)]
     result = TrainResult(
