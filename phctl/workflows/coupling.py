@@ -41,6 +41,7 @@ from .common import (
     warn_idle_inputs,
 )
 from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
+from .store import note_moves
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +189,7 @@ def fit_coupling(
             report.note(
                 f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else "")
             )
+            note_moves(st, report)
             return FitCouplingResult(digest, None, count)
         scale = coupling_scale(models, traj.valid_states())
         C = estimate_coupling(models, xc, uc, xnc, dt, block_mask, method, windows=windows, scale=scale)
@@ -201,6 +203,7 @@ def fit_coupling(
             if nc <= 8
             else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
         )
+    note_moves(st, report)
     return FitCouplingResult(digest, np.asarray(C), count)
 
 
@@ -265,6 +268,7 @@ def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64,
     spread = {f"C[{i},{j}]": float(stacked[:, i, j].std()) for i, j in zip(rows, cols)}
     _note_spread(report, mean, spread, len(Cs), int(xc.shape[0]))
     ensemble_note(report, len(Cs), calibration, uncalibrated)
+    note_moves(st, report)
     return FitCouplingResult(digest, stacked.mean(0), int(xc.shape[0]), mean, composites, spread)
 
 
@@ -368,6 +372,7 @@ def _fit_parts(
     for label, value in gains.items():
         report.note(f"fitted gain {label} = {value:.6g}")
     report.note(f"fitted {len(gains)} gain(s) from {count} transition(s)" + (f"; named {name}" if name else ""))
+    note_moves(st, report)
     return FitCouplingResult(digest, np.asarray(C.to_dense(), np.float64), count, gains)
 
 
@@ -429,4 +434,5 @@ def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, nam
     _note_spread(report, mean, spread, len(per), int(xc.shape[0]))
     ensemble_note(report, len(per), calibration, uncalibrated)
     C = np.mean([np.asarray(c.to_dense(), np.float64) for c in couplings], axis=0)
+    note_moves(st, report)
     return FitCouplingResult(digest, C, int(xc.shape[0]), mean, composites, spread)
