@@ -49,6 +49,23 @@ def as_compute_dtype(*arrays, x64: bool = False) -> list:
     return out
 
 
+def beyond_range(values, x64: bool = False) -> float | None:
+    """The first of ``values`` (numbers, in float64) that is not finite once cast to the compute
+    dtype (float32 overflows above about 3.4e38), or None where every one is; casts quietly."""
+    a = np.asarray(values, np.float64).reshape(-1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        bad = ~np.isfinite(a.astype(compute_dtype(x64)))
+    return float(a[np.argmax(bad)]) if bad.any() else None
+
+
+def range_text(x64: bool = False) -> str:
+    """"beyond float32's range (about 3.4e+38); ..., or compute in float64 (x64)": what to say of a
+    value :func:`beyond_range` found (the caller says what the value is and passes param="x64")."""
+    dtype = compute_dtype(x64)
+    hint = "" if x64 else ", or compute in float64 (x64)"
+    return f"beyond {dtype.name}'s range (about {np.finfo(dtype).max:.2g}); give a smaller value{hint}"
+
+
 @contextlib.contextmanager
 def precision(x64: bool) -> Iterator[bool]:
     """Run the body in float64 when ``x64`` (restored after); yields whether it is float64.

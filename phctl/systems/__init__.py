@@ -32,8 +32,12 @@ KINDS: dict[str, type[AbstractPart]] = {
 }
 
 
-def parse_subsystem(spec: str) -> AbstractPart:
-    """'spring-mass-damper:m=1,k=1.2,b=1.7' -> a part (missing parameters take defaults)."""
+def parse_subsystem(spec: str, *, dtype: Any = "float64") -> AbstractPart:
+    """'spring-mass-damper:m=1,k=1.2,b=1.7' -> a part (missing parameters take defaults).
+
+    ``dtype`` is the dtype the part is computed in: every number must stay finite in it (and
+    > 0 where it must be), so that a parameter written as 1e39 is refused where float32 computes it.
+    """
     kind, _, rest = spec.partition(":")
     kind = kind.strip()
     if kind not in KINDS:
@@ -53,7 +57,7 @@ def parse_subsystem(spec: str) -> AbstractPart:
             )
             raise InvalidInputError(f"bad parameter {item!r} for {kind}; expected {allowed}")
         params[name] = value.strip()
-    return cls.from_params(params)
+    return cls.from_params(params, dtype=dtype)
 
 
 def kinds_table() -> list[dict]:

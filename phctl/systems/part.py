@@ -16,6 +16,7 @@ from typing import ClassVar
 import jax.numpy as jnp
 import numpy as np
 
+from .._runtime.precision import beyond_range, range_text
 from ..errors import InvalidInputError
 from .base import AbstractPortHamiltonian
 
@@ -32,7 +33,9 @@ class Parameter:
     constraint: str | tuple[str, ...]
     meaning: str
 
-    def check(self, kind: str, value) -> float | str:
+    def check(self, kind: str, value, dtype=np.float64) -> float | str:
+        """The value, checked: a word of the tuple, or a number that meets the constraint and stays
+        finite (and > 0 where it must be) once cast to ``dtype``, the dtype it is computed in."""
         if isinstance(self.constraint, tuple):
             if value not in self.constraint:
                 raise InvalidInputError(
@@ -44,13 +47,27 @@ class Parameter:
                 value = float(value)
             except ValueError:
                 raise InvalidInputError(f"parameter {self.name} of {kind} must be a number, got {value!r}") from None
-        value = float(value)
+        try:
+            value = float(value)
+        except (OverflowError, TypeError, ValueError):  # an integer beyond float64, or not a number at all
+            raise InvalidInputError(f"parameter {self.name} of {kind} must be a finite number") from None
         bad = not math.isfinite(value) or (
             (self.constraint == ">0" and not value > 0) or (self.constraint == ">=0" and not value >= 0)
         )
         if bad:
             need = {">0": "> 0", ">=0": ">= 0"}.get(str(self.constraint), "a finite number")
             raise InvalidInputError(f"{kind} needs {self.name} {need}, got {self.name}={value:g}")
+        wide = np.dtype(dtype) == np.float64
+        if beyond_range(value, wide) is not None:
+            raise InvalidInputError(
+                f"{kind} parameter {self.name}={value:g} is {range_text(wide)}", param=() if wide else "x64"
+            )
+        with np.errstate(under="ignore"):
+            if self.constraint == ">0" and not np.asarray(value, dtype) > 0:
+                raise InvalidInputError(
+                    f"{kind} needs {self.name} > 0, got {self.name}={value:g}, which is 0 in {np.dtype(dtype).name}; "
+                    "give a larger value"
+                )
         return value
 
 
@@ -96,8 +113,11 @@ class AbstractPart(AbstractPortHamiltonian):
         return len(self.inputs)
 
     @classmethod
-    def from_params(cls, params: dict):
-        """Build from ``{name: value}``; missing parameters take their defaults."""
+    def from_params(cls, params: dict, *, dtype=np.float64):
+        """Build from ``{name: value}``; missing parameters take their defaults.
+
+        Every number must stay finite (and > 0 where it must be) in ``dtype``, the dtype the part
+        is computed in (:meth:`Parameter.check`)."""
         known = {p.name: p for p in cls.parameters}
         unknown = [k for k in params if k not in known]
         if unknown:
@@ -108,7 +128,7 @@ class AbstractPart(AbstractPortHamiltonian):
         for p in cls.parameters:
             if p.name not in params and p.default is None:
                 raise InvalidInputError(f"{cls.kind} needs parameter {p.name} ({p.meaning})")
-            values[p.name] = p.check(cls.kind, params.get(p.name, p.default))
+            values[p.name] = p.check(cls.kind, params.get(p.name, p.default), dtype)
         return cls._build(values)
 
     @classmethod
