@@ -2,14 +2,68 @@
 
 from __future__ import annotations
 
+import math
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from .._runtime.precision import beyond_range, range_text
 from ..errors import InvalidInputError
 from ..systems import SparseCoupling
 from .atomic import atomic_path
+
+# The most a coupling or matrix file may hold, as float64 (a dense 20,000 x 20,000 C, the largest a
+# system of 10,000 two-coordinate parts has, is 3.2 GB); checked from the arrays' headers before any
+# is read, so that a header that promises more than the file holds allocates nothing.
+MAX_MATRIX_BYTES = 4 * 2**30
+
+
+def _header(f) -> tuple[int, np.dtype]:
+    """(the number of elements, the dtype) a .npy header promises; ``f`` is left at the data."""
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+    elif version == (2, 0):
+        shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+    else:
+        raise ValueError(f".npy format version {version[0]}.{version[1]} is not supported; save it with numpy.save")
+    return math.prod(shape), dtype
+
+
+def _check_sizes(path: Path) -> None:
+    """Refuse a .npy or .npz whose arrays promise more than the file holds, or than MAX_MATRIX_BYTES."""
+    total = 0
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(6)
+        if magic.startswith(b"PK\x03\x04"):  # an .npz, as np.load tells them apart
+            with zipfile.ZipFile(path) as z:
+                for info in z.infolist():
+                    with z.open(info) as f:
+                        count, dtype = _header(f)
+                    need = count * dtype.itemsize
+                    if need > info.file_size:
+                        raise InvalidInputError(
+                            f"{path}: array {info.filename[:40]!r} promises {need:,} bytes but holds {info.file_size:,}"
+                        )
+                    total += count * max(dtype.itemsize, 8)
+        elif magic == b"\x93NUMPY":
+            with open(path, "rb") as f:
+                count, dtype = _header(f)
+                held = path.stat().st_size - f.tell()
+            need = count * dtype.itemsize
+            if need > held:
+                raise InvalidInputError(f"{path}: the array promises {need:,} bytes but the file holds {held:,}")
+            total = count * max(dtype.itemsize, 8)
+    except (ValueError, OSError, EOFError, RuntimeError, NotImplementedError, zipfile.BadZipFile) as e:
+        raise InvalidInputError(f"{path}: not a readable .npy / .npz array ({e})") from None
+    if total > MAX_MATRIX_BYTES:
+        raise InvalidInputError(
+            f"{path}: its arrays take {total:,} bytes as float64; a matrix file holds at most "
+            f"{MAX_MATRIX_BYTES // 2**30} GiB (save a large C sparse, as .npz)"
+        )
 
 
 def load_matrix(path: str | os.PathLike, what: str = "coupling") -> np.ndarray:
@@ -25,6 +79,7 @@ def load_matrix(path: str | os.PathLike, what: str = "coupling") -> np.ndarray:
     path = Path(path)
     if not path.exists():
         raise InvalidInputError(f"{path}: no such file (the {what} matrix, saved with numpy.save)")
+    _check_sizes(path)
     try:
         arr = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError) as e:
@@ -42,13 +97,24 @@ def load_matrix(path: str | os.PathLike, what: str = "coupling") -> np.ndarray:
     return arr
 
 
-def load_coupling(path: str | os.PathLike) -> np.ndarray | SparseCoupling:
-    """C from a dense .npy, or from a sparse .npz as ``scipy.sparse.save_npz`` writes it (coo, csr, csc)."""
-    path = Path(path)
+def load_coupling(path: str | os.PathLike, *, x64: bool = False) -> np.ndarray | SparseCoupling:
+    """C from a dense .npy, or from a sparse .npz as ``scipy.sparse.save_npz`` writes it (coo, csr, csc).
+
+    Every entry must stay finite in the compute dtype: float32, or float64 under ``x64``.
+    """
+    C = _load_coupling(Path(path))
+    bad = beyond_range(C.vals if isinstance(C, SparseCoupling) else C, x64)
+    if bad is not None:
+        raise InvalidInputError(f"{path}: the coupling has an entry of {bad:g}, {range_text(x64)}", param="x64")
+    return C
+
+
+def _load_coupling(path: Path) -> np.ndarray | SparseCoupling:
     if path.suffix != ".npz":
         return load_matrix(path)
     if not path.exists():
         raise InvalidInputError(f"{path}: no such file (the coupling matrix)")
+    _check_sizes(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -62,8 +128,7 @@ def load_coupling(path: str | os.PathLike) -> np.ndarray | SparseCoupling:
         if fmt == "coo":
             rows, cols = arrays["row"], arrays["col"]
         elif fmt in ("csr", "csc"):
-            indptr, indices = arrays["indptr"], arrays["indices"]
-            major = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+            major, indices = _compressed(path, arrays["indptr"], arrays["indices"])
             rows, cols = (major, indices) if fmt == "csr" else (indices, major)
         else:
             raise InvalidInputError(f"{path}: sparse format {fmt!r} is not supported; save it as coo, csr or csc")
@@ -71,12 +136,26 @@ def load_coupling(path: str | os.PathLike) -> np.ndarray | SparseCoupling:
         raise InvalidInputError(
             f"{path}: not a scipy.sparse .npz (missing {e}); save with scipy.sparse.save_npz"
         ) from None
+    except (TypeError, ValueError, IndexError) as e:  # format, shape or indices of the wrong kind
+        raise InvalidInputError(f"{path}: not a scipy.sparse .npz ({e}); save with scipy.sparse.save_npz") from None
     if len(shape) != 2 or data.dtype.kind not in "fiub":
         raise InvalidInputError(f"{path}: expected a 2-D real sparse matrix")
+    if not np.all(np.isfinite(data.astype(np.float64))):
+        raise InvalidInputError(f"{path}: the coupling matrix contains NaN or inf")
     rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
     if not (rows.shape == cols.shape == data.shape):
         raise InvalidInputError(f"{path}: row, column and data arrays differ in length")
     return SparseCoupling((shape[0], shape[1]), rows, cols, data.astype(np.float64))
+
+
+def _compressed(path: Path, indptr, indices) -> tuple[np.ndarray, np.ndarray]:
+    """The major index of each entry of a csr / csc layout, and its indices, once indptr is checked."""
+    indptr, indices = np.asarray(indptr, np.int64), np.asarray(indices)
+    if indptr.ndim != 1 or indptr.size < 1 or indptr[0] != 0 or indptr[-1] != len(indices):
+        raise InvalidInputError(f"{path}: its indptr does not index its {len(indices)} entries")
+    if np.any(np.diff(indptr) < 0):
+        raise InvalidInputError(f"{path}: its indptr decreases")
+    return np.repeat(np.arange(len(indptr) - 1), np.diff(indptr)), indices
 
 
 def save_coupling(path: str | os.PathLike, C) -> None:
