@@ -57,7 +57,11 @@ def simulate(
     ] = False,
     x64: Annotated[
         bool,
-        typer.Option("--x64", help="Accepted for uniform pipelines: simulate always computes and writes float64."),
+        typer.Option(
+            "--x64",
+            help="Simulate computes and writes float64 either way; --x64 also lets the system's numbers "
+            "(parameters, gains, C) exceed float32's range and holds C in float64.",
+        ),
     ] = False,
 ) -> None:
     """Simulate a true system with RK4 (in float64) and write the trajectories."""
@@ -74,5 +78,12 @@ def simulate(
         noise=noise,
     )
     workflows.simulate(
-        out, subsystem, coupling, spec=spec, excitation=excitation, velocities=velocities, report=ConsoleReporter()
+        out,
+        subsystem,
+        coupling,
+        spec=spec,
+        excitation=excitation,
+        velocities=velocities,
+        x64=x64,
+        report=ConsoleReporter(),
     )

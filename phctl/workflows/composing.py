@@ -74,7 +74,7 @@ def compose(
     st = open_store(store)
     if coupling is None:
         raise InvalidInputError("give coupling C (.npy or .npz) for the submodels", param="coupling")
-    C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
+    C = load_coupling(coupling, x64=x64) if isinstance(coupling, (str, os.PathLike)) else coupling
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
         per_member = member_refs(st, refs)
         loaded = [load_models(st, m) for m in (per_member or [refs])]
@@ -130,7 +130,7 @@ def _composed(
 
 def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> ComposeResult:
     """A composite of named parts: learned ones from their models, known ones from their kinds."""
-    description = read_parts_file(spec)
+    description = read_parts_file(spec, x64=x64)
     wiring = description.wiring
     if wiring.unknown:
         raise InvalidInputError(

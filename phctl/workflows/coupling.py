@@ -344,7 +344,7 @@ def _fit_parts(
     check_output_path(out, (".npy", ".npz"))
     if method not in ("rk4", "euler"):
         raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
-    description = read_parts_file(spec)
+    description = read_parts_file(spec, x64=x64)
     wiring = description.wiring
     if not wiring.unknown:
         raise InvalidInputError(f'{spec}: no connection has gain = "fit"; compose it with phctl compose --spec')

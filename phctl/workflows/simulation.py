@@ -9,16 +9,23 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from .._runtime.precision import compute_dtype, precision
+from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.couplings import load_coupling, save_coupling
 from ..io.hdf5 import write_trajectories
 from ..io.paths import refuse_overwriting_inputs
-from ..io.systemfile import expand_repeats, is_parts_file, read_parts_file
+from ..io.systemfile import MAX_SUBSYSTEMS, expand_repeats, is_parts_file, read_parts_file
 from ..report import QUIET, Reporter
 from ..simulation import simulate_system, sine_controls
 from ..systems import AbstractPart, Composite, check_coupling, describe_system, parse_subsystem
 from ..systems import chain_coupling as make_chain
 from .common import CouplingLike, check_output_path, resolve_system
+
+# The most simulate holds of the arrays it writes (float64 states, the clean ones too with noise,
+# and controls): 2 GiB. Computing them takes about twice as much at its peak (0.48 GB of them, 50
+# trajectories of 2,000 steps of a 200-part chain, peaked at 1.05 GB). The default
+# 100 trajectories of 500 steps of a 1,000-part chain take 0.8 GB.
+MAX_SIMULATED_BYTES = 2 * 2**30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +65,21 @@ class Excitation:
             raise InvalidInputError(f"noise must be a finite number >= 0, got {self.noise}", param="noise")
         if self.control not in ("none", "sine"):
             raise InvalidInputError(f"control must be 'none' or 'sine', got {self.control!r}", param="control")
+        self.check_size(None, 0)  # refused before any system is read, whatever its size
+
+    def check_size(self, state_dim: int | None, control_dim: int) -> None:
+        """Refuse trajectories x steps of a system of this size (None: of one coordinate, the least)
+        whose arrays would pass MAX_SIMULATED_BYTES (a UsageError: the options are what to change)."""
+        copies = 2 if self.noise > 0 else 1  # the noisy states and the clean ones
+        size = 8 * self.trajectories * ((self.steps + 1) * (state_dim or 1) * copies + self.steps * control_dim)
+        if size > MAX_SIMULATED_BYTES:
+            of, least = ("", "at least ") if state_dim is None else (f" of a {state_dim}-dimensional system", "")
+            raise UsageError(
+                f"trajectories x steps = {self.trajectories:,} x {self.steps:,}{of} take {least}{size / 2**30:.3g} GiB; "
+                f"simulate writes at most {MAX_SIMULATED_BYTES // 2**30} GiB (float64 states and controls): "
+                "fewer trajectories or steps, or several files",
+                param=("trajectories", "steps"),
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +98,7 @@ def simulate(
     spec: str | os.PathLike | None = None,
     excitation: Excitation = Excitation(),
     velocities: bool = False,
+    x64: bool = False,
     report: Reporter = QUIET,
 ) -> SimulateResult:
     """Simulate the system of ``subsystems`` joined by ``coupling`` with RK4 in float64; write ``out``.
@@ -91,14 +114,18 @@ def simulate(
             (:meth:`phctl.systems.AbstractPart.masses`), before any noise is added, and
             record which coordinates they are (attribute ``velocities``); for
             ``phctl train --velocities``. Every part with momenta must have masses.
+        x64: the system's numbers (parameters, gains, C) need only be finite in float64, and C is
+            held in float64; without it they must be finite in float32, as the models that learn
+            it compute, and C is held in float32 (the simulation runs in float64 either way).
     """
     outputs = {"OUT.h5": out}
     refuse_overwriting_inputs(outputs, {"spec": spec, "coupling": coupling})
     system, systems, coordinates, _ = true_system(
-        subsystems, coupling, spec, lambda: check_output_path(out), outputs=outputs
+        subsystems, coupling, spec, lambda: check_output_path(out), outputs=outputs, x64=x64
     )
     on = _control_on(excitation.control_on, len(systems))
     e = excitation
+    e.check_size(system.state_dim, system.control_dim)
     rng = np.random.default_rng(e.seed)
     x0 = rng.uniform(-e.x0_range, e.x0_range, (e.trajectories, system.state_dim))
     cdims = [s.control_dim for s in systems]
@@ -119,6 +146,7 @@ def simulate(
         noise_rng = np.random.default_rng(np.random.SeedSequence([e.seed, 0x6E6F697365]))
         noisy = data.states + noise_rng.normal(0.0, e.noise, data.states.shape)
         data = dataclasses.replace(data, states=noisy, states_clean=data.states)
+    _check_finite(data.states)
     write_trajectories(
         out,
         data,
@@ -135,6 +163,17 @@ def simulate(
         f"wrote {out}: {e.trajectories} trajectories x {e.steps} steps of a {system.state_dim}-dimensional system"
     )
     return SimulateResult(Path(out), e.trajectories, e.steps, system.state_dim)
+
+
+def _check_finite(states: np.ndarray) -> None:
+    """Refuse states that reached inf or NaN (an unstable system, or one too stiff for dt)."""
+    finite = np.isfinite(states).all(axis=2)
+    if not finite.all():
+        i, t = (int(v[0]) for v in np.nonzero(~finite))
+        raise NumericalError(
+            f"the simulated states reach inf or NaN (trajectory {i + 1}, step {t}): the system is unstable "
+            "at this dt, or its parameters, gains or initial states are too large; nothing was written"
+        )
 
 
 def _velocity_scale(systems, coordinates) -> tuple[np.ndarray, list[str] | None, list[int]]:
@@ -165,17 +204,20 @@ def true_system(
     check=lambda: None,
     *,
     outputs: Mapping[str, str | os.PathLike | None] | None = None,
+    x64: bool = False,
 ):
     """(the system, its subsystems, its coordinates' and inputs' names or None) from specs and C,
     or a system file.
 
     ``check`` runs once the description is read and before the system is built (the caller's
     output checks, so that a bad description is reported first). ``outputs`` (label -> path)
-    are refused where one is the coupling file a system file names, before that file is read."""
+    are refused where one is the coupling file a system file names, before that file is read.
+    Every number of the system must be finite in float32, or in float64 under ``x64``, which also
+    holds C in float64."""
     if spec is not None and (subsystems or coupling is not None):
         raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
     if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
-        wiring = read_parts_file(Path(spec)).wiring
+        wiring = read_parts_file(Path(spec), x64=x64).wiring
         if wiring.unknown:
             raise InvalidInputError(
                 f'{spec}: connection {wiring.unknown[0].label} has gain = "fit"; simulate needs every gain '
@@ -183,23 +225,37 @@ def true_system(
             )
         check()
         systems = list(wiring.parts)
-        system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
+        with precision(x64):
+            system = Composite(systems, wiring.coupling()) if len(systems) > 1 else systems[0]
         return system, systems, wiring.coordinates, wiring.inputs
     subsystems, coupling = resolve_system(spec, subsystems, coupling, "spec")
     if spec is not None and outputs:
         refuse_overwriting_inputs(outputs, {"coupling file the system file names": coupling})
-    specs = expand_repeats(subsystems)
+    specs = expand_repeats(subsystems, None if spec is None else Path(spec))
     if len(specs) > 1 and coupling is None:
         raise InvalidInputError(
             f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
         )
     check()
-    systems = [parse_subsystem(s) for s in specs]
+    systems = _parse_all(specs, spec, x64)
     if len(systems) == 1 and coupling is None:
         return systems[0], systems, None, None
-    C = load_coupling(coupling) if isinstance(coupling, (str, os.PathLike)) else coupling
+    C = load_coupling(coupling, x64=x64) if isinstance(coupling, (str, os.PathLike)) else coupling
     check_coupling(C, tuple(s.state_dim for s in systems))
-    return Composite(systems, C), systems, None, None
+    with precision(x64):
+        return Composite(systems, C), systems, None, None
+
+
+def _parse_all(specs: list[str], spec, x64: bool) -> list:
+    """The parts of the specs (each distinct spec parsed once), in the compute dtype; a spec's
+    problem names the system file it is written in."""
+    parsed: dict[str, AbstractPart] = {}
+    for s in dict.fromkeys(specs):
+        try:
+            parsed[s] = parse_subsystem(s, dtype=compute_dtype(x64))
+        except InvalidInputError as e:
+            raise InvalidInputError(f"{spec}: {e}" if spec is not None else str(e), param=e.params) from None
+    return [parsed[s] for s in specs]
 
 
 def _control_on(indices: tuple[int, ...] | None, k: int) -> list[int]:
@@ -217,6 +273,14 @@ def write_chain_coupling(k: int, out: str | os.PathLike, *, report: Reporter = Q
     """Write the paper's chain C for k (dq, p) subsystems: .npy dense, .npz sparse."""
     if k < 1:
         raise InvalidInputError(f"a chain needs k >= 1 subsystems, got {k}")
+    if k > MAX_SUBSYSTEMS:
+        raise UsageError(f"a chain of K = {k:,} subsystems: a system has at most {MAX_SUBSYSTEMS:,}")
+    dense = 8 * (2 * k) ** 2
+    if Path(out).suffix == ".npy" and dense > MAX_SIMULATED_BYTES:
+        raise UsageError(
+            f"a dense chain of K = {k:,} subsystems takes {dense / 2**30:.3g} GiB; write it sparse, as .npz "
+            f"(a .npy is at most {MAX_SIMULATED_BYTES // 2**30} GiB)"
+        )
     check_output_path(out, (".npy", ".npz"))
     save_coupling(out, make_chain(k, sparse=Path(out).suffix == ".npz"))
     report.note(f"wrote {out}: {2 * k}x{2 * k} chain coupling of {k} subsystems")
