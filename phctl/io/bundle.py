@@ -79,14 +79,10 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
                 files[name] = fileobj.read()
     except (tarfile.TarError, EOFError, OSError) as e:
         raise bad(f"not a readable tar archive ({e})") from None
-    try:
-        manifest = json.loads(files[MANIFEST])
-        assert isinstance(manifest, dict)
-        assert manifest.get("format") == FORMAT
-        version = int(manifest.get("format_version", 0))
-        hashes, names = list(manifest["objects"]), dict(manifest["names"])
-    except (ValueError, KeyError, TypeError, AssertionError):
-        raise bad(f"{MANIFEST} is not a phctl bundle manifest") from None
+    read = _manifest(files[MANIFEST])
+    if read is None:
+        raise bad(f"{MANIFEST} is not a phctl bundle manifest")
+    version, hashes, names = read
     if version > FORMAT_VERSION:
         raise VersionError(
             f"{source} has bundle format version {version}, newer than this phctl reads "
@@ -114,9 +110,25 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
             check_name(name)
         except InvalidInputError:
             raise bad(f"it names an object {name!r}, which is not a valid name") from None
-        if d not in objects:
+        if not isinstance(d, str) or d not in objects:
             raise bad(f"name {name!r} points at an object the bundle lacks")
     return objects, names
+
+
+def _manifest(raw: bytes) -> tuple[int, list, dict] | None:
+    """(format version, object hashes, names) of a manifest, or None if it is not one."""
+    try:
+        manifest = json.loads(raw)
+    except (ValueError, RecursionError):
+        return None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        return None
+    version, hashes, names = manifest.get("format_version"), manifest.get("objects"), manifest.get("names")
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        return None
+    if not isinstance(hashes, list) or not isinstance(names, dict):
+        return None
+    return version, hashes, names
 
 
 def import_bundle(store: Store, objects: dict[str, bytes], names: dict[str, str], *, force: bool = False) -> int:

@@ -215,6 +215,30 @@ def _json(path, raw, what: str):
         _fail(path, f"the recorded '{what}' is not valid JSON")
 
 
+_RECORDED = {  # the attributes phctl acts on: what each must be, in a file of n coordinates
+    "seed": "an integer",
+    "subsystem_state_dims": "a list of integers >= 1 adding up to the number of state coordinates",
+    "noise_std": "finite numbers >= 0, one or one per state coordinate",
+    "velocities": "the indices of the coordinates that hold velocities",
+}
+
+
+def _check_recorded(path, key: str, value, n: int) -> None:
+    """Refuse a recorded attribute that is not what phctl writes (see ``_RECORDED``)."""
+    arr = np.asarray(value)
+    integers = arr.dtype.kind in "iu"
+    if key == "seed":
+        ok = integers and arr.ndim == 0
+    elif key == "subsystem_state_dims":
+        ok = integers and arr.ndim == 1 and arr.size >= 1 and bool(np.all(arr >= 1)) and int(arr.sum()) == n
+    elif key == "noise_std":
+        ok = arr.dtype.kind in "iuf" and arr.size in (1, n) and bool(np.all(np.isfinite(arr) & (arr >= 0)))
+    else:  # velocities
+        ok = integers and arr.ndim <= 1 and bool(np.all((arr >= 0) & (arr < n)))
+    if not ok:
+        _fail(path, f"attribute {key!r} must be {_RECORDED[key]}, got {value!r}")
+
+
 def _meta(path, f, n: int) -> dict:
     """The file's attributes phctl records: schema, seed, version, coordinate names, the system."""
     import h5py
@@ -225,6 +249,8 @@ def _meta(path, f, n: int) -> dict:
             # h5py has no type hints, and what pyright infers for an attribute
             # (Empty or ndarray) leaves out the numpy scalars and strings it returns.
             v = cast(Any, f.attrs[key])
+            if key in _RECORDED:
+                _check_recorded(path, key, v, n)
             meta[key] = v.tolist() if isinstance(v, np.ndarray) else (v.item() if hasattr(v, "item") else v)
     if "coordinates" in f.attrs:
         names = _json(path, cast(Any, f.attrs["coordinates"]), "coordinates")
@@ -236,6 +262,8 @@ def _meta(path, f, n: int) -> dict:
         raw = cast(h5py.Dataset, f["system"])[()]  # a Dataset: checked just above
     if raw is not None:
         meta["system"] = _json(path, raw, "system")
+        if not isinstance(meta["system"], dict):
+            _fail(path, "the recorded 'system' must be a JSON object describing the system")
     return meta
 
 
