@@ -391,3 +391,32 @@ def test_recorded_attributes_are_checked_where_they_are_read(tmp_path_factory, k
 @given(key=st.sampled_from(ATTRIBUTES), value=attribute_values)
 def test_recorded_attributes_many(tmp_path_factory, key, value):
     _check_attribute(tmp_path_factory.mktemp("h5"), key, value)
+
+
+HOLE = 8**11 - 1  # the largest size 11 octal digits hold
+
+
+def test_a_sparse_member_cannot_expand_past_the_bundle(cli, bundle, tmp_path):
+    """A GNU sparse member declares a size its few stored bytes expand to: refused, not read."""
+    members = _members(bundle)
+    info = tarfile.TarInfo("objects/ee/" + "e" * 62)
+    info.type, info.size = tarfile.GNUTYPE_SPARSE, 0  # no bytes stored
+    header = bytearray(info.tobuf(tarfile.GNU_FORMAT))
+    header[483:495] = b"%011o\0" % HOLE  # the old GNU header's realsize: 8 GiB, all of it a hole
+    header[148:156] = b" " * 8
+    header[148:156] = b"%06o\0 " % sum(header[:512])  # the header's checksum again
+    raw = bytearray(_tar(members))
+    with tarfile.open(fileobj=io.BytesIO(bytes(raw))) as tar:
+        end = max(m.offset_data + m.size for m in tar.getmembers())
+    end += -end % tarfile.BLOCKSIZE
+    raw[end:end] = header  # after the last member, before the end-of-archive blocks
+    with tarfile.open(fileobj=io.BytesIO(bytes(raw))) as tar:
+        assert tar.getmember(info.name).issparse()  # the archive does hold it
+        assert tar.getmember(info.name).size == HOLE
+    path = tmp_path / "sparse.tar"
+    path.write_bytes(bytes(raw))
+    target = tmp_path / "target"
+    code, _, err = cli("store", "import", path, "--store", target)
+    assert code == 3, err
+    _one_line(err)
+    assert not (target / "objects").exists()

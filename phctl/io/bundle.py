@@ -74,6 +74,8 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
                 raise bad(f"it has no {MANIFEST}")
             files: dict[str, bytes] = {}
             for name, m in members.items():
+                if m.size > len(data) or m.issparse():  # a sparse member would expand past what the file holds
+                    raise bad(f"member {name!r} claims {m.size} bytes, more than the bundle holds")
                 fileobj = tar.extractfile(m)
                 assert fileobj is not None  # a regular file's member always extracts
                 files[name] = fileobj.read()
