@@ -287,7 +287,7 @@ def _gain(gain: object, label: str, where: str, x64: bool) -> float | None:
     try:
         value = float(gain)
     except OverflowError:  # an integer beyond float64's range
-        value = math.copysign(math.inf, gain)
+        value = math.inf if gain > 0 else -math.inf
     if not math.isfinite(value):
         raise InvalidInputError(f'{label} has a gain of {value}; give a finite number or "fit"')
     if beyond_range(value, x64) is not None:

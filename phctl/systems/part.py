@@ -71,6 +71,15 @@ class Parameter:
         return value
 
 
+def square(x: float) -> float:
+    """``x**2`` as Python computes it (the same bits), but inf where Python raises OverflowError:
+    a parameter may be as large as float64 holds (under x64), its square not."""
+    try:
+        return x**2
+    except OverflowError:
+        return math.inf
+
+
 class AbstractPart(AbstractPortHamiltonian):
     """A kind of part. Concrete kinds set the class variables and H, R, G; J is constant.
 

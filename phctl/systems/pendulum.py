@@ -10,7 +10,7 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from .part import AbstractPart, Parameter
+from .part import AbstractPart, Parameter, square
 
 
 class Pendulum(AbstractPart):
@@ -35,11 +35,11 @@ class Pendulum(AbstractPart):
     angles: ClassVar[tuple[int, ...]] = (0,)  # theta: it may swing over the top
 
     def masses(self) -> dict[int, float]:
-        return {1: self.m * self.l**2}
+        return {1: self.m * square(self.l)}
 
     def hamiltonian(self, x):
         theta, p = x[0], x[1]
-        return p**2 / (2 * self.m * self.l**2) + self.m * self.g * self.l * (1 - jnp.cos(theta))
+        return p**2 / (2 * self.m * square(self.l)) + self.m * self.g * self.l * (1 - jnp.cos(theta))
 
     def dissipation(self, x):
         return jnp.diag(jnp.asarray([0.0, self.b], x.dtype))

@@ -13,7 +13,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from .part import AbstractPart, Parameter
+from .part import AbstractPart, Parameter, square
 
 
 class SpringMassDamper(AbstractPart):
@@ -56,5 +56,5 @@ class SpringMassDamper(AbstractPart):
     def dissipation(self, x):
         p = x[1]
         zero = jnp.zeros((), x.dtype)
-        r = self.damping * p**2 / self.mass**2 if self.law == "cubic" else jnp.asarray(self.damping, x.dtype)
+        r = self.damping * p**2 / square(self.mass) if self.law == "cubic" else jnp.asarray(self.damping, x.dtype)
         return jnp.stack([jnp.stack([zero, zero]), jnp.stack([zero, r])])
