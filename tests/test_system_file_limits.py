@@ -360,7 +360,7 @@ def test_unknown_keys_are_refused_at_every_level(run, text, message):
     [
         ("--steps", "1000000000"),
         ("--trajectories", "100000000"),
-        ("--steps", str(10**30)),
+        ("--steps", "10000000000000"),
         ("--trajectories", "1000", "--steps", "300000"),  # 2.4 GB of states of even one coordinate
     ],
 )

@@ -24,7 +24,7 @@ from .common import CouplingLike, check_output_path, resolve_system
 # The most simulate holds of the arrays it writes (float64 states, the clean ones too with noise,
 # and controls): 2 GiB. Computing them takes about twice as much at its peak (0.48 GB of them, 50
 # trajectories of 2,000 steps of a 200-part chain, peaked at 1.05 GB). The default
-# 100 trajectories of 500 steps of a 1,000-part chain take 0.8 GB.
+# 100 trajectories of 500 steps of a 1,000-part chain take 1.2 GB.
 MAX_SIMULATED_BYTES = 2 * 2**30
 
 
