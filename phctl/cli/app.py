@@ -6,6 +6,7 @@ import sys
 from typing import Annotated
 
 import typer
+from typer.core import TyperCommand
 
 from .. import __version__
 from . import (
@@ -24,6 +25,7 @@ from . import (
     store,
     train,
 )
+from .command import Command
 
 app = typer.Typer(
     name="phctl",
@@ -51,8 +53,9 @@ def _root(
         bool, typer.Option("--debug", help="Show Python tracebacks (may also follow a subcommand).")
     ] = False,
 ) -> None:
-    """Exit codes: 0 ok, 1 internal error, 2 usage, 3 invalid input, 4 unknown model,
-    5 store damage, 6 numerical failure, 130 interrupted."""
+    """Exit codes: 0 ok, 1 internal error, 2 usage (the command line), 3 invalid input (a file's
+    content), 4 unknown model, 5 store damage, 6 numerical failure, 7 newer format, 8 output not
+    written, 130 interrupted."""
 
 
 # One line each in 'phctl --help' (click cuts a docstring's first sentence at 45 characters).
@@ -70,6 +73,9 @@ app.command("demo", short_help="The paper's experiment on sample_data/.")(demo.d
 app.command("kinds", short_help="List the kinds of parts.")(kinds.kinds)
 app.command("import-csv", short_help="Measurements in a long CSV to HDF5.")(import_csv.import_csv)
 app.add_typer(store.app, name="store")
+# Every subcommand refuses a repeated flag and a number out of range, before it runs.
+for _info in (*app.registered_commands, *store.app.registered_commands):
+    _info.cls = Command if _info.cls in (None, TyperCommand) else _info.cls
 
 
 def _fail(label: str, message: str) -> None:
