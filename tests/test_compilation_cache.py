@@ -44,3 +44,43 @@ def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
     assert hits[0] == 0
     assert hits[1] > 0
     np.testing.assert_array_equal(states[0], states[1])  # a cached program computes the same bits
+
+
+def _in_units(source, out, factors, input_factor, time_factor):
+    """``source``'s recording in other units: each coordinate, the input and time by a factor."""
+    import shutil
+
+    import h5py
+
+    shutil.copy(source, out)
+    with h5py.File(out, "r+") as f:
+        for name, factor in (("states", np.asarray(factors)), ("controls", input_factor)):
+            values = h5.array(f, name) * factor
+            del f[name]
+            f[name] = values
+        f.attrs["dt"] = h5.number(f, "dt") * time_factor
+    return out
+
+
+def test_a_second_recording_in_other_units_compiles_nothing(small_data, tmp_path):
+    """The units are arrays of the model, not constants of its programs: a recording of the same
+    shapes in other units (every coordinate, the input and time rescaled) reuses every program,
+    in the same process (none traced again) and in a new one (every one from the persistent cache)."""
+    from helpers.scripts import last_json, run_script
+
+    first = _in_units(small_data["dir"] / "s1.h5", tmp_path / "mm.h5", [1000.0, 0.01], 50.0, 1.0)
+    second = _in_units(small_data["dir"] / "s1.h5", tmp_path / "km.h5", [1e-3, 400.0], 0.2, 0.1)
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+
+    def train(data):
+        return ["train", "--data", data, "--steps", "20", "--units", "standardise", "--store", tmp_path / "st", "-q"]
+
+    one = last_json(run_script("count_compiles.py", *train(first), "++", *train(second), env=env))
+    assert one["codes"] == [0, 0]
+    assert len(one["per_command"][0]) >= 3  # the first recording compiles the programs
+    assert one["per_command"][1] == []  # and the second reuses them all, none traced again
+    two = last_json(run_script("count_compiles.py", *train(second), env=env))
+    assert two["code"] == 0
+    assert two["cache_requests"] == len(two["programs"]) >= 3
+    assert two["cache_hits"] == two["cache_requests"]  # a new process: every program from the cache

@@ -1,6 +1,11 @@
 """Run phctl commands in this fresh process, one after another (separated by ``++``); print, as
 JSON on the last line, the largest exit code, the XLA programs they compiled (from JAX's compile
-log, one entry per compilation) and, in ``per_command``, the programs each one compiled."""
+log, one entry per compilation) and, in ``per_command``, the programs each one compiled.
+
+JAX's compile log names a program whether XLA compiled it or it came from the persistent
+cache; ``cache_requests`` and ``cache_hits`` (JAX's monitoring events) tell the two apart: with
+a cache directory set (``JAX_COMPILATION_CACHE_DIR``, read when jax is imported, so set it in
+the environment), every request that is not a hit was compiled by XLA."""
 
 import json
 import logging
@@ -21,6 +26,15 @@ class Compilations(logging.Handler):
 
 jax.config.update("jax_log_compiles", True)
 logging.getLogger("jax").addHandler(Compilations())
+events = {"/jax/compilation_cache/compile_requests_use_cache": 0, "/jax/compilation_cache/cache_hits": 0}
+
+
+def count(event: str, **_) -> None:
+    if event in events:
+        events[event] += 1
+
+
+jax.monitoring.register_event_listener(count)
 
 from phctl.cli import main  # noqa: E402
 
@@ -35,4 +49,6 @@ for command in commands:
     before = len(programs)
     codes.append(main(command))
     per_command.append(programs[before:])
-print(json.dumps({"code": max(codes), "codes": codes, "programs": programs, "per_command": per_command}))
+requests, hits = events.values()
+summary = {"code": max(codes), "codes": codes, "programs": programs, "per_command": per_command}
+print(json.dumps({**summary, "cache_requests": requests, "cache_hits": hits}))
