@@ -108,7 +108,8 @@ def train(
         str | None,
         typer.Option(
             help="Coordinates R acts on: momenta (the p of each (q, p) pair), all (the paper's choice), or 0-based "
-            "state indices like 1,3; R's other rows and columns are zero. Default: momenta; all with --structure-file.",
+            "state indices like 1,3 or the data file's coordinate names like omega1,omega2; R's other rows and "
+            "columns are zero. Default: momenta; all with --structure-file.",
             show_default=False,
         ),
     ] = None,
@@ -127,13 +128,17 @@ def train(
     ] = None,
     input_on: Annotated[
         str | None,
-        typer.Option(help="Coordinates G's inputs act on: all, momenta or state indices like 1,3. [default: all]"),
+        typer.Option(
+            help="Coordinates G's inputs act on: all, momenta, or state indices like 1,3 or the data file's "
+            "coordinate names. [default: all]"
+        ),
     ] = None,
     periodic: Annotated[
         str | None,
         typer.Option(
-            help="State coordinates that are angles (0-based indices like 0 or 0,2): the networks see their cos "
-            "and sin, so the learned H, R and G are 2 pi-periodic in them. [default: none]"
+            help="State coordinates that are angles (0-based indices like 0 or 0,2, or the data file's coordinate "
+            "names like theta1,theta2): the networks see their cos and sin, so the learned H, R and G are "
+            "2 pi-periodic in them. [default: none]"
         ),
     ] = None,
     velocities: Annotated[

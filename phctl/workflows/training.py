@@ -61,6 +61,7 @@ from ..training import (
     window_error,
 )
 from ._execution import Execution
+from ._naming import name_coordinates
 from .common import check_data_matches, check_new_name, outside_order_one
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
 from .store import note_moves
@@ -182,6 +183,8 @@ def train(
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
+        named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
+        architecture = name_coordinates(architecture, named, data)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
         J = load_matrix(structure_file, "structure") if structure_file is not None else None
@@ -211,6 +214,7 @@ def train(
             part=None
             if part is None
             else {**part.describe(), "coordinates": list(part.coordinates), "inputs": list(part.inputs)},
+            coordinates=None if named is None else list(named),
         )
         st = open_store(store)
         mesh = _mesh(job, devices, report)
@@ -298,6 +302,7 @@ class _Job:
     held_out: tuple = ()  # their indices in the data file, or ("after_state", k) held out by time
     source_hash: str = ""  # the data file's content hash (before holding out)
     source_shape: list | None = None
+    coordinates: list[str] | None = None  # the data file's names of the coordinates, if it records them
 
     @property
     def ensemble(self) -> bool:
@@ -641,6 +646,8 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     }
     if not data.uniform:
         base["sampling"] = "recorded times"
+    if job.coordinates is not None:  # recorded only where the data name them: other models hash as before
+        base["coordinates"] = job.coordinates
     if job.held_out:
         base["data_sha256"] = job.source_hash
         base["data_shape"] = job.source_shape
