@@ -204,7 +204,7 @@ def mpc_controller(  # noqa: PLR0913 - the model, the objective and the plan's f
         if not plans:
             plans.append(np.zeros((len(x), horizon, control_dim), dtype))
         u, planned, _ = mpc_step(
-            model, jax.device_put(np.asarray(x, dtype)), jax.device_put(plans[-1]), step, stage, iterations, optimiser
+            model, jax.device_put(_cast(x, dtype)), jax.device_put(plans[-1]), step, stage, iterations, optimiser
         )
         u = np.asarray(jax.block_until_ready(u))
         plans[-1] = shift(np.asarray(planned))
@@ -219,7 +219,7 @@ def damping_controller(model, gain: float, objective: Objective, control_dim: in
     active = jax.device_put(np.asarray(np.ones(control_dim) if objective.active is None else objective.active, dtype))
 
     def control(x, t):
-        u = damping_step(model, jax.device_put(np.asarray(x, dtype)), gain, objective.u_max, active)
+        u = damping_step(model, jax.device_put(_cast(x, dtype)), gain, objective.u_max, active)
         return np.asarray(jax.block_until_ready(u))
 
     return control
@@ -228,10 +228,15 @@ def damping_controller(model, gain: float, objective: Objective, control_dim: in
 def energies(model: AbstractPortHamiltonian | Ensemble, states: np.ndarray) -> np.ndarray:
     """H of ``model`` at every state [..., n] (float64 host array)."""
     flat = np.asarray(states).reshape(-1, states.shape[-1])
-    return np.asarray(
-        _energies(model, jax.device_put(flat.astype(np.float64 if jax.config.read("jax_enable_x64") else np.float32))),
-        np.float64,
-    ).reshape(states.shape[:-1])
+    dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
+    return np.asarray(_energies(model, jax.device_put(_cast(flat, dtype))), np.float64).reshape(states.shape[:-1])
+
+
+def _cast(x, dtype) -> np.ndarray:
+    """The plant's float64 states in the compute dtype, quietly: a closed loop that diverges
+    past float32's range is reported once, by the caller, not by NumPy's warning on each cast."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.asarray(x, dtype)
 
 
 @eqx.filter_jit

@@ -72,12 +72,9 @@ def control(
     import json
 
     from .. import workflows
-    from ..errors import UsageError
+    from .._runtime.numbers import parse_numbers
 
-    try:
-        start = None if x0 is None else tuple(float(v) for v in x0.split(","))
-    except ValueError:
-        raise UsageError("--x0 takes comma-separated numbers, e.g. 0,0,0.5") from None
+    start = None if x0 is None else parse_numbers(x0, "--x0", x64)
     result = workflows.control(
         ref,
         spec=spec,

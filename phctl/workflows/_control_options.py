@@ -7,6 +7,7 @@ from typing import Literal
 
 import numpy as np
 
+from .._runtime.numbers import check_numbers, check_whole
 from ..errors import UsageError
 
 ControllerKind = Literal["mpc", "damping"]
@@ -37,8 +38,9 @@ class Controller:
             raise UsageError(f"controller must be 'mpc' or 'damping', got {self.kind!r}", param="controller")
         if self.optimiser not in ("adam", "lbfgs"):
             raise UsageError(f"optimiser must be 'adam' or 'lbfgs', got {self.optimiser!r}", param="optimiser")
-        if self.horizon < 1 or self.iterations < 1:
-            raise UsageError("horizon and iterations must be >= 1", param=("horizon", "iterations"))
+        for field in ("horizon", "iterations"):
+            if getattr(self, field) < 1:
+                raise UsageError(f"{field} must be >= 1, got {getattr(self, field)}", param=field)
         if not (self.gain >= 0 and np.isfinite(self.gain)):
             raise UsageError(f"gain must be a finite number >= 0, got {self.gain}", param="gain")
 
@@ -65,9 +67,15 @@ class Run:
     tolerance: float = 0.02
 
     def __post_init__(self):
-        if self.steps < 1 or self.trajectories < 1:
-            raise UsageError("steps and trajectories must be >= 1", param=("steps", "trajectories"))
+        for field in ("steps", "trajectories"):
+            if getattr(self, field) < 1:
+                raise UsageError(f"{field} must be >= 1, got {getattr(self, field)}", param=field)
         if self.dt is not None and not (self.dt > 0 and np.isfinite(self.dt)):
             raise UsageError(f"dt must be a finite number > 0, got {self.dt}", param="dt")
-        if not self.tolerance > 0:
-            raise UsageError(f"tolerance must be > 0, got {self.tolerance}", param="tolerance")
+        if self.x0 is not None:
+            check_numbers(self.x0, "x0", x64=True, param="x0")
+        if not (self.x0_range >= 0 and np.isfinite(self.x0_range)):
+            raise UsageError(f"x0_range must be a finite number >= 0, got {self.x0_range}", param="x0_range")
+        check_whole(self.seed, "seed", seed=True, param="seed")
+        if not (self.tolerance > 0 and np.isfinite(self.tolerance)):
+            raise UsageError(f"tolerance must be a finite number > 0, got {self.tolerance}", param="tolerance")

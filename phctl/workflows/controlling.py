@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .._runtime.numbers import check_number
 from .._runtime.precision import compute_dtype
 from ..data import Trajectories
 from ..errors import InvalidInputError, NumericalError, UsageError
@@ -18,6 +19,7 @@ from ..io.store import StorePath, open_store
 from ..report import QUIET, Reporter
 from ..systems import describe_system
 from ._control_options import Controller, Run
+from ._naming import coordinate_index, model_label
 from .common import CouplingLike, check_output_path, models_precision
 from .simulation import true_system
 
@@ -32,53 +34,63 @@ class ControlResult:
     coordinates: list[str]
 
 
-def parse_target(items: Sequence[str], coordinates: list[str]) -> tuple[np.ndarray, np.ndarray]:
+def parse_target(items: Sequence[str], coordinates: list[str], x64: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(target, weights) from ``COORD=VALUE`` items: COORD a coordinate's name, its 0-based index,
-    or ``*`` for every coordinate. Coordinates no item names are free (weight 0)."""
+    or ``*`` for every coordinate. Coordinates no item names are free (weight 0). A coordinate
+    named twice (by name or index, or beside ``*``) is a usage error, and so is a value that is
+    not finite in the compute dtype (float32, float64 under ``x64``)."""
     n = len(coordinates)
     target, weights = np.zeros(n), np.zeros(n)
     if not items:
         raise UsageError("give a target: COORD=VALUE (a coordinate's name or index, or *=VALUE)", param="target")
+    set_by: dict[int, str] = {}
     for item in items:
         name, sep, value = item.partition("=")
         try:
-            number = float(value)
+            number = float(value) if sep else None
         except ValueError:
-            number = float("nan")
-        if not sep or not np.isfinite(number):
-            raise UsageError(f"target {item!r} is not COORD=VALUE with a finite number", param="target")
+            number = None
+        if number is None:
+            raise UsageError(f"target {item!r} is not COORD=VALUE with VALUE a number", param="target")
+        check_number(number, f"target {item!r}: the value", x64, param="target")
         name = name.strip()
         if name == "*":
             chosen = list(range(n))
-        elif name in coordinates:
-            chosen = [coordinates.index(name)]
-        elif name.isdigit() and int(name) < n:
-            chosen = [int(name)]
+        elif (index := coordinate_index(name, coordinates)) is not None and 0 <= index < n:
+            chosen = [index]
         else:
             raise UsageError(
                 f"target {item!r} names no coordinate; the plant's are {', '.join(coordinates)} (or 0..{n - 1}, or *)",
                 param="target",
             )
+        again = [i for i in chosen if i in set_by]
+        if again:
+            raise UsageError(
+                f"target {item!r} sets {coordinates[again[0]]} again (after {set_by[again[0]]!r}); "
+                "give each coordinate once",
+                param="target",
+            )
+        set_by.update(dict.fromkeys(chosen, item))
         target[chosen], weights[chosen] = number, 1.0
     return target, weights
 
 
 def parse_drive(items: Sequence[str], inputs: list[str]) -> np.ndarray | None:
-    """The 0/1 mask of the inputs named by ``items`` (names or 0-based indices); None for all."""
+    """The 0/1 mask of the inputs named by ``items`` (names or 0-based indices); None for all.
+    An input named twice (by name or index) is a usage error."""
     if not items:
         return None
     active = np.zeros(len(inputs))
     for item in items:
-        name = item.strip()
-        if name in inputs:
-            active[inputs.index(name)] = 1.0
-        elif name.isdigit() and int(name) < len(inputs):
-            active[int(name)] = 1.0
-        else:
+        i = coordinate_index(item, inputs)
+        if i is None or not 0 <= i < len(inputs):
             raise UsageError(
                 f"drive {item!r} names no input; the plant's are {', '.join(inputs) or 'none'} (or their indices)",
                 param="drive",
             )
+        if active[i]:
+            raise UsageError(f"drive {item!r} names {inputs[i]} again; give each input once", param="drive")
+        active[i] = 1.0
     return active
 
 
@@ -128,7 +140,7 @@ def control(
     _check_request(ref, oracle, out, plot, input_weight, u_max)
     plant, systems, named, inputs = true_system(subsystems, coupling, spec, outputs=outputs)
     coordinates = list(named) if named is not None else [f"x[{i}]" for i in range(plant.state_dim)]
-    goal, weights = parse_target(target, coordinates)
+    goal, weights = parse_target(target, coordinates, x64)
     active = parse_drive(drive, list(inputs) if inputs is not None else [f"u[{i}]" for i in range(plant.control_dim)])
     x0 = _initial_states(run, plant.state_dim)
     objective = Objective(goal, weights, float(input_weight), u_max, active)
@@ -141,6 +153,7 @@ def control(
     if not np.all(np.isfinite(loop.states)):
         raise NumericalError("the closed loop reached NaN or inf: the controller destabilised the plant")
     metrics = _metrics(loop, objective, plant, dt, run.tolerance, controller)
+    metrics["targets"] = {coordinates[i]: float(goal[i]) for i in np.flatnonzero(weights)}
     if out is not None:
         write_trajectories(
             out,
@@ -153,7 +166,19 @@ def control(
     if plot is not None:
         from ..io.plot import plot_closed_loop
 
-        plot_closed_loop(plot, loop.states[0], loop.inputs[0], dt, goal, weights, coordinates)
+        plot_closed_loop(
+            plot,
+            loop.states[0],
+            loop.inputs[0],
+            dt,
+            goal,
+            weights,
+            coordinates,
+            inputs_named=None if inputs is None else list(inputs),
+            title=f"{controller.kind} through "
+            + ("the plant itself (oracle)" if digest is None else f"model {model_label(st, digest, ref)}")
+            + ", trajectory 0",
+        )
     who = "the plant itself (oracle)" if digest is None else f"model {digest[:12]}"
     report.note(
         f"{controller.kind} through {who}: "
