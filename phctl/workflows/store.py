@@ -84,10 +84,14 @@ def show(ref: str, store: StorePath = None) -> Shown:
 def describe_energy_model(header: dict) -> str:
     """One line: where R acts, the form of H, and the recorded identifiability check."""
     c = {**LEGACY_CONFIG, **header["config"]}
+    names = header.get("provenance", {}).get("coordinates")
     line = (
-        f"R: {c['dissipation']} on {c['dissipation_on']}{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
-        f"H: {c['hamiltonian']}; G on {c['input_on']}"
+        f"R: {c['dissipation']} on {_named(c['dissipation_on'], names)}"
+        f"{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
+        f"H: {c['hamiltonian']}; G on {_named(c['input_on'], names)}"
     )
+    if names:
+        line = f"coordinates {', '.join(names)}; " + line
     ident = header.get("provenance", {}).get("identifiability")
     if ident is None:
         return line + "; identifiability not checked (trained before phctl checked it)"
@@ -97,6 +101,16 @@ def describe_energy_model(header: dict) -> str:
         f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order "
         "(retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable)"
     )
+
+
+def _named(coordinates: str, names: list[str] | None) -> str:
+    """A config's indices '1,3' followed by the coordinates' names, where the model records them."""
+    if not names or coordinates in ("all", "momenta", ""):
+        return coordinates
+    try:
+        return f"{coordinates} ({', '.join(names[int(i)] for i in coordinates.split(','))})"
+    except (ValueError, IndexError):
+        return coordinates
 
 
 @dataclasses.dataclass(frozen=True)
