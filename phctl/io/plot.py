@@ -81,8 +81,9 @@ def rollout_figure(
 
     ``dt`` is the time step, or each state's sample time, shape (T+1,).
 
-    ``coordinates`` (``part.coordinate`` names, one per component) label the components
-    and title each part's axes; without them components are x1[0], x1[1], ...
+    ``coordinates`` (the coordinates' names, one per component: ``part.coordinate`` or the
+    data file's) label the components, title each part's axes and label the y axis of a
+    single component's; without them components are x1[0], x1[1], ...
     ``band`` (lower, upper), each (T+1, n), is shaded (an ensemble's 90% band).
     """
     true, predicted = np.asarray(true), np.asarray(predicted)
@@ -118,6 +119,8 @@ def rollout_figure(
             band=None if band is None else (np.asarray(band[0])[:, idx], np.asarray(band[1])[:, idx]),
         )
         ax.set_title(name, fontsize=9, loc="left")
+        if len(idx) == 1:
+            ax.set_ylabel(labels[idx[0]], fontsize=8)
         ax.legend(fontsize=7, loc="best", ncol=len(idx) + 1)
         ax.grid(alpha=0.3)
     for ax in axes.flat[len(panels) :]:
@@ -139,11 +142,32 @@ def plot_rollout(  # noqa: PLR0913 - the figure's own arguments, and where to wr
 
 
 def plot_closed_loop(  # noqa: PLR0913 - the figure's own arguments, and where to write it
-    path, states, inputs, dt: float, target, weights, coordinates: list[str], *, dpi: int = DPI
+    path,
+    states,
+    inputs,
+    dt: float,
+    target,
+    weights,
+    coordinates: list[str],
+    *,
+    inputs_named: list[str] | None = None,
+    title: str | None = None,
+    dpi: int = DPI,
 ) -> None:
     """A closed loop: each state coordinate over time (targeted ones with their target dotted)
-    above the inputs, as steps held over each sample."""
+    above the inputs, as steps held over each sample. ``coordinates`` and ``inputs_named`` (one
+    name per input; None: u[0], u[1], ...) label the lines; ``title`` heads the figure."""
+    save_figure(
+        closed_loop_figure(states, inputs, dt, target, weights, coordinates, inputs_named, title), path, dpi=dpi
+    )
+
+
+def closed_loop_figure(  # noqa: PLR0913 - the figure's own arguments
+    states, inputs, dt: float, target, weights, coordinates: list[str], inputs_named=None, title=None
+):
+    """The figure :func:`plot_closed_loop` writes."""
     states, inputs = np.asarray(states), np.asarray(inputs)
+    names = list(inputs_named) if inputs_named is not None and len(inputs_named) == inputs.shape[1] else None
     plt = pyplot()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True, height_ratios=[2, 1])
     t = np.arange(states.shape[0]) * dt
@@ -154,11 +178,15 @@ def plot_closed_loop(  # noqa: PLR0913 - the figure's own arguments, and where t
     top.set_title("states (dotted: targets)", fontsize=9, loc="left")
     top.legend(fontsize=7, loc="best", ncol=min(len(coordinates), 4))
     top.grid(alpha=0.3)
+    top.set_ylabel(coordinates[0] if len(coordinates) == 1 else "state")
     for c in range(inputs.shape[1]):
-        bottom.step(t[:-1], inputs[:, c], where="post", lw=1.2, label=f"u[{c}]")
+        bottom.step(t[:-1], inputs[:, c], where="post", lw=1.2, label=names[c] if names else f"u[{c}]")
     bottom.set_title("inputs", fontsize=9, loc="left")
     bottom.legend(fontsize=7, loc="best")
     bottom.grid(alpha=0.3)
+    bottom.set_ylabel(names[0] if names and len(names) == 1 else "input")
     bottom.set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    save_figure(fig, path, dpi=dpi)
+    return fig

@@ -21,6 +21,7 @@ from ..io.store import StorePath, open_store
 from ..metrics import evaluate
 from ..report import QUIET, Reporter
 from ..systems import Composite
+from ._naming import model_label
 from .common import check_data_matches, check_output_path, driven_subsystems, models_precision, warn_idle_inputs
 
 
@@ -30,7 +31,7 @@ class RolloutResult:
     kind: str  # "phnn", "composite" or "ensemble"
     metrics: dict[str, Any]  # one_step_error, identity_one_step_error, rollout_error, mean_state_norm, ...
     predicted: np.ndarray  # [N, T+1, n], float64 (an ensemble's mean)
-    coordinates: list[str] | None = None  # part.coordinate, for a composite of named parts
+    coordinates: list[str] | None = None  # part.coordinate of a composite of named parts, else the data's names
     std: np.ndarray | None = None  # an ensemble's standard deviation across members, [N, T+1, n]
     band: tuple[np.ndarray, np.ndarray] | None = None  # an ensemble's 90% band (calibrated if it is)
 
@@ -125,8 +126,7 @@ def rollout(
     predicted = prediction.predicted
     if not np.all(np.isfinite(predicted)):
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
-    parts = first.get("provenance", {}).get("parts")
-    coordinates = [f"{p['name']}.{c}" for p in parts for c in p["coordinates"]] if parts else None
+    coordinates = _coordinates(first, traj)
     if out is not None:
         dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
         write_trajectories(
@@ -138,11 +138,22 @@ def rollout(
             extra=prediction.extra,
         )
     if plot is not None:
-        title = f"{header['kind']} {digest[:12]} on {Path(data).name}, trajectory {k_plot}"
+        title = f"{header['kind']} {model_label(st, digest, ref)} on {Path(data).name}, trajectory {k_plot}"
         _plot(plot, traj, k_plot, prediction, structure, coordinates, title)
     return RolloutResult(
         digest, header["kind"], prediction.metrics, predicted, coordinates, prediction.std, prediction.band
     )
+
+
+def _coordinates(first: dict, traj: Trajectories) -> list[str] | None:
+    """The coordinates' names: a composite's parts' (``part.coordinate``), else the data file's,
+    else those the model (an ensemble's first member) was trained on; None where nothing names them."""
+    provenance = first.get("provenance", {})
+    parts = provenance.get("parts")
+    if parts:
+        return [f"{p['name']}.{c}" for p in parts for c in p["coordinates"]]
+    names = traj.meta.get("coordinates") or provenance.get("coordinates")
+    return list(names) if names and len(names) == traj.state_dim else None
 
 
 def _check_request(out, plot, plot_trajectory, against: str) -> None:
