@@ -220,15 +220,15 @@ def test_cli_bound(cli, small_data, tmp_path):
     bare = tmp_path / "bare.h5"
     with h5py.File(bare, "w") as f:
         f["states"], f["controls"], f.attrs["dt"] = np.zeros((1, 3, 4)), np.zeros((1, 2, 2)), 0.01
-    for args, message in (
-        (("m1", "--data", d / "c.h5"), "not a composite"),
-        (("bound-known", "--data", bare), "no true system recorded"),
-        (("bound-known", "--data", d / "s1.h5"), "not a composite"),
-        (("bound-known", "--data", d / "c.h5", "--max-points", "0"), "--max-points"),
-        (("bound-known", "--data", d / "c.h5", "--norm", "l1"), "--norm"),
+    for args, message, expected in (
+        (("m1", "--data", d / "c.h5"), "not a composite", 3),
+        (("bound-known", "--data", bare), "no true system recorded", 3),
+        (("bound-known", "--data", d / "s1.h5"), "not a composite", 3),
+        (("bound-known", "--data", d / "c.h5", "--max-points", "0"), "--max-points", 2),  # the command line's
+        (("bound-known", "--data", d / "c.h5", "--norm", "l1"), "--norm", 2),
     ):
         code, out, err = cli("bound", *args, *store)
-        assert code == 3, (args, err)
+        assert code == expected, (args, err)
         assert out == "", (args, out)
         assert message in err, (args, err)
         assert err.count("\n") == 1, (args, err)

@@ -282,11 +282,11 @@ def test_bad_subsystems(cli, tmp_path):
         assert code == 3
         assert msg in err
         assert len(err.strip().splitlines()) == 1
-    code, _, err = cli("simulate", out, "-s", S1, "-s", S2)
-    assert code == 3
+    code, _, err = cli("simulate", out, "-s", S1, "-s", S2)  # a flag missing, an option out of range: usage
+    assert code == 2
     assert "--coupling" in err
     code, _, err = cli("simulate", out, "-s", S1, "--dt", "0")
-    assert code == 3
+    assert code == 2
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
 

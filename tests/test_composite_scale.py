@@ -117,7 +117,7 @@ def test_spec_file_and_sparse_npz_through_cli(cli, small_data, tmp_path):
         assert code == 3
         assert message in err
     code, _, err = cli("compose", "m1", "--spec", spec, "--store", store)
-    assert code == 3
+    assert code == 2
     assert "not both" in err
     scipy = pytest.importorskip("scipy.sparse")  # jax depends on scipy; files it writes must load
     M = scipy.load_npz(tmp_path / "C.npz").toarray()

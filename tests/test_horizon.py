@@ -12,7 +12,7 @@ from helpers.measurements import measured, oscillator
 from helpers.training import WINDOWS_CONFIG, rough_windows, scripted, selection
 
 from phctl.data import sample_windows, window_transitions
-from phctl.errors import InvalidInputError
+from phctl.errors import UsageError
 from phctl.integrate import rk4_step
 from phctl.io.hdf5 import read_trajectories
 from phctl.training import (
@@ -58,7 +58,7 @@ def test_windows_are_the_right_slices():
     assert sorted(map(tuple, np.asarray(strided.starts))) == [
         (i, t) for i, n in enumerate(lengths) for t in range(0, n - 2, 2)
     ]
-    with pytest.raises(InvalidInputError, match="longer than the shortest"):
+    with pytest.raises(UsageError, match="longer than the shortest"):
         make_windows(states, controls, steps, lengths, 5)
 
 
@@ -251,11 +251,11 @@ def test_train_through_the_cli_on_ragged_jittered_data(cli, tmp_path):
         (("--horizon", "0"), 2, "--horizon"),
         (("--horizon", "8:2"), 2, "--horizon"),
         (("--horizon", "x"), 2, "--horizon"),
-        (("--horizon", "80"), 3, "--horizon 80 is longer than the shortest"),
+        (("--horizon", "80"), 2, "--horizon 80 is longer than the shortest"),
         (("--keep", "best"), 2, "--val-fraction"),
         (("--patience", "3"), 2, "--val-fraction"),
-        (("--val-fraction", "1.5"), 3, "--val-fraction"),
-        (("--val-fraction", "0.99"), 3, "would leave none"),
+        (("--val-fraction", "1.5"), 2, "--val-fraction"),
+        (("--val-fraction", "0.99"), 2, "would leave none"),
     ],
 )
 def test_bad_training_options_are_refused(cli, tmp_path, args, code, message):
@@ -293,7 +293,7 @@ def test_sample_windows_stay_inside_each_trajectory():
     np.testing.assert_array_equal(x[:4], np.concatenate([x0[:1], xs[0, :3]]))
     np.testing.assert_array_equal(xn[:4], xs[0])
     assert dt.shape == (40, 1)
-    with pytest.raises(InvalidInputError, match="windows of 4 steps"):
+    with pytest.raises(UsageError, match="windows of 4 steps"):
         sample_windows(states, controls, steps, lengths, 1000, 4, seed=0)
 
 

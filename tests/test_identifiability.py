@@ -16,7 +16,7 @@ from helpers import power_rounding, rounding
 from helpers.models import load_phnn
 from helpers.reference_systems import Part, dataset, simulate, write_h5
 
-from phctl.errors import InvalidInputError
+from phctl.errors import InvalidInputError, UsageError
 from phctl.io.models import decode, encode_phnn
 from phctl.io.store import Store
 from phctl.models import PHNN, PHNNConfig, check_model, free_directions, patterns, trainable_filter
@@ -108,7 +108,8 @@ def test_dissipation_on_is_normalised(kw, on, entries):
     ],
 )
 def test_bad_options_are_refused(kw):
-    with pytest.raises(InvalidInputError):
+    # An option out of range is a usage error; the data's dimension (an odd state for a separable H) is invalid input.
+    with pytest.raises(InvalidInputError if kw.get("state_dim") == 3 else UsageError):
         PHNNConfig(**{"state_dim": 2, "control_dim": 1, **kw})
 
 
@@ -257,13 +258,13 @@ def test_train_reports_identifiability_of_a_dc_motor(cli, part_files, tmp_path, 
 
 def test_bad_dissipation_options_write_nothing(cli, part_files, tmp_path):
     store = tmp_path / "s"
-    for flags in (
-        ("--dissipation-on", "7"),
-        ("--dissipation-on", "momenta", "--structure-file", part_files["J_motor"]),
-        ("--input-on", "x"),
+    for flags, expected in (
+        (("--dissipation-on", "7"), 2),  # out of range: the command line's
+        (("--dissipation-on", "momenta", "--structure-file", part_files["J_motor"]), 2),  # options that contradict
+        (("--input-on", "x"), 3),  # a coordinate name the data file does not record
     ):
         code, out, err = cli("train", "--data", part_files["duffing"], "--store", store, "-q", *flags)
-        assert code == 3
+        assert code == expected, err
         assert out == ""
         assert len(err.strip().splitlines()) == 1
         assert "Traceback" not in err

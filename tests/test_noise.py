@@ -49,6 +49,6 @@ def test_rollout_against_the_clean_states(cli, small_data, tmp_path):
 
 def test_bad_noise_is_refused(cli, tmp_path):
     code, _, err = cli("simulate", tmp_path / "x.h5", "-s", S1, "--noise", "-0.1")
-    assert code == 3
+    assert code == 2
     assert "--noise must be a finite number >= 0" in err
     assert not (tmp_path / "x.h5").exists()

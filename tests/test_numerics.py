@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from phctl.coupling import chain_mask, estimate_coupling, fit_coupling_lstsq, free_entries, min_transitions
-from phctl.errors import InvalidInputError
+from phctl.errors import InvalidInputError, UsageError
 from phctl.integrate import rk4_rollout
 from phctl.metrics import predict_trajectories
 from phctl.models import PHNN, PHNNConfig, canonical_structure, trainable_filter
@@ -190,7 +190,7 @@ def test_too_few_transitions_is_refused_and_chain_mask_shrinks_unknowns():
     assert min_transitions(dims, chain_mask(10)) == 2
     subs = [exact_subsystems()[0]] * 10
     x = np.zeros((4, 20))
-    with pytest.raises(InvalidInputError, match="use transitions 9 or more"):
+    with pytest.raises(UsageError, match="use transitions 9 or more"):
         fit_coupling_lstsq(subs, x, np.zeros((4, 10)), x, 0.01)
 
 

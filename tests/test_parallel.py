@@ -19,7 +19,7 @@ from helpers.scripts import last_json, run_script
 from helpers.training import TRANSITIONS_CONFIG, TRANSITIONS_OPTIONS, transitions
 
 from phctl._runtime.parallel import device_mesh, padded_count
-from phctl.errors import InvalidInputError
+from phctl.errors import UsageError
 from phctl.io.store import open_store
 from phctl.training import Checkpoints, Monitor, fit, fit_ensemble, init_model
 
@@ -60,10 +60,10 @@ def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_roundi
 def test_device_mesh_arguments():
     assert device_mesh(None) is None
     assert device_mesh(1) is None
-    with pytest.raises(InvalidInputError, match="only 1 device"):
+    with pytest.raises(UsageError, match="only 1 device"):
         device_mesh(len(jax.devices()) + 1)
     for bad in ("0", "two", "-1"):
-        with pytest.raises(InvalidInputError, match="^devices"):
+        with pytest.raises(UsageError, match="^devices"):
             device_mesh(bad)
     assert padded_count(5, None) == 5
 
@@ -124,7 +124,7 @@ def test_cli_seeds_store_the_models_single_runs_give(cli, small_data, tmp_path):
 def test_cli_bad_ensemble_options(cli, small_data, tmp_path, args, message):
     store = tmp_path / "store"
     code, out, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "10", "--store", store, *args)
-    assert code in (2, 3)
+    assert code == 2
     assert message in err
     assert out == ""
     assert not (store / "objects").exists() or not any((store / "objects").rglob("*"))

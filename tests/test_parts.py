@@ -11,7 +11,7 @@ from helpers import h5, power_rounding, power_violation, rounding
 from helpers.models import load_phnn
 from scipy.integrate import solve_ivp
 
-from phctl.errors import InvalidInputError
+from phctl.errors import InvalidInputError, UsageError
 from phctl.systems import KINDS, parse_subsystem
 
 SPECS = {
@@ -191,9 +191,9 @@ def test_angles_make_every_network_periodic_in_them(x64):
         assert abs(float(model.hamiltonian(x.at[other].add(2 * np.pi)) - model.hamiltonian(x))) > 1e-6
     assert "periodic" not in PHNNConfig(2, 1).to_json()  # configs from before keep their JSON and hashes
     assert PHNNConfig(4, 2, periodic=" 2, 0").to_json()["periodic"] == "0,2"
-    with pytest.raises(InvalidInputError, match=r"indices must lie in 0\.\.1"):
+    with pytest.raises(UsageError, match=r"indices must lie in 0\.\.1"):
         PHNNConfig(2, 1, periodic="2")
-    with pytest.raises(InvalidInputError, match="state indices"):
+    with pytest.raises(UsageError, match="state indices"):
         PHNNConfig(2, 1, periodic="theta")
     assert parse_subsystem(SPECS["pendulum"]).training_form()["periodic"] == "0"
     assert "periodic" not in parse_subsystem(SPECS["dc-motor"]).training_form()
@@ -226,7 +226,7 @@ def test_a_pendulum_is_trained_periodic_in_its_angle(cli, tmp_path):
     assert code == 2
     assert "--structure-of sets what --periodic would" in err
     code, _, err = cli("train", "--data", data, "--periodic", "2", "--store", tmp_path / "other")
-    assert code == 3
+    assert code == 2
     assert "periodic indices must lie in 0..1 (the state dimension is 2)" in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "other").exists() or not any((tmp_path / "other" / "objects").rglob("*"))

@@ -36,9 +36,9 @@ def test_rollout_plot_writes_a_png(cli, small_data, tmp_path):
     ("extra", "message", "expected"),
     [
         (("--plot", "{t}/fig.txt"), "ending in .png", 3),
-        (("--plot", "{t}/fig.png", "--plot-trajectory", "8"), "out of range", 3),
-        (("--plot", "{t}/fig.png", "--plot-trajectory", "-1"), "out of range", 3),
-        (("--plot-trajectory", "1"), "needs --plot", 3),
+        (("--plot", "{t}/fig.png", "--plot-trajectory", "8"), "out of range", 2),
+        (("--plot", "{t}/fig.png", "--plot-trajectory", "-1"), "out of range", 2),
+        (("--plot-trajectory", "1"), "needs --plot", 2),
         (("--plot", "{t}/nodir/fig.png"), "does not exist", 8),  # cannot be written
     ],
 )

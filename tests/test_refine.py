@@ -41,9 +41,9 @@ def test_one_recording_is_split_by_time():
 
 @pytest.mark.parametrize("fraction", [0.6, 0.001])
 def test_a_split_by_time_that_leaves_too_little_is_refused(fraction):
-    from phctl.errors import InvalidInputError
+    from phctl.errors import UsageError
 
-    with pytest.raises(InvalidInputError, match="val_fraction"):
+    with pytest.raises(UsageError, match="val_fraction"):
         split_validation(Trajectories(np.zeros((1, 101, 2)), None, 0.1), fraction, "x.h5")
 
 

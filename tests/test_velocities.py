@@ -11,7 +11,7 @@ import pytest
 from helpers import h5, power_rounding, power_violation
 from scipy.integrate import solve_ivp
 
-from phctl.errors import InvalidInputError
+from phctl.errors import UsageError
 from phctl.io.models import encode_phnn, load_model
 from phctl.io.store import Store
 from phctl.models import PHNN, PHNNConfig
@@ -87,7 +87,7 @@ def test_velocities_are_stored_and_loaded_and_leave_other_configs_as_they_were(t
 
 
 def test_velocities_need_pairs_not_a_structure_file():
-    with pytest.raises(InvalidInputError, match="velocities needs"):
+    with pytest.raises(UsageError, match="velocities needs"):
         PHNNConfig(2, 1, structure="custom", velocities=True)
 
 
@@ -123,7 +123,7 @@ def test_cli_learns_the_mass_ratio_of_two_bodies_measured_as_velocities(cli, tmp
     assert abs(m2 / m1 - 1.5) < 0.15, (m1, m2)
     header = json.loads(cli("store", "show", out.split()[-1], "--store", store)[1])
     assert header["config"]["velocities"] is True
-    # Exit codes of bad requests: odd state dimension (3), a J from a file (3), a kind (2).
+    # Exit codes of bad requests: odd state dimension (3), a J from a file (2), a kind (2).
     odd = tmp_path / "odd.h5"
     with h5py.File(odd, "w") as f:
         f["states"] = np.zeros((1, 5, 3))
@@ -133,7 +133,7 @@ def test_cli_learns_the_mass_ratio_of_two_bodies_measured_as_velocities(cli, tmp
     code, _, err = cli(
         "train", "--data", path, "--velocities", "--structure-file", tmp_path / "J.npy", "--store", store
     )
-    assert code == 3
+    assert code == 2
     assert "--velocities needs" in err
     code, _, err = cli(
         "train", "--data", path, "--velocities", "--structure-of", "spring-mass-damper", "--store", store
@@ -161,15 +161,15 @@ def test_simulate_writes_velocities_as_the_momenta_over_the_masses(cli, tmp_path
 
 
 @pytest.mark.parametrize(
-    ("args", "message"),
+    ("args", "message", "expected"),
     [
-        (("-s", "dc-motor"), "has no masses"),
-        (("-s", "spring-mass-damper", "--velocities", "--trajectories", "0"), "trajectories"),
+        (("-s", "dc-motor"), "has no masses", 3),
+        (("-s", "spring-mass-damper", "--trajectories", "0"), "trajectories", 2),  # an option out of range
     ],
 )
-def test_simulate_velocities_of_a_part_without_masses_is_refused(cli, tmp_path, args, message):
+def test_simulate_velocities_of_a_part_without_masses_is_refused(cli, tmp_path, args, message, expected):
     code, _, err = cli("simulate", tmp_path / "v.h5", *args, "--velocities")
-    assert code == 3, err
+    assert code == expected, err
     assert message in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "v.h5").exists()

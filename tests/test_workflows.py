@@ -11,7 +11,7 @@ import pytest
 from helpers.scripts import last_json, run_script
 
 from phctl import workflows
-from phctl.errors import InvalidInputError
+from phctl.errors import UsageError
 from phctl.io.store import Store
 from phctl.report import PhctlWarning, Reporter
 from phctl.training import TrainOptions
@@ -58,17 +58,17 @@ def test_compose_fit_and_rollout_return_results(small_data, tmp_path):
 
 
 def test_library_errors_name_parameters_and_the_cli_names_flags(cli, small_data):
-    with pytest.raises(InvalidInputError, match="^steps must be >= 1") as e:
+    with pytest.raises(UsageError, match="^steps must be >= 1") as e:
         TrainOptions(steps=0)
     assert e.value.params == ("steps",)
     code, _, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "0")
-    assert code == 3
+    assert code == 2
     assert "--steps must be >= 1" in err
-    with pytest.raises(InvalidInputError, match="^learning_rate must be > 0"):
+    with pytest.raises(UsageError, match="^learning_rate must be a finite number > 0"):
         TrainOptions(learning_rate=-1.0)
     code, _, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--lr", "-1")
-    assert code == 3
-    assert "--lr must be > 0" in err
+    assert code == 2
+    assert "--lr must be a finite number > 0" in err
 
 
 def test_the_default_reporter_raises_warnings(small_data, tmp_path):

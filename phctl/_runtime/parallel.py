@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 
 AXIS = "devices"
 
@@ -33,9 +33,9 @@ def device_mesh(count: int | str | None) -> Mesh | None:
         try:
             n = int(count)
         except ValueError:
-            raise InvalidInputError(f"devices takes a number or 'all', got {count!r}", param="devices") from None
+            raise UsageError(f"devices takes a number or 'all', got {count!r}", param="devices") from None
         if n < 1:
-            raise InvalidInputError(f"devices must be >= 1, got {n}", param="devices")
+            raise UsageError(f"devices must be >= 1, got {n}", param="devices")
         if n > len(available):
             hint = (
                 " (phctl splits a CPU into --devices N itself; from Python, call "
@@ -43,7 +43,7 @@ def device_mesh(count: int | str | None) -> Mesh | None:
                 if available[0].platform == "cpu"
                 else ""
             )
-            raise InvalidInputError(f"devices {n}: only {len(available)} device(s) are visible{hint}", param="devices")
+            raise UsageError(f"devices {n}: only {len(available)} device(s) are visible{hint}", param="devices")
     return None if n == 1 else Mesh(np.array(available[:n]), (AXIS,))
 
 

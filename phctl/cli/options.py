@@ -15,6 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
+from .._runtime.numbers import SEED_MAX
 from ..errors import UsageError
 from ..models._config import PHNNConfig
 from ..training._options import TrainOptions
@@ -60,7 +61,7 @@ ARCHITECTURE = defaults(PHNNConfig)
 TRAINING = defaults(TrainOptions)
 
 # Library parameters whose flag is not "--" + the name with dashes.
-_FLAGS = {"learning_rate": "--lr", "subsystems": "--subsystem", "refs": "REF..."}
+_FLAGS = {"learning_rate": "--lr", "subsystems": "--subsystem", "refs": "REF...", "count": "--states"}
 
 
 def flag(param: str) -> str:
@@ -77,23 +78,28 @@ def with_flags(message: str, params: tuple[str, ...]) -> str:
     return message
 
 
+MAX_SEEDS = 4096  # the most members one --seeds trains
+
+
 def parse_seeds(text: str) -> tuple[int, ...]:
     """'0-9' or '1,4,7' or '0-3,8' as distinct seeds, in the order given."""
-    seeds: list[int] = []
+    ranges: list[range] = []
     try:
         for part in text.split(","):
             first, dash, last = part.strip().partition("-")
             lo = int(first)
             hi = int(last) if dash else lo
-            if lo < 0 or hi < lo:
+            if lo < 0 or hi < lo or hi > SEED_MAX:
                 raise ValueError
-            seeds.extend(range(lo, hi + 1))
+            ranges.append(range(lo, hi + 1))
     except ValueError:
-        raise UsageError(f"--seeds takes seeds >= 0 like '0-9' or '1,4,7', got {text!r}") from None
+        raise UsageError(f"--seeds takes seeds 0..{SEED_MAX} like '0-9' or '1,4,7', got {text!r}") from None
+    count = sum(len(r) for r in ranges)  # counted before any range is expanded: '0-4000000000' is one line
+    if count > MAX_SEEDS:
+        raise UsageError(f"--seeds {text!r} asks for {count} models; at most {MAX_SEEDS} at once")
+    seeds = [s for r in ranges for s in r]
     if len(set(seeds)) != len(seeds):
         raise UsageError(f"--seeds {text!r} names a seed twice")
-    if len(seeds) > 4096:
-        raise UsageError(f"--seeds {text!r} asks for {len(seeds)} models; at most 4096 at once")
     return tuple(seeds)
 
 
@@ -116,6 +122,4 @@ def parse_indices(text: str | None, option: str) -> tuple[int, ...] | None:
     try:
         return tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        from ..errors import InvalidInputError
-
-        raise InvalidInputError(f"{option} takes 1-based subsystem indices like '2,5', got {text!r}") from None
+        raise UsageError(f"{option} takes 1-based subsystem indices like '2,5', got {text!r}") from None

@@ -25,7 +25,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..models import units_of
 from ..systems import SparseCoupling
 from ..systems.composite import Composite
@@ -121,7 +121,7 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
     N = x.shape[0]
     need = min_transitions(dims, block_mask)
     if N < need:
-        raise InvalidInputError(
+        raise UsageError(
             f"{N} transition(s) give {N * nc} equations for {len(entries)} unknown entries of C; "
             f"use transitions {need} or more, or a mask / chain that allows fewer blocks",
             param=("transitions", "mask", "chain"),
@@ -268,7 +268,7 @@ def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's 
     depend on the state's units.
     """
     if method not in ("rk4", "euler"):
-        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
     scale = 1.0 / _weights(subsystems, x, scale)
     C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask, scale=scale)
     if method == "rk4" and windows is not None:
@@ -357,7 +357,7 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
     residual is over its ``scale``, as in :func:`estimate_coupling`.
     """
     if method not in ("rk4", "euler"):
-        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
     subsystems = tuple(subsystems)
     if not unknown:
         return np.zeros(0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import UsageError
 from ._trajectories import window_starts
 
 
@@ -13,9 +13,9 @@ def sample_transitions(states: np.ndarray, controls: np.ndarray, count: int, see
     N, T1, n = states.shape
     total = N * (T1 - 1)
     if count < 1:
-        raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
+        raise UsageError(f"transitions must be >= 1, got {count}", param="transitions")
     if count > total:
-        raise InvalidInputError(f"transitions {count} exceeds the {total} transitions in the data", param="transitions")
+        raise UsageError(f"transitions {count} exceeds the {total} transitions in the data", param="transitions")
     idx = np.random.default_rng(seed).choice(total, size=count, replace=False)
     i, t = np.divmod(idx, T1 - 1)
     return states[i, t], controls[i, t], states[i, t + 1]
@@ -30,10 +30,10 @@ def sample_windows(states, controls, steps, lengths, count: int, horizon: int, s
     """
     N, T1, _ = states.shape
     if count < 1:
-        raise InvalidInputError(f"transitions must be >= 1, got {count}", param="transitions")
+        raise UsageError(f"transitions must be >= 1, got {count}", param="transitions")
     starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon)
     if count > len(starts):
-        raise InvalidInputError(
+        raise UsageError(
             f"transitions {count} exceeds the {len(starts)} windows of {horizon} steps in the data", param="transitions"
         )
     i, t = starts[np.random.default_rng(seed).choice(len(starts), size=count, replace=False)].T

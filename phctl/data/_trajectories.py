@@ -24,11 +24,11 @@ def window_starts(lengths, horizon: int, stride: int = 1) -> np.ndarray:
 
     A trajectory shorter than the horizon is an error: it would hold no window.
     """
-    from ..errors import InvalidInputError
+    from ..errors import UsageError
 
     lengths = np.asarray(lengths)
     if horizon > int(lengths.min()) - 1:
-        raise InvalidInputError(
+        raise UsageError(
             f"horizon {horizon} is longer than the shortest trajectory ({int(lengths.min()) - 1} transitions)",
             param="horizon",
         )

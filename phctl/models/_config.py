@@ -8,7 +8,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 
 DissipationKind = Literal["mlp", "constant", "none"]
 InputKind = Literal["constant", "mlp", "none"]
@@ -153,8 +153,10 @@ class PHNNConfig:
             raise InvalidInputError("a PHNN needs a state dimension of at least 1")
         if self.control_dim < 0:
             raise InvalidInputError("control dimension must be >= 0")
-        if self.width < 1 or self.depth < 0:
-            raise InvalidInputError("hidden width must be >= 1 and depth >= 0")
+        if self.width < 1:
+            raise UsageError(f"width must be >= 1 (hidden units per layer), got {self.width}", param="width")
+        if self.depth < 0:
+            raise UsageError(f"depth must be >= 0 (hidden layers), got {self.depth}", param="depth")
         for field, kind in (
             ("activation", ActivationKind),
             ("dissipation", DissipationKind),
@@ -164,7 +166,7 @@ class PHNNConfig:
         ):
             allowed = get_args(kind)
             if getattr(self, field) not in allowed:
-                raise InvalidInputError(
+                raise UsageError(
                     f"{field} must be one of {', '.join(allowed)}, got {getattr(self, field)!r}", param=field
                 )
         if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
@@ -184,7 +186,7 @@ class PHNNConfig:
         object.__setattr__(self, "velocities", bool(self.velocities))
         object.__setattr__(self, "quadratic", bool(self.quadratic))
         if self.velocities and self.structure == "custom":
-            raise InvalidInputError(
+            raise UsageError(
                 "velocities needs (q, v) pairs, a canonical or interleaved J; a J from a file has no mass to learn",
                 param=("velocities", "structure_file"),
             )
@@ -265,9 +267,9 @@ def _state_indices(value, n: int, field: str, forms: str, param: str | None = No
     try:
         indices = sorted({int(i) for i in str(value).split(",")})
     except ValueError:
-        raise InvalidInputError(f"{field} must be {forms} like '1,3', got {value!r}", param=param) from None
+        raise UsageError(f"{field} must be {forms} like '1,3', got {value!r}", param=param) from None
     if not indices or indices[0] < 0 or indices[-1] >= n:
-        raise InvalidInputError(
+        raise UsageError(
             f"{field} indices must lie in 0..{n - 1} (the state dimension is {n}), got {value!r}", param=param
         )
     return indices
@@ -288,12 +290,13 @@ def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
     n, pairs = config.state_dim, config.structure != "custom"
     if text == "momenta":
         if not pairs:
-            raise InvalidInputError(
+            raise UsageError(
                 f"{field}='momenta' needs a canonical or interleaved J (which names the momenta); "
-                "with a J from a file give 'all' or state indices like '1,3'"
+                "with a J from a file give 'all' or state indices like '1,3'",
+                param=(field, "structure_file"),
             )
         return text
-    indices = _state_indices(value, n, field, "momenta, all or 0-based state indices")
+    indices = _state_indices(value, n, field, "momenta, all or 0-based state indices", param=field)
     if len(indices) == n:
         return "all"
     if pairs and tuple(indices) == config.momenta:

@@ -31,7 +31,7 @@ import optax
 from jax.sharding import PartitionSpec
 
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
-from ..errors import InvalidInputError, NumericalError
+from ..errors import InvalidInputError, NumericalError, UsageError
 from ..models import PHNN, PHNNConfig, split_units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
 from ._linear import linear_start
@@ -255,7 +255,7 @@ def fit(
     seed = seed_array(options.seed)
     if mesh is not None:
         if options.batch_size % mesh.size:
-            raise InvalidInputError(
+            raise UsageError(
                 f"batch_size {options.batch_size} does not split evenly over {mesh.size} devices", param="batch_size"
             )
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
@@ -338,7 +338,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
     every member has run out of it.
     """
     if len(models) != len(seeds) or not models:
-        raise InvalidInputError("an ensemble needs one seed per model, and at least one model")
+        raise UsageError("an ensemble needs one seed per model, and at least one model")
     _check_validation(options, monitor.validate)
     stages = _device_data(transitions, dt, None)
     _, static = eqx.partition(models[0], trainable_filter(models[0]))
@@ -452,7 +452,7 @@ def _stack(trees):
 def _check_validation(options: TrainOptions, validate) -> None:
     if validate is None and (options.keep == "best" or options.patience > 0):
         what = "keep='best'" if options.keep == "best" else "patience"
-        raise InvalidInputError(f"{what} needs validation data (val_fraction)", param="keep")
+        raise UsageError(f"{what} needs validation data (val_fraction)", param="keep")
 
 
 def _selection_record(options: TrainOptions, selection: list | None, member: int) -> dict | None:

@@ -6,10 +6,11 @@ reads the options' defaults cheaply."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Generic, Literal, TypeVar, get_args
 
-from ..errors import InvalidInputError
+from ..errors import UsageError
 
 if TYPE_CHECKING:
     from ..models import PHNN
@@ -38,23 +39,25 @@ class TrainOptions:
             object.__setattr__(self, "horizon", (self.horizon, self.horizon))
         first, last = self.horizon
         if not (1 <= first <= last):
-            raise InvalidInputError(
+            raise UsageError(
                 f"horizon must be K >= 1 or FIRST:LAST with 1 <= FIRST <= LAST, got {first}:{last}", param="horizon"
             )
         if self.keep not in get_args(Keep):
-            raise InvalidInputError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
+            raise UsageError(f"keep must be 'best' or 'last', got {self.keep!r}", param="keep")
         if self.refine < 0:
-            raise InvalidInputError(f"refine must be >= 0, got {self.refine}", param="refine")
+            raise UsageError(f"refine must be >= 0, got {self.refine}", param="refine")
         if self.patience < 0:
-            raise InvalidInputError(f"patience must be >= 0, got {self.patience}", param="patience")
+            raise UsageError(f"patience must be >= 0, got {self.patience}", param="patience")
         if self.steps < 1:
-            raise InvalidInputError(f"steps must be >= 1, got {self.steps}", param="steps")
+            raise UsageError(f"steps must be >= 1, got {self.steps}", param="steps")
         if self.batch_size < 1:
-            raise InvalidInputError(f"batch_size must be >= 1, got {self.batch_size}", param="batch_size")
-        if not self.learning_rate > 0:
-            raise InvalidInputError(f"learning_rate must be > 0, got {self.learning_rate}", param="learning_rate")
+            raise UsageError(f"batch_size must be >= 1, got {self.batch_size}", param="batch_size")
+        if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
+            raise UsageError(
+                f"learning_rate must be a finite number > 0, got {self.learning_rate}", param="learning_rate"
+            )
         if self.schedule not in get_args(Schedule):
-            raise InvalidInputError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
+            raise UsageError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
 
     def optimiser(self):
         return make_optimiser(self.learning_rate, self.schedule, self.steps)

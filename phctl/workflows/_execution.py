@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..errors import InvalidInputError, UsageError
+from ..errors import UsageError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,9 +37,10 @@ class Execution:
         if self.vectorize and self.seeds is None:
             raise UsageError("vectorize needs seeds", param=("vectorize", "seeds"))
         if self.seeds is not None and not self.seeds:
-            raise InvalidInputError("seeds must name at least one seed", param="seeds")
-        if self.checkpoint_every < 0 or self.eval_every < 0:
-            raise InvalidInputError("checkpoint_every and eval_every must be >= 0", param="checkpoint_every")
+            raise UsageError("seeds must name at least one seed", param="seeds")
+        for field in ("checkpoint_every", "eval_every"):
+            if getattr(self, field) < 0:
+                raise UsageError(f"{field} must be >= 0, got {getattr(self, field)}", param=field)
 
     @property
     def ensemble(self) -> bool:

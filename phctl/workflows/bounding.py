@@ -7,7 +7,7 @@ import os
 
 from ..bound import composite_error_bound, sample_states
 from ..coupling import coupling_scale
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models
 from ..io.store import StorePath, open_store
@@ -44,9 +44,9 @@ def bound(  # noqa: PLR0913 - the model, the data and the sample's options
             "euclidean" (the state's own units, the paper's norms).
     """
     if max_points < 1:
-        raise InvalidInputError(f"max_points must be >= 1, got {max_points}", param="max_points")
+        raise UsageError(f"max_points must be >= 1, got {max_points}", param="max_points")
     if norm not in NORMS:
-        raise InvalidInputError(f"norm must be one of {', '.join(NORMS)}, got {norm!r}", param="norm")
+        raise UsageError(f"norm must be one of {', '.join(NORMS)}, got {norm!r}", param="norm")
     st = open_store(store)
     digest = st.resolve(ref)
     with models_precision(False, st, [digest], QUIET, announce=False):  # float64 models load in float64

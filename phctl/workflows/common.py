@@ -11,7 +11,7 @@ import numpy as np
 
 from .._runtime.precision import precision
 from ..data import Trajectories
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..io.models import float64_objects, read_header
 from ..io.paths import output_directory
 from ..io.store import Store, check_name
@@ -137,10 +137,10 @@ def resolve_system(spec, items: list[str] | None, coupling: CouplingLike, key: s
     if spec is None:
         if not items:
             what = "subsystems" if key == "spec" else "refs"
-            raise InvalidInputError(f"give {what} (and coupling), or spec FILE.toml", param=(what, "coupling", "spec"))
+            raise UsageError(f"give {what} (and coupling), or spec FILE.toml", param=(what, "coupling", "spec"))
         return list(items), coupling
     if items or coupling is not None:
-        raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
+        raise UsageError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
     system = read_system_file(Path(spec), "spec" if key == "spec" else "model")
     return system.items, system.coupling
 

@@ -8,7 +8,7 @@ import json
 import os
 from pathlib import Path
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..io.couplings import load_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite, store_composite_ensemble
@@ -66,14 +66,17 @@ def compose(
         A :class:`ComposeResult`.
     """
     if spec is not None and (refs or coupling is not None):
-        raise InvalidInputError("give spec, or refs and coupling, not both", param=("spec", "coupling"))
+        raise UsageError("give spec, or refs and coupling, not both", param=("spec", "coupling"))
     if spec is not None and is_parts_file(Path(spec)):
         return _compose_parts(Path(spec), data=data, name=name, store=store, x64=x64, report=report)
     refs, coupling = resolve_system(spec, refs, coupling, "model")
     check_new_name(name)
     st = open_store(store)
     if coupling is None:
-        raise InvalidInputError("give coupling C (.npy or .npz) for the submodels", param="coupling")
+        error = UsageError if spec is None else InvalidInputError  # the command line's, or the system file's
+        raise error(
+            f"give coupling C (.npy or .npz) for the submodels{'' if spec is None else f' in {spec}'}", param="coupling"
+        )
     C = load_coupling(coupling, x64=x64) if isinstance(coupling, (str, os.PathLike)) else coupling
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
         per_member = member_refs(st, refs)

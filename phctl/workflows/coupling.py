@@ -18,7 +18,7 @@ from ..coupling import (
     state_coupling_units,
 )
 from ..data import sample_transitions, sample_windows, window_transitions
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
 from ..io.models import load_models, store_composite, store_composite_ensemble
@@ -52,6 +52,15 @@ class StateDependent:
     learning_rate: float = 1e-3
     width: int = 32
     depth: int = 2
+
+    def __post_init__(self):
+        for field, least in (("steps", 1), ("width", 1), ("depth", 0)):
+            if getattr(self, field) < least:
+                raise UsageError(f"{field} must be >= {least}, got {getattr(self, field)}", param=field)
+        if not (self.learning_rate > 0 and np.isfinite(self.learning_rate)):
+            raise UsageError(
+                f"learning_rate must be a finite number > 0, got {self.learning_rate}", param="learning_rate"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,10 +121,10 @@ def fit_coupling(
     """
     refuse_overwriting_inputs({"out": out}, {"data": data, "spec": spec, "mask": mask})
     if horizon < 1:
-        raise InvalidInputError(f"horizon must be >= 1, got {horizon}", param="horizon")
+        raise UsageError(f"horizon must be >= 1, got {horizon}", param="horizon")
     if spec is not None:
         if refs or mask is not None or chain or state_dependent is not None:
-            raise InvalidInputError(
+            raise UsageError(
                 "give spec, or refs (with mask, chain or state_dependent), not both", param=("spec", "refs")
             )
         return _fit_parts(
@@ -141,7 +150,7 @@ def fit_coupling(
     per_member = member_refs(st, refs)
     if per_member is not None:
         if state_dependent is not None or out is not None:
-            raise InvalidInputError(
+            raise UsageError(
                 "with ensembles, fit-coupling fits a constant C per member; leave out state_dependent and out",
                 param=("state_dependent", "out"),
             )
@@ -284,15 +293,15 @@ def _note_spread(report: Reporter, mean: dict, spread: dict, members: int, count
 def _check_request(refs: list[str] | None, *, name, out, mask, chain, method, state_dependent) -> list[str]:
     """The refs of a fit that can be made; refuses one that cannot, before anything is read."""
     if not refs:
-        raise InvalidInputError("give refs (the submodels) or spec FILE.toml", param=("refs", "spec"))
+        raise UsageError("give refs (the submodels) or spec FILE.toml", param=("refs", "spec"))
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
     if mask is not None and chain:
-        raise InvalidInputError("give mask or chain, not both", param=("mask", "chain"))
+        raise UsageError("give mask or chain, not both", param=("mask", "chain"))
     if method not in ("rk4", "euler"):
-        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
     if state_dependent is not None and out is not None:
-        raise InvalidInputError("out writes a constant C; a state-dependent term lives in the store only", param="out")
+        raise UsageError("out writes a constant C; a state-dependent term lives in the store only", param="out")
     return refs
 
 
@@ -343,7 +352,7 @@ def _fit_parts(
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
     if method not in ("rk4", "euler"):
-        raise InvalidInputError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
     description = read_parts_file(spec, x64=x64)
     wiring = description.wiring
     if not wiring.unknown:
@@ -354,7 +363,7 @@ def _fit_parts(
     draw = _Draw(transitions, horizon, seed, method)
     if per_member is not None:
         if out is not None:
-            raise InvalidInputError("with ensembles, fit-coupling stores a C per member; leave out out", param="out")
+            raise UsageError("with ensembles, fit-coupling stores a C per member; leave out out", param="out")
         return _fit_parts_members(st, description, refs, per_member, data, draw, name, x64, report)
     with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
         hashes, models, objects = load_parts(st, description)

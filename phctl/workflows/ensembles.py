@@ -8,9 +8,10 @@ import os
 
 import numpy as np
 
+from .._runtime.numbers import check_whole
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
-from ..errors import InvalidInputError, NumericalError
+from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, load_models, read_header
 from ..io.store import Store, StorePath, open_store
@@ -265,8 +266,10 @@ def estimate(
     """
     from ..ensemble import estimate_errors
 
-    if steps < 1 or count < 1:
-        raise InvalidInputError("steps and count must be >= 1", param=("steps", "count"))
+    for value, field in ((steps, "steps"), (count, "count")):
+        if value < 1:
+            raise UsageError(f"{field} must be >= 1, got {value}", param=field)
+    check_whole(seed, "seed", seed=True, param="seed")
     st = open_store(store)
     digest = st.resolve(ref)
     header = read_header(st, digest)

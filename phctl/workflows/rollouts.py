@@ -100,7 +100,7 @@ def rollout(
         check_data_matches(model, traj, data)
         k_plot = 0 if plot_trajectory is None else plot_trajectory
         if plot is not None and not 0 <= k_plot < traj.num_trajectories:
-            raise InvalidInputError(
+            raise UsageError(
                 f"plot_trajectory {k_plot} is out of range: {data} holds "
                 f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})",
                 param="plot_trajectory",
@@ -160,14 +160,14 @@ def _check_request(out, plot, plot_trajectory, against: str) -> None:
     """Refuse outputs that cannot be written and options that contradict, before any work."""
     check_output_path(out)
     if plot is None and plot_trajectory is not None:
-        raise InvalidInputError("plot_trajectory needs plot FILE", param=("plot_trajectory", "plot"))
+        raise UsageError("plot_trajectory needs plot FILE", param=("plot_trajectory", "plot"))
     if plot is not None:
         from ..io.plot import PLOT_SUFFIXES, pyplot
 
         check_output_path(plot, PLOT_SUFFIXES)
         pyplot()  # refuse now, before any work, if matplotlib is missing
     if against not in ("measured", "clean"):
-        raise InvalidInputError(f"against must be 'measured' or 'clean', got {against!r}", param="against")
+        raise UsageError(f"against must be 'measured' or 'clean', got {against!r}", param="against")
 
 
 def _plot(plot, traj: Trajectories, k: int, prediction: _Prediction, structure, coordinates, title: str) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._runtime.numbers import check_whole
 from .._runtime.precision import compute_dtype, precision
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.couplings import load_coupling, save_coupling
@@ -55,16 +56,18 @@ class Excitation:
     noise: float = 0.0
 
     def __post_init__(self):
-        if self.trajectories < 1 or self.steps < 1:
-            raise InvalidInputError("trajectories and steps must be >= 1", param=("trajectories", "steps"))
+        for field in ("trajectories", "steps"):
+            if getattr(self, field) < 1:
+                raise UsageError(f"{field} must be >= 1, got {getattr(self, field)}", param=field)
         if not (self.dt > 0 and self.dt < float("inf")):
-            raise InvalidInputError(f"dt must be a finite number > 0, got {self.dt}", param="dt")
-        if not self.x0_range >= 0:
-            raise InvalidInputError(f"x0_range must be >= 0, got {self.x0_range}", param="x0_range")
+            raise UsageError(f"dt must be a finite number > 0, got {self.dt}", param="dt")
+        if not (self.x0_range >= 0 and self.x0_range < float("inf")):
+            raise UsageError(f"x0_range must be a finite number >= 0, got {self.x0_range}", param="x0_range")
         if not (self.noise >= 0 and self.noise < float("inf")):
-            raise InvalidInputError(f"noise must be a finite number >= 0, got {self.noise}", param="noise")
+            raise UsageError(f"noise must be a finite number >= 0, got {self.noise}", param="noise")
         if self.control not in ("none", "sine"):
-            raise InvalidInputError(f"control must be 'none' or 'sine', got {self.control!r}", param="control")
+            raise UsageError(f"control must be 'none' or 'sine', got {self.control!r}", param="control")
+        check_whole(self.seed, "seed", seed=True, param="seed")
         self.check_size(None, 0)  # refused before any system is read, whatever its size
 
     def check_size(self, state_dim: int | None, control_dim: int) -> None:
@@ -215,7 +218,7 @@ def true_system(
     Every number of the system must be finite in float32, or in float64 under ``x64``, which also
     holds C in float64."""
     if spec is not None and (subsystems or coupling is not None):
-        raise InvalidInputError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
+        raise UsageError("give spec, or subsystems and coupling, not both", param=("spec", "coupling"))
     if spec is not None and is_parts_file(Path(spec)):  # named parts wired by name
         wiring = read_parts_file(Path(spec), x64=x64).wiring
         if wiring.unknown:
@@ -233,9 +236,8 @@ def true_system(
         refuse_overwriting_inputs(outputs, {"coupling file the system file names": coupling})
     specs = expand_repeats(subsystems, None if spec is None else Path(spec))
     if len(specs) > 1 and coupling is None:
-        raise InvalidInputError(
-            f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling"
-        )
+        error = UsageError if spec is None else InvalidInputError  # the command line's, or the system file's
+        raise error(f"{len(specs)} subsystems need coupling C.npy (see 'phctl chain-coupling')", param="coupling")
     check()
     systems = _parse_all(specs, spec, x64)
     if len(systems) == 1 and coupling is None:
@@ -263,16 +265,14 @@ def _control_on(indices: tuple[int, ...] | None, k: int) -> list[int]:
         return list(range(k))
     bad = [i for i in indices if not 1 <= i <= k]
     if bad:
-        raise InvalidInputError(
-            f"control_on index {bad[0]} is out of range: there are {k} subsystem(s)", param="control_on"
-        )
+        raise UsageError(f"control_on index {bad[0]} is out of range: there are {k} subsystem(s)", param="control_on")
     return sorted({i - 1 for i in indices})
 
 
 def write_chain_coupling(k: int, out: str | os.PathLike, *, report: Reporter = QUIET) -> None:
     """Write the paper's chain C for k (dq, p) subsystems: .npy dense, .npz sparse."""
     if k < 1:
-        raise InvalidInputError(f"a chain needs k >= 1 subsystems, got {k}")
+        raise UsageError(f"a chain needs K >= 1 subsystems, got {k}")
     if k > MAX_SUBSYSTEMS:
         raise UsageError(f"a chain of K = {k:,} subsystems: a system has at most {MAX_SUBSYSTEMS:,}")
     dense = 8 * (2 * k) ** 2

@@ -258,7 +258,7 @@ def train(
 def _check_request(options: TrainOptions, execution: Execution, val_fraction: float) -> None:
     """Refuse a combination of options that cannot train, before anything is read."""
     if not 0 <= val_fraction < 1:
-        raise InvalidInputError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
+        raise UsageError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
     for given, what in (
         (options.keep == "best", "keep best"),
         (options.patience, "patience"),
@@ -340,7 +340,7 @@ def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) 
 def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
     """``config`` with the training data's units (see :class:`phctl.models.Units`), as ``mode`` says."""
     if mode not in get_args(UnitsMode):
-        raise InvalidInputError(f"units must be one of {', '.join(get_args(UnitsMode))}, got {mode!r}", param="units")
+        raise UsageError(f"units must be one of {', '.join(get_args(UnitsMode))}, got {mode!r}", param="units")
     if mode == "raw":
         return config
     if J is None:
@@ -574,7 +574,7 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
     T = data.num_steps
     held_steps = round(fraction * T)
     if data.ragged or held_steps < 1 or held_steps > T // 2:
-        raise InvalidInputError(
+        raise UsageError(
             f"{path}: holds {N} trajector{'y' if N == 1 else 'ies'} of {T} transitions; val_fraction {fraction} "
             "would leave none to train on, or hold out more than half of each by time, or none to validate on"
             + (" (holding out by time needs trajectories of one length)" if data.ragged else ""),
