@@ -62,10 +62,11 @@ def _in_units(source, out, factors, input_factor, time_factor):
     return out
 
 
-def test_a_second_recording_in_other_units_compiles_nothing(small_data, tmp_path):
-    """The units are arrays of the model, not constants of its programs: a recording of the same
-    shapes in other units (every coordinate, the input and time rescaled) reuses every program,
-    in the same process (none traced again) and in a new one (every one from the persistent cache)."""
+def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(small_data, tmp_path):
+    """The units are arrays of the model, not constants of its programs: after one process trains
+    on a recording, a new process training on a recording of the same shapes in other units
+    (every coordinate, the input and time rescaled) takes every program from the persistent
+    cache, none compiled by XLA (tests/test_units.py checks the same within one process)."""
     from helpers.scripts import last_json, run_script
 
     first = _in_units(small_data["dir"] / "s1.h5", tmp_path / "mm.h5", [1000.0, 0.01], 50.0, 1.0)
@@ -76,11 +77,11 @@ def test_a_second_recording_in_other_units_compiles_nothing(small_data, tmp_path
     def train(data):
         return ["train", "--data", data, "--steps", "20", "--units", "standardise", "--store", tmp_path / "st", "-q"]
 
-    one = last_json(run_script("count_compiles.py", *train(first), "++", *train(second), env=env))
-    assert one["codes"] == [0, 0]
-    assert len(one["per_command"][0]) >= 3  # the first recording compiles the programs
-    assert one["per_command"][1] == []  # and the second reuses them all, none traced again
+    one = last_json(run_script("count_compiles.py", *train(first), env=env))
+    assert one["code"] == 0
+    assert one["cache_hits"] == 0  # the first recording compiles its programs
+    assert one["cache_requests"] == len(one["programs"]) >= 3
     two = last_json(run_script("count_compiles.py", *train(second), env=env))
     assert two["code"] == 0
     assert two["cache_requests"] == len(two["programs"]) >= 3
-    assert two["cache_hits"] == two["cache_requests"]  # a new process: every program from the cache
+    assert two["cache_hits"] == two["cache_requests"]  # every program from the cache
