@@ -8,10 +8,20 @@ The band is the members' central 90% interval, per coordinate and time (empirica
 quantiles across members). A calibration multiplies its half-width, per coordinate, by
 a factor fitted on held-out data of the parts themselves (:func:`calibration_scales`):
 raw ensembles are usually over-confident. docs/ensembles.md says what each figure means.
+
+Memory: the members' predictions of N trajectories take M times what one model's do, so
+:func:`summarise_members` and :func:`estimate_errors` predict the trajectories ``chunk`` at
+a time (one compiled program for every chunk, the last padded with copies of its last
+trajectory) and keep of each chunk only what the figures need: the mean, the standard
+deviation, the band and each member's error norms per state. :func:`rollout_bytes` and
+:func:`estimate_bytes` say what one trajectory of a chunk holds at its peak, from shapes;
+``phctl._runtime.memory.chunk_size`` turns a bound (``--max-memory``) into a chunk.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -30,6 +40,16 @@ from .metrics import (
 )
 
 LEVEL = 0.9  # the band's nominal coverage
+
+# The most memory one trajectory of a chunk holds at once, in bytes per member and predicted
+# state coordinate (M x (T+1) x n of them), over the compute dtype's itemsize. Measured as the
+# growth of the peak resident set with the chunk (benchmarks/memory_bound.py, benchmarks/README.md
+# "Memory bounds"), rounded up: rollout's chunk holds the members' states and one-step
+# predictions on the device, their float64 copies and the band's quantiles on the host; estimate's
+# the members' rollouts and one-step predictions and their deviations from member 0, on the
+# device only (the host keeps norms).
+ROLLOUT_BYTES_PER_ITEM = 10.0
+ESTIMATE_BYTES_PER_ITEM = 6.0
 
 
 class Ensemble(eqx.Module):
@@ -170,6 +190,26 @@ def _spread(predicted):
     return (predicted - predicted[:1]).std(0)
 
 
+def rollout_bytes(members: int, steps: int, state_dim: int, itemsize: int) -> int:
+    """What one trajectory of ``steps`` steps holds at most, in a chunk of :func:`summarise_members`."""
+    return math.ceil(members * (steps + 1) * state_dim * itemsize * ROLLOUT_BYTES_PER_ITEM)
+
+
+def estimate_bytes(members: int, steps: int, state_dim: int, itemsize: int) -> int:
+    """What one initial state of ``steps`` steps holds at most, in a chunk of :func:`estimate_errors`."""
+    return math.ceil(members * (steps + 1) * state_dim * itemsize * ESTIMATE_BYTES_PER_ITEM)
+
+
+def _chunks(count: int, chunk: int | None):
+    """(first, rows, taken) per chunk: ``rows`` the ``chunk`` indices to predict (past ``count``,
+    copies of the last), ``taken`` how many of them are new."""
+    size = count if chunk is None else max(1, min(int(chunk), count))
+    for first in range(0, count, size):
+        taken = min(size, count - first)
+        rows = np.minimum(np.arange(first, first + size), count - 1)
+        yield first, rows, taken
+
+
 def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
     """(predicted [M, N, T+1, n], one-step predictions [M, N*T, n], max power violation [M]), float64.
 
@@ -184,12 +224,138 @@ def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
     return np.asarray(predicted, np.float64), np.asarray(one_step, np.float64), np.asarray(power, np.float64)
 
 
-def band(predicted: np.ndarray, scales: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+@dataclasses.dataclass(frozen=True)
+class MemberSummary:
+    """What the metrics, ``--out`` and ``--plot`` need of the members' predictions, without them.
+
+    ``mean``, ``std``, ``centre`` and ``half`` (the uncalibrated band) are [N, T+1, n];
+    ``one_step_mean`` [N*T, n]; ``rollout_norms`` [M, N, T] is ||x^_t - x_t|| of each member at
+    t = 1..T, ``one_step_norms`` [M, N*T] its one-step errors' norms; ``power`` [M] each member's
+    largest power violation; ``members`` [M, N, T+1, n] the predictions themselves, if kept.
+    All float64.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    centre: np.ndarray
+    half: np.ndarray
+    one_step_mean: np.ndarray
+    rollout_norms: np.ndarray
+    one_step_norms: np.ndarray
+    power: np.ndarray
+    members: np.ndarray | None = None
+
+
+def summarise(states, predicted, one_step, power, *, keep_members: bool = False) -> MemberSummary:
+    """The :class:`MemberSummary` of predictions held whole (as :func:`predict_members` gives them)."""
+    states = np.asarray(states, np.float64)
+    predicted = np.asarray(predicted, np.float64)
+    one_step_mean, one_step_norms = _one_step_rows(states, np.asarray(one_step, np.float64))
+    mean, std, centre, half, rollout_norms = _rollout_rows(states, predicted)
+    return MemberSummary(
+        mean,
+        std,
+        centre,
+        half,
+        one_step_mean.reshape(-1, states.shape[-1]),
+        rollout_norms,
+        one_step_norms.reshape(len(predicted), -1),
+        np.asarray(power, np.float64),
+        predicted if keep_members else None,
+    )
+
+
+# Each figure of a trajectory is computed from that trajectory's predictions alone, so chunks of
+# trajectories give the bits the whole set gives (tests/test_memory_bound.py).
+
+
+def _one_step_rows(states: np.ndarray, one_step: np.ndarray):
+    """(the members' mean one-step prediction [k, T, n], each member's one-step error norms [M, k, T])
+    from ``one_step`` [M, k*T, n] of the trajectories ``states`` [k, T+1, n], float64."""
+    k, T1, n = states.shape
+    nxt = states[:, 1:].reshape(-1, n)
+    norms = np.stack([np.linalg.norm(m - nxt, axis=-1) for m in one_step]).reshape(len(one_step), k, T1 - 1)
+    return one_step.mean(0).reshape(k, T1 - 1, n), norms
+
+
+def _rollout_rows(states: np.ndarray, predicted: np.ndarray, *, overwrite: bool = False):
+    """(mean, std, centre, half [k, T+1, n], each member's rollout error norms [M, k, T]) of the
+    members' ``predicted`` [M, k, T+1, n] for the trajectories ``states`` [k, T+1, n], float64.
+    With ``overwrite``, the band's quantiles reorder ``predicted`` along its member axis in place
+    instead of copying it."""
+    norms = np.stack([np.linalg.norm(m[:, 1:] - states[:, 1:], axis=-1) for m in predicted])
+    mean, std = predicted.mean(0), predicted.std(0)
+    centre, half = band(predicted, overwrite=overwrite)
+    return mean, std, centre, half, norms
+
+
+def summarise_members(
+    ensemble: Ensemble, states, controls, dt, mask=None, *, chunk: int | None = None, keep_members: bool = False
+) -> MemberSummary:
+    """Every member's predictions of every trajectory, summarised (:class:`MemberSummary`),
+    ``chunk`` trajectories at a time (all at once without it).
+
+    Each chunk is one call of the same compiled program (the last padded with copies of its
+    last trajectory), and of its predictions only the summary is kept, so what the members'
+    predictions hold at once is ``chunk`` trajectories' (:func:`rollout_bytes` each): on the
+    host, the one-step predictions are summarised and let go before the rollouts are copied
+    from the device. The figures are those of the whole set up to float32 rounding: XLA's
+    products over a batch of another size may round differently (tests/test_memory_bound.py).
+    """
+    states, controls = np.asarray(states), np.asarray(controls)
+    dt = np.asarray(dt, states.dtype)
+    N, T1, n = states.shape
+    M = ensemble.size
+    mean, std, centre, half = (np.empty((N, T1, n)) for _ in range(4))
+    one_step_mean = np.empty((N, T1 - 1, n))
+    rollout_norms, one_step_norms = np.empty((M, N, T1 - 1)), np.empty((M, N, T1 - 1))
+    members = np.empty((M, N, T1, n)) if keep_members else None
+    power = np.full(M, -np.inf)
+    for first, rows, taken in _chunks(N, chunk):
+        pick = slice(None) if taken == N else rows  # one chunk: the arrays as given
+        steps = jax.device_put(dt if dt.ndim == 0 else dt[pick])
+        weights = None if mask is None else jax.device_put(np.asarray(np.asarray(mask)[pick], states.dtype))
+        predicted, one_step, most = _members_program(
+            ensemble, jax.device_put(states[pick]), jax.device_put(controls[pick]), steps, weights
+        )
+        here = slice(first, first + taken)
+        truth = np.asarray(states[here], np.float64)
+        power = np.maximum(power, np.asarray(most, np.float64))
+        # One array on the host at a time, each let go on the device once copied: the first
+        # ``taken`` trajectories' transitions are the first taken * T rows.
+        one_step = np.asarray(one_step, np.float64)[:, : taken * (T1 - 1)]
+        one_step_mean[here], one_step_norms[:, here] = _one_step_rows(truth, one_step)
+        del one_step
+        predicted = np.array(predicted, np.float64)[:, :taken]  # a copy of its own: the band may reorder it
+        if members is not None:
+            members[:, here] = predicted
+        mean[here], std[here], centre[here], half[here], rollout_norms[:, here] = _rollout_rows(
+            truth, predicted, overwrite=True
+        )
+        del predicted
+    return MemberSummary(
+        mean,
+        std,
+        centre,
+        half,
+        one_step_mean.reshape(-1, n),
+        rollout_norms,
+        one_step_norms.reshape(M, -1),
+        power,
+        members,
+    )
+
+
+def band(
+    predicted: np.ndarray, scales: np.ndarray | None = None, *, overwrite: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """(centre, half-width) of the members' central 90% band, per coordinate and time.
 
     ``predicted`` is [M, ..., n]; ``scales`` [n] (a calibration) multiply the half-width.
+    ``overwrite`` lets the quantiles reorder ``predicted`` along axis 0 instead of copying it
+    (the same bits).
     """
-    lo, hi = np.quantile(predicted, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0)
+    lo, hi = np.quantile(predicted, [(1 - LEVEL) / 2, (1 + LEVEL) / 2], axis=0, overwrite_input=overwrite)
     half = (hi - lo) / 2
     return (lo + hi) / 2, half if scales is None else half * np.asarray(scales)
 
@@ -236,6 +402,11 @@ def ensemble_metrics(states, predicted, one_step, power, *, mask=None, scales=No
     ``states`` [N, T+1, n] are the true states; ``predicted``, ``one_step`` and ``power``
     as :func:`predict_members` gives them.
     """
+    return summary_metrics(states, summarise(states, predicted, one_step, power), mask=mask, scales=scales)
+
+
+def summary_metrics(states, summary: MemberSummary, *, mask=None, scales=None) -> dict:
+    """:func:`ensemble_metrics` from a :class:`MemberSummary` of the predictions (the same bits)."""
     states = np.asarray(states, np.float64)
     N, T1, n = states.shape
     nxt = states[:, 1:].reshape(-1, n)
@@ -243,29 +414,30 @@ def ensemble_metrics(states, predicted, one_step, power, *, mask=None, scales=No
     w = np.ones(N * (T1 - 1)) if mask is None else np.asarray(mask, np.float64).reshape(-1)
     valid = _valid_states(states, mask)
 
-    def over_transitions(pred):
-        return float(np.sum(np.linalg.norm(pred - nxt, axis=-1) * w) / np.sum(w))
+    def over_transitions(norms):
+        return float(np.sum(norms * w) / np.sum(w))
 
-    def over_rollout(pred):
-        return float(np.linalg.norm(pred[:, 1:] - states[:, 1:], axis=-1)[valid].mean())
+    def over_rollout(norms):
+        return float(norms[valid].mean())
 
+    mean = summary.mean
     members = [
-        {"one_step_error": over_transitions(one_step[i]), "rollout_error": over_rollout(predicted[i])}
-        for i in range(len(predicted))
+        {"one_step_error": over_transitions(one), "rollout_error": over_rollout(rolled)}
+        for one, rolled in zip(summary.one_step_norms, summary.rollout_norms)
     ]
     metrics = {
-        "one_step_error": over_transitions(one_step.mean(0)),
+        "one_step_error": over_transitions(np.linalg.norm(summary.one_step_mean - nxt, axis=-1)),
         "identity_one_step_error": float(np.sum(np.linalg.norm(nxt - prev, axis=-1) * w) / np.sum(w)),
-        "one_step_share": float(one_step_share(one_step.mean(0), prev, nxt, w)),
-        "rollout_error": over_rollout(predicted.mean(0)),
-        "rollout_share": float(rollout_share(predicted.mean(0), states, valid)),
+        "one_step_share": float(one_step_share(summary.one_step_mean, prev, nxt, w)),
+        "rollout_error": over_rollout(np.linalg.norm(mean[:, 1:] - states[:, 1:], axis=-1)),
+        "rollout_share": float(rollout_share(mean, states, valid)),
         "mean_state_norm": float(np.linalg.norm(states[:, 1:], axis=-1)[valid].mean()),
-        "max_power_violation": float(np.max(power)),
+        "max_power_violation": float(np.max(summary.power)),
         "members": members,
         "median_member_rollout_error": float(np.median([m["rollout_error"] for m in members])),
-        "spread": float(predicted.std(0)[:, 1:][valid].mean()),
+        "spread": float(summary.std[:, 1:][valid].mean()),
     }
-    centre, half = band(predicted)  # the quantiles once: a calibration only scales the half-width
+    centre, half = summary.centre, summary.half  # a calibration only scales the half-width
     metrics["coverage_90"] = _share_inside(states, centre, half if scales is None else half * scales, mask)
     if scales is not None:
         metrics["coverage_90_uncalibrated"] = _share_inside(states, centre, half, mask)
@@ -307,7 +479,14 @@ def _rms_ratio(error: np.ndarray, spread: np.ndarray, valid: np.ndarray | None =
 
 
 def estimate_errors(
-    ensemble: Ensemble, x0: np.ndarray, dt: float, steps: int, one_step_ratio: np.ndarray, rollout_ratio: np.ndarray
+    ensemble: Ensemble,
+    x0: np.ndarray,
+    dt: float,
+    steps: int,
+    one_step_ratio: np.ndarray,
+    rollout_ratio: np.ndarray,
+    *,
+    chunk: int | None = None,
 ) -> dict:
     """The expected one-step and rollout errors of the ensemble mean, before any data of its system.
 
@@ -319,23 +498,38 @@ def estimate_errors(
     times its part's ratio of error to spread on the part's held-out data
     (``one_step_ratio``, ``rollout_ratio``) estimates the error of the mean there; the
     estimates are the mean norms of those vectors, as ``rollout`` measures them.
+
+    ``chunk`` initial states are predicted at a time (all at once without it), each chunk by
+    the same compiled program (the last padded with copies of its last state), and of each
+    only the norms are kept: :func:`estimate_bytes` per state at once. The figures are those of
+    one chunk up to float32 rounding (XLA's products of a batch of another size may round
+    differently).
     """
     count = len(x0)
     dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
     x0 = np.asarray(x0, dtype)
-    controls = np.zeros((count, steps, ensemble.control_dim), dtype)
-    rolled, one = (
-        np.asarray(a, np.float64)
-        for a in _estimate_program(
-            ensemble, jax.device_put(x0), jax.device_put(controls), jax.device_put(np.asarray(dt, dtype))
-        )
-    )
-    spread = rolled[:, 1:]
+    one_ratio, roll_ratio = np.asarray(one_step_ratio), np.asarray(rollout_ratio)
+    one_norms, roll_norms, spread = (np.empty((count, steps)) for _ in range(3))
+    finite = True
+    controls = None
+    step = jax.device_put(np.asarray(dt, dtype))
+    for first, rows, taken in _chunks(count, chunk):
+        if controls is None:  # the same zero inputs for every chunk
+            controls = jax.device_put(np.zeros((len(rows), steps, ensemble.control_dim), dtype))
+        rolled, one = _estimate_program(ensemble, jax.device_put(x0[rows]), controls, step)
+        rolled = np.asarray(rolled, np.float64)[:taken]
+        one = np.asarray(one, np.float64)[:taken]
+        finite = finite and bool(np.all(np.isfinite(rolled)) and np.all(np.isfinite(one)))
+        here = slice(first, first + taken)
+        one_norms[here] = np.linalg.norm(one * one_ratio, axis=-1)
+        roll_norms[here] = np.linalg.norm(rolled[:, 1:] * roll_ratio, axis=-1)
+        spread[here] = rolled[:, 1:].mean(-1)  # per state and time: the mean of these is the mean spread
+        del rolled, one
     return {
-        "one_step_error": float(np.linalg.norm(one * np.asarray(one_step_ratio), axis=-1).mean()),
-        "rollout_error": float(np.linalg.norm(spread * np.asarray(rollout_ratio), axis=-1).mean()),
+        "one_step_error": float(one_norms.mean()),
+        "rollout_error": float(roll_norms.mean()),
         "spread": float(spread.mean()),
         "states": count,
         "steps": steps,
-        "finite": bool(np.all(np.isfinite(rolled)) and np.all(np.isfinite(one))),
+        "finite": finite,
     }
