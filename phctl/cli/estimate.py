@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from .console import ConsoleReporter, emit, stdout_console
-from .options import JsonOption, StoreOption, X64Option
+from .options import JsonOption, MaxMemoryOption, StoreOption, X64Option
 
 
 def estimate(
@@ -17,6 +17,7 @@ def estimate(
         int, typer.Option("--states", help="How many initial states to draw from the parts' data.")
     ] = 256,
     seed: Annotated[int, typer.Option(help="Seed of the draw.")] = 0,
+    max_memory: MaxMemoryOption = "2G",
     json_output: JsonOption = False,
     store: StoreOption = None,
     x64: X64Option = False,
@@ -24,10 +25,14 @@ def estimate(
     """Expected one-step and rollout errors of a composite ensemble, from its parts alone."""
     import json
 
+    from .._runtime.memory import parse_bytes
+
+    max_bytes = parse_bytes(max_memory)  # refused before JAX is imported
+
     from .. import workflows
 
     result = workflows.estimate(
-        ref, steps=steps, count=states, seed=seed, store=store, x64=x64, report=ConsoleReporter()
+        ref, steps=steps, count=states, seed=seed, max_memory=max_bytes, store=store, x64=x64, report=ConsoleReporter()
     )
     figures = {
         "one_step_error": result.one_step_error,

@@ -35,6 +35,15 @@ X64Option = Annotated[
 ]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
 JsonOption = Annotated[bool, typer.Option("--json", help="One JSON object on stdout instead of a table.")]
+MaxMemoryOption = Annotated[
+    str,
+    typer.Option(
+        "--max-memory",
+        metavar="BYTES",
+        help="The most an ensemble's predictions may hold at once (K, M, G: binary units): the "
+        "trajectories are predicted in chunks that fit.",
+    ),
+]
 
 
 class FitMethod(enum.StrEnum):

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .console import ConsoleReporter, emit, stdout_console
-from .options import Against, JsonOption, StoreOption, X64Option
+from .options import Against, JsonOption, MaxMemoryOption, StoreOption, X64Option
 
 _ROWS = [
     ("one_step_error", "one-step error (mean ||x^_{t+1} - x_{t+1}||)"),
@@ -59,6 +59,7 @@ def rollout(
             "--members", help="For an ensemble: also write every member's prediction to --out (member_states)."
         ),
     ] = False,
+    max_memory: MaxMemoryOption = "2G",
     store: StoreOption = None,
     x64: X64Option = False,
     devices: Annotated[
@@ -74,6 +75,10 @@ def rollout(
     with each member's, the spread and the coverage of the members' 90% band."""
     import json
 
+    from .._runtime.memory import parse_bytes
+
+    max_bytes = parse_bytes(max_memory)  # refused before JAX is imported
+
     from .. import workflows
     from ..io.hdf5 import prefetch_trajectories
 
@@ -88,6 +93,7 @@ def rollout(
         devices=devices,
         against=against.value,
         members=members,
+        max_memory=max_bytes,
         store=store,
         x64=x64,
         report=ConsoleReporter(),

@@ -8,6 +8,7 @@ import os
 
 import numpy as np
 
+from .._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, parse_bytes
 from .._runtime.numbers import check_whole
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
@@ -247,6 +248,7 @@ def estimate(
     steps: int = 500,
     count: int = 256,
     seed: int = 0,
+    max_memory: int | str = DEFAULT_MAX_MEMORY,
     store: StorePath = None,
     x64: bool = False,
     report: Reporter = QUIET,
@@ -263,8 +265,13 @@ def estimate(
         ref: an ensemble of composites (``compose`` or ``fit-coupling`` of part ensembles).
         steps: the rollout horizon, in the parts' time steps.
         count: how many initial states to draw; ``seed`` seeds the draw.
+        max_memory: the most the members' predictions in flight may hold, in bytes (or text
+            like "2G", "512M"): the states are predicted in chunks that fit
+            (:func:`phctl.ensemble.estimate_bytes` each); below one state's, a UsageError that
+            says the least.
     """
-    from ..ensemble import estimate_errors
+    max_bytes = parse_bytes(max_memory)
+    from ..ensemble import estimate_bytes, estimate_errors
 
     for value, field in ((steps, "steps"), (count, "count")):
         if value < 1:
@@ -285,12 +292,25 @@ def estimate(
         raise InvalidInputError(
             f"{ref!r} does not record its parts' ensembles (composed by an older phctl); compose it again"
         )
-    with models_precision(x64, st, [digest], report):
+    with models_precision(x64, st, [digest], report) as wide:
         (_,), (ensemble,) = load_models(st, [digest])
         x0, dt, one_step_ratio, rollout_ratio = _draw_from_parts(
             st, parts, list(ensemble.stacked.state_dims), count, seed
         )
-        figures = estimate_errors(ensemble, x0, dt, steps, one_step_ratio, rollout_ratio)
+        n, itemsize = x0.shape[1], (8 if wide else 4)
+        chunk = chunk_size(
+            count,
+            estimate_bytes(ensemble.size, steps, n, itemsize),
+            max_bytes,
+            unit="initial state",
+            detail=f"{ensemble.size} members x {steps + 1:,} states x {n:,} coordinates",
+        )
+        if chunk < count:
+            report.note(
+                f"the members predict {-(-count // chunk)} chunks of {chunk} initial states, one after another, to "
+                f"hold at most {format_bytes(max_bytes)} of predictions at once (max_memory)"
+            )
+        figures = estimate_errors(ensemble, x0, dt, steps, one_step_ratio, rollout_ratio, chunk=chunk)
     if not figures["finite"]:
         raise NumericalError("the members' predictions reach NaN or inf from states like the parts' data")
     return EstimateResult(digest, figures["one_step_error"], figures["rollout_error"], steps, figures["spread"], count)

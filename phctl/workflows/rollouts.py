@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, parse_bytes
 from .._runtime.parallel import device_mesh, request_devices
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
@@ -55,6 +56,7 @@ def rollout(
     devices: int | str | None = None,
     against: str = "measured",
     members: bool = False,
+    max_memory: int | str = DEFAULT_MAX_MEMORY,
     store: StorePath = None,
     x64: bool = False,
     report: Reporter = QUIET,
@@ -71,6 +73,12 @@ def rollout(
         against: "measured" (the data's states) or "clean": predict from and score against
             the noise-free ``states_clean`` of data simulated with noise.
         members: for an ensemble, also write every member's prediction to ``out``.
+        max_memory: for an ensemble, the most its members' predictions in flight may hold, in
+            bytes (or text like "2G", "512M"): the trajectories are predicted in chunks that
+            fit (:func:`phctl.ensemble.rollout_bytes` each); below one trajectory's, a
+            UsageError that says the least. The data and the results (the mean, the standard
+            deviation and the band, and ``members``) come beside it. A single model holds one
+            prediction and ignores it.
 
     An ensemble is predicted by all its members in one program: the metrics are the
     ensemble mean's, with each member's, the spread and the coverage of the 90% band
@@ -80,6 +88,7 @@ def rollout(
         A :class:`RolloutResult`.
     """
     refuse_overwriting_inputs({"out": out, "plot": plot}, {"data": data})
+    max_bytes = parse_bytes(max_memory)
     _check_request(out, plot, plot_trajectory, against)
     request_devices(devices)  # before JAX computes anything
     traj = read_trajectories(data)  # first: a bad file is refused before any model is loaded
@@ -119,7 +128,7 @@ def rollout(
         steps = traj.dt if traj.uniform else traj.step_sizes()  # each transition's own, for sampled times
         mask = traj.transition_mask() if traj.ragged else None
         if isinstance(model, Ensemble):
-            prediction = _predict_ensemble(model, header, states, controls, steps, mask, members)
+            prediction = _predict_ensemble(model, header, states, controls, steps, mask, members, max_bytes, report)
         else:
             metrics, predicted = evaluate(model, states, controls, steps, mesh=device_mesh(devices), mask=mask)
             prediction = _Prediction(metrics, np.asarray(predicted, np.float64), {})
@@ -190,19 +199,35 @@ def _plot(plot, traj: Trajectories, k: int, prediction: _Prediction, structure, 
     )
 
 
-def _predict_ensemble(model: Ensemble, header: dict, states, controls, steps, mask, members: bool) -> _Prediction:
-    """Every member in one program; the mean's metrics, the members', the spread and the band."""
-    from ..ensemble import band, ensemble_metrics, predict_members
+def _predict_ensemble(
+    model: Ensemble, header: dict, states, controls, steps, mask, members: bool, max_bytes: int, report: Reporter
+) -> _Prediction:
+    """Every member, the trajectories in chunks under ``max_bytes``; the mean's metrics, the
+    members', the spread and the band."""
+    from ..ensemble import rollout_bytes, summarise_members, summary_metrics
 
+    count, length, n = states.shape
+    each = rollout_bytes(model.size, length - 1, n, states.dtype.itemsize)
+    chunk = chunk_size(
+        count,
+        each,
+        max_bytes,
+        unit="trajectory",
+        detail=f"{model.size} members x {length:,} states x {n:,} coordinates",
+    )
+    if chunk < count:
+        report.note(
+            f"the members predict {-(-count // chunk)} chunks of {chunk} trajectories, one after another, to hold "
+            f"at most {format_bytes(max_bytes)} of predictions at once (max_memory)"
+        )
     calibration = header.get("calibration")
     scales = None if calibration is None else np.asarray(calibration["scales"], np.float64)
-    each, one_step, power = predict_members(model, states, controls, steps, mask)
-    metrics = ensemble_metrics(states, each, one_step, power, mask=mask, scales=scales)
+    summary = summarise_members(model, states, controls, steps, mask, chunk=chunk, keep_members=members)
+    metrics = summary_metrics(states, summary, mask=mask, scales=scales)
     metrics["calibrated"] = calibration is not None
-    centre, half = band(each, scales)
-    lower, upper = centre - half, centre + half
-    std = each.std(0)
-    extra = {"states_std": std, "band_lower": lower, "band_upper": upper}
-    if members:
-        extra["member_states"] = each
-    return _Prediction(metrics, each.mean(0), extra, std, (lower, upper))
+    half = summary.half if scales is None else summary.half * scales
+    lower, upper = summary.centre - half, summary.centre + half
+    extra = {"states_std": summary.std, "band_lower": lower, "band_upper": upper}
+    if summary.members is not None:
+        extra["member_states"] = summary.members
+    return _Prediction(metrics, summary.mean, extra, summary.std, (lower, upper))
