@@ -317,21 +317,29 @@ def test_damaged_object(cli, small_data, tmp_path):
 
 def test_diverging_training(cli, small_data, tmp_path):
     store = small_data["store"]
+    before = snapshot(store)
+    code, _, err = cli(
+        "train", "--data", small_data["dir"] / "s1.h5", "--steps", "50", "--lr", "1e30", "--store", store, "-q"
+    )
+    assert code == 6
+    assert err.count("\n") == 1, err
+    assert "diverged" in err
+    assert "--lr" in err
+    # Values of 1e20 would be standardised for the networks, but H = E h and the errors' squares
+    # overflow float32: refused as they are read, before anything is compiled (exit 3).
     bad_h5(
         tmp_path / "huge.h5",
         states=np.random.default_rng(0).normal(size=(2, 20, 2)) * 1e20,
         controls=np.zeros((2, 19, 1)),
         dt=0.01,
     )
-    before = snapshot(store)
     code, _, err = cli(
         "train", "--data", tmp_path / "huge.h5", "--steps", "50", "--store", store, "-q", "--name", "boom"
     )
-    assert code == 6
-    # Values of 1e20 are standardised for the networks (a note), but H = E h overflows float32.
-    note, error = err.strip().splitlines()
-    assert "the networks see them standardised" in note
-    assert "diverged" in error
+    assert code == 3
+    assert err.count("\n") == 1, err
+    assert "1e-15 to 1e+15" in err
+    assert "--x64" in err
     bad_h5(tmp_path / "overflow.h5", states=np.full((2, 20, 2), 1e39), dt=0.01)
     code, _, err = cli("train", "--data", tmp_path / "overflow.h5", "--steps", "50", "--store", store, "-q")
     assert code == 3

@@ -571,8 +571,9 @@ def _finite_losses(losses, done: int) -> np.ndarray:
         which = f" of member {member + 1}" if losses.shape[0] > 1 else ""
         raise NumericalError(
             f"training diverged: the loss{which} became {losses[member, bad]} by step {done}; "
-            "lower learning_rate, or rescale the data (float32 overflows above about 1e38)",
-            param="learning_rate",
+            "lower learning_rate, or train in float64 (x64) where the data's magnitudes or the model's "
+            "grow past what float32 holds",
+            param=("learning_rate", "x64"),
         )
     return losses
 

@@ -18,6 +18,7 @@ from ..coupling import (
     state_coupling_units,
 )
 from ..data import sample_transitions, sample_windows, window_transitions
+from ..data._range import check_range
 from ..errors import InvalidInputError, UsageError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories
@@ -165,6 +166,7 @@ def fit_coupling(
         traj = read_trajectories(data)
         nc, m = sum(dims), sum(model.control_dim for model in models)
         check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
+        check_range(traj, data, wide)
         warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
         windows = None
         if state_dependent is not None and transitions is None:
@@ -245,6 +247,7 @@ def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64,
         nc, m = sum(model.state_dim for model in models), sum(model.control_dim for model in models)
         traj = read_trajectories(data)
         check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
+        check_range(traj, data, wide)
         warn_idle_inputs(
             st, loaded[0][0], driven_subsystems(traj, tuple(model.control_dim for model in models)), report
         )
@@ -393,6 +396,7 @@ def _gain_problem(st, description, hashes, models, data, draw: _Draw, wide: bool
     traj = read_trajectories(data)
     base = wiring.coupling()
     check_data_matches(Composite(models, base), traj, data)
+    check_range(traj, data, wide)
     driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
     warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
     m = sum(model.control_dim for model in models)

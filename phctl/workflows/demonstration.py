@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .._runtime.parallel import request_one_thread_for_small_steps
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UsageError
 from ..io.couplings import load_matrix
 from ..io.store import StorePath
 from ..report import QUIET, Reporter
@@ -63,6 +63,9 @@ def demo(
 
     The models are named demo-smd1, demo-smd2, demo-known-C and demo-fitted-C.
     """
+    options = TrainOptions(steps=steps, seed=seed)  # the options are checked before any work
+    if transitions < 1:
+        raise UsageError(f"transitions must be >= 1, got {transitions}", param="transitions")
     d = find_sample_data(data_dir)
     request_one_thread_for_small_steps(32)  # as phctl train does for batch 32 (the same bits, sooner)
     f = {k: d / v for k, v in FILES.items()}
@@ -73,7 +76,7 @@ def demo(
         trained = train(
             f[f"smd{i}_train"],
             test=f[f"smd{i}_test"],
-            options=TrainOptions(steps=steps, seed=seed),
+            options=options,
             name=f"demo-smd{i}",
             store=store,
             report=report,

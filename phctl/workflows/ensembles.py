@@ -12,6 +12,7 @@ from .._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, pars
 from .._runtime.numbers import check_whole
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
+from ..data._range import check_range
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, load_models, read_header
@@ -118,6 +119,7 @@ def calibrate(
     with models_precision(x64, st, [digest], report) as wide:
         (_,), (ensemble,) = load_models(st, [digest])
         check_data_matches(ensemble, traj, data)
+        check_range(traj, data, wide)
         calibration = calibration_on(ensemble, traj, wide)
     report.note(calibration_line(calibration, str(data)))
     target = name if name is not None else (ref if st.refs().get(ref) == digest else None)

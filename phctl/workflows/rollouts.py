@@ -13,6 +13,7 @@ from .._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, pars
 from .._runtime.parallel import device_mesh, request_devices
 from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories
+from ..data._range import check_range
 from ..ensemble import Ensemble
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories, write_trajectories
@@ -107,6 +108,7 @@ def rollout(
     with models_precision(x64, st, [digest], report) as wide:
         (digest,), (model,) = load_models(st, [digest])
         check_data_matches(model, traj, data)
+        check_range(traj, data, wide)  # before anything is compiled
         k_plot = 0 if plot_trajectory is None else plot_trajectory
         if plot is not None and not 0 <= k_plot < traj.num_trajectories:
             raise UsageError(

@@ -22,6 +22,7 @@ from .._runtime.parallel import (
 )
 from .._runtime.precision import as_compute_dtype, compute_dtype, precision
 from ..data import Trajectories
+from ..data._range import check_range
 from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
@@ -183,10 +184,13 @@ def train(
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
+        check_range(source, data, wide)  # at load: before any program is compiled
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
         architecture = name_coordinates(architecture, named, data)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
+        if test is not None and test_data is not None:
+            check_range(test_data, test, wide)
         J = load_matrix(structure_file, "structure") if structure_file is not None else None
         if part is not None:
             check_part_fits(part, train_data, data)
