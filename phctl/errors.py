@@ -28,14 +28,17 @@ class PhctlError(Exception):
 
 
 class UsageError(PhctlError):
-    """The command line itself is wrong (unknown option, bad value)."""
+    """The command line itself is wrong: an unknown option, a bad, out-of-range or non-finite value
+    (out of range for the data too), an option repeated, options that contradict. From the
+    library: a parameter the caller passed."""
 
     exit_code = 2
     label = "usage error"
 
 
 class InvalidInputError(PhctlError):
-    """An input file, coupling, system description or dimension is invalid."""
+    """The content of an input is invalid: a data file, coupling, system description, CSV or
+    bundle, or dimensions that do not fit."""
 
     exit_code = 3
     label = "invalid input"
