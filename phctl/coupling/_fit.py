@@ -25,6 +25,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
+from .._runtime.host import to_device
 from ..errors import InvalidInputError, UsageError
 from ..models import units_of
 from ..systems import SparseCoupling
@@ -126,27 +127,51 @@ def fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask: np.ndarray | None =
             f"use transitions {need} or more, or a mask / chain that allows fewer blocks",
             param=("transitions", "mask", "chain"),
         )
-    w = _weights(subsystems, x, scale)
-    uncoupled = Composite(subsystems, np.zeros((nc, nc)))
-    h, drift = _gradients_and_drift(uncoupled, *jax.device_put((x, u)))
-    h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
-    target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift
-    A = np.zeros((N, nc, len(entries)))
-    for k, (a, b) in enumerate(entries):
-        A[:, a, k] = h[:, b]
-        A[:, b, k] = -h[:, a]
-    A, target = (A * w[:, None]).reshape(N * nc, -1), (target * w).reshape(-1)
-    coef, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
+    coef, rank = _least_squares(subsystems, x, u, xn, dt, entries, _weights(subsystems, x, scale))
     if rank < len(entries):
         raise InvalidInputError(
             f"the {N} transition(s) determine only {rank} of the {len(entries)} unknown entries of C; "
             "use more transitions, or a mask / chain that allows fewer blocks",
             param=("transitions", "mask", "chain"),
         )
-    C = np.zeros((nc, nc))
-    for (a, b), c in zip(entries, coef):
-        C[a, b], C[b, a] = c, -c
+    return _skew((nc, nc), entries, coef)
+
+
+def _skew(shape, entries, values) -> np.ndarray:
+    """The float64 skew-symmetric matrix with ``values`` at ``entries`` (a, b) and minus them at (b, a)."""
+    C = np.zeros(shape)
+    if len(entries):
+        a, b = (np.array(e) for e in zip(*entries))
+        values = np.asarray(values, np.float64)
+        C[a, b], C[b, a] = values, -values
     return C
+
+
+def _least_squares(subsystems, x, u, xn, dt, unknown, w, base: SparseCoupling | None = None):  # noqa: PLR0913 - the data (x, u, x', dt), the unknowns and the weights
+    """The least-squares gains g_k of C = base + sum_k g_k (e_a e_b^T - e_b e_a^T), (a, b) =
+    ``unknown[k]``, on the forward difference, each coordinate's residual times its weight ``w``:
+    (g, the rank of the problem). The one least-squares problem of C: with no ``base`` the
+    unknowns are C's free entries (:func:`fit_coupling_lstsq`), else the gains of
+    :func:`fit_gains`. Solved in float64 on the host."""
+    nc = sum(s.state_dim for s in subsystems)
+    uncoupled = Composite(subsystems, np.zeros((nc, nc)))
+    if base is None:
+        h, drift = _gradients_and_drift(uncoupled, *to_device((x, u)))
+        known = None
+    else:
+        h, drift, known = _gradients_drift_and_known(uncoupled, Composite(subsystems, base), *to_device((x, u)))
+    h, drift = np.asarray(h, np.float64), np.asarray(drift, np.float64)
+    target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift
+    if known is not None:
+        target = target - np.asarray(known, np.float64)
+    N = h.shape[0]
+    A = np.zeros((N, nc, len(unknown)))
+    for k, (a, b) in enumerate(unknown):
+        A[:, a, k] = h[:, b]
+        A[:, b, k] = -h[:, a]
+    A, target = (A * w[:, None]).reshape(N * nc, -1), (target * w).reshape(-1)
+    g, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
+    return g, rank
 
 
 def _newton_direction(residual, c):
@@ -188,7 +213,7 @@ def _window_step(subsystems, c, x0, fixed, measured, u, xs, dts, w, *, entries):
 
 def _refine_on_windows(subsystems, c, fixed, windows, a, b, nc: int, w, iterations: int = 8):  # noqa: PLR0913 - the fit's unknowns, data and weights
     """Gauss-Newton from the free values ``c`` on the K-step residual of ``windows``, weighted by ``w``."""
-    x0, u, xs = jax.device_put(tuple(windows[:3]))  # transfers: jnp.asarray would compile a program per shape
+    x0, u, xs = to_device(tuple(windows[:3]))
     dtype = x0.dtype
     fixed, dts, w = np.asarray(fixed, dtype), np.asarray(windows[3], dtype), np.asarray(w, dtype)
     entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
@@ -224,32 +249,46 @@ def refine_coupling_rk4(  # noqa: PLR0913 - the data (x, u, x', dt), the start a
     entries = free_entries(dims, block_mask)
     if not entries:
         return np.asarray(C0)
-    a = np.array([e[0] for e in entries])
-    b = np.array([e[1] for e in entries])
-    w = _weights(subsystems, x, scale)
-    x, u, xn = jax.device_put((x, u, xn))  # transfers: jnp.asarray would compile a program per shape
+    a, b = (np.array(e) for e in zip(*entries))
+    c = _refine_one_step(
+        subsystems,
+        np.asarray(C0)[a, b],
+        np.zeros(0),
+        (x, u, xn, dt),
+        entries,
+        _weights(subsystems, x, scale),
+        iterations,
+    )
+    return _skew(np.shape(C0), entries, c)
+
+
+def _refine_one_step(subsystems, c, fixed, data, entries, w, iterations: int = 8) -> np.ndarray:  # noqa: PLR0913 - the fit's unknowns, data and weights
+    """Gauss-Newton from the free values ``c`` (of ``entries``; the values ``fixed`` of the
+    entries after them held) on the RK4 one-step residual of ``data`` = (x, u, x', dt), weighted
+    by ``w``; computed in the dtype of x. The one-step sibling of :func:`_refine_on_windows`."""
+    x, u, xn = to_device(tuple(data[:3]))
     dtype = x.dtype
-    step_size, w = np.asarray(dt, dtype), np.asarray(w, dtype)
-    entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), sum(dims))
+    fixed, dt, w = np.asarray(fixed, dtype), np.asarray(data[3], dtype), np.asarray(w, dtype)
+    key = (tuple(int(e[0]) for e in entries), tuple(int(e[1]) for e in entries), sum(s.state_dim for s in subsystems))
 
     def step(c):
-        return (_gauss_newton_step(subsystems, c, x, u, xn, step_size, w, entries=entries),)
+        return (_gauss_newton_step(subsystems, c, fixed, x, u, xn, dt, w, entries=key),)
 
-    (c,) = gauss_newton(step, (np.asarray(C0)[a, b].astype(dtype),), iterations)
-    C = np.zeros(np.shape(C0))
-    C[a, b], C[b, a] = np.asarray(c, np.float64), -np.asarray(c, np.float64)
-    return C
+    (c,) = gauss_newton(step, (np.asarray(c, dtype),), iterations)
+    return np.asarray(c, np.float64)
 
 
 @eqx.filter_jit
-def _gauss_newton_step(subsystems, c, x, u, xn, dt, w, *, entries):
-    """One Gauss-Newton step for the free entries c of C (compiled once per system and shape)."""
+def _gauss_newton_step(subsystems, c, fixed, x, u, xn, dt, w, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
+    """One Gauss-Newton step on the RK4 one-step residual for the unknowns c, the values
+    ``fixed`` of the entries after them held (compiled once per system and shape)."""
     from ..integrate import rk4_step
 
     a, b, nc = entries
 
     def residual(c):
-        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), c))
+        vals = jnp.concatenate([c, fixed])
+        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
         pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
         return ((pred - xn) * w / dt).reshape(-1)
 
@@ -276,8 +315,7 @@ def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's 
         if entries:
             a, b = (np.array(e) for e in zip(*entries))
             c = _refine_on_windows(tuple(subsystems), C[a, b], np.zeros(0), windows, a, b, C.shape[0], 1.0 / scale)
-            C = np.zeros(C.shape)
-            C[a, b], C[b, a] = c, -c
+            C = _skew(C.shape, entries, c)
     elif method == "rk4":
         C = refine_coupling_rk4(subsystems, x, u, xn, dt, C, block_mask, scale=scale)
     return C
@@ -363,58 +401,21 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
         return np.zeros(0)
     nc = sum(s.state_dim for s in subsystems)
     w = _weights(subsystems, x, scale)
-    fixed = Composite(subsystems, base)
-    h, drift, known = _gradients_drift_and_known(
-        Composite(subsystems, np.zeros((nc, nc))), fixed, *jax.device_put((x, u))
-    )
-    h, drift, known = np.asarray(h, np.float64), np.asarray(drift, np.float64), np.asarray(known, np.float64)
-    target = (np.asarray(xn, np.float64) - np.asarray(x, np.float64)) / dt - drift - known
-    N = h.shape[0]
-    A = np.zeros((N, nc, len(unknown)))
-    for k, (a, b) in enumerate(unknown):
-        A[:, a, k] = h[:, b]
-        A[:, b, k] = -h[:, a]
-    A, target = (A * w[:, None]).reshape(N * nc, -1), (target * w).reshape(-1)
-    g, _, rank, _ = np.linalg.lstsq(A, target, rcond=None)
+    g, rank = _least_squares(subsystems, x, u, xn, dt, unknown, w, base)
     if rank < len(unknown):
         raise InvalidInputError(
-            f"the {N} transition(s) determine only {rank} of the {len(unknown)} unknown gains; "
+            f"the {x.shape[0]} transition(s) determine only {rank} of the {len(unknown)} unknown gains; "
             "use more transitions (or the coordinates they join do not move in these data)",
             param="transitions",
         )
     if method == "euler":
         return g
-    x, u, xn = jax.device_put((x, u, xn))  # transfers: jnp.asarray would compile a program per shape
-    dtype = x.dtype
     rows = np.asarray(base.rows)
     cols = np.asarray(base.cols)
     upper = rows < cols
     fa, fb, fv = rows[upper], cols[upper], np.asarray(base.vals, np.float64)[upper]
-    a = np.array([e[0] for e in unknown] + list(fa))
-    b = np.array([e[1] for e in unknown] + list(fb))
     if windows is not None:
+        a = np.array([e[0] for e in unknown] + list(fa))
+        b = np.array([e[1] for e in unknown] + list(fb))
         return _refine_on_windows(subsystems, g, fv, windows, a, b, nc, w)
-    entries = (tuple(int(i) for i in a), tuple(int(j) for j in b), nc)
-    fixed_vals, dt, w = np.asarray(fv, dtype), np.asarray(dt, dtype), np.asarray(w, dtype)
-
-    def step(c):
-        return (_gain_step(subsystems, c, fixed_vals, x, u, xn, dt, w, entries=entries),)
-
-    (c,) = gauss_newton(step, (np.asarray(g, dtype),), 8)
-    return np.asarray(c, np.float64)
-
-
-@eqx.filter_jit
-def _gain_step(subsystems, c, fixed, x, u, xn, dt, w, *, entries):  # noqa: PLR0913 - a compiled step: each argument is a traced array
-    """One Gauss-Newton step for the unknown gains c, the known entries ``fixed`` held."""
-    from ..integrate import rk4_step
-
-    a, b, nc = entries
-
-    def residual(c):
-        vals = jnp.concatenate([c, fixed])
-        model = Composite(subsystems, SparseCoupling.from_upper((nc, nc), np.array(a), np.array(b), vals))
-        pred = jax.vmap(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt))(x, u)
-        return ((pred - xn) * w / dt).reshape(-1)
-
-    return _newton_direction(residual, c)
+    return _refine_one_step(subsystems, g, fv, (x, u, xn, dt), list(unknown) + list(zip(fa, fb)), w)

@@ -1,4 +1,15 @@
-"""Gauss-Newton iterations for the coupling fits, with the host-side convergence test."""
+"""Gauss-Newton iterations for the coupling fits, with the host-side convergence test.
+
+Why not optimistix's ``GaussNewton`` or ``LevenbergMarquardt`` (the same job: a few unknowns,
+a few iterations, a residual nearly linear in them): optimistix traces the whole iteration
+into one program (a ``while_loop`` around the residual, its Jacobian and lineax's solve), which
+is what made the cold start's largest program when phctl's linear start used it (see
+``phctl.training._linear``, which dropped it on 2026-12-21; it is no longer a dependency).
+Here only the step is compiled (``_gauss_newton_step``, ``_window_step``, called once per
+iteration), and the sums and the stopping test run on the host in the unknowns' dtype. Its
+results would also differ in the last bits (lineax's QR against ``jnp.linalg.lstsq``'s SVD, its
+own stopping rule), and the fitted C must keep the same bytes in the store and outputs.
+"""
 
 from __future__ import annotations
 
