@@ -30,6 +30,8 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
+from ._runtime.host import to_device
+from ._runtime.precision import current_dtype
 from .ensemble import Ensemble
 from .integrate import rk4_rollout, rk4_step
 from .systems.base import AbstractPortHamiltonian
@@ -66,7 +68,7 @@ class StageCost(eqx.Module):
     @classmethod
     def of(cls, objective: Objective, dtype, control_dim: int) -> StageCost:
         def put(a):
-            return jax.device_put(np.asarray(a, dtype))
+            return to_device(a, dtype)
 
         active = np.ones(control_dim) if objective.active is None else objective.active
         return cls(
@@ -196,8 +198,8 @@ def mpc_controller(  # noqa: PLR0913 - the model, the objective and the plan's f
     model, objective: Objective, dt: float, horizon: int, iterations: int, control_dim: int, optimiser: str = "adam"
 ):
     """A controller for :func:`closed_loop`: MPC through ``model``, warm-started from the last plan."""
-    dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
-    step, stage = jax.device_put(np.asarray(dt, dtype)), StageCost.of(objective, dtype, control_dim)
+    dtype = current_dtype()
+    step, stage = to_device(dt, dtype), StageCost.of(objective, dtype, control_dim)
     plans: list[np.ndarray] = []
 
     def control(x, t):
@@ -215,8 +217,8 @@ def mpc_controller(  # noqa: PLR0913 - the model, the objective and the plan's f
 
 def damping_controller(model, gain: float, objective: Objective, control_dim: int):
     """A controller for :func:`closed_loop`: damping injection through ``model``'s passive output."""
-    dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
-    active = jax.device_put(np.asarray(np.ones(control_dim) if objective.active is None else objective.active, dtype))
+    dtype = current_dtype()
+    active = to_device(np.ones(control_dim) if objective.active is None else objective.active, dtype)
 
     def control(x, t):
         u = damping_step(model, jax.device_put(_cast(x, dtype)), gain, objective.u_max, active)
@@ -228,7 +230,7 @@ def damping_controller(model, gain: float, objective: Objective, control_dim: in
 def energies(model: AbstractPortHamiltonian | Ensemble, states: np.ndarray) -> np.ndarray:
     """H of ``model`` at every state [..., n] (float64 host array)."""
     flat = np.asarray(states).reshape(-1, states.shape[-1])
-    dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
+    dtype = current_dtype()
     return np.asarray(_energies(model, jax.device_put(_cast(flat, dtype))), np.float64).reshape(states.shape[:-1])
 
 

@@ -29,6 +29,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from ._runtime.host import to_device
+from ._runtime.precision import current_dtype
 from .errors import InvalidInputError
 from .metrics import (
     _flat_transitions,
@@ -218,8 +220,8 @@ def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
     """
     states = jax.device_put(np.asarray(states))
     controls = jax.device_put(np.asarray(controls))
-    dt = jax.device_put(np.asarray(dt, states.dtype))
-    weights = None if mask is None else jax.device_put(np.asarray(mask, states.dtype))
+    dt = to_device(dt, states.dtype)
+    weights = None if mask is None else to_device(mask, states.dtype)
     predicted, one_step, power = jax.block_until_ready(_members_program(ensemble, states, controls, dt, weights))
     return np.asarray(predicted, np.float64), np.asarray(one_step, np.float64), np.asarray(power, np.float64)
 
@@ -506,13 +508,13 @@ def estimate_errors(
     differently).
     """
     count = len(x0)
-    dtype = np.float64 if jax.config.read("jax_enable_x64") else np.float32
+    dtype = current_dtype()
     x0 = np.asarray(x0, dtype)
     one_ratio, roll_ratio = np.asarray(one_step_ratio), np.asarray(rollout_ratio)
     one_norms, roll_norms, spread = (np.empty((count, steps)) for _ in range(3))
     finite = True
     controls = None
-    step = jax.device_put(np.asarray(dt, dtype))
+    step = to_device(dt, dtype)
     for first, rows, taken in _chunks(count, chunk):
         if controls is None:  # the same zero inputs for every chunk
             controls = jax.device_put(np.zeros((len(rows), steps, ensemble.control_dim), dtype))

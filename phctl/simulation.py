@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._runtime.host import to_device
 from .data import Trajectories
 from .metrics import predict_trajectories
 
@@ -46,7 +47,6 @@ def cast_floats(tree, dtype):
 
     def cast(a):
         is_float = isinstance(a, (np.ndarray, jax.Array)) and jnp.issubdtype(a.dtype, jnp.floating)
-        # On the host (IEEE rounding, as XLA's convert): jnp.asarray would compile a program per shape.
-        return jax.device_put(np.asarray(a, dtype)) if is_float else a
+        return to_device(a, dtype) if is_float else a
 
     return jax.tree_util.tree_map(cast, tree)

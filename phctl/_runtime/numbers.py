@@ -21,7 +21,8 @@ INT_MAX = 2**63 - 1  # any other whole number must fit an int64
 
 
 def number_dtype(x64: bool) -> np.dtype:
-    """float64 under ``x64``, else float32 (as ``phctl._runtime.precision.compute_dtype``)."""
+    """float64 under ``x64``, else float32: the compute dtype's one definition
+    (``phctl._runtime.precision.compute_dtype`` is this function), here so that it needs no JAX."""
     return np.dtype(np.float64 if x64 else np.float32)
 
 

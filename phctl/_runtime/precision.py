@@ -14,11 +14,15 @@ import jax
 import numpy as np
 
 from ..errors import InvalidInputError
+from .numbers import number_dtype
+
+compute_dtype = number_dtype  # float64 under ``x64``, else float32: one definition, NumPy only (numbers)
 
 
-def compute_dtype(x64: bool) -> np.dtype:
-    """float64 under ``x64``, else float32."""
-    return np.dtype(np.float64 if x64 else np.float32)
+def current_dtype() -> np.dtype:
+    """The dtype JAX computes in now: :func:`compute_dtype` of ``jax_enable_x64`` (float64 within
+    :func:`precision`'s x64 body or under JAX_ENABLE_X64=1, else float32)."""
+    return compute_dtype(bool(jax.config.read("jax_enable_x64")))
 
 
 def as_compute_dtype(*arrays, x64: bool = False) -> list:
@@ -59,7 +63,7 @@ def beyond_range(values, x64: bool = False) -> float | None:
 
 
 def range_text(x64: bool = False) -> str:
-    """"beyond float32's range (about 3.4e+38); ..., or compute in float64 (x64)": what to say of a
+    """ "beyond float32's range (about 3.4e+38); ..., or compute in float64 (x64)": what to say of a
     value :func:`beyond_range` found (the caller says what the value is and passes param="x64")."""
     dtype = compute_dtype(x64)
     hint = "" if x64 else ", or compute in float64 (x64)"
