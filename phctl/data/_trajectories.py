@@ -13,9 +13,10 @@ are read and written in ``phctl.io.hdf5``.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 
 import numpy as np
+
+from .._runtime.digest import content_hash
 
 
 def window_starts(lengths, horizon: int, stride: int = 1) -> np.ndarray:
@@ -182,19 +183,17 @@ class Trajectories:
 
     def content_hash(self) -> str:
         """sha256 of the arrays and dt alone (not path, time or metadata)."""
-        h = hashlib.sha256()
+        parts = []
         for name, arr in (("states", self.states), ("controls", self.controls)):
             if arr is None:
-                h.update(f"{name}:none;".encode())
+                parts.append(f"{name}:none;".encode())
                 continue
             a = np.ascontiguousarray(arr, dtype="<f8")
-            h.update(f"{name}:{a.shape};".encode())
-            h.update(a.tobytes())
-        h.update(f"dt:{float(self.dt)!r}".encode())
+            parts += [f"{name}:{a.shape};".encode(), a.tobytes()]
+        parts.append(f"dt:{float(self.dt)!r}".encode())
         # Uneven or ragged data hash their times and lengths too (uniform data hash as before).
         for name, arr in (("time", self.time), ("lengths", self.lengths)):
             if arr is not None:
                 a = np.ascontiguousarray(arr, dtype="<f8")
-                h.update(f"{name}:{a.shape};".encode())
-                h.update(a.tobytes())
-        return h.hexdigest()
+                parts += [f"{name}:{a.shape};".encode(), a.tobytes()]
+        return content_hash(*parts)

@@ -14,12 +14,12 @@ names point into it; importing writes nothing unless all of that holds.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import re
 import tarfile
 
+from .._runtime.digest import content_hash
 from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .models import decode, reachable, read_header, references
 from .store import Store, check_name
@@ -97,7 +97,7 @@ def read_bundle(data: bytes, source: str) -> tuple[dict[str, bytes], dict[str, s
         body = files.get(f"objects/{d[:2]}/{d[2:]}")
         if body is None:
             raise bad(f"object {d[:12]} is listed but missing")
-        if hashlib.sha256(body).hexdigest() != d:
+        if content_hash(body) != d:
             raise bad(f"object {d[:12]} does not match its hash (damaged)")
         try:
             header, _ = decode(body, d)  # a newer object format: VersionError, exit 7

@@ -10,10 +10,10 @@ deleted once the finished model is stored.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 
+from .._runtime.digest import content_hash
 from .._version import __version__
 from .atomic import write_bytes_atomic
 from .store import Store
@@ -24,7 +24,7 @@ FORMAT_VERSION = 1
 
 def checkpoint_key(**determinants) -> str:
     blob = json.dumps(determinants, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
+    return content_hash(blob.encode())
 
 
 def _path(store: Store, key: str):

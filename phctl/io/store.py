@@ -26,12 +26,12 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
-import hashlib
 import os
 import re
 import stat
 from pathlib import Path
 
+from .._runtime.digest import content_hash
 from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError, WriteFailedError
 from .atomic import write_bytes_atomic
 
@@ -94,7 +94,7 @@ class Store:
 
     # ---- objects -------------------------------------------------------
     def put(self, data: bytes) -> str:
-        digest = hashlib.sha256(data).hexdigest()
+        digest = content_hash(data)
         path = self.path_of(digest)
         if path.exists() and self._intact(digest):
             return digest
@@ -137,7 +137,7 @@ class Store:
             ) from None
         except OSError as e:
             raise StoreDamagedError(f"cannot read object {digest[:12]}: {e.strerror or e}") from None
-        if hashlib.sha256(data).hexdigest() != digest:
+        if content_hash(data) != digest:
             raise StoreDamagedError(
                 f"object {digest[:12]} in {self.root} no longer matches its hash (damaged on disk); "
                 "retrain or restore it, then run 'phctl store verify'"
@@ -146,7 +146,7 @@ class Store:
 
     def _intact(self, digest: str) -> bool:
         try:
-            return hashlib.sha256(_read_regular(self.path_of(digest))).hexdigest() == digest
+            return content_hash(_read_regular(self.path_of(digest))) == digest
         except (OSError, StoreDamagedError):
             return False
 

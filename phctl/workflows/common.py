@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._runtime.digest import content_hash
 from .._runtime.precision import precision
 from ..data import Trajectories
 from ..errors import InvalidInputError, UsageError
@@ -152,7 +153,6 @@ def load_parts(store: Store, description) -> tuple[list[str], list, list[bytes]]
     the composite (under one lock, so that a refused command writes nothing). A model must
     have its part's dimensions.
     """
-    import hashlib
 
     from ..io.models import encode_known, load_models
 
@@ -166,7 +166,7 @@ def load_parts(store: Store, description) -> tuple[list[str], list, list[bytes]]
     for entry, part in zip(entries, wiring.parts):
         if entry.known:
             blob = encode_known(part)
-            hashes.append(hashlib.sha256(blob).hexdigest())
+            hashes.append(content_hash(blob))
             models.append(part)
             objects.append(blob)
             continue

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 from pathlib import Path
 
+from .._runtime.digest import content_hash
 from ..errors import InvalidInputError, UsageError
 from ..io.couplings import load_coupling
 from ..io.hdf5 import read_trajectories
@@ -117,7 +117,7 @@ def _compose_members(st, per_member, refs, dims, C, provenance, name, report, ob
 
 def _given(C) -> dict:
     upper = json.dumps(coupling_to_json(C)["upper"]).encode()
-    return {"coupling_source": "given", "coupling_sha256": hashlib.sha256(upper).hexdigest()}
+    return {"coupling_source": "given", "coupling_sha256": content_hash(upper)}
 
 
 def _composed(
