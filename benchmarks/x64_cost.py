@@ -48,12 +48,13 @@ def fit_compiled(subs, x, u, xn, dt, iterations=8):
     ab = np.array(free_entries(dims))
     entries = (tuple(int(i) for i in ab[:, 0]), tuple(int(j) for j in ab[:, 1]), sum(dims))  # as fit_coupling
     dt = jnp.asarray(dt, x.dtype)
+    held, w = jnp.zeros(0, x.dtype), jnp.ones(sum(dims), x.dtype)  # no entry held; unit weights
 
     def fit():
         C = fit_coupling_lstsq(subs, x, u, xn, float(dt))
         c = jnp.asarray(C[ab[:, 0], ab[:, 1]], x.dtype)
         for _ in range(iterations):
-            c = c + _gauss_newton_step(subs, c, x, u, xn, dt, entries=entries)
+            c = c + _gauss_newton_step(subs, c, held, x, u, xn, dt, w, entries=entries)
         return c
 
     return fit
