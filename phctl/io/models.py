@@ -156,6 +156,49 @@ def read_header(store: Store, digest: str) -> dict:
     return decode(store.get(digest), digest)[0]
 
 
+@dataclasses.dataclass(frozen=True)
+class ObjectHeader:
+    """A store object's header, read once: its kind ("phnn", "known", "composite", "ensemble";
+    None where the header has none), its format version, the objects it names (a composite's
+    submodels, an ensemble's members) and the header itself (``raw``) for the rest."""
+
+    kind: str | None
+    format_version: int
+    submodels: tuple[str, ...]
+    members: tuple[str, ...]
+    raw: dict
+
+    @classmethod
+    def of(cls, header: dict) -> ObjectHeader:
+        kind = header.get("kind")
+        return cls(
+            None if kind is None else str(kind),
+            int(header.get("format_version", 0)),
+            tuple(header.get("submodels", [])),
+            tuple(header.get("members", [])),
+            header,
+        )
+
+    @property
+    def references(self) -> list[str]:
+        """As :func:`references`: the submodels, then the members."""
+        return [*self.submodels, *self.members]
+
+    @property
+    def provenance(self) -> dict:
+        return self.raw.get("provenance", {})
+
+    @property
+    def calibration(self) -> dict | None:
+        """An ensemble's band calibration, if it has one."""
+        return self.raw.get("calibration")
+
+
+def object_header(store: Store, digest: str) -> ObjectHeader:
+    """The header of object ``digest`` as an :class:`ObjectHeader`."""
+    return ObjectHeader.of(read_header(store, digest))
+
+
 def load_model(store: Store, digest: str, _cache: dict | None = None) -> Any:
     """Rebuild the model an object holds (a PHNN, a known part, a composite, or an ensemble as
     :class:`phctl.ensemble.Ensemble`), in its recorded dtype.
@@ -303,7 +346,7 @@ def _phnn_from(header: dict, payload: bytes, digest: str):
 
 
 def store_kind(store: Store, digest: str) -> str:
-    return str(read_header(store, digest).get("kind"))
+    return str(object_header(store, digest).kind)
 
 
 def submodel_hashes(store: Store, digest: str) -> list[str]:

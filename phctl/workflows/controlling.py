@@ -13,7 +13,7 @@ from .._runtime.precision import compute_dtype
 from ..data import Trajectories
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import write_trajectories
-from ..io.models import load_models, read_header
+from ..io.models import load_models, object_header
 from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
 from ..report import QUIET, Reporter
@@ -231,14 +231,14 @@ def _model(st, digest: str | None, plant, wide: bool):
 def _model_dt(st, digest: str | None) -> float:
     """The sample period a model was trained at (its first learned submodel's), else 0.01 s."""
     while digest is not None:
-        header = read_header(st, digest)
-        kind = header.get("kind")
+        header = object_header(st, digest)
+        kind = header.kind
         if kind == "phnn":
-            return float(header.get("provenance", {}).get("dt", 0.01))
+            return float(header.provenance.get("dt", 0.01))
         if kind == "ensemble":
-            digest = header["members"][0]
+            digest = header.members[0]
         elif kind == "composite":
-            learned = [h for h in header["submodels"] if read_header(st, h).get("kind") == "phnn"]
+            learned = [h for h in header.submodels if object_header(st, h).kind == "phnn"]
             digest = learned[0] if learned else None
         else:
             break

@@ -15,7 +15,7 @@ from ..data import Trajectories
 from ..data._range import check_range
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories
-from ..io.models import encode_ensemble, load_models, read_header
+from ..io.models import encode_ensemble, load_models, object_header
 from ..io.store import Store, StorePath, open_store
 from ..report import QUIET, Reporter
 from .common import check_data_matches, check_new_name, models_precision
@@ -64,7 +64,7 @@ def part_ensembles(st: Store, refs: list[str | None]) -> list[str | None]:
     out: list[str | None] = []
     for r in refs:
         digest = None if r is None else st.resolve(r)
-        out.append(digest if digest is not None and read_header(st, digest).get("kind") == "ensemble" else None)
+        out.append(digest if digest is not None and object_header(st, digest).kind == "ensemble" else None)
     return out
 
 
@@ -108,10 +108,10 @@ def calibrate(
     traj = read_trajectories(data)
     st = open_store(store)
     digest = st.resolve(ref)
-    header = read_header(st, digest)
-    if header.get("kind") != "ensemble":
-        raise InvalidInputError(f"{ref!r} is a {header.get('kind')}, not an ensemble; train one with --seeds")
-    if any(read_header(st, m).get("kind") != "phnn" for m in header["members"]):
+    header = object_header(st, digest)
+    if header.kind != "ensemble":
+        raise InvalidInputError(f"{ref!r} is a {header.kind}, not an ensemble; train one with --seeds")
+    if any(object_header(st, m).kind != "phnn" for m in header.members):
         raise InvalidInputError(
             f"{ref!r} is an ensemble of composites: calibrate its parts' ensembles on their own held-out data "
             "and compose again (a composite takes its parts' calibrations)"
@@ -123,15 +123,15 @@ def calibrate(
         calibration = calibration_on(ensemble, traj, wide)
     report.note(calibration_line(calibration, str(data)))
     target = name if name is not None else (ref if st.refs().get(ref) == digest else None)
-    blob = encode_ensemble(header["members"], header.get("provenance", {}), calibration)
+    blob = encode_ensemble(header.members, header.provenance, calibration)
     with st.lock():
-        missing = [m for m in header["members"] if not st.path_of(m).exists()]
+        missing = [m for m in header.members if not st.path_of(m).exists()]
         if missing:
             raise InvalidInputError(f"member {missing[0][:12]} was removed while this command ran (by gc?); rerun it")
         new = st.put(blob)
         if target:
             st.set_ref(target, new)
-    return CalibrateResult(new, list(header["members"]), calibration)
+    return CalibrateResult(new, list(header.members), calibration)
 
 
 def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
@@ -144,9 +144,9 @@ def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
     hashes = {r: st.resolve(r) for r in dict.fromkeys(refs)}
     ensembles = {}
     for r, h in hashes.items():
-        header = read_header(st, h)
-        if header.get("kind") == "ensemble":
-            ensembles[r] = list(header["members"])
+        header = object_header(st, h)
+        if header.kind == "ensemble":
+            ensembles[r] = list(header.members)
     if not ensembles:
         return None
     sizes = {len(m) for m in ensembles.values()}
@@ -157,7 +157,7 @@ def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
             "each ensemble, so they must have as many members"
         )
     for r, members in ensembles.items():
-        if read_header(st, members[0]).get("kind") == "composite":
+        if object_header(st, members[0]).kind == "composite":
             raise InvalidInputError(f"{r!r} is an ensemble of composites; compose the parts' ensembles instead")
     return [[ensembles[r][i] if r in ensembles else hashes[r] for r in refs] for i in range(sizes.pop())]
 
@@ -195,11 +195,11 @@ def parts_calibration(
     per: list[list[float] | None] = []
     uncalibrated = []
     for r in refs:
-        header = {} if r is None else read_header(st, st.resolve(r))
-        if header.get("kind") != "ensemble":
+        header = None if r is None else object_header(st, st.resolve(r))
+        if header is None or header.kind != "ensemble":
             per.append(None)
-        elif "calibration" in header:
-            per.append([float(v) for v in header["calibration"]["scales"]])
+        elif header.calibration is not None:
+            per.append([float(v) for v in header.calibration["scales"]])
         else:
             per.append(None)
             uncalibrated.append(r)
@@ -281,15 +281,15 @@ def estimate(
     check_whole(seed, "seed", seed=True, param="seed")
     st = open_store(store)
     digest = st.resolve(ref)
-    header = read_header(st, digest)
-    kind = header.get("kind")
-    if kind != "ensemble" or read_header(st, header["members"][0]).get("kind") != "composite":
+    header = object_header(st, digest)
+    kind = header.kind
+    if kind != "ensemble" or object_header(st, header.members[0]).kind != "composite":
         what = "an ensemble of submodels" if kind == "ensemble" else f"a {kind}"
         raise InvalidInputError(
             f"{ref!r} is {what}: estimate needs a composite ensemble (compose or fit-coupling of ensembles, "
             "train --seeds)"
         )
-    parts = header.get("provenance", {}).get("part_ensembles")
+    parts = header.provenance.get("part_ensembles")
     if parts is None:
         raise InvalidInputError(
             f"{ref!r} does not record its parts' ensembles (composed by an older phctl); compose it again"
@@ -330,8 +330,8 @@ def _draw_from_parts(st: Store, parts: list[str | None], dims: list[int], count:
             one += [1.0] * n
             roll += [1.0] * n
             continue
-        header = read_header(st, digest)
-        recorded, calibration = header.get("provenance", {}), header.get("calibration") or {}
+        header = object_header(st, digest)
+        recorded, calibration = header.provenance, header.calibration or {}
         if "sample" not in recorded.get("states", {}) or "one_step_ratio" not in calibration:
             raise InvalidInputError(
                 f"part ensemble {digest[:12]} has no record of its data or no calibration with error ratios: "

@@ -17,7 +17,7 @@ from ..data._range import check_range
 from ..ensemble import Ensemble
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories, write_trajectories
-from ..io.models import load_models, read_header
+from ..io.models import ObjectHeader, load_models, object_header
 from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
 from ..metrics import evaluate
@@ -100,11 +100,11 @@ def rollout(
             raise InvalidInputError(f"{data}: {e}; score against the measured states") from None
     st = open_store(store)
     digest = st.resolve(ref)
-    header = read_header(st, digest)
-    if header["kind"] == "ensemble" and devices is not None:
+    header = object_header(st, digest)
+    if header.kind == "ensemble" and devices is not None:
         raise UsageError("devices shares one model's trajectories out; an ensemble runs on one", param="devices")
-    if members and header["kind"] != "ensemble":
-        raise UsageError(f"members needs an ensemble; {ref!r} is a {header['kind']}", param="members")
+    if members and header.kind != "ensemble":
+        raise UsageError(f"members needs an ensemble; {ref!r} is a {header.kind}", param="members")
     with models_precision(x64, st, [digest], report) as wide:
         (digest,), (model,) = load_models(st, [digest])
         check_data_matches(model, traj, data)
@@ -116,9 +116,9 @@ def rollout(
                 f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})",
                 param="plot_trajectory",
             )
-        first_hash = header["members"][0] if header["kind"] == "ensemble" else digest  # an ensemble's member 0
-        first = read_header(st, first_hash)
-        subs = first["submodels"] if first["kind"] == "composite" else [first_hash]
+        first_hash = header.members[0] if header.kind == "ensemble" else digest  # an ensemble's member 0
+        first = object_header(st, first_hash)
+        subs = list(first.submodels) if first.kind == "composite" else [first_hash]
         structure = model.stacked if isinstance(model, Ensemble) else model
         cdims = (
             tuple(m.control_dim for m in structure.subsystems)
@@ -149,17 +149,17 @@ def rollout(
             extra=prediction.extra,
         )
     if plot is not None:
-        title = f"{header['kind']} {model_label(st, digest, ref)} on {Path(data).name}, trajectory {k_plot}"
+        title = f"{header.kind} {model_label(st, digest, ref)} on {Path(data).name}, trajectory {k_plot}"
         _plot(plot, traj, k_plot, prediction, structure, coordinates, title)
     return RolloutResult(
-        digest, header["kind"], prediction.metrics, predicted, coordinates, prediction.std, prediction.band
+        digest, str(header.kind), prediction.metrics, predicted, coordinates, prediction.std, prediction.band
     )
 
 
-def _coordinates(first: dict, traj: Trajectories) -> list[str] | None:
+def _coordinates(first: ObjectHeader, traj: Trajectories) -> list[str] | None:
     """The coordinates' names: a composite's parts' (``part.coordinate``), else the data file's,
     else those the model (an ensemble's first member) was trained on; None where nothing names them."""
-    provenance = first.get("provenance", {})
+    provenance = first.provenance
     parts = provenance.get("parts")
     if parts:
         return [f"{p['name']}.{c}" for p in parts for c in p["coordinates"]]
@@ -202,7 +202,15 @@ def _plot(plot, traj: Trajectories, k: int, prediction: _Prediction, structure, 
 
 
 def _predict_ensemble(
-    model: Ensemble, header: dict, states, controls, steps, mask, members: bool, max_bytes: int, report: Reporter
+    model: Ensemble,
+    header: ObjectHeader,
+    states,
+    controls,
+    steps,
+    mask,
+    members: bool,
+    max_bytes: int,
+    report: Reporter,
 ) -> _Prediction:
     """Every member, the trajectories in chunks under ``max_bytes``; the mean's metrics, the
     members', the spread and the band."""
@@ -222,7 +230,7 @@ def _predict_ensemble(
             f"the members predict {-(-count // chunk)} chunks of {chunk} trajectories, one after another, to hold "
             f"at most {format_bytes(max_bytes)} of predictions at once (max_memory)"
         )
-    calibration = header.get("calibration")
+    calibration = header.calibration
     scales = None if calibration is None else np.asarray(calibration["scales"], np.float64)
     summary = summarise_members(model, states, controls, steps, mask, chunk=chunk, keep_members=members)
     metrics = summary_metrics(states, summary, mask=mask, scales=scales)

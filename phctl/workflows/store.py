@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
 from ..io.atomic import write_bytes_atomic
 from ..io.bundle import bundle_bytes, import_bundle, read_bundle
-from ..io.models import LEGACY_CONFIG, Collected, collect_garbage, read_header
+from ..io.models import LEGACY_CONFIG, Collected, ObjectHeader, collect_garbage, object_header, read_header
 from ..io.paths import refuse_paths_inside
 from ..io.store import Store, StorePath, check_name, open_store
 from ..report import Reporter
@@ -30,19 +30,20 @@ def list_objects(store: StorePath = None) -> Listing:
     rows = []
     for d in st.list_objects():
         try:
-            h = read_header(st, d)
+            header = object_header(st, d)
         except StoreDamagedError:
             rows.append({"hash": d, "kind": "DAMAGED", "names": names.get(d, [])})
             continue
-        row = {"hash": d, "kind": h["kind"], "names": names.get(d, [])}
-        if h["kind"] == "phnn":
+        h = header.raw
+        row = {"hash": d, "kind": header.kind, "names": names.get(d, [])}
+        if header.kind == "phnn":
             row["state_dim"], row["control_dim"] = h["config"]["state_dim"], h["config"]["control_dim"]
             row["test_one_step_error"] = h["provenance"].get("losses", {}).get("test_one_step_error")
             row["seed"] = h["provenance"].get("training", {}).get("seed")
             row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
-        elif h["kind"] == "known":
+        elif header.kind == "known":
             row["system"] = h["system"]
-        elif h["kind"] == "ensemble":
+        elif header.kind == "ensemble":
             row["members"] = len(h["members"])
             row["member_kind"] = _member_kind(st, h["members"])
             calibration = h.get("calibration")
@@ -61,7 +62,7 @@ def list_objects(store: StorePath = None) -> Listing:
 
 def _member_kind(st, members: list[str]) -> str:
     try:
-        return str(read_header(st, members[0]).get("kind")) if members else "none"
+        return str(object_header(st, members[0]).kind) if members else "none"
     except StoreDamagedError:
         return "DAMAGED"
 
@@ -78,7 +79,7 @@ def show(ref: str, store: StorePath = None) -> Shown:
     st = open_store(store)
     d = st.resolve(ref)
     header = read_header(st, d)
-    return Shown(d, header, describe_energy_model(header) if header.get("kind") == "phnn" else None)
+    return Shown(d, header, describe_energy_model(header) if ObjectHeader.of(header).kind == "phnn" else None)
 
 
 def describe_energy_model(header: dict) -> str:
