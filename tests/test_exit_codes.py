@@ -38,7 +38,7 @@ COMMANDS += [f"store {v}" for v in ("verify", "gc", "name", "unname", "export", 
 TRAIN = ("train", "--data", "{d}/s1.h5", "--store", "{s}", "-q")
 ROLLOUT = ("rollout", "m1", "--data", "{d}/s1.h5", "--store", "{s}")
 FIT = ("fit-coupling", "m1", "m2", "--data", "{d}/c.h5", "--store", "{s}", "-q")
-SIMULATE = ("simulate", "{o}/x.h5", "-s", S1, "--trajectories", "2", "--steps", "5")
+SIMULATE = ("simulate", "{o}/x.h5", "-s", S1, "--steps", "5")
 CONTROL = ("control", "--oracle", "-s", S1, "--steps", "2")
 ESTIMATE = ("estimate", "known", "--store", "{s}")
 CASES = [
@@ -157,6 +157,15 @@ CASES = [
 ]
 
 
+REPEATABLE = {"-s", "--subsystem", "--target", "--drive"}
+
+
+def _repeats(args) -> bool:
+    """Whether ``args`` give a single-valued flag twice (``--no-X`` is ``--X``'s other form)."""
+    flags = [a.replace("--no-", "--") for a in args if a.startswith("-") and not a[1:2].isdigit()]
+    return any(flags.count(f) > 1 for f in flags if f not in REPEATABLE)
+
+
 @pytest.fixture(scope="module")
 def files(small_data, tmp_path_factory):
     """Hostile inputs beside small_data's: the data scaled out of float32's range, a text file
@@ -202,6 +211,7 @@ def test_each_mistake_has_its_code_in_one_line(cli, files, tmp_path, args, expec
     assert code == expected, err
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"phctl: {LABELS[expected]}: "), err
+    assert ("is given 2 times" in err) == _repeats(args), err  # refused for the mistake the case makes
     assert not (tmp_path / "x.h5").exists()
 
 

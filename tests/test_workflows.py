@@ -103,7 +103,9 @@ def test_command_modules_do_no_work_themselves():
         tree = ast.parse(path.read_text())
         for node in tree.body:
             if isinstance(node, ast.ImportFrom) and node.level == 0:
-                assert node.module in ("__future__", "pathlib", "typing", "collections.abc"), (path.name, node.module)
+                # typer's own command class and its click (cli/command.py's Command subclasses them)
+                modules = ("__future__", "pathlib", "typing", "collections.abc", "typer.core", "typer._click")
+                assert node.module in modules, (path.name, node.module)
             if isinstance(node, ast.ImportFrom) and node.level == 2:  # from ..x import
                 allowed = (
                     "errors",
@@ -111,11 +113,12 @@ def test_command_modules_do_no_work_themselves():
                     "models._config",
                     "training._options",
                     "workflows._control_options",
+                    "_runtime.numbers",  # the flags' numbers checked in the compute dtype (NumPy, no JAX)
                     None,
                 )
                 assert node.module in allowed, (path.name, node.module)
             if isinstance(node, ast.Import):
-                allowed = ("typer", "contextlib", "dataclasses", "enum", "os", "sys")
+                allowed = ("typer", "collections", "contextlib", "dataclasses", "enum", "os", "sys")
                 assert all(a.name in allowed for a in node.names), path.name
 
 
