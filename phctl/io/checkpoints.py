@@ -48,7 +48,7 @@ def save_checkpoint(store: Store, key: str, state) -> None:
         "phctl_version": __version__,
     }
     if state.selection is not None:  # validation: each member's best so far (its params follow the state's)
-        header["selection"] = state.selection
+        header["selection"] = [record.to_json() for record in state.selection]
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(_path(store, key), json.dumps(header, sort_keys=True).encode() + b"\n" + buf.getvalue())
 
@@ -57,7 +57,7 @@ def load_checkpoint(store: Store, key: str, like):
     """The saved TrainState of this run, or None if there is none (or it cannot be used)."""
     import equinox as eqx
 
-    from ..training import TrainState
+    from ..training import Selection, TrainState
 
     path = _path(store, key)
     if not path.is_file():
@@ -73,8 +73,9 @@ def load_checkpoint(store: Store, key: str, like):
     except Exception:  # noqa: BLE001 - an unusable checkpoint means starting over, not failing
         return None
     params, opt_state, best = leaves if selection is not None else (*leaves, None)
+    records = None if selection is None else [Selection.from_json(record) for record in selection]
     return TrainState(
-        params, opt_state, int(header["step"]), header["history"], header["pending_losses"], best, selection
+        params, opt_state, int(header["step"]), header["history"], header["pending_losses"], best, records
     )
 
 

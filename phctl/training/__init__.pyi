@@ -15,6 +15,7 @@ from ._options import LOG_EVERY as LOG_EVERY
 from ._options import Checkpoints as Checkpoints
 from ._options import FitResult as FitResult
 from ._options import Monitor as Monitor
+from ._options import Selection as Selection
 from ._options import TrainOptions as TrainOptions
 from ._options import TrainState as TrainState
 from ._options import make_optimiser as make_optimiser

@@ -36,7 +36,18 @@ from ..models import PHNN, PHNNConfig, split_units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
 from ._linear import linear_start
 from ._losses import multi_step_loss, one_step_loss
-from ._options import LOG_EVERY, Checkpoints, FitResult, M, Monitor, TrainOptions, TrainState, _spec, make_optimiser
+from ._options import (
+    LOG_EVERY,
+    Checkpoints,
+    FitResult,
+    M,
+    Monitor,
+    Selection,
+    TrainOptions,
+    TrainState,
+    _spec,
+    make_optimiser,
+)
 from ._windows import Curriculum, Windows
 
 
@@ -455,11 +466,11 @@ def _check_validation(options: TrainOptions, validate) -> None:
         raise UsageError(f"{what} needs validation data (val_fraction)", param="keep")
 
 
-def _selection_record(options: TrainOptions, selection: list | None, member: int) -> dict | None:
+def _selection_record(options: TrainOptions, selection: list[Selection] | None, member: int) -> dict | None:
     """What the stored model records of its validation: which model it is, and why."""
     if selection is None:
         return None
-    return {"keep": options.keep, **selection[member]}
+    return {"keep": options.keep, **selection[member].to_json()}
 
 
 def _device_data(transitions, dt, mesh) -> Curriculum:
@@ -517,11 +528,7 @@ def _loop(
     if validate is not None and selection is None:
         # The start is a candidate too: a model started at a linear fit can be the best there is.
         start = [float(validate(m)) for m in driver.members(params)]
-        selection = [
-            {"best_step": 0, "best_error": e if np.isfinite(e) else float("inf"), "since": 0, "final_error": None,
-             "stopped_at": None}
-            for e in start
-        ]  # fmt: skip
+        selection = [Selection.start(e) for e in start]
         best = params
     # Blocks end at every log, evaluation, validation and checkpoint, at a stage, and at the end.
     ends = (block_size, LOG_EVERY, *(every for every in (eval_every, checkpoint_every, val_every) if every > 0))
@@ -552,7 +559,7 @@ def _loop(
         if val_errors is not None:
             assert selection is not None  # set whenever validate is given
             progress["val_error"] = float(np.mean(val_errors))
-            better, stop = _select(selection, val_errors, done, options.patience)
+            selection, better, stop = _select(selection, val_errors, done, options.patience)
             best = params if best is None else driver.choose(best, params, better)
         if on_block is not None:
             on_block(progress)
@@ -590,18 +597,17 @@ def _log(histories, pendings, losses, done: int, logged: bool, errors: dict[str,
             history.append(entry)
 
 
-def _select(selection: list[dict], val_errors: list[float], done: int, patience: int) -> tuple[np.ndarray, bool]:
-    """Update each member's selection record with its validation error; returns (which members
-    improved, whether every member has run out of patience, which stops the run)."""
-    better = np.array([e < sel["best_error"] for e, sel in zip(val_errors, selection)])
-    for sel, error, improved in zip(selection, val_errors, better):
-        sel["final_error"] = error
-        sel.update({"best_step": done, "best_error": error, "since": 0} if improved else {"since": sel["since"] + 1})
-    stop = patience > 0 and all(sel["since"] >= patience for sel in selection)
+def _select(
+    selection: list[Selection], val_errors: list[float], done: int, patience: int
+) -> tuple[list[Selection], np.ndarray, bool]:
+    """Each member's selection record after its validation error; returns (the records, which
+    members improved, whether every member has run out of patience, which stops the run)."""
+    better = np.array([e < sel.best_error for e, sel in zip(val_errors, selection)])
+    selection = [sel.validated(error, done) for sel, error in zip(selection, val_errors)]
+    stop = patience > 0 and all(sel.since >= patience for sel in selection)
     if stop:
-        for sel in selection:
-            sel["stopped_at"] = done
-    return better, stop
+        selection = [dataclasses.replace(sel, stopped_at=done) for sel in selection]
+    return selection, better, stop
 
 
 def _check_finite(model) -> None:

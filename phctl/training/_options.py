@@ -92,6 +92,44 @@ class FitResult(Generic[M]):
     start: dict | None = None  # a quadratic model's check against its linear start (phctl.workflows.train)
 
 
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    """Keep-best's record of one member under validation: the step and error of its best model so
+    far, how many validations since it improved, the last validation error, and the step at which
+    patience stopped the run (None: it ran to the end). A checkpoint stores it as
+    :meth:`to_json`'s dict, the stored model's provenance with the ``keep`` rule beside it."""
+
+    best_step: int
+    best_error: float
+    since: int = 0
+    final_error: float | None = None
+    stopped_at: int | None = None
+
+    @classmethod
+    def start(cls, error: float) -> Selection:
+        """The start as the first candidate (a non-finite error: one that any error improves on)."""
+        return cls(0, error if math.isfinite(error) else float("inf"))
+
+    def validated(self, error: float, step: int) -> Selection:
+        """After a validation error at ``step``: the new best if it improves, else one more since."""
+        if error < self.best_error:
+            return dataclasses.replace(self, best_step=step, best_error=error, since=0, final_error=error)
+        return dataclasses.replace(self, since=self.since + 1, final_error=error)
+
+    def to_json(self) -> dict:
+        return {
+            "best_step": self.best_step,
+            "best_error": self.best_error,
+            "since": self.since,
+            "final_error": self.final_error,
+            "stopped_at": self.stopped_at,
+        }
+
+    @classmethod
+    def from_json(cls, record: dict) -> Selection:
+        return cls(**{f.name: record[f.name] for f in dataclasses.fields(cls) if f.name in record})
+
+
 @dataclasses.dataclass
 class TrainState:
     """Where training stands after ``step`` steps: enough to continue bit-identically."""
@@ -102,7 +140,7 @@ class TrainState:
     history: list  # list[dict]; an ensemble's: one such list per member
     pending_losses: list  # per-step losses (floats) since the last history entry; an ensemble's: one list per member
     best: object = None  # with validation: the params of the best validation error so far (same tree as params)
-    selection: list | None = None  # with validation: per member {best_step, best_error, since}
+    selection: list[Selection] | None = None  # with validation: per member, its keep-best record
 
 
 LOG_EVERY = 1000
