@@ -224,8 +224,9 @@ def train(
         mesh = _mesh(job, devices, report)
         if test_data is not None:
             check_data_matches(job.config, test_data, test)
-        results, key, elapsed, starts, inputs = _fit(job, st, mesh, report)
-        results, figures = _figures(job, results, starts, inputs)
+        trained = _fit(job, st, mesh, report)
+        key, elapsed = trained.key, trained.seconds
+        results, figures = _figures(job, trained.results, trained.starts, trained.inputs)
         blobs, made = _encode(job, results, figures, mesh)
         calibrated = _calibration(job, [r.model for r in results], test) if job.ensemble else None
         calibration = None if calibrated is None else calibrated[0]
@@ -413,10 +414,19 @@ def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     return lambda model: window_error(model, windows)
 
 
-def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float, tuple | None, tuple]:
-    """Train every member (resuming from a checkpoint if asked); returns (results, checkpoint key,
-    seconds, for a quadratic model (the linear starts, the windows they were fitted on), and
-    :func:`_trained_report`'s inputs, which that program was compiled for while the models trained)."""
+@dataclasses.dataclass(frozen=True)
+class _Trained:
+    """What :func:`_fit` returns."""
+
+    results: list  # a FitResult per member
+    key: str  # the run's checkpoint key
+    seconds: float
+    starts: tuple | None  # for a quadratic model: (the linear starts, the windows they were fitted on)
+    inputs: tuple  # :func:`_trained_report`'s, which that program was compiled for while the models trained
+
+
+def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
+    """Train every member (resuming from a checkpoint if asked)."""
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
@@ -490,7 +500,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> tuple[list, str, float
         results = [dataclasses.replace(results[0], model=model, refinement={**record, "val_horizon": horizon})]
     elapsed = time.perf_counter() - begun
     ahead.wait()
-    return results, key, elapsed, None if start is None else (models, start), inputs
+    return _Trained(results, key, elapsed, None if start is None else (models, start), inputs)
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
