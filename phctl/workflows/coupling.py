@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -121,101 +122,271 @@ def fit_coupling(
         A :class:`FitCouplingResult`.
     """
     refuse_overwriting_inputs({"out": out}, {"data": data, "spec": spec, "mask": mask})
-    if horizon < 1:
-        raise UsageError(f"horizon must be >= 1, got {horizon}", param="horizon")
-    if spec is not None:
-        if refs or mask is not None or chain or state_dependent is not None:
-            raise UsageError(
-                "give spec, or refs (with mask, chain or state_dependent), not both", param=("spec", "refs")
-            )
-        return _fit_parts(
-            Path(spec),
-            data,
-            transitions=4 if transitions is None else transitions,
-            horizon=horizon,
-            seed=seed,
-            method=method,
-            out=out,
-            name=name,
-            store=store,
-            x64=x64,
-            report=report,
-        )
-    refs = _check_request(
-        refs, name=name, out=out, mask=mask, chain=chain, method=method, state_dependent=state_dependent
-    )
+    description = _check_request(
+        refs, spec, name=name, out=out, mask=mask, chain=chain, method=method, state_dependent=state_dependent,
+        horizon=horizon, x64=x64,
+    )  # fmt: skip
     options = None
     if state_dependent is not None:
         options = TrainOptions(steps=state_dependent.steps, learning_rate=state_dependent.learning_rate, seed=seed)
     st = open_store(store)
-    per_member = member_refs(st, refs)
-    if per_member is not None:
-        if state_dependent is not None or out is not None:
-            raise UsageError(
-                "with ensembles, fit-coupling fits a constant C per member; leave out state_dependent and out",
-                param=("state_dependent", "out"),
-            )
-        draw = _Draw(4 if transitions is None else transitions, horizon, seed, method)
-        return _fit_members(
-            st, refs, per_member, data, draw, chain_mask(len(refs)) if chain else _mask(mask), name, x64, report
+    parts = _resolve_parts(st, refs, description)
+    if parts.ensemble and description is not None and out is not None:
+        raise UsageError("with ensembles, fit-coupling stores a C per member; leave out out", param="out")
+    if parts.ensemble and (state_dependent is not None or out is not None):
+        raise UsageError(
+            "with ensembles, fit-coupling fits a constant C per member; leave out state_dependent and out",
+            param=("state_dependent", "out"),
         )
-    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
-        hashes, models = load_models(st, refs)
-        dims = tuple(m.state_dim for m in models)
-        block_mask = chain_mask(len(models)) if chain else _mask(mask)
-        traj = read_trajectories(data)
-        nc, m = sum(dims), sum(model.control_dim for model in models)
-        check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
-        check_range(traj, data, wide)
-        warn_idle_inputs(st, hashes, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
-        windows = None
-        if state_dependent is not None and transitions is None:
-            learn_from, dt = _all_data(traj, m, horizon, wide)
-            count = int(learn_from[0].shape[0]) if isinstance(learn_from, tuple) else learn_from.count * horizon
-        else:
-            xc, uc, xnc, dt, windows = _draw(traj, m, 4 if transitions is None else transitions, horizon, seed, wide)
-            learn_from = (xc, uc, xnc) if windows is None else Windows.of(*windows)
-            count = int(xc.shape[0])
-        provenance = _provenance(traj, count, seed, block_mask, wide, horizon)
-        if horizon == 1 and (windows is not None or isinstance(learn_from, Windows)):
-            provenance["sampling"] = "recorded times"
+    block_mask = None if description is not None else chain_mask(len(parts.refs)) if chain else _mask(mask)
+    draw = _Draw(4 if transitions is None else transitions, horizon, seed, method)
+    with models_precision(x64, st, parts.resolved, report) as wide:
+        loaded = parts.load(st)
+        traj = _composite_data(st, loaded[0], data, description, wide, report)
         if state_dependent is not None and options is not None:
-            units = _state_coupling_units(models, traj.valid_states())
-            if units is not None:
-                report.note("C_phi(x) sees the composite state standardised (its units are stored with it)")
-            with report.progress("training", options.steps) as on_block:
-                composite = fit_state_coupling(
-                    models,
-                    learn_from,
-                    dt if isinstance(learn_from, tuple) else None,
-                    block_mask,
-                    options=options,
-                    width=state_dependent.width,
-                    depth=state_dependent.depth,
-                    on_block=on_block,
-                    units=units,
-                )
-            provenance.update(coupling_source="fit", method="state-dependent", training=options.to_json())
-            digest = store_composite(st, hashes, np.zeros((nc, nc)), provenance, name, composite.state_coupling)
-            report.note(
-                f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else "")
+            return _fit_state_dependent(
+                st, loaded[0], traj, state_dependent, options, transitions, draw, block_mask, name, wide, report
             )
-            note_moves(st, report)
-            return FitCouplingResult(digest, None, count)
-        scale = coupling_scale(models, traj.valid_states())
-        C = estimate_coupling(models, xc, uc, xnc, dt, block_mask, method, windows=windows, scale=scale)
-        provenance.update(coupling_source="fit", method=method)
+        stored = _fit_constant(st, parts, loaded, traj, draw, block_mask, out, name, wide)
+    return _fitted_result(st, parts, stored, name, report)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Stored:
+    """A constant fit, stored: the object's hash, each member's fit, from how many transitions,
+    and for an ensemble its composites and calibration (with the ensembles that have none)."""
+
+    hash: str
+    fits: list[_Fitted]
+    count: int
+    composites: list[str] | None = None
+    calibration: dict | None = None
+    uncalibrated: list[str] = dataclasses.field(default_factory=list)
+
+
+def _composite_data(st, member: _Member, data, description, wide: bool, report: Reporter):
+    """The composite trajectories, checked against member 0's models (a parts file's known C
+    included) and the dtype's range; warns of a submodel that never saw the inputs driven here."""
+    models = member.models
+    traj = read_trajectories(data)
+    nc = sum(model.state_dim for model in models)
+    check_data_matches(
+        Composite(models, np.zeros((nc, nc)) if description is None else description.wiring.coupling()), traj, data
+    )
+    check_range(traj, data, wide)
+    learned = member.hashes if description is None else learned_hashes(member.hashes, description)
+    warn_idle_inputs(st, learned, driven_subsystems(traj, tuple(model.control_dim for model in models)), report)
+    return traj
+
+
+def _fit_constant(st, parts: _Parts, loaded: list[_Member], traj, draw: _Draw, block_mask, out, name, wide) -> _Stored:
+    """C (or a parts file's gains) per member from the same transitions; the composite (an
+    ensemble of them, where a part is an ensemble) stored."""
+    description, models = parts.description, loaded[0].models
+    sample = _draw(traj, sum(model.control_dim for model in models), draw, wide)
+    count = int(sample.x.shape[0])
+    provenance = {
+        **_provenance(traj, count, draw.seed, block_mask, wide, draw.horizon),
+        "coupling_source": "fit",
+        "method": draw.method,
+    }
+    if description is None and not parts.ensemble and draw.horizon == 1 and sample.windows is not None:
+        provenance["sampling"] = "recorded times"  # (a single model's record only, as it always was)
+    if description is not None:
+        provenance["parts"] = description.wiring.describe()
+    scale = coupling_scale(models, traj.valid_states())  # the members' fallbacks (constant coordinates) alike
+    base = None if description is None else description.wiring.coupling()
+    fits = [_fit_member(member.models, sample, draw, block_mask, base, description, scale) for member in loaded]
+    if not parts.ensemble:
+        (fitted,) = fits
+        if description is not None:
+            provenance["fitted_gains"] = fitted.gains
         if out is not None:
-            save_coupling(out, C)
-        digest = store_composite(st, hashes, C, provenance, name)
+            save_coupling(out, fitted.C)
+        return _Stored(
+            store_composite(st, loaded[0].hashes, fitted.C, provenance, name, objects=loaded[0].objects), fits, count
+        )
+    dims = [model.state_dim for model in models]
+    couplings = [fit.C if description is not None else np.asarray(fit.C) for fit in fits]
+    calibration, uncalibrated = parts_calibration(st, list(parts.refs), dims, couplings)
+    digest, composites = store_composite_ensemble(
+        st,
+        [member.hashes for member in loaded],
+        couplings,
+        provenance,
+        name,
+        ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, list(parts.refs))},
+        own=None if description is None else [{"fitted_gains": fit.gains} for fit in fits],
+        objects=loaded[0].objects,
+    )
+    return _Stored(digest, fits, count, composites, calibration, uncalibrated)
+
+
+def _fitted_result(st, parts: _Parts, stored: _Stored, name: str | None, report: Reporter) -> FitCouplingResult:
+    """What the fit says (C or the gains; for an ensemble their means and spread), and returns."""
+    fits, count, gains = stored.fits, stored.count, parts.description is not None
+    if not parts.ensemble:
+        (fitted,) = fits
+        _note_fit(report, fitted, gains, count, name)
+        note_moves(st, report)
+        if gains:
+            return FitCouplingResult(stored.hash, np.asarray(fitted.C.to_dense(), np.float64), count, fitted.gains)
+        return FitCouplingResult(stored.hash, np.asarray(fitted.C), count)
+    if gains:
+        labels = list(fits[0].gains)
+        mean = {label: float(np.mean([fit.gains[label] for fit in fits])) for label in labels}
+        spread = {label: float(np.std([fit.gains[label] for fit in fits])) for label in labels}
+        C = np.mean([np.asarray(fit.C.to_dense(), np.float64) for fit in fits], axis=0)
+    else:
+        stacked = np.stack([np.asarray(fit.C) for fit in fits])
+        rows, cols = np.nonzero(np.triu(np.any(stacked != 0, axis=0)))
+        mean = {f"C[{i},{j}]": float(stacked[:, i, j].mean()) for i, j in zip(rows, cols)}
+        spread = {f"C[{i},{j}]": float(stacked[:, i, j].std()) for i, j in zip(rows, cols)}
+        C = stacked.mean(0)
+    _note_spread(report, mean, spread, len(fits), count)
+    ensemble_note(report, len(fits), stored.calibration, stored.uncalibrated)
+    note_moves(st, report)
+    return FitCouplingResult(stored.hash, C, count, mean, stored.composites, spread)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Member:
+    """One member's submodels, loaded: their hashes (a parts file's known parts included), the
+    models, and the known parts' objects (written with the composite)."""
+
+    hashes: list[str]
+    models: list
+    objects: list[bytes]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Parts:
+    """The submodels of a fit, resolved once. ``refs``: per subsystem, the model as given (None:
+    a parts file's known part); ``members``: per member, the hashes of the learned ones, in
+    order (:func:`phctl.workflows.ensembles.member_refs`; a single model is shared by every
+    member, and a fit of single models is an ensemble of one); ``resolved``: each distinct
+    ref's hash (what sets the precision)."""
+
+    refs: tuple[str | None, ...]
+    members: tuple[tuple[str, ...], ...]
+    ensemble: bool  # whether a part is an ensemble (the composite then is one)
+    resolved: list[str]
+    description: Any = None  # the parts file's, or None for refs
+
+    def load(self, st) -> list[_Member]:
+        """Each member's models (in the precision of the enclosing :func:`models_precision`)."""
+        if self.description is None:
+            return [_Member(*load_models(st, list(member)), []) for member in self.members]
+        if not self.ensemble:  # the file's own models (load_parts names a part without one)
+            return [_Member(*load_parts(st, self.description))]
+        return [_Member(*load_parts(st, with_models(self.description, list(member)))) for member in self.members]
+
+
+def _resolve_parts(st, refs: list[str] | None, description) -> _Parts:
+    if description is None:
+        assert refs is not None  # _check_request refuses a fit without them
+        given: list[str] = list(refs)
+        part_refs: list[str | None] = list(refs)
+    else:
+        given = [e.model for e in description.entries if e.model is not None]
+        part_refs = [None if e.known else e.model for e in description.entries]
+    resolved = [st.resolve(r) for r in dict.fromkeys(given)]
+    per_member = member_refs(st, given) if given else None
+    if per_member is None:
+        members = () if description is not None else (tuple(st.resolve(r) for r in given),)
+        return _Parts(tuple(part_refs), members, False, resolved, description)
+    return _Parts(tuple(part_refs), tuple(tuple(m) for m in per_member), True, resolved, description)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Fitted:
+    """One member's fit: its C (dense, or a parts file's SparseCoupling) and, for a parts file,
+    its gains by connection."""
+
+    C: Any
+    gains: dict[str, float]
+
+
+def _fit_member(models, sample: _Sample, draw: _Draw, block_mask, base, description, scale) -> _Fitted:
+    """C (refs) or a parts file's gains fitted to ``sample`` with these models."""
+    x, u, xn, dt, windows = sample.x, sample.u, sample.x_next, sample.dt, sample.windows
+    if description is None:
+        C = estimate_coupling(models, x, u, xn, dt, block_mask, draw.method, windows=windows, scale=scale)
+        return _Fitted(C, {})
+    wiring = description.wiring
+    unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
+    values = np.asarray(
+        fit_gains(models, x, u, xn, dt, base, unknown, draw.method, windows=windows, scale=scale), np.float64
+    )
+    gains = {c.label: float(v) for c, v in zip(wiring.unknown, values)}
+    return _Fitted(wiring.coupling(gains), gains)
+
+
+def _note_fit(report: Reporter, fitted: _Fitted, parts: bool, count: int, name: str | None) -> None:
+    if parts:
+        for label, value in fitted.gains.items():
+            report.note(f"fitted gain {label} = {value:.6g}")
+        report.note(
+            f"fitted {len(fitted.gains)} gain(s) from {count} transition(s)" + (f"; named {name}" if name else "")
+        )
+        return
+    C, nc = fitted.C, int(fitted.C.shape[0])
     with np.printoptions(precision=4, suppress=True, linewidth=120):
         report.note(
             f"fitted C from {count} transitions:\n{C}"
             if nc <= 8
             else f"fitted C ({nc}x{nc}) from {count} transitions; largest entry {np.max(np.abs(C)):.4g}"
         )
+
+
+def _fit_state_dependent(
+    st,
+    member: _Member,
+    traj,
+    state_dependent: StateDependent,
+    options: TrainOptions,
+    transitions,
+    draw: _Draw,
+    block_mask,
+    name,
+    wide,
+    report,
+) -> FitCouplingResult:
+    """C_phi(x) by Adam with the submodels frozen, from every transition (or ``transitions`` drawn)."""
+    models, horizon, seed = member.models, draw.horizon, draw.seed
+    nc, m = sum(model.state_dim for model in models), sum(model.control_dim for model in models)
+    windows = None
+    if transitions is None:
+        learn_from, dt = _all_data(traj, m, horizon, wide)
+        count = int(learn_from[0].shape[0]) if isinstance(learn_from, tuple) else learn_from.count * horizon
+    else:
+        sample = _draw(traj, m, draw, wide)
+        dt, windows = sample.dt, sample.windows
+        learn_from = (sample.x, sample.u, sample.x_next) if windows is None else Windows.of(*windows)
+        count = int(sample.x.shape[0])
+    provenance = _provenance(traj, count, seed, block_mask, wide, horizon)
+    if horizon == 1 and (windows is not None or isinstance(learn_from, Windows)):
+        provenance["sampling"] = "recorded times"
+    units = _state_coupling_units(models, traj.valid_states())
+    if units is not None:
+        report.note("C_phi(x) sees the composite state standardised (its units are stored with it)")
+    with report.progress("training", options.steps) as on_block:
+        composite = fit_state_coupling(
+            models,
+            learn_from,
+            dt if isinstance(learn_from, tuple) else None,
+            block_mask,
+            options=options,
+            width=state_dependent.width,
+            depth=state_dependent.depth,
+            on_block=on_block,
+            units=units,
+        )
+    provenance.update(coupling_source="fit", method="state-dependent", training=options.to_json())
+    digest = store_composite(st, member.hashes, np.zeros((nc, nc)), provenance, name, composite.state_coupling)
+    report.note(f"fitted a state-dependent C_phi(x) from {count} transitions" + (f"; named {name}" if name else ""))
     note_moves(st, report)
-    return FitCouplingResult(digest, np.asarray(C), count)
+    return FitCouplingResult(digest, None, count)
 
 
 def _provenance(traj, count: int, seed: int, block_mask, wide: bool, horizon: int) -> dict:
@@ -239,51 +410,6 @@ class _Draw:
     method: str
 
 
-def _fit_members(st, refs, per_member, data, draw: _Draw, block_mask, name, x64, report: Reporter) -> FitCouplingResult:
-    """C per member of an ensemble composite, from the same transitions; an ensemble of composites."""
-    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
-        loaded = [load_models(st, member) for member in per_member]
-        models = loaded[0][1]
-        nc, m = sum(model.state_dim for model in models), sum(model.control_dim for model in models)
-        traj = read_trajectories(data)
-        check_data_matches(Composite(models, np.zeros((nc, nc))), traj, data)
-        check_range(traj, data, wide)
-        warn_idle_inputs(
-            st, loaded[0][0], driven_subsystems(traj, tuple(model.control_dim for model in models)), report
-        )
-        xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
-        scale = coupling_scale(models, traj.valid_states())  # the members' fallbacks (constant coordinates) alike
-        Cs = [
-            np.asarray(
-                estimate_coupling(member, xc, uc, xnc, dt, block_mask, draw.method, windows=windows, scale=scale)
-            )
-            for _, member in loaded
-        ]
-        provenance = {
-            **_provenance(traj, int(xc.shape[0]), draw.seed, block_mask, wide, draw.horizon),
-            "coupling_source": "fit",
-            "method": draw.method,
-        }
-        dims = [model.state_dim for model in models]
-        calibration, uncalibrated = parts_calibration(st, list(refs), dims, Cs)
-        digest, composites = store_composite_ensemble(
-            st,
-            per_member,
-            Cs,
-            provenance,
-            name,
-            ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, list(refs))},
-        )
-    stacked = np.stack(Cs)
-    rows, cols = np.nonzero(np.triu(np.any(stacked != 0, axis=0)))
-    mean = {f"C[{i},{j}]": float(stacked[:, i, j].mean()) for i, j in zip(rows, cols)}
-    spread = {f"C[{i},{j}]": float(stacked[:, i, j].std()) for i, j in zip(rows, cols)}
-    _note_spread(report, mean, spread, len(Cs), int(xc.shape[0]))
-    ensemble_note(report, len(Cs), calibration, uncalibrated)
-    note_moves(st, report)
-    return FitCouplingResult(digest, stacked.mean(0), int(xc.shape[0]), mean, composites, spread)
-
-
 def _note_spread(report: Reporter, mean: dict, spread: dict, members: int, count: int) -> None:
     shown = list(mean.items())[:12]
     for label, value in shown:
@@ -293,19 +419,45 @@ def _note_spread(report: Reporter, mean: dict, spread: dict, members: int, count
     report.note(f"fitted C per member from {count} transition(s)")
 
 
-def _check_request(refs: list[str] | None, *, name, out, mask, chain, method, state_dependent) -> list[str]:
-    """The refs of a fit that can be made; refuses one that cannot, before anything is read."""
+def _check_request(
+    refs: list[str] | None, spec, *, name, out, mask, chain, method, state_dependent, horizon: int, x64: bool
+):
+    """Refuses a fit that cannot be made, before the data or the store are read; returns the
+    parts file's description (None for refs)."""
+    if horizon < 1:
+        raise UsageError(f"horizon must be >= 1, got {horizon}", param="horizon")
+    if spec is not None:
+        if refs or mask is not None or chain or state_dependent is not None:
+            raise UsageError(
+                "give spec, or refs (with mask, chain or state_dependent), not both", param=("spec", "refs")
+            )
+        _check_outputs(name, out, method)
+        description = read_parts_file(Path(spec), x64=x64)
+        if not description.wiring.unknown:
+            raise InvalidInputError(f'{spec}: no connection has gain = "fit"; compose it with phctl compose --spec')
+        return description
     if not refs:
         raise UsageError("give refs (the submodels) or spec FILE.toml", param=("refs", "spec"))
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
     if mask is not None and chain:
         raise UsageError("give mask or chain, not both", param=("mask", "chain"))
-    if method not in ("rk4", "euler"):
-        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    _check_method(method)
     if state_dependent is not None and out is not None:
         raise UsageError("out writes a constant C; a state-dependent term lives in the store only", param="out")
-    return refs
+    return None
+
+
+def _check_outputs(name, out, method: str) -> None:
+    """A parts file's fit: its name, its output and its method, before anything is read."""
+    check_new_name(name)
+    check_output_path(out, (".npy", ".npz"))
+    _check_method(method)
+
+
+def _check_method(method: str) -> None:
+    if method not in ("rk4", "euler"):
+        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
 
 
 def _mask(mask) -> np.ndarray | None:
@@ -334,118 +486,30 @@ def _all_data(traj, m: int, horizon: int, wide: bool):
     return make_windows(states, controls, steps, traj.lengths, horizon), None
 
 
-def _draw(traj, m: int, count: int, horizon: int, seed: int, wide: bool):
-    """(x, u, x', dt, windows) in the compute dtype: ``count`` transitions of uniformly
-    sampled data (windows None), else ``count`` windows of ``horizon`` steps, each
-    transition with its own dt, and the transitions inside them."""
+@dataclasses.dataclass(frozen=True)
+class _Sample:
+    """What a constant C is fitted to, in the compute dtype: transitions (x, u, x') over ``dt``
+    (a step per transition where the data are windows), and the windows (None: transitions
+    of uniformly sampled data)."""
+
+    x: Any
+    u: Any
+    x_next: Any
+    dt: Any
+    windows: tuple | None
+
+
+def _draw(traj, m: int, draw: _Draw, wide: bool) -> _Sample:
+    """``draw.transitions`` transitions of uniformly sampled data (windows None), else as many
+    windows of ``draw.horizon`` steps, each transition with its own dt, and the transitions inside them."""
+    count, horizon, seed = draw.transitions, draw.horizon, draw.seed
     if horizon == 1 and traj.uniform and not traj.ragged:
         x, u, xn = sample_transitions(traj.states, traj.controls_or_zeros(m), count, seed)
-        return (*as_compute_dtype(x, u, xn, x64=wide), traj.dt, None)
+        x, u, xn = as_compute_dtype(x, u, xn, x64=wide)
+        return _Sample(x, u, xn, traj.dt, None)
     windows = sample_windows(
         traj.states, traj.controls_or_zeros(m), traj.step_sizes(), traj.lengths, count, horizon, seed
     )
     windows = tuple(as_compute_dtype(*windows, x64=wide))
-    return (*window_transitions(*windows), windows)
-
-
-def _fit_parts(
-    spec: Path, data, *, transitions, horizon, seed, method, out, name, store, x64, report: Reporter
-) -> FitCouplingResult:
-    """Fit a parts file's unknown gains, every other entry of C as the file gives it."""
-    check_new_name(name)
-    check_output_path(out, (".npy", ".npz"))
-    if method not in ("rk4", "euler"):
-        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
-    description = read_parts_file(spec, x64=x64)
-    wiring = description.wiring
-    if not wiring.unknown:
-        raise InvalidInputError(f'{spec}: no connection has gain = "fit"; compose it with phctl compose --spec')
-    st = open_store(store)
-    refs = [e.model for e in description.entries if e.model is not None]
-    per_member = member_refs(st, refs) if refs else None
-    draw = _Draw(transitions, horizon, seed, method)
-    if per_member is not None:
-        if out is not None:
-            raise UsageError("with ensembles, fit-coupling stores a C per member; leave out out", param="out")
-        return _fit_parts_members(st, description, refs, per_member, data, draw, name, x64, report)
-    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
-        hashes, models, objects = load_parts(st, description)
-        (xc, uc, xnc, dt, windows), base, unknown, provenance, scale = _gain_problem(
-            st, description, hashes, models, data, draw, wide, report
-        )
-        count = int(xc.shape[0])
-        values = fit_gains(models, xc, uc, xnc, dt, base, unknown, method, windows=windows, scale=scale)
-        gains = {c.label: float(v) for c, v in zip(wiring.unknown, values)}
-        C = wiring.coupling(gains)
-        provenance["fitted_gains"] = gains
-        if out is not None:
-            save_coupling(out, C)
-        digest = store_composite(st, hashes, C, provenance, name, objects=objects)
-    for label, value in gains.items():
-        report.note(f"fitted gain {label} = {value:.6g}")
-    report.note(f"fitted {len(gains)} gain(s) from {count} transition(s)" + (f"; named {name}" if name else ""))
-    note_moves(st, report)
-    return FitCouplingResult(digest, np.asarray(C.to_dense(), np.float64), count, gains)
-
-
-def _gain_problem(st, description, hashes, models, data, draw: _Draw, wide: bool, report: Reporter):
-    """What a parts file's gains are fitted from: the transitions drawn from the composite data
-    (checked against the models), C's known part, the unknown entries, the fit's provenance, and
-    each coordinate's scale for the residuals (:func:`phctl.coupling.coupling_scale`)."""
-    wiring = description.wiring
-    traj = read_trajectories(data)
-    base = wiring.coupling()
-    check_data_matches(Composite(models, base), traj, data)
-    check_range(traj, data, wide)
-    driven = driven_subsystems(traj, tuple(model.control_dim for model in models))
-    warn_idle_inputs(st, learned_hashes(hashes, description), driven, report)
-    m = sum(model.control_dim for model in models)
-    xc, uc, xnc, dt, windows = _draw(traj, m, draw.transitions, draw.horizon, draw.seed, wide)
-    unknown = [(wiring.index(c.a), wiring.index(c.b)) for c in wiring.unknown]
-    provenance = {
-        **_provenance(traj, int(xc.shape[0]), draw.seed, None, wide, draw.horizon),
-        "coupling_source": "fit",
-        "method": draw.method,
-        "parts": wiring.describe(),
-    }
-    return (xc, uc, xnc, dt, windows), base, unknown, provenance, coupling_scale(models, traj.valid_states())
-
-
-def _fit_parts_members(st, description, refs, per_member, data, draw: _Draw, name, x64, report) -> FitCouplingResult:
-    """A parts file's unknown gains per member of its ensembles, from the same transitions."""
-    wiring = description.wiring
-    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report) as wide:
-        loaded = [load_parts(st, with_models(description, member)) for member in per_member]
-        hashes, models, objects = loaded[0]
-        (xc, uc, xnc, dt, windows), base, unknown, provenance, scale = _gain_problem(
-            st, description, hashes, models, data, draw, wide, report
-        )
-        fitted = [
-            np.asarray(
-                fit_gains(member, xc, uc, xnc, dt, base, unknown, draw.method, windows=windows, scale=scale), np.float64
-            )
-            for _, member, _ in loaded
-        ]
-        labels = [c.label for c in wiring.unknown]
-        per = [dict(zip(labels, (float(v) for v in values))) for values in fitted]
-        couplings = [wiring.coupling(g) for g in per]
-        mean = {label: float(np.mean([g[label] for g in per])) for label in labels}
-        spread = {label: float(np.std([g[label] for g in per])) for label in labels}
-        members = [h for h, _, _ in loaded]
-        part_refs = [None if e.known else e.model for e in description.entries]
-        calibration, uncalibrated = parts_calibration(st, part_refs, [model.state_dim for model in models], couplings)
-        digest, composites = store_composite_ensemble(
-            st,
-            members,
-            couplings,
-            provenance,
-            name,
-            ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, part_refs)},
-            own=[{"fitted_gains": g} for g in per],
-            objects=objects,
-        )
-    _note_spread(report, mean, spread, len(per), int(xc.shape[0]))
-    ensemble_note(report, len(per), calibration, uncalibrated)
-    C = np.mean([np.asarray(c.to_dense(), np.float64) for c in couplings], axis=0)
-    note_moves(st, report)
-    return FitCouplingResult(digest, C, int(xc.shape[0]), mean, composites, spread)
+    x, u, xn, dt = window_transitions(*windows)
+    return _Sample(x, u, xn, dt, windows)
