@@ -21,7 +21,6 @@ deviation, the band and each member's error norms per state. :func:`rollout_byte
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -43,15 +42,17 @@ from .metrics import (
 
 LEVEL = 0.9  # the band's nominal coverage
 
-# The most memory one trajectory of a chunk holds at once, in bytes per member and predicted
-# state coordinate (M x (T+1) x n of them), over the compute dtype's itemsize. Measured as the
-# growth of the peak resident set with the chunk (benchmarks/memory_bound.py, benchmarks/README.md
-# "Memory bounds"), rounded up: rollout's chunk holds the members' states and one-step
-# predictions on the device, their float64 copies and the band's quantiles on the host; estimate's
-# the members' rollouts and one-step predictions and their deviations from member 0, on the
-# device only (the host keeps norms).
-ROLLOUT_BYTES_PER_ITEM = 10.0
-ESTIMATE_BYTES_PER_ITEM = 6.0
+# The most memory one trajectory of a chunk holds at once, per predicted state coordinate of it
+# ((T+1) x n of them): PER_MEMBER x the compute dtype's itemsize for each member, and HOST bytes
+# of float64 work that does not grow with the members. Upper bounds of what
+# benchmarks/memory_bound.py measured (benchmarks/README.md, "Memory bounds": the growth of the
+# peak resident set with the chunk, float32, a 100-part chain): rollout 88 bytes at 2 members and
+# 118 at 10 (its chunk holds the members' states and one-step predictions on the device, a
+# float64 copy of one of them on the host, the band's quantiles and the summary's float64 rows);
+# estimate 52 and 184 (the members' rollouts, one-step predictions and deviations from member 0
+# on the device; the host keeps norms).
+ROLLOUT_PER_MEMBER, ROLLOUT_HOST = 4, 96
+ESTIMATE_PER_MEMBER, ESTIMATE_HOST = 5, 48
 
 
 class Ensemble(eqx.Module):
@@ -194,12 +195,12 @@ def _spread(predicted):
 
 def rollout_bytes(members: int, steps: int, state_dim: int, itemsize: int) -> int:
     """What one trajectory of ``steps`` steps holds at most, in a chunk of :func:`summarise_members`."""
-    return math.ceil(members * (steps + 1) * state_dim * itemsize * ROLLOUT_BYTES_PER_ITEM)
+    return (steps + 1) * state_dim * (members * itemsize * ROLLOUT_PER_MEMBER + ROLLOUT_HOST)
 
 
 def estimate_bytes(members: int, steps: int, state_dim: int, itemsize: int) -> int:
     """What one initial state of ``steps`` steps holds at most, in a chunk of :func:`estimate_errors`."""
-    return math.ceil(members * (steps + 1) * state_dim * itemsize * ESTIMATE_BYTES_PER_ITEM)
+    return (steps + 1) * state_dim * (members * itemsize * ESTIMATE_PER_MEMBER + ESTIMATE_HOST)
 
 
 def _chunks(count: int, chunk: int | None):

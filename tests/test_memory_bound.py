@@ -23,7 +23,7 @@ from helpers.models import make_model
 
 from phctl._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, parse_bytes
 from phctl.ensemble import (
-    estimate_errors,
+    estimate_bytes,
     predict_members,
     rollout_bytes,
     stack_members,
@@ -129,19 +129,6 @@ def test_chunked_members_give_the_whole_sets_figures():
     np.testing.assert_allclose(got.power, whole.power, rtol=0, atol=1e-6)  # each member's largest, over the chunks
 
 
-def test_a_chunked_estimate_gives_one_chunks_figures():
-    ensemble = _models()
-    x0 = np.random.default_rng(2).normal(size=(9, 2)) * 0.5
-    ratios = np.array([1.0, 2.0]), np.array([3.0, 0.5])
-    whole = estimate_errors(ensemble, x0, 0.05, 25, *ratios)
-    assert estimate_errors(ensemble, x0, 0.05, 25, *ratios, chunk=9) == whole  # one chunk: the same bits
-    got = estimate_errors(ensemble, x0, 0.05, 25, *ratios, chunk=4)  # 4 + 4 + 1 (padded)
-    assert got["finite"]
-    assert (got["states"], got["steps"]) == (9, 25)
-    for key in ("one_step_error", "rollout_error", "spread"):
-        assert got[key] == pytest.approx(whole[key], rel=FLOAT32), key
-
-
 # ---- the command line ------------------------------------------------------------------------------
 
 
@@ -229,9 +216,10 @@ def test_estimate_in_chunks_gives_the_figures_of_one(cli, ensembles):
     assert code == 0, err
     code, stdout, err = cli(*args, "--max-memory", "1K")
     assert (code, stdout) == (2, ""), err
-    code, chunked, err = cli(*args, "--max-memory", _least(err))
+    assert parse_bytes(_least(err)) >= estimate_bytes(3, 30, 4, 4)
+    code, chunked, err = cli(*args, "--max-memory", 3 * estimate_bytes(3, 30, 4, 4))
     assert code == 0, err
-    assert "the members predict 10 chunks of 1 initial states" in err
+    assert "the members predict 4 chunks of 3 initial states" in err  # 3 + 3 + 3 + 1, padded
     want, got = _figures(out), _figures(chunked)
     assert (got["states"], got["steps"]) == (want["states"], want["steps"])
     for key in ("one_step_error", "rollout_error", "spread"):
