@@ -241,3 +241,15 @@ def test_the_data_range_is_checked_per_coordinate_at_its_bounds(x64):
             check_range(Trajectories(states * [1, 1, outside], None, 0.01), "x.h5", x64=x64)
         assert f"about {lo:g} to {hi:g}" in str(e.value)
         assert ("x64" in str(e.value)) != x64  # float32's remedy: float64
+
+
+def test_the_help_lists_every_exit_code(cli):
+    """phctl --help's exit codes come from EXIT_CODES: every code, none missing (7 and 8 were)."""
+    import re
+
+    from phctl.errors import EXIT_CODES
+
+    code, out, _ = cli("--help")
+    assert code == 0
+    listed = " ".join(out.split()).split("Exit codes: ")[1]
+    assert [int(c) for c in re.findall(r"(?:^|; )(\d+) ", listed)] == list(EXIT_CODES)

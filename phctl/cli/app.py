@@ -27,9 +27,21 @@ from . import (
 )
 from .command import Command
 
+
+def _exit_codes() -> str:
+    """The help's list of exit codes, from phctl.errors.EXIT_CODES (one source)."""
+    import re
+
+    from ..errors import EXIT_CODES
+
+    short = {code: re.split(r" \(|:", meaning)[0] for code, meaning in EXIT_CODES.items()}  # before any detail
+    return "Exit codes: " + "; ".join(f"{code} {meaning}" for code, meaning in short.items()) + "."
+
+
 app = typer.Typer(
     name="phctl",
     help="Learn port-Hamiltonian neural network models of subsystems once; compose them into any system.",
+    epilog=_exit_codes(),
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -53,9 +65,7 @@ def _root(
         bool, typer.Option("--debug", help="Show Python tracebacks (may also follow a subcommand).")
     ] = False,
 ) -> None:
-    """Exit codes: 0 ok, 1 internal error, 2 usage (the command line), 3 invalid input (a file's
-    content), 4 unknown model, 5 store damage, 6 numerical failure, 7 newer format, 8 output not
-    written, 130 interrupted."""
+    """The root options (the help's exit codes come from phctl.errors.EXIT_CODES)."""
 
 
 # One line each in 'phctl --help' (click cuts a docstring's first sentence at 45 characters).
