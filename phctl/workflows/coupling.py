@@ -18,8 +18,7 @@ from ..coupling import (
     fit_state_coupling,
     state_coupling_units,
 )
-from ..data import sample_transitions, sample_windows, window_transitions
-from ..data._range import check_range
+from ..data import check_range, sample_transitions, sample_windows, window_transitions
 from ..errors import InvalidInputError, UsageError
 from ..io.couplings import load_matrix, save_coupling
 from ..io.hdf5 import read_trajectories

@@ -11,8 +11,7 @@ import numpy as np
 from .._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, parse_bytes
 from .._runtime.numbers import check_whole
 from .._runtime.precision import as_compute_dtype
-from ..data import Trajectories
-from ..data._range import check_range
+from ..data import Trajectories, check_range
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, load_models, object_header

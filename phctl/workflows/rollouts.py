@@ -12,8 +12,7 @@ import numpy as np
 from .._runtime.memory import DEFAULT_MAX_MEMORY, chunk_size, format_bytes, parse_bytes
 from .._runtime.parallel import device_mesh, request_devices
 from .._runtime.precision import as_compute_dtype
-from ..data import Trajectories
-from ..data._range import check_range
+from ..data import Trajectories, check_range
 from ..ensemble import Ensemble
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories, write_trajectories

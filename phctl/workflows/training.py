@@ -21,8 +21,7 @@ from .._runtime.parallel import (
     start_distributed,
 )
 from .._runtime.precision import as_compute_dtype, compute_dtype, precision
-from ..data import Trajectories
-from ..data._range import check_range
+from ..data import Trajectories, check_range
 from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
