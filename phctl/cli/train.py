@@ -167,6 +167,18 @@ def train(
             show_default=False,
         ),
     ] = None,
+    within: Annotated[
+        Path | None,
+        typer.Option(
+            help="Learn one part inside an assembly: a system file of named parts (compose --spec's) in which "
+            "every other part is known or a stored model and every gain is given; --data is the whole "
+            "assembly's trajectories (docs/within.md).",
+            show_default=False,
+        ),
+    ] = None,
+    part: Annotated[
+        str | None, typer.Option(help="With --within: the name of the part to learn.", show_default=False)
+    ] = None,
     checkpoint_every: Annotated[int, typer.Option(help="Save a checkpoint in the store every N steps (0: never).")] = 0,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue from this run's checkpoint, if there is one.")
@@ -255,23 +267,55 @@ def train(
         checkpoint_every=checkpoint_every,
         resume=resume,
     )
-    with native_stdout_to_stderr() if distributed else contextlib.nullcontext():
-        result = workflows.train(
-            data,
-            test=test,
-            architecture=architecture,
-            options=options,
-            execution=execution,
-            structure_file=structure_file,
-            structure_of=structure_of,
-            name=name,
-            store=store,
-            x64=x64,
-            val_fraction=val_fraction,
-            units=units,
-            report=ConsoleReporter(quiet),
+    if within is not None or part is not None:
+        result = _within(data, test, within, part, structure_file, architecture, options, execution, structure_of)(
+            name=name, store=store, x64=x64, val_fraction=val_fraction, units=units, report=ConsoleReporter(quiet)
         )
+    else:
+        with native_stdout_to_stderr() if distributed else contextlib.nullcontext():
+            result = workflows.train(
+                data,
+                test=test,
+                architecture=architecture,
+                options=options,
+                execution=execution,
+                structure_file=structure_file,
+                structure_of=structure_of,
+                name=name,
+                store=store,
+                x64=x64,
+                val_fraction=val_fraction,
+                units=units,
+                report=ConsoleReporter(quiet),
+            )
     for model in result.models:  # none on the processes of a multi-host run other than process 0
         emit(model.hash)
     if result.ensemble_hash is not None:
         emit(result.ensemble_hash)
+
+
+def _within(data, test, within, part, structure_file, architecture, options, execution, structure_of):
+    """``workflows.train_within`` with the command line's arguments (the flags it does not take refused)."""
+    from .. import workflows
+    from ..errors import UsageError
+
+    if within is None or part is None:
+        missing = "--part NAME" if within is not None else "--within SYSTEM.toml"
+        raise UsageError(f"--within and --part go together; give {missing}", param=("within", "part"))
+    for given, flag in ((test, "--test"), (structure_file, "--structure-file")):
+        if given is not None:
+            raise UsageError(f"--within does not take {flag}", param="within")
+
+    def run(**rest):
+        return workflows.train_within(
+            data,
+            within=within,
+            part=part,
+            architecture=architecture,
+            options=options,
+            execution=execution,
+            structure_of=structure_of,
+            **rest,
+        )
+
+    return run

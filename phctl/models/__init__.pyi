@@ -13,6 +13,7 @@ from ._identifiability import TOLERANCE as TOLERANCE
 from ._identifiability import Identifiability as Identifiability
 from ._identifiability import check_linearisation as check_linearisation
 from ._identifiability import check_model as check_model
+from ._identifiability import check_within as check_within
 from ._identifiability import free_directions as free_directions
 from ._identifiability import linear_samples as linear_samples
 from ._identifiability import linearisation as linearisation

@@ -73,7 +73,7 @@ def symmetric_basis(pattern: np.ndarray) -> list[np.ndarray]:
     return basis
 
 
-def free_directions(J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE) -> Identifiability:
+def free_directions(J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE, offset: int = 0) -> Identifiability:
     """Dimension of {(D_R, D_Q) : (J - R) D_Q - D_R Q = 0} within the given patterns.
 
     Arguments:
@@ -81,14 +81,25 @@ def free_directions(J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE) ->
         r_pattern: (n, n) 0/1: where D_R may be non-zero (where the class lets R vary).
         q_pattern: (n, n) 0/1: where D_Q may be non-zero.
         tol: relative singular values below it count as zero.
+        offset: patterns smaller than J are one part's block of a composite, from this state
+            index on (J, R, Q the composite's, C included in J): the part's free directions
+            given the rest of the composite.
 
     Returns:
         An ``Identifiability``.
     """
     J, R, Q = (np.asarray(a, np.float64) for a in (J, R, Q))
     A = J - R
-    columns = [(A @ E).ravel() for E in symmetric_basis(np.asarray(q_pattern))]
-    columns += [(-E @ Q).ravel() for E in symmetric_basis(np.asarray(r_pattern))]
+
+    def placed(E):
+        if E.shape == A.shape:
+            return E
+        out = np.zeros_like(A)
+        out[offset : offset + E.shape[0], offset : offset + E.shape[1]] = E
+        return out
+
+    columns = [(A @ placed(E)).ravel() for E in symmetric_basis(np.asarray(q_pattern))]
+    columns += [(-placed(E) @ Q).ravel() for E in symmetric_basis(np.asarray(r_pattern))]
     if not columns:
         return Identifiability(0, 0, None)
     M = np.stack(columns, axis=1)
@@ -204,3 +215,28 @@ def _stricter_classes(config) -> list[dict[str, object]]:
         singles.append({"hamiltonian": "separable"})
     pairs = [{**a, **b} for i, a in enumerate(singles) for b in singles[i + 1 :]]
     return singles + pairs
+
+
+def check_within(config, J, R, Q, offset: int, scale) -> tuple[Identifiability, dict[str, object] | None]:
+    """The first-order check for a part of ``config`` learned inside a composite: (J, R, Q) the
+    composite's linearisation (C in J), the part's block from state index ``offset``, ``scale``
+    [n_c] the composite data's scale per coordinate (the check runs in those standardised units,
+    as :func:`check_linearisation` runs in a model's). Only the part's (D_R, D_Q) may move: the
+    frozen parts and C are known, and C ties the part's grad H to its neighbours' equations, so
+    the assembly can determine directions the part's own data leave free. Returns the answer
+    and the simplest stricter class of the part that leaves none, as in :func:`check_linearisation`."""
+    s = np.asarray(scale, np.float64)
+    outer = np.outer(s, s)
+    J, R, Q = np.asarray(J, np.float64) / outer, np.asarray(R, np.float64) / outer, np.asarray(Q, np.float64) * outer
+    result = free_directions(J, R, Q, *patterns(config), offset=offset)
+    if result.identifiable:
+        return result, None
+    n = config.state_dim
+    block = slice(offset, offset + n)
+    for change in _stricter_classes(config):
+        r_pattern, q_pattern = patterns(dataclasses.replace(config, **change))
+        narrowed = R.copy()
+        narrowed[block, block] = np.where(r_pattern, R[block, block], 0.0)
+        if free_directions(J, narrowed, Q, r_pattern, q_pattern, offset=offset).identifiable:
+            return result, change
+    return result, None

@@ -25,3 +25,6 @@ from ._windows import Windows as Windows
 from ._windows import horizon_stages as horizon_stages
 from ._windows import make_windows as make_windows
 from ._windows import window_error as window_error
+from ._within import Assembly as Assembly
+from ._within import assemble_with as assemble_with
+from ._within import assembly_filter as assembly_filter

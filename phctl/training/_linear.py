@@ -96,23 +96,26 @@ def _prepared(model: PHNN) -> PHNN:
 
 
 @eqx.filter_jit
-def _residuals_and_jacobian(flat, model: PHNN, windows: Windows):
+def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
     :func:`_prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
     Jacobian [W K n, len(flat)] (forward mode: a few dozen parameters against thousands of
-    residuals)."""
+    residuals). With ``within`` (an :class:`phctl.training.Assembly`), the rollouts are the
+    assembly's with ``model`` as its part."""
     linear = _as_constants(model)
     x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
     _, unflatten = jax.flatten_util.ravel_pytree(_free(linear))
 
     def residuals(f):
-        return multi_step_errors(eqx.tree_at(_free, linear, unflatten(f)), x0, u, xs, dts).reshape(-1)
+        part = eqx.tree_at(_free, linear, unflatten(f))
+        whole = part if within is None else within.with_part(part)
+        return multi_step_errors(whole, x0, u, xs, dts).reshape(-1)
 
     r, tangent = jax.linearize(residuals, flat.astype(xs.dtype))
     return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=xs.dtype))
 
 
-def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) -> PHNN:
+def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:
     """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
     (:func:`_last_weights`), and its quadratic, masses and constants fitted by
     Levenberg-Marquardt on the standardised residual of the RK4 rollouts of ``windows``, kept
@@ -120,7 +123,9 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     noisy states bias a one-step fit (the inputs carry the noise too: errors in variables),
     while over K steps the model must follow the recorded motion, which the noise does not. On
     the host, with one compiled program (:func:`_residuals_and_jacobian`) for every step and
-    every seed."""
+    every seed. With ``within`` (an :class:`phctl.training.Assembly` holding ``model`` as its
+    part), the windows are the assembly's, and the residual is the assembly's rollout with the
+    rest of it frozen: the part's best linear model given the other parts and C."""
     import scipy.optimize
 
     model = _prepared(model)
@@ -133,7 +138,9 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS) ->
     def evaluate(flat: np.ndarray):
         key = flat.tobytes()
         if last.get("key") != key:  # SciPy asks for the residuals, then the Jacobian, at one point
-            r, jac = (np.asarray(a, np.float64) for a in _residuals_and_jacobian(flat.astype(dtype), model, windows))
+            r, jac = (
+                np.asarray(a, np.float64) for a in _residuals_and_jacobian(flat.astype(dtype), model, windows, within)
+            )
             finite = bool(np.isfinite(r).all() and np.isfinite(jac).all())
             # A point where the rollouts blow up: a residual so large that the step is rejected.
             r = r if finite else np.full_like(r, 1e150)

@@ -11,11 +11,14 @@ from ..models import PHNN
 
 
 def _standardised(model, error):
-    """``error`` in the model's standardised units (a PHNN with units, or a composite whose
-    state-dependent term has units), so that the loss weighs every coordinate alike whatever
-    its units; else as it is."""
+    """``error`` in the model's standardised units (a PHNN with units, an assembly's
+    ``error_scale``, or a composite whose state-dependent term has units), so that the loss
+    weighs every coordinate alike whatever its units; else as it is."""
     if isinstance(model, PHNN) and model.units is not None:
         return error / model.units.scale.astype(error.dtype)
+    scale = getattr(model, "error_scale", None)  # an Assembly (a part learned inside one)
+    if scale is not None:
+        return error / scale.astype(error.dtype)
     term = getattr(model, "state_coupling", None)
     scale = None if term is None else term.scale
     return error if scale is None else error / np.asarray(scale, error.dtype)

@@ -30,3 +30,4 @@ from .simulation import write_chain_coupling as write_chain_coupling
 from .training import TrainedModel as TrainedModel
 from .training import TrainResult as TrainResult
 from .training import train as train
+from .within import train_within as train_within
