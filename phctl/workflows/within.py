@@ -160,6 +160,12 @@ def train_within(
         check_range(source, data, wide)
         _check_excited(source, setting, data, report)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
+        shortest = int(train_data.valid_lengths().min()) - 1
+        if options.horizon[1] > shortest:  # before any note or program: the one line said
+            raise UsageError(
+                f"horizon {options.horizon[1]} is longer than the shortest trajectory ({shortest} transitions)",
+                param="horizon",
+            )
         J = None if kind is None else kind.structure_matrix()
         config = _with_units(
             _config(architecture, setting.kind.state_dim, setting.kind.control_dim, custom=J is not None),
@@ -238,7 +244,7 @@ def _setting(path: Path, part: str, x64: bool, report: Reporter) -> _Setting:
     wiring = description.wiring
     names = [e.name for e in description.entries]
     if part not in names:
-        raise InvalidInputError(f"{path}: has no part {part!r}; its parts are {', '.join(names)}", param="part")
+        raise InvalidInputError(f"{path}: part {part!r} is not among its parts: {', '.join(names)}", param="part")
     if wiring.unknown:
         raise InvalidInputError(
             f'{path}: connection {wiring.unknown[0].label} has gain = "fit"; learning a part inside an assembly '

@@ -76,3 +76,49 @@ def arm_data(system: MotorShaftArm, N: int, T: int, dt: float, seed: int):
     x0 = rng.uniform(-1, 1, (N, 2)) * np.array([1.0, 0.05])
     u = sine_forces(rng, N, T, dt, [0], 1) * 0.5
     return simulate(system.pendulum, x0, u, dt), u
+
+
+@dataclasses.dataclass(frozen=True)
+class MassChain:
+    """Spring-mass-dampers (dq, p) in a chain, the paper's coupling: part i+1's spring pulls on
+    part i's mass (C[p_i, dq_{i+1}] = 1). Each part: H = k dq^2/2 + p^2/2m, friction b v^3
+    (the kind's cubic law). Inputs: a force on each mass."""
+
+    masses: tuple[float, ...]
+    springs: tuple[float, ...]
+    frictions: tuple[float, ...]
+
+    def spec(self, i: int) -> str:
+        return f"spring-mass-damper:m={self.masses[i]},k={self.springs[i]},b={self.frictions[i]}"
+
+    def file(self, learned: int, model: str | None = None) -> str:
+        """The system file: every part known but ``learned`` (a model = ``model``, or nothing: to learn)."""
+        text = ""
+        for i in range(len(self.masses)):
+            own = f'model = "{model}"\n' if i == learned and model else "" if i == learned else "known = true\n"
+            text += f'[[part]]\nname = "m{i}"\nspec = "{self.spec(i)}"\n{own}'
+        for i in range(len(self.masses) - 1):
+            text += f'[[connect]]\na = "m{i}.p"\nb = "m{i + 1}.dq"\ngain = 1.0\n'
+        return text
+
+    def field(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        k, m, b = (np.asarray(v) for v in (self.springs, self.masses, self.frictions))
+        dq, p = x[..., 0::2], x[..., 1::2]
+        v = p / m
+        ddq = v - np.concatenate([np.zeros_like(v[..., :1]), v[..., :-1]], axis=-1)
+        pull = np.concatenate([k[1:] * dq[..., 1:], np.zeros_like(dq[..., :1])], axis=-1)
+        dp = -k * dq - b * v**3 + pull + u
+        return np.stack([ddq, dp], axis=-1).reshape(x.shape)
+
+    def part_field(self, i: int):
+        """Part i alone, under a force on its mass."""
+        alone = MassChain((self.masses[i],), (self.springs[i],), (self.frictions[i],))
+        return alone.field
+
+
+def chain_data(chain: MassChain, N: int, T: int, dt: float, seed: int, forced: list[int]):
+    rng = np.random.default_rng(seed)
+    n = 2 * len(chain.masses)
+    x0 = rng.uniform(-1, 1, (N, n))
+    u = sine_forces(rng, N, T, dt, forced, len(chain.masses))
+    return simulate(chain.field, x0, u, dt), u
