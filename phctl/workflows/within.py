@@ -132,6 +132,12 @@ def train_within(
         hash, the file's, the frozen parts' hashes and the wiring.
     """
     _check_within_request(options, execution, val_fraction)
+    if (architecture or {}).get("velocities"):
+        raise UsageError(
+            "within does not take velocities: C acts on the part's momenta (C grad H), so a velocity "
+            "coordinate would need gains that carry its unknown mass; give the part's momenta in the data",
+            param=("velocities", "within"),
+        )
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
