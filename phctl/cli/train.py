@@ -268,8 +268,23 @@ def train(
         resume=resume,
     )
     if within is not None or part is not None:
-        result = _within(data, test, within, part, structure_file, architecture, options, execution, structure_of)(
-            name=name, store=store, x64=x64, val_fraction=val_fraction, units=units, report=ConsoleReporter(quiet)
+        _check_within(within, part, test, structure_file)
+        assert within is not None  # _check_within refuses --within or --part alone
+        assert part is not None
+        result = workflows.train_within(
+            data,
+            within=within,
+            part=part,
+            architecture=architecture,
+            options=options,
+            execution=execution,
+            structure_of=structure_of,
+            name=name,
+            store=store,
+            x64=x64,
+            val_fraction=val_fraction,
+            units=units,
+            report=ConsoleReporter(quiet),
         )
     else:
         with native_stdout_to_stderr() if distributed else contextlib.nullcontext():
@@ -294,9 +309,8 @@ def train(
         emit(result.ensemble_hash)
 
 
-def _within(data, test, within, part, structure_file, architecture, options, execution, structure_of):
-    """``workflows.train_within`` with the command line's arguments (the flags it does not take refused)."""
-    from .. import workflows
+def _check_within(within: Path | None, part: str | None, test: Path | None, structure_file: Path | None) -> None:
+    """--within and --part go together, without the flags a part learned inside does not take."""
     from ..errors import UsageError
 
     if within is None or part is None:
@@ -305,17 +319,3 @@ def _within(data, test, within, part, structure_file, architecture, options, exe
     for given, flag in ((test, "--test"), (structure_file, "--structure-file")):
         if given is not None:
             raise UsageError(f"--within does not take {flag}", param="within")
-
-    def run(**rest):
-        return workflows.train_within(
-            data,
-            within=within,
-            part=part,
-            architecture=architecture,
-            options=options,
-            execution=execution,
-            structure_of=structure_of,
-            **rest,
-        )
-
-    return run
