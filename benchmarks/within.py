@@ -9,8 +9,8 @@ Three configurations, every recording simulated by scipy from its physics writte
   motor (K 0.8 -> 1, R 1 -> 0.8, J 0.1 -> 0.15) and rolled out on scipy's data of that.
 - chain-3: the middle of three spring-mass-dampers (the first mass driven); recomposed into a
   chain of other neighbours (the last mass driven).
-- chain-10: the middle (part 5) of ten, the first mass driven; its vector field on the part's
-  own recording, inside against alone (issue 39's target: within 2x).
+- chain-10: the middle (part 5) of ten, the first mass driven; its vector field at the states of
+  the part's own recording, inside against alone (issue 39's target: within 2x).
 
 For each: the recomposed assembly's one-step share and rollout share (phctl rollout's), the
 part's vector-field error on its own recording, and the train time inside against alone for the
@@ -45,8 +45,11 @@ from phctl.training import TrainOptions  # noqa: E402
 ARM = "pendulum:m=0.3,l=0.5"
 
 
-def _vector_field_error(model, field, states, controls) -> float:
-    x, u = states[:, :-1].reshape(-1, states.shape[-1]), controls.reshape(-1, controls.shape[-1])
+def _drift_error(model, field, states, controls) -> float:
+    """The unforced vector field's (u = 0: what H and R give) mean error at the states of the
+    part's own recording, over the true field's mean norm. G is learned only where the
+    assembly drives the part's input, which these do not."""
+    x, u = states[:, :-1].reshape(-1, states.shape[-1]), 0 * controls.reshape(-1, controls.shape[-1])
     ours = np.asarray(jax.vmap(model.vector_field)(jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)))
     return float(np.mean(np.linalg.norm(ours - field(x, u), axis=-1)) / np.mean(np.linalg.norm(field(x, u), axis=-1)))
 
@@ -84,8 +87,8 @@ def _row(name: str, parts: int, trained: dict, recomposed: dict | None, field_er
         "train_seconds_inside": seconds["inside"],
         "train_seconds_alone": seconds["alone"],
         "time_ratio": seconds["inside"] / seconds["alone"],
-        "vector_field_error_inside": field_errors["inside"],
-        "vector_field_error_alone": field_errors["alone"],
+        "drift_error_inside": field_errors["inside"],
+        "drift_error_alone": field_errors["alone"],
         "identifiability_inside": trained["inside"].models[0].identifiability.free_directions,
     }
     if recomposed is not None:
@@ -109,7 +112,7 @@ def motor_arm(work: Path, args) -> dict:
         work, store, {w: other.file(f'model = "{n}"') for w, n in (("inside", "inside"), ("alone", "lone"))},
         work / "other.h5",
     )  # fmt: skip
-    errors = {w: _vector_field_error(_model(store, w), system.pendulum, arm_states, arm_controls) for w in trained}
+    errors = {w: _drift_error(_model(store, w), system.pendulum, arm_states, arm_controls) for w in trained}
     return _row("motor-arm", 3, trained, recomposed, errors)
 
 
@@ -132,7 +135,7 @@ def chain(work: Path, args, k: int) -> dict:
     store = work / "store"
     trained = _learn(work, store, args, within=work / "chain.toml", part=f"m{middle}", data=work / "chain.h5",
                      alone=work / "alone.h5", structure_of=system.spec(middle))  # fmt: skip
-    errors = {w: _vector_field_error(_model(store, w), system.part_field(middle), alone_states, u) for w in trained}
+    errors = {w: _drift_error(_model(store, w), system.part_field(middle), alone_states, u) for w in trained}
     recomposed = None
     if k == 3:
         other = MassChain((0.7, masses[1], 1.5), (2.0, springs[1], 0.6), (0.1, frictions[1], 0.4))

@@ -226,8 +226,10 @@ def test_the_arm_learned_inside_recomposes_as_well_as_the_arm_learned_alone(cli,
         assert metrics["inside"][key] <= 1.5 * metrics["alone"][key], (key, metrics)
 
 
-def _vector_field_error(model, field, states, controls) -> float:
-    x, u = states[:, :-1].reshape(-1, states.shape[-1]), controls.reshape(-1, controls.shape[-1])
+def _drift_error(model, field, states, controls) -> float:
+    """The mean error of the unforced vector field (u = 0) at the states of a recording: what H and
+    R give. G is learned only where a recording drives the part's input, which the chain does not."""
+    x, u = states[:, :-1].reshape(-1, states.shape[-1]), 0 * controls.reshape(-1, controls.shape[-1])
     ours = np.asarray(jax.vmap(model.vector_field)(jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)))
     return float(np.mean(np.linalg.norm(ours - field(x, u), axis=-1)))
 
@@ -235,8 +237,10 @@ def _vector_field_error(model, field, states, controls) -> float:
 @pytest.mark.slow
 def test_the_middle_of_a_chain_learned_inside_fits_its_own_motion(cli, tmp_path):
     """The middle part of a three-part chain, learned inside it (its neighbours known, the first
-    mass driven), against the part learned from its own recording: its vector field on data of
-    the part alone within 2x, and recomposed into a chain of other neighbours within 1.5x."""
+    mass driven), against the part learned from its own recording: its unforced vector field at
+    the states of the part's own recording within 2x, and recomposed into a chain of other
+    neighbours within 1.5x. (Measured: 0.0101 against 0.0155, and a rollout error of 0.0164
+    against 0.0340.)"""
     chain = MassChain((1.0, 0.8, 1.2), (1.2, 1.5, 0.9), (0.3, 0.5, 0.2))
     write_h5(tmp_path / "chain.h5", *chain_data(chain, 16, 200, 0.05, 0, [0]), 0.05)
     (tmp_path / "chain.toml").write_text(chain.file(1))
@@ -253,7 +257,7 @@ def test_the_middle_of_a_chain_learned_inside_fits_its_own_motion(cli, tmp_path)
     assert code == 0, err
     alone = load_phnn(Store(store), out.split()[-1])
     errors = {
-        name: _vector_field_error(m, chain.part_field(1), alone_states, u)
+        name: _drift_error(m, chain.part_field(1), alone_states, u)
         for name, m in (("inside", inside), ("alone", alone))
     }
     assert errors["inside"] <= 2 * errors["alone"], errors

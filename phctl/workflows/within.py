@@ -328,6 +328,11 @@ def _check_excited(source: Trajectories, setting: _Setting, data, report: Report
             f"{data}: part {setting.name}'s coordinates ({', '.join(coordinates)}) do not vary in these data: "
             "the assembly's data determine nothing of it; record runs that move it"
         )
+    if setting.kind.control_dim and not np.any(source.driven_inputs()[setting.controls]):
+        report.note(
+            f"{data}: part {setting.name}'s inputs ({', '.join(setting.kind.inputs)}) are not driven in these data: "
+            "its G stays zero, so an input applied to it in another assembly will have no effect"
+        )
     if still:
         report.note(
             f"{data}: {', '.join(still)} do(es) not vary in these data: the learned part is determined only "
