@@ -271,3 +271,26 @@ def test_the_middle_of_a_chain_learned_inside_fits_its_own_motion(cli, tmp_path)
         metrics[who] = _rollout(cli, store, f"o{who}", tmp_path / "other.h5")
     for key in ("one_step_error", "rollout_error"):
         assert metrics["inside"][key] <= 1.5 * metrics["alone"][key], (key, metrics)
+
+
+def test_a_frozen_ensemble_is_refused_and_the_file_names_its_models(cli, motor_arm, tmp_path):
+    """A frozen part is one submodel: an ensemble named as a part's model is refused in one line
+    (its members, NAME-SEED, are not)."""
+    from phctl.io.models import encode_ensemble, encode_known, put_named
+    from phctl.systems import parse_subsystem
+
+    root, _ = motor_arm
+    store = tmp_path / "store"
+    st = Store(store)
+    members = [encode_known(parse_subsystem(f"dc-motor:L=0.5,R=1,K={k},J=0.1,b=0.05")) for k in (0.8, 0.9)]
+    digests = put_named(st, members, ["motors-0", "motors-1"])
+    put_named(st, [encode_ensemble(digests, {})], ["motors"])
+    before = sorted(_objects(store))
+    text = (root / "within.toml").read_text().replace("known = true", 'model = "motors"', 1)
+    (tmp_path / "s.toml").write_text(text)
+    code, _, err = cli("train", "--within", tmp_path / "s.toml", "--part", "arm", "--data", root / "assembly.h5",
+                       "--store", store)  # fmt: skip
+    assert code == 3, err
+    assert "model 'motors' is an ensemble; a frozen part is one submodel" in err
+    assert len(err.strip().splitlines()) == 1
+    assert sorted(_objects(store)) == before

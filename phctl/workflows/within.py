@@ -24,7 +24,7 @@ from .._runtime.precision import as_compute_dtype, compute_dtype
 from ..data import Trajectories, check_range
 from ..errors import InvalidInputError, UsageError
 from ..io.hdf5 import read_trajectories
-from ..io.models import encode_ensemble, encode_phnn, put_named
+from ..io.models import encode_ensemble, encode_phnn, object_header, put_named
 from ..io.store import StorePath, open_store
 from ..io.systemfile import PartsDescription, read_parts_file
 from ..models import (
@@ -131,32 +131,18 @@ def train_within(
         A :class:`TrainResult` whose models' provenance records ``within``: the assembly data's
         hash, the file's, the frozen parts' hashes and the wiring.
     """
-    _check_within_request(options, execution, val_fraction)
-    if (architecture or {}).get("velocities"):
-        raise UsageError(
-            "within does not take velocities: C acts on the part's momenta (C grad H), so a velocity "
-            "coordinate would need gains that carry its unknown mass; give the part's momenta in the data",
-            param=("velocities", "within"),
-        )
+    _check_within_request(options, execution, val_fraction, architecture)
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
     for n in {*names, name}:
         check_new_name(n)
     path = Path(within)
-    setting = _setting(path, part, x64, report)
-    kind = None if structure_of is None else parse_subsystem(structure_of)
-    if kind is not None and (kind.state_dim, kind.control_dim) != (setting.kind.state_dim, setting.kind.control_dim):
-        raise InvalidInputError(
-            f"{path}: part {part!r} is a {setting.kind.kind} of {setting.kind.state_dim} coordinate(s) and "
-            f"{setting.kind.control_dim} input(s); structure_of {structure_of!r} has {kind.state_dim} and "
-            f"{kind.control_dim}",
-            param="structure_of",
-        )
+    setting = _setting(path, part, x64)
+    kind = _part_kind(structure_of, setting, path)
     architecture = _form(architecture, kind, None)
     st = open_store(store)
-    frozen_refs = [e.model for i, e in enumerate(setting.description.entries) if i != setting.position and e.model]
-    resolved = [st.resolve(r) for r in dict.fromkeys(frozen_refs)]  # a missing model: exit 4 before any work
+    resolved = _frozen_hashes(st, setting, path)
     with models_precision(x64, st, resolved, report) as wide:
         hashes, models = _frozen(st, setting)
         C = setting.description.wiring.coupling()
@@ -164,14 +150,10 @@ def train_within(
         source = read_trajectories(data)
         _check_assembly_data(source, setting, data, path)
         check_range(source, data, wide)
-        _check_excited(source, setting, data, report)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
-        shortest = int(train_data.valid_lengths().min()) - 1
-        if options.horizon[1] > shortest:  # before any note or program: the one line said
-            raise UsageError(
-                f"horizon {options.horizon[1]} is longer than the shortest trajectory ({shortest} transitions)",
-                param="horizon",
-            )
+        _check_horizon(options, train_data)
+        _check_excited(source, setting, data)  # the last check: the notes come after every refusal
+        _notes(source, setting, data, kind is None, report)
         J = None if kind is None else kind.structure_matrix()
         config = _with_units(
             _config(architecture, setting.kind.state_dim, setting.kind.control_dim, custom=J is not None),
@@ -187,29 +169,8 @@ def train_within(
         begun = time.perf_counter()
         trained = [_train_one(job, s, report) for s in seeds]
         elapsed = time.perf_counter() - begun
-        within_record = _record(path, setting, hashes)
-        base = {
-            "data_sha256": source.content_hash(),
-            "data_shape": list(source.states.shape),
-            "dt": source.dt,
-            "saw_input": bool(np.any(source.driven_inputs()[setting.controls])) if setting.kind.control_dim else False,
-            "within": within_record,
-        }
-        if not source.uniform:
-            base["sampling"] = "recorded times"
-        if kind is not None:
-            base["part"] = {**kind.describe(), "coordinates": list(kind.coordinates), "inputs": list(kind.inputs)}
-        blobs, made = [], []
-        for s, one in zip(seeds, trained):
-            provenance = {
-                **base,
-                "training": dataclasses.replace(options, seed=s).to_json(),
-                **one.provenance,
-            }
-            if held_out:
-                provenance.setdefault("validation", {})["held_out"] = list(held_out)
-            blobs.append(encode_phnn(one.part, provenance))
-            made.append((s, provenance, one.within, one.fix))
+        base = _base_provenance(source, setting, kind, _record(path, setting, hashes))
+        blobs, made = _encode(base, seeds, trained, options, held_out)
     if ensemble:
         provenance = {
             "seeds": seeds,
@@ -226,9 +187,15 @@ def train_within(
     return result
 
 
-def _check_within_request(options: TrainOptions, execution: Execution, val_fraction: float) -> None:
+def _check_within_request(options: TrainOptions, execution: Execution, val_fraction: float, architecture) -> None:
     """What ``train --within`` does not do, refused before anything is read."""
     _check_request(options, execution, val_fraction)
+    if (architecture or {}).get("velocities"):
+        raise UsageError(
+            "within does not take velocities: C acts on the part's momenta (C grad H), so a velocity "
+            "coordinate would need gains that carry its unknown mass; give the part's momenta in the data",
+            param=("velocities", "within"),
+        )
     for given, what in (
         (options.refine, "refine"),
         (options.bootstrap, "bootstrap"),
@@ -244,7 +211,76 @@ def _check_within_request(options: TrainOptions, execution: Execution, val_fract
             )
 
 
-def _setting(path: Path, part: str, x64: bool, report: Reporter) -> _Setting:
+def _part_kind(structure_of: str | None, setting: _Setting, path: Path) -> AbstractPart | None:
+    """The kind ``structure_of`` names, which must have the file's part's dimensions (None: not given)."""
+    if structure_of is None:
+        return None
+    kind, own = parse_subsystem(structure_of), setting.kind
+    if (kind.state_dim, kind.control_dim) != (own.state_dim, own.control_dim):
+        raise InvalidInputError(
+            f"{path}: part {setting.name!r} is a {own.kind} of {own.state_dim} coordinate(s) and {own.control_dim} "
+            f"input(s); structure_of {structure_of!r} has {kind.state_dim} and {kind.control_dim}",
+            param="structure_of",
+        )
+    return kind
+
+
+def _frozen_hashes(st, setting: _Setting, path: Path) -> list[str]:
+    """The frozen parts' models, resolved (a missing one: exit 4, before any work); each must be one submodel."""
+    refs = list(
+        dict.fromkeys(e.model for i, e in enumerate(setting.description.entries) if i != setting.position and e.model)
+    )
+    resolved = [st.resolve(r) for r in refs]
+    for ref, digest in zip(refs, resolved):
+        kind = object_header(st, digest).kind or "object of no kind"
+        if kind not in ("phnn", "known"):
+            raise InvalidInputError(
+                f"{path}: model {ref!r} is {'an' if kind[0] in 'aeiou' else 'a'} {kind}; a frozen part is one "
+                "submodel (of an ensemble, one of its members, NAME-SEED)"
+            )
+    return resolved
+
+
+def _check_horizon(options: TrainOptions, data: Trajectories) -> None:
+    """The horizon must fit the shortest trajectory (checked before any note or program)."""
+    shortest = int(data.valid_lengths().min()) - 1
+    if options.horizon[1] > shortest:
+        raise UsageError(
+            f"horizon {options.horizon[1]} is longer than the shortest trajectory ({shortest} transitions)",
+            param="horizon",
+        )
+
+
+def _base_provenance(source: Trajectories, setting: _Setting, kind: AbstractPart | None, within: dict) -> dict:
+    """What every seed's model records of the assembly's data, the part's kind and the wiring."""
+    driven = source.driven_inputs()[setting.controls] if setting.kind.control_dim else np.zeros(0, bool)
+    base = {
+        "data_sha256": source.content_hash(),
+        "data_shape": list(source.states.shape),
+        "dt": source.dt,
+        "saw_input": bool(np.any(driven)),
+        "within": within,
+    }
+    if not source.uniform:
+        base["sampling"] = "recorded times"
+    if kind is not None:
+        base["part"] = {**kind.describe(), "coordinates": list(kind.coordinates), "inputs": list(kind.inputs)}
+    return base
+
+
+def _encode(base: dict, seeds: list[int], trained: list[_One], options: TrainOptions, held_out: tuple):
+    """Each seed's part as a store object; and (seed, provenance, verdict, fix) per seed."""
+    blobs, made = [], []
+    for s, one in zip(seeds, trained):
+        provenance = {**base, "training": dataclasses.replace(options, seed=s).to_json(), **one.provenance}
+        if held_out:
+            provenance["validation"] = {**provenance.get("validation", {}), "held_out": list(held_out)}
+        blobs.append(encode_phnn(one.part, provenance))
+        made.append((s, provenance, one.within, one.fix))
+    return blobs, made
+
+
+def _setting(path: Path, part: str, x64: bool) -> _Setting:
     """The system file, checked for learning ``part`` inside it (every problem one InvalidInputError)."""
     description = read_parts_file(path, x64=x64)
     wiring = description.wiring
@@ -264,10 +300,6 @@ def _setting(path: Path, part: str, x64: bool, report: Reporter) -> _Setting:
                 f"{path}: part {entry.name!r} is neither known nor a stored model; within learns one part "
                 f'({part}): give {entry.name} known = true or model = "NAME"'
             )
-    entry = description.entries[position]
-    if entry.known or entry.model is not None:
-        what = "known = true" if entry.known else f"model = {entry.model!r}"
-        report.note(f"{path}: part {part}'s {what} is left aside: it is learned here from the assembly's data")
     i = position
     kinds = wiring.parts
     return _Setting(
@@ -316,18 +348,37 @@ def _spread(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return std, std > NOT_EXCITED * np.maximum(1.0, np.abs(states).max(0))
 
 
-def _check_excited(source: Trajectories, setting: _Setting, data, report: Reporter) -> None:
-    """The part's coordinates must vary in the assembly's data: a coordinate that does not says
-    nothing of the part's energy along it (a note); none that does leaves nothing to learn (an error)."""
-    states = source.valid_states()[:, setting.states]
-    _, moving = _spread(states)
+def _still(source: Trajectories, setting: _Setting) -> tuple[list[str], list[str]]:
+    """The part's coordinates (``part.coordinate``), and those that do not vary in the data."""
+    _, moving = _spread(source.valid_states()[:, setting.states])
     coordinates = [f"{setting.name}.{c}" for c in setting.kind.coordinates]
-    still = [c for c, v in zip(coordinates, moving) if not v]
+    return coordinates, [c for c, v in zip(coordinates, moving) if not v]
+
+
+def _check_excited(source: Trajectories, setting: _Setting, data) -> None:
+    """The part's coordinates must vary in the assembly's data: none that does leaves nothing to learn."""
+    coordinates, still = _still(source, setting)
     if len(still) == len(coordinates):
         raise InvalidInputError(
             f"{data}: part {setting.name}'s coordinates ({', '.join(coordinates)}) do not vary in these data: "
             "the assembly's data determine nothing of it; record runs that move it"
         )
+
+
+def _notes(source: Trajectories, setting: _Setting, data, default_form: bool, report: Reporter) -> None:
+    """What the user should know before training: the file's own entry for the part left aside,
+    the default form, inputs the data never drive, coordinates that never move (each: what of
+    the part the assembly's data cannot determine)."""
+    entry = setting.description.entries[setting.position]
+    if entry.known or entry.model is not None:
+        what = "known = true" if entry.known else f"model = {entry.model!r}"
+        report.note(f"part {setting.name}'s {what} in the system file is left aside: it is learned here")
+    if default_form:
+        report.note(
+            f"part {setting.name} is trained with the PHNN's default form; --structure-of {setting.kind.kind}:... "
+            "gives its kind's J and a form whose energy is identifiable"
+        )
+    _, still = _still(source, setting)
     if setting.kind.control_dim and not np.any(source.driven_inputs()[setting.controls]):
         report.note(
             f"{data}: part {setting.name}'s inputs ({', '.join(setting.kind.inputs)}) are not driven in these data: "
