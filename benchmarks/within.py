@@ -55,16 +55,29 @@ def _drift_error(model, field, states, controls) -> float:
 
 
 def _learn(work: Path, store: Path, args, *, within=None, part=None, data, alone, structure_of) -> dict:
-    options = TrainOptions(steps=args.steps, seed=args.seed)
+    """Each way trained twice, ``args.seed`` (stored and scored) then ``args.seed + 1`` (unnamed):
+    the first call's wall time includes compiling its programs, the second's is the steps and
+    the linear start alone (the programs take the seed as an argument, so they are reused)."""
     architecture = {"width": args.width}
-    inside = workflows.train_within(
-        data, within=within, part=part, architecture=architecture, options=options,
-        structure_of=structure_of, name="inside", store=store,
-    )  # fmt: skip
-    lone = workflows.train(
-        alone, architecture=architecture, options=options, structure_of=structure_of, name="lone", store=store
-    )
-    return {"inside": inside, "alone": lone}
+    out: dict = {"seconds": {}}
+    for who in ("inside", "alone"):
+        for offset in (0, 1):
+            options = TrainOptions(steps=args.steps, seed=args.seed + offset)
+            name = None if offset else ("inside" if who == "inside" else "lone")
+            begun = time.perf_counter()
+            if who == "inside":
+                result = workflows.train_within(
+                    data, within=within, part=part, architecture=architecture, options=options,
+                    structure_of=structure_of, name=name, store=store,
+                )  # fmt: skip
+            else:
+                result = workflows.train(
+                    alone, architecture=architecture, options=options, structure_of=structure_of, name=name, store=store
+                )
+            out["seconds"][f"{who}_{'warm' if offset else 'cold'}"] = time.perf_counter() - begun
+            if not offset:
+                out[who] = result
+    return out
 
 
 def _recomposed(work: Path, store: Path, files: dict[str, str], data: Path) -> dict:
@@ -80,15 +93,13 @@ def _recomposed(work: Path, store: Path, files: dict[str, str], data: Path) -> d
 
 
 def _row(name: str, parts: int, trained: dict, recomposed: dict | None, field_errors: dict) -> dict:
-    seconds = {k: float(v.seconds) for k, v in trained.items()}
+    seconds = trained["seconds"]
     row = {
         "configuration": name,
         "parts": parts,
-        "train_seconds_inside": seconds["inside"],
-        "train_seconds_alone": seconds["alone"],
-        "time_ratio": seconds["inside"] / seconds["alone"],
-        "drift_error_inside": field_errors["inside"],
-        "drift_error_alone": field_errors["alone"],
+        **{f"wall_seconds_{k}": v for k, v in seconds.items()},
+        "warm_time_ratio": seconds["inside_warm"] / seconds["alone_warm"],
+        **{f"drift_error_{k}": v for k, v in field_errors.items()},
         "identifiability_inside": trained["inside"].models[0].identifiability.free_directions,
     }
     if recomposed is not None:
@@ -112,8 +123,25 @@ def motor_arm(work: Path, args) -> dict:
         work, store, {w: other.file(f'model = "{n}"') for w, n in (("inside", "inside"), ("alone", "lone"))},
         work / "other.h5",
     )  # fmt: skip
-    errors = {w: _drift_error(_model(store, w), system.pendulum, arm_states, arm_controls) for w in trained}
+    assembly_states, assembly_controls = _part_slice(work / "assembly.h5", slice(3, 5), slice(1, 2))
+    errors = {
+        **{w: _drift_error(_model(store, w), system.pendulum, arm_states, arm_controls) for w in ("inside", "alone")},
+        **{
+            f"{w}_at_assembly_states": _drift_error(
+                _model(store, w), system.pendulum, assembly_states, assembly_controls
+            )
+            for w in ("inside", "alone")
+        },
+    }
     return _row("motor-arm", 3, trained, recomposed, errors)
+
+
+def _part_slice(path: Path, states: slice, controls: slice):
+    """The part's coordinates and inputs in an assembly's recording: where the part moved inside it."""
+    import h5py
+
+    with h5py.File(path) as f:
+        return np.asarray(f["states"])[..., states], np.asarray(f["controls"])[..., controls]
 
 
 def _model(store: Path, who: str):
@@ -135,7 +163,17 @@ def chain(work: Path, args, k: int) -> dict:
     store = work / "store"
     trained = _learn(work, store, args, within=work / "chain.toml", part=f"m{middle}", data=work / "chain.h5",
                      alone=work / "alone.h5", structure_of=system.spec(middle))  # fmt: skip
-    errors = {w: _drift_error(_model(store, w), system.part_field(middle), alone_states, u) for w in trained}
+    assembly_states, assembly_controls = _part_slice(
+        work / "chain.h5", slice(2 * middle, 2 * middle + 2), slice(middle, middle + 1)
+    )
+    field = system.part_field(middle)
+    errors = {
+        **{w: _drift_error(_model(store, w), field, alone_states, u) for w in ("inside", "alone")},
+        **{
+            f"{w}_at_assembly_states": _drift_error(_model(store, w), field, assembly_states, assembly_controls)
+            for w in ("inside", "alone")
+        },
+    }
     recomposed = None
     if k == 3:
         other = MassChain((0.7, masses[1], 1.5), (2.0, springs[1], 0.6), (0.1, frictions[1], 0.4))
