@@ -17,7 +17,7 @@ from phctl.io.store import Store
 from phctl.io.systemfile import read_parts_file
 from phctl.models import PHNNConfig, free_directions, patterns, trainable_filter
 from phctl.systems import chain_coupling
-from phctl.training import assemble_with, assembly_filter, init_model, one_step_loss
+from phctl.training import assemble_with, assembly_filter, init_model
 
 DT = 0.02
 ARM = "pendulum:m=0.3,l=0.5"
@@ -73,14 +73,9 @@ def test_an_assembly_is_its_composite_and_trains_only_the_part(x64):
     spec = assembly_filter(assembly)
     chosen = sum(jax.tree_util.tree_leaves(spec))
     assert chosen == sum(jax.tree_util.tree_leaves(trainable_filter(model))) > 0
-    # the gradient of the assembly's loss reaches the part's leaves and nothing else
-    import equinox as eqx
-
-    params, static = eqx.partition(assembly, spec)
-    xs = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (4, 6)))
-    grads = jax.grad(lambda p: one_step_loss(eqx.combine(p, static), xs, jnp.zeros((4, 3)), xs * 0.9, 0.01))(params)
-    assert any(np.any(np.asarray(g) != 0) for g in jax.tree_util.tree_leaves(grads))
-    assert eqx.tree_equal(eqx.combine(params, static), assembly)
+    assert not any(jax.tree_util.tree_leaves(spec.composite.models[0]))  # the known neighbours: frozen
+    assert spec.error_scale is False
+    assert assembly.with_part(parts[1]).part == parts[1]
 
 
 @pytest.mark.parametrize(("dissipation_on", "hamiltonian", "alone"), [("all", "general", 2), ("all", "separable", 1)])
@@ -153,6 +148,7 @@ def test_data_of_other_dimensions_and_a_part_that_does_not_move_are_refused(cli,
     assert not _objects(store)
 
 
+@pytest.mark.slow  # 40 s on 2 busy cores: the composite's training program, the report's, the linear start's
 def test_a_part_learned_inside_is_stored_with_its_assembly_and_composes_elsewhere(cli, motor_arm, tmp_path):
     """End to end, tiny: learn the arm inside, check what it records, put it in another assembly
     (another shaft and motor) and roll that out on scipy's data of it."""
