@@ -55,8 +55,8 @@ import numpy as np
 
 from .errors import InvalidInputError
 from .simulation import to_float64
-from .systems.composite import Composite, _group_indices
-from .systems.coupling_matrix import _offsets
+from .systems.composite import Composite, group_indices
+from .systems.coupling_matrix import block_offsets
 
 
 def sample_states(states: np.ndarray, controls: np.ndarray, max_points: int = 20_000, seed: int = 0, *, valid=None):
@@ -110,14 +110,14 @@ def _part_pairs(true: Composite, learned: Composite):
     dims = tuple((true.models[a].state_dim, true.models[a].control_dim) for a, _ in distinct)
     return [
         (true.models[a], learned.models[b], np.array([i for i, g in enumerate(assignment) if g == j]), si, ci)
-        for j, ((a, b), (si, ci)) in enumerate(zip(distinct, _group_indices(assignment, dims)))
+        for j, ((a, b), (si, ci)) in enumerate(zip(distinct, group_indices(assignment, dims)))
     ]
 
 
 def _blocks(dims: tuple[int, ...]) -> np.ndarray:
     """[k, d] with d the largest part's dimension: the state indices of each part, padded with
     n (one past the last coordinate, which :func:`_pointwise_one` fills with zeros)."""
-    so, d = _offsets(dims), max(dims)
+    so, d = block_offsets(dims), max(dims)
     idx = np.full((len(dims), d), so[-1], np.int32)
     for i, n_i in enumerate(dims):
         idx[i, :n_i] = np.arange(so[i], so[i + 1])

@@ -32,11 +32,11 @@ from ._runtime.host import to_device
 from ._runtime.precision import current_dtype
 from .errors import InvalidInputError
 from .metrics import (
-    _flat_transitions,
-    _rollout_program,
+    flat_transitions,
     one_step_predictions,
     one_step_share,
     predict_trajectories,
+    rollout_program,
     rollout_share,
 )
 
@@ -158,11 +158,11 @@ def _equal(x, y) -> bool:
 def _members_program(ensemble: Ensemble, states, controls, dt, mask):
     """Every member's rollout from each initial state, one-step predictions and power check."""
     count = states.shape[0]
-    x, u, _ = _flat_transitions(states, controls)
+    x, u, _ = flat_transitions(states, controls)
     step = dt if dt.ndim == 0 else dt.reshape(-1)
 
     def one(model):
-        predicted, on_prediction = _rollout_program(model, states, controls, dt, count, mask)
+        predicted, on_prediction = rollout_program(model, states, controls, dt, count, mask)
         return predicted, one_step_predictions(model, x, u, step), on_prediction["max_power_violation"]
 
     return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),), axis_size=ensemble.size)(ensemble.stacked)

@@ -37,7 +37,7 @@ def _mean(values, weights):
 @eqx.filter_jit
 def one_step_error(model, states: Float[Array, "N S n"], controls: Float[Array, "N T m"], dt) -> Float[Array, ""]:
     """Mean over all transitions of ||RK4(x_t, u_t) - x_{t+1}||: the paper's prediction loss."""
-    x, u, xn = _flat_transitions(states, controls)
+    x, u, xn = flat_transitions(states, controls)
     pred = one_step_predictions(model, x, u, dt)
     return jnp.mean(jnp.linalg.norm(pred - xn, axis=-1))
 
@@ -89,7 +89,7 @@ def rollout_share(predicted, states, valid=None):
     return _weighted_ratio((p - x) / s, (x - mean) / s, w, xp)
 
 
-def _flat_transitions(states, controls):
+def flat_transitions(states, controls):
     # Explicit sizes: reshape(-1, 0) is ambiguous for systems without inputs.
     N, T1, n = states.shape
     B = N * (T1 - 1)
@@ -116,7 +116,7 @@ def rollout_error(predicted, states) -> Float[Array, ""]:
 @eqx.filter_jit
 def max_power_violation(model, states: Float[Array, "N S n"], controls: Float[Array, "N T m"]) -> Float[Array, ""]:
     """max over (x_t, u_t), t < T, of dH/dt - y^T u; <= 0 up to rounding for a PH model."""
-    x, u, _ = _flat_transitions(states, controls)
+    x, u, _ = flat_transitions(states, controls)
     return jnp.max(_chunked(model.power_violation, x, u))
 
 
@@ -138,7 +138,7 @@ def max_power_violation(model, states: Float[Array, "N S n"], controls: Float[Ar
 
 
 @eqx.filter_jit
-def _rollout_program(model, states, controls, dt, count, mask=None):
+def rollout_program(model, states, controls, dt, count, mask=None):
     # Trajectories past ``count`` only pad the batch to a multiple of the devices.
     observe = model.vector_field_and_power_violation
     if jnp.ndim(dt) == 0:
@@ -167,7 +167,7 @@ def _rollout_program(model, states, controls, dt, count, mask=None):
 @eqx.filter_jit
 def _data_metrics(model, states, controls, dt, count, mask=None):
     states, controls = states[:count], controls[:count]
-    x, u, xn = _flat_transitions(states, controls)
+    x, u, xn = flat_transitions(states, controls)
     step = dt if jnp.ndim(dt) == 0 else dt[:count].reshape(-1)
     valid = None if mask is None else mask[:count]
     w = None if valid is None else valid.reshape(-1)
@@ -214,7 +214,7 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
         weights = padded[-1] if weights is not None else None
         model = replicated(mesh, model)
         on_data = _data_metrics(model, states, controls, dt, count, weights)
-        predicted, on_prediction = _rollout_program(model, states, controls, dt, count, weights)
+        predicted, on_prediction = rollout_program(model, states, controls, dt, count, weights)
         return _floats(on_data, on_prediction), predicted
     x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
     data_ready = threading.Event()
@@ -232,12 +232,12 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
     # running once both programs are compiled, beside the data's metrics, because a compilation
     # beside a running rollout is slowed by it (benchmarks/rollout_scale.py and its README
     # section give the timings). Each step is a no-op once the programs are cached.
-    _rollout_program.lower(model, states, controls, dt, count, weights)
+    rollout_program.lower(model, states, controls, dt, count, weights)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
         pending = pool.submit(data_metrics)
-        _rollout_program.lower(model, states, controls, dt, count, weights).compile()
+        rollout_program.lower(model, states, controls, dt, count, weights).compile()
         data_ready.wait()
-        predicted, on_prediction = jax.block_until_ready(_rollout_program(model, states, controls, dt, count, weights))
+        predicted, on_prediction = jax.block_until_ready(rollout_program(model, states, controls, dt, count, weights))
         on_data = pending.result()
     return _floats(on_data, on_prediction), predicted
 

@@ -52,7 +52,7 @@ COMMANDS = {
     ),
     "rollout": (
         lambda d, st: ["rollout", "pair", "--data", d / "c.h5", "--store", st, "--json"],
-        {"_rollout_program", "_data_metrics"},  # the rollout with its scores; the data's one-step metrics
+        {"rollout_program", "_data_metrics"},  # the rollout with its scores; the data's one-step metrics
     ),
 }
 

@@ -13,8 +13,8 @@ from helpers import ROOT, cli_power_rounding, load_module
 from phctl.integrate import rk4_rollout
 from phctl.metrics import (
     _chunked,
-    _flat_transitions,
     evaluate,
+    flat_transitions,
     identity_one_step_error,
     one_step_predictions,
     one_step_share,
@@ -23,8 +23,8 @@ from phctl.metrics import (
 from phctl.metrics import rollout_error as rollout_error_of
 from phctl.models import PHNN, PHNNConfig
 from phctl.systems import Composite, assemble, parse_subsystem
-from phctl.systems.composite import _group_indices, _same_model
-from phctl.systems.coupling_matrix import _offsets
+from phctl.systems.composite import _same_model, group_indices
+from phctl.systems.coupling_matrix import block_offsets
 
 
 @eqx.filter_jit
@@ -32,8 +32,8 @@ def one_program(model, states, controls, dt):
     """evaluate's metrics as the single compiled program of phctl 0.x computed them (and the two
     shares added since)."""
     predicted = jax.vmap(lambda x, u: rk4_rollout(model.vector_field, x, u, dt))(states[:, 0], controls)
-    x, u, xn = _flat_transitions(states, controls)
-    px, pu, _ = _flat_transitions(predicted, controls)
+    x, u, xn = flat_transitions(states, controls)
+    px, pu, _ = flat_transitions(predicted, controls)
     pred = one_step_predictions(model, x, u, dt)
     metrics = {
         "one_step_error": jnp.mean(jnp.linalg.norm(pred - xn, axis=-1)),
@@ -56,7 +56,7 @@ def mixed_composite():
     subs = [a, spring, b, spring, a, arm]
     dims = [s.state_dim for s in subs]
     n = sum(dims)
-    o = _offsets(tuple(dims))
+    o = block_offsets(tuple(dims))
     C = np.zeros((n, n))
     for s in (1, 3):  # each spring twists at the velocity of the mass before it, minus the next one's
         C[o[s], o[s - 1] + 1], C[o[s], o[s + 1] + 1] = 1.0, -1.0
@@ -88,16 +88,16 @@ def test_evaluate_gives_the_bits_of_one_program(wide):
 
 def test_group_indices_are_each_members_coordinates():
     model = mixed_composite()
-    o, co = _offsets(model.state_dims), _offsets(model.control_dims)
+    o, co = block_offsets(model.state_dims), block_offsets(model.control_dims)
     for j, (m, sidx, cidx) in enumerate(model._groups()):
         members = [i for i, a in enumerate(model.assignment) if a == j]
         assert m is model.models[j]
         np.testing.assert_array_equal(sidx, [np.arange(o[i], o[i + 1]) for i in members])
         np.testing.assert_array_equal(cidx, np.reshape([np.arange(co[i], co[i + 1]) for i in members], cidx.shape))
         assert sidx.dtype == cidx.dtype == np.int32
-    hits = _group_indices.cache_info().hits
+    hits = group_indices.cache_info().hits
     model._groups()
-    assert _group_indices.cache_info().hits == hits + 1  # asked again, not rebuilt
+    assert group_indices.cache_info().hits == hits + 1  # asked again, not rebuilt
 
 
 def test_grouped_vector_field_equals_the_unrolled_one_in_float64(x64):
@@ -105,7 +105,7 @@ def test_grouped_vector_field_equals_the_unrolled_one_in_float64(x64):
     assert len(model.models) == 4  # a, spring, b, arm: equal subsystems share one vmapped call
     rng = np.random.default_rng(2)
     x, u = jnp.asarray(rng.normal(size=model.state_dim)), jnp.asarray(rng.normal(size=model.control_dim))
-    so, co = _offsets(model.state_dims), _offsets(model.control_dims)
+    so, co = block_offsets(model.state_dims), block_offsets(model.control_dims)
 
     @eqx.filter_jit  # one program each, not an eager program per operation
     def unrolled(model, x, u):

@@ -236,7 +236,7 @@ def test_a_recording_in_other_units_reuses_every_program(tmp_path):
     result = last_json(p)
     assert result["codes"] == [0, 0, 0, 0], p.stderr[-2000:]
     first, second = result["per_command"][:2], result["per_command"][2:]
-    assert {"jit(_init_program)", "jit(_block)", "jit(_rollout_program)"} <= set(first[0] + first[1]), first
+    assert {"jit(_init_program)", "jit(_block)", "jit(rollout_program)"} <= set(first[0] + first[1]), first
     assert second == [[], []], second
     stored = [units_of(load_phnn(Store(store), Store(store).resolve(name))) for name in ("a", "b")]
     assert stored[0] is not None

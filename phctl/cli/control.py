@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ..workflows._control_options import ControllerKind, Optimiser
+from ..workflows import ControllerKind, Optimiser
 from .console import ConsoleReporter, emit, stdout_console
 from .options import JsonOption, StoreOption, X64Option
 

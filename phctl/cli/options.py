@@ -17,8 +17,8 @@ import typer
 
 from .._runtime.numbers import SEED_MAX
 from ..errors import UsageError
-from ..models._config import PHNNConfig
-from ..training._options import TrainOptions
+from ..models import PHNNConfig
+from ..training import TrainOptions
 
 StoreOption = Annotated[
     Path | None,

@@ -8,8 +8,8 @@ from typing import Annotated
 
 import typer
 
-from ..models._config import ActivationKind, DissipationKind, HamiltonianKind, InputKind, PairedStructure, UnitsMode
-from ..training._options import Keep, Schedule
+from ..models import ActivationKind, DissipationKind, HamiltonianKind, InputKind, PairedStructure, UnitsMode
+from ..training import Keep, Schedule
 from .console import ConsoleReporter, emit, native_stdout_to_stderr
 from .options import (
     ARCHITECTURE,

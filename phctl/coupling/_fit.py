@@ -30,7 +30,7 @@ from ..errors import InvalidInputError, UsageError
 from ..models import units_of
 from ..systems import SparseCoupling
 from ..systems.composite import Composite
-from ..systems.coupling_matrix import _offsets
+from ..systems.coupling_matrix import block_offsets
 from ._solver import gauss_newton
 
 
@@ -42,7 +42,7 @@ def free_entries(dims: tuple[int, ...], block_mask: np.ndarray | None = None) ->
     block_mask = np.asarray(block_mask, dtype=bool)
     if block_mask.shape != (k, k):
         raise InvalidInputError(f"coupling mask has shape {block_mask.shape}; {k} subsystems need ({k}, {k})")
-    o = _offsets(dims)
+    o = block_offsets(dims)
     entries = []
     for bi in range(k):
         for bj in range(bi + 1, k):

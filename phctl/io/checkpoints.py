@@ -13,8 +13,8 @@ from __future__ import annotations
 import io
 import json
 
+from .. import __version__
 from .._runtime.digest import content_hash
-from .._version import __version__
 from .atomic import write_bytes_atomic
 from .store import Store
 

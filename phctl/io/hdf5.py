@@ -28,7 +28,7 @@ from typing import Any, NoReturn, cast
 
 import numpy as np
 
-from .._version import __version__
+from .. import __version__
 from ..data import Trajectories
 from ..errors import InvalidInputError, VersionError
 from .atomic import atomic_path

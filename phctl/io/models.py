@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .._version import __version__
+from .. import __version__
 from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 

@@ -18,18 +18,18 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ..models._state_coupling import StateCoupling
+from ..models import StateCoupling
 from .base import AbstractPortHamiltonian
-from .coupling_matrix import SparseCoupling, _offsets, check_coupling
+from .coupling_matrix import SparseCoupling, block_offsets, check_coupling
 
 
 @functools.lru_cache(maxsize=64)
-def _group_indices(assignment: tuple[int, ...], dims: tuple[tuple[int, int], ...]):
+def group_indices(assignment: tuple[int, ...], dims: tuple[tuple[int, int], ...]):
     """Per distinct model j (state and control dimensions ``dims[j]``), the state and control
     indices of its members, [k_j, n_j] and [k_j, m_j]. Cached: every traced evaluation of a
     composite's vector field asks, and a 1,000-part composite builds them in milliseconds."""
-    so = _offsets(tuple(dims[a][0] for a in assignment))
-    co = _offsets(tuple(dims[a][1] for a in assignment))
+    so = block_offsets(tuple(dims[a][0] for a in assignment))
+    co = block_offsets(tuple(dims[a][1] for a in assignment))
     out = []
     for j, (_, m) in enumerate(dims):
         members = np.array([i for i, a in enumerate(assignment) if a == j], dtype=np.int64)
@@ -157,10 +157,10 @@ class Composite(AbstractPortHamiltonian):
     def _groups(self):
         """(model, state index [k_g, n_g], control index [k_g, m_g]) per distinct model (static)."""
         dims = tuple((m.state_dim, m.control_dim) for m in self.models)
-        return [(m, sidx, cidx) for m, (sidx, cidx) in zip(self.models, _group_indices(self.assignment, dims))]
+        return [(m, sidx, cidx) for m, (sidx, cidx) in zip(self.models, group_indices(self.assignment, dims))]
 
     def _split(self, v, dims):
-        o = _offsets(dims)
+        o = block_offsets(dims)
         return [v[o[i] : o[i + 1]] for i in range(len(dims))]
 
     def hamiltonian(self, x):
@@ -195,7 +195,7 @@ class Composite(AbstractPortHamiltonian):
         xs = self._split(x, self.state_dims)
         blocks = [s.input_matrix(xi) for s, xi in zip(self.subsystems, xs)]
         out = jnp.zeros((self.state_dim, self.control_dim), x.dtype)
-        ro, co = _offsets(self.state_dims), _offsets(self.control_dims)
+        ro, co = block_offsets(self.state_dims), block_offsets(self.control_dims)
         for i, b in enumerate(blocks):
             out = out.at[ro[i] : ro[i + 1], co[i] : co[i + 1]].set(b)
         return out

@@ -16,7 +16,8 @@ from jax.typing import ArrayLike
 from ..errors import InvalidInputError
 
 
-def _offsets(dims: tuple[int, ...]) -> list[int]:
+def block_offsets(dims: tuple[int, ...]) -> list[int]:
+    """Where each block of sizes ``dims`` starts in the stacked vector, and its end: [0, d0, d0 + d1, ...]."""
     return [int(v) for v in np.concatenate([[0], np.cumsum(dims)])]
 
 
@@ -95,7 +96,7 @@ def check_coupling(C, dims: tuple[int, ...], *, tol: float = 1e-6) -> None:
     inside = (block[rows] == block[cols]) & (np.abs(vals) > tol * scale)
     if np.any(inside):
         b = int(block[rows[np.argmax(inside)]])
-        o = _offsets(dims)
+        o = block_offsets(dims)
         raise InvalidInputError(
             f"coupling has non-zero entries in diagonal block {b + 1} (rows/columns "
             f"{o[b]}..{o[b + 1] - 1}); a composition term must not change a subsystem's own J"

@@ -8,13 +8,13 @@ from ._loop import fit_ensemble as fit_ensemble
 from ._loop import init_model as init_model
 from ._loop import initial_ensemble_state as initial_ensemble_state
 from ._loop import initial_state as initial_state
-from ._loop import seed_array as seed_array
 from ._losses import multi_step_loss as multi_step_loss
 from ._losses import one_step_loss as one_step_loss
-from ._options import LOG_EVERY as LOG_EVERY
 from ._options import Checkpoints as Checkpoints
 from ._options import FitResult as FitResult
+from ._options import Keep as Keep
 from ._options import Monitor as Monitor
+from ._options import Schedule as Schedule
 from ._options import Selection as Selection
 from ._options import TrainOptions as TrainOptions
 from ._options import TrainState as TrainState

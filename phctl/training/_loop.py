@@ -45,7 +45,6 @@ from ._options import (
     Selection,
     TrainOptions,
     TrainState,
-    _spec,
     make_optimiser,
 )
 from ._windows import Curriculum, Windows
@@ -219,7 +218,7 @@ def _run_members(  # noqa: PLR0913 - a compiled program: traced arrays, then its
 def initial_state(model: AbstractPortHamiltonian, options: TrainOptions, trainable=None) -> TrainState:
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     params, _ = eqx.partition(model, trainable_filter(cast(PHNN, model)) if trainable is None else trainable)
-    return TrainState(params, _optimiser_init(params, _spec(options), False), 0, [], [])
+    return TrainState(params, _optimiser_init(params, options.optimiser_spec, False), 0, [], [])
 
 
 def _optimiser_init(params, spec: tuple, stacked: bool):
@@ -281,7 +280,7 @@ def fit(
             np.asarray(done),
             data,
             dt_array,
-            optimiser_spec=_spec(options),
+            optimiser_spec=options.optimiser_spec,
             steps=n,
             batch_size=options.batch_size,
             mesh=mesh,
@@ -311,7 +310,7 @@ def fit(
     params, best, selection, histories = end.params, end.best, end.selection, end.history
     kept = best if options.keep == "best" and best is not None else params
     model = cast(M, eqx.combine(kept, static))
-    _check_finite(model)
+    check_finite(model)
     return FitResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
 
 
@@ -319,7 +318,7 @@ def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainSt
     """An ensemble's state before step 0: every leaf stacked along a leading member axis,
     one history (and pending-loss list) per member."""
     params = _stack([eqx.partition(m, trainable_filter(m))[0] for m in models])
-    opt_state = _optimiser_init(params, _spec(options), True)
+    opt_state = _optimiser_init(params, options.optimiser_spec, True)
     return TrainState(params, opt_state, 0, [[] for _ in models], [[] for _ in models])
 
 
@@ -382,7 +381,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
             np.asarray(done),
             data,
             dt_array,
-            optimiser_spec=_spec(options),
+            optimiser_spec=options.optimiser_spec,
             steps=n,
             batch_size=options.batch_size,
             vectorize=vectorize,
@@ -428,7 +427,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
     params, best, selection, histories = end.params, end.best, end.selection, end.history
     trained = unstack(best if options.keep == "best" and best is not None else params)
     for model in trained:
-        _check_finite(model)
+        check_finite(model)
     return [
         FitResult(model=m, history=h, selection=_selection_record(options, selection, i))
         for i, (m, h) in enumerate(zip(trained, histories))
@@ -610,7 +609,7 @@ def _select(
     return selection, better, stop
 
 
-def _check_finite(model) -> None:
+def check_finite(model) -> None:
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
     # On the host: a jnp.isfinite per leaf shape would compile a kernel each.
     if not all(np.isfinite(np.asarray(leaf)).all() for leaf in leaves):

@@ -60,7 +60,12 @@ class TrainOptions:
             raise UsageError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
 
     def optimiser(self):
-        return make_optimiser(self.learning_rate, self.schedule, self.steps)
+        return make_optimiser(*self.optimiser_spec)
+
+    @property
+    def optimiser_spec(self) -> tuple:
+        """What the optimiser is built from (a static, hashable key of compiled programs)."""
+        return (self.learning_rate, self.schedule, self.steps)
 
     def to_json(self) -> dict:
         fields = dataclasses.asdict(self)
@@ -151,10 +156,6 @@ def make_optimiser(learning_rate: float, schedule: str, steps: int):
 
     lr = optax.cosine_decay_schedule(learning_rate, steps) if schedule == "cosine" else learning_rate
     return optax.adam(lr)
-
-
-def _spec(options: TrainOptions) -> tuple:
-    return (options.learning_rate, options.schedule, options.steps)
 
 
 @dataclasses.dataclass(frozen=True)

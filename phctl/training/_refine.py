@@ -12,7 +12,7 @@ import numpy as np
 import optax
 
 from ..models import PHNN, trainable_filter
-from ._loop import _check_finite
+from ._loop import check_finite
 from ._losses import multi_step_loss, one_step_loss
 from ._windows import Curriculum, Windows
 
@@ -65,7 +65,7 @@ def refine(
         if on_block is not None:
             on_block({"step": done, "train_loss": float(losses[-1]), "val_error": error})
     kept = cast(PHNN, eqx.combine(best, static))
-    _check_finite(kept)
+    check_finite(kept)
     record = {"iterations": done, "best_iteration": best_iteration, "val_error_before": before,
               "val_error_after": best_error}  # fmt: skip
     return kept, record

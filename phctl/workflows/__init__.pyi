@@ -2,6 +2,8 @@
 
 from . import store as store
 from ._control_options import Controller as Controller
+from ._control_options import ControllerKind as ControllerKind
+from ._control_options import Optimiser as Optimiser
 from ._control_options import Run as Run
 from ._execution import Execution as Execution
 from .bounding import BoundResult as BoundResult

@@ -28,7 +28,7 @@ from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, encode_phnn, put_named
 from ..io.store import Store, StorePath, open_store
-from ..metrics import _flat_transitions, identity_one_step_error, one_step_error, one_step_figures
+from ..metrics import flat_transitions, identity_one_step_error, one_step_error, one_step_figures
 from ..models import (
     Identifiability,
     PHNNConfig,
@@ -714,7 +714,7 @@ def _trained_report(model, error_data: tuple | Windows, identity_states, points,
         train = one_step_figures(model, *error_data.transitions())
     else:
         states, controls, dt = error_data
-        train = one_step_figures(model, *_flat_transitions(states, controls), dt)
+        train = one_step_figures(model, *flat_transitions(states, controls), dt)
     identity = None if identity_states is None else identity_one_step_error(identity_states)
     return train, identity, linear_samples(model, points), None if windows is None else window_error(model, windows)
 
