@@ -12,9 +12,9 @@ absolute dotted path, it flags:
   sibling module either: a name one module shares is a public name of a private module).
 
 One namespace is internal rather than private: ``phctl._runtime`` (devices, precision, numbers,
-host constants, digests) is what phctl's packages share, and every module in phctl may import
-its modules and their public names. A file outside phctl (a test, a benchmark) may import
-neither ``phctl._runtime`` nor any other private module or name: they use the public API.
+host constants, digests) is what phctl's packages share, its internal API. Every module in phctl
+may import its modules and their public names, and so may tests and benchmarks, which otherwise
+use the public API: outside phctl any other private module or name is flagged.
 
 Exit 1 listing each offender as ``file: module.name``; exit 0 if there is none.
 """
@@ -26,7 +26,7 @@ import pathlib
 import sys
 
 PACKAGE = "phctl"
-INTERNAL = (PACKAGE, "_runtime")  # the named internal namespace: importable from all of phctl
+INTERNAL = (PACKAGE, "_runtime")  # the named internal namespace: importable from anywhere
 
 
 def _private(segment: str) -> bool:
@@ -58,15 +58,13 @@ def _imports(tree: ast.AST, here: tuple[str, ...]):
 def offenders(path: pathlib.Path) -> list[str]:
     """Each cross-package private import of one file, as ``module.name``."""
     here = _package_of(path)
-    inside = here[:1] == (PACKAGE,)
     bad = []
     for base, names in _imports(ast.parse(path.read_text(), str(path)), here):
         if base[:1] != (PACKAGE,):
             continue
         for i, segment in enumerate(base):
             if _private(segment):
-                internal = inside and base[: i + 1] == INTERNAL
-                if not internal and here != base[:i]:
+                if base[: i + 1] != INTERNAL and here != base[:i]:
                     bad.append(".".join(base))
                 break
         for name in names:

@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 from helpers import S1
 
-from phctl.data import Trajectories
-from phctl.data._range import RANGES, check_range
+from phctl.data import RANGES, Trajectories, check_range
 from phctl.errors import InvalidInputError
 
 LABELS = {

@@ -60,8 +60,9 @@ def test_own_package_and_the_internal_namespace_are_allowed(tmp_path):
     assert done.returncode == 0, done.stdout
 
 
-def test_outside_phctl_even_the_internal_namespace_is_private(tmp_path):
-    root = plant(tmp_path, {"tests/test_x.py": "from phctl._runtime.host import to_device\nfrom phctl.a import b\n"})
+def test_outside_phctl_only_the_internal_namespace_and_public_names(tmp_path):
+    text = "from phctl._runtime.host import to_device\nfrom phctl.a import b\nfrom phctl.a._impl import c\n"
+    root = plant(tmp_path, {"tests/test_x.py": text})
     done = check("tests", cwd=root)
     assert done.returncode == 1
-    assert done.stdout.splitlines() == ["tests/test_x.py: phctl._runtime.host"]
+    assert done.stdout.splitlines() == ["tests/test_x.py: phctl.a._impl"]

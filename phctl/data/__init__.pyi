@@ -1,5 +1,6 @@
 # phctl.data's public names, listed once (``__init__.py`` loads each on first use).
 
+from ._range import RANGES as RANGES
 from ._range import check_range as check_range
 from ._sampling import sample_transitions as sample_transitions
 from ._sampling import sample_windows as sample_windows
