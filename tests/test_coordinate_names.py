@@ -142,15 +142,16 @@ def test_a_name_where_the_file_records_none_says_so(cli, files, flag):
 
 
 def test_the_keywords_and_indices_pass_as_they_are():
-    from phctl.workflows._naming import name_coordinates
+    from phctl.models import ModelForm
+    from phctl.workflows._naming import name_coordinates  # one private function, tested alone
 
-    form = {"dissipation_on": "momenta", "input_on": "all", "periodic": "0", "width": 8}
+    form = ModelForm(dissipation_on="momenta", input_on="all", periodic="0", width=8)
     assert name_coordinates(form, NAMES, "d.h5") == form
     assert name_coordinates(form, None, "d.h5") == form
-    named = {"dissipation_on": "omega1, 3", "periodic": "theta2", "input_on": "momenta"}
-    assert name_coordinates(named, NAMES, "d.h5") == {"dissipation_on": "2,3", "periodic": "1", "input_on": "momenta"}
+    named = ModelForm(dissipation_on="omega1, 3", periodic="theta2", input_on="momenta")
+    assert name_coordinates(named, NAMES, "d.h5") == ModelForm(dissipation_on="2,3", periodic="1", input_on="momenta")
     # Out-of-range indices are left for the config, which says what the range is.
-    assert name_coordinates({"periodic": "7"}, NAMES, "d.h5") == {"periodic": "7"}
+    assert name_coordinates(ModelForm(periodic="7"), NAMES, "d.h5") == ModelForm(periodic="7")
 
 
 def _captured(monkeypatch) -> list:

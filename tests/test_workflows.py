@@ -127,24 +127,26 @@ def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):
     assert last_json(p) == {"codes": [0, 0], "jax_imported": False}, p.stdout + p.stderr
 
 
-def test_architecture_takes_phnn_config_fields_and_refuses_others(small_data, tmp_path):
-    """``architecture`` names PHNNConfig's own fields (the rest keep its defaults); a field it
-    does not have is refused before anything is read or written."""
-    from phctl.errors import UsageError
-    from phctl.models import PHNNConfig
+def test_the_model_form_is_phnn_configs_fields_the_rest_at_its_defaults(small_data, tmp_path):
+    """A ``ModelForm`` has PHNNConfig's fields but the data's (dimensions, units); what it leaves
+    out keeps PHNNConfig's defaults, and a field it does not have is a TypeError where it is built."""
+    import dataclasses
 
+    from phctl.models import ModelForm, PHNNConfig
+
+    fields = {f.name for f in dataclasses.fields(PHNNConfig)} - {"state_dim", "control_dim", "units"}
+    assert {f.name for f in dataclasses.fields(ModelForm)} == fields
     store = tmp_path / "store"
     result = workflows.train(
         small_data["dir"] / "s1.h5",
-        architecture={"width": 8, "hamiltonian": "separable"},
+        form=ModelForm(width=8, hamiltonian="separable"),
         options=TrainOptions(steps=20),
         store=store,
     )
     header = workflows.store.show(result.models[0].hash, store=store).header
     assert header["config"] == PHNNConfig(2, 1, width=8, hamiltonian="separable").to_json()
-    with pytest.raises(UsageError, match="architecture has no field 'widht'"):
-        workflows.train(small_data["dir"] / "s1.h5", architecture={"widht": 8}, store=tmp_path / "other")
-    assert not (tmp_path / "other").exists()
+    with pytest.raises(TypeError, match="widht"):
+        ModelForm(widht=8)  # type: ignore[call-arg]
 
 
 def test_command_line_defaults_are_the_library_defaults():

@@ -8,7 +8,15 @@ from typing import Annotated
 
 import typer
 
-from ..models import ActivationKind, DissipationKind, HamiltonianKind, InputKind, PairedStructure, UnitsMode
+from ..models import (
+    ActivationKind,
+    DissipationKind,
+    HamiltonianKind,
+    InputKind,
+    ModelForm,
+    PairedStructure,
+    UnitsMode,
+)
 from ..training import Keep, Schedule
 from .console import ConsoleReporter, emit, native_stdout_to_stderr
 from .options import (
@@ -216,24 +224,21 @@ def train(
     from ..training import TrainOptions
 
     prefetch_trajectories(data)  # read while JAX imports
-    given = {  # the options left out take PHNNConfig's defaults, or --structure-of's form
-        "structure": structure,
-        "dissipation_on": dissipation_on,
-        "dissipation_diagonal": dissipation_diagonal or None,
-        "hamiltonian": hamiltonian,
-        "input_on": input_on,
-        "periodic": periodic,
-        "velocities": velocities or None,
-        "quadratic": quadratic,
-    }
-    architecture = {
-        "width": width,
-        "depth": depth,
-        "activation": activation,
-        "dissipation": dissipation,
-        "input": input_matrix,
-        **{k: v for k, v in given.items() if v is not None},
-    }
+    form = ModelForm(  # None (a flag left out): PHNNConfig's default, or --structure-of's form
+        width=width,
+        depth=depth,
+        activation=activation,
+        dissipation=dissipation,
+        input=input_matrix,
+        structure=structure,
+        dissipation_on=dissipation_on,
+        dissipation_diagonal=dissipation_diagonal or None,
+        hamiltonian=hamiltonian,
+        input_on=input_on,
+        periodic=periodic,
+        velocities=velocities or None,
+        quadratic=quadratic,
+    )
     options = TrainOptions(
         steps=steps,
         batch_size=batch_size,
@@ -259,7 +264,7 @@ def train(
         result = workflows.train(
             data,
             test=test,
-            architecture=architecture,
+            form=form,
             options=options,
             execution=execution,
             structure_file=structure_file,

@@ -261,6 +261,8 @@ def _deserialise(payload: bytes, build, recorded: str):
     import equinox as eqx
     import jax
 
+    from .._runtime.host import to_device
+
     dtype = _stored_dtype(recorded)
 
     def in_dtype(leaf):
@@ -273,11 +275,10 @@ def _deserialise(payload: bytes, build, recorded: str):
     round_leaves = dtype.name != recorded  # float64 leaves without x64: round them to float32 explicitly
 
     def spec(f, like):
-        # Equinox's default, jnp.load, lifts each leaf with jnp.asarray, which in JAX 0.10
-        # compiles a small program per leaf shape; jax.device_put gives the same array without one.
+        # Equinox's default lifts each leaf with jnp.asarray (see to_device for why not).
         if isinstance(like, (jax.Array, jax.ShapeDtypeStruct)):
             leaf = np.load(f)
-            return jax.device_put(leaf.astype(dtype) if round_leaves else leaf)
+            return to_device(leaf.astype(dtype) if round_leaves else leaf)
         return eqx.default_deserialise_filter_spec(f, like)
 
     return eqx.tree_deserialise_leaves(io.BytesIO(payload), skeleton, filter_spec=spec)
@@ -308,17 +309,6 @@ def _state_coupling_from(header: dict, payload: bytes, digest: str):
         raise StoreDamagedError(f"object {digest[:12]} has an undecodable state-dependent coupling ({e})") from None
 
 
-# What a stored config without a field meant when it was written: the fields that came later,
-# with the values of before (a default since changed, such as quadratic, must be here).
-LEGACY_CONFIG = {
-    "hamiltonian": "general",
-    "dissipation_on": "all",
-    "dissipation_diagonal": False,
-    "input_on": "all",
-    "quadratic": False,
-}
-
-
 def _without_units(model):
     """A PHNN without its units' arrays (they are stored as values, in the header's config)."""
     import equinox as eqx
@@ -330,7 +320,7 @@ def _phnn_from(header: dict, payload: bytes, digest: str):
     import equinox as eqx
     import jax
 
-    from ..models import PHNN, PHNNConfig, UnitArrays, Units
+    from ..models import LEGACY_CONFIG, PHNN, PHNNConfig, UnitArrays, Units
 
     try:
         config = PHNNConfig(**{**LEGACY_CONFIG, **header["config"]})

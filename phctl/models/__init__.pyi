@@ -1,10 +1,12 @@
 # The learned models' public names, listed once (``__init__.py`` loads each on first use).
 
+from ._config import LEGACY_CONFIG as LEGACY_CONFIG
 from ._config import UNITS_IN_MODEL as UNITS_IN_MODEL
 from ._config import ActivationKind as ActivationKind
 from ._config import DissipationKind as DissipationKind
 from ._config import HamiltonianKind as HamiltonianKind
 from ._config import InputKind as InputKind
+from ._config import ModelForm as ModelForm
 from ._config import PairedStructure as PairedStructure
 from ._config import PHNNConfig as PHNNConfig
 from ._config import StructureKind as StructureKind

@@ -4,7 +4,7 @@ as JSON. NumPy only, so that the command line reads its defaults without importi
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -140,7 +140,7 @@ class PHNNConfig:
     # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
     # quadratic, and with a separable H it has no (q, p) cross terms. On by default (phctl
     # train's default too); left out of the stored JSON when False, and a stored config
-    # without it is a model of before, without it (phctl.io.models.LEGACY_CONFIG).
+    # without it is a model of before, without it (LATER_FIELDS).
     quadratic: bool = True
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
@@ -249,17 +249,65 @@ class PHNNConfig:
                 "a built PHNN's config has no unit values: store dataclasses.replace(config, units=units_of(model))"
             )
         fields = dataclasses.asdict(self)
-        if not self.periodic:  # configs from before the field hash as they did
-            del fields["periodic"]
-        if not self.velocities:
-            del fields["velocities"]
-        if not self.quadratic:
-            del fields["quadratic"]
-        if self.units is None:
-            del fields["units"]
-        else:
+        for field, (before, omitted) in LATER_FIELDS.items():
+            if omitted and fields[field] == before:  # configs from before the field hash as they did
+                del fields[field]
+        if "units" in fields:
             fields["units"] = {k: list(v) if isinstance(v, tuple) else v for k, v in fields["units"].items()}
         return fields
+
+
+# The fields added after the first stored format: what a stored config without one meant (a
+# default since changed, such as quadratic's, must say so here), and whether to_json leaves the
+# field out at that value, so that the configs of before keep their bytes and hashes.
+LATER_FIELDS: dict[str, tuple[Any, bool]] = {
+    "hamiltonian": ("general", False),
+    "dissipation_on": ("all", False),
+    "dissipation_diagonal": (False, False),
+    "input_on": ("all", False),
+    "periodic": ("", True),
+    "velocities": (False, True),
+    "quadratic": (False, True),
+    "units": (None, True),
+}
+# A stored config read with these first (phctl.io.models): the model it was when written.
+LEGACY_CONFIG = {field: before for field, (before, _) in LATER_FIELDS.items()}
+# PHNNConfig's fields that the data set, not the user's choice of form.
+DATA_FIELDS = ("state_dim", "control_dim", "units")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelForm:
+    """A PHNN's form as the user chose it: :class:`PHNNConfig`'s fields but those the data set
+    (``DATA_FIELDS``), each None where not chosen: PHNNConfig's default, or what a kind's
+    training form sets (``phctl train --structure-of``). The command line builds one;
+    :meth:`config` is the PHNNConfig for data of given dimensions, which checks the values."""
+
+    width: int | None = None
+    depth: int | None = None
+    activation: ActivationKind | None = None
+    dissipation: DissipationKind | None = None
+    input: InputKind | None = None
+    structure: StructureKind | None = None
+    hamiltonian: HamiltonianKind | None = None
+    dissipation_on: str | None = None
+    dissipation_diagonal: bool | None = None
+    input_on: str | None = None
+    periodic: str | None = None
+    velocities: bool | None = None
+    quadratic: bool | None = None
+
+    def chosen(self) -> dict[str, Any]:
+        """The fields chosen (not None), by name."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+
+    def config(self, state_dim: int, control_dim: int, units: Units | None = None) -> PHNNConfig:
+        return PHNNConfig(state_dim=state_dim, control_dim=control_dim, units=units, **self.chosen())
+
+
+FORM_FIELDS = tuple(f.name for f in dataclasses.fields(ModelForm))
+if {*FORM_FIELDS, *DATA_FIELDS} != {f.name for f in dataclasses.fields(PHNNConfig)}:  # a field added to one only
+    raise TypeError("ModelForm's fields must be PHNNConfig's but DATA_FIELDS: add the new field to both")
 
 
 def _state_indices(value, n: int, field: str, forms: str, param: str | None = None) -> list[int]:

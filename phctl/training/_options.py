@@ -21,6 +21,11 @@ Keep = Literal["last", "best"]
 M = TypeVar("M", bound="AbstractPortHamiltonian")  # the trained model's type: a PHNN, or a composite with ``trainable``
 
 
+# The options added after the first stored format, which a model's provenance records only where
+# they are not at their defaults (the default being what every model of before was trained with).
+LATER_OPTIONS = ("horizon", "keep", "patience", "refine", "bootstrap")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainOptions:
     steps: int = 20_000
@@ -70,16 +75,9 @@ class TrainOptions:
     def to_json(self) -> dict:
         fields = dataclasses.asdict(self)
         fields["horizon"] = list(self.horizon)
-        # Options added after the first format are left out at their defaults, so that a
-        # model trained as before keeps its provenance, and so its hash.
-        for name, default in (
-            ("horizon", [1, 1]),
-            ("keep", "last"),
-            ("patience", 0),
-            ("refine", 0),
-            ("bootstrap", False),
-        ):
-            if fields[name] == default:
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for name in LATER_OPTIONS:  # at their defaults, left out: a model trained as before keeps its hash
+            if getattr(self, name) == defaults[name]:
                 del fields[name]
         return fields
 

@@ -3,14 +3,16 @@ model by its store name; one resolver for every command that takes them."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 from collections.abc import Mapping, Sequence
 
 from ..errors import InvalidInputError
 from ..io.store import Store
+from ..models import ModelForm
 
-# The architecture fields that choose state coordinates, and the words each takes besides them.
+# The ModelForm fields that choose state coordinates, and the words each takes besides them.
 COORDINATE_FIELDS: Mapping[str, tuple[str, ...]] = {
     "dissipation_on": ("momenta", "all", "auto"),
     "input_on": ("all", "momenta"),
@@ -58,14 +60,17 @@ def coordinate_indices(
     return ",".join(out) if renamed else value
 
 
-def name_coordinates(architecture: Mapping, names: Sequence[str] | None, path: str | os.PathLike) -> dict:
-    """``architecture`` with the coordinates its ``COORDINATE_FIELDS`` name written as indices."""
-    return {
-        k: coordinate_indices(v, names, field=k, path=path, words=COORDINATE_FIELDS[k])
-        if k in COORDINATE_FIELDS and isinstance(v, str)
-        else v
-        for k, v in architecture.items()
-    }
+def name_coordinates(form: ModelForm, names: Sequence[str] | None, path: str | os.PathLike) -> ModelForm:
+    """``form`` with the coordinates its ``COORDINATE_FIELDS`` name written as indices."""
+    chosen = {k: getattr(form, k) for k in COORDINATE_FIELDS}
+    return dataclasses.replace(
+        form,
+        **{
+            k: coordinate_indices(v, names, field=k, path=path, words=COORDINATE_FIELDS[k])
+            for k, v in chosen.items()
+            if isinstance(v, str)
+        },
+    )
 
 
 def model_label(st: Store, digest: str, ref: str | None = None) -> str:

@@ -9,9 +9,10 @@ from pathlib import Path
 from ..errors import InvalidInputError, ReferenceNotFoundError, StoreDamagedError
 from ..io.atomic import write_bytes_atomic
 from ..io.bundle import bundle_bytes, import_bundle, read_bundle
-from ..io.models import LEGACY_CONFIG, Collected, ObjectHeader, collect_garbage, object_header, read_header
+from ..io.models import Collected, ObjectHeader, collect_garbage, object_header, read_header
 from ..io.paths import refuse_paths_inside
 from ..io.store import Store, StorePath, check_name, open_store
+from ..models import LEGACY_CONFIG
 from ..report import Reporter
 
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections.abc import Callable, Mapping
-from typing import Any, get_args
+from collections.abc import Callable
+from typing import get_args
 
 import equinox as eqx
 import numpy as np
 
 from .._runtime.ahead import compile_ahead
+from .._runtime.host import to_device
 from .._runtime.parallel import (
     core_count,
     device_mesh,
@@ -31,6 +32,7 @@ from ..io.store import Store, StorePath, open_store
 from ..metrics import flat_transitions, identity_one_step_error, one_step_error, one_step_figures
 from ..models import (
     Identifiability,
+    ModelForm,
     PHNNConfig,
     Units,
     UnitsMode,
@@ -66,7 +68,6 @@ from .common import check_data_matches, check_new_name, outside_order_one
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
 from .store import note_moves
 
-# PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
 # ``dissipation`` for a lossless kind, which it overrides).
 STRUCTURE_OF_SETS = (
@@ -79,21 +80,11 @@ STRUCTURE_OF_SETS = (
     "periodic",
     "velocities",
 )
-FORM_FIELDS = tuple(
-    f.name for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim", "units")
-)
 
 
-def _config(architecture: Mapping[str, Any], state_dim: int, control_dim: int, *, custom: bool) -> PHNNConfig:
-    """The PHNNConfig of ``architecture`` (any of FORM_FIELDS; the rest take PHNNConfig's defaults)
-    for data of these dimensions; a J from a file makes the structure custom."""
-    unknown = sorted(set(architecture) - set(FORM_FIELDS))
-    if unknown:
-        raise UsageError(
-            f"architecture has no field {unknown[0]!r}; PHNNConfig's are {', '.join(FORM_FIELDS)}", param="architecture"
-        )
-    fields = {**architecture, **({"structure": "custom"} if custom else {})}
-    return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
+def _config(form: ModelForm, state_dim: int, control_dim: int, *, custom: bool) -> PHNNConfig:
+    """The PHNNConfig of ``form`` for data of these dimensions; a J from a file makes the structure custom."""
+    return (dataclasses.replace(form, structure="custom") if custom else form).config(state_dim, control_dim)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +117,7 @@ def train(
     data: str | os.PathLike,
     *,
     test: str | os.PathLike | None = None,
-    architecture: Mapping[str, Any] | None = None,
+    form: ModelForm = ModelForm(),
     options: TrainOptions = TrainOptions(),
     execution: Execution = Execution(),
     structure_file: str | os.PathLike | None = None,
@@ -143,9 +134,8 @@ def train(
     Arguments:
         data: training trajectories (HDF5).
         test: held-out trajectories, evaluated at the end (and every ``eval_every`` steps).
-        architecture: the PHNN's form: any of :class:`PHNNConfig`'s fields but the dimensions
-            and units (``FORM_FIELDS``), the rest at its defaults; ``structure_file`` (a .npy J)
-            replaces its structure.
+        form: the PHNN's form (:class:`ModelForm`: what it leaves out takes PHNNConfig's
+            defaults); ``structure_file`` (a .npy J) replaces its structure.
         structure_of: a kind of part (``dc-motor:K=0.8``): train with the J it declares and
             the R and H forms that make its energy identifiable (``AbstractPart.training_form``);
             the data must be that kind's (its dimensions), and the part is recorded.
@@ -179,13 +169,13 @@ def train(
     for n in {*names, name}:
         check_new_name(n)
     part = None if structure_of is None else parse_subsystem(structure_of)
-    architecture = _form(architecture, part, structure_file)
+    form = _form(form, part, structure_file)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
         check_range(source, data, wide)  # at load: before any program is compiled
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
-        architecture = name_coordinates(architecture, named, data)
+        form = name_coordinates(form, named, data)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
         if test is not None and test_data is not None:
@@ -198,7 +188,7 @@ def train(
             train_data=train_data,
             test_data=test_data,
             config=_with_units(
-                _config(architecture, train_data.state_dim, train_data.control_dim, custom=J is not None),
+                _config(form, train_data.state_dim, train_data.control_dim, custom=J is not None),
                 train_data,
                 J,
                 units,
@@ -276,17 +266,17 @@ def _check_request(options: TrainOptions, execution: Execution, val_fraction: fl
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
 
 
-def _form(architecture: Mapping[str, Any] | None, part: AbstractPart | None, structure_file) -> dict[str, Any]:
-    """``architecture`` with a part's training form (``structure_of``), which it must not contradict."""
-    architecture = dict(architecture or {})
+def _form(form: ModelForm, part: AbstractPart | None, structure_file) -> ModelForm:
+    """``form`` with a part's training form (``structure_of``), which it must not contradict."""
     if part is None:
-        return architecture
+        return form
+    chosen = form.chosen()
     for field in STRUCTURE_OF_SETS:
-        if structure_file is not None if field == "structure_file" else field in architecture:
+        if structure_file is not None if field == "structure_file" else field in chosen:
             raise UsageError(
                 f"structure_of sets what {field} would; give one or the other", param=("structure_of", field)
             )
-    return {**architecture, **part.training_form()}
+    return dataclasses.replace(form, **part.training_form())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -402,11 +392,8 @@ def _mesh(job: _Job, devices, report: Reporter):
 
 def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     """model -> its one-step error on ``test`` (each transition over its own step, padding left out)."""
-    import jax
-
     if test.uniform and not test.ragged:
-        ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(m), x64=x64)
-        ts, tu = jax.device_put((ts, tu))  # a transfer: jnp.asarray would compile a program per shape
+        ts, tu = to_device(as_compute_dtype(test.states, test.controls_or_zeros(m), x64=x64))
         tdt = np.asarray(test.dt, ts.dtype)
         return lambda model: one_step_error(model, ts, tu, tdt)
     windows = _windows(test, m, x64, 1)
