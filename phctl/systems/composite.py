@@ -18,6 +18,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .._runtime.host import to_device
 from ..models import StateCoupling
 from .base import AbstractPortHamiltonian
 from .coupling_matrix import SparseCoupling, block_offsets, check_coupling
@@ -109,11 +110,10 @@ class Composite(AbstractPortHamiltonian):
                 assignment.append(len(models) - 1)
         self.models, self.assignment = tuple(models), tuple(assignment)
         sparse = coupling if isinstance(coupling, SparseCoupling) else SparseCoupling.from_dense(coupling)
-        # device_put, not jnp.asarray, for NumPy: JAX 0.10 compiles a program per shape lifted.
-        self.coupling_rows = jax.device_put(np.asarray(sparse.rows, np.int32))
-        self.coupling_cols = jax.device_put(np.asarray(sparse.cols, np.int32))
+        self.coupling_rows = to_device(sparse.rows, np.int32)
+        self.coupling_cols = to_device(sparse.cols, np.int32)
         vals = sparse.vals
-        self.coupling_vals = jnp.asarray(vals) if isinstance(vals, jax.Array) else jax.device_put(np.asarray(vals))
+        self.coupling_vals = jnp.asarray(vals) if isinstance(vals, jax.Array) else to_device(np.asarray(vals))
         self.state_coupling = state_coupling
         self.state_dim = sum(m.state_dim for m in self.subsystems)
         self.control_dim = sum(m.control_dim for m in self.subsystems)

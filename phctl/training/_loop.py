@@ -30,6 +30,7 @@ import numpy as np
 import optax
 from jax.sharding import PartitionSpec
 
+from .._runtime.host import to_device
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..models import PHNN, PHNNConfig, split_units, trainable_filter
@@ -215,6 +216,33 @@ def _run_members(  # noqa: PLR0913 - a compiled program: traced arrays, then its
     )(*args)
 
 
+def _runner(program, static, seeds, stages: Curriculum, options: TrainOptions, *, count: int, mesh, **settings):
+    """The driver's ``run`` of :func:`fit` and :func:`fit_ensemble`: ``n`` steps from step ``done``
+    by ``program`` (``_run_block`` for one model, ``_run_members`` for an ensemble) on the data of
+    that step's stage, and the losses on the host (no program), one row for each of ``count`` members."""
+
+    def run(params, opt_state, done, n):
+        data, dt_array = stages.at(done)
+        params, opt_state, losses = program(
+            params,
+            static,
+            opt_state,
+            seeds,
+            np.asarray(done),
+            data,
+            dt_array,
+            optimiser_spec=options.optimiser_spec,
+            steps=n,
+            batch_size=options.batch_size,
+            mesh=mesh,
+            bootstrap=options.bootstrap,
+            **settings,
+        )
+        return params, opt_state, np.asarray(gathered(mesh, losses)).reshape(-1, n)[:count]
+
+    return run
+
+
 def initial_state(model: AbstractPortHamiltonian, options: TrainOptions, trainable=None) -> TrainState:
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     params, _ = eqx.partition(model, trainable_filter(cast(PHNN, model)) if trainable is None else trainable)
@@ -270,23 +298,7 @@ def fit(
             )
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
 
-    def run(params, opt_state, done, n):
-        data, dt_array = stages.at(done)
-        params, opt_state, losses = _run_block(
-            params,
-            static,
-            opt_state,
-            seed,
-            np.asarray(done),
-            data,
-            dt_array,
-            optimiser_spec=options.optimiser_spec,
-            steps=n,
-            batch_size=options.batch_size,
-            mesh=mesh,
-            bootstrap=options.bootstrap,
-        )
-        return params, opt_state, np.asarray(gathered(mesh, losses))[None]  # on the host: no program
+    run = _runner(_run_block, static, seed, stages, options, count=1, mesh=mesh)
 
     def checkpoint(at: TrainState):
         assert checkpoints.save is not None  # _loop checkpoints only when it is given
@@ -371,24 +383,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
         stages = Curriculum(tuple((first, replicated(mesh, data)) for first, data in stages.stages))
         static = replicated(mesh, static)
 
-    def run(params, opt_state, done, n):
-        data, dt_array = stages.at(done)
-        params, opt_state, losses = _run_members(
-            params,
-            static,
-            opt_state,
-            member_seeds,
-            np.asarray(done),
-            data,
-            dt_array,
-            optimiser_spec=options.optimiser_spec,
-            steps=n,
-            batch_size=options.batch_size,
-            vectorize=vectorize,
-            mesh=mesh,
-            bootstrap=options.bootstrap,
-        )
-        return params, opt_state, np.asarray(gathered(mesh, losses))[:count]  # on the host: no program
+    run = _runner(_run_members, static, member_seeds, stages, options, count=count, mesh=mesh, vectorize=vectorize)
 
     def unstack(params):
         return [eqx.combine(p, static) for p in _member_list(gathered(mesh, params), count)]
@@ -482,7 +477,7 @@ def _device_data(transitions, dt, mesh) -> Curriculum:
                 raise InvalidInputError("training data hold no windows")
             data_dt = (data, np.asarray(0.0, data.states.dtype))  # each window carries its own steps
         else:
-            x, u, xn = jax.device_put(tuple(data))  # a transfer (jnp.asarray would compile a program per shape)
+            x, u, xn = to_device(tuple(data))
             if x.shape[0] == 0:
                 raise InvalidInputError("training data hold no transitions")
             data_dt = ((x, u, xn), np.asarray(dt, x.dtype))
