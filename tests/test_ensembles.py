@@ -364,25 +364,25 @@ def test_ensemble_refusals_write_nothing(cli, scipy_parts, trained, tmp_path):
 def test_a_composite_takes_its_parts_factors_and_their_geometric_mean_where_a_part_has_none(tmp_path):
     from phctl.io.models import encode_ensemble
     from phctl.io.store import Store
-    from phctl.workflows.ensembles import parts_calibration
+    from phctl.workflows.ensembles import Resolution, parts_calibration
 
     st = Store(tmp_path / "store")
     calibrated = st.put(encode_ensemble(["0" * 64], {}, {"scales": [2.0, 8.0]}))
     raw = st.put(encode_ensemble(["1" * 64], {}))
     st.set_ref("cal", calibrated)
     st.set_ref("raw", raw)
-    calibration, missing = parts_calibration(st, ["cal", None, "cal"], [2, 1, 2])
+    calibration, missing = parts_calibration(Resolution.of(st, ["cal", None, "cal"]), ["cal", None, "cal"], [2, 1, 2])
     assert missing == []
     assert calibration is not None
     assert calibration["scales"] == pytest.approx([2.0, 8.0, 4.0, 2.0, 8.0])  # sqrt(2 * 8) for the known part
-    assert parts_calibration(st, ["cal", "raw"], [2, 2]) == (None, ["raw"])
+    assert parts_calibration(Resolution.of(st, ["cal", "raw"]), ["cal", "raw"], [2, 2]) == (None, ["raw"])
 
 
 def test_a_part_joined_to_a_less_certain_part_takes_its_factor(tmp_path):
     from phctl.io.models import encode_ensemble
     from phctl.io.store import Store
     from phctl.systems import SparseCoupling
-    from phctl.workflows.ensembles import coupled_parts, parts_calibration
+    from phctl.workflows.ensembles import Resolution, coupled_parts, parts_calibration
 
     st = Store(tmp_path / "store")
     st.set_ref("wide", st.put(encode_ensemble(["0" * 64], {}, {"scales": [2.0, 8.0]})))
@@ -397,10 +397,14 @@ def test_a_part_joined_to_a_less_certain_part_takes_its_factor(tmp_path):
     assert coupled_parts([through_known], dims) == [{1}, {0, 2}, {1}]
     assert coupled_parts([direct], dims) == [{2}, set(), {0}]
     geometric = (1 * 3 * 2 * 8) ** 0.25
-    calibration, _ = parts_calibration(st, ["narrow", None, "wide"], dims, [through_known])
+    calibration, _ = parts_calibration(
+        Resolution.of(st, ["narrow", None, "wide"]), ["narrow", None, "wide"], dims, [through_known]
+    )
     assert calibration is not None
     assert calibration["scales"] == pytest.approx([1.0, 3.0, geometric, 2.0, 8.0])  # a known part passes nothing on
-    calibration, _ = parts_calibration(st, ["narrow", None, "wide"], dims, [through_known, direct])
+    calibration, _ = parts_calibration(
+        Resolution.of(st, ["narrow", None, "wide"]), ["narrow", None, "wide"], dims, [through_known, direct]
+    )
     assert calibration is not None
     assert calibration["scales"] == pytest.approx([8.0, 8.0, geometric, 3.0, 8.0])  # any member's C joins them
     sparse = SparseCoupling.from_dense(direct)

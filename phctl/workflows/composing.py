@@ -27,7 +27,7 @@ from .common import (
     resolve_system,
     warn_idle_inputs,
 )
-from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
+from .ensembles import Resolution, ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
 from .store import note_moves
 
 
@@ -78,8 +78,9 @@ def compose(
             f"give coupling C (.npy or .npz) for the submodels{'' if spec is None else f' in {spec}'}", param="coupling"
         )
     C = load_coupling(coupling, x64=x64) if isinstance(coupling, (str, os.PathLike)) else coupling
-    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
-        per_member = member_refs(st, refs)
+    resolution = Resolution.of(st, refs)
+    with models_precision(x64, st, list(resolution.hashes.values()), report, announce=False):
+        per_member = member_refs(st, resolution, refs)
         loaded = [load_models(st, m) for m in (per_member or [refs])]
         for _, models in loaded:
             check_coupling(C, tuple(m.state_dim for m in models))
@@ -94,20 +95,22 @@ def compose(
             digest = store_composite(st, hashes, C, _given(C), name)
         else:
             dims = [m.state_dim for m in models]
-            return _compose_members(st, per_member, refs, dims, C, _given(C), name, report)
+            return _compose_members(st, resolution, per_member, refs, dims, C, _given(C), name, report)
     return _composed(st, digest, hashes, int(C.shape[0]), name, report)
 
 
-def _compose_members(st, per_member, refs, dims, C, provenance, name, report, objects=()) -> ComposeResult:
+def _compose_members(  # noqa: PLR0913 - the store and the resolved parts, then what the composite records
+    st, resolution, per_member, refs, dims, C, provenance, name, report, objects=()
+) -> ComposeResult:
     """Store an ensemble of composites, member i from member i of each part's ensemble."""
-    calibration, uncalibrated = parts_calibration(st, refs, dims, [C])
+    calibration, uncalibrated = parts_calibration(resolution, refs, dims, [C])
     digest, composites = store_composite_ensemble(
         st,
         per_member,
         [C] * len(per_member),
         provenance,
         name,
-        ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, refs)},
+        ensemble={"calibration": calibration, "part_ensembles": part_ensembles(resolution, refs)},
         objects=objects,
     )
     ensemble_note(report, len(per_member), calibration, uncalibrated)
@@ -142,8 +145,9 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
     check_new_name(name)
     st = open_store(store)
     refs = [e.model for e in description.entries if e.model is not None]
-    with models_precision(x64, st, [st.resolve(r) for r in dict.fromkeys(refs)], report, announce=False):
-        per_member = member_refs(st, refs) if refs else None
+    resolution = Resolution.of(st, refs)
+    with models_precision(x64, st, list(resolution.hashes.values()), report, announce=False):
+        per_member = member_refs(st, resolution, refs) if refs else None
         if per_member is None:
             hashes, models, objects = load_parts(st, description)
         else:  # every member must fit its parts; member 0 stands for them in the checks below
@@ -164,6 +168,6 @@ def _compose_parts(spec: Path, *, data, name, store, x64, report: Reporter) -> C
                 learned = iter(member)
                 members.append([h if e.known else next(learned) for h, e in zip(hashes, description.entries)])
             dims = [m.state_dim for m in models]
-            return _compose_members(st, members, part_refs, dims, C, provenance, name, report, objects)
+            return _compose_members(st, resolution, members, part_refs, dims, C, provenance, name, report, objects)
         digest = store_composite(st, hashes, C, provenance, name, objects=objects)
     return _composed(st, digest, hashes, wiring.state_dim, name, report)

@@ -41,7 +41,7 @@ from .common import (
     outside_order_one,
     warn_idle_inputs,
 )
-from .ensembles import ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
+from .ensembles import Resolution, ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
 from .store import note_moves
 
 
@@ -207,14 +207,14 @@ def _fit_constant(st, parts: _Parts, loaded: list[_Member], traj, draw: _Draw, b
         )
     dims = [model.state_dim for model in models]
     couplings = [fit.C if description is not None else np.asarray(fit.C) for fit in fits]
-    calibration, uncalibrated = parts_calibration(st, list(parts.refs), dims, couplings)
+    calibration, uncalibrated = parts_calibration(parts.resolution, list(parts.refs), dims, couplings)
     digest, composites = store_composite_ensemble(
         st,
         [member.hashes for member in loaded],
         couplings,
         provenance,
         name,
-        ensemble={"calibration": calibration, "part_ensembles": part_ensembles(st, list(parts.refs))},
+        ensemble={"calibration": calibration, "part_ensembles": part_ensembles(parts.resolution, list(parts.refs))},
         own=None if description is None else [{"fitted_gains": fit.gains} for fit in fits],
         objects=loaded[0].objects,
     )
@@ -263,14 +263,19 @@ class _Parts:
     """The submodels of a fit, resolved once. ``refs``: per subsystem, the model as given (None:
     a parts file's known part); ``members``: per member, the hashes of the learned ones, in
     order (:func:`phctl.workflows.ensembles.member_refs`; a single model is shared by every
-    member, and a fit of single models is an ensemble of one); ``resolved``: each distinct
-    ref's hash (what sets the precision)."""
+    member, and a fit of single models is an ensemble of one); ``resolution``: each distinct
+    ref's hash and header."""
 
     refs: tuple[str | None, ...]
     members: tuple[tuple[str, ...], ...]
     ensemble: bool  # whether a part is an ensemble (the composite then is one)
-    resolved: list[str]
+    resolution: Resolution
     description: Any = None  # the parts file's, or None for refs
+
+    @property
+    def resolved(self) -> list[str]:
+        """Each distinct ref's hash (what sets the precision)."""
+        return list(self.resolution.hashes.values())
 
     def load(self, st) -> list[_Member]:
         """Each member's models (in the precision of the enclosing :func:`models_precision`)."""
@@ -289,12 +294,12 @@ def _resolve_parts(st, refs: list[str] | None, description) -> _Parts:
     else:
         given = [e.model for e in description.entries if e.model is not None]
         part_refs = [None if e.known else e.model for e in description.entries]
-    resolved = [st.resolve(r) for r in dict.fromkeys(given)]
-    per_member = member_refs(st, given) if given else None
+    resolution = Resolution.of(st, given)
+    per_member = member_refs(st, resolution, given) if given else None
     if per_member is None:
-        members = () if description is not None else (tuple(st.resolve(r) for r in given),)
-        return _Parts(tuple(part_refs), members, False, resolved, description)
-    return _Parts(tuple(part_refs), tuple(tuple(m) for m in per_member), True, resolved, description)
+        members = () if description is not None else (tuple(resolution.hashes[r] for r in given),)
+        return _Parts(tuple(part_refs), members, False, resolution, description)
+    return _Parts(tuple(part_refs), tuple(tuple(m) for m in per_member), True, resolution, description)
 
 
 @dataclasses.dataclass(frozen=True)

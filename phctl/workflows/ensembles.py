@@ -14,7 +14,7 @@ from .._runtime.precision import as_compute_dtype
 from ..data import Trajectories, check_range
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..io.hdf5 import read_trajectories
-from ..io.models import encode_ensemble, load_models, object_header
+from ..io.models import ObjectHeader, encode_ensemble, load_models, object_header
 from ..io.store import Store, StorePath, open_store
 from ..report import QUIET, Reporter
 from .common import check_data_matches, check_new_name, models_precision
@@ -58,13 +58,26 @@ def state_statistics(data: Trajectories) -> dict:
     }
 
 
-def part_ensembles(st: Store, refs: list[str | None]) -> list[str | None]:
+@dataclasses.dataclass(frozen=True)
+class Resolution:
+    """A command's model refs, each resolved once: its hash and its object's header, by ref."""
+
+    hashes: dict[str, str]
+    headers: dict[str, ObjectHeader]
+
+    @classmethod
+    def of(cls, st: Store, refs) -> Resolution:
+        """Each distinct ref of ``refs`` (None, a known part, is left out), in order of first mention."""
+        hashes = {r: st.resolve(r) for r in dict.fromkeys(refs) if r is not None}
+        return cls(hashes, {r: object_header(st, h) for r, h in hashes.items()})
+
+    def is_ensemble(self, ref: str | None) -> bool:
+        return ref is not None and self.headers[ref].kind == "ensemble"
+
+
+def part_ensembles(resolution: Resolution, refs: list[str | None]) -> list[str | None]:
     """Per subsystem, the hash of the ensemble its model comes from (None: a single model or known part)."""
-    out: list[str | None] = []
-    for r in refs:
-        digest = None if r is None else st.resolve(r)
-        out.append(digest if digest is not None and object_header(st, digest).kind == "ensemble" else None)
-    return out
+    return [resolution.hashes[r] if r is not None and resolution.is_ensemble(r) else None for r in refs]
 
 
 def calibration_line(calibration: dict, source: str) -> str:
@@ -133,19 +146,14 @@ def calibrate(
     return CalibrateResult(new, list(header.members), calibration)
 
 
-def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
+def member_refs(st: Store, resolution: Resolution, refs: list[str]) -> list[list[str]] | None:
     """Per member i, ``refs`` with each ensemble replaced by its member i; None if no ref is an ensemble.
 
     The pairing: member i of a composite is built from member i of every ensemble among its
     parts, and a single model (or known part) is shared by every member. Ensembles of
     different sizes are refused.
     """
-    hashes = {r: st.resolve(r) for r in dict.fromkeys(refs)}
-    ensembles = {}
-    for r, h in hashes.items():
-        header = object_header(st, h)
-        if header.kind == "ensemble":
-            ensembles[r] = list(header.members)
+    ensembles = {r: list(resolution.headers[r].members) for r in dict.fromkeys(refs) if resolution.is_ensemble(r)}
     if not ensembles:
         return None
     sizes = {len(m) for m in ensembles.values()}
@@ -158,7 +166,7 @@ def member_refs(st: Store, refs: list[str]) -> list[list[str]] | None:
     for r, members in ensembles.items():
         if object_header(st, members[0]).kind == "composite":
             raise InvalidInputError(f"{r!r} is an ensemble of composites; compose the parts' ensembles instead")
-    return [[ensembles[r][i] if r in ensembles else hashes[r] for r in refs] for i in range(sizes.pop())]
+    return [[ensembles[r][i] if r in ensembles else resolution.hashes[r] for r in refs] for i in range(sizes.pop())]
 
 
 def coupled_parts(couplings, dims: list[int]) -> list[set[int]]:
@@ -179,7 +187,7 @@ def coupled_parts(couplings, dims: list[int]) -> list[set[int]]:
 
 
 def parts_calibration(
-    st: Store, refs: list[str | None], dims: list[int], couplings=()
+    resolution: Resolution, refs: list[str | None], dims: list[int], couplings=()
 ) -> tuple[dict | None, list[str]]:
     """A composite ensemble's calibration from its parts': their per-coordinate factors.
 
@@ -194,7 +202,7 @@ def parts_calibration(
     per: list[list[float] | None] = []
     uncalibrated = []
     for r in refs:
-        header = None if r is None else object_header(st, st.resolve(r))
+        header = None if r is None else resolution.headers[r]
         if header is None or header.kind != "ensemble":
             per.append(None)
         elif header.calibration is not None:
