@@ -1,6 +1,7 @@
 # phctl.coupling's public names, listed once (``__init__.py`` loads each on first use).
 
 from ._fit import chain_mask as chain_mask
+from ._fit import check_method as check_method
 from ._fit import coupling_scale as coupling_scale
 from ._fit import estimate_coupling as estimate_coupling
 from ._fit import fit_coupling_lstsq as fit_coupling_lstsq

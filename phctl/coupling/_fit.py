@@ -295,6 +295,12 @@ def _gauss_newton_step(subsystems, c, fixed, x, u, xn, dt, w, *, entries):  # no
     return _newton_direction(residual, c)
 
 
+def check_method(method: str) -> None:
+    """Refuse a fit method other than 'rk4' and 'euler'."""
+    if method not in ("rk4", "euler"):
+        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+
+
 def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's options
     subsystems, x, u, xn, dt, block_mask: np.ndarray | None = None, method: str = "rk4", *, windows=None, scale=None
 ) -> np.ndarray:
@@ -306,8 +312,7 @@ def estimate_coupling(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's 
     residual is over its ``scale`` (default :func:`coupling_scale` of ``x``), so C does not
     depend on the state's units.
     """
-    if method not in ("rk4", "euler"):
-        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    check_method(method)
     scale = 1.0 / _weights(subsystems, x, scale)
     C = fit_coupling_lstsq(subsystems, x, u, xn, dt, block_mask, scale=scale)
     if method == "rk4" and windows is not None:
@@ -349,7 +354,7 @@ def fit_state_coupling(  # noqa: PLR0913 - the data, then the network's and the 
     from ..training import Monitor, TrainOptions, Windows, fit
 
     if dt is None and not isinstance(data, Windows):
-        raise ValueError("transitions need their step dt")
+        raise UsageError("transitions need their step dt (or give windows)", param="dt")
     options = options or TrainOptions(steps=5000)
     subsystems = tuple(subsystems)
     dims = tuple(s.state_dim for s in subsystems)
@@ -394,8 +399,7 @@ def fit_gains(  # noqa: PLR0913 - the data (x, u, x', dt) and the fit's own opti
     ``windows`` (as in :func:`fit_coupling`) on their K-step residual. Each coordinate's
     residual is over its ``scale``, as in :func:`estimate_coupling`.
     """
-    if method not in ("rk4", "euler"):
-        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    check_method(method)
     subsystems = tuple(subsystems)
     if not unknown:
         return np.zeros(0)

@@ -283,7 +283,7 @@ def fit(
     ``mesh`` (see ``phctl._runtime.parallel.device_mesh``) splits each minibatch across its
     devices: the same model up to float32 rounding of the batch mean.
     """
-    _check_validation(options, monitor.validate)
+    options.check_validation(monitor.validate is not None)
     stages = _device_data(transitions, dt, mesh)
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     spec_tree = trainable_filter(cast(PHNN, model)) if trainable is None else trainable
@@ -361,7 +361,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
     """
     if len(models) != len(seeds) or not models:
         raise UsageError("an ensemble needs one seed per model, and at least one model")
-    _check_validation(options, monitor.validate)
+    options.check_validation(monitor.validate is not None)
     stages = _device_data(transitions, dt, None)
     _, static = eqx.partition(models[0], trainable_filter(models[0]))
     count = len(models)
@@ -452,12 +452,6 @@ def _member_list(tree, count: int) -> list:
 @eqx.filter_jit
 def _stack(trees):
     return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
-
-
-def _check_validation(options: TrainOptions, validate) -> None:
-    if validate is None and (options.keep == "best" or options.patience > 0):
-        what = "keep='best'" if options.keep == "best" else "patience"
-        raise UsageError(f"{what} needs validation data (val_fraction)", param="keep")
 
 
 def _selection_record(options: TrainOptions, selection: list[Selection] | None, member: int) -> dict | None:

@@ -67,6 +67,14 @@ class TrainOptions:
     def optimiser(self):
         return make_optimiser(*self.optimiser_spec)
 
+    def check_validation(self, validating: bool) -> None:
+        """Refuse keep best, patience and refine without validation: they choose by it."""
+        for given, what in ((self.keep == "best", "keep best"), (self.patience, "patience"), (self.refine, "refine")):
+            if given and not validating:
+                raise UsageError(
+                    f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
+                )
+
     @property
     def optimiser_spec(self) -> tuple:
         """What the optimiser is built from (a static, hashable key of compiled programs)."""

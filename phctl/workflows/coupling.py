@@ -12,6 +12,7 @@ import numpy as np
 from .._runtime.precision import as_compute_dtype
 from ..coupling import (
     chain_mask,
+    check_method,
     coupling_scale,
     estimate_coupling,
     fit_gains,
@@ -446,7 +447,7 @@ def _check_request(
     check_output_path(out, (".npy", ".npz"))
     if mask is not None and chain:
         raise UsageError("give mask or chain, not both", param=("mask", "chain"))
-    _check_method(method)
+    check_method(method)
     if state_dependent is not None and out is not None:
         raise UsageError("out writes a constant C; a state-dependent term lives in the store only", param="out")
     return None
@@ -456,12 +457,7 @@ def _check_outputs(name, out, method: str) -> None:
     """A parts file's fit: its name, its output and its method, before anything is read."""
     check_new_name(name)
     check_output_path(out, (".npy", ".npz"))
-    _check_method(method)
-
-
-def _check_method(method: str) -> None:
-    if method not in ("rk4", "euler"):
-        raise UsageError(f"method must be 'rk4' or 'euler', got {method!r}", param="method")
+    check_method(method)
 
 
 def _mask(mask) -> np.ndarray | None:

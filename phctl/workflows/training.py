@@ -253,15 +253,7 @@ def _check_request(options: TrainOptions, execution: Execution, val_fraction: fl
     """Refuse a combination of options that cannot train, before anything is read."""
     if not 0 <= val_fraction < 1:
         raise UsageError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
-    for given, what in (
-        (options.keep == "best", "keep best"),
-        (options.patience, "patience"),
-        (options.refine, "refine"),
-    ):
-        if given and not val_fraction:
-            raise UsageError(
-                f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
-            )
+    options.check_validation(bool(val_fraction))
     if options.refine and execution.ensemble:
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
 
