@@ -86,19 +86,18 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])
 @pytest.mark.parametrize("stacked", [False, True])
 def test_the_optimisers_first_state_is_optaxs_init_without_a_program(schedule, stacked):
-    """_optimiser_init fills the state's shapes with zeros on the host: optax's own init, leaf
-    for leaf (values, shapes and dtypes), for one model and for a stack of members."""
-    from phctl.models import PHNN, PHNNConfig, trainable_filter
-    from phctl.training._loop import _optimiser_init, _stack
-    from phctl.training._options import make_optimiser
+    """The first training state's optimiser state (_optimiser_init fills its shapes with zeros on
+    the host) is optax's own init, leaf for leaf (values, shapes and dtypes), for one model and
+    for a stack of members."""
+    from phctl.models import PHNN, PHNNConfig
+    from phctl.training import TrainOptions, initial_ensemble_state, initial_state
 
     model = PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(0))
-    params = eqx.partition(model, trainable_filter(model))[0]
-    params = _stack([params, params]) if stacked else params
-    spec = (1e-3, schedule, 100)
-    init = make_optimiser(*spec).init
-    expected = jax.vmap(init)(params) if stacked else init(params)
-    got = _optimiser_init(params, spec, stacked)
+    options = TrainOptions(steps=100, learning_rate=1e-3, schedule=schedule)
+    state = initial_ensemble_state([model, model], options) if stacked else initial_state(model, options)
+    init = options.optimiser().init
+    expected = jax.vmap(init)(state.params) if stacked else init(state.params)
+    got = state.opt_state
     assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(expected)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected)):
         assert a.shape == b.shape

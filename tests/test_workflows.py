@@ -95,7 +95,8 @@ def test_closed_choices_are_usage_errors_and_flags_print_as_flags(cli):
 
 def test_command_modules_do_no_work_themselves():
     """A command module imports typer and phctl's cli helpers at the top, and the work lazily;
-    at most the option classes whose defaults and choices it reads (NumPy, no JAX)."""
+    at most the option classes whose defaults and choices it reads (NumPy, no JAX), by their
+    packages' public names (which load on first use: ``--help`` imports no JAX, see below)."""
     import ast
     from pathlib import Path
 
@@ -110,9 +111,9 @@ def test_command_modules_do_no_work_themselves():
                 allowed = (
                     "errors",
                     "report",
-                    "models._config",
-                    "training._options",
-                    "workflows._control_options",
+                    "models",  # PHNNConfig, ModelForm and the closed choices (models/_config.py)
+                    "training",  # TrainOptions and its choices (training/_options.py)
+                    "workflows",  # control's choices (workflows/_control_options.py)
                     "_runtime.numbers",  # the flags' numbers checked in the compute dtype (NumPy, no JAX)
                     None,
                 )
