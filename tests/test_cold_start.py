@@ -2,6 +2,7 @@
 JAX's compile log in a fresh process, so that nothing an earlier test compiled is reused)."""
 
 import os
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -96,7 +97,8 @@ def test_the_optimisers_first_state_is_optaxs_init_without_a_program(schedule, s
     options = TrainOptions(steps=100, learning_rate=1e-3, schedule=schedule)
     state = initial_ensemble_state([model, model], options) if stacked else initial_state(model, options)
     init = options.optimiser().init
-    expected = jax.vmap(init)(state.params) if stacked else init(state.params)
+    params: Any = state.params  # the trainable leaves (typed as the model they partition)
+    expected = jax.vmap(init)(params) if stacked else init(params)
     got = state.opt_state
     assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(expected)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected)):
