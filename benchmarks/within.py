@@ -40,6 +40,7 @@ from helpers.reference_systems import simulate, write_h5  # noqa: E402
 from phctl import workflows  # noqa: E402
 from phctl.io.models import load_model  # noqa: E402
 from phctl.io.store import Store  # noqa: E402
+from phctl.models import ModelForm  # noqa: E402
 from phctl.training import TrainOptions  # noqa: E402
 
 ARM = "pendulum:m=0.3,l=0.5"
@@ -58,7 +59,7 @@ def _learn(work: Path, store: Path, args, *, within=None, part=None, data, alone
     """Each way trained twice, ``args.seed`` (stored and scored) then ``args.seed + 1`` (unnamed):
     the first call's wall time includes compiling its programs, the second's is the steps and
     the linear start alone (the programs take the seed as an argument, so they are reused)."""
-    architecture = {"width": args.width}
+    form = ModelForm(width=args.width)
     out: dict = {"seconds": {}}
     for who in ("inside", "alone"):
         for offset in (0, 1):
@@ -67,12 +68,12 @@ def _learn(work: Path, store: Path, args, *, within=None, part=None, data, alone
             begun = time.perf_counter()
             if who == "inside":
                 result = workflows.train_within(
-                    data, within=within, part=part, architecture=architecture, options=options,
+                    data, within=within, part=part, form=form, options=options,
                     structure_of=structure_of, name=name, store=store,
                 )  # fmt: skip
             else:
                 result = workflows.train(
-                    alone, architecture=architecture, options=options, structure_of=structure_of, name=name, store=store
+                    alone, form=form, options=options, structure_of=structure_of, name=name, store=store
                 )
             out["seconds"][f"{who}_{'warm' if offset else 'cold'}"] = time.perf_counter() - begun
             if not offset:

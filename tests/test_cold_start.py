@@ -2,6 +2,7 @@
 JAX's compile log in a fresh process, so that nothing an earlier test compiled is reused)."""
 
 import os
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -21,7 +22,7 @@ COMMANDS = {
         # Levenberg-Marquardt runs on the host), the training block, and after training the
         # one-step and identity errors with the samples the identifiability check averages,
         # and the check against the start
-        {"_init_program", "_residuals_and_jacobian", "_block", "_trained_report"},
+        {"_init_program", "_residuals_and_jacobian", "_block", "trained_report"},
     ),
     "train in blocks": (  # the report compiles on a worker thread beside the second block: once
         lambda d, st: [
@@ -36,11 +37,11 @@ COMMANDS = {
             st,
             "-q",
         ],
-        {"_init_program", "_residuals_and_jacobian", "_block", "_trained_report"},
+        {"_init_program", "_residuals_and_jacobian", "_block", "trained_report"},
     ),
     "train --no-quadratic": (
         lambda d, st: ["train", "--data", d / "s1.h5", "--steps", "20", "--store", st, "-q", "--no-quadratic"],
-        {"_init_program", "_block", "_trained_report"},
+        {"_init_program", "_block", "trained_report"},
     ),
     "fit-coupling": (
         lambda d, st: ["fit-coupling", "m1", "m2", "--data", d / "c.h5", "--store", st, "-q"],
@@ -52,7 +53,7 @@ COMMANDS = {
     ),
     "rollout": (
         lambda d, st: ["rollout", "pair", "--data", d / "c.h5", "--store", st, "--json"],
-        {"_rollout_program", "_data_metrics"},  # the rollout with its scores; the data's one-step metrics
+        {"rollout_program", "_data_metrics"},  # the rollout with its scores; the data's one-step metrics
     ),
 }
 
@@ -86,19 +87,19 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])
 @pytest.mark.parametrize("stacked", [False, True])
 def test_the_optimisers_first_state_is_optaxs_init_without_a_program(schedule, stacked):
-    """_optimiser_init fills the state's shapes with zeros on the host: optax's own init, leaf
-    for leaf (values, shapes and dtypes), for one model and for a stack of members."""
-    from phctl.models import PHNN, PHNNConfig, trainable_filter
-    from phctl.training._loop import _optimiser_init, _stack
-    from phctl.training._options import make_optimiser
+    """The first training state's optimiser state (_optimiser_init fills its shapes with zeros on
+    the host) is optax's own init, leaf for leaf (values, shapes and dtypes), for one model and
+    for a stack of members."""
+    from phctl.models import PHNN, PHNNConfig
+    from phctl.training import TrainOptions, initial_ensemble_state, initial_state
 
     model = PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(0))
-    params = eqx.partition(model, trainable_filter(model))[0]
-    params = _stack([params, params]) if stacked else params
-    spec = (1e-3, schedule, 100)
-    init = make_optimiser(*spec).init
+    options = TrainOptions(steps=100, learning_rate=1e-3, schedule=schedule)
+    state = initial_ensemble_state([model, model], options) if stacked else initial_state(model, options)
+    init = options.optimiser().init
+    params: Any = state.params  # the trainable leaves (typed as the model they partition)
     expected = jax.vmap(init)(params) if stacked else init(params)
-    got = _optimiser_init(params, spec, stacked)
+    got = state.opt_state
     assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(expected)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected)):
         assert a.shape == b.shape

@@ -8,8 +8,16 @@ from typing import Annotated
 
 import typer
 
-from ..models._config import ActivationKind, DissipationKind, HamiltonianKind, InputKind, PairedStructure, UnitsMode
-from ..training._options import Keep, Schedule
+from ..models import (
+    ActivationKind,
+    DissipationKind,
+    HamiltonianKind,
+    InputKind,
+    ModelForm,
+    PairedStructure,
+    UnitsMode,
+)
+from ..training import Keep, Schedule
 from .console import ConsoleReporter, emit, native_stdout_to_stderr
 from .options import (
     ARCHITECTURE,
@@ -228,24 +236,21 @@ def train(
     from ..training import TrainOptions
 
     prefetch_trajectories(data)  # read while JAX imports
-    given = {  # the options left out take PHNNConfig's defaults, or --structure-of's form
-        "structure": structure,
-        "dissipation_on": dissipation_on,
-        "dissipation_diagonal": dissipation_diagonal or None,
-        "hamiltonian": hamiltonian,
-        "input_on": input_on,
-        "periodic": periodic,
-        "velocities": velocities or None,
-        "quadratic": quadratic,
-    }
-    architecture = {
-        "width": width,
-        "depth": depth,
-        "activation": activation,
-        "dissipation": dissipation,
-        "input": input_matrix,
-        **{k: v for k, v in given.items() if v is not None},
-    }
+    form = ModelForm(  # None (a flag left out): PHNNConfig's default, or --structure-of's form
+        width=width,
+        depth=depth,
+        activation=activation,
+        dissipation=dissipation,
+        input=input_matrix,
+        structure=structure,
+        dissipation_on=dissipation_on,
+        dissipation_diagonal=dissipation_diagonal or None,
+        hamiltonian=hamiltonian,
+        input_on=input_on,
+        periodic=periodic,
+        velocities=velocities or None,
+        quadratic=quadratic,
+    )
     options = TrainOptions(
         steps=steps,
         batch_size=batch_size,
@@ -275,7 +280,7 @@ def train(
             data,
             within=within,
             part=part,
-            architecture=architecture,
+            form=form,
             options=options,
             execution=execution,
             structure_of=structure_of,
@@ -291,7 +296,7 @@ def train(
             result = workflows.train(
                 data,
                 test=test,
-                architecture=architecture,
+                form=form,
                 options=options,
                 execution=execution,
                 structure_file=structure_file,

@@ -18,18 +18,19 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ..models._state_coupling import StateCoupling
+from .._runtime.host import to_device
+from ..models import StateCoupling
 from .base import AbstractPortHamiltonian
-from .coupling_matrix import SparseCoupling, _offsets, check_coupling
+from .coupling_matrix import SparseCoupling, block_offsets, check_coupling
 
 
 @functools.lru_cache(maxsize=64)
-def _group_indices(assignment: tuple[int, ...], dims: tuple[tuple[int, int], ...]):
+def group_indices(assignment: tuple[int, ...], dims: tuple[tuple[int, int], ...]):
     """Per distinct model j (state and control dimensions ``dims[j]``), the state and control
     indices of its members, [k_j, n_j] and [k_j, m_j]. Cached: every traced evaluation of a
     composite's vector field asks, and a 1,000-part composite builds them in milliseconds."""
-    so = _offsets(tuple(dims[a][0] for a in assignment))
-    co = _offsets(tuple(dims[a][1] for a in assignment))
+    so = block_offsets(tuple(dims[a][0] for a in assignment))
+    co = block_offsets(tuple(dims[a][1] for a in assignment))
     out = []
     for j, (_, m) in enumerate(dims):
         members = np.array([i for i, a in enumerate(assignment) if a == j], dtype=np.int64)
@@ -109,11 +110,10 @@ class Composite(AbstractPortHamiltonian):
                 assignment.append(len(models) - 1)
         self.models, self.assignment = tuple(models), tuple(assignment)
         sparse = coupling if isinstance(coupling, SparseCoupling) else SparseCoupling.from_dense(coupling)
-        # device_put, not jnp.asarray, for NumPy: JAX 0.10 compiles a program per shape lifted.
-        self.coupling_rows = jax.device_put(np.asarray(sparse.rows, np.int32))
-        self.coupling_cols = jax.device_put(np.asarray(sparse.cols, np.int32))
+        self.coupling_rows = to_device(sparse.rows, np.int32)
+        self.coupling_cols = to_device(sparse.cols, np.int32)
         vals = sparse.vals
-        self.coupling_vals = jnp.asarray(vals) if isinstance(vals, jax.Array) else jax.device_put(np.asarray(vals))
+        self.coupling_vals = jnp.asarray(vals) if isinstance(vals, jax.Array) else to_device(np.asarray(vals))
         self.state_coupling = state_coupling
         self.state_dim = sum(m.state_dim for m in self.subsystems)
         self.control_dim = sum(m.control_dim for m in self.subsystems)
@@ -157,10 +157,10 @@ class Composite(AbstractPortHamiltonian):
     def _groups(self):
         """(model, state index [k_g, n_g], control index [k_g, m_g]) per distinct model (static)."""
         dims = tuple((m.state_dim, m.control_dim) for m in self.models)
-        return [(m, sidx, cidx) for m, (sidx, cidx) in zip(self.models, _group_indices(self.assignment, dims))]
+        return [(m, sidx, cidx) for m, (sidx, cidx) in zip(self.models, group_indices(self.assignment, dims))]
 
     def _split(self, v, dims):
-        o = _offsets(dims)
+        o = block_offsets(dims)
         return [v[o[i] : o[i + 1]] for i in range(len(dims))]
 
     def hamiltonian(self, x):
@@ -195,7 +195,7 @@ class Composite(AbstractPortHamiltonian):
         xs = self._split(x, self.state_dims)
         blocks = [s.input_matrix(xi) for s, xi in zip(self.subsystems, xs)]
         out = jnp.zeros((self.state_dim, self.control_dim), x.dtype)
-        ro, co = _offsets(self.state_dims), _offsets(self.control_dims)
+        ro, co = block_offsets(self.state_dims), block_offsets(self.control_dims)
         for i, b in enumerate(blocks):
             out = out.at[ro[i] : ro[i + 1], co[i] : co[i + 1]].set(b)
         return out

@@ -30,6 +30,7 @@ import numpy as np
 import optax
 from jax.sharding import PartitionSpec
 
+from .._runtime.host import to_device
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..models import PHNN, PHNNConfig, split_units, trainable_filter
@@ -45,7 +46,6 @@ from ._options import (
     Selection,
     TrainOptions,
     TrainState,
-    _spec,
     make_optimiser,
 )
 from ._windows import Curriculum, Windows
@@ -216,10 +216,37 @@ def _run_members(  # noqa: PLR0913 - a compiled program: traced arrays, then its
     )(*args)
 
 
+def _runner(program, static, seeds, stages: Curriculum, options: TrainOptions, *, count: int, mesh, **settings):
+    """The driver's ``run`` of :func:`fit` and :func:`fit_ensemble`: ``n`` steps from step ``done``
+    by ``program`` (``_run_block`` for one model, ``_run_members`` for an ensemble) on the data of
+    that step's stage, and the losses on the host (no program), one row for each of ``count`` members."""
+
+    def run(params, opt_state, done, n):
+        data, dt_array = stages.at(done)
+        params, opt_state, losses = program(
+            params,
+            static,
+            opt_state,
+            seeds,
+            np.asarray(done),
+            data,
+            dt_array,
+            optimiser_spec=options.optimiser_spec,
+            steps=n,
+            batch_size=options.batch_size,
+            mesh=mesh,
+            bootstrap=options.bootstrap,
+            **settings,
+        )
+        return params, opt_state, np.asarray(gathered(mesh, losses)).reshape(-1, n)[:count]
+
+    return run
+
+
 def initial_state(model: AbstractPortHamiltonian, options: TrainOptions, trainable=None) -> TrainState:
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     params, _ = eqx.partition(model, trainable_filter(cast(PHNN, model)) if trainable is None else trainable)
-    return TrainState(params, _optimiser_init(params, _spec(options), False), 0, [], [])
+    return TrainState(params, _optimiser_init(params, options.optimiser_spec, False), 0, [], [])
 
 
 def _optimiser_init(params, spec: tuple, stacked: bool):
@@ -256,7 +283,7 @@ def fit(
     ``mesh`` (see ``phctl._runtime.parallel.device_mesh``) splits each minibatch across its
     devices: the same model up to float32 rounding of the batch mean.
     """
-    _check_validation(options, monitor.validate)
+    options.check_validation(monitor.validate is not None)
     stages = _device_data(transitions, dt, mesh)
     # Without ``trainable`` the model is a PHNN (the default filter is a PHNN's).
     spec_tree = trainable_filter(cast(PHNN, model)) if trainable is None else trainable
@@ -271,23 +298,7 @@ def fit(
             )
         params, opt_state, static = replicated(mesh, (params, opt_state, static))
 
-    def run(params, opt_state, done, n):
-        data, dt_array = stages.at(done)
-        params, opt_state, losses = _run_block(
-            params,
-            static,
-            opt_state,
-            seed,
-            np.asarray(done),
-            data,
-            dt_array,
-            optimiser_spec=_spec(options),
-            steps=n,
-            batch_size=options.batch_size,
-            mesh=mesh,
-            bootstrap=options.bootstrap,
-        )
-        return params, opt_state, np.asarray(gathered(mesh, losses))[None]  # on the host: no program
+    run = _runner(_run_block, static, seed, stages, options, count=1, mesh=mesh)
 
     def checkpoint(at: TrainState):
         assert checkpoints.save is not None  # _loop checkpoints only when it is given
@@ -311,7 +322,7 @@ def fit(
     params, best, selection, histories = end.params, end.best, end.selection, end.history
     kept = best if options.keep == "best" and best is not None else params
     model = cast(M, eqx.combine(kept, static))
-    _check_finite(model)
+    check_finite(model)
     return FitResult(model=model, history=histories[0], selection=_selection_record(options, selection, 0))
 
 
@@ -319,7 +330,7 @@ def initial_ensemble_state(models: list[PHNN], options: TrainOptions) -> TrainSt
     """An ensemble's state before step 0: every leaf stacked along a leading member axis,
     one history (and pending-loss list) per member."""
     params = _stack([eqx.partition(m, trainable_filter(m))[0] for m in models])
-    opt_state = _optimiser_init(params, _spec(options), True)
+    opt_state = _optimiser_init(params, options.optimiser_spec, True)
     return TrainState(params, opt_state, 0, [[] for _ in models], [[] for _ in models])
 
 
@@ -350,7 +361,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
     """
     if len(models) != len(seeds) or not models:
         raise UsageError("an ensemble needs one seed per model, and at least one model")
-    _check_validation(options, monitor.validate)
+    options.check_validation(monitor.validate is not None)
     stages = _device_data(transitions, dt, None)
     _, static = eqx.partition(models[0], trainable_filter(models[0]))
     count = len(models)
@@ -372,24 +383,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
         stages = Curriculum(tuple((first, replicated(mesh, data)) for first, data in stages.stages))
         static = replicated(mesh, static)
 
-    def run(params, opt_state, done, n):
-        data, dt_array = stages.at(done)
-        params, opt_state, losses = _run_members(
-            params,
-            static,
-            opt_state,
-            member_seeds,
-            np.asarray(done),
-            data,
-            dt_array,
-            optimiser_spec=_spec(options),
-            steps=n,
-            batch_size=options.batch_size,
-            vectorize=vectorize,
-            mesh=mesh,
-            bootstrap=options.bootstrap,
-        )
-        return params, opt_state, np.asarray(gathered(mesh, losses))[:count]  # on the host: no program
+    run = _runner(_run_members, static, member_seeds, stages, options, count=count, mesh=mesh, vectorize=vectorize)
 
     def unstack(params):
         return [eqx.combine(p, static) for p in _member_list(gathered(mesh, params), count)]
@@ -428,7 +422,7 @@ def fit_ensemble(  # noqa: PLR0913 - fit's arguments, with the seeds that pair w
     params, best, selection, histories = end.params, end.best, end.selection, end.history
     trained = unstack(best if options.keep == "best" and best is not None else params)
     for model in trained:
-        _check_finite(model)
+        check_finite(model)
     return [
         FitResult(model=m, history=h, selection=_selection_record(options, selection, i))
         for i, (m, h) in enumerate(zip(trained, histories))
@@ -460,12 +454,6 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *trees)
 
 
-def _check_validation(options: TrainOptions, validate) -> None:
-    if validate is None and (options.keep == "best" or options.patience > 0):
-        what = "keep='best'" if options.keep == "best" else "patience"
-        raise UsageError(f"{what} needs validation data (val_fraction)", param="keep")
-
-
 def _selection_record(options: TrainOptions, selection: list[Selection] | None, member: int) -> dict | None:
     """What the stored model records of its validation: which model it is, and why."""
     if selection is None:
@@ -483,7 +471,7 @@ def _device_data(transitions, dt, mesh) -> Curriculum:
                 raise InvalidInputError("training data hold no windows")
             data_dt = (data, np.asarray(0.0, data.states.dtype))  # each window carries its own steps
         else:
-            x, u, xn = jax.device_put(tuple(data))  # a transfer (jnp.asarray would compile a program per shape)
+            x, u, xn = to_device(tuple(data))
             if x.shape[0] == 0:
                 raise InvalidInputError("training data hold no transitions")
             data_dt = ((x, u, xn), np.asarray(dt, x.dtype))
@@ -610,7 +598,7 @@ def _select(
     return selection, better, stop
 
 
-def _check_finite(model) -> None:
+def check_finite(model) -> None:
     leaves = jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))
     # On the host: a jnp.isfinite per leaf shape would compile a kernel each.
     if not all(np.isfinite(np.asarray(leaf)).all() for leaf in leaves):

@@ -21,6 +21,11 @@ Keep = Literal["last", "best"]
 M = TypeVar("M", bound="AbstractPortHamiltonian")  # the trained model's type: a PHNN, or a composite with ``trainable``
 
 
+# The options added after the first stored format, which a model's provenance records only where
+# they are not at their defaults (the default being what every model of before was trained with).
+LATER_OPTIONS = ("horizon", "keep", "patience", "refine", "bootstrap")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainOptions:
     steps: int = 20_000
@@ -60,21 +65,27 @@ class TrainOptions:
             raise UsageError(f"schedule must be 'constant' or 'cosine', got {self.schedule!r}", param="schedule")
 
     def optimiser(self):
-        return make_optimiser(self.learning_rate, self.schedule, self.steps)
+        return make_optimiser(*self.optimiser_spec)
+
+    def check_validation(self, validating: bool) -> None:
+        """Refuse keep best, patience and refine without validation: they choose by it."""
+        for given, what in ((self.keep == "best", "keep best"), (self.patience, "patience"), (self.refine, "refine")):
+            if given and not validating:
+                raise UsageError(
+                    f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
+                )
+
+    @property
+    def optimiser_spec(self) -> tuple:
+        """What the optimiser is built from (a static, hashable key of compiled programs)."""
+        return (self.learning_rate, self.schedule, self.steps)
 
     def to_json(self) -> dict:
         fields = dataclasses.asdict(self)
         fields["horizon"] = list(self.horizon)
-        # Options added after the first format are left out at their defaults, so that a
-        # model trained as before keeps its provenance, and so its hash.
-        for name, default in (
-            ("horizon", [1, 1]),
-            ("keep", "last"),
-            ("patience", 0),
-            ("refine", 0),
-            ("bootstrap", False),
-        ):
-            if fields[name] == default:
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for name in LATER_OPTIONS:  # at their defaults, left out: a model trained as before keeps its hash
+            if getattr(self, name) == defaults[name]:
                 del fields[name]
         return fields
 
@@ -151,10 +162,6 @@ def make_optimiser(learning_rate: float, schedule: str, steps: int):
 
     lr = optax.cosine_decay_schedule(learning_rate, steps) if schedule == "cosine" else learning_rate
     return optax.adam(lr)
-
-
-def _spec(options: TrainOptions) -> tuple:
-    return (options.learning_rate, options.schedule, options.steps)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections.abc import Callable, Mapping
-from typing import Any, get_args
+from collections.abc import Callable
+from typing import get_args
 
 import equinox as eqx
 import numpy as np
 
 from .._runtime.ahead import compile_ahead
+from .._runtime.host import to_device
 from .._runtime.parallel import (
     core_count,
     device_mesh,
@@ -28,9 +29,10 @@ from ..io.couplings import load_matrix
 from ..io.hdf5 import read_trajectories
 from ..io.models import encode_ensemble, encode_phnn, put_named
 from ..io.store import Store, StorePath, open_store
-from ..metrics import _flat_transitions, identity_one_step_error, one_step_error, one_step_figures
+from ..metrics import flat_transitions, identity_one_step_error, one_step_error, one_step_figures
 from ..models import (
     Identifiability,
+    ModelForm,
     PHNNConfig,
     Units,
     UnitsMode,
@@ -66,7 +68,6 @@ from .common import check_data_matches, check_new_name, outside_order_one
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
 from .store import note_moves
 
-# PHNNConfig's fields that ``architecture`` may set; the dimensions and units come from the data.
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
 # ``dissipation`` for a lossless kind, which it overrides).
 STRUCTURE_OF_SETS = (
@@ -79,21 +80,11 @@ STRUCTURE_OF_SETS = (
     "periodic",
     "velocities",
 )
-FORM_FIELDS = tuple(
-    f.name for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim", "units")
-)
 
 
-def _config(architecture: Mapping[str, Any], state_dim: int, control_dim: int, *, custom: bool) -> PHNNConfig:
-    """The PHNNConfig of ``architecture`` (any of FORM_FIELDS; the rest take PHNNConfig's defaults)
-    for data of these dimensions; a J from a file makes the structure custom."""
-    unknown = sorted(set(architecture) - set(FORM_FIELDS))
-    if unknown:
-        raise UsageError(
-            f"architecture has no field {unknown[0]!r}; PHNNConfig's are {', '.join(FORM_FIELDS)}", param="architecture"
-        )
-    fields = {**architecture, **({"structure": "custom"} if custom else {})}
-    return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
+def phnn_config(form: ModelForm, state_dim: int, control_dim: int, *, custom: bool) -> PHNNConfig:
+    """The PHNNConfig of ``form`` for data of these dimensions; a J from a file makes the structure custom."""
+    return (dataclasses.replace(form, structure="custom") if custom else form).config(state_dim, control_dim)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +117,7 @@ def train(
     data: str | os.PathLike,
     *,
     test: str | os.PathLike | None = None,
-    architecture: Mapping[str, Any] | None = None,
+    form: ModelForm = ModelForm(),
     options: TrainOptions = TrainOptions(),
     execution: Execution = Execution(),
     structure_file: str | os.PathLike | None = None,
@@ -143,9 +134,8 @@ def train(
     Arguments:
         data: training trajectories (HDF5).
         test: held-out trajectories, evaluated at the end (and every ``eval_every`` steps).
-        architecture: the PHNN's form: any of :class:`PHNNConfig`'s fields but the dimensions
-            and units (``FORM_FIELDS``), the rest at its defaults; ``structure_file`` (a .npy J)
-            replaces its structure.
+        form: the PHNN's form (:class:`ModelForm`: what it leaves out takes PHNNConfig's
+            defaults); ``structure_file`` (a .npy J) replaces its structure.
         structure_of: a kind of part (``dc-motor:K=0.8``): train with the J it declares and
             the R and H forms that make its energy identifiable (``AbstractPart.training_form``);
             the data must be that kind's (its dimensions), and the part is recorded.
@@ -172,20 +162,20 @@ def train(
     Returns:
         A :class:`TrainResult`.
     """
-    _check_request(options, execution, val_fraction)
+    check_train_request(options, execution, val_fraction)
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
     for n in {*names, name}:
         check_new_name(n)
     part = None if structure_of is None else parse_subsystem(structure_of)
-    architecture = _form(architecture, part, structure_file)
+    form = form_of_part(form, part, structure_file)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
         check_range(source, data, wide)  # at load: before any program is compiled
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
-        architecture = name_coordinates(architecture, named, data)
+        form = name_coordinates(form, named, data)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
         if test is not None and test_data is not None:
@@ -197,8 +187,8 @@ def train(
         job = _Job(
             train_data=train_data,
             test_data=test_data,
-            config=_with_units(
-                _config(architecture, train_data.state_dim, train_data.control_dim, custom=J is not None),
+            config=with_units(
+                phnn_config(form, train_data.state_dim, train_data.control_dim, custom=J is not None),
                 train_data,
                 J,
                 units,
@@ -259,34 +249,26 @@ def train(
     return result
 
 
-def _check_request(options: TrainOptions, execution: Execution, val_fraction: float) -> None:
+def check_train_request(options: TrainOptions, execution: Execution, val_fraction: float) -> None:
     """Refuse a combination of options that cannot train, before anything is read."""
     if not 0 <= val_fraction < 1:
         raise UsageError(f"val_fraction must be in [0, 1), got {val_fraction}", param="val_fraction")
-    for given, what in (
-        (options.keep == "best", "keep best"),
-        (options.patience, "patience"),
-        (options.refine, "refine"),
-    ):
-        if given and not val_fraction:
-            raise UsageError(
-                f"{what} needs val_fraction: it chooses by validation", param=(what.split()[0], "val_fraction")
-            )
+    options.check_validation(bool(val_fraction))
     if options.refine and execution.ensemble:
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
 
 
-def _form(architecture: Mapping[str, Any] | None, part: AbstractPart | None, structure_file) -> dict[str, Any]:
-    """``architecture`` with a part's training form (``structure_of``), which it must not contradict."""
-    architecture = dict(architecture or {})
+def form_of_part(form: ModelForm, part: AbstractPart | None, structure_file) -> ModelForm:
+    """``form`` with a part's training form (``structure_of``), which it must not contradict."""
     if part is None:
-        return architecture
+        return form
+    chosen = form.chosen()
     for field in STRUCTURE_OF_SETS:
-        if structure_file is not None if field == "structure_file" else field in architecture:
+        if structure_file is not None if field == "structure_file" else field in chosen:
             raise UsageError(
                 f"structure_of sets what {field} would; give one or the other", param=("structure_of", field)
             )
-    return {**architecture, **part.training_form()}
+    return dataclasses.replace(form, **part.training_form())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -341,7 +323,7 @@ def needs_units(states: np.ndarray, units: Units, angles: tuple[int, ...] = ()) 
     return outside_order_one(rms) or outside_order_one(units.time_scale)
 
 
-def _with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
+def with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, report: Reporter) -> PHNNConfig:
     """``config`` with the training data's units (see :class:`phctl.models.Units`), as ``mode`` says."""
     if mode not in get_args(UnitsMode):
         raise UsageError(f"units must be one of {', '.join(get_args(UnitsMode))}, got {mode!r}", param="units")
@@ -402,14 +384,11 @@ def _mesh(job: _Job, devices, report: Reporter):
 
 def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     """model -> its one-step error on ``test`` (each transition over its own step, padding left out)."""
-    import jax
-
     if test.uniform and not test.ragged:
-        ts, tu = as_compute_dtype(test.states, test.controls_or_zeros(m), x64=x64)
-        ts, tu = jax.device_put((ts, tu))  # a transfer: jnp.asarray would compile a program per shape
+        ts, tu = to_device(as_compute_dtype(test.states, test.controls_or_zeros(m), x64=x64))
         tdt = np.asarray(test.dt, ts.dtype)
         return lambda model: one_step_error(model, ts, tu, tdt)
-    windows = _windows(test, m, x64, 1)
+    windows = compute_windows(test, m, x64, 1)
     return lambda model: window_error(model, windows)
 
 
@@ -421,7 +400,7 @@ class _Trained:
     key: str  # the run's checkpoint key
     seconds: float
     starts: tuple | None  # for a quadratic model: (the linear starts, the windows they were fitted on)
-    inputs: tuple  # :func:`_trained_report`'s, which that program was compiled for while the models trained
+    inputs: tuple  # :func:`trained_report`'s, which that program was compiled for while the models trained
 
 
 def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
@@ -429,7 +408,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
 
     config, options, execution, seeds = job.config, job.options, job.execution, job.seeds
     m = config.control_dim
-    training_data = _training_data(job.train_data, options, m, job.x64)
+    training_data = fit_inputs(job.train_data, options, m, job.x64)
     if options.multi_step and job.val_data is None:
         # benchmarks/README.md, "Multi-step training and validation": 1.46 px without, 0.76 with
         report.note(
@@ -441,7 +420,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
         horizon = options.horizon[1]
-        val_windows = _windows(job.val_data, m, job.x64, horizon, stride=horizon)
+        val_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
 
         def val_error(model):
             return window_error(model, val_windows)
@@ -449,7 +428,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
         validate = val_error
 
     key = job.checkpoint_key(mesh)
-    start = _linear_windows(job.train_data, m, job.x64) if config.quadratic else None
+    start = linear_start_windows(job.train_data, m, job.x64) if config.quadratic else None
     models = [init_model(config, s, J=job.J, data=start) for s in seeds]
     inputs = _report_inputs(job, start)
     state = None
@@ -489,7 +468,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
         # Validated on windows of up to REFINE_HORIZON steps: on noisy recordings the one-step
         # error is mostly the noise, and a model that drifts shows only over many steps.
         horizon = min(REFINE_HORIZON, int(job.val_data.valid_lengths().min()) - 1)
-        refine_windows = _windows(job.val_data, m, job.x64, horizon, stride=horizon)
+        refine_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
 
         def refine_error(model):
             return window_error(model, refine_windows)
@@ -507,7 +486,7 @@ REFINE_HORIZON = 64  # the longest validation windows of refine
 
 class _ReportAhead:
     """The training loop's ``on_block``: passes each block's progress on, and after the first
-    block starts compiling :func:`_trained_report` for ``args`` (the first model and the
+    block starts compiling :func:`trained_report` for ``args`` (the first model and the
     report's inputs; None: not at all) on a worker thread, beside the blocks that follow.
     The training program is compiled by then, so the two compilations do not contend for the
     two cores, and the loop leaves one of them mostly idle (benchmarks/README.md, "The stored
@@ -518,7 +497,7 @@ class _ReportAhead:
 
     def __call__(self, progress: dict) -> None:
         if self._ahead is None and self._args is not None:
-            self._ahead = compile_ahead(_trained_report, *self._args)
+            self._ahead = compile_ahead(trained_report, *self._args)
         self._on_block(progress)
 
     def wait(self) -> None:
@@ -541,13 +520,13 @@ def _calibration(job: _Job, models: list, test) -> tuple[dict, str] | None:
     return calibration, source
 
 
-def _windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1) -> Windows:
+def compute_windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1) -> Windows:
     """The data's windows of ``horizon`` transitions, in the compute dtype."""
     states, controls = as_compute_dtype(data.states, data.controls_or_zeros(m), x64=x64)
     return make_windows(states, controls, data.step_sizes(), data.lengths, horizon, stride=stride)
 
 
-def _linear_windows(data: Trajectories, m: int, x64: bool) -> Windows:
+def linear_start_windows(data: Trajectories, m: int, x64: bool) -> Windows:
     """The windows a quadratic H's linear start is fitted on: LINEAR_HORIZON transitions long
     (or the shortest trajectory's length), evenly spaced so that there are at most
     LINEAR_RESIDUALS predicted states in all."""
@@ -555,10 +534,10 @@ def _linear_windows(data: Trajectories, m: int, x64: bool) -> Windows:
     horizon = int(min(LINEAR_HORIZON, lengths.min() - 1))
     count = int(np.sum(lengths - horizon))
     stride = max(1, -(-count * horizon // LINEAR_RESIDUALS))
-    return _windows(data, m, x64, horizon, stride=stride)
+    return compute_windows(data, m, x64, horizon, stride=stride)
 
 
-def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool):
+def fit_inputs(data: Trajectories, options: TrainOptions, m: int, x64: bool):
     """What :func:`phctl.training.fit` trains on: today's transitions for the one-step
     loss on uniformly sampled data (so that a model is what it always was), else windows
     with each transition's own step, in curriculum stages when the horizon grows."""
@@ -567,8 +546,8 @@ def _training_data(data: Trajectories, options: TrainOptions, m: int, x64: bool)
     first, last = options.horizon
     stages = horizon_stages(first, last, options.steps)
     if len(stages) == 1:
-        return _windows(data, m, x64, first)
-    return Curriculum(tuple((start, _windows(data, m, x64, k)) for start, k in stages))
+        return compute_windows(data, m, x64, first)
+    return Curriculum(tuple((start, compute_windows(data, m, x64, k)) for start, k in stages))
 
 
 def split_validation(data: Trajectories, fraction: float, path) -> tuple[Trajectories, Trajectories | None, tuple]:
@@ -598,7 +577,7 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
 
 
 def _report_inputs(job: _Job, start: Windows | None) -> tuple:
-    """What :func:`_trained_report` takes besides the model: (the training data's transitions
+    """What :func:`trained_report` takes besides the model: (the training data's transitions
     or windows of one, the identity predictor's states or None, the linearisation points,
     the linear start's windows or None)."""
     data = job.train_data
@@ -608,14 +587,14 @@ def _report_inputs(job: _Job, start: Windows | None) -> tuple:
         )
         error_data = (states_c, controls_c, np.asarray(data.dt, states_c.dtype))
     else:
-        error_data = _windows(data, job.config.control_dim, job.x64, 1)
+        error_data = compute_windows(data, job.config.control_dim, job.x64, 1)
     points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
     identity_states = None if data.ragged else data.states
     return error_data, identity_states, points, start
 
 
 def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> tuple[list, list]:
-    """Each result's figures from one compiled program (:func:`_trained_report`, on
+    """Each result's figures from one compiled program (:func:`trained_report`, on
     ``inputs`` from :func:`_report_inputs`): its one-step error, the identity predictor's and
     the identifiability samples. A quadratic model is replaced by its linear start where
     training made the error over the start's windows of the training data worse (Adam on the
@@ -624,10 +603,10 @@ def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> t
     program, compiled once."""
     chosen, figures = [], []
     for i, result in enumerate(results):
-        trained = _trained_report(result.model, *inputs)
+        trained = trained_report(result.model, *inputs)
         if starts is not None:
             started = starts[0][i]
-            start = _trained_report(started, *inputs)
+            start = trained_report(started, *inputs)
             before, after = float(np.asarray(start[3])), float(np.asarray(trained[3]))
             kept = "trained" if after <= before else "start"
             record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
@@ -702,7 +681,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
 
 
 @eqx.filter_jit
-def _trained_report(model, error_data: tuple | Windows, identity_states, points, windows: Windows | None = None):
+def trained_report(model, error_data: tuple | Windows, identity_states, points, windows: Windows | None = None):
     """What is stored of a trained model, in one compiled program: its one-step error on the
     training data (``error_data``: (states, controls, dt), or windows of one transition), the
     identity predictor's on ``identity_states`` (None: not computed), the samples of
@@ -714,7 +693,7 @@ def _trained_report(model, error_data: tuple | Windows, identity_states, points,
         train = one_step_figures(model, *error_data.transitions())
     else:
         states, controls, dt = error_data
-        train = one_step_figures(model, *_flat_transitions(states, controls), dt)
+        train = one_step_figures(model, *flat_transitions(states, controls), dt)
     identity = None if identity_states is None else identity_one_step_error(identity_states)
     return train, identity, linear_samples(model, points), None if windows is None else window_error(model, windows)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from ..io.store import StorePath, open_store
 from ..io.systemfile import PartsDescription, read_parts_file
 from ..models import (
     Identifiability,
+    ModelForm,
     check_linearisation,
     check_within,
     linear_samples,
@@ -57,17 +58,17 @@ from .store import note_moves
 from .training import (
     TrainedModel,
     TrainResult,
-    _check_request,
-    _config,
-    _form,
-    _linear_windows,
-    _trained_report,
-    _training_data,
-    _windows,
-    _with_units,
+    check_train_request,
+    compute_windows,
+    fit_inputs,
+    form_of_part,
     identifiability_warning,
+    linear_start_windows,
+    phnn_config,
     split_validation,
+    trained_report,
     validation_line,
+    with_units,
 )
 
 # Relative spread below which a coordinate of the part counts as not excited by the assembly's data.
@@ -102,7 +103,7 @@ def train_within(
     *,
     within: str | os.PathLike,
     part: str,
-    architecture: Mapping[str, Any] | None = None,
+    form: ModelForm = ModelForm(),
     options: TrainOptions = TrainOptions(),
     execution: Execution = Execution(),
     structure_of: str | None = None,
@@ -120,7 +121,7 @@ def train_within(
         within: a system file of named parts (``compose --spec``'s): every part but ``part`` known
             or a stored model, every gain given.
         part: the name of the part to learn; its spec in the file gives its coordinates.
-        architecture, options, structure_of, units, val_fraction, x64, name, store: as
+        form, options, structure_of, units, val_fraction, x64, name, store: as
             :func:`phctl.workflows.train` takes them, for the part. ``units`` standardise the
             part's networks by its own coordinates' slice of the data; the loss weighs every
             coordinate of the assembly by the data's spread.
@@ -131,7 +132,7 @@ def train_within(
         A :class:`TrainResult` whose models' provenance records ``within``: the assembly data's
         hash, the file's, the frozen parts' hashes and the wiring.
     """
-    _check_within_request(options, execution, val_fraction, architecture)
+    _check_within_request(options, execution, val_fraction, form)
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
@@ -140,7 +141,7 @@ def train_within(
     path = Path(within)
     setting = _setting(path, part, x64)
     kind = _part_kind(structure_of, setting, path)
-    architecture = _form(architecture, kind, None)
+    form = form_of_part(form, kind, None)
     st = open_store(store)
     resolved = _frozen_hashes(st, setting, path)
     with models_precision(x64, st, resolved, report) as wide:
@@ -155,8 +156,8 @@ def train_within(
         _check_excited(source, setting, data)  # the last check: the notes come after every refusal
         _notes(source, setting, data, kind is None, report)
         J = None if kind is None else kind.structure_matrix()
-        config = _with_units(
-            _config(architecture, setting.kind.state_dim, setting.kind.control_dim, custom=J is not None),
+        config = with_units(
+            phnn_config(form, setting.kind.state_dim, setting.kind.control_dim, custom=J is not None),
             _slice(train_data, setting),
             J,
             units,
@@ -187,10 +188,10 @@ def train_within(
     return result
 
 
-def _check_within_request(options: TrainOptions, execution: Execution, val_fraction: float, architecture) -> None:
+def _check_within_request(options: TrainOptions, execution: Execution, val_fraction: float, form: ModelForm) -> None:
     """What ``train --within`` does not do, refused before anything is read."""
-    _check_request(options, execution, val_fraction)
-    if (architecture or {}).get("velocities"):
+    check_train_request(options, execution, val_fraction)
+    if form.velocities:
         raise UsageError(
             "within does not take velocities: C acts on the part's momenta (C grad H), so a velocity "
             "coordinate would need gains that carry its unknown mass; give the part's momenta in the data",
@@ -438,20 +439,20 @@ def _train_one(job: _WithinJob, seed: int, report: Reporter) -> _One:
     m, setting = job.control_dim, job.setting
     phnn = init_model(job.config, seed, J=job.J)
     assembly = assemble_with(job.models, setting.position, phnn, job.C, job.scale)
-    start_windows = _linear_windows(job.train_data, m, job.x64) if job.config.quadratic else None
+    start_windows = linear_start_windows(job.train_data, m, job.x64) if job.config.quadratic else None
     if start_windows is not None:
         assembly = assembly.with_part(linear_start(phnn, start_windows, within=assembly))
     started = assembly
     validate: Callable | None = None
     if job.val_data is not None:
         horizon = options.horizon[1]
-        val_windows = _windows(job.val_data, m, job.x64, horizon, stride=horizon)
+        val_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
 
         def val_error(model):
             return window_error(model, val_windows)
 
         validate = val_error
-    training_data = _training_data(job.train_data, options, m, job.x64)
+    training_data = fit_inputs(job.train_data, options, m, job.x64)
     begun = time.perf_counter()
     with report.progress("training", options.steps) as on_block:
         monitor = Monitor(eval_every=job.execution.eval_every, validate=validate, on_block=on_block)
@@ -461,10 +462,10 @@ def _train_one(job: _WithinJob, seed: int, report: Reporter) -> _One:
     seconds = time.perf_counter() - begun
     trained: Assembly = result.model
     inputs = _report_inputs(job, start_windows)
-    figures = _trained_report(trained, *inputs)
+    figures = trained_report(trained, *inputs)
     provenance: dict = {"history": result.history}
     if start_windows is not None:
-        start = _trained_report(started, *inputs)
+        start = trained_report(started, *inputs)
         before, after = float(np.asarray(start[3])), float(np.asarray(figures[3]))
         kept = "trained" if after <= before else "start"
         provenance["linear_start"] = {
@@ -499,13 +500,13 @@ def _train_one(job: _WithinJob, seed: int, report: Reporter) -> _One:
 
 
 def _report_inputs(job: _WithinJob, start: Windows | None) -> tuple:
-    """:func:`phctl.workflows.training._trained_report`'s inputs for the assembly's training data."""
+    """:func:`phctl.workflows.training.trained_report`'s inputs for the assembly's training data."""
     data, n = job.train_data, job.setting.description.wiring.state_dim
     if data.uniform and not data.ragged:
         states, controls = as_compute_dtype(data.states, data.controls_or_zeros(job.control_dim), x64=job.x64)
         error_data: Any = (states, controls, np.asarray(data.dt, states.dtype))
     else:
-        error_data = _windows(data, job.control_dim, job.x64, 1)
+        error_data = compute_windows(data, job.control_dim, job.x64, 1)
     points = linearisation_points(data.states, n).astype(compute_dtype(job.x64))
     return error_data, None if data.ragged else data.states, points, start
 
