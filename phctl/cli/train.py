@@ -8,7 +8,15 @@ from typing import Annotated
 
 import typer
 
-from ..models._config import ActivationKind, DissipationKind, HamiltonianKind, InputKind, PairedStructure, UnitsMode
+from ..models._config import (
+    ActivationKind,
+    DissipationKind,
+    HamiltonianKind,
+    InputKind,
+    MassKind,
+    PairedStructure,
+    UnitsMode,
+)
 from ..training._options import Keep, Schedule
 from .console import ConsoleReporter, emit, native_stdout_to_stderr
 from .options import (
@@ -146,9 +154,28 @@ def train(
         typer.Option(
             "--velocities",
             help="The second coordinate of each (q, v) pair is a measured velocity, not a momentum: learn a "
-            "diagonal mass M > 0 and use J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).",
+            "mass M > 0 (--mass) and use J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).",
         ),
     ] = False,
+    mass: Annotated[
+        MassKind | None,
+        typer.Option(
+            help="With --velocities, the mass in p = M v: diagonal (one constant per pair), constant (a full SPD "
+            "M) or configuration (M(q) = L(q) L(q)^T + eps I from a network of the positions: linkages, "
+            "docs/linkages.md). [default: diagonal]",
+            show_default=False,
+        ),
+    ] = None,
+    input_map: Annotated[
+        str | None,
+        typer.Option(
+            help="With --velocities, a known input map: identity (input j is a force on velocity j's joint) or "
+            "the velocity each input drives (0-based state indices or the data file's names, like 3 for an "
+            "acrobot's elbow); G is then M^-1 there, not learned, and fixes the energy's scale. [default: "
+            "learned G]",
+            show_default=False,
+        ),
+    ] = None,
     quadratic: Annotated[
         bool,
         typer.Option(
@@ -224,6 +251,8 @@ def train(
         "input_on": input_on,
         "periodic": periodic,
         "velocities": velocities or None,
+        "mass": mass,
+        "input_map": input_map,
         "quadratic": quadratic,
     }
     architecture = {

@@ -13,7 +13,9 @@ An object is one JSON header line (compact, sorted keys) followed by a payload:
      "members": [hash, ...], "calibration": {"scales": [s_1, ..., s_n], ...}, "provenance": {...}}\n
 
 Submodels and composites are written as format version 1 (as above), known parts
-(``"kind": "known"``) as version 2, ensembles as version 3; this phctl reads all three.
+(``"kind": "known"``) as version 2, ensembles as version 3, and submodels with a full mass
+(``--mass constant`` or ``configuration``) or a known input map as version 4; this phctl reads
+all four.
 An ensemble lists its members (submodels or composites of one structure) by hash; its
 optional calibration (phctl calibrate, or carried over from the parts by compose) holds a
 factor per state coordinate on the half-width of the members' 90% band.
@@ -43,12 +45,15 @@ from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
-FORMAT_VERSION = 3  # the newest object version this phctl reads and writes
+FORMAT_VERSION = 4  # the newest object version this phctl reads and writes
 # Submodels and composites are still written as version 1 (their bytes, so their hashes, are as
 # before); known parts are version 2, so that a phctl older than them says "upgrade" instead of
 # taking the object for damage.
 KNOWN_VERSION = 2
 ENSEMBLE_VERSION = 3
+# A PHNN with a full mass (PHNNConfig.mass constant or configuration) or a known input map: its
+# config has fields, and its leaves a layout, that a phctl before them cannot build.
+LINKAGE_VERSION = 4
 
 
 def _encode(header: dict, payload: bytes = b"", *, version: int = 1) -> bytes:
@@ -90,7 +95,8 @@ def encode_phnn(model, provenance: dict) -> bytes:
         "dtype": str(model.J.dtype),
         "provenance": {"phctl_version": __version__, **provenance},
     }
-    return _encode(header, buf.getvalue())
+    newer = model.config.mass != "diagonal" or bool(model.config.input_map)
+    return _encode(header, buf.getvalue(), version=LINKAGE_VERSION if newer else 1)
 
 
 def encode_known(part) -> bytes:

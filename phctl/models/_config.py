@@ -16,6 +16,9 @@ PairedStructure = Literal["canonical", "interleaved"]  # J from (q, p) pairs; "c
 StructureKind = Literal[PairedStructure, "custom"]
 HamiltonianKind = Literal["general", "separable"]
 ActivationKind = Literal["tanh", "softplus", "relu", "gelu"]
+# With velocities, the mass M in p = M v: one constant per (q, v) pair, a full constant SPD
+# matrix, or M(q) = L(q) L(q)^T + eps I from a network of the positions (docs/linkages.md).
+MassKind = Literal["diagonal", "constant", "configuration"]
 # How training treats the data's units (see phctl.workflows.train): standardise, raw, or
 # auto (standardise where the values are far from order one).
 UnitsMode = Literal["auto", "standardise", "raw"]
@@ -135,6 +138,16 @@ class PHNNConfig:
     # a constant diagonal mass M > 0 and J = [[0, M^-1], [-M^-1, 0]] (docs/velocities.md).
     # Left out of the stored JSON when False.
     velocities: bool = False
+    # With velocities: the mass in p = M v (MassKind). "diagonal" is the form above; "constant"
+    # (a full SPD M) and "configuration" (M(q)) make the model port-Hamiltonian in (q, p) with
+    # H = v^T M v / 2 + V(q), carried to the measured (q, v) by x = phi(q, p) (docs/linkages.md).
+    # Left out of the stored JSON when "diagonal" (every model stored before it).
+    mass: MassKind = "diagonal"
+    # With velocities: a known input map, the velocity coordinate each input's force drives
+    # (state indices, one per input, in the inputs' order: "2,3"); G is then M^-1 on those
+    # rows and not learned, and the force's known unit fixes the common scale of H, M and R.
+    # "" (the default): G is learned. Left out of the stored JSON when "".
+    input_map: str = ""
     # H = (z - c)^T Q (z - c) / 2 + MLP(z) in the standardised state z, with Q = L L^T PSD and
     # the center c learned, started at the data's best linear port-Hamiltonian model
     # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
@@ -163,6 +176,7 @@ class PHNNConfig:
             ("input", InputKind),
             ("structure", StructureKind),
             ("hamiltonian", HamiltonianKind),
+            ("mass", MassKind),
         ):
             allowed = get_args(kind)
             if getattr(self, field) not in allowed:
@@ -190,12 +204,31 @@ class PHNNConfig:
                 "velocities needs (q, v) pairs, a canonical or interleaved J; a J from a file has no mass to learn",
                 param=("velocities", "structure_file"),
             )
+        if self.mass != "diagonal" and not self.velocities:
+            raise UsageError(
+                f"mass {self.mass!r} is the mass of measured velocities: give velocities too (--velocities)",
+                param=("mass", "velocities"),
+            )
+        object.__setattr__(self, "input_map", _normalise_input_map(self))
+        if self.canonical_mass and self.input_on == "all":  # forces act on the momenta: dq/dt = v exactly
+            object.__setattr__(self, "input_on", "momenta")
         if isinstance(self.units, dict):  # as stored
             object.__setattr__(self, "units", Units(**self.units))
         if isinstance(self.units, Units) and (
             len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
         ):
             raise InvalidInputError("units: one scale per state coordinate and per input are needed")
+
+    @property
+    def canonical_mass(self) -> bool:
+        """Whether the model is port-Hamiltonian in (q, p), p = M v, with a full mass M (constant
+        or M(q)), carried to the measured (q, v): its composition goes through that map."""
+        return self.velocities and self.mass != "diagonal"
+
+    @property
+    def input_joints(self) -> tuple[int, ...]:
+        """The ``input_map``'s state indices, one per input (empty: G is learned)."""
+        return tuple(int(i) for i in self.input_map.split(",")) if self.input_map else ()
 
     @property
     def positions(self) -> tuple[int, ...]:
@@ -236,6 +269,9 @@ class PHNNConfig:
         if self.hamiltonian == "separable":
             q = np.isin(np.arange(n), self.positions)
             mask &= q[:, None] == q[None, :]
+        if self.canonical_mass:  # the kinetic energy is v^T M v / 2: the quadratic is V's, of q alone
+            q = np.isin(np.arange(n), self.positions)
+            mask &= q[:, None] & q[None, :]
         return mask
 
     @property
@@ -253,6 +289,10 @@ class PHNNConfig:
             del fields["periodic"]
         if not self.velocities:
             del fields["velocities"]
+        if self.mass == "diagonal":
+            del fields["mass"]
+        if not self.input_map:
+            del fields["input_map"]
         if not self.quadratic:
             del fields["quadratic"]
         if self.units is None:
@@ -280,6 +320,50 @@ def _normalise_indices(value: str, n: int, field: str) -> str:
     if not str(value).strip():
         return ""
     return ",".join(map(str, _state_indices(value, n, field, "0-based state indices", param=field)))
+
+
+def _normalise_input_map(config: PHNNConfig) -> str:
+    """'' or the velocity coordinate of each input, in the inputs' order ('2,3'); 'identity'
+    is the velocities in order, one input each."""
+    text = str(config.input_map).strip()
+    if not text:
+        return ""
+    if not config.velocities:
+        raise UsageError(
+            "input_map names the velocity each input drives: give velocities too (--velocities)",
+            param=("input_map", "velocities"),
+        )
+    velocities = config.momenta
+    if text == "identity":
+        if config.control_dim != len(velocities):
+            raise InvalidInputError(
+                f"input_map identity drives each of the {len(velocities)} velocities by its own input, but the "
+                f"data have {config.control_dim} input(s); give the velocity each input drives, like "
+                f"{','.join(map(str, velocities[: max(config.control_dim, 1)]))}",
+                param="input_map",
+            )
+        return ",".join(map(str, velocities))
+    try:
+        indices = [int(i) for i in text.split(",")]
+    except ValueError:
+        raise UsageError(
+            f"input_map must be identity or the velocity coordinate each input drives, like '2,3', got {text!r}",
+            param="input_map",
+        ) from None
+    if len(indices) != config.control_dim:
+        raise InvalidInputError(
+            f"input_map names {len(indices)} coordinate(s), but the data have {config.control_dim} input(s): "
+            "give one velocity coordinate per input",
+            param="input_map",
+        )
+    wrong = [i for i in indices if i not in velocities]
+    if wrong:
+        raise InvalidInputError(
+            f"input_map coordinate {wrong[0]} is not a velocity; the velocities are "
+            f"{', '.join(map(str, velocities))}",
+            param="input_map",
+        )
+    return ",".join(map(str, indices))
 
 
 def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:

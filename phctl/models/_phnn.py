@@ -43,6 +43,9 @@ def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
     return jnp.concatenate(parts)
 
 
+MASS_EPS = 1e-3  # M = K (L L^T + eps I) K: positive definite whatever L is (standardised units)
+
+
 def canonical_structure(n: int, *, interleaved: bool = False) -> np.ndarray:
     """[[0, I], [-I, 0]] for states (q..., p...); for (q1, p1, q2, p2, ...) if interleaved."""
     d = n // 2
@@ -130,6 +133,8 @@ class PHNN(AbstractPortHamiltonian):
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
     log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
+    mass_param: Float[Array, " k"] | None  # with mass constant: L - I's lower triangle (standardised)
+    mass_net: eqx.nn.MLP | None  # with mass configuration: L(q) - I's lower triangle (standardised)
     quadratic_factor: Float[Array, "n n"] | None  # with quadratic: L of Q = L L^T (standardised)
     quadratic_center: Float[Array, " n"] | None  # with quadratic: its center c (standardised)
     units: UnitArrays | None  # the data's units (config.units is then UNITS_IN_MODEL)
@@ -155,7 +160,9 @@ class PHNN(AbstractPortHamiltonian):
             inputs = len(coordinates) + sum(i in config.angles for i in coordinates)  # an angle gives cos, sin
             return eqx.nn.MLP(inputs, out, config.width, config.depth, activation=act, key=k)
 
-        if config.hamiltonian == "separable":  # V(q) from hamiltonian_net, T(p) from kinetic_net
+        if config.canonical_mass:  # H = v^T M v / 2 + V(q): the network is V's
+            self.hamiltonian_net, self.kinetic_net = mlp("scalar", kh, config.positions), None
+        elif config.hamiltonian == "separable":  # V(q) from hamiltonian_net, T(p) from kinetic_net
             kv, kt = jax.random.split(kh)
             self.hamiltonian_net = mlp("scalar", kv, config.positions)
             self.kinetic_net = mlp("scalar", kt, config.momenta)
@@ -167,8 +174,9 @@ class PHNN(AbstractPortHamiltonian):
         self.dissipation_param = (
             0.1 * jax.random.normal(kr, (entries,)) if config.dissipation == "constant" and entries else None
         )
-        self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 else None
-        self.input_param = jnp.zeros((n, m)) if config.input == "constant" else None
+        learned_input = not config.input_joints  # a known input map has no G to learn
+        self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 and learned_input else None
+        self.input_param = jnp.zeros((n, m)) if config.input == "constant" and learned_input else None
         if config.structure == "custom":
             if J is None:
                 raise InvalidInputError("structure 'custom' needs J (structure_file J.npy)", param="structure_file")
@@ -177,7 +185,12 @@ class PHNN(AbstractPortHamiltonian):
         else:
             J = canonical_structure(n, interleaved=config.structure == "interleaved")
         self.J = jnp.asarray(J, dtype=jnp.zeros(()).dtype)
-        self.log_mass = jnp.zeros((n // 2,)) if config.velocities else None
+        self.log_mass = jnp.zeros((n // 2,)) if config.velocities and config.mass == "diagonal" else None
+        # L = I + the learned lower triangle: M = I (+ eps) at the start, in the standardised units.
+        entries = (n // 2) * (n // 2 + 1) // 2
+        self.mass_param = jnp.zeros((entries,)) if config.canonical_mass and config.mass == "constant" else None
+        km = jax.random.fold_in(kh, 1)
+        self.mass_net = mlp(entries, km, config.positions) if config.canonical_mass and config.mass == "configuration" else None
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
@@ -197,6 +210,8 @@ class PHNN(AbstractPortHamiltonian):
         return x[np.asarray(coordinates)] if not angles else _features(x, coordinates, angles)
 
     def hamiltonian(self, x):
+        if self.config.canonical_mass:
+            return self._linkage_hamiltonian(x)
         if self.kinetic_net is None:
             h = self.hamiltonian_net(self._inputs(x))
         else:
@@ -216,7 +231,126 @@ class PHNN(AbstractPortHamiltonian):
         w = L.T @ (z - self.quadratic_center.astype(x.dtype))
         return 0.5 * jnp.dot(w, w)
 
+    def _linkage_hamiltonian(self, x):
+        """v^T M(q) v / 2 + V(q), V = energy_scale (network + quadratic) of the standardised positions."""
+        v = x[np.asarray(self.config.momenta)]
+        h = self.hamiltonian_net(self._inputs(x, self.config.positions))
+        if self.quadratic_factor is not None:
+            h = h + self._quadratic(x)
+        V = h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
+        return 0.5 * jnp.dot(v, self.mass_matrix(x) @ v) + V
+
+    def _mass_scale(self, dtype):
+        """K of M = K M_std K, k = sqrt(time_scale energy_scale / (s_q s_v)) per pair: the mass
+        whose J entry is 1 in the standardised units, as ``_inverse_mass`` has it (1 without units)."""
+        u = self.units
+        d = self.state_dim // 2
+        if u is None:
+            return jnp.ones((d,), dtype)
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return jnp.sqrt(u.time_scale * u.energy_scale / (u.scale[q] * u.scale[v])).astype(dtype)
+
+    def mass_matrix(self, x) -> Float[Array, "d d"]:
+        """M(q) in the data's units, p = M v (any ``mass``; a function of the positions alone).
+        Constant and configuration: K (L L^T + eps I) K with L = I + a learned lower triangle,
+        symmetric positive definite by construction."""
+        d = self.state_dim // 2
+        if self.log_mass is not None:
+            return jnp.diag(1.0 / self._inverse_mass().astype(x.dtype))
+        if self.mass_net is not None:
+            entries = self.mass_net(self._inputs(x, self.config.positions))
+        elif self.mass_param is not None:
+            entries = self.mass_param.astype(x.dtype)
+        else:
+            raise ValueError("mass_matrix needs a model with velocities")
+        rows, cols = np.tril_indices(d)
+        L = jnp.eye(d, dtype=x.dtype).at[rows, cols].add(entries.astype(x.dtype))
+        k = self._mass_scale(x.dtype)
+        return k[:, None] * (L @ L.T + MASS_EPS * jnp.eye(d, dtype=x.dtype)) * k[None, :]
+
+    def _kinematics(self, x):
+        """(M^-1, A, P) at x for a canonical mass: A = d(M^-1 p)/dq at p = M v (-M^-1 D,
+        D_ij = sum_k dM_ik/dq_j v_k) and P = M^-1 M0, M0 = K^2 the standardised unit mass."""
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        vel = x[v]
+
+        def momentum(positions):
+            return self.mass_matrix(x.at[q].set(positions)) @ vel
+
+        M = self.mass_matrix(x)
+        Minv = jnp.linalg.inv(M)
+        Minv = 0.5 * (Minv + Minv.T)
+        if self.mass_net is not None:
+            D = jax.jacfwd(momentum)(x[q])
+            A = -Minv @ D
+        else:
+            A = jnp.zeros_like(M)
+        P = Minv * jnp.square(self._mass_scale(x.dtype))[None, :]
+        return Minv, A, P
+
+    def _from_canonical(self, x, y, kinematics):
+        """T~ y, T~ = [[I, 0], [A, P]]: (q, M0^-1 p) tangents to (q, v) ones; y [n] or [n, k]."""
+        _, A, P = kinematics
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return y.at[v].set(A @ y[q] + P @ y[v])
+
+    def _to_canonical(self, x, h, kinematics):
+        """T~^T h: efforts in x to efforts in (q, M0^-1 p)."""
+        _, A, P = kinematics
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return h.at[q].set(h[q] + A.T @ h[v]).at[v].set(P.T @ h[v])
+
+    @property
+    def transforms_coupling(self) -> bool:
+        return self.config.canonical_mass
+
+    def efforts_to_canonical(self, x, h):
+        """T^T h, T = [[I, 0], [A, M^-1]] the Jacobian of (q, p) -> (q, v): grad_(q, p) H."""
+        if not self.config.canonical_mass:
+            return h
+        Minv, A, _ = self._kinematics(x)
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return h.at[q].set(h[q] + A.T @ h[v]).at[v].set(Minv @ h[v])
+
+    def flows_from_canonical(self, x, f):
+        """T f: a flow in (q, p) as one in (q, v)."""
+        if not self.config.canonical_mass:
+            return f
+        Minv, A, _ = self._kinematics(x)
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return f.at[v].set(A @ f[q] + Minv @ f[v])
+
+    def _linkage_field(self, x, h, u, kinematics):
+        """(J' - R') h + G' u with J' = T J T^T, R' = T~ R_x T~^T, G' = T~ G_x (docs/linkages.md)."""
+        Minv, A, _ = kinematics
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        hq, hv = h[q], h[v]
+        # J' = [[0, M^-1], [-M^-1, A M^-1 - M^-1 A^T]]
+        jq = Minv @ hv
+        jv = -Minv @ hq + A @ (Minv @ hv) - Minv @ (A.T @ hv)
+        f = jnp.zeros_like(h).at[q].set(jq).at[v].set(jv)
+        w = self._to_canonical(x, h, kinematics)
+        flow = -(self._dissipation_x(x) @ w) + self._input_x(x) @ u
+        return f + self._from_canonical(x, flow, kinematics)
+
+    def vector_field_from_grad(self, x, h, u):
+        if not self.config.canonical_mass:
+            return super().vector_field_from_grad(x, h, u)
+        return self._linkage_field(x, h, u, self._kinematics(x))
+
+    def output_from_grad(self, x, h):
+        if not self.config.canonical_mass:
+            return super().output_from_grad(x, h)
+        return self._input_x(x).T @ self._to_canonical(x, h, self._kinematics(x))
+
     def structure(self, x):
+        if self.config.canonical_mass:
+            Minv, A, _ = self._kinematics(x)
+            q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+            n = self.state_dim
+            Jvv = A @ Minv - Minv @ A.T
+            J = jnp.zeros((n, n), x.dtype).at[np.ix_(q, v)].set(Minv).at[np.ix_(v, q)].set(-Minv)
+            return J.at[np.ix_(v, v)].set(Jvv)
         if self.log_mass is None:
             return jax.lax.stop_gradient(self.J)
         # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]], skew by construction.
@@ -251,6 +385,14 @@ class PHNN(AbstractPortHamiltonian):
         return jnp.zeros((n, n), x.dtype)
 
     def dissipation(self, x):
+        R = self._dissipation_x(x)
+        if not self.config.canonical_mass:
+            return R
+        k = self._kinematics(x)
+        return self._from_canonical(x, self._from_canonical(x, R, k).T, k)
+
+    def _dissipation_x(self, x):
+        """R as learned: in the measured (q, v) with a diagonal mass, in (q, M0^-1 p) with a canonical one."""
         L = self.cholesky_factor(x)
         u = self.units
         if u is None:
@@ -259,7 +401,25 @@ class PHNN(AbstractPortHamiltonian):
         return (L @ L.T) / (u.time_scale * u.energy_scale).astype(x.dtype)
 
     def input_matrix(self, x):
+        G = self._input_x(x)
+        if not self.config.canonical_mass:
+            return G
+        return self._from_canonical(x, G, self._kinematics(x))
+
+    def _input_x(self, x):
+        """G as learned (or known), in the coordinates of ``_dissipation_x``."""
         n, m = self.state_dim, self.control_dim
+        joints = self.config.input_joints
+        if joints:  # a force on each joint's momentum: G = E in (q, p), M0^-1 E in (q, M0^-1 p)
+            G = jnp.zeros((n, m), x.dtype).at[np.asarray(joints), np.arange(m)].set(1.0)
+            if not self.config.canonical_mass:  # a diagonal mass: dv/dt = M^-1 u
+                return G * jnp.zeros((n,), x.dtype).at[np.asarray(self.config.momenta)].set(
+                    self._inverse_mass().astype(x.dtype)
+                ).at[np.asarray(self.config.positions)].set(1.0)[:, None]
+            k2 = jnp.ones((n,), x.dtype).at[np.asarray(self.config.momenta)].set(
+                1.0 / jnp.square(self._mass_scale(x.dtype))
+            )
+            return G * k2[:, None]
         if self.input_net is not None:
             G = self.input_net(self._inputs(x)).reshape(n, m)
         elif self.input_param is not None:

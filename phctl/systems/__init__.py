@@ -26,9 +26,13 @@ from .pendulum import Pendulum as Pendulum
 from .rlc import RLC as RLC
 from .spring import Spring as Spring
 from .spring_mass_damper import SpringMassDamper as SpringMassDamper
+from .two_link import AbstractTwoLink as AbstractTwoLink
+from .two_link import Acrobot as Acrobot
+from .two_link import Pendubot as Pendubot
+from .two_link import TwoLinkArm as TwoLinkArm
 
 KINDS: dict[str, type[AbstractPart]] = {
-    cls.kind: cls for cls in (SpringMassDamper, Duffing, Pendulum, RLC, DCMotor, Spring)
+    cls.kind: cls for cls in (SpringMassDamper, Duffing, Pendulum, RLC, DCMotor, Spring, TwoLinkArm, Acrobot, Pendubot)
 }
 
 

@@ -53,6 +53,21 @@ class AbstractPortHamiltonian(eqx.Module):
     def input_matrix(self, x: Float[Array, " n"]) -> Float[Array, "n m"]:
         """The input matrix G(x)."""
 
+    @property
+    def transforms_coupling(self) -> bool:
+        """Whether the system's state x is not the (q, p) in which it composes: then a composite
+        couples it through T(x), the Jacobian of (q, p) -> x, as T C T^T grad H (a linkage
+        learned in measured velocities, docs/linkages.md). False: T = I."""
+        return False
+
+    def efforts_to_canonical(self, x: Float[Array, " n"], h: Float[Array, " n"]) -> Float[Array, " n"]:
+        """T(x)^T h: grad_x H as the efforts of the coordinates it composes in (h itself here)."""
+        return h
+
+    def flows_from_canonical(self, x: Float[Array, " n"], f: Float[Array, " n"]) -> Float[Array, " n"]:
+        """T(x) f: a flow in the coordinates it composes in as one in x (f itself here)."""
+        return f
+
     def grad_hamiltonian(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
         return jax.grad(self.hamiltonian)(x)
 

@@ -170,8 +170,34 @@ class Composite(AbstractPortHamiltonian):
         groups = self._groups()
         return _ungroup([jax.vmap(m.grad_hamiltonian)(x[si]) for m, si, _ in groups], [si for _, si, _ in groups])
 
+    @property
+    def transforms_coupling(self) -> bool:
+        return any(m.transforms_coupling for m in self.models)
+
+    def _grouped(self, method: str, x, y):
+        """Each subsystem's ``method``(x_i, y_i) (efforts_to_canonical or flows_from_canonical), stacked."""
+        groups = self._groups()
+        return _ungroup(
+            [jax.vmap(getattr(m, method))(x[si], y[si]) if m.transforms_coupling else y[si] for m, si, _ in groups],
+            [si for _, si, _ in groups],
+        )
+
+    def efforts_to_canonical(self, x, h):
+        return self._grouped("efforts_to_canonical", x, h) if self.transforms_coupling else h
+
+    def flows_from_canonical(self, x, f):
+        return self._grouped("flows_from_canonical", x, f) if self.transforms_coupling else f
+
     def apply_coupling(self, h, x=None):
-        """C(x) h, the constant part as a sparse product (linear in the non-zeros of C)."""
+        """C(x) h, the constant part as a sparse product (linear in the non-zeros of C); with a
+        part whose state is not its (q, p) (``transforms_coupling``), T(x) C(x) T(x)^T h."""
+        if not self.transforms_coupling:
+            return self._apply_coupling(h, x)
+        if x is None:
+            raise ValueError("a composite with a linkage part couples through T(x): apply_coupling needs x")
+        return self.flows_from_canonical(x, self._apply_coupling(self.efforts_to_canonical(x, h), x))
+
+    def _apply_coupling(self, h, x=None):
         out = jax.ops.segment_sum(
             self.coupling_vals * h[self.coupling_cols], self.coupling_rows, num_segments=self.state_dim
         )
@@ -180,6 +206,9 @@ class Composite(AbstractPortHamiltonian):
         return out
 
     def structure(self, x):
+        if self.transforms_coupling:  # T C T^T, column by column of the identity
+            eye = jnp.eye(self.state_dim, dtype=x.dtype)
+            return self.uncoupled_structure(x) + jax.vmap(lambda e: self.apply_coupling(e, x), out_axes=1)(eye)
         return self.uncoupled_structure(x) + self.coupling_at(x)
 
     def uncoupled_structure(self, x):

@@ -155,6 +155,14 @@ class AbstractPart(AbstractPortHamiltonian):
         """The mass m of each momentum in ``velocity_coordinates`` (p = m v)."""
         return {}
 
+    def to_velocities(self, states: np.ndarray) -> np.ndarray:
+        """``states`` [..., n] with each momentum of ``velocity_coordinates`` as its velocity
+        (p / m here; a linkage's M(q)^-1 p)."""
+        out = np.array(states, dtype=np.float64, copy=True)
+        for i, mass in self.masses().items():
+            out[..., i] = out[..., i] * (1.0 / mass)  # as simulate always scaled them: the same bits
+        return out
+
     def structure_matrix(self) -> np.ndarray:
         """J, constant in x for every kind here."""
         return np.asarray(self.interconnection, dtype=np.float64)
@@ -168,8 +176,10 @@ class AbstractPart(AbstractPortHamiltonian):
             G[i, j] = 1.0
         return jnp.asarray(G, dtype=x.dtype)
 
-    def training_form(self) -> dict:
-        """The PHNN options that give a learned model of this kind its J and an identifiable energy.
+    def training_form(self, *, velocities: bool = False) -> dict:
+        """The PHNN options that give a learned model of this kind its J and an identifiable energy
+        (``velocities``: for data in measured velocities; a kind with constant masses trains them
+        as before, in the momenta's form).
 
         Returns ``Architecture`` fields: ``dissipation_on``, ``dissipation_diagonal``,
         ``hamiltonian``, ``input_on`` and, for a kind with angles, ``periodic``; the J to

@@ -43,7 +43,7 @@ class _Constant(eqx.Module):
 def _networks(model: PHNN) -> list:
     return [
         net
-        for net in (model.hamiltonian_net, model.kinetic_net, model.dissipation_net, model.input_net)
+        for net in (model.hamiltonian_net, model.kinetic_net, model.dissipation_net, model.input_net, model.mass_net)
         if net is not None
     ]
 
@@ -65,7 +65,9 @@ def _bias(net):
 def _free(model: PHNN) -> list:
     """The leaves Levenberg-Marquardt fits: the quadratic, the masses, and R's and G's constants
     (of ``model`` or of its :func:`_as_constants`, in the same order)."""
-    leaves = [model.quadratic_factor, model.quadratic_center, model.log_mass]
+    leaves = [model.quadratic_factor, model.quadratic_center, model.log_mass, model.mass_param]
+    if model.mass_net is not None:  # M(q) starts as the best constant M
+        leaves.append(_bias(model.mass_net))
     if model.dissipation_net is not None:
         leaves.append(_bias(model.dissipation_net))
     leaves.append(model.dissipation_param)
@@ -82,7 +84,7 @@ def _last_weights(model: PHNN) -> list:
     for net in (model.hamiltonian_net, model.kinetic_net):
         if net is not None:
             leaves += [net.layers[-1].weight, net.layers[-1].bias]
-    for net in (model.dissipation_net, model.input_net):
+    for net in (model.dissipation_net, model.input_net, model.mass_net):
         if net is not None:
             leaves.append(net.layers[-1].weight)
     return leaves

@@ -15,6 +15,7 @@ COORDINATE_FIELDS: Mapping[str, tuple[str, ...]] = {
     "dissipation_on": ("momenta", "all", "auto"),
     "input_on": ("all", "momenta"),
     "periodic": (),
+    "input_map": ("identity",),
 }
 
 

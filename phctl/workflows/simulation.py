@@ -140,11 +140,11 @@ def simulate(
         u = np.zeros((e.trajectories, e.steps, sum(cdims)))
     converted: list[int] | None = None
     if velocities:  # checked before simulating
-        scale, coordinates, converted = _velocity_scale(systems, coordinates)
+        coordinates, converted = _velocity_names(systems, coordinates)
     data = simulate_system(system, x0, u, e.dt)
     if velocities:
-        clean = None if data.states_clean is None else data.states_clean * scale
-        data = dataclasses.replace(data, states=data.states * scale, states_clean=clean)
+        clean = None if data.states_clean is None else _to_velocities(systems, data.states_clean)
+        data = dataclasses.replace(data, states=_to_velocities(systems, data.states), states_clean=clean)
     if e.noise > 0:  # its own stream: the same seed gives the same clean states with or without noise
         noise_rng = np.random.default_rng(np.random.SeedSequence([e.seed, 0x6E6F697365]))
         noisy = data.states + noise_rng.normal(0.0, e.noise, data.states.shape)
@@ -179,25 +179,33 @@ def _check_finite(states: np.ndarray) -> None:
         )
 
 
-def _velocity_scale(systems, coordinates) -> tuple[np.ndarray, list[str] | None, list[int]]:
-    """(the factor on each state coordinate, 1 / m on every part's momenta; the coordinates' names
-    with the velocities' names; the indices of the velocities)."""
-    scale, names, converted, offset = np.ones(sum(p.state_dim for p in systems)), list(coordinates or []), [], 0
+def _to_velocities(systems, states: np.ndarray) -> np.ndarray:
+    """``states`` [..., n] with every part's momenta as velocities (:meth:`AbstractPart.to_velocities`)."""
+    out, offset = np.array(states, dtype=np.float64, copy=True), 0
+    for part in systems:
+        if isinstance(part, AbstractPart) and part.velocity_coordinates:
+            out[..., offset : offset + part.state_dim] = part.to_velocities(out[..., offset : offset + part.state_dim])
+        offset += part.state_dim
+    return out
+
+
+def _velocity_names(systems, coordinates) -> tuple[list[str] | None, list[int]]:
+    """(the coordinates' names with the velocities' names; the indices of the velocities)."""
+    names, converted, offset = list(coordinates or []), [], 0
     for k, part in enumerate(systems):
-        masses = part.masses() if isinstance(part, AbstractPart) else {}
-        if not masses and (part.state_dim > 1 or not isinstance(part, AbstractPart)):
+        velocity = part.velocity_coordinates if isinstance(part, AbstractPart) else {}
+        if not velocity and (part.state_dim > 1 or not isinstance(part, AbstractPart)):
             kind = getattr(part, "kind", type(part).__name__)
             raise InvalidInputError(
                 f"--velocities: subsystem {k + 1} ({kind}) has no masses to turn its momenta into velocities",
                 param="velocities",
             )
-        for i, mass in masses.items():
-            scale[offset + i] = 1.0 / mass
+        for i in velocity:
             converted.append(offset + i)
             if names:
                 names[offset + i] = names[offset + i].rsplit(".", 1)[0] + "." + part.velocity_coordinates[i][0]
         offset += part.state_dim
-    return scale, names or None, converted
+    return names or None, converted
 
 
 def true_system(

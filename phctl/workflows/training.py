@@ -78,6 +78,8 @@ STRUCTURE_OF_SETS = (
     "input_on",
     "periodic",
     "velocities",
+    "mass",
+    "input_map",
 )
 FORM_FIELDS = tuple(
     f.name for f in dataclasses.fields(PHNNConfig) if f.name not in ("state_dim", "control_dim", "units")
@@ -91,6 +93,11 @@ def _config(architecture: Mapping[str, Any], state_dim: int, control_dim: int, *
     if unknown:
         raise UsageError(
             f"architecture has no field {unknown[0]!r}; PHNNConfig's are {', '.join(FORM_FIELDS)}", param="architecture"
+        )
+    if "mass" in architecture and not architecture.get("velocities"):
+        raise UsageError(
+            f"mass {architecture['mass']!r} is the mass of measured velocities: give velocities too (--velocities)",
+            param=("mass", "velocities"),
         )
     fields = {**architecture, **({"structure": "custom"} if custom else {})}
     return PHNNConfig(state_dim=state_dim, control_dim=control_dim, **fields)
@@ -179,12 +186,15 @@ def train(
     for n in {*names, name}:
         check_new_name(n)
     part = None if structure_of is None else parse_subsystem(structure_of)
+    given = dict(architecture or {})
     architecture = _form(architecture, part, structure_file)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
         check_range(source, data, wide)  # at load: before any program is compiled
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
+        if part is not None and source.meta.get("velocities") is not None:  # a linkage's form in velocities
+            architecture = {**given, **part.training_form(velocities=True)}
         architecture = name_coordinates(architecture, named, data)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
@@ -193,7 +203,8 @@ def train(
         J = load_matrix(structure_file, "structure") if structure_file is not None else None
         if part is not None:
             check_part_fits(part, train_data, data)
-            J = part.structure_matrix()
+            # In measured velocities a linkage's (q, p) J is the canonical one its mass carries over.
+            J = None if architecture.get("velocities") else part.structure_matrix()
         job = _Job(
             train_data=train_data,
             test_data=test_data,
@@ -251,7 +262,12 @@ def train(
         None if calibrated is None else calibrated[1],
     )
     _summarise(result, test_data is not None, name, report)
-    if job.config.velocities:
+    if job.config.velocities and job.config.input_map:
+        report.note(
+            "velocities with a known input map: the inputs' unit fixes the scale of H, the mass M and R "
+            "(forces on the momenta p = M v)"
+        )
+    elif job.config.velocities:
         report.note(
             "velocities: H, the masses M and R are determined up to one common scale c (c H, c M and R / c "
             "give the same motion); compare masses by their ratios"
