@@ -5,6 +5,7 @@ from ._config import ActivationKind as ActivationKind
 from ._config import DissipationKind as DissipationKind
 from ._config import HamiltonianKind as HamiltonianKind
 from ._config import InputKind as InputKind
+from ._config import MassKind as MassKind
 from ._config import PHNNConfig as PHNNConfig
 from ._config import StructureKind as StructureKind
 from ._config import Units as Units

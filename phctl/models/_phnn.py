@@ -234,11 +234,7 @@ class PHNN(AbstractPortHamiltonian):
     def _linkage_hamiltonian(self, x):
         """v^T M(q) v / 2 + V(q), V = energy_scale (network + quadratic) of the standardised positions."""
         v = x[np.asarray(self.config.momenta)]
-        h = self.hamiltonian_net(self._inputs(x, self.config.positions))
-        if self.quadratic_factor is not None:
-            h = h + self._quadratic(x)
-        V = h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
-        return 0.5 * jnp.dot(v, self.mass_matrix(x) @ v) + V
+        return 0.5 * jnp.dot(v, self.mass_matrix(x) @ v) + self._potential(x)
 
     def _mass_scale(self, dtype):
         """K of M = K M_std K, k = sqrt(time_scale energy_scale / (s_q s_v)) per pair: the mass
@@ -266,27 +262,69 @@ class PHNN(AbstractPortHamiltonian):
         rows, cols = np.tril_indices(d)
         L = jnp.eye(d, dtype=x.dtype).at[rows, cols].add(entries.astype(x.dtype))
         k = self._mass_scale(x.dtype)
-        return k[:, None] * (L @ L.T + MASS_EPS * jnp.eye(d, dtype=x.dtype)) * k[None, :]
+        B = k[:, None] * L  # B B^T: exactly symmetric, as K L L^T K is not in floating point
+        return B @ B.T + jnp.diag(MASS_EPS * jnp.square(k))
 
-    def _kinematics(self, x):
-        """(M^-1, A, P) at x for a canonical mass: A = d(M^-1 p)/dq at p = M v (-M^-1 D,
-        D_ij = sum_k dM_ik/dq_j v_k) and P = M^-1 M0, M0 = K^2 the standardised unit mass."""
+    def _mass_and_derivative(self, x):
+        """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j (zero for a constant M):
+        one forward pass per position, with M from the same pass."""
         q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
         vel = x[v]
+        if self.mass_net is None:
+            M = self.mass_matrix(x)
+            return M, jnp.zeros_like(M)
 
-        def momentum(positions):
-            return self.mass_matrix(x.at[q].set(positions)) @ vel
+        def mass(positions):
+            return self.mass_matrix(x.at[q].set(positions))
 
-        M = self.mass_matrix(x)
+        eye = jnp.eye(len(q), dtype=x.dtype)
+        Ms, dMs = jax.vmap(lambda e: jax.jvp(mass, (x[q],), (e,)))(eye)  # dMs[j] = dM/dq_j
+        return Ms[0], jnp.einsum("jik,k->ij", dMs, vel)
+
+    def _kinematics(self, x, mass=None):
+        """(M^-1, A, P) at x for a canonical mass: A = d(M^-1 p)/dq at p = M v (-M^-1 D) and
+        P = M^-1 M0, M0 = K^2 the standardised unit mass; ``mass``: (M, D) if known."""
+        M, D = self._mass_and_derivative(x) if mass is None else mass
         Minv = jnp.linalg.inv(M)
         Minv = 0.5 * (Minv + Minv.T)
-        if self.mass_net is not None:
-            D = jax.jacfwd(momentum)(x[q])
-            A = -Minv @ D
-        else:
-            A = jnp.zeros_like(M)
+        A = -Minv @ D
         P = Minv * jnp.square(self._mass_scale(x.dtype))[None, :]
         return Minv, A, P
+
+    def _potential(self, x):
+        """V(q) = energy_scale (network + quadratic) of the standardised positions."""
+        h = self.hamiltonian_net(self._inputs(x, self.config.positions))
+        if self.quadratic_factor is not None:
+            h = h + self._quadratic(x)
+        return h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
+
+    def _linkage_grad(self, x, mass):
+        """grad H = (D^T v / 2 + grad V, M v) from (M, D): no derivative of the kinetic energy's network."""
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        M, D = mass
+        gV = jax.grad(self._potential)(x)
+        return gV.at[q].add(0.5 * D.T @ x[v]).at[v].set(M @ x[v])
+
+    def grad_hamiltonian(self, x):
+        if not self.config.canonical_mass:
+            return super().grad_hamiltonian(x)
+        return self._linkage_grad(x, self._mass_and_derivative(x))
+
+    def vector_field(self, x, u):
+        if not self.config.canonical_mass:
+            return super().vector_field(x, u)
+        mass = self._mass_and_derivative(x)
+        return self._linkage_field(x, self._linkage_grad(x, mass), u, self._kinematics(x, mass))
+
+    def vector_field_and_power_violation(self, x, u):
+        if not self.config.canonical_mass:
+            return super().vector_field_and_power_violation(x, u)
+        mass = self._mass_and_derivative(x)
+        kinematics = self._kinematics(x, mass)
+        h = self._linkage_grad(x, mass)
+        f = self._linkage_field(x, h, u, kinematics)
+        y = self._input_x(x).T @ self._to_canonical(x, h, kinematics)
+        return f, jnp.dot(h, f) - jnp.dot(y, u)
 
     def _from_canonical(self, x, y, kinematics):
         """T~ y, T~ = [[I, 0], [A, P]]: (q, M0^-1 p) tangents to (q, v) ones; y [n] or [n, k]."""

@@ -1,0 +1,309 @@
+"""Linkages: `--velocities --mass constant|configuration`, a full or configuration-dependent mass
+M(q), the model port-Hamiltonian in (q, p), p = M(q) v, carried to the measured (q, v)
+(docs/linkages.md); the two-link kinds; composition through T(x)."""
+
+import json
+
+import equinox as eqx
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import power_rounding, power_violation
+from helpers.two_link import Arm, recording, write
+
+from phctl.io.models import decode, encode_phnn, load_model
+from phctl.io.store import Store
+from phctl.models import PHNN, PHNNConfig, UnitArrays, Units, canonical_structure
+from phctl.simulation import simulate_system
+from phctl.systems import AbstractPortHamiltonian, Composite, Spring, SpringMassDamper, TwoLinkArm, check_coupling
+
+UNITS = Units(center=(0.1, -0.2, 0.3, 0.0), scale=(1.0, 1.0, 3.0, 5.0), control_scale=(2.0, 0.5), time_scale=0.4,
+              energy_scale=6.0)  # fmt: skip
+
+
+def _perturbed(model: PHNN, seed: int, size: float = 0.3) -> PHNN:
+    """``model`` with every trainable float leaf moved at random: a model no training made."""
+    leaves, tree = jax.tree_util.tree_flatten(model)
+    rng = np.random.default_rng(seed)  # on the host: no program per leaf shape
+    moved = [
+        jnp.asarray(np.asarray(leaf) + size * rng.normal(size=leaf.shape), leaf.dtype)
+        if isinstance(leaf, jax.Array) and jnp.issubdtype(leaf.dtype, jnp.floating) and leaf.ndim
+        else leaf
+        for leaf in leaves
+    ]
+    model = jax.tree_util.tree_unflatten(tree, moved)
+    # The units are the data's, not parameters: put them back unmoved.
+    return model if model.units is None else eqx.tree_at(lambda m: m.units, model, UnitArrays.of(UNITS))
+
+
+def _linkage(mass: str, seed: int = 0, units=None, **kw) -> PHNN:
+    config = PHNNConfig(4, 2, width=8, velocities=True, mass=mass, periodic="0,1", units=units, **kw)
+    return _perturbed(PHNN(config, key=jax.random.PRNGKey(seed)), seed + 1)
+
+
+@pytest.mark.parametrize("mass", ["constant", "configuration"])
+@pytest.mark.parametrize("units", [None, UNITS])
+def test_the_mass_is_symmetric_positive_definite_by_construction(x64, mass, units):
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        model = _perturbed(_linkage(mass, seed, units), seed + 10, size=2.0)  # far from M = I
+        masses = np.asarray(eqx.filter_jit(jax.vmap(model.mass_matrix))(jnp.asarray(rng.normal(size=(50, 4)) * 3)))
+        np.testing.assert_array_equal(masses, np.swapaxes(masses, 1, 2))
+        assert np.linalg.eigvalsh(masses).min() > 0
+
+
+def _to_velocities(model, z, v):
+    """(q, p) -> (q, M(q)^-1 p), M at the positions of z (v only fills the state's other half)."""
+    return jnp.concatenate([z[:2], jnp.linalg.solve(model.mass_matrix(jnp.concatenate([z[:2], v])), z[2:])])
+
+
+@eqx.filter_jit
+def _carried(model, x, u):
+    """At one state: J', T J T^T (T by autodiff), T^T grad_x H, grad_(q, p) H, the efforts the
+    model gives, f, (J' - R') h + G' u, R' and the power balance's violation."""
+    v = x[2:]
+    z = jnp.concatenate([x[:2], model.mass_matrix(x) @ v])
+    T = jax.jacfwd(lambda w: _to_velocities(model, w, v))(z)
+    J = model.structure(x)
+    h = model.grad_hamiltonian(x)
+    grad_z = jax.grad(lambda w: model.hamiltonian(_to_velocities(model, w, v)))(z)
+    f, violation = model.vector_field_and_power_violation(x, u)
+    R = model.dissipation(x)
+    by_parts = (J - R) @ h + model.input_matrix(x) @ u
+    return J, T @ jnp.asarray(canonical_structure(4), x.dtype) @ T.T, T.T @ h, grad_z, model.efforts_to_canonical(
+        x, h
+    ), f, by_parts, R, violation, jax.grad(model.hamiltonian)(x), h
+
+
+@pytest.mark.parametrize("mass", ["constant", "configuration"])
+@pytest.mark.parametrize("units", [None, UNITS])
+def test_the_structure_is_the_canonical_one_carried_to_velocities(x64, mass, units):
+    """J'(x) is exactly skew and equals T J T^T, T the Jacobian (by autodiff) of (q, p) -> (q, v);
+    T^T grad_x H = grad_(q, p) H; dq/dt = v exactly; and the power balance holds to rounding."""
+    model = _linkage(mass, 2, units)
+    rng = np.random.default_rng(1)
+    x, u = jnp.asarray(rng.normal(size=(8, 4))), jnp.asarray(rng.normal(size=(8, 2)))
+    J, TJT, Th, grad_z, efforts, f, by_parts, R, violation, autodiff, h = map(
+        np.asarray, jax.vmap(lambda a, b: _carried(model, a, b))(x, u)
+    )
+    np.testing.assert_array_equal(J, -np.swapaxes(J, 1, 2))
+    np.testing.assert_allclose(J, TJT, atol=1e-12)
+    np.testing.assert_allclose(Th, grad_z, atol=1e-12)
+    np.testing.assert_allclose(efforts, grad_z, atol=1e-12)
+    np.testing.assert_allclose(h, autodiff, atol=1e-12)  # the analytic gradient is H's
+    np.testing.assert_allclose(f[:, :2], x[:, 2:], rtol=1e-13, atol=1e-14)  # forces act on the momenta only
+    np.testing.assert_allclose(f, by_parts, atol=1e-12)
+    assert np.linalg.eigvalsh(R).min() > -1e-12
+    scale = np.sum(np.abs(h * f), axis=1) + np.sum(np.abs(u), axis=1) * np.abs(f).max()
+    assert np.all(violation <= 1e-14 * scale), violation
+
+
+class _InMomenta(AbstractPortHamiltonian):
+    """A linkage PHNN written in (q, p) by hand: H(q, M(q)^-1 p), the canonical J, and R and G
+    carried back through T^-1 (T by autodiff), composed by the ordinary rule."""
+
+    model: PHNN
+    state_dim: int = eqx.field(static=True, default=4)
+    control_dim: int = eqx.field(static=True, default=2)
+
+    def velocities(self, z):
+        return jnp.concatenate([z[:2], jnp.linalg.solve(self.model.mass_matrix(z), z[2:])])
+
+    def T(self, z):
+        x = self.velocities(z)
+        return jax.jacfwd(lambda w: jnp.concatenate([w[:2], jnp.linalg.solve(self.model.mass_matrix(w), w[2:])]))(
+            jnp.concatenate([z[:2], self.model.mass_matrix(x) @ x[2:]])
+        )
+
+    def hamiltonian(self, z):
+        return self.model.hamiltonian(self.velocities(z))
+
+    def structure(self, z):
+        return jnp.asarray(canonical_structure(4), z.dtype)
+
+    def dissipation(self, z):
+        Ti = jnp.linalg.inv(self.T(z))
+        return Ti @ self.model.dissipation(self.velocities(z)) @ Ti.T
+
+    def input_matrix(self, z):
+        return jnp.linalg.solve(self.T(z), self.model.input_matrix(self.velocities(z)))
+
+
+def _joined(linkage):
+    """A linkage, a spring-mass-damper and a spring between the linkage's elbow and the mass."""
+    C = np.zeros((7, 7))
+    C[6, 3], C[3, 6] = 1.0, -1.0  # the spring stretches with the elbow's velocity...
+    C[6, 5], C[5, 6] = -1.0, 1.0  # ... less the mass's
+    check_coupling(C, (4, 2, 1))
+    return Composite([linkage, SpringMassDamper(1.3, 2.0, 0.4), Spring(1.7)], C)
+
+
+@pytest.mark.parametrize("mass", ["constant", "configuration"])
+def test_a_linkage_composes_in_its_momenta_and_stays_passive(x64, mass):
+    """Composite of a linkage, a momentum part and a known spring: its vector field in (q, v) is
+    T_c times that of the same parts composed in (q, p) by hand (T_c = blockdiag(T, I, I)), and
+    dH/dt - y.u <= 0 to rounding."""
+    model = _linkage(mass, 4)
+    composite, by_hand = _joined(model), _joined(_InMomenta(model))
+    assert composite.transforms_coupling and not by_hand.transforms_coupling
+
+    @eqx.filter_jit
+    def compare(x, u):
+        z = x.at[2:4].set(model.mass_matrix(x[:4]) @ x[2:4])
+        T = jax.scipy.linalg.block_diag(_InMomenta(model).T(z[:4]), jnp.eye(3, dtype=x.dtype))
+        return composite.vector_field(x, u), T @ by_hand.vector_field(z, u), composite.structure(x)
+
+    rng = np.random.default_rng(2)
+    x, u = jnp.asarray(rng.normal(size=(8, 7))), jnp.asarray(rng.normal(size=(8, 3)))
+    f, expected, J = map(np.asarray, jax.vmap(compare)(x, u))
+    np.testing.assert_allclose(f, expected, atol=1e-11)
+    np.testing.assert_allclose(J, -np.swapaxes(J, 1, 2), atol=1e-15)
+    for xi, ui in zip(x[:3], u[:3]):
+        assert power_violation(composite, xi, ui) <= power_rounding(composite, xi, ui)
+
+
+def test_composites_of_ordinary_parts_do_not_transform():
+    assert not _joined(SpringMassDamper(1.0, 1.0, 0.1)).transforms_coupling  # the old path, its bits
+
+
+def test_the_two_link_kind_moves_as_the_textbook_arm(x64):
+    """phctl's two-link-arm, simulated in (q, p) by its RK4 and written as velocities M(q)^-1 p,
+    against the textbook equations in (q, dq/dt) integrated by scipy: with Coulomb friction too
+    the error falls as RK4's h^4 (a sharp Coulomb turn, delta = 0.05, converges more slowly)."""
+    arm = Arm(mu1=0.2, mu2=0.1, delta=0.5)  # a Coulomb turn RK4 resolves at this step
+    part = TwoLinkArm(**{k: getattr(arm, k) for k in ("m1", "m2", "l1", "lc1", "lc2", "I1", "I2", "g")},
+                      b1=arm.b1, b2=arm.b2, mu1=arm.mu1, mu2=arm.mu2, delta=arm.delta)  # fmt: skip
+    rng = np.random.default_rng(3)
+    x0 = np.array([0.4, -0.8, 1.0, -0.5])
+    z0 = np.concatenate([x0[:2], arm.mass(x0[:2]) @ x0[2:]])
+    u = rng.normal(size=(50, 2))
+    errors = []
+    for halvings in (0, 1):  # each torque held over 1, then 2 steps of half the length
+        dt, held = 0.01 / 2**halvings, np.repeat(u, 2**halvings, axis=0)
+        states = simulate_system(part, z0[None], held[None], dt).states[0]
+        errors.append(np.abs(part.to_velocities(states) - arm.simulate(x0, held, dt)).max())
+    assert errors[0] < 1e-4 and errors[0] / errors[1] > 12, errors  # RK4's fourth order: 16
+    np.testing.assert_allclose(np.asarray(part.mass_matrix(jnp.asarray(x0[:2]))), arm.mass(x0[:2]), rtol=1e-15)
+
+
+def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path):
+    """Configs without a mass keep their JSON (so their hashes) and format version 1; a linkage
+    is version 4 and loads back to the same vector field."""
+    assert "mass" not in PHNNConfig(4, 2, velocities=True).to_json()
+    assert "input_map" not in PHNNConfig(4, 2, velocities=True).to_json()
+    plain = PHNN(PHNNConfig(4, 2, velocities=True), key=jax.random.PRNGKey(0))
+    assert plain.mass_param is None and plain.mass_net is None
+    assert decode(encode_phnn(plain, {}))[0]["format_version"] == 1
+    model = _linkage("configuration", 5, input_map="identity")
+    assert model.input_param is None and model.input_net is None and model.log_mass is None
+    blob = encode_phnn(model, {})
+    header = decode(blob)[0]
+    assert header["format_version"] == 4
+    assert header["config"]["mass"] == "configuration" and header["config"]["input_map"] == "2,3"
+    store = Store(tmp_path)
+    loaded = load_model(store, store.put(blob))
+    x, u = jnp.asarray([0.3, -0.2, 0.5, 0.1]), jnp.asarray([1.0, -2.0])
+    np.testing.assert_array_equal(np.asarray(loaded.vector_field(x, u)), np.asarray(model.vector_field(x, u)))
+
+
+def test_a_known_input_map_is_a_force_on_each_joint(x64):
+    """G = T E: with the input map, G's velocity rows are M(q)^-1 on the driven joints."""
+    model = _linkage("configuration", 6, units=UNITS, input_map="3,2")  # input 1 drives joint 2
+    x = jnp.asarray([0.3, -0.9, 0.5, 0.1])
+    G = np.asarray(model.input_matrix(x))
+    Minv = np.linalg.inv(np.asarray(model.mass_matrix(x)))
+    np.testing.assert_allclose(G[2:], Minv[:, [1, 0]], rtol=1e-12)
+    np.testing.assert_array_equal(G[:2], 0.0)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"mass": "configuration"}, "give velocities too"),
+        ({"velocities": True, "mass": "inertia"}, "mass must be one of"),
+        ({"velocities": True, "input_map": "0,1"}, "is not a velocity"),
+        ({"input_map": "identity"}, "give velocities too"),
+    ],
+)
+def test_bad_mass_forms_are_refused(fields, message):
+    with pytest.raises(Exception, match=message):
+        PHNNConfig(4, 2, **fields)
+
+
+def test_cli_simulates_trains_and_rolls_out_a_two_link_arm(cli, tmp_path):
+    """simulate --velocities writes angles and joint velocities; train --velocities --mass
+    configuration learns from them and --structure-of two-link-arm picks that form itself; rollout
+    reports velocities. Bad requests are one line with their exit code, and write nothing."""
+    data, store = tmp_path / "arm.h5", tmp_path / "store"
+    common = ("--trajectories", "4", "--steps", "40", "--control", "sine", "--velocities")
+    code, _, err = cli("simulate", data, "-s", "two-link-arm:m2=0.6,mu1=0.1", *common)
+    assert code == 0, err
+    with h5py.File(data) as f:
+        assert np.asarray(f.attrs["velocities"]).tolist() == [2, 3]
+    small = ("--steps", "20", "--width", "8", "--store", store, "-q")
+    code, out, err = cli("train", "--data", data, "--velocities", "--mass", "configuration", "--periodic", "0,1",
+                         *small, "--name", "arm")  # fmt: skip
+    assert code == 0, err
+    header = json.loads(cli("store", "show", "arm", "--store", store)[1])
+    assert header["config"]["mass"] == "configuration"
+    code, out, err = cli("train", "--data", data, "--structure-of", "two-link-arm", *small, "--name", "kind")
+    assert code == 0, err
+    config = json.loads(cli("store", "show", "kind", "--store", store)[1])["config"]
+    assert (config["mass"], config["input_map"], config["periodic"]) == ("configuration", "2,3", "0,1")
+    code, out, err = cli("rollout", "arm", "--data", data, "--store", store, "--json", "--out", tmp_path / "p.h5")
+    assert code == 0, err
+    assert np.isfinite(json.loads(out)["one_step_error"])
+    objects = sorted(p for p in (store / "objects").rglob("*") if p.is_file())
+    for args, expected, message in [
+        (("--mass", "configuration"), 2, "give velocities too"),
+        (("--mass", "diagonal"), 2, "give velocities too"),
+        (("--velocities", "--mass", "inertia"), 2, "inertia"),
+        (("--velocities", "--mass", "configuration", "--input-map", "5,2"), 3, "not a velocity"),
+    ]:
+        code, _, err = cli("train", "--data", data, *args, *small)
+        assert code == expected, err
+        assert message in err and len(err.strip().splitlines()) == 1
+    odd = tmp_path / "odd.h5"
+    with h5py.File(odd, "w") as f:
+        f["states"] = np.zeros((1, 5, 3))
+        f.attrs["dt"] = 0.1
+    code, _, err = cli("train", "--data", odd, "--velocities", "--mass", "configuration", *small)
+    assert code == 3 and len(err.strip().splitlines()) == 1
+    np.save(tmp_path / "J.npy", canonical_structure(4))
+    code, _, err = cli("train", "--data", data, "--velocities", "--mass", "configuration", "--structure-file",
+                       tmp_path / "J.npy", *small)  # fmt: skip
+    assert code == 2 and "--velocities needs" in err
+    assert sorted(p for p in (store / "objects").rglob("*") if p.is_file()) == objects  # nothing written
+
+
+@pytest.mark.slow
+def test_a_learned_mass_beats_the_diagonal_one_on_an_arm_phctl_did_not_simulate(cli, tmp_path):
+    """scipy's two-link arm (parameters unlike the kind's defaults), angles rounded by a 12-bit
+    encoder and velocities with noise: --mass configuration predicts the angles over 0.5 s
+    windows of held-out runs clearly better than --mass diagonal."""
+    arm, dt = Arm(), 0.01
+    x, u, _ = recording(arm, 16, 200, dt, seed=0, velocity_noise=0.01)
+    xt, ut, true = recording(arm, 4, 150, dt, seed=1, velocity_noise=0.01)
+    write(tmp_path / "train.h5", x, u, dt)
+    store = tmp_path / "store"
+    errors = {}
+    for mass in ("diagonal", "configuration"):
+        code, out, err = cli("train", "--data", tmp_path / "train.h5", "--velocities", "--mass", mass, "--periodic",
+                             "0,1", "--steps", "3000", "--store", store, "-q", "--name", mass)  # fmt: skip
+        assert code == 0, err
+        model = load_model(Store(store), out.split()[-1])
+        errors[mass] = _window_rms(model, true, ut, dt, 50)
+    assert errors["configuration"] < 0.5 * errors["diagonal"], errors
+
+
+def _window_rms(model, true, u, dt, window):
+    from phctl.metrics import predict_trajectories
+
+    errors = []
+    for start in range(0, true.shape[1] - window - 1, window // 2):
+        x0 = jnp.asarray(true[:, start], jnp.float32)
+        pred = np.asarray(predict_trajectories(model, x0, jnp.asarray(u[:, start : start + window], jnp.float32), dt))
+        errors.append(np.sqrt(np.mean((pred[:, 1:, :2] - true[:, start + 1 : start + window + 1, :2]) ** 2)))
+    return float(np.mean(errors))
