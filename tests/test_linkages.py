@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, power_violation
+from helpers import rounding
 from helpers.two_link import Arm, recording, write
 
 from phctl.io.models import decode, encode_phnn, load_model
@@ -96,8 +96,9 @@ def test_the_structure_is_the_canonical_one_carried_to_velocities(x64, mass, uni
     np.testing.assert_allclose(f[:, :2], x[:, 2:], rtol=1e-13, atol=1e-14)  # forces act on the momenta only
     np.testing.assert_allclose(f, by_parts, atol=1e-12)
     assert np.linalg.eigvalsh(R).min() > -1e-12
-    scale = np.sum(np.abs(h * f), axis=1) + np.sum(np.abs(u), axis=1) * np.abs(f).max()
-    assert np.all(violation <= 1e-14 * scale), violation
+    y = np.einsum("bnm,bn->bm", np.asarray(jax.vmap(model.input_matrix)(x)), h)
+    scale = np.sum(np.abs(h * f), axis=1) + np.sum(np.abs(y * np.asarray(u)), axis=1)
+    assert np.all(violation <= rounding(np.float64, 1.0, terms=6) * scale), violation
 
 
 class _InMomenta(AbstractPortHamiltonian):
@@ -153,15 +154,17 @@ def test_a_linkage_composes_in_its_momenta_and_stays_passive(x64, mass):
     def compare(x, u):
         z = x.at[2:4].set(model.mass_matrix(x[:4]) @ x[2:4])
         T = jax.scipy.linalg.block_diag(_InMomenta(model).T(z[:4]), jnp.eye(3, dtype=x.dtype))
-        return composite.vector_field(x, u), T @ by_hand.vector_field(z, u), composite.structure(x)
+        f, violation = composite.vector_field_and_power_violation(x, u)
+        h, y = composite.grad_hamiltonian(x), composite.output(x)
+        scale = jnp.sum(jnp.abs(h * f)) + jnp.sum(jnp.abs(y * u))  # what rounding moves (helpers.rounding)
+        return f, T @ by_hand.vector_field(z, u), composite.structure(x), violation, scale
 
     rng = np.random.default_rng(2)
     x, u = jnp.asarray(rng.normal(size=(8, 7))), jnp.asarray(rng.normal(size=(8, 3)))
-    f, expected, J = map(np.asarray, jax.vmap(compare)(x, u))
+    f, expected, J, violation, scale = map(np.asarray, jax.vmap(compare)(x, u))
     np.testing.assert_allclose(f, expected, atol=1e-11)
     np.testing.assert_allclose(J, -np.swapaxes(J, 1, 2), atol=1e-15)
-    for xi, ui in zip(x[:3], u[:3]):
-        assert power_violation(composite, xi, ui) <= power_rounding(composite, xi, ui)
+    assert np.all(violation <= rounding(np.float64, 1.0, terms=10) * scale), violation
 
 
 def test_composites_of_ordinary_parts_do_not_transform():
@@ -205,15 +208,16 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     store = Store(tmp_path)
     loaded = load_model(store, store.put(blob))
     x, u = jnp.asarray([0.3, -0.2, 0.5, 0.1]), jnp.asarray([1.0, -2.0])
-    np.testing.assert_array_equal(np.asarray(loaded.vector_field(x, u)), np.asarray(model.vector_field(x, u)))
+    field = eqx.filter_jit(lambda m: m.vector_field(x, u))
+    np.testing.assert_array_equal(np.asarray(field(loaded)), np.asarray(field(model)))
 
 
 def test_a_known_input_map_is_a_force_on_each_joint(x64):
     """G = T E: with the input map, G's velocity rows are M(q)^-1 on the driven joints."""
     model = _linkage("configuration", 6, units=UNITS, input_map="3,2")  # input 1 drives joint 2
     x = jnp.asarray([0.3, -0.9, 0.5, 0.1])
-    G = np.asarray(model.input_matrix(x))
-    Minv = np.linalg.inv(np.asarray(model.mass_matrix(x)))
+    G, M = map(np.asarray, eqx.filter_jit(lambda m: (m.input_matrix(x), m.mass_matrix(x)))(model))
+    Minv = np.linalg.inv(M)
     np.testing.assert_allclose(G[2:], Minv[:, [1, 0]], rtol=1e-12)
     np.testing.assert_array_equal(G[:2], 0.0)
 
@@ -232,30 +236,41 @@ def test_bad_mass_forms_are_refused(fields, message):
         PHNNConfig(4, 2, **fields)
 
 
+@pytest.mark.slow
 def test_cli_simulates_trains_and_rolls_out_a_two_link_arm(cli, tmp_path):
-    """simulate --velocities writes angles and joint velocities; train --velocities --mass
-    configuration learns from them and --structure-of two-link-arm picks that form itself; rollout
-    reports velocities. Bad requests are one line with their exit code, and write nothing."""
+    """simulate --velocities writes angles and joint velocities; train --structure-of two-link-arm
+    learns from them with a configuration mass and the known input map, which it picks itself;
+    rollout predicts angles and velocities (about a minute: slow)."""
     data, store = tmp_path / "arm.h5", tmp_path / "store"
     common = ("--trajectories", "4", "--steps", "40", "--control", "sine", "--velocities")
     code, _, err = cli("simulate", data, "-s", "two-link-arm:m2=0.6,mu1=0.1", *common)
     assert code == 0, err
     with h5py.File(data) as f:
         assert np.asarray(f.attrs["velocities"]).tolist() == [2, 3]
-    small = ("--steps", "20", "--width", "8", "--store", store, "-q")
-    code, out, err = cli("train", "--data", data, "--velocities", "--mass", "configuration", "--periodic", "0,1",
-                         *small, "--name", "arm")  # fmt: skip
+    small = ("--steps", "10", "--width", "8", "--store", store, "-q")
+    code, out, err = cli("train", "--data", data, "--structure-of", "two-link-arm", *small, "--name", "arm")
     assert code == 0, err
-    header = json.loads(cli("store", "show", "arm", "--store", store)[1])
-    assert header["config"]["mass"] == "configuration"
-    code, out, err = cli("train", "--data", data, "--structure-of", "two-link-arm", *small, "--name", "kind")
-    assert code == 0, err
-    config = json.loads(cli("store", "show", "kind", "--store", store)[1])["config"]
-    assert (config["mass"], config["input_map"], config["periodic"]) == ("configuration", "2,3", "0,1")
+    config = json.loads(cli("store", "show", "arm", "--store", store)[1])["config"]
+    assert (config["velocities"], config["mass"], config["input_map"], config["periodic"]) == (
+        True,
+        "configuration",
+        "2,3",
+        "0,1",
+    )
     code, out, err = cli("rollout", "arm", "--data", data, "--store", store, "--json", "--out", tmp_path / "p.h5")
     assert code == 0, err
     assert np.isfinite(json.loads(out)["one_step_error"])
-    objects = sorted(p for p in (store / "objects").rglob("*") if p.is_file())
+    with h5py.File(tmp_path / "p.h5") as f:
+        assert np.isfinite(np.asarray(f["states"])).all()
+
+
+def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_path):
+    """--mass without --velocities, an unknown --mass, an input map off the velocities, an odd
+    state, a J from a file: one line each, with its exit code, and no store."""
+    arm = Arm()
+    states, controls, _ = recording(arm, 2, 10, 0.01, seed=0)
+    data, store = write(tmp_path / "arm.h5", states, controls, 0.01), tmp_path / "store"
+    small = ("--steps", "10", "--width", "8", "--store", store, "-q")
     for args, expected, message in [
         (("--mass", "configuration"), 2, "give velocities too"),
         (("--mass", "diagonal"), 2, "give velocities too"),
@@ -275,7 +290,7 @@ def test_cli_simulates_trains_and_rolls_out_a_two_link_arm(cli, tmp_path):
     code, _, err = cli("train", "--data", data, "--velocities", "--mass", "configuration", "--structure-file",
                        tmp_path / "J.npy", *small)  # fmt: skip
     assert code == 2 and "--velocities needs" in err
-    assert sorted(p for p in (store / "objects").rglob("*") if p.is_file()) == objects  # nothing written
+    assert not store.exists()  # nothing written
 
 
 @pytest.mark.slow

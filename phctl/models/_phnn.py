@@ -46,6 +46,19 @@ def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
 MASS_EPS = 1e-3  # M = K (L L^T + eps I) K: positive definite whatever L is (standardised units)
 
 
+def _spd_inverse(M: Float[Array, "d d"]) -> Float[Array, "d d"]:
+    """M^-1 of a symmetric positive definite M, exactly symmetric: in closed form for one or two
+    pairs (a linkage of two joints compiles no factorisation), else through its inverse made symmetric."""
+    d = M.shape[0]
+    if d == 1:
+        return 1.0 / M
+    if d == 2:
+        a, b, c = M[0, 0], M[0, 1], M[1, 1]
+        return jnp.stack([jnp.stack([c, -b]), jnp.stack([-b, a])]) / (a * c - b * b)
+    inverse = jnp.linalg.inv(M)
+    return 0.5 * (inverse + inverse.T)
+
+
 def canonical_structure(n: int, *, interleaved: bool = False) -> np.ndarray:
     """[[0, I], [-I, 0]] for states (q..., p...); for (q1, p1, q2, p2, ...) if interleaved."""
     d = n // 2
@@ -256,37 +269,46 @@ class PHNN(AbstractPortHamiltonian):
         if self.mass_net is not None:
             entries = self.mass_net(self._inputs(x, self.config.positions))
         elif self.mass_param is not None:
-            entries = self.mass_param.astype(x.dtype)
+            entries = self.mass_param
         else:
             raise ValueError("mass_matrix needs a model with velocities")
-        rows, cols = np.tril_indices(d)
-        L = jnp.eye(d, dtype=x.dtype).at[rows, cols].add(entries.astype(x.dtype))
+        where = np.full((d, d), d * (d + 1) // 2, np.int32)  # a gather of the entries, as _lower_triangular
+        where[np.tril_indices(d)] = np.arange(d * (d + 1) // 2)
+        L = jnp.eye(d, dtype=x.dtype) + jnp.append(entries.astype(x.dtype), jnp.zeros((), x.dtype))[where]
         k = self._mass_scale(x.dtype)
         B = k[:, None] * L  # B B^T: exactly symmetric, as K L L^T K is not in floating point
         return B @ B.T + jnp.diag(MASS_EPS * jnp.square(k))
 
+    def _pairs(self, y):
+        """(y's positions, y's velocities) along the first axis: two gathers."""
+        return y[np.asarray(self.config.positions)], y[np.asarray(self.config.momenta)]
+
+    def _joined(self, yq, yv):
+        """The inverse of :meth:`_pairs`: one concatenation (and, interleaved, one gather)."""
+        y = jnp.concatenate([yq, yv])
+        order = np.argsort(np.concatenate([self.config.positions, self.config.momenta]))
+        return y if np.array_equal(order, np.arange(len(order))) else y[order]
+
     def _mass_and_derivative(self, x):
         """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j (zero for a constant M):
         one forward pass per position, with M from the same pass."""
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        vel = x[v]
+        xq, xv = self._pairs(x)
         if self.mass_net is None:
             M = self.mass_matrix(x)
             return M, jnp.zeros_like(M)
 
         def mass(positions):
-            return self.mass_matrix(x.at[q].set(positions))
+            return self.mass_matrix(self._joined(positions, xv))
 
-        eye = jnp.eye(len(q), dtype=x.dtype)
-        Ms, dMs = jax.vmap(lambda e: jax.jvp(mass, (x[q],), (e,)))(eye)  # dMs[j] = dM/dq_j
-        return Ms[0], jnp.einsum("jik,k->ij", dMs, vel)
+        eye = jnp.eye(len(xq), dtype=x.dtype)
+        Ms, dMs = jax.vmap(lambda e: jax.jvp(mass, (xq,), (e,)))(eye)  # dMs[j] = dM/dq_j
+        return Ms[0], jnp.einsum("jik,k->ij", dMs, xv)
 
     def _kinematics(self, x, mass=None):
         """(M^-1, A, P) at x for a canonical mass: A = d(M^-1 p)/dq at p = M v (-M^-1 D) and
         P = M^-1 M0, M0 = K^2 the standardised unit mass; ``mass``: (M, D) if known."""
         M, D = self._mass_and_derivative(x) if mass is None else mass
-        Minv = jnp.linalg.inv(M)
-        Minv = 0.5 * (Minv + Minv.T)
+        Minv = _spd_inverse(M)
         A = -Minv @ D
         P = Minv * jnp.square(self._mass_scale(x.dtype))[None, :]
         return Minv, A, P
@@ -300,10 +322,10 @@ class PHNN(AbstractPortHamiltonian):
 
     def _linkage_grad(self, x, mass):
         """grad H = (D^T v / 2 + grad V, M v) from (M, D): no derivative of the kinetic energy's network."""
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
         M, D = mass
-        gV = jax.grad(self._potential)(x)
-        return gV.at[q].add(0.5 * D.T @ x[v]).at[v].set(M @ x[v])
+        gq, _ = self._pairs(jax.grad(self._potential)(x))
+        _, xv = self._pairs(x)
+        return self._joined(gq + 0.5 * D.T @ xv, M @ xv)
 
     def grad_hamiltonian(self, x):
         if not self.config.canonical_mass:
@@ -323,20 +345,21 @@ class PHNN(AbstractPortHamiltonian):
         kinematics = self._kinematics(x, mass)
         h = self._linkage_grad(x, mass)
         f = self._linkage_field(x, h, u, kinematics)
-        y = self._input_x(x).T @ self._to_canonical(x, h, kinematics)
+        y = self._input_x(x).T @ self._to_canonical(h, kinematics)
         return f, jnp.dot(h, f) - jnp.dot(y, u)
 
-    def _from_canonical(self, x, y, kinematics):
-        """T~ y, T~ = [[I, 0], [A, P]]: (q, M0^-1 p) tangents to (q, v) ones; y [n] or [n, k]."""
+    def _from_canonical(self, y, kinematics, inverse=None):
+        """T~ y, T~ = [[I, 0], [A, P]]: (q, M0^-1 p) tangents to (q, v) ones; y [n] or [n, k].
+        With ``inverse`` (M^-1) in P's place: T y, from (q, p)."""
         _, A, P = kinematics
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return y.at[v].set(A @ y[q] + P @ y[v])
+        yq, yv = self._pairs(y)
+        return self._joined(yq, A @ yq + (P if inverse is None else inverse) @ yv)
 
-    def _to_canonical(self, x, h, kinematics):
-        """T~^T h: efforts in x to efforts in (q, M0^-1 p)."""
+    def _to_canonical(self, h, kinematics, inverse=None):
+        """T~^T h: efforts in x to efforts in (q, M0^-1 p); with ``inverse``, T^T h."""
         _, A, P = kinematics
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return h.at[q].set(h[q] + A.T @ h[v]).at[v].set(P.T @ h[v])
+        hq, hv = self._pairs(h)
+        return self._joined(hq + A.T @ hv, (P if inverse is None else inverse).T @ hv)
 
     @property
     def transforms_coupling(self) -> bool:
@@ -346,30 +369,25 @@ class PHNN(AbstractPortHamiltonian):
         """T^T h, T = [[I, 0], [A, M^-1]] the Jacobian of (q, p) -> (q, v): grad_(q, p) H."""
         if not self.config.canonical_mass:
             return h
-        Minv, A, _ = self._kinematics(x)
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return h.at[q].set(h[q] + A.T @ h[v]).at[v].set(Minv @ h[v])
+        kinematics = self._kinematics(x)
+        return self._to_canonical(h, kinematics, kinematics[0])
 
     def flows_from_canonical(self, x, f):
         """T f: a flow in (q, p) as one in (q, v)."""
         if not self.config.canonical_mass:
             return f
-        Minv, A, _ = self._kinematics(x)
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return f.at[v].set(A @ f[q] + Minv @ f[v])
+        kinematics = self._kinematics(x)
+        return self._from_canonical(f, kinematics, kinematics[0])
 
     def _linkage_field(self, x, h, u, kinematics):
         """(J' - R') h + G' u with J' = T J T^T, R' = T~ R_x T~^T, G' = T~ G_x (docs/linkages.md)."""
         Minv, A, _ = kinematics
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        hq, hv = h[q], h[v]
+        hq, hv = self._pairs(h)
         # J' = [[0, M^-1], [-M^-1, A M^-1 - M^-1 A^T]]
-        jq = Minv @ hv
-        jv = -Minv @ hq + A @ (Minv @ hv) - Minv @ (A.T @ hv)
-        f = jnp.zeros_like(h).at[q].set(jq).at[v].set(jv)
-        w = self._to_canonical(x, h, kinematics)
-        flow = -(self._dissipation_x(x) @ w) + self._input_x(x) @ u
-        return f + self._from_canonical(x, flow, kinematics)
+        w = Minv @ hv
+        f = self._joined(w, -Minv @ hq + A @ w - Minv @ (A.T @ hv))
+        flow = -(self._dissipation_x(x) @ self._to_canonical(h, kinematics)) + self._input_x(x) @ u
+        return f + self._from_canonical(flow, kinematics)
 
     def vector_field_from_grad(self, x, h, u):
         if not self.config.canonical_mass:
@@ -379,7 +397,7 @@ class PHNN(AbstractPortHamiltonian):
     def output_from_grad(self, x, h):
         if not self.config.canonical_mass:
             return super().output_from_grad(x, h)
-        return self._input_x(x).T @ self._to_canonical(x, h, self._kinematics(x))
+        return self._input_x(x).T @ self._to_canonical(h, self._kinematics(x))
 
     def structure(self, x):
         if self.config.canonical_mass:
@@ -427,7 +445,7 @@ class PHNN(AbstractPortHamiltonian):
         if not self.config.canonical_mass:
             return R
         k = self._kinematics(x)
-        return self._from_canonical(x, self._from_canonical(x, R, k).T, k)
+        return self._from_canonical(self._from_canonical(R, k).T, k)
 
     def _dissipation_x(self, x):
         """R as learned: in the measured (q, v) with a diagonal mass, in (q, M0^-1 p) with a canonical one."""
@@ -442,7 +460,7 @@ class PHNN(AbstractPortHamiltonian):
         G = self._input_x(x)
         if not self.config.canonical_mass:
             return G
-        return self._from_canonical(x, G, self._kinematics(x))
+        return self._from_canonical(G, self._kinematics(x))
 
     def _input_x(self, x):
         """G as learned (or known), in the coordinates of ``_dissipation_x``."""
