@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import rounding
-from helpers.two_link import Arm, recording, write
+from helpers.two_link import Arm, Sensors, recording, write
 
 from phctl.io.models import decode, encode_phnn, load_model
 from phctl.io.store import Store
-from phctl.models import PHNN, PHNNConfig, UnitArrays, Units, canonical_structure
+from phctl.models import PHNN, MassKind, PHNNConfig, UnitArrays, Units, canonical_structure
 from phctl.simulation import simulate_system
 from phctl.systems import AbstractPortHamiltonian, Composite, Spring, SpringMassDamper, TwoLinkArm, check_coupling
 
@@ -38,7 +38,7 @@ def _perturbed(model: PHNN, seed: int, size: float = 0.3) -> PHNN:
     return model if model.units is None else eqx.tree_at(lambda m: m.units, model, UnitArrays.of(UNITS))
 
 
-def _linkage(mass: str, seed: int = 0, units=None, **kw) -> PHNN:
+def _linkage(mass: MassKind, seed: int = 0, units=None, **kw) -> PHNN:
     config = PHNNConfig(4, 2, width=8, velocities=True, mass=mass, periodic="0,1", units=units, **kw)
     return _perturbed(PHNN(config, key=jax.random.PRNGKey(seed)), seed + 1)
 
@@ -72,9 +72,19 @@ def _carried(model, x, u):
     f, violation = model.vector_field_and_power_violation(x, u)
     R = model.dissipation(x)
     by_parts = (J - R) @ h + model.input_matrix(x) @ u
-    return J, T @ jnp.asarray(canonical_structure(4), x.dtype) @ T.T, T.T @ h, grad_z, model.efforts_to_canonical(
-        x, h
-    ), f, by_parts, R, violation, jax.grad(model.hamiltonian)(x), h
+    return (
+        J,
+        T @ jnp.asarray(canonical_structure(4), x.dtype) @ T.T,
+        T.T @ h,
+        grad_z,
+        model.efforts_to_canonical(x, h),
+        f,
+        by_parts,
+        R,
+        violation,
+        jax.grad(model.hamiltonian)(x),
+        h,
+    )
 
 
 @pytest.mark.parametrize("mass", ["constant", "configuration"])
@@ -148,7 +158,8 @@ def test_a_linkage_composes_in_its_momenta_and_stays_passive(x64, mass):
     dH/dt - y.u <= 0 to rounding."""
     model = _linkage(mass, 4)
     composite, by_hand = _joined(model), _joined(_InMomenta(model))
-    assert composite.transforms_coupling and not by_hand.transforms_coupling
+    assert composite.transforms_coupling
+    assert not by_hand.transforms_coupling
 
     @eqx.filter_jit
     def compare(x, u):
@@ -187,7 +198,8 @@ def test_the_two_link_kind_moves_as_the_textbook_arm(x64):
         dt, held = 0.01 / 2**halvings, np.repeat(u, 2**halvings, axis=0)
         states = simulate_system(part, z0[None], held[None], dt).states[0]
         errors.append(np.abs(part.to_velocities(states) - arm.simulate(x0, held, dt)).max())
-    assert errors[0] < 1e-4 and errors[0] / errors[1] > 12, errors  # RK4's fourth order: 16
+    assert errors[0] < 1e-4, errors
+    assert errors[0] / errors[1] > 12, errors  # RK4's fourth order: 16
     np.testing.assert_allclose(np.asarray(part.mass_matrix(jnp.asarray(x0[:2]))), arm.mass(x0[:2]), rtol=1e-15)
 
 
@@ -197,14 +209,18 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     assert "mass" not in PHNNConfig(4, 2, velocities=True).to_json()
     assert "input_map" not in PHNNConfig(4, 2, velocities=True).to_json()
     plain = PHNN(PHNNConfig(4, 2, velocities=True), key=jax.random.PRNGKey(0))
-    assert plain.mass_param is None and plain.mass_net is None
+    assert plain.mass_param is None
+    assert plain.mass_net is None
     assert decode(encode_phnn(plain, {}))[0]["format_version"] == 1
     model = _linkage("configuration", 5, input_map="identity")
-    assert model.input_param is None and model.input_net is None and model.log_mass is None
+    assert model.input_param is None
+    assert model.input_net is None
+    assert model.log_mass is None
     blob = encode_phnn(model, {})
     header = decode(blob)[0]
     assert header["format_version"] == 4
-    assert header["config"]["mass"] == "configuration" and header["config"]["input_map"] == "2,3"
+    assert header["config"]["mass"] == "configuration"
+    assert header["config"]["input_map"] == "2,3"
     store = Store(tmp_path)
     loaded = load_model(store, store.put(blob))
     x, u = jnp.asarray([0.3, -0.2, 0.5, 0.1]), jnp.asarray([1.0, -2.0])
@@ -279,17 +295,20 @@ def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_p
     ]:
         code, _, err = cli("train", "--data", data, *args, *small)
         assert code == expected, err
-        assert message in err and len(err.strip().splitlines()) == 1
+        assert message in err
+        assert len(err.strip().splitlines()) == 1
     odd = tmp_path / "odd.h5"
     with h5py.File(odd, "w") as f:
         f["states"] = np.zeros((1, 5, 3))
         f.attrs["dt"] = 0.1
     code, _, err = cli("train", "--data", odd, "--velocities", "--mass", "configuration", *small)
-    assert code == 3 and len(err.strip().splitlines()) == 1
+    assert code == 3
+    assert len(err.strip().splitlines()) == 1
     np.save(tmp_path / "J.npy", canonical_structure(4))
     code, _, err = cli("train", "--data", data, "--velocities", "--mass", "configuration", "--structure-file",
                        tmp_path / "J.npy", *small)  # fmt: skip
-    assert code == 2 and "--velocities needs" in err
+    assert code == 2
+    assert "--velocities needs" in err
     assert not store.exists()  # nothing written
 
 
@@ -299,8 +318,8 @@ def test_a_learned_mass_beats_the_diagonal_one_on_an_arm_phctl_did_not_simulate(
     encoder and velocities with noise: --mass configuration predicts the angles over 0.5 s
     windows of held-out runs clearly better than --mass diagonal."""
     arm, dt = Arm(), 0.01
-    x, u, _ = recording(arm, 16, 200, dt, seed=0, velocity_noise=0.01)
-    xt, ut, true = recording(arm, 4, 150, dt, seed=1, velocity_noise=0.01)
+    x, u, _ = recording(arm, 16, 200, dt, seed=0, sensors=Sensors(velocity_noise=0.01))
+    xt, ut, true = recording(arm, 4, 150, dt, seed=1, sensors=Sensors(velocity_noise=0.01))
     write(tmp_path / "train.h5", x, u, dt)
     store = tmp_path / "store"
     errors = {}

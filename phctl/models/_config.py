@@ -204,6 +204,16 @@ class PHNNConfig:
                 "velocities needs (q, v) pairs, a canonical or interleaved J; a J from a file has no mass to learn",
                 param=("velocities", "structure_file"),
             )
+        self._normalise_mass()
+        if isinstance(self.units, dict):  # as stored
+            object.__setattr__(self, "units", Units(**self.units))
+        if isinstance(self.units, Units) and (
+            len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
+        ):
+            raise InvalidInputError("units: one scale per state coordinate and per input are needed")
+
+    def _normalise_mass(self) -> None:
+        """Check ``mass`` and ``input_map`` against ``velocities``; a full mass's inputs act on the momenta."""
         if self.mass != "diagonal" and not self.velocities:
             raise UsageError(
                 f"mass {self.mass!r} is the mass of measured velocities: give velocities too (--velocities)",
@@ -212,12 +222,6 @@ class PHNNConfig:
         object.__setattr__(self, "input_map", _normalise_input_map(self))
         if self.canonical_mass and self.input_on == "all":  # forces act on the momenta: dq/dt = v exactly
             object.__setattr__(self, "input_on", "momenta")
-        if isinstance(self.units, dict):  # as stored
-            object.__setattr__(self, "units", Units(**self.units))
-        if isinstance(self.units, Units) and (
-            len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
-        ):
-            raise InvalidInputError("units: one scale per state coordinate and per input are needed")
 
     @property
     def canonical_mass(self) -> bool:
@@ -359,8 +363,7 @@ def _normalise_input_map(config: PHNNConfig) -> str:
     wrong = [i for i in indices if i not in velocities]
     if wrong:
         raise InvalidInputError(
-            f"input_map coordinate {wrong[0]} is not a velocity; the velocities are "
-            f"{', '.join(map(str, velocities))}",
+            f"input_map coordinate {wrong[0]} is not a velocity; the velocities are {', '.join(map(str, velocities))}",
             param="input_map",
         )
     return ",".join(map(str, indices))

@@ -203,7 +203,9 @@ class PHNN(AbstractPortHamiltonian):
         entries = (n // 2) * (n // 2 + 1) // 2
         self.mass_param = jnp.zeros((entries,)) if config.canonical_mass and config.mass == "constant" else None
         km = jax.random.fold_in(kh, 1)
-        self.mass_net = mlp(entries, km, config.positions) if config.canonical_mass and config.mass == "configuration" else None
+        self.mass_net = (
+            mlp(entries, km, config.positions) if config.canonical_mass and config.mass == "configuration" else None
+        )
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
@@ -469,11 +471,18 @@ class PHNN(AbstractPortHamiltonian):
         if joints:  # a force on each joint's momentum: G = E in (q, p), M0^-1 E in (q, M0^-1 p)
             G = jnp.zeros((n, m), x.dtype).at[np.asarray(joints), np.arange(m)].set(1.0)
             if not self.config.canonical_mass:  # a diagonal mass: dv/dt = M^-1 u
-                return G * jnp.zeros((n,), x.dtype).at[np.asarray(self.config.momenta)].set(
-                    self._inverse_mass().astype(x.dtype)
-                ).at[np.asarray(self.config.positions)].set(1.0)[:, None]
-            k2 = jnp.ones((n,), x.dtype).at[np.asarray(self.config.momenta)].set(
-                1.0 / jnp.square(self._mass_scale(x.dtype))
+                return (
+                    G
+                    * jnp.zeros((n,), x.dtype)
+                    .at[np.asarray(self.config.momenta)]
+                    .set(self._inverse_mass().astype(x.dtype))
+                    .at[np.asarray(self.config.positions)]
+                    .set(1.0)[:, None]
+                )
+            k2 = (
+                jnp.ones((n,), x.dtype)
+                .at[np.asarray(self.config.momenta)]
+                .set(1.0 / jnp.square(self._mass_scale(x.dtype)))
             )
             return G * k2[:, None]
         if self.input_net is not None:

@@ -141,6 +141,7 @@ def fit_coupling(
     draw = _Draw(4 if transitions is None else transitions, horizon, seed, method)
     with models_precision(x64, st, parts.resolved, report) as wide:
         loaded = parts.load(st)
+        _refuse_linkages(loaded)
         traj = _composite_data(st, loaded[0], data, description, wide, report)
         if state_dependent is not None and options is not None:
             return _fit_state_dependent(
@@ -246,6 +247,18 @@ def _fitted_result(st, parts: _Parts, stored: _Stored, name: str | None, report:
     ensemble_note(report, len(fits), stored.calibration, stored.uncalibrated)
     note_moves(st, report)
     return FitCouplingResult(stored.hash, C, count, mean, stored.composites, spread)
+
+
+def _refuse_linkages(loaded) -> None:
+    """fit-coupling's least squares is linear in C h; a linkage part couples through T C T^T h."""
+    for member in loaded:
+        for digest, model in zip(member.hashes, member.models):
+            if model.transforms_coupling:
+                raise InvalidInputError(
+                    f"submodel {digest[:12]} has a full mass (--mass constant or configuration), which couples "
+                    "through T(x) C T(x)^T; fit-coupling cannot fit C for it yet: compose it with a known C "
+                    "(docs/linkages.md)"
+                )
 
 
 @dataclasses.dataclass(frozen=True)

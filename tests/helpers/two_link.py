@@ -83,21 +83,22 @@ def multisine(rng: np.random.Generator, steps: int, dt: float, channels: int, am
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class Sensors:
+    """How the arm is measured: angles rounded to ``encoder`` (0: exact), velocities with
+    ``velocity_noise`` or, with ``differences``, the central differences of the rounded angles
+    (one-sided at the ends)."""
+
+    encoder: float = 2 * np.pi / 4096
+    differences: bool = False
+    velocity_noise: float = 0.0
+
+
 def recording(
-    arm: Arm,
-    trajectories: int,
-    steps: int,
-    dt: float,
-    *,
-    seed: int = 0,
-    amplitude: float = 2.0,
-    encoder: float = 2 * np.pi / 4096,
-    differences: bool = False,
-    velocity_noise: float = 0.0,
+    arm: Arm, trajectories: int, steps: int, dt: float, *, seed: int = 0, amplitude: float = 2.0, sensors=Sensors()
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(measured states [N, T+1, 4], torques [N, T, m], true states [N, T+1, 4]): angles rounded
-    to ``encoder`` (0: exact), velocities with ``velocity_noise`` or, with ``differences``, the
-    central differences of the rounded angles (one-sided at the ends)."""
+    """(measured states [N, T+1, 4], torques [N, T, m], true states [N, T+1, 4]), by ``sensors``."""
+    encoder, differences, velocity_noise = sensors.encoder, sensors.differences, sensors.velocity_noise
     rng = np.random.default_rng(seed)
     xs, us = [], []
     for _ in range(trajectories):
@@ -123,7 +124,9 @@ def write(path: Path, states: np.ndarray, controls: np.ndarray, dt: float) -> Pa
     import h5py
 
     with h5py.File(path, "w") as f:
-        f["states"], f["controls"] = states, controls
+        f["states"] = states
+        if controls.shape[-1]:  # an unforced recording has none
+            f["controls"] = controls
         f.attrs["dt"] = dt
         f.attrs["coordinates"] = json.dumps(["q1", "q2", "v1", "v2"])
         f.attrs["velocities"] = np.array([2, 3], np.int64)
