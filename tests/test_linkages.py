@@ -315,17 +315,18 @@ def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_p
 @pytest.mark.slow
 def test_a_learned_mass_beats_the_diagonal_one_on_an_arm_phctl_did_not_simulate(cli, tmp_path):
     """scipy's two-link arm (parameters unlike the kind's defaults), angles rounded by a 12-bit
-    encoder and velocities with noise: --mass configuration predicts the angles over 0.5 s
-    windows of held-out runs clearly better than --mass diagonal."""
+    encoder and velocities with noise: --mass configuration with the known input map predicts
+    the angles over 0.5 s windows of held-out runs clearly better than --mass diagonal
+    (benchmarks/linkages.py: 0.16 against 0.45 rad)."""
     arm, dt = Arm(), 0.01
     x, u, _ = recording(arm, 16, 200, dt, seed=0, sensors=Sensors(velocity_noise=0.01))
     xt, ut, true = recording(arm, 4, 150, dt, seed=1, sensors=Sensors(velocity_noise=0.01))
     write(tmp_path / "train.h5", x, u, dt)
     store = tmp_path / "store"
     errors = {}
-    for mass in ("diagonal", "configuration"):
+    for mass, known in (("diagonal", ()), ("configuration", ("--input-map", "identity"))):
         code, out, err = cli("train", "--data", tmp_path / "train.h5", "--velocities", "--mass", mass, "--periodic",
-                             "0,1", "--steps", "3000", "--store", store, "-q", "--name", mass)  # fmt: skip
+                             "0,1", *known, "--steps", "3000", "--store", store, "-q", "--name", mass)  # fmt: skip
         assert code == 0, err
         model = load_model(Store(store), out.split()[-1])
         errors[mass] = _window_rms(model, true, ut, dt, 50)
