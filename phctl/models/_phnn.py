@@ -202,10 +202,8 @@ class PHNN(AbstractPortHamiltonian):
         # L = I + the learned lower triangle: M = I (+ eps) at the start, in the standardised units.
         entries = (n // 2) * (n // 2 + 1) // 2
         self.mass_param = jnp.zeros((entries,)) if config.canonical_mass and config.mass == "constant" else None
-        km = jax.random.fold_in(kh, 1)
-        self.mass_net = (
-            mlp(entries, km, config.positions) if config.canonical_mass and config.mass == "configuration" else None
-        )
+        configuration = config.canonical_mass and config.mass == "configuration"
+        self.mass_net = mlp(entries, jax.random.fold_in(kh, 1), config.positions) if configuration else None
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
