@@ -342,3 +342,19 @@ def _window_rms(model, true, u, dt, window):
         pred = np.asarray(predict_trajectories(model, x0, jnp.asarray(u[:, start : start + window], jnp.float32), dt))
         errors.append(np.sqrt(np.mean((pred[:, 1:, :2] - true[:, start + 1 : start + window + 1, :2]) ** 2)))
     return float(np.mean(errors))
+
+
+def test_fit_coupling_refuses_a_part_with_a_full_mass(tmp_path):
+    """Its least squares is linear in C h; a linkage couples through T C T^T h: exit 3, not a wrong C."""
+    from phctl import workflows
+    from phctl.errors import InvalidInputError
+
+    store = Store(tmp_path / "store")
+    linkage = store.put(encode_phnn(_linkage("constant", 7), {}))
+    mass = store.put(encode_phnn(PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(0)), {}))
+    data = tmp_path / "c.h5"
+    with h5py.File(data, "w") as f:
+        f["states"], f["controls"] = np.zeros((1, 5, 6)), np.zeros((1, 4, 3))
+        f.attrs["dt"] = 0.1
+    with pytest.raises(InvalidInputError, match="fit-coupling cannot fit C"):
+        workflows.fit_coupling([linkage, mass], data, store=tmp_path / "store")
