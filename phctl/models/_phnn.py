@@ -43,6 +43,22 @@ def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
     return jnp.concatenate(parts)
 
 
+MASS_EPS = 1e-3  # M = K (L L^T + eps I) K: positive definite whatever L is (standardised units)
+
+
+def _spd_inverse(M: Float[Array, "d d"]) -> Float[Array, "d d"]:
+    """M^-1 of a symmetric positive definite M, exactly symmetric: in closed form for one or two
+    pairs (a linkage of two joints compiles no factorisation), else through its inverse made symmetric."""
+    d = M.shape[0]
+    if d == 1:
+        return 1.0 / M
+    if d == 2:
+        a, b, c = M[0, 0], M[0, 1], M[1, 1]
+        return jnp.stack([jnp.stack([c, -b]), jnp.stack([-b, a])]) / (a * c - b * b)
+    inverse = jnp.linalg.inv(M)
+    return 0.5 * (inverse + inverse.T)
+
+
 def canonical_structure(n: int, *, interleaved: bool = False) -> np.ndarray:
     """[[0, I], [-I, 0]] for states (q..., p...); for (q1, p1, q2, p2, ...) if interleaved."""
     d = n // 2
@@ -130,6 +146,8 @@ class PHNN(AbstractPortHamiltonian):
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
     log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
+    mass_param: Float[Array, " k"] | None  # with mass constant: L - I's lower triangle (standardised)
+    mass_net: eqx.nn.MLP | None  # with mass configuration: L(q) - I's lower triangle (standardised)
     quadratic_factor: Float[Array, "n n"] | None  # with quadratic: L of Q = L L^T (standardised)
     quadratic_center: Float[Array, " n"] | None  # with quadratic: its center c (standardised)
     units: UnitArrays | None  # the data's units (config.units is then UNITS_IN_MODEL)
@@ -155,7 +173,9 @@ class PHNN(AbstractPortHamiltonian):
             inputs = len(coordinates) + sum(i in config.angles for i in coordinates)  # an angle gives cos, sin
             return eqx.nn.MLP(inputs, out, config.width, config.depth, activation=act, key=k)
 
-        if config.hamiltonian == "separable":  # V(q) from hamiltonian_net, T(p) from kinetic_net
+        if config.canonical_mass:  # H = v^T M v / 2 + V(q): the network is V's
+            self.hamiltonian_net, self.kinetic_net = mlp("scalar", kh, config.positions), None
+        elif config.hamiltonian == "separable":  # V(q) from hamiltonian_net, T(p) from kinetic_net
             kv, kt = jax.random.split(kh)
             self.hamiltonian_net = mlp("scalar", kv, config.positions)
             self.kinetic_net = mlp("scalar", kt, config.momenta)
@@ -167,8 +187,9 @@ class PHNN(AbstractPortHamiltonian):
         self.dissipation_param = (
             0.1 * jax.random.normal(kr, (entries,)) if config.dissipation == "constant" and entries else None
         )
-        self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 else None
-        self.input_param = jnp.zeros((n, m)) if config.input == "constant" else None
+        learned_input = not config.input_joints  # a known input map has no G to learn
+        self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 and learned_input else None
+        self.input_param = jnp.zeros((n, m)) if config.input == "constant" and learned_input else None
         if config.structure == "custom":
             if J is None:
                 raise InvalidInputError("structure 'custom' needs J (structure_file J.npy)", param="structure_file")
@@ -177,7 +198,12 @@ class PHNN(AbstractPortHamiltonian):
         else:
             J = canonical_structure(n, interleaved=config.structure == "interleaved")
         self.J = jnp.asarray(J, dtype=jnp.zeros(()).dtype)
-        self.log_mass = jnp.zeros((n // 2,)) if config.velocities else None
+        self.log_mass = jnp.zeros((n // 2,)) if config.velocities and config.mass == "diagonal" else None
+        # L = I + the learned lower triangle: M = I (+ eps) at the start, in the standardised units.
+        entries = (n // 2) * (n // 2 + 1) // 2
+        self.mass_param = jnp.zeros((entries,)) if config.canonical_mass and config.mass == "constant" else None
+        configuration = config.canonical_mass and config.mass == "configuration"
+        self.mass_net = mlp(entries, jax.random.fold_in(kh, 1), config.positions) if configuration else None
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
@@ -197,6 +223,8 @@ class PHNN(AbstractPortHamiltonian):
         return x[np.asarray(coordinates)] if not angles else _features(x, coordinates, angles)
 
     def hamiltonian(self, x):
+        if self.config.canonical_mass:
+            return self._linkage_hamiltonian(x)
         if self.kinetic_net is None:
             h = self.hamiltonian_net(self._inputs(x))
         else:
@@ -216,7 +244,169 @@ class PHNN(AbstractPortHamiltonian):
         w = L.T @ (z - self.quadratic_center.astype(x.dtype))
         return 0.5 * jnp.dot(w, w)
 
+    def _linkage_hamiltonian(self, x):
+        """v^T M(q) v / 2 + V(q), V = energy_scale (network + quadratic) of the standardised positions."""
+        v = x[np.asarray(self.config.momenta)]
+        return 0.5 * jnp.dot(v, self.mass_matrix(x) @ v) + self._potential(x)
+
+    def _mass_scale(self, dtype):
+        """K of M = K M_std K, k = sqrt(time_scale energy_scale / (s_q s_v)) per pair: the mass
+        whose J entry is 1 in the standardised units, as ``_inverse_mass`` has it (1 without units)."""
+        u = self.units
+        d = self.state_dim // 2
+        if u is None:
+            return jnp.ones((d,), dtype)
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        return jnp.sqrt(u.time_scale * u.energy_scale / (u.scale[q] * u.scale[v])).astype(dtype)
+
+    def mass_matrix(self, x) -> Float[Array, "d d"]:
+        """M(q) in the data's units, p = M v (any ``mass``; a function of the positions alone).
+        Constant and configuration: K (L L^T + eps I) K with L = I + a learned lower triangle,
+        symmetric positive definite by construction."""
+        d = self.state_dim // 2
+        if self.log_mass is not None:
+            return jnp.diag(1.0 / self._inverse_mass().astype(x.dtype))
+        if self.mass_net is not None:
+            entries = self.mass_net(self._inputs(x, self.config.positions))
+        elif self.mass_param is not None:
+            entries = self.mass_param
+        else:
+            raise ValueError("mass_matrix needs a model with velocities")
+        where = np.full((d, d), d * (d + 1) // 2, np.int32)  # a gather of the entries, as _lower_triangular
+        where[np.tril_indices(d)] = np.arange(d * (d + 1) // 2)
+        L = jnp.eye(d, dtype=x.dtype) + jnp.append(entries.astype(x.dtype), jnp.zeros((), x.dtype))[where]
+        k = self._mass_scale(x.dtype)
+        B = k[:, None] * L  # B B^T: exactly symmetric, as K L L^T K is not in floating point
+        return B @ B.T + jnp.diag(MASS_EPS * jnp.square(k))
+
+    def _pairs(self, y):
+        """(y's positions, y's velocities) along the first axis: two gathers."""
+        return y[np.asarray(self.config.positions)], y[np.asarray(self.config.momenta)]
+
+    def _joined(self, yq, yv):
+        """The inverse of :meth:`_pairs`: one concatenation (and, interleaved, one gather)."""
+        y = jnp.concatenate([yq, yv])
+        order = np.argsort(np.concatenate([self.config.positions, self.config.momenta]))
+        return y if np.array_equal(order, np.arange(len(order))) else y[order]
+
+    def _mass_and_derivative(self, x):
+        """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j (zero for a constant M):
+        one forward pass per position, with M from the same pass."""
+        xq, xv = self._pairs(x)
+        if self.mass_net is None:
+            M = self.mass_matrix(x)
+            return M, jnp.zeros_like(M)
+
+        def mass(positions):
+            return self.mass_matrix(self._joined(positions, xv))
+
+        eye = jnp.eye(len(xq), dtype=x.dtype)
+        Ms, dMs = jax.vmap(lambda e: jax.jvp(mass, (xq,), (e,)))(eye)  # dMs[j] = dM/dq_j
+        return Ms[0], jnp.einsum("jik,k->ij", dMs, xv)
+
+    def _kinematics(self, x, mass=None):
+        """(M^-1, A, P) at x for a canonical mass: A = d(M^-1 p)/dq at p = M v (-M^-1 D) and
+        P = M^-1 M0, M0 = K^2 the standardised unit mass; ``mass``: (M, D) if known."""
+        M, D = self._mass_and_derivative(x) if mass is None else mass
+        Minv = _spd_inverse(M)
+        A = -Minv @ D
+        P = Minv * jnp.square(self._mass_scale(x.dtype))[None, :]
+        return Minv, A, P
+
+    def _potential(self, x):
+        """V(q) = energy_scale (network + quadratic) of the standardised positions."""
+        h = self.hamiltonian_net(self._inputs(x, self.config.positions))
+        if self.quadratic_factor is not None:
+            h = h + self._quadratic(x)
+        return h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
+
+    def _linkage_grad(self, x, mass):
+        """grad H = (D^T v / 2 + grad V, M v) from (M, D): no derivative of the kinetic energy's network."""
+        M, D = mass
+        gq, _ = self._pairs(jax.grad(self._potential)(x))
+        _, xv = self._pairs(x)
+        return self._joined(gq + 0.5 * D.T @ xv, M @ xv)
+
+    def grad_hamiltonian(self, x):
+        if not self.config.canonical_mass:
+            return super().grad_hamiltonian(x)
+        return self._linkage_grad(x, self._mass_and_derivative(x))
+
+    def vector_field(self, x, u):
+        if not self.config.canonical_mass:
+            return super().vector_field(x, u)
+        mass = self._mass_and_derivative(x)
+        return self._linkage_field(x, self._linkage_grad(x, mass), u, self._kinematics(x, mass))
+
+    def vector_field_and_power_violation(self, x, u):
+        if not self.config.canonical_mass:
+            return super().vector_field_and_power_violation(x, u)
+        mass = self._mass_and_derivative(x)
+        kinematics = self._kinematics(x, mass)
+        h = self._linkage_grad(x, mass)
+        f = self._linkage_field(x, h, u, kinematics)
+        y = self._input_x(x).T @ self._to_canonical(h, kinematics)
+        return f, jnp.dot(h, f) - jnp.dot(y, u)
+
+    def _from_canonical(self, y, kinematics, inverse=None):
+        """T~ y, T~ = [[I, 0], [A, P]]: (q, M0^-1 p) tangents to (q, v) ones; y [n] or [n, k].
+        With ``inverse`` (M^-1) in P's place: T y, from (q, p)."""
+        _, A, P = kinematics
+        yq, yv = self._pairs(y)
+        return self._joined(yq, A @ yq + (P if inverse is None else inverse) @ yv)
+
+    def _to_canonical(self, h, kinematics, inverse=None):
+        """T~^T h: efforts in x to efforts in (q, M0^-1 p); with ``inverse``, T^T h."""
+        _, A, P = kinematics
+        hq, hv = self._pairs(h)
+        return self._joined(hq + A.T @ hv, (P if inverse is None else inverse).T @ hv)
+
+    @property
+    def transforms_coupling(self) -> bool:
+        return self.config.canonical_mass
+
+    def efforts_to_canonical(self, x, h):
+        """T^T h, T = [[I, 0], [A, M^-1]] the Jacobian of (q, p) -> (q, v): grad_(q, p) H."""
+        if not self.config.canonical_mass:
+            return h
+        kinematics = self._kinematics(x)
+        return self._to_canonical(h, kinematics, kinematics[0])
+
+    def flows_from_canonical(self, x, f):
+        """T f: a flow in (q, p) as one in (q, v)."""
+        if not self.config.canonical_mass:
+            return f
+        kinematics = self._kinematics(x)
+        return self._from_canonical(f, kinematics, kinematics[0])
+
+    def _linkage_field(self, x, h, u, kinematics):
+        """(J' - R') h + G' u with J' = T J T^T, R' = T~ R_x T~^T, G' = T~ G_x (docs/linkages.md)."""
+        Minv, A, _ = kinematics
+        hq, hv = self._pairs(h)
+        # J' = [[0, M^-1], [-M^-1, A M^-1 - M^-1 A^T]]
+        w = Minv @ hv
+        f = self._joined(w, -Minv @ hq + A @ w - Minv @ (A.T @ hv))
+        flow = -(self._dissipation_x(x) @ self._to_canonical(h, kinematics)) + self._input_x(x) @ u
+        return f + self._from_canonical(flow, kinematics)
+
+    def vector_field_from_grad(self, x, h, u):
+        if not self.config.canonical_mass:
+            return super().vector_field_from_grad(x, h, u)
+        return self._linkage_field(x, h, u, self._kinematics(x))
+
+    def output_from_grad(self, x, h):
+        if not self.config.canonical_mass:
+            return super().output_from_grad(x, h)
+        return self._input_x(x).T @ self._to_canonical(h, self._kinematics(x))
+
     def structure(self, x):
+        if self.config.canonical_mass:
+            Minv, A, _ = self._kinematics(x)
+            q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+            n = self.state_dim
+            Jvv = A @ Minv - Minv @ A.T
+            J = jnp.zeros((n, n), x.dtype).at[np.ix_(q, v)].set(Minv).at[np.ix_(v, q)].set(-Minv)
+            return J.at[np.ix_(v, v)].set(Jvv)
         if self.log_mass is None:
             return jax.lax.stop_gradient(self.J)
         # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]], skew by construction.
@@ -251,6 +441,14 @@ class PHNN(AbstractPortHamiltonian):
         return jnp.zeros((n, n), x.dtype)
 
     def dissipation(self, x):
+        R = self._dissipation_x(x)
+        if not self.config.canonical_mass:
+            return R
+        k = self._kinematics(x)
+        return self._from_canonical(self._from_canonical(R, k).T, k)
+
+    def _dissipation_x(self, x):
+        """R as learned: in the measured (q, v) with a diagonal mass, in (q, M0^-1 p) with a canonical one."""
         L = self.cholesky_factor(x)
         u = self.units
         if u is None:
@@ -259,7 +457,32 @@ class PHNN(AbstractPortHamiltonian):
         return (L @ L.T) / (u.time_scale * u.energy_scale).astype(x.dtype)
 
     def input_matrix(self, x):
+        G = self._input_x(x)
+        if not self.config.canonical_mass:
+            return G
+        return self._from_canonical(G, self._kinematics(x))
+
+    def _input_x(self, x):
+        """G as learned (or known), in the coordinates of ``_dissipation_x``."""
         n, m = self.state_dim, self.control_dim
+        joints = self.config.input_joints
+        if joints:  # a force on each joint's momentum: G = E in (q, p), M0^-1 E in (q, M0^-1 p)
+            G = jnp.zeros((n, m), x.dtype).at[np.asarray(joints), np.arange(m)].set(1.0)
+            if not self.config.canonical_mass:  # a diagonal mass: dv/dt = M^-1 u
+                return (
+                    G
+                    * jnp.zeros((n,), x.dtype)
+                    .at[np.asarray(self.config.momenta)]
+                    .set(self._inverse_mass().astype(x.dtype))
+                    .at[np.asarray(self.config.positions)]
+                    .set(1.0)[:, None]
+                )
+            k2 = (
+                jnp.ones((n,), x.dtype)
+                .at[np.asarray(self.config.momenta)]
+                .set(1.0 / jnp.square(self._mass_scale(x.dtype)))
+            )
+            return G * k2[:, None]
         if self.input_net is not None:
             G = self.input_net(self._inputs(x)).reshape(n, m)
         elif self.input_param is not None:
