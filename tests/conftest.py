@@ -2,12 +2,26 @@
 nothing imports this module."""
 
 import os
+import shutil
+import tempfile
+from pathlib import Path
 from typing import Any
 
-# Every test compiles afresh: phctl's persistent compilation cache (see
-# phctl.cli.app.use_compilation_cache) would make timings and stderr depend on earlier
-# runs; tests/test_compilation_cache.py checks the cache itself with a directory of its own.
+# phctl's persistent compilation cache in the user's home (phctl.cli.app.use_compilation_cache)
+# is off: timings and results must not depend on earlier runs. Instead a run has a cache of its
+# own, fresh and removed at its end, which the xdist workers and every phctl process the tests
+# start share through the environment: a program one of them compiled (a train block, a rollout
+# of the same shapes) the others load instead of compiling it again (a cached program computes
+# the same bits, tests/test_compilation_cache.py). Tests that count what a cold process compiles
+# take it out of their environment (helpers.scripts.cold); test_compilation_cache.py checks the
+# cache itself with directories of its own.
 os.environ["PHCTL_COMPILATION_CACHE"] = "off"
+RUN_CACHE = "PHCTL_TEST_RUN_CACHE"  # set by the run's first process (xdist's controller)
+_own_cache = RUN_CACHE not in os.environ
+if _own_cache:
+    os.environ[RUN_CACHE] = tempfile.mkdtemp(prefix="phctl-test-cache-")
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ[RUN_CACHE]
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # small programs add up
 # One XLA CPU thread for this process and the phctl processes tests start: the suite is
 # small steps and small programs, which one thread runs faster (benchmarks/cpu_threads.py);
 # the default suite takes about 10% less time. tests/test_threads.py checks phctl's own
@@ -18,6 +32,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from helpers import S1, S2  # noqa: E402
+from helpers.once import built_once  # noqa: E402
 from helpers.scripts import last_json, run_script  # noqa: E402
 
 
@@ -56,12 +71,14 @@ def cli(capsys):
     return call
 
 
-@pytest.fixture(scope="session")
-def small_data(tmp_path_factory):
-    """Small datasets and two briefly trained submodels in a store, made through the CLI."""
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _own_cache:
+        shutil.rmtree(os.environ[RUN_CACHE], ignore_errors=True)
+
+
+def _build_small_data(d: Path) -> None:
     from phctl.cli import main
 
-    d = tmp_path_factory.mktemp("data")
     store = d / "store"
     assert main(["simulate", str(d / "s1.h5"), "-s", S1, "--trajectories", "8", "--steps", "60", "--seed", "1"]) == 0
     assert (
@@ -127,4 +144,11 @@ def small_data(tmp_path_factory):
             )
             == 0
         )
-    return {"dir": d, "store": store, "C": np.load(d / "C.npy")}
+
+
+@pytest.fixture(scope="session")
+def small_data(tmp_path_factory):
+    """Small datasets and two briefly trained submodels in a store, made through the CLI, once a
+    run (each worker has its own copy)."""
+    d = built_once(tmp_path_factory, "data", _build_small_data)
+    return {"dir": d, "store": d / "store", "C": np.load(d / "C.npy")}

@@ -1,13 +1,11 @@
 """A cold command compiles a few whole programs, not one per eager operation (counted from
 JAX's compile log in a fresh process, so that nothing an earlier test compiled is reused)."""
 
-import os
-
 import equinox as eqx
 import jax
 import numpy as np
 import pytest
-from helpers.scripts import last_json, run_script
+from helpers.scripts import cold, last_json, run_script
 
 # `stage` is Equinox's tree_deserialise_leaves lifting one scalar (jnp.array(0)) as it decodes a
 # stored model: not phctl's eager numerics, and cached like the rest.
@@ -73,7 +71,7 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     store = pair["store"]
     if command.startswith("train"):
         store = tmp_path / "store"  # a new model: nothing of the shared store is touched
-    p = run_script("count_compiles.py", *args(pair["dir"], store), env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})
+    p = run_script("count_compiles.py", *args(pair["dir"], store), env=cold())
     result = last_json(p)
     assert result["code"] == 0, p.stderr[-2000:]
     names = {name.removeprefix("jit(").removesuffix(")") for name in result["programs"]}

@@ -1,18 +1,18 @@
 """phctl's persistent compilation cache: reused by a second run, and the same bits."""
 
-import os
 import subprocess
 import sys
 
 import numpy as np
 from helpers import h5
+from helpers.scripts import cold
 
 
 def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
     import h5py
 
     cache = tmp_path / "cache"
-    env = {**os.environ, "PHCTL_COMPILATION_CACHE": str(cache), "JAX_LOG_COMPILES": "1"}  # logs each cache hit
+    env = {**cold(), "PHCTL_COMPILATION_CACHE": str(cache), "JAX_LOG_COMPILES": "1"}  # logs each cache hit
     states, entries, hits = [], [], []
     for run in range(2):
         out = tmp_path / f"run{run}.h5"
@@ -71,7 +71,7 @@ def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(sma
 
     first = _in_units(small_data["dir"] / "s1.h5", tmp_path / "mm.h5", [1000.0, 0.01], 50.0, 1.0)
     second = _in_units(small_data["dir"] / "s1.h5", tmp_path / "km.h5", [1e-3, 400.0], 0.2, 0.1)
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}
+    env = {**cold(), "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
     def train(data):

@@ -3,7 +3,6 @@ units. A recording in other units (each coordinate by its own factor, time by 10
 same model, whose predictions are the first model's in those units."""
 
 import json
-import os
 
 import equinox as eqx
 import h5py
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 from helpers import h5, power_rounding, power_violation, rounding
 from helpers.models import load_phnn
-from helpers.scripts import last_json, run_script
+from helpers.scripts import cold, last_json, run_script
 from scipy.integrate import solve_ivp
 
 from phctl.io.store import Store
@@ -232,7 +231,7 @@ def test_a_recording_in_other_units_reuses_every_program(tmp_path):
         data = tmp_path / f"{name}.h5"
         commands += ["++", "train", "--data", data, "--steps", "20", "--store", store, "--name", name, "-q"]
         commands += ["++", "rollout", name, "--data", data, "--store", store, "--json"]
-    p = run_script("count_compiles.py", *commands[1:], env={**os.environ, "PHCTL_COMPILATION_CACHE": "off"})
+    p = run_script("count_compiles.py", *commands[1:], env=cold())
     result = last_json(p)
     assert result["codes"] == [0, 0, 0, 0], p.stderr[-2000:]
     first, second = result["per_command"][:2], result["per_command"][2:]

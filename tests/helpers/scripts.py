@@ -24,6 +24,15 @@ def run_script(name: str, *args: object, env: Mapping[str, str] | None = None) -
     )
 
 
+def cold(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default this process's environment) without any persistent compilation cache:
+    neither phctl's nor the run's own that tests/conftest.py sets, so that a fresh process
+    compiles every program it runs, as a user's first command does."""
+    env = dict(os.environ if env is None else env)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    return {**env, "PHCTL_COMPILATION_CACHE": "off"}
+
+
 def last_json(p: subprocess.CompletedProcess[str]) -> Any:
     """The JSON a script printed on its last line of stdout."""
     lines = p.stdout.strip().splitlines()
