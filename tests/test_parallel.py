@@ -27,13 +27,15 @@ from phctl.training import Checkpoints, Monitor, fit, fit_ensemble, init_model
 def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
     data = transitions()
     seeds = [3, 0]
+    # Two blocks of 60 of the 120 steps: the state carries across a block's end, and one block
+    # program is compiled per path (blocks of 50 compiled a second one for the last 20 steps).
     alone = [
         fit(
             init_model(TRANSITIONS_CONFIG, s),
             data,
             0.01,
             dataclasses.replace(TRANSITIONS_OPTIONS, seed=s),
-            monitor=Monitor(block_size=50),
+            monitor=Monitor(block_size=60),
         )
         for s in seeds
     ]
@@ -43,7 +45,7 @@ def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_roundi
         0.01,
         TRANSITIONS_OPTIONS,
         seeds,
-        monitor=Monitor(block_size=50),
+        monitor=Monitor(block_size=60),
     )
     for member, single in zip(exact, alone):
         assert identical(member.model, single.model)
