@@ -13,6 +13,13 @@ included, compares with trees whose store objects this one's would not read.
 The programs are counted from JAX's compile log (tests/scripts/count_compiles.py), with
 the cache off. ``train --steps 20000`` also reports the training loop's own time, as
 phctl prints it ("trained N steps in S s"), to compare with the whole process.
+
+The row "a second recording in other units" (this tree only) is the warm path a lab takes from
+its second recording of a rig on: the sample recording in one set of units trains first, in a
+process that fills a fresh cache; then the same shapes in other units (every coordinate, the
+input and time rescaled; ``--units standardise`` for both, so that both models hold units) train
+in a new process on that cache ("warm"), and with the cache off ("off"). Issue 40's target: the
+warm process within the loop's own time + 2 s, and at most 10.2 s.
 """
 
 from __future__ import annotations
@@ -121,6 +128,53 @@ def commands(work: str) -> dict[str, list[str]]:
     }  # fmt: skip
 
 
+SECOND = "train --steps 20000, a second recording in other units"
+
+
+def in_units(source: str, out: str, factors: list[float], input_factor: float, time_factor: float) -> None:
+    """``source``'s recording in other units: each coordinate, the input and time by a factor."""
+    import h5py
+    import numpy as np
+
+    with h5py.File(source) as f, h5py.File(out, "w") as g:
+        for key in f:
+            if key == "states":
+                g[key] = np.asarray(f[key]) * np.asarray(factors)
+            elif key == "controls":
+                g[key] = np.asarray(f[key]) * input_factor
+            else:
+                f.copy(key, g)
+        g.attrs.update(f.attrs)
+        g.attrs["dt"] = float(f.attrs["dt"]) * time_factor
+
+
+def second_recording(work: str, repeats: int, caches: str) -> dict:
+    """The row SECOND, for this tree: medians of the second recording's whole process, warm
+    (after the first recording filled the cache) and off, and of its training loop, warm."""
+    first, second = os.path.join(work, "first.h5"), os.path.join(work, "second.h5")
+    in_units(f"{S}/smd1_train.h5", first, [1000.0, 0.01], 50.0, 1.0)
+    in_units(f"{S}/smd1_train.h5", second, [1e-3, 400.0], 0.2, 0.1)
+
+    def argv(data: str) -> list[str]:
+        return ["train", "--data", data, "--steps", "20000", "--units", "standardise", "--store",
+                os.path.join(work, "t2")]  # fmt: skip
+
+    row: dict = {"command": SECOND, "this programs": len(programs(argv(second), ROOT))}
+    off, warm, loops = [], [], []
+    for r in range(repeats):
+        off.append(run([*PHCTL, *argv(second)], ROOT)[0])
+        cache = f"{caches}-{r}"
+        run([*PHCTL, *argv(first)], ROOT, {"PHCTL_COMPILATION_CACHE": cache})  # the first recording fills it
+        seconds, err = run([*PHCTL, *argv(second)], ROOT, {"PHCTL_COMPILATION_CACHE": cache})
+        warm.append(seconds)
+        loops.append(loop_seconds(err))
+    row["this off"], row["this warm"] = statistics.median(off), statistics.median(warm)
+    row["this loop"] = statistics.median([s for s in loops if s is not None])
+    row["this warm - loop"] = row["this warm"] - row["this loop"]
+    row["meets issue 40"] = row["this warm - loop"] <= 2.0 and row["this warm"] <= 10.2
+    return row
+
+
 def tree_argv(argv: list[str], src: str) -> list[str]:
     """``argv`` for the tree ``src``: without ``--no-quadratic`` where that tree's train has no
     such option (before 2026-12-18 H had no quadratic part, so its default is what the option asks)."""
@@ -175,25 +229,35 @@ def main() -> None:
     trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
     for src in trees.values():
         check_tree(src)
+
+    def chosen(label: str) -> bool:
+        return not args.only or any(part in label for part in args.only.split(","))
+
     with tempfile.TemporaryDirectory() as work:
         per_tree = {}
+        labels = [label for label in commands(work) if chosen(label)]
         for tree, src in trees.items():
             os.makedirs(os.path.join(work, tree))
-            setup(os.path.join(work, tree), src)
+            if labels:  # the models and data of the other rows (the second recording's row needs none)
+                setup(os.path.join(work, tree), src)
             per_tree[tree] = commands(os.path.join(work, tree))
         rows = []
-        for label in per_tree["this"]:
-            if args.only and not any(part in label for part in args.only.split(",")):
-                continue
+        for label in labels:
             argvs = {tree: per_tree[tree][label] for tree in trees}
             row = time_command(label, argvs, trees, args.repeats, os.path.join(work, f"cache-{len(rows)}"))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        if chosen(SECOND):
+            row = second_recording(os.path.join(work, "this"), args.repeats, os.path.join(work, "cache-second"))
             rows.append(row)
             print(json.dumps(row), flush=True)
     head = f"{'command':<28}" + "".join(f" {t + ' ' + k:>16}" for t in trees for k in ("programs", "off s", "warm s"))
     print(head)
     for row in rows:
         cells = "".join(
-            f" {row[f'{t} programs']:>16d} {row[f'{t} off']:>16.2f} {row[f'{t} warm']:>16.2f}" for t in trees
+            f" {row[f'{t} programs']:>16d} {row[f'{t} off']:>16.2f} {row[f'{t} warm']:>16.2f}"
+            for t in trees
+            if f"{t} off" in row  # the second recording's row is this tree's alone
         )
         print(f"{row['command']:<28}{cells}")
         for t in trees:
