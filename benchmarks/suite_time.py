@@ -1,7 +1,8 @@
 """How long the test suites take: the default suite (the README's ``python -m pytest``) and the
 slow suite (``python -m pytest -m slow``, as ``.ci/run`` runs it), each in a process of its own,
 one after the other, with their wall times, the CPU time they and their processes took, the load
-average beside them and their 15 slowest tests (pytest's ``--durations=15``).
+average beside them, their 15 slowest tests (pytest's ``--durations=15``) and the 15 that took
+the most CPU time (tests/helpers/cpu_times.py).
 
     python benchmarks/suite_time.py [--only default|slow] [--json out.json]
 
@@ -20,6 +21,7 @@ import re
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -39,11 +41,15 @@ def cpu_seconds() -> float:
 
 def run_suite(name: str) -> dict:
     argv = [sys.executable, "-m", "pytest", *SUITES[name], "--durations=15", "-p", "no:cacheprovider", "-q"]
-    load_before, cpu_before = os.getloadavg(), cpu_seconds()
-    start = time.perf_counter()
-    done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
-    wall = time.perf_counter() - start
-    cpu = cpu_seconds() - cpu_before
+    argv += ["-p", "helpers.cpu_times"]
+    with tempfile.NamedTemporaryFile("r", suffix=".log") as log:
+        env = {**os.environ, "PHCTL_TEST_CPU_LOG": log.name}
+        load_before, cpu_before = os.getloadavg(), cpu_seconds()
+        start = time.perf_counter()
+        done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, env=env)
+        wall = time.perf_counter() - start
+        cpu = cpu_seconds() - cpu_before
+        per_test = sorted(((float(t), test) for t, test in (line.split("\t", 1) for line in log)), reverse=True)
     lines = done.stdout.splitlines()
     slowest = []
     for line in lines:
@@ -61,6 +67,7 @@ def run_suite(name: str) -> dict:
         "load_after": [round(x, 2) for x in os.getloadavg()],
         "summary": summary,
         "slowest": slowest[:15],
+        "most_cpu": [{"cpu_s": t, "test": test.strip()} for t, test in per_test[:15]],
     }
 
 
@@ -79,6 +86,9 @@ def main() -> None:
         print(f"  load average before {r['load_before']}, after {r['load_after']}")
         for t in r["slowest"]:
             print(f"  {t['seconds']:8.2f} s {t['when']:<8} {t['test']}")
+        print("  the most CPU time (setup, call and teardown):")
+        for t in r["most_cpu"]:
+            print(f"  {t['cpu_s']:8.2f} s CPU  {t['test']}")
         sys.stdout.flush()
     print(f"{len(os.sched_getaffinity(0))} cores; {time.strftime('%Y-%m-%d %H:%M')}")
     if args.json:
