@@ -45,9 +45,14 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     args = ["train", "--data", data, "--steps", "2500", "--store", store, "-q", "--checkpoint-every", "250"]
     proc = start(*args, "--name", "resumed")
     ckpt = store / "checkpoints"
-    deadline = time.monotonic() + 120
+    # Wait for the event (the first checkpoint on disk, or the process's end), not for a time: a
+    # cold start on a loaded 2-core CI machine can take minutes; the deadline only stops a hang.
+    deadline = time.monotonic() + 600
     while not (ckpt.is_dir() and any(ckpt.iterdir())) and proc.poll() is None:
-        assert time.monotonic() < deadline, "no checkpoint within 120 s"
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            pytest.fail("no checkpoint within 600 s")
         time.sleep(0.05)
     code = kill_after(proc, 0.3)  # a little past the first checkpoint, or at once if it is done
     if code == 0:

@@ -7,6 +7,7 @@ sharded checks run in a fresh process.
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -140,6 +141,52 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# What the coordinator (process 0's gRPC server) says when another process took its port between
+# _free_port() and its own bind.
+PORT_TAKEN = re.compile(r"address already in use|failed to bind|no address added|failed to add port", re.IGNORECASE)
+
+
+def _two_processes(argv: list[str], store, attempts: int = 3) -> list[tuple[int, str, str]]:
+    """``python argv`` as processes 0 and 1 of a jax.distributed run on a free port, each with a
+    store of its own: (exit code, stdout, stderr) of each. A port another process took before the
+    coordinator bound it is retried on another; each process is waited for (its exit, not a
+    sleep), and killed if it outlives the timeout."""
+    for attempt in range(attempts):
+        port = _free_port()
+        procs = []
+        for rank in (0, 1):
+            env = {
+                **os.environ,
+                "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
+                "JAX_NUM_PROCESSES": "2",
+                "JAX_PROCESS_ID": str(rank),
+                "JAX_PLATFORMS": "cpu",
+            }
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, *argv, "--store", str(store / str(rank))],
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
+            )
+        try:
+            first = procs[0].communicate(timeout=900)
+            if procs[0].returncode != 0 and PORT_TAKEN.search(first[1]) and attempt + 1 < attempts:
+                procs[1].kill()  # it would wait for a coordinator that never started
+                procs[1].communicate()
+                continue
+            second = procs[1].communicate(timeout=900)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.communicate()
+        return [(procs[0].returncode, *first), (procs[1].returncode, *second)]
+    raise AssertionError("unreachable: the last attempt returns")
+
+
 @pytest.mark.slow
 def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
     """Two processes joined by jax.distributed (as two hosts would be): process 0 stores
@@ -160,27 +207,9 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
         "0-2",
         "--distributed",
     ]
-    port = _free_port()
-    procs = []
-    for rank in (0, 1):
-        env = {
-            **os.environ,
-            "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
-            "JAX_NUM_PROCESSES": "2",
-            "JAX_PROCESS_ID": str(rank),
-            "JAX_PLATFORMS": "cpu",
-        }
-        procs.append(
-            subprocess.Popen(
-                [sys.executable, *args, "--store", str(store / str(rank))],
-                env=env,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-        )
-    outs = [p.communicate(timeout=300) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outs[0][1] + outs[1][1]
+    results = _two_processes(args, store)
+    outs = [(out, err) for _, out, err in results]
+    assert [code for code, _, _ in results] == [0, 0], outs[0][1] + outs[1][1]
     # stdout holds the hashes alone, a line per member, then the ensemble's (gloo's connection lines go to stderr)
     hashes = outs[0][0].split()[:-1]
     assert outs[1][0] == ""
