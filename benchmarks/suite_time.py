@@ -68,6 +68,7 @@ def run_suite(name: str) -> dict:
         "summary": summary,
         "slowest": slowest[:15],
         "most_cpu": [{"cpu_s": t, "test": test.strip()} for t, test in per_test[:15]],
+        "output_tail": done.stdout[-20000:],  # in the --json file only: what failed, if anything did
     }
 
 
