@@ -33,7 +33,10 @@ from phctl.io.systemfile import (
 )
 
 SETTINGS = settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-FEW, MANY = settings(SETTINGS, max_examples=60), settings(SETTINGS, max_examples=1500)
+# MANY: the slow suite's, which CI runs whole: the same claims on 500 random documents and texts
+# each (1,500 took one of them 221 s, the longest test of the suite; the FEW cases and their
+# explicit examples run in the default suite).
+FEW, MANY = settings(SETTINGS, max_examples=60), settings(SETTINGS, max_examples=500)
 
 SMD = "spring-mass-damper:m=1,k=1.2,b=0.5"
 PARTS = '[[part]]\nname = "a"\nspec = "{spec}"\nknown = true\n[[part]]\nname = "b"\nspec = "spring:k=2"\nknown = true\n'
