@@ -261,7 +261,9 @@ def main() -> None:
         )
         print(f"{row['command']:<28}{cells}")
         for t in trees:
-            if f"{t} loop" in row:
+            if row["command"] == SECOND and f"{t} loop" in row:  # its loop was timed in the warm process
+                print(f"{'':<28} {t}: training loop {row[f'{t} loop']:.2f} s of the warm {row[f'{t} warm']:.2f} s")
+            elif f"{t} loop" in row:
                 print(f"{'':<28} {t}: training loop {row[f'{t} loop']:.2f} s of {row[f'{t} off']:.2f} s")
     print(f"medians of {args.repeats}; {len(os.sched_getaffinity(0))} cores")
 
