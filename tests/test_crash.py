@@ -42,7 +42,8 @@ def assert_store_sound(root):
 def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     data = small_data["dir"] / "s1.h5"
     store = tmp_path / "store"
-    args = ["train", "--data", data, "--steps", "2500", "--store", store, "-q", "--checkpoint-every", "250"]
+    common = ["train", "--data", data, "--steps", "2500", "-q"]
+    args = [*common, "--store", store, "--checkpoint-every", "250"]
     proc = start(*args, "--name", "resumed")
     ckpt = store / "checkpoints"
     # Wait for the event (the first checkpoint on disk, or the process's end), not for a time: a
@@ -67,11 +68,12 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     )
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from step" in resumed.stderr
-    straight = subprocess.run(
-        [sys.executable, "-m", "phctl", *map(str, args[:-2]), "--store", tmp_path / "other"],
+    straight = subprocess.run(  # the same training uninterrupted, without checkpoints, in another store
+        [sys.executable, "-m", "phctl", *map(str, common), "--store", tmp_path / "other"],
         capture_output=True,
         text=True,
     )
+    assert straight.returncode == 0, straight.stderr
     assert resumed.stdout.split()[-1] == straight.stdout.split()[-1]
     # The finished run removed its checkpoint. A SIGKILL that lands inside a checkpoint write leaves
     # that writer's hidden temporary (.KEY.*.tmp), which no reader takes for a checkpoint.
