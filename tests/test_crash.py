@@ -42,12 +42,18 @@ def assert_store_sound(root):
 def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     data = small_data["dir"] / "s1.h5"
     store = tmp_path / "store"
-    args = ["train", "--data", data, "--steps", "2500", "--store", store, "-q", "--checkpoint-every", "250"]
+    common = ["train", "--data", data, "--steps", "2500", "-q"]
+    args = [*common, "--store", store, "--checkpoint-every", "250"]
     proc = start(*args, "--name", "resumed")
     ckpt = store / "checkpoints"
-    deadline = time.monotonic() + 120
+    # Wait for the event (the first checkpoint on disk, or the process's end), not for a time: a
+    # cold start on a loaded 2-core CI machine can take minutes; the deadline only stops a hang.
+    deadline = time.monotonic() + 600
     while not (ckpt.is_dir() and any(ckpt.iterdir())) and proc.poll() is None:
-        assert time.monotonic() < deadline, "no checkpoint within 120 s"
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            pytest.fail("no checkpoint within 600 s")
         time.sleep(0.05)
     code = kill_after(proc, 0.3)  # a little past the first checkpoint, or at once if it is done
     if code == 0:
@@ -62,11 +68,12 @@ def test_kill_during_train_then_resume_is_bit_identical(small_data, tmp_path):
     )
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from step" in resumed.stderr
-    straight = subprocess.run(
-        [sys.executable, "-m", "phctl", *map(str, args[:-2]), "--store", tmp_path / "other"],
+    straight = subprocess.run(  # the same training uninterrupted, without checkpoints, in another store
+        [sys.executable, "-m", "phctl", *map(str, common), "--store", tmp_path / "other"],
         capture_output=True,
         text=True,
     )
+    assert straight.returncode == 0, straight.stderr
     assert resumed.stdout.split()[-1] == straight.stdout.split()[-1]
     # The finished run removed its checkpoint. A SIGKILL that lands inside a checkpoint write leaves
     # that writer's hidden temporary (.KEY.*.tmp), which no reader takes for a checkpoint.
