@@ -104,6 +104,9 @@ def test_the_assembly_determines_what_the_part_alone_leaves_free(dissipation_on,
         (None, ("--part", "arm", "--horizon", "999"), 2, "horizon"),
         (None, ("--part", "arm", "--test", "{data}"), 2, "--within does not take --test"),
         (None, ("--part", "arm", "--refine", "5", "--val-fraction", "0.2"), 2, "leave out --refine"),
+        (None, ("--part", "arm", "--velocities"), 2, "--within does not take --velocities"),
+        (None, ("--part", "arm", "--mass", "constant"), 2, "--within does not take --mass"),
+        (None, ("--part", "arm", "--input-map", "identity"), 2, "--within does not take --input-map"),
     ],
 )  # fmt: skip
 def test_bad_input_is_one_line_and_writes_nothing(cli, motor_arm, tmp_path, edit, args, code, message):

@@ -57,7 +57,7 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
     without compiling each of its random draws and broadcasts as a program of its own.
 
     With ``config.quadratic`` and ``data`` (windows of the training data, for example
-    ``phctl.workflows.training._linear_windows``), the quadratic part of H starts at the data's best linear
+    ``phctl.workflows.training.linear_start_windows``), the quadratic part of H starts at the data's best linear
     port-Hamiltonian model (:func:`linear_start`: Levenberg-Marquardt on the host, whose
     residuals and Jacobian are one more program)."""
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))

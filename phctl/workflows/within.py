@@ -191,11 +191,13 @@ def train_within(
 def _check_within_request(options: TrainOptions, execution: Execution, val_fraction: float, form: ModelForm) -> None:
     """What ``train --within`` does not do, refused before anything is read."""
     check_train_request(options, execution, val_fraction)
-    if form.velocities:
+    if form.velocities or form.mass is not None or form.input_map is not None:
+        given = "velocities" if form.velocities else "mass" if form.mass is not None else "input_map"
         raise UsageError(
-            "within does not take velocities: C acts on the part's momenta (C grad H), so a velocity "
-            "coordinate would need gains that carry its unknown mass; give the part's momenta in the data",
-            param=("velocities", "within"),
+            f"within does not take {given}: C acts on the part's momenta "
+            "(C grad H), so a velocity coordinate would need gains that carry its unknown mass; give the part's "
+            "momenta in the data",
+            param=(given, "within"),
         )
     for given, what in (
         (options.refine, "refine"),
