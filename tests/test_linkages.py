@@ -292,6 +292,8 @@ def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_p
         (("--mass", "diagonal"), 2, "give velocities too"),
         (("--velocities", "--mass", "inertia"), 2, "inertia"),
         (("--velocities", "--mass", "configuration", "--input-map", "5,2"), 3, "not a velocity"),
+        (("--velocities", "--mass", "configuration", "--hamiltonian", "separable"), 2, "does not apply with --mass"),
+        (("--velocities", "--mass", "constant", "--input-on", "all"), 2, "does not apply with --mass"),
     ]:
         code, _, err = cli("train", "--data", data, *args, *small)
         assert code == expected, err

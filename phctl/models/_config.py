@@ -351,6 +351,17 @@ class ModelForm:
                 f"mass {self.mass!r} is the mass of measured velocities: give velocities too (--velocities)",
                 param=("mass", "velocities"),
             )
+        if self.mass in ("constant", "configuration"):  # H = v^T M v / 2 + V(q), forces on the momenta
+            for field, value in (
+                ("hamiltonian", self.hamiltonian),
+                ("input_on", "all" if self.input_on == "all" else None),
+            ):
+                if value is not None:
+                    raise UsageError(
+                        f"{field} {value!r} does not apply with mass {self.mass!r}: H is v^T M v / 2 + V(q) and "
+                        "inputs act on the momenta only (docs/linkages.md); leave it out",
+                        param=(field, "mass"),
+                    )
         return PHNNConfig(state_dim=state_dim, control_dim=control_dim, units=units, **self.chosen())
 
 

@@ -110,7 +110,7 @@ class AbstractTwoLink(AbstractPart):
         form = {**super().training_form(), "dissipation_diagonal": True}
         if not velocities:
             return form
-        del form["input_on"]
+        del form["input_on"], form["hamiltonian"]  # a full mass sets both: forces on the momenta, H = v^T M v / 2 + V
         return {**form, "velocities": True, "mass": "configuration", "input_map": ",".join(map(str, self.actuated))}
 
 
