@@ -25,6 +25,7 @@ def _learned_and_true(small_data):
     return Composite([m1, m2], small_data["C"]), true, x, u
 
 
+@pytest.mark.slow
 def test_measured_error_never_exceeds_the_bound(small_data):
     learned, true, x, u = _learned_and_true(small_data)
     p = pointwise_terms(true, learned, x, u)
@@ -130,6 +131,7 @@ def _terms_by_hand(true, model, x, u, s):
     return eps, eta, gamma, sigma, measured
 
 
+@pytest.mark.slow
 def test_terms_of_parts_of_different_sizes_match_a_part_by_part_computation(x64):
     # Parts of 4, 2, 2 and 4 coordinates (a pair composed into one part, springs), some repeated,
     # some model parts shared by two true parts: the vectorised terms (one vmap per pair of true

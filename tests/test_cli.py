@@ -123,6 +123,7 @@ def test_pipeline_end_to_end(cli, tmp_path):
     assert run_cli("store", "verify", *env_store)[0] == 0
 
 
+@pytest.mark.slow
 def test_training_is_bit_identical_and_hash_ignores_path(cli, small_data, tmp_path):
     d, store = small_data["dir"], tmp_path / "s"
     copy = tmp_path / "copy.h5"
@@ -404,6 +405,7 @@ def test_warning_for_input_never_seen(cli, small_data):
     assert "warning" not in err
 
 
+@pytest.mark.slow
 def test_minimal_file_without_controls(cli, tmp_path):
     """A file from another tool with only 'states' and 'dt': an unforced system with no inputs."""
     bad_h5(tmp_path / "plain.h5", states=np.random.default_rng(0).normal(size=(3, 20, 2)), dt=0.01)

@@ -67,6 +67,7 @@ def pair(small_data):
     return small_data
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", COMMANDS)
 def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     args, expected = COMMANDS[command]

@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from helpers import h5
 from helpers.scripts import cold
 
@@ -62,6 +63,7 @@ def _in_units(source, out, factors, input_factor, time_factor):
     return out
 
 
+@pytest.mark.slow
 def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(small_data, tmp_path):
     """The units are arrays of the model, not constants of its programs: after one process trains
     on a recording, a new process training on a recording of the same shapes in other units

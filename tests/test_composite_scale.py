@@ -47,6 +47,7 @@ def test_grouped_sparse_composite_equals_dense(x64):
         assert power_violation(comp, x, u) <= power_rounding(comp, x, u)  # -h R h <= 0, up to rounding
 
 
+@pytest.mark.slow
 def test_large_chain_float32_matches_dense_to_1e6():
     a, b = PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(3)), PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(4))
     k = 40
@@ -71,6 +72,7 @@ def test_sparse_checks():
         check_coupling(SparseCoupling(inside.shape, inside.rows, inside.cols, np.asarray(inside.vals)), (2, 2, 2))
 
 
+@pytest.mark.slow
 def test_spec_file_and_sparse_npz_through_cli(cli, small_data, tmp_path):
     spec = tmp_path / "chain.toml"
     spec.write_text(

@@ -55,6 +55,7 @@ def test_the_learned_energy_falls_along_its_own_damped_closed_loop(x64):
     assert np.all(h[:, -1] <= h_free[:, -1] + 1e-12)  # and damping takes out at least what R does
 
 
+@pytest.mark.slow
 def test_mpc_inputs_meet_the_bound_exactly_and_plans_improve(x64):
     plant = to_float64(parse_subsystem(PLANT))
     stage = StageCost.of(Objective(np.array([0.8, 0.0]), np.array([1.0, 0.1]), 1e-3, 0.3), np.float64, 1)
@@ -109,6 +110,7 @@ def test_control_cli_writes_the_closed_loop_as_simulate_writes_data(cli, tmp_pat
     np.testing.assert_allclose(replay.states, traj.states, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_control_through_a_learned_model_and_damping(cli, small_data, tmp_path):
     from helpers import S2
 

@@ -83,6 +83,7 @@ def _run(main, args) -> str:
     return buf.getvalue()
 
 
+@pytest.mark.slow
 def test_names_resolve_to_the_indices_and_the_same_model(trained, cli):
     store, hashes = trained
     assert hashes["names"] == hashes["indices"]  # bit for bit: one object

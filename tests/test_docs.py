@@ -79,6 +79,7 @@ def test_relative_links_resolve():
             assert (doc.parent / target).exists(), f"{doc.name} links to missing {target}"
 
 
+@pytest.mark.slow
 def test_the_readme_library_example_runs(tmp_path, monkeypatch):
     code = README.split("## As a library", 1)[1]
     found = re.search(r"```python\n(.*?)```", code, re.DOTALL)

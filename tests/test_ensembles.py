@@ -30,6 +30,7 @@ from phctl.simulation import to_float64
 # ---- numerics ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_stacked_members_predict_what_each_model_predicts(x64):
     models = [to_float64(make_model(s)) for s in range(3)]
     ensemble = stack_members(models)
@@ -84,6 +85,7 @@ def test_the_estimate_scales_with_the_disagreement_and_vanishes_without_it():
     assert twice["rollout_error"] == pytest.approx(3 * once["rollout_error"], rel=1e-6)
 
 
+@pytest.mark.slow
 def test_the_one_step_estimate_is_the_disagreement_along_the_mean_rollout(x64):
     """One step from every state the ensemble mean's rollout visits, by hand, per coordinate."""
     from phctl.ensemble import estimate_errors

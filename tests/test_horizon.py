@@ -100,6 +100,7 @@ def test_curriculum_stages():
     assert horizon_stages(4, 4, 500) == [(0, 4)]
 
 
+@pytest.mark.slow
 def test_curriculum_resumes_bit_for_bit():
     opts = TrainOptions(steps=40, batch_size=8, seed=3, horizon=(1, 2))
     stages = horizon_stages(1, 2, opts.steps)
@@ -209,6 +210,7 @@ def test_ensemble_members_keep_their_own_best_and_equal_single_runs():
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_train_through_the_cli_on_ragged_jittered_data(cli, tmp_path):
     train_file, test_file = tmp_path / "train.h5", tmp_path / "test.h5"
     measured(train_file, n_traj=12, seed=1)
@@ -269,6 +271,7 @@ def test_bad_training_options_are_refused(cli, tmp_path, args, code, message):
     assert not store.exists() or not any((store / "objects").rglob("*"))
 
 
+@pytest.mark.slow
 def test_multi_step_without_validation_says_how_to_keep_the_best(cli, tmp_path):
     p = tmp_path / "m.h5"
     measured(p, n_traj=4, samples=80)
@@ -309,6 +312,7 @@ def _true_chain(noise, T=300):
     return parts, C, truth.states + rng.normal(scale=noise, size=truth.states.shape) if noise else truth.states
 
 
+@pytest.mark.slow
 def test_windows_recover_c_and_gains_exactly(x64):
     from phctl.coupling import estimate_coupling, fit_gains
     from phctl.systems import SparseCoupling

@@ -238,7 +238,8 @@ def test_train_reports_identifiability_of_a_duffing_part(cli, part_files, tmp_pa
     ("flags", "free", "fix"),
     [
         (("--dissipation-diagonal",), 1, "--hamiltonian separable"),
-        (("--dissipation-diagonal", "--hamiltonian", "separable"), 0, None),
+        # 28 s of CPU: the Duffing part's two default cases cover the verdict without a free direction
+        pytest.param(("--dissipation-diagonal", "--hamiltonian", "separable"), 0, None, marks=pytest.mark.slow),
         # full R: it takes both (30 s on 2 cores; the two above cover the report and its fix)
         pytest.param((), 2, "--dissipation-diagonal --hamiltonian separable", marks=pytest.mark.slow),
     ],

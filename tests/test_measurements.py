@@ -204,6 +204,7 @@ def test_import_csv_refuses_an_empty_file(cli, tmp_path):
     assert not (tmp_path / "m.h5").exists()
 
 
+@pytest.mark.slow
 def test_metrics_use_each_step_and_leave_out_the_padding(x64, tmp_path):
     """evaluate on ragged, jittered data equals evaluating each trajectory's samples alone,
     combined by their counts; with the mean step instead of each one, the true system is off."""

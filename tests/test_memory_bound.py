@@ -102,6 +102,7 @@ def _close(got: dict, want: dict) -> None:
             assert got[key] == pytest.approx(value, rel=FLOAT32), key
 
 
+@pytest.mark.slow
 def test_chunked_members_give_the_whole_sets_figures():
     # measured data: a time step per transition, ragged trajectories (the padded last chunk repeats
     # the last trajectory's steps and mask)
@@ -187,6 +188,7 @@ def _least(err: str) -> str:
     return least
 
 
+@pytest.mark.slow
 def test_rollout_in_chunks_gives_the_figures_and_files_of_one(cli, ensembles, tmp_path):
     store, data = ensembles["store"], ensembles["data"]
     args = ("rollout", "ab", "--data", data, "--json", "--members", "--store", store)
@@ -210,6 +212,7 @@ def test_rollout_in_chunks_gives_the_figures_and_files_of_one(cli, ensembles, tm
             np.testing.assert_allclose(array(b, name), want, rtol=0, atol=FLOAT32 * np.abs(want).max())
 
 
+@pytest.mark.slow
 def test_estimate_in_chunks_gives_the_figures_of_one(cli, ensembles):
     args = ("estimate", "ab", "--states", 10, "--steps", 30, "--json", "--store", ensembles["store"])
     code, out, err = cli(*args)

@@ -25,6 +25,7 @@ from phctl.io.store import open_store
 from phctl.training import Checkpoints, Monitor, fit, fit_ensemble, init_model
 
 
+@pytest.mark.slow
 def test_ensemble_members_equal_single_runs_bit_for_bit_and_vectorized_to_rounding():
     data = transitions()
     seeds = [3, 0]
@@ -234,6 +235,7 @@ def test_distributed_ensemble_across_two_processes(cli, small_data, tmp_path):
     assert not (store / "1" / "objects").exists() or not any((store / "1" / "objects").rglob("*"))
 
 
+@pytest.mark.slow
 def test_cli_rollout_sharded_over_two_devices(cli, small_data, tmp_path):
     import h5py
 

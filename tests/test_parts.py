@@ -138,6 +138,7 @@ def test_kinds_lists_every_kind(cli):
     assert "theta, p" in out
 
 
+@pytest.mark.slow
 def test_train_structure_of_takes_the_kinds_form(cli, tmp_path):
     spec = SPECS["dc-motor"]
     data, store = tmp_path / "m.h5", tmp_path / "store"
@@ -199,6 +200,7 @@ def test_angles_make_every_network_periodic_in_them(x64):
     assert "periodic" not in parse_subsystem(SPECS["dc-motor"]).training_form()
 
 
+@pytest.mark.slow
 def test_a_pendulum_is_trained_periodic_in_its_angle(cli, tmp_path):
     from phctl.io.models import load_model
     from phctl.io.store import Store

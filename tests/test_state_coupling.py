@@ -7,6 +7,7 @@ import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from helpers import h5, power_rounding, power_violation
 from helpers.models import load_composite
 
@@ -40,6 +41,7 @@ def test_skew_and_zero_diagonal_blocks_at_random_states(x64):
     assert np.all(C[4:, :2] == 0)
 
 
+@pytest.mark.slow
 def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
     subs = [PHNN(PHNNConfig(2, 1), key=jax.random.PRNGKey(i)) for i in range(2)]
     term = random_term((2, 2), 5)
@@ -63,6 +65,7 @@ def test_composite_with_state_term_is_passive_and_round_trips(x64, tmp_path):
     np.testing.assert_allclose(back.state_coupling.dense(x), term.dense(x.astype(jnp.float64)), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_state_dependent_fit_is_standardised_on_data_far_from_order_one(cli, small_data, tmp_path):
     """On values in the hundreds C_phi(x) is fitted in units, which the store keeps; on the
     paper's data of order one (submodels without units) it is fitted as it always was."""

@@ -179,6 +179,7 @@ def test_train_fit_coupling_and_rollout_of_a_composite_do_not_depend_on_the_unit
     assert rollout_a["one_step_share"] < 0.5  # and the composite learned something
 
 
+@pytest.mark.slow
 def test_a_constant_coordinate_keeps_scale_one_and_says_so(cli, tmp_path):
     recording(tmp_path / "d.h5")
     with h5py.File(tmp_path / "d.h5", "a") as f:
@@ -220,6 +221,7 @@ def test_units_round_trip_through_the_store_outside_the_payload(tmp_path):
         _ = model.config.units.scale  # pyright: ignore[reportOptionalMemberAccess]
 
 
+@pytest.mark.slow
 def test_a_recording_in_other_units_reuses_every_program(tmp_path):
     """The units are arrays of the model, not constants of its programs: after train and rollout
     on one recording in pixels, the same on another recording of the same shapes in other
@@ -243,6 +245,7 @@ def test_a_recording_in_other_units_reuses_every_program(tmp_path):
     assert stored[0].scale != stored[1].scale  # two models, each in its own units
 
 
+@pytest.mark.slow
 def test_auto_standardises_values_far_from_order_one_and_leaves_the_rest(cli, tmp_path):
     """Data of order one (the paper's) train as they always did; values in the hundreds, or a time
     scale far from one, are standardised, with a note."""
@@ -320,6 +323,7 @@ def _random_model(seed, center, scale):
     return draw(jax.random.PRNGKey(seed))
 
 
+@pytest.mark.slow
 def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
     """Each coordinate times its own factor (1e-3 to 1e3) and time times 10: C fitted from the
     same noisy transitions is S C S / (time factor x energy factor), and the bound's figures
@@ -365,6 +369,7 @@ def test_fit_coupling_and_the_bound_do_not_depend_on_the_units(x64):
     assert euclid_b["measured_error"] / euclid_b["bound"] != pytest.approx(ratio_a, rel=1e-2)
 
 
+@pytest.mark.slow
 def test_a_state_dependent_term_does_not_depend_on_the_units(x64):
     """C_phi(x) fitted in units (the network sees z, the loss weighs each coordinate over its
     scale): the same Adam steps on other units give S C_phi S / (tau kappa) at the same states.

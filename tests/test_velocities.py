@@ -98,6 +98,7 @@ def _two_masses(t, x):  # m1 = 1, m2 = 1.5, walls k = 3 and 2, coupling 1.5, lig
     return [v1, v2, f1 / 1.0, f2 / 1.5]
 
 
+@pytest.mark.slow
 def test_cli_learns_the_mass_ratio_of_two_bodies_measured_as_velocities(cli, tmp_path):
     """Two unequal masses recorded as (q1, q2, v1, v2) by scipy: with --velocities the learned
     masses have the true ratio 1.5 (H and M share one scale, so the ratio is what the data fix);

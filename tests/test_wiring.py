@@ -119,6 +119,7 @@ KNOWN = [
 WIRES = [{"a": "shaft.dq", "b": "motor.p", "gain": 1.0}, {"a": "shaft.dq", "b": "arm.p", "gain": -1.0}]
 
 
+@pytest.mark.slow
 def test_known_parts_through_the_cli(cli, tmp_path):
     """Every part known: simulate, compose, fit the one unknown gain, roll out, move by bundle."""
     store = tmp_path / "store"

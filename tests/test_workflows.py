@@ -42,6 +42,7 @@ def test_train_gives_the_object_the_command_line_stored(cli, small_data, tmp_pat
     assert report.notes[-1].startswith("trained 60 steps")
 
 
+@pytest.mark.slow
 def test_compose_fit_and_rollout_return_results(small_data, tmp_path):
     store = small_data["store"]
     composed = workflows.compose(["m1", "m2"], small_data["C"], store=store, report=Recorder())
@@ -128,6 +129,7 @@ def test_store_verbs_and_help_answer_without_importing_jax(tmp_path):
     assert last_json(p) == {"codes": [0, 0], "jax_imported": False}, p.stdout + p.stderr
 
 
+@pytest.mark.slow
 def test_the_model_form_is_phnn_configs_fields_the_rest_at_its_defaults(small_data, tmp_path):
     """A ``ModelForm`` has PHNNConfig's fields but the data's (dimensions, units); what it leaves
     out keeps PHNNConfig's defaults, and a field it does not have is a TypeError where it is built."""

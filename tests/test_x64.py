@@ -40,6 +40,7 @@ def _leaf_dtypes(model):
     return {str(a.dtype) for a in jax.tree_util.tree_leaves(eqx.filter(model, eqx.is_inexact_array))}
 
 
+@pytest.mark.slow
 def test_train_x64_is_float64_reproducible_and_leaves_jax_as_it_was(x64_store, tmp_path, capsys):
     st = Store(x64_store["store"])
     assert jax.config.read("jax_enable_x64") is False  # the commands restored the setting
@@ -103,6 +104,7 @@ def test_fit_coupling_resolves_c_in_float64_where_float32_cannot(x64_store):
     assert err64 < 1e-10 < 1e-8 < err32, (err64, err32)
 
 
+@pytest.mark.slow
 def test_mixed_composite_and_rollout_x64_of_a_float32_model(x64_store, capsys):
     """Float32 and float64 submodels compose; a float64 one makes the command compute in float64."""
     d, store = x64_store["dir"], x64_store["store"]
