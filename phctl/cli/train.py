@@ -10,12 +10,12 @@ import typer
 
 from ..models import (
     ActivationKind,
+    ChosenStructure,
     DissipationKind,
     HamiltonianKind,
     InputKind,
     MassKind,
     ModelForm,
-    PairedStructure,
     UnitsMode,
 )
 from ..training import Keep, Schedule
@@ -105,9 +105,11 @@ def train(
         InputKind, typer.Option("--input", help="G(x): a constant, an MLP of x, or none.")
     ] = ARCHITECTURE["input"],
     structure: Annotated[
-        PairedStructure | None,
+        ChosenStructure | None,
         typer.Option(
-            help="J: canonical ([[0,I],[-I,0]] for (q..., p...)) or interleaved ((q1,p1,q2,p2,...)). [default: canonical]",
+            help="J: canonical ([[0,I],[-I,0]] for (q..., p...)), interleaved ((q1,p1,q2,p2,...)), or general "
+            "(J(x) = S(x) - S(x)^T learned, R on all coordinates, any state dimension: tanks, thermal and "
+            "chemical parts, docs/general.md). [default: canonical]",
         ),
     ] = None,
     structure_file: Annotated[
@@ -118,7 +120,7 @@ def train(
         typer.Option(
             help="Coordinates R acts on: momenta (the p of each (q, p) pair), all (the paper's choice), or 0-based "
             "state indices like 1,3 or the data file's coordinate names like omega1,omega2; R's other rows and "
-            "columns are zero. Default: momenta; all with --structure-file.",
+            "columns are zero. Default: momenta; all with --structure-file or --structure general.",
             show_default=False,
         ),
     ] = None,

@@ -13,7 +13,10 @@ from ..errors import InvalidInputError, UsageError
 DissipationKind = Literal["mlp", "constant", "none"]
 InputKind = Literal["constant", "mlp", "none"]
 PairedStructure = Literal["canonical", "interleaved"]  # J from (q, p) pairs; "custom": J given
-StructureKind = Literal[PairedStructure, "custom"]
+# "general": J(x) = S(x) - S(x)^T learned, for parts without (q, p) pairs (docs/general.md).
+StructureKind = Literal[PairedStructure, "custom", "general"]
+PAIRED_STRUCTURES: tuple[str, ...] = get_args(PairedStructure)
+ChosenStructure = Literal[PairedStructure, "general"]  # what --structure names (custom: --structure-file)
 HamiltonianKind = Literal["general", "separable"]
 ActivationKind = Literal["tanh", "softplus", "relu", "gelu"]
 # With velocities, the mass M in p = M v: one constant per (q, v) pair, a full constant SPD
@@ -183,14 +186,8 @@ class PHNNConfig:
                 raise UsageError(
                     f"{field} must be one of {', '.join(allowed)}, got {getattr(self, field)!r}", param=field
                 )
-        if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
-            raise InvalidInputError(
-                f"a {self.structure} J needs an even state dimension (q, p pairs), got {self.state_dim}; "
-                "give J from a file with --structure-file"
-            )
-        if self.hamiltonian == "separable" and self.state_dim % 2:
-            raise InvalidInputError(f"a separable H = V(q) + T(p) needs an even state dimension, got {self.state_dim}")
-        on = "momenta" if self.dissipation_on == "auto" and self.structure != "custom" else self.dissipation_on
+        _check_pairs(self)
+        on = "momenta" if self.dissipation_on == "auto" and self.structure in PAIRED_STRUCTURES else self.dissipation_on
         on = "all" if on == "auto" else on
         # Frozen: normalise through object.__setattr__, so one model has one config (and one hash).
         object.__setattr__(self, "dissipation_on", _normalise_coordinates(on, self, "dissipation_on"))
@@ -370,6 +367,35 @@ if {*FORM_FIELDS, *DATA_FIELDS} != {f.name for f in dataclasses.fields(PHNNConfi
     raise TypeError("ModelForm's fields must be PHNNConfig's but DATA_FIELDS: add the new field to both")
 
 
+def _check_pairs(config: PHNNConfig) -> None:
+    """The (q, p) pairs a structure or a separable H needs: an even state dimension; a general J has none."""
+    if config.structure == "general":
+        _check_general(config)
+    if config.structure in PAIRED_STRUCTURES and config.state_dim % 2:
+        raise InvalidInputError(
+            f"a {config.structure} J needs an even state dimension (q, p pairs), got {config.state_dim}; "
+            "give J from a file with --structure-file, or learn it with --structure general"
+        )
+    if config.hamiltonian == "separable" and config.state_dim % 2:
+        raise InvalidInputError(f"a separable H = V(q) + T(p) needs an even state dimension, got {config.state_dim}")
+
+
+def _check_general(config: PHNNConfig) -> None:
+    """A general structure learns J(x) itself and has no (q, p) pairs: refuse what needs them,
+    and the networks whose H would not be bounded below (docs/general.md)."""
+    for field, wrong, why in (
+        ("velocities", config.velocities, "has no (q, v) pairs and no mass"),
+        ("hamiltonian", config.hamiltonian == "separable", "has no (q, p) pairs to separate H into V(q) + T(p)"),
+        ("activation", config.activation != "tanh", "keeps H bounded below with a tanh network only"),
+        ("depth", config.depth < 1, "keeps H bounded below with a tanh hidden layer: give depth >= 1"),
+    ):
+        if wrong:
+            raise UsageError(
+                f"structure 'general' {why}; leave {field} out or train another structure",
+                param=(field, "structure"),
+            )
+
+
 def _state_indices(value, n: int, field: str, forms: str, param: str | None = None) -> list[int]:
     """The sorted distinct 0-based state indices in ``value`` ('1,3'); ``forms`` says what may be given."""
     try:
@@ -438,13 +464,14 @@ def _normalise_coordinates(value: str, config: PHNNConfig, field: str) -> str:
     text = str(value).strip()
     if text == "all":
         return text
-    n, pairs = config.state_dim, config.structure != "custom"
+    n, pairs = config.state_dim, config.structure in PAIRED_STRUCTURES
     if text == "momenta":
         if not pairs:
+            given = "a general J" if config.structure == "general" else "a J from a file"
             raise UsageError(
                 f"{field}='momenta' needs a canonical or interleaved J (which names the momenta); "
-                "with a J from a file give 'all' or state indices like '1,3'",
-                param=(field, "structure_file"),
+                f"with {given} give 'all' or state indices like '1,3'",
+                param=(field, "structure" if config.structure == "general" else "structure_file"),
             )
         return text
     indices = _state_indices(value, n, field, "momenta, all or 0-based state indices", param=field)

@@ -12,7 +12,8 @@ symmetric matrix for a general H; the diagonal blocks of q and p for a separable
 H = V(q) + T(p)). Each solution (D_R, D_Q) is a direction in which the energy can move
 while the part's data stay the same, and every composite, which sees grad H through C,
 moves with it. The number of such directions is the dimension of the null space of
-that linear map; zero means the energy is identifiable to first order.
+that linear map; zero means the energy is identifiable to first order. With J learned too
+(``structure="general"``), D_J skew-symmetric joins them: D_J Q + (J - R) D_Q - D_R Q = 0.
 
 ``free_directions`` counts them for given J, R, Q; ``check_model`` does it for a PHNN
 at its own R and Hessian averaged over states. What this does and does not prove is
@@ -73,8 +74,23 @@ def symmetric_basis(pattern: np.ndarray) -> list[np.ndarray]:
     return basis
 
 
-def free_directions(J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE, offset: int = 0) -> Identifiability:
-    """Dimension of {(D_R, D_Q) : (J - R) D_Q - D_R Q = 0} within the given patterns.
+def skew_basis(n: int) -> list[np.ndarray]:
+    """One skew-symmetric unit matrix E_ij - E_ji (i < j) per pair of coordinates."""
+    basis = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            E = np.zeros((n, n))
+            E[i, j], E[j, i] = 1.0, -1.0
+            basis.append(E)
+    return basis
+
+
+def free_directions(
+    J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE, offset: int = 0, learned_structure: int = 0
+) -> Identifiability:
+    """Dimension of {(D_R, D_Q) : (J - R) D_Q - D_R Q = 0} within the given patterns (with
+    ``learned_structure`` n > 0, {(D_J, D_R, D_Q) : D_J Q + (J - R) D_Q - D_R Q = 0}, D_J any
+    skew-symmetric n x n block: a learned J).
 
     Arguments:
         J, R, Q: (n, n) arrays: the structure, the dissipation and the Hessian of H.
@@ -100,6 +116,7 @@ def free_directions(J, R, Q, r_pattern, q_pattern, *, tol: float = TOLERANCE, of
 
     columns = [(A @ placed(E)).ravel() for E in symmetric_basis(np.asarray(q_pattern))]
     columns += [(-placed(E) @ Q).ravel() for E in symmetric_basis(np.asarray(r_pattern))]
+    columns += [(placed(E) @ Q).ravel() for E in skew_basis(learned_structure)]
     if not columns:
         return Identifiability(0, 0, None)
     M = np.stack(columns, axis=1)
@@ -147,6 +164,8 @@ def linear_samples(model, xs):
     """(J, R at each of ``xs``, the Hessian of H at each), in one compiled program."""
     R = jax.vmap(model.dissipation)(xs)
     Q = jax.vmap(jax.hessian(model.hamiltonian))(xs)
+    if _learned_structure(model.config if hasattr(model, "config") else None):  # J(x): its mean, as R's
+        return jax.vmap(model.structure)(xs).mean(0), R, Q
     return model.structure(xs[0]), R, Q
 
 
@@ -188,12 +207,17 @@ def standardised_linearisation(config, J, R, Q) -> tuple[np.ndarray, np.ndarray,
     return factor * J / outer, factor * R / outer, Q * outer / units.energy_scale
 
 
+def _learned_structure(config) -> int:
+    """The state dimension of a config whose J is learned (structure general), else 0."""
+    return config.state_dim if getattr(config, "structure", None) == "general" else 0
+
+
 def check_linearisation(config, J, R, Q) -> tuple[Identifiability, dict[str, object] | None]:
     """``check_model`` for a config at a given (J, mean R, mean Hessian), in the standardised
     units of a model with units (:func:`standardised_linearisation`): the answer and its margin do not
     depend on the data's units."""
     J, R, Q = standardised_linearisation(config, J, R, Q)
-    result = free_directions(J, R, Q, *patterns(config))
+    result = free_directions(J, R, Q, *patterns(config), learned_structure=_learned_structure(config))
     if result.identifiable:
         return result, None
     for change in _stricter_classes(config):
@@ -207,7 +231,9 @@ def check_linearisation(config, J, R, Q) -> tuple[Identifiability, dict[str, obj
 def _stricter_classes(config) -> list[dict[str, object]]:
     """Config changes that narrow R or H, the single ones first."""
     singles: list[dict[str, object]] = []
-    if config.structure != "custom" and config.dissipation_on != "momenta":
+    if config.structure == "general":  # no narrower R or H pins an energy whose J is learned
+        return singles
+    if config.structure in ("canonical", "interleaved") and config.dissipation_on != "momenta":
         singles.append({"dissipation_on": "momenta"})
     if not config.dissipation_diagonal and config.dissipation != "none":
         singles.append({"dissipation_diagonal": True})
@@ -228,7 +254,7 @@ def check_within(config, J, R, Q, offset: int, scale) -> tuple[Identifiability, 
     s = np.asarray(scale, np.float64)
     outer = np.outer(s, s)
     J, R, Q = np.asarray(J, np.float64) / outer, np.asarray(R, np.float64) / outer, np.asarray(Q, np.float64) * outer
-    result = free_directions(J, R, Q, *patterns(config), offset=offset)
+    result = free_directions(J, R, Q, *patterns(config), offset=offset, learned_structure=_learned_structure(config))
     if result.identifiable:
         return result, None
     n = config.state_dim

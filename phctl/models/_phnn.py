@@ -6,7 +6,9 @@ diagonal (an MLP of x, a constant, or absent), and L's non-zero entries only in 
 rows and columns of the coordinates dissipation acts on (``dissipation_on``), or only
 on its diagonal; G_theta is a constant (initialised to zero, so a model trained on
 unforced data keeps G = 0), an MLP of x, or absent, with rows outside ``input_on``
-zero; J is known.
+zero; J is known, or, with ``structure="general"``, J(x) = S(x) - S(x)^T with S strictly
+upper triangular from an MLP of x (skew by construction, for parts without (q, p) pairs:
+docs/general.md).
 
 Restricting R is what makes the learned energy identifiable: with R free on every
 coordinate, many (H, R) give the same vector field (docs/identifiability.md).
@@ -145,6 +147,7 @@ class PHNN(AbstractPortHamiltonian):
     input_net: eqx.nn.MLP | None
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
+    structure_net: eqx.nn.MLP | None  # with structure general: S(x)'s strictly upper entries (standardised)
     log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
     mass_param: Float[Array, " k"] | None  # with mass constant: L - I's lower triangle (standardised)
     mass_net: eqx.nn.MLP | None  # with mass configuration: L(q) - I's lower triangle (standardised)
@@ -190,7 +193,13 @@ class PHNN(AbstractPortHamiltonian):
         learned_input = not config.input_joints  # a known input map has no G to learn
         self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 and learned_input else None
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" and learned_input else None
-        if config.structure == "custom":
+        # General: S(x)'s n(n-1)/2 strictly upper entries; none for n = 1, where J = 0.
+        pairs = n * (n - 1) // 2
+        general = config.structure == "general" and pairs > 0
+        self.structure_net = mlp(pairs, jax.random.fold_in(kh, 2)) if general else None
+        if config.structure == "general":
+            J = np.zeros((n, n))  # the known part: none
+        elif config.structure == "custom":
             if J is None:
                 raise InvalidInputError("structure 'custom' needs J (structure_file J.npy)", param="structure_file")
             J = np.asarray(J, dtype=float)
@@ -400,6 +409,8 @@ class PHNN(AbstractPortHamiltonian):
         return self._input_x(x).T @ self._to_canonical(h, self._kinematics(x))
 
     def structure(self, x):
+        if self.structure_net is not None:
+            return self._general_structure(x)
         if self.config.canonical_mass:
             Minv, A, _ = self._kinematics(x)
             q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
@@ -413,6 +424,23 @@ class PHNN(AbstractPortHamiltonian):
         w = self._inverse_mass().astype(x.dtype)
         q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
         return jnp.zeros((self.state_dim, self.state_dim), x.dtype).at[q, v].set(w).at[v, q].set(-w)
+
+    def _general_structure(self, x):
+        """J(x) = S(x) - S(x)^T, S = the strictly upper triangle of the network's output: in the
+        data's units S s S / (time_scale energy_scale) with s in the standardised units, as R.
+        The difference is the last operation, so J + J^T is exactly zero in floating point."""
+        assert self.structure_net is not None
+        n = self.state_dim
+        rows, cols = np.triu_indices(n, 1)
+        where = np.full((n, n), len(rows), np.int32)  # a gather, as _lower_triangular
+        where[rows, cols] = np.arange(len(rows))
+        entries = self.structure_net(self._inputs(x)).astype(x.dtype)
+        S = jnp.append(entries, jnp.zeros((), x.dtype))[where]
+        u = self.units
+        if u is not None:
+            scale = u.scale.astype(x.dtype)
+            S = scale[:, None] * S * scale[None, :] / (u.time_scale * u.energy_scale).astype(x.dtype)
+        return S - S.T
 
     def _inverse_mass(self):
         """M^-1 in the data's units. ``log_mass`` is the log of the mass in the standardised units

@@ -1,8 +1,9 @@
 """A quadratic PHNN started at the data's best linear port-Hamiltonian model (docs/quadratic.md).
 
 With ``PHNNConfig.quadratic``, H = (z - c)^T L L^T (z - c) / 2 + MLP(z). Before Adam, the
-networks' last layers are set so that the MLP part of H is zero and R and G are constant, and
-Levenberg-Marquardt (SciPy's, MINPACK's) fits L, c, R's and G's constants and the masses on
+networks' last layers are set so that the MLP part of H is zero and R, G (and a general J)
+are constant, and Levenberg-Marquardt (SciPy's, MINPACK's) fits L, c, R's, G's and a general
+J's constants and the masses on
 the residual of 16-step rollouts over windows of the training data: the best linear
 port-Hamiltonian model in the model's own class, found by a second-order method instead of by
 Adam on minibatches. Linear and near-linear parts are then right from the start, and the
@@ -43,7 +44,14 @@ class _Constant(eqx.Module):
 def _networks(model: PHNN) -> list:
     return [
         net
-        for net in (model.hamiltonian_net, model.kinetic_net, model.dissipation_net, model.input_net, model.mass_net)
+        for net in (
+            model.hamiltonian_net,
+            model.kinetic_net,
+            model.dissipation_net,
+            model.input_net,
+            model.mass_net,
+            model.structure_net,
+        )
         if net is not None
     ]
 
@@ -68,6 +76,8 @@ def _free(model: PHNN) -> list:
     leaves = [model.quadratic_factor, model.quadratic_center, model.log_mass, model.mass_param]
     if model.mass_net is not None:  # M(q) starts as the best constant M
         leaves.append(_bias(model.mass_net))
+    if model.structure_net is not None:  # a general J(x) starts as the best constant skew J
+        leaves.append(_bias(model.structure_net))
     if model.dissipation_net is not None:
         leaves.append(_bias(model.dissipation_net))
     leaves.append(model.dissipation_param)
@@ -84,7 +94,7 @@ def _last_weights(model: PHNN) -> list:
     for net in (model.hamiltonian_net, model.kinetic_net):
         if net is not None:
             leaves += [net.layers[-1].weight, net.layers[-1].bias]
-    for net in (model.dissipation_net, model.input_net, model.mass_net):
+    for net in (model.dissipation_net, model.input_net, model.mass_net, model.structure_net):
         if net is not None:
             leaves.append(net.layers[-1].weight)
     return leaves

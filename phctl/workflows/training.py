@@ -173,6 +173,7 @@ def train(
     part = None if structure_of is None else parse_subsystem(structure_of)
     given = form
     form = form_of_part(form, part, structure_file)
+    check_structure_file(form, structure_file is not None)
     devices = _request_hardware(execution, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
@@ -246,7 +247,7 @@ def train(
         calibration,
         None if calibrated is None else calibrated[1],
     )
-    _summarise(result, test_data is not None, name, report)
+    _summarise(result, test_data is not None, name, report, general=job.config.structure == "general")
     if job.config.velocities and job.config.input_map:
         report.note(
             "velocities with a known input map: the inputs' unit fixes the scale of H, the mass M and R "
@@ -267,6 +268,15 @@ def check_train_request(options: TrainOptions, execution: Execution, val_fractio
     options.check_validation(bool(val_fraction))
     if options.refine and execution.ensemble:
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
+
+
+def check_structure_file(form: ModelForm, given: bool) -> None:
+    """A general structure learns J: a J from a file (or a kind's) contradicts it."""
+    if given and form.structure == "general":
+        raise UsageError(
+            "structure 'general' learns J(x); a J from a file gives it: give one or the other",
+            param=("structure", "structure_file"),
+        )
 
 
 def form_of_part(form: ModelForm, part: AbstractPart | None, structure_file) -> ModelForm:
@@ -340,7 +350,9 @@ def with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, repor
         raise UsageError(f"units must be one of {', '.join(get_args(UnitsMode))}, got {mode!r}", param="units")
     if mode == "raw":
         return config
-    if J is None:
+    if J is None and config.structure == "general":  # J is learned: the time scale alone sets the energy's
+        J = np.zeros((config.state_dim, config.state_dim))
+    elif J is None:
         J = canonical_structure(config.state_dim, interleaved=config.structure == "interleaved")
     valid = np.arange(data.states.shape[1])[None, :] < data.valid_lengths()[:, None]
     x, u, xn = data.transitions(config.control_dim)
@@ -717,7 +729,7 @@ def _identity_error(data: Trajectories) -> float:
     return float(np.mean(np.linalg.norm(xn - x, axis=-1)))
 
 
-def _summarise(result: TrainResult, tested: bool, name: str | None, report: Reporter) -> None:
+def _summarise(result: TrainResult, tested: bool, name: str | None, report: Reporter, *, general: bool) -> None:
     for m in result.models:
         losses = m.provenance["losses"]
         line = (
@@ -735,7 +747,7 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             report.note(validation_line(m.provenance["validation"], result.ensemble, m.seed))
     worst = max(result.models, key=lambda m: m.identifiability.free_directions)  # one line for an ensemble too
     if not worst.identifiability.identifiable:
-        report.warn(identifiability_warning(worst.identifiability, worst.suggested_fix))
+        report.warn(identifiability_warning(worst.identifiability, worst.suggested_fix, general=general))
     if result.ensemble:
         names = [m.name for m in result.models]
         report.note(
@@ -765,12 +777,18 @@ def validation_line(validation: dict, ensemble: bool, seed: int) -> str:
     return line
 
 
-def identifiability_warning(identifiability: Identifiability, fix: dict | None) -> str:
-    """One line: how many directions the energy is free in, and the options that would pin it."""
+def identifiability_warning(identifiability: Identifiability, fix: dict | None, *, general: bool = False) -> str:
+    """One line: how many directions the energy is free in, and the options that would pin it
+    (``general``: a learned J, which no narrower R or H pins)."""
     line = (
         f"the learned energy is not identifiable from this part's data: {identifiability.free_directions} "
         "free direction(s) of (H, R) fit it equally at first order, so composites built on it can be wrong"
     )
+    if general:
+        return line.replace("(H, R)", "(H, J, R)") + (
+            "; with J learned (--structure general) one part's data cannot pin its energy: fit the coupling "
+            "on the composite's data or learn the part inside it (--within; docs/general.md)"
+        )
     if fix is None:
         return line + "; restrict R (--dissipation-on, --dissipation-diagonal) or H (--hamiltonian separable)"
     flags = " ".join(
