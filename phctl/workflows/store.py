@@ -92,6 +92,9 @@ def describe_energy_model(header: dict) -> str:
         f"{' (diagonal)' if c['dissipation_diagonal'] else ''}; "
         f"H: {c['hamiltonian']}; G on {_named(c['input_on'], names)}"
     )
+    general = c.get("structure") == "general"
+    if general:  # recorded only for it: the lines of other models stay as they were
+        line = "J: general, S(x) - S(x)^T learned; " + line
     if names:
         line = f"coordinates {', '.join(names)}; " + line
     ident = header.get("provenance", {}).get("identifiability")
@@ -99,10 +102,12 @@ def describe_energy_model(header: dict) -> str:
         return line + "; identifiability not checked (trained before phctl checked it)"
     if ident["free_directions"] == 0:
         return line + "; energy identifiable to first order"
-    return line + (
-        f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order "
-        "(retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable)"
+    advice = (
+        "with J learned no narrower R or H pins it; see docs/general.md"
+        if general
+        else "retrain with --dissipation-on momenta, --dissipation-diagonal or --hamiltonian separable"
     )
+    return line + f"; energy NOT identifiable: {ident['free_directions']} free direction(s) at first order ({advice})"
 
 
 def _named(coordinates: str, names: list[str] | None) -> str:
