@@ -274,7 +274,7 @@ def check_structure_file(form: ModelForm, given: bool) -> None:
     """A general structure learns J: a J from a file (or a kind's) contradicts it."""
     if given and form.structure == "general":
         raise UsageError(
-            "structure 'general' learns J(x); a J from a file gives it: give one or the other",
+            "structure 'general' learns J(x), which structure_file would give; give one or the other",
             param=("structure", "structure_file"),
         )
 
