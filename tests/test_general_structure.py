@@ -233,6 +233,7 @@ def test_cli_trains_a_single_tank_stores_and_rolls_it_out(cli, tanks, tmp_path):
     header = read_header(st, digest)
     assert header["config"]["structure"] == "general"
     assert header["config"]["dissipation_on"] == "all"
+    assert header["format_version"] == 5  # an older phctl says "upgrade", not "damaged"
     again = encode_phnn(model, header["provenance"])
     assert st.put(again) == digest  # the same bytes, the same hash
     code, out, err = cli("store", "show", "t", "--store", store)
