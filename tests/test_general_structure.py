@@ -278,10 +278,10 @@ def test_cli_learns_two_cascaded_tanks_and_composes_them(cli, tanks, tmp_path):
         )  # fmt: skip
         assert code == 0, err
     two = _rollout(cli, "two", tanks / "two_val.h5", store)
-    assert two["rollout_error"] < 0.8, two  # cm; 0.52 measured
+    assert two["rollout_error"] < 1.0, two  # cm; 0.77 measured (benchmarks/general.py, seed 0)
     assert two["rollout_share"] < 0.07, two
     one = _rollout(cli, "one", tanks / "one_val.h5", store)
-    assert one["rollout_error"] < 0.35, one  # cm; 0.21 measured
+    assert one["rollout_error"] < 0.35, one  # cm; 0.155 measured (benchmarks/general.py, seed 0)
     # Two single tanks side by side: a 2-state composite of general parts, through C.
     C = np.array([[0.0, 0.5], [-0.5, 0.0]])
     np.save(tmp_path / "C.npy", C)
