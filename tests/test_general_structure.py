@@ -140,6 +140,7 @@ def test_the_identifiability_check_counts_a_learned_j():
         assert free_directions(J, R, Q, r, q).free_directions < learned.free_directions or n == 1
 
 
+@pytest.mark.slow  # 37 s wall on 2 shared cores (load 7), most of it compiling the fit
 def test_the_linear_start_fits_a_constant_skew_j(x64):
     """On noise-free data of a linear 3-state system (J - R) Q x + G u with a non-canonical J
     (scipy's matrix exponential), the linear start alone gives the true vector field's Jacobian
