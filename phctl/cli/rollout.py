@@ -118,6 +118,8 @@ def rollout(
         "rollout error / the true states' spread (each coordinate over its spread: any units)",
         f"{metrics['rollout_share']:.3%}",
     )
+    if "masked_samples" in metrics:
+        table.add_row("masked samples left out (states with a masked coordinate)", str(metrics["masked_samples"]))
     if result.kind == "ensemble":
         for key, label in _ENSEMBLE_ROWS:
             if key in metrics:

@@ -6,8 +6,10 @@ beside the noisy states (what only evaluation reads). Measured data may also car
 their sample times, time [N, T+1] (each row strictly increasing; then every
 transition has its own step, and dt is their mean), and lengths [N] (trajectory i
 is its first lengths[i] states; the rest is padding, held here at the last valid
-state with zero controls, so that it is finite and contributes nothing). Files
-are read and written in ``phctl.io.hdf5``.
+state with zero controls, so that it is finite and contributes nothing), and
+mask [N, T+1, n] (True where a sample is not to be trusted, a sensor that clipped:
+training and the metrics leave it out; None: every sample counts). Files are read
+and written in ``phctl.io.hdf5``.
 """
 
 from __future__ import annotations
@@ -42,6 +44,11 @@ def window_starts(lengths, horizon: int, stride: int = 1) -> np.ndarray:
     ).astype(np.int32)
 
 
+def _masking(mask: np.ndarray | None) -> np.ndarray | None:
+    """``mask``, or None where it masks nothing: such data train as data without one."""
+    return None if mask is None or not np.any(mask) else mask
+
+
 @dataclasses.dataclass(frozen=True)
 class Trajectories:
     states: np.ndarray
@@ -51,6 +58,7 @@ class Trajectories:
     states_clean: np.ndarray | None = None  # the truth behind noisy states, when it is known
     time: np.ndarray | None = None  # [N, T+1] sample times (None: uniform, t = k dt)
     lengths: np.ndarray | None = None  # [N] valid states per trajectory (None: all T+1)
+    mask: np.ndarray | None = None  # [N, T+1, n] bool, True: a masked (clipped) sample (None: none)
 
     @property
     def uniform(self) -> bool:
@@ -83,6 +91,18 @@ class Trajectories:
             steps = np.diff(self.time, axis=1)
         return np.where(self.transition_mask(), steps, 0.0)
 
+    def masked_states(self) -> np.ndarray:
+        """Which states (i, t) have a masked coordinate, shape (N, T+1); never the padding."""
+        if self.mask is None:
+            return np.zeros(self.states.shape[:2], bool)
+        valid = np.arange(self.states.shape[1])[None, :] < self.valid_lengths()[:, None]
+        return np.any(self.mask, axis=-1) & valid
+
+    def clean_transitions(self) -> np.ndarray:
+        """Which transitions (i, t) are data with no masked coordinate at either end, shape (N, T)."""
+        masked = self.masked_states()
+        return self.transition_mask() & ~masked[:, :-1] & ~masked[:, 1:]
+
     def sample_times(self) -> np.ndarray:
         """The time of every state, shape (N, T+1): the recorded times, or k dt."""
         if self.time is not None:
@@ -102,6 +122,7 @@ class Trajectories:
             states_clean=pick(self.states_clean),
             time=pick(self.time),
             lengths=pick(self.lengths),
+            mask=_masking(pick(self.mask)),
         )
 
     def between(self, first: int, last: int) -> Trajectories:
@@ -122,6 +143,7 @@ class Trajectories:
             time=time,
             dt=self.dt if time is None else float(np.mean(np.diff(time, axis=1))),
             lengths=None,
+            mask=_masking(states_of(self.mask)),
         )
 
     def against_clean(self) -> Trajectories:
@@ -192,7 +214,8 @@ class Trajectories:
             parts += [f"{name}:{a.shape};".encode(), a.tobytes()]
         parts.append(f"dt:{float(self.dt)!r}".encode())
         # Uneven or ragged data hash their times and lengths too (uniform data hash as before).
-        for name, arr in (("time", self.time), ("lengths", self.lengths)):
+        # A mask is hashed too: the same states train to another model with one.
+        for name, arr in (("time", self.time), ("lengths", self.lengths), ("mask", self.mask)):
             if arr is not None:
                 a = np.ascontiguousarray(arr, dtype="<f8")
                 parts += [f"{name}:{a.shape};".encode(), a.tobytes()]

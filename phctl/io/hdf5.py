@@ -14,6 +14,13 @@ Schema version 2 adds two optional root datasets for measured data: ``time``
 left out) and ``lengths`` [N] (trajectory i is its first lengths[i] >= 2 states;
 the rest is padding, the only place NaN is allowed). Version-1 files read as
 before; phctl writes version 2 only for data that carry times or lengths.
+
+Schema version 3 adds the optional root dataset ``mask`` [N, T+1, n] (bool, or integers
+0 and 1): True (1) where a sample is not to be trusted, a sensor that clipped
+(``phctl import-csv --clip-above``); training and rollout metrics leave those samples
+out. A mask that masks nothing reads as none. phctl writes version 3 only for data with a
+mask, so that a phctl older than masks refuses them ("upgrade phctl") instead of training
+on the clipped samples.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from ..errors import InvalidInputError, VersionError
 from .atomic import atomic_path
 
 SCHEMA = "phctl.trajectories"
-SCHEMA_VERSION = 2  # the newest this phctl reads and writes
+SCHEMA_VERSION = 3  # the newest this phctl reads and writes
 
 
 def _fail(path, what: str) -> NoReturn:
@@ -93,6 +100,29 @@ def _times(path, f, N: int, T1: int, valid_states: np.ndarray | None) -> np.ndar
             path, f"'time' of trajectory {i} does not increase at sample {t + 1} ({time[i, t]} then {time[i, t + 1]})"
         )
     return time
+
+
+def _mask(path, f, shape: tuple[int, ...], valid_states: np.ndarray | None) -> np.ndarray | None:
+    """The optional 'mask' dataset: bool or integers 0 and 1, shaped like 'states'; False in
+    the padding; None where it is absent or masks nothing."""
+    import h5py
+
+    if "mask" not in f:
+        return None
+    ds = f["mask"]
+    if not isinstance(ds, h5py.Dataset):
+        _fail(path, "'mask' is not a dataset")
+    if ds.dtype.kind not in "biu":
+        _fail(path, f"dataset 'mask' has dtype {ds.dtype}; it must be bool (or integers 0 and 1), True where masked")
+    if ds.shape != shape:
+        _fail(path, f"'mask' has shape {ds.shape}; it needs one flag per sample, the shape of 'states' {shape}")
+    raw = np.asarray(ds[()])
+    if raw.dtype.kind != "b" and np.any((raw != 0) & (raw != 1)):
+        _fail(path, "dataset 'mask' must hold only 0 and 1 (or True and False), 1 where a sample is masked")
+    mask = raw.astype(bool)
+    if valid_states is not None:
+        mask &= valid_states[..., None]
+    return mask if mask.any() else None
 
 
 def _fill_padding(arr: np.ndarray, lengths: np.ndarray, offset: int, value: str) -> np.ndarray:
@@ -290,9 +320,17 @@ def _read_file(path: Path) -> Trajectories:
         states_clean = _optional(path, f, "states_clean", states.shape, valid_states, f"'states' {states.shape}")
         time = _times(path, f, N, T1, valid_states)
         dt = _step(path, f, time, valid_steps)
+        mask = _mask(path, f, states.shape, valid_states)
         meta = _meta(path, f, n)
     return Trajectories(
-        states=states, controls=controls, dt=dt, meta=meta, states_clean=states_clean, time=time, lengths=lengths
+        states=states,
+        controls=controls,
+        dt=dt,
+        meta=meta,
+        states_clean=states_clean,
+        time=time,
+        lengths=lengths,
+        mask=mask,
     )
 
 
@@ -323,6 +361,34 @@ def _read_trajectories(path: str | os.PathLike) -> Trajectories:
     )
 
 
+def _schema_version(data: Trajectories) -> int:
+    """Files stay version 1 unless they need 2 (sample times or lengths) or 3 (a mask)."""
+    if data.mask is not None:
+        return 3
+    return 2 if data.time is not None or data.lengths is not None else 1
+
+
+def _write_arrays(f, data: Trajectories) -> None:
+    """The float arrays, chunked per trajectory and compressed, their padding written as NaN."""
+    padded = data.lengths is not None
+    for name, arr, offset in (
+        ("states", data.states, 0),
+        ("controls", data.controls, -1),
+        ("states_clean", data.states_clean, 0),
+        ("time", data.time, 0),
+    ):
+        if arr is None:
+            continue
+        arr = np.asarray(arr)
+        if padded:  # padding is written as NaN: no reader can take it for data
+            assert data.lengths is not None
+            arr = arr.astype(np.float64, copy=True)
+            for i, length in enumerate(np.asarray(data.lengths) + offset):
+                arr[i, length:] = np.nan
+        chunks = (1, min(arr.shape[1], 1024), *arr.shape[2:]) if arr.size else None
+        f.create_dataset(name, data=arr, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True)
+
+
 def write_trajectories(
     path: str | os.PathLike,
     data: Trajectories,
@@ -347,31 +413,15 @@ def write_trajectories(
 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
-            padded = data.lengths is not None
-            for name, arr, offset in (
-                ("states", data.states, 0),
-                ("controls", data.controls, -1),
-                ("states_clean", data.states_clean, 0),
-                ("time", data.time, 0),
-            ):
-                if arr is None:
-                    continue
-                arr = np.asarray(arr)
-                if padded:  # padding is written as NaN: no reader can take it for data
-                    assert data.lengths is not None
-                    arr = arr.astype(np.float64, copy=True)
-                    for i, length in enumerate(np.asarray(data.lengths) + offset):
-                        arr[i, length:] = np.nan
-                chunks = (1, min(arr.shape[1], 1024), *arr.shape[2:]) if arr.size else None
-                f.create_dataset(name, data=arr, chunks=chunks, compression="gzip", compression_opts=4, shuffle=True)
-            if data.lengths is not None:
-                f.create_dataset("lengths", data=np.asarray(data.lengths, np.int64))
+            _write_arrays(f, data)
+            for name, arr, dtype in (("lengths", data.lengths, np.int64), ("mask", data.mask, bool)):
+                if arr is not None:
+                    f.create_dataset(name, data=np.asarray(arr, dtype))
             for name, arr in (extra or {}).items():
                 f.create_dataset(name, data=np.asarray(arr), compression="gzip", compression_opts=4, shuffle=True)
             f.attrs["dt"] = float(data.dt)
             f.attrs["schema"] = SCHEMA
-            # Files stay version 1 unless they need 2 (sample times or lengths).
-            f.attrs["schema_version"] = 2 if (data.time is not None or padded) else 1
+            f.attrs["schema_version"] = _schema_version(data)
             f.attrs["phctl_version"] = __version__
             if system is not None:
                 text = json.dumps(system, sort_keys=True, separators=(",", ":"))

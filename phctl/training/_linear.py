@@ -105,16 +105,17 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     residuals). With ``within`` (an :class:`phctl.training.Assembly`), the rollouts are the
     assembly's with ``model`` as its part."""
     linear = _as_constants(model)
-    x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
+    batch = windows.draw(jnp.arange(windows.count))  # (x0, u, xs, dts), and weights with a mask
+    dtype = batch[2].dtype
     _, unflatten = jax.flatten_util.ravel_pytree(_free(linear))
 
     def residuals(f):
         part = eqx.tree_at(_free, linear, unflatten(f))
         whole = part if within is None else within.with_part(part)
-        return multi_step_errors(whole, x0, u, xs, dts).reshape(-1)
+        return multi_step_errors(whole, *batch).reshape(-1)
 
-    r, tangent = jax.linearize(residuals, flat.astype(xs.dtype))
-    return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=xs.dtype))
+    r, tangent = jax.linearize(residuals, flat.astype(dtype))
+    return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=dtype))
 
 
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:

@@ -31,16 +31,24 @@ def one_step_loss(model, x, u, xn, dt):
     return jnp.mean(jnp.sum(_standardised(model, pred - xn) ** 2, axis=-1))
 
 
-def multi_step_errors(model, x0, u, xs, dts):
+def multi_step_errors(model, x0, u, xs, dts, weights=None):
     """The errors [B, K, n] of the RK4 rollouts of windows (as :func:`multi_step_loss` takes them),
-    in the model's standardised units (if it has them)."""
+    in the model's standardised units (if it has them); with ``weights`` [B, K, n] (0 or 1),
+    times them: a masked coordinate's error is 0."""
     pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
-    return _standardised(model, pred - xs)
+    errors = _standardised(model, pred - xs)
+    return errors if weights is None else errors * weights
 
 
-def multi_step_loss(model, x0, u, xs, dts):
+def multi_step_loss(model, x0, u, xs, dts, weights=None):
     """Mean over the batch and the K steps of each window of the squared error of the RK4 rollout.
 
-    x0 [B, n], u [B, K, m], xs [B, K, n] (the states after each step), dts [B, K].
+    x0 [B, n], u [B, K, m], xs [B, K, n] (the states after each step), dts [B, K]. With
+    ``weights`` [B, K, n] (1: a sample that counts, 0: a masked one) the masked coordinates
+    drop out, and the sum of squares is over the weights' sum times n: the same mean where
+    every weight is 1.
     """
-    return jnp.mean(jnp.sum(multi_step_errors(model, x0, u, xs, dts) ** 2, axis=-1))
+    errors = multi_step_errors(model, x0, u, xs, dts, weights)
+    if weights is None:
+        return jnp.mean(jnp.sum(errors**2, axis=-1))
+    return jnp.sum(errors**2) * xs.shape[-1] / jnp.maximum(jnp.sum(weights), 1)

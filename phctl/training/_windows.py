@@ -5,6 +5,10 @@
 under the recorded controls and steps, and penalises every predicted state (multiple
 shooting, with the measured states as the shooting nodes). A :class:`Curriculum` grows
 the horizon in stages.
+
+Masked samples (a sensor that clipped: ``Trajectories.mask``) keep the trajectories whole:
+no window starts at a state with a masked coordinate, and the masked coordinates of the
+states a window predicts weigh nothing in the loss (``Windows.weights``).
 """
 
 from __future__ import annotations
@@ -27,7 +31,9 @@ class Windows(eqx.Module):
 
     The trajectories stay whole (states [N, T+1, n], controls [N, T, m], steps [N, T])
     and a window is its (trajectory, first transition) in ``starts`` [W, 2]; padding
-    past a trajectory's length is never part of a window.
+    past a trajectory's length is never part of a window. ``weights`` [N, T+1, n] (1: a
+    sample that counts, 0: a masked one; None: every one counts) weigh the predicted states'
+    coordinates, and then :meth:`draw` returns each window's weights too.
     """
 
     states: jax.Array
@@ -35,6 +41,7 @@ class Windows(eqx.Module):
     steps: jax.Array
     starts: jax.Array
     horizon: int = eqx.field(static=True)
+    weights: jax.Array | None = None
 
     @classmethod
     def of(cls, x0, u, xs, dts) -> Windows:
@@ -58,20 +65,25 @@ class Windows(eqx.Module):
         """Windows of one transition as flat transitions: (x [W, n], u [W, m], x' [W, n], dt [W])."""
         if self.horizon != 1:
             raise ValueError(f"transitions() needs windows of one transition, not {self.horizon}")
-        x0, u, xs, dts = self.draw(jnp.arange(self.count))
+        if self.weights is not None:  # flat transitions carry no weights: make_windows(masked="drop")
+            raise ValueError("transitions() needs windows without weights")
+        x0, u, xs, dts = self.draw(jnp.arange(self.count))[:4]
         return x0, u[:, 0], xs[:, 0], dts[:, 0]
 
     def draw(self, idx):
-        """The windows ``idx``: (x0 [B, n], u [B, K, m], xs [B, K, n], dts [B, K])."""
+        """The windows ``idx``: (x0 [B, n], u [B, K, m], xs [B, K, n], dts [B, K]), and with
+        ``weights`` the predicted states' weights ws [B, K, n] after them."""
         K = self.horizon
+        weights = self.weights
 
         def one(i, t):
-            return (
+            window = (
                 self.states[i, t],
                 jax.lax.dynamic_slice_in_dim(self.controls[i], t, K),
                 jax.lax.dynamic_slice_in_dim(self.states[i], t + 1, K),
                 jax.lax.dynamic_slice_in_dim(self.steps[i], t, K),
             )
+            return window if weights is None else (*window, jax.lax.dynamic_slice_in_dim(weights[i], t + 1, K))
 
         return jax.vmap(one)(self.starts[idx, 0], self.starts[idx, 1])
 
@@ -81,25 +93,48 @@ def window_error(model, windows: Windows):
     """Mean Euclidean error of the K-step predictions over every window (K = 1: the one-step error)."""
 
     def one(a):
-        x0, u, xs, dts = a
-        return jnp.linalg.norm(rk4_rollout(model.vector_field, x0, u, dts)[1:] - xs, axis=-1)
+        x0, u, xs, dts = a[:4]
+        error = rk4_rollout(model.vector_field, x0, u, dts)[1:] - xs
+        if windows.weights is None:
+            return jnp.linalg.norm(error, axis=-1)
+        ws = a[4]  # masked coordinates left out; a state with every coordinate masked not counted
+        return jnp.linalg.norm(error * ws, axis=-1), jnp.any(ws > 0, axis=-1).astype(error.dtype)
 
-    x0, u, xs, dts = windows.draw(jnp.arange(windows.count))
-    chunk = max(1, 65536 // max(1, x0.shape[-1] * windows.horizon))
-    return jnp.mean(jax.lax.map(one, (x0, u, xs, dts), batch_size=chunk))
+    batch = windows.draw(jnp.arange(windows.count))
+    chunk = max(1, 65536 // max(1, batch[0].shape[-1] * windows.horizon))
+    if windows.weights is None:
+        return jnp.mean(jax.lax.map(one, batch, batch_size=chunk))
+    norms, counted = jax.lax.map(one, batch, batch_size=chunk)
+    return jnp.sum(norms) / jnp.maximum(jnp.sum(counted), 1)
 
 
-def make_windows(states, controls, steps, lengths, horizon: int, *, stride: int = 1) -> Windows:
+def make_windows(  # noqa: PLR0913 - the trajectories' arrays, then how windows are cut from them
+    states, controls, steps, lengths, horizon: int, *, stride: int = 1, mask=None, masked: str = "weigh"
+) -> Windows:
     """The windows of ``horizon`` transitions of each trajectory (starting every ``stride`` steps).
 
     ``lengths`` [N] counts each trajectory's valid states (None: all). A trajectory
-    shorter than the horizon is an error: it would hold no window.
+    shorter than the horizon is an error: it would hold no window. ``mask`` [N, T+1, n]
+    (True: a masked sample) leaves out every window that starts at a state with a masked
+    coordinate and, as ``masked`` says, weighs the masked coordinates of the states a window
+    predicts 0 ("weigh": the loss's windows) or leaves out every window that holds a masked
+    sample ("drop": windows of plain data, without weights).
     """
     states = np.asarray(states)
     N, T1 = states.shape[:2]
     starts = window_starts(np.full(N, T1) if lengths is None else lengths, horizon, stride)
+    weights = None
+    if mask is not None:
+        hit = np.any(mask, axis=-1)  # [N, T+1]: a state with a masked coordinate
+        if masked == "drop":
+            inside = np.cumsum(np.pad(hit, ((0, 0), (1, 0))), axis=1)  # masked states before each index
+            free = inside[starts[:, 0], starts[:, 1] + horizon + 1] == inside[starts[:, 0], starts[:, 1]]
+        else:
+            free = ~hit[starts[:, 0], starts[:, 1]]
+            weights = (~np.asarray(mask, bool)).astype(states.dtype)
+        starts = starts[free]
     placed = jax.device_put((states, np.asarray(controls), np.asarray(steps, states.dtype), starts))
-    return Windows(*placed, horizon=horizon)
+    return Windows(*placed, horizon=horizon, weights=None if weights is None else jax.device_put(weights))
 
 
 def horizon_stages(first: int, last: int, steps: int) -> list[tuple[int, int]]:

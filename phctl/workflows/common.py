@@ -185,3 +185,13 @@ def load_parts(store: Store, description) -> tuple[list[str], list, list[bytes]]
 def learned_hashes(hashes: list[str], description) -> list[str | None]:
     """A parts file's submodel hashes, None where the part is known (it has no training to warn about)."""
     return [None if e.known else h for h, e in zip(hashes, description.entries)]
+
+
+def refuse_mask(data: Trajectories, path, command: str) -> None:
+    """Refuse data with masked samples where ``command`` would fit or score the clipped values
+    as data: only ``train`` and ``rollout`` leave masked samples out (docs/FORMATS.md)."""
+    if data.mask is not None:
+        raise InvalidInputError(
+            f"{path}: holds a 'mask' of {int(data.mask.sum())} masked (clipped) sample(s), which {command} "
+            "does not leave out; train and rollout do (write the file without 'mask' to use every sample)"
+        )

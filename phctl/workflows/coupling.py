@@ -40,6 +40,7 @@ from .common import (
     load_parts,
     models_precision,
     outside_order_one,
+    refuse_mask,
     warn_idle_inputs,
 )
 from .ensembles import Resolution, ensemble_note, member_refs, part_ensembles, parts_calibration, with_models
@@ -170,6 +171,7 @@ def _composite_data(st, member: _Member, data, description, wide: bool, report: 
     included) and the dtype's range; warns of a submodel that never saw the inputs driven here."""
     models = member.models
     traj = read_trajectories(data)
+    refuse_mask(traj, data, "fit-coupling")
     nc = sum(model.state_dim for model in models)
     check_data_matches(
         Composite(models, np.zeros((nc, nc)) if description is None else description.wiring.coupling()), traj, data

@@ -17,7 +17,7 @@ from ..io.hdf5 import read_trajectories
 from ..io.models import ObjectHeader, encode_ensemble, load_models, object_header
 from ..io.store import Store, StorePath, open_store
 from ..report import QUIET, Reporter
-from .common import check_data_matches, check_new_name, models_precision
+from .common import check_data_matches, check_new_name, models_precision, refuse_mask
 
 LEVEL = 0.9  # phctl.ensemble.LEVEL, here without importing JAX
 
@@ -118,6 +118,7 @@ def calibrate(
     """
     check_new_name(name)
     traj = read_trajectories(data)
+    refuse_mask(traj, data, "calibrate")
     st = open_store(store)
     digest = st.resolve(ref)
     header = object_header(st, digest)

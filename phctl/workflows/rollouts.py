@@ -127,13 +127,18 @@ def rollout(
         warn_idle_inputs(st, subs, driven_subsystems(traj, cdims), report)
         states, controls = as_compute_dtype(traj.states, traj.controls_or_zeros(model.control_dim), x64=wide)
         steps = traj.dt if traj.uniform else traj.step_sizes()  # each transition's own, for sampled times
-        mask = traj.transition_mask() if traj.ragged else None
+        # The metrics count transitions that are data (not padding) with no masked sample at
+        # either end; the rollout itself runs through every sample, masked or not.
+        mask = traj.clean_transitions() if traj.mask is not None else traj.transition_mask() if traj.ragged else None
         if isinstance(model, Ensemble):
             prediction = _predict_ensemble(model, header, states, controls, steps, mask, members, max_bytes, report)
         else:
             metrics, predicted = evaluate(model, states, controls, steps, mesh=device_mesh(devices), mask=mask)
             prediction = _Prediction(metrics, np.asarray(predicted, np.float64), {})
     predicted = prediction.predicted
+    if traj.mask is not None:
+        prediction = dataclasses.replace(prediction, metrics={**prediction.metrics, **masked_counts(traj)})
+        _note_masked(traj, data, report)
     if not np.all(np.isfinite(predicted)):
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
     coordinates = _coordinates(first, traj)
@@ -153,6 +158,31 @@ def rollout(
     return RolloutResult(
         digest, str(header.kind), prediction.metrics, predicted, coordinates, prediction.std, prediction.band
     )
+
+
+def masked_counts(traj: Trajectories) -> dict[str, int]:
+    """How much of ``traj`` its mask leaves out of the metrics: the states with a masked coordinate
+    (``masked_samples``), the masked values, and the transitions that were scored."""
+    return {
+        "masked_samples": int(traj.masked_states().sum()),
+        "masked_values": int(traj.mask.sum()) if traj.mask is not None else 0,
+        "scored_transitions": int(traj.clean_transitions().sum()),
+    }
+
+
+def _note_masked(traj: Trajectories, data, report: Reporter) -> None:
+    """One line on what the mask left out, and a warning where a rollout starts at a masked state."""
+    counts = masked_counts(traj)
+    report.note(
+        f"{data}: {counts['masked_samples']} masked sample(s) left out of the metrics "
+        f"({counts['scored_transitions']} transitions scored)"
+    )
+    starts = np.flatnonzero(traj.masked_states()[:, 0])
+    if starts.size:
+        report.warn(
+            f"{data}: trajector{'y' if starts.size == 1 else 'ies'} {', '.join(map(str, starts[:5]))}"
+            f"{' ...' if starts.size > 5 else ''} start at a masked sample; their rollouts start from the clipped values"
+        )
 
 
 def _coordinates(first: ObjectHeader, traj: Trajectories) -> list[str] | None:

@@ -22,7 +22,7 @@ from .._runtime.parallel import (
     start_distributed,
 )
 from .._runtime.precision import as_compute_dtype, compute_dtype, precision
-from ..data import Trajectories, check_range
+from ..data import Trajectories, check_range, plateaus
 from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
 from ..io.couplings import load_matrix
@@ -178,6 +178,7 @@ def train(
         source = read_trajectories(data)
         check_range(source, data, wide)  # at load: before any program is compiled
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
+        warn_plateaus(source, data, named, report)
         if part is not None and source.meta.get("velocities") is not None:  # a linkage's form in velocities
             form = dataclasses.replace(given, **part.training_form(velocities=True))
         form = name_coordinates(form, named, data)
@@ -258,6 +259,24 @@ def train(
             "give the same motion); compare masses by their ratios"
         )
     return result
+
+
+def warn_plateaus(data: Trajectories, path, named, report: Reporter) -> None:
+    """One warning per coordinate of a file without a mask that sits at exactly its maximum or
+    minimum for a run of samples (``phctl.data.plateaus``): what a sensor that clips records.
+    A warning, not a refusal: a plant can rest at an extreme (an empty tank, a pendulum at its
+    stop), and nothing in the samples tells the two apart; the user who knows marks them."""
+    if data.mask is not None:
+        return  # the file says which samples are clipped
+    for p in plateaus(data):
+        label = named[p.coordinate] if named else str(p.coordinate)
+        extreme = "maximum" if p.side == "above" else "minimum"
+        report.warn(
+            f"{path}: coordinate {label} sits at its {extreme} {p.value:g} for {p.samples} samples in a row "
+            f"(trajectory {p.trajectory}): if its sensor clipped there, mark it (phctl import-csv "
+            f"--clip-{p.side} {label}={p.value:g}, or a 'mask' dataset: docs/FORMATS.md), or the loss fits the "
+            "clipped values"
+        )
 
 
 def check_train_request(options: TrainOptions, execution: Execution, val_fraction: float) -> None:
@@ -395,7 +414,7 @@ def _mesh(job: _Job, devices, report: Reporter):
 
 def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     """model -> its one-step error on ``test`` (each transition over its own step, padding left out)."""
-    if test.uniform and not test.ragged:
+    if test.uniform and not test.ragged and test.mask is None:
         ts, tu = to_device(as_compute_dtype(test.states, test.controls_or_zeros(m), x64=x64))
         tdt = np.asarray(test.dt, ts.dtype)
         return lambda model: one_step_error(model, ts, tu, tdt)
@@ -432,6 +451,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
         horizon = options.horizon[1]
         val_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
+        check_windows(val_windows, "the validation share")
 
         def val_error(model):
             return window_error(model, val_windows)
@@ -480,6 +500,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
         # error is mostly the noise, and a model that drifts shows only over many steps.
         horizon = min(REFINE_HORIZON, int(job.val_data.valid_lengths().min()) - 1)
         refine_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
+        check_windows(refine_windows, "the validation share")
 
         def refine_error(model):
             return window_error(model, refine_windows)
@@ -493,6 +514,15 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
+
+
+def check_windows(windows: Windows, what: str) -> None:
+    """Refuse windows that are all gone: with a mask, no window may start at a masked state."""
+    if windows.count == 0:
+        raise InvalidInputError(
+            f"{what} holds no window that starts at a state without masked samples; mask fewer samples, or "
+            "validate on more data (--val-fraction)"
+        )
 
 
 class _ReportAhead:
@@ -531,10 +561,16 @@ def _calibration(job: _Job, models: list, test) -> tuple[dict, str] | None:
     return calibration, source
 
 
-def compute_windows(data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1) -> Windows:
-    """The data's windows of ``horizon`` transitions, in the compute dtype."""
+def compute_windows(  # noqa: PLR0913 - the data, then how its windows are cut
+    data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1, masked: str = "weigh"
+) -> Windows:
+    """The data's windows of ``horizon`` transitions, in the compute dtype; with a mask, as
+    ``masked`` says (:func:`phctl.training.make_windows`: "weigh" masked coordinates 0, or
+    "drop" every window holding one)."""
     states, controls = as_compute_dtype(data.states, data.controls_or_zeros(m), x64=x64)
-    return make_windows(states, controls, data.step_sizes(), data.lengths, horizon, stride=stride)
+    return make_windows(
+        states, controls, data.step_sizes(), data.lengths, horizon, stride=stride, mask=data.mask, masked=masked
+    )
 
 
 def linear_start_windows(data: Trajectories, m: int, x64: bool) -> Windows:
@@ -552,7 +588,7 @@ def fit_inputs(data: Trajectories, options: TrainOptions, m: int, x64: bool):
     """What :func:`phctl.training.fit` trains on: today's transitions for the one-step
     loss on uniformly sampled data (so that a model is what it always was), else windows
     with each transition's own step, in curriculum stages when the horizon grows."""
-    if not options.multi_step and data.uniform:
+    if not options.multi_step and data.uniform and data.mask is None:
         return as_compute_dtype(*data.transitions(m), x64=x64)
     first, last = options.horizon
     stages = horizon_stages(first, last, options.steps)
@@ -592,15 +628,15 @@ def _report_inputs(job: _Job, start: Windows | None) -> tuple:
     or windows of one, the identity predictor's states or None, the linearisation points,
     the linear start's windows or None)."""
     data = job.train_data
-    if data.uniform and not data.ragged:
+    if data.uniform and not data.ragged and data.mask is None:
         states_c, controls_c = as_compute_dtype(
             data.states, data.controls_or_zeros(job.config.control_dim), x64=job.x64
         )
         error_data = (states_c, controls_c, np.asarray(data.dt, states_c.dtype))
-    else:
-        error_data = compute_windows(data, job.config.control_dim, job.x64, 1)
+    else:  # every transition once; with a mask, those with no masked sample
+        error_data = compute_windows(data, job.config.control_dim, job.x64, 1, masked="drop")
     points = linearisation_points(data.states, job.config.state_dim).astype(compute_dtype(job.x64))
-    identity_states = None if data.ragged else data.states
+    identity_states = None if data.ragged or data.mask is not None else data.states
     return error_data, identity_states, points, start
 
 
@@ -629,6 +665,27 @@ def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> t
     return chosen, figures
 
 
+def _data_provenance(job: _Job) -> dict:
+    """What a trained model records of its data: hash, shape, step, inputs, names, masked samples."""
+    data = job.train_data
+    base = {
+        "data_sha256": data.content_hash(),
+        "data_shape": list(data.states.shape),
+        "dt": data.dt,
+        "saw_input": bool(np.any(data.driven_inputs())),
+    }
+    if not data.uniform:
+        base["sampling"] = "recorded times"
+    if job.coordinates is not None:  # recorded only where the data name them: other models hash as before
+        base["coordinates"] = job.coordinates
+    if data.mask is not None:  # recorded only for masked data: other models hash as before
+        base["masked_samples"] = int(data.mask.sum())
+    if job.held_out:
+        base["data_sha256"] = job.source_hash
+        base["data_shape"] = job.source_shape
+    return base
+
+
 def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]]:
     """Each trained model as a store object with its provenance; and (seed, provenance, verdict, fix)."""
 
@@ -641,19 +698,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
         extra["minibatch_split_over_devices"] = mesh.size
     if job.part is not None:
         extra["part"] = job.part
-    base = {
-        "data_sha256": data.content_hash(),
-        "data_shape": list(data.states.shape),
-        "dt": data.dt,
-        "saw_input": bool(np.any(data.driven_inputs())),
-    }
-    if not data.uniform:
-        base["sampling"] = "recorded times"
-    if job.coordinates is not None:  # recorded only where the data name them: other models hash as before
-        base["coordinates"] = job.coordinates
-    if job.held_out:
-        base["data_sha256"] = job.source_hash
-        base["data_shape"] = job.source_shape
+    base = _data_provenance(job)
     identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
     for s, result, (train, identity, linear) in zip(job.seeds, results, figures):
@@ -711,9 +756,10 @@ def trained_report(model, error_data: tuple | Windows, identity_states, points, 
 
 def _identity_error(data: Trajectories) -> float:
     """The identity predictor's mean one-step error over the data's transitions (padding left out)."""
-    if not data.ragged:
+    if not data.ragged and data.mask is None:
         return float(identity_one_step_error(data.states))
-    x, _, xn = data.transitions()
+    clean = data.clean_transitions()  # no padding, and no masked sample at either end
+    x, xn = data.states[:, :-1][clean], data.states[:, 1:][clean]
     return float(np.mean(np.linalg.norm(xn - x, axis=-1)))
 
 

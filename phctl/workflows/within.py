@@ -52,7 +52,7 @@ from ..training import (
     window_error,
 )
 from ._execution import Execution
-from .common import check_new_name, load_parts, models_precision
+from .common import check_new_name, load_parts, models_precision, refuse_mask
 from .ensembles import object_hash, state_statistics
 from .store import note_moves
 from .training import (
@@ -149,6 +149,7 @@ def train_within(
         C = setting.description.wiring.coupling()
         check_coupling(C, tuple(m.state_dim for m in models))
         source = read_trajectories(data)
+        refuse_mask(source, data, "train --within")
         _check_assembly_data(source, setting, data, path)
         check_range(source, data, wide)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
