@@ -71,7 +71,8 @@ def test_import_marks_clipped_samples_and_the_mask_round_trips(cli, tmp_path):
     for i, (xs, _) in enumerate(records):
         expected[i, : len(xs), 0] = np.minimum(xs[:, 0], CLIP) >= CLIP
         expected[i, : len(xs), 1] = xs[:, 1] <= -0.4
-    assert expected[..., 0].sum() > 10 and expected[..., 1].sum() > 10
+    assert expected[..., 0].sum() > 10
+    assert expected[..., 1].sum() > 10
     assert f"masked {int(expected.sum())} clipped sample(s) (q {int(expected[..., 0].sum())}" in err
     with h5py.File(out) as f:
         assert f.attrs["schema_version"] == 3
@@ -98,7 +99,9 @@ def test_import_marks_clipped_samples_and_the_mask_round_trips(cli, tmp_path):
     assert code == 0, err
     both = read_trajectories(tmp_path / "both.h5")
     assert both.mask is not None
-    np.testing.assert_array_equal(both.mask, (plain.states >= CLIP) & (np.arange(61) < plain.valid_lengths()[:, None])[..., None])
+    np.testing.assert_array_equal(
+        both.mask, (plain.states >= CLIP) & (np.arange(61) < plain.valid_lengths()[:, None])[..., None]
+    )
 
 
 def test_a_mask_that_masks_nothing_is_none(cli, tmp_path):
@@ -166,7 +169,8 @@ def test_bad_mask_datasets_are_refused(cli, small_data, tmp_path, case):
         code, _, err = cli(*args)
         assert code == 3, err
         assert len(err.strip().splitlines()) == 1
-        assert "'mask'" in err and "Traceback" not in err
+        assert "'mask'" in err
+        assert "Traceback" not in err
     assert (sorted(os.listdir(tmp_path)), sorted(os.listdir(store))) == before
 
 
@@ -194,13 +198,15 @@ def test_masked_values_do_not_reach_the_loss(x64):
         assert len(starts) == (41 - K) - int(hit[: 41 - K].sum())
     _, value, grad, error = loss_and_grad(states, 4)
     _, value2, grad2, error2 = loss_and_grad(garbage, 4)
-    assert float(value) == float(value2) and float(error) == float(error2)
+    assert float(value) == float(value2)
+    assert float(error) == float(error2)
     for a, b in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(grad2)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # With nothing masked (weights all 1) the loss and the error are the plain ones.
     ones = make_windows(states, controls, steps, None, 4, mask=np.zeros_like(mask))
     plain = make_windows(states, controls, steps, None, 4)
-    assert ones.weights is not None and plain.weights is None
+    assert ones.weights is not None
+    assert plain.weights is None
     np.testing.assert_allclose(float(whole_loss(model, ones)), float(whole_loss(model, plain)), rtol=1e-13)
     np.testing.assert_allclose(float(window_error(model, ones)), float(window_error(model, plain)), rtol=1e-13)
     # "drop": only windows holding no masked sample, and no weights.
@@ -250,14 +256,15 @@ def test_rollout_metrics_leave_masked_samples_out(cli, small_data, tmp_path):
         runs[name] = json.loads(out.strip().splitlines()[-1]), err
         with h5py.File(tmp_path / f"{name}-pred.h5") as f:
             runs[name] += (h5.array(f, "states"),)
-    (plain, plain_err, predicted), (metrics, err, predicted_masked) = runs["plain"], runs["masked"]
+    (plain, _plain_err, predicted), (metrics, err, predicted_masked) = runs["plain"], runs["masked"]
     assert "masked_samples" not in plain
     hit = mask.any(-1)
     clean = ~hit[:, :-1] & ~hit[:, 1:]
     assert metrics["masked_samples"] == int(hit.sum()) == 8 * 10 + 1
     assert metrics["masked_values"] == int(mask.sum())
     assert metrics["scored_transitions"] == int(clean.sum())
-    assert "start at a masked sample" in err and "trajectory 2 " in err
+    assert "start at a masked sample" in err
+    assert "trajectory 2 " in err
     # The rollout runs through the masked samples as through any: the same prediction.
     np.testing.assert_array_equal(predicted_masked, predicted)
     errors = np.linalg.norm(predicted[:, 1:] - states[:, 1:], axis=-1)
@@ -274,7 +281,9 @@ def test_plateaus_find_a_clipped_coordinate_and_only_that():
     clipped = states.copy()
     clipped[..., 0] = np.minimum(clipped[..., 0], CLIP)
     found = plateaus(Trajectories(clipped, None, DT))
-    runs = [np.diff(np.flatnonzero(np.diff(np.concatenate([[0], row == CLIP, [0]]).astype(int)))) for row in clipped[..., 0]]
+    runs = [
+        np.diff(np.flatnonzero(np.diff(np.concatenate([[0], row == CLIP, [0]]).astype(int)))) for row in clipped[..., 0]
+    ]
     assert [(p.coordinate, p.side, p.value) for p in found] == [(0, "above", CLIP)]
     assert found[0].samples == max(int(r[::2].max()) if r.size else 0 for r in runs) >= 10
     assert plateaus(Trajectories(states, None, DT)) == []  # a free oscillator peaks, it does not sit

@@ -61,6 +61,8 @@ def hdf5_files(draw):
         spec["time"] = draw(
             st.one_of(arrays(), st.just(np.cumsum(np.full((3, 4), 0.1), axis=1)), st.just(np.zeros((3, 4))))
         )
+    if draw(st.booleans()):  # schema 3: a mask, of the states' shape ("like") or hostile
+        spec["mask"] = draw(st.one_of(arrays(), st.just("like")))
     return spec
 
 
@@ -75,6 +77,10 @@ def write(path, spec):
         for name in ("lengths", "time"):
             if name in spec:
                 f.create_dataset(name, data=spec[name])
+        if isinstance(spec.get("mask"), np.ndarray):
+            f.create_dataset("mask", data=spec["mask"])
+        elif "mask" in spec and isinstance(spec.get("states"), np.ndarray):
+            f.create_dataset("mask", data=np.ones(spec["states"].shape, bool))
         if spec["dt"] is not None:
             f.attrs["dt"] = spec["dt"]
         if spec["schema_version"] is not None:
@@ -110,6 +116,11 @@ def test_reader_accepts_or_refuses_cleanly(tmp_path, spec):
     assert np.all(np.isfinite(steps))
     assert np.all(steps[data.transition_mask()] > 0)  # every transition that is data takes time
     assert np.all(steps[~data.transition_mask()] == 0)
+    if data.mask is not None:  # only a mask of the states' shape that masks something
+        assert data.mask.dtype == bool
+        assert data.mask.shape == data.states.shape
+        assert data.mask.any()
+        assert not data.mask[~(np.arange(T1)[None, :] < lengths[:, None])].any()  # never the padding
 
 
 @settings(SETTINGS, max_examples=30)
