@@ -21,6 +21,7 @@ from ._options import TrainState as TrainState
 from ._options import make_optimiser as make_optimiser
 from ._refine import refine as refine
 from ._windows import Curriculum as Curriculum
+from ._windows import Masked as Masked
 from ._windows import Windows as Windows
 from ._windows import horizon_stages as horizon_stages
 from ._windows import make_windows as make_windows

@@ -14,7 +14,7 @@ states a window predicts weigh nothing in the loss (``Windows.weights``).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import equinox as eqx
 import jax
@@ -24,6 +24,9 @@ import numpy as np
 from ..data import window_starts
 from ..integrate import rk4_rollout
 from ._options import LOG_EVERY
+
+Masked = Literal["weigh", "drop"]
+"""How :func:`make_windows` treats masked samples: weigh them 0, or drop the windows holding one."""
 
 
 class Windows(eqx.Module):
@@ -109,7 +112,7 @@ def window_error(model, windows: Windows):
 
 
 def make_windows(  # noqa: PLR0913 - the trajectories' arrays, then how windows are cut from them
-    states, controls, steps, lengths, horizon: int, *, stride: int = 1, mask=None, masked: str = "weigh"
+    states, controls, steps, lengths, horizon: int, *, stride: int = 1, mask=None, masked: Masked = "weigh"
 ) -> Windows:
     """The windows of ``horizon`` transitions of each trajectory (starting every ``stride`` steps).
 

@@ -49,6 +49,7 @@ from ..training import (
     LINEAR_RESIDUALS,
     Checkpoints,
     Curriculum,
+    Masked,
     Monitor,
     TrainOptions,
     Windows,
@@ -562,7 +563,7 @@ def _calibration(job: _Job, models: list, test) -> tuple[dict, str] | None:
 
 
 def compute_windows(  # noqa: PLR0913 - the data, then how its windows are cut
-    data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1, masked: str = "weigh"
+    data: Trajectories, m: int, x64: bool, horizon: int, stride: int = 1, masked: Masked = "weigh"
 ) -> Windows:
     """The data's windows of ``horizon`` transitions, in the compute dtype; with a mask, as
     ``masked`` says (:func:`phctl.training.make_windows`: "weigh" masked coordinates 0, or
