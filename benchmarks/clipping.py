@@ -63,7 +63,7 @@ def run(plant: str, clip: float, steps: int, horizons: list[int], quadratic: boo
     lines = ["id,t,q,p,u"]
     for i, (xs, u) in enumerate(records):
         for k, (q, p) in enumerate(xs):
-            lines.append(f"{i},{k * DT!r},{min(q, clip)!r},{p!r},{float(u[k]) if k < len(u) else 0.0!r}")
+            lines.append(f"{i},{k * DT!r},{float(min(q, clip))!r},{float(p)!r},{float(u[k]) if k < len(u) else 0.0!r}")
     csv = work / f"{plant}.csv"
     csv.write_text("\n".join(lines) + "\n")
     share = float(np.mean([np.mean(xs[:, 0] >= clip) for xs, _ in records]))
