@@ -7,7 +7,8 @@ at dt = 0.1 under u = a sin(w t) (a in [0.5, 1], w in [0.6, 1.4], random initial
 - ``linear``: q' = p, p' = -q - 0.3 p + u;
 - ``duffing``: q' = p, p' = -q - q^3 - 0.3 p + u (a hardening spring: not linear).
 
-Each CSV is imported twice, ``phctl import-csv`` without and with ``--clip-above q=CLIP``, and
+Each CSV is imported twice, ``phctl import-csv`` without and with ``--clip-above q=CLIP`` (and the
+unclipped recordings once: the best a mask can give back), and
 trained with ``phctl train --steps STEPS`` at each ``--horizon`` (and ``--no-quadratic`` where
 ``--no-quadratic`` is given, so that Adam, not the linear start, does the work). Reported: the
 share of clipped position samples, and ``phctl rollout --json``'s rollout error on an unclipped
@@ -60,21 +61,23 @@ def run(plant: str, clip: float, steps: int, horizons: list[int], quadratic: boo
     records = [
         simulate(plant, rng.uniform(-1, 1, 2), rng.uniform(0.5, 1), rng.uniform(0.6, 1.4), 120) for _ in range(6)
     ]
-    lines = ["id,t,q,p,u"]
-    for i, (xs, u) in enumerate(records):
-        for k, (q, p) in enumerate(xs):
-            lines.append(f"{i},{k * DT!r},{float(min(q, clip))!r},{float(p)!r},{float(u[k]) if k < len(u) else 0.0!r}")
-    csv = work / f"{plant}.csv"
-    csv.write_text("\n".join(lines) + "\n")
+    for tag, limit in (("clipped", clip), ("unclipped", np.inf)):
+        lines = ["id,t,q,p,u"]
+        for i, (xs, u) in enumerate(records):
+            for k, (q, p) in enumerate(xs):
+                uk = float(u[k]) if k < len(u) else 0.0
+                lines.append(f"{i},{k * DT!r},{float(min(q, limit))!r},{float(p)!r},{uk!r}")
+        (work / f"{plant}-{tag}.csv").write_text("\n".join(lines) + "\n")
     share = float(np.mean([np.mean(xs[:, 0] >= clip) for xs, _ in records]))
     xs, u = simulate(plant, [0.3, -0.2], 0.8, 1.1, 200)
     val = work / f"{plant}-val.h5"
     with h5py.File(val, "w") as f:
         f["states"], f["controls"], f.attrs["dt"] = xs[None], u[None, :, None], DT
     rows = []
-    for masked in (False, True):
+    for masked in (False, True, None):  # None: the unclipped recordings, the best a mask can give back
         data = work / f"{plant}-{masked}.h5"
         clip_flags = ["--clip-above", f"q={clip}"] if masked else []
+        csv = work / f"{plant}-{'unclipped' if masked is None else 'clipped'}.csv"
         phctl(
             "import-csv",
             csv,
@@ -114,18 +117,20 @@ def main() -> None:
     horizons = [int(h) for h in args.horizons.split(",")]
     print(f"clip {args.clip}, {args.steps} steps, quadratic {not args.no_quadratic}")
     print(
-        "| plant | clipped q samples | --horizon | rollout error, no mask | rollout error, masked | mean state norm |"
+        "| plant | clipped q samples | --horizon | rollout error, no mask | rollout error, masked "
+        "| rollout error, unclipped data | mean state norm |"
     )
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for plant in PLANTS:
             rows = run(plant, args.clip, args.steps, horizons, not args.no_quadratic, Path(tmp))
             for horizon in horizons:
-                plain, masked = (
-                    next(r for r in rows if r["horizon"] == horizon and r["masked"] == m) for m in (False, True)
+                plain, masked, clean = (
+                    next(r for r in rows if r["horizon"] == horizon and r["masked"] is m) for m in (False, True, None)
                 )
                 print(f"| {plant} | {plain['clipped_share']:.1%} | {horizon} | {plain['rollout_error']:.3g} | "
-                      f"{masked['rollout_error']:.3g} | {plain['mean_state_norm']:.3g} |")  # fmt: skip
+                      f"{masked['rollout_error']:.3g} | {clean['rollout_error']:.3g} | "
+                      f"{plain['mean_state_norm']:.3g} |")  # fmt: skip
 
 
 if __name__ == "__main__":
