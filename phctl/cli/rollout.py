@@ -109,11 +109,16 @@ def rollout(
     table.add_column("metric")
     table.add_column("value", justify="right")
     for key, label in _ROWS:
-        table.add_row(label, f"{metrics[key]:.4g}")
-    table.add_row(
-        "one-step error / identity predictor's (each coordinate over its spread: any units)",
-        f"{metrics['one_step_share']:.3%}",
-    )
+        if key in metrics:  # a model with hidden coordinates has no one-step error (nor its share)
+            table.add_row(label, f"{metrics[key]:.4g}")
+    if "one_step_share" in metrics:
+        table.add_row(
+            "one-step error / identity predictor's (each coordinate over its spread: any units)",
+            f"{metrics['one_step_share']:.3%}",
+        )
+    if "simulation_rms" in metrics:
+        table.add_row("simulation RMS per measured coordinate", ", ".join(f"{v:.4g}" for v in metrics["simulation_rms"]))
+        table.add_row("samples that estimated each hidden start", str(metrics["hidden_start_samples"]))
     table.add_row(
         "rollout error / the true states' spread (each coordinate over its spread: any units)",
         f"{metrics['rollout_share']:.3%}",

@@ -186,6 +186,23 @@ def train(
             "the network alone, as phctl trained it before.",
         ),
     ] = True,
+    hidden: Annotated[
+        int | None,
+        typer.Option(
+            help="Hidden coordinates: the model's state is the data's measured coordinates followed by N that no "
+            "sensor records; each simulation window's hidden start is estimated from its first --hidden-samples "
+            "samples (needs --horizon K >= those samples; docs/hidden.md). [default: 0]",
+            show_default=False,
+        ),
+    ] = None,
+    hidden_samples: Annotated[
+        int | None,
+        typer.Option(
+            help="With --hidden: how many measured samples (and the inputs between them) estimate a hidden start, "
+            "in training windows and in phctl rollout. [default: 16]",
+            show_default=False,
+        ),
+    ] = None,
     structure_of: Annotated[
         str | None,
         typer.Option(
@@ -272,6 +289,8 @@ def train(
         mass=mass,
         input_map=input_map,
         quadratic=quadratic,
+        hidden=None if hidden == 0 else hidden,
+        hidden_samples=hidden_samples,
     )
     options = TrainOptions(
         steps=steps,

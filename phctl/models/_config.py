@@ -155,6 +155,13 @@ class PHNNConfig:
     # train's default too); left out of the stored JSON when False, and a stored config
     # without it is a model of before, without it (LATER_FIELDS).
     quadratic: bool = True
+    # Hidden coordinates: the model's state is the data's measured coordinates followed by this
+    # many unmeasured ones (state_dim counts both). Each rollout's hidden start is estimated from
+    # its first ``hidden_samples`` measured samples and inputs, by an encoder (a linear map and
+    # an MLP, leaves of the model) refined by Gauss-Newton on those samples (docs/hidden.md).
+    # Both left out of the stored JSON at 0 and 16: a model of before has no hidden coordinates.
+    hidden: int = 0
+    hidden_samples: int = 16
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
     # A built PHNN's own config holds UNITS_IN_MODEL instead, its units being arrays of the
@@ -183,6 +190,7 @@ class PHNNConfig:
                 raise UsageError(
                     f"{field} must be one of {', '.join(allowed)}, got {getattr(self, field)!r}", param=field
                 )
+        self._check_hidden()
         if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
             raise InvalidInputError(
                 f"a {self.structure} J needs an even state dimension (q, p pairs), got {self.state_dim}; "
@@ -211,6 +219,34 @@ class PHNNConfig:
             len(self.units.scale) != self.state_dim or len(self.units.control_scale) != self.control_dim
         ):
             raise InvalidInputError("units: one scale per state coordinate and per input are needed")
+
+    def _check_hidden(self) -> None:
+        """``hidden`` and ``hidden_samples``: whole numbers, a total the structure allows (a flag's value: exit 2)."""
+        for field, least in (("hidden", 0), ("hidden_samples", 1)):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise UsageError(f"{field} must be a whole number >= {least}, got {value!r}", param=field)
+            object.__setattr__(self, field, int(value))
+        if not self.hidden:
+            return
+        if self.hidden >= self.state_dim:
+            raise InvalidInputError("a model with hidden coordinates needs at least one measured coordinate")
+        if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
+            raise UsageError(
+                f"hidden {self.hidden} makes {self.state_dim} state coordinates ({self.measured_dim} measured), "
+                f"but a {self.structure} J needs an even number (q, p pairs): give hidden {self.hidden + 1}, "
+                "or a J from a file with --structure-file",
+                param=("hidden", "structure"),
+            )
+        if self.velocities:
+            raise UsageError("hidden coordinates do not take velocities yet; leave one out", param=("hidden", "velocities"))
+        if self.angles and max(self.angles) >= self.measured_dim:
+            raise UsageError("periodic names measured coordinates only, not hidden ones", param=("periodic", "hidden"))
+
+    @property
+    def measured_dim(self) -> int:
+        """The coordinates the data record: the state's first ``state_dim - hidden``."""
+        return self.state_dim - self.hidden
 
     def _normalise_mass(self) -> None:
         """Check ``mass`` and ``input_map`` against ``velocities``; a full mass's inputs act on the momenta."""
@@ -310,6 +346,8 @@ LATER_FIELDS: dict[str, tuple[Any, bool]] = {
     "mass": ("diagonal", True),
     "input_map": ("", True),
     "quadratic": (False, True),
+    "hidden": (0, True),
+    "hidden_samples": (16, True),
     "units": (None, True),
 }
 # A stored config read with these first (phctl.io.models): the model it was when written.
@@ -340,12 +378,24 @@ class ModelForm:
     mass: MassKind | None = None
     input_map: str | None = None
     quadratic: bool | None = None
+    hidden: int | None = None
+    hidden_samples: int | None = None
 
     def chosen(self) -> dict[str, Any]:
         """The fields chosen (not None), by name."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
 
     def config(self, state_dim: int, control_dim: int, units: Units | None = None) -> PHNNConfig:
+        """``state_dim`` is the data's (measured) dimension; ``hidden`` coordinates are added to it."""
+        if self.hidden_samples is not None and not self.hidden:
+            raise UsageError(
+                "hidden_samples is how many samples estimate the hidden start: give hidden N too",
+                param=("hidden_samples", "hidden"),
+            )
+        chosen = self.chosen()
+        hidden = chosen.get("hidden", 0)
+        if isinstance(hidden, (int, np.integer)) and not isinstance(hidden, bool) and hidden > 0:
+            state_dim += int(hidden)
         if self.mass is not None and not self.velocities:  # even "diagonal", chosen, says velocities were meant
             raise UsageError(
                 f"mass {self.mass!r} is the mass of measured velocities: give velocities too (--velocities)",
@@ -362,7 +412,7 @@ class ModelForm:
                         "inputs act on the momenta only (docs/linkages.md); leave it out",
                         param=(field, "mass"),
                     )
-        return PHNNConfig(state_dim=state_dim, control_dim=control_dim, units=units, **self.chosen())
+        return PHNNConfig(state_dim=state_dim, control_dim=control_dim, units=units, **chosen)
 
 
 FORM_FIELDS = tuple(f.name for f in dataclasses.fields(ModelForm))

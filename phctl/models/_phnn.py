@@ -150,6 +150,10 @@ class PHNN(AbstractPortHamiltonian):
     mass_net: eqx.nn.MLP | None  # with mass configuration: L(q) - I's lower triangle (standardised)
     quadratic_factor: Float[Array, "n n"] | None  # with quadratic: L of Q = L L^T (standardised)
     quadratic_center: Float[Array, " n"] | None  # with quadratic: its center c (standardised)
+    # With hidden coordinates: the encoder of their start, W f + MLP(f) from the features f of
+    # the first hidden_samples measured samples and inputs (standardised; :meth:`encoder_features`).
+    encoder_weight: Float[Array, "h f"] | None
+    encoder_net: eqx.nn.MLP | None
     units: UnitArrays | None  # the data's units (config.units is then UNITS_IN_MODEL)
     config: PHNNConfig = eqx.field(static=True)
     state_dim: int = eqx.field(static=True)
@@ -207,6 +211,43 @@ class PHNN(AbstractPortHamiltonian):
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
+        if config.hidden:  # a key of its own: the other leaves draw what they drew before hidden existed
+            features = encoder_size(config)
+            self.encoder_weight = jnp.zeros((config.hidden, features))
+            self.encoder_net = eqx.nn.MLP(
+                features, config.hidden, config.width, config.depth, activation=act, key=jax.random.fold_in(key, 0x68)
+            )
+        else:
+            self.encoder_weight, self.encoder_net = None, None
+
+    @property
+    def hidden(self) -> int:
+        """How many of the state's coordinates (the last ones) no sensor measures."""
+        return self.config.hidden
+
+    @property
+    def measured_dim(self) -> int:
+        """The coordinates the data record (the state's first)."""
+        return self.config.measured_dim
+
+    def encoder_features(self, y: Float[Array, "k n"], u: Float[Array, "k1 m"]) -> Float[Array, " f"]:
+        """The encoder's input: the first ``hidden_samples`` measured samples ``y`` and the inputs
+        ``u`` of the transitions between them, standardised, in one vector."""
+        n, k = self.measured_dim, self.config.hidden_samples
+        units = self.units
+        if units is not None:
+            y = (y - units.center[:n].astype(y.dtype)) / units.scale[:n].astype(y.dtype)
+            u = u / units.control_scale.astype(u.dtype)
+        return jnp.concatenate([y[:k].reshape(-1), u[: k - 1].reshape(-1)])
+
+    def encode_hidden(self, y: Float[Array, "k n"], u: Float[Array, "k1 m"]) -> Float[Array, " h"]:
+        """The hidden coordinates at the first sample, as the encoder estimates them from the
+        first ``hidden_samples`` measured samples ``y`` and the inputs ``u`` between them."""
+        assert self.encoder_weight is not None and self.encoder_net is not None
+        f = self.encoder_features(y, u)
+        z = self.encoder_weight.astype(f.dtype) @ f + self.encoder_net(f)
+        units, n = self.units, self.measured_dim
+        return z if units is None else units.center[n:].astype(z.dtype) + units.scale[n:].astype(z.dtype) * z
 
     def _standardised(self, x):
         """z = (x - center) / scale (x itself without units); angles keep center 0 and scale 1, so radians."""
@@ -497,6 +538,12 @@ class PHNN(AbstractPortHamiltonian):
         rows = np.zeros((n, 1), bool)
         rows[list(self.config.coordinates("input_on"))] = True
         return jnp.where(rows, G, 0)
+
+
+def encoder_size(config: PHNNConfig) -> int:
+    """The length of the encoder's input: ``hidden_samples`` measured samples and the inputs between them."""
+    k = config.hidden_samples
+    return k * config.measured_dim + (k - 1) * config.control_dim
 
 
 def trainable_filter(model: PHNN):

@@ -28,3 +28,7 @@ from ._windows import window_error as window_error
 from ._within import Assembly as Assembly
 from ._within import assemble_with as assemble_with
 from ._within import assembly_filter as assembly_filter
+from ._hidden import START_STEPS as START_STEPS
+from ._hidden import estimate_start as estimate_start
+from ._hidden import hidden_count as hidden_count
+from ._hidden import simulate_hidden as simulate_hidden

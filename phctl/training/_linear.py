@@ -43,7 +43,14 @@ class _Constant(eqx.Module):
 def _networks(model: PHNN) -> list:
     return [
         net
-        for net in (model.hamiltonian_net, model.kinetic_net, model.dissipation_net, model.input_net, model.mass_net)
+        for net in (
+            model.hamiltonian_net,
+            model.kinetic_net,
+            model.dissipation_net,
+            model.input_net,
+            model.mass_net,
+            model.encoder_net,
+        )
         if net is not None
     ]
 
@@ -63,8 +70,9 @@ def _bias(net):
 
 
 def _free(model: PHNN) -> list:
-    """The leaves Levenberg-Marquardt fits: the quadratic, the masses, and R's and G's constants
-    (of ``model`` or of its :func:`_as_constants`, in the same order)."""
+    """The leaves Levenberg-Marquardt fits: the quadratic, the masses, R's and G's constants and,
+    with hidden coordinates, the encoder's linear map and constant (of ``model`` or of its
+    :func:`_as_constants`, in the same order)."""
     leaves = [model.quadratic_factor, model.quadratic_center, model.log_mass, model.mass_param]
     if model.mass_net is not None:  # M(q) starts as the best constant M
         leaves.append(_bias(model.mass_net))
@@ -74,6 +82,8 @@ def _free(model: PHNN) -> list:
     if model.input_net is not None:
         leaves.append(_bias(model.input_net))
     leaves.append(model.input_param)
+    if model.encoder_net is not None:  # hidden coordinates: their start, linear in the first samples
+        leaves += [model.encoder_weight, _bias(model.encoder_net)]
     return [leaf for leaf in leaves if leaf is not None]
 
 
@@ -84,7 +94,7 @@ def _last_weights(model: PHNN) -> list:
     for net in (model.hamiltonian_net, model.kinetic_net):
         if net is not None:
             leaves += [net.layers[-1].weight, net.layers[-1].bias]
-    for net in (model.dissipation_net, model.input_net, model.mass_net):
+    for net in (model.dissipation_net, model.input_net, model.mass_net, model.encoder_net):
         if net is not None:
             leaves.append(net.layers[-1].weight)
     return leaves

@@ -6,16 +6,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..integrate import rk4_rollout, rk4_step
+from ..integrate import rk4_step
 from ..models import PHNN
+from ._hidden import predict_window
 
 
 def _standardised(model, error):
     """``error`` in the model's standardised units (a PHNN with units, an assembly's
     ``error_scale``, or a composite whose state-dependent term has units), so that the loss
     weighs every coordinate alike whatever its units; else as it is."""
-    if isinstance(model, PHNN) and model.units is not None:
-        return error / model.units.scale.astype(error.dtype)
+    if isinstance(model, PHNN) and model.units is not None:  # the measured coordinates' (hidden ones come last)
+        return error / model.units.scale[: error.shape[-1]].astype(error.dtype)
     scale = getattr(model, "error_scale", None)  # an Assembly (a part learned inside one)
     if scale is not None:
         return error / scale.astype(error.dtype)
@@ -33,8 +34,9 @@ def one_step_loss(model, x, u, xn, dt):
 
 def multi_step_errors(model, x0, u, xs, dts):
     """The errors [B, K, n] of the RK4 rollouts of windows (as :func:`multi_step_loss` takes them),
-    in the model's standardised units (if it has them)."""
-    pred = jax.vmap(lambda x, uu, dd: rk4_rollout(model.vector_field, x, uu, dd)[1:])(x0, u, dts)
+    in the model's standardised units (if it has them). With hidden coordinates, each window
+    starts from its encoded hidden start and only the measured coordinates are compared."""
+    pred = jax.vmap(lambda x, uu, ys, dd: predict_window(model, x, uu, ys, dd))(x0, u, xs, dts)
     return _standardised(model, pred - xs)
 
 

@@ -46,11 +46,20 @@ def check_output_path(path: str | os.PathLike | None, suffixes: tuple[str, ...] 
         raise InvalidInputError(f"{path}: expected a file ending in {' or '.join(suffixes)}")
 
 
-def check_data_matches(model, data: Trajectories, path) -> None:
-    """The data's state and control dimensions must be the model's."""
-    if data.state_dim != model.state_dim:
+def check_data_matches(model, data: Trajectories, path, *, hidden_ok: bool = False) -> None:
+    """The data's state and control dimensions must be the model's (with ``hidden_ok``, its
+    measured coordinates' where it has hidden ones; else such a model is refused)."""
+    hidden = getattr(model, "hidden", 0)
+    if hidden and not hidden_ok:
+        raise InvalidInputError(
+            f"the model has {hidden} hidden coordinate(s), which {path} cannot give a start for here: "
+            "phctl rollout predicts with it (docs/hidden.md)"
+        )
+    measured = model.state_dim - hidden
+    if data.state_dim != measured:
         raise InvalidInputError(
             f"{path}: states have dimension {data.state_dim} but the model's state dimension is {model.state_dim}"
+            + (f" ({measured} measured, {hidden} hidden)" if hidden else "")
         )
     if data.controls is not None and data.control_dim != model.control_dim:
         raise InvalidInputError(

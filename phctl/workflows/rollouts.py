@@ -19,7 +19,7 @@ from ..io.hdf5 import read_trajectories, write_trajectories
 from ..io.models import ObjectHeader, load_models, object_header
 from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
-from ..metrics import evaluate
+from ..metrics import evaluate, rollout_share
 from ..report import QUIET, Reporter
 from ..systems import Composite
 from ._naming import model_label
@@ -106,7 +106,10 @@ def rollout(
         raise UsageError(f"members needs an ensemble; {ref!r} is a {header.kind}", param="members")
     with models_precision(x64, st, [digest], report) as wide:
         (digest,), (model,) = load_models(st, [digest])
-        check_data_matches(model, traj, data)
+        hidden = getattr(model, "hidden", 0)
+        check_data_matches(model, traj, data, hidden_ok=True)
+        if hidden:
+            check_hidden_data(model, traj, data, devices)
         check_range(traj, data, wide)  # before anything is compiled
         k_plot = 0 if plot_trajectory is None else plot_trajectory
         if plot is not None and not 0 <= k_plot < traj.num_trajectories:
@@ -130,6 +133,8 @@ def rollout(
         mask = traj.transition_mask() if traj.ragged else None
         if isinstance(model, Ensemble):
             prediction = _predict_ensemble(model, header, states, controls, steps, mask, members, max_bytes, report)
+        elif hidden:
+            prediction = _predict_hidden(model, traj, states, controls)
         else:
             metrics, predicted = evaluate(model, states, controls, steps, mesh=device_mesh(devices), mask=mask)
             prediction = _Prediction(metrics, np.asarray(predicted, np.float64), {})
@@ -138,7 +143,7 @@ def rollout(
         raise NumericalError("the predicted trajectories reach NaN or inf: the model is unstable on these data")
     coordinates = _coordinates(first, traj)
     if out is not None:
-        dims = traj.meta.get("subsystem_state_dims") or [model.state_dim]
+        dims = traj.meta.get("subsystem_state_dims") or [traj.state_dim]
         write_trajectories(
             out,
             Trajectories(predicted, traj.controls, traj.dt, time=traj.time, lengths=traj.lengths),
@@ -153,6 +158,53 @@ def rollout(
     return RolloutResult(
         digest, str(header.kind), prediction.metrics, predicted, coordinates, prediction.std, prediction.band
     )
+
+
+def check_hidden_data(model, traj: Trajectories, path, devices) -> None:
+    """What a rollout of a model with hidden coordinates needs of the data: the inputs (where the
+    model has any) and enough samples in each trajectory to estimate its hidden start."""
+    if devices is not None:
+        raise UsageError("a model with hidden coordinates rolls out on one device; leave out devices", param="devices")
+    if model.control_dim and traj.controls is None:
+        raise InvalidInputError(
+            f"{path}: holds no controls, but the model takes {model.control_dim} input(s) and its hidden start is "
+            "estimated from them: give the recorded inputs"
+        )
+    samples = model.config.hidden_samples
+    shortest = int(traj.valid_lengths().min())
+    if shortest < samples + 1:
+        raise InvalidInputError(
+            f"{path}: a trajectory holds {shortest} sample(s), but the model estimates each trajectory's hidden start "
+            f"from its first {samples} samples and predicts the rest: give trajectories of at least {samples + 1}"
+        )
+
+
+def _predict_hidden(model, traj: Trajectories, states, controls) -> _Prediction:
+    """A model with hidden coordinates: each trajectory's hidden start estimated from its first
+    samples, then simulated whole; the metrics on the measured coordinates; the hidden ones
+    predicted as ``hidden_states`` for ``out``."""
+    from ..training import START_STEPS, simulate_hidden
+
+    steps = np.broadcast_to(np.asarray(traj.step_sizes(), states.dtype), controls.shape[:2])
+    full = np.asarray(simulate_hidden(model, states, controls, steps), np.float64)
+    n = traj.state_dim
+    predicted, hidden = full[..., :n], full[..., n:]
+    valid = np.arange(traj.states.shape[1])[None, :] < traj.valid_lengths()[:, None]
+    truth = np.asarray(traj.states, np.float64)
+    error = np.where(valid[..., None], predicted - truth, 0.0)
+    later = valid[:, 1:]
+    norms = np.linalg.norm(error[:, 1:], axis=-1)
+    metrics: dict[str, Any] = {
+        "rollout_error": float(norms[later].mean()),
+        "rollout_share": float(rollout_share(predicted, truth, later)),
+        "mean_state_norm": float(np.linalg.norm(truth[:, 1:], axis=-1)[later].mean()),
+        # the simulation error's RMS per measured coordinate over every sample (the benchmarks' figure)
+        "simulation_rms": [float(v) for v in np.sqrt((error**2).sum((0, 1)) / valid.sum())],
+        "hidden": model.hidden,
+        "hidden_start_samples": model.config.hidden_samples,
+        "hidden_start": f"encoder, then {START_STEPS} Gauss-Newton steps on the first samples",
+    }
+    return _Prediction(metrics, predicted, {"hidden_states": hidden})
 
 
 def _coordinates(first: ObjectHeader, traj: Trajectories) -> list[str] | None:

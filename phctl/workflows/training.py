@@ -165,6 +165,7 @@ def train(
         A :class:`TrainResult`.
     """
     check_train_request(options, execution, val_fraction)
+    check_hidden_request(form, options, execution, test, structure_of)
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
@@ -218,7 +219,7 @@ def train(
         st = open_store(store)
         mesh = _mesh(job, devices, report)
         if test_data is not None:
-            check_data_matches(job.config, test_data, test)
+            check_data_matches(job.config, test_data, test, hidden_ok=True)
         trained = _fit(job, st, mesh, report)
         key, elapsed = trained.key, trained.seconds
         results, figures = _figures(job, trained.results, trained.starts, trained.inputs)
@@ -267,6 +268,33 @@ def check_train_request(options: TrainOptions, execution: Execution, val_fractio
     options.check_validation(bool(val_fraction))
     if options.refine and execution.ensemble:
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
+
+
+def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Execution, test, structure_of) -> None:
+    """With hidden coordinates: windows long enough to hold the samples the start is estimated
+    from, and none of the options that do not take them yet (all refused before anything is read)."""
+    if not form.hidden or form.hidden < 0:  # a negative count is refused where the config is built
+        return
+    samples = form.hidden_samples if form.hidden_samples is not None else PHNNConfig.hidden_samples
+    if isinstance(samples, int) and options.horizon[0] < max(2, samples):
+        raise UsageError(
+            f"hidden coordinates train on simulation windows that hold the {samples} samples their start is "
+            f"estimated from (one-step prediction of a hidden state is undefined): give horizon K >= "
+            f"{max(2, samples)}, e.g. --horizon {max(64, 2 * samples)}",
+            param=("horizon", "hidden"),
+        )
+    for given, what in (
+        (execution.ensemble, "seeds"),
+        (options.refine, "refine"),
+        (test is not None, "test"),
+        (structure_of is not None, "structure_of"),
+    ):
+        if given:
+            raise UsageError(
+                f"hidden coordinates do not take {what} yet"
+                + ("; score held-out data with phctl rollout" if what == "test" else ""),
+                param=("hidden", what),
+            )
 
 
 def form_of_part(form: ModelForm, part: AbstractPart | None, structure_file) -> ModelForm:
@@ -346,7 +374,11 @@ def with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, repor
     x, u, xn = data.transitions(config.control_dim)
     rates = (xn - x) / data.transition_steps()[:, None]
     controls = u if data.controls is not None and config.control_dim else None
-    units, constant = Units.of_data(data.states[valid], rates, controls, np.asarray(J, float), config.angles)
+    states = data.states[valid]
+    if config.hidden:  # hidden coordinates keep center 0 and scale 1: the encoder's own units
+        states, rates = (np.pad(a, ((0, 0), (0, config.hidden))) for a in (states, rates))
+    units, constant = Units.of_data(states, rates, controls, np.asarray(J, float), config.angles)
+    constant = tuple(i for i in constant if i < config.measured_dim)
     if mode == "auto" and not needs_units(data.states[valid], units, config.angles):
         return config
     if mode == "auto":
@@ -439,9 +471,10 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
         validate = val_error
 
     key = job.checkpoint_key(mesh)
-    start = linear_start_windows(job.train_data, m, job.x64) if config.quadratic else None
+    longest = options.horizon[1] if config.hidden else LINEAR_HORIZON
+    start = linear_start_windows(job.train_data, m, job.x64, longest) if config.quadratic else None
     models = [init_model(config, s, J=job.J, data=start) for s in seeds]
-    inputs = _report_inputs(job, start)
+    inputs = _report_inputs(job, start) if not config.hidden else _hidden_report_inputs(job)
     state = None
     if execution.resume:
         like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
@@ -457,7 +490,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     progress = report.progress if is_writer() else QUIET.progress
     begun = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
-        ahead = _ReportAhead(on_block, (models[0], *inputs) if mesh is None else None)
+        ahead = _ReportAhead(on_block, (models[0], *inputs) if mesh is None and not config.hidden else None)
         monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=ahead)
         checkpoints = Checkpoints(every=execution.checkpoint_every, save=save, resume=state)
         dt = job.train_data.dt
@@ -537,12 +570,14 @@ def compute_windows(data: Trajectories, m: int, x64: bool, horizon: int, stride:
     return make_windows(states, controls, data.step_sizes(), data.lengths, horizon, stride=stride)
 
 
-def linear_start_windows(data: Trajectories, m: int, x64: bool) -> Windows:
+def linear_start_windows(data: Trajectories, m: int, x64: bool, longest: int = LINEAR_HORIZON) -> Windows:
     """The windows a quadratic H's linear start is fitted on: LINEAR_HORIZON transitions long
-    (or the shortest trajectory's length), evenly spaced so that there are at most
-    LINEAR_RESIDUALS predicted states in all."""
+    (``longest`` instead: a model with hidden coordinates fits its start on windows of the
+    training horizon, which hold the samples the hidden start is estimated from), or the
+    shortest trajectory's length, evenly spaced so that there are at most LINEAR_RESIDUALS
+    predicted states in all."""
     lengths = data.valid_lengths()
-    horizon = int(min(LINEAR_HORIZON, lengths.min() - 1))
+    horizon = int(min(longest, lengths.min() - 1))
     count = int(np.sum(lengths - horizon))
     stride = max(1, -(-count * horizon // LINEAR_RESIDUALS))
     return compute_windows(data, m, x64, horizon, stride=stride)
@@ -587,6 +622,13 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
     return data.between(0, cut), data.between(cut, T), ("after_state", cut)
 
 
+def _hidden_report_inputs(job: _Job) -> tuple:
+    """What a model with hidden coordinates is scored on when stored: the training data's
+    windows of the last horizon, one after another (one-step errors need the hidden state)."""
+    horizon = job.options.horizon[1]
+    return (compute_windows(job.train_data, job.config.control_dim, job.x64, horizon, stride=horizon),)
+
+
 def _report_inputs(job: _Job, start: Windows | None) -> tuple:
     """What :func:`trained_report` takes besides the model: (the training data's transitions
     or windows of one, the identity predictor's states or None, the linearisation points,
@@ -612,6 +654,8 @@ def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> t
     one-step loss of a short noisy recording can fit its noise, which a rollout of 16 steps
     shows), and that check is recorded either way. The start's figures come from the same
     program, compiled once."""
+    if job.config.hidden:
+        return _hidden_figures(results, starts, inputs[0])
     chosen, figures = [], []
     for i, result in enumerate(results):
         trained = trained_report(result.model, *inputs)
@@ -627,6 +671,35 @@ def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> t
         chosen.append(result)
         figures.append(trained[:3])
     return chosen, figures
+
+
+def _hidden_figures(results: list, starts: tuple | None, windows: Windows) -> tuple[list, list]:
+    """:func:`_figures` for models with hidden coordinates: each one's error over ``windows``
+    (the training data's, at the last horizon, each from its encoded hidden start), and the
+    check against the linear start on the start's own windows."""
+    chosen, figures = [], []
+    for i, result in enumerate(results):
+        if starts is not None:
+            started = starts[0][i]
+            before, after = float(window_error(started, starts[1])), float(window_error(result.model, starts[1]))
+            kept = "trained" if after <= before else "start"
+            record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
+            result = dataclasses.replace(
+                result, model=result.model if kept == "trained" else started, start={**record, "kept": kept}
+            )
+        chosen.append(result)
+        figures.append((float(window_error(result.model, windows)), windows.horizon))
+    return chosen, figures
+
+
+def _hidden_losses(figure: tuple) -> tuple[dict, dict, Identifiability]:
+    """The stored losses, the identifiability record and its verdict of a model with hidden
+    coordinates: its error over the training windows; the first-order check, which assumes
+    every coordinate measured, is not made (docs/hidden.md: the hidden ones are identified up
+    to a change of coordinates)."""
+    error, horizon = figure
+    record = {"first_order": False, "checked": False, "reason": "hidden coordinates"}
+    return {"train_window_error": error, "train_window_horizon": horizon}, record, Identifiability(0, 0, None)
 
 
 def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]]:
@@ -656,20 +729,27 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
         base["data_shape"] = job.source_shape
     identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
-    for s, result, (train, identity, linear) in zip(job.seeds, results, figures):
-        final_train, train_share = (float(v) for v in train)
-        identity_train = float(_identity_error(data) if identity is None else identity)
-        identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
-        provenance = {
-            **base,
-            "training": dataclasses.replace(job.options, seed=s).to_json(),
-            "losses": {
+    for s, result, figure in zip(job.seeds, results, figures):
+        if job.config.hidden:
+            losses, checked, identifiability = _hidden_losses(figure)
+            fix = None
+        else:
+            train, identity, linear = figure
+            final_train, train_share = (float(v) for v in train)
+            identity_train = float(_identity_error(data) if identity is None else identity)
+            identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
+            losses = {
                 "train_one_step_error": final_train,
                 "train_identity_one_step_error": identity_train,
                 "train_one_step_share": train_share,
-            },
+            }
+            checked = identifiability.to_json()
+        provenance = {
+            **base,
+            "training": dataclasses.replace(job.options, seed=s).to_json(),
+            "losses": losses,
             "history": result.history,
-            "identifiability": identifiability.to_json(),
+            "identifiability": checked,
             **extra,
         }
         if result.refinement is not None:
@@ -725,7 +805,10 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             if result.ensemble
             else f"trained {result.steps} steps in {result.seconds:.1f} s"
         )
-        line += f"; train one-step error {losses['train_one_step_error']:.3g}"
+        if "train_window_error" in losses:  # hidden coordinates: the error of simulation windows
+            line += f"; train {losses['train_window_horizon']}-step window error {losses['train_window_error']:.3g}"
+        else:
+            line += f"; train one-step error {losses['train_one_step_error']:.3g}"
         if "train_one_step_share" in losses:
             line += f" (share {losses['train_one_step_share']:.3g})"
         if tested:

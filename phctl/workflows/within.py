@@ -191,6 +191,11 @@ def train_within(
 def _check_within_request(options: TrainOptions, execution: Execution, val_fraction: float, form: ModelForm) -> None:
     """What ``train --within`` does not do, refused before anything is read."""
     check_train_request(options, execution, val_fraction)
+    if form.hidden or form.hidden_samples is not None:
+        raise UsageError(
+            "within does not take hidden coordinates: the assembly's data record every part's state",
+            param=("hidden", "within"),
+        )
     if form.velocities or form.mass is not None or form.input_map is not None:
         given = "velocities" if form.velocities else "mass" if form.mass is not None else "input_map"
         raise UsageError(
