@@ -234,7 +234,8 @@ class PHNNConfig:
         if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
             raise UsageError(
                 f"hidden {self.hidden} makes {self.state_dim} state coordinates ({self.measured_dim} measured), "
-                f"but a {self.structure} J needs an even number (q, p pairs): give hidden {self.hidden + 1}, "
+                f"but a {self.structure} J needs an even number (q, p pairs): give hidden "
+                f"{' or '.join(str(h) for h in (self.hidden - 1, self.hidden + 1) if h > 0)}, "
                 "or a J from a file with --structure-file",
                 param=("hidden", "structure"),
             )
@@ -389,7 +390,7 @@ class ModelForm:
         """``state_dim`` is the data's (measured) dimension; ``hidden`` coordinates are added to it."""
         if self.hidden_samples is not None and not self.hidden:
             raise UsageError(
-                "hidden_samples is how many samples estimate the hidden start: give hidden N too",
+                "hidden_samples needs hidden N: it counts the samples that estimate the start of the N coordinates",
                 param=("hidden_samples", "hidden"),
             )
         chosen = self.chosen()

@@ -1,0 +1,187 @@
+"""Hidden coordinates (train --hidden N, rollout of such a model; docs/hidden.md): the config
+and its hash, the hidden start's estimate, the refusals, and, on data SciPy wrote, a learned
+model that follows a validation record driven by another input, with a hidden coordinate
+that is the true hidden state up to an affine map."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers.hidden_plants import msd, r_squared, tanks
+from helpers.models import identical
+
+from phctl.integrate import rk4_rollout
+from phctl.io.models import encode_phnn, load_model, put_named
+from phctl.io.store import open_store
+from phctl.models import PHNN, LEGACY_CONFIG, ModelForm, PHNNConfig
+from phctl.training import estimate_start, multi_step_loss, simulate_hidden
+
+
+def test_hidden_at_zero_leaves_the_stored_config_as_before():
+    plain = PHNNConfig(2, 1)
+    assert "hidden" not in plain.to_json() and "hidden_samples" not in plain.to_json()
+    assert LEGACY_CONFIG["hidden"] == 0
+    config = ModelForm(hidden=1, hidden_samples=8).config(1, 1)
+    assert (config.state_dim, config.measured_dim, config.hidden) == (2, 1, 1)
+    assert config.to_json()["hidden"] == 1 and config.to_json()["hidden_samples"] == 8
+    assert PHNNConfig(**{**LEGACY_CONFIG, **config.to_json()}) == config
+    # the leaves of a model without hidden coordinates are those of before: no encoder
+    model = PHNN(plain, key=jax.random.PRNGKey(0))
+    assert model.encoder_weight is None and model.encoder_net is None
+
+
+def _hidden_model(seed=0):
+    """An untrained model of one measured and one hidden coordinate, one input, float64."""
+    config = ModelForm(hidden=1, hidden_samples=6, dissipation="constant").config(1, 1)
+    return PHNN(config, key=jax.random.PRNGKey(seed))
+
+
+def test_a_stored_hidden_model_loads_bit_for_bit(tmp_path):
+    with jax.enable_x64(True):
+        model = _hidden_model()
+        st = open_store(tmp_path / "store")
+        (digest,) = put_named(st, [encode_phnn(model, {})], [None])
+        loaded = load_model(st, digest)
+        assert isinstance(loaded, PHNN) and loaded.hidden == 1
+        assert identical(model, loaded)
+        assert encode_phnn(loaded, {}) == encode_phnn(model, {})
+
+
+def test_the_start_estimate_recovers_a_hidden_start_exactly(x64):
+    """Gauss-Newton on the first samples finds the hidden start of the model's own motion (float64)."""
+    model = _hidden_model()
+    k = model.config.hidden_samples
+    u = jnp.asarray(np.sin(0.3 * np.arange(40))[:, None])
+    dts = jnp.full((40,), 0.1)
+    truth = jnp.array([0.3, -0.7])
+    states = rk4_rollout(model.vector_field, truth, u, dts)
+    y = states[:, :1]
+    h = estimate_start(model, y[:k], u[: k - 1], dts[: k - 1])
+    assert abs(float(h[0]) - -0.7) < 1e-7
+    whole = simulate_hidden(model, y[None], u[None], dts[None])
+    np.testing.assert_allclose(np.asarray(whole[0]), np.asarray(states), atol=1e-6)
+
+
+def test_the_loss_compares_the_measured_coordinates_only(x64):
+    """A window's loss needs only measured states; it is zero on the model's own motion from the
+    encoded start (the hidden states themselves never enter it)."""
+    model = _hidden_model()
+    k = model.config.hidden_samples
+    u = jnp.zeros((1, 12, 1))
+    dts = jnp.full((1, 12), 0.1)
+    x0 = jnp.array([[0.4]])
+    xs = jnp.zeros((1, 12, 1))
+    # the encoder's start for these (zero) later samples, then the model's own measured motion
+    y = jnp.concatenate([x0[:, None], xs[:, : k - 1]], axis=1)[0]
+    h = model.encode_hidden(y, u[0, : k - 1])
+    motion = rk4_rollout(model.vector_field, jnp.concatenate([x0[0], h]), u[0], dts[0])[1:, :1]
+    loss = float(multi_step_loss(model, x0, u, xs, dts))
+    direct = float(jnp.mean(jnp.sum(motion**2, axis=-1)))
+    assert loss == pytest.approx(direct, rel=1e-12)
+
+
+# --- the command line's refusals ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    d = tmp_path_factory.mktemp("hidden")
+    train, val = msd(T=400, seed=0), msd(T=400, seed=1)  # different multisines: another input signal
+    return d, train, train.write(d / "train.h5"), val, val.write(d / "val.h5")
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--hidden", "-1", "--horizon", "32"], "whole number >= 0"),
+        (["--hidden", "1.5", "--horizon", "32"], "--hidden"),
+        (["--hidden", "2", "--horizon", "32"], "even number"),  # 1 measured + 2 hidden with a canonical J
+        (["--hidden", "1"], "--horizon"),  # one-step prediction of a hidden state is undefined
+        (["--hidden", "1", "--horizon", "8"], "--horizon K >= 16"),
+        (["--hidden-samples", "4", "--horizon", "8"], "needs --hidden"),
+        (["--hidden", "1", "--horizon", "32", "--seeds", "0-1"], "--seeds"),
+    ],
+)
+def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
+    _, _, train, _, _ = recordings
+    code, out, err = cli("train", "--data", train, "--steps", "5", "--store", tmp_path / "st", *flags)
+    assert code == 2, err
+    assert says in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "st").exists()
+
+
+def test_rollout_refuses_short_files_and_missing_controls(cli, recordings, tmp_path):
+    _, _, _, val, _ = recordings
+    st = open_store(tmp_path / "st")
+    put_named(st, [encode_phnn(_hidden_model(), {})], ["h"])
+    short = tmp_path / "short.h5"
+    with h5py.File(short, "w") as f:  # 5 samples; the start needs 6 and a prediction after them
+        f["states"] = val.measured[None, :5]
+        f["controls"] = val.controls[None, :4]
+        f.attrs["dt"] = val.dt
+    bare = tmp_path / "bare.h5"
+    with h5py.File(bare, "w") as f:
+        f["states"] = val.measured[None]
+        f.attrs["dt"] = val.dt
+    for path, says in ((short, "first 6 samples"), (bare, "no controls")):
+        out = tmp_path / "out.h5"
+        code, _, err = cli("rollout", "h", "--data", path, "--store", tmp_path / "st", "--out", out)
+        assert code == 3, err
+        assert says in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()
+
+
+# --- learning from data SciPy wrote ----------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_msd_position_only_end_to_end(cli, recordings, tmp_path):
+    """A mass-spring-damper with its position measured (noise 0.01, one forced recording): the
+    learned model follows a validation record driven by another multisine within twice the
+    noise, and its hidden coordinate is the momentum up to an affine map of (q, p) (R^2)."""
+    _, _, train, val, val_path = recordings
+    st = tmp_path / "st"
+    code, out, err = cli(
+        "train", "--data", train, "--hidden", "1", "--horizon", "32", "--steps", "200", "--width", "8",
+        "--val-fraction", "0.2", "--keep", "best", "--store", st, "--name", "msd", "--quiet",
+    )  # fmt: skip
+    assert code == 0, err
+    predicted = tmp_path / "pred.h5"
+    code, out, err = cli("rollout", "msd", "--data", val_path, "--store", st, "--json", "--out", predicted)
+    assert code == 0, err
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics["hidden_start_samples"] == 16
+    assert metrics["simulation_rms"][0] < 0.02  # the noise is 0.01
+    with h5py.File(predicted) as f:
+        q, h = f["states"][0, :, 0], f["hidden_states"][0, :, 0]
+    assert r_squared(val.states[:, 1], np.column_stack([q, h])) > 0.99
+    assert r_squared(h, val.states) > 0.99
+
+
+@pytest.mark.slow
+def test_cascaded_tanks_lower_level_only(cli, tmp_path):
+    """Cascaded tanks in volts (Torricelli outflows, overflow above 10 V), the lower level
+    measured with noise 0.02 V: the model follows a validation record of another input,
+    better than the constant predictor by far, and its hidden coordinate tracks the upper level."""
+    est, val = tanks(T=512, seed=0), tanks(T=512, seed=1)
+    st = tmp_path / "st"
+    code, _, err = cli(
+        "train", "--data", est.write(tmp_path / "est.h5"), "--hidden", "1", "--horizon", "32", "--steps", "300",
+        "--width", "16", "--val-fraction", "0.2", "--keep", "best", "--store", st, "--name", "tanks", "--quiet",
+    )  # fmt: skip
+    assert code == 0, err
+    predicted = tmp_path / "pred.h5"
+    code, out, err = cli(
+        "rollout", "tanks", "--data", val.write(tmp_path / "val.h5"), "--store", st, "--json", "--out", predicted
+    )
+    assert code == 0, err
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics["simulation_rms"][0] < 0.25 * float(np.std(val.measured))
+    with h5py.File(predicted) as f:
+        y, h = f["states"][0, :, 0], f["hidden_states"][0, :, 0]
+    assert r_squared(val.states[:, 0], np.column_stack([y, h])) > 0.8
