@@ -18,21 +18,24 @@ from helpers.models import identical
 from phctl.integrate import rk4_rollout
 from phctl.io.models import encode_phnn, load_model, put_named
 from phctl.io.store import open_store
-from phctl.models import PHNN, LEGACY_CONFIG, ModelForm, PHNNConfig
+from phctl.models import LEGACY_CONFIG, PHNN, ModelForm, PHNNConfig
 from phctl.training import estimate_start, multi_step_loss, simulate_hidden
 
 
 def test_hidden_at_zero_leaves_the_stored_config_as_before():
     plain = PHNNConfig(2, 1)
-    assert "hidden" not in plain.to_json() and "hidden_samples" not in plain.to_json()
+    assert "hidden" not in plain.to_json()
+    assert "hidden_samples" not in plain.to_json()
     assert LEGACY_CONFIG["hidden"] == 0
     config = ModelForm(hidden=1, hidden_samples=8).config(1, 1)
     assert (config.state_dim, config.measured_dim, config.hidden) == (2, 1, 1)
-    assert config.to_json()["hidden"] == 1 and config.to_json()["hidden_samples"] == 8
+    assert config.to_json()["hidden"] == 1
+    assert config.to_json()["hidden_samples"] == 8
     assert PHNNConfig(**{**LEGACY_CONFIG, **config.to_json()}) == config
     # the leaves of a model without hidden coordinates are those of before: no encoder
     model = PHNN(plain, key=jax.random.PRNGKey(0))
-    assert model.encoder_weight is None and model.encoder_net is None
+    assert model.encoder_weight is None
+    assert model.encoder_net is None
 
 
 def _hidden_model(seed=0):
@@ -47,7 +50,8 @@ def test_a_stored_hidden_model_loads_bit_for_bit(tmp_path):
         st = open_store(tmp_path / "store")
         (digest,) = put_named(st, [encode_phnn(model, {})], [None])
         loaded = load_model(st, digest)
-        assert isinstance(loaded, PHNN) and loaded.hidden == 1
+        assert isinstance(loaded, PHNN)
+        assert loaded.hidden == 1
         assert identical(model, loaded)
         assert encode_phnn(loaded, {}) == encode_phnn(model, {})
 
@@ -111,7 +115,8 @@ def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
     _, _, train, _, _ = recordings
     code, out, err = cli("train", "--data", train, "--steps", "5", "--store", tmp_path / "st", *flags)
     assert code == 2, err
-    assert says in err and len(err.strip().splitlines()) == 1
+    assert says in err
+    assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "st").exists()
 
 
@@ -132,7 +137,8 @@ def test_rollout_refuses_short_files_and_missing_controls(cli, recordings, tmp_p
         out = tmp_path / "out.h5"
         code, _, err = cli("rollout", "h", "--data", path, "--store", tmp_path / "st", "--out", out)
         assert code == 3, err
-        assert says in err and len(err.strip().splitlines()) == 1
+        assert says in err
+        assert len(err.strip().splitlines()) == 1
         assert not out.exists()
 
 

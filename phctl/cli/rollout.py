@@ -117,7 +117,9 @@ def rollout(
             f"{metrics['one_step_share']:.3%}",
         )
     if "simulation_rms" in metrics:
-        table.add_row("simulation RMS per measured coordinate", ", ".join(f"{v:.4g}" for v in metrics["simulation_rms"]))
+        table.add_row(
+            "simulation RMS per measured coordinate", ", ".join(f"{v:.4g}" for v in metrics["simulation_rms"])
+        )
         table.add_row("samples that estimated each hidden start", str(metrics["hidden_start_samples"]))
     table.add_row(
         "rollout error / the true states' spread (each coordinate over its spread: any units)",

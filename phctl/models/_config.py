@@ -240,7 +240,9 @@ class PHNNConfig:
                 param=("hidden", "structure"),
             )
         if self.velocities:
-            raise UsageError("hidden coordinates do not take velocities yet; leave one out", param=("hidden", "velocities"))
+            raise UsageError(
+                "hidden coordinates do not take velocities yet; leave one out", param=("hidden", "velocities")
+            )
         if self.angles and max(self.angles) >= self.measured_dim:
             raise UsageError("periodic names measured coordinates only, not hidden ones", param=("periodic", "hidden"))
 

@@ -243,7 +243,8 @@ class PHNN(AbstractPortHamiltonian):
     def encode_hidden(self, y: Float[Array, "k n"], u: Float[Array, "k1 m"]) -> Float[Array, " h"]:
         """The hidden coordinates at the first sample, as the encoder estimates them from the
         first ``hidden_samples`` measured samples ``y`` and the inputs ``u`` between them."""
-        assert self.encoder_weight is not None and self.encoder_net is not None
+        assert self.encoder_weight is not None
+        assert self.encoder_net is not None
         f = self.encoder_features(y, u)
         z = self.encoder_weight.astype(f.dtype) @ f + self.encoder_net(f)
         units, n = self.units, self.measured_dim

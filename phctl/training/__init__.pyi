@@ -1,5 +1,9 @@
 # phctl.training's public names, listed once (``__init__.py`` loads each on first use).
 
+from ._hidden import START_STEPS as START_STEPS
+from ._hidden import estimate_start as estimate_start
+from ._hidden import hidden_count as hidden_count
+from ._hidden import simulate_hidden as simulate_hidden
 from ._linear import LINEAR_HORIZON as LINEAR_HORIZON
 from ._linear import LINEAR_RESIDUALS as LINEAR_RESIDUALS
 from ._linear import linear_start as linear_start
@@ -28,7 +32,3 @@ from ._windows import window_error as window_error
 from ._within import Assembly as Assembly
 from ._within import assemble_with as assemble_with
 from ._within import assembly_filter as assembly_filter
-from ._hidden import START_STEPS as START_STEPS
-from ._hidden import estimate_start as estimate_start
-from ._hidden import hidden_count as hidden_count
-from ._hidden import simulate_hidden as simulate_hidden

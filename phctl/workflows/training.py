@@ -702,6 +702,22 @@ def _hidden_losses(figure: tuple) -> tuple[dict, dict, Identifiability]:
     return {"train_window_error": error, "train_window_horizon": horizon}, record, Identifiability(0, 0, None)
 
 
+def _stored_losses(job: _Job, figure: tuple) -> tuple[dict, dict, Identifiability, dict | None]:
+    """(the stored losses, the identifiability record, its verdict, the suggested fix) of one model."""
+    if job.config.hidden:
+        return (*_hidden_losses(figure), None)
+    train, identity, linear = figure
+    final_train, train_share = (float(v) for v in train)
+    identity_train = float(_identity_error(job.train_data) if identity is None else identity)
+    identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
+    losses = {
+        "train_one_step_error": final_train,
+        "train_identity_one_step_error": identity_train,
+        "train_one_step_share": train_share,
+    }
+    return losses, identifiability.to_json(), identifiability, fix
+
+
 def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]]:
     """Each trained model as a store object with its provenance; and (seed, provenance, verdict, fix)."""
 
@@ -730,20 +746,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     identity_test = None if test is None else float(_identity_error(test))
     blobs, made = [], []
     for s, result, figure in zip(job.seeds, results, figures):
-        if job.config.hidden:
-            losses, checked, identifiability = _hidden_losses(figure)
-            fix = None
-        else:
-            train, identity, linear = figure
-            final_train, train_share = (float(v) for v in train)
-            identity_train = float(_identity_error(data) if identity is None else identity)
-            identifiability, fix = check_linearisation(job.config, *mean_linearisation(*linear))
-            losses = {
-                "train_one_step_error": final_train,
-                "train_identity_one_step_error": identity_train,
-                "train_one_step_share": train_share,
-            }
-            checked = identifiability.to_json()
+        losses, checked, identifiability, fix = _stored_losses(job, figure)
         provenance = {
             **base,
             "training": dataclasses.replace(job.options, seed=s).to_json(),
