@@ -89,7 +89,7 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--horizon", type=int, default=64)
     parser.add_argument("--structure", default=None, help="phctl's --structure (default: canonical)")
