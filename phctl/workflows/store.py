@@ -97,6 +97,11 @@ def describe_energy_model(header: dict) -> str:
     ident = header.get("provenance", {}).get("identifiability")
     if ident is None:
         return line + "; identifiability not checked (trained before phctl checked it)"
+    if c.get("hidden"):  # docs/hidden.md: the hidden coordinates are identified up to a change of coordinates
+        return line + (
+            f"; {c['hidden']} hidden coordinate(s), each start estimated from {c['hidden_samples']} samples; "
+            "identifiability not checked"
+        )
     if ident["free_directions"] == 0:
         return line + "; energy identifiable to first order"
     return line + (
