@@ -140,6 +140,8 @@ def test_rollout_refuses_short_files_and_missing_controls(cli, recordings, tmp_p
         assert says in err
         assert len(err.strip().splitlines()) == 1
         assert not out.exists()
+    code, out, err = cli("store", "show", "h", "--store", tmp_path / "st")
+    assert code == 0, err
 
 
 # --- learning from data SciPy wrote ----------------------------------------------------------------
