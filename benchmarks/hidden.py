@@ -48,6 +48,9 @@ def _oe_simulate(theta, y0, u):
     y[:2] = y0
     for t in range(2, len(y)):
         y[t] = a1 * y[t - 1] + a2 * y[t - 2] + b1 * u[t - 1] + b2 * u[t - 2] + c
+        if not abs(y[t]) < 1e6:  # an unstable trial step of the fit: a large residual, not overflow
+            y[t:] = 1e6
+            break
     return y
 
 
@@ -97,7 +100,7 @@ def main() -> None:
     args = parser.parse_args()
     plants = {
         "tanks": (lambda: (tanks(T=1024, seed=0), tanks(T=1024, seed=1)), tanks_field, 1, 16, "V"),
-        "duffing": (lambda: (duffing(T=2048, seed=0), duffing(T=2048, seed=1)), duffing_field, 0, 16, ""),
+        "duffing": (lambda: (duffing(T=1024, seed=0), duffing(T=1024, seed=1)), duffing_field, 0, 16, ""),
     }
     rows = []
     for name in args.plants.split(","):

@@ -85,7 +85,7 @@ def msd(T: int = 600, dt: float = 0.1, seed: int = 0, noise: float = 0.01) -> Re
 
 # --- the Silverbox-like Duffing oscillator ------------------------------------------------------
 
-DUFFING = {"m": 1.0, "d": 0.1, "k": 1.0, "a": 1.0}
+DUFFING = {"m": 1.0, "d": 0.3, "k": 1.0, "a": 1.0}
 
 
 def duffing_field(x, u, m=DUFFING["m"], d=DUFFING["d"], k=DUFFING["k"], a=DUFFING["a"]):
@@ -94,8 +94,9 @@ def duffing_field(x, u, m=DUFFING["m"], d=DUFFING["d"], k=DUFFING["k"], a=DUFFIN
     return np.array([v, -k * q - a * q**3 - d * v + u[0]])
 
 
-def duffing(T: int = 2048, dt: float = 0.2, seed: int = 0, noise: float = 0.01, rms: float = 0.5) -> Recording:
-    """One multisine-driven recording (like the Silverbox's odd multisine), q measured."""
+def duffing(T: int = 1024, dt: float = 0.2, seed: int = 0, noise: float = 0.01, rms: float = 0.2) -> Recording:
+    """One multisine-driven recording (like the Silverbox's odd multisine), q measured: weakly
+    nonlinear at rms 0.2, as the Silverbox (its best linear approximation's error about 15%)."""
     u = multisine(T, dt, seed, top=0.4, rms=rms)
     states = simulate(duffing_field, np.zeros(2), u, dt)
     return Recording(states, u, _measure(states, [0], noise, seed), dt)
