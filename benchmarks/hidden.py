@@ -38,7 +38,9 @@ from helpers.hidden_plants import Recording, duffing, duffing_field, simulate, t
 
 from phctl import workflows  # noqa: E402
 from phctl.models import ModelForm  # noqa: E402
-from phctl.training import TrainOptions  # noqa: E402
+from phctl.io.models import load_model  # noqa: E402
+from phctl.io.store import open_store  # noqa: E402
+from phctl.training import TrainOptions, simulate_hidden  # noqa: E402
 
 
 def _oe_simulate(theta, y0, u):
@@ -83,8 +85,15 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
     seconds = time.perf_counter() - begun
     digest = trained.models[0].hash
     result = workflows.rollout(digest, val.write(directory / "val.h5"), store=store)
+    # the same rollout with the encoder's start alone (no Gauss-Newton steps on the first samples)
+    model = load_model(open_store(store), digest)
+    steps = np.full((1, len(val.controls)), val.dt, np.float32)
+    alone = np.asarray(
+        simulate_hidden(model, val.measured[None].astype(np.float32), val.controls[None].astype(np.float32), steps, 0)
+    )
     return {
         "rms": result.metrics["simulation_rms"][0],
+        "encoder_only": float(np.sqrt(np.mean((alone[0, :, 0] - val.measured[:, 0]) ** 2))),
         "train_s": seconds,
         "samples": result.metrics["hidden_start_samples"],
         "kept": trained.models[0].provenance.get("linear_start", {}).get("kept"),
@@ -110,13 +119,14 @@ def main() -> None:
             ours = phctl_model(est, val, args, Path(d), width)
         rows.append((name, unit, ours, true_model(val, field, index), best_linear(est, val), len(val.measured)))
     print(f"steps {args.steps}, horizon {args.horizon}, structure {args.structure or 'canonical'}")
-    print("| plant | samples | phctl --hidden 1: validation simulation RMS | true model, same noise | ratio | "
-          "best linear (OE 2) | train time | start estimated from | kept |")  # fmt: skip
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
+    print("| plant | samples | phctl --hidden 1: validation simulation RMS | (encoder's start alone) | "
+          "true model, same noise | ratio | best linear (OE 2) | train time | start estimated from | kept |")  # fmt: skip
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     for name, unit, ours, truth, linear, samples in rows:
         print(
-            f"| {name} | {samples} | {ours['rms']:.4f} {unit} | {truth:.4f} {unit} | {ours['rms'] / truth:.2f}x | "
-            f"{linear:.4f} {unit} | {ours['train_s']:.0f} s | {ours['samples']} samples | {ours['kept']} |"
+            f"| {name} | {samples} | {ours['rms']:.4f} {unit} | {ours['encoder_only']:.4f} {unit} | "
+            f"{truth:.4f} {unit} | {ours['rms'] / truth:.2f}x | {linear:.4f} {unit} | {ours['train_s']:.0f} s | "
+            f"{ours['samples']} samples | {ours['kept']} |"
         )
 
 

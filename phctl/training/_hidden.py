@@ -86,15 +86,16 @@ def estimate_start(model: PHNN, y, u, dts, steps: int = START_STEPS):
 
 
 @eqx.filter_jit
-def simulate_hidden(model: PHNN, states, controls, steps):
+def simulate_hidden(model: PHNN, states, controls, steps, start_steps: int = START_STEPS):
     """Whole trajectories of a model with hidden coordinates: each one's hidden start estimated
-    from its first ``hidden_samples`` measured samples (:func:`estimate_start`), then simulated
-    under all its inputs. states [N, T+1, n] measured, controls [N, T, m], steps [N, T];
-    returns the predicted states [N, T+1, n + hidden], measured coordinates first."""
+    from its first ``hidden_samples`` measured samples (:func:`estimate_start`, ``start_steps``
+    Gauss-Newton steps after the encoder), then simulated under all its inputs. states
+    [N, T+1, n] measured, controls [N, T, m], steps [N, T]; returns the predicted states
+    [N, T+1, n + hidden], measured coordinates first."""
     k = model.config.hidden_samples
 
     def one(y, u, dts):
-        hidden = estimate_start(model, y[:k], u[: k - 1], dts[: k - 1])
+        hidden = estimate_start(model, y[:k], u[: k - 1], dts[: k - 1], start_steps)
         return rk4_rollout(model.vector_field, jnp.concatenate([y[0], hidden]), u, dts)
 
     return jax.vmap(one)(states, controls, steps)
