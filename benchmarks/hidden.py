@@ -37,9 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from helpers.hidden_plants import Recording, duffing, duffing_field, simulate, tanks, tanks_field  # noqa: E402
 
 from phctl import workflows  # noqa: E402
-from phctl.models import ModelForm  # noqa: E402
 from phctl.io.models import load_model  # noqa: E402
 from phctl.io.store import open_store  # noqa: E402
+from phctl.models import ModelForm  # noqa: E402
 from phctl.training import TrainOptions, simulate_hidden  # noqa: E402
 
 

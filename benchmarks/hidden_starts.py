@@ -48,7 +48,9 @@ def train(model, windows, mode: str, steps: int, lr: float, batch: int, seed: in
         if mode == "encoder":
             return multi_step_loss(m, x0[idx], u[idx], xs[idx], dts[idx])
         full = jnp.concatenate([x0[idx], s[idx]], axis=1)
-        pred = jax.vmap(lambda a, b, c: rk4_rollout(m.vector_field, a, b, c)[1:, : xs.shape[-1]])(full, u[idx], dts[idx])
+        pred = jax.vmap(lambda a, b, c: rk4_rollout(m.vector_field, a, b, c)[1:, : xs.shape[-1]])(
+            full, u[idx], dts[idx]
+        )
         return jnp.mean(jnp.sum((pred - xs[idx]) ** 2, axis=-1))
 
     @jax.jit
