@@ -19,7 +19,7 @@ output-error model, started at ARX least squares and refined by scipy.optimize.l
 on the simulation error of the estimation record). Simulation RMS is over every sample of the
 validation record.
 
-    PYTHONPATH=. python benchmarks/hidden.py [--steps 3000] [--structure canonical|general]
+    PYTHONPATH=. python benchmarks/hidden.py [--steps 3000] [--lr 3e-3] [--structure canonical|general]
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def true_model(val: Recording, field, index: int) -> float:
 def phctl_model(est: Recording, val: Recording, args, directory: Path, width: int) -> dict:
     store = directory / "store"
     form = ModelForm(hidden=1, width=width, **({"structure": args.structure} if args.structure else {}))
-    options = TrainOptions(steps=args.steps, horizon=(args.horizon, args.horizon), keep="best")
+    options = TrainOptions(steps=args.steps, horizon=(args.horizon, args.horizon), keep="best", learning_rate=args.lr)
     begun = time.perf_counter()
     trained = workflows.train(
         est.write(directory / "est.h5"), form=form, options=options, store=store, val_fraction=0.2
@@ -104,6 +104,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--horizon", type=int, default=64)
+    parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--structure", default=None, help="phctl's --structure (default: canonical)")
     parser.add_argument("--plants", default="tanks,duffing")
     args = parser.parse_args()
@@ -118,7 +119,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as d:
             ours = phctl_model(est, val, args, Path(d), width)
         rows.append((name, unit, ours, true_model(val, field, index), best_linear(est, val), len(val.measured)))
-    print(f"steps {args.steps}, horizon {args.horizon}, structure {args.structure or 'canonical'}")
+    print(f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}")
     print("| plant | samples | phctl --hidden 1: validation simulation RMS | (encoder's start alone) | "
           "true model, same noise | ratio | best linear (OE 2) | train time | start estimated from | kept |")  # fmt: skip
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
