@@ -174,13 +174,15 @@ def test_msd_position_only_end_to_end(cli, recordings, tmp_path):
 @pytest.mark.slow
 def test_cascaded_tanks_lower_level_only(cli, tmp_path):
     """Cascaded tanks in volts (Torricelli outflows, overflow above 10 V), the lower level
-    measured with noise 0.02 V: the model follows a validation record of another input,
+    measured with noise 0.02 V, a general J(x) learned on (lower, hidden): the model follows a
+    validation record of another input,
     better than the constant predictor by far, and its hidden coordinate tracks the upper level."""
     est, val = tanks(T=512, seed=0), tanks(T=512, seed=1)
     st = tmp_path / "st"
     code, _, err = cli(
-        "train", "--data", est.write(tmp_path / "est.h5"), "--hidden", "1", "--horizon", "32", "--steps", "300",
-        "--width", "16", "--val-fraction", "0.2", "--keep", "best", "--store", st, "--name", "tanks", "--quiet",
+        "train", "--data", est.write(tmp_path / "est.h5"), "--hidden", "1", "--structure", "general",
+        "--horizon", "32", "--steps", "300", "--lr", "3e-3", "--width", "16", "--val-fraction", "0.2", "--keep", "best",
+        "--store", st, "--name", "tanks", "--quiet",
     )  # fmt: skip
     assert code == 0, err
     predicted = tmp_path / "pred.h5"

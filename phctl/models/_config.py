@@ -233,7 +233,7 @@ class PHNNConfig:
                 f"hidden {self.hidden} makes {self.state_dim} state coordinates ({self.measured_dim} measured), "
                 f"but a {self.structure} J needs an even number (q, p pairs): give hidden "
                 f"{' or '.join(str(h) for h in (self.hidden - 1, self.hidden + 1) if h > 0)}, "
-                "or a J from a file with --structure-file",
+                "learn J with structure general, or give J from a file with --structure-file",
                 param=("hidden", "structure"),
             )
         if self.velocities:
