@@ -32,6 +32,8 @@ def test_hidden_at_zero_leaves_the_stored_config_as_before():
     assert config.to_json()["hidden"] == 1
     assert config.to_json()["hidden_samples"] == 8
     assert PHNNConfig(**{**LEGACY_CONFIG, **config.to_json()}) == config
+    # a learned general J takes any total, odd ones included: 1 measured + 2 hidden
+    assert ModelForm(hidden=2, structure="general").config(1, 1).state_dim == 3
     # the leaves of a model without hidden coordinates are those of before: no encoder
     model = PHNN(plain, key=jax.random.PRNGKey(0))
     assert model.encoder_weight is None
