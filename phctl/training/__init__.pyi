@@ -1,5 +1,9 @@
 # phctl.training's public names, listed once (``__init__.py`` loads each on first use).
 
+from ._hidden import START_STEPS as START_STEPS
+from ._hidden import estimate_start as estimate_start
+from ._hidden import hidden_count as hidden_count
+from ._hidden import simulate_hidden as simulate_hidden
 from ._linear import LINEAR_HORIZON as LINEAR_HORIZON
 from ._linear import LINEAR_RESIDUALS as LINEAR_RESIDUALS
 from ._linear import linear_start as linear_start

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..data import window_starts
-from ..integrate import rk4_rollout
+from ._hidden import predict_window
 from ._options import LOG_EVERY
 
 Masked = Literal["weigh", "drop"]
@@ -97,7 +97,7 @@ def window_error(model, windows: Windows):
 
     def one(a):
         x0, u, xs, dts = a[:4]
-        error = rk4_rollout(model.vector_field, x0, u, dts)[1:] - xs
+        error = predict_window(model, x0, u, xs, dts) - xs
         if windows.weights is None:
             return jnp.linalg.norm(error, axis=-1)
         ws = a[4]  # masked coordinates left out; a state with every coordinate masked not counted
