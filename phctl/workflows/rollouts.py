@@ -114,17 +114,7 @@ def rollout(
     with models_precision(x64, st, [digest], report) as wide:
         (digest,), (model,) = load_models(st, [digest])
         hidden = getattr(model, "hidden", 0)
-        check_data_matches(model, traj, data, hidden_ok=True)
-        if hidden:
-            check_hidden_data(model, traj, data, devices)
-        check_range(traj, data, wide)  # before anything is compiled
-        k_plot = 0 if plot_trajectory is None else plot_trajectory
-        if plot is not None and not 0 <= k_plot < traj.num_trajectories:
-            raise UsageError(
-                f"plot_trajectory {k_plot} is out of range: {data} holds "
-                f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})",
-                param="plot_trajectory",
-            )
+        k_plot = _check_against(model, traj, data, devices, wide, plot, plot_trajectory)
         first_hash = header.members[0] if header.kind == "ensemble" else digest  # an ensemble's member 0
         first = object_header(st, first_hash)
         subs = list(first.submodels) if first.kind == "composite" else [first_hash]
@@ -195,6 +185,23 @@ def _note_masked(traj: Trajectories, data, report: Reporter) -> None:
             f"{data}: trajector{'y' if starts.size == 1 else 'ies'} {', '.join(map(str, starts[:5]))}"
             f"{' ...' if starts.size > 5 else ''} start at a masked sample; their rollouts start from the clipped values"
         )
+
+
+def _check_against(model, traj: Trajectories, data, devices, wide: bool, plot, plot_trajectory) -> int:
+    """Refuse data the loaded ``model`` cannot be rolled out on, before anything is compiled;
+    the index of the trajectory to plot."""
+    check_data_matches(model, traj, data, hidden_ok=True)
+    if getattr(model, "hidden", 0):
+        check_hidden_data(model, traj, data, devices)
+    check_range(traj, data, wide)
+    k_plot = 0 if plot_trajectory is None else plot_trajectory
+    if plot is not None and not 0 <= k_plot < traj.num_trajectories:
+        raise UsageError(
+            f"plot_trajectory {k_plot} is out of range: {data} holds "
+            f"{traj.num_trajectories} trajectories (0..{traj.num_trajectories - 1})",
+            param="plot_trajectory",
+        )
+    return k_plot
 
 
 def check_hidden_data(model, traj: Trajectories, path, devices) -> None:
