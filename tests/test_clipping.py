@@ -258,7 +258,7 @@ def test_rollout_metrics_leave_masked_samples_out(cli, small_data, tmp_path):
             runs[name] += (h5.array(f, "states"),)
     (plain, _plain_err, predicted), (metrics, err, predicted_masked) = runs["plain"], runs["masked"]
     assert "masked_samples" not in plain
-    hit = mask.any(-1)
+    hit = np.any(np.asarray(mask, bool), axis=-1)
     clean = ~hit[:, :-1] & ~hit[:, 1:]
     assert metrics["masked_samples"] == int(hit.sum()) == 8 * 10 + 1
     assert metrics["masked_values"] == int(mask.sum())

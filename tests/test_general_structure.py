@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, power_violation
+from helpers import h5, power_rounding, power_violation
 from helpers.tanks import cascade_field, tank_field, write_tanks
 
 from phctl.errors import UsageError
@@ -292,8 +292,9 @@ def test_cli_learns_two_cascaded_tanks_and_composes_them(cli, tanks, tmp_path):
     import h5py
 
     with h5py.File(tanks / "two_val.h5") as f, h5py.File(doubled, "w") as g:
-        g["states"], g["states_clean"] = f["states"][()], f["states_clean"][()]
-        g["controls"] = np.concatenate([f["controls"][()], np.zeros_like(f["controls"][()])], axis=-1)
+        g["states"], g["states_clean"] = h5.array(f, "states"), h5.array(f, "states_clean")
+        controls = h5.array(f, "controls")
+        g["controls"] = np.concatenate([controls, np.zeros_like(controls)], axis=-1)
         g.attrs["dt"] = f.attrs["dt"]
     pair = _rollout(cli, "pair", doubled, store)
     assert pair["max_power_violation"] <= 1e-3 * pair["mean_state_norm"] ** 2

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import h5
 from helpers.hidden_plants import msd, r_squared, tanks
 from helpers.models import identical
 
@@ -168,7 +169,7 @@ def test_msd_position_only_end_to_end(cli, recordings, tmp_path):
     assert metrics["hidden_start_samples"] == 16
     assert metrics["simulation_rms"][0] < 0.02  # the noise is 0.01
     with h5py.File(predicted) as f:
-        q, h = f["states"][0, :, 0], f["hidden_states"][0, :, 0]
+        q, h = h5.array(f, "states")[0, :, 0], h5.array(f, "hidden_states")[0, :, 0]
     assert r_squared(val.states[:, 1], np.column_stack([q, h])) > 0.99
     assert r_squared(h, val.states) > 0.99
 
@@ -195,5 +196,5 @@ def test_cascaded_tanks_lower_level_only(cli, tmp_path):
     metrics = json.loads(out.strip().splitlines()[-1])
     assert metrics["simulation_rms"][0] < 0.25 * float(np.std(val.measured))
     with h5py.File(predicted) as f:
-        y, h = f["states"][0, :, 0], f["hidden_states"][0, :, 0]
+        y, h = h5.array(f, "states")[0, :, 0], h5.array(f, "hidden_states")[0, :, 0]
     assert r_squared(val.states[:, 0], np.column_stack([y, h])) > 0.8

@@ -40,10 +40,11 @@ def write_tanks(path: str | Path, field, n: int, *, samples: int, dt: float, see
     the noise-free levels [samples, n]."""
     rng = np.random.default_rng(seed)
     controls = pump_flow(rng, samples - 1)
-    x, clean = rng.uniform(2.0, 8.0, n), [None] * (samples - 1)
-    for k, u in enumerate(controls[:, 0]):  # each held sample integrated exactly (no kink inside a step)
+    x, clean = rng.uniform(2.0, 8.0, n), []
+    for u in controls[:, 0]:  # each held sample integrated exactly (no kink inside a step)
         sol = solve_ivp(lambda _, y, u=u: field(y, u), (0.0, dt), x, rtol=1e-10, atol=1e-10)
-        clean[k], x = x, sol.y[:, -1]
+        clean.append(x)
+        x = sol.y[:, -1]
     levels = np.vstack([*clean, x])
     with h5py.File(path, "w") as f:
         f.create_dataset("states", data=(levels + noise * rng.standard_normal(levels.shape))[None])
