@@ -147,6 +147,32 @@ def test_rollout_refuses_short_files_and_missing_controls(cli, recordings, tmp_p
     assert code == 0, err
 
 
+def test_a_masked_file_is_refused_by_train_hidden_and_a_hidden_rollout(cli, recordings, tmp_path):
+    """The encoder reads every sample of a window's first ones, masked or not: train --hidden and
+    the rollout of a hidden model refuse a file with a mask (exit 3, one line, nothing written)."""
+    _, _, _, val, _ = recordings
+    masked = tmp_path / "masked.h5"
+    with h5py.File(masked, "w") as f:
+        f["states"] = val.measured[None]
+        f["controls"] = val.controls[None]
+        f["mask"] = val.measured[None] >= np.quantile(val.measured, 0.95)  # a sensor clipping at its top
+        f.attrs["dt"] = val.dt
+    st = open_store(tmp_path / "st")
+    put_named(st, [encode_phnn(_hidden_model(), {})], ["h"])
+    before = sorted(p.name for p in (tmp_path / "st").rglob("*"))
+    out = tmp_path / "out.h5"
+    for args in (
+        ["train", "--data", masked, "--hidden", "1", "--horizon", "32", "--steps", "5"],
+        ["rollout", "h", "--data", masked, "--out", out],
+    ):
+        code, _, err = cli(*args, "--store", tmp_path / "st")
+        assert code == 3, err
+        assert "'mask'" in err
+        assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
+    assert sorted(p.name for p in (tmp_path / "st").rglob("*")) == before
+
+
 # --- learning from data SciPy wrote ----------------------------------------------------------------
 
 
