@@ -17,6 +17,9 @@ part's vector-field error on its own recording, and the train time inside agains
 same steps (target: at most k times, k the assembly's parts). One process, in-process workflows.
 
     python benchmarks/within.py [--steps 2000] [--width 16] [--seed 0] [--only motor-arm,chain-3,chain-10]
+                                [--chain-forced 0|middle|0,middle]
+
+``--chain-forced`` picks the chains' driven masses in their recordings (default: the first only).
 """
 
 from __future__ import annotations
@@ -155,7 +158,8 @@ def chain(work: Path, args, k: int) -> dict:
     masses, springs = tuple(rng.uniform(0.7, 1.3, k).round(2)), tuple(rng.uniform(0.8, 1.6, k).round(2))
     frictions = tuple(rng.uniform(0.1, 0.5, k).round(2))
     system, middle, dt = MassChain(masses, springs, frictions), k // 2, 0.05
-    write_h5(work / "chain.h5", *chain_data(system, 16, 200, dt, 0, [0]), dt)
+    forced = [middle if f == "middle" else int(f) for f in args.chain_forced.split(",")]
+    write_h5(work / "chain.h5", *chain_data(system, 16, 200, dt, 0, forced), dt)
     (work / "chain.toml").write_text(system.file(middle))
     x0, force = np.random.default_rng(3).uniform(-1, 1, (16, 2)), np.random.default_rng(4).uniform(-1, 1, (16, 1, 1))
     u = force * np.ones((1, 200, 1))
@@ -190,6 +194,9 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", default="motor-arm,chain-3,chain-10")
+    ap.add_argument(
+        "--chain-forced", default="0", help="the chains' driven masses: indices or 'middle', comma-separated"
+    )
     args = ap.parse_args()
     runs = {"motor-arm": motor_arm, "chain-3": lambda w, a: chain(w, a, 3), "chain-10": lambda w, a: chain(w, a, 10)}
     begun = time.perf_counter()

@@ -272,6 +272,37 @@ def test_the_middle_of_a_chain_learned_inside_fits_its_own_motion(cli, tmp_path)
         assert metrics["inside"][key] <= 1.5 * metrics["alone"][key], (key, metrics)
 
 
+@pytest.mark.slow  # about 2 minutes on 2 cores: the 10-part composite's programs
+def test_the_middle_of_a_ten_part_chain_driven_at_its_own_mass_fits_its_own_motion(cli, tmp_path):
+    """Issue 39's chain target: part 5 of a ten-part chain, learned inside it from a recording that
+    drives the first mass and its own, against the part learned from its own recording: its
+    unforced vector field at the states of the part's own recording within 2x (benchmarks/within.py
+    --only chain-10 --chain-forced 0,middle: 0.0081 against 0.0086; with the first mass alone
+    driven, 2.3x, the chain moving the part over less of its range)."""
+    rng = np.random.default_rng(20)
+    masses, springs = tuple(rng.uniform(0.7, 1.3, 10).round(2)), tuple(rng.uniform(0.8, 1.6, 10).round(2))
+    chain = MassChain(masses, springs, tuple(rng.uniform(0.1, 0.5, 10).round(2)))
+    write_h5(tmp_path / "chain.h5", *chain_data(chain, 16, 200, 0.05, 0, [0, 5]), 0.05)
+    (tmp_path / "chain.toml").write_text(chain.file(5))
+    x0, force = np.random.default_rng(3).uniform(-1, 1, (16, 2)), np.random.default_rng(4).uniform(-1, 1, (16, 1, 1))
+    u = force * np.ones((1, 200, 1))
+    alone_states = simulate(chain.part_field(5), x0, u, 0.05)
+    write_h5(tmp_path / "alone.h5", alone_states, u, 0.05)
+    store, common = tmp_path / "store", ("--structure-of", chain.spec(5), "--steps", "2000", "--width", "16", "-q")
+    code, out, err = cli("train", "--within", tmp_path / "chain.toml", "--part", "m5", "--data", tmp_path / "chain.h5",
+                         *common, "--store", store)  # fmt: skip
+    assert code == 0, err
+    inside = load_phnn(Store(store), out.split()[-1])
+    code, out, err = cli("train", "--data", tmp_path / "alone.h5", *common, "--store", store)
+    assert code == 0, err
+    alone = load_phnn(Store(store), out.split()[-1])
+    errors = {
+        name: _drift_error(m, chain.part_field(5), alone_states, u)
+        for name, m in (("inside", inside), ("alone", alone))
+    }
+    assert errors["inside"] <= 2 * errors["alone"], errors
+
+
 def test_a_frozen_ensemble_is_refused_and_the_file_names_its_models(cli, motor_arm, tmp_path):
     """A frozen part is one submodel: an ensemble named as a part's model is refused in one line
     (its members, NAME-SEED, are not)."""
