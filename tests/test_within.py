@@ -104,9 +104,9 @@ def test_the_assembly_determines_what_the_part_alone_leaves_free(dissipation_on,
         (None, ("--part", "arm", "--horizon", "999"), 2, "horizon"),
         (None, ("--part", "arm", "--test", "{data}"), 2, "--within does not take --test"),
         (None, ("--part", "arm", "--refine", "5", "--val-fraction", "0.2"), 2, "leave out --refine"),
-        (None, ("--part", "arm", "--velocities"), 2, "--within does not take --velocities"),
-        (None, ("--part", "arm", "--mass", "constant"), 2, "--within does not take --mass"),
-        (None, ("--part", "arm", "--input-map", "identity"), 2, "--within does not take --input-map"),
+        (None, ("--part", "arm", "--velocities"), 2, "--within does not take --velocities with a diagonal mass"),
+        (None, ("--part", "arm", "--mass", "constant"), 2, "is the mass of measured --velocities"),
+        (None, ("--part", "arm", "--input-map", "identity"), 2, "give --velocities too"),
     ],
 )  # fmt: skip
 def test_bad_input_is_one_line_and_writes_nothing(cli, motor_arm, tmp_path, edit, args, code, message):
@@ -223,6 +223,40 @@ def test_the_arm_learned_inside_recomposes_as_well_as_the_arm_learned_alone(cli,
         metrics[who] = _rollout(cli, store, f"o{who}", tmp_path / "other.h5")
     for key in ("one_step_error", "rollout_error"):
         assert metrics["inside"][key] <= 1.5 * metrics["alone"][key], (key, metrics)
+
+
+def _in_velocities(system: MotorShaftArm, states: np.ndarray) -> np.ndarray:
+    """The assembly's states with the arm's momentum as its angular velocity, as an encoder gives it."""
+    states = states.copy()
+    states[..., 4] /= system.m * system.l**2
+    return states
+
+
+@pytest.mark.slow  # about 90 s on 2 busy cores: the assembly's programs with a linkage part
+def test_an_arm_in_velocities_learned_inside_has_its_mass_fixed_by_the_assembly(cli, tmp_path):
+    """The arm recorded in (angle, angular velocity) inside the motor-shaft-arm assembly, learned
+    with --velocities --mass constant: the known shaft and motor fix the scale its own data leave
+    free, so its mass m l^2 comes out absolute (measured 0.07505 against 0.075), the note says so,
+    and the part recomposes with another shaft and motor (rollout share measured 0.21)."""
+    system, other = MotorShaftArm(), MotorShaftArm(k=3.5, K=1.0, R=0.8, J=0.15)
+    states, controls = motor_arm_data(system, 16, 200, DT, 0)
+    write_h5(tmp_path / "assembly.h5", _in_velocities(system, states), controls, DT)
+    (tmp_path / "within.toml").write_text(system.file(""))
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--within", tmp_path / "within.toml", "--part", "arm", "--data",
+                         tmp_path / "assembly.h5", "--velocities", "--mass", "constant", "--steps", "2000",
+                         "--width", "16", "--name", "arm", "--store", store)  # fmt: skip
+    assert code == 0, err
+    assert "fix the scale of arm's H, mass M and R" in err
+    arm = load_phnn(Store(store), out.split()[-1])
+    mass = float(arm.mass_matrix(jnp.zeros(2))[0, 0])
+    assert mass == pytest.approx(system.m * system.l**2, rel=0.05)
+    states, controls = motor_arm_data(other, 8, 200, DT, 2)
+    write_h5(tmp_path / "other.h5", _in_velocities(other, states), controls, DT)
+    (tmp_path / "other.toml").write_text(other.file('model = "arm"'))
+    code, _, err = cli("compose", "--spec", tmp_path / "other.toml", "--name", "other", "--store", store)
+    assert code == 0, err
+    assert _rollout(cli, store, "other", tmp_path / "other.h5")["rollout_share"] < 0.4
 
 
 def _drift_error(model, field, states, controls) -> float:

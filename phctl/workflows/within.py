@@ -154,11 +154,12 @@ def train_within(
         check_range(source, data, wide)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         _check_horizon(options, train_data)
+        J = None if kind is None else kind.structure_matrix()
+        form_config = phnn_config(form, setting.kind.state_dim, setting.kind.control_dim, custom=J is not None)
         _check_excited(source, setting, data)  # the last check: the notes come after every refusal
         _notes(source, setting, data, kind is None, report)
-        J = None if kind is None else kind.structure_matrix()
         config = with_units(
-            phnn_config(form, setting.kind.state_dim, setting.kind.control_dim, custom=J is not None),
+            form_config,
             _slice(train_data, setting),
             J,
             units,
@@ -197,13 +198,12 @@ def _check_within_request(options: TrainOptions, execution: Execution, val_fract
             "within does not take hidden coordinates: the assembly's data record every part's state",
             param=("hidden", "within"),
         )
-    if form.velocities or form.mass is not None or form.input_map is not None:
-        given = "velocities" if form.velocities else "mass" if form.mass is not None else "input_map"
+    if form.velocities and form.mass in (None, "diagonal"):
         raise UsageError(
-            f"within does not take {given}: C acts on the part's momenta "
-            "(C grad H), so a velocity coordinate would need gains that carry its unknown mass; give the part's "
-            "momenta in the data",
-            param=(given, "within"),
+            "within does not take velocities with a diagonal mass: C acts on the part's momenta "
+            "(C grad H), so a velocity coordinate would need gains that carry its unknown mass; give --mass "
+            "constant or configuration (composed in the part's momenta), or the part's momenta in the data",
+            param=("velocities", "within"),
         )
     for given, what in (
         (options.refine, "refine"),
@@ -547,11 +547,17 @@ def _summarise(result: TrainResult, setting: _Setting, trained: list[_One], name
         if "validation" in model.provenance and "best_error" in model.provenance["validation"]:
             report.note(validation_line(model.provenance["validation"], result.ensemble, model.seed))
     worst = max(trained, key=lambda one: one.within.free_directions)
+    velocities = trained[0].part.config.velocities
     report.note(
         f"identifiability of {setting.name} given the frozen parts and C: {worst.within.free_directions} free "
         f"direction(s) of (H, R) of {worst.within.unknowns}; from its own data alone it would be "
-        f"{worst.alone.free_directions}"
+        f"{worst.alone.free_directions}" + (" and the common scale of H, M and R" if velocities else "")
     )
+    if velocities:
+        report.note(
+            f"velocities inside the assembly: the frozen parts' energies and C fix the scale of {setting.name}'s "
+            "H, mass M and R, which its own data would leave free (M in the frozen parts' units)"
+        )
     if not worst.within.identifiable:
         report.warn(
             identifiability_warning(worst.within, worst.fix).replace(
