@@ -12,6 +12,7 @@ from ..models import (
     ActivationKind,
     ChosenStructure,
     DissipationKind,
+    FrictionKind,
     HamiltonianKind,
     InputKind,
     MassKind,
@@ -179,6 +180,16 @@ def train(
             show_default=False,
         ),
     ] = None,
+    friction: Annotated[
+        FrictionKind | None,
+        typer.Option(
+            help="With --velocities, a term of R on each joint's momentum besides the learned R: coulomb (a smooth "
+            "Coulomb friction torque mu v / sqrt(v^2 + delta^2) per joint, mu >= 0 learned (fitted by "
+            "the linear start), delta 5% of the velocity's scale; docs/linkages.md) or none. [default: none; coulomb with --structure-of a "
+            "two-link kind whose mu1 or mu2 > 0]",
+            show_default=False,
+        ),
+    ] = None,
     quadratic: Annotated[
         bool,
         typer.Option(
@@ -290,6 +301,7 @@ def train(
         velocities=velocities or None,
         mass=mass,
         input_map=input_map,
+        friction=friction,
         quadratic=quadratic,
         hidden=None if hidden == 0 else hidden,
         hidden_samples=hidden_samples,

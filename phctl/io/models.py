@@ -15,7 +15,8 @@ An object is one JSON header line (compact, sorted keys) followed by a payload:
 Submodels and composites are written as format version 1 (as above), known parts
 (``"kind": "known"``) as version 2, ensembles as version 3, and submodels with a full mass
 (``--mass constant`` or ``configuration``) or a known input map as version 4, and submodels
-with a learned J (``--structure general``) as version 5; this phctl reads all five.
+with a learned J (``--structure general``) as version 5, and submodels with a Coulomb term in R
+(``--friction coulomb``) as version 6; this phctl reads all six.
 An ensemble lists its members (submodels or composites of one structure) by hash; its
 optional calibration (phctl calibrate, or carried over from the parts by compose) holds a
 factor per state coordinate on the half-width of the members' 90% band.
@@ -45,7 +46,7 @@ from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
-FORMAT_VERSION = 5  # the newest object version this phctl reads and writes
+FORMAT_VERSION = 6  # the newest object version this phctl reads and writes
 # Submodels and composites are still written as version 1 (their bytes, so their hashes, are as
 # before); known parts are version 2, so that a phctl older than them says "upgrade" instead of
 # taking the object for damage.
@@ -57,6 +58,9 @@ LINKAGE_VERSION = 4
 # A PHNN with a learned J (PHNNConfig.structure general): a structure value and a network
 # (structure_net) that a phctl before them cannot build.
 GENERAL_VERSION = 5
+# A PHNN with a Coulomb term in R (PHNNConfig.friction coulomb): a config field and a leaf
+# (friction_param) that a phctl before them cannot build.
+FRICTION_VERSION = 6
 
 
 def _encode(header: dict, payload: bytes = b"", *, version: int = 1) -> bytes:
@@ -100,6 +104,8 @@ def encode_phnn(model, provenance: dict) -> bytes:
     }
     newer = model.config.mass != "diagonal" or bool(model.config.input_map)
     version = GENERAL_VERSION if model.config.structure == "general" else LINKAGE_VERSION if newer else 1
+    if model.config.friction != "none":
+        version = FRICTION_VERSION
     return _encode(header, buf.getvalue(), version=version)
 
 

@@ -5,6 +5,7 @@ from ._config import UNITS_IN_MODEL as UNITS_IN_MODEL
 from ._config import ActivationKind as ActivationKind
 from ._config import ChosenStructure as ChosenStructure
 from ._config import DissipationKind as DissipationKind
+from ._config import FrictionKind as FrictionKind
 from ._config import HamiltonianKind as HamiltonianKind
 from ._config import InputKind as InputKind
 from ._config import MassKind as MassKind

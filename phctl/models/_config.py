@@ -22,6 +22,9 @@ ActivationKind = Literal["tanh", "softplus", "relu", "gelu"]
 # With velocities, the mass M in p = M v: one constant per (q, v) pair, a full constant SPD
 # matrix, or M(q) = L(q) L(q)^T + eps I from a network of the positions (docs/linkages.md).
 MassKind = Literal["diagonal", "constant", "configuration"]
+# With velocities, a term of R on each joint's momentum besides the learned R: none, or a smooth
+# Coulomb friction mu_i / sqrt(v_i^2 + delta_i^2), mu_i >= 0 learned (docs/linkages.md).
+FrictionKind = Literal["none", "coulomb"]
 # How training treats the data's units (see phctl.workflows.train): standardise, raw, or
 # auto (standardise where the values are far from order one).
 UnitsMode = Literal["auto", "standardise", "raw"]
@@ -151,6 +154,10 @@ class PHNNConfig:
     # rows and not learned, and the force's known unit fixes the common scale of H, M and R.
     # "" (the default): G is learned. Left out of the stored JSON when "".
     input_map: str = ""
+    # With velocities: "coulomb" adds diag(mu_i / sqrt(v_i^2 + delta_i^2)) to R on each velocity's
+    # momentum (smooth Coulomb friction, R growing as |v| goes to 0), mu_i >= 0 learned, delta_i 5%
+    # of the velocity's scale (phctl.models._phnn.FRICTION_DELTA). Left out of the stored JSON at "none".
+    friction: FrictionKind = "none"
     # H = (z - c)^T Q (z - c) / 2 + MLP(z) in the standardised state z, with Q = L L^T PSD and
     # the center c learned, started at the data's best linear port-Hamiltonian model
     # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
@@ -187,6 +194,7 @@ class PHNNConfig:
             ("structure", StructureKind),
             ("hamiltonian", HamiltonianKind),
             ("mass", MassKind),
+            ("friction", FrictionKind),
         ):
             allowed = get_args(kind)
             if getattr(self, field) not in allowed:
@@ -256,6 +264,11 @@ class PHNNConfig:
                 param=("mass", "velocities"),
             )
         object.__setattr__(self, "input_map", _normalise_input_map(self))
+        if self.friction != "none" and not self.velocities:
+            raise UsageError(
+                f"friction {self.friction!r} acts on measured joint velocities: give velocities too (--velocities)",
+                param=("friction", "velocities"),
+            )
         if self.canonical_mass and self.input_on == "all":  # forces act on the momenta: dq/dt = v exactly
             object.__setattr__(self, "input_on", "momenta")
 
@@ -345,6 +358,7 @@ LATER_FIELDS: dict[str, tuple[Any, bool]] = {
     "velocities": (False, True),
     "mass": ("diagonal", True),
     "input_map": ("", True),
+    "friction": ("none", True),
     "quadratic": (False, True),
     "hidden": (0, True),
     "hidden_samples": (16, True),
@@ -377,6 +391,7 @@ class ModelForm:
     velocities: bool | None = None
     mass: MassKind | None = None
     input_map: str | None = None
+    friction: FrictionKind | None = None
     quadratic: bool | None = None
     hidden: int | None = None
     hidden_samples: int | None = None

@@ -45,6 +45,20 @@ def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
     return jnp.concatenate(parts)
 
 
+# Coulomb friction (PHNNConfig.friction): r_i = mu_i / sqrt(z_i^2 + FRICTION_DELTA^2) on velocity
+# i's momentum in the standardised units (z = v / s_v, not centred: the friction turns at v = 0),
+# mu = softplus(a) learned. The width is a choice, not learned: 5% of the velocity's spread (of
+# 0.05 in the data's own units for data of order one, which train does not standardise); learned
+# with mu, Levenberg-Marquardt on the arm of benchmarks/linkage_friction.py drove it to its lower
+# bound or to a viscous R (delta >> |v|) instead (benchmarks/README.md).
+FRICTION_DELTA = 0.05
+FRICTION_MU_START = 0.05  # softplus' slope 0.05 there: the linear start and Adam can move it
+
+
+def _softplus_inverse(y: float) -> float:
+    return float(np.log(np.expm1(y)))
+
+
 MASS_EPS = 1e-3  # M = K (L L^T + eps I) K: positive definite whatever L is (standardised units)
 
 
@@ -144,6 +158,8 @@ class PHNN(AbstractPortHamiltonian):
     kinetic_net: eqx.nn.MLP | None
     dissipation_net: eqx.nn.MLP | None
     dissipation_param: Float[Array, " k"] | None
+    # With friction coulomb: softplus^-1 of mu per (q, v) pair, standardised (:meth:`_coulomb`).
+    friction_param: Float[Array, " d"] | None
     input_net: eqx.nn.MLP | None
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
@@ -194,6 +210,10 @@ class PHNN(AbstractPortHamiltonian):
         self.dissipation_param = (
             0.1 * jax.random.normal(kr, (entries,)) if config.dissipation == "constant" and entries else None
         )
+        # mu = softplus(.) starts at FRICTION_MU_START (no key drawn: the other leaves are what
+        # they were without friction); the linear start fits it with R's constants.
+        mu_start = _softplus_inverse(FRICTION_MU_START)
+        self.friction_param = jnp.full((n // 2,), mu_start) if config.friction == "coulomb" else None
         learned_input = not config.input_joints  # a known input map has no G to learn
         self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 and learned_input else None
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" and learned_input else None
@@ -521,10 +541,53 @@ class PHNN(AbstractPortHamiltonian):
         """R as learned: in the measured (q, v) with a diagonal mass, in (q, M0^-1 p) with a canonical one."""
         L = self.cholesky_factor(x)
         u = self.units
+        if self.friction_param is not None:
+            return self._with_coulomb(x, L)
         if u is None:
             return L @ L.T
         L = u.scale.astype(x.dtype)[:, None] * L  # S r S / (time_scale energy_scale), r = L L^T
         return (L @ L.T) / (u.time_scale * u.energy_scale).astype(x.dtype)
+
+    def _coulomb(self, x) -> Float[Array, " d"]:
+        """mu >= 0 of the Coulomb term, standardised."""
+        assert self.friction_param is not None
+        return jax.nn.softplus(self.friction_param.astype(x.dtype))
+
+    def _with_coulomb(self, x, L):
+        """S (L L^T + diag(c)) S / (time_scale energy_scale), c_i = mu_i / sqrt(z_i^2 + delta_i^2) on
+        the velocities (z = v / s_v), 0 elsewhere: PSD, as a PSD matrix plus a non-negative diagonal."""
+        mu, delta = self._coulomb(x), FRICTION_DELTA
+        v = np.asarray(self.config.momenta)
+        u = self.units
+        z = x[v] if u is None else x[v] / u.scale[v].astype(x.dtype)
+        c = jnp.zeros((self.state_dim,), x.dtype).at[v].set(mu / jnp.sqrt(jnp.square(z) + delta**2))
+        if u is None:
+            return L @ L.T + jnp.diag(c)
+        s = u.scale.astype(x.dtype)
+        L = s[:, None] * L
+        return (L @ L.T + jnp.diag(jnp.square(s) * c)) / (u.time_scale * u.energy_scale).astype(x.dtype)
+
+    def coulomb_friction(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """With friction coulomb, (mu, delta) [d] in the data's units (delta: FRICTION_DELTA times
+        the velocity's scale, a choice): joint i's friction torque is
+        mu_i v_i / sqrt(v_i^2 + delta_i^2), its term in R on the momentum p = M v (R_p) mu_i /
+        sqrt(v_i^2 + delta_i^2) (for a diagonal mass, at the learned H's kinetic part M v^2 / 2);
+        in the scale of H and M (c mu without a known input map). None without friction. On the host."""
+        if self.friction_param is None:
+            return None
+        mu = np.logaddexp(0.0, np.asarray(self.friction_param, np.float64))  # softplus
+        delta = FRICTION_DELTA
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        u = self.units
+        s_q, s_v = (
+            (np.ones(len(v)), np.ones(len(v))) if u is None else (np.asarray(u.scale, np.float64)[i] for i in (q, v))
+        )
+        te = 1.0 if u is None else float(u.time_scale) * float(u.energy_scale)
+        # The momentum's mass m0 (R_p = m0 R_v m0): the learned diagonal mass, or the standardised
+        # unit mass K^2 = te / (s_q s_v) of a canonical one (R on (q, M0^-1 p)).
+        m0 = np.asarray(1.0 / self._inverse_mass(), np.float64) if self.log_mass is not None else te / (s_q * s_v)
+        # R_v = s_v^2 mu / sqrt(v^2 / s_v^2 + delta^2) / te = s_v^3 mu / sqrt(v^2 + (s_v delta)^2) / te
+        return np.square(m0) * s_v**3 * mu / te, s_v * delta
 
     def input_matrix(self, x):
         G = self._input_x(x)

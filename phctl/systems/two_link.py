@@ -106,12 +106,15 @@ class AbstractTwoLink(AbstractPart):
 
     def training_form(self, *, velocities: bool = False) -> dict:
         """With momenta, the general form; with measured velocities (``simulate --velocities``), a
-        configuration-dependent mass and the known input map: a torque on each driven joint."""
+        configuration-dependent mass and the known input map: a torque on each driven joint, and
+        R's Coulomb term where a joint has Coulomb friction (``mu1`` or ``mu2`` > 0)."""
         form = {**super().training_form(), "dissipation_diagonal": True}
         if not velocities:
             return form
         del form["input_on"], form["hamiltonian"]  # a full mass sets both: forces on the momenta, H = v^T M v / 2 + V
-        return {**form, "velocities": True, "mass": "configuration", "input_map": ",".join(map(str, self.actuated))}
+        form = {**form, "velocities": True, "mass": "configuration", "input_map": ",".join(map(str, self.actuated))}
+        # Joints with Coulomb friction: R's smooth Coulomb term (what the learned R alone misses).
+        return {**form, "friction": "coulomb"} if self.mu1 > 0 or self.mu2 > 0 else form
 
 
 class TwoLinkArm(AbstractTwoLink):

@@ -72,7 +72,8 @@ def _bias(net):
 
 
 def _free(model: PHNN) -> list:
-    """The leaves Levenberg-Marquardt fits: the quadratic, the masses, R's and G's constants and,
+    """The leaves Levenberg-Marquardt fits: the quadratic, the masses, R's constants (and its
+    Coulomb term's), G's constants and,
     with hidden coordinates, the encoder's linear map and constant (of ``model`` or of its
     :func:`_as_constants`, in the same order)."""
     leaves = [model.quadratic_factor, model.quadratic_center, model.log_mass, model.mass_param]
@@ -83,6 +84,7 @@ def _free(model: PHNN) -> list:
     if model.dissipation_net is not None:
         leaves.append(_bias(model.dissipation_net))
     leaves.append(model.dissipation_param)
+    leaves.append(model.friction_param)  # friction coulomb: its mu and delta, with R's constants
     if model.input_net is not None:
         leaves.append(_bias(model.input_net))
     leaves.append(model.input_param)

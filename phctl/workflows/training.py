@@ -183,7 +183,10 @@ def train(
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
         warn_plateaus(source, data, named, report)
         if part is not None and source.meta.get("velocities") is not None:  # a linkage's form in velocities
-            form = dataclasses.replace(given, **part.training_form(velocities=True))
+            trained = part.training_form(velocities=True)
+            if given.friction is not None:  # the user's choice over the kind's
+                trained.pop("friction", None)
+            form = dataclasses.replace(given, **trained)
         form = name_coordinates(form, named, data)
         train_data, val_data, held_out = split_validation(source, val_fraction, data)
         test_data = read_trajectories(test) if test is not None else None
