@@ -327,8 +327,8 @@ class PHNN(AbstractPortHamiltonian):
         d = self.state_dim // 2
         if u is None:
             return jnp.ones((d,), dtype)
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return jnp.sqrt(u.time_scale * u.energy_scale / (u.scale[q] * u.scale[v])).astype(dtype)
+        s_q, s_v = self._pairs(u.scale)
+        return jnp.sqrt(u.time_scale * u.energy_scale / (s_q * s_v)).astype(dtype)
 
     def mass_matrix(self, x) -> Float[Array, "d d"]:
         """M(q) in the data's units, p = M v (any ``mass``; a function of the positions alone).
@@ -348,17 +348,21 @@ class PHNN(AbstractPortHamiltonian):
         L = jnp.eye(d, dtype=x.dtype) + jnp.append(entries.astype(x.dtype), jnp.zeros((), x.dtype))[where]
         k = self._mass_scale(x.dtype)
         B = k[:, None] * L  # B B^T: exactly symmetric, as K L L^T K is not in floating point
-        return B @ B.T + jnp.diag(MASS_EPS * jnp.square(k))
+        return B @ B.T + (MASS_EPS * jnp.square(k))[:, None] * np.eye(d)  # eps K^2 (a product, not a scatter)
 
     def _pairs(self, y):
-        """(y's positions, y's velocities) along the first axis: two gathers."""
-        return y[np.asarray(self.config.positions)], y[np.asarray(self.config.momenta)]
+        """(y's positions, y's velocities) along the first axis: two slices (canonical: the
+        halves; interleaved: every other one), which trace and compile smaller than gathers."""
+        d = self.state_dim // 2
+        if self.config.structure == "interleaved":
+            return y[0::2], y[1::2]
+        return y[:d], y[d:]
 
     def _joined(self, yq, yv):
-        """The inverse of :meth:`_pairs`: one concatenation (and, interleaved, one gather)."""
-        y = jnp.concatenate([yq, yv])
-        order = np.argsort(np.concatenate([self.config.positions, self.config.momenta]))
-        return y if np.array_equal(order, np.arange(len(order))) else y[order]
+        """The inverse of :meth:`_pairs`: one concatenation (interleaved: a stack and a reshape)."""
+        if self.config.structure == "interleaved":
+            return jnp.stack([yq, yv], axis=1).reshape((-1, *yq.shape[1:]))
+        return jnp.concatenate([yq, yv])
 
     def _mass_and_derivative(self, x):
         """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j (zero for a constant M):
@@ -475,11 +479,9 @@ class PHNN(AbstractPortHamiltonian):
             return self._general_structure(x)
         if self.config.canonical_mass:
             Minv, A, _ = self._kinematics(x)
-            q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-            n = self.state_dim
             Jvv = A @ Minv - Minv @ A.T
-            J = jnp.zeros((n, n), x.dtype).at[np.ix_(q, v)].set(Minv).at[np.ix_(v, q)].set(-Minv)
-            return J.at[np.ix_(v, v)].set(Jvv)
+            rows = self._joined(jnp.zeros_like(Minv), -Minv), self._joined(Minv, Jvv)  # J's columns at q, at v
+            return self._joined(rows[0].T, rows[1].T).T
         if self.log_mass is None:
             return jax.lax.stop_gradient(self.J)
         # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]], skew by construction.
@@ -600,7 +602,9 @@ class PHNN(AbstractPortHamiltonian):
         n, m = self.state_dim, self.control_dim
         joints = self.config.input_joints
         if joints:  # a force on each joint's momentum: G = E in (q, p), M0^-1 E in (q, M0^-1 p)
-            G = jnp.zeros((n, m), x.dtype).at[np.asarray(joints), np.arange(m)].set(1.0)
+            E = np.zeros((n, m))
+            E[np.asarray(joints), np.arange(m)] = 1.0
+            G = jnp.asarray(E, x.dtype)  # a constant of the program, not a scatter into zeros
             if not self.config.canonical_mass:  # a diagonal mass: dv/dt = M^-1 u
                 return (
                     G
@@ -610,12 +614,8 @@ class PHNN(AbstractPortHamiltonian):
                     .at[np.asarray(self.config.positions)]
                     .set(1.0)[:, None]
                 )
-            k2 = (
-                jnp.ones((n,), x.dtype)
-                .at[np.asarray(self.config.momenta)]
-                .set(1.0 / jnp.square(self._mass_scale(x.dtype)))
-            )
-            return G * k2[:, None]
+            k = self._mass_scale(x.dtype)
+            return G * self._joined(jnp.ones_like(k), 1.0 / jnp.square(k))[:, None]
         if self.input_net is not None:
             G = self.input_net(self._inputs(x)).reshape(n, m)
         elif self.input_param is not None:
