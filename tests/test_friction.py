@@ -12,7 +12,7 @@ from helpers.two_link import Arm, recording, write
 
 from phctl.io.models import decode, encode_phnn, load_model
 from phctl.io.store import Store
-from phctl.models import PHNN, MassKind, PHNNConfig, Units
+from phctl.models import PHNN, DissipationKind, MassKind, PHNNConfig, Units
 from phctl.systems import parse_subsystem
 
 UNITS = Units(center=(0.1, -0.2, 0.3, -0.4), scale=(1.0, 1.0, 3.0, 5.0), control_scale=(2.0, 0.5), time_scale=0.4,
@@ -20,7 +20,7 @@ UNITS = Units(center=(0.1, -0.2, 0.3, -0.4), scale=(1.0, 1.0, 3.0, 5.0), control
 FRICTION = np.array([0.3, -0.5])  # softplus^-1 of mu: 0.85, 0.47 (standardised)
 
 
-def _model(mass: MassKind, units=None, dissipation="mlp", seed=0) -> PHNN:
+def _model(mass: MassKind, units=None, dissipation: DissipationKind = "mlp", seed=0) -> PHNN:
     config = PHNNConfig(4, 2, width=8, velocities=True, mass=mass, periodic="0,1", friction="coulomb",
                         dissipation=dissipation, units=units)  # fmt: skip
     model = PHNN(config, key=jax.random.PRNGKey(seed))
@@ -110,3 +110,35 @@ def test_cli_refuses_friction_without_velocities_in_one_line_and_writes_nothing(
         assert message in err
         assert len(err.strip().splitlines()) == 1
     assert not store.exists()
+
+
+@pytest.mark.slow
+def test_the_coulomb_term_learns_friction_that_grows_at_rest_on_an_arm_phctl_did_not_simulate(cli, tmp_path):
+    """scipy's two-link arm with Coulomb torques (0.3, 0.2) over delta = 0.05 rad/s, 12-bit
+    encoders and velocity noise 0.01: `train --friction coulomb` (known input map, so R is in
+    the torques' units) learns a joint friction R_p that grows as |v| goes to 0 on the shoulder,
+    which the learned R alone does not (benchmarks/README.md, "Coulomb friction in the learned R":
+    0.44 at every v without the term; with it 2.5 at v = 0 against 0.44 at v = 1)."""
+    arm, dt = Arm(mu1=0.3, mu2=0.2, delta=0.05), 0.01
+    from helpers.two_link import Sensors
+
+    x, u, _ = recording(arm, 16, 200, dt, seed=0, sensors=Sensors(velocity_noise=0.01))
+    write(tmp_path / "f.h5", x, u, dt)
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", tmp_path / "f.h5", "--velocities", "--mass", "configuration", "--periodic",
+                         "0,1", "--input-map", "identity", "--dissipation-diagonal", "--friction", "coulomb",
+                         "--steps", "200", "--store", store, "-q")  # fmt: skip
+    assert code == 0, err
+    model = load_model(Store(store), out.split()[-1])
+    assert decode(Store(store).get(out.split()[-1]))[0]["config"]["friction"] == "coulomb"
+
+    @eqx.filter_jit
+    def joint_friction(x):
+        M = model.mass_matrix(x)
+        return jnp.diag(M @ model.dissipation(x)[2:, 2:] @ M)
+
+    at_rest, moving = (np.asarray(joint_friction(jnp.asarray([0.0, 0.0, v, v], jnp.float32))) for v in (0.0, 1.0))
+    assert at_rest[0] > 3 * moving[0], (at_rest, moving)
+    found = model.coulomb_friction()
+    assert found is not None
+    assert 0.03 < found[0][0] < 1.0, found  # the shoulder's Coulomb torque, true 0.3
