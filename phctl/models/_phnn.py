@@ -364,13 +364,19 @@ class PHNN(AbstractPortHamiltonian):
             return jnp.stack([yq, yv], axis=1).reshape((-1, *yq.shape[1:]))
         return jnp.concatenate([yq, yv])
 
+    @property
+    def _constant_mass(self) -> bool:
+        """Whether M does not depend on q: ``mass`` constant, or the linear start's stand-in for
+        the mass network (its constant output, phctl.training's ``_as_constants``), whose D is zero."""
+        return not isinstance(self.mass_net, eqx.nn.MLP)
+
     def _mass_and_derivative(self, x):
-        """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j (zero for a constant M):
-        one forward pass per position, with M from the same pass."""
+        """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j: one forward pass per
+        position, with M from the same pass. D is None for a constant M (zero: the terms it
+        enters are left out of the program, not computed as zeros)."""
         xq, xv = self._pairs(x)
-        if self.mass_net is None:
-            M = self.mass_matrix(x)
-            return M, jnp.zeros_like(M)
+        if self._constant_mass:
+            return self.mass_matrix(x), None
 
         def mass(positions):
             return self.mass_matrix(self._joined(positions, xv))
@@ -384,7 +390,7 @@ class PHNN(AbstractPortHamiltonian):
         P = M^-1 M0, M0 = K^2 the standardised unit mass; ``mass``: (M, D) if known."""
         M, D = self._mass_and_derivative(x) if mass is None else mass
         Minv = _spd_inverse(M)
-        A = -Minv @ D
+        A = None if D is None else -Minv @ D  # None: zero (a constant M)
         P = Minv * jnp.square(self._mass_scale(x.dtype))[None, :]
         return Minv, A, P
 
@@ -400,7 +406,7 @@ class PHNN(AbstractPortHamiltonian):
         M, D = mass
         gq, _ = self._pairs(jax.grad(self._potential)(x))
         _, xv = self._pairs(x)
-        return self._joined(gq + 0.5 * D.T @ xv, M @ xv)
+        return self._joined(gq if D is None else gq + 0.5 * D.T @ xv, M @ xv)
 
     def grad_hamiltonian(self, x):
         if not self.config.canonical_mass:
@@ -428,13 +434,14 @@ class PHNN(AbstractPortHamiltonian):
         With ``inverse`` (M^-1) in P's place: T y, from (q, p)."""
         _, A, P = kinematics
         yq, yv = self._pairs(y)
-        return self._joined(yq, A @ yq + (P if inverse is None else inverse) @ yv)
+        yv = (P if inverse is None else inverse) @ yv
+        return self._joined(yq, yv if A is None else A @ yq + yv)
 
     def _to_canonical(self, h, kinematics, inverse=None):
         """T~^T h: efforts in x to efforts in (q, M0^-1 p); with ``inverse``, T^T h."""
         _, A, P = kinematics
         hq, hv = self._pairs(h)
-        return self._joined(hq + A.T @ hv, (P if inverse is None else inverse).T @ hv)
+        return self._joined(hq if A is None else hq + A.T @ hv, (P if inverse is None else inverse).T @ hv)
 
     @property
     def transforms_coupling(self) -> bool:
@@ -460,7 +467,7 @@ class PHNN(AbstractPortHamiltonian):
         hq, hv = self._pairs(h)
         # J' = [[0, M^-1], [-M^-1, A M^-1 - M^-1 A^T]]
         w = Minv @ hv
-        f = self._joined(w, -Minv @ hq + A @ w - Minv @ (A.T @ hv))
+        f = self._joined(w, -Minv @ hq if A is None else -Minv @ hq + A @ w - Minv @ (A.T @ hv))
         flow = -(self._dissipation_x(x) @ self._to_canonical(h, kinematics)) + self._input_x(x) @ u
         return f + self._from_canonical(flow, kinematics)
 
@@ -479,7 +486,7 @@ class PHNN(AbstractPortHamiltonian):
             return self._general_structure(x)
         if self.config.canonical_mass:
             Minv, A, _ = self._kinematics(x)
-            Jvv = A @ Minv - Minv @ A.T
+            Jvv = jnp.zeros_like(Minv) if A is None else A @ Minv - Minv @ A.T
             rows = self._joined(jnp.zeros_like(Minv), -Minv), self._joined(Minv, Jvv)  # J's columns at q, at v
             return self._joined(rows[0].T, rows[1].T).T
         if self.log_mass is None:
