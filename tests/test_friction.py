@@ -74,7 +74,7 @@ def test_friction_is_left_out_of_stored_configs_and_its_models_are_a_newer_versi
     plain = PHNN(PHNNConfig(4, 2, velocities=True), key=jax.random.PRNGKey(0))
     assert plain.friction_param is None
     assert decode(encode_phnn(plain, {}))[0]["format_version"] == 1
-    model = _model("configuration", UNITS)
+    model = _model("constant", UNITS, "none")  # the cheapest program: the bytes are what is tested
     header = decode(blob := encode_phnn(model, {}))[0]
     assert (header["format_version"], header["config"]["friction"]) == (6, "coulomb")
     store = Store(tmp_path)
