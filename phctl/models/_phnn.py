@@ -45,6 +45,20 @@ def _features(x, coordinates: tuple[int, ...], angles: tuple[int, ...]):
     return jnp.concatenate(parts)
 
 
+# Coulomb friction (PHNNConfig.friction): r_i = mu_i / sqrt(z_i^2 + FRICTION_DELTA^2) on velocity
+# i's momentum in the standardised units (z = v / s_v, not centred: the friction turns at v = 0),
+# mu = softplus(a) learned. The width is a choice, not learned: 5% of the velocity's spread (of
+# 0.05 in the data's own units for data of order one, which train does not standardise); learned
+# with mu, Levenberg-Marquardt on the arm of benchmarks/linkage_friction.py drove it to its lower
+# bound or to a viscous R (delta >> |v|) instead (benchmarks/README.md).
+FRICTION_DELTA = 0.05
+FRICTION_MU_START = 0.05  # softplus' slope 0.05 there: the linear start and Adam can move it
+
+
+def _softplus_inverse(y: float) -> float:
+    return float(np.log(np.expm1(y)))
+
+
 MASS_EPS = 1e-3  # M = K (L L^T + eps I) K: positive definite whatever L is (standardised units)
 
 
@@ -144,6 +158,8 @@ class PHNN(AbstractPortHamiltonian):
     kinetic_net: eqx.nn.MLP | None
     dissipation_net: eqx.nn.MLP | None
     dissipation_param: Float[Array, " k"] | None
+    # With friction coulomb: softplus^-1 of mu per (q, v) pair, standardised (:meth:`_coulomb`).
+    friction_param: Float[Array, " d"] | None
     input_net: eqx.nn.MLP | None
     input_param: Float[Array, "n m"] | None
     J: Float[Array, "n n"]
@@ -194,6 +210,10 @@ class PHNN(AbstractPortHamiltonian):
         self.dissipation_param = (
             0.1 * jax.random.normal(kr, (entries,)) if config.dissipation == "constant" and entries else None
         )
+        # mu = softplus(.) starts at FRICTION_MU_START (no key drawn: the other leaves are what
+        # they were without friction); the linear start fits it with R's constants.
+        mu_start = _softplus_inverse(FRICTION_MU_START)
+        self.friction_param = jnp.full((n // 2,), mu_start) if config.friction == "coulomb" else None
         learned_input = not config.input_joints  # a known input map has no G to learn
         self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 and learned_input else None
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" and learned_input else None
@@ -307,8 +327,8 @@ class PHNN(AbstractPortHamiltonian):
         d = self.state_dim // 2
         if u is None:
             return jnp.ones((d,), dtype)
-        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-        return jnp.sqrt(u.time_scale * u.energy_scale / (u.scale[q] * u.scale[v])).astype(dtype)
+        s_q, s_v = self._pairs(u.scale)
+        return jnp.sqrt(u.time_scale * u.energy_scale / (s_q * s_v)).astype(dtype)
 
     def mass_matrix(self, x) -> Float[Array, "d d"]:
         """M(q) in the data's units, p = M v (any ``mass``; a function of the positions alone).
@@ -328,25 +348,35 @@ class PHNN(AbstractPortHamiltonian):
         L = jnp.eye(d, dtype=x.dtype) + jnp.append(entries.astype(x.dtype), jnp.zeros((), x.dtype))[where]
         k = self._mass_scale(x.dtype)
         B = k[:, None] * L  # B B^T: exactly symmetric, as K L L^T K is not in floating point
-        return B @ B.T + jnp.diag(MASS_EPS * jnp.square(k))
+        return B @ B.T + (MASS_EPS * jnp.square(k))[:, None] * np.eye(d)  # eps K^2 (a product, not a scatter)
 
     def _pairs(self, y):
-        """(y's positions, y's velocities) along the first axis: two gathers."""
-        return y[np.asarray(self.config.positions)], y[np.asarray(self.config.momenta)]
+        """(y's positions, y's velocities) along the first axis: two slices (canonical: the
+        halves; interleaved: every other one), which trace and compile smaller than gathers."""
+        d = self.state_dim // 2
+        if self.config.structure == "interleaved":
+            return y[0::2], y[1::2]
+        return y[:d], y[d:]
 
     def _joined(self, yq, yv):
-        """The inverse of :meth:`_pairs`: one concatenation (and, interleaved, one gather)."""
-        y = jnp.concatenate([yq, yv])
-        order = np.argsort(np.concatenate([self.config.positions, self.config.momenta]))
-        return y if np.array_equal(order, np.arange(len(order))) else y[order]
+        """The inverse of :meth:`_pairs`: one concatenation (interleaved: a stack and a reshape)."""
+        if self.config.structure == "interleaved":
+            return jnp.stack([yq, yv], axis=1).reshape((-1, *yq.shape[1:]))
+        return jnp.concatenate([yq, yv])
+
+    @property
+    def _constant_mass(self) -> bool:
+        """Whether M does not depend on q: ``mass`` constant, or the linear start's stand-in for
+        the mass network (its constant output, phctl.training's ``_as_constants``), whose D is zero."""
+        return not isinstance(self.mass_net, eqx.nn.MLP)
 
     def _mass_and_derivative(self, x):
-        """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j (zero for a constant M):
-        one forward pass per position, with M from the same pass."""
+        """(M(q), D) with D_ij = sum_k dM_ik/dq_j v_k = d(M v)_i/dq_j: one forward pass per
+        position, with M from the same pass. D is None for a constant M (zero: the terms it
+        enters are left out of the program, not computed as zeros)."""
         xq, xv = self._pairs(x)
-        if self.mass_net is None:
-            M = self.mass_matrix(x)
-            return M, jnp.zeros_like(M)
+        if self._constant_mass:
+            return self.mass_matrix(x), None
 
         def mass(positions):
             return self.mass_matrix(self._joined(positions, xv))
@@ -360,7 +390,7 @@ class PHNN(AbstractPortHamiltonian):
         P = M^-1 M0, M0 = K^2 the standardised unit mass; ``mass``: (M, D) if known."""
         M, D = self._mass_and_derivative(x) if mass is None else mass
         Minv = _spd_inverse(M)
-        A = -Minv @ D
+        A = None if D is None else -Minv @ D  # None: zero (a constant M)
         P = Minv * jnp.square(self._mass_scale(x.dtype))[None, :]
         return Minv, A, P
 
@@ -376,7 +406,7 @@ class PHNN(AbstractPortHamiltonian):
         M, D = mass
         gq, _ = self._pairs(jax.grad(self._potential)(x))
         _, xv = self._pairs(x)
-        return self._joined(gq + 0.5 * D.T @ xv, M @ xv)
+        return self._joined(gq if D is None else gq + 0.5 * D.T @ xv, M @ xv)
 
     def grad_hamiltonian(self, x):
         if not self.config.canonical_mass:
@@ -404,13 +434,14 @@ class PHNN(AbstractPortHamiltonian):
         With ``inverse`` (M^-1) in P's place: T y, from (q, p)."""
         _, A, P = kinematics
         yq, yv = self._pairs(y)
-        return self._joined(yq, A @ yq + (P if inverse is None else inverse) @ yv)
+        yv = (P if inverse is None else inverse) @ yv
+        return self._joined(yq, yv if A is None else A @ yq + yv)
 
     def _to_canonical(self, h, kinematics, inverse=None):
         """T~^T h: efforts in x to efforts in (q, M0^-1 p); with ``inverse``, T^T h."""
         _, A, P = kinematics
         hq, hv = self._pairs(h)
-        return self._joined(hq + A.T @ hv, (P if inverse is None else inverse).T @ hv)
+        return self._joined(hq if A is None else hq + A.T @ hv, (P if inverse is None else inverse).T @ hv)
 
     @property
     def transforms_coupling(self) -> bool:
@@ -436,7 +467,7 @@ class PHNN(AbstractPortHamiltonian):
         hq, hv = self._pairs(h)
         # J' = [[0, M^-1], [-M^-1, A M^-1 - M^-1 A^T]]
         w = Minv @ hv
-        f = self._joined(w, -Minv @ hq + A @ w - Minv @ (A.T @ hv))
+        f = self._joined(w, -Minv @ hq if A is None else -Minv @ hq + A @ w - Minv @ (A.T @ hv))
         flow = -(self._dissipation_x(x) @ self._to_canonical(h, kinematics)) + self._input_x(x) @ u
         return f + self._from_canonical(flow, kinematics)
 
@@ -455,11 +486,9 @@ class PHNN(AbstractPortHamiltonian):
             return self._general_structure(x)
         if self.config.canonical_mass:
             Minv, A, _ = self._kinematics(x)
-            q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
-            n = self.state_dim
-            Jvv = A @ Minv - Minv @ A.T
-            J = jnp.zeros((n, n), x.dtype).at[np.ix_(q, v)].set(Minv).at[np.ix_(v, q)].set(-Minv)
-            return J.at[np.ix_(v, v)].set(Jvv)
+            Jvv = jnp.zeros_like(Minv) if A is None else A @ Minv - Minv @ A.T
+            rows = self._joined(jnp.zeros_like(Minv), -Minv), self._joined(Minv, Jvv)  # J's columns at q, at v
+            return self._joined(rows[0].T, rows[1].T).T
         if self.log_mass is None:
             return jax.lax.stop_gradient(self.J)
         # (q, v) pairs: J = [[0, M^-1], [-M^-1, 0]], skew by construction.
@@ -521,10 +550,53 @@ class PHNN(AbstractPortHamiltonian):
         """R as learned: in the measured (q, v) with a diagonal mass, in (q, M0^-1 p) with a canonical one."""
         L = self.cholesky_factor(x)
         u = self.units
+        if self.friction_param is not None:
+            return self._with_coulomb(x, L)
         if u is None:
             return L @ L.T
         L = u.scale.astype(x.dtype)[:, None] * L  # S r S / (time_scale energy_scale), r = L L^T
         return (L @ L.T) / (u.time_scale * u.energy_scale).astype(x.dtype)
+
+    def _coulomb(self, x) -> Float[Array, " d"]:
+        """mu >= 0 of the Coulomb term, standardised."""
+        assert self.friction_param is not None
+        return jax.nn.softplus(self.friction_param.astype(x.dtype))
+
+    def _with_coulomb(self, x, L):
+        """S (L L^T + diag(c)) S / (time_scale energy_scale), c_i = mu_i / sqrt(z_i^2 + delta_i^2) on
+        the velocities (z = v / s_v), 0 elsewhere: PSD, as a PSD matrix plus a non-negative diagonal."""
+        mu, delta = self._coulomb(x), FRICTION_DELTA
+        v = np.asarray(self.config.momenta)
+        u = self.units
+        z = x[v] if u is None else x[v] / u.scale[v].astype(x.dtype)
+        c = jnp.zeros((self.state_dim,), x.dtype).at[v].set(mu / jnp.sqrt(jnp.square(z) + delta**2))
+        if u is None:
+            return L @ L.T + jnp.diag(c)
+        s = u.scale.astype(x.dtype)
+        L = s[:, None] * L
+        return (L @ L.T + jnp.diag(jnp.square(s) * c)) / (u.time_scale * u.energy_scale).astype(x.dtype)
+
+    def coulomb_friction(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """With friction coulomb, (mu, delta) [d] in the data's units (delta: FRICTION_DELTA times
+        the velocity's scale, a choice): joint i's friction torque is
+        mu_i v_i / sqrt(v_i^2 + delta_i^2), its term in R on the momentum p = M v (R_p) mu_i /
+        sqrt(v_i^2 + delta_i^2) (for a diagonal mass, at the learned H's kinetic part M v^2 / 2);
+        in the scale of H and M (c mu without a known input map). None without friction. On the host."""
+        if self.friction_param is None:
+            return None
+        mu = np.logaddexp(0.0, np.asarray(self.friction_param, np.float64))  # softplus
+        delta = FRICTION_DELTA
+        q, v = np.asarray(self.config.positions), np.asarray(self.config.momenta)
+        u = self.units
+        s_q, s_v = (
+            (np.ones(len(v)), np.ones(len(v))) if u is None else (np.asarray(u.scale, np.float64)[i] for i in (q, v))
+        )
+        te = 1.0 if u is None else float(u.time_scale) * float(u.energy_scale)
+        # The momentum's mass m0 (R_p = m0 R_v m0): the learned diagonal mass, or the standardised
+        # unit mass K^2 = te / (s_q s_v) of a canonical one (R on (q, M0^-1 p)).
+        m0 = np.asarray(1.0 / self._inverse_mass(), np.float64) if self.log_mass is not None else te / (s_q * s_v)
+        # R_v = s_v^2 mu / sqrt(v^2 / s_v^2 + delta^2) / te = s_v^3 mu / sqrt(v^2 + (s_v delta)^2) / te
+        return np.square(m0) * s_v**3 * mu / te, s_v * delta
 
     def input_matrix(self, x):
         G = self._input_x(x)
@@ -537,7 +609,9 @@ class PHNN(AbstractPortHamiltonian):
         n, m = self.state_dim, self.control_dim
         joints = self.config.input_joints
         if joints:  # a force on each joint's momentum: G = E in (q, p), M0^-1 E in (q, M0^-1 p)
-            G = jnp.zeros((n, m), x.dtype).at[np.asarray(joints), np.arange(m)].set(1.0)
+            E = np.zeros((n, m))
+            E[np.asarray(joints), np.arange(m)] = 1.0
+            G = jnp.asarray(E, x.dtype)  # a constant of the program, not a scatter into zeros
             if not self.config.canonical_mass:  # a diagonal mass: dv/dt = M^-1 u
                 return (
                     G
@@ -547,12 +621,8 @@ class PHNN(AbstractPortHamiltonian):
                     .at[np.asarray(self.config.positions)]
                     .set(1.0)[:, None]
                 )
-            k2 = (
-                jnp.ones((n,), x.dtype)
-                .at[np.asarray(self.config.momenta)]
-                .set(1.0 / jnp.square(self._mass_scale(x.dtype)))
-            )
-            return G * k2[:, None]
+            k = self._mass_scale(x.dtype)
+            return G * self._joined(jnp.ones_like(k), 1.0 / jnp.square(k))[:, None]
         if self.input_net is not None:
             G = self.input_net(self._inputs(x)).reshape(n, m)
         elif self.input_param is not None:
