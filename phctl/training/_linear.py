@@ -23,6 +23,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
+from .._runtime.stored import stored
 from ..models import PHNN
 from ._losses import multi_step_errors
 from ._windows import Windows
@@ -111,7 +112,7 @@ def _prepared(model: PHNN) -> PHNN:
     return eqx.tree_at(_last_weights, model, zeros)
 
 
-@eqx.filter_jit
+@stored
 def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
     :func:`_prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
