@@ -20,6 +20,7 @@ and compiled in the process as before, and nothing is kept.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -61,13 +62,29 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
+# JAX's settings of its caches and its logs, which change no program (all others are in the key).
+_NOT_PROGRAM = (
+    "jax_compilation_cache",
+    "jax_persistent_cache",
+    "jax_enable_compilation_cache",
+    "jax_raise_persistent_cache_errors",
+    "jax_log_compiles",
+    "jax_explain_cache_misses",
+    "jax_logging_level",
+    "jax_debug_log_modules",
+)
+# The modules whose functions a key may name: phctl's (its source is in the key) and those of
+# the libraries whose versions are (a function of any other module could change unseen).
+_KNOWN_MODULES = ("phctl", "jax", "jaxlib", "equinox", "optax", "numpy")
+
+
 def _environment() -> str:
     """JAX's configuration (x64 as this thread sees it), XLA's flags and the backend's devices."""
     devices = jax.devices()
     first = devices[0]
     return repr(
         (
-            sorted((k, repr(v)) for k, v in jax.config.values.items()),
+            sorted((k, repr(v)) for k, v in jax.config.values.items() if not k.startswith(_NOT_PROGRAM)),
             bool(jax.config.read("jax_enable_x64")),
             os.environ.get("XLA_FLAGS", ""),
             first.platform,
@@ -82,7 +99,7 @@ def _describe_leaf(leaf, keep: list) -> tuple[str, bool]:
     """(a description of one leaf of the arguments, whether it holds in another process)."""
     if eqx.is_array(leaf):  # what the trace sees of it (a NumPy array and a JAX array alike)
         weak = isinstance(leaf, jax.Array) and jax.typeof(leaf).weak_type
-        text = f"array {np.shape(leaf)} {np.result_type(leaf)} weak={weak}"
+        text = f"array {np.shape(leaf)} {leaf.dtype} weak={weak}"
         if isinstance(leaf, jax.Array) and not isinstance(leaf.sharding, jax.sharding.SingleDeviceSharding):
             text += f" {leaf.sharding}"
         return text, True
@@ -91,7 +108,8 @@ def _describe_leaf(leaf, keep: list) -> tuple[str, bool]:
     inner = getattr(leaf, "__wrapped__", leaf)  # a jitted function: the function it wraps
     module, name = getattr(inner, "__module__", None), getattr(inner, "__qualname__", None)
     code = getattr(inner, "__code__", None)
-    if module and name and code is not None and "<locals>" not in name and not getattr(inner, "__closure__", 1):
+    known = bool(module) and module.split(".")[0] in _KNOWN_MODULES
+    if known and name and code is not None and "<locals>" not in name and not getattr(inner, "__closure__", 1):
         # A function of a module's top level (a lambda there too: its line tells it apart),
         # which the module's source (phctl's digest, a library's version) fixes.
         return f"function {type(leaf).__name__} {module}.{name}:{code.co_firstlineno}", True
@@ -182,7 +200,9 @@ def _load(path: str, leaves: list, hinted) -> _Program | None:
         in_tree = jax.tree_util.tree_structure((tuple(leaves), {}))
         out_tree = jax.tree_util.tree_structure(tuple(range(header["outputs"])))
         loaded = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-    except Exception:  # noqa: BLE001 - a damaged or foreign file: compile instead (and replace it)
+    except Exception:  # noqa: BLE001 - a damaged or foreign file: compile instead, and let it go
+        with contextlib.suppress(OSError):
+            os.unlink(path)
         return None
     if header["skeleton"] == "outputs":  # the structure the program's ``outputs`` gives
         if hinted is None or hinted.num_leaves != header["outputs"]:
@@ -191,12 +211,12 @@ def _load(path: str, leaves: list, hinted) -> _Program | None:
     return _Program(loaded, header["skeleton"])
 
 
-def _save(path: str, compiled, leaves: list, skeleton, outputs: int) -> None:
+def _save(path: str, compiled, leaves: list, skeleton, outputs: int, name: str) -> None:
     from jax.experimental import serialize_executable
 
     try:
         payload, _, _ = serialize_executable.serialize(compiled)
-        header = {"format": FORMAT, "inputs": len(leaves), "outputs": outputs, "skeleton": skeleton}
+        header = {"format": FORMAT, "program": name, "inputs": len(leaves), "outputs": outputs, "skeleton": skeleton}
         os.makedirs(os.path.dirname(path), exist_ok=True)
         fd, temporary = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-")
         try:
@@ -221,7 +241,7 @@ class StoredProgram:
         self._programs: dict[str, tuple[_Program, list]] = {}
         self._lock = threading.Lock()
 
-    def _flat(self, static, treedef, out: dict):
+    def _flat(self, static, treedef, out: dict, suffix: str = ""):
         fn = self._fn
 
         def program(*leaves):
@@ -229,7 +249,10 @@ class StoredProgram:
             outputs, out["treedef"] = jax.tree_util.tree_flatten(fn(*args, **kwargs))
             return tuple(outputs)
 
-        program.__name__, program.__qualname__ = fn.__name__, fn.__qualname__  # its name in JAX's compile log
+        # Its name in JAX's compile log. A kept program's carries its key, which makes its entry in
+        # JAX's cache its own: found there, an executable serialises without its code, so a
+        # program is kept only when XLA compiled it (a new key: a new entry in JAX's cache too).
+        program.__name__, program.__qualname__ = fn.__name__ + suffix, fn.__qualname__ + suffix
         return program
 
     def prepare(self, *args, **kwargs) -> Callable[[], Any]:
@@ -250,8 +273,9 @@ class StoredProgram:
         if program is None:
             out: dict = {}
             hits = _cache_hits()
-            compiled = jax.jit(self._flat(static, treedef, out)).lower(*leaves).compile()
-            if _cache_hits() != hits:  # loaded from JAX's cache: such an executable serialises without its code
+            suffix = "" if path is None else f"__{key[:12]}"
+            compiled = jax.jit(self._flat(static, treedef, out, suffix)).lower(*leaves).compile()
+            if _cache_hits() != hits:  # from JAX's cache (a damaged file of ours): it would not serialise
                 path = None
             program = _Program(compiled, treedef=out["treedef"])
             count = [0]
@@ -260,7 +284,7 @@ class StoredProgram:
             if skeleton is None and hinted == out["treedef"]:  # outputs of the structure ``outputs`` gives
                 skeleton, count = "outputs", [hinted.num_leaves]
             if path is not None and skeleton is not None:
-                _save(path, compiled, leaves, skeleton, count[0])
+                _save(path, compiled, leaves, skeleton, count[0], self._fn.__qualname__)
         if key is not None:
             with self._lock:
                 self._programs[key] = (program, keep)
