@@ -104,6 +104,7 @@ def test_a_stored_program_is_found_again_without_tracing_and_computes_the_same_b
 
     cache = tmp_path / "cache"
     env = {**cold(), "JAX_COMPILATION_CACHE_DIR": str(cache)}
+
     def traced(run) -> set[str]:  # a kept program's name carries its key: NAME__KEY
         return {name.split("__")[0] for name in run["traced"]}
 

@@ -272,6 +272,9 @@ def test_a_process_ends_with_the_code_after_its_exit_handlers_and_its_output():
     assert (done.returncode, done.stdout, done.stderr) == (3, "buffered, no newline", "handler ran\n")
     done = subprocess.run([sys.executable, "-m", "phctl", "kinds", "--nope"], capture_output=True, text=True)
     assert done.returncode == 2
-    assert done.stderr.count("\n") == 1 and "usage error" in done.stderr
+    assert done.stderr.count("\n") == 1
+    assert "usage error" in done.stderr
     done = subprocess.run([sys.executable, "-m", "phctl", "kinds"], capture_output=True, text=True)
-    assert done.returncode == 0 and done.stdout.endswith("\n") and len(done.stdout.splitlines()) > 3
+    assert done.returncode == 0
+    assert done.stdout.endswith("\n")
+    assert len(done.stdout.splitlines()) > 3

@@ -122,7 +122,7 @@ def _key(fn: Callable, args, kwargs, keep: list) -> tuple[str | None, bool]:
     leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
     described = [_describe_leaf(leaf, keep) for leaf in leaves]
     text = "\n".join([str(treedef), *(d for d, _ in described)])
-    if "..." in text:  # an abbreviated array in a static field's repr: two arrays could read the same
+    if "..." in text or "rray(" in text:  # an array in a static field: its repr may round or abbreviate it
         return None, False
     stable = all(s for _, s in described) and " at 0x" not in text  # an address holds in this process only
     parts = [_source_digest(), fn.__module__, fn.__qualname__, _environment(), text]
