@@ -29,7 +29,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar, cast, overload
 
 import equinox as eqx
 import jax
@@ -44,7 +44,7 @@ _LEAF = object()  # an output array, where an output's structure is read
 def _source_digest() -> str:
     """phctl's source and the versions of what traces a program: any of them can change it."""
     import equinox
-    import jaxlib
+    import jaxlib.version
     import optax
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -57,7 +57,7 @@ def _source_digest() -> str:
                 h.update(os.path.relpath(path, root).encode() + b"\0")
                 with open(path, "rb") as f:
                     h.update(f.read() + b"\0")
-    versions = (sys.version, jax.__version__, jaxlib.__version__, equinox.__version__, optax.__version__)
+    versions = (sys.version, jax.__version__, jaxlib.version.__version__, equinox.__version__, optax.__version__)
     h.update(repr((versions, np.__version__)).encode())
     return h.hexdigest()
 
@@ -273,7 +273,7 @@ class StoredProgram:
         if program is None:
             out: dict = {}
             hits = _cache_hits()
-            suffix = "" if path is None else f"__{key[:12]}"
+            suffix = "" if path is None or key is None else f"__{key[:12]}"
             compiled = jax.jit(self._flat(static, treedef, out, suffix)).lower(*leaves).compile()
             if _cache_hits() != hits:  # from JAX's cache (a damaged file of ours): it would not serialise
                 path = None
@@ -281,7 +281,7 @@ class StoredProgram:
             count = [0]
             leaves_out = [_LEAF] * out["treedef"].num_leaves
             skeleton = _skeleton(jax.tree_util.tree_unflatten(out["treedef"], leaves_out), count)
-            if skeleton is None and hinted == out["treedef"]:  # outputs of the structure ``outputs`` gives
+            if skeleton is None and hinted is not None and hinted == out["treedef"]:  # as ``outputs`` gives
                 skeleton, count = "outputs", [hinted.num_leaves]
             if path is not None and skeleton is not None:
                 _save(path, compiled, leaves, skeleton, count[0], self._fn.__qualname__)
@@ -294,12 +294,19 @@ class StoredProgram:
         return self.prepare(*args, **kwargs)()
 
 
-def stored(fn: Callable | None = None, *, outputs: Callable | None = None):
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+@overload
+def stored(fn: _F, *, outputs: Callable | None = None) -> _F: ...
+@overload
+def stored(fn: None = None, *, outputs: Callable | None = None) -> Callable[[_F], _F]: ...
+def stored(fn=None, *, outputs=None):
     """``fn`` compiled as a whole, as ``eqx.filter_jit`` would, and kept between processes
-    beside JAX's persistent cache (the module's docstring). Its outputs are rebuilt from
-    their JSON skeleton (arrays, None, tuples), or, given ``outputs`` (a function of the
-    arguments that returns the outputs' treedef without tracing, e.g. that of the parameters a
-    training block returns), from that; otherwise the program is not kept."""
+    beside JAX's persistent cache (the module's docstring); typed as ``fn`` itself. Its outputs
+    are rebuilt from their JSON skeleton (arrays, None, tuples), or, given ``outputs`` (a
+    function of the arguments that returns the outputs' treedef without tracing, e.g. that of
+    the parameters a training block returns), from that; otherwise the program is not kept."""
     if fn is None:
-        return functools.partial(StoredProgram, outputs=outputs)
-    return StoredProgram(fn, outputs)
+        return lambda f: cast(Any, StoredProgram(f, outputs))
+    return cast(Any, StoredProgram(fn, outputs))

@@ -53,7 +53,9 @@ results = {
     "local": local(x, lambda v: v * 3.0),
 }
 again = keyed(x + 1.0, 2.5, shift=np.float32(0.25))  # the same program, in this process
-out = {name: [np.asarray(leaf).tobytes().hex() for leaf in jax.tree_util.tree_leaves(r)] for name, r in results.items()}
+out: dict[str, object] = {
+    name: [np.asarray(leaf).tobytes().hex() for leaf in jax.tree_util.tree_leaves(r)] for name, r in results.items()
+}
 out["hinted_type"] = type(results["hinted"][0]).__name__
 out["again"] = np.asarray(again[0]).tobytes().hex()
 print(json.dumps({"results": out, "traced": traced}))
