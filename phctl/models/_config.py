@@ -301,11 +301,13 @@ class PHNNConfig:
 
     def quadratic_mask(self) -> np.ndarray:
         """[n, n] bool: the entries of the quadratic's factor L that may be non-zero (lower
-        triangular; no row or column of an angle; no (q, p) entry with a separable H)."""
+        triangular; an angle's diagonal entry only; no (q, p) entry with a separable H; with a
+        full mass, V's of q alone). An angle enters by its chord (:meth:`PHNN._quadratic`)."""
         n = self.state_dim
         mask = np.tril(np.ones((n, n), bool))
-        for i in self.angles:
+        for i in self.angles:  # an angle's chord alone: its square is 2 (1 - cos), 2 pi-periodic; a product is not
             mask[i, :] = mask[:, i] = False
+            mask[i, i] = True
         if self.hamiltonian == "separable":
             q = np.isin(np.arange(n), self.positions)
             mask &= q[:, None] == q[None, :]

@@ -287,12 +287,19 @@ class PHNN(AbstractPortHamiltonian):
         return h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
 
     def _quadratic(self, x):
-        """(z - c)^T L L^T (z - c) / 2 in the standardised state z (x itself without units)."""
+        """d^T L L^T d / 2, d = z - c in the standardised state z (x itself without units); an
+        angle's entry of d is the chord 2 sin((z - c) / 2), and L has only its diagonal entry
+        (``PHNNConfig.quadratic_mask``), so the angle adds l^2 (1 - cos(z - c)), exactly 2
+        pi-periodic: a pendulum's potential, its quadratic near c."""
         assert self.quadratic_factor is not None
         assert self.quadratic_center is not None
         z = self._standardised(x)
         L = jnp.where(self.config.quadratic_mask(), self.quadratic_factor, 0).astype(x.dtype)
-        w = L.T @ (z - self.quadratic_center.astype(x.dtype))
+        d = z - self.quadratic_center.astype(x.dtype)
+        if self.config.angles:
+            angles = np.asarray(self.config.angles)
+            d = d.at[angles].set(2 * jnp.sin(d[angles] / 2))
+        w = L.T @ d
         return 0.5 * jnp.dot(w, w)
 
     def _linkage_hamiltonian(self, x):
