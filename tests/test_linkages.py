@@ -360,3 +360,29 @@ def test_fit_coupling_refuses_a_part_with_a_full_mass(tmp_path):
         f.attrs["dt"] = 0.1
     with pytest.raises(InvalidInputError, match="fit-coupling cannot fit C"):
         workflows.fit_coupling([linkage, mass], data, store=tmp_path / "store")
+
+
+@pytest.mark.slow  # its programs: 20-120 s on 2 busy cores
+def test_the_start_recovers_a_pendulums_mass_and_potential_in_its_angle(cli, tmp_path):
+    """scipy's pendulum (m 0.3, l 0.5, b 0.02: tests/helpers/assemblies.py) in its angle and angular
+    velocity under a sine torque, trained --velocities --mass constant --input-map identity
+    --periodic 0 for 100 steps: the quadratic part's chord term l^2 (1 - cos theta) holds the
+    pendulum's potential, so the linear start gives back m l^2 and V(pi) - V(0) = 2 m g l (both
+    measured to 1e-6 relative; without the chord the start had no term in an angle, and the
+    trained one-step share was 0.37 after 2,000 steps)."""
+    from helpers.assemblies import MotorShaftArm, arm_data
+    from helpers.reference_systems import write_h5
+
+    arm = MotorShaftArm()
+    states, controls = arm_data(arm, 8, 150, 0.02, 1)
+    states[..., 1] /= arm.m * arm.l**2
+    write_h5(tmp_path / "pendulum.h5", states, controls, 0.02)
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", tmp_path / "pendulum.h5", "--velocities", "--mass", "constant",
+                         "--input-map", "identity", "--periodic", "0", "--steps", "100", "--width", "8",
+                         "--store", store, "-q")  # fmt: skip
+    assert code == 0, err
+    model = load_model(Store(store), out.split()[-1])
+    assert float(model.mass_matrix(jnp.zeros(2))[0, 0]) == pytest.approx(arm.m * arm.l**2, rel=1e-3)
+    rise = model.hamiltonian(jnp.asarray([np.pi, 0.0])) - model.hamiltonian(jnp.zeros(2))
+    assert float(rise) == pytest.approx(2 * arm.m * arm.g * arm.l, rel=1e-3)
