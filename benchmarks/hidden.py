@@ -34,7 +34,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from helpers.hidden_plants import Recording, duffing, duffing_field, simulate, tanks, tanks_field  # noqa: E402
+from helpers.hidden_plants import (  # noqa: E402
+    TANK_TOP,
+    Recording,
+    duffing,
+    duffing_field,
+    simulate,
+    tanks,
+    tanks_field,
+)
 
 from phctl import workflows  # noqa: E402
 from phctl.io.models import load_model  # noqa: E402
@@ -74,10 +82,25 @@ def true_model(val: Recording, field, index: int) -> float:
     return float(np.sqrt(np.mean((states[:, index] - val.measured[:, 0]) ** 2)))
 
 
+def _horizon(text: str) -> tuple[int, int]:
+    first, _, last = str(text).partition(":")
+    return int(first), int(last or first)
+
+
 def phctl_model(est: Recording, val: Recording, args, directory: Path, width: int) -> dict:
     store = directory / "store"
-    form = ModelForm(hidden=1, width=width, **({"structure": args.structure} if args.structure else {}))
-    options = TrainOptions(steps=args.steps, horizon=(args.horizon, args.horizon), keep="best", learning_rate=args.lr)
+    chosen = {"structure": args.structure, "input": args.input, "dissipation": args.dissipation, "depth": args.depth}
+    form = ModelForm(hidden=1, width=args.width or width, **{k: v for k, v in chosen.items() if v is not None})
+    options = TrainOptions(
+        steps=args.steps,
+        horizon=_horizon(args.horizon),
+        keep=args.keep,
+        learning_rate=args.lr,
+        seed=args.seed,
+        batch_size=args.batch_size,
+        refine=args.refine,
+        schedule=args.schedule,
+    )
     begun = time.perf_counter()
     trained = workflows.train(
         est.write(directory / "est.h5"), form=form, options=options, store=store, val_fraction=0.2
@@ -91,19 +114,38 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
     alone = np.asarray(
         simulate_hidden(model, val.measured[None].astype(np.float32), val.controls[None].astype(np.float32), steps, 0)
     )
+    prediction = np.asarray(
+        simulate_hidden(model, val.measured[None].astype(np.float32), val.controls[None].astype(np.float32), steps)
+    )[0]
+    history = trained.models[0].provenance.get("history") or []
+    print("history:", [(h.get("step"), h.get("train_loss"), h.get("val_error")) for h in history])
+    print(f"hidden coordinate on the validation record: {prediction[:, 1].min():.4g} to {prediction[:, 1].max():.4g}")
+    prediction = prediction[:, 0]
     return {
+        "prediction": prediction,
         "rms": result.metrics["simulation_rms"][0],
         "encoder_only": float(np.sqrt(np.mean((alone[0, :, 0] - val.measured[:, 0]) ** 2))),
         "train_s": seconds,
         "samples": result.metrics["hidden_start_samples"],
         "kept": trained.models[0].provenance.get("linear_start", {}).get("kept"),
+        "refinement": trained.models[0].provenance.get("refinement"),
+        "validation": trained.models[0].provenance.get("validation"),
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
-    parser.add_argument("--horizon", type=int, default=64)
+    parser.add_argument("--horizon", default="64", help="K, or FIRST:LAST (a curriculum)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--refine", type=int, default=0, help="phctl's --refine: L-BFGS iterations after Adam")
+    parser.add_argument("--schedule", default="cosine")
+    parser.add_argument("--keep", default="best", help="phctl's --keep: best (by validation) or last")
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--width", type=int, default=None, help="default: 16")
+    parser.add_argument("--depth", type=int, default=None)
+    parser.add_argument("--input", default=None, help="phctl's --input (default: constant)")
+    parser.add_argument("--dissipation", default=None, help="phctl's --dissipation (default: mlp)")
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--structure", default=None, help="phctl's --structure (default: canonical)")
     parser.add_argument("--plants", default="tanks,duffing")
@@ -119,11 +161,27 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as d:
             ours = phctl_model(est, val, args, Path(d), width)
         rows.append((name, unit, ours, true_model(val, field, index), best_linear(est, val), len(val.measured)))
-    print(f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}")
+        if name == "tanks":  # the error split by whether the true upper tank is at its top (overflowing)
+            full = val.states[:, 0] >= TANK_TOP - 1e-6
+            error = ours["prediction"] - val.measured[:, 0]
+            print(
+                f"tanks: {full.mean():.1%} of the validation samples at the top; simulation RMS there "
+                f"{np.sqrt(np.mean(error[full] ** 2)):.4f} V, elsewhere {np.sqrt(np.mean(error[~full] ** 2)):.4f} V"
+            )
+    print(
+        f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}, "
+        f"width {args.width or 16}, depth {args.depth or 2}, input {args.input or 'constant'}, "
+        f"dissipation {args.dissipation or 'mlp'}, batch {args.batch_size}, seed {args.seed}, refine {args.refine}, "
+        f"schedule {args.schedule}, keep {args.keep}"
+    )
     print("| plant | samples | phctl --hidden 1: validation simulation RMS | (encoder's start alone) | "
           "true model, same noise | ratio | best linear (OE 2) | train time | start estimated from | kept |")  # fmt: skip
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     for name, unit, ours, truth, linear, samples in rows:
+        chosen = ours["validation"] or {}
+        print(f"{name}: kept the model of step {chosen.get('best_step')} (validation {chosen.get('best_error')})")
+        if ours["refinement"]:
+            print(f"{name}: refinement {ours['refinement']}")
         print(
             f"| {name} | {samples} | {ours['rms']:.4f} {unit} | {ours['encoder_only']:.4f} {unit} | "
             f"{truth:.4f} {unit} | {ours['rms'] / truth:.2f}x | {linear:.4f} {unit} | {ours['train_s']:.0f} s | "

@@ -123,6 +123,28 @@ def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
     assert not (tmp_path / "st").exists()
 
 
+@pytest.mark.slow  # about 60 s of CPU: L-BFGS compiles its own program
+def test_train_hidden_refines_with_lbfgs_after_adam(cli, recordings, tmp_path):
+    """``--refine`` takes hidden coordinates: full-batch L-BFGS on the same windows (each from
+    its encoded hidden start), validated on the held-out share's windows; it is recorded, never
+    keeps a model worse by validation than Adam's, and the model rolls out."""
+    _, _, train, _, val_path = recordings
+    st = tmp_path / "st"
+    code, out, err = cli(
+        "train", "--data", train, "--hidden", "1", "--horizon", "32", "--steps", "30", "--width", "4",
+        "--val-fraction", "0.2", "--keep", "best", "--refine", "25", "--store", st, "--name", "h", "-q",
+    )  # fmt: skip
+    assert code == 0, err
+    provenance = json.loads(cli("store", "show", "h", "--store", st)[1])["provenance"]
+    refinement = provenance["refinement"]
+    assert refinement["method"] == "lbfgs"
+    assert 0 < refinement["iterations"] <= 25
+    assert refinement["val_error_after"] <= refinement["val_error_before"], refinement
+    code, out, err = cli("rollout", "h", "--data", val_path, "--store", st, "--json")
+    assert code == 0, err
+    assert np.isfinite(json.loads(out.strip().splitlines()[-1])["simulation_rms"][0])
+
+
 def test_rollout_refuses_short_files_and_missing_controls(cli, recordings, tmp_path):
     _, _, _, val, _ = recordings
     st = open_store(tmp_path / "st")
