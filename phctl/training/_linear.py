@@ -23,7 +23,9 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
+from ..integrate import rk4_rollout
 from ..models import PHNN
+from ._hidden import window_start
 from ._losses import multi_step_errors
 from ._windows import Windows
 
@@ -188,4 +190,80 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     values = [
         jax.device_put(fitted[a:b].reshape(shape).astype(dtype)) for a, b, shape in zip(offsets, offsets[1:], shapes)
     ]
-    return eqx.tree_at(_free, model, values)
+    fitted_model = eqx.tree_at(_free, model, values)
+    if within is None and fitted_model.hidden and fitted_model.structure_net is not None:
+        return standardise_hidden(fitted_model, windows)
+    return fitted_model
+
+
+@eqx.filter_jit
+def _hidden_values(model: PHNN, windows: Windows):
+    """The hidden coordinates [W, K + 1, h] of the RK4 rollouts of ``windows`` from their encoded starts."""
+    x0, u, xs, dts = windows.draw(jnp.arange(windows.count))[:4]
+
+    def one(x, uu, ys, dd):
+        return rk4_rollout(model.vector_field, window_start(model, x, uu, ys), uu, dd)[:, model.measured_dim :]
+
+    return jax.vmap(one)(x0, u, xs, dts)
+
+
+def standardise_hidden(model: PHNN, windows: Windows) -> PHNN:
+    """The linear start of a model with hidden coordinates and a learned J, in hidden coordinates
+    of mean 0 and standard deviation 1 over the rollouts of ``windows``: the same outputs (a
+    hidden coordinate is determined only up to such a change, docs/hidden.md), with the hidden
+    coordinates at the scale of the standardised measured ones, which the networks see.
+
+    Least squares leaves a hidden coordinate's offset and scale free, and fixes them only by
+    where it started (a scale of about 0.15 on the cascaded tanks). For z = T z' + d (T
+    diagonal, 1 and 0 on the measured coordinates) the standardised model's pieces become
+    Q' = T Q T and c' = T^-1 (c - d) (H' (z') = H (z)), J' = T^-1 J T^-1, R' = T^-1 R T^-1,
+    G' = T^-1 G (dz'/dt = T^-1 dz/dt), and the encoder's map and constant h' = (h - d) / t.
+    A linear start only: the networks' last weights are zero, so they are their constants."""
+    values = np.asarray(_hidden_values(model, windows), np.float64).reshape(-1, model.hidden)
+    mean, std = values.mean(0), values.std(0)
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)):
+        return model
+    n, measured = model.state_dim, model.measured_dim
+    t = np.concatenate([np.ones(measured), std])
+    d = np.concatenate([np.zeros(measured), mean])
+
+    def cast(value, like):
+        return jax.device_put(np.asarray(value).astype(np.asarray(like).dtype))
+
+    assert model.structure_net is not None
+    assert model.encoder_net is not None
+    assert model.encoder_weight is not None
+    leaves, new = [], []
+    if model.quadratic_factor is not None and model.quadratic_center is not None:
+        L, c = np.asarray(model.quadratic_factor, np.float64), np.asarray(model.quadratic_center, np.float64)
+        leaves += [lambda m: m.quadratic_factor, lambda m: m.quadratic_center]
+        new += [cast(t[:, None] * L, L), cast((c - d) / t, c)]
+    rows, cols = np.triu_indices(n, 1)  # S's strictly upper entries
+    bias = np.asarray(model.structure_net.layers[-1].bias, np.float64)
+    leaves.append(lambda m: m.structure_net.layers[-1].bias)
+    new.append(cast(bias / (t[rows] * t[cols]), bias))
+    rows, cols = model.config.dissipation_entries()  # L of R = L L^T: R' = (T^-1 L)(T^-1 L)^T
+    if model.dissipation_net is not None:
+        bias = np.asarray(model.dissipation_net.layers[-1].bias, np.float64)
+        leaves.append(lambda m: m.dissipation_net.layers[-1].bias)
+        new.append(cast(bias / t[rows], bias))
+    if model.dissipation_param is not None:
+        param = np.asarray(model.dissipation_param, np.float64)
+        leaves.append(lambda m: m.dissipation_param)
+        new.append(cast(param / t[rows], param))
+    m_in = model.control_dim
+    if model.input_net is not None:
+        bias = np.asarray(model.input_net.layers[-1].bias, np.float64)
+        leaves.append(lambda m: m.input_net.layers[-1].bias)
+        new.append(cast((bias.reshape(n, m_in) / t[:, None]).reshape(-1), bias))
+    if model.input_param is not None:
+        param = np.asarray(model.input_param, np.float64)
+        leaves.append(lambda m: m.input_param)
+        new.append(cast(param / t[:, None], param))
+    weight = np.asarray(model.encoder_weight, np.float64)
+    bias = np.asarray(model.encoder_net.layers[-1].bias, np.float64)
+    leaves += [lambda m: m.encoder_weight, lambda m: m.encoder_net.layers[-1].bias]
+    new += [cast(weight / std[:, None], weight), cast((bias - mean) / std, bias)]
+    for where, value in zip(leaves, new):
+        model = eqx.tree_at(where, model, value)
+    return model
