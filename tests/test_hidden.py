@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 
+import equinox as eqx
 import h5py
 import jax
 import jax.numpy as jnp
@@ -19,8 +20,8 @@ from helpers.models import identical
 from phctl.integrate import rk4_rollout
 from phctl.io.models import encode_phnn, load_model, put_named
 from phctl.io.store import open_store
-from phctl.models import LEGACY_CONFIG, PHNN, ModelForm, PHNNConfig
-from phctl.training import estimate_start, multi_step_loss, simulate_hidden
+from phctl.models import LEGACY_CONFIG, PHNN, ModelForm, PHNNConfig, Units
+from phctl.training import estimate_start, make_windows, multi_step_loss, simulate_hidden, standardise_hidden
 
 
 def test_hidden_at_zero_leaves_the_stored_config_as_before():
@@ -72,6 +73,65 @@ def test_the_start_estimate_recovers_a_hidden_start_exactly(x64):
     assert abs(float(h[0]) - -0.7) < 1e-7
     whole = simulate_hidden(model, y[None], u[None], dts[None])
     np.testing.assert_allclose(np.asarray(whole[0]), np.asarray(states), atol=1e-6)
+
+
+def _linear_general_model(input_kind: str) -> PHNN:
+    """A general model of one measured and one hidden coordinate as a linear start leaves it:
+    every network's last weights zero (H's last bias too), random constants, with units."""
+    units = Units((1.0, 0.0), (2.0, 1.0), (1.5,), 3.0, 0.7)
+    config = ModelForm(hidden=1, hidden_samples=4, structure="general", input=input_kind).config(1, 1, units)
+    model = PHNN(config, key=jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    nets = [model.hamiltonian_net, model.dissipation_net, model.structure_net, model.encoder_net]
+    nets += [model.input_net] if model.input_net is not None else []
+    for i, net in enumerate(nets):
+        assert net is not None
+        last = net.layers[-1]
+        bias = jnp.zeros_like(last.bias) if i == 0 else jnp.asarray(0.3 * rng.standard_normal(last.bias.shape))
+        model = eqx.tree_at(lambda m, i=i: _nets(m)[i].layers[-1], model, eqx.tree_at(lambda layer: (layer.weight, layer.bias), last, (jnp.zeros_like(last.weight), bias)))  # fmt: skip
+    return eqx.tree_at(
+        lambda m: (m.quadratic_factor, m.quadratic_center, m.encoder_weight, m.input_param),
+        model,
+        (
+            jnp.asarray(np.tril(0.5 + 0.3 * rng.standard_normal((2, 2)))),
+            jnp.asarray(0.3 * rng.standard_normal(2)),
+            jnp.asarray(0.2 * rng.standard_normal((1, 7))),
+            None if model.input_param is None else jnp.asarray(0.3 * rng.standard_normal((2, 1))),
+        ),
+        is_leaf=lambda x: x is None,
+    )
+
+
+def _nets(m):
+    return [m.hamiltonian_net, m.dissipation_net, m.structure_net, m.encoder_net, *([m.input_net] if m.input_net is not None else [])]  # fmt: skip
+
+
+def test_standardising_the_hidden_coordinate_keeps_the_outputs(x64):
+    """The linear start's change of hidden coordinate h' = (h - mean) / std (Q, c, J, R, G and
+    the encoder carried over) gives the same measured outputs to rounding, a hidden coordinate of
+    mean 0 and standard deviation 1 over the windows, and a vector field carried by the change."""
+    model = _linear_general_model("mlp")  # G(x)'s constant (input constant: input_param, carried alike)
+    T = 60
+    states = jnp.asarray((1.0 + 0.5 * np.sin(0.1 * np.arange(T + 1)))[None, :, None])
+    controls = jnp.asarray(np.cos(0.07 * np.arange(T))[None, :, None])
+    windows = make_windows(states, controls, np.full((1, T), 0.2), None, 20, stride=5)
+    batch = windows.draw(jnp.arange(windows.count))[:4]
+
+    def rollouts(m):
+        return jax.vmap(lambda x, u, ys, d: rk4_rollout(m.vector_field, jnp.concatenate([x, m.encode_hidden(jnp.concatenate([x[None], ys[:3]]), u[:3])]), u, d))(*batch)  # fmt: skip
+
+    before, new = rollouts(model), standardise_hidden(model, windows)
+    after = rollouts(new)
+    np.testing.assert_allclose(np.asarray(after[..., 0]), np.asarray(before[..., 0]), rtol=0, atol=1e-12)
+    hidden = np.asarray(before[..., 1]).reshape(-1)
+    mean, std = hidden.mean(), hidden.std()
+    assert abs(std - 1) > 0.1  # the start was not standardised already
+    np.testing.assert_allclose(np.asarray(after[..., 1]), np.asarray((before[..., 1] - mean) / std), atol=1e-12)
+    x, u = jnp.array([1.3, 0.4]), jnp.array([0.7])
+    f, g = model.vector_field(x, u), new.vector_field(jnp.array([1.3, (0.4 - mean) / std]), u)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(f) / np.array([1.0, std]), rtol=1e-12)
+    J = new.structure(x)
+    assert float(jnp.max(jnp.abs(J + J.T))) == 0.0  # still skew exactly
 
 
 def test_the_loss_compares_the_measured_coordinates_only(x64):

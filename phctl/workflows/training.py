@@ -495,7 +495,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     evaluate = None if job.test_data is None else _test_error(job.test_data, m, job.x64)
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
-        horizon = validation_horizon(job)
+        horizon = options.horizon[1]
         val_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
         check_windows(val_windows, "the validation share")
 
@@ -545,8 +545,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     if options.refine and job.val_data is not None:
         # Validated on windows of up to REFINE_HORIZON steps: on noisy recordings the one-step
         # error is mostly the noise, and a model that drifts shows only over many steps.
-        shortest = int(job.val_data.valid_lengths().min()) - 1
-        horizon = validation_horizon(job) if config.hidden else min(REFINE_HORIZON, shortest)
+        horizon = min(REFINE_HORIZON, int(job.val_data.valid_lengths().min()) - 1)
         refine_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
         check_windows(refine_windows, "the validation share")
 
@@ -562,15 +561,6 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
-
-
-def validation_horizon(job: _Job) -> int:
-    """The validation windows' length: the last training horizon; with hidden coordinates, the
-    shortest validation trajectory whole (one window each, from its estimated hidden start), as
-    ``phctl rollout`` judges a record (benchmarks/README.md, "Hidden coordinates")."""
-    if job.config.hidden and job.val_data is not None:
-        return max(job.options.horizon[1], int(job.val_data.valid_lengths().min()) - 1)
-    return job.options.horizon[1]
 
 
 def check_windows(windows: Windows, what: str) -> None:
@@ -831,7 +821,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
         if result.selection is not None:
             provenance["validation"] = {
                 "held_out": list(job.held_out),
-                "horizon": validation_horizon(job),
+                "horizon": job.options.horizon[1],
                 **result.selection,
             }
         if test is not None:
