@@ -75,11 +75,11 @@ def test_the_start_estimate_recovers_a_hidden_start_exactly(x64):
     np.testing.assert_allclose(np.asarray(whole[0]), np.asarray(states), atol=1e-6)
 
 
-def _linear_general_model(input_kind: str) -> PHNN:
+def _linear_general_model() -> PHNN:
     """A general model of one measured and one hidden coordinate as a linear start leaves it:
     every network's last weights zero (H's last bias too), random constants, with units."""
     units = Units((1.0, 0.0), (2.0, 1.0), (1.5,), 3.0, 0.7)
-    config = ModelForm(hidden=1, hidden_samples=4, structure="general", input=input_kind).config(1, 1, units)
+    config = ModelForm(hidden=1, hidden_samples=4, structure="general", input="mlp").config(1, 1, units)
     model = PHNN(config, key=jax.random.PRNGKey(0))
     rng = np.random.default_rng(0)
     nets = [model.hamiltonian_net, model.dissipation_net, model.structure_net, model.encoder_net]
@@ -90,15 +90,13 @@ def _linear_general_model(input_kind: str) -> PHNN:
         bias = jnp.zeros_like(last.bias) if i == 0 else jnp.asarray(0.3 * rng.standard_normal(last.bias.shape))
         model = eqx.tree_at(lambda m, i=i: _nets(m)[i].layers[-1], model, eqx.tree_at(lambda layer: (layer.weight, layer.bias), last, (jnp.zeros_like(last.weight), bias)))  # fmt: skip
     return eqx.tree_at(
-        lambda m: (m.quadratic_factor, m.quadratic_center, m.encoder_weight, m.input_param),
+        lambda m: (m.quadratic_factor, m.quadratic_center, m.encoder_weight),
         model,
         (
             jnp.asarray(np.tril(0.5 + 0.3 * rng.standard_normal((2, 2)))),
             jnp.asarray(0.3 * rng.standard_normal(2)),
             jnp.asarray(0.2 * rng.standard_normal((1, 7))),
-            None if model.input_param is None else jnp.asarray(0.3 * rng.standard_normal((2, 1))),
         ),
-        is_leaf=lambda x: x is None,
     )
 
 
@@ -110,7 +108,7 @@ def test_standardising_the_hidden_coordinate_keeps_the_outputs(x64):
     """The linear start's change of hidden coordinate h' = (h - mean) / std (Q, c, J, R, G and
     the encoder carried over) gives the same measured outputs to rounding, a hidden coordinate of
     mean 0 and standard deviation 1 over the windows, and a vector field carried by the change."""
-    model = _linear_general_model("mlp")  # G(x)'s constant (input constant: input_param, carried alike)
+    model = _linear_general_model()  # G(x) a network: its constant is carried (input_param alike)
     T = 60
     states = jnp.asarray((1.0 + 0.5 * np.sin(0.1 * np.arange(T + 1)))[None, :, None])
     controls = jnp.asarray(np.cos(0.07 * np.arange(T))[None, :, None])
@@ -196,6 +194,8 @@ def test_train_hidden_refines_with_lbfgs_after_adam(cli, recordings, tmp_path):
     )  # fmt: skip
     assert code == 0, err
     provenance = json.loads(cli("store", "show", "h", "--store", st)[1])["provenance"]
+    # keep best validated on the held-out fifth whole: 80 transitions from its encoded start
+    assert provenance["validation"]["horizon"] == 80
     refinement = provenance["refinement"]
     assert refinement["method"] == "lbfgs"
     assert 0 < refinement["iterations"] <= 25

@@ -495,7 +495,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     evaluate = None if job.test_data is None else _test_error(job.test_data, m, job.x64)
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
-        horizon = options.horizon[1]
+        horizon = validation_horizon(job)
         val_windows = compute_windows(job.val_data, m, job.x64, horizon, stride=horizon)
         check_windows(val_windows, "the validation share")
 
@@ -561,6 +561,16 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
+
+
+def validation_horizon(job: _Job) -> int:
+    """The validation windows' length: the last training horizon; with hidden coordinates, the
+    shortest validation trajectory whole (one window each, from its encoded hidden start), as
+    ``phctl rollout`` judges a record: on the cascaded tanks it kept a model of 0.073 V where
+    windows of the horizon kept one of 0.087 V (benchmarks/README.md, "Closing the tanks' gap")."""
+    if job.config.hidden and job.val_data is not None:
+        return max(job.options.horizon[1], int(job.val_data.valid_lengths().min()) - 1)
+    return job.options.horizon[1]
 
 
 def check_windows(windows: Windows, what: str) -> None:
@@ -821,7 +831,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
         if result.selection is not None:
             provenance["validation"] = {
                 "held_out": list(job.held_out),
-                "horizon": job.options.horizon[1],
+                "horizon": validation_horizon(job),
                 **result.selection,
             }
         if test is not None:
