@@ -20,6 +20,11 @@ on the simulation error of the estimation record). Simulation RMS is over every 
 validation record.
 
     PYTHONPATH=. python benchmarks/hidden.py [--steps 3000] [--lr 3e-3] [--structure canonical|general]
+        [--plants tanks,duffing] [--horizon K|FIRST:LAST] [--keep best|last] [--refine N] [--width W]
+        [--depth D] [--input constant|mlp|none] [--dissipation mlp|constant|none] [--seed S]
+
+For the tanks it also prints the error split by whether the true upper tank is at its top, the
+kept model's step, phctl's training history and the hidden coordinate's range.
 """
 
 from __future__ import annotations
