@@ -27,6 +27,7 @@ from ._identifiability import mean_linearisation as mean_linearisation
 from ._identifiability import patterns as patterns
 from ._identifiability import standardised_linearisation as standardised_linearisation
 from ._identifiability import symmetric_basis as symmetric_basis
+from ._phnn import MASS_EPS as MASS_EPS
 from ._phnn import PHNN as PHNN
 from ._phnn import UnitArrays as UnitArrays
 from ._phnn import canonical_structure as canonical_structure

@@ -273,6 +273,11 @@ class PHNN(AbstractPortHamiltonian):
             return x if not angles else _features(x, tuple(range(self.state_dim)), angles)
         return x[np.asarray(coordinates)] if not angles else _features(x, coordinates, angles)
 
+    def network_inputs(self, x, coordinates=None):
+        """What the networks see of x (at ``coordinates``, default all): standardised, each
+        angle as its cos and sin (for fits of the networks' last layers, as the linkage start's)."""
+        return self._inputs(x, coordinates)
+
     def hamiltonian(self, x):
         if self.config.canonical_mass:
             return self._linkage_hamiltonian(x)

@@ -7,6 +7,7 @@ from ._hidden import simulate_hidden as simulate_hidden
 from ._linear import LINEAR_HORIZON as LINEAR_HORIZON
 from ._linear import LINEAR_RESIDUALS as LINEAR_RESIDUALS
 from ._linear import linear_start as linear_start
+from ._linkage_start import linkage_start as linkage_start
 from ._loop import fit as fit
 from ._loop import fit_ensemble as fit_ensemble
 from ._loop import init_model as init_model

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import PHNN
+from ._linkage_start import linkage_start
 from ._losses import multi_step_errors
 from ._windows import Windows
 
@@ -57,14 +58,22 @@ def _networks(model: PHNN) -> list:
     ]
 
 
+def _constant_networks(model: PHNN) -> list:
+    """The networks :func:`_as_constants` replaces: all but a canonical mass's M(q) and V(q),
+    whose last layers :func:`phctl.training.linkage_start` sets (not zero)."""
+    kept = (model.mass_net, model.hamiltonian_net) if model.config.canonical_mass else ()
+    return [net for net in _networks(model) if not any(net is k for k in kept)]
+
+
 def _as_constants(model: PHNN) -> PHNN:
     """``model`` (its last weights zero, :func:`_last_weights`) with each network replaced by its
     constant output: the same vector field, with no network to differentiate through, which
     makes the least-squares program several times smaller to compile."""
     constants = [
-        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in _networks(model)
+        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1))
+        for net in _constant_networks(model)
     ]
-    return eqx.tree_at(_networks, model, constants)
+    return eqx.tree_at(_constant_networks, model, constants)
 
 
 def _bias(net):
@@ -112,6 +121,17 @@ def _prepared(model: PHNN) -> PHNN:
 
 
 @eqx.filter_jit
+def _residuals(flat, model: PHNN, windows: Windows, within=None):
+    """:func:`_residuals_and_jacobian`'s residuals alone."""
+    linear = _as_constants(model)
+    batch = windows.draw(jnp.arange(windows.count))
+    _, unflatten = jax.flatten_util.ravel_pytree(_free(linear))
+    part = eqx.tree_at(_free, linear, unflatten(flat.astype(batch[2].dtype)))
+    whole = part if within is None else within.with_part(part)
+    return multi_step_errors(whole, *batch).reshape(-1)
+
+
+@eqx.filter_jit
 def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
     :func:`_prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
@@ -132,6 +152,20 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=dtype))
 
 
+def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN:
+    """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
+    lower than ``model``'s (and finite); else ``model``."""
+    started = linkage_start(model, windows)
+    if started is None:
+        return model
+    flat = [np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(m)]) for m in (model, started)]
+    before, after = (
+        float(np.sum(np.asarray(_residuals(f, m, windows, within), np.float64) ** 2))
+        for f, m in zip(flat, (model, started))
+    )
+    return started if np.isfinite(after) and after < before else model
+
+
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:
     """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
     (:func:`_last_weights`), and its quadratic, masses and constants fitted by
@@ -146,6 +180,8 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     import scipy.optimize
 
     model = _prepared(model)
+    if model.config.canonical_mass:  # M(q) and V(q) from inverse dynamics, where that fits better
+        model = _linkage_started(model, windows, within)
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])

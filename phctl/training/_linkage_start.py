@@ -1,0 +1,335 @@
+"""The start of a linkage's mass M(q) and potential V(q): inverse dynamics on a generic basis
+(docs/linkages.md, "The start").
+
+With ``--mass constant|configuration``, H = v^T M(q) v / 2 + V(q) and the motion is Lagrange's
+
+    d(M(q) v)/dt - d(v^T M(q) v / 2)/dq + grad V(q) + F v = B u,
+
+linear in M, V, the joints' viscous friction F and the input map B once M and V are sums of
+basis functions of the positions: for each position its harmonics 1, cos q, sin q (a periodic
+one) or 1, z, z^2 (z standardised), and the products of two coordinates' (nothing specific to
+any linkage: the two-link arm's cos q2 and cos(q1 + q2) are among them, and so are a cart's
+z^2). At each interior sample of the linear start's windows, d(M v)/dt is the central
+difference of the momenta M(q) v and the torque the mean over the two steps: rows of a linear
+least squares in float64, on the host. A known input map fixes the scale (B = E, the torques
+on the right); a learned one leaves it free ((c M, c V, c F, c B) fit equally), and the mean
+of M over the visited configurations, in the standardised unit mass, is set to I: the scale
+the networks start at.
+
+The fit is then distilled into the model: M(q) at the visited configurations, made positive
+definite, as the last layer of the mass network (L(q) - I, a linear least squares on the
+hidden layers' features), grad V as the last layer of the potential's network (least squares
+on the features' gradients), F and B as R's and G's constants. The networks' hidden layers
+stay as drawn. :func:`phctl.training.linear_start` then refines the constants on rollouts.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..models import MASS_EPS, PHNN
+from ._windows import Windows
+
+SAMPLES = 20000  # interior samples at most (evenly spaced), of the windows' states
+PAIR_PRODUCTS = 2  # basis products of at most this many coordinates' harmonics
+
+
+def _samples(windows: Windows) -> tuple[np.ndarray, ...]:
+    """(x at t-1, t, t+1 [S, n], the two steps [S, 2], the controls of those steps [S, 2, m])
+    at every interior sample of the windows (windows with a masked sample left out)."""
+    states, controls, steps = (np.asarray(a, np.float64) for a in (windows.states, windows.controls, windows.steps))
+    starts = np.asarray(windows.starts)
+    K = windows.horizon
+    rows, idx = starts[:, :1], starts[:, 1:] + np.arange(K + 1)
+    if windows.weights is not None:
+        whole = np.all(np.asarray(windows.weights)[rows, idx] > 0, axis=(1, 2))
+        rows, idx = rows[whole], idx[whole]
+    t = idx[:, 1:-1].reshape(-1)
+    r = np.broadcast_to(rows, idx[:, 1:-1].shape).reshape(-1)
+    if t.size > SAMPLES:
+        keep = np.linspace(0, t.size - 1, SAMPLES).round().astype(int)
+        t, r = t[keep], r[keep]
+    x = np.stack([states[r, t - 1], states[r, t], states[r, t + 1]])
+    h = np.stack([steps[r, t - 1], steps[r, t]], axis=1)
+    u = np.stack([controls[r, t - 1], controls[r, t]], axis=1)
+    return x[0], x[1], x[2], h, u
+
+
+class _Basis:
+    """Functions of the positions q [S, d]: each coordinate's harmonics and products of two."""
+
+    def __init__(self, model: PHNN, constant_only: bool):
+        config = model.config
+        self.angles = [i in config.angles for i in config.positions]
+        units = model.units
+        positions = np.asarray(config.positions)
+        self.center = np.zeros(len(positions)) if units is None else np.asarray(units.center, np.float64)[positions]
+        self.scale = np.ones(len(positions)) if units is None else np.asarray(units.scale, np.float64)[positions]
+        d = len(positions)
+        orders = [(0,) * d]
+        if not constant_only:
+            for count in range(1, PAIR_PRODUCTS + 1):
+                for which in itertools.combinations(range(d), count):
+                    for harmonics in itertools.product((1, 2), repeat=count):
+                        alpha = [0] * d
+                        for i, a in zip(which, harmonics):
+                            alpha[i] = a
+                        orders.append(tuple(alpha))
+        self.orders = np.asarray(orders)
+
+    def __len__(self) -> int:
+        return len(self.orders)
+
+    def __call__(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(phi [S, k], d phi / dq [S, k, d])."""
+        f, df = [], []
+        for i, angle in enumerate(self.angles):
+            if angle:
+                c, s = np.cos(q[:, i]), np.sin(q[:, i])
+                f.append(np.stack([np.ones_like(c), c, s], 1))
+                df.append(np.stack([np.zeros_like(c), -s, c], 1))
+            else:
+                z = (q[:, i] - self.center[i]) / self.scale[i]
+                f.append(np.stack([np.ones_like(z), z, z * z], 1))
+                df.append(np.stack([np.zeros_like(z), np.ones_like(z), 2 * z], 1) / self.scale[i])
+        f, df = np.stack(f, 1), np.stack(df, 1)  # [S, d, 3]
+        d = len(self.angles)
+        each = np.stack([f[:, i, self.orders[:, i]] for i in range(d)], 1)  # [S, d, k]
+        deach = np.stack([df[:, i, self.orders[:, i]] for i in range(d)], 1)
+        phi = np.prod(each, axis=1)
+        grad = np.stack([deach[:, j] * np.prod(np.delete(each, j, axis=1), axis=1) for j in range(d)], -1)
+        return phi, grad
+
+
+def _symmetric_basis(d: int, pairs: list[int] | None = None, diagonal: bool = False) -> np.ndarray:
+    """[r, d, d]: e_a e_b^T + e_b e_a^T for a >= b in np.tril_indices order (e_a e_a^T on the
+    diagonal), over ``pairs`` only (default all), only the diagonal with ``diagonal``."""
+    out = []
+    for a, b in zip(*np.tril_indices(d)):
+        if (pairs is None or (a in pairs and b in pairs)) and (a == b or not diagonal):
+            E = np.zeros((d, d))
+            E[a, b] = E[b, a] = 1.0
+            out.append(E)
+    return np.asarray(out).reshape(-1, d, d)
+
+
+def _mass_unit(model: PHNN) -> np.ndarray:
+    """k per pair, M0 = K^2 the standardised unit mass (PHNN.mass_matrix's K)."""
+    u, config = model.units, model.config
+    d = model.state_dim // 2
+    if u is None:
+        return np.ones(d)
+    q, v = np.asarray(config.positions), np.asarray(config.momenta)
+    scale = np.asarray(u.scale, np.float64)
+    return np.sqrt(float(u.time_scale) * float(u.energy_scale) / (scale[q] * scale[v]))
+
+
+def _friction_pattern(model: PHNN) -> tuple[list[int], bool]:
+    """The pairs whose momenta R acts on (both row and column among its entries), and whether only its diagonal."""
+    config = model.config
+    if model.dissipation_net is None and model.dissipation_param is None:
+        return [], True
+    rows, cols = config.dissipation_entries()
+    momenta = list(config.momenta)
+    pairs = sorted({momenta.index(r) for r, c in zip(rows, cols) if r == c and r in momenta})
+    return pairs, config.dissipation_diagonal
+
+
+def _fit(model: PHNN, windows: Windows):
+    """The least squares: (M's coefficients [k, d, d], V's [k], F [d, d], B [d, m] or None,
+    the samples' positions [S, d]), or None without enough samples."""
+    config = model.config
+    d, m = model.state_dim // 2, model.control_dim
+    q_idx, v_idx = np.asarray(config.positions), np.asarray(config.momenta)
+    xm, x, xp, h, u = _samples(windows)
+    basis = _Basis(model, constant_only=model.mass_net is None)
+    k = len(basis)
+    E = _symmetric_basis(d)
+    pairs, diagonal = _friction_pattern(model)
+    EF = _symmetric_basis(d, pairs, diagonal)
+    known = config.input_joints
+    driven = [list(v_idx).index(j) for j in config.coordinates("input_on") if j in v_idx] if not known else []
+    S = x.shape[0]
+    unknowns = k * len(E) + (k - 1) + len(EF) + len(driven) * m
+    if S * d < 4 * unknowns:
+        return None
+    q, v = x[:, q_idx], x[:, v_idx]
+    phi, dphi = basis(q)
+    phim, phip = basis(xm[:, q_idx])[0], basis(xp[:, q_idx])[0]
+    vm, vp = xm[:, v_idx], xp[:, v_idx]
+    span = h.sum(1)
+    ubar = (h[:, :1] * u[:, 0] + h[:, 1:] * u[:, 1]) / span[:, None]  # the torque over the two steps
+    Ev = lambda w: np.einsum("rij,sj->sri", E, w)  # noqa: E731
+    vEv = np.einsum("sj,rjl,sl->sr", v, E, v)
+    # d(M v)/dt - d(v^T M v / 2)/dq per (basis function, symmetric matrix): [S, d, k, r]
+    mass = (
+        phip[:, None, :, None] * np.moveaxis(Ev(vp), 1, 2)[:, :, None, :]
+        - phim[:, None, :, None] * np.moveaxis(Ev(vm), 1, 2)[:, :, None, :]
+    ) / span[:, None, None, None] - 0.5 * np.moveaxis(dphi, 1, 2)[:, :, :, None] * vEv[:, None, None, :]
+    columns = [mass.reshape(S, d, -1), np.moveaxis(dphi[:, 1:], 1, 2), np.einsum("rij,sj->sir", EF, v)]
+    if driven:
+        B = np.zeros((S, d, len(driven), m))
+        for a, i in enumerate(driven):
+            B[:, i, a] = -ubar
+        columns.append(B.reshape(S, d, -1))
+    A = np.concatenate(columns, -1)  # [S, d, unknowns]
+    rhs = np.zeros((S, d))
+    if known:
+        for j, state in enumerate(known):
+            rhs[:, list(v_idx).index(state)] += ubar[:, j]
+    unit = _mass_unit(model)
+    rate = np.ones(d) if model.units is None else np.asarray(model.units.scale, np.float64)[v_idx] / float(
+        model.units.time_scale
+    )
+    weight = 1.0 / (unit**2 * rate)  # each joint's equation in the standardised units
+    A, rhs = (A * weight[None, :, None]).reshape(S * d, -1), (rhs * weight[None, :]).reshape(-1)
+    norms = np.linalg.norm(A, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    A = A / norms
+    if known:
+        theta = np.linalg.lstsq(A, rhs, rcond=1e-10)[0]
+    else:  # the scale: the mean standardised M over the samples has trace d
+        trace = np.zeros(A.shape[1])
+        for r, Er in enumerate(E):
+            trace[np.arange(k) * len(E) + r] = np.mean(phi, 0) * np.trace(Er / np.outer(unit, unit))
+        trace = trace / norms
+        gram = A.T @ A + 1e-10 * np.trace(A.T @ A) / A.shape[1] * np.eye(A.shape[1])
+        kkt = np.block([[gram, trace[:, None]], [trace[None, :], np.zeros((1, 1))]])
+        theta = np.linalg.solve(kkt, np.concatenate([np.zeros(A.shape[1]), [float(d)]]))[:-1]
+    theta = theta / norms
+    split = np.cumsum([k * len(E), k - 1, len(EF)])
+    mass_coef, potential, friction, inputs = np.split(theta, split)
+    Theta = np.einsum("kr,rij->kij", mass_coef.reshape(k, len(E)), E)
+    F = np.einsum("r,rij->ij", friction, EF) if len(EF) else np.zeros((d, d))
+    Bfit = None
+    if driven:
+        Bfit = np.zeros((d, m))
+        Bfit[driven] = inputs.reshape(len(driven), m)
+    return Theta, np.concatenate([[0.0], potential]), F, Bfit, basis, q
+
+
+def _penultimate(net: eqx.nn.MLP, inputs):
+    """The features the last layer of ``net`` maps: out = W f + b."""
+    W = net.layers[-1].weight
+
+    def first(w):
+        return jnp.atleast_1d(eqx.tree_at(lambda n: n.layers[-1].weight, net, w)(inputs))[0]
+
+    return jax.grad(first)(W)[0]
+
+
+@eqx.filter_jit
+def _features(model: PHNN, xs, with_mass: bool):
+    """At the states ``xs`` [S, n]: the mass network's features [S, f] (with ``with_mass``), the
+    potential network's features' gradients in the positions [S, f, d], and grad_q H at v = 0
+    (what the model's potential has besides the network: its quadratic) [S, d]."""
+    config = model.config
+    q_idx, v_idx = np.asarray(config.positions), np.asarray(config.momenta)
+
+    def one(x):
+        def features(y):
+            return _penultimate(model.hamiltonian_net, model.network_inputs(y, config.positions))
+
+        jac = jax.jacfwd(features)(x)[:, q_idx]
+        rest = jax.grad(model.hamiltonian)(x.at[v_idx].set(0.0))[q_idx]
+        mass = (
+            _penultimate(model.mass_net, model.network_inputs(x, config.positions))
+            if with_mass and model.mass_net is not None
+            else jnp.zeros((0,), x.dtype)
+        )
+        return mass, jac, rest
+
+    return jax.vmap(one)(xs)
+
+
+def _ridge(X: np.ndarray, Y: np.ndarray, scale: float = 1e-8) -> np.ndarray:
+    gram = X.T @ X
+    return np.linalg.solve(gram + scale * np.trace(gram) / gram.shape[0] * np.eye(gram.shape[0]), X.T @ Y)
+
+
+def linkage_start(model: PHNN, windows: Windows) -> PHNN | None:
+    """``model`` (a canonical mass, as :func:`phctl.training.linear_start` prepares it: the
+    networks' last weights zero) with M(q), V(q), R's and G's constants from the inverse
+    dynamics of ``windows``' samples (module docstring); None where the samples are too few or
+    the fitted M is not positive definite over most of the visited configurations."""
+    fit = _fit(model, windows)
+    if fit is None:
+        return None
+    Theta, potential, F, B, basis, q = fit
+    config = model.config
+    d = model.state_dim // 2
+    q_idx, v_idx = np.asarray(config.positions), np.asarray(config.momenta)
+    unit = _mass_unit(model)
+    phi, dphi = basis(q)
+    M = np.einsum("sk,kij->sij", phi, Theta) / np.outer(unit, unit) - MASS_EPS * np.eye(d)
+    M = 0.5 * (M + np.swapaxes(M, 1, 2))
+    eig, vec = np.linalg.eigh(M)
+    if np.mean(eig.min(1) > 0) < 0.9:
+        return None
+    floor = 1e-2 * float(np.median(eig.max(1)))
+    M = np.einsum("sij,sj,skj->sik", vec, np.maximum(eig, floor), vec)
+    tril = np.tril_indices(d)
+    entries = (np.linalg.cholesky(M) - np.eye(d))[:, tril[0], tril[1]]  # [S, d(d+1)/2]
+    dtype = np.asarray(model.hamiltonian_net.layers[-1].weight).dtype
+    xs = np.zeros((q.shape[0], model.state_dim))
+    xs[:, q_idx] = q
+    if model.units is not None:
+        xs[:, v_idx] = np.asarray(model.units.center, np.float64)[v_idx]
+    mass_features, jac, rest = (
+        np.asarray(a, np.float64) for a in _features(model, jnp.asarray(xs, dtype), model.mass_net is not None)
+    )
+    energy = 1.0 if model.units is None else float(model.units.energy_scale)
+    target = (np.einsum("skd,k->sd", dphi, potential) - rest) / energy  # [S, d]: grad of the network's part of V
+    w = _ridge(np.moveaxis(jac, 1, 2).reshape(-1, jac.shape[1]), target.reshape(-1))
+    put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
+    out = eqx.tree_at(lambda m: m.hamiltonian_net.layers[-1].weight, model, put(w[None, :]))
+    if out.mass_net is not None:
+        X = np.concatenate([mass_features, np.ones((len(q), 1))], 1)
+        Wb = _ridge(X, entries)
+        out = eqx.tree_at(lambda m: (m.mass_net.layers[-1].weight, m.mass_net.layers[-1].bias), out,
+                          (put(Wb[:-1].T), put(Wb[-1])))  # fmt: skip
+    elif out.mass_param is not None:
+        out = eqx.tree_at(lambda m: m.mass_param, out, put(entries.mean(0)))
+    return _with_friction_and_inputs(out, F, B, unit, put)
+
+
+def _with_friction_and_inputs(model: PHNN, F: np.ndarray, B: np.ndarray | None, unit: np.ndarray, put) -> PHNN:
+    """R's constant from F (torques F v; R = M0^-1 F M0^-1 on the momenta, PSD) and G's from B
+    (torques B u; G = M0^-1 B), in the networks' standardised units."""
+    config, units = model.config, model.units
+    n, m = model.state_dim, model.control_dim
+    v_idx = list(config.momenta)
+    scale = np.ones(n) if units is None else np.asarray(units.scale, np.float64)
+    ts_es = 1.0 if units is None else float(units.time_scale) * float(units.energy_scale)
+    if model.dissipation_net is not None or model.dissipation_param is not None:
+        eig, vec = np.linalg.eigh(0.5 * (F + F.T))
+        F = (vec * np.maximum(eig, 0.0)) @ vec.T
+        sv = scale[v_idx] * unit**2
+        target = ts_es * F / np.outer(sv, sv)  # L L^T on the momenta, standardised
+        if config.dissipation_diagonal:
+            L = np.diag(np.sqrt(np.maximum(np.diag(target), 0.0)))
+        else:
+            L = np.linalg.cholesky(target + 1e-12 * max(np.trace(target), 1e-300) * np.eye(len(v_idx)))
+        rows, cols = config.dissipation_entries()
+        values = np.array(
+            [L[v_idx.index(r), v_idx.index(c)] if r in v_idx and c in v_idx else 0.0 for r, c in zip(rows, cols)]
+        )
+        if model.dissipation_net is not None:
+            model = eqx.tree_at(lambda mo: mo.dissipation_net.layers[-1].bias, model, put(values))
+        else:
+            model = eqx.tree_at(lambda mo: mo.dissipation_param, model, put(values))
+    if B is not None and m and (model.input_net is not None or model.input_param is not None):
+        g = np.zeros((n, m))
+        control = np.ones(m) if units is None else np.asarray(units.control_scale, np.float64)
+        time = 1.0 if units is None else float(units.time_scale)
+        g[v_idx] = (B / unit[:, None] ** 2) * time * control[None, :] / scale[v_idx][:, None]
+        if model.input_net is not None:
+            model = eqx.tree_at(lambda mo: mo.input_net.layers[-1].bias, model, put(g.reshape(-1)))
+        else:
+            model = eqx.tree_at(lambda mo: mo.input_param, model, put(g))
+    return model
