@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import PHNN
-from ._linkage_start import linkage_start
 from ._losses import multi_step_errors
 from ._windows import Windows
 
@@ -155,6 +154,8 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
 def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN:
     """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
     lower than ``model``'s (and finite); else ``model``."""
+    from ._linkage_start import linkage_start  # which imports _prepared from here
+
     started = linkage_start(model, windows)
     if started is None:
         return model
@@ -182,6 +183,9 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     model = _prepared(model)
     if model.config.canonical_mass:  # M(q) and V(q) from inverse dynamics, where that fits better
         model = _linkage_started(model, windows, within)
+        import os
+        if os.environ.get("NOLM"):
+            return model
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])

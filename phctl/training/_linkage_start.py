@@ -33,31 +33,31 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import MASS_EPS, PHNN
+from ._linear import _prepared
 from ._windows import Windows
 
-SAMPLES = 20000  # interior samples at most (evenly spaced), of the windows' states
+SEGMENTS = 4096  # segments at most (evenly spaced) of the windows
+SEGMENT = 16  # transitions per segment (at most the windows' horizon)
 PAIR_PRODUCTS = 2  # basis products of at most this many coordinates' harmonics
 
 
-def _samples(windows: Windows) -> tuple[np.ndarray, ...]:
-    """(x at t-1, t, t+1 [S, n], the two steps [S, 2], the controls of those steps [S, 2, m])
-    at every interior sample of the windows (windows with a masked sample left out)."""
+def _segments(windows: Windows, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(states [W, L+1, n], steps [W, L], controls [W, L, m]): segments of ``length``
+    transitions of the windows (windows with a masked sample left out), at most SEGMENTS."""
     states, controls, steps = (np.asarray(a, np.float64) for a in (windows.states, windows.controls, windows.steps))
     starts = np.asarray(windows.starts)
     K = windows.horizon
-    rows, idx = starts[:, :1], starts[:, 1:] + np.arange(K + 1)
     if windows.weights is not None:
-        whole = np.all(np.asarray(windows.weights)[rows, idx] > 0, axis=(1, 2))
-        rows, idx = rows[whole], idx[whole]
-    t = idx[:, 1:-1].reshape(-1)
-    r = np.broadcast_to(rows, idx[:, 1:-1].shape).reshape(-1)
-    if t.size > SAMPLES:
-        keep = np.linspace(0, t.size - 1, SAMPLES).round().astype(int)
-        t, r = t[keep], r[keep]
-    x = np.stack([states[r, t - 1], states[r, t], states[r, t + 1]])
-    h = np.stack([steps[r, t - 1], steps[r, t]], axis=1)
-    u = np.stack([controls[r, t - 1], controls[r, t]], axis=1)
-    return x[0], x[1], x[2], h, u
+        idx = starts[:, 1:] + np.arange(1, K + 1)
+        starts = starts[np.all(np.asarray(windows.weights)[starts[:, :1], idx] > 0, axis=(1, 2))]
+    offsets = np.arange(0, K - length + 1, max(1, length // 2))
+    rows = np.repeat(starts[:, 0], len(offsets))
+    first = (starts[:, 1:] + offsets).reshape(-1)
+    if first.size > SEGMENTS:
+        keep = np.linspace(0, first.size - 1, SEGMENTS).round().astype(int)
+        rows, first = rows[keep], first[keep]
+    t = first[:, None] + np.arange(length + 1)
+    return states[rows[:, None], t], steps[rows[:, None], t[:, :-1]], controls[rows[:, None], t[:, :-1]]
 
 
 class _Basis:
@@ -142,75 +142,88 @@ def _friction_pattern(model: PHNN) -> tuple[list[int], bool]:
 
 def _fit(model: PHNN, windows: Windows):
     """The least squares: (M's coefficients [k, d, d], V's [k], F [d, d], B [d, m] or None,
-    the samples' positions [S, d]), or None without enough samples."""
+    the basis, the segments' positions [S, d]), or None without enough segments.
+
+    Lagrange's equations integrated over each segment [t0, t1]: M(q1) v1 - M(q0) v0 -
+    int d(v^T M v / 2)/dq dt + int grad V dt + F (q1 - q0) = B int u dt, the integrals of
+    the samples by the trapezoidal rule, the friction's exactly by the angles (no velocity
+    noise) and the inputs' exactly (held over each step). Over a segment, not from
+    differences of two samples: the velocities' noise, divided by the segment's duration
+    instead of two steps, no longer drowns M's terms (errors in variables shrink them)."""
     config = model.config
     d, m = model.state_dim // 2, model.control_dim
     q_idx, v_idx = np.asarray(config.positions), np.asarray(config.momenta)
-    xm, x, xp, h, u = _samples(windows)
+    x, h, u = _segments(windows, min(SEGMENT, windows.horizon))
+    W, L1 = x.shape[:2]
     basis = _Basis(model, constant_only=model.mass_net is None)
     k = len(basis)
     E = _symmetric_basis(d)
     pairs, diagonal = _friction_pattern(model)
     EF = _symmetric_basis(d, pairs, diagonal)
     known = config.input_joints
-    driven = [list(v_idx).index(j) for j in config.coordinates("input_on") if j in v_idx] if not known else []
-    S = x.shape[0]
+    # A known map too is fitted as a learned one, and its scale then set by B = c E: the
+    # torques on the right would make M's terms, noisy, the regressors of exact torques, and
+    # shrink them (errors in variables), where the scale fixed on M's mean shrinks nothing.
+    inputs_on = config.momenta if known else config.coordinates("input_on")
+    driven = [list(v_idx).index(j) for j in inputs_on if j in v_idx] if m else []
     unknowns = k * len(E) + (k - 1) + len(EF) + len(driven) * m
-    if S * d < 4 * unknowns:
+    if W * d < 4 * unknowns:
         return None
-    q, v = x[:, q_idx], x[:, v_idx]
-    phi, dphi = basis(q)
-    phim, phip = basis(xm[:, q_idx])[0], basis(xp[:, q_idx])[0]
-    vm, vp = xm[:, v_idx], xp[:, v_idx]
-    span = h.sum(1)
-    ubar = (h[:, :1] * u[:, 0] + h[:, 1:] * u[:, 1]) / span[:, None]  # the torque over the two steps
-    Ev = lambda w: np.einsum("rij,sj->sri", E, w)  # noqa: E731
-    vEv = np.einsum("sj,rjl,sl->sr", v, E, v)
-    # d(M v)/dt - d(v^T M v / 2)/dq per (basis function, symmetric matrix): [S, d, k, r]
-    mass = (
-        phip[:, None, :, None] * np.moveaxis(Ev(vp), 1, 2)[:, :, None, :]
-        - phim[:, None, :, None] * np.moveaxis(Ev(vm), 1, 2)[:, :, None, :]
-    ) / span[:, None, None, None] - 0.5 * np.moveaxis(dphi, 1, 2)[:, :, :, None] * vEv[:, None, None, :]
-    columns = [mass.reshape(S, d, -1), np.moveaxis(dphi[:, 1:], 1, 2), np.einsum("rij,sj->sir", EF, v)]
+    q, v = x[..., q_idx], x[..., v_idx]
+    phi, dphi = basis(q.reshape(-1, d))
+    phi, dphi = phi.reshape(W, L1, k), dphi.reshape(W, L1, k, d)
+    trapezoid = np.zeros((W, L1))
+    trapezoid[:, :-1] += h / 2
+    trapezoid[:, 1:] += h / 2
+    Ev = np.einsum("rij,wtj->wtir", E, v)  # [W, L+1, d, r]
+    vEv = np.einsum("wtj,rjl,wtl->wtr", v, E, v)
+    ends = phi[:, -1, None, :, None] * Ev[:, -1, :, None, :] - phi[:, 0, None, :, None] * Ev[:, 0, :, None, :]
+    kinetic = 0.5 * np.einsum("wt,wtki,wtr->wikr", trapezoid, dphi, vEv)
+    dq = np.diff(q, axis=1)
+    angles = np.asarray([i in config.angles for i in config.positions])
+    dq = np.where(angles, np.mod(dq + np.pi, 2 * np.pi) - np.pi, dq).sum(1)  # [W, d], unwrapped
+    columns = [
+        (ends - kinetic).reshape(W, d, -1),
+        np.einsum("wt,wtki->wik", trapezoid, dphi[:, :, 1:]),
+        np.einsum("rij,wj->wir", EF, dq),
+    ]
+    impulse = np.einsum("wt,wtj->wj", h, u)  # int u dt, u held over each step
     if driven:
-        B = np.zeros((S, d, len(driven), m))
+        B = np.zeros((W, d, len(driven), m))
         for a, i in enumerate(driven):
-            B[:, i, a] = -ubar
-        columns.append(B.reshape(S, d, -1))
-    A = np.concatenate(columns, -1)  # [S, d, unknowns]
-    rhs = np.zeros((S, d))
-    if known:
-        for j, state in enumerate(known):
-            rhs[:, list(v_idx).index(state)] += ubar[:, j]
+            B[:, i, a] = -impulse
+        columns.append(B.reshape(W, d, -1))
+    A = np.concatenate(columns, -1)  # [W, d, unknowns]
     unit = _mass_unit(model)
-    rate = np.ones(d) if model.units is None else np.asarray(model.units.scale, np.float64)[v_idx] / float(
-        model.units.time_scale
-    )
+    rate = np.ones(d) if model.units is None else np.asarray(model.units.scale, np.float64)[v_idx]
     weight = 1.0 / (unit**2 * rate)  # each joint's equation in the standardised units
-    A, rhs = (A * weight[None, :, None]).reshape(S * d, -1), (rhs * weight[None, :]).reshape(-1)
+    A = (A * weight[None, :, None]).reshape(W * d, -1)
     norms = np.linalg.norm(A, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
     A = A / norms
-    if known:
-        theta = np.linalg.lstsq(A, rhs, rcond=1e-10)[0]
-    else:  # the scale: the mean standardised M over the samples has trace d
-        trace = np.zeros(A.shape[1])
-        for r, Er in enumerate(E):
-            trace[np.arange(k) * len(E) + r] = np.mean(phi, 0) * np.trace(Er / np.outer(unit, unit))
-        trace = trace / norms
-        gram = A.T @ A + 1e-10 * np.trace(A.T @ A) / A.shape[1] * np.eye(A.shape[1])
-        kkt = np.block([[gram, trace[:, None]], [trace[None, :], np.zeros((1, 1))]])
-        theta = np.linalg.solve(kkt, np.concatenate([np.zeros(A.shape[1]), [float(d)]]))[:-1]
-    theta = theta / norms
+    # The scale: the mean standardised M over the segments' samples has trace d.
+    trace = np.zeros(A.shape[1])
+    mean = np.mean(phi, axis=(0, 1))
+    for r, Er in enumerate(E):
+        trace[np.arange(k) * len(E) + r] = mean * np.trace(Er / np.outer(unit, unit))
+    trace = trace / norms
+    gram = A.T @ A + 1e-10 * np.trace(A.T @ A) / A.shape[1] * np.eye(A.shape[1])
+    kkt = np.block([[gram, trace[:, None]], [trace[None, :], np.zeros((1, 1))]])
+    theta = np.linalg.solve(kkt, np.concatenate([np.zeros(A.shape[1]), [float(d)]]))[:-1] / norms
     split = np.cumsum([k * len(E), k - 1, len(EF)])
     mass_coef, potential, friction, inputs = np.split(theta, split)
+    Bfit = np.zeros((d, m))
+    Bfit[driven] = inputs.reshape(len(driven), m)
+    if known:  # B = c E: the torques' unit fixes the scale
+        E_known = np.zeros((d, m))
+        E_known[[list(v_idx).index(j) for j in known], np.arange(m)] = 1.0
+        c = float(np.sum(Bfit * E_known) / np.sum(E_known**2))
+        if not c > 0:
+            return None
+        mass_coef, potential, friction, Bfit = mass_coef / c, potential / c, friction / c, None
     Theta = np.einsum("kr,rij->kij", mass_coef.reshape(k, len(E)), E)
     F = np.einsum("r,rij->ij", friction, EF) if len(EF) else np.zeros((d, d))
-    Bfit = None
-    if driven:
-        Bfit = np.zeros((d, m))
-        Bfit[driven] = inputs.reshape(len(driven), m)
-    return Theta, np.concatenate([[0.0], potential]), F, Bfit, basis, q
+    return Theta, np.concatenate([[0.0], potential]), F, Bfit, basis, q.reshape(-1, d)
 
 
 def _penultimate(net: eqx.nn.MLP, inputs):
@@ -253,10 +266,12 @@ def _ridge(X: np.ndarray, Y: np.ndarray, scale: float = 1e-8) -> np.ndarray:
 
 
 def linkage_start(model: PHNN, windows: Windows) -> PHNN | None:
-    """``model`` (a canonical mass, as :func:`phctl.training.linear_start` prepares it: the
-    networks' last weights zero) with M(q), V(q), R's and G's constants from the inverse
-    dynamics of ``windows``' samples (module docstring); None where the samples are too few or
-    the fitted M is not positive definite over most of the visited configurations."""
+    """``model`` (a canonical mass) with the networks' last weights zero, as
+    :func:`phctl.training.linear_start` prepares it, and M(q), V(q), R's and G's constants
+    from the inverse dynamics of ``windows``' samples (module docstring); None where the
+    samples are too few or the fitted M is not positive definite over most of the visited
+    configurations."""
+    model = _prepared(model)
     fit = _fit(model, windows)
     if fit is None:
         return None
