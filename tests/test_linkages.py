@@ -360,3 +360,81 @@ def test_fit_coupling_refuses_a_part_with_a_full_mass(tmp_path):
         f.attrs["dt"] = 0.1
     with pytest.raises(InvalidInputError, match="fit-coupling cannot fit C"):
         workflows.fit_coupling([linkage, mass], data, store=tmp_path / "store")
+
+
+# An arm unlike the kind's defaults and the benchmark's, and units unlike any data's
+# (angles keep center 0 and scale 1): the start's scalings are exercised, not cancelled.
+_ARM = Arm(m1=1.1, m2=0.9, l1=0.7, lc1=0.3, lc2=0.4, I1=0.05, I2=0.04, b1=0.1, b2=0.06)
+_START_UNITS = Units(center=(0.0, 0.0, 0.1, -0.2), scale=(1.0, 1.0, 2.0, 3.0), control_scale=(1.5, 0.7),
+                     time_scale=0.3, energy_scale=4.0)  # fmt: skip
+
+
+def _shape_error(model: PHNN, arm: Arm, q: np.ndarray) -> tuple[float, float]:
+    """(the least-squares scale c of the learned M against the true one, max over the
+    configurations q of |c M - M_true|_F / |M_true|_F)."""
+    xs = jnp.asarray(np.concatenate([q, np.zeros_like(q)], 1))
+    learned, true = np.asarray(eqx.filter_jit(jax.vmap(model.mass_matrix))(xs), np.float64), arm.mass(q)
+    c = float(np.sum(learned * true) / np.sum(learned * learned))
+    return c, float(np.max(np.linalg.norm(c * learned - true, axis=(1, 2)) / np.linalg.norm(true, axis=(1, 2))))
+
+
+def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x64):
+    """The start's inverse dynamics (phctl.training.linkage_start) on scipy's arm, 12-bit
+    encoder angles and velocities with noise 0.01: M(q) within 5% of the true one up to the
+    common scale at every visited configuration, with the input map learned and known (both
+    reach about 2%), and with the known input map the scale itself within 3% (about 0.5%)."""
+    from phctl.training import init_model, linkage_start, make_windows
+
+    dt, N, T = 0.01, 4, 100
+    x, u, _ = recording(_ARM, N, T, dt, seed=3, sensors=Sensors(velocity_noise=0.01))
+    windows = make_windows(jnp.asarray(x), jnp.asarray(u), np.full((N, T), dt), None, 16)
+    for input_map in ("", "identity"):
+        config = PHNNConfig(4, 2, velocities=True, mass="configuration", periodic="0,1", input_map=input_map,
+                            units=_START_UNITS)  # fmt: skip
+        model = linkage_start(init_model(config, 0), windows)
+        assert model is not None
+        c, error = _shape_error(model, _ARM, x[..., :2].reshape(-1, 2))
+        print(input_map, c, error)
+        assert error < 0.05, (input_map, error)
+        if input_map:
+            assert abs(c - 1.0) < 0.03, c
+
+
+def _measured_window_rms(predict, measured, u, window):
+    """RMS of the angles over windows of ``window`` steps of held-out runs, from the measured
+    state, against the measured angles (the noise the data have, for a model and the truth alike)."""
+    errors = []
+    for start in range(0, measured.shape[1] - window - 1, window // 2):
+        pred = predict(measured[:, start], u[:, start : start + window])
+        errors.append(np.mean((pred[:, 1:, :2] - measured[:, start + 1 : start + window + 1, :2]) ** 2))
+    return float(np.sqrt(np.mean(errors)))
+
+
+@pytest.mark.slow
+def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(cli, tmp_path):
+    """train --velocities --mass configuration (the input map learned) on scipy's arm, encoder
+    angles and velocities with noise: the learned M(q), up to the common scale, within 5% of
+    the true one at every visited configuration, and rollouts over 0.5 s windows of held-out
+    runs within 1.5 times the true model's, both from the measured states and against the
+    measured angles (about a minute and a half: slow)."""
+    from phctl.metrics import predict_trajectories
+
+    dt, sensors = 0.01, Sensors(velocity_noise=0.01)
+    x, u, _ = recording(_ARM, 8, 150, dt, seed=4, sensors=sensors)
+    xt, ut, _ = recording(_ARM, 3, 120, dt, seed=5, sensors=sensors)
+    store = tmp_path / "store"
+    code, out, err = cli("train", "--data", write(tmp_path / "train.h5", x, u, dt), "--velocities", "--mass",
+                         "configuration", "--periodic", "0,1", "--steps", "300", "--store", store, "-q")  # fmt: skip
+    assert code == 0, err
+    model = load_model(Store(store), out.split()[-1])
+    _, error = _shape_error(model, _ARM, x[..., :2].reshape(-1, 2))
+    assert error < 0.05, error
+
+    def learned(x0, controls):
+        return np.asarray(predict_trajectories(model, jnp.asarray(x0, jnp.float32), jnp.asarray(controls, jnp.float32), dt))
+
+    def true(x0, controls):
+        return np.stack([_ARM.simulate(a, c, dt) for a, c in zip(x0, controls)])
+
+    ratio = _measured_window_rms(learned, xt, ut, 50) / _measured_window_rms(true, xt, ut, 50)
+    assert ratio < 1.5, ratio

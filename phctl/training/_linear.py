@@ -57,22 +57,19 @@ def _networks(model: PHNN) -> list:
     ]
 
 
-def _constant_networks(model: PHNN) -> list:
-    """The networks :func:`_as_constants` replaces: all but a canonical mass's M(q) and V(q),
-    whose last layers :func:`phctl.training.linkage_start` sets (not zero)."""
-    kept = (model.mass_net, model.hamiltonian_net) if model.config.canonical_mass else ()
-    return [net for net in _networks(model) if not any(net is k for k in kept)]
-
-
-def _as_constants(model: PHNN) -> PHNN:
+def _as_constants(model: PHNN, keep: bool = False) -> PHNN:
     """``model`` (its last weights zero, :func:`_last_weights`) with each network replaced by its
     constant output: the same vector field, with no network to differentiate through, which
-    makes the least-squares program several times smaller to compile."""
-    constants = [
-        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1))
-        for net in _constant_networks(model)
-    ]
-    return eqx.tree_at(_constant_networks, model, constants)
+    makes the least-squares program several times smaller to compile. With ``keep``, a
+    canonical mass's M(q) and V(q) stay networks (:func:`phctl.training.linkage_start` sets
+    their last layers)."""
+    kept = (model.mass_net, model.hamiltonian_net) if keep and model.config.canonical_mass else ()
+
+    def replaced(m: PHNN) -> list:
+        return [net for net in _networks(m) if not any(net is k for k in kept)]
+
+    constants = [_Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in replaced(model)]
+    return eqx.tree_at(replaced, model, constants)
 
 
 def _bias(net):
@@ -121,8 +118,8 @@ def _prepared(model: PHNN) -> PHNN:
 
 @eqx.filter_jit
 def _residuals(flat, model: PHNN, windows: Windows, within=None):
-    """:func:`_residuals_and_jacobian`'s residuals alone."""
-    linear = _as_constants(model)
+    """:func:`_residuals_and_jacobian`'s residuals alone, a canonical mass's M(q) and V(q) kept networks."""
+    linear = _as_constants(model, keep=True)
     batch = windows.draw(jnp.arange(windows.count))
     _, unflatten = jax.flatten_util.ravel_pytree(_free(linear))
     part = eqx.tree_at(_free, linear, unflatten(flat.astype(batch[2].dtype)))
@@ -151,20 +148,20 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=dtype))
 
 
-def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN:
+def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN | None:
     """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
-    lower than ``model``'s (and finite); else ``model``."""
+    lower than ``model``'s (and finite); else None."""
     from ._linkage_start import linkage_start  # which imports _prepared from here
 
     started = linkage_start(model, windows)
     if started is None:
-        return model
+        return None
     flat = [np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(m)]) for m in (model, started)]
     before, after = (
         float(np.sum(np.asarray(_residuals(f, m, windows, within), np.float64) ** 2))
         for f, m in zip(flat, (model, started))
     )
-    return started if np.isfinite(after) and after < before else model
+    return started if np.isfinite(after) and after < before else None
 
 
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:
@@ -177,15 +174,19 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     the host, with one compiled program (:func:`_residuals_and_jacobian`) for every step and
     every seed. With ``within`` (an :class:`phctl.training.Assembly` holding ``model`` as its
     part), the windows are the assembly's, and the residual is the assembly's rollout with the
-    rest of it frozen: the part's best linear model given the other parts and C."""
+    rest of it frozen: the part's best linear model given the other parts and C.
+
+    A linkage (``--mass constant|configuration``, measured, not within an assembly) starts
+    instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
+    dynamics, where that lowers the rollouts' residual below the prepared model's; else from
+    Levenberg-Marquardt over its constants, as before."""
     import scipy.optimize
 
     model = _prepared(model)
-    if model.config.canonical_mass:  # M(q) and V(q) from inverse dynamics, where that fits better
-        model = _linkage_started(model, windows, within)
-        import os
-        if os.environ.get("NOLM"):
-            return model
+    if model.config.canonical_mass and within is None and not model.config.hidden:
+        started = _linkage_started(model, windows, within)
+        if started is not None:  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
+            return started
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
