@@ -41,20 +41,19 @@ class _Constant(eqx.Module):
         return self.value
 
 
+_NETWORKS = (
+    "hamiltonian_net",
+    "kinetic_net",
+    "dissipation_net",
+    "input_net",
+    "mass_net",
+    "structure_net",
+    "encoder_net",
+)
+
+
 def _networks(model: PHNN) -> list:
-    return [
-        net
-        for net in (
-            model.hamiltonian_net,
-            model.kinetic_net,
-            model.dissipation_net,
-            model.input_net,
-            model.mass_net,
-            model.structure_net,
-            model.encoder_net,
-        )
-        if net is not None
-    ]
+    return [net for net in (getattr(model, name) for name in _NETWORKS) if net is not None]
 
 
 def _as_constants(model: PHNN, keep: bool = False) -> PHNN:
@@ -63,10 +62,11 @@ def _as_constants(model: PHNN, keep: bool = False) -> PHNN:
     makes the least-squares program several times smaller to compile. With ``keep``, a
     canonical mass's M(q) and V(q) stay networks (:func:`phctl.training.linkage_start` sets
     their last layers)."""
-    kept = (model.mass_net, model.hamiltonian_net) if keep and model.config.canonical_mass else ()
+    kept = ("mass_net", "hamiltonian_net") if keep and model.config.canonical_mass else ()
+    names = [name for name in _NETWORKS if name not in kept]
 
     def replaced(m: PHNN) -> list:
-        return [net for net in _networks(m) if not any(net is k for k in kept)]
+        return [net for net in (getattr(m, name) for name in names) if net is not None]
 
     constants = [_Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in replaced(model)]
     return eqx.tree_at(replaced, model, constants)
