@@ -23,7 +23,7 @@ os.environ["PHCTL_COMPILATION_CACHE"] = "off"
 import jax, numpy as np
 from phctl.models import PHNNConfig
 from phctl.training import make_windows
-from phctl.training._linear import _free, _prepared, _residuals_and_jacobian, linear_start
+from phctl.training._linear import _free, _residuals_and_jacobian, prepared, linear_start
 from phctl.training._loop import _init_program, seed_array
 rng = np.random.default_rng(0)
 t = np.arange(101) * 0.1
@@ -42,7 +42,7 @@ row = {"case": sys.argv[1], "init trace+lower": t1 - t0, "init compile": t2 - t1
 if start:
     flat = np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(model)])
     t0 = time.perf_counter()
-    lowered = _residuals_and_jacobian.lower(flat, _prepared(model), windows)
+    lowered = _residuals_and_jacobian.lower(flat, prepared(model), windows)
     t1 = time.perf_counter()
     lowered.compile()
     t2 = time.perf_counter()

@@ -68,7 +68,9 @@ def _as_constants(model: PHNN, keep: bool = False) -> PHNN:
     def replaced(m: PHNN) -> list:
         return [net for net in (getattr(m, name) for name in names) if net is not None]
 
-    constants = [_Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in replaced(model)]
+    constants = [
+        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in replaced(model)
+    ]
     return eqx.tree_at(replaced, model, constants)
 
 
@@ -109,7 +111,7 @@ def _last_weights(model: PHNN) -> list:
     return leaves
 
 
-def _prepared(model: PHNN) -> PHNN:
+def prepared(model: PHNN) -> PHNN:
     """``model`` with the MLP part of H zero and R and G constant (:func:`_last_weights` zero),
     the zeros made on the host (no program): the model :func:`linear_start` fits."""
     zeros = [jax.device_put(np.zeros(w.shape, w.dtype)) for w in _last_weights(model)]
@@ -130,7 +132,7 @@ def _residuals(flat, model: PHNN, windows: Windows, within=None):
 @eqx.filter_jit
 def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
-    :func:`_prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
+    :func:`prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
     Jacobian [W K n, len(flat)] (forward mode: a few dozen parameters against thousands of
     residuals). With ``within`` (an :class:`phctl.training.Assembly`), the rollouts are the
     assembly's with ``model`` as its part."""
@@ -151,7 +153,7 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
 def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN | None:
     """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
     lower than ``model``'s (and finite); else None."""
-    from ._linkage_start import linkage_start  # which imports _prepared from here
+    from ._linkage_start import linkage_start  # which imports prepared from here
 
     started = linkage_start(model, windows)
     if started is None:
@@ -182,7 +184,7 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     Levenberg-Marquardt over its constants, as before."""
     import scipy.optimize
 
-    model = _prepared(model)
+    model = prepared(model)
     if model.config.canonical_mass and within is None and not model.config.hidden:
         started = _linkage_started(model, windows, within)
         if started is not None:  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)

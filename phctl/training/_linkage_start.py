@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import MASS_EPS, PHNN
-from ._linear import _prepared
+from ._linear import prepared
 from ._windows import Windows
 
 SEGMENTS = 4096  # segments at most (evenly spaced) of the windows
@@ -271,7 +271,7 @@ def linkage_start(model: PHNN, windows: Windows) -> PHNN | None:
     from the inverse dynamics of ``windows``' samples (module docstring); None where the
     samples are too few or the fitted M is not positive definite over most of the visited
     configurations."""
-    model = _prepared(model)
+    model = prepared(model)
     fit = _fit(model, windows)
     if fit is None:
         return None
