@@ -178,14 +178,17 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     part), the windows are the assembly's, and the residual is the assembly's rollout with the
     rest of it frozen: the part's best linear model given the other parts and C.
 
-    A linkage (``--mass constant|configuration``, measured, not within an assembly) starts
+    A linkage (``--mass constant|configuration``, driven, measured, not within an assembly) starts
     instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
     dynamics, where that lowers the rollouts' residual below the prepared model's; else from
     Levenberg-Marquardt over its constants, as before."""
     import scipy.optimize
 
     model = prepared(model)
-    if model.config.canonical_mass and within is None and not model.config.hidden:
+    # Not on unforced data: there, measured, it trained worse (two masses: 2x) or diverged (the
+    # real double pendulum), where the constants' start did not (benchmarks/README.md, "Linkages").
+    config = model.config
+    if config.canonical_mass and config.control_dim and within is None and not config.hidden:
         started = _linkage_started(model, windows, within)
         if started is not None:  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
             return started
