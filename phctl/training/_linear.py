@@ -44,30 +44,37 @@ class _Constant(eqx.Module):
         return self.value
 
 
+_NETWORKS = (
+    "hamiltonian_net",
+    "kinetic_net",
+    "dissipation_net",
+    "input_net",
+    "mass_net",
+    "structure_net",
+    "encoder_net",
+)
+
+
 def _networks(model: PHNN) -> list:
-    return [
-        net
-        for net in (
-            model.hamiltonian_net,
-            model.kinetic_net,
-            model.dissipation_net,
-            model.input_net,
-            model.mass_net,
-            model.structure_net,
-            model.encoder_net,
-        )
-        if net is not None
-    ]
+    return [net for net in (getattr(model, name) for name in _NETWORKS) if net is not None]
 
 
-def _as_constants(model: PHNN) -> PHNN:
+def _as_constants(model: PHNN, keep: bool = False) -> PHNN:
     """``model`` (its last weights zero, :func:`_last_weights`) with each network replaced by its
     constant output: the same vector field, with no network to differentiate through, which
-    makes the least-squares program several times smaller to compile."""
+    makes the least-squares program several times smaller to compile. With ``keep``, a
+    canonical mass's M(q) and V(q) stay networks (:func:`phctl.training.linkage_start` sets
+    their last layers)."""
+    kept = ("mass_net", "hamiltonian_net") if keep and model.config.canonical_mass else ()
+    names = [name for name in _NETWORKS if name not in kept]
+
+    def replaced(m: PHNN) -> list:
+        return [net for net in (getattr(m, name) for name in names) if net is not None]
+
     constants = [
-        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in _networks(model)
+        _Constant(net.layers[-1].bias.reshape(() if net.out_size == "scalar" else -1)) for net in replaced(model)
     ]
-    return eqx.tree_at(_networks, model, constants)
+    return eqx.tree_at(replaced, model, constants)
 
 
 def _bias(net):
@@ -109,17 +116,28 @@ def _last_weights(model: PHNN) -> list:
     return leaves
 
 
-def _prepared(model: PHNN) -> PHNN:
+def prepared(model: PHNN) -> PHNN:
     """``model`` with the MLP part of H zero and R and G constant (:func:`_last_weights` zero),
     the zeros made on the host (no program): the model :func:`linear_start` fits."""
     zeros = [jax.device_put(np.zeros(w.shape, w.dtype)) for w in _last_weights(model)]
     return eqx.tree_at(_last_weights, model, zeros)
 
 
+@eqx.filter_jit
+def _residuals(flat, model: PHNN, windows: Windows, within=None):
+    """:func:`_residuals_and_jacobian`'s residuals alone, a canonical mass's M(q) and V(q) kept networks."""
+    linear = _as_constants(model, keep=True)
+    batch = windows.draw(jnp.arange(windows.count))
+    _, unflatten = jax.flatten_util.ravel_pytree(_free(linear))
+    part = eqx.tree_at(_free, linear, unflatten(flat.astype(batch[2].dtype)))
+    whole = part if within is None else within.with_part(part)
+    return multi_step_errors(whole, *batch).reshape(-1)
+
+
 @stored
 def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
-    :func:`_prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
+    :func:`prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their
     Jacobian [W K n, len(flat)] (forward mode: a few dozen parameters against thousands of
     residuals). With ``within`` (an :class:`phctl.training.Assembly`), the rollouts are the
     assembly's with ``model`` as its part."""
@@ -137,6 +155,22 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=dtype))
 
 
+def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN | None:
+    """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
+    lower than ``model``'s (and finite); else None."""
+    from ._linkage_start import linkage_start  # which imports prepared from here
+
+    started = linkage_start(model, windows)
+    if started is None:
+        return None
+    flat = [np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(m)]) for m in (model, started)]
+    before, after = (
+        float(np.sum(np.asarray(_residuals(f, m, windows, within), np.float64) ** 2))
+        for f, m in zip(flat, (model, started))
+    )
+    return started if np.isfinite(after) and after < before else None
+
+
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:
     """``model`` (with ``config.quadratic``) with the MLP part of H zero and R and G constant
     (:func:`_last_weights`), and its quadratic, masses and constants fitted by
@@ -147,10 +181,22 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     the host, with one compiled program (:func:`_residuals_and_jacobian`) for every step and
     every seed. With ``within`` (an :class:`phctl.training.Assembly` holding ``model`` as its
     part), the windows are the assembly's, and the residual is the assembly's rollout with the
-    rest of it frozen: the part's best linear model given the other parts and C."""
+    rest of it frozen: the part's best linear model given the other parts and C.
+
+    A linkage (``--mass constant|configuration``, driven, measured, not within an assembly) starts
+    instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
+    dynamics, where that lowers the rollouts' residual below the prepared model's; else from
+    Levenberg-Marquardt over its constants, as before."""
     import scipy.optimize
 
-    model = _prepared(model)
+    model = prepared(model)
+    # Not on unforced data: there, measured, it trained worse (two masses: 2x) or diverged (the
+    # real double pendulum), where the constants' start did not (benchmarks/README.md, "Linkages").
+    config = model.config
+    if config.canonical_mass and config.control_dim and within is None and not config.hidden:
+        started = _linkage_started(model, windows, within)
+        if started is not None:  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
+            return started
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
