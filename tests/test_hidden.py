@@ -104,6 +104,7 @@ def _nets(m):
     return [m.hamiltonian_net, m.dissipation_net, m.structure_net, m.encoder_net, *([m.input_net] if m.input_net is not None else [])]  # fmt: skip
 
 
+@pytest.mark.slow  # 12 s of CPU in float64; the default suite's budget
 def test_standardising_the_hidden_coordinate_keeps_the_outputs(x64):
     """The linear start's change of hidden coordinate h' = (h - mean) / std (Q, c, J, R, G and
     the encoder carried over) gives the same measured outputs to rounding, a hidden coordinate of

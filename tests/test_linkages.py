@@ -404,6 +404,7 @@ def _shape_error(model: PHNN, arm: Arm, q: np.ndarray) -> tuple[float, float]:
     return c, float(np.max(np.linalg.norm(c * learned - true, axis=(1, 2)) / np.linalg.norm(true, axis=(1, 2))))
 
 
+@pytest.mark.slow  # 20 s under load: the start's programs in float64; the default suite's budget
 def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x64):
     """The start's inverse dynamics (phctl.training.linkage_start) on scipy's arm, 12-bit
     encoder angles and velocities with noise 0.01: M(q) within 5% of the true one up to the
