@@ -41,8 +41,8 @@ def _balance(model, x, u):
 
 @pytest.mark.parametrize(
     ("mass", "units", "dissipation"),
-    [("diagonal", UNITS, "none"), ("constant", None, "none"), ("configuration", UNITS, "none"),
-     ("configuration", UNITS, "mlp")],
+    [("diagonal", UNITS, "none"), pytest.param("constant", None, "none", marks=pytest.mark.slow),
+     pytest.param("configuration", UNITS, "none", marks=pytest.mark.slow), ("configuration", UNITS, "mlp")],
 )  # fmt: skip
 def test_the_power_balance_holds_to_rounding_with_the_coulomb_term(x64, mass, units, dissipation):
     """dH/dt (by autodiff of H along the vector field) = -grad H^T R grad H + y^T u in float64 to
