@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from typing import get_args
 
+import equinox as eqx
 import numpy as np
 
 from .._runtime.ahead import compile_ahead
@@ -21,7 +22,6 @@ from .._runtime.parallel import (
     start_distributed,
 )
 from .._runtime.precision import as_compute_dtype, compute_dtype, precision
-from .._runtime.stored import stored
 from ..data import Trajectories, check_range, plateaus
 from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
@@ -846,7 +846,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     return blobs, made
 
 
-@stored
+@eqx.filter_jit
 def trained_report(model, error_data: tuple | Windows, identity_states, points, windows: Windows | None = None):
     """What is stored of a trained model, in one compiled program: its one-step error on the
     training data (``error_data``: (states, controls, dt), or windows of one transition), the
