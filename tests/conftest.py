@@ -1,6 +1,7 @@
 """Fixtures. What test modules share besides fixtures is in tests/helpers/, which they import;
 nothing imports this module."""
 
+import gc
 import os
 import shutil
 import tempfile
@@ -69,6 +70,20 @@ def cli(capsys):
         return code, out, err
 
     return call
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_programs_after_each_module():
+    """Drop the compiled programs JAX keeps in this process once a test module is done.
+
+    Each program XLA compiles for the CPU holds memory mappings of its own until it is released,
+    and a process may hold at most vm.max_map_count (65,530 by default) of them: a worker that
+    ran half of the slow suite held 64,000 and crashed in XLA (a segmentation fault serialising
+    a program for the persistent cache). Released here, a later module that needs a program
+    again loads it from the run's persistent cache instead of compiling it."""
+    yield
+    jax.clear_caches()
+    gc.collect()
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
