@@ -209,8 +209,9 @@ def train_and_show(cli, data, store, *flags):
     ("flags", "free", "fix"),
     [
         ((), 0, None),
-        (("--dissipation-on", "all"), 2, "--dissipation-on momenta"),
-        # 25-35 s each on 2 cores (a compile of their own): the two above cover both verdicts
+        # 11 s on 2 cores: the DC motor's default case below covers a free direction and its fix
+        pytest.param(("--dissipation-on", "all"), 2, "--dissipation-on momenta", marks=pytest.mark.slow),
+        # 25-35 s each on 2 cores (a compile of their own): the case above and the DC motor's cover both verdicts
         pytest.param(
             ("--dissipation-on", "all", "--dissipation-diagonal"), 1, "--dissipation-on momenta", marks=pytest.mark.slow
         ),

@@ -87,8 +87,16 @@ def _carried(model, x, u):
     )
 
 
-@pytest.mark.parametrize("mass", ["constant", "configuration"])
-@pytest.mark.parametrize("units", [None, UNITS])
+@pytest.mark.parametrize(
+    ("units", "mass"),
+    [
+        (None, "configuration"),
+        (UNITS, "constant"),
+        # 4-8 s each on 2 cores: the two above cover both masses and both units (the default suite's budget)
+        pytest.param(None, "constant", marks=pytest.mark.slow),
+        pytest.param(UNITS, "configuration", marks=pytest.mark.slow),
+    ],
+)
 def test_the_structure_is_the_canonical_one_carried_to_velocities(x64, mass, units):
     """J'(x) is exactly skew and equals T J T^T, T the Jacobian (by autodiff) of (q, p) -> (q, v);
     T^T grad_x H = grad_(q, p) H; dq/dt = v exactly; and the power balance holds to rounding."""
@@ -151,7 +159,9 @@ def _joined(linkage):
     return Composite([linkage, SpringMassDamper(1.3, 2.0, 0.4), Spring(1.7)], C)
 
 
-@pytest.mark.parametrize("mass", ["constant", "configuration"])
+@pytest.mark.parametrize(
+    "mass", [pytest.param("constant", marks=pytest.mark.slow), "configuration"]
+)  # constant: 5 s, and the structure test above covers it
 def test_a_linkage_composes_in_its_momenta_and_stays_passive(x64, mass):
     """Composite of a linkage, a momentum part and a known spring: its vector field in (q, v) is
     T_c times that of the same parts composed in (q, p) by hand (T_c = blockdiag(T, I, I)), and

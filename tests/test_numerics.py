@@ -48,9 +48,10 @@ def test_composite_structure_is_skew_and_dissipation_psd(seed):
         for i, (n, d) in enumerate(zip(dims, ("mlp", "constant", "mlp")))
     ]
     comp = assemble(subs, random_coupling(rng, dims))
+    # One program for J and R at every state (op by op, the first seed spent 8 s dispatching)
+    both = eqx.filter_jit(lambda c, x: (c.structure(x), c.dissipation(x)))
     for x in rng.normal(size=(10, sum(dims))):
-        J = np.asarray(comp.structure(jnp.asarray(x)))
-        R = np.asarray(comp.dissipation(jnp.asarray(x)))
+        J, R = (np.asarray(a) for a in both(comp, jnp.asarray(x)))
         assert np.array_equal(J, -J.T)
         assert np.array_equal(R, R.T)
         assert np.linalg.eigvalsh(R).min() >= -1e-12 * max(1, np.abs(R).max())
