@@ -436,6 +436,33 @@ def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x6
             assert abs(c - 1.0) < 0.03, c
 
 
+@pytest.mark.slow  # the start's programs and Levenberg-Marquardt's in float64: the default suite's budget
+def test_a_constant_mass_keeps_whichever_start_rolls_out_better(x64):
+    """On scipy's arm (driven, encoder angles, noisy velocities) a constant mass cannot hold M(q):
+    the inverse-dynamics start fits it worse over the windows than Levenberg-Marquardt over the
+    constants, and linear_start keeps the better of the two; a configuration-dependent mass
+    keeps the inverse-dynamics start itself."""
+    from phctl.training import init_model, linear_start, linkage_start, make_windows, multi_step_loss
+
+    dt, N, T = 0.01, 4, 100
+    x, u, _ = recording(_ARM, N, T, dt, seed=3, sensors=Sensors(velocity_noise=0.01))
+    windows = make_windows(jnp.asarray(x), jnp.asarray(u), np.full((N, T), dt), None, 16)
+    batch = windows.draw(jnp.arange(windows.count))
+
+    def loss(model):
+        return float(eqx.filter_jit(multi_step_loss)(model, *batch))
+
+    for mass in ("constant", "configuration"):
+        model = init_model(PHNNConfig(4, 2, velocities=True, mass=mass, periodic="0,1", units=_START_UNITS), 0)
+        inverse_dynamics = linkage_start(model, windows)
+        assert inverse_dynamics is not None
+        kept = linear_start(model, windows)
+        if mass == "constant":
+            assert loss(kept) < 0.9 * loss(inverse_dynamics), (loss(kept), loss(inverse_dynamics))
+        else:
+            assert loss(kept) == loss(inverse_dynamics)
+
+
 def _measured_window_rms(predict, measured, u, window):
     """RMS of the angles over windows of ``window`` steps of held-out runs, from the measured
     state, against the measured angles (the noise the data have, for a model and the truth alike)."""

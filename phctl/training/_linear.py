@@ -154,7 +154,7 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     return r, jax.vmap(tangent, out_axes=1)(jnp.eye(flat.shape[0], dtype=dtype))
 
 
-def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN | None:
+def _linkage_started(model: PHNN, windows: Windows) -> PHNN | None:
     """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
     lower than ``model``'s (and finite); else None."""
     from ._linkage_start import linkage_start  # which imports prepared from here
@@ -162,12 +162,7 @@ def _linkage_started(model: PHNN, windows: Windows, within) -> PHNN | None:
     started = linkage_start(model, windows)
     if started is None:
         return None
-    flat = [np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(m)]) for m in (model, started)]
-    before, after = (
-        float(np.sum(np.asarray(_residuals(f, m, windows, within), np.float64) ** 2))
-        for f, m in zip(flat, (model, started))
-    )
-    return started if np.isfinite(after) and after < before else None
+    return started if _lower_residual(model, started, windows) is started else None
 
 
 def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:
@@ -185,17 +180,40 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     A linkage (``--mass constant|configuration``, driven, measured, not within an assembly) starts
     instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
     dynamics, where that lowers the rollouts' residual below the prepared model's; else from
-    Levenberg-Marquardt over its constants, as before."""
-    import scipy.optimize
-
+    Levenberg-Marquardt over its constants, as before. With a constant mass both run, and the
+    one whose rollouts' residual is lower is kept (on the arm the constants' fit won, 0.18 rad
+    against 0.27, benchmarks/README.md "Linkages")."""
     model = prepared(model)
     # Not on unforced data: there, measured, it trained worse (two masses: 2x) or diverged (the
     # real double pendulum), where the constants' start did not (benchmarks/README.md, "Linkages").
     config = model.config
+    started = None
     if config.canonical_mass and config.control_dim and within is None and not config.hidden:
-        started = _linkage_started(model, windows, within)
-        if started is not None:  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
-            return started
+        started = _linkage_started(model, windows)
+        if started is not None and config.mass == "configuration":
+            return started  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
+    # A constant mass: the inverse-dynamics start and Levenberg-Marquardt over the constants
+    # from the prepared model each win on some arms; the lower rollout residual is kept.
+    fitted = _constants_fitted(model, windows, steps=steps, within=within)
+    return fitted if started is None else _lower_residual(fitted, started, windows)
+
+
+def _lower_residual(a: PHNN, b: PHNN, windows: Windows) -> PHNN:
+    """Of two models of one config, the one whose rollouts of ``windows`` have the lower residual
+    (``a`` on a tie, or where ``b``'s is not finite)."""
+    ra, rb = (float(np.sum(np.asarray(_residuals(_flat_free(m), m, windows), np.float64) ** 2)) for m in (a, b))
+    return b if np.isfinite(rb) and rb < ra else a
+
+
+def _flat_free(model: PHNN) -> np.ndarray:
+    """The :func:`_free` leaves of ``model`` as one flat host array."""
+    return np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(model)])
+
+
+def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within) -> PHNN:
+    """:func:`linear_start`'s Levenberg-Marquardt over the constants of the prepared ``model``."""
+    import scipy.optimize
+
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
