@@ -182,6 +182,37 @@ def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
     assert not (tmp_path / "st").exists()
 
 
+@pytest.mark.slow  # 15-30 s on 2 cores: the simulation of whole records compiles its own program
+def test_train_hidden_scores_held_out_records_as_rollout_does(cli, recordings, tmp_path):
+    """``--test`` with hidden coordinates: no one-step error exists, so the held-out records are
+    simulated whole from their estimated starts after training, and the stored figures are
+    exactly the ones phctl rollout prints of that file. A test file without the inputs the
+    start is estimated from is refused (exit 3, one line) before anything is trained."""
+    _, _, train, val, val_path = recordings
+    st = tmp_path / "st"
+    common = ["--data", train, "--hidden", "1", "--horizon", "32", "--steps", "5", "--width", "4", "--store", st]
+    code, out, err = cli("train", *common, "--test", val_path, "--name", "h")
+    assert code == 0, err
+    assert "test simulation RMS" in err
+    losses = json.loads(cli("store", "show", "h", "--store", st)[1])["provenance"]["losses"]
+    assert "test_one_step_error" not in losses
+    code, out, err = cli("rollout", "h", "--data", val_path, "--store", st, "--json")
+    assert code == 0, err
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert losses["test_simulation_rms"] == metrics["simulation_rms"]
+    assert losses["test_rollout_error"] == metrics["rollout_error"]
+    bare = tmp_path / "bare.h5"
+    with h5py.File(bare, "w") as f:
+        f["states"] = val.measured[None]
+        f.attrs["dt"] = val.dt
+    objects = sorted(p.name for p in (st / "objects").rglob("*"))
+    code, _, err = cli("train", *common, "--test", bare, "--name", "bare")
+    assert code == 3, err
+    assert "no controls" in err
+    assert len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in (st / "objects").rglob("*")) == objects
+
+
 @pytest.mark.slow  # about 60 s of CPU: L-BFGS compiles its own program
 def test_train_hidden_refines_with_lbfgs_after_adam(cli, recordings, tmp_path):
     """``--refine`` takes hidden coordinates: full-batch L-BFGS on the same windows (each from

@@ -205,23 +205,36 @@ def _check_against(model, traj: Trajectories, data, devices, wide: bool, plot, p
 
 
 def check_hidden_data(model, traj: Trajectories, path, devices) -> None:
-    """What a rollout of a model with hidden coordinates needs of the data: the inputs (where the
-    model has any) and enough samples in each trajectory to estimate its hidden start."""
+    """What a rollout of a model with hidden coordinates needs: one device, and of the data what
+    :func:`check_hidden_records` asks."""
     if devices is not None:
         raise UsageError("a model with hidden coordinates rolls out on one device; leave out devices", param="devices")
-    if model.control_dim and traj.controls is None:
+    check_hidden_records(model.config, traj, path)
+
+
+def check_hidden_records(config, traj: Trajectories, path) -> None:
+    """What simulating the records ``traj`` by a model of ``config`` (with hidden coordinates)
+    needs: the inputs (where the model has any), no mask, and enough samples in each trajectory
+    to estimate its hidden start."""
+    if config.control_dim and traj.controls is None:
         raise InvalidInputError(
-            f"{path}: holds no controls, but the model takes {model.control_dim} input(s) and its hidden start is "
+            f"{path}: holds no controls, but the model takes {config.control_dim} input(s) and its hidden start is "
             "estimated from them: give the recorded inputs"
         )
     refuse_mask(traj, path, "a rollout of a model with hidden coordinates")
-    samples = model.config.hidden_samples
+    samples = config.hidden_samples
     shortest = int(traj.valid_lengths().min())
     if shortest < samples + 1:
         raise InvalidInputError(
             f"{path}: a trajectory holds {shortest} sample(s), but the model estimates each trajectory's hidden start "
             f"from its first {samples} samples and predicts the rest: give trajectories of at least {samples + 1}"
         )
+
+
+def hidden_metrics(model, traj: Trajectories, *, x64: bool) -> dict[str, Any]:
+    """The metrics ``phctl rollout`` reports of ``model`` (with hidden coordinates) on ``traj``."""
+    states, controls = as_compute_dtype(traj.states, traj.controls_or_zeros(model.control_dim), x64=x64)
+    return _predict_hidden(model, traj, states, controls).metrics
 
 
 def _predict_hidden(model, traj: Trajectories, states, controls) -> _Prediction:

@@ -67,6 +67,7 @@ from ._execution import Execution
 from ._naming import name_coordinates
 from .common import check_data_matches, check_new_name, outside_order_one, refuse_mask
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
+from .rollouts import check_hidden_records, hidden_metrics
 from .store import note_moves
 
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
@@ -227,7 +228,7 @@ def train(
         st = open_store(store)
         mesh = _mesh(job, devices, report)
         if test_data is not None:
-            check_data_matches(job.config, test_data, test, hidden_ok=True)
+            _check_test_data(job.config, test_data, test)
         trained = _fit(job, st, mesh, report)
         key, elapsed = trained.key, trained.seconds
         results, figures = _figures(job, trained.results, trained.starts, trained.inputs)
@@ -296,6 +297,14 @@ def check_train_request(options: TrainOptions, execution: Execution, val_fractio
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
 
 
+def _check_test_data(config: PHNNConfig, test_data: Trajectories, test) -> None:
+    """Held-out data a model of ``config`` can be scored on; with hidden coordinates, as phctl
+    rollout scores it (each record simulated whole from its estimated start)."""
+    check_data_matches(config, test_data, test, hidden_ok=True)
+    if config.hidden:
+        check_hidden_records(config, test_data, test)
+
+
 def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Execution, test, structure_of) -> None:
     """With hidden coordinates: windows long enough to hold the samples the start is estimated
     from, and none of the options that do not take them yet (all refused before anything is read)."""
@@ -309,17 +318,9 @@ def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Exec
             f"{max(2, samples)}, e.g. --horizon {max(64, 2 * samples)}",
             param=("horizon", "hidden"),
         )
-    for given, what in (
-        (execution.ensemble, "seeds"),
-        (test is not None, "test"),
-        (structure_of is not None, "structure_of"),
-    ):
+    for given, what in ((execution.ensemble, "seeds"), (structure_of is not None, "structure_of")):
         if given:
-            raise UsageError(
-                f"hidden coordinates do not take {what} yet"
-                + ("; score held-out data with phctl rollout" if what == "test" else ""),
-                param=("hidden", what),
-            )
+            raise UsageError(f"hidden coordinates do not take {what} yet", param=("hidden", what))
 
 
 def check_structure_file(form: ModelForm, given: bool) -> None:
@@ -495,7 +496,9 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
             "one-step fit on a noisy recording; --val-fraction 0.2 --keep best keeps the best by validation "
             "(the start included)"
         )
-    evaluate = None if job.test_data is None else _test_error(job.test_data, m, job.x64)
+    # With hidden coordinates there is no one-step error: the test records are simulated whole
+    # once, after training (:func:`_encode`).
+    evaluate = None if job.test_data is None or config.hidden else _test_error(job.test_data, m, job.x64)
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
         horizon = validation_horizon(job)
@@ -815,7 +818,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     if job.part is not None:
         extra["part"] = job.part
     base = _data_provenance(job)
-    identity_test = None if test is None else float(_identity_error(test))
+    identity_test = None if test is None or job.config.hidden else float(_identity_error(test))
     blobs, made = [], []
     for s, result, figure in zip(job.seeds, results, figures):
         losses, checked, identifiability, fix = _stored_losses(job, figure)
@@ -839,8 +842,13 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
             }
         if test is not None:
             provenance["test_sha256"] = test.content_hash()
-            provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
-            provenance["losses"]["test_identity_one_step_error"] = identity_test
+            if job.config.hidden:  # the figures phctl rollout prints of the test records
+                scored = hidden_metrics(result.model, test, x64=job.x64)
+                provenance["losses"]["test_rollout_error"] = scored["rollout_error"]
+                provenance["losses"]["test_simulation_rms"] = scored["simulation_rms"]
+            else:
+                provenance["losses"]["test_one_step_error"] = result.history[-1]["test_error"]
+                provenance["losses"]["test_identity_one_step_error"] = identity_test
         blobs.append(encode_phnn(result.model, provenance))
         made.append((s, provenance, identifiability, fix))
     return blobs, made
@@ -887,7 +895,10 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             line += f"; train one-step error {losses['train_one_step_error']:.3g}"
         if "train_one_step_share" in losses:
             line += f" (share {losses['train_one_step_share']:.3g})"
-        if tested:
+        if tested and "test_simulation_rms" in losses:
+            rms = ", ".join(f"{v:.3g}" for v in losses["test_simulation_rms"])
+            line += f", test simulation RMS {rms} (each record whole)"
+        elif tested:
             line += f", test one-step error {losses['test_one_step_error']:.3g}"
         report.note(line + (f"; named {name}" if name and not result.ensemble else ""))
         if "validation" in m.provenance:
