@@ -167,7 +167,7 @@ def train(
         A :class:`TrainResult`.
     """
     check_train_request(options, execution, val_fraction)
-    check_hidden_request(form, options, execution, test, structure_of)
+    check_hidden_request(form, options, execution, structure_of)
     ensemble = execution.seeds is not None
     seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
     names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
@@ -305,7 +305,7 @@ def _check_test_data(config: PHNNConfig, test_data: Trajectories, test) -> None:
         check_hidden_records(config, test_data, test)
 
 
-def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Execution, test, structure_of) -> None:
+def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Execution, structure_of) -> None:
     """With hidden coordinates: windows long enough to hold the samples the start is estimated
     from, and none of the options that do not take them yet (all refused before anything is read)."""
     if not form.hidden or form.hidden < 0:  # a negative count is refused where the config is built
