@@ -185,10 +185,12 @@ def test_angles_make_every_network_periodic_in_them(x64):
     ):
         model = PHNN(config, key=jax.random.PRNGKey(0))
         x = jnp.asarray(rng.normal(size=config.state_dim))
+        # one program each, for both shifts (op by op, each call dispatched every operation)
+        functions = [eqx.filter_jit(f) for f in (model.hamiltonian, model.grad_hamiltonian, model.dissipation,
+                                                 model.input_matrix)]  # fmt: skip
         for turns in (1, -3):
             shift = jnp.zeros(config.state_dim).at[jnp.asarray(config.angles)].set(2 * np.pi * turns)
-            for f in (model.hamiltonian, model.grad_hamiltonian, model.dissipation, model.input_matrix):
-                f = eqx.filter_jit(f)  # one program each (op by op: 10 s of dispatch)
+            for f in functions:
                 np.testing.assert_allclose(f(x + shift), f(x), rtol=0, atol=1e-12)
         other = next(i for i in range(config.state_dim) if i not in config.angles)
         assert abs(float(model.hamiltonian(x.at[other].add(2 * np.pi)) - model.hamiltonian(x))) > 1e-6
