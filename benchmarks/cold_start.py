@@ -14,7 +14,7 @@ The programs are counted from JAX's compile log (tests/scripts/count_compiles.py
 the cache off. ``train --steps 20000`` also reports the training loop's own time, as
 phctl prints it ("trained N steps in S s"), to compare with the whole process.
 
-The row "a second recording in other units" (this tree only) is the warm path a lab takes from
+The row "a second recording in other units" is the warm path a lab takes from
 its second recording of a rig on: the sample recording in one set of units trains first, in a
 process that fills a fresh cache; then the same shapes in other units (every coordinate, the
 input and time rescaled; ``--units standardise`` for both, so that both models hold units) train
@@ -148,30 +148,37 @@ def in_units(source: str, out: str, factors: list[float], input_factor: float, t
         g.attrs["dt"] = float(f.attrs["dt"]) * time_factor
 
 
-def second_recording(work: str, repeats: int, caches: str) -> dict:
-    """The row SECOND, for this tree: medians of the second recording's whole process, warm
-    (after the first recording filled the cache) and off, and of its training loop, warm."""
+def second_recording(work: str, repeats: int, caches: str, trees: dict[str, str]) -> dict:
+    """The row SECOND, for each tree (interleaved runs, so that the trees see the same machine):
+    medians of the second recording's whole process, warm (after the first recording filled the
+    cache) and off, and of its training loop, warm."""
     first, second = os.path.join(work, "first.h5"), os.path.join(work, "second.h5")
     in_units(f"{S}/smd1_train.h5", first, [1000.0, 0.01], 50.0, 1.0)
     in_units(f"{S}/smd1_train.h5", second, [1e-3, 400.0], 0.2, 0.1)
 
-    def argv(data: str) -> list[str]:
+    def argv(data: str, tree: str) -> list[str]:
         return ["train", "--data", data, "--steps", "20000", "--units", "standardise", "--store",
-                os.path.join(work, "t2")]  # fmt: skip
+                os.path.join(work, f"t2-{tree}")]  # fmt: skip
 
-    row: dict = {"command": SECOND, "this programs": len(programs(argv(second), ROOT))}
-    off, warm, loops = [], [], []
+    row: dict = {"command": SECOND}
+    for tree, src in trees.items():
+        row[f"{tree} programs"] = len(programs(argv(second, tree), src))
+    off: dict = {t: [] for t in trees}
+    warm: dict = {t: [] for t in trees}
+    loops: dict = {t: [] for t in trees}
     for r in range(repeats):
-        off.append(run([*PHCTL, *argv(second)], ROOT)[0])
-        cache = f"{caches}-{r}"
-        run([*PHCTL, *argv(first)], ROOT, {"PHCTL_COMPILATION_CACHE": cache})  # the first recording fills it
-        seconds, err = run([*PHCTL, *argv(second)], ROOT, {"PHCTL_COMPILATION_CACHE": cache})
-        warm.append(seconds)
-        loops.append(loop_seconds(err))
-    row["this off"], row["this warm"] = statistics.median(off), statistics.median(warm)
-    row["this loop"] = statistics.median([s for s in loops if s is not None])
-    row["this warm - loop"] = row["this warm"] - row["this loop"]
-    row["meets issue 40"] = row["this warm - loop"] <= 2.0 and row["this warm"] <= 10.2
+        for tree, src in trees.items():
+            off[tree].append(run([*PHCTL, *argv(second, tree)], src)[0])
+            cache = f"{caches}-{tree}-{r}"
+            run([*PHCTL, *argv(first, tree)], src, {"PHCTL_COMPILATION_CACHE": cache})  # the first recording fills it
+            seconds, err = run([*PHCTL, *argv(second, tree)], src, {"PHCTL_COMPILATION_CACHE": cache})
+            warm[tree].append(seconds)
+            loops[tree].append(loop_seconds(err))
+    for tree in trees:
+        row[f"{tree} off"], row[f"{tree} warm"] = statistics.median(off[tree]), statistics.median(warm[tree])
+        row[f"{tree} loop"] = statistics.median([s for s in loops[tree] if s is not None])
+        row[f"{tree} warm - loop"] = row[f"{tree} warm"] - row[f"{tree} loop"]
+        row[f"{tree} meets issue 40"] = row[f"{tree} warm - loop"] <= 2.0 and row[f"{tree} warm"] <= 10.2
     return row
 
 
@@ -248,16 +255,14 @@ def main() -> None:
             rows.append(row)
             print(json.dumps(row), flush=True)
         if chosen(SECOND):
-            row = second_recording(os.path.join(work, "this"), args.repeats, os.path.join(work, "cache-second"))
+            row = second_recording(os.path.join(work, "this"), args.repeats, os.path.join(work, "cache-second"), trees)
             rows.append(row)
             print(json.dumps(row), flush=True)
     head = f"{'command':<28}" + "".join(f" {t + ' ' + k:>16}" for t in trees for k in ("programs", "off s", "warm s"))
     print(head)
     for row in rows:
         cells = "".join(
-            f" {row[f'{t} programs']:>16d} {row[f'{t} off']:>16.2f} {row[f'{t} warm']:>16.2f}"
-            for t in trees
-            if f"{t} off" in row  # the second recording's row is this tree's alone
+            f" {row[f'{t} programs']:>16d} {row[f'{t} off']:>16.2f} {row[f'{t} warm']:>16.2f}" for t in trees
         )
         print(f"{row['command']:<28}{cells}")
         for t in trees:

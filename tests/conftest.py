@@ -36,6 +36,8 @@ from helpers import S1, S2  # noqa: E402
 from helpers.once import built_once  # noqa: E402
 from helpers.scripts import last_json, run_script  # noqa: E402
 
+from phctl._runtime import stored  # noqa: E402
+
 
 @pytest.fixture
 def x64():
@@ -50,7 +52,8 @@ def on_two_cpu_devices():
     stdout line."""
 
     def run(script: str, *args: object) -> Any:
-        env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+        flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
+        env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
         p = run_script(script, *args, env=env)
         assert p.returncode == 0, p.stderr
         return last_json(p)
@@ -80,10 +83,28 @@ def _release_programs_after_each_module():
     and a process may hold at most vm.max_map_count (65,530 by default) of them: a worker that
     ran half of the slow suite held 64,000 and crashed in XLA (a segmentation fault serialising
     a program for the persistent cache). Released here, a later module that needs a program
-    again loads it from the run's persistent cache instead of compiling it."""
+    again loads it from the run's persistent cache instead of compiling it. phctl's own stored
+    programs (phctl/_runtime/stored.py) are released with them."""
     yield
     jax.clear_caches()
+    stored.release()
     gc.collect()
+
+
+# The default run's XLA backend at optimisation level 0: it compiles hundreds of small programs
+# and runs most of them a few times, so LLVM's passes cost more than they save (default suite
+# 257.6 s against 299.9 s, one run each on 2 cores, 2026-12-24; benchmarks/README.md, "The
+# default suite at XLA's optimisation level 0"). The bits differ from level 3's (a 2,000-step
+# train hashes differently), so the slow suite, which trains longest, keeps XLA's default: it
+# checks what users run. A run's processes and the phctl processes it starts all see the same
+# flag; set XLA_FLAGS yourself to choose otherwise.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Before any test module is imported (JAX reads XLA_FLAGS when its backend starts)."""
+    if "XLA_FLAGS" not in os.environ and (config.option.markexpr or "").replace(" ", "") == "notslow":
+        os.environ["XLA_FLAGS"] = FAST_COMPILE
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

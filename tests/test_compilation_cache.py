@@ -68,7 +68,8 @@ def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(sma
     """The units are arrays of the model, not constants of its programs: after one process trains
     on a recording, a new process training on a recording of the same shapes in other units
     (every coordinate, the input and time rescaled) takes every program from the persistent
-    cache, none compiled by XLA (tests/test_units.py checks the same within one process)."""
+    cache, none compiled by XLA (tests/test_units.py checks the same within one process), and
+    traces none of those phctl keeps itself."""
     from helpers.scripts import last_json, run_script
 
     first = _in_units(small_data["dir"] / "s1.h5", tmp_path / "mm.h5", [1000.0, 0.01], 50.0, 1.0)
@@ -85,5 +86,57 @@ def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(sma
     assert one["cache_requests"] == len(one["programs"]) >= 3
     two = last_json(run_script("count_compiles.py", *train(second), env=env))
     assert two["code"] == 0
-    assert two["cache_requests"] == len(two["programs"]) >= 3
+    assert two["cache_requests"] == len(two["programs"]) >= 1
     assert two["cache_hits"] == two["cache_requests"]  # every program from the cache
+    # The linear start's, the block's and the report's executables from phctl's own store
+    # (phctl/_runtime/stored.py): neither traced nor compiled.
+    kept = ("_residuals_and_jacobian", "_block", "trained_report")
+    assert not [name for name in two["traced"] + two["programs"] if any(k in name for k in kept)]
+
+
+def test_a_stored_program_is_found_again_without_tracing_and_computes_the_same_bits(tmp_path):
+    """phctl/_runtime/stored.py: a second process runs a stored program's executable with no
+    trace and gets the same bytes; a damaged file is compiled again (the same bytes) and removed;
+    a program of a function with no stable description (a lambda of the caller's) is never kept."""
+    import json
+
+    from helpers.scripts import last_json, run_script
+
+    cache = tmp_path / "cache"
+    env = {**cold(), "JAX_COMPILATION_CACHE_DIR": str(cache)}
+
+    def traced(run) -> set[str]:  # a kept program's name carries its key: NAME__KEY
+        return {name.split("__")[0] for name in run["traced"]}
+
+    one = last_json(run_script("stored_programs.py", env=env))
+    assert {"keyed", "hinted", "local"} <= traced(one)
+    files = {json.loads(p.read_bytes().split(b"\n", 1)[0])["program"]: p for p in (cache / "phctl-programs").iterdir()}
+    assert sorted(files) == ["hinted", "keyed"]  # local's lambda has no key that holds in another process
+    damaged = files["hinted"].read_bytes()[:-200]
+    files["hinted"].write_bytes(damaged)
+    two = last_json(run_script("stored_programs.py", env=env))
+    assert two["results"] == one["results"]  # the same bytes, loaded or compiled
+    assert "keyed" not in traced(two)
+    assert {"hinted", "local"} <= traced(two)  # the damaged one compiled again, and the lambda's
+    assert not files["hinted"].exists()  # not read again: from JAX's cache its executable would not serialise
+    assert files["keyed"].exists()
+    assert one["results"]["hinted_type"] == "dict"  # rebuilt from the treedef ``outputs`` gave
+
+
+def test_a_stored_program_keeps_a_bounded_number_of_executables_and_releases_them():
+    """phctl/_runtime/stored.py: one function called with more shapes than ``KEPT`` holds at most
+    ``KEPT`` executables in memory (each holds memory mappings of its own), the least recently
+    used let go first and compiled again when called again (the same result); ``release()``
+    lets go of all of them."""
+    import jax.numpy as jnp
+
+    from phctl._runtime import stored
+
+    program = stored.StoredProgram(lambda x: jnp.cumsum(x) * 2.0)
+    results = [np.asarray(program(np.arange(n, dtype=np.float32))) for n in range(1, stored.KEPT + 3)]
+    assert program.in_memory() == stored.KEPT
+    for n, result in enumerate(results, start=1):  # evicted or kept, the same values
+        np.testing.assert_array_equal(np.asarray(program(np.arange(n, dtype=np.float32))), result)
+        assert program.in_memory() <= stored.KEPT
+    stored.release()
+    assert program.in_memory() == 0

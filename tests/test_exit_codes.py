@@ -252,3 +252,29 @@ def test_the_help_lists_every_exit_code(cli):
     assert code == 0
     listed = " ".join(out.split()).split("Exit codes: ")[1]
     assert [int(c) for c in re.findall(r"(?:^|; )(\d+) ", listed)] == list(EXIT_CODES)
+
+
+def test_a_process_ends_with_the_code_after_its_exit_handlers_and_its_output():
+    """phctl's process skips the interpreter's teardown (``cli.app.exit_now``), not what comes
+    before it: the exit handlers run (JAX's among them), buffered output reaches the pipe, and the
+    code is main's; a real process of a usage error exits 2 with its one line."""
+    import subprocess
+    import sys
+
+    script = (
+        "import atexit, sys\n"
+        "from phctl.cli.app import exit_now\n"
+        "atexit.register(lambda: print('handler ran', file=sys.stderr))\n"
+        "sys.stdout.write('buffered, no newline')\n"
+        "exit_now(3)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert (done.returncode, done.stdout, done.stderr) == (3, "buffered, no newline", "handler ran\n")
+    done = subprocess.run([sys.executable, "-m", "phctl", "kinds", "--nope"], capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1
+    assert "usage error" in done.stderr
+    done = subprocess.run([sys.executable, "-m", "phctl", "kinds"], capture_output=True, text=True)
+    assert done.returncode == 0
+    assert done.stdout.endswith("\n")
+    assert len(done.stdout.splitlines()) > 3

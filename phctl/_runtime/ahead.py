@@ -24,7 +24,10 @@ class Ahead:
 
         def compile_it() -> None:
             with jax.enable_x64(x64):
-                program.lower(*args).compile()
+                if hasattr(program, "prepare"):  # a stored program (``_runtime/stored.py``): loaded or compiled
+                    program.prepare(*args)
+                else:
+                    program.lower(*args).compile()
 
         pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-ahead")
         self._future = pool.submit(compile_it)
@@ -37,6 +40,6 @@ class Ahead:
 
 
 def compile_ahead(program, *args) -> Ahead:
-    """Start compiling ``program`` (a ``jax.jit`` or ``eqx.filter_jit`` function) for ``args``
+    """Start compiling ``program`` (a ``jax.jit``, ``eqx.filter_jit`` or ``stored`` function) for ``args``
     (arrays of the shapes and dtypes it will be called with, and the same static values)."""
     return Ahead(program, *args)

@@ -163,4 +163,23 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    sys.exit(main())
+    """The ``phctl`` console script and ``python -m phctl``: :func:`main`, then :func:`exit_now`."""
+    exit_now(main())
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code``: the exit handlers run (JAX's among them: a multi-process
+    run leaves its coordinator), the standard streams are flushed, and the interpreter's
+    teardown, which frees every module and XLA's compiled programs one by one, is skipped:
+    0.4 to 1.3 s of a warm ``train`` (benchmarks/README.md, "A second recording in other
+    units"). Everything phctl writes is closed before :func:`main` returns (``io/atomic.py``)."""
+    import atexit
+    import os
+
+    try:
+        atexit._run_exitfuncs()  # noqa: SLF001 - CPython's, the handlers sys.exit would run
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+    except BaseException:  # noqa: BLE001 - a handler or a closed pipe fails: exit as Python would
+        sys.exit(code)
+    os._exit(code)

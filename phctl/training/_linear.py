@@ -23,6 +23,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
+from .._runtime.stored import stored
 from ..integrate import rk4_rollout
 from ..models import PHNN
 from ._hidden import window_start
@@ -133,7 +134,7 @@ def _residuals(flat, model: PHNN, windows: Windows, within=None):
     return multi_step_errors(whole, *batch).reshape(-1)
 
 
-@eqx.filter_jit
+@stored
 def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
     """The standardised residuals [W K n] of the RK4 rollouts of ``windows`` by ``model`` (as
     :func:`prepared` makes it) with its :func:`_free` leaves set from ``flat``, and their

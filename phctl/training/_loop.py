@@ -32,6 +32,7 @@ from jax.sharding import PartitionSpec
 
 from .._runtime.host import to_device
 from .._runtime.parallel import AXIS, gathered, padded_count, replicated, split_leading
+from .._runtime.stored import stored
 from ..errors import InvalidInputError, NumericalError, UsageError
 from ..models import PHNN, PHNNConfig, split_units, trainable_filter
 from ..systems.base import AbstractPortHamiltonian
@@ -158,7 +159,12 @@ def _block(  # noqa: PLR0913 - a compiled program: traced arrays, then its stati
     return params, opt_state, losses
 
 
-_run_block = eqx.filter_jit(_block)
+def _block_outputs(params, static, opt_state, *args, **kwargs):
+    """The treedef of what :func:`_block` returns: parameters and optimiser state like its own, and the losses."""
+    return jax.tree_util.tree_structure((params, opt_state, 0))
+
+
+_run_block = stored(_block, outputs=_block_outputs)
 
 
 @eqx.filter_jit

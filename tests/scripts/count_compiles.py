@@ -5,7 +5,9 @@ log, one entry per compilation) and, in ``per_command``, the programs each one c
 JAX's compile log names a program whether XLA compiled it or it came from the persistent
 cache; ``cache_requests`` and ``cache_hits`` (JAX's monitoring events) tell the two apart: with
 a cache directory set (``JAX_COMPILATION_CACHE_DIR``, read when jax is imported, so set it in
-the environment), every request that is not a hit was compiled by XLA."""
+the environment), every request that is not a hit was compiled by XLA. ``traced`` names the
+functions JAX traced: a program phctl finds in its own store of executables
+(phctl/_runtime/stored.py) is neither traced nor compiled."""
 
 import json
 import logging
@@ -14,7 +16,9 @@ import sys
 import jax
 
 PREFIX = "Finished XLA compilation of "
+TRACED = "Finished tracing "
 programs: list[str] = []
+traced: list[str] = []  # the programs traced (a stored program found again is not: phctl/_runtime/stored.py)
 
 
 class Compilations(logging.Handler):
@@ -22,6 +26,8 @@ class Compilations(logging.Handler):
         message = record.getMessage()
         if message.startswith(PREFIX):
             programs.append(message[len(PREFIX) :].split(" in ")[0])
+        elif message.startswith(TRACED):
+            traced.append(message[len(TRACED) :].split(" for ")[0])
 
 
 jax.config.update("jax_log_compiles", True)
@@ -50,5 +56,5 @@ for command in commands:
     codes.append(main(command))
     per_command.append(programs[before:])
 requests, hits = events.values()
-summary = {"code": max(codes), "codes": codes, "programs": programs, "per_command": per_command}
+summary = {"code": max(codes), "codes": codes, "programs": programs, "per_command": per_command, "traced": traced}
 print(json.dumps({**summary, "cache_requests": requests, "cache_hits": hits}))
