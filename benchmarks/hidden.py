@@ -21,8 +21,11 @@ validation record.
 
     PYTHONPATH=. python benchmarks/hidden.py [--steps 3000] [--lr 3e-3] [--structure canonical|general]
         [--plants tanks,duffing] [--horizon K|FIRST:LAST] [--keep best|last] [--refine N] [--width W]
-        [--depth D] [--input constant|mlp|none] [--dissipation mlp|constant|none] [--seed S]
+        [--depth D] [--input constant|mlp|none] [--dissipation mlp|constant|none] [--seed S] [--seeds N]
 
+With ``--seeds N`` the N members train as one ensemble (``train --hidden 1 --seeds``) and the
+ensemble's mean, each member's simulation RMS and the 90% band's coverage (calibrated on the
+validation share) are printed too; the table's row is then member 0's, the first seed's model.
 For the tanks it also prints the error split by whether the true upper tank is at its top, the
 kept model's step, phctl's training history and the hidden coordinate's range.
 """
@@ -106,13 +109,29 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
         refine=args.refine,
         schedule=args.schedule,
     )
+    seeds = None if not args.seeds else tuple(range(args.seed, args.seed + args.seeds))
     begun = time.perf_counter()
     trained = workflows.train(
-        est.write(directory / "est.h5"), form=form, options=options, store=store, val_fraction=0.2
+        est.write(directory / "est.h5"),
+        form=form,
+        options=options,
+        execution=workflows.Execution(seeds=seeds),
+        store=store,
+        val_fraction=0.2,
     )
     seconds = time.perf_counter() - begun
     digest = trained.models[0].hash
     result = workflows.rollout(digest, val.write(directory / "val.h5"), store=store)
+    if seeds is not None:  # the ensemble's mean, each member's, and the band, as phctl rollout reports them
+        assert trained.ensemble_hash is not None
+        whole = workflows.rollout(trained.ensemble_hash, directory / "val.h5", store=store).metrics
+        members = [m["simulation_rms"][0] for m in whole["members"]]
+        print(
+            f"ensemble of {len(seeds)} (seeds {seeds[0]}-{seeds[-1]}): mean's simulation RMS "
+            f"{whole['simulation_rms'][0]:.4f}, members' {', '.join(f'{v:.4f}' for v in members)} "
+            f"(median {np.median(members):.4f}), 90% band coverage {whole['coverage_90']:.3f} "
+            f"(calibrated: {whole['calibrated']}), train {seconds:.0f} s"
+        )
     # the same rollout with the encoder's start alone (no Gauss-Newton steps on the first samples)
     model = load_model(open_store(store), digest)
     steps = np.full((1, len(val.controls)), val.dt, np.float32)
@@ -143,6 +162,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--horizon", default="64", help="K, or FIRST:LAST (a curriculum)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=0,
+        help="N > 0: also an ensemble of seeds SEED..SEED+N-1 (train --seeds); the rows are member 0's",
+    )
     parser.add_argument("--refine", type=int, default=0, help="phctl's --refine: L-BFGS iterations after Adam")
     parser.add_argument("--schedule", default="cosine")
     parser.add_argument("--keep", default="best", help="phctl's --keep: best (by validation) or last")

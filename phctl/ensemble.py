@@ -74,6 +74,11 @@ class Ensemble(eqx.Module):
     def control_dim(self) -> int:
         return self.stacked.control_dim
 
+    @property
+    def hidden(self) -> int:
+        """The members' hidden coordinates (0 for parts that have none, composites included)."""
+        return getattr(self.stacked, "hidden", 0)
+
     def _each(self, f):
         """f(member) for every member, stacked on a leading axis (one vmap)."""
         return eqx.filter_vmap(f, in_axes=(self.in_axes(),), axis_size=self.size)(self.stacked)
@@ -349,6 +354,42 @@ def summarise_members(
     )
 
 
+def simulate_hidden_members(ensemble: Ensemble, states, controls, steps) -> np.ndarray:
+    """Every member's simulation of whole records, each from its own estimate of the hidden start
+    (:func:`phctl.training.simulate_hidden`: states [N, T+1, n] measured, controls [N, T, m],
+    steps [N, T]); [M, N, T+1, n + hidden], float64. One compiled program, run once per member:
+    a member's hidden coordinates are its own (identified only up to an affine map), so the
+    members are simulated apart and only their measured coordinates are comparable."""
+    from .training import simulate_hidden
+
+    return np.stack(
+        [
+            np.asarray(simulate_hidden(ensemble.member(i), states, controls, steps), np.float64)
+            for i in range(ensemble.size)
+        ]
+    )
+
+
+def rollout_calibration(predicted: np.ndarray, states, mask=None) -> dict:
+    """The band's calibration from the members' rollouts ``predicted`` [M, N, T+1, n] of ``states``
+    [N, T+1, n]: the scales, the coverage before and after, and the rollout ratio. All of
+    :func:`fit_calibration` but its one-step ratio, which is what an ensemble with hidden
+    coordinates is calibrated by (its ``predicted``: whole simulations of the measured
+    coordinates; a one-step prediction would need the hidden state)."""
+    states = np.asarray(states, np.float64)
+    scales = calibration_scales(states, predicted, mask)
+    centre, half = band(predicted)
+    valid = _valid_states(states, mask)
+    rollout_ratio = _rms_ratio((predicted.mean(0) - states)[:, 1:][valid], predicted.std(0)[:, 1:][valid])
+    return {
+        "level": LEVEL,
+        "scales": [float(s) for s in scales],
+        "coverage_before": _share_inside(states, centre, half, mask),
+        "coverage_after": _share_inside(states, centre, half * scales, mask),
+        "rollout_ratio": [float(r) for r in rollout_ratio],
+    }
+
+
 def band(
     predicted: np.ndarray, scales: np.ndarray | None = None, *, overwrite: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -455,21 +496,13 @@ def fit_calibration(ensemble: Ensemble, states, controls, dt, mask=None) -> dict
     """
     predicted, one_step, _ = predict_members(ensemble, states, controls, dt, mask)
     states = np.asarray(states, np.float64)
-    scales = calibration_scales(states, predicted, mask)
-    centre, half = band(predicted)
     valid = _valid_states(states, mask)
     one_step_ratio = _rms_ratio(
         one_step.mean(0) - states[:, 1:].reshape(-1, states.shape[-1]), one_step.std(0), valid.reshape(-1)
     )
-    rollout_ratio = _rms_ratio((predicted.mean(0) - states)[:, 1:][valid], predicted.std(0)[:, 1:][valid])
-    return {
-        "level": LEVEL,
-        "scales": [float(s) for s in scales],
-        "coverage_before": _share_inside(states, centre, half, mask),
-        "coverage_after": _share_inside(states, centre, half * scales, mask),
-        "one_step_ratio": [float(r) for r in one_step_ratio],
-        "rollout_ratio": [float(r) for r in rollout_ratio],
-    }
+    fitted = rollout_calibration(predicted, states, mask)
+    rollout_ratio = fitted.pop("rollout_ratio")  # the keys in the order objects have stored them
+    return {**fitted, "one_step_ratio": [float(r) for r in one_step_ratio], "rollout_ratio": rollout_ratio}
 
 
 def _rms_ratio(error: np.ndarray, spread: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:

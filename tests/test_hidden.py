@@ -170,7 +170,6 @@ def recordings(tmp_path_factory):
         (["--hidden", "1"], "--horizon"),  # one-step prediction of a hidden state is undefined
         (["--hidden", "1", "--horizon", "8"], "--horizon K >= 16"),
         (["--hidden-samples", "4", "--horizon", "8"], "needs --hidden"),
-        (["--hidden", "1", "--horizon", "32", "--seeds", "0-1"], "--seeds"),
     ],
 )
 def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
@@ -180,6 +179,57 @@ def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
     assert says in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "st").exists()
+
+
+@pytest.mark.slow  # 20-40 s on 2 cores: an ensemble's training, calibration and rollouts
+def test_hidden_ensembles_train_calibrate_and_roll_out_as_their_members_do(cli, recordings, tmp_path):
+    """``--hidden --seeds``: each member is the model its seed trains alone (the same bytes); the
+    band is calibrated on the held-out records, each simulated whole by every member; a rollout
+    of the ensemble reports each member's figures exactly as the member's own rollout does, the
+    mean of the members' predictions, and each member's hidden coordinates apart."""
+    _, _, train, val, val_path = recordings
+    st = tmp_path / "st"
+    common = ["--data", train, "--hidden", "1", "--horizon", "32", "--steps", "5", "--width", "4", "--store", st]
+    code, out, err = cli("train", *common, "--test", val_path, "--seeds", "0-1", "--name", "e")
+    assert code == 0, err
+    *members, ensemble = out.split()
+    code, out, _ = cli("train", *common, "--test", val_path, "--seed", "1", "-q")
+    assert code == 0
+    assert out.split()[-1] == members[1]  # the member is its seed's model alone
+    header = json.loads(cli("store", "show", "e", "--store", st)[1])
+    calibration = header["calibration"]
+    assert calibration["coverage_after"] >= 0.9 - 1e-9
+    assert "one_step_ratio" not in calibration  # a one-step prediction needs the hidden state
+    code, out, err = cli("calibrate", "e", "--data", val_path, "--store", st, "--name", "again")
+    assert code == 0, err
+    assert out.split()[-1] == ensemble  # calibrate computes the calibration train stored
+    np.save(tmp_path / "C.npy", np.array([[0, 0, 0, 0], [0, 0, 0, 1.0], [0, 0, 0, 0], [0, -1.0, 0, 0]]))
+    code, out, err = cli("compose", "e", "e", "--coupling", tmp_path / "C.npy", "--store", st)
+    assert code == 0, err
+    code, _, err = cli("estimate", out.split()[-1], "--store", st, "--steps", "5", "--states", "4")
+    assert code == 3, err
+    assert "hidden coordinate" in err
+    assert len(err.strip().splitlines()) == 1
+    code, out, err = cli(
+        "rollout", "e", "--data", val_path, "--store", st, "--json", "--members", "--out", tmp_path / "e.h5"
+    )
+    assert code == 0, err
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics["model"] == ensemble
+    assert metrics["calibrated"] is True
+    assert metrics["coverage_90"] == pytest.approx(calibration["coverage_after"], abs=1e-12)  # the same records
+    with h5py.File(tmp_path / "e.h5") as f:
+        mean, each, hidden = (np.asarray(f[k]) for k in ("states", "member_states", "member_hidden_states"))
+    np.testing.assert_allclose(mean, each.mean(0), rtol=1e-6, atol=1e-9)
+    for i, member in enumerate(members):
+        code, out, err = cli(
+            "rollout", member, "--data", val_path, "--store", st, "--json", "--out", tmp_path / f"{i}.h5"
+        )
+        assert code == 0, err
+        alone = json.loads(out.strip().splitlines()[-1])
+        assert metrics["members"][i] == {k: alone[k] for k in ("rollout_error", "simulation_rms")}
+        with h5py.File(tmp_path / f"{i}.h5") as f:
+            np.testing.assert_array_equal(np.asarray(f["hidden_states"]), hidden[i])
 
 
 @pytest.mark.slow  # 15-30 s on 2 cores: the simulation of whole records compiles its own program
@@ -201,6 +251,16 @@ def test_train_hidden_scores_held_out_records_as_rollout_does(cli, recordings, t
     metrics = json.loads(out.strip().splitlines()[-1])
     assert losses["test_simulation_rms"] == metrics["simulation_rms"]
     assert losses["test_rollout_error"] == metrics["rollout_error"]
+    rows = [json.loads(line) for line in cli("store", "ls", "--store", st, "--json")[1].splitlines()]
+    assert [r["test_simulation_rms"] for r in rows if "h" in r["names"]] == [losses["test_simulation_rms"]]
+    # --eval-every: the held-out records simulated whole during training too; with no linear
+    # start to fall back on, the stored model is the loop's last, so its last figure is the stored one.
+    code, _, err = cli("train", *common, "--test", val_path, "--eval-every", "2", "--no-quadratic", "--name", "every")
+    assert code == 0, err
+    provenance = json.loads(cli("store", "show", "every", "--store", st)[1])["provenance"]
+    history = [e for e in provenance["history"] if "test_error" in e]
+    assert [e["step"] for e in history] == [2, 4, 5]
+    assert history[-1]["test_error"] == provenance["losses"]["test_rollout_error"]
     bare = tmp_path / "bare.h5"
     with h5py.File(bare, "w") as f:
         f["states"] = val.measured[None]

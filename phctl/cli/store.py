@@ -62,6 +62,9 @@ def _detail(row: dict) -> str:
     parts = [] if row.get("seed") is None else [f"seed {row['seed']}"]
     if row.get("test_one_step_error") is not None:
         parts.append(f"test one-step error {row['test_one_step_error']:.3g}")
+    if row.get("test_simulation_rms") is not None:  # one per measured coordinate
+        rms = row["test_simulation_rms"]
+        parts.append("test simulation RMS " + " ".join(f"{v:.3g}" for v in (rms if isinstance(rms, list) else [rms])))
     if row.get("free_directions"):
         parts.append(f"energy not identifiable ({row['free_directions']} free)")
     return ", ".join(parts)

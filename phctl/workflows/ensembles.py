@@ -18,6 +18,7 @@ from ..io.models import ObjectHeader, encode_ensemble, load_models, object_heade
 from ..io.store import Store, StorePath, open_store
 from ..report import QUIET, Reporter
 from .common import check_data_matches, check_new_name, models_precision, refuse_mask
+from .rollouts import check_hidden_records, hidden_calibration_on
 
 LEVEL = 0.9  # phctl.ensemble.LEVEL, here without importing JAX
 
@@ -131,9 +132,13 @@ def calibrate(
         )
     with models_precision(x64, st, [digest], report) as wide:
         (_,), (ensemble,) = load_models(st, [digest])
-        check_data_matches(ensemble, traj, data)
+        check_data_matches(ensemble, traj, data, hidden_ok=True)
         check_range(traj, data, wide)
-        calibration = calibration_on(ensemble, traj, wide)
+        if ensemble.hidden:  # each record simulated whole by every member, from its own estimated start
+            check_hidden_records(ensemble.stacked.config, traj, data)
+            calibration = hidden_calibration_on(ensemble, traj, wide)
+        else:
+            calibration = calibration_on(ensemble, traj, wide)
     report.note(calibration_line(calibration, str(data)))
     target = name if name is not None else (ref if st.refs().get(ref) == digest else None)
     blob = encode_ensemble(header.members, header.provenance, calibration)
@@ -340,6 +345,12 @@ def _draw_from_parts(st: Store, parts: list[str | None], dims: list[int], count:
             continue
         header = object_header(st, digest)
         recorded, calibration = header.provenance, header.calibration or {}
+        hidden = object_header(st, header.members[0]).raw.get("config", {}).get("hidden", 0)
+        if hidden:
+            raise InvalidInputError(
+                f"part ensemble {digest[:12]} has {hidden} hidden coordinate(s): estimate draws whole states from "
+                "its data, which do not hold them"
+            )
         if "sample" not in recorded.get("states", {}) or "one_step_ratio" not in calibration:
             raise InvalidInputError(
                 f"part ensemble {digest[:12]} has no record of its data or no calibration with error ratios: "

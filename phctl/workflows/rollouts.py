@@ -130,7 +130,9 @@ def rollout(
         # The metrics count transitions that are data (not padding) with no masked sample at
         # either end; the rollout itself runs through every sample, masked or not.
         mask = traj.clean_transitions() if traj.mask is not None else traj.transition_mask() if traj.ragged else None
-        if isinstance(model, Ensemble):
+        if isinstance(model, Ensemble) and hidden:
+            prediction = _predict_hidden_ensemble(model, header, traj, states, controls, members)
+        elif isinstance(model, Ensemble):
             prediction = _predict_ensemble(model, header, states, controls, steps, mask, members, max_bytes, report)
         elif hidden:
             prediction = _predict_hidden(model, traj, states, controls)
@@ -209,7 +211,7 @@ def check_hidden_data(model, traj: Trajectories, path, devices) -> None:
     :func:`check_hidden_records` asks."""
     if devices is not None:
         raise UsageError("a model with hidden coordinates rolls out on one device; leave out devices", param="devices")
-    check_hidden_records(model.config, traj, path)
+    check_hidden_records((model.stacked if isinstance(model, Ensemble) else model).config, traj, path)
 
 
 def check_hidden_records(config, traj: Trajectories, path) -> None:
@@ -237,32 +239,115 @@ def hidden_metrics(model, traj: Trajectories, *, x64: bool) -> dict[str, Any]:
     return _predict_hidden(model, traj, states, controls).metrics
 
 
+def hidden_calibration_on(ensemble: Ensemble, data: Trajectories, x64: bool) -> dict:
+    """The band's calibration of an ensemble with hidden coordinates on the records ``data``, each
+    simulated whole by every member (:func:`phctl.ensemble.rollout_calibration`), with their hash."""
+    from ..ensemble import rollout_calibration
+
+    states, controls = as_compute_dtype(data.states, data.controls_or_zeros(ensemble.control_dim), x64=x64)
+    predicted, _ = hidden_member_simulations(ensemble, data, states, controls)
+    mask = _valid_samples(data)[:, 1:] if data.ragged else None
+    return {**rollout_calibration(predicted, data.states, mask), "data_sha256": data.content_hash()}
+
+
 def _predict_hidden(model, traj: Trajectories, states, controls) -> _Prediction:
     """A model with hidden coordinates: each trajectory's hidden start estimated from its first
     samples, then simulated whole; the metrics on the measured coordinates; the hidden ones
     predicted as ``hidden_states`` for ``out``."""
     from ..training import START_STEPS, simulate_hidden
 
-    steps = np.broadcast_to(np.asarray(traj.step_sizes(), states.dtype), controls.shape[:2])
-    full = np.asarray(simulate_hidden(model, states, controls, steps), np.float64)
+    full = np.asarray(simulate_hidden(model, states, controls, _hidden_steps(traj, states, controls)), np.float64)
     n = traj.state_dim
     predicted, hidden = full[..., :n], full[..., n:]
-    valid = np.arange(traj.states.shape[1])[None, :] < traj.valid_lengths()[:, None]
-    truth = np.asarray(traj.states, np.float64)
-    error = np.where(valid[..., None], predicted - truth, 0.0)
-    later = valid[:, 1:]
-    norms = np.linalg.norm(error[:, 1:], axis=-1)
     metrics: dict[str, Any] = {
-        "rollout_error": float(norms[later].mean()),
-        "rollout_share": float(rollout_share(predicted, truth, later)),
-        "mean_state_norm": float(np.linalg.norm(truth[:, 1:], axis=-1)[later].mean()),
-        # the simulation error's RMS per measured coordinate over every sample (the benchmarks' figure)
-        "simulation_rms": [float(v) for v in np.sqrt((error**2).sum((0, 1)) / valid.sum())],
+        **_simulation_scores(predicted, traj),
         "hidden": model.hidden,
         "hidden_start_samples": model.config.hidden_samples,
         "hidden_start": f"encoder, then {START_STEPS} Gauss-Newton steps on the first samples",
     }
     return _Prediction(metrics, predicted, {"hidden_states": hidden})
+
+
+def _hidden_steps(traj: Trajectories, states, controls) -> np.ndarray:
+    """Each transition's time step [N, T], in the compute dtype, as simulate_hidden takes them."""
+    return np.broadcast_to(np.asarray(traj.step_sizes(), states.dtype), controls.shape[:2])
+
+
+def _valid_samples(traj: Trajectories) -> np.ndarray:
+    """[N, T+1]: which samples are data (not padding)."""
+    return np.arange(traj.states.shape[1])[None, :] < traj.valid_lengths()[:, None]
+
+
+def _simulation_scores(predicted: np.ndarray, traj: Trajectories) -> dict[str, Any]:
+    """The figures of whole simulations ``predicted`` [N, T+1, n] of the records ``traj``: the
+    rollout error and share over the predicted samples, and the simulation error's RMS per
+    measured coordinate over every sample (the benchmarks' figure)."""
+    valid = _valid_samples(traj)
+    truth = np.asarray(traj.states, np.float64)
+    error = np.where(valid[..., None], predicted - truth, 0.0)
+    later = valid[:, 1:]
+    norms = np.linalg.norm(error[:, 1:], axis=-1)
+    return {
+        "rollout_error": float(norms[later].mean()),
+        "rollout_share": float(rollout_share(predicted, truth, later)),
+        "mean_state_norm": float(np.linalg.norm(truth[:, 1:], axis=-1)[later].mean()),
+        "simulation_rms": [float(v) for v in np.sqrt((error**2).sum((0, 1)) / valid.sum())],
+    }
+
+
+def hidden_member_simulations(
+    ensemble: Ensemble, traj: Trajectories, states, controls
+) -> tuple[np.ndarray, np.ndarray]:
+    """(the members' simulations of the records ``traj`` (``states`` and ``controls``: theirs in the
+    compute dtype) in the measured coordinates [M, N, T+1, n], and in each member's own hidden
+    ones [M, N, T+1, hidden]), each member from its own estimated start."""
+    from ..ensemble import simulate_hidden_members
+
+    full = simulate_hidden_members(ensemble, states, controls, _hidden_steps(traj, states, controls))
+    n = traj.state_dim
+    return full[..., :n], full[..., n:]
+
+
+def _predict_hidden_ensemble(
+    model: Ensemble, header: ObjectHeader, traj: Trajectories, states, controls, members: bool
+) -> _Prediction:
+    """An ensemble of models with hidden coordinates: every member simulates each record whole
+    from its own estimated start; the mean's figures (:func:`_simulation_scores`), each
+    member's, the spread and the 90% band (calibrated where the ensemble was) on the measured
+    coordinates. Each member's hidden coordinates are written apart (``member_hidden_states``):
+    they are identified only up to an affine map of their own, so they are not averaged."""
+    from ..ensemble import band
+    from ..training import START_STEPS
+
+    predicted, hidden = hidden_member_simulations(model, traj, states, controls)
+    mean, std = predicted.mean(0), predicted.std(0)
+    later = _valid_samples(traj)[:, 1:]
+    truth = np.asarray(traj.states, np.float64)
+    calibration = header.calibration
+    scales = None if calibration is None else np.asarray(calibration["scales"], np.float64)
+    centre, half = band(predicted, scales)
+    inside = (np.abs(truth - centre) <= half)[:, 1:][later]
+    each = [_simulation_scores(p, traj) for p in predicted]
+    metrics: dict[str, Any] = {
+        **_simulation_scores(mean, traj),
+        "members": [{k: m[k] for k in ("rollout_error", "simulation_rms")} for m in each],
+        "median_member_rollout_error": float(np.median([m["rollout_error"] for m in each])),
+        "spread": float(std[:, 1:][later].mean()),
+        "coverage_90": float(inside.mean()),
+        "calibrated": calibration is not None,
+        "hidden": model.hidden,
+        "hidden_start_samples": model.stacked.config.hidden_samples,
+        "hidden_start": f"each member's encoder, then {START_STEPS} Gauss-Newton steps on the first samples",
+    }
+    extra = {
+        "states_std": std,
+        "band_lower": centre - half,
+        "band_upper": centre + half,
+        "member_hidden_states": hidden,
+    }
+    if members:
+        extra["member_states"] = predicted
+    return _Prediction(metrics, mean, extra, std, (centre - half, centre + half))
 
 
 def _coordinates(first: ObjectHeader, traj: Trajectories) -> list[str] | None:

@@ -39,7 +39,10 @@ def list_objects(store: StorePath = None) -> Listing:
         row = {"hash": d, "kind": header.kind, "names": names.get(d, [])}
         if header.kind == "phnn":
             row["state_dim"], row["control_dim"] = h["config"]["state_dim"], h["config"]["control_dim"]
-            row["test_one_step_error"] = h["provenance"].get("losses", {}).get("test_one_step_error")
+            losses = h["provenance"].get("losses", {})
+            row["test_one_step_error"] = losses.get("test_one_step_error")
+            # With hidden coordinates: the held-out records simulated whole (no one-step error).
+            row["test_simulation_rms"] = losses.get("test_simulation_rms")
             row["seed"] = h["provenance"].get("training", {}).get("seed")
             row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
         elif header.kind == "known":

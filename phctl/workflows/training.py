@@ -8,7 +8,6 @@ import time
 from collections.abc import Callable
 from typing import get_args
 
-import equinox as eqx
 import numpy as np
 
 from .._runtime.ahead import compile_ahead
@@ -22,6 +21,7 @@ from .._runtime.parallel import (
     start_distributed,
 )
 from .._runtime.precision import as_compute_dtype, compute_dtype, precision
+from .._runtime.stored import stored
 from ..data import Trajectories, check_range, plateaus
 from ..errors import InvalidInputError, UsageError
 from ..io.checkpoints import checkpoint_key, load_checkpoint, remove_checkpoint, save_checkpoint
@@ -67,7 +67,7 @@ from ._execution import Execution
 from ._naming import name_coordinates
 from .common import check_data_matches, check_new_name, outside_order_one, refuse_mask
 from .ensembles import calibration_line, calibration_on, object_hash, state_statistics
-from .rollouts import check_hidden_records, hidden_metrics
+from .rollouts import check_hidden_records, hidden_calibration_on, hidden_metrics
 from .store import note_moves
 
 # What ``structure_of`` sets itself, and so refuses to be given too (its form also sets
@@ -318,9 +318,8 @@ def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Exec
             f"{max(2, samples)}, e.g. --horizon {max(64, 2 * samples)}",
             param=("horizon", "hidden"),
         )
-    for given, what in ((execution.ensemble, "seeds"), (structure_of is not None, "structure_of")):
-        if given:
-            raise UsageError(f"hidden coordinates do not take {what} yet", param=("hidden", what))
+    if structure_of is not None:
+        raise UsageError("hidden coordinates do not take structure_of yet", param=("hidden", "structure_of"))
 
 
 def check_structure_file(form: ModelForm, given: bool) -> None:
@@ -472,6 +471,12 @@ def _test_error(test: Trajectories, m: int, x64: bool) -> Callable:
     return lambda model: window_error(model, windows)
 
 
+def _hidden_test_error(test: Trajectories, x64: bool) -> Callable:
+    """model (with hidden coordinates) -> the rollout error of the records ``test``, each simulated
+    whole from its estimated start: the ``rollout_error`` phctl rollout prints of them."""
+    return lambda model: hidden_metrics(model, test, x64=x64)["rollout_error"]
+
+
 @dataclasses.dataclass(frozen=True)
 class _Trained:
     """What :func:`_fit` returns."""
@@ -496,9 +501,13 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
             "one-step fit on a noisy recording; --val-fraction 0.2 --keep best keeps the best by validation "
             "(the start included)"
         )
-    # With hidden coordinates there is no one-step error: the test records are simulated whole
-    # once, after training (:func:`_encode`).
-    evaluate = None if job.test_data is None or config.hidden else _test_error(job.test_data, m, job.x64)
+    # With hidden coordinates there is no one-step error: the test records are simulated whole,
+    # after training (:func:`_encode`) and, given eval_every, every eval_every steps.
+    evaluate = None
+    if job.test_data is not None and not config.hidden:
+        evaluate = _test_error(job.test_data, m, job.x64)
+    elif job.test_data is not None and execution.eval_every > 0:
+        evaluate = _hidden_test_error(job.test_data, job.x64)
     validate: Callable | None = None
     if job.val_data is not None:  # K-step windows at the last horizon, one after another
         horizon = validation_horizon(job)
@@ -620,8 +629,10 @@ def _calibration(job: _Job, models: list, test) -> tuple[dict, str] | None:
         held, source = job.val_data, "the validation share"
     else:
         return None
-    calibration = calibration_on(stack_members(models), held, job.x64)
-    return calibration, source
+    stacked = stack_members(models)
+    if job.config.hidden:  # each held-out record simulated whole, as rollout does (checked before training)
+        return hidden_calibration_on(stacked, held, job.x64), source
+    return calibration_on(stacked, held, job.x64), source
 
 
 def compute_windows(  # noqa: PLR0913 - the data, then how its windows are cut
@@ -854,7 +865,7 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     return blobs, made
 
 
-@eqx.filter_jit
+@stored
 def trained_report(model, error_data: tuple | Windows, identity_states, points, windows: Windows | None = None):
     """What is stored of a trained model, in one compiled program: its one-step error on the
     training data (``error_data``: (states, controls, dt), or windows of one transition), the
