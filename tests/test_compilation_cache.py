@@ -67,9 +67,9 @@ def _in_units(source, out, factors, input_factor, time_factor):
 def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(small_data, tmp_path):
     """The units are arrays of the model, not constants of its programs: after one process trains
     on a recording, a new process training on a recording of the same shapes in other units
-    (every coordinate, the input and time rescaled) takes every program from the persistent
-    cache, none compiled by XLA (tests/test_units.py checks the same within one process), and
-    traces none of those phctl keeps itself."""
+    (every coordinate, the input and time rescaled) loads all four of its programs from phctl's
+    own store of executables: none traced, none asked of JAX's cache, none compiled by XLA
+    (tests/test_units.py checks the same within one process)."""
     from helpers.scripts import last_json, run_script
 
     first = _in_units(small_data["dir"] / "s1.h5", tmp_path / "mm.h5", [1000.0, 0.01], 50.0, 1.0)
@@ -86,11 +86,11 @@ def test_a_second_recording_in_other_units_compiles_nothing_in_a_new_process(sma
     assert one["cache_requests"] == len(one["programs"]) >= 3
     two = last_json(run_script("count_compiles.py", *train(second), env=env))
     assert two["code"] == 0
-    assert two["cache_requests"] == len(two["programs"]) >= 1
-    assert two["cache_hits"] == two["cache_requests"]  # every program from the cache
-    # The linear start's, the block's and the report's executables from phctl's own store
+    # Every program from phctl's own store: none asked of JAX's cache, none compiled.
+    assert (two["cache_requests"], two["cache_hits"], two["programs"]) == (0, 0, [])
+    # The initialisation's, the linear start's, the block's and the report's executables from phctl's own store
     # (phctl/_runtime/stored.py): neither traced nor compiled.
-    kept = ("_residuals_and_jacobian", "_block", "trained_report")
+    kept = ("_init_program", "_residuals_and_jacobian", "_block", "trained_report")
     assert not [name for name in two["traced"] + two["programs"] if any(k in name for k in kept)]
 
 
@@ -111,12 +111,15 @@ def test_a_stored_program_is_found_again_without_tracing_and_computes_the_same_b
     one = last_json(run_script("stored_programs.py", env=env))
     assert {"keyed", "hinted", "local"} <= traced(one)
     files = {json.loads(p.read_bytes().split(b"\n", 1)[0])["program"]: p for p in (cache / "phctl-programs").iterdir()}
-    assert sorted(files) == ["hinted", "keyed"]  # local's lambda has no key that holds in another process
+    # local's lambda has no key that holds in another process; the two settings are two programs
+    assert sorted(files) == ["configured", "hinted", "keyed"]
+    assert len(list((cache / "phctl-programs").iterdir())) == 4
+    assert one["results"]["configured"] != one["results"]["configured_other"]
     damaged = files["hinted"].read_bytes()[:-200]
     files["hinted"].write_bytes(damaged)
     two = last_json(run_script("stored_programs.py", env=env))
     assert two["results"] == one["results"]  # the same bytes, loaded or compiled
-    assert "keyed" not in traced(two)
+    assert not {"keyed", "configured"} & traced(two)
     assert {"hinted", "local"} <= traced(two)  # the damaged one compiled again, and the lambda's
     assert not files["hinted"].exists()  # not read again: from JAX's cache its executable would not serialise
     assert files["keyed"].exists()

@@ -21,6 +21,7 @@ and compiled in the process as before, and nothing is kept.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import hashlib
 import json
@@ -82,6 +83,8 @@ _NOT_PROGRAM = (
 )
 # The modules whose functions a key may name: phctl's (its source is in the key) and those of
 # the libraries whose versions are (a function of any other module could change unseen).
+# What marks a repr that may not tell two values apart: an array's (rounded, abbreviated), an address.
+_UNFAITHFUL = ("...", "rray(", " at 0x")
 _KNOWN_MODULES = ("phctl", "jax", "jaxlib", "equinox", "optax", "numpy")
 
 
@@ -112,6 +115,10 @@ def _describe_leaf(leaf, keep: list) -> tuple[str, bool]:
         return text, True
     if leaf is None or isinstance(leaf, (bool, int, float, complex, str, bytes)):
         return f"{type(leaf).__name__} {leaf!r}", True
+    if _frozen_record(leaf):  # a settings record of phctl's (a model's config): its fields say it all
+        text = repr(leaf)
+        if not any(mark in text for mark in _UNFAITHFUL):
+            return f"record {type(leaf).__module__}.{type(leaf).__qualname__} {text}", True
     inner = getattr(leaf, "__wrapped__", leaf)  # a jitted function: the function it wraps
     module, name = getattr(inner, "__module__", None), getattr(inner, "__qualname__", None)
     code = getattr(inner, "__code__", None)
@@ -124,12 +131,24 @@ def _describe_leaf(leaf, keep: list) -> tuple[str, bool]:
     return f"object {type(leaf).__name__} {id(leaf)}", False
 
 
+def _frozen_record(leaf) -> bool:
+    """A frozen dataclass of phctl's whose repr shows every field (so that it tells them apart)."""
+    kind = type(leaf)
+    params = getattr(kind, "__dataclass_params__", None)
+    return (
+        params is not None
+        and params.frozen
+        and kind.__module__.split(".")[0] == "phctl"
+        and all(f.repr for f in dataclasses.fields(leaf))
+    )
+
+
 def _key(fn: Callable, args, kwargs, keep: list) -> tuple[str | None, bool]:
     """(the program's key, whether it holds in another process); None: no key (compile each call)."""
     leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
     described = [_describe_leaf(leaf, keep) for leaf in leaves]
     text = "\n".join([str(treedef), *(d for d, _ in described)])
-    if "..." in text or "rray(" in text:  # an array in a static field: its repr may round or abbreviate it
+    if any(mark in text for mark in _UNFAITHFUL[:2]):  # an array in a static field: its repr may round or abbreviate it
         return None, False
     stable = all(s for _, s in described) and " at 0x" not in text  # an address holds in this process only
     parts = [_source_digest(), fn.__module__, fn.__qualname__, _environment(), text]

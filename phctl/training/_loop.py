@@ -64,15 +64,35 @@ def init_model(config: PHNNConfig, seed: int, *, J=None, data: Windows | None = 
     structure = None if J is None else tuple(map(tuple, np.asarray(J, dtype=float).tolist()))
     # The units go in as arrays, so that one program serves every recording of these shapes.
     static, units = split_units(config)
-    model = _init_program(static, structure, seed_array(seed), units)
+    # Its arrays from a stored program (no trace or lowering where it is kept), the rest (the
+    # config, the activations) from a trace of shapes only: eqx.filter_jit's model, bit for bit.
+    shapes = eqx.filter_eval_shape(_build, static, structure, seed_array(seed), units)
+    arrays = _init_program(static, structure, seed_array(seed), units)
+    model = eqx.combine(arrays, eqx.filter(shapes, _is_shape, inverse=True))
     return linear_start(model, data) if config.quadratic and data is not None else model
 
 
-@eqx.filter_jit
-def _init_program(config: PHNNConfig, structure, seed, units=None):
+def _build(config: PHNNConfig, structure, seed, units=None) -> PHNN:
     """The PHNN of ``config`` (units as the marker) from ``seed``, with ``units`` as its arrays."""
     init_key, _ = jax.random.split(jax.random.PRNGKey(seed))
     return PHNN(config, J=None if structure is None else np.asarray(structure), key=init_key, units=units)
+
+
+def _is_shape(leaf) -> bool:
+    return isinstance(leaf, jax.ShapeDtypeStruct)
+
+
+def _init_outputs(config: PHNNConfig, structure, seed, units=None):
+    """The treedef of what :func:`_init_program` returns, from a trace of shapes only."""
+    return jax.tree_util.tree_structure(
+        eqx.filter(eqx.filter_eval_shape(_build, config, structure, seed, units), _is_shape)
+    )
+
+
+@stored(outputs=_init_outputs)
+def _init_program(config: PHNNConfig, structure, seed, units=None) -> PHNN:
+    """The arrays of :func:`_build`'s model (None in place of everything else)."""
+    return eqx.filter(_build(config, structure, seed, units), eqx.is_array)
 
 
 def seed_array(seed: int | list[int]) -> np.ndarray:

@@ -2,7 +2,8 @@
 last line, each one's result (its bytes, in hex) and the functions JAX traced.
 
 ``keyed`` and ``hinted`` are kept between processes (in ``$JAX_COMPILATION_CACHE_DIR``'s
-phctl-programs): the second by the outputs' treedef its ``outputs`` gives. ``local`` takes a
+phctl-programs): the second by the outputs' treedef its ``outputs`` gives. ``configured`` takes a model's
+settings, kept by their repr (one program each). ``local`` takes a
 function defined here, which has no stable description: it is compiled in the process, never kept."""
 
 import json
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from phctl._runtime.stored import stored
+from phctl.models import PHNNConfig
 
 traced: list[str] = []
 
@@ -42,6 +44,12 @@ def hinted(state, x):
 
 
 @stored
+def configured(x, config):
+    """A model's settings (a frozen dataclass of phctl's) as a static argument: described by its repr."""
+    return x * config.state_dim + config.control_dim
+
+
+@stored
 def local(x, fn):
     return fn(x)
 
@@ -51,6 +59,8 @@ results = {
     "keyed": keyed(x, 2.5, shift=np.float32(0.25)),
     "hinted": hinted({"a": jnp.ones(()), "b": jnp.zeros(3)}, x),
     "local": local(x, lambda v: v * 3.0),
+    "configured": configured(x, PHNNConfig(state_dim=4, control_dim=2)),
+    "configured_other": configured(x, PHNNConfig(state_dim=6, control_dim=2)),
 }
 again = keyed(x + 1.0, 2.5, shift=np.float32(0.25))  # the same program, in this process
 out: dict[str, object] = {
