@@ -3,6 +3,7 @@
 # import JAX. The workflows (one function per command) are ``phctl.workflows``.
 
 from . import workflows as workflows
+from ._runtime.stored import clear_caches as clear_caches
 from ._version import __version__ as __version__
 from .bound import composite_error_bound as composite_error_bound
 

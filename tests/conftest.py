@@ -36,7 +36,7 @@ from helpers import S1, S2  # noqa: E402
 from helpers.once import built_once  # noqa: E402
 from helpers.scripts import last_json, run_script  # noqa: E402
 
-from phctl._runtime import stored  # noqa: E402
+import phctl  # noqa: E402
 
 
 @pytest.fixture
@@ -86,8 +86,7 @@ def _release_programs_after_each_module():
     again loads it from the run's persistent cache instead of compiling it. phctl's own stored
     programs (phctl/_runtime/stored.py) are released with them."""
     yield
-    jax.clear_caches()
-    stored.release()
+    phctl.clear_caches()  # JAX's and phctl's stored programs'
     gc.collect()
 
 

@@ -8,6 +8,8 @@ import pytest
 from helpers import h5
 from helpers.scripts import cold
 
+import phctl
+
 
 def test_compilation_cache_is_reused_and_changes_no_bits(tmp_path):
     import h5py
@@ -130,7 +132,7 @@ def test_a_stored_program_keeps_a_bounded_number_of_executables_and_releases_the
     """phctl/_runtime/stored.py: one function called with more shapes than ``KEPT`` holds at most
     ``KEPT`` executables in memory (each holds memory mappings of its own), the least recently
     used let go first and compiled again when called again (the same result); ``release()``
-    lets go of all of them."""
+    lets go of all of them, and so does ``phctl.clear_caches()``, with JAX's."""
     import jax.numpy as jnp
 
     from phctl._runtime import stored
@@ -142,4 +144,8 @@ def test_a_stored_program_keeps_a_bounded_number_of_executables_and_releases_the
         np.testing.assert_array_equal(np.asarray(program(np.arange(n, dtype=np.float32))), result)
         assert program.in_memory() <= stored.KEPT
     stored.release()
+    assert program.in_memory() == 0
+    program(np.arange(3, dtype=np.float32))
+    assert program.in_memory() == 1
+    phctl.clear_caches()
     assert program.in_memory() == 0

@@ -344,6 +344,16 @@ def release() -> None:
         program.release()
 
 
+def clear_caches() -> None:
+    """Let go of every compiled program this process holds: JAX's (``jax.clear_caches()``) and
+    the executables of phctl's stored programs. For a long-lived session (a notebook, a test
+    worker) that compiles thousands of programs: each holds memory mappings of its own, and a
+    process may hold at most ``vm.max_map_count`` of them. What the caches on disk hold stays,
+    so a later call loads its program from there."""
+    jax.clear_caches()
+    release()
+
+
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 
