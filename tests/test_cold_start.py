@@ -142,3 +142,42 @@ def test_a_program_compiled_ahead_is_not_compiled_again_by_its_call(x64):
     finally:
         jax.config.update("jax_log_compiles", logged)
         logging.getLogger("jax").removeHandler(handler)
+
+
+def test_work_after_a_program_compiled_ahead_runs_on_its_thread_and_its_failure_is_the_callers(x64):
+    """compile_ahead's ``then`` runs after the compilation on the worker thread, under the caller's
+    precision: its result is what the same calls give on the caller's thread, bit for bit
+    (train computes the linear starts' figures so, beside the training); where it raises,
+    ``result()`` is None and the caller computes it again."""
+    import threading
+
+    from phctl._runtime.ahead import compile_ahead
+
+    @eqx.filter_jit
+    def report(model, x):
+        return jax.numpy.cumsum(jax.numpy.sin(model * x)), jax.numpy.sum(model * x)
+
+    with jax.enable_x64(x64):
+        dtype = np.float64 if x64 else np.float32
+        models, x = [np.full(5, s, dtype) for s in (0.5, 1.5, 2.5)], np.linspace(0, 1, 5).astype(dtype)
+        threads: list[str] = []
+
+        def then():
+            threads.append(threading.current_thread().name)
+            return [jax.block_until_ready(report(m, x)) for m in models]
+
+        ahead = compile_ahead(report, models[0], x, then=then)
+        got = ahead.result()
+        assert threads
+        assert threads[0] != threading.current_thread().name
+        for (cum, total), model in zip(got, models, strict=True):
+            want = report(model, x)
+            assert cum.dtype == dtype
+            assert cum.tobytes() == want[0].tobytes()
+            assert total.tobytes() == want[1].tobytes()
+
+        def fails():
+            raise RuntimeError("a worker's error")
+
+        assert compile_ahead(report, models[0], x, then=fails).result() is None
+        assert compile_ahead(report, models[0], x).result() is None
