@@ -11,8 +11,6 @@ compiled, only earlier.
 from __future__ import annotations
 
 import concurrent.futures
-from collections.abc import Callable
-from typing import Any
 
 import jax
 
@@ -21,16 +19,15 @@ class Ahead:
     """A compilation in progress on a worker thread; :meth:`wait` before the program's first call
     (a call during it would compile the program a second time)."""
 
-    def __init__(self, program, *args, then: Callable[[], Any] | None = None) -> None:
+    def __init__(self, program, *args) -> None:
         x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
 
-        def compile_it() -> Any:
+        def compile_it() -> None:
             with jax.enable_x64(x64):
                 if hasattr(program, "prepare"):  # a stored program (``_runtime/stored.py``): loaded or compiled
                     program.prepare(*args)
                 else:
                     program.lower(*args).compile()
-                return None if then is None else then()
 
         pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-ahead")
         self._future = pool.submit(compile_it)
@@ -41,16 +38,8 @@ class Ahead:
         compiles it again and raises them where they belong."""
         concurrent.futures.wait([self._future])
 
-    def result(self) -> Any:
-        """What ``then`` returned, after the compilation, on the worker thread; None where it
-        was not given or either failed (the caller computes it again, and meets the error)."""
-        self.wait()
-        return None if self._future.exception() is not None else self._future.result()
 
-
-def compile_ahead(program, *args, then: Callable[[], Any] | None = None) -> Ahead:
+def compile_ahead(program, *args) -> Ahead:
     """Start compiling ``program`` (a ``jax.jit``, ``eqx.filter_jit`` or ``stored`` function) for ``args``
-    (arrays of the shapes and dtypes it will be called with, and the same static values); then,
-    on the same thread, call ``then`` (work that needs the program and can run beside the
-    caller's, such as the program's calls on inputs known already: :meth:`Ahead.result`)."""
-    return Ahead(program, *args, then=then)
+    (arrays of the shapes and dtypes it will be called with, and the same static values)."""
+    return Ahead(program, *args)

@@ -231,7 +231,7 @@ def train(
             _check_test_data(job.config, test_data, test)
         trained = _fit(job, st, mesh, report)
         key, elapsed = trained.key, trained.seconds
-        results, figures = _figures(job, trained.results, trained.starts, trained.inputs, trained.start_figures)
+        results, figures = _figures(job, trained.results, trained.starts, trained.inputs)
         blobs, made = _encode(job, results, figures, mesh)
         calibrated = _calibration(job, [r.model for r in results], test) if job.ensemble else None
         calibration = None if calibrated is None else calibrated[0]
@@ -486,7 +486,6 @@ class _Trained:
     seconds: float
     starts: tuple | None  # for a quadratic model: (the linear starts, the windows they were fitted on)
     inputs: tuple  # :func:`trained_report`'s, which that program was compiled for while the models trained
-    start_figures: list | None = None  # trained_report of each start on ``inputs``, computed beside the training
 
 
 def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
@@ -540,11 +539,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     progress = report.progress if is_writer() else QUIET.progress
     begun = time.perf_counter()
     with progress("training", options.steps, 0 if state is None else state.step) as on_block:
-        ahead = _ReportAhead(
-            on_block,
-            (models[0], *inputs) if mesh is None and not config.hidden else None,
-            starts=models if start is not None else None,
-        )
+        ahead = _ReportAhead(on_block, (models[0], *inputs) if mesh is None and not config.hidden else None)
         monitor = Monitor(evaluate=evaluate, eval_every=execution.eval_every, validate=validate, on_block=ahead)
         checkpoints = Checkpoints(every=execution.checkpoint_every, save=save, resume=state)
         dt = job.train_data.dt
@@ -577,7 +572,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
         results = [dataclasses.replace(results[0], model=model, refinement={**record, "val_horizon": horizon})]
     elapsed = time.perf_counter() - begun
     ahead.wait()
-    return _Trained(results, key, elapsed, None if start is None else (models, start), inputs, ahead.start_figures())
+    return _Trained(results, key, elapsed, None if start is None else (models, start), inputs)
 
 
 REFINE_HORIZON = 64  # the longest validation windows of refine
@@ -610,26 +605,13 @@ class _ReportAhead:
     two cores, and the loop leaves one of them mostly idle (benchmarks/README.md, "The stored
     figures compiled beside the training loop")."""
 
-    def __init__(self, on_block: Callable[[dict], None], args: tuple | None, *, starts: list | None = None) -> None:
-        self._on_block, self._args, self._ahead, self._starts = on_block, args, None, starts
+    def __init__(self, on_block: Callable[[dict], None], args: tuple | None) -> None:
+        self._on_block, self._args, self._ahead = on_block, args, None
 
     def __call__(self, progress: dict) -> None:
         if self._ahead is None and self._args is not None:
-            self._ahead = compile_ahead(trained_report, *self._args, then=self._start_figures)
+            self._ahead = compile_ahead(trained_report, *self._args)
         self._on_block(progress)
-
-    def _start_figures(self) -> list | None:
-        """The linear starts' figures (known before training, needed after it), on the worker."""
-        import jax
-
-        if not self._starts:
-            return None
-        inputs = self._args[1:] if self._args is not None else ()
-        return [jax.block_until_ready(trained_report(started, *inputs)) for started in self._starts]
-
-    def start_figures(self) -> list | None:
-        """Each start's :func:`trained_report`, computed beside the training; None where it was not."""
-        return None if self._ahead is None else self._ahead.result()
 
     def wait(self) -> None:
         """Until that compilation ends (before the program's first call)."""
@@ -741,16 +723,14 @@ def _report_inputs(job: _Job, start: Windows | None) -> tuple:
     return error_data, identity_states, points, start
 
 
-def _figures(
-    job: _Job, results: list, starts: tuple | None, inputs: tuple, start_figures: list | None = None
-) -> tuple[list, list]:
+def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> tuple[list, list]:
     """Each result's figures from one compiled program (:func:`trained_report`, on
     ``inputs`` from :func:`_report_inputs`): its one-step error, the identity predictor's and
     the identifiability samples. A quadratic model is replaced by its linear start where
     training made the error over the start's windows of the training data worse (Adam on the
     one-step loss of a short noisy recording can fit its noise, which a rollout of 16 steps
     shows), and that check is recorded either way. The start's figures come from the same
-    program, compiled once (and computed beside the training where ``start_figures`` holds them)."""
+    program, compiled once."""
     if job.config.hidden:
         return _hidden_figures(results, starts, inputs[0])
     chosen, figures = [], []
@@ -758,7 +738,7 @@ def _figures(
         trained = trained_report(result.model, *inputs)
         if starts is not None:
             started = starts[0][i]
-            start = start_figures[i] if start_figures is not None else trained_report(started, *inputs)
+            start = trained_report(started, *inputs)
             before, after = float(np.asarray(start[3])), float(np.asarray(trained[3]))
             kept = "trained" if after <= before else "start"
             record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
