@@ -236,3 +236,19 @@ def test_training_that_makes_the_windows_worse_keeps_the_linear_start(x64, linea
     assert same.start["kept"] == "trained"
     # the start's one-step error and share, reported for the start
     assert [float(v) for v in figures[0][0]] == [float(v) for v in figures[1][0]]
+
+
+def test_the_summary_says_when_the_linear_start_was_stored_instead_of_the_trained_model():
+    """train's line for a model that is its start: both errors as recorded, and what to try; per
+    member for an ensemble."""
+    from phctl.workflows.training import start_kept_line
+
+    record = {"horizon": 16, "window_error_start": 0.0422, "window_error_trained": 3.13, "kept": "start"}
+    line = start_kept_line(record, ensemble=False, seed=0)
+    assert line.startswith("stored the linear start, not the trained model")
+    assert "16-step window error" in line
+    assert "0.0422" in line
+    assert "3.13" in line
+    assert "--horizon" in line
+    assert "\n" not in line
+    assert start_kept_line(record, ensemble=True, seed=3).startswith("seed 3: stored the linear start")

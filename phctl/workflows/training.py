@@ -912,6 +912,9 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
         elif tested:
             line += f", test one-step error {losses['test_one_step_error']:.3g}"
         report.note(line + (f"; named {name}" if name and not result.ensemble else ""))
+        start = m.provenance.get("linear_start")
+        if start is not None and start.get("kept") == "start":
+            report.note(start_kept_line(start, result.ensemble, m.seed))
         if "validation" in m.provenance:
             report.note(validation_line(m.provenance["validation"], result.ensemble, m.seed))
     worst = max(result.models, key=lambda m: m.identifiability.free_directions)  # one line for an ensemble too
@@ -930,6 +933,17 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             f"ensemble {result.ensemble_hash[:12] if result.ensemble_hash else '?'} lists the {len(names)} members"
             + (f"; named {name}" if name else "")
         )
+
+
+def start_kept_line(start: dict, ensemble: bool, seed: int) -> str:
+    """The summary's line for a model that is its linear start, training having made it worse."""
+    who = f"seed {seed}: " if ensemble else ""
+    return (
+        f"{who}stored the linear start, not the trained model: its {start['horizon']}-step window error on the "
+        f"training data, {start['window_error_start']:.3g}, is lower than the trained model's, "
+        f"{start['window_error_trained']:.3g} (Adam's steps made its rollouts worse; try --horizon K, a lower "
+        "--lr, or --val-fraction; docs/quadratic.md)"
+    )
 
 
 def validation_line(validation: dict, ensemble: bool, seed: int) -> str:
