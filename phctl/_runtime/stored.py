@@ -83,9 +83,11 @@ _NOT_PROGRAM = (
 )
 # The modules whose functions a key may name: phctl's (its source is in the key) and those of
 # the libraries whose versions are (a function of any other module could change unseen).
-# What marks a repr that may not tell two values apart: an array's (rounded, abbreviated), an address.
-_UNFAITHFUL = ("...", "rray(", " at 0x")
 _KNOWN_MODULES = ("phctl", "jax", "jaxlib", "equinox", "optax", "numpy")
+# What marks a repr that may not tell two values apart: an array's (rounded or abbreviated), and
+# an object's address (which holds in this process only).
+_ROUNDED = ("...", "rray(")
+_ADDRESS = " at 0x"
 
 
 def _environment() -> str:
@@ -117,7 +119,7 @@ def _describe_leaf(leaf, keep: list) -> tuple[str, bool]:
         return f"{type(leaf).__name__} {leaf!r}", True
     if _frozen_record(leaf):  # a settings record of phctl's (a model's config): its fields say it all
         text = repr(leaf)
-        if not any(mark in text for mark in _UNFAITHFUL):
+        if not any(mark in text for mark in (*_ROUNDED, _ADDRESS)):
             return f"record {type(leaf).__module__}.{type(leaf).__qualname__} {text}", True
     inner = getattr(leaf, "__wrapped__", leaf)  # a jitted function: the function it wraps
     module, name = getattr(inner, "__module__", None), getattr(inner, "__qualname__", None)
@@ -148,9 +150,9 @@ def _key(fn: Callable, args, kwargs, keep: list) -> tuple[str | None, bool]:
     leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
     described = [_describe_leaf(leaf, keep) for leaf in leaves]
     text = "\n".join([str(treedef), *(d for d, _ in described)])
-    if any(mark in text for mark in _UNFAITHFUL[:2]):  # an array in a static field: its repr may round or abbreviate it
+    if any(mark in text for mark in _ROUNDED):  # an array in a static field
         return None, False
-    stable = all(s for _, s in described) and " at 0x" not in text  # an address holds in this process only
+    stable = all(s for _, s in described) and _ADDRESS not in text
     parts = [_source_digest(), fn.__module__, fn.__qualname__, _environment(), text]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest(), stable
 
