@@ -436,6 +436,29 @@ def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x6
             assert abs(c - 1.0) < 0.03, c
 
 
+@pytest.mark.slow  # the start's programs in float64, 15 s: the default suite's budget
+def test_the_start_puts_the_arms_gravity_into_the_potential_network(x64):
+    """With exact velocities (the angles still the encoder's) the basis holds the arm's V(q)
+    exactly, so what the start's networks make of it is what they lose: the accelerations of
+    gravity alone (v = 0, no torque; the common scale cancels in them) at the visited
+    configurations within 1% of the true arm's (0.7% with every layer of V's network fitted;
+    2.0% with its last layer alone, as the start first did)."""
+    from phctl.training import init_model, linkage_start, make_windows
+
+    dt, N, T = 0.01, 4, 100
+    x, u, _ = recording(_ARM, N, T, dt, seed=3, sensors=Sensors(velocity_noise=0.0))
+    windows = make_windows(jnp.asarray(x), jnp.asarray(u), np.full((N, T), dt), None, 16)
+    q = x[..., :2].reshape(-1, 2)
+    true = np.stack([_ARM.acceleration(a, np.zeros(2), np.zeros(2)) for a in q])
+    config = PHNNConfig(4, 2, velocities=True, mass="configuration", periodic="0,1", units=_START_UNITS)
+    model = linkage_start(init_model(config, 0), windows)
+    assert model is not None
+    states = jnp.asarray(np.concatenate([q, np.zeros_like(q)], 1))
+    learned = np.asarray(eqx.filter_jit(jax.vmap(model.vector_field))(states, jnp.zeros((len(q), 2))))[:, 2:]
+    error = np.sqrt(np.mean(np.sum((learned - true) ** 2, 1)) / np.mean(np.sum(true**2, 1)))
+    assert error < 0.01, error
+
+
 @pytest.mark.slow  # the start's programs and Levenberg-Marquardt's in float64: the default suite's budget
 def test_a_constant_mass_keeps_whichever_start_rolls_out_better(x64):
     """On scipy's arm (driven, encoder angles, noisy velocities) a constant mass cannot hold M(q):
@@ -479,8 +502,8 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     angles and velocities with noise: the learned M(q), up to the common scale, within 5% of
     the true one at every visited configuration (it reaches 2.3%), and rollouts over 0.5 s
     windows of held-out runs, from the measured states and against the measured angles, within
-    10 times the true model's (it reaches 7.0; the issue's target, 1.5, is not reached). About
-    a minute on an idle machine: slow."""
+    5 times the true model's (it reaches 3.9, 7.0 before V's network was fitted whole; the
+    issue's target, 1.5, is not reached). About a minute on an idle machine: slow."""
     from phctl.metrics import predict_trajectories
 
     dt, sensors = 0.01, Sensors(velocity_noise=0.01)
@@ -502,7 +525,7 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     def true(x0, controls):
         return np.stack([_ARM.simulate(a, c, dt) for a, c in zip(x0, controls)])
 
-    # The issue's target is 1.5; reached: 7.0 (0.011 rad against the true model's 0.0016: the
-    # truth's own error is the velocities' noise alone, and M(q)'s 1.5% off at worst costs more).
+    # The issue's target is 1.5; reached: 3.9 (0.0061 rad against the true model's 0.0016: the
+    # truth's own error is the velocities' noise alone; the start's basis fit itself, 2.6).
     ratio = _measured_window_rms(learned, xt, ut, 50) / _measured_window_rms(true, xt, ut, 50)
-    assert ratio < 10, ratio
+    assert ratio < 5, ratio

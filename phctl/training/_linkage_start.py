@@ -19,8 +19,9 @@ the networks start at.
 The fit is then distilled into the model: M(q) at the visited configurations, made positive
 definite, as the last layer of the mass network (L(q) - I, a linear least squares on the
 hidden layers' features), grad V as the last layer of the potential's network (least squares
-on the features' gradients), F and B as R's and G's constants. The networks' hidden layers
-stay as drawn. :func:`phctl.training.linear_start` then refines the constants on rollouts.
+on the features' gradients), then that network whole by L-BFGS on the accelerations its grad V
+gives (:func:`_fitted_potential`), F and B as R's and G's constants. The mass network's hidden
+layers stay as drawn.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from ..models import MASS_EPS, PHNN
 from ._linear import prepared
@@ -260,6 +262,49 @@ def _features(model: PHNN, xs, with_mass: bool):
     return jax.vmap(one)(xs)
 
 
+POTENTIAL_ITERATIONS = 1500  # L-BFGS iterations of the potential's fit to the basis's
+POTENTIAL_SAMPLES = 1024  # configurations at most (evenly spaced) it is fitted at
+
+
+def _fitted_potential(model: PHNN, xs: np.ndarray, grad: np.ndarray, inverse_mass: np.ndarray) -> PHNN:
+    """``model`` with every layer of its potential's network fitted to the basis's V (grad V
+    [S, d] at the states ``xs``, in the data's units) by L-BFGS from the last layer's least
+    squares, on the accelerations M^-1 grad V they give (``inverse_mass`` [S, d, d], the fitted
+    M's): with the hidden layers as drawn, the arm's accelerations of gravity were 0.9% off the
+    basis's, its rollouts 2.7 times the basis's error (benchmarks/README.md, "Linkages")."""
+    keep = np.unique(np.linspace(0, len(xs) - 1, min(len(xs), POTENTIAL_SAMPLES)).round().astype(int))
+    dtype = np.asarray(model.hamiltonian_net.layers[-1].weight).dtype
+    return _potential_fit(model, *(jnp.asarray(a[keep], dtype) for a in (xs, grad, inverse_mass)))
+
+
+@eqx.filter_jit
+def _potential_fit(model: PHNN, xs, grad, inverse_mass):
+    q_idx = np.asarray(model.config.positions)
+    params, static = eqx.partition(model.hamiltonian_net, eqx.is_inexact_array)
+    target = jnp.einsum("sij,sj->si", inverse_mass, grad)
+    norm = jnp.mean(jnp.sum(jnp.square(target), -1)) + 1e-12
+
+    def loss(p):
+        m = eqx.tree_at(lambda m: m.hamiltonian_net, model, eqx.combine(p, static))
+        g = jax.vmap(jax.grad(m._potential))(xs)[:, q_idx]  # noqa: SLF001 - V(q) in the data's units
+        return jnp.mean(jnp.sum(jnp.square(jnp.einsum("sij,sj->si", inverse_mass, g) - target), -1)) / norm
+
+    optimiser = optax.lbfgs()
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    def step(carry, _):
+        p, state = carry
+        value, g = value_and_grad(p, state=state)
+        updates, state = optimiser.update(g, state, p, value=value, grad=g, value_fn=loss)
+        return (optax.apply_updates(p, updates), state), value
+
+    (fitted, _), _ = jax.lax.scan(step, (params, optimiser.init(params)), None, length=POTENTIAL_ITERATIONS)
+    after = loss(fitted)
+    ok = jnp.isfinite(after) & (after < loss(params))  # else the last layer's least squares stands
+    fitted = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), fitted, params)
+    return eqx.tree_at(lambda m: m.hamiltonian_net, model, eqx.combine(fitted, static))
+
+
 def _ridge(X: np.ndarray, Y: np.ndarray, scale: float = 1e-8) -> np.ndarray:
     gram = X.T @ X
     return np.linalg.solve(gram + scale * np.trace(gram) / gram.shape[0] * np.eye(gram.shape[0]), X.T @ Y)
@@ -303,6 +348,7 @@ def linkage_start(model: PHNN, windows: Windows) -> PHNN | None:
     w = _ridge(np.moveaxis(jac, 1, 2).reshape(-1, jac.shape[1]), target.reshape(-1))
     put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
     out = eqx.tree_at(lambda m: m.hamiltonian_net.layers[-1].weight, model, put(w[None, :]))
+    out = _fitted_potential(out, xs, np.einsum("skd,k->sd", dphi, potential), np.linalg.inv(M * np.outer(unit, unit)))
     if out.mass_net is not None:
         X = np.concatenate([mass_features, np.ones((len(q), 1))], 1)
         Wb = _ridge(X, entries)
