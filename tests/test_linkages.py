@@ -418,8 +418,9 @@ def _shape_error(model: PHNN, arm: Arm, q: np.ndarray) -> tuple[float, float]:
 def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x64):
     """The start's inverse dynamics (phctl.training.linkage_start) on scipy's arm, 12-bit
     encoder angles and velocities with noise 0.01: M(q) within 5% of the true one up to the
-    common scale at every visited configuration, with the input map learned and known (both
-    reach about 2%), and with the known input map the scale itself within 3% (about 0.5%)."""
+    common scale at every visited configuration, with the input map learned and known (1.1%
+    and 0.7%), and with the known input map the scale itself within 1% (0.2%; 1.9% from the
+    integrated equations alone, before their simulation error was fitted)."""
     from phctl.training import init_model, linkage_start, make_windows
 
     dt, N, T = 0.01, 4, 100
@@ -433,7 +434,7 @@ def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x6
         c, error = _shape_error(model, _ARM, x[..., :2].reshape(-1, 2))
         assert error < 0.05, (input_map, error)
         if input_map:
-            assert abs(c - 1.0) < 0.03, c
+            assert abs(c - 1.0) < 0.01, c
 
 
 @pytest.mark.slow  # the start's programs in float64, 15 s: the default suite's budget
@@ -502,8 +503,9 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     angles and velocities with noise: the learned M(q), up to the common scale, within 5% of
     the true one at every visited configuration (it reaches 2.3%), and rollouts over 0.5 s
     windows of held-out runs, from the measured states and against the measured angles, within
-    5 times the true model's (it reaches 3.9, 7.0 before V's network was fitted whole; the
-    issue's target, 1.5, is not reached). About a minute on an idle machine: slow."""
+    3.5 times the true model's (it reaches 2.9: 7.0 before V's network was fitted whole, 3.9
+    before the start's simulation-error fit; the issue's target, 1.5, is not reached). About a
+    minute on an idle machine: slow."""
     from phctl.metrics import predict_trajectories
 
     dt, sensors = 0.01, Sensors(velocity_noise=0.01)
@@ -525,7 +527,8 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     def true(x0, controls):
         return np.stack([_ARM.simulate(a, c, dt) for a, c in zip(x0, controls)])
 
-    # The issue's target is 1.5; reached: 3.9 (0.0061 rad against the true model's 0.0016: the
-    # truth's own error is the velocities' noise alone; the start's basis fit itself, 2.6).
+    # The issue's target is 1.5; reached: 2.9 (0.0046 rad against the true model's 0.0016: the
+    # truth's own error is the velocities' noise alone; the start's basis fit itself, 0.98; what
+    # is lost is in putting it into the networks, benchmarks/README.md "Linkages").
     ratio = _measured_window_rms(learned, xt, ut, 50) / _measured_window_rms(true, xt, ut, 50)
-    assert ratio < 5, ratio
+    assert ratio < 3.5, ratio

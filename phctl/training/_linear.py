@@ -213,20 +213,38 @@ def _flat_free(model: PHNN) -> np.ndarray:
 
 def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within) -> PHNN:
     """:func:`linear_start`'s Levenberg-Marquardt over the constants of the prepared ``model``."""
-    import scipy.optimize
-
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
     dtype = np.asarray(leaves[0]).dtype
+    fitted = levenberg_marquardt(
+        lambda flat: _residuals_and_jacobian(flat.astype(dtype), model, windows, within), start, dtype, steps
+    )
+    if fitted is None:
+        return model
+    offsets = np.cumsum([0] + [int(np.prod(shape)) for shape in shapes])
+    values = [
+        jax.device_put(fitted[a:b].reshape(shape).astype(dtype)) for a, b, shape in zip(offsets, offsets[1:], shapes)
+    ]
+    fitted_model = eqx.tree_at(_free, model, values)
+    if within is None and fitted_model.hidden and fitted_model.structure_net is not None:
+        return standardise_hidden(fitted_model, windows)
+    return fitted_model
+
+
+def levenberg_marquardt(residuals_and_jacobian, start: np.ndarray, dtype, steps: int) -> np.ndarray | None:
+    """SciPy's Levenberg-Marquardt (MINPACK's) from ``start`` on ``residuals_and_jacobian(flat)``
+    ((r, dr/dflat), JAX or NumPy arrays; called once per point SciPy asks for), at most ``steps``
+    evaluations: the fitted parameters, or None where the start's residual is not finite or the
+    fit did not lower it (or left the finite)."""
+    import scipy.optimize
+
     last: dict = {}
 
     def evaluate(flat: np.ndarray):
         key = flat.tobytes()
         if last.get("key") != key:  # SciPy asks for the residuals, then the Jacobian, at one point
-            r, jac = (
-                np.asarray(a, np.float64) for a in _residuals_and_jacobian(flat.astype(dtype), model, windows, within)
-            )
+            r, jac = (np.asarray(a, np.float64) for a in residuals_and_jacobian(flat))
             finite = bool(np.isfinite(r).all() and np.isfinite(jac).all())
             # A point where the rollouts blow up: a residual so large that the step is rejected.
             r = r if finite else np.full_like(r, 1e150)
@@ -235,7 +253,7 @@ def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within) -> P
 
     before = evaluate(start)[0]
     if not last["finite"]:
-        return model
+        return None
     tolerance = 1e-10 if dtype == np.float64 else 1e-6
     # MINPACK's Levenberg-Marquardt needs at least as many residuals as parameters; the
     # trust-region method takes any.
@@ -252,15 +270,8 @@ def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within) -> P
     ).x
     after = evaluate(fitted)[0]
     if not (last["finite"] and np.sum(after**2) < np.sum(before**2)):
-        return model
-    offsets = np.cumsum([0] + [int(np.prod(shape)) for shape in shapes])
-    values = [
-        jax.device_put(fitted[a:b].reshape(shape).astype(dtype)) for a, b, shape in zip(offsets, offsets[1:], shapes)
-    ]
-    fitted_model = eqx.tree_at(_free, model, values)
-    if within is None and fitted_model.hidden and fitted_model.structure_net is not None:
-        return standardise_hidden(fitted_model, windows)
-    return fitted_model
+        return None
+    return fitted
 
 
 @eqx.filter_jit

@@ -9,12 +9,12 @@ linear in M, V, the joints' viscous friction F and the input map B once M and V 
 basis functions of the positions: for each position its harmonics 1, cos q, sin q (a periodic
 one) or 1, z, z^2 (z standardised), and the products of two coordinates' (nothing specific to
 any linkage: the two-link arm's cos q2 and cos(q1 + q2) are among them, and so are a cart's
-z^2). At each interior sample of the linear start's windows, d(M v)/dt is the central
-difference of the momenta M(q) v and the torque the mean over the two steps: rows of a linear
-least squares in float64, on the host. A known input map fixes the scale (B = E, the torques
+z^2). Integrated over segments of the linear start's windows (:func:`_fit`), the equations
+are rows of a linear least squares in float64, on the host. A known input map fixes the scale (B = E, the torques
 on the right); a learned one leaves it free ((c M, c V, c F, c B) fit equally), and the mean
 of M over the visited configurations, in the standardised unit mass, is set to I: the scale
-the networks start at.
+the networks start at. The solution is then refined on the segments' simulation error
+(:func:`_simulation_refined`), where the velocities' noise no longer biases it.
 
 The fit is then distilled into the model: M(q) at the visited configurations, made positive
 definite, as the last layer of the mass network (L(q) - I, a linear least squares on the
@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..integrate import rk4_rollout
 from ..models import MASS_EPS, PHNN
 from ._linear import prepared
 from ._windows import Windows
@@ -87,24 +88,24 @@ class _Basis:
     def __len__(self) -> int:
         return len(self.orders)
 
-    def __call__(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(phi [S, k], d phi / dq [S, k, d])."""
+    def __call__(self, q, xp=np):
+        """(phi [S, k], d phi / dq [S, k, d]) at q [S, d], in NumPy (or ``xp``: jax.numpy)."""
         f, df = [], []
         for i, angle in enumerate(self.angles):
             if angle:
-                c, s = np.cos(q[:, i]), np.sin(q[:, i])
-                f.append(np.stack([np.ones_like(c), c, s], 1))
-                df.append(np.stack([np.zeros_like(c), -s, c], 1))
+                c, s = xp.cos(q[:, i]), xp.sin(q[:, i])
+                f.append(xp.stack([xp.ones_like(c), c, s], 1))
+                df.append(xp.stack([xp.zeros_like(c), -s, c], 1))
             else:
                 z = (q[:, i] - self.center[i]) / self.scale[i]
-                f.append(np.stack([np.ones_like(z), z, z * z], 1))
-                df.append(np.stack([np.zeros_like(z), np.ones_like(z), 2 * z], 1) / self.scale[i])
-        f, df = np.stack(f, 1), np.stack(df, 1)  # [S, d, 3]
+                f.append(xp.stack([xp.ones_like(z), z, z * z], 1))
+                df.append(xp.stack([xp.zeros_like(z), xp.ones_like(z), 2 * z], 1) / self.scale[i])
+        f, df = xp.stack(f, 1), xp.stack(df, 1)  # [S, d, 3]
         d = len(self.angles)
-        each = np.stack([f[:, i, self.orders[:, i]] for i in range(d)], 1)  # [S, d, k]
-        deach = np.stack([df[:, i, self.orders[:, i]] for i in range(d)], 1)
-        phi = np.prod(each, axis=1)
-        grad = np.stack([deach[:, j] * np.prod(np.delete(each, j, axis=1), axis=1) for j in range(d)], -1)
+        each = xp.stack([f[:, i, self.orders[:, i]] for i in range(d)], 1)  # [S, d, k]
+        deach = xp.stack([df[:, i, self.orders[:, i]] for i in range(d)], 1)
+        phi = xp.prod(each, axis=1)
+        grad = xp.stack([deach[:, j] * xp.prod(xp.delete(each, j, axis=1), axis=1) for j in range(d)], -1)
         return phi, grad
 
 
@@ -212,20 +213,108 @@ def _fit(model: PHNN, windows: Windows):
     gram = A.T @ A + 1e-10 * np.trace(A.T @ A) / A.shape[1] * np.eye(A.shape[1])
     kkt = np.block([[gram, trace[:, None]], [trace[None, :], np.zeros((1, 1))]])
     theta = np.linalg.solve(kkt, np.concatenate([np.zeros(A.shape[1]), [float(d)]]))[:-1] / norms
-    split = np.cumsum([k * len(E), k - 1, len(EF)])
-    mass_coef, potential, friction, inputs = np.split(theta, split)
-    Bfit = np.zeros((d, m))
-    Bfit[driven] = inputs.reshape(len(driven), m)
+    split = [k * len(E), k - 1, len(EF)]
+    E_known = None
     if known:  # B = c E: the torques' unit fixes the scale
+        Bfit = np.zeros((d, m))
+        Bfit[driven] = theta[sum(split) :].reshape(len(driven), m)
         E_known = np.zeros((d, m))
         E_known[[list(v_idx).index(j) for j in known], np.arange(m)] = 1.0
         c = float(np.sum(Bfit * E_known) / np.sum(E_known**2))
         if not c > 0:
             return None
-        mass_coef, potential, friction, Bfit = mass_coef / c, potential / c, friction / c, None
-    Theta = np.einsum("kr,rij->kij", mass_coef.reshape(k, len(E)), E)
-    F = np.einsum("r,rij->ij", friction, EF) if len(EF) else np.zeros((d, d))
-    return Theta, np.concatenate([[0.0], potential]), F, Bfit, basis, q.reshape(-1, d)
+        theta = theta[: sum(split)] / c
+    parts = _Parts(basis, E, EF, d, m, driven, split, E_known)
+    refined = _simulation_refined(theta, parts, model, x, h, u)
+    if refined is not None and not known:  # back to the scale the trace fixes (the simulation error leaves it free)
+        fixed = float(trace @ (refined * norms))
+        refined = refined * (float(d) / fixed) if fixed > 0 else None
+    if refined is not None and _mostly_positive_definite(parts(refined)[0], phi.reshape(-1, k)):
+        theta = refined  # else (a constant M fitted to an arm's rollouts, say) the integrated equations' fit
+    Theta, potential, F, B = parts(theta)
+    return Theta, potential, F, None if known else B, basis, q.reshape(-1, d)
+
+
+def _mostly_positive_definite(Theta: np.ndarray, phi: np.ndarray) -> bool:
+    """Whether M = sum_k phi_k Theta_k is positive definite at 90% of the samples ``phi`` [S, k] at least."""
+    M = np.einsum("sk,kij->sij", phi, Theta)
+    return bool(np.isfinite(M).all() and np.mean(np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, 1, 2)))[:, 0] > 0) >= 0.9)
+
+
+class _Parts:
+    """The least squares' unknowns, flat, as (M's coefficients [k, d, d], V's [k] (its constant
+    0), F [d, d], B [d, m]): the known map's B (``known``) is fixed, not among them."""
+
+    def __init__(self, basis, E, EF, d, m, driven, split, known):
+        self.basis, self.E, self.EF, self.d, self.m = basis, E, EF, d, m
+        self.driven, self.split, self.known = driven, split, known
+
+    def __call__(self, theta, xp=np):
+        k, d, m = len(self.basis), self.d, self.m
+        a, b, c = np.cumsum(self.split)
+        Theta = xp.einsum("kr,rij->kij", theta[:a].reshape(k, len(self.E)), self.E)
+        potential = xp.concatenate([xp.zeros((1,), theta.dtype), theta[a:b]])
+        F = xp.einsum("r,rij->ij", theta[b:c], self.EF) if len(self.EF) else xp.zeros((d, d), theta.dtype)
+        if self.known is not None:
+            return Theta, potential, F, xp.asarray(self.known, theta.dtype)
+        B = xp.zeros((d, m), theta.dtype)
+        if self.driven:
+            rows = np.asarray(self.driven)
+            B = B.at[rows].set(theta[c:].reshape(len(rows), m)) if xp is jnp else _set_rows(B, rows, theta[c:])
+        return Theta, potential, F, B
+
+
+def _set_rows(B: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    B = B.copy()
+    B[rows] = values.reshape(len(rows), B.shape[1])
+    return B
+
+
+REFINE_SEGMENTS = 1024  # segments at most (evenly spaced) of the simulation-error fit
+REFINE_STEPS = 50  # its Levenberg-Marquardt evaluations at most
+
+
+def _simulation_refined(theta: np.ndarray, parts: _Parts, model: PHNN, x, h, u) -> np.ndarray | None:
+    """``theta`` refined by Levenberg-Marquardt on the simulation error of the segments: each
+    segment simulated by RK4 with the basis's Lagrange equations from its first measured sample,
+    driven by its inputs, against the measured samples (standardised; angles' differences
+    wrapped). The integrated equations are exact in what they are fitted on, but their terms hold
+    the velocities' noise (the momenta at a segment's ends, the kinetic term's v^2), which biases
+    them; the simulation error has the noise in each segment's start alone. On the arm of
+    tests/test_linkages.py the basis's rollouts went from 2.55 to 1.03 times the true model's
+    error (benchmarks/README.md, "Linkages"). None where it does not lower the error."""
+    from ._linear import levenberg_marquardt
+
+    config = model.config
+    q_idx, v_idx = np.asarray(config.positions), np.asarray(config.momenta)
+    keep = np.unique(np.linspace(0, len(x) - 1, min(len(x), REFINE_SEGMENTS)).round().astype(int))
+    dtype = np.asarray(model.hamiltonian_net.layers[-1].weight).dtype
+    x, h, u = (jnp.asarray(a[keep], dtype) for a in (x, h, u))
+    n = x.shape[-1]
+    scale = np.ones(n) if model.units is None else np.asarray(model.units.scale, np.float64)
+    angles = np.zeros(n, bool)
+    angles[list(config.angles)] = True
+    inverse_scale, angles = jnp.asarray(1.0 / scale, dtype), jnp.asarray(angles)
+
+    def residuals(flat):
+        Theta, potential, F, B = parts(flat, jnp)
+
+        def field(s, tau):
+            q, v = s[q_idx], s[v_idx]
+            phi, dphi = (a[0] for a in parts.basis(q[None], jnp))
+            M = jnp.einsum("k,kij->ij", phi, Theta)
+            dM = jnp.einsum("kj,kil->jil", dphi, Theta)  # dM/dq_j
+            rhs = (-jnp.einsum("jil,j,l->i", dM, v, v) + 0.5 * jnp.einsum("i,jil,l->j", v, dM, v)
+                   - dphi.T @ potential - F @ v + B @ tau)  # fmt: skip
+            return jnp.zeros_like(s).at[q_idx].set(v).at[v_idx].set(jnp.linalg.solve(M, rhs))
+
+        predicted = jax.vmap(lambda x0, uu, hh: rk4_rollout(field, x0, uu, hh))(x[:, 0], u, h)[:, 1:]
+        error = predicted - x[:, 1:]
+        error = jnp.where(angles, jnp.mod(error + jnp.pi, 2 * jnp.pi) - jnp.pi, error)
+        return (error * inverse_scale).reshape(-1)
+
+    program = jax.jit(lambda flat: (residuals(flat), jax.jacfwd(residuals)(flat)))
+    return levenberg_marquardt(lambda flat: program(jnp.asarray(flat, dtype)), theta, dtype, REFINE_STEPS)
 
 
 def _penultimate(net: eqx.nn.MLP, inputs):
