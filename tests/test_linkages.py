@@ -503,9 +503,9 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     angles and velocities with noise: the learned M(q), up to the common scale, within 5% of
     the true one at every visited configuration (it reaches 2.3%), and rollouts over 0.5 s
     windows of held-out runs, from the measured states and against the measured angles, within
-    3.5 times the true model's (it reaches 2.9: 7.0 before V's network was fitted whole, 3.9
-    before the start's simulation-error fit; the issue's target, 1.5, is not reached). About a
-    minute on an idle machine: slow."""
+    3 times the true model's (it reaches 2.0: 7.0 before V's network was fitted whole, 3.9
+    before the start's simulation-error fit, 2.9 with V's network fitted in float32; the
+    issue's target, 1.5, is not reached). About a minute on an idle machine: slow."""
     from phctl.metrics import predict_trajectories
 
     dt, sensors = 0.01, Sensors(velocity_noise=0.01)
@@ -527,8 +527,8 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     def true(x0, controls):
         return np.stack([_ARM.simulate(a, c, dt) for a, c in zip(x0, controls)])
 
-    # The issue's target is 1.5; reached: 2.9 (0.0046 rad against the true model's 0.0016: the
+    # The issue's target is 1.5; reached: 2.0 (0.0032 rad against the true model's 0.0016: the
     # truth's own error is the velocities' noise alone; the start's basis fit itself, 0.98; what
     # is lost is in putting it into the networks, benchmarks/README.md "Linkages").
     ratio = _measured_window_rms(learned, xt, ut, 50) / _measured_window_rms(true, xt, ut, 50)
-    assert ratio < 3.5, ratio
+    assert ratio < 3, ratio

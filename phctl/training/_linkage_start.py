@@ -360,10 +360,23 @@ def _fitted_potential(model: PHNN, xs: np.ndarray, grad: np.ndarray, inverse_mas
     [S, d] at the states ``xs``, in the data's units) by L-BFGS from the last layer's least
     squares, on the accelerations M^-1 grad V they give (``inverse_mass`` [S, d, d], the fitted
     M's): with the hidden layers as drawn, the arm's accelerations of gravity were 0.9% off the
-    basis's, its rollouts 2.7 times the basis's error (benchmarks/README.md, "Linkages")."""
+    basis's, its rollouts 2.7 times the basis's error (benchmarks/README.md, "Linkages"). In
+    float64 whatever the model's dtype (in float32 its line searches stalled short: rollouts 2.2
+    against 1.9 times the true model's, the mean of three seeds), then rounded back."""
     keep = np.unique(np.linspace(0, len(xs) - 1, min(len(xs), POTENTIAL_SAMPLES)).round().astype(int))
     dtype = np.asarray(model.hamiltonian_net.layers[-1].weight).dtype
-    return _potential_fit(model, *(jnp.asarray(a[keep], dtype) for a in (xs, grad, inverse_mass)))
+    with jax.enable_x64(True):
+        fitted = _potential_fit(
+            _cast(model, np.float64), *(jnp.asarray(a[keep], np.float64) for a in (xs, grad, inverse_mass))
+        )
+    return eqx.tree_at(lambda m: m.hamiltonian_net, model, _cast(fitted.hamiltonian_net, dtype))
+
+
+def _cast(tree, dtype):
+    """``tree`` with its floating-point arrays as ``dtype`` arrays on the device."""
+    return jax.tree_util.tree_map(
+        lambda a: jax.device_put(np.asarray(a, dtype)) if eqx.is_inexact_array(a) else a, tree
+    )
 
 
 @eqx.filter_jit
