@@ -249,6 +249,13 @@ class _Parts:
         self.basis, self.E, self.EF, self.d, self.m = basis, E, EF, d, m
         self.driven, self.split, self.known = driven, split, known
 
+    def key(self) -> tuple:
+        """What the fit's program depends on, hashable."""
+        b = self.basis
+        arrays = (b.orders, b.center, b.scale, self.E, self.EF, self.known)
+        return (tuple(b.angles), self.d, self.m, tuple(self.driven), tuple(self.split),
+                *((None, None) if a is None else (a.shape, np.asarray(a).tobytes()) for a in arrays))  # fmt: skip
+
     def __call__(self, theta, xp=np):
         k, d, m = len(self.basis), self.d, self.m
         a, b, c = np.cumsum(self.split)
@@ -270,8 +277,48 @@ def _set_rows(B: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray
     return B
 
 
-REFINE_SEGMENTS = 1024  # segments at most (evenly spaced) of the simulation-error fit
+REFINE_SEGMENTS = 512  # segments at most (evenly spaced) of the simulation-error fit
 REFINE_STEPS = 50  # its Levenberg-Marquardt evaluations at most
+REFINE_PROGRAMS_KEPT = 8  # compiled programs of the fit kept in this process (the oldest go)
+_refine_programs: dict = {}
+
+
+def _refine_program(parts: _Parts, q_idx: tuple, v_idx: tuple, angles: tuple):
+    """The simulation error's residuals and their Jacobian (forward mode), one jitted function per
+    basis, input map and coordinates, kept (REFINE_PROGRAMS_KEPT) so that another recording or
+    a second train in this process does not compile it again; the segments, the coefficients
+    and the scales are its arguments."""
+    # One per mode of 64-bit types too: a jitted function traced in one and called in the other
+    # mixes int32 and int64 indices (the tests switch it per test).
+    key = (parts.key(), q_idx, v_idx, angles, bool(jax.config.read("jax_enable_x64")))
+    if key in _refine_programs:
+        return _refine_programs[key]
+    qi, vi, wrapped = np.asarray(q_idx), np.asarray(v_idx), np.asarray(angles)
+
+    def residuals(flat, inverse_scale, x, u, h):
+        Theta, potential, F, B = parts(flat, jnp)
+
+        def field(s, tau):
+            q, v = s[qi], s[vi]
+            phi, dphi = (a[0] for a in parts.basis(q[None], jnp))
+            M = jnp.einsum("k,kij->ij", phi, Theta)
+            dM = jnp.einsum("kj,kil->jil", dphi, Theta)  # dM/dq_j
+            rhs = (-jnp.einsum("jil,j,l->i", dM, v, v) + 0.5 * jnp.einsum("i,jil,l->j", v, dM, v)
+                   - dphi.T @ potential - F @ v + B @ tau)  # fmt: skip
+            return jnp.zeros_like(s).at[qi].set(v).at[vi].set(jnp.linalg.solve(M, rhs))
+
+        predicted = jax.vmap(lambda x0, uu, hh: rk4_rollout(field, x0, uu, hh))(x[:, 0], u, h)[:, 1:]
+        error = predicted - x[:, 1:]
+        error = jnp.where(wrapped, jnp.mod(error + jnp.pi, 2 * jnp.pi) - jnp.pi, error)
+        return (error * inverse_scale).reshape(-1)
+
+    # The segments are arguments, not constants of the program: no data folded into it, and the
+    # same program for another recording of the same shapes.
+    program = jax.jit(lambda flat, *args: (residuals(flat, *args), jax.jacfwd(residuals)(flat, *args)))
+    while len(_refine_programs) >= REFINE_PROGRAMS_KEPT:
+        _refine_programs.pop(next(iter(_refine_programs)))
+    _refine_programs[key] = program
+    return program
 
 
 def _simulation_refined(theta: np.ndarray, parts: _Parts, model: PHNN, x, h, u) -> np.ndarray | None:
@@ -286,35 +333,17 @@ def _simulation_refined(theta: np.ndarray, parts: _Parts, model: PHNN, x, h, u) 
     from ._linear import levenberg_marquardt
 
     config = model.config
-    q_idx, v_idx = np.asarray(config.positions), np.asarray(config.momenta)
     keep = np.unique(np.linspace(0, len(x) - 1, min(len(x), REFINE_SEGMENTS)).round().astype(int))
     dtype = np.asarray(model.hamiltonian_net.layers[-1].weight).dtype
-    x, h, u = (jnp.asarray(a[keep], dtype) for a in (x, h, u))
+    data = tuple(jnp.asarray(a[keep], dtype) for a in (x, u, h))
     n = x.shape[-1]
     scale = np.ones(n) if model.units is None else np.asarray(model.units.scale, np.float64)
-    angles = np.zeros(n, bool)
-    angles[list(config.angles)] = True
-    inverse_scale, angles = jnp.asarray(1.0 / scale, dtype), jnp.asarray(angles)
-
-    def residuals(flat):
-        Theta, potential, F, B = parts(flat, jnp)
-
-        def field(s, tau):
-            q, v = s[q_idx], s[v_idx]
-            phi, dphi = (a[0] for a in parts.basis(q[None], jnp))
-            M = jnp.einsum("k,kij->ij", phi, Theta)
-            dM = jnp.einsum("kj,kil->jil", dphi, Theta)  # dM/dq_j
-            rhs = (-jnp.einsum("jil,j,l->i", dM, v, v) + 0.5 * jnp.einsum("i,jil,l->j", v, dM, v)
-                   - dphi.T @ potential - F @ v + B @ tau)  # fmt: skip
-            return jnp.zeros_like(s).at[q_idx].set(v).at[v_idx].set(jnp.linalg.solve(M, rhs))
-
-        predicted = jax.vmap(lambda x0, uu, hh: rk4_rollout(field, x0, uu, hh))(x[:, 0], u, h)[:, 1:]
-        error = predicted - x[:, 1:]
-        error = jnp.where(angles, jnp.mod(error + jnp.pi, 2 * jnp.pi) - jnp.pi, error)
-        return (error * inverse_scale).reshape(-1)
-
-    program = jax.jit(lambda flat: (residuals(flat), jax.jacfwd(residuals)(flat)))
-    return levenberg_marquardt(lambda flat: program(jnp.asarray(flat, dtype)), theta, dtype, REFINE_STEPS)
+    angles = tuple(i in config.angles for i in range(n))
+    program = _refine_program(parts, tuple(config.positions), tuple(config.momenta), angles)
+    inverse_scale = jnp.asarray(1.0 / scale, dtype)
+    return levenberg_marquardt(
+        lambda flat: program(jnp.asarray(flat, dtype), inverse_scale, *data), theta, dtype, REFINE_STEPS
+    )
 
 
 def _penultimate(net: eqx.nn.MLP, inputs):
