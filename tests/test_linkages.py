@@ -215,9 +215,13 @@ def test_the_two_link_kind_moves_as_the_textbook_arm(x64):
 
 def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path):
     """Configs without a mass keep their JSON (so their hashes) and format version 1; a linkage
-    is version 4 and loads back to the same vector field."""
+    is version 4, 7 with V's harmonics (every position an angle), and loads back to the same
+    vector field."""
     assert "mass" not in PHNNConfig(4, 2, velocities=True).to_json()
     assert "input_map" not in PHNNConfig(4, 2, velocities=True).to_json()
+    one_angle = PHNNConfig(4, 2, width=8, velocities=True, mass="configuration", periodic="0")
+    assert "potential_harmonics" not in one_angle.to_json()
+    assert decode(encode_phnn(PHNN(one_angle, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 4
     plain = PHNN(PHNNConfig(4, 2, velocities=True), key=jax.random.PRNGKey(0))
     assert plain.mass_param is None
     assert plain.mass_net is None
@@ -228,7 +232,8 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     assert model.log_mass is None
     blob = encode_phnn(model, {})
     header = decode(blob)[0]
-    assert header["format_version"] == 4
+    assert header["format_version"] == 7
+    assert header["config"]["potential_harmonics"] is True
     assert header["config"]["mass"] == "configuration"
     assert header["config"]["input_map"] == "2,3"
     store = Store(tmp_path)
@@ -236,6 +241,12 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     x, u = jnp.asarray([0.3, -0.2, 0.5, 0.1]), jnp.asarray([1.0, -2.0])
     field = eqx.filter_jit(lambda m: m.vector_field(x, u))
     np.testing.assert_array_equal(np.asarray(field(loaded)), np.asarray(field(model)))
+    # One stored before V's harmonics (its JSON without the field) reads back without them.
+    before = _linkage("configuration", 5, input_map="identity", potential_harmonics=False)
+    assert "potential_harmonics" not in decode(encode_phnn(before, {}))[0]["config"]
+    again = load_model(store, store.put(encode_phnn(before, {})))
+    assert again.potential_weight is None
+    np.testing.assert_array_equal(np.asarray(field(again)), np.asarray(field(before)))
 
 
 def test_a_known_input_map_is_a_force_on_each_joint(x64):
@@ -255,6 +266,8 @@ def test_a_known_input_map_is_a_force_on_each_joint(x64):
         ({"velocities": True, "mass": "inertia"}, "mass must be one of"),
         ({"velocities": True, "input_map": "0,1"}, "is not a velocity"),
         ({"input_map": "identity"}, "give velocities too"),
+        ({"velocities": True, "mass": "configuration", "periodic": "0", "potential_harmonics": True}, "every position"),
+        ({"velocities": True, "mass": "constant", "periodic": "0,1", "potential_harmonics": True}, "every position"),
     ],
 )
 def test_bad_mass_forms_are_refused(fields, message):
@@ -438,12 +451,13 @@ def test_the_linkage_start_recovers_the_mass_of_an_arm_phctl_did_not_simulate(x6
 
 
 @pytest.mark.slow  # the start's programs in float64, 15 s: the default suite's budget
-def test_the_start_puts_the_arms_gravity_into_the_potential_network(x64):
+def test_the_start_puts_the_arms_gravity_into_the_potential(x64):
     """With exact velocities (the angles still the encoder's) the basis holds the arm's V(q)
-    exactly, so what the start's networks make of it is what they lose: the accelerations of
+    exactly, so what the start's model makes of it is what it loses: the accelerations of
     gravity alone (v = 0, no torque; the common scale cancels in them) at the visited
-    configurations within 1% of the true arm's (0.7% with every layer of V's network fitted;
-    2.0% with its last layer alone, as the start first did)."""
+    configurations. With V's harmonics (the default where every position is an angle) V goes
+    in exactly and M(q)^-1's fit is what is left; with V's network alone, every layer fitted to
+    the basis's V, within 1% (2.0% with its last layer alone, as the start first did)."""
     from phctl.training import init_model, linkage_start, make_windows
 
     dt, N, T = 0.01, 4, 100
@@ -451,13 +465,18 @@ def test_the_start_puts_the_arms_gravity_into_the_potential_network(x64):
     windows = make_windows(jnp.asarray(x), jnp.asarray(u), np.full((N, T), dt), None, 16)
     q = x[..., :2].reshape(-1, 2)
     true = np.stack([_ARM.acceleration(a, np.zeros(2), np.zeros(2)) for a in q])
-    config = PHNNConfig(4, 2, velocities=True, mass="configuration", periodic="0,1", units=_START_UNITS)
-    model = linkage_start(init_model(config, 0), windows)
-    assert model is not None
     states = jnp.asarray(np.concatenate([q, np.zeros_like(q)], 1))
-    learned = np.asarray(eqx.filter_jit(jax.vmap(model.vector_field))(states, jnp.zeros((len(q), 2))))[:, 2:]
-    error = np.sqrt(np.mean(np.sum((learned - true) ** 2, 1)) / np.mean(np.sum(true**2, 1)))
-    assert error < 0.01, error
+    errors = {}
+    for harmonics in (True, False):
+        config = PHNNConfig(4, 2, velocities=True, mass="configuration", periodic="0,1", units=_START_UNITS,
+                            potential_harmonics=None if harmonics else False)  # fmt: skip
+        assert config.potential_harmonics is harmonics
+        model = linkage_start(init_model(config, 0), windows)
+        assert model is not None
+        learned = np.asarray(eqx.filter_jit(jax.vmap(model.vector_field))(states, jnp.zeros((len(q), 2))))[:, 2:]
+        errors[harmonics] = np.sqrt(np.mean(np.sum((learned - true) ** 2, 1)) / np.mean(np.sum(true**2, 1)))
+    assert errors[False] < 0.01, errors
+    assert errors[True] < 0.004, errors  # 0.0017 (0.0066 with the network alone)
 
 
 @pytest.mark.slow  # the start's programs and Levenberg-Marquardt's in float64: the default suite's budget
@@ -503,9 +522,10 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     angles and velocities with noise: the learned M(q), up to the common scale, within 5% of
     the true one at every visited configuration (it reaches 2.3%), and rollouts over 0.5 s
     windows of held-out runs, from the measured states and against the measured angles, within
-    3 times the true model's (it reaches 2.0: 7.0 before V's network was fitted whole, 3.9
-    before the start's simulation-error fit, 2.9 with V's network fitted in float32; the
-    issue's target, 1.5, is not reached). About a minute on an idle machine: slow."""
+    2.5 times the true model's (it reaches 1.83 with V's harmonics: 7.0 before V's network was
+    fitted whole, 3.9 before the start's simulation-error fit, 2.0 with V's network fitted
+    whole in float64; the issue's target, 1.5, is reached by network seeds 1 and 2, 1.11 and
+    1.19, not by this one). About a minute on an idle machine: slow."""
     from phctl.metrics import predict_trajectories
 
     dt, sensors = 0.01, Sensors(velocity_noise=0.01)
@@ -527,8 +547,8 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     def true(x0, controls):
         return np.stack([_ARM.simulate(a, c, dt) for a, c in zip(x0, controls)])
 
-    # The issue's target is 1.5; reached: 2.0 (0.0032 rad against the true model's 0.0016: the
-    # truth's own error is the velocities' noise alone; the start's basis fit itself, 0.98; what
-    # is lost is in putting it into the networks, benchmarks/README.md "Linkages").
+    # The issue's target is 1.5; reached: 1.83 (the truth's own error is the velocities' noise
+    # alone; the start's basis fit itself, 0.93; what is lost is M(q)^-1's in the mass network,
+    # benchmarks/README.md "V's harmonics").
     ratio = _measured_window_rms(learned, xt, ut, 50) / _measured_window_rms(true, xt, ut, 50)
-    assert ratio < 3, ratio
+    assert ratio < 2.5, ratio

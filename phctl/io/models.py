@@ -46,7 +46,7 @@ from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
-FORMAT_VERSION = 6  # the newest object version this phctl reads and writes
+FORMAT_VERSION = 7  # the newest object version this phctl reads and writes
 # Submodels and composites are still written as version 1 (their bytes, so their hashes, are as
 # before); known parts are version 2, so that a phctl older than them says "upgrade" instead of
 # taking the object for damage.
@@ -61,6 +61,9 @@ GENERAL_VERSION = 5
 # A PHNN with a Coulomb term in R (PHNNConfig.friction coulomb): a config field and a leaf
 # (friction_param) that a phctl before them cannot build.
 FRICTION_VERSION = 6
+# A PHNN whose V has weights on the angles' harmonics (PHNNConfig.potential_harmonics): a config
+# field and a leaf (potential_weight) that a phctl before them cannot build.
+HARMONICS_VERSION = 7
 
 
 def _encode(header: dict, payload: bytes = b"", *, version: int = 1) -> bytes:
@@ -106,6 +109,8 @@ def encode_phnn(model, provenance: dict) -> bytes:
     version = GENERAL_VERSION if model.config.structure == "general" else LINKAGE_VERSION if newer else 1
     if model.config.friction != "none":
         version = FRICTION_VERSION
+    if model.config.potential_harmonics:
+        version = HARMONICS_VERSION
     return _encode(header, buf.getvalue(), version=version)
 
 

@@ -158,6 +158,12 @@ class PHNNConfig:
     # momentum (smooth Coulomb friction, R growing as |v| goes to 0), mu_i >= 0 learned, delta_i 5%
     # of the velocity's scale (phctl.models._phnn.FRICTION_DELTA). Left out of the stored JSON at "none".
     friction: FrictionKind = "none"
+    # With mass configuration and every position an angle: V(q) = energy_scale (network +
+    # quadratic + w . phi(q)), phi the angles' first harmonics and their products of two
+    # (phctl.models._harmonics), bounded; the linkage start puts its fitted V there exactly
+    # (docs/linkages.md). None (the default): on exactly then. Left out of the stored JSON when
+    # False (every model stored before it).
+    potential_harmonics: bool | None = None
     # H = (z - c)^T Q (z - c) / 2 + MLP(z) in the standardised state z, with Q = L L^T PSD and
     # the center c learned, started at the data's best linear port-Hamiltonian model
     # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
@@ -271,6 +277,16 @@ class PHNNConfig:
             )
         if self.canonical_mass and self.input_on == "all":  # forces act on the momenta: dq/dt = v exactly
             object.__setattr__(self, "input_on", "momenta")
+        angles = self.velocities and self.mass == "configuration" and set(self.positions) <= set(self.angles)
+        if self.potential_harmonics is None:
+            object.__setattr__(self, "potential_harmonics", angles)
+        elif self.potential_harmonics and not angles:
+            raise UsageError(
+                "potential_harmonics needs mass configuration with every position periodic (--periodic): "
+                "the harmonics of a coordinate that is not an angle would leave V unbounded below",
+                param=("potential_harmonics", "periodic"),
+            )
+        object.__setattr__(self, "potential_harmonics", bool(self.potential_harmonics))
 
     @property
     def canonical_mass(self) -> bool:
@@ -361,6 +377,7 @@ LATER_FIELDS: dict[str, tuple[Any, bool]] = {
     "mass": ("diagonal", True),
     "input_map": ("", True),
     "friction": ("none", True),
+    "potential_harmonics": (False, True),
     "quadratic": (False, True),
     "hidden": (0, True),
     "hidden_samples": (16, True),
@@ -394,6 +411,7 @@ class ModelForm:
     mass: MassKind | None = None
     input_map: str | None = None
     friction: FrictionKind | None = None
+    potential_harmonics: bool | None = None
     quadratic: bool | None = None
     hidden: int | None = None
     hidden_samples: int | None = None

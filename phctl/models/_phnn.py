@@ -28,6 +28,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ..errors import InvalidInputError
 from ..systems.base import AbstractPortHamiltonian
 from ._config import UNITS_IN_MODEL, ActivationKind, PHNNConfig, Units
+from ._harmonics import harmonic_orders, harmonic_values
 
 _ACTIVATIONS: dict[ActivationKind, Callable[[jax.Array], jax.Array]] = {
     "tanh": jnp.tanh,
@@ -169,6 +170,8 @@ class PHNN(AbstractPortHamiltonian):
     mass_net: eqx.nn.MLP | None  # with mass configuration: L(q) - I's lower triangle (standardised)
     quadratic_factor: Float[Array, "n n"] | None  # with quadratic: L of Q = L L^T (standardised)
     quadratic_center: Float[Array, " n"] | None  # with quadratic: its center c (standardised)
+    # With potential_harmonics: w of V's w . phi(q) on the angles' harmonics (:meth:`_harmonics`).
+    potential_weight: Float[Array, " k"] | None
     # With hidden coordinates: the encoder of their start, W f + MLP(f) from the features f of
     # the first hidden_samples measured samples and inputs (standardised; :meth:`encoder_features`).
     encoder_weight: Float[Array, "h f"] | None
@@ -240,6 +243,8 @@ class PHNN(AbstractPortHamiltonian):
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
+        functions = len(harmonic_orders(n // 2)) - 1  # the constant function left out
+        self.potential_weight = jnp.zeros((functions,)) if config.potential_harmonics else None
         if config.hidden:  # a key of its own: the other leaves draw what they drew before hidden existed
             features = encoder_size(config)
             self.encoder_weight = jnp.zeros((config.hidden, features))
@@ -407,11 +412,23 @@ class PHNN(AbstractPortHamiltonian):
         return Minv, A, P
 
     def _potential(self, x):
-        """V(q) = energy_scale (network + quadratic) of the standardised positions."""
+        """V(q) = energy_scale (network + quadratic + harmonics) of the standardised positions."""
         h = self.hamiltonian_net(self._inputs(x, self.config.positions))
         if self.quadratic_factor is not None:
             h = h + self._quadratic(x)
+        if self.potential_weight is not None:
+            h = h + self._harmonics(x)
         return h if self.units is None else self.units.energy_scale.astype(h.dtype) * h
+
+    def _harmonics(self, x):
+        """w . phi(q): phi the angles' first harmonics and their products (``_harmonics``), of
+        the positions, angles all (so in radians, standardised or not), without the constant:
+        bounded by the sum of |w|."""
+        assert self.potential_weight is not None
+        positions = self.config.positions
+        orders = harmonic_orders(len(positions))
+        phi, _ = harmonic_values(x[np.asarray(positions)][None], orders, [True] * len(positions), xp=jnp)
+        return jnp.dot(phi[0, 1:], self.potential_weight.astype(x.dtype))
 
     def _linkage_grad(self, x, mass):
         """grad H = (D^T v / 2 + grad V, M v) from (M, D): no derivative of the kinetic energy's network."""

@@ -18,15 +18,14 @@ the networks start at. The solution is then refined on the segments' simulation 
 
 The fit is then distilled into the model: M(q) at the visited configurations, made positive
 definite, as the last layer of the mass network (L(q) - I, a linear least squares on the
-hidden layers' features), grad V as the last layer of the potential's network (least squares
-on the features' gradients), then that network whole by L-BFGS on the accelerations its grad V
-gives (:func:`_fitted_potential`), F and B as R's and G's constants. The mass network's hidden
-layers stay as drawn.
+hidden layers' features); V as the weights of the model's own harmonics where it has them
+(``PHNNConfig.potential_harmonics``: the same functions, so exactly), else grad V as the last
+layer of the potential's network (least squares on the features' gradients), then that network
+whole by L-BFGS on the accelerations its grad V gives (:func:`_fitted_potential`); F and B as
+R's and G's constants. The mass network's hidden layers stay as drawn.
 """
 
 from __future__ import annotations
-
-import itertools
 
 import equinox as eqx
 import jax
@@ -35,13 +34,12 @@ import numpy as np
 import optax
 
 from ..integrate import rk4_rollout
-from ..models import MASS_EPS, PHNN
+from ..models import MASS_EPS, PHNN, harmonic_orders, harmonic_values
 from ._linear import prepared
 from ._windows import Windows
 
 SEGMENTS = 4096  # segments at most (evenly spaced) of the windows
 SEGMENT = 16  # transitions per segment (at most the windows' horizon)
-PAIR_PRODUCTS = 2  # basis products of at most this many coordinates' harmonics
 
 
 def _segments(windows: Windows, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -64,7 +62,8 @@ def _segments(windows: Windows, length: int) -> tuple[np.ndarray, np.ndarray, np
 
 
 class _Basis:
-    """Functions of the positions q [S, d]: each coordinate's harmonics and products of two."""
+    """Functions of the positions q [S, d] (``phctl.models._harmonics``): each coordinate's
+    harmonics and products of two."""
 
     def __init__(self, model: PHNN, constant_only: bool):
         config = model.config
@@ -73,40 +72,14 @@ class _Basis:
         positions = np.asarray(config.positions)
         self.center = np.zeros(len(positions)) if units is None else np.asarray(units.center, np.float64)[positions]
         self.scale = np.ones(len(positions)) if units is None else np.asarray(units.scale, np.float64)[positions]
-        d = len(positions)
-        orders = [(0,) * d]
-        if not constant_only:
-            for count in range(1, PAIR_PRODUCTS + 1):
-                for which in itertools.combinations(range(d), count):
-                    for harmonics in itertools.product((1, 2), repeat=count):
-                        alpha = [0] * d
-                        for i, a in zip(which, harmonics):
-                            alpha[i] = a
-                        orders.append(tuple(alpha))
-        self.orders = np.asarray(orders)
+        self.orders = harmonic_orders(len(positions), constant_only)
 
     def __len__(self) -> int:
         return len(self.orders)
 
     def __call__(self, q, xp=np):
         """(phi [S, k], d phi / dq [S, k, d]) at q [S, d], in NumPy (or ``xp``: jax.numpy)."""
-        f, df = [], []
-        for i, angle in enumerate(self.angles):
-            if angle:
-                c, s = xp.cos(q[:, i]), xp.sin(q[:, i])
-                f.append(xp.stack([xp.ones_like(c), c, s], 1))
-                df.append(xp.stack([xp.zeros_like(c), -s, c], 1))
-            else:
-                z = (q[:, i] - self.center[i]) / self.scale[i]
-                f.append(xp.stack([xp.ones_like(z), z, z * z], 1))
-                df.append(xp.stack([xp.zeros_like(z), xp.ones_like(z), 2 * z], 1) / self.scale[i])
-        f, df = xp.stack(f, 1), xp.stack(df, 1)  # [S, d, 3]
-        d = len(self.angles)
-        each = xp.stack([f[:, i, self.orders[:, i]] for i in range(d)], 1)  # [S, d, k]
-        deach = xp.stack([df[:, i, self.orders[:, i]] for i in range(d)], 1)
-        phi = xp.prod(each, axis=1)
-        grad = xp.stack([deach[:, j] * xp.prod(xp.delete(each, j, axis=1), axis=1) for j in range(d)], -1)
-        return phi, grad
+        return harmonic_values(q, self.orders, self.angles, self.center, self.scale, xp)
 
 
 def _symmetric_basis(d: int, pairs: list[int] | None = None, diagonal: bool = False) -> np.ndarray:
@@ -264,17 +237,10 @@ class _Parts:
         F = xp.einsum("r,rij->ij", theta[b:c], self.EF) if len(self.EF) else xp.zeros((d, d), theta.dtype)
         if self.known is not None:
             return Theta, potential, F, xp.asarray(self.known, theta.dtype)
-        B = xp.zeros((d, m), theta.dtype)
-        if self.driven:
-            rows = np.asarray(self.driven)
-            B = B.at[rows].set(theta[c:].reshape(len(rows), m)) if xp is jnp else _set_rows(B, rows, theta[c:])
-        return Theta, potential, F, B
-
-
-def _set_rows(B: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
-    B = B.copy()
-    B[rows] = values.reshape(len(rows), B.shape[1])
-    return B
+        # The driven rows' entries put in place by a 0/1 selector (exact: each entry is one
+        # value times 1 plus zeros), the same in NumPy and JAX.
+        rows = np.eye(d)[:, list(self.driven)]
+        return Theta, potential, F, xp.asarray(rows, theta.dtype) @ theta[c:].reshape(len(self.driven), m)
 
 
 REFINE_SEGMENTS = 512  # segments at most (evenly spaced) of the simulation-error fit
@@ -328,7 +294,7 @@ def _simulation_refined(theta: np.ndarray, parts: _Parts, model: PHNN, x, h, u) 
     wrapped). The integrated equations are exact in what they are fitted on, but their terms hold
     the velocities' noise (the momenta at a segment's ends, the kinetic term's v^2), which biases
     them; the simulation error has the noise in each segment's start alone. On the arm of
-    tests/test_linkages.py the basis's rollouts went from 2.55 to 1.03 times the true model's
+    tests/test_linkages.py the basis's rollouts went from 2.55 to 0.93 times the true model's
     error (benchmarks/README.md, "Linkages"). None where it does not lower the error."""
     from ._linear import levenberg_marquardt
 
@@ -476,10 +442,15 @@ def linkage_start(model: PHNN, windows: Windows) -> PHNN | None:
     )
     energy = 1.0 if model.units is None else float(model.units.energy_scale)
     target = (np.einsum("skd,k->sd", dphi, potential) - rest) / energy  # [S, d]: grad of the network's part of V
-    w = _ridge(np.moveaxis(jac, 1, 2).reshape(-1, jac.shape[1]), target.reshape(-1))
     put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
-    out = eqx.tree_at(lambda m: m.hamiltonian_net.layers[-1].weight, model, put(w[None, :]))
-    out = _fitted_potential(out, xs, np.einsum("skd,k->sd", dphi, potential), np.linalg.inv(M * np.outer(unit, unit)))
+    if model.potential_weight is not None:  # V's harmonics are the basis's: its V goes in exactly
+        g = np.moveaxis(dphi[:, 1:], 1, 2).reshape(-1, len(basis) - 1)
+        out = eqx.tree_at(lambda m: m.potential_weight, model, put(_ridge(g, target.reshape(-1))))
+    else:
+        w = _ridge(np.moveaxis(jac, 1, 2).reshape(-1, jac.shape[1]), target.reshape(-1))
+        out = eqx.tree_at(lambda m: m.hamiltonian_net.layers[-1].weight, model, put(w[None, :]))
+        inverse = np.linalg.inv(M * np.outer(unit, unit))
+        out = _fitted_potential(out, xs, np.einsum("skd,k->sd", dphi, potential), inverse)
     if out.mass_net is not None:
         X = np.concatenate([mass_features, np.ones((len(q), 1))], 1)
         Wb = _ridge(X, entries)
