@@ -304,8 +304,9 @@ def test_cli_simulates_trains_and_rolls_out_a_two_link_arm(cli, tmp_path):
 
 
 def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_path):
-    """--mass without --velocities, an unknown --mass, an input map off the velocities, an odd
-    state, a J from a file: one line each, with its exit code, and no store."""
+    """--mass without --velocities, an unknown --mass, an input map off the velocities, V's
+    harmonics on a position that is not an angle, an odd state, a J from a file: one line each,
+    with its exit code, and no store."""
     arm = Arm()
     states, controls, _ = recording(arm, 2, 10, 0.01, seed=0)
     data, store = write(tmp_path / "arm.h5", states, controls, 0.01), tmp_path / "store"
@@ -317,6 +318,11 @@ def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_p
         (("--velocities", "--mass", "configuration", "--input-map", "5,2"), 3, "not a velocity"),
         (("--velocities", "--mass", "configuration", "--hamiltonian", "separable"), 2, "does not apply with --mass"),
         (("--velocities", "--mass", "constant", "--input-on", "all"), 2, "does not apply with --mass"),
+        (
+            ("--velocities", "--mass", "configuration", "--periodic", "0", "--potential-harmonics"),
+            2,
+            "--potential-harmonics needs mass configuration with every position among the --periodic",
+        ),
     ]:
         code, _, err = cli("train", "--data", data, *args, *small)
         assert code == expected, err

@@ -190,6 +190,17 @@ def train(
             show_default=False,
         ),
     ] = None,
+    potential_harmonics: Annotated[
+        bool | None,
+        typer.Option(
+            "--potential-harmonics/--no-potential-harmonics",
+            help="With --mass configuration and every position --periodic: V(q) has a term on the angles' first "
+            "harmonics and their products of two, bounded, where the linkage start puts its fitted V exactly "
+            "(docs/linkages.md); --no-potential-harmonics: V is the network and the quadratic part alone. "
+            "[default: on exactly there]",
+            show_default=False,
+        ),
+    ] = None,
     quadratic: Annotated[
         bool,
         typer.Option(
@@ -302,6 +313,7 @@ def train(
         mass=mass,
         input_map=input_map,
         friction=friction,
+        potential_harmonics=potential_harmonics,
         quadratic=quadratic,
         hidden=None if hidden == 0 else hidden,
         hidden_samples=hidden_samples,

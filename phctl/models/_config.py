@@ -282,8 +282,8 @@ class PHNNConfig:
             object.__setattr__(self, "potential_harmonics", angles)
         elif self.potential_harmonics and not angles:
             raise UsageError(
-                "potential_harmonics needs mass configuration with every position periodic (--periodic): "
-                "the harmonics of a coordinate that is not an angle would leave V unbounded below",
+                "potential_harmonics needs mass configuration with every position among the periodic "
+                "coordinates: the harmonics of a coordinate that is not an angle would leave V unbounded below",
                 param=("potential_harmonics", "periodic"),
             )
         object.__setattr__(self, "potential_harmonics", bool(self.potential_harmonics))
