@@ -36,6 +36,7 @@ import optax
 from ..integrate import rk4_rollout
 from ..models import MASS_EPS, PHNN, harmonic_orders, harmonic_values
 from ._linear import prepared
+from ._refine import lbfgs_steps
 from ._windows import Windows
 
 SEGMENTS = 4096  # segments at most (evenly spaced) of the windows
@@ -386,16 +387,7 @@ def _potential_fit(model: PHNN, xs, grad, inverse_mass):
         g = jax.vmap(jax.grad(m._potential))(xs)[:, q_idx]  # noqa: SLF001 - V(q) in the data's units
         return jnp.mean(jnp.sum(jnp.square(jnp.einsum("sij,sj->si", inverse_mass, g) - target), -1)) / norm
 
-    optimiser = optax.lbfgs()
-    value_and_grad = optax.value_and_grad_from_state(loss)
-
-    def step(carry, _):
-        p, state = carry
-        value, g = value_and_grad(p, state=state)
-        updates, state = optimiser.update(g, state, p, value=value, grad=g, value_fn=loss)
-        return (optax.apply_updates(p, updates), state), value
-
-    (fitted, _), _ = jax.lax.scan(step, (params, optimiser.init(params)), None, length=POTENTIAL_ITERATIONS)
+    fitted = lbfgs_steps(loss, params, optax.lbfgs().init(params), POTENTIAL_ITERATIONS)[0]
     after = loss(fitted)
     ok = jnp.isfinite(after) & (after < loss(params))  # else the last layer's least squares stands
     fitted = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), fitted, params)

@@ -82,7 +82,6 @@ def _lbfgs_init(params):
 @eqx.filter_jit
 def _lbfgs_block(params, static, opt_state, data, dt, *, steps: int):
     """``steps`` L-BFGS iterations on the full-batch loss, in one program."""
-    optimiser = optax.lbfgs()
 
     def loss(p):
         model = eqx.combine(p, static)
@@ -91,6 +90,13 @@ def _lbfgs_block(params, static, opt_state, data, dt, *, steps: int):
         x, u, xn = data
         return one_step_loss(model, x, u, xn, dt)
 
+    return lbfgs_steps(loss, params, opt_state, steps)
+
+
+def lbfgs_steps(loss: Callable, params, state, steps: int):
+    """``steps`` iterations of optax's L-BFGS on ``loss`` from ``params`` and its ``state``, as one
+    scan (traced: inside a program): (the params, the state, the loss before each step)."""
+    optimiser = optax.lbfgs()
     value_and_grad = optax.value_and_grad_from_state(loss)
 
     def step(carry, _):
@@ -99,5 +105,5 @@ def _lbfgs_block(params, static, opt_state, data, dt, *, steps: int):
         updates, state = optimiser.update(grad, state, params, value=value, grad=grad, value_fn=loss)
         return (optax.apply_updates(params, updates), state), value
 
-    (params, opt_state), values = jax.lax.scan(step, (params, opt_state), None, length=steps)
-    return params, opt_state, values
+    (params, state), values = jax.lax.scan(step, (params, state), None, length=steps)
+    return params, state, values
