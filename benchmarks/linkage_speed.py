@@ -11,6 +11,8 @@ start with its Levenberg-Marquardt, the figures and the store). Then, alone, one
 the median of 30 calls.
 
     python benchmarks/linkage_speed.py [--steps 3000] [--variants diagonal,configuration,configuration+identity]
+
+A variant MASS@WIDTH trains its networks WIDTH wide (configuration@64).
 """
 
 from __future__ import annotations
@@ -30,10 +32,13 @@ from helpers.two_link import Arm, Sensors, recording, write  # noqa: E402
 
 
 def form_of(variant: str):
+    """``MASS[+identity][@WIDTH]``: the mass, the known input map, the networks' width."""
     from phctl.models import ModelForm
 
+    variant, _, width = variant.partition("@")
     mass, _, known = variant.partition("+")
-    return ModelForm(velocities=True, mass=mass, periodic="0,1", input_map="identity" if known else None)  # type: ignore[arg-type]
+    return ModelForm(velocities=True, mass=mass, periodic="0,1", input_map="identity" if known else None,  # type: ignore[arg-type]
+                     width=int(width) if width else None)  # fmt: skip
 
 
 def gradient_timing(model, x, u, xn, dt) -> tuple[float, float]:
@@ -82,14 +87,14 @@ def main() -> None:
     for variant in args.variants.split(","):
         row: dict = {"variant": variant}
         for run in ("cold", "warm"):
-            name = f"{variant.replace('+', '-')}-{run}"
+            name = f"{variant.replace('+', '-').replace('@', '-w')}-{run}"
             start = time.perf_counter()
             result = workflows.train(work / "arm.h5", form=form_of(variant), options=phctl.TrainOptions(steps=args.steps),
                                      name=name, store=work / "store")  # fmt: skip
             total = time.perf_counter() - start
             row[f"{run}_total"], row[f"{run}_loop"], row[f"{run}_rest"] = total, result.seconds, total - result.seconds
         st = phctl.Store(work / "store")
-        model = phctl.load_model(st, st.resolve(f"{variant.replace('+', '-')}-warm"))
+        model = phctl.load_model(st, st.resolve(f"{variant.replace('+', '-').replace('@', '-w')}-warm"))
         row["grad_compile"], row["grad_call"] = gradient_timing(model, xb, ub, xnb, dt)
         rows.append(row)
         print(json.dumps(row), flush=True)
