@@ -4,7 +4,7 @@ over at most ``PAIR_PRODUCTS`` coordinates.
 
 Two users, one definition: the linkage start's least squares fits M(q) and V(q) on these
 functions (``phctl.training._linkage_start``), and a model with ``potential_harmonics`` carries
-V's part on them as weights of its own (:meth:`phctl.models.PHNN.potential_harmonics`), so the
+V's part on them as weights of its own (``PHNN.potential_weight``, ``PHNN._harmonics``), so the
 fitted V goes into the model exactly instead of through a network's fit of it.
 """
 
