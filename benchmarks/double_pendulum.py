@@ -10,6 +10,9 @@ horizons 0.1 to 0.5 s, from the measured state every 5 samples, each step of its
 length (the gaps too), against the measured angles. The motion is chaotic: short horizons only.
 
     PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration]
+
+A variant MASS:MASS_FEATURES trains M(q)'s network MASS_FEATURES wide (configuration:32, the width of
+before `--mass-features`).
 """
 
 from __future__ import annotations
@@ -92,14 +95,18 @@ def main() -> None:
                          trajectory="trial")  # fmt: skip
     held = split(work / "dp.h5", work / "train.h5")
     rows = []
-    for mass in args.variants.split(","):
-        form = ModelForm(velocities=True, mass=mass, periodic="0,1")  # type: ignore[arg-type]
+    for variant in args.variants.split(","):
+        mass, _, mass_features = variant.partition(":")
+        form = ModelForm(
+            velocities=True, mass=mass, periodic="0,1", mass_features=int(mass_features) if mass_features else None
+        )  # type: ignore[arg-type]
         start = time.perf_counter()
-        workflows.train(work / "train.h5", form=form, options=phctl.TrainOptions(steps=args.steps), name=mass,
+        name = variant.replace(":", "-m")
+        workflows.train(work / "train.h5", form=form, options=phctl.TrainOptions(steps=args.steps), name=name,
                         store=work / "store")  # fmt: skip
         seconds = time.perf_counter() - start
         st = phctl.Store(work / "store")
-        rows.append({"model": mass, **scores(phctl.load_model(st, st.resolve(mass)), held), "train_s": seconds})
+        rows.append({"model": variant, **scores(phctl.load_model(st, st.resolve(name)), held), "train_s": seconds})
         print(json.dumps(rows[-1]), flush=True)
     names = ["one_step", *(f"{h:.1f}s" for h in HORIZONS_S)]
     print("\n| model | " + " | ".join(names) + " | train s |\n|" + " --- |" * (len(names) + 2))

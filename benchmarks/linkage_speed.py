@@ -12,7 +12,8 @@ the median of 30 calls.
 
     python benchmarks/linkage_speed.py [--steps 3000] [--variants diagonal,configuration,configuration+identity]
 
-A variant MASS@WIDTH trains its networks WIDTH wide (configuration@64).
+A variant MASS@WIDTH trains its networks WIDTH wide (configuration@64), MASS:MASS_FEATURES M(q)'s
+network MASS_FEATURES wide (configuration:32, the width of before `--mass-features`).
 """
 
 from __future__ import annotations
@@ -32,13 +33,19 @@ from helpers.two_link import Arm, Sensors, recording, write  # noqa: E402
 
 
 def form_of(variant: str):
-    """``MASS[+identity][@WIDTH]``: the mass, the known input map, the networks' width."""
+    """``MASS[+identity][@WIDTH][:MASS_FEATURES]``: the mass, the known input map, the networks'
+    width, M(q)'s network's."""
     from phctl.models import ModelForm
 
+    variant, _, mass_features = variant.partition(":")
     variant, _, width = variant.partition("@")
     mass, _, known = variant.partition("+")
     return ModelForm(velocities=True, mass=mass, periodic="0,1", input_map="identity" if known else None,  # type: ignore[arg-type]
-                     width=int(width) if width else None)  # fmt: skip
+                     width=int(width) if width else None, mass_features=int(mass_features) if mass_features else None)  # fmt: skip
+
+
+def _name(variant: str) -> str:
+    return variant.replace("+", "-").replace("@", "-w").replace(":", "-m")
 
 
 def gradient_timing(model, x, u, xn, dt) -> tuple[float, float]:
@@ -87,14 +94,14 @@ def main() -> None:
     for variant in args.variants.split(","):
         row: dict = {"variant": variant}
         for run in ("cold", "warm"):
-            name = f"{variant.replace('+', '-').replace('@', '-w')}-{run}"
+            name = f"{_name(variant)}-{run}"
             start = time.perf_counter()
             result = workflows.train(work / "arm.h5", form=form_of(variant), options=phctl.TrainOptions(steps=args.steps),
                                      name=name, store=work / "store")  # fmt: skip
             total = time.perf_counter() - start
             row[f"{run}_total"], row[f"{run}_loop"], row[f"{run}_rest"] = total, result.seconds, total - result.seconds
         st = phctl.Store(work / "store")
-        model = phctl.load_model(st, st.resolve(f"{variant.replace('+', '-').replace('@', '-w')}-warm"))
+        model = phctl.load_model(st, st.resolve(f"{_name(variant)}-warm"))
         row["grad_compile"], row["grad_call"] = gradient_timing(model, xb, ub, xnb, dt)
         rows.append(row)
         print(json.dumps(row), flush=True)

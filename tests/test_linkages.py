@@ -2,6 +2,7 @@
 M(q), the model port-Hamiltonian in (q, p), p = M(q) v, carried to the measured (q, v)
 (docs/linkages.md); the two-link kinds; composition through T(x)."""
 
+import dataclasses
 import json
 
 import equinox as eqx
@@ -62,7 +63,8 @@ def _to_velocities(model, z, v):
 @eqx.filter_jit
 def _carried(model, x, u):
     """At one state: J', T J T^T (T by autodiff), T^T grad_x H, grad_(q, p) H, the efforts the
-    model gives, f, (J' - R') h + G' u, R' and the power balance's violation."""
+    model gives, f, (J' - R') h + G' u, R', the power balance's violation, grad_x H by autodiff
+    and by the model, and |T| |J| |T|^T (the scale of T J T^T's rounding)."""
     v = x[2:]
     z = jnp.concatenate([x[:2], model.mass_matrix(x) @ v])
     T = jax.jacfwd(lambda w: _to_velocities(model, w, v))(z)
@@ -84,6 +86,7 @@ def _carried(model, x, u):
         violation,
         jax.grad(model.hamiltonian)(x),
         h,
+        jnp.abs(T) @ jnp.abs(jnp.asarray(canonical_structure(4), x.dtype)) @ jnp.abs(T).T,
     )
 
 
@@ -103,15 +106,19 @@ def test_the_structure_is_the_canonical_one_carried_to_velocities(x64, mass, uni
     model = _linkage(mass, 2, units)
     rng = np.random.default_rng(1)
     x, u = jnp.asarray(rng.normal(size=(8, 4))), jnp.asarray(rng.normal(size=(8, 2)))
-    J, TJT, Th, grad_z, efforts, f, by_parts, R, violation, autodiff, h = map(
+    J, TJT, Th, grad_z, efforts, f, by_parts, R, violation, autodiff, h, scale = map(
         np.asarray, jax.vmap(lambda a, b: _carried(model, a, b))(x, u)
     )
     np.testing.assert_array_equal(J, -np.swapaxes(J, 1, 2))
-    np.testing.assert_allclose(J, TJT, atol=1e-12)
+    # T and J' both go through solves with M(q): their rounding grows with M's condition number.
+    conditions = np.linalg.cond(np.asarray(jax.vmap(model.mass_matrix)(x)))
+    assert np.all(np.abs(J - TJT) <= rounding(np.float64, 1.0, terms=4) * conditions[:, None, None] * scale)
     np.testing.assert_allclose(Th, grad_z, atol=1e-12)
     np.testing.assert_allclose(efforts, grad_z, atol=1e-12)
     np.testing.assert_allclose(h, autodiff, atol=1e-12)  # the analytic gradient is H's
-    np.testing.assert_allclose(f[:, :2], x[:, 2:], rtol=1e-13, atol=1e-14)  # forces act on the momenta only
+    # Forces act on the momenta only: dq/dt = M^-1 (M v) = v to the rounding of a solve with M.
+    bound = rounding(np.float64, 1.0, terms=2) * conditions * np.abs(np.asarray(x[:, 2:])).max(1)
+    assert np.all(np.abs(f[:, :2] - np.asarray(x[:, 2:])).max(1) <= bound)
     np.testing.assert_allclose(f, by_parts, atol=1e-12)
     assert np.linalg.eigvalsh(R).min() > -1e-12
     y = np.einsum("bnm,bn->bm", np.asarray(jax.vmap(model.input_matrix)(x)), h)
@@ -213,15 +220,27 @@ def test_the_two_link_kind_moves_as_the_textbook_arm(x64):
     np.testing.assert_allclose(np.asarray(part.mass_matrix(jnp.asarray(x0[:2]))), arm.mass(x0[:2]), rtol=1e-15)
 
 
+def _mass_features(model: PHNN) -> tuple[int, int]:
+    """M(q)'s network's (width, depth)."""
+    assert model.mass_net is not None
+    return model.mass_net.width_size, model.mass_net.depth
+
+
 def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path):
     """Configs without a mass keep their JSON (so their hashes) and format version 1; a linkage
-    is version 4, 7 with V's harmonics (every position an angle), and loads back to the same
-    vector field."""
+    is version 4, 7 with V's harmonics (every position an angle), 8 with M(q)'s network of a
+    layer of features (128 by default), and loads back to the same vector field."""
     assert "mass" not in PHNNConfig(4, 2, velocities=True).to_json()
     assert "input_map" not in PHNNConfig(4, 2, velocities=True).to_json()
     one_angle = PHNNConfig(4, 2, width=8, velocities=True, mass="configuration", periodic="0")
     assert "potential_harmonics" not in one_angle.to_json()
-    assert decode(encode_phnn(PHNN(one_angle, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 4
+    assert one_angle.mass_features == 128
+    assert decode(encode_phnn(PHNN(one_angle, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 8
+    at_width = dataclasses.replace(one_angle, mass_features=0)
+    assert "mass_features" not in at_width.to_json()
+    assert _mass_features(PHNN(at_width, key=jax.random.PRNGKey(0))) == (8, 2)
+    assert decode(encode_phnn(PHNN(at_width, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 4
+    assert PHNNConfig(4, 2, velocities=True, mass="constant").mass_features == 0
     plain = PHNN(PHNNConfig(4, 2, velocities=True), key=jax.random.PRNGKey(0))
     assert plain.mass_param is None
     assert plain.mass_net is None
@@ -232,8 +251,10 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     assert model.log_mass is None
     blob = encode_phnn(model, {})
     header = decode(blob)[0]
-    assert header["format_version"] == 7
+    assert header["format_version"] == 8
     assert header["config"]["potential_harmonics"] is True
+    assert header["config"]["mass_features"] == 128
+    assert _mass_features(model) == (128, 1)
     assert header["config"]["mass"] == "configuration"
     assert header["config"]["input_map"] == "2,3"
     store = Store(tmp_path)
@@ -241,11 +262,13 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     x, u = jnp.asarray([0.3, -0.2, 0.5, 0.1]), jnp.asarray([1.0, -2.0])
     field = eqx.filter_jit(lambda m: m.vector_field(x, u))
     np.testing.assert_array_equal(np.asarray(field(loaded)), np.asarray(field(model)))
-    # One stored before V's harmonics (its JSON without the field) reads back without them.
-    before = _linkage("configuration", 5, input_map="identity", potential_harmonics=False)
-    assert "potential_harmonics" not in decode(encode_phnn(before, {}))[0]["config"]
+    # One stored before V's harmonics and M(q)'s width (its JSON without the fields) reads back
+    # without them.
+    before = _linkage("configuration", 5, input_map="identity", potential_harmonics=False, mass_features=0)
+    assert not {"potential_harmonics", "mass_features"} & set(decode(encode_phnn(before, {}))[0]["config"])
     again = load_model(store, store.put(encode_phnn(before, {})))
     assert again.potential_weight is None
+    assert _mass_features(again) == (8, 2)
     np.testing.assert_array_equal(np.asarray(field(again)), np.asarray(field(before)))
 
 
@@ -268,6 +291,9 @@ def test_a_known_input_map_is_a_force_on_each_joint(x64):
         ({"input_map": "identity"}, "give velocities too"),
         ({"velocities": True, "mass": "configuration", "periodic": "0", "potential_harmonics": True}, "every position"),
         ({"velocities": True, "mass": "constant", "periodic": "0,1", "potential_harmonics": True}, "every position"),
+        ({"velocities": True, "mass": "constant", "mass_features": 64}, "only velocities with mass configuration"),
+        ({"mass_features": 64}, "only velocities with mass configuration"),
+        ({"velocities": True, "mass": "configuration", "mass_features": -1}, "mass_features must be >= 0"),
     ],
 )
 def test_bad_mass_forms_are_refused(fields, message):
@@ -323,6 +349,12 @@ def test_cli_refuses_bad_mass_requests_in_one_line_and_writes_nothing(cli, tmp_p
             2,
             "--potential-harmonics needs mass configuration with every position among the --periodic",
         ),
+        (
+            ("--velocities", "--mass", "constant", "--mass-features", "64"),
+            2,
+            "only --velocities with --mass configuration",
+        ),
+        (("--velocities", "--mass", "configuration", "--mass-features", "-1"), 2, "--mass-features must be >= 0"),
     ]:
         code, _, err = cli("train", "--data", data, *args, *small)
         assert code == expected, err
@@ -525,13 +557,12 @@ def _measured_window_rms(predict, measured, u, window):
 @pytest.mark.slow
 def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(cli, tmp_path):
     """train --velocities --mass configuration (the input map learned) on scipy's arm, encoder
-    angles and velocities with noise: the learned M(q), up to the common scale, within 5% of
-    the true one at every visited configuration (it reaches 2.3%), and rollouts over 0.5 s
-    windows of held-out runs, from the measured states and against the measured angles, within
-    2.5 times the true model's (it reaches 1.83 with V's harmonics: 7.0 before V's network was
-    fitted whole, 3.9 before the start's simulation-error fit, 2.0 with V's network fitted
-    whole in float64; the issue's target, 1.5, is reached by network seeds 1 and 2, 1.11 and
-    1.19, not by this one). About a minute on an idle machine: slow."""
+    angles and velocities with noise: the learned M(q), up to the common scale, within 2% of
+    the true one at every visited configuration (the issue's 5%; it reaches 0.54%, 2.3% with
+    the MLP of before the 128 features), and rollouts over 0.5 s windows of held-out runs, from
+    the measured states and against the measured angles, within the issue's 1.5 times the true
+    model's (it reaches 0.89: 1.83 with the MLP, 7.0 before V's harmonics and V's fits). About
+    a minute and a half on an idle machine: slow."""
     from phctl.metrics import predict_trajectories
 
     dt, sensors = 0.01, Sensors(velocity_noise=0.01)
@@ -543,7 +574,7 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     assert code == 0, err
     model = load_model(Store(store), out.split()[-1])
     _, error = _shape_error(model, _ARM, x[..., :2].reshape(-1, 2))
-    assert error < 0.05, error
+    assert error < 0.02, error
 
     def learned(x0, controls):
         return np.asarray(
@@ -553,8 +584,7 @@ def test_a_learned_mass_is_the_true_one_in_shape_and_predicts_as_the_true_model(
     def true(x0, controls):
         return np.stack([_ARM.simulate(a, c, dt) for a, c in zip(x0, controls)])
 
-    # The issue's target is 1.5; reached: 1.83 (the truth's own error is the velocities' noise
-    # alone; the start's basis fit itself, 0.93; what is lost is M(q)^-1's in the mass network,
-    # benchmarks/README.md "V's harmonics").
+    # The truth's own error is the velocities' noise alone; over twelve held-out runs and five
+    # network seeds the median is 1.02 (benchmarks/README.md, "M(q)'s features").
     ratio = _measured_window_rms(learned, xt, ut, 50) / _measured_window_rms(true, xt, ut, 50)
-    assert ratio < 2.5, ratio
+    assert ratio < 1.5, ratio

@@ -201,6 +201,15 @@ def train(
             show_default=False,
         ),
     ] = None,
+    mass_features: Annotated[
+        int | None,
+        typer.Option(
+            help="With --mass configuration: M(q)'s network is one hidden layer of this many features of the "
+            "positions, whose last layer the linkage start fits by least squares (docs/linkages.md); 0: an MLP "
+            "like the others (--width, --depth). [default: 128 with --mass configuration]",
+            show_default=False,
+        ),
+    ] = None,
     quadratic: Annotated[
         bool,
         typer.Option(
@@ -314,6 +323,7 @@ def train(
         input_map=input_map,
         friction=friction,
         potential_harmonics=potential_harmonics,
+        mass_features=mass_features,
         quadratic=quadratic,
         hidden=None if hidden == 0 else hidden,
         hidden_samples=hidden_samples,

@@ -46,7 +46,7 @@ from ..errors import InvalidInputError, StoreDamagedError, VersionError
 from .store import Store
 
 FORMAT = "phctl-object"
-FORMAT_VERSION = 7  # the newest object version this phctl reads and writes
+FORMAT_VERSION = 8  # the newest object version this phctl reads and writes
 # Submodels and composites are still written as version 1 (their bytes, so their hashes, are as
 # before); known parts are version 2, so that a phctl older than them says "upgrade" instead of
 # taking the object for damage.
@@ -64,6 +64,9 @@ FRICTION_VERSION = 6
 # A PHNN whose V has weights on the angles' harmonics (PHNNConfig.potential_harmonics): a config
 # field and a leaf (potential_weight) that a phctl before them cannot build.
 HARMONICS_VERSION = 7
+# A PHNN whose M(q) network is one layer of features (PHNNConfig.mass_features): a config field
+# that a phctl before it would not read, building the network like the others.
+MASS_FEATURES_VERSION = 8
 
 
 def _encode(header: dict, payload: bytes = b"", *, version: int = 1) -> bytes:
@@ -111,6 +114,8 @@ def encode_phnn(model, provenance: dict) -> bytes:
         version = FRICTION_VERSION
     if model.config.potential_harmonics:
         version = HARMONICS_VERSION
+    if model.config.mass_features:
+        version = MASS_FEATURES_VERSION
     return _encode(header, buf.getvalue(), version=version)
 
 

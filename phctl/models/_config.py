@@ -114,6 +114,12 @@ class _UnitsInModel:
 
 
 UNITS_IN_MODEL = _UnitsInModel()
+# The features of M(q)'s network, one hidden layer (PHNNConfig.mass_features's default). On the
+# scipy arm of tests/test_linkages.py (12 held-out runs, 5 network seeds, `--steps 1`), rollouts
+# over 0.5 s are 1.85 times the true model's (median) with M(q)'s network like the others (2 x
+# 32), 1.04 at 2 x 128 and 1.02 with one layer of 128 features, the cheapest
+# (benchmarks/README.md, "M(q)'s features").
+MASS_FEATURES = 128
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,6 +170,12 @@ class PHNNConfig:
     # (docs/linkages.md). None (the default): on exactly then. Left out of the stored JSON when
     # False (every model stored before it).
     potential_harmonics: bool | None = None
+    # With mass configuration: M(q)'s network (mass_net) is one hidden layer of this many
+    # features of the positions, whose last layer the linkage start fits by least squares, so
+    # that more of them fit M(q) closer (docs/linkages.md). 0: an MLP like the others (width,
+    # depth), every model stored before the field; left out of the stored JSON at 0. None (the
+    # default): MASS_FEATURES with mass configuration, 0 elsewhere.
+    mass_features: int | None = None
     # H = (z - c)^T Q (z - c) / 2 + MLP(z) in the standardised state z, with Q = L L^T PSD and
     # the center c learned, started at the data's best linear port-Hamiltonian model
     # (phctl.training.init_model with data; docs/quadratic.md). Angles are left out of the
@@ -287,6 +299,17 @@ class PHNNConfig:
                 param=("potential_harmonics", "periodic"),
             )
         object.__setattr__(self, "potential_harmonics", bool(self.potential_harmonics))
+        configuration = self.velocities and self.mass == "configuration"
+        if self.mass_features is None:
+            object.__setattr__(self, "mass_features", MASS_FEATURES if configuration else 0)
+        elif self.mass_features < 0:
+            raise UsageError(f"mass_features must be >= 0 (the hidden features of M(q)'s network), got {self.mass_features}",
+                             param="mass_features")  # fmt: skip
+        elif self.mass_features and not configuration:
+            raise UsageError(
+                "mass_features are the features of M(q)'s network, which only velocities with mass configuration have",
+                param=("mass_features", "velocities", "mass"),
+            )
 
     @property
     def canonical_mass(self) -> bool:
@@ -378,6 +401,7 @@ LATER_FIELDS: dict[str, tuple[Any, bool]] = {
     "input_map": ("", True),
     "friction": ("none", True),
     "potential_harmonics": (False, True),
+    "mass_features": (0, True),
     "quadratic": (False, True),
     "hidden": (0, True),
     "hidden_samples": (16, True),
@@ -412,6 +436,7 @@ class ModelForm:
     input_map: str | None = None
     friction: FrictionKind | None = None
     potential_harmonics: bool | None = None
+    mass_features: int | None = None
     quadratic: bool | None = None
     hidden: int | None = None
     hidden_samples: int | None = None

@@ -195,9 +195,9 @@ class PHNN(AbstractPortHamiltonian):
         act = _ACTIVATIONS[config.activation]
         kh, kr, kg = jax.random.split(key, 3)
 
-        def mlp(out, k, coordinates=tuple(range(n))):
+        def mlp(out, k, coordinates=tuple(range(n)), width=config.width, depth=config.depth):
             inputs = len(coordinates) + sum(i in config.angles for i in coordinates)  # an angle gives cos, sin
-            return eqx.nn.MLP(inputs, out, config.width, config.depth, activation=act, key=k)
+            return eqx.nn.MLP(inputs, out, width, depth, activation=act, key=k)
 
         if config.canonical_mass:  # H = v^T M v / 2 + V(q): the network is V's
             self.hamiltonian_net, self.kinetic_net = mlp("scalar", kh, config.positions), None
@@ -239,7 +239,9 @@ class PHNN(AbstractPortHamiltonian):
         entries = (n // 2) * (n // 2 + 1) // 2
         self.mass_param = jnp.zeros((entries,)) if config.canonical_mass and config.mass == "constant" else None
         configuration = config.canonical_mass and config.mass == "configuration"
-        self.mass_net = mlp(entries, jax.random.fold_in(kh, 1), config.positions) if configuration else None
+        # One hidden layer of mass_features features (0: width x depth, as stored before it).
+        shape = (config.mass_features, 1) if config.mass_features else (config.width, config.depth)
+        self.mass_net = mlp(entries, jax.random.fold_in(kh, 1), config.positions, *shape) if configuration else None
         # Q = I, c = 0 until a linear fit sets them (phctl.training.init_model with data).
         self.quadratic_factor = jnp.asarray(config.quadratic_mask() * np.eye(n)) if config.quadratic else None
         self.quadratic_center = jnp.zeros((n,)) if config.quadratic else None
