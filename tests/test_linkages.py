@@ -236,10 +236,10 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     assert "potential_harmonics" not in one_angle.to_json()
     assert one_angle.mass_features == 128
     assert decode(encode_phnn(PHNN(one_angle, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 8
-    at_width = dataclasses.replace(one_angle, mass_features=0)
-    assert "mass_features" not in at_width.to_json()
-    assert _mass_features(PHNN(at_width, key=jax.random.PRNGKey(0))) == (8, 2)
-    assert decode(encode_phnn(PHNN(at_width, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 4
+    as_before = dataclasses.replace(one_angle, mass_features=0)  # the MLP, as stored before
+    assert "mass_features" not in as_before.to_json()
+    assert _mass_features(PHNN(as_before, key=jax.random.PRNGKey(0))) == (8, 2)
+    assert decode(encode_phnn(PHNN(as_before, key=jax.random.PRNGKey(0)), {}))[0]["format_version"] == 4
     assert PHNNConfig(4, 2, velocities=True, mass="constant").mass_features == 0
     plain = PHNN(PHNNConfig(4, 2, velocities=True), key=jax.random.PRNGKey(0))
     assert plain.mass_param is None
@@ -262,8 +262,8 @@ def test_stored_models_keep_their_form_and_linkages_are_a_newer_version(tmp_path
     x, u = jnp.asarray([0.3, -0.2, 0.5, 0.1]), jnp.asarray([1.0, -2.0])
     field = eqx.filter_jit(lambda m: m.vector_field(x, u))
     np.testing.assert_array_equal(np.asarray(field(loaded)), np.asarray(field(model)))
-    # One stored before V's harmonics and M(q)'s width (its JSON without the fields) reads back
-    # without them.
+    # One stored before V's harmonics and M(q)'s features (its JSON without the fields) reads
+    # back without them.
     before = _linkage("configuration", 5, input_map="identity", potential_harmonics=False, mass_features=0)
     assert not {"potential_harmonics", "mass_features"} & set(decode(encode_phnn(before, {}))[0]["config"])
     again = load_model(store, store.put(encode_phnn(before, {})))
