@@ -11,8 +11,8 @@ length (the gaps too), against the measured angles. The motion is chaotic: short
 
     PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration]
 
-A variant MASS:MASS_FEATURES trains M(q)'s network MASS_FEATURES wide (configuration:32, the width of
-before `--mass-features`).
+A variant MASS:MASS_FEATURES gives M(q)'s network MASS_FEATURES features (`--mass-features`;
+configuration:0 is the MLP of before it).
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ the median of 30 calls.
 
     python benchmarks/linkage_speed.py [--steps 3000] [--variants diagonal,configuration,configuration+identity]
 
-A variant MASS@WIDTH trains its networks WIDTH wide (configuration@64), MASS:MASS_FEATURES M(q)'s
-network MASS_FEATURES wide (configuration:32, the width of before `--mass-features`).
+A variant MASS@WIDTH trains its networks WIDTH wide (configuration@64), MASS:MASS_FEATURES gives M(q)'s
+network MASS_FEATURES features (`--mass-features`; configuration:0 is the MLP of before it).
 """
 
 from __future__ import annotations
