@@ -21,7 +21,8 @@ validation record.
 
     PYTHONPATH=. python benchmarks/hidden.py [--steps 3000] [--lr 3e-3] [--structure canonical|general]
         [--plants tanks,duffing] [--horizon K|FIRST:LAST] [--keep best|last] [--refine N] [--width W]
-        [--depth D] [--input constant|mlp|none] [--dissipation mlp|constant|none] [--seed S] [--seeds N]
+        [--depth D] [--input constant|mlp|none] [--dissipation mlp|constant|none] [--activation A] [--seed S]
+        [--seeds N] [--restarts N] [--batch-size B]
 
 With ``--seeds N`` the N members train as one ensemble (``train --hidden 1 --seeds``) and the
 ensemble's mean, each member's simulation RMS and the 90% band's coverage (calibrated on the
@@ -97,7 +98,13 @@ def _horizon(text: str) -> tuple[int, int]:
 
 def phctl_model(est: Recording, val: Recording, args, directory: Path, width: int) -> dict:
     store = directory / "store"
-    chosen = {"structure": args.structure, "input": args.input, "dissipation": args.dissipation, "depth": args.depth}
+    chosen = {
+        "structure": args.structure,
+        "input": args.input,
+        "dissipation": args.dissipation,
+        "depth": args.depth,
+        "activation": args.activation,
+    }
     form = ModelForm(hidden=1, width=args.width or width, **{k: v for k, v in chosen.items() if v is not None})
     options = TrainOptions(
         steps=args.steps,
@@ -115,7 +122,7 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
         est.write(directory / "est.h5"),
         form=form,
         options=options,
-        execution=workflows.Execution(seeds=seeds),
+        execution=workflows.Execution(seeds=seeds, restarts=args.restarts),
         store=store,
         val_fraction=0.2,
     )
@@ -143,6 +150,11 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
     )[0]
     history = trained.models[0].provenance.get("history") or []
     print("history:", [(h.get("step"), h.get("train_loss"), h.get("val_error")) for h in history])
+    restarts = trained.models[0].provenance.get("restarts")
+    if restarts is not None:
+        print(
+            f"restarts: validation errors {dict(zip(restarts['seeds'], restarts['validation_errors']))}, kept seed {restarts['chosen']}"
+        )
     print(f"hidden coordinate on the validation record: {prediction[:, 1].min():.4g} to {prediction[:, 1].max():.4g}")
     prediction = prediction[:, 0]
     return {
@@ -168,6 +180,7 @@ def main() -> None:
         default=0,
         help="N > 0: also an ensemble of seeds SEED..SEED+N-1 (train --seeds); the rows are member 0's",
     )
+    parser.add_argument("--restarts", type=int, default=1, help="phctl's --restarts: N seeds, the best by validation")
     parser.add_argument("--refine", type=int, default=0, help="phctl's --refine: L-BFGS iterations after Adam")
     parser.add_argument("--schedule", default="cosine")
     parser.add_argument("--keep", default="best", help="phctl's --keep: best (by validation) or last")
@@ -176,6 +189,7 @@ def main() -> None:
     parser.add_argument("--depth", type=int, default=None)
     parser.add_argument("--input", default=None, help="phctl's --input (default: constant)")
     parser.add_argument("--dissipation", default=None, help="phctl's --dissipation (default: mlp)")
+    parser.add_argument("--activation", default=None, help="phctl's --activation (default: tanh)")
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--structure", default=None, help="phctl's --structure (default: canonical)")
     parser.add_argument("--plants", default="tanks,duffing")
@@ -201,8 +215,8 @@ def main() -> None:
     print(
         f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}, "
         f"width {args.width or 16}, depth {args.depth or 2}, input {args.input or 'constant'}, "
-        f"dissipation {args.dissipation or 'mlp'}, batch {args.batch_size}, seed {args.seed}, refine {args.refine}, "
-        f"schedule {args.schedule}, keep {args.keep}"
+        f"dissipation {args.dissipation or 'mlp'}, activation {args.activation or 'tanh'}, batch {args.batch_size}, "
+        f"seed {args.seed}, restarts {args.restarts}, refine {args.refine}, schedule {args.schedule}, keep {args.keep}"
     )
     print("| plant | samples | phctl --hidden 1: validation simulation RMS | (encoder's start alone) | "
           "true model, same noise | ratio | best linear (OE 2) | train time | start estimated from | kept |")  # fmt: skip

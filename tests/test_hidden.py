@@ -42,6 +42,16 @@ def test_hidden_at_zero_leaves_the_stored_config_as_before():
     assert model.encoder_net is None
 
 
+def test_g_is_learned_by_default_with_hidden_coordinates_and_a_learned_j_only():
+    """--input's default: an MLP with --hidden and --structure general (the tanks' overflow
+    redirects the pump's inflow), a constant elsewhere, and whatever the user chooses."""
+    assert ModelForm(hidden=1, structure="general").config(1, 1).input == "mlp"
+    assert ModelForm(hidden=1, structure="general", input="constant").config(1, 1).input == "constant"
+    assert ModelForm(hidden=1).config(1, 1).input == "constant"  # canonical: the Duffing's G is constant
+    assert ModelForm(structure="general").config(2, 1).input == "constant"
+    assert ModelForm().config(2, 1) == PHNNConfig(2, 1)  # models without hidden coordinates as before
+
+
 def _hidden_model(seed=0):
     """An untrained model of one measured and one hidden coordinate, one input, float64."""
     config = ModelForm(hidden=1, hidden_samples=6, dissipation="constant").config(1, 1)

@@ -103,8 +103,14 @@ def train(
         DissipationKind, typer.Option(help="R(x): an MLP of x, a constant, or none.")
     ] = ARCHITECTURE["dissipation"],
     input_matrix: Annotated[
-        InputKind, typer.Option("--input", help="G(x): a constant, an MLP of x, or none.")
-    ] = ARCHITECTURE["input"],
+        InputKind | None,
+        typer.Option(
+            "--input",
+            help="G(x): a constant, an MLP of x, or none. [default: constant; mlp with --hidden and --structure "
+            "general, where a learned G(x) can redirect an input as a tank's overflow does (docs/hidden.md)]",
+            show_default=False,
+        ),
+    ] = None,
     structure: Annotated[
         ChosenStructure | None,
         typer.Option(
@@ -272,6 +278,14 @@ def train(
             "Each model equals its --seed run bit for bit; --name NAME names them NAME-SEED."
         ),
     ] = None,
+    restarts: Annotated[
+        int,
+        typer.Option(
+            help="Train N seeds (--seed and the N - 1 after it) in one program and store only the one whose model "
+            "has the lowest validation error (needs --val-fraction); each is its --seed run bit for bit. For "
+            "hidden coordinates, whose fits vary most with the seed (docs/hidden.md).",
+        ),
+    ] = 1,
     vectorize: Annotated[
         bool,
         typer.Option(
@@ -348,6 +362,7 @@ def train(
         eval_every=eval_every,
         checkpoint_every=checkpoint_every,
         resume=resume,
+        restarts=restarts,
     )
     if within is not None or part is not None:
         _check_within(within, part, test, structure_file)

@@ -418,7 +418,11 @@ class ModelForm:
     """A PHNN's form as the user chose it: :class:`PHNNConfig`'s fields but those the data set
     (``DATA_FIELDS``), each None where not chosen: PHNNConfig's default, or what a kind's
     training form sets (``phctl train --structure-of``). The command line builds one;
-    :meth:`config` is the PHNNConfig for data of given dimensions, which checks the values."""
+    :meth:`config` is the PHNNConfig for data of given dimensions, which checks the values.
+    One default is the form's own: with hidden coordinates and ``structure="general"``, G(x) is
+    an MLP (``input="mlp"``), which can redirect an input as a tank's overflow does; on the
+    cascaded tanks it lowered the validation error in each of three seeds
+    (benchmarks/README.md, "Restarts and a learned G(x) on the tanks")."""
 
     width: int | None = None
     depth: int | None = None
@@ -456,6 +460,8 @@ class ModelForm:
         hidden = chosen.get("hidden", 0)
         if isinstance(hidden, (int, np.integer)) and not isinstance(hidden, bool) and hidden > 0:
             state_dim += int(hidden)
+            if self.structure == "general":
+                chosen.setdefault("input", "mlp")
         if self.mass is not None and not self.velocities:  # even "diagonal", chosen, says velocities were meant
             raise UsageError(
                 f"mass {self.mass!r} is the mass of measured velocities: give velocities too (--velocities)",

@@ -23,6 +23,9 @@ class Execution:
         eval_every: also evaluate the test data every N steps (0: only at the end).
         checkpoint_every: save a checkpoint in the store every N steps (0: never).
         resume: continue from this run's checkpoint, if there is one.
+        restarts: train this many seeds (the options' seed and the ones after it) in one
+            program, as ``seeds`` would, and store only the one whose model has the lowest
+            validation error (needs held-out validation data); 1: one model, as before.
     """
 
     seeds: tuple[int, ...] | None = None
@@ -32,12 +35,20 @@ class Execution:
     eval_every: int = 0
     checkpoint_every: int = 0
     resume: bool = False
+    restarts: int = 1
 
     def __post_init__(self):
         if self.vectorize and self.seeds is None:
             raise UsageError("vectorize needs seeds", param=("vectorize", "seeds"))
         if self.seeds is not None and not self.seeds:
             raise UsageError("seeds must name at least one seed", param="seeds")
+        if self.restarts < 1:
+            raise UsageError(f"restarts must be >= 1, got {self.restarts}", param="restarts")
+        if self.restarts > 1 and self.seeds is not None:
+            raise UsageError(
+                "restarts keep one of several seeds, seeds keep them all; give one or the other",
+                param=("restarts", "seeds"),
+            )
         for field in ("checkpoint_every", "eval_every"):
             if getattr(self, field) < 0:
                 raise UsageError(f"{field} must be >= 0, got {getattr(self, field)}", param=field)

@@ -168,16 +168,15 @@ def train(
     """
     check_train_request(options, execution, val_fraction)
     check_hidden_request(form, options, execution, structure_of)
-    ensemble = execution.seeds is not None
-    seeds = list(execution.seeds) if execution.seeds is not None else [options.seed]
-    names = [f"{name}-{s}" for s in seeds] if name is not None and ensemble else [name] * len(seeds)
+    seeds, run = _members(execution, options)
+    names = [f"{name}-{s}" for s in seeds] if name is not None and execution.ensemble else [name]
     for n in {*names, name}:
         check_new_name(n)
     part = None if structure_of is None else parse_subsystem(structure_of)
     given = form
     form = form_of_part(form, part, structure_file)
     check_structure_file(form, structure_file is not None)
-    devices = _request_hardware(execution, options, len(seeds))
+    devices = _request_hardware(run, options, len(seeds))
     with precision(x64) as wide:
         source = read_trajectories(data)
         check_range(source, data, wide)  # at load: before any program is compiled
@@ -211,7 +210,7 @@ def train(
             ),
             J=J,
             options=dataclasses.replace(options, seed=seeds[0]),
-            execution=execution,
+            execution=run,
             seeds=seeds,
             x64=wide,
             val_data=val_data,
@@ -230,6 +229,7 @@ def train(
         if test_data is not None:
             _check_test_data(job.config, test_data, test)
         trained = _fit(job, st, mesh, report)
+        trained, job = _best_restart(trained, job, execution)
         key, elapsed = trained.key, trained.seconds
         results, figures = _figures(job, trained.results, trained.starts, trained.inputs)
         blobs, made = _encode(job, results, figures, mesh)
@@ -295,6 +295,45 @@ def check_train_request(options: TrainOptions, execution: Execution, val_fractio
     options.check_validation(bool(val_fraction))
     if options.refine and execution.ensemble:
         raise UsageError("refine trains one model at a time; leave out seeds", param=("refine", "seeds"))
+    if execution.restarts > 1 and not val_fraction:
+        raise UsageError(
+            "restarts keep the seed of the lowest validation error; give val_fraction (e.g. 0.2)",
+            param=("restarts", "val_fraction"),
+        )
+    if execution.restarts > 1 and options.refine:
+        raise UsageError("refine trains one model at a time; leave out restarts", param=("refine", "restarts"))
+
+
+def _members(execution: Execution, options: TrainOptions) -> tuple[list[int], Execution]:
+    """The seeds to train, and how: with restarts, each as an ensemble's member (one is stored)."""
+    if execution.restarts > 1:
+        seeds = [options.seed + i for i in range(execution.restarts)]
+        return seeds, dataclasses.replace(execution, seeds=tuple(seeds), restarts=1)
+    return list(execution.seeds) if execution.seeds is not None else [options.seed], execution
+
+
+def _best_restart(trained: _Trained, job: _Job, execution: Execution) -> tuple[_Trained, _Job]:
+    """Of the restarts' trained members, the one whose stored model (by ``keep``: the best by
+    validation, or the last) has the lowest validation error, ties to the first seed: the
+    training and the job of that seed's single-model run, with what the restarts were
+    recorded (:func:`_encode`). Each member equals its seed's own run bit for bit. Without
+    restarts, ``trained`` and ``job`` as they are."""
+    if execution.restarts == 1:
+        return trained, job
+    errors = [_kept_validation_error(r.selection) for r in trained.results]
+    i = int(np.argmin(errors))
+    starts = None if trained.starts is None else ([trained.starts[0][i]], trained.starts[1])
+    record = {"seeds": list(job.seeds), "validation_errors": errors, "chosen": job.seeds[i]}
+    chosen = dataclasses.replace(trained, results=[trained.results[i]], starts=starts)
+    return chosen, dataclasses.replace(job, seeds=[job.seeds[i]], execution=execution, restarts=record)
+
+
+def _kept_validation_error(selection: dict | None) -> float:
+    """The validation error of the model a training stored (its selection record's)."""
+    if selection is None:  # not reached: restarts need validation data
+        return float("inf")
+    error = selection["best_error"] if selection["keep"] == "best" else selection["final_error"]
+    return float(error) if np.isfinite(error) else float("inf")
 
 
 def _check_test_data(config: PHNNConfig, test_data: Trajectories, test) -> None:
@@ -362,6 +401,7 @@ class _Job:
     source_hash: str = ""  # the data file's content hash (before holding out)
     source_shape: list | None = None
     coordinates: list[str] | None = None  # the data file's names of the coordinates, if it records them
+    restarts: dict | None = None  # with restarts: the seeds trained, their validation errors, the one kept
 
     @property
     def ensemble(self) -> bool:
@@ -824,10 +864,12 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
     extra: dict = {}
     if job.execution.vectorize:
         extra["ensemble"] = {"vectorized_with_seeds": list(job.seeds)}
-    if mesh is not None and not job.ensemble:
+    if mesh is not None and not job.ensemble and job.restarts is None:  # restarts' members: one per device
         extra["minibatch_split_over_devices"] = mesh.size
     if job.part is not None:
         extra["part"] = job.part
+    if job.restarts is not None:
+        extra["restarts"] = job.restarts
     base = _data_provenance(job)
     identity_test = None if test is None or job.config.hidden else float(_identity_error(test))
     blobs, made = [], []
@@ -917,6 +959,8 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             report.note(start_kept_line(start, result.ensemble, m.seed))
         if "validation" in m.provenance:
             report.note(validation_line(m.provenance["validation"], result.ensemble, m.seed))
+        if "restarts" in m.provenance:
+            report.note(restarts_line(m.provenance["restarts"]))
     worst = max(result.models, key=lambda m: m.identifiability.free_directions)  # one line for an ensemble too
     if not worst.identifiability.identifiable:
         report.warn(identifiability_warning(worst.identifiability, worst.suggested_fix, general=general))
@@ -933,6 +977,12 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
             f"ensemble {result.ensemble_hash[:12] if result.ensemble_hash else '?'} lists the {len(names)} members"
             + (f"; named {name}" if name else "")
         )
+
+
+def restarts_line(restarts: dict) -> str:
+    """The summary's line for a model kept of several restarts."""
+    errors = ", ".join(f"{s}: {e:.3g}" for s, e in zip(restarts["seeds"], restarts["validation_errors"]))
+    return f"restarts: validation error by seed {errors}; stored seed {restarts['chosen']}'s model"
 
 
 def start_kept_line(start: dict, ensemble: bool, seed: int) -> str:

@@ -213,6 +213,7 @@ def _check_within_request(options: TrainOptions, execution: Execution, val_fract
         (execution.distributed, "distributed"),
         (execution.checkpoint_every, "checkpoint_every"),
         (execution.resume, "resume"),
+        (execution.restarts > 1, "restarts"),
     ):
         if given:
             raise UsageError(
