@@ -212,9 +212,10 @@ def main() -> None:
                 f"tanks: {full.mean():.1%} of the validation samples at the top; simulation RMS there "
                 f"{np.sqrt(np.mean(error[full] ** 2)):.4f} V, elsewhere {np.sqrt(np.mean(error[~full] ** 2)):.4f} V"
             )
+    default_input = "mlp" if args.structure == "general" else "constant"  # phctl's default with --hidden
     print(
         f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}, "
-        f"width {args.width or 16}, depth {args.depth or 2}, input {args.input or 'constant'}, "
+        f"width {args.width or 16}, depth {args.depth or 2}, input {args.input or default_input}, "
         f"dissipation {args.dissipation or 'mlp'}, activation {args.activation or 'tanh'}, batch {args.batch_size}, "
         f"seed {args.seed}, restarts {args.restarts}, refine {args.refine}, schedule {args.schedule}, keep {args.keep}"
     )
