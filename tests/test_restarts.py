@@ -61,3 +61,11 @@ def test_train_refuses_bad_restarts(cli, small_data, tmp_path, flags, says):
     assert says in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "st").exists()
+
+
+def test_an_unnamed_ensemble_still_stores_every_member(cli, small_data, tmp_path):
+    """--seeds without --name (restarts share its code path): a hash per member, then the ensemble's."""
+    code, out, err = cli("train", "--data", small_data["dir"] / "s1.h5", "--steps", "5", "--seeds", "0-1",
+                         "--store", tmp_path / "st", "-q")  # fmt: skip
+    assert code == 0, err
+    assert len(out.split()) == 3

@@ -169,7 +169,8 @@ def train(
     check_train_request(options, execution, val_fraction)
     check_hidden_request(form, options, execution, structure_of)
     seeds, run = _members(execution, options)
-    names = [f"{name}-{s}" for s in seeds] if name is not None and execution.ensemble else [name]
+    kept = len(seeds) if execution.ensemble else 1  # with restarts: one of the seeds
+    names = [f"{name}-{s}" for s in seeds] if name is not None and execution.ensemble else [name] * kept
     for n in {*names, name}:
         check_new_name(n)
     part = None if structure_of is None else parse_subsystem(structure_of)
