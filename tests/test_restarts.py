@@ -69,3 +69,10 @@ def test_an_unnamed_ensemble_still_stores_every_member(cli, small_data, tmp_path
                          "--store", tmp_path / "st", "-q")  # fmt: skip
     assert code == 0, err
     assert len(out.split()) == 3
+
+
+def test_a_diverged_restart_is_recorded_as_null_and_printed_as_such():
+    from phctl.workflows.training import restarts_line
+
+    line = restarts_line({"seeds": [3, 4], "validation_errors": [0.0125, None], "chosen": 3})
+    assert line == "restarts: validation error by seed 3: 0.0125, 4: not finite; stored seed 3's model"

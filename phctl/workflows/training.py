@@ -324,7 +324,8 @@ def _best_restart(trained: _Trained, job: _Job, execution: Execution) -> tuple[_
     errors = [_kept_validation_error(r.selection) for r in trained.results]
     i = int(np.argmin(errors))
     starts = None if trained.starts is None else ([trained.starts[0][i]], trained.starts[1])
-    record = {"seeds": list(job.seeds), "validation_errors": errors, "chosen": job.seeds[i]}
+    finite = [e if np.isfinite(e) else None for e in errors]  # JSON has no infinity: a diverged member's is null
+    record = {"seeds": list(job.seeds), "validation_errors": finite, "chosen": job.seeds[i]}
     chosen = dataclasses.replace(trained, results=[trained.results[i]], starts=starts)
     return chosen, dataclasses.replace(job, seeds=[job.seeds[i]], execution=execution, restarts=record)
 
@@ -982,7 +983,10 @@ def _summarise(result: TrainResult, tested: bool, name: str | None, report: Repo
 
 def restarts_line(restarts: dict) -> str:
     """The summary's line for a model kept of several restarts."""
-    errors = ", ".join(f"{s}: {e:.3g}" for s, e in zip(restarts["seeds"], restarts["validation_errors"]))
+    errors = ", ".join(
+        f"{s}: {'not finite' if e is None else f'{e:.3g}'}"
+        for s, e in zip(restarts["seeds"], restarts["validation_errors"])
+    )
     return f"restarts: validation error by seed {errors}; stored seed {restarts['chosen']}'s model"
 
 
