@@ -30,12 +30,17 @@ def test_restarts_store_the_seed_of_the_lowest_validation_error_as_its_own_run(c
     assert record["chosen"] == [4, 5, 6][int(np.argmin(errors))]
     assert "restarts: validation error by seed 4: " in err
     assert f"stored seed {record['chosen']}'s model" in err
+    code, out, _ = cli("store", "ls", "--store", st)
+    assert code == 0
+    assert f"seed {record['chosen']} (best of 3 restarts)" in out
 
     code, out, err = cli(*common, "--seed", str(record["chosen"]), "--name", "alone")
     assert code == 0, err
     alone = read_header(store, store.resolve("alone"))["provenance"]
     assert alone["validation"]["best_error"] == min(errors)  # the member's figure is its own run's
     assert "restarts" not in alone
+    listed = cli("store", "ls", "--store", st)[1]
+    assert listed.count("restarts)") == 1  # the plain run's row says none
     for a, b in zip(
         _leaves(load_model(store, store.resolve("best"))),
         _leaves(load_model(store, store.resolve("alone"))),

@@ -59,7 +59,8 @@ def _detail(row: dict) -> str:
         return f"{row['system'].get('kind')}:{params}"
     if row["kind"] != "phnn":
         return ""
-    parts = [] if row.get("seed") is None else [f"seed {row['seed']}"]
+    kept = f" (best of {row['restarts']} restarts)" if row.get("restarts") else ""  # train --restarts N
+    parts = [] if row.get("seed") is None else [f"seed {row['seed']}{kept}"]
     if row.get("test_one_step_error") is not None:
         parts.append(f"test one-step error {row['test_one_step_error']:.3g}")
     if row.get("test_simulation_rms") is not None:  # one per measured coordinate

@@ -44,6 +44,8 @@ def list_objects(store: StorePath = None) -> Listing:
             # With hidden coordinates: the held-out records simulated whole (no one-step error).
             row["test_simulation_rms"] = losses.get("test_simulation_rms")
             row["seed"] = h["provenance"].get("training", {}).get("seed")
+            # Kept of train --restarts N: how many seeds it was chosen from (by validation error).
+            row["restarts"] = len(h["provenance"].get("restarts", {}).get("seeds", [])) or None
             row["free_directions"] = h["provenance"].get("identifiability", {}).get("free_directions")
         elif header.kind == "known":
             row["system"] = h["system"]
