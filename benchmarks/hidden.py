@@ -28,6 +28,8 @@ With ``--seeds N`` the N members train as one ensemble (``train --hidden 1 --see
 ensemble's mean, each member's simulation RMS and the 90% band's coverage (calibrated on the
 validation share) are printed too; the table's row is then member 0's, the first seed's model.
 For the tanks it also prints the error split by whether the true upper tank is at its top, the
+upper level read from the hidden coordinate (at the top: held there, or not) and the lower
+level's mean error there (negative: the spill missing), the
 kept model's step, phctl's training history and the hidden coordinate's range.
 """
 
@@ -156,9 +158,9 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
             f"restarts: validation errors {dict(zip(restarts['seeds'], restarts['validation_errors']))}, kept seed {restarts['chosen']}"
         )
     print(f"hidden coordinate on the validation record: {prediction[:, 1].min():.4g} to {prediction[:, 1].max():.4g}")
-    prediction = prediction[:, 0]
     return {
-        "prediction": prediction,
+        "prediction": prediction[:, 0],
+        "hidden": prediction[:, 1],
         "rms": result.metrics["simulation_rms"][0],
         "encoder_only": float(np.sqrt(np.mean((alone[0, :, 0] - val.measured[:, 0]) ** 2))),
         "train_s": seconds,
@@ -167,6 +169,22 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
         "refinement": trained.models[0].provenance.get("refinement"),
         "validation": trained.models[0].provenance.get("validation"),
     }
+
+
+def _upper_level(ours: dict, val: Recording, full: np.ndarray) -> None:
+    """Where the tanks' error at the top comes from: the upper level read from the model's hidden
+    coordinate and predicted lower level (a quadratic least-squares map fitted on the samples
+    below the top; the hidden coordinate is the upper level only up to such a map), and the sign
+    of the lower level's error there (negative: the spill into the lower tank is missing)."""
+    z, y = ours["hidden"], ours["prediction"]
+    features = np.column_stack([np.ones_like(z), z, y, z**2, z * y, y**2])
+    coef, *_ = np.linalg.lstsq(features[~full], val.states[~full, 0], rcond=None)
+    upper = features @ coef
+    print(
+        f"tanks: upper level read from the hidden coordinate: RMS {np.sqrt(np.mean((upper - val.states[:, 0])[~full] ** 2)):.3f} V "
+        f"below the top, {upper[full].min():.2f} to {upper[full].max():.2f} V at it (true {TANK_TOP:g}); the lower "
+        f"level's mean error at the top {np.mean(ours['prediction'][full] - val.states[full, 1]):+.3f} V"
+    )
 
 
 def main() -> None:
@@ -212,6 +230,7 @@ def main() -> None:
                 f"tanks: {full.mean():.1%} of the validation samples at the top; simulation RMS there "
                 f"{np.sqrt(np.mean(error[full] ** 2)):.4f} V, elsewhere {np.sqrt(np.mean(error[~full] ** 2)):.4f} V"
             )
+            _upper_level(ours, val, full)
     default_input = "mlp" if args.structure == "general" else "constant"  # phctl's default with --hidden
     print(
         f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}, "
