@@ -231,6 +231,15 @@ def main() -> None:
                 f"{np.sqrt(np.mean(error[full] ** 2)):.4f} V, elsewhere {np.sqrt(np.mean(error[~full] ** 2)):.4f} V"
             )
             _upper_level(ours, val, full)
+            # The validation record's lower level leaves the estimation record's range (above it
+            # while the upper tank spills longest): there the networks extrapolate.
+            low, high = est.states[:, 1].min(), est.states[:, 1].max()
+            outside = (val.states[:, 1] < low) | (val.states[:, 1] > high)
+            print(
+                f"tanks: {outside.sum()} validation samples with the lower level outside the estimation record's "
+                f"{low:.2f} to {high:.2f} V; simulation RMS there {np.sqrt(np.mean(error[outside] ** 2)):.4f} V, "
+                f"inside {np.sqrt(np.mean(error[~outside] ** 2)):.4f} V"
+            )
     default_input = "mlp" if args.structure == "general" else "constant"  # phctl's default with --hidden
     print(
         f"steps {args.steps}, lr {args.lr}, horizon {args.horizon}, structure {args.structure or 'canonical'}, "

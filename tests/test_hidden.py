@@ -18,7 +18,7 @@ from helpers.hidden_plants import msd, r_squared, tanks
 from helpers.models import identical
 
 from phctl.integrate import rk4_rollout
-from phctl.io.models import encode_phnn, load_model, put_named
+from phctl.io.models import encode_phnn, load_model, put_named, read_header
 from phctl.io.store import open_store
 from phctl.models import LEGACY_CONFIG, PHNN, ModelForm, PHNNConfig, Units
 from phctl.training import estimate_start, make_windows, multi_step_loss, simulate_hidden, standardise_hidden
@@ -189,6 +189,52 @@ def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
     assert says in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "st").exists()
+
+
+def _part_with_hidden_momentum(cli, train, st, name: str, *flags):
+    """``train --structure-of spring-mass-damper:b=0.3 --hidden 1`` on the position alone: the
+    loaded model and its provenance."""
+    code, _, err = cli(
+        "train", "--data", train, "--structure-of", "spring-mass-damper:b=0.3", "--hidden", "1",
+        "--horizon", "32", "--width", "8", "--store", st, "--name", name, "-q", *flags,
+    )  # fmt: skip
+    assert code == 0, err
+    store = open_store(st)
+    return load_model(store, store.resolve(name)), read_header(store, store.resolve(name))["provenance"]
+
+
+def test_a_kind_of_part_trains_with_its_momentum_hidden(cli, recordings, tmp_path):
+    """``--structure-of KIND --hidden N``: the data are the kind's first coordinates, the rest
+    hidden. The model has the kind's J exactly, R and G on the momentum alone and a separable
+    H (its mixed second derivative exactly zero) at any state, the kind is recorded, and a
+    rollout estimates the momentum's start; data with all of the kind's coordinates and a
+    hidden one more are refused in one line, nothing written."""
+    _, _, train, val, val_path = recordings
+    st = tmp_path / "st"
+    model, provenance = _part_with_hidden_momentum(cli, train, st, "part", "--steps", "5")
+    assert provenance["part"]["kind"] == "spring-mass-damper"
+    assert (model.hidden, model.measured_dim) == (1, 1)
+    for x in jax.random.normal(jax.random.PRNGKey(0), (4, 2)) * jnp.array([1.0, 3.0]):
+        np.testing.assert_array_equal(np.asarray(model.structure(x)), [[0.0, 1.0], [-1.0, 0.0]])
+        R, G = np.asarray(model.dissipation(x)), np.asarray(model.input_matrix(x))
+        assert R[0, 0] == R[0, 1] == R[1, 0] == 0.0
+        assert R[1, 1] >= 0.0
+        assert G[0, 0] == 0.0
+        assert G[1, 0] != 0.0
+        assert float(jax.hessian(model.hamiltonian)(x)[0, 1]) == 0.0
+    code, out, err = cli("rollout", "part", "--data", val_path, "--store", st, "--json")
+    assert code == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["hidden_start_samples"] == 16
+
+    both = tmp_path / "both.h5"
+    with h5py.File(both, "w") as f:  # both coordinates measured: nothing is left to hide
+        f["states"], f["controls"], f.attrs["dt"] = val.states[None], val.controls[None], val.dt
+    code, _, err = cli("train", "--data", both, "--structure-of", "spring-mass-damper:b=0.3", "--hidden", "1",
+                       "--horizon", "32", "--steps", "5", "--store", tmp_path / "st2")  # fmt: skip
+    assert code == 3, err
+    assert "measures its first 1 (dq; hidden: p)" in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "st2").exists()
 
 
 @pytest.mark.slow  # 20-40 s on 2 cores: an ensemble's training, calibration and rollouts
@@ -382,6 +428,25 @@ def test_msd_position_only_end_to_end(cli, recordings, tmp_path):
         q, h = h5.array(f, "states")[0, :, 0], h5.array(f, "hidden_states")[0, :, 0]
     assert r_squared(val.states[:, 1], np.column_stack([q, h])) > 0.99
     assert r_squared(h, val.states) > 0.99
+
+
+@pytest.mark.slow
+def test_a_spring_mass_damper_learned_from_its_position_has_the_springs_potential(cli, recordings, tmp_path):
+    """``--structure-of spring-mass-damper:b=0.3 --hidden 1`` on SciPy's recording of the
+    position alone (noise 0.01): the model follows the validation record (another multisine)
+    within twice the noise, and its separable H's part in the measured position is the
+    spring's k q^2 / 2 up to the scale and offset the data leave free (R^2 over the data's
+    range of q), which a general H need not be."""
+    _, train_rec, train, val, val_path = recordings
+    model, _ = _part_with_hidden_momentum(
+        cli, train, tmp_path / "st", "part", "--steps", "300", "--val-fraction", "0.2", "--keep", "best"
+    )
+    code, out, err = cli("rollout", "part", "--data", val_path, "--store", tmp_path / "st", "--json")
+    assert code == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["simulation_rms"][0] < 0.02
+    q = np.linspace(train_rec.states[:, 0].min(), train_rec.states[:, 0].max(), 41)
+    potential = np.asarray(jax.vmap(model.hamiltonian)(jnp.stack([q, np.zeros_like(q)], 1).astype(np.float32)))
+    assert r_squared(potential, (q**2)[:, None]) > 0.99
 
 
 @pytest.mark.slow

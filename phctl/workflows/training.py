@@ -167,7 +167,7 @@ def train(
         A :class:`TrainResult`.
     """
     check_train_request(options, execution, val_fraction)
-    check_hidden_request(form, options, execution, structure_of)
+    check_hidden_request(form, options)
     seeds, run = _members(execution, options)
     kept = len(seeds) if execution.ensemble else 1  # with restarts: one of the seeds
     names = [f"{name}-{s}" for s in seeds] if name is not None and execution.ensemble else [name] * kept
@@ -195,7 +195,7 @@ def train(
             check_range(test_data, test, wide)
         J = load_matrix(structure_file, "structure") if structure_file is not None else None
         if part is not None:
-            check_part_fits(part, train_data, data)
+            check_part_fits(part, train_data, data, hidden=form.hidden or 0)
             # In measured velocities a linkage's (q, p) J is the canonical one its mass carries over.
             J = None if form.velocities else part.structure_matrix()
         job = _Job(
@@ -346,9 +346,9 @@ def _check_test_data(config: PHNNConfig, test_data: Trajectories, test) -> None:
         check_hidden_records(config, test_data, test)
 
 
-def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Execution, structure_of) -> None:
+def check_hidden_request(form: ModelForm, options: TrainOptions) -> None:
     """With hidden coordinates: windows long enough to hold the samples the start is estimated
-    from, and none of the options that do not take them yet (all refused before anything is read)."""
+    from (refused before anything is read)."""
     if not form.hidden or form.hidden < 0:  # a negative count is refused where the config is built
         return
     samples = form.hidden_samples if form.hidden_samples is not None else PHNNConfig.hidden_samples
@@ -359,8 +359,6 @@ def check_hidden_request(form: ModelForm, options: TrainOptions, execution: Exec
             f"{max(2, samples)}, e.g. --horizon {max(64, 2 * samples)}",
             param=("horizon", "hidden"),
         )
-    if structure_of is not None:
-        raise UsageError("hidden coordinates do not take structure_of yet", param=("hidden", "structure_of"))
 
 
 def check_structure_file(form: ModelForm, given: bool) -> None:
@@ -1035,9 +1033,17 @@ def identifiability_warning(identifiability: Identifiability, fix: dict | None, 
     return line + f"; retrain with {flags}"
 
 
-def check_part_fits(part: AbstractPart, data, path) -> None:
-    """The data's dimensions must be the part's: its coordinates and, if the data have controls, its inputs."""
-    if data.state_dim != part.state_dim:
+def check_part_fits(part: AbstractPart, data, path, *, hidden: int = 0) -> None:
+    """The data's dimensions must be the part's: its coordinates (with ``hidden`` ones, the
+    part's first coordinates, the rest unmeasured) and, if the data have controls, its inputs."""
+    if data.state_dim + hidden != part.state_dim:
+        measured = part.state_dim - hidden
+        if hidden and measured > 0:
+            raise InvalidInputError(
+                f"{path}: states have dimension {data.state_dim} but a {part.kind} with {hidden} hidden "
+                f"coordinate{'s' if hidden > 1 else ''} measures its first {measured} "
+                f"({', '.join(part.coordinates[:measured])}; hidden: {', '.join(part.coordinates[measured:])})"
+            )
         raise InvalidInputError(
             f"{path}: states have dimension {data.state_dim} but a {part.kind} has {part.state_dim} "
             f"({', '.join(part.coordinates)})"
