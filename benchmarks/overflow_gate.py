@@ -39,6 +39,22 @@ def gated_field(width: float):
     return field
 
 
+def rk4(field, x0: np.ndarray, u: np.ndarray, dt: float, substeps: int) -> np.ndarray:
+    """The states [T+1, n] of classical RK4 with ``substeps`` steps per sample (phctl's models
+    take one), the input held over each sample."""
+    xs, h = [np.asarray(x0, float)], dt / substeps
+    for ut in u:
+        x = xs[-1]
+        for _ in range(substeps):
+            k1 = field(x, ut)
+            k2 = field(x + h / 2 * k1, ut)
+            k3 = field(x + h / 2 * k2, ut)
+            k4 = field(x + h * k3, ut)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xs.append(x)
+    return np.stack(xs)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--widths", default="0.01,0.03,0.05,0.1,0.3", help="gate widths w in volts")
@@ -46,15 +62,22 @@ def main() -> None:
     val = tanks(T=1024, seed=1)
     noise = float(np.sqrt(np.mean((val.states[:, 1] - val.measured[:, 0]) ** 2)))
     print(f"the true model against the record (the noise): {noise:.4f} V")
-    print(
-        "| gate width w | lower level RMS against the plant | against the record | ratio to the noise | upper level's highest |"
-    )
-    print("| ---: | ---: | ---: | ---: | ---: |")
+    print("| gate width w | integrated by | lower level RMS against the plant | against the record | ratio to the noise | upper level's highest |")  # fmt: skip
+    print("| ---: | --- | ---: | ---: | ---: | ---: |")
     for width in (float(w) for w in args.widths.split(",")):
-        states = simulate(gated_field(width), val.states[0], val.controls, val.dt, method="LSODA", tol=1e-8)
-        plant = np.sqrt(np.mean((states[:, 1] - val.states[:, 1]) ** 2))
-        record = np.sqrt(np.mean((states[:, 1] - val.measured[:, 0]) ** 2))
-        print(f"| {width:g} V | {plant:.4f} V | {record:.4f} V | {record / noise:.2f}x | {states[:, 0].max():.3f} V |")
+        field = gated_field(width)
+        runs = {"SciPy (LSODA)": simulate(field, val.states[0], val.controls, val.dt, method="LSODA", tol=1e-8)}
+        for substeps in (1, 4):
+            with np.errstate(all="ignore"):  # a gate too sharp for the step diverges: reported, not raised
+                runs[f"RK4, {substeps} step{'s' if substeps > 1 else ''} per sample"] = rk4(
+                    field, val.states[0], val.controls, val.dt, substeps
+                )
+        for how, states in runs.items():
+            plant = np.sqrt(np.mean((states[:, 1] - val.states[:, 1]) ** 2))
+            record = np.sqrt(np.mean((states[:, 1] - val.measured[:, 0]) ** 2))
+            print(
+                f"| {width:g} V | {how} | {plant:.4f} V | {record:.4f} V | {record / noise:.2f}x | {np.nanmax(states[:, 0]):.3f} V |"
+            )
 
 
 if __name__ == "__main__":
