@@ -235,6 +235,11 @@ def test_a_kind_of_part_trains_with_its_momentum_hidden(cli, recordings, tmp_pat
     assert "measures its first 1 (dq; hidden: p)" in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "st2").exists()
+    code, _, err = cli("train", "--data", train, "--structure-of", "spring-mass-damper:b=0.3", "--hidden", "-1",
+                       "--horizon", "32", "--steps", "5", "--store", tmp_path / "st2")  # fmt: skip
+    assert code == 2, err
+    assert "whole number >= 0" in err
+    assert not (tmp_path / "st2").exists()
 
 
 @pytest.mark.slow  # 20-40 s on 2 cores: an ensemble's training, calibration and rollouts

@@ -347,9 +347,13 @@ def _check_test_data(config: PHNNConfig, test_data: Trajectories, test) -> None:
 
 
 def check_hidden_request(form: ModelForm, options: TrainOptions) -> None:
-    """With hidden coordinates: windows long enough to hold the samples the start is estimated
-    from (refused before anything is read)."""
-    if not form.hidden or form.hidden < 0:  # a negative count is refused where the config is built
+    """A whole number of hidden coordinates and, with some, windows long enough to hold the
+    samples the start is estimated from (refused before anything is read)."""
+    if form.hidden is None:
+        return
+    if isinstance(form.hidden, bool) or not isinstance(form.hidden, (int, np.integer)) or form.hidden < 0:
+        raise UsageError(f"hidden must be a whole number >= 0, got {form.hidden!r}", param="hidden")
+    if not form.hidden:
         return
     samples = form.hidden_samples if form.hidden_samples is not None else PHNNConfig.hidden_samples
     if isinstance(samples, int) and options.horizon[0] < max(2, samples):
