@@ -206,25 +206,35 @@ def _part_with_hidden_momentum(cli, train, st, name: str, *flags):
 def test_a_kind_of_part_trains_with_its_momentum_hidden(cli, recordings, tmp_path):
     """``--structure-of KIND --hidden N``: the data are the kind's first coordinates, the rest
     hidden. The model has the kind's J exactly, R and G on the momentum alone and a separable
-    H (its mixed second derivative exactly zero) at any state, the kind is recorded, and a
-    rollout estimates the momentum's start; data with all of the kind's coordinates and a
-    hidden one more are refused in one line, nothing written."""
-    _, _, train, val, val_path = recordings
-    st = tmp_path / "st"
-    model, provenance = _part_with_hidden_momentum(cli, train, st, "part", "--steps", "5")
+    H (its mixed second derivative exactly zero) at any state, and the kind is recorded; data
+    with all of the kind's coordinates and a hidden one more, and a negative count, are refused
+    in one line, nothing written."""
+    _, train_rec, _, val, _ = recordings
+    st, short = tmp_path / "st", tmp_path / "short.h5"
+    with h5py.File(short, "w") as f:  # the first 120 samples: the form is checked, not the fit (the slow test's)
+        f["states"], f["controls"], f.attrs["dt"] = train_rec.measured[None, :121], train_rec.controls[None, :120], 0.1
+    model, provenance = _part_with_hidden_momentum(cli, short, st, "part", "--steps", "5")
     assert provenance["part"]["kind"] == "spring-mass-damper"
     assert (model.hidden, model.measured_dim) == (1, 1)
-    for x in jax.random.normal(jax.random.PRNGKey(0), (4, 2)) * jnp.array([1.0, 3.0]):
-        np.testing.assert_array_equal(np.asarray(model.structure(x)), [[0.0, 1.0], [-1.0, 0.0]])
-        R, G = np.asarray(model.dissipation(x)), np.asarray(model.input_matrix(x))
-        assert R[0, 0] == R[0, 1] == R[1, 0] == 0.0
-        assert R[1, 1] >= 0.0
-        assert G[0, 0] == 0.0
-        assert G[1, 0] != 0.0
-        assert float(jax.hessian(model.hamiltonian)(x)[0, 1]) == 0.0
-    code, out, err = cli("rollout", "part", "--data", val_path, "--store", st, "--json")
-    assert code == 0, err
-    assert json.loads(out.strip().splitlines()[-1])["hidden_start_samples"] == 16
+    xs = jax.random.normal(jax.random.PRNGKey(0), (4, 2)) * jnp.array([1.0, 3.0])
+    pieces = eqx.filter_jit(  # one program for the four states (eager calls would compile op by op)
+        jax.vmap(
+            lambda x: (
+                model.structure(x),
+                model.dissipation(x),
+                model.input_matrix(x),
+                jax.hessian(model.hamiltonian)(x),
+            )
+        )
+    )
+    J, R, G, hessian = (np.asarray(a) for a in pieces(xs))
+    np.testing.assert_array_equal(J, np.broadcast_to([[0.0, 1.0], [-1.0, 0.0]], J.shape))
+    np.testing.assert_array_equal(R[:, 0, :], 0.0)  # R on the momentum alone
+    np.testing.assert_array_equal(R[:, :, 0], 0.0)
+    assert np.all(R[:, 1, 1] >= 0.0)
+    np.testing.assert_array_equal(G[:, 0, 0], 0.0)  # the force on the momentum alone
+    assert np.all(G[:, 1, 0] != 0.0)
+    np.testing.assert_array_equal(hessian[:, 0, 1], 0.0)  # separable: H = V(q) + T(p)
 
     both = tmp_path / "both.h5"
     with h5py.File(both, "w") as f:  # both coordinates measured: nothing is left to hide
@@ -235,7 +245,7 @@ def test_a_kind_of_part_trains_with_its_momentum_hidden(cli, recordings, tmp_pat
     assert "measures its first 1 (dq; hidden: p)" in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "st2").exists()
-    code, _, err = cli("train", "--data", train, "--structure-of", "spring-mass-damper:b=0.3", "--hidden", "-1",
+    code, _, err = cli("train", "--data", short, "--structure-of", "spring-mass-damper:b=0.3", "--hidden", "-1",
                        "--horizon", "32", "--steps", "5", "--store", tmp_path / "st2")  # fmt: skip
     assert code == 2, err
     assert "whole number >= 0" in err
@@ -448,7 +458,9 @@ def test_a_spring_mass_damper_learned_from_its_position_has_the_springs_potentia
     )
     code, out, err = cli("rollout", "part", "--data", val_path, "--store", tmp_path / "st", "--json")
     assert code == 0, err
-    assert json.loads(out.strip().splitlines()[-1])["simulation_rms"][0] < 0.02
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics["hidden_start_samples"] == 16
+    assert metrics["simulation_rms"][0] < 0.02
     q = np.linspace(train_rec.states[:, 0].min(), train_rec.states[:, 0].max(), 41)
     potential = np.asarray(jax.vmap(model.hamiltonian)(jnp.stack([q, np.zeros_like(q)], 1).astype(np.float32)))
     assert r_squared(potential, (q**2)[:, None]) > 0.99
