@@ -180,6 +180,9 @@ def recordings(tmp_path_factory):
         (["--hidden", "1"], "--horizon"),  # one-step prediction of a hidden state is undefined
         (["--hidden", "1", "--horizon", "8"], "--horizon K >= 16"),
         (["--hidden-samples", "4", "--horizon", "8"], "needs --hidden"),
+        # velocities: the hidden coordinates are the measured positions' velocities, with a mass of their own
+        (["--velocities", "--mass", "constant", "--hidden", "2", "--horizon", "32"], "give hidden 1"),
+        (["--velocities", "--hidden", "1", "--horizon", "32"], "--mass constant or configuration"),
     ],
 )
 def test_train_refuses_bad_hidden_flags(cli, recordings, tmp_path, flags, says):
@@ -490,3 +493,80 @@ def test_cascaded_tanks_lower_level_only(cli, tmp_path):
     with h5py.File(predicted) as f:
         y, h = h5.array(f, "states")[0, :, 0], h5.array(f, "hidden_states")[0, :, 0]
     assert r_squared(val.states[:, 0], np.column_stack([y, h])) > 0.8
+
+
+# --- velocities: a linkage recorded by its encoders alone ------------------------------------------
+
+
+def test_difference_velocities_are_exact_for_a_parabola_and_unwrap_angles():
+    """The linkage start's velocities from the positions: central differences, exact for a
+    parabola inside a trajectory (one-sided, exact for a line, at its ends), and an angle's
+    differences taken across its wrap at pi."""
+    from phctl.training._linkage_start import difference_velocities
+
+    t = np.arange(11) * 0.1
+    q = np.stack([1.0 + 2.0 * t - 3.0 * t**2, np.mod(3.0 + 8.0 * t + np.pi, 2 * np.pi) - np.pi], -1)[None]
+    v = difference_velocities(q, np.full((1, 10), 0.1), np.array([False, True]))
+    np.testing.assert_allclose(v[0, 1:-1, 0], 2.0 - 6.0 * t[1:-1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v[0, [0, -1], 0], [2.0 - 3.0 * 0.1, 2.0 - 6.0 * 1.0 + 3.0 * 0.1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v[0, :, 1], 8.0, rtol=0, atol=1e-12)  # it wraps twice in the second
+    assert np.sum(np.abs(np.diff(q[0, :, 1])) > np.pi) == 2
+
+
+def test_hidden_velocities_are_the_models_own_velocities(x64):
+    """``--velocities --mass configuration --hidden d``: the data are the d positions, the hidden
+    coordinates their velocities, and the model's dq/dt is its hidden coordinates (to float64's
+    rounding of M^-1 M v; no
+    change of coordinates is free, unlike a hidden momentum's scale); any other count, or the
+    diagonal mass, is refused."""
+    from phctl.errors import UsageError
+
+    config = ModelForm(hidden=2, velocities=True, mass="configuration", periodic="0,1").config(2, 2)
+    assert (config.state_dim, config.measured_dim, config.canonical_mass) == (4, 2, True)
+    model = PHNN(config, key=jax.random.PRNGKey(3))
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    xs, us = jax.random.normal(keys[0], (16, 4)), jax.random.normal(keys[1], (16, 2))
+    rates = eqx.filter_jit(jax.vmap(model.vector_field))(xs, us)
+    np.testing.assert_allclose(np.asarray(rates[:, :2]), np.asarray(xs[:, 2:]), rtol=1e-13, atol=1e-15)  # M^-1 (M v)
+    y, u = jax.random.normal(keys[0], (16, 2)), jax.random.normal(keys[1], (15, 2))
+    assert eqx.filter_jit(model.encode_hidden)(y, u).shape == (2,)
+    with pytest.raises(UsageError, match="give hidden 2"):
+        ModelForm(hidden=1, velocities=True, mass="configuration").config(2, 2)
+    with pytest.raises(UsageError, match="mass constant or configuration"):
+        ModelForm(hidden=2, velocities=True).config(2, 2)
+
+
+@pytest.mark.slow  # the linkage start's programs and a configuration mass's training: 2-3 minutes on 2 cores
+def test_an_arm_recorded_by_its_encoders_alone_learns_its_velocities(cli, tmp_path):
+    """SciPy's two-link arm (parameters unlike the kind's and the benchmark's), its angles alone
+    rounded by a 12-bit encoder: ``train --velocities --mass configuration --hidden 2`` (the
+    linkage start on the angles' central differences) rolls out held-out runs under other
+    torques whole within 0.03 rad of the true angles from its estimated start, and its hidden
+    coordinates are the true velocities with no change of coordinates (within 0.05 rad/s over
+    the first 0.5 s: 0.0081 rad and 0.025 rad/s when written; benchmarks/hidden_velocities.py
+    measures 0.004-0.012 rad and 0.01-0.03 rad/s on its own arm)."""
+    from helpers.reference_systems import write_h5
+    from helpers.two_link import Arm, recording
+
+    arm, dt = Arm(m1=1.1, m2=0.9, l1=0.7, lc1=0.3, lc2=0.4, I1=0.05, I2=0.04, b1=0.1, b2=0.06), 0.01
+    x, u, _ = recording(arm, 12, 200, dt, seed=2)
+    xt, ut, true = recording(arm, 3, 150, dt, seed=3)
+    paths = {}
+    for name, states, controls in (("train", x, u), ("held", xt, ut)):
+        paths[name] = write_h5(tmp_path / f"{name}.h5", states[..., :2], controls, dt)
+    st = tmp_path / "st"
+    code, out, err = cli(
+        "train", "--data", paths["train"], "--velocities", "--mass", "configuration", "--periodic", "0,1",
+        "--hidden", "2", "--horizon", "64", "--steps", "50", "--val-fraction", "0.2", "--keep", "best",
+        "--store", st, "--name", "arm", "-q",
+    )  # fmt: skip
+    assert code == 0, err
+    predicted = tmp_path / "pred.h5"
+    code, out, err = cli("rollout", "arm", "--data", paths["held"], "--store", st, "--json", "--out", predicted)
+    assert code == 0, err
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert (metrics["hidden"], metrics["hidden_start_samples"]) == (2, 16)
+    with h5py.File(predicted) as f:
+        angles, velocities = h5.array(f, "states"), h5.array(f, "hidden_states")
+    assert np.sqrt(np.mean((angles - true[..., :2]) ** 2)) < 0.03
+    assert np.sqrt(np.mean((velocities[:, :51] - true[:, :51, 2:]) ** 2)) < 0.05

@@ -254,6 +254,8 @@ class PHNNConfig:
             return
         if self.hidden >= self.state_dim:
             raise InvalidInputError("a model with hidden coordinates needs at least one measured coordinate")
+        if self.velocities:
+            self._check_hidden_velocities()
         if self.structure in ("canonical", "interleaved") and self.state_dim % 2:
             raise UsageError(
                 f"hidden {self.hidden} makes {self.state_dim} state coordinates ({self.measured_dim} measured), "
@@ -262,12 +264,26 @@ class PHNNConfig:
                 "learn J with structure general, or give J from a file with --structure-file",
                 param=("hidden", "structure"),
             )
-        if self.velocities:
-            raise UsageError(
-                "hidden coordinates do not take velocities yet; leave one out", param=("hidden", "velocities")
-            )
         if self.angles and max(self.angles) >= self.measured_dim:
             raise UsageError("periodic names measured coordinates only, not hidden ones", param=("periodic", "hidden"))
+
+    def _check_hidden_velocities(self) -> None:
+        """With velocities the hidden coordinates are the measured positions' velocities, which
+        a mass of its own (constant or configuration: dq/dt = v exactly) makes the velocities
+        themselves (docs/hidden.md, "Velocities")."""
+        if self.hidden != self.measured_dim or self.structure == "interleaved":
+            raise UsageError(
+                f"with velocities the hidden coordinates are the velocities of the measured positions: give hidden "
+                f"{self.measured_dim} for data of {self.measured_dim} positions (got hidden {self.hidden})"
+                + (", and a canonical structure (positions first)" if self.structure == "interleaved" else ""),
+                param=("hidden", "velocities"),
+            )
+        if self.mass == "diagonal":
+            raise UsageError(
+                "hidden velocities need --mass constant or configuration (then dq/dt = v exactly, and the hidden "
+                "coordinates are the velocities)",
+                param=("hidden", "mass"),
+            )
 
     @property
     def measured_dim(self) -> int:

@@ -156,11 +156,12 @@ def _residuals_and_jacobian(flat, model: PHNN, windows: Windows, within=None):
 
 
 def _linkage_started(model: PHNN, windows: Windows) -> PHNN | None:
-    """``model`` with :func:`linkage_start`'s M(q), V(q), R and G, if its rollouts' residual is
-    lower than ``model``'s (and finite); else None."""
-    from ._linkage_start import linkage_start  # which imports prepared from here
+    """``model`` with :func:`linkage_start`'s M(q), V(q), R and G (with hidden velocities,
+    :func:`hidden_velocities_start`'s, and its encoder), if its rollouts' residual is lower than
+    ``model``'s (and finite); else None."""
+    from ._linkage_start import hidden_velocities_start, linkage_start  # which import prepared from here
 
-    started = linkage_start(model, windows)
+    started = hidden_velocities_start(model, windows) if model.hidden else linkage_start(model, windows)
     if started is None:
         return None
     return started if _lower_residual(model, started, windows) is started else None
@@ -189,7 +190,7 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     # real double pendulum), where the constants' start did not (benchmarks/README.md, "Linkages").
     config = model.config
     started = None
-    if config.canonical_mass and config.control_dim and within is None and not config.hidden:
+    if config.canonical_mass and config.control_dim and within is None:
         started = _linkage_started(model, windows)
         if started is not None and config.mass == "configuration":
             return started  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)

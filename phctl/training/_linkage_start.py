@@ -27,6 +27,8 @@ R's and G's constants. The mass network's hidden layers stay as drawn.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -488,3 +490,49 @@ def _with_friction_and_inputs(model: PHNN, F: np.ndarray, B: np.ndarray | None, 
         else:
             model = eqx.tree_at(lambda mo: mo.input_param, model, put(g))
     return model
+
+
+def difference_velocities(states: np.ndarray, steps: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Velocities [N, T+1, d] of the positions ``states`` [N, T+1, d] by central differences
+    over ``steps`` [N, T] (one-sided at each end), the differences of the ``angles`` [d]
+    (a mask) wrapped to (-pi, pi]."""
+    dq = np.diff(states, axis=1)
+    dq = np.where(angles, np.mod(dq + np.pi, 2 * np.pi) - np.pi, dq)
+    h = np.where(steps > 0, steps, 1.0)[..., None]  # a padding's steps of 0 divide nothing
+    v = np.empty_like(states)
+    v[:, 0], v[:, -1] = dq[:, 0] / h[:, 0], dq[:, -1] / h[:, -1]
+    v[:, 1:-1] = (dq[:, :-1] + dq[:, 1:]) / (h[:, :-1] + h[:, 1:])
+    return v
+
+
+def hidden_velocities_start(model: PHNN, windows: Windows) -> PHNN | None:
+    """:func:`linkage_start` for a linkage whose data hold the positions alone (``--velocities
+    --hidden d``): the inverse dynamics of ``windows`` with the velocities taken from central
+    differences of the measured positions, and the encoder's linear map and constant fitted by
+    least squares to the differences' velocity at each window's first sample (docs/hidden.md,
+    "Velocities"). None where :func:`linkage_start` gives none."""
+    config = model.config
+    d = config.measured_dim
+    states, steps = np.asarray(windows.states, np.float64), np.asarray(windows.steps, np.float64)
+    angles = np.asarray([i in config.angles for i in range(d)])
+    v = difference_velocities(states, steps, angles)
+    dtype = windows.states.dtype
+    weights = None if windows.weights is None else jnp.concatenate([windows.weights, windows.weights], -1)
+    measured = dataclasses.replace(windows, states=jnp.asarray(np.concatenate([states, v], -1), dtype), weights=weights)
+    started = linkage_start(model, measured)
+    if started is None:
+        return None
+    k = config.hidden_samples
+    rows, first = (np.asarray(a) for a in np.asarray(windows.starts).T)
+    idx = first[:, None] + np.arange(k)
+    y = jnp.asarray(states[rows[:, None], idx], dtype)
+    u = jnp.asarray(np.asarray(windows.controls)[rows[:, None], idx[:, :-1]], dtype)
+    features = np.asarray(jax.vmap(started.encoder_features)(y, u), np.float64)
+    target = v[rows, first]
+    if started.units is not None:  # the encoder's output is standardised (PHNN.encode_hidden)
+        target = (target - np.asarray(started.units.center)[d:]) / np.asarray(started.units.scale)[d:]
+    Wb = _ridge(np.concatenate([features, np.ones((len(features), 1))], 1), target)
+    put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
+    return eqx.tree_at(
+        lambda m: (m.encoder_weight, m.encoder_net.layers[-1].bias), started, (put(Wb[:-1].T), put(Wb[-1]))
+    )
