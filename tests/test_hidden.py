@@ -570,3 +570,31 @@ def test_an_arm_recorded_by_its_encoders_alone_learns_its_velocities(cli, tmp_pa
         angles, velocities = h5.array(f, "states"), h5.array(f, "hidden_states")
     assert np.sqrt(np.mean((angles - true[..., :2]) ** 2)) < 0.03
     assert np.sqrt(np.mean((velocities[:, :51] - true[:, :51, 2:]) ** 2)) < 0.05
+
+
+@pytest.mark.slow  # the linkage start's programs: about a minute on 2 cores
+def test_a_linkage_kind_on_its_angles_alone_takes_the_velocities_form_and_its_mass(cli, tmp_path):
+    """``--structure-of two-link-arm --hidden 2`` on a file of the arm's two angles (no
+    velocities attribute: there are none): the kind's form in velocities (a configuration mass,
+    its known input map, the velocities hidden) rather than its momenta's, so the start runs on
+    the angles' differences, and with the torques' unit fixing the scale, M(q) itself is the
+    true arm's within 5% at the visited configurations (3.3% after one step on
+    tests/helpers/two_link.py's default arm, 16 runs of 200 steps)."""
+    from helpers.reference_systems import write_h5
+    from helpers.two_link import Arm, recording
+
+    arm, dt = Arm(m1=1.1, m2=0.9, l1=0.7, lc1=0.3, lc2=0.4, I1=0.05, I2=0.04, b1=0.1, b2=0.06), 0.01
+    x, u, _ = recording(arm, 12, 200, dt, seed=2)
+    st = tmp_path / "st"
+    code, out, err = cli(
+        "train", "--data", write_h5(tmp_path / "angles.h5", x[..., :2], u, dt), "--structure-of", "two-link-arm",
+        "--hidden", "2", "--horizon", "64", "--steps", "20", "--store", st, "-q",
+    )  # fmt: skip
+    assert code == 0, err
+    model = load_model(open_store(st), out.split()[-1])
+    assert (model.config.velocities, model.config.mass, model.hidden) == (True, "configuration", 2)
+    q = x[..., :2].reshape(-1, 2)[::7]
+    states = jnp.asarray(np.concatenate([q, np.zeros_like(q)], 1), jnp.float32)
+    learned = np.asarray(eqx.filter_jit(jax.vmap(model.mass_matrix))(states), np.float64)
+    error = np.linalg.norm(learned - arm.mass(q), axis=(1, 2)) / np.linalg.norm(arm.mass(q), axis=(1, 2))
+    assert error.max() < 0.05, error.max()

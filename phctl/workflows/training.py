@@ -183,7 +183,9 @@ def train(
         check_range(source, data, wide)  # at load: before any program is compiled
         named = source.meta.get("coordinates")  # the coordinates' names, if the file records them
         warn_plateaus(source, data, named, report)
-        if part is not None and source.meta.get("velocities") is not None:  # a linkage's form in velocities
+        # A linkage's form in velocities: measured, or hidden (the data hold its positions alone).
+        positions_alone = bool(given.hidden) and part is not None and part.state_dim == 2 * source.state_dim
+        if part is not None and (source.meta.get("velocities") is not None or positions_alone):
             trained = part.training_form(velocities=True)
             if given.friction is not None:  # the user's choice over the kind's
                 trained.pop("friction", None)
