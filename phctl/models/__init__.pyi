@@ -15,6 +15,7 @@ from ._config import PHNNConfig as PHNNConfig
 from ._config import StructureKind as StructureKind
 from ._config import Units as Units
 from ._config import UnitsMode as UnitsMode
+from ._config import whole_number as whole_number
 from ._harmonics import harmonic_orders as harmonic_orders
 from ._harmonics import harmonic_values as harmonic_values
 from ._identifiability import TOLERANCE as TOLERANCE

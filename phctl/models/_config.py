@@ -246,10 +246,7 @@ class PHNNConfig:
     def _check_hidden(self) -> None:
         """``hidden`` and ``hidden_samples``: whole numbers, a total the structure allows (a flag's value: exit 2)."""
         for field, least in (("hidden", 0), ("hidden_samples", 1)):
-            value = getattr(self, field)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-                raise UsageError(f"{field} must be a whole number >= {least}, got {value!r}", param=field)
-            object.__setattr__(self, field, int(value))
+            object.__setattr__(self, field, whole_number(field, getattr(self, field), least))
         if not self.hidden:
             return
         if self.hidden >= self.state_dim:
@@ -500,6 +497,14 @@ class ModelForm:
 FORM_FIELDS = tuple(f.name for f in dataclasses.fields(ModelForm))
 if {*FORM_FIELDS, *DATA_FIELDS} != {f.name for f in dataclasses.fields(PHNNConfig)}:  # a field added to one only
     raise TypeError("ModelForm's fields must be PHNNConfig's but DATA_FIELDS: add the new field to both")
+
+
+def whole_number(field: str, value, least: int) -> int:
+    """``value`` as an int, where it is a whole number >= ``least`` (a bool is not); else a
+    usage error naming ``field`` (a flag's value: exit 2)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise UsageError(f"{field} must be a whole number >= {least}, got {value!r}", param=field)
+    return int(value)
 
 
 def _check_pairs(config: PHNNConfig) -> None:

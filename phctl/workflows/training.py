@@ -41,6 +41,7 @@ from ..models import (
     linear_samples,
     linearisation_points,
     mean_linearisation,
+    whole_number,
 )
 from ..report import QUIET, Reporter
 from ..systems import AbstractPart, parse_subsystem
@@ -351,11 +352,7 @@ def _check_test_data(config: PHNNConfig, test_data: Trajectories, test) -> None:
 def check_hidden_request(form: ModelForm, options: TrainOptions) -> None:
     """A whole number of hidden coordinates and, with some, windows long enough to hold the
     samples the start is estimated from (refused before anything is read)."""
-    if form.hidden is None:
-        return
-    if isinstance(form.hidden, bool) or not isinstance(form.hidden, (int, np.integer)) or form.hidden < 0:
-        raise UsageError(f"hidden must be a whole number >= 0, got {form.hidden!r}", param="hidden")
-    if not form.hidden:
+    if form.hidden is None or not whole_number("hidden", form.hidden, 0):
         return
     samples = form.hidden_samples if form.hidden_samples is not None else PHNNConfig.hidden_samples
     if isinstance(samples, int) and options.horizon[0] < max(2, samples):
