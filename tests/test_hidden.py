@@ -5,6 +5,7 @@ that is the true hidden state up to an affine map."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import equinox as eqx
@@ -502,7 +503,7 @@ def test_difference_velocities_are_exact_for_a_parabola_and_unwrap_angles():
     """The linkage start's velocities from the positions: central differences, exact for a
     parabola inside a trajectory (one-sided, exact for a line, at its ends), and an angle's
     differences taken across its wrap at pi."""
-    from phctl.training._linkage_start import difference_velocities
+    from phctl.training import difference_velocities
 
     t = np.arange(11) * 0.1
     q = np.stack([1.0 + 2.0 * t - 3.0 * t**2, np.mod(3.0 + 8.0 * t + np.pi, 2 * np.pi) - np.pi], -1)[None]
@@ -511,6 +512,29 @@ def test_difference_velocities_are_exact_for_a_parabola_and_unwrap_angles():
     np.testing.assert_allclose(v[0, [0, -1], 0], [2.0 - 3.0 * 0.1, 2.0 - 6.0 * 1.0 + 3.0 * 0.1], rtol=0, atol=1e-12)
     np.testing.assert_allclose(v[0, :, 1], 8.0, rtol=0, atol=1e-12)  # it wraps twice in the second
     assert np.sum(np.abs(np.diff(q[0, :, 1])) > np.pi) == 2
+
+
+def test_hidden_velocities_take_their_units_from_the_positions_differences():
+    """The hidden velocities' units (``--units``) come from the measured positions' central
+    differences, each trajectory's own samples (ragged here), not the scale 1 of other hidden
+    coordinates: positions in millimetres give velocities in the hundreds."""
+    from phctl.data import Trajectories
+    from phctl.report import QUIET
+    from phctl.workflows.training import with_difference_velocities, with_units
+
+    t = np.arange(11) * 0.1
+    states = np.zeros((2, 11, 1))
+    states[0, :, 0], states[1, :7, 0] = 500.0 + 300.0 * t, -200.0 * t[:7]  # mm; the second 7 samples long
+    data = Trajectories(states=states, controls=None, dt=0.1, lengths=np.array([11, 7]))
+    both = with_difference_velocities(data, ())
+    np.testing.assert_allclose(both.states[0, :, 1], 300.0, rtol=1e-12)
+    np.testing.assert_allclose(both.states[1, :7, 1], -200.0, rtol=1e-12)
+    assert not both.states[1, 7:].any()  # the padding stays zero
+    states[0, :, 0] += 900.0 * t**2  # a velocity that varies: 300 to 2,100 mm/s
+    config = ModelForm(hidden=1, velocities=True, mass="constant").config(1, 0)
+    units = with_units(config, dataclasses.replace(data, states=states), None, "standardise", "x.h5", QUIET).units
+    assert isinstance(units, Units)
+    assert 100.0 < units.scale[1] < 2000.0  # not 1, as a hidden coordinate's of another kind
 
 
 def test_hidden_velocities_are_the_models_own_velocities(x64):

@@ -8,6 +8,7 @@ from ._linear import LINEAR_HORIZON as LINEAR_HORIZON
 from ._linear import LINEAR_RESIDUALS as LINEAR_RESIDUALS
 from ._linear import linear_start as linear_start
 from ._linear import standardise_hidden as standardise_hidden
+from ._linkage_start import difference_velocities as difference_velocities
 from ._linkage_start import linkage_start as linkage_start
 from ._loop import fit as fit
 from ._loop import fit_ensemble as fit_ensemble

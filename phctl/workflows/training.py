@@ -54,6 +54,7 @@ from ..training import (
     Monitor,
     TrainOptions,
     Windows,
+    difference_velocities,
     fit,
     fit_ensemble,
     horizon_stages,
@@ -449,12 +450,14 @@ def with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, repor
         J = np.zeros((config.state_dim, config.state_dim))
     elif J is None:
         J = canonical_structure(config.state_dim, interleaved=config.structure == "interleaved")
+    if config.hidden and config.velocities:  # the hidden velocities' units: those of the positions' differences
+        data = with_difference_velocities(data, config.angles)
     valid = np.arange(data.states.shape[1])[None, :] < data.valid_lengths()[:, None]
     x, u, xn = data.transitions(config.control_dim)
     rates = (xn - x) / data.transition_steps()[:, None]
     controls = u if data.controls is not None and config.control_dim else None
     states = data.states[valid]
-    if config.hidden:  # hidden coordinates keep center 0 and scale 1: the encoder's own units
+    if config.hidden and not config.velocities:  # hidden coordinates keep center 0 and scale 1: the encoder's own units
         states, rates = (np.pad(a, ((0, 0), (0, config.hidden))) for a in (states, rates))
     units, constant = Units.of_data(states, rates, controls, np.asarray(J, float), config.angles)
     constant = tuple(i for i in constant if i < config.measured_dim)
@@ -468,6 +471,20 @@ def with_units(config: PHNNConfig, data: Trajectories, J, mode: str, path, repor
             "they keep scale 1"
         )
     return dataclasses.replace(config, units=units)
+
+
+def with_difference_velocities(data: Trajectories, angles) -> Trajectories:
+    """``data`` of positions alone with their velocities appended, from central differences
+    over each trajectory's own samples (:func:`phctl.training.difference_velocities`); the
+    padding's stay zero."""
+    steps, lengths = data.step_sizes(), data.valid_lengths()
+    wrapped = np.asarray([i in angles for i in range(data.state_dim)])
+    v = np.zeros_like(data.states)
+    for i, n in enumerate(lengths):
+        if n >= 2:
+            v[i, :n] = difference_velocities(data.states[i : i + 1, :n], steps[i : i + 1, : n - 1], wrapped)[0]
+    mask = None if data.mask is None else np.concatenate([data.mask, data.mask], -1)
+    return dataclasses.replace(data, states=np.concatenate([data.states, v], -1), mask=mask)
 
 
 def _request_hardware(execution: Execution, options: TrainOptions, members: int) -> int | str | None:
