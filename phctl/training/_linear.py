@@ -179,7 +179,8 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     part), the windows are the assembly's, and the residual is the assembly's rollout with the
     rest of it frozen: the part's best linear model given the other parts and C.
 
-    A linkage (``--mass constant|configuration``, driven, measured, not within an assembly) starts
+    A linkage (``--mass constant|configuration``, driven, not within an assembly; with its
+    velocities hidden, from the angles' central differences: :func:`hidden_velocities_start`) starts
     instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
     dynamics, where that lowers the rollouts' residual below the prepared model's; else from
     Levenberg-Marquardt over its constants, as before. With a constant mass both run, and the

@@ -23,6 +23,10 @@ hidden layers' features); V as the weights of the model's own harmonics where it
 layer of the potential's network (least squares on the features' gradients), then that network
 whole by L-BFGS on the accelerations its grad V gives (:func:`_fitted_potential`); F and B as
 R's and G's constants. The mass network's hidden layers stay as drawn.
+
+With the velocities hidden (``--velocities --hidden d``: the data hold the angles alone),
+:func:`hidden_velocities_start` runs the same start on the angles' central differences and fits
+the hidden start's encoder to them.
 """
 
 from __future__ import annotations
