@@ -14,8 +14,6 @@ and 1 (1 at every p0 for a separable H of the right shape).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import sys
 import tempfile
@@ -24,26 +22,14 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from timing import phctl_stdout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from helpers.hidden_plants import msd, r_squared  # noqa: E402
 
-from phctl.cli.app import main as phctl  # noqa: E402
 from phctl.io.models import load_model  # noqa: E402
 from phctl.io.store import open_store  # noqa: E402
-
-
-def run(*argv: str) -> str:
-    """``phctl ARGV`` in this process: its standard output (a nonzero exit raises)."""
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        try:
-            phctl(list(argv))
-        except SystemExit as exit:
-            if exit.code:
-                raise
-    return out.getvalue()
 
 
 def main() -> None:
@@ -62,12 +48,12 @@ def main() -> None:
             ("plain", []),
         ):
             common = ("--hidden", "1", "--horizon", "32", "--width", "8", "--val-fraction", "0.2", "--keep", "best")
-            digest = run(
+            digest = phctl_stdout(
                 "train", "--data", str(est), *common, "--steps", str(args.steps), "--store", st, "-q", *flags
             ).split()[-1]
-            rms = json.loads(run("rollout", digest, "--data", str(held), "--store", st, "--json").splitlines()[-1])[
-                "simulation_rms"
-            ][0]
+            rms = json.loads(
+                phctl_stdout("rollout", digest, "--data", str(held), "--store", st, "--json").splitlines()[-1]
+            )["simulation_rms"][0]
             model = load_model(open_store(st), digest)
             r2 = []
             for p0 in (0.0, 1.0):

@@ -18,8 +18,6 @@ The true model's row is the encoder's rounding alone (the true angles against th
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import sys
 import tempfile
@@ -28,26 +26,13 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from timing import phctl_stdout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from helpers.two_link import Arm, Sensors, recording  # noqa: E402
 
-from phctl.cli.app import main as phctl  # noqa: E402
-
 DT = 0.01
-
-
-def run(*argv: str) -> str:
-    """``phctl ARGV`` in this process: its standard output (a nonzero exit raises)."""
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        try:
-            phctl(list(argv))
-        except SystemExit as exit:
-            if exit.code:
-                raise
-    return out.getvalue()
 
 
 def write(path: Path, states: np.ndarray, controls: np.ndarray, names: list[str]) -> str:
@@ -88,10 +73,10 @@ def main() -> None:
             data = write(Path(d) / f"train{len(names)}.h5", train, u, names)
             test = write(Path(d) / f"test{len(names)}.h5", held, ut, names)
             start = time.perf_counter()
-            digest = run("train", "--data", data, *common, *flags, "--store", st).split()[-1]
+            digest = phctl_stdout("train", "--data", data, *common, *flags, "--store", st).split()[-1]
             seconds = time.perf_counter() - start
             out = Path(d) / f"pred{len(names)}.h5"
-            run("rollout", digest, "--data", test, "--store", st, "--out", str(out), "--json")
+            phctl_stdout("rollout", digest, "--data", test, "--store", st, "--out", str(out), "--json")
             with h5py.File(out) as f:
                 predicted = np.asarray(f["states"])
                 hidden = np.asarray(f["hidden_states"]) if "hidden_states" in f else None

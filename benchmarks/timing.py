@@ -9,6 +9,7 @@ they import it as ``from timing import best_of, process_seconds``.
   the persistent compilation cache off unless asked for (see ``process_env``).
 
 Neither imports jax: a script that times only processes stays free of it.
+``phctl_stdout`` runs a phctl command line in this process (it imports phctl when called).
 """
 
 from __future__ import annotations
@@ -110,3 +111,21 @@ def process_seconds(
             raise RuntimeError(f"{' '.join(command)} exited with {done.returncode} (expected {returncode}):\n{stderr}")
         best = min(best, elapsed)
     return best
+
+
+def phctl_stdout(*argv: str) -> str:
+    """``phctl ARGV`` in this process (its programs compiled once for every call of a
+    benchmark): its standard output; a nonzero exit raises."""
+    import contextlib
+    import io
+
+    from phctl.cli.app import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        try:
+            main(list(argv))
+        except SystemExit as exit:
+            if exit.code:
+                raise
+    return out.getvalue()
