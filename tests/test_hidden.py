@@ -512,6 +512,18 @@ def test_difference_velocities_are_exact_for_a_parabola_and_unwrap_angles():
     np.testing.assert_allclose(v[0, [0, -1], 0], [2.0 - 3.0 * 0.1, 2.0 - 6.0 * 1.0 + 3.0 * 0.1], rtol=0, atol=1e-12)
     np.testing.assert_allclose(v[0, :, 1], 8.0, rtol=0, atol=1e-12)  # it wraps twice in the second
     assert np.sum(np.abs(np.diff(q[0, :, 1])) > np.pi) == 2
+    # Ragged: a trajectory of 7 samples in padding of nonsense, and one of a single sample.
+    ragged = np.concatenate([q, q, q])
+    ragged[1, 7:], ragged[2, 1:] = 1e6, -1e6
+    steps = np.full((3, 10), 0.1)
+    steps[1, 6:], steps[2] = 0.0, 0.0
+    w = difference_velocities(ragged, steps, np.array([False, True]))
+    np.testing.assert_array_equal(w[0], v[0])
+    np.testing.assert_array_equal(w[1, :6], v[0, :6])
+    np.testing.assert_allclose(w[1, 6, 0], 2.0 - 6.0 * 0.6 + 3.0 * 0.1, rtol=0, atol=1e-12)  # its own last step
+    np.testing.assert_allclose(w[1, 6, 1], 8.0, rtol=0, atol=1e-12)
+    assert not w[1, 7:].any()
+    assert not w[2].any()
 
 
 def test_hidden_velocities_take_their_units_from_the_positions_differences():

@@ -498,14 +498,21 @@ def _with_friction_and_inputs(model: PHNN, F: np.ndarray, B: np.ndarray | None, 
 
 def difference_velocities(states: np.ndarray, steps: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """Velocities [N, T+1, d] of the positions ``states`` [N, T+1, d] by central differences
-    over ``steps`` [N, T] (one-sided at each end), the differences of the ``angles`` [d]
-    (a mask) wrapped to (-pi, pi]."""
+    over ``steps`` [N, T] (one-sided at each end of a trajectory), the differences of the
+    ``angles`` [d] (a mask) wrapped to (-pi, pi]. A trajectory ends before its first step of 0
+    (padding, as :meth:`phctl.data.Trajectories.step_sizes` gives it): its last sample takes
+    the one-sided difference of its own last step, the padding's velocities are 0, and so are
+    a trajectory's of one sample."""
     dq = np.diff(states, axis=1)
     dq = np.where(angles, np.mod(dq + np.pi, 2 * np.pi) - np.pi, dq)
     h = np.where(steps > 0, steps, 1.0)[..., None]  # a padding's steps of 0 divide nothing
     v = np.empty_like(states)
-    v[:, 0], v[:, -1] = dq[:, 0] / h[:, 0], dq[:, -1] / h[:, -1]
+    v[:, 0] = dq[:, 0] / h[:, 0]
     v[:, 1:-1] = (dq[:, :-1] + dq[:, 1:]) / (h[:, :-1] + h[:, 1:])
+    lengths = np.cumprod(steps > 0, axis=1).sum(1) + 1  # samples before the padding
+    rows = np.flatnonzero(lengths >= 2)
+    v[rows, lengths[rows] - 1] = dq[rows, lengths[rows] - 2] / h[rows, lengths[rows] - 2]
+    v[np.arange(states.shape[1])[None, :] >= np.where(lengths >= 2, lengths, 0)[:, None]] = 0.0
     return v
 
 
@@ -514,7 +521,7 @@ def hidden_velocities_start(model: PHNN, windows: Windows) -> PHNN | None:
     --hidden d``): the inverse dynamics of ``windows`` with the velocities taken from central
     differences of the measured positions, and the encoder's linear map and constant fitted by
     least squares to the differences' velocity at each window's first sample (docs/hidden.md,
-    "Velocities"). None where :func:`linkage_start` gives none."""
+    "Velocities"); each trajectory is differenced over its own samples, not its padding. None where :func:`linkage_start` gives none."""
     config = model.config
     d = config.measured_dim
     states, steps = np.asarray(windows.states, np.float64), np.asarray(windows.steps, np.float64)

@@ -477,12 +477,8 @@ def with_difference_velocities(data: Trajectories, angles) -> Trajectories:
     """``data`` of positions alone with their velocities appended, from central differences
     over each trajectory's own samples (:func:`phctl.training.difference_velocities`); the
     padding's stay zero."""
-    steps, lengths = data.step_sizes(), data.valid_lengths()
     wrapped = np.asarray([i in angles for i in range(data.state_dim)])
-    v = np.zeros_like(data.states)
-    for i, n in enumerate(lengths):
-        if n >= 2:
-            v[i, :n] = difference_velocities(data.states[i : i + 1, :n], steps[i : i + 1, : n - 1], wrapped)[0]
+    v = difference_velocities(data.states, data.step_sizes(), wrapped)
     mask = None if data.mask is None else np.concatenate([data.mask, data.mask], -1)
     return dataclasses.replace(data, states=np.concatenate([data.states, v], -1), mask=mask)
 
