@@ -73,6 +73,11 @@ def test_learned_dissipation_is_psd(kind):
             assert np.linalg.eigvalsh(R).min() >= -1e-12 * max(1, np.abs(R).max())
 
 
+@eqx.filter_jit  # one program per model structure for every seed (op by op: 6.5 s of the test)
+def _power_and_gradient(model, x, u):
+    return jax.vmap(model.power_violation)(x, u), jax.vmap(model.grad_hamiltonian)(x)
+
+
 @pytest.mark.parametrize("input_kind", ["constant", "mlp"])
 def test_phnn_is_passive(input_kind):
     """dH/dt <= y^T u for random PHNNs (and composites of them), states and inputs."""
@@ -84,8 +89,7 @@ def test_phnn_is_passive(input_kind):
         for model, n, m in ((a, 2, 1), (comp, 4, 2)):
             x = jnp.asarray(rng.normal(size=(50, n)) * 2)
             u = jnp.asarray(rng.normal(size=(50, m)) * 3)
-            v = np.asarray(jax.vmap(model.power_violation)(x, u))
-            h = np.asarray(jax.vmap(model.grad_hamiltonian)(x))
+            v, h = (np.asarray(a) for a in _power_and_gradient(model, x, u))
             scale = np.max(np.abs(h)) ** 2 + 1
             assert v.max() <= 1e-12 * scale  # float64: about 4,500 ulps of the products h f and y u it sums
 
