@@ -32,6 +32,7 @@ the hidden start's encoder to them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import equinox as eqx
 import jax
@@ -47,6 +48,12 @@ from ._windows import Windows
 
 SEGMENTS = 4096  # segments at most (evenly spaced) of the windows
 SEGMENT = 16  # transitions per segment (at most the windows' horizon)
+
+
+def _device(a, dtype) -> jax.Array:
+    """``a`` cast to ``dtype`` on the host, then put on the device: ``jnp.asarray(a, dtype)`` of a
+    float64 host array casts on the device instead, a program compiled for each shape."""
+    return jax.device_put(np.asarray(a, dtype))
 
 
 def _segments(windows: Windows, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -308,14 +315,14 @@ def _simulation_refined(theta: np.ndarray, parts: _Parts, model: PHNN, x, h, u) 
     config = model.config
     keep = np.unique(np.linspace(0, len(x) - 1, min(len(x), REFINE_SEGMENTS)).round().astype(int))
     dtype = np.asarray(model.hamiltonian_net.layers[-1].weight).dtype
-    data = tuple(jnp.asarray(a[keep], dtype) for a in (x, u, h))
+    data = tuple(_device(a[keep], dtype) for a in (x, u, h))
     n = x.shape[-1]
     scale = np.ones(n) if model.units is None else np.asarray(model.units.scale, np.float64)
     angles = tuple(i in config.angles for i in range(n))
     program = _refine_program(parts, tuple(config.positions), tuple(config.momenta), angles)
-    inverse_scale = jnp.asarray(1.0 / scale, dtype)
+    inverse_scale = _device(1.0 / scale, dtype)
     return levenberg_marquardt(
-        lambda flat: program(jnp.asarray(flat, dtype), inverse_scale, *data), theta, dtype, REFINE_STEPS
+        lambda flat: program(_device(flat, dtype), inverse_scale, *data), theta, dtype, REFINE_STEPS
     )
 
 
@@ -436,11 +443,11 @@ def linkage_start(model: PHNN, windows: Windows) -> PHNN | None:
     if model.units is not None:
         xs[:, v_idx] = np.asarray(model.units.center, np.float64)[v_idx]
     mass_features, jac, rest = (
-        np.asarray(a, np.float64) for a in _features(model, jnp.asarray(xs, dtype), model.mass_net is not None)
+        np.asarray(a, np.float64) for a in _features(model, _device(xs, dtype), model.mass_net is not None)
     )
     energy = 1.0 if model.units is None else float(model.units.energy_scale)
     target = (np.einsum("skd,k->sd", dphi, potential) - rest) / energy  # [S, d]: grad of the network's part of V
-    put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
+    put = functools.partial(_device, dtype=dtype)
     if model.potential_weight is not None:  # V's harmonics are the basis's: its V goes in exactly
         g = np.moveaxis(dphi[:, 1:], 1, 2).reshape(-1, len(basis) - 1)
         out = eqx.tree_at(lambda m: m.potential_weight, model, put(_ridge(g, target.reshape(-1))))
@@ -496,6 +503,12 @@ def _with_friction_and_inputs(model: PHNN, F: np.ndarray, B: np.ndarray | None, 
     return model
 
 
+@eqx.filter_jit
+def _encoder_features(model: PHNN, y, u):
+    """The hidden start's encoder inputs of each window's first samples ``y`` [W, k, n] and inputs ``u``."""
+    return jax.vmap(model.encoder_features)(y, u)
+
+
 def difference_velocities(states: np.ndarray, steps: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """Velocities [N, T+1, d] of the positions ``states`` [N, T+1, d] by central differences
     over ``steps`` [N, T] (one-sided at each end of a trajectory), the differences of the
@@ -529,21 +542,21 @@ def hidden_velocities_start(model: PHNN, windows: Windows) -> PHNN | None:
     v = difference_velocities(states, steps, angles)
     dtype = windows.states.dtype
     weights = None if windows.weights is None else jnp.concatenate([windows.weights, windows.weights], -1)
-    measured = dataclasses.replace(windows, states=jnp.asarray(np.concatenate([states, v], -1), dtype), weights=weights)
+    measured = dataclasses.replace(windows, states=_device(np.concatenate([states, v], -1), dtype), weights=weights)
     started = linkage_start(model, measured)
     if started is None:
         return None
     k = config.hidden_samples
     rows, first = (np.asarray(a) for a in np.asarray(windows.starts).T)
     idx = first[:, None] + np.arange(k)
-    y = jnp.asarray(states[rows[:, None], idx], dtype)
-    u = jnp.asarray(np.asarray(windows.controls)[rows[:, None], idx[:, :-1]], dtype)
-    features = np.asarray(jax.vmap(started.encoder_features)(y, u), np.float64)
+    y = _device(states[rows[:, None], idx], dtype)
+    u = _device(np.asarray(windows.controls)[rows[:, None], idx[:, :-1]], dtype)
+    features = np.asarray(_encoder_features(started, y, u), np.float64)
     target = v[rows, first]
     if started.units is not None:  # the encoder's output is standardised (PHNN.encode_hidden)
         target = (target - np.asarray(started.units.center)[d:]) / np.asarray(started.units.scale)[d:]
     Wb = _ridge(np.concatenate([features, np.ones((len(features), 1))], 1), target)
-    put = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
+    put = functools.partial(_device, dtype=dtype)
     return eqx.tree_at(
         lambda m: (m.encoder_weight, m.encoder_net.layers[-1].bias), started, (put(Wb[:-1].T), put(Wb[-1]))
     )
