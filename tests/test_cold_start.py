@@ -84,6 +84,42 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
     assert len(result["programs"]) <= 4, result["programs"]
 
 
+# A linkage on its angles alone: the model's initialisation, the linkage start's (the simulation
+# refinement's residuals, the distillation's features, the encoder's inputs, the check of its
+# residual against the prepared model's), the training block, and the two window errors of the
+# stored figures (the check against the start on its windows, the figure on the data's).
+LINKAGE_PROGRAMS = {
+    "_init_program",
+    "<lambda>",
+    "_features",
+    "_encoder_features",
+    "_residuals",
+    "_block",
+    "window_error",
+}
+
+
+@pytest.mark.slow  # a cold process of a configuration mass's programs: about 40 s
+def test_the_linkage_start_compiles_whole_programs_not_eager_operations(tmp_path):
+    """``train --velocities --mass configuration --hidden 2`` on a driven arm's angles: each
+    program is one of the start's or training's own, none an operation run eagerly (18
+    programs, 10 of them a cast, a reshape or a concatenation of the host's arrays, before
+    they were cast on the host)."""
+    from helpers.reference_systems import write_h5
+    from helpers.two_link import Arm, recording
+
+    x, u, _ = recording(Arm(), 4, 100, 0.01, seed=0)
+    data = write_h5(tmp_path / "angles.h5", x[..., :2], u, 0.01)
+    argv = ["train", "--data", data, "--velocities", "--mass", "configuration", "--periodic", "0,1", "--hidden", "2",
+            "--horizon", "16", "--hidden-samples", "8", "--steps", "2", "--store", tmp_path / "st", "-q"]  # fmt: skip
+    p = run_script("count_compiles.py", *argv, env=cold())
+    result = last_json(p)
+    assert result["code"] == 0, p.stderr[-2000:]
+    names = [name.removeprefix("jit(").removesuffix(")").split("__")[0] for name in result["programs"]]
+    assert set(names) == LINKAGE_PROGRAMS, result["programs"]
+    assert len(names) == len(LINKAGE_PROGRAMS) + 1, result["programs"]  # window_error twice (two shapes)
+
+
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])
 @pytest.mark.parametrize("stacked", [False, True])
 def test_the_optimisers_first_state_is_optaxs_init_without_a_program(schedule, stacked):
