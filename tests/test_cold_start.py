@@ -86,8 +86,8 @@ def test_a_cold_command_compiles_at_most_four_programs(pair, tmp_path, command):
 
 # A linkage on its angles alone: the model's initialisation, the linkage start's (the simulation
 # refinement's residuals, the distillation's features, the encoder's inputs, the check of its
-# residual against the prepared model's), the training block, and the two window errors of the
-# stored figures (the check against the start on its windows, the figure on the data's).
+# residual against the prepared model's), the training block, and the window error of the
+# stored figures (the check against the start and the figure, on the same windows: one program).
 LINKAGE_PROGRAMS = {
     "_init_program",
     "<lambda>",
@@ -102,9 +102,9 @@ LINKAGE_PROGRAMS = {
 @pytest.mark.slow  # a cold process of a configuration mass's programs: about 40 s
 def test_the_linkage_start_compiles_whole_programs_not_eager_operations(tmp_path):
     """``train --velocities --mass configuration --hidden 2`` on a driven arm's angles: each
-    program is one of the start's or training's own, none an operation run eagerly (18
-    programs, 10 of them a cast, a reshape or a concatenation of the host's arrays, before
-    they were cast on the host)."""
+    program is one of the start's or training's own, compiled once, none an operation run
+    eagerly (18 programs before: 10 of them a cast, a reshape or a concatenation of the host's
+    arrays, and the window error twice, on windows of two shapes)."""
     from helpers.reference_systems import write_h5
     from helpers.two_link import Arm, recording
 
@@ -117,7 +117,7 @@ def test_the_linkage_start_compiles_whole_programs_not_eager_operations(tmp_path
     assert result["code"] == 0, p.stderr[-2000:]
     names = [name.removeprefix("jit(").removesuffix(")").split("__")[0] for name in result["programs"]]
     assert set(names) == LINKAGE_PROGRAMS, result["programs"]
-    assert len(names) == len(LINKAGE_PROGRAMS) + 1, result["programs"]  # window_error twice (two shapes)
+    assert len(names) == len(LINKAGE_PROGRAMS), result["programs"]
 
 
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])

@@ -579,7 +579,7 @@ def _fit(job: _Job, st: Store, mesh, report: Reporter) -> _Trained:
     longest = options.horizon[1] if config.hidden else LINEAR_HORIZON
     start = linear_start_windows(job.train_data, m, job.x64, longest) if config.quadratic else None
     models = [init_model(config, s, J=job.J, data=start) for s in seeds]
-    inputs = _report_inputs(job, start) if not config.hidden else _hidden_report_inputs(job)
+    inputs = _report_inputs(job, start) if not config.hidden else _hidden_report_inputs(job, start)
     state = None
     if execution.resume:
         like = initial_ensemble_state(models, options) if job.ensemble else initial_state(models[0], options)
@@ -755,11 +755,15 @@ def split_validation(data: Trajectories, fraction: float, path) -> tuple[Traject
     return data.between(0, cut), data.between(cut, T), ("after_state", cut)
 
 
-def _hidden_report_inputs(job: _Job) -> tuple:
-    """What a model with hidden coordinates is scored on when stored: the training data's
-    windows of the last horizon, one after another (one-step errors need the hidden state)."""
-    horizon = job.options.horizon[1]
-    return (compute_windows(job.train_data, job.config.control_dim, job.x64, horizon, stride=horizon),)
+def _hidden_report_inputs(job: _Job, start: Windows | None) -> tuple:
+    """What a model with hidden coordinates is scored on when stored (one-step errors need the
+    hidden state): the linear start's windows of the training data (``start``, at the last
+    horizon, evenly spaced, at most LINEAR_RESIDUALS predicted states), the same windows as the
+    check against that start, so that one program scores both; without a start, windows cut
+    the same way."""
+    if start is not None:
+        return (start,)
+    return (linear_start_windows(job.train_data, job.config.control_dim, job.x64, job.options.horizon[1]),)
 
 
 def _report_inputs(job: _Job, start: Windows | None) -> tuple:
@@ -829,20 +833,22 @@ def _data_provenance(job: _Job) -> dict:
 
 def _hidden_figures(results: list, starts: tuple | None, windows: Windows) -> tuple[list, list]:
     """:func:`_figures` for models with hidden coordinates: each one's error over ``windows``
-    (the training data's, at the last horizon, each from its encoded hidden start), and the
-    check against the linear start on the start's own windows."""
+    (:func:`_hidden_report_inputs`': the linear start's windows where it has one, each from its
+    encoded hidden start), and the check against that start on the same windows."""
     chosen, figures = [], []
     for i, result in enumerate(results):
+        error = float(window_error(result.model, windows))
         if starts is not None:
             started = starts[0][i]
-            before, after = float(window_error(started, starts[1])), float(window_error(result.model, starts[1]))
-            kept = "trained" if after <= before else "start"
-            record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
+            before = float(window_error(started, starts[1]))
+            kept = "trained" if error <= before else "start"
+            record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": error}
             result = dataclasses.replace(
                 result, model=result.model if kept == "trained" else started, start={**record, "kept": kept}
             )
+            error = error if kept == "trained" else before
         chosen.append(result)
-        figures.append((float(window_error(result.model, windows)), windows.horizon))
+        figures.append((error, windows.horizon))
     return chosen, figures
 
 
