@@ -12,7 +12,12 @@ length (the gaps too), against the measured angles. The motion is chaotic: short
     PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration]
 
 A variant MASS:MASS_FEATURES gives M(q)'s network MASS_FEATURES features (`--mass-features`;
-configuration:0 is the MLP of before it).
+configuration:0 is the MLP of before it). The variant ``hidden`` trains on the angles alone
+(`--velocities --mass configuration --hidden 2 --hidden-samples 8 --horizon 16 --lr 1e-3
+--val-fraction 0.2 --keep best`: the velocities hidden, as a recording by encoders alone) and is
+scored from the same starts, each one's velocities estimated as `phctl rollout` does (the
+encoder and Gauss-Newton on the 8 samples from it, `phctl.training.estimate_start`); its
+horizons count from the last of those 8 samples, so that no predicted angle is one it was fitted to.
 """
 
 from __future__ import annotations
@@ -54,29 +59,54 @@ def split(source: Path, train: Path) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def scores(model, held: list[tuple[np.ndarray, np.ndarray]]) -> dict:
-    """One-step and per-horizon RMS of the angles over the held-out parts."""
+    """One-step and per-horizon RMS of the angles over the held-out parts. A model with hidden
+    velocities starts from its estimate on the ``hidden_samples`` samples from each start, and is
+    scored ``k`` steps after the last of them. One compiled rollout of the longest horizon from
+    every start (steps of 0 past a part's end leave the state as it is), read at each horizon."""
     import jax
     import jax.numpy as jnp
 
     from phctl.integrate import rk4_rollout
+    from phctl.training import estimate_start
+
+    lead = model.config.hidden_samples - 1 if model.hidden else 0
+    steps = {"one_step": 1, **{f"{h:.1f}s": round(h / 0.01) for h in HORIZONS_S}}
+    longest = max(steps.values())
 
     @jax.jit
-    def roll(x0, dts):
-        return jax.vmap(lambda x, h: rk4_rollout(model.vector_field, x, jnp.zeros((h.shape[0], 0)), h))(x0, dts)
+    def roll(y, dts):
+        def one(y, h):
+            u = jnp.zeros((h.shape[0], 0))
+            x0 = jnp.concatenate([y[0], estimate_start(model, y, u[:lead], h[:lead])]) if lead else y[0]
+            return rk4_rollout(model.vector_field, x0, u, h)
 
-    out = {}
-    steps = {"one_step": 1, **{f"{h:.1f}s": round(h / 0.01) for h in HORIZONS_S}}
-    for name, k in steps.items():
-        errors = []
-        for x, t in held:
-            starts = np.arange(0, len(x) - k, EVERY if k > 1 else 1)
-            x0 = jnp.asarray(x[starts], jnp.float32)
-            dts = jnp.asarray(np.stack([np.diff(t[s : s + k + 1]) for s in starts]), jnp.float32)
-            pred = np.asarray(roll(x0, dts))[:, -1, :2]
-            wrapped = np.mod(pred - x[starts + k, :2] + np.pi, 2 * np.pi) - np.pi
-            errors.append(wrapped**2)
-        out[name] = float(np.sqrt(np.mean(np.concatenate(errors))))
-    return out
+        return jax.vmap(one)(y, dts)
+
+    errors: dict[str, list] = {name: [] for name in steps}
+    for x, t in held:
+        x = x[:, :2] if model.hidden else x
+        starts = np.arange(len(x) - 1 - lead)
+        padded = np.concatenate([np.diff(t), np.zeros(lead + longest)])
+        y = jnp.asarray(np.stack([x[s : s + lead + 1] for s in starts]), jnp.float32)
+        dts = jnp.asarray(np.stack([padded[s : s + lead + longest] for s in starts]), jnp.float32)
+        pred = np.asarray(roll(y, dts))[..., :2]
+        for name, k in steps.items():
+            chosen = starts[(starts < len(x) - k - lead) & ((starts % EVERY == 0) | (k == 1))]
+            wrapped = np.mod(pred[chosen, lead + k] - x[chosen + lead + k, :2] + np.pi, 2 * np.pi) - np.pi
+            errors[name].append(wrapped**2)
+    return {name: float(np.sqrt(np.mean(np.concatenate(e)))) for name, e in errors.items()}
+
+
+def angles_only(train: Path, out: Path) -> None:
+    """``train`` with its velocities left out: the angles alone, as encoders record them."""
+    with h5py.File(train) as f, h5py.File(out, "w") as g:
+        g["states"], g["time"], g["lengths"] = (
+            np.asarray(f["states"])[..., :2],
+            np.asarray(f["time"]),
+            np.asarray(f["lengths"]),
+        )
+        g.attrs["dt"] = f.attrs["dt"]
+        g.attrs["coordinates"] = json.dumps(["theta1", "theta2"])
 
 
 def main() -> None:
@@ -97,13 +127,22 @@ def main() -> None:
     rows = []
     for variant in args.variants.split(","):
         mass, _, mass_features = variant.partition(":")
+        data, options, hidden, val_fraction = work / "train.h5", phctl.TrainOptions(steps=args.steps), None, 0.0
+        if variant == "hidden":
+            angles_only(work / "train.h5", work / "angles.h5")
+            data, mass, hidden, val_fraction = work / "angles.h5", "configuration", 2, 0.2
+            options = phctl.TrainOptions(steps=args.steps, horizon=(16, 16), learning_rate=1e-3, keep="best")
         form = ModelForm(
-            velocities=True, mass=mass, periodic="0,1", mass_features=int(mass_features) if mass_features else None
-        )  # type: ignore[arg-type]
+            velocities=True,
+            mass=mass,  # type: ignore[arg-type]
+            periodic="0,1",
+            mass_features=int(mass_features) if mass_features else None,
+            hidden=hidden,
+            hidden_samples=8 if hidden else None,
+        )
         start = time.perf_counter()
         name = variant.replace(":", "-m")
-        workflows.train(work / "train.h5", form=form, options=phctl.TrainOptions(steps=args.steps), name=name,
-                        store=work / "store")  # fmt: skip
+        workflows.train(data, form=form, options=options, name=name, store=work / "store", val_fraction=val_fraction)
         seconds = time.perf_counter() - start
         st = phctl.Store(work / "store")
         rows.append({"model": variant, **scores(phctl.load_model(st, st.resolve(name)), held), "train_s": seconds})
@@ -111,7 +150,8 @@ def main() -> None:
     names = ["one_step", *(f"{h:.1f}s" for h in HORIZONS_S)]
     print("\n| model | " + " | ".join(names) + " | train s |\n|" + " --- |" * (len(names) + 2))
     for r in rows:
-        print(f"| `--mass {r['model']}` | " + " | ".join(f"{r[k]:.4f}" for k in names) + f" | {r['train_s']:.0f} |")
+        label = "angles only, `--hidden 2`" if r["model"] == "hidden" else f"`--mass {r['model']}`"
+        print(f"| {label} | " + " | ".join(f"{r[k]:.4f}" for k in names) + f" | {r['train_s']:.0f} |")
 
 
 if __name__ == "__main__":
