@@ -534,7 +534,8 @@ def hidden_velocities_start(model: PHNN, windows: Windows) -> PHNN | None:
     --hidden d``): the inverse dynamics of ``windows`` with the velocities taken from central
     differences of the measured positions, and the encoder's linear map and constant fitted by
     least squares to the differences' velocity at each window's first sample (docs/hidden.md,
-    "Velocities"); each trajectory is differenced over its own samples, not its padding. None where :func:`linkage_start` gives none."""
+    "Velocities"); each trajectory is differenced over its own samples, not its padding. None
+    where :func:`linkage_start` gives none."""
     config = model.config
     d = config.measured_dim
     states, steps = np.asarray(windows.states, np.float64), np.asarray(windows.steps, np.float64)
