@@ -9,7 +9,7 @@ held-out parts: the one-step RMS of the angles, and the RMS of the angle error o
 horizons 0.1 to 0.5 s, from the measured state every 5 samples, each step of its recorded
 length (the gaps too), against the measured angles. The motion is chaotic: short horizons only.
 
-    PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration]
+    PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration,hidden]
 
 A variant MASS:MASS_FEATURES gives M(q)'s network MASS_FEATURES features (`--mass-features`;
 configuration:0 is the MLP of before it). The variant ``hidden`` trains on the angles alone
