@@ -518,6 +518,30 @@ def test_the_start_puts_the_arms_gravity_into_the_potential(x64):
 
 
 @pytest.mark.slow  # the start's programs and Levenberg-Marquardt's in float64: the default suite's budget
+def test_an_unforced_linkage_of_angles_takes_the_inverse_dynamics_start(x64):
+    """scipy's arm swinging freely (no torques, no inputs in the data), encoder angles and
+    velocities with noise 0.01: with every position an angle (V's harmonics, the default),
+    linear_start takes the inverse-dynamics start on unforced data too, and its M(q) is the true
+    one in shape within 5% (1.1%; the scale is free without inputs); without the harmonics the
+    constants' start runs, whose M is constant and so off the arm's by more than 5% (8.3%)."""
+    from phctl.training import init_model, linear_start, make_windows
+
+    dt, N, T = 0.01, 4, 100
+    x, _, _ = recording(_ARM, N, T, dt, seed=3, amplitude=0.0, sensors=Sensors(velocity_noise=0.01))
+    u = np.zeros((N, T, 0))
+    windows = make_windows(jnp.asarray(x), jnp.asarray(u), np.full((N, T), dt), None, 16)
+    q = x[..., :2].reshape(-1, 2)
+    errors = {}
+    for harmonics in (None, False):
+        units = dataclasses.replace(_START_UNITS, control_scale=())
+        config = PHNNConfig(4, 0, velocities=True, mass="configuration", periodic="0,1", units=units,
+                            potential_harmonics=harmonics)  # fmt: skip
+        errors[harmonics] = _shape_error(linear_start(init_model(config, 0), windows), _ARM, q)[1]
+    assert errors[None] < 0.05, errors
+    assert errors[False] > 0.05, errors
+
+
+@pytest.mark.slow  # the start's programs and Levenberg-Marquardt's in float64: the default suite's budget
 def test_a_constant_mass_keeps_whichever_start_rolls_out_better(x64):
     """On scipy's arm (driven, encoder angles, noisy velocities) a constant mass cannot hold M(q):
     the inverse-dynamics start fits it worse over the windows than Levenberg-Marquardt over the

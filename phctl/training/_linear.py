@@ -179,19 +179,22 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     part), the windows are the assembly's, and the residual is the assembly's rollout with the
     rest of it frozen: the part's best linear model given the other parts and C.
 
-    A linkage (``--mass constant|configuration``, driven, not within an assembly; with its
-    velocities hidden, from the angles' central differences: :func:`hidden_velocities_start`) starts
+    A linkage (``--mass constant|configuration``, driven or with every position an angle, not
+    within an assembly; with its velocities hidden, from the angles' central differences:
+    :func:`hidden_velocities_start`) starts
     instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
     dynamics, where that lowers the rollouts' residual below the prepared model's; else from
     Levenberg-Marquardt over its constants, as before. With a constant mass both run, and the
     one whose rollouts' residual is lower is kept (on the arm the constants' fit won, 0.18 rad
     against 0.27, benchmarks/README.md "Linkages")."""
     model = prepared(model)
-    # Not on unforced data: there, measured, it trained worse (two masses: 2x) or diverged (the
-    # real double pendulum), where the constants' start did not (benchmarks/README.md, "Linkages").
+    # Unforced data take it only where every position is an angle (V's harmonics, the basis's own
+    # functions): the real double pendulum's 0.1 s rollouts 0.13-0.15 rad against 0.17-0.27 from the
+    # constants' start (three seeds), where two masses on springs (positions, a polynomial basis)
+    # trained 3x worse from it (benchmarks/README.md, "The linkage start on unforced angles").
     config = model.config
     started = None
-    if config.canonical_mass and config.control_dim and within is None:
+    if config.canonical_mass and within is None and (config.control_dim or config.potential_harmonics):
         started = _linkage_started(model, windows)
         if started is not None and config.mass == "configuration":
             return started  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
