@@ -7,9 +7,11 @@ the first three quarters of each trial train (`phctl train --velocities --period
 ...`, the library's workflows.train, defaults otherwise), the last quarter is held out. On the
 held-out parts: the one-step RMS of the angles, and the RMS of the angle error of rollouts at
 horizons 0.1 to 0.5 s, from the measured state every 5 samples, each step of its recorded
-length (the gaps too), against the measured angles. The motion is chaotic: short horizons only.
+length (a gap, the tracker's dropped frames, in RK4 substeps no longer than 1.5 times the
+median step, as `phctl rollout` takes it), against the measured angles. The motion is chaotic:
+short horizons only.
 
-    PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration,hidden]
+    PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration,hidden] [--seeds 0,1,2]
 
 A variant MASS:MASS_FEATURES gives M(q)'s network MASS_FEATURES features (`--mass-features`;
 configuration:0 is the MLP of before it). The variant ``hidden`` trains on the angles alone
@@ -66,19 +68,21 @@ def scores(model, held: list[tuple[np.ndarray, np.ndarray]]) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from phctl.integrate import rk4_rollout
+    from phctl.integrate import max_step_of, rk4_rollout
     from phctl.training import estimate_start
 
     lead = model.config.hidden_samples - 1 if model.hidden else 0
     steps = {"one_step": 1, **{f"{h:.1f}s": round(h / 0.01) for h in HORIZONS_S}}
     longest = max(steps.values())
 
+    bound = max_step_of(np.concatenate([np.diff(t) for _, t in held]))  # the gaps split, as `phctl rollout` does
+
     @jax.jit
     def roll(y, dts):
         def one(y, h):
             u = jnp.zeros((h.shape[0], 0))
             x0 = jnp.concatenate([y[0], estimate_start(model, y, u[:lead], h[:lead])]) if lead else y[0]
-            return rk4_rollout(model.vector_field, x0, u, h)
+            return rk4_rollout(model.vector_field, x0, u, h, max_step=bound)
 
         return jax.vmap(one)(y, dts)
 
@@ -114,6 +118,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--variants", default="diagonal,configuration")
     parser.add_argument("--csv", type=Path, default=CSV)
+    parser.add_argument("--seeds", default="0", help="the networks' seeds, comma separated: one row each")
     args = parser.parse_args()
 
     import phctl
@@ -125,13 +130,14 @@ def main() -> None:
                          trajectory="trial")  # fmt: skip
     held = split(work / "dp.h5", work / "train.h5")
     rows = []
-    for variant in args.variants.split(","):
+    for variant, seed in ((v, int(s)) for v in args.variants.split(",") for s in args.seeds.split(",")):
         mass, _, mass_features = variant.partition(":")
-        data, options, hidden, val_fraction = work / "train.h5", phctl.TrainOptions(steps=args.steps), None, 0.0
+        data, hidden, val_fraction = work / "train.h5", None, 0.0
+        options = phctl.TrainOptions(steps=args.steps, seed=seed)
         if variant == "hidden":
             angles_only(work / "train.h5", work / "angles.h5")
             data, mass, hidden, val_fraction = work / "angles.h5", "configuration", 2, 0.2
-            options = phctl.TrainOptions(steps=args.steps, horizon=(16, 16), learning_rate=1e-3, keep="best")
+            options = phctl.TrainOptions(steps=args.steps, horizon=(16, 16), learning_rate=1e-3, keep="best", seed=seed)
         form = ModelForm(
             velocities=True,
             mass=mass,  # type: ignore[arg-type]
@@ -141,17 +147,19 @@ def main() -> None:
             hidden_samples=8 if hidden else None,
         )
         start = time.perf_counter()
-        name = variant.replace(":", "-m")
+        name = f"{variant.replace(':', '-m')}-s{seed}"
         workflows.train(data, form=form, options=options, name=name, store=work / "store", val_fraction=val_fraction)
         seconds = time.perf_counter() - start
         st = phctl.Store(work / "store")
-        rows.append({"model": variant, **scores(phctl.load_model(st, st.resolve(name)), held), "train_s": seconds})
+        rows.append(
+            {"model": variant, "seed": seed, **scores(phctl.load_model(st, st.resolve(name)), held), "train_s": seconds}
+        )
         print(json.dumps(rows[-1]), flush=True)
     names = ["one_step", *(f"{h:.1f}s" for h in HORIZONS_S)]
-    print("\n| model | " + " | ".join(names) + " | train s |\n|" + " --- |" * (len(names) + 2))
+    print("\n| model | seed | " + " | ".join(names) + " | train s |\n|" + " --- |" * (len(names) + 3))
     for r in rows:
         label = "angles only, `--hidden 2`" if r["model"] == "hidden" else f"`--mass {r['model']}`"
-        print(f"| {label} | " + " | ".join(f"{r[k]:.4f}" for k in names) + f" | {r['train_s']:.0f} |")
+        print(f"| {label} | {r['seed']} | " + " | ".join(f"{r[k]:.4f}" for k in names) + f" | {r['train_s']:.0f} |")
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ from .metrics import (
     predict_trajectories,
     rollout_program,
     rollout_share,
+    step_limit,
 )
 
 LEVEL = 0.9  # the band's nominal coverage
@@ -160,14 +161,15 @@ def _equal(x, y) -> bool:
 
 
 @eqx.filter_jit
-def _members_program(ensemble: Ensemble, states, controls, dt, mask):
-    """Every member's rollout from each initial state, one-step predictions and power check."""
+def _members_program(ensemble: Ensemble, states, controls, dt, mask, max_step=None):
+    """Every member's rollout from each initial state, one-step predictions and power check
+    (``max_step``: :func:`phctl.metrics.rollout_program`'s)."""
     count = states.shape[0]
     x, u, _ = flat_transitions(states, controls)
     step = dt if dt.ndim == 0 else dt.reshape(-1)
 
     def one(model):
-        predicted, on_prediction = rollout_program(model, states, controls, dt, count, mask)
+        predicted, on_prediction = rollout_program(model, states, controls, dt, count, mask, max_step)
         return predicted, one_step_predictions(model, x, u, step), on_prediction["max_power_violation"]
 
     return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),), axis_size=ensemble.size)(ensemble.stacked)
@@ -226,9 +228,10 @@ def predict_members(ensemble: Ensemble, states, controls, dt, mask=None):
     """
     states = jax.device_put(np.asarray(states))
     controls = jax.device_put(np.asarray(controls))
+    limit = step_limit(dt, states.dtype)
     dt = to_device(dt, states.dtype)
     weights = None if mask is None else to_device(mask, states.dtype)
-    predicted, one_step, power = jax.block_until_ready(_members_program(ensemble, states, controls, dt, weights))
+    predicted, one_step, power = jax.block_until_ready(_members_program(ensemble, states, controls, dt, weights, limit))
     return np.asarray(predicted, np.float64), np.asarray(one_step, np.float64), np.asarray(power, np.float64)
 
 
@@ -319,12 +322,13 @@ def summarise_members(
     rollout_norms, one_step_norms = np.empty((M, N, T1 - 1)), np.empty((M, N, T1 - 1))
     members = np.empty((M, N, T1, n)) if keep_members else None
     power = np.full(M, -np.inf)
+    limit = step_limit(dt, states.dtype)  # the whole recording's, so every chunk steps alike
     for first, rows, taken in _chunks(N, chunk):
         pick = slice(None) if taken == N else rows  # one chunk: the arrays as given
         steps = jax.device_put(dt if dt.ndim == 0 else dt[pick])
         weights = None if mask is None else jax.device_put(np.asarray(np.asarray(mask)[pick], states.dtype))
         predicted, one_step, most = _members_program(
-            ensemble, jax.device_put(states[pick]), jax.device_put(controls[pick]), steps, weights
+            ensemble, jax.device_put(states[pick]), jax.device_put(controls[pick]), steps, weights, limit
         )
         here = slice(first, first + taken)
         truth = np.asarray(states[here], np.float64)

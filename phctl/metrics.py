@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .integrate import rk4_rollout, rk4_step
+from .integrate import max_step_of, rk4_rollout, rk4_step
 from .systems.base import AbstractPortHamiltonian
 
 
@@ -138,17 +138,18 @@ def max_power_violation(model, states: Float[Array, "N S n"], controls: Float[Ar
 
 
 @eqx.filter_jit
-def rollout_program(model, states, controls, dt, count, mask=None):
-    # Trajectories past ``count`` only pad the batch to a multiple of the devices.
+def rollout_program(model, states, controls, dt, count, mask=None, max_step=None):
+    # Trajectories past ``count`` only pad the batch to a multiple of the devices; ``max_step``
+    # (an array, or None) splits the longer steps of a recording with gaps (rk4_rollout).
     observe = model.vector_field_and_power_violation
     if jnp.ndim(dt) == 0:
         predicted, power = jax.vmap(lambda x, u: rk4_rollout(model.vector_field, x, u, dt, observe=observe))(
             states[:, 0], controls
         )
     else:
-        predicted, power = jax.vmap(lambda x, u, d: rk4_rollout(model.vector_field, x, u, d, observe=observe))(
-            states[:, 0], controls, dt
-        )
+        predicted, power = jax.vmap(
+            lambda x, u, d: rk4_rollout(model.vector_field, x, u, d, observe=observe, max_step=max_step)
+        )(states[:, 0], controls, dt)
     predicted, power, states = predicted[:count], power[:count], states[:count]
     if mask is None:
         return predicted, {
@@ -188,6 +189,14 @@ def _on_device(a):
     return a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a))
 
 
+def step_limit(dt, dtype) -> jax.Array | None:
+    """:func:`rollout_program`'s ``max_step`` for steps ``dt`` (one, or one per transition):
+    :func:`phctl.integrate.max_step_of` on the device, an array so that recordings with gaps
+    share one program; None (every step whole) for one step or steps without a gap."""
+    split = None if np.ndim(dt) == 0 else max_step_of(dt)
+    return None if split is None else jax.device_put(np.asarray(split, dtype))
+
+
 def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict[str, float], jnp.ndarray]:
     """All metrics of a model on a dataset, and its predicted trajectories.
 
@@ -197,9 +206,12 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
     are split across its devices by trajectory; the set is padded to a multiple of the
     device count with copies of the last trajectory, which no metric counts. Without
     one, the metrics on the data are computed in a second thread while the rollout runs.
+    Where a step is longer than 1.5 times the data's median (a gap: dropped samples), the
+    rollout takes it in substeps no longer than that (:func:`phctl.integrate.max_step_of`).
     """
     count = len(states)
     states, controls = _on_device(states), _on_device(controls)
+    max_step = step_limit(dt, states.dtype)
     dt = jax.device_put(np.asarray(dt, states.dtype))
     weights = None if mask is None else jax.device_put(np.asarray(mask, states.dtype))
     if mesh is not None:
@@ -214,7 +226,7 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
         weights = padded[-1] if weights is not None else None
         model = replicated(mesh, model)
         on_data = _data_metrics(model, states, controls, dt, count, weights)
-        predicted, on_prediction = rollout_program(model, states, controls, dt, count, weights)
+        predicted, on_prediction = rollout_program(model, states, controls, dt, count, weights, max_step)
         return _floats(on_data, on_prediction), predicted
     x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
     data_ready = threading.Event()
@@ -232,12 +244,14 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
     # running once both programs are compiled, beside the data's metrics, because a compilation
     # beside a running rollout is slowed by it (benchmarks/rollout_scale.py and its README
     # section give the timings). Each step is a no-op once the programs are cached.
-    rollout_program.lower(model, states, controls, dt, count, weights)
+    rollout_program.lower(model, states, controls, dt, count, weights, max_step)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="phctl-metrics") as pool:
         pending = pool.submit(data_metrics)
-        rollout_program.lower(model, states, controls, dt, count, weights).compile()
+        rollout_program.lower(model, states, controls, dt, count, weights, max_step).compile()
         data_ready.wait()
-        predicted, on_prediction = jax.block_until_ready(rollout_program(model, states, controls, dt, count, weights))
+        predicted, on_prediction = jax.block_until_ready(
+            rollout_program(model, states, controls, dt, count, weights, max_step)
+        )
         on_data = pending.result()
     return _floats(on_data, on_prediction), predicted
 
