@@ -170,7 +170,7 @@ def _members_program(ensemble: Ensemble, states, controls, dt, mask, max_step=No
 
     def one(model):
         predicted, on_prediction = rollout_program(model, states, controls, dt, count, mask, max_step)
-        return predicted, one_step_predictions(model, x, u, step), on_prediction["max_power_violation"]
+        return predicted, one_step_predictions(model, x, u, step, max_step), on_prediction["max_power_violation"]
 
     return eqx.filter_vmap(one, in_axes=(ensemble.in_axes(),), axis_size=ensemble.size)(ensemble.stacked)
 

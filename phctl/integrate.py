@@ -25,6 +25,14 @@ def rk4_step(f: VectorField, x: Float[Array, " n"], u: Float[Array, " m"], dt, k
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def rk4_substeps(f: VectorField, x: Float[Array, " n"], u: Float[Array, " m"], dt, max_step, k1=None):
+    """``dt`` in ceil(dt / max_step) equal RK4 steps under ``u`` (one where dt <= max_step: then
+    :func:`rk4_step`'s bits); ``k1`` as there. A while loop: forward and forward-mode only."""
+    n = jnp.maximum(jnp.ceil(dt / max_step), 1)
+    sub = dt / n
+    return jax.lax.fori_loop(1, n.astype(jnp.int32), lambda _, y: rk4_step(f, y, u, sub), rk4_step(f, x, u, sub, k1))
+
+
 @overload
 def rk4_rollout(f: VectorField, x0, controls, dt, *, max_step=None) -> Float[Array, "T+1 n"]: ...
 @overload
@@ -41,7 +49,7 @@ def rk4_rollout(
     are the same bits as without it and what it measures costs only its own extra work.
 
     With ``max_step`` (a scalar, traced or not), a step h longer than it is taken in
-    ceil(h / max_step) equal RK4 substeps, the control held (:func:`max_step_of` gives a
+    ceil(h / max_step) equal RK4 substeps, the control held (:func:`rk4_substeps`; :func:`max_step_of` gives a
     recording's; a gap of dropped samples taken as one step leaves RK4's stability region). A
     step no longer than it is the one RK4 step of before, the same bits. Forward only: the
     substeps' count depends on h (a while loop), which reverse-mode differentiation does not take.
@@ -51,14 +59,7 @@ def rk4_rollout(
     def step(x, inputs):
         u, h = inputs if varying else (inputs, dt)
         k1, seen = (None, None) if observe is None else observe(x, u)
-        if max_step is None:
-            xn = rk4_step(f, x, u, h, k1)
-        else:
-            n = jnp.maximum(jnp.ceil(h / max_step), 1)
-            sub = h / n
-            xn = jax.lax.fori_loop(
-                1, n.astype(jnp.int32), lambda _, y: rk4_step(f, y, u, sub), rk4_step(f, x, u, sub, k1)
-            )
+        xn = rk4_step(f, x, u, h, k1) if max_step is None else rk4_substeps(f, x, u, h, max_step, k1)
         return xn, (xn, seen)
 
     _, (xs, seen) = jax.lax.scan(step, x0, (controls, dt) if varying else controls)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .integrate import max_step_of, rk4_rollout, rk4_step
+from .integrate import max_step_of, rk4_rollout, rk4_step, rk4_substeps
 from .systems.base import AbstractPortHamiltonian
 
 
@@ -22,10 +22,15 @@ def _chunked(f, *xs):
     return jax.lax.map(lambda a: f(*a), xs, batch_size=max(1, 65536 // max(n, 1)))
 
 
-def one_step_predictions(model: AbstractPortHamiltonian, x: Float[Array, "B n"], u: Float[Array, "B m"], dt):
-    """RK4 from each x under u; ``dt`` is one step, or one per transition, [B]."""
+def one_step_predictions(
+    model: AbstractPortHamiltonian, x: Float[Array, "B n"], u: Float[Array, "B m"], dt, max_step=None
+):
+    """RK4 from each x under u; ``dt`` is one step, or one per transition, [B]; with ``max_step``
+    (per-transition steps only) a longer step in substeps (:func:`phctl.integrate.rk4_substeps`)."""
     if jnp.ndim(dt) == 0:
         return _chunked(lambda xi, ui: rk4_step(model.vector_field, xi, ui, dt), x, u)
+    if max_step is not None:
+        return _chunked(lambda xi, ui, di: rk4_substeps(model.vector_field, xi, ui, di, max_step), x, u, dt)
     return _chunked(lambda xi, ui, di: rk4_step(model.vector_field, xi, ui, di), x, u, dt)
 
 
@@ -166,13 +171,13 @@ def rollout_program(model, states, controls, dt, count, mask=None, max_step=None
 
 
 @eqx.filter_jit
-def _data_metrics(model, states, controls, dt, count, mask=None):
+def _data_metrics(model, states, controls, dt, count, mask=None, max_step=None):
     states, controls = states[:count], controls[:count]
     x, u, xn = flat_transitions(states, controls)
     step = dt if jnp.ndim(dt) == 0 else dt[:count].reshape(-1)
     valid = None if mask is None else mask[:count]
     w = None if valid is None else valid.reshape(-1)
-    pred = one_step_predictions(model, x, u, step)
+    pred = one_step_predictions(model, x, u, step, max_step)
     return {
         "one_step_error": _mean(jnp.linalg.norm(pred - xn, axis=-1), w),
         "one_step_share": one_step_share(pred, x, xn, w),
@@ -207,7 +212,8 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
     device count with copies of the last trajectory, which no metric counts. Without
     one, the metrics on the data are computed in a second thread while the rollout runs.
     Where a step is longer than 1.5 times the data's median (a gap: dropped samples), the
-    rollout takes it in substeps no longer than that (:func:`phctl.integrate.max_step_of`).
+    rollout and the one-step predictions take it in substeps no longer than that
+    (:func:`phctl.integrate.max_step_of`); the training loss takes each step whole.
     """
     count = len(states)
     states, controls = _on_device(states), _on_device(controls)
@@ -225,7 +231,7 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
         dt = padded[2] if dt.ndim else dt
         weights = padded[-1] if weights is not None else None
         model = replicated(mesh, model)
-        on_data = _data_metrics(model, states, controls, dt, count, weights)
+        on_data = _data_metrics(model, states, controls, dt, count, weights, max_step)
         predicted, on_prediction = rollout_program(model, states, controls, dt, count, weights, max_step)
         return _floats(on_data, on_prediction), predicted
     x64 = bool(jax.config.read("jax_enable_x64"))  # thread-local in JAX: the worker needs it too
@@ -234,10 +240,10 @@ def evaluate(model, states, controls, dt, *, mesh=None, mask=None) -> tuple[dict
     def data_metrics():
         with jax.enable_x64(x64):
             try:
-                _data_metrics.lower(model, states, controls, dt, count, weights).compile()
+                _data_metrics.lower(model, states, controls, dt, count, weights, max_step).compile()
             finally:
                 data_ready.set()
-            return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights))
+            return jax.block_until_ready(_data_metrics(model, states, controls, dt, count, weights, max_step))
 
     # The rollout is traced first and alone: tracing is Python, and two traces take turns on
     # the GIL. Its compilation (C++) overlaps the worker's trace and compilation, and it starts

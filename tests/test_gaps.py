@@ -63,7 +63,7 @@ def test_a_rollout_across_a_gap_follows_the_recording(x64):
     0.0021, of an amplitude of 0.3), where the same program with the gap taken as one step is
     off by more than the amplitude itself."""
     true = parse_subsystem(f"spring-mass-damper:m=1,k={K},b={B},law=linear")
-    errors = {}
+    errors, one_step = {}, {}
     for gap in ((100, 101), (100, 119)):  # none; 18 samples dropped
         t, x = _recording(gap)
         states, dt = x[None], np.diff(t)[None]
@@ -72,7 +72,9 @@ def test_a_rollout_across_a_gap_follows_the_recording(x64):
         assert np.all(np.isfinite(list(metrics.values())))
         late = t >= 1.19  # the samples after the gap, in both
         errors[gap] = np.abs(np.asarray(predicted)[0, late] - x[late]).max()
+        one_step[gap] = metrics["one_step_error"]
     assert errors[(100, 119)] < 1.5 * errors[(100, 101)], errors
+    assert one_step[(100, 119)] < 1.5 * one_step[(100, 101)], one_step  # the gap's transition split too
     whole, _ = rollout_program(true, jnp.asarray(states), jnp.asarray(controls), jnp.asarray(dt), 1)
     assert np.abs(np.asarray(whole)[0, late] - x[late]).max() > 0.3  # the one step of 0.19 s
 
