@@ -11,7 +11,7 @@ length (a gap, the tracker's dropped frames, in RK4 substeps no longer than 1.5 
 median step, as `phctl rollout` takes it), against the measured angles. The motion is chaotic:
 short horizons only.
 
-    PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration,hidden] [--seeds 0,1,2]
+    PYTHONPATH=. python benchmarks/double_pendulum.py [--steps 3000] [--variants diagonal,configuration,hidden] [--seeds 0,1,2] [--horizon K]
 
 A variant MASS:MASS_FEATURES gives M(q)'s network MASS_FEATURES features (`--mass-features`;
 configuration:0 is the MLP of before it). The variant ``hidden`` trains on the angles alone
@@ -119,10 +119,12 @@ def main() -> None:
     parser.add_argument("--variants", default="diagonal,configuration")
     parser.add_argument("--csv", type=Path, default=CSV)
     parser.add_argument("--seeds", default="0", help="the networks' seeds, comma separated: one row each")
+    parser.add_argument("--horizon", type=int, default=1, help="`--horizon K` of the measured-velocity variants")
     args = parser.parse_args()
 
     import phctl
     from phctl import workflows
+    from phctl.errors import NumericalError
     from phctl.models import ModelForm
 
     work = Path(tempfile.mkdtemp(prefix="phctl-double-pendulum-"))
@@ -133,7 +135,7 @@ def main() -> None:
     for variant, seed in ((v, int(s)) for v in args.variants.split(",") for s in args.seeds.split(",")):
         mass, _, mass_features = variant.partition(":")
         data, hidden, val_fraction = work / "train.h5", None, 0.0
-        options = phctl.TrainOptions(steps=args.steps, seed=seed)
+        options = phctl.TrainOptions(steps=args.steps, seed=seed, horizon=(args.horizon, args.horizon))
         if variant == "hidden":
             angles_only(work / "train.h5", work / "angles.h5")
             data, mass, hidden, val_fraction = work / "angles.h5", "configuration", 2, 0.2
@@ -148,7 +150,13 @@ def main() -> None:
         )
         start = time.perf_counter()
         name = f"{variant.replace(':', '-m')}-s{seed}"
-        workflows.train(data, form=form, options=options, name=name, store=work / "store", val_fraction=val_fraction)
+        try:
+            workflows.train(
+                data, form=form, options=options, name=name, store=work / "store", val_fraction=val_fraction
+            )
+        except NumericalError as error:  # a row that says so, and the other rows still run
+            print(json.dumps({"model": variant, "seed": seed, "diverged": str(error)}), flush=True)
+            continue
         seconds = time.perf_counter() - start
         st = phctl.Store(work / "store")
         rows.append(

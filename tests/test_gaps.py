@@ -1,4 +1,5 @@
-"""Recordings with gaps (dropped samples): a rollout takes a long step in substeps.
+"""Recordings with gaps (dropped samples): a rollout takes a long step in substeps, and no
+training window spans one.
 
 The data are scipy's, not phctl's: a stiff spring (k = 400, m = 1, so 20 rad/s) sampled at
 100 Hz, with 19 samples dropped in the middle, as a camera tracker drops frames. One RK4 step
@@ -14,6 +15,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from phctl.integrate import GAP, max_step_of, rk4_rollout
+from phctl.io.hdf5 import read_trajectories
 from phctl.metrics import evaluate, rollout_program
 from phctl.systems import parse_subsystem
 
@@ -96,3 +98,62 @@ def test_an_ensemble_steps_across_a_gap_as_one_model_does(x64):
         np.testing.assert_allclose(member, np.asarray(alone), rtol=0, atol=1e-12)
     summary = summarise_members(ensemble, states, controls, dt, chunk=1)
     np.testing.assert_allclose(summary.mean, np.asarray(alone), rtol=0, atol=1e-12)
+
+
+def test_no_training_window_spans_a_gap():
+    """make_windows leaves out the windows that hold a step over the bound, and only those;
+    steps without a gap keep every window, and where every window spans one all are kept."""
+    from phctl.training import make_windows
+
+    x, u = np.zeros((2, 11, 2)), np.zeros((2, 10, 0))
+    steps = np.full((2, 10), 0.01)
+    steps[0, 4] = 0.05  # trajectory 0's transition 4 (state 4 to 5)
+    starts = np.asarray(make_windows(x, u, steps, None, 3).starts).tolist()
+    spanning = [[0, 2], [0, 3], [0, 4]]
+    assert all(w not in starts for w in spanning)
+    assert len(starts) == 2 * 8 - len(spanning)
+    assert len(np.asarray(make_windows(x, u, np.full((2, 10), 0.01), None, 3).starts)) == 16
+    everywhere = np.full((2, 10), 0.01)
+    everywhere[:, 1::2] = 0.05  # half the steps long: the median is no longer the short one
+    everywhere[:, 0::2] = 0.001
+    assert len(np.asarray(make_windows(x, u, everywhere, None, 3).starts)) == 16
+
+
+def _gapped(path, trajectories: int = 6, samples: int = 300, seed: int = 0):
+    """The spring (scipy), 100 Hz, three gaps of 5-19 dropped samples in each trajectory, noise
+    of 1% on the position (0.3) and the momentum (6), with sample times and lengths (h5py)."""
+    import h5py
+
+    rng = np.random.default_rng(seed)
+    times, states = np.full((trajectories, samples), np.nan), np.full((trajectories, samples, 2), np.nan)
+    lengths = []
+    for i in range(trajectories):
+        t = np.arange(samples + 60) * 0.01
+        keep = np.ones(len(t), bool)
+        for g in rng.choice(np.arange(20, len(t) - 40), 3, replace=False):
+            keep[g + 1 : g + 1 + rng.integers(5, 20)] = False
+        t = t[keep][:samples]
+        x0 = rng.uniform(-1, 1, 2) * [0.3, 6]
+        sol = solve_ivp(lambda _, x: [x[1], -K * x[0] - B * x[1]], (0, t[-1]), x0, t_eval=t, rtol=1e-10, atol=1e-12)
+        times[i, : len(t)], states[i, : len(t)] = t, sol.y.T + rng.normal(0, [0.003, 0.06], sol.y.T.shape)
+        lengths.append(len(t))
+    with h5py.File(path, "w") as f:
+        f["states"], f["time"], f["lengths"] = states, times, np.asarray(lengths)
+
+
+def test_training_on_a_recording_with_gaps_through_the_cli(cli, tmp_path):
+    """`train --horizon 8` on the gapped spring, then `rollout`: the whole trajectories within 10% of
+    the states' spread (0.034; 1.01 when the windows spanned the gaps, each gap one RK4 step)."""
+    import json
+
+    data, store = tmp_path / "gap.h5", tmp_path / "store"
+    _gapped(data)
+    assert max_step_of(read_trajectories(data).step_sizes()) == pytest.approx(0.015)
+    code, _, err = cli(
+        "train", "--data", data, "--steps", "300", "--horizon", "8", "--name", "g", "--store", store, "-q"
+    )
+    assert code == 0, err
+    code, out, err = cli("rollout", "g", "--data", data, "--store", store, "--json")
+    assert code == 0, err
+    metrics = json.loads(out)
+    assert metrics["rollout_share"] < 0.1, metrics

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..data import window_starts
+from ..integrate import max_step_of
 from ._hidden import predict_window
 from ._options import LOG_EVERY
 
@@ -121,7 +122,11 @@ def make_windows(  # noqa: PLR0913 - the trajectories' arrays, then how windows 
     (True: a masked sample) leaves out every window that starts at a state with a masked
     coordinate and, as ``masked`` says, weighs the masked coordinates of the states a window
     predicts 0 ("weigh": the loss's windows) or leaves out every window that holds a masked
-    sample ("drop": windows of plain data, without weights).
+    sample ("drop": windows of plain data, without weights). No window spans a gap, a step
+    longer than 1.5 times the median (:func:`phctl.integrate.max_step_of`: dropped samples),
+    unless every window does: the loss and the starts take each step whole (on the real double
+    pendulum ``--horizon 16`` diverged for three seeds of three with windows across its gaps,
+    one of three without).
     """
     states = np.asarray(states)
     N, T1 = states.shape[:2]
@@ -136,6 +141,11 @@ def make_windows(  # noqa: PLR0913 - the trajectories' arrays, then how windows 
             free = ~hit[starts[:, 0], starts[:, 1]]
             weights = (~np.asarray(mask, bool)).astype(states.dtype)
         starts = starts[free]
+    bound = max_step_of(steps) if np.ndim(steps) else None
+    if bound is not None:  # no window spans a gap: RK4 over dropped samples leaves its stability region
+        gap = np.cumsum(np.pad(np.asarray(steps) > bound, ((0, 0), (1, 0))), axis=1)  # gaps before each state
+        free = gap[starts[:, 0], starts[:, 1] + horizon] == gap[starts[:, 0], starts[:, 1]]
+        starts = starts[free] if free.any() else starts  # gaps everywhere: irregular steps, taken as they are
     placed = jax.device_put((states, np.asarray(controls), np.asarray(steps, states.dtype), starts))
     return Windows(*placed, horizon=horizon, weights=None if weights is None else jax.device_put(weights))
 
