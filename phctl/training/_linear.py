@@ -189,9 +189,10 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     against 0.27, benchmarks/README.md "Linkages")."""
     model = prepared(model)
     # Unforced data take it only where every position is an angle (V's harmonics, the basis's own
-    # functions): the real double pendulum's 0.1 s rollouts 0.025-0.026 rad against 0.13-0.27 from
+    # functions): the real double pendulum's 0.1 s rollouts 0.024-0.026 rad against 0.13-0.27 from
     # the constants' start (three seeds), where two masses on springs (positions, a polynomial
-    # basis) trained 3x worse from it (benchmarks/README.md, "The linkage start on unforced angles").
+    # basis) trained 3x worse from it (benchmarks/README.md, "The linkage start on unforced
+    # angles, and the gaps").
     config = model.config
     started = None
     if config.canonical_mass and within is None and (config.control_dim or config.potential_harmonics):
