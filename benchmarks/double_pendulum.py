@@ -81,7 +81,7 @@ def scores(model, held: list[tuple[np.ndarray, np.ndarray]]) -> dict:
     def roll(y, dts):
         def one(y, h):
             u = jnp.zeros((h.shape[0], 0))
-            x0 = jnp.concatenate([y[0], estimate_start(model, y, u[:lead], h[:lead])]) if lead else y[0]
+            x0 = jnp.concatenate([y[0], estimate_start(model, y, u[:lead], h[:lead], max_step=bound)]) if lead else y[0]
             return rk4_rollout(model.vector_field, x0, u, h, max_step=bound)
 
         return jax.vmap(one)(y, dts)

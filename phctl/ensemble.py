@@ -366,9 +366,10 @@ def simulate_hidden_members(ensemble: Ensemble, states, controls, steps) -> np.n
     members are simulated apart and only their measured coordinates are comparable."""
     from .training import simulate_hidden
 
+    limit = step_limit(np.asarray(steps), np.asarray(states).dtype)
     return np.stack(
         [
-            np.asarray(simulate_hidden(ensemble.member(i), states, controls, steps), np.float64)
+            np.asarray(simulate_hidden(ensemble.member(i), states, controls, steps, max_step=limit), np.float64)
             for i in range(ensemble.size)
         ]
     )

@@ -108,7 +108,9 @@ def test_no_training_window_spans_a_gap():
     x, u = np.zeros((2, 11, 2)), np.zeros((2, 10, 0))
     steps = np.full((2, 10), 0.01)
     steps[0, 4] = 0.05  # trajectory 0's transition 4 (state 4 to 5)
-    starts = np.asarray(make_windows(x, u, steps, None, 3).starts).tolist()
+    windows = make_windows(x, u, steps, None, 3)
+    assert windows.max_step is None  # none spans a gap: window_error steps as the loss does
+    starts = np.asarray(windows.starts).tolist()
     spanning = [[0, 2], [0, 3], [0, 4]]
     assert all(w not in starts for w in spanning)
     assert len(starts) == 2 * 8 - len(spanning)
@@ -116,7 +118,9 @@ def test_no_training_window_spans_a_gap():
     everywhere = np.full((2, 10), 0.01)
     everywhere[:, 1::2] = 0.05  # half the steps long: the median is no longer the short one
     everywhere[:, 0::2] = 0.001
-    assert len(np.asarray(make_windows(x, u, everywhere, None, 3).starts)) == 16
+    kept = make_windows(x, u, everywhere, None, 3)
+    assert len(np.asarray(kept.starts)) == 16
+    assert float(kept.max_step) == pytest.approx(GAP * np.median(everywhere), rel=1e-6)  # window_error splits them
 
 
 def _gapped(path, trajectories: int = 6, samples: int = 300, seed: int = 0):

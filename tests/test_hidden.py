@@ -86,6 +86,29 @@ def test_the_start_estimate_recovers_a_hidden_start_exactly(x64):
     np.testing.assert_allclose(np.asarray(whole[0]), np.asarray(states), atol=1e-6)
 
 
+def test_a_hidden_simulation_takes_a_gap_in_substeps_in_its_estimate_and_its_rollout(x64):
+    """The model's own motion on a grid of 0.1 s, sampled with two gaps of 0.5 s (four samples
+    dropped, the input held over them), one among the first samples the start is estimated from:
+    with max_step 0.1 the hidden start is recovered and the simulation is the grid's rollout at
+    the kept samples (to 1e-9); with every step whole it is not."""
+    model = _hidden_model()
+    k = model.config.hidden_samples
+    u = np.sin(0.3 * np.arange(60))[:, None]
+    u[2:6], u[30:34] = u[1], u[29]  # held over each gap, as a recording's input is
+    truth = jnp.array([0.3, -0.7])
+    states = np.asarray(rk4_rollout(model.vector_field, truth, jnp.asarray(u), jnp.full((60,), 0.1)))
+    kept = np.r_[0:2, 6:30, 34:61]  # samples 2-5 and 30-33 dropped
+    dts = np.diff(kept) * 0.1
+    y, uk = jnp.asarray(states[kept, :1]), jnp.asarray(u[kept[:-1]])
+    split = simulate_hidden(model, y[None], uk[None], jnp.asarray(dts)[None], max_step=jnp.asarray(0.1))
+    np.testing.assert_allclose(np.asarray(split[0]), states[kept], rtol=0, atol=1e-9)
+    assert (
+        abs(float(estimate_start(model, y[:k], uk[: k - 1], jnp.asarray(dts[: k - 1]), max_step=0.1)[0]) + 0.7) < 1e-9
+    )
+    whole = simulate_hidden(model, y[None], uk[None], jnp.asarray(dts)[None])
+    assert np.abs(np.asarray(whole[0]) - states[kept]).max() > 1e-4  # 2.6e-4: RK4's own error over 0.5 s
+
+
 def _linear_general_model() -> PHNN:
     """A general model of one measured and one hidden coordinate as a linear start leaves it:
     every network's last weights zero (H's last bias too), random constants, with units."""

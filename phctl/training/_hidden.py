@@ -36,9 +36,10 @@ def window_start(model, x0, u, xs):
     return jnp.concatenate([x0, model.encode_hidden(y, u[: k - 1]).astype(x0.dtype)])
 
 
-def predict_window(model, x0, u, xs, dts):
-    """The measured coordinates [K, n] of the RK4 rollout of one window from its start (:func:`window_start`)."""
-    predicted = rk4_rollout(model.vector_field, window_start(model, x0, u, xs), u, dts)[1:]
+def predict_window(model, x0, u, xs, dts, max_step=None):
+    """The measured coordinates [K, n] of the RK4 rollout of one window from its start
+    (:func:`window_start`); ``max_step``: :func:`phctl.integrate.rk4_rollout`'s (forward only)."""
+    predicted = rk4_rollout(model.vector_field, window_start(model, x0, u, xs), u, dts, max_step=max_step)[1:]
     return predicted[:, : xs.shape[-1]]
 
 
@@ -47,11 +48,12 @@ def _scale(model, n: int, dtype):
     return jnp.ones((n,), dtype) if units is None else units.scale[:n].astype(dtype)
 
 
-def estimate_start(model: PHNN, y, u, dts, steps: int = START_STEPS):
+def estimate_start(model: PHNN, y, u, dts, steps: int = START_STEPS, max_step=None):
     """The hidden start [h] of a trajectory from its first samples: y [k, n] measured (k =
     ``hidden_samples``), u [k - 1, m] and dts [k - 1] the transitions between them. The
     encoder's estimate, then ``steps`` Levenberg-Marquardt steps on the standardised error of
-    the simulated measured coordinates at those k samples (a step is kept where it lowers it)."""
+    the simulated measured coordinates at those k samples (a step is kept where it lowers it);
+    ``max_step``: :func:`phctl.integrate.rk4_rollout`'s, a gap among them in substeps."""
     n = y.shape[-1]
     scale = _scale(model, n, y.dtype)
     h = model.encode_hidden(y, u).astype(y.dtype)
@@ -60,7 +62,7 @@ def estimate_start(model: PHNN, y, u, dts, steps: int = START_STEPS):
 
     def residual(hidden):
         x0 = jnp.concatenate([y[0], hidden])
-        return ((rk4_rollout(model.vector_field, x0, u, dts)[:, :n] - y) / scale).reshape(-1)
+        return ((rk4_rollout(model.vector_field, x0, u, dts, max_step=max_step)[:, :n] - y) / scale).reshape(-1)
 
     def cost(r):
         return jnp.sum(jnp.where(jnp.isfinite(r), r, jnp.inf) ** 2)
@@ -86,16 +88,18 @@ def estimate_start(model: PHNN, y, u, dts, steps: int = START_STEPS):
 
 
 @eqx.filter_jit
-def simulate_hidden(model: PHNN, states, controls, steps, start_steps: int = START_STEPS):
+def simulate_hidden(model: PHNN, states, controls, steps, start_steps: int = START_STEPS, max_step=None):
     """Whole trajectories of a model with hidden coordinates: each one's hidden start estimated
     from its first ``hidden_samples`` measured samples (:func:`estimate_start`, ``start_steps``
     Gauss-Newton steps after the encoder), then simulated under all its inputs. states
     [N, T+1, n] measured, controls [N, T, m], steps [N, T]; returns the predicted states
-    [N, T+1, n + hidden], measured coordinates first."""
+    [N, T+1, n + hidden], measured coordinates first. ``max_step`` (an array, or None: every
+    step whole) splits a gap's step, in the estimate and the simulation alike
+    (:func:`phctl.metrics.step_limit` gives it)."""
     k = model.config.hidden_samples
 
     def one(y, u, dts):
-        hidden = estimate_start(model, y[:k], u[: k - 1], dts[: k - 1], start_steps)
-        return rk4_rollout(model.vector_field, jnp.concatenate([y[0], hidden]), u, dts)
+        hidden = estimate_start(model, y[:k], u[: k - 1], dts[: k - 1], start_steps, max_step)
+        return rk4_rollout(model.vector_field, jnp.concatenate([y[0], hidden]), u, dts, max_step=max_step)
 
     return jax.vmap(one)(states, controls, steps)

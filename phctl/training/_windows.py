@@ -46,6 +46,7 @@ class Windows(eqx.Module):
     starts: jax.Array
     horizon: int = eqx.field(static=True)
     weights: jax.Array | None = None
+    max_step: jax.Array | None = None  # windows that span a gap: :func:`window_error` splits its step
 
     @classmethod
     def of(cls, x0, u, xs, dts) -> Windows:
@@ -94,11 +95,13 @@ class Windows(eqx.Module):
 
 @eqx.filter_jit
 def window_error(model, windows: Windows):
-    """Mean Euclidean error of the K-step predictions over every window (K = 1: the one-step error)."""
+    """Mean Euclidean error of the K-step predictions over every window (K = 1: the one-step
+    error); where the windows span gaps (``windows.max_step``), a gap's step in substeps, as
+    ``phctl rollout`` takes it (the loss, differentiated, takes every step whole)."""
 
     def one(a):
         x0, u, xs, dts = a[:4]
-        error = predict_window(model, x0, u, xs, dts) - xs
+        error = predict_window(model, x0, u, xs, dts, windows.max_step) - xs
         if windows.weights is None:
             return jnp.linalg.norm(error, axis=-1)
         ws = a[4]  # masked coordinates left out; a state with every coordinate masked not counted
@@ -124,7 +127,8 @@ def make_windows(  # noqa: PLR0913 - the trajectories' arrays, then how windows 
     predicts 0 ("weigh": the loss's windows) or leaves out every window that holds a masked
     sample ("drop": windows of plain data, without weights). No window spans a gap, a step
     longer than 1.5 times the median (:func:`phctl.integrate.max_step_of`: dropped samples),
-    unless every window does: the loss and the starts take each step whole (on the real double
+    unless every window does (then :func:`window_error` takes a gap in substeps, as ``rollout``
+    does): the loss and the starts take each step whole (on the real double
     pendulum ``--horizon 16`` diverged for three seeds of three with windows across its gaps,
     one of three without).
     """
@@ -142,12 +146,17 @@ def make_windows(  # noqa: PLR0913 - the trajectories' arrays, then how windows 
             weights = (~np.asarray(mask, bool)).astype(states.dtype)
         starts = starts[free]
     bound = max_step_of(steps) if np.ndim(steps) else None
+    spanning = None  # the bound, where windows spanning a gap are kept
     if bound is not None:  # no window spans a gap: RK4 over dropped samples leaves its stability region
         gap = np.cumsum(np.pad(np.asarray(steps) > bound, ((0, 0), (1, 0))), axis=1)  # gaps before each state
         free = gap[starts[:, 0], starts[:, 1] + horizon] == gap[starts[:, 0], starts[:, 1]]
-        starts = starts[free] if free.any() else starts  # gaps everywhere: irregular steps, taken as they are
+        if free.any():
+            starts = starts[free]
+        else:  # gaps everywhere (irregular steps, or windows as long as the trajectories): all kept
+            spanning = jax.device_put(np.asarray(bound, states.dtype))
     placed = jax.device_put((states, np.asarray(controls), np.asarray(steps, states.dtype), starts))
-    return Windows(*placed, horizon=horizon, weights=None if weights is None else jax.device_put(weights))
+    weights = None if weights is None else jax.device_put(weights)
+    return Windows(*placed, horizon=horizon, weights=weights, max_step=spanning)
 
 
 def horizon_stages(first: int, last: int, steps: int) -> list[tuple[int, int]]:

@@ -19,7 +19,7 @@ from ..io.hdf5 import read_trajectories, write_trajectories
 from ..io.models import ObjectHeader, load_models, object_header
 from ..io.paths import refuse_overwriting_inputs
 from ..io.store import StorePath, open_store
-from ..metrics import evaluate, rollout_share
+from ..metrics import evaluate, rollout_share, step_limit
 from ..report import QUIET, Reporter
 from ..systems import Composite
 from ._naming import model_label
@@ -256,7 +256,10 @@ def _predict_hidden(model, traj: Trajectories, states, controls) -> _Prediction:
     predicted as ``hidden_states`` for ``out``."""
     from ..training import START_STEPS, simulate_hidden
 
-    full = np.asarray(simulate_hidden(model, states, controls, _hidden_steps(traj, states, controls)), np.float64)
+    steps = _hidden_steps(traj, states, controls)
+    full = np.asarray(
+        simulate_hidden(model, states, controls, steps, max_step=step_limit(steps, states.dtype)), np.float64
+    )
     n = traj.state_dim
     predicted, hidden = full[..., :n], full[..., n:]
     metrics: dict[str, Any] = {
