@@ -120,6 +120,7 @@ def test_no_training_window_spans_a_gap():
     everywhere[:, 0::2] = 0.001
     kept = make_windows(x, u, everywhere, None, 3)
     assert len(np.asarray(kept.starts)) == 16
+    assert kept.max_step is not None
     assert float(kept.max_step) == pytest.approx(GAP * np.median(everywhere), rel=1e-6)  # window_error splits them
 
 
