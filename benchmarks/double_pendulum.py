@@ -15,7 +15,7 @@ short horizons only.
 
 A variant MASS:MASS_FEATURES gives M(q)'s network MASS_FEATURES features (`--mass-features`;
 configuration:0 is the MLP of before it). The variant ``hidden`` trains on the angles alone
-(`--velocities --mass configuration --hidden 2 --hidden-samples 8 --horizon 16 --lr 1e-3
+(`--velocities --mass configuration --hidden 2 --hidden-samples 8 --horizon 16 --lr 1e-4
 --val-fraction 0.2 --keep best`: the velocities hidden, as a recording by encoders alone) and is
 scored from the same starts, each one's velocities estimated as `phctl rollout` does (the
 encoder and Gauss-Newton on the 8 samples from it, `phctl.training.estimate_start`); its
@@ -139,7 +139,7 @@ def main() -> None:
         if variant == "hidden":
             angles_only(work / "train.h5", work / "angles.h5")
             data, mass, hidden, val_fraction = work / "angles.h5", "configuration", 2, 0.2
-            options = phctl.TrainOptions(steps=args.steps, horizon=(16, 16), learning_rate=1e-3, keep="best", seed=seed)
+            options = phctl.TrainOptions(steps=args.steps, horizon=(16, 16), learning_rate=1e-4, keep="best", seed=seed)
         form = ModelForm(
             velocities=True,
             mass=mass,  # type: ignore[arg-type]
