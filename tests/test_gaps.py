@@ -2,8 +2,8 @@
 training window spans one.
 
 The data are scipy's, not phctl's: a stiff spring (k = 400, m = 1, so 20 rad/s) sampled at
-100 Hz, with 19 samples dropped in the middle, as a camera tracker drops frames. One RK4 step
-over the 0.2 s gap (omega h = 4) is outside RK4's stability interval (2.83), so a rollout that
+100 Hz, with 18 samples dropped in the middle, as a camera tracker drops frames. One RK4 step
+over the 0.19 s gap (omega h = 3.8) is outside RK4's stability interval (2.83), so a rollout that
 takes it whole leaves the motion; with the gap split it follows the recording.
 """
 
