@@ -181,9 +181,8 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
 
     A linkage (``--mass constant|configuration``, driven or with every position an angle, not
     within an assembly; with its velocities hidden, from the angles' central differences:
-    :func:`hidden_velocities_start`) starts
-    instead from :func:`phctl.training.linkage_start`, M(q) and V(q) from its inverse
-    dynamics, where that lowers the rollouts' residual below the prepared model's; else from
+    :func:`hidden_velocities_start`) starts instead from :func:`phctl.training.linkage_start`,
+    M(q) and V(q) from its inverse dynamics, where that lowers the rollouts' residual below the prepared model's; else from
     Levenberg-Marquardt over its constants, as before. With a constant mass both run, and the
     one whose rollouts' residual is lower is kept (on the arm the constants' fit won, 0.18 rad
     against 0.27, benchmarks/README.md "Linkages")."""
