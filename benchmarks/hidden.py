@@ -22,7 +22,7 @@ validation record.
     PYTHONPATH=. python benchmarks/hidden.py [--steps 3000] [--lr 3e-3] [--structure canonical|general]
         [--plants tanks,duffing] [--horizon K|FIRST:LAST] [--keep best|last] [--refine N] [--width W]
         [--depth D] [--input constant|mlp|none] [--dissipation mlp|constant|none] [--activation A] [--seed S]
-        [--seeds N] [--restarts N] [--batch-size B]
+        [--seeds N] [--restarts N] [--batch-size B] [--overflow I]
 
 With ``--seeds N`` the N members train as one ensemble (``train --hidden 1 --seeds``) and the
 ensemble's mean, each member's simulation RMS and the 90% band's coverage (calibrated on the
@@ -106,6 +106,7 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
         "dissipation": args.dissipation,
         "depth": args.depth,
         "activation": args.activation,
+        "overflow": args.overflow,
     }
     form = ModelForm(hidden=1, width=args.width or width, **{k: v for k, v in chosen.items() if v is not None})
     options = TrainOptions(
@@ -156,6 +157,13 @@ def phctl_model(est: Recording, val: Recording, args, directory: Path, width: in
     if restarts is not None:
         print(
             f"restarts: validation errors {dict(zip(restarts['seeds'], restarts['validation_errors']))}, kept seed {restarts['chosen']}"
+        )
+    if model.overflow_values() is not None:
+        print(
+            "overflow (learned):",
+            model.overflow_values(),
+            "started:",
+            trained.models[0].provenance.get("linear_start", {}).get("overflow"),
         )
     print(f"hidden coordinate on the validation record: {prediction[:, 1].min():.4g} to {prediction[:, 1].max():.4g}")
     return {
@@ -208,6 +216,7 @@ def main() -> None:
     parser.add_argument("--input", default=None, help="phctl's --input (default: constant)")
     parser.add_argument("--dissipation", default=None, help="phctl's --dissipation (default: mlp)")
     parser.add_argument("--activation", default=None, help="phctl's --activation (default: tanh)")
+    parser.add_argument("--overflow", default=None, help="phctl's --overflow (the tanks: 1, the hidden upper tank)")
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--structure", default=None, help="phctl's --structure (default: canonical)")
     parser.add_argument("--plants", default="tanks,duffing")

@@ -108,6 +108,7 @@ def test_the_assembly_determines_what_the_part_alone_leaves_free(dissipation_on,
         (None, ("--part", "arm", "--velocities"), 2, "--within does not take --velocities with a diagonal mass"),
         (None, ("--part", "arm", "--mass", "constant"), 2, "is the mass of measured --velocities"),
         (None, ("--part", "arm", "--input-map", "identity"), 2, "give --velocities too"),
+        (None, ("--part", "arm", "--overflow", "0"), 2, "--within does not take --overflow"),
     ],
 )  # fmt: skip
 def test_bad_input_is_one_line_and_writes_nothing(cli, motor_arm, tmp_path, edit, args, code, message):

@@ -242,6 +242,16 @@ def train(
             show_default=False,
         ),
     ] = None,
+    overflow: Annotated[
+        str | None,
+        typer.Option(
+            help="A store that overflows at a top (a tank): its coordinate (a 0-based state index, a hidden one "
+            "counting after the measured, or the data file's name). A sharp learned gate cuts the inputs' flow "
+            "into it above a learned level and routes the cut flow to the other coordinates by learned shares "
+            '(docs/general.md, "Overflow"). [default: none]',
+            show_default=False,
+        ),
+    ] = None,
     structure_of: Annotated[
         str | None,
         typer.Option(
@@ -341,6 +351,7 @@ def train(
         quadratic=quadratic,
         hidden=None if hidden == 0 else hidden,
         hidden_samples=hidden_samples,
+        overflow=overflow,
     )
     options = TrainOptions(
         steps=steps,

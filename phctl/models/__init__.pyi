@@ -32,6 +32,9 @@ from ._identifiability import patterns as patterns
 from ._identifiability import standardised_linearisation as standardised_linearisation
 from ._identifiability import symmetric_basis as symmetric_basis
 from ._phnn import MASS_EPS as MASS_EPS
+from ._phnn import OVERFLOW_LEVEL as OVERFLOW_LEVEL
+from ._phnn import OVERFLOW_QUANTILES as OVERFLOW_QUANTILES
+from ._phnn import OVERFLOW_WIDTH as OVERFLOW_WIDTH
 from ._phnn import PHNN as PHNN
 from ._phnn import UnitArrays as UnitArrays
 from ._phnn import canonical_structure as canonical_structure

@@ -190,6 +190,13 @@ class PHNNConfig:
     # Both left out of the stored JSON at 0 and 16: a model of before has no hidden coordinates.
     hidden: int = 0
     hidden_samples: int = 16
+    # A store that overflows (a tank's top): the 0-based state index of one coordinate whose
+    # learned input flow is cut by a sharp gate s = sigmoid(k (z - level)) of its standardised
+    # value z, the cut flow routed to the other coordinates by learned shares (in the sharp limit:
+    # held at the top, the excess spilling on). level and k are learned, started by the linear start
+    # at the top of the coordinate's range (docs/general.md, "Overflow"). G stays any input
+    # matrix, so passivity holds as before. "" (the default): none; left out of the stored JSON then.
+    overflow: str = ""
     # The training data's units, divided out before the networks (None: they see the raw
     # values, as every model stored before units existed). Left out of the JSON when None.
     # A built PHNN's own config holds UNITS_IN_MODEL instead, its units being arrays of the
@@ -236,6 +243,7 @@ class PHNNConfig:
                 param=("velocities", "structure_file"),
             )
         self._normalise_mass()
+        self._check_overflow()
         if isinstance(self.units, dict):  # as stored
             object.__setattr__(self, "units", Units(**self.units))
         if isinstance(self.units, Units) and (
@@ -281,6 +289,36 @@ class PHNNConfig:
                 "coordinates are the velocities)",
                 param=("hidden", "mass"),
             )
+
+    def _check_overflow(self) -> None:
+        """``overflow``: '' or one state index, of a model whose input matrix is learned."""
+        text = str(self.overflow).strip()
+        if not text:
+            object.__setattr__(self, "overflow", "")
+            return
+        indices = _state_indices(text, self.state_dim, "overflow", "one 0-based state index", param="overflow")
+        if len(indices) != 1 or "," in text:
+            raise UsageError(f"overflow names one coordinate (a store with a top), got {text!r}", param="overflow")
+        for wrong, why in (
+            (self.control_dim == 0, "the data have no inputs: an overflow cuts an input's flow"),
+            (self.input == "none", "input none learns no input matrix to gate; give --input constant or mlp"),
+            (bool(self.input_map), "a known input map (input_map) has no learned flow to gate"),
+            (self.canonical_mass, "a linkage's inputs are forces on its momenta, not flows into a store"),
+        ):
+            if wrong:
+                raise UsageError(f"overflow {text}: {why}", param="overflow")
+        if indices[0] not in self.coordinates("input_on"):
+            raise UsageError(
+                f"overflow {indices[0]} gates the inputs' flow into that coordinate, but input_on "
+                f"{self.input_on!r} leaves it out",
+                param=("overflow", "input_on"),
+            )
+        object.__setattr__(self, "overflow", str(indices[0]))
+
+    @property
+    def overflow_index(self) -> int | None:
+        """The ``overflow`` coordinate's index, or None."""
+        return int(self.overflow) if self.overflow else None
 
     @property
     def measured_dim(self) -> int:
@@ -418,6 +456,7 @@ LATER_FIELDS: dict[str, tuple[Any, bool]] = {
     "quadratic": (False, True),
     "hidden": (0, True),
     "hidden_samples": (16, True),
+    "overflow": ("", True),
     "units": (None, True),
 }
 # A stored config read with these first (phctl.io.models): the model it was when written.
@@ -457,6 +496,7 @@ class ModelForm:
     quadratic: bool | None = None
     hidden: int | None = None
     hidden_samples: int | None = None
+    overflow: str | None = None
 
     def chosen(self) -> dict[str, Any]:
         """The fields chosen (not None), by name."""

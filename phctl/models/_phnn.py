@@ -60,6 +60,11 @@ def _softplus_inverse(y: float) -> float:
     return float(np.log(np.expm1(y)))
 
 
+# The overflow's gate before the linear start: at 2 standard deviations above the coordinate's
+# mean, 0.1 of one wide (standardised). The start tries it at these quantiles of the
+# coordinate's range, fits each, and keeps the best (phctl.training's start_overflow).
+OVERFLOW_LEVEL, OVERFLOW_WIDTH = 2.0, 0.1
+OVERFLOW_QUANTILES = (0.8, 0.9, 0.95, 0.99)
 MASS_EPS = 1e-3  # M = K (L L^T + eps I) K: positive definite whatever L is (standardised units)
 
 
@@ -163,6 +168,9 @@ class PHNN(AbstractPortHamiltonian):
     friction_param: Float[Array, " d"] | None
     input_net: eqx.nn.MLP | None
     input_param: Float[Array, "n m"] | None
+    # With overflow: the other coordinates' shares of the cut flow [n] (the overflowing one's
+    # unused), then the gate's level and log k, standardised (:meth:`_overflowing`).
+    overflow_param: Float[Array, " k"] | None
     J: Float[Array, "n n"]
     structure_net: eqx.nn.MLP | None  # with structure general: S(x)'s strictly upper entries (standardised)
     log_mass: Float[Array, " d"] | None  # with velocities: log M, one mass per (q, v) pair
@@ -220,6 +228,10 @@ class PHNN(AbstractPortHamiltonian):
         learned_input = not config.input_joints  # a known input map has no G to learn
         self.input_net = mlp(n * m, kg) if config.input == "mlp" and m > 0 and learned_input else None
         self.input_param = jnp.zeros((n, m)) if config.input == "constant" and learned_input else None
+        # No key drawn: the other leaves are what they were without it. The linear start moves
+        # the level to the top of the coordinate's range (phctl.training's start_overflow).
+        overflow = (np.zeros(n), [OVERFLOW_LEVEL, np.log(1.0 / OVERFLOW_WIDTH)])
+        self.overflow_param = jnp.asarray(np.concatenate(overflow)) if config.overflow else None
         # General: S(x)'s n(n-1)/2 strictly upper entries; none for n = 1, where J = 0.
         pairs = n * (n - 1) // 2
         general = config.structure == "general" and pairs > 0
@@ -660,6 +672,8 @@ class PHNN(AbstractPortHamiltonian):
             G = self.input_param
         else:
             return jnp.zeros((n, m), x.dtype)
+        if self.overflow_param is not None:
+            G = self._overflowing(x, G)
         u = self.units
         if u is not None:  # S g / (time_scale control_scale)
             G = G * (u.scale[:, None] / (u.time_scale * u.control_scale)[None, :]).astype(G.dtype)
@@ -668,6 +682,51 @@ class PHNN(AbstractPortHamiltonian):
         rows = np.zeros((n, 1), bool)
         rows[list(self.config.coordinates("input_on"))] = True
         return jnp.where(rows, G, 0)
+
+    def overflow_gate(self, x):
+        """The overflow's gate s(x) in [0, 1]: the share of the inputs' flow into the overflowing
+        coordinate that is cut (0 below its top, 1 above). None without an overflow."""
+        if self.config.overflow_index is None or self.overflow_param is None:
+            return None
+        return self._gate(x)
+
+    def _gate(self, x):
+        i = self.config.overflow_index
+        assert i is not None
+        assert self.overflow_param is not None
+        p = self.overflow_param.astype(x.dtype)
+        return jax.nn.sigmoid(jnp.exp(p[-1]) * (self._standardised(x)[i] - p[-2]))
+
+    def _overflowing(self, x, G):
+        """G (standardised) with row i, the overflowing coordinate's, cut to (1 - s) G_i and s G_i
+        routed to every other row j by its learned share a_j: G + s (a - e_i) G_i."""
+        i = self.config.overflow_index
+        assert i is not None
+        assert self.overflow_param is not None
+        s = self._gate(x)
+        others = np.arange(self.state_dim) != i
+        route = jnp.where(others, self.overflow_param[: self.state_dim].astype(G.dtype), -1.0)
+        return G + s * route[:, None] * G[i][None, :]
+
+    def overflow_values(self) -> dict | None:
+        """The overflow's learned pieces on the host: its coordinate, level and gate width in
+        the coordinate's own units, and each coordinate's share of the cut flow in the data's
+        units (dx_j/dt gains share_j times the flow cut from dx_i/dt; the overflowing one's 0).
+        None without one."""
+        i = self.config.overflow_index
+        if i is None or self.overflow_param is None:
+            return None
+        p = np.asarray(self.overflow_param, np.float64)
+        n = self.state_dim
+        center, scale = (np.zeros(n), np.ones(n)) if self.units is None else (
+            np.asarray(self.units.center, np.float64), np.asarray(self.units.scale, np.float64))  # fmt: skip
+        shares = np.where(np.arange(n) == i, 0.0, p[:n] * scale / scale[i])
+        return {
+            "coordinate": i,
+            "level": float(center[i] + scale[i] * p[-2]),
+            "width": float(scale[i] / np.exp(p[-1])),
+            "shares": [float(v) for v in shares],
+        }
 
 
 def encoder_size(config: PHNNConfig) -> int:

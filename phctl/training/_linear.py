@@ -25,7 +25,7 @@ import numpy as np
 
 from .._runtime.stored import stored
 from ..integrate import rk4_rollout
-from ..models import PHNN
+from ..models import OVERFLOW_LEVEL, OVERFLOW_QUANTILES, OVERFLOW_WIDTH, PHNN
 from ._hidden import window_start
 from ._losses import multi_step_errors
 from ._windows import Windows
@@ -98,6 +98,7 @@ def _free(model: PHNN) -> list:
     if model.input_net is not None:
         leaves.append(_bias(model.input_net))
     leaves.append(model.input_param)
+    leaves.append(model.overflow_param)  # placed by start_overflow: its shares, level and width with the rest
     if model.encoder_net is not None:  # hidden coordinates: their start, linear in the first samples
         leaves += [model.encoder_weight, _bias(model.encoder_net)]
     return [leaf for leaf in leaves if leaf is not None]
@@ -192,6 +193,9 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     # the constants' start (three seeds), where two masses on springs (positions, a polynomial
     # basis) trained 3x worse from it (benchmarks/README.md, "The linkage start on unforced
     # angles, and the gaps").
+    if model.overflow_param is not None:  # fitted without the gate, which then starts at the top
+        started = linear_start(eqx.tree_at(_overflow, model, None), windows, steps=steps, within=within)
+        return start_overflow(started, windows, steps=steps, within=within)
     config = model.config
     started = None
     if config.canonical_mass and within is None and (config.control_dim or config.potential_harmonics):
@@ -202,6 +206,56 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     # from the prepared model each win on some arms; the lower rollout residual is kept.
     fitted = _constants_fitted(model, windows, steps=steps, within=within)
     return fitted if started is None else _lower_residual(fitted, started, windows)
+
+
+def _overflow(model: PHNN):
+    return model.overflow_param
+
+
+def start_overflow(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, within=None) -> PHNN:
+    """``model``, a linear start fitted without its overflow's gate, with the gate placed and
+    fitted: for each of OVERFLOW_QUANTILES, the gate at that quantile of the overflowing
+    coordinate's values over ``windows`` (recorded, or a hidden coordinate's over the start's
+    rollouts), OVERFLOW_WIDTH wide and routing nothing, then a least-squares fit of the gate
+    (its level, width and shares) with the constants; the one whose rollouts' residual is lowest
+    is kept. A hidden coordinate of a learned J is first turned round where the inputs lower
+    it, so that its top is where they fill it (the same outputs: :func:`hidden_changed`).
+
+    Placed at the top of the range and left to Adam, the gate was never reached: on the
+    cascaded tanks the trained hidden coordinate stayed below it, and the trained model did no
+    better than one without it (benchmarks/README.md, "An overflow gate")."""
+    i = model.config.overflow_index
+    assert i is not None
+    n, measured = model.state_dim, model.measured_dim
+    if i >= measured and model.structure_net is not None:
+        inflow = float(np.sum(np.asarray(model.input_matrix(jnp.asarray(_center(model)))[i], np.float64)))
+        if inflow < 0:
+            std = np.where(np.arange(measured, n) == i, -1.0, 1.0)
+            model = hidden_changed(model, std, np.zeros(n - measured))
+    if i >= measured:
+        values = np.asarray(_hidden_values(model, windows), np.float64)[..., i - measured]
+    else:
+        values = np.asarray(windows.draw(jnp.arange(windows.count))[2], np.float64)[..., i]
+    values = values[np.isfinite(values)]
+    center, scale = _center(model)[i], (1.0 if model.units is None else float(model.units.scale[i]))
+    levels = np.quantile((values - center) / scale, OVERFLOW_QUANTILES) if values.size else [OVERFLOW_LEVEL]
+    dtype = np.asarray(model.J).dtype
+    best, lowest = None, np.inf
+    for level in levels:
+        gate = np.concatenate([np.zeros(n), [level, np.log(1.0 / OVERFLOW_WIDTH)]]).astype(dtype)
+        placed = eqx.tree_at(_overflow, model, jax.device_put(gate), is_leaf=lambda x: x is None)
+        # SciPy's trust-region reflective method: MINPACK's took no step from any placed gate on
+        # the cascaded tanks (seed 1), where this one reached the same gate from three of four.
+        fitted = _constants_fitted(placed, windows, steps=steps, within=within, method="trf")
+        residual = float(np.sum(np.asarray(_residuals(_flat_free(fitted), fitted, windows, within), np.float64) ** 2))
+        if best is None or residual < lowest:  # a residual that is not finite is never below
+            best, lowest = fitted, residual
+    assert best is not None
+    return best
+
+
+def _center(model: PHNN) -> np.ndarray:
+    return np.zeros(model.state_dim) if model.units is None else np.asarray(model.units.center, np.float64)
 
 
 def _lower_residual(a: PHNN, b: PHNN, windows: Windows) -> PHNN:
@@ -216,14 +270,14 @@ def _flat_free(model: PHNN) -> np.ndarray:
     return np.concatenate([np.ravel(np.asarray(leaf)) for leaf in _free(model)])
 
 
-def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within) -> PHNN:
+def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within, method: str | None = None) -> PHNN:
     """:func:`linear_start`'s Levenberg-Marquardt over the constants of the prepared ``model``."""
     leaves = _free(model)
     shapes = [np.shape(leaf) for leaf in leaves]
     start = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
     dtype = np.asarray(leaves[0]).dtype
     fitted = levenberg_marquardt(
-        lambda flat: _residuals_and_jacobian(flat.astype(dtype), model, windows, within), start, dtype, steps
+        lambda flat: _residuals_and_jacobian(flat.astype(dtype), model, windows, within), start, dtype, steps, method
     )
     if fitted is None:
         return model
@@ -237,7 +291,9 @@ def _constants_fitted(model: PHNN, windows: Windows, *, steps: int, within) -> P
     return fitted_model
 
 
-def levenberg_marquardt(residuals_and_jacobian, start: np.ndarray, dtype, steps: int) -> np.ndarray | None:
+def levenberg_marquardt(
+    residuals_and_jacobian, start: np.ndarray, dtype, steps: int, method: str | None = None
+) -> np.ndarray | None:
     """SciPy's Levenberg-Marquardt (MINPACK's) from ``start`` on ``residuals_and_jacobian(flat)``
     ((r, dr/dflat), JAX or NumPy arrays; called once per point SciPy asks for), at most ``steps``
     evaluations: the fitted parameters, or None where the start's residual is not finite or the
@@ -262,7 +318,7 @@ def levenberg_marquardt(residuals_and_jacobian, start: np.ndarray, dtype, steps:
     tolerance = 1e-10 if dtype == np.float64 else 1e-6
     # MINPACK's Levenberg-Marquardt needs at least as many residuals as parameters; the
     # trust-region method takes any.
-    method = "lm" if before.size >= start.size else "trf"
+    method = method or ("lm" if before.size >= start.size else "trf")
     fitted = scipy.optimize.least_squares(
         lambda f: evaluate(f)[0],
         start,
@@ -306,6 +362,13 @@ def standardise_hidden(model: PHNN, windows: Windows) -> PHNN:
     mean, std = values.mean(0), values.std(0)
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)):
         return model
+    return hidden_changed(model, std, mean)
+
+
+def hidden_changed(model: PHNN, std: np.ndarray, mean: np.ndarray) -> PHNN:
+    """The linear start ``model`` (a learned J) in hidden coordinates z' = (z - mean) / std
+    (per hidden coordinate; a negative std also turns one round): the same outputs, as
+    :func:`standardise_hidden` derives."""
     n, measured = model.state_dim, model.measured_dim
     t = np.concatenate([np.ones(measured), std])
     d = np.concatenate([np.zeros(measured), mean])
@@ -343,6 +406,17 @@ def standardise_hidden(model: PHNN, windows: Windows) -> PHNN:
         param = np.asarray(model.input_param, np.float64)
         leaves.append(lambda m: m.input_param)
         new.append(cast(param / t[:, None], param))
+    i = model.config.overflow_index
+    if model.overflow_param is not None and i is not None:  # the gate in z': level' = (level - d) / t, k' = k t
+        if t[i] < 0:
+            raise ValueError(
+                "a placed overflow gate keeps its orientation: turn the coordinate round before placing it"
+            )
+        gate = np.asarray(model.overflow_param, np.float64)
+        shares = gate[:n] * t[i] / t  # G' = T^-1 G: the share of row j becomes a_j t_i / t_j
+        placed = np.concatenate([shares, [(gate[n] - d[i]) / t[i], gate[n + 1] + np.log(t[i])]])
+        leaves.append(_overflow)
+        new.append(cast(placed, gate))
     weight = np.asarray(model.encoder_weight, np.float64)
     bias = np.asarray(model.encoder_net.layers[-1].bias, np.float64)
     leaves += [lambda m: m.encoder_weight, lambda m: m.encoder_net.layers[-1].bias]

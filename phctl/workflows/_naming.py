@@ -18,6 +18,7 @@ COORDINATE_FIELDS: Mapping[str, tuple[str, ...]] = {
     "input_on": ("all", "momenta"),
     "periodic": (),
     "input_map": ("identity",),
+    "overflow": (),
 }
 
 

@@ -100,6 +100,11 @@ def describe_energy_model(header: dict) -> str:
     general = c.get("structure") == "general"
     if general:  # recorded only for it: the lines of other models stay as they were
         line = "J: general, S(x) - S(x)^T learned; " + line
+    overflow = header.get("provenance", {}).get("overflow")
+    if overflow is not None:
+        i = overflow["coordinate"]
+        named = f" ({names[i]})" if names and i < len(names) else ""
+        line += f"; overflow of {i}{named} at {overflow['level']:.4g}, gate {overflow['width']:.3g} wide"
     if names:
         line = f"coordinates {', '.join(names)}; " + line
     ident = header.get("provenance", {}).get("identifiability")

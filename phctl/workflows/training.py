@@ -801,13 +801,21 @@ def _figures(job: _Job, results: list, starts: tuple | None, inputs: tuple) -> t
             start = trained_report(started, *inputs)
             before, after = float(np.asarray(start[3])), float(np.asarray(trained[3]))
             kept = "trained" if after <= before else "start"
-            record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": after}
+            record = _start_record(started, starts[1], before, after)
             model = result.model if kept == "trained" else started
             result = dataclasses.replace(result, model=model, start={**record, "kept": kept})
             trained = trained if kept == "trained" else start
         chosen.append(result)
         figures.append(trained[:3])
     return chosen, figures
+
+
+def _start_record(started, windows: Windows, before: float, after: float) -> dict:
+    """The check of a trained model against its linear start ``started`` over ``windows`` (the
+    start's overflow gate too, where it has one: other models' records are as before)."""
+    record = {"horizon": windows.horizon, "window_error_start": before, "window_error_trained": after}
+    overflow = started.overflow_values()
+    return record if overflow is None else {**record, "overflow": overflow}
 
 
 def _data_provenance(job: _Job) -> dict:
@@ -842,7 +850,7 @@ def _hidden_figures(results: list, starts: tuple | None, windows: Windows) -> tu
             started = starts[0][i]
             before = float(window_error(started, starts[1]))
             kept = "trained" if error <= before else "start"
-            record = {"horizon": starts[1].horizon, "window_error_start": before, "window_error_trained": error}
+            record = _start_record(started, starts[1], before, error)
             result = dataclasses.replace(
                 result, model=result.model if kept == "trained" else started, start={**record, "kept": kept}
             )
@@ -905,6 +913,9 @@ def _encode(job: _Job, results, figures, mesh) -> tuple[list[bytes], list[tuple]
             "identifiability": checked,
             **extra,
         }
+        overflow = result.model.overflow_values()
+        if overflow is not None:  # the learned top, in the data's units (store show prints it)
+            provenance["overflow"] = overflow
         if result.refinement is not None:
             provenance["refinement"] = {"method": "lbfgs", **result.refinement}
         if result.start is not None:

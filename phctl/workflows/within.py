@@ -198,6 +198,12 @@ def _check_within_request(options: TrainOptions, execution: Execution, val_fract
             "within does not take hidden coordinates: the assembly's data record every part's state",
             param=("hidden", "within"),
         )
+    if form.overflow:  # its start places the gate on the part's own recorded values, which within has not
+        raise UsageError(
+            "within does not take overflow: its gate is placed on the part's own recording; train the part "
+            "alone with --overflow",
+            param=("overflow", "within"),
+        )
     if form.velocities and form.mass in (None, "diagonal"):
         raise UsageError(
             "within does not take velocities with a diagonal mass: C acts on the part's momenta "
