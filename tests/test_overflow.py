@@ -249,3 +249,27 @@ def test_a_change_of_the_hidden_coordinate_carries_the_gate_with_it(x64):
     np.testing.assert_allclose(b[:, 1], (a[:, 1] - d[0]) / t[0], rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="orientation"):
         hidden_changed(model, -t, d)
+
+
+def test_a_part_with_an_overflow_composes_skew_and_passive(x64):
+    """Composition through C is unchanged: the composite's J is skew exactly and it is passive
+    wherever the part's gate is open, shut or between."""
+    from phctl.systems import Composite, SpringMassDamper, check_coupling
+
+    part = _drawn(PHNN(PHNNConfig(3, 1, structure="general", overflow="1"), key=jax.random.PRNGKey(7)), 8)
+    C = np.zeros((5, 5))
+    C[2, 4], C[4, 2], C[0, 3], C[3, 0] = 0.7, -0.7, -0.2, 0.2
+    check_coupling(C, (3, 2))
+    composite = Composite([part, SpringMassDamper(1.0, 1.2, 0.5)], C)
+    rng = np.random.default_rng(9)
+    level = float(part.overflow_param[-2])  # pyright: ignore[reportOptionalSubscript]
+    gates = []
+    for offset in (-0.5, -0.05, 0.0, 0.05, 0.5):
+        x = jnp.asarray(rng.normal(size=5)).at[1].set(level + offset)
+        u = jnp.asarray(rng.normal(size=2))
+        gates.append(float(part.overflow_gate(x[:3])))  # pyright: ignore[reportArgumentType]
+        Jc = np.asarray(composite.structure(x))
+        np.testing.assert_array_equal(Jc + Jc.T, 0.0)
+        assert power_violation(composite, x, u) <= power_rounding(composite, x, u)
+    assert min(gates) < 0.01
+    assert max(gates) > 0.99
