@@ -193,7 +193,7 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     # the constants' start (three seeds), where two masses on springs (positions, a polynomial
     # basis) trained 3x worse from it (benchmarks/README.md, "The linkage start on unforced
     # angles, and the gaps").
-    if model.overflow_param is not None:  # fitted without the gate, which then starts at the top
+    if model.overflow_param is not None:  # fitted without the gate, which is then placed and fitted
         started = linear_start(eqx.tree_at(_overflow, model, None), windows, steps=steps, within=within)
         return start_overflow(started, windows, steps=steps, within=within)
     config = model.config
