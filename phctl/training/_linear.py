@@ -297,7 +297,8 @@ def levenberg_marquardt(
     """SciPy's Levenberg-Marquardt (MINPACK's) from ``start`` on ``residuals_and_jacobian(flat)``
     ((r, dr/dflat), JAX or NumPy arrays; called once per point SciPy asks for), at most ``steps``
     evaluations: the fitted parameters, or None where the start's residual is not finite or the
-    fit did not lower it (or left the finite)."""
+    fit did not lower it (or left the finite). ``method``: SciPy's ``least_squares`` method
+    instead (the overflow gate's fit takes "trf", :func:`start_overflow`)."""
     import scipy.optimize
 
     last: dict = {}
