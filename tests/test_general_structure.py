@@ -10,23 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import h5, power_rounding, power_violation
+from helpers import h5, power_rounding, power_violation, spread_units
 from helpers.tanks import cascade_field, tank_field, write_tanks
 
 from phctl.errors import UsageError
-from phctl.models import PHNN, PHNNConfig, Units, free_directions, patterns
+from phctl.models import PHNN, PHNNConfig, free_directions, patterns
 from phctl.systems import Composite, SpringMassDamper, check_coupling
 from phctl.training import init_model, make_windows
-
-
-def _units(n: int) -> Units:
-    return Units(
-        center=tuple(np.linspace(3.0, 40.0, n)),
-        scale=tuple(np.linspace(0.5, 12.0, n)),
-        control_scale=(20.0,),
-        time_scale=39.0,
-        energy_scale=0.03,
-    )
 
 
 def _random_biases(model: PHNN, seed: int) -> PHNN:
@@ -53,7 +43,7 @@ def _energies(model, xs):
 
 @pytest.mark.parametrize("n", [1, 2, 3])
 def test_j_is_skew_r_psd_and_the_model_passive_exactly(x64, n):
-    config = PHNNConfig(n, 1, structure="general", units=_units(n))
+    config = PHNNConfig(n, 1, structure="general", units=spread_units(n))
     assert config.dissipation_on == "all"  # the default for a general J
     model = _random_biases(PHNN(config, key=jax.random.PRNGKey(n)), n)
     assert (model.structure_net is None) == (n == 1)
@@ -75,7 +65,7 @@ def test_j_is_skew_r_psd_and_the_model_passive_exactly(x64, n):
 def test_the_energy_is_bounded_below_at_huge_states(x64):
     """H = energy_scale (a tanh network + a PSD quadratic): at |x| of 1e12 no lower than the
     network's bound, energy_scale (|w| . 1 + |b|) of its last layer."""
-    units = _units(3)
+    units = spread_units(3)
     model = _random_biases(PHNN(PHNNConfig(3, 1, structure="general", units=units), key=jax.random.PRNGKey(1)), 2)
     model = eqx.tree_at(lambda m: m.quadratic_factor, model, jnp.zeros((3, 3)))  # Q = 0: the network alone
     last = model.hamiltonian_net.layers[-1]

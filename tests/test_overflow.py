@@ -12,26 +12,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import power_rounding, power_violation
+from helpers import power_rounding, power_violation, spread_units
 from helpers.tanks import AREA, GRAVITY, ORIFICE
 from scipy.integrate import solve_ivp
 
 from phctl.errors import UsageError
-from phctl.models import OVERFLOW_QUANTILES, OVERFLOW_WIDTH, PHNN, ModelForm, PHNNConfig, Units
+from phctl.models import OVERFLOW_QUANTILES, OVERFLOW_WIDTH, PHNN, ModelForm, PHNNConfig
 from phctl.training import Windows, make_windows
 from phctl.training._linear import hidden_changed, prepared, start_overflow
 
 TOP = 30.0  # cm: the overflowing tank's rim
-
-
-def _units(n: int) -> Units:
-    return Units(
-        center=tuple(np.linspace(3.0, 40.0, n)),
-        scale=tuple(np.linspace(0.5, 12.0, n)),
-        control_scale=(20.0,),
-        time_scale=39.0,
-        energy_scale=0.03,
-    )
 
 
 def _drawn(model: PHNN, seed: int) -> PHNN:
@@ -81,12 +71,12 @@ def test_the_gate_cuts_the_store_s_inflow_routes_it_and_keeps_the_model_passive(
     units, so a_j s_j / s_i in the data's); with s from 0 below the level to 1 above it. dH/dt =
     -grad H . R grad H + y . u holds to rounding wherever the gate is."""
     n = 3
-    config = PHNNConfig(n, 1, structure="general", input=input_kind, overflow="1", units=_units(n))
+    config = PHNNConfig(n, 1, structure="general", input=input_kind, overflow="1", units=spread_units(n))
     model = _drawn(PHNN(config, key=jax.random.PRNGKey(4)), 5)
     plain = eqx.tree_at(lambda m: m.overflow_param, model, None)
     values = model.overflow_values()
     assert values is not None
-    units = _units(n)
+    units = spread_units(n)
     level = units.center[1] + units.scale[1] * float(model.overflow_param[-2])  # pyright: ignore[reportOptionalSubscript]
     assert values["level"] == pytest.approx(level, rel=1e-14)
     assert values["width"] == pytest.approx(units.scale[1] / 20.0, rel=1e-14)

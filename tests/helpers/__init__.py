@@ -67,6 +67,20 @@ def cli_power_rounding(metrics: dict[str, Any], terms: int, dtype: npt.DTypeLike
     return rounding(dtype, max(1.0, metrics["mean_state_norm"]) ** 2, terms=terms)
 
 
+def spread_units(n: int) -> Any:
+    """Units of n coordinates far from order one (centres 3..40, scales 0.5..12, one input of
+    scale 20), so that an identity checked under them is not one of the standardised units."""
+    from phctl.models import Units
+
+    return Units(
+        center=tuple(np.linspace(3.0, 40.0, n)),
+        scale=tuple(np.linspace(0.5, 12.0, n)),
+        control_scale=(20.0,),
+        time_scale=39.0,
+        energy_scale=0.03,
+    )
+
+
 def run_cli(*args: object, cwd: str | Path | None = None) -> tuple[int, str, str]:
     """phctl as a user runs it: a real process. Returns (exit code, stdout, stderr)."""
     p = subprocess.run([sys.executable, "-m", "phctl", *map(str, args)], capture_output=True, text=True, cwd=cwd)
