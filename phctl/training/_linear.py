@@ -228,8 +228,11 @@ def start_overflow(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, 
     assert i is not None
     n, measured = model.state_dim, model.measured_dim
     if i >= measured and model.structure_net is not None:
-        inflow = float(np.sum(np.asarray(model.input_matrix(jnp.asarray(_center(model)))[i], np.float64)))
-        if inflow < 0:
+        # The start's G is its constants (its networks' last weights are zero), on the host: the
+        # sign of row i, the same in the data's units (positive scales).
+        m = model.control_dim
+        G = model.input_param if model.input_net is None else np.asarray(_bias(model.input_net)).reshape(n, m)
+        if G is not None and float(np.sum(np.asarray(G, np.float64)[i])) < 0:
             std = np.where(np.arange(measured, n) == i, -1.0, 1.0)
             model = hidden_changed(model, std, np.zeros(n - measured))
     if i >= measured:
