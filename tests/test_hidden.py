@@ -519,6 +519,32 @@ def test_cascaded_tanks_lower_level_only(cli, tmp_path):
     assert r_squared(val.states[:, 0], np.column_stack([y, h])) > 0.8
 
 
+@pytest.mark.slow  # about a minute on 2 cores: the start's fits on 128-step windows
+def test_a_start_on_long_windows_finds_the_upper_tank_as_its_hidden_coordinate(cli, tmp_path):
+    """The linear start of the cascaded tanks' model on the 128-step windows of a long record:
+    from the init of seed 2, MINPACK's fit on those windows alone stopped at a start whose hidden
+    coordinate mixed the two levels (an affine fit of the upper level by it, R^2 0.22), and the
+    overflow's gate was then misplaced; fitted on their first 64 steps first, the hidden
+    coordinate is the upper level up to an affine map, and the gate sits at the upper tank's top.
+    The start alone: one training step at a negligible learning rate."""
+    est = tanks(T=1024, seed=0)
+    st = tmp_path / "st"
+    code, _, err = cli(
+        "train", "--data", est.write(tmp_path / "est.h5"), "--hidden", "1", "--structure", "general",
+        "--overflow", "1", "--horizon", "128", "--width", "16", "--batch-size", "128", "--steps", "1",
+        "--lr", "1e-12", "--seed", "2", "--val-fraction", "0.2", "--store", st, "--name", "tanks", "--quiet",
+    )  # fmt: skip
+    assert code == 0, err
+    predicted = tmp_path / "pred.h5"
+    code, _, err = cli("rollout", "tanks", "--data", tmp_path / "est.h5", "--store", st, "--out", predicted)
+    assert code == 0, err
+    with h5py.File(predicted) as f:
+        hidden = h5.array(f, "hidden_states")[0, :, 0]
+    assert r_squared(est.states[:, 0], hidden[:, None]) > 0.99
+    top = est.states[:, 0] >= 9.99  # the upper tank at its top: the hidden coordinate at its highest
+    assert hidden[top].min() > np.quantile(hidden, 0.9)
+
+
 # --- velocities: a linkage recorded by its encoders alone ------------------------------------------
 
 

@@ -17,6 +17,8 @@ program (:func:`_residuals_and_jacobian`), called once per step. Traced whole in
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.flatten_util
@@ -33,6 +35,10 @@ from ._windows import Windows
 LINEAR_HORIZON = 16  # the windows' length, where the trajectories allow
 LINEAR_RESIDUALS = 16384  # windows times horizon at most (evenly spaced windows)
 LINEAR_STEPS = 100  # Levenberg-Marquardt steps at most
+# A model with hidden coordinates fits its start on windows of its training horizon, first on
+# their first HIDDEN_START_HORIZON transitions where they are longer (benchmarks/README.md,
+# "The hidden start on shorter windows first").
+HIDDEN_START_HORIZON = 64
 
 
 class _Constant(eqx.Module):
@@ -186,7 +192,11 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
     M(q) and V(q) from its inverse dynamics, where that lowers the rollouts' residual below the prepared model's; else from
     Levenberg-Marquardt over its constants, as before. With a constant mass both run, and the
     one whose rollouts' residual is lower is kept (on the arm the constants' fit won, 0.18 rad
-    against 0.27, benchmarks/README.md "Linkages")."""
+    against 0.27, benchmarks/README.md "Linkages").
+
+    With hidden coordinates and windows longer than HIDDEN_START_HORIZON, the constants are
+    fitted on the windows' first HIDDEN_START_HORIZON transitions first, then on the whole
+    windows from there."""
     model = prepared(model)
     # Unforced data take it only where every position is an angle (V's harmonics, the basis's own
     # functions): the real double pendulum's 0.1 s rollouts 0.024-0.026 rad against 0.13-0.27 from
@@ -202,6 +212,14 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
         started = _linkage_started(model, windows)
         if started is not None and config.mass == "configuration":
             return started  # Levenberg-Marquardt after it: 2.5x the train time, no better (benchmarks)
+    if model.hidden and within is None and windows.horizon > HIDDEN_START_HORIZON:
+        # On the cascaded tanks' 128-step windows MINPACK stopped, at its 100 evaluations, at a
+        # start whose hidden coordinate mixed the two levels for two seeds of seven (the
+        # gate's fit then misplaced, 4.0x and 9.2x the true model's error); on their first 64
+        # steps it reached one start from every seed, and from there the 128 steps' fit too.
+        model = _constants_fitted(
+            model, dataclasses.replace(windows, horizon=HIDDEN_START_HORIZON), steps=steps, within=within
+        )
     # A constant mass: the inverse-dynamics start and Levenberg-Marquardt over the constants
     # from the prepared model each win on some arms; the lower rollout residual is kept.
     fitted = _constants_fitted(model, windows, steps=steps, within=within)
