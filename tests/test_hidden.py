@@ -519,6 +519,38 @@ def test_cascaded_tanks_lower_level_only(cli, tmp_path):
     assert r_squared(val.states[:, 0], np.column_stack([y, h])) > 0.8
 
 
+def test_a_hidden_start_on_long_windows_is_fitted_on_their_first_steps_first(monkeypatch):
+    """linear_start with hidden coordinates on windows over HIDDEN_START_HORIZON transitions fits
+    its constants on their first HIDDEN_START_HORIZON transitions, then on the whole windows;
+    on shorter windows, or without hidden coordinates, on the whole windows alone (the same
+    calls as before: the same bytes)."""
+    from phctl.training import _linear
+
+    calls = []
+
+    def recorded(model, windows, **_):
+        calls.append((windows.horizon, windows.count))
+        return model
+
+    monkeypatch.setattr(_linear, "_constants_fitted", recorded)
+    rng = np.random.default_rng(0)
+    states = np.cumsum(rng.normal(scale=0.05, size=(1, 101, 1)), axis=1)
+    controls = rng.normal(size=(1, 100, 1))
+    steps = np.full((1, 100), 0.1)
+    _linear.linear_start(_hidden_model(), make_windows(states, controls, steps, None, 70))
+    assert calls == [(_linear.HIDDEN_START_HORIZON, 31), (70, 31)]  # the same windows, their first steps
+    calls.clear()
+    _linear.linear_start(_hidden_model(), make_windows(states, controls, steps, None, _linear.HIDDEN_START_HORIZON))
+    assert calls == [(64, 37)]
+    calls.clear()
+    both = np.concatenate([states, states], axis=2)
+    _linear.linear_start(
+        PHNN(ModelForm(dissipation="constant").config(2, 1), key=jax.random.PRNGKey(0)),
+        make_windows(both, controls, steps, None, 70),
+    )
+    assert calls == [(70, 31)]
+
+
 @pytest.mark.slow  # about a minute on 2 cores: the start's fits on 128-step windows
 def test_a_start_on_long_windows_finds_the_upper_tank_as_its_hidden_coordinate(cli, tmp_path):
     """The linear start of the cascaded tanks' model on the 128-step windows of a long record:
