@@ -557,7 +557,8 @@ def test_a_start_on_long_windows_finds_the_upper_tank_as_its_hidden_coordinate(c
     from the init of seed 2, MINPACK's fit on those windows alone stopped at a start whose hidden
     coordinate mixed the two levels (an affine fit of the upper level by it, R^2 0.22), and the
     overflow's gate was then misplaced; fitted on their first 64 steps first, the hidden
-    coordinate is the upper level up to an affine map, and the gate sits at the upper tank's top.
+    coordinate is the upper level up to an affine map, at its highest where the upper tank is at
+    its top (where the gate belongs).
     The start alone: one training step at a negligible learning rate."""
     est = tanks(T=1024, seed=0)
     st = tmp_path / "st"

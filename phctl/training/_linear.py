@@ -216,7 +216,8 @@ def linear_start(model: PHNN, windows: Windows, *, steps: int = LINEAR_STEPS, wi
         # On the cascaded tanks' 128-step windows MINPACK stopped, at its 100 evaluations, at a
         # start whose hidden coordinate mixed the two levels for two seeds of seven (the
         # gate's fit then misplaced, 4.0x and 9.2x the true model's error); on their first 64
-        # steps it reached one start from every seed, and from there the 128 steps' fit too.
+        # steps it reached one start from each seed tried (0-2), and from there the 128 steps'
+        # fit too (seeds 1 and 2).
         model = _constants_fitted(
             model, dataclasses.replace(windows, horizon=HIDDEN_START_HORIZON), steps=steps, within=within
         )
